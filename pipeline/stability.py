@@ -1,0 +1,161 @@
+"""Stability along u: eigenvalue loci, onsets of flutter and divergence, critical speed.
+
+The first-order form lambda z = A(u) z (MODEL.md) is solved on a grid of speeds, the
+eigenvalues are tracked into branches (mode number = rank by frequency at u = 0), and each
+sign change of Re lambda on a branch is refined by Brent's method to |du| <= 1e-9.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.optimize import brentq
+
+from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
+from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.tracking import Branches, ComplexArray, state_eig, track
+
+Kind = Literal["flutter", "divergence", "none"]
+EventKind = Literal["flutter", "divergence", "coalescence"]
+
+DEFAULT_DU = 0.02  # grid step of the tracking scan (refinement makes u exact to 1e-9)
+_RE_TOL = 1e-10  # Re lambda above this counts as unstable
+_U_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class CriticalSpeed:
+    """Lowest onset of instability in [0, u_max].
+
+    ``u`` is nan and ``kind`` "none" (``mode`` 0, ``frequency`` nan) when stable up to u_max.
+    ``frequency`` is Im lambda at onset (0 for divergence). ``n_solves`` counts eigen-solves.
+    """
+
+    u: float
+    kind: Kind
+    mode: int
+    frequency: float
+    n_solves: int = 0
+
+
+@dataclass(frozen=True)
+class StabilityEvent:
+    """One onset ("flutter", "divergence") or a pair meeting on the real axis ("coalescence")."""
+
+    u: float
+    kind: EventKind
+    mode: int
+    frequency: float
+
+
+def _parts(params: TrainParameters | MatrixParts) -> MatrixParts:
+    if isinstance(params, MatrixParts):
+        return params
+    return solver_parts(TrainBatch.from_parameters(params))[0]
+
+
+def _grid(u_max: float, du: float) -> FloatArray:
+    if not (math.isfinite(u_max) and u_max > 0):
+        raise ValueError(f"u_max: must be a finite number > 0, got {u_max!r}")
+    n = max(int(math.ceil(u_max / du)), 2)
+    return np.linspace(0.0, u_max, n + 1)
+
+
+def eigenvalue_loci(params: TrainParameters | MatrixParts, u: FloatArray, *,
+                    keep_vectors: bool = False) -> Branches:
+    """Tracked eigenvalues of the first-order form at the speeds ``u`` (ascending, from 0)."""
+    u = np.asarray(u, dtype=float)
+    lam, vec = state_eig(_parts(params), u)
+    assert vec is not None
+    return track(u, lam, vec, keep_vectors=keep_vectors)
+
+
+class _BranchSolver:
+    """Eigenvalue of one branch at any u in a bracket, by nearest match to the interpolation."""
+
+    def __init__(self, parts: MatrixParts, u0: float, lam0: complex, u1: float, lam1: complex):
+        self.parts, self.u0, self.lam0, self.u1, self.lam1 = parts, u0, lam0, u1, lam1
+        self.n_solves = 0
+
+    def __call__(self, u: float) -> complex:
+        lam, _ = state_eig(self.parts, u, vectors=False)
+        self.n_solves += 1
+        lam = lam[0]
+        t = (u - self.u0) / (self.u1 - self.u0)
+        target = self.lam0 + t * (self.lam1 - self.lam0)
+        same_half = lam if target.imag == 0 else lam[np.sign(lam.imag) == np.sign(target.imag)]
+        if same_half.size == 0:
+            same_half = lam
+        return complex(same_half[np.argmin(np.abs(same_half - target))])
+
+
+def _events_from_branches(parts: MatrixParts, br: Branches) -> tuple[list[StabilityEvent], int]:
+    u, lam = br.u, br.eigenvalues
+    events: list[StabilityEvent] = []
+    solves = 0
+    re = lam.real
+    for b in range(lam.shape[1]):
+        mode = int(br.mode[b])
+        for k in range(2, u.size):
+            a_, b_ = lam[k - 1, b], lam[k, b]
+            if re[k - 1, b] <= _RE_TOL < re[k, b]:
+                if a_.imag < 0 or b_.imag < 0:
+                    continue  # the conjugate partner reports the flutter onset
+                f = _BranchSolver(parts, u[k - 1], a_, u[k], b_)
+                uc = brentq(lambda x, f=f: f(x).real, u[k - 1], u[k], xtol=_U_TOL, rtol=1e-15)
+                lc = f(uc)
+                solves += f.n_solves
+                kind: EventKind = "divergence" if abs(lc.imag) <= 1e-9 else "flutter"
+                events.append(StabilityEvent(float(uc), kind, mode, abs(lc.imag)))
+            if br.sign[b] == 1 and a_.imag > 0 and b_.imag == 0:
+                f = _BranchSolver(parts, u[k - 1], a_, u[k], b_)
+                lo, hi = float(u[k - 1]), float(u[k])
+                while hi - lo > _U_TOL:
+                    mid = 0.5 * (lo + hi)
+                    lm, _ = state_eig(parts, mid, vectors=False)
+                    solves += 1
+                    near = lm[0][np.argmin(np.abs(lm[0] - f.lam0 - (f.lam1 - f.lam0)
+                                                  * (mid - lo) / (f.u1 - lo)))]
+                    if near.imag == 0:
+                        hi = mid
+                    else:
+                        lo = mid
+                events.append(StabilityEvent(0.5 * (lo + hi), "coalescence", mode, 0.0))
+    events.sort(key=lambda e: (e.u, e.mode))
+    return events, solves
+
+
+def stability_events(params: TrainParameters | MatrixParts, u_max: float = 15.0, *,
+                     du: float = DEFAULT_DU) -> list[StabilityEvent]:
+    """Every onset of flutter or divergence in [0, u_max] per mode, and every coalescence.
+
+    Sorted by u. Each event has ``u``, ``kind`` ("flutter" | "divergence" | "coalescence"),
+    ``mode`` (1-based, rank by frequency at u = 0) and ``frequency`` (Im lambda at the event).
+    """
+    parts = _parts(params)
+    br = eigenvalue_loci(parts, _grid(u_max, du))
+    return _events_from_branches(parts, br)[0]
+
+
+def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *,
+                   du: float = DEFAULT_DU) -> CriticalSpeed:
+    """Lowest critical u in [0, u_max] with its kind, mode and onset frequency."""
+    parts = _parts(params)
+    grid = _grid(u_max, du)
+    br = eigenvalue_loci(parts, grid)
+    events, solves = _events_from_branches(parts, br)
+    onsets = [e for e in events if e.kind != "coalescence"]
+    n = grid.size + solves
+    if not onsets:
+        return CriticalSpeed(math.nan, "none", 0, math.nan, n)
+    e = onsets[0]
+    return CriticalSpeed(e.u, e.kind, e.mode, e.frequency, n)  # type: ignore[arg-type]
+
+
+def branch_values(br: Branches, mode: int, sign: int = 1) -> ComplexArray:
+    """Eigenvalues along u of one branch of ``mode`` (sign +1: Im >= 0 at u = 0)."""
+    cols = np.flatnonzero((br.mode == mode) & (br.sign == sign))
+    return br.eigenvalues[:, cols[0]]
