@@ -75,8 +75,7 @@ def modal_analysis(params: TrainParameters | TrainBatch, n_modes: int | None = N
     shapes mapped back to the 2N DOFs by q = T w.
     """
     single = isinstance(params, TrainParameters)
-    batch = TrainBatch.from_parameters(params) if single else params
-    assert isinstance(batch, TrainBatch)
+    batch = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
     parts, T = solver_parts(batch)
     res = modal_from_parts(parts, T, batch.arrays["half_length"], n_modes)
     if single:

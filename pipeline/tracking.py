@@ -35,8 +35,8 @@ def state_eig(parts: MatrixParts, u: FloatArray | float, *, vectors: bool = True
     A = state_matrix(M, C, K)
     if vectors:
         lam, vec = np.linalg.eig(A)
-        return lam, vec
-    return np.linalg.eigvals(A), None
+        return lam.astype(np.complex128), vec.astype(np.complex128)
+    return np.linalg.eigvals(A).astype(np.complex128), None
 
 
 def _mac_matrix(X: ComplexArray, Y: ComplexArray) -> FloatArray:

@@ -6,7 +6,7 @@ DOF order (y_1, alpha_1, ..., y_N, alpha_N). The flow enters only as ``C(u) = C0
 ::
 
      flow ->  [ car 1 ]~~[ car 2 ]~~ ... ~~[ car N ]      ~~ coupler: shear k_eta, rotation k_alpha
-               ^     ^                                   ^ supports k_f (front, -beta l), k_b (+beta l)
+               ^     ^   supports k_f (front, at -beta l) and k_b (back, at +beta l)
 """
 
 from __future__ import annotations
@@ -135,7 +135,8 @@ def assemble(batch: TrainBatch | TrainParameters, *, include_shear: bool | None 
         _add_spring(K0, a[k], [y, al], [1.0, sign * bl])
         _add_spring(C0, a[c], [y, al], [1.0, sign * bl])
 
-    # couplers c = (j, j+1): shear b = y_{j+1} - l_{j+1} a_{j+1} - y_j - l_j a_j; rotation a_{j+1} - a_j
+    # couplers c = (j, j+1): shear b = y_{j+1} - l_{j+1} a_{j+1} - y_j - l_j a_j;
+    # rotation b = a_{j+1} - a_j
     yj, aj, yk, ak = y[:-1], al[:-1], y[1:], al[1:]
     if include_shear:
         b_shear = [-1.0, -l[:, :-1], 1.0, -l[:, 1:]]

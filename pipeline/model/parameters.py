@@ -132,7 +132,9 @@ def _range_text(name: str) -> str:
 def _check_values(name: str, values: FloatArray) -> None:
     lo, lo_inc, hi, hi_inc = _RANGES[name]
     if not np.all(np.isfinite(values)):
-        raise ParameterError(f"{name}: must be finite (no NaN or inf); allowed range {_range_text(name)}")
+        raise ParameterError(
+            f"{name}: must be finite (no NaN or inf); allowed range {_range_text(name)}"
+        )
     bad_lo = values < lo if lo_inc else values <= lo
     bad_hi = values > hi if hi_inc else values >= hi
     bad = bad_lo | bad_hi
@@ -160,12 +162,12 @@ def _as_array(name: str, value: ArrayLike, n: int, what: str) -> FloatArray:
 
 
 def nominal_inertia(half_length: ArrayLike, mass: ArrayLike) -> FloatArray:
-    """Yaw inertia of a uniform solid cylinder of radius 1, length 2l and mass m: m (1/4 + l^2/3)."""
+    """Yaw inertia of a solid cylinder of radius 1, length 2l and mass m: m (1/4 + l^2/3)."""
     l = np.asarray(half_length, dtype=float)
     return np.asarray(mass, dtype=float) * (0.25 + l**2 / 3.0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TrainParameters:
     """A train of N cars in dimensionless form (see MODEL.md).
 
@@ -236,6 +238,16 @@ class TrainParameters:
                 "inertia: yaw mass J_j + (2/3) chi mu l_j^3 must be > 0 on every car; "
                 "inertia = 0 (LEB) needs mu > 0"
             )
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, TrainParameters):
+            return NotImplemented
+        return all(
+            np.array_equal(getattr(self, f.name), getattr(other, f.name))
+            for f in dataclasses.fields(self) if f.compare
+        )
+
+    __hash__ = None  # type: ignore[assignment]
 
     # ---------------------------------------------------------------- derived
     @property
