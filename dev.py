@@ -1,0 +1,349 @@
+#!/usr/bin/env python3
+"""Developer entry point: bootstrap the environment, run the demo, run the checks.
+
+Stdlib only; runs with any Python >= 3.11.
+
+    python3 dev.py demo [ARGS...]   bootstrap .venv, then `pipeline run studies/demo.toml
+                                    --store results/demo.zarr ARGS...` and `pipeline report`
+    python3 dev.py test [ARGS...]   bootstrap .venv, ensure Debian's chromium, then ruff check,
+                                    mypy and pytest ARGS...
+    python3 dev.py lock [ARGS...]   regenerate environment.lock from pyproject.toml (ARGS go to
+                                    `uv pip compile`, e.g. --upgrade)
+    python3 dev.py bootstrap        only (re)build .venv
+
+The virtual environment is built from environment.lock with
+`pip install --require-hashes -r environment.lock` followed by `pip install --no-deps -e .`.
+It is rebuilt from scratch whenever environment.lock (or the interpreter) changes; a change to
+pyproject.toml alone only re-runs the editable install.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+LOCK = ROOT / "environment.lock"
+PYPROJECT = ROOT / "pyproject.toml"
+LOCK_STAMP = VENV / ".environment.lock.sha256"
+EDITABLE_STAMP = VENV / ".pyproject.toml.sha256"
+
+# The lock targets CPython 3.11 on linux x86_64 (manylinux_2_28 wheels).
+LOCK_PYTHON = (3, 11)
+LOCK_PLATFORM = "x86_64-manylinux_2_28"
+# uv is only used to compile the lock; it runs from a throwaway venv.
+UV_REQUIREMENT = "uv==0.13.14"
+LOCK_ARGS = [
+    "pip",
+    "compile",
+    "pyproject.toml",
+    "--extra",
+    "test",
+    "--generate-hashes",
+    "--python-version",
+    f"{LOCK_PYTHON[0]}.{LOCK_PYTHON[1]}",
+    "--python-platform",
+    LOCK_PLATFORM,
+    "--custom-compile-command",
+    "python3 dev.py lock",
+    "-o",
+    "environment.lock",
+]
+
+CHROMIUM = Path("/usr/bin/chromium")
+# fonts-liberation: metric-compatible Arial/Times/Courier, so pages render alike on every machine.
+APT_PACKAGES = ["chromium", "fonts-liberation"]
+LINT_PATHS = ["pipeline", "tests", "benchmarks", "dev.py"]
+
+
+class StepFailed(Exception):
+    def __init__(self, what: str, code: int) -> None:
+        super().__init__(f"{what} failed (exit code {code})")
+        self.code = code
+
+
+def header(title: str) -> None:
+    line = "=" * 72
+    print(f"\n{line}\n== {title}\n{line}", flush=True)
+
+
+def run(
+    cmd: Sequence[str | os.PathLike[str]],
+    what: str | None = None,
+    env: dict[str, str] | None = None,
+    stdin: int | None = None,
+    stdout: int | None = None,
+) -> None:
+    args = [os.fspath(c) for c in cmd]
+    print("$ " + " ".join(args), flush=True)
+    code = subprocess.call(args, cwd=ROOT, env=env, stdin=stdin, stdout=stdout)
+    if code != 0:
+        raise StepFailed(what or args[0], code)
+
+
+# The machine's pip config may add local find-links/indexes; pip warns once per package that
+# one of them does not carry. Those warnings are noise here and are dropped from the output.
+_PIP_NOISE = re.compile(
+    r"^WARNING: Location '[^']*' is ignored: it is neither a file nor a directory"
+)
+
+
+def pip(args: Sequence[str | os.PathLike[str]], what: str, python: Path | None = None) -> None:
+    python = python or venv_bin("python")
+    cmd = [os.fspath(python), "-m", "pip", *(os.fspath(a) for a in args)]
+    print("$ " + " ".join(cmd), flush=True)
+    proc = subprocess.Popen(cmd, cwd=ROOT, stderr=subprocess.PIPE, text=True, bufsize=1)
+    assert proc.stderr is not None
+    dropped = 0
+    for line in proc.stderr:
+        if _PIP_NOISE.match(line):
+            dropped += 1
+        else:
+            sys.stderr.write(line)
+            sys.stderr.flush()
+    code = proc.wait()
+    if dropped:
+        print(f"({dropped} pip warnings about local package locations not shown)", flush=True)
+    if code != 0:
+        raise StepFailed(what, code)
+
+
+def sha256_of(*parts: bytes) -> str:
+    h = hashlib.sha256()
+    for p in parts:
+        h.update(hashlib.sha256(p).digest())
+    return h.hexdigest()
+
+
+@contextlib.contextmanager
+def bootstrap_lock() -> Iterator[None]:
+    """Serialise concurrent bootstraps of the same checkout (lock file outside the tree)."""
+    key = hashlib.sha256(str(ROOT).encode()).hexdigest()[:16]
+    path = Path(tempfile.gettempdir()) / f"pipeline-dev-{key}.lock"
+    with open(path, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+def find_lock_python() -> str:
+    """An interpreter matching the lock's Python version (3.11)."""
+    if sys.version_info[:2] == LOCK_PYTHON:
+        return sys.executable
+    name = f"python{LOCK_PYTHON[0]}.{LOCK_PYTHON[1]}"
+    found = shutil.which(name)
+    if found is None:
+        sys.exit(
+            f"dev.py: environment.lock is for Python {LOCK_PYTHON[0]}.{LOCK_PYTHON[1]}, "
+            f"but this is {sys.version.split()[0]} and no {name} is on PATH."
+        )
+    return found
+
+
+def venv_bin(name: str) -> Path:
+    return VENV / "bin" / name
+
+
+def venv_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["VIRTUAL_ENV"] = str(VENV)
+    env["PATH"] = f"{VENV / 'bin'}{os.pathsep}{env.get('PATH', '')}"
+    env.pop("PYTHONHOME", None)
+    return env
+
+
+def bootstrap() -> None:
+    """Create or refresh .venv so that it matches environment.lock and pyproject.toml."""
+    if not LOCK.exists():
+        sys.exit("dev.py: environment.lock is missing; run `python3 dev.py lock` first.")
+    with bootstrap_lock():
+        python = find_lock_python()
+        interp = subprocess.run(
+            [python, "-c", "import sys; print(sys.version)"],
+            check=True,
+            capture_output=True,
+        ).stdout
+        lock_hash = sha256_of(LOCK.read_bytes(), interp)
+        project_hash = sha256_of(PYPROJECT.read_bytes())
+
+        fresh = (
+            venv_bin("python").exists()
+            and LOCK_STAMP.exists()
+            and LOCK_STAMP.read_text().strip() == lock_hash
+        )
+        if not fresh:
+            header("bootstrap: creating .venv from environment.lock")
+            t0 = time.monotonic()
+            if VENV.is_symlink():
+                VENV.unlink()
+            elif VENV.exists():
+                print(f"removing stale {VENV}", flush=True)
+                shutil.rmtree(VENV)
+            run([python, "-m", "venv", VENV], "python -m venv")
+            pip(
+                ["install", "--no-input", "--require-hashes", "-r", LOCK],
+                "pip install --require-hashes -r environment.lock",
+            )
+            LOCK_STAMP.write_text(lock_hash + "\n")
+            print(f"locked dependencies installed in {time.monotonic() - t0:.1f} s", flush=True)
+
+        editable_fresh = (
+            fresh and EDITABLE_STAMP.exists() and EDITABLE_STAMP.read_text().strip() == project_hash
+        )
+        if not editable_fresh:
+            header("bootstrap: pip install --no-deps -e .")
+            pip(["install", "--no-input", "--no-deps", "-e", "."], "pip install --no-deps -e .")
+            EDITABLE_STAMP.write_text(project_hash + "\n")
+
+
+def dpkg_installed(package: str) -> bool:
+    try:
+        proc = subprocess.run(
+            ["dpkg-query", "-W", "-f=${Status}", package],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
+    except FileNotFoundError:  # not a Debian system
+        return False
+    return proc.returncode == 0 and proc.stdout.strip() == "install ok installed"
+
+
+def ensure_chromium() -> None:
+    """Debian's chromium (+ fonts) for the report tests; Playwright can't download its own."""
+    header("chromium (for the report tests)")
+    missing = [p for p in APT_PACKAGES if not dpkg_installed(p)]
+    if not missing and CHROMIUM.exists():
+        print(f"{CHROMIUM} and {' '.join(APT_PACKAGES)} present", flush=True)
+        return
+    missing = missing or ["chromium"]
+    if os.geteuid() != 0:
+        raise StepFailed(
+            f"Debian packages {' '.join(missing)} are missing and we are not root; "
+            f"install them with: sudo apt-get install {' '.join(missing)}",
+            1,
+        )
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    run(["apt-get", "update"], "apt-get update", env=env, stdin=subprocess.DEVNULL)
+    # Recommends would add udev, upower, system-config-printer, ...: not needed headless.
+    run(
+        ["apt-get", "install", "-y", "--no-install-recommends", *missing],
+        "apt-get install " + " ".join(missing),
+        env=env,
+        stdin=subprocess.DEVNULL,
+    )
+    if not CHROMIUM.exists():
+        raise StepFailed(f"apt-get installed chromium but {CHROMIUM} is still missing", 1)
+
+
+def cmd_test(args: list[str]) -> None:
+    bootstrap()
+    ensure_chromium()
+    env = venv_env()
+    # Paths not yet in the tree (git keeps no empty folders) are left out, not errors.
+    lint_paths = [p for p in LINT_PATHS if (ROOT / p).exists()]
+    steps: list[tuple[str, list[str | os.PathLike[str]]]] = [
+        ("ruff check " + " ".join(lint_paths), [venv_bin("ruff"), "check", *lint_paths]),
+        ("mypy (configured in pyproject.toml)", [venv_bin("mypy")]),
+        ("pytest " + " ".join(args), [venv_bin("pytest"), *args]),
+    ]
+    # Every check runs even if an earlier one failed, so one run shows all problems.
+    failures: list[StepFailed] = []
+    for title, cmd in steps:
+        header(title)
+        try:
+            run(cmd, title.split(" (")[0].strip(), env=env)
+        except StepFailed as exc:
+            failures.append(exc)
+    if failures:
+        print("\nfailed: " + "; ".join(str(f) for f in failures), flush=True)
+        # pytest's own exit code wins when it failed (5 = no tests collected is a failure too).
+        raise failures[-1]
+
+
+def cmd_demo(args: list[str]) -> None:
+    bootstrap()
+    env = venv_env()
+    header("pipeline run studies/demo.toml")
+    run(
+        [venv_bin("pipeline"), "run", "studies/demo.toml", "--store", "results/demo.zarr", *args],
+        "pipeline run",
+        env=env,
+    )
+    header("pipeline report results/demo.zarr")
+    run(
+        [venv_bin("pipeline"), "report", "results/demo.zarr", "--out", "reports/demo"],
+        "pipeline report",
+        env=env,
+    )
+
+
+def cmd_lock(args: list[str]) -> None:
+    # uv keeps the pins already in environment.lock where pyproject still allows them; extra
+    # arguments go to `uv pip compile`, e.g. --upgrade or --upgrade-package NAME.
+    header(f"lock: uv {' '.join([*LOCK_ARGS, *args])}")
+    with tempfile.TemporaryDirectory(prefix="pipeline-uv-") as tmp:
+        tool = Path(tmp) / "venv"
+        run([sys.executable, "-m", "venv", tool], "python -m venv (uv)")
+        pip(
+            ["install", "--no-input", "-q", UV_REQUIREMENT],
+            f"pip install {UV_REQUIREMENT}",
+            python=tool / "bin" / "python",
+        )
+        # uv also echoes the lock on stdout; the file is what matters.
+        run(
+            [tool / "bin" / "uv", *LOCK_ARGS, *args],
+            "uv pip compile",
+            stdout=subprocess.DEVNULL,
+        )
+    print(f"wrote {LOCK}", flush=True)
+
+
+def cmd_bootstrap(args: list[str]) -> None:
+    if args:
+        sys.exit("dev.py bootstrap takes no arguments")
+    bootstrap()
+
+
+COMMANDS = {
+    "demo": cmd_demo,
+    "test": cmd_test,
+    "lock": cmd_lock,
+    "bootstrap": cmd_bootstrap,
+}
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] not in COMMANDS:
+        print(__doc__, file=sys.stderr)
+        return 2
+    command, rest = argv[0], argv[1:]
+    if rest[:1] == ["--"]:
+        rest = rest[1:]
+    t0 = time.monotonic()
+    try:
+        COMMANDS[command](rest)
+    except StepFailed as exc:
+        print(f"\ndev.py {command}: {exc}", file=sys.stderr, flush=True)
+        return exc.code
+    except KeyboardInterrupt:
+        return 130
+    print(f"\ndev.py {command}: OK ({time.monotonic() - t0:.1f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
