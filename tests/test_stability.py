@@ -136,3 +136,9 @@ def test_flutter_closed_form_two_dof() -> None:
     assert cs.kind == "flutter"
     assert cs.u == pytest.approx(math.sqrt(c / k), abs=1e-6)
     assert cs.frequency == pytest.approx(1.0, abs=1e-6)
+
+
+def test_eps_zero_flutters_near_6_7() -> None:
+    """MODEL.md's note on Table 1's "A'/A = 0": with eps = 0 the ordered train flutters early."""
+    cs = critical_speed(TrainParameters.paper().replace(eps=0.0))
+    assert cs.kind == "flutter" and cs.u == pytest.approx(6.7, abs=0.05)
