@@ -1,0 +1,38 @@
+"""Monte Carlo studies: study files, disorder draws, the Dask engine and the Zarr store."""
+
+from __future__ import annotations
+
+from pipeline.study.config import Study, StudyError, parse_study, read_study_file
+from pipeline.study.disorder import draw_factors, member_parameters, realization_rng
+from pipeline.study.engine import RunError, RunSummary, default_store, run_study
+from pipeline.study.kernel import BlockTask, PointTask, compute_block, compute_point
+from pipeline.study.resolve import ResolvedStudy, StudyPoint, load_study, resolve_study
+from pipeline.study.schema import SCHEMA_VERSION, VARIABLES
+from pipeline.study.store import StoreError, read_state, store_info
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "VARIABLES",
+    "BlockTask",
+    "PointTask",
+    "ResolvedStudy",
+    "RunError",
+    "RunSummary",
+    "StoreError",
+    "Study",
+    "StudyError",
+    "StudyPoint",
+    "compute_block",
+    "compute_point",
+    "default_store",
+    "draw_factors",
+    "load_study",
+    "member_parameters",
+    "parse_study",
+    "read_state",
+    "read_study_file",
+    "realization_rng",
+    "resolve_study",
+    "run_study",
+    "store_info",
+]

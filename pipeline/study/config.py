@@ -1,0 +1,367 @@
+"""Study files: the TOML schema, validated into frozen pydantic models (one path in).
+
+A study file is parsed with :mod:`tomllib` and validated by :class:`Study` (pydantic v2, every
+model ``extra="forbid"`` and frozen). Every problem is raised as :class:`StudyError`, a
+``ValueError`` whose message starts with the dotted key (``disorder[0].distribution.high``)
+and states the allowed range. Checks that need the assembled train (per-car list lengths,
+disorder that would make a property negative, a disordered property that is zero) live in
+:mod:`pipeline.study.resolve`, which expands the sweep into grid points.
+"""
+
+from __future__ import annotations
+
+import inspect
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any, Literal
+
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+
+from pipeline.model.parameters import TrainParameters
+
+
+class StudyError(ValueError):
+    """A study file (or a store it is run against) is invalid; the message names the key."""
+
+
+_CONFIG = ConfigDict(extra="forbid", frozen=True)
+
+
+class _Frozen(BaseModel):
+    model_config = _CONFIG
+
+
+# ------------------------------------------------------------------ properties
+CAR_PROPERTIES = ("mass", "inertia", "k_f", "k_b", "c_f", "c_b")
+COUPLER_PROPERTIES = ("k_eta", "k_alpha", "c_eta", "c_alpha")
+Property = Literal["mass", "inertia", "k_f", "k_b", "c_f", "c_b",
+                   "k_eta", "k_alpha", "c_eta", "c_alpha"]
+
+_ArrayLike = float | tuple[float, ...]
+
+_DIMENSIONLESS_FIELDS = (
+    TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS + TrainParameters.SCALAR_FIELDS
+)
+_SI_FIELDS = tuple(
+    name for name in inspect.signature(TrainParameters.from_si).parameters
+    if name not in ("n_cars", "model", "rigid_joints")
+)
+
+if TYPE_CHECKING:
+    class DimensionlessOverrides(_Frozen):
+        """Dimensionless TrainParameters fields (scalar, or one value per car/coupler)."""
+
+    class SIParameters(_Frozen):
+        """Keyword arguments of ``TrainParameters.from_si`` (m, kg, N/m, N m/rad, ...)."""
+else:
+    DimensionlessOverrides = create_model(
+        "DimensionlessOverrides", __config__=_CONFIG,
+        **{name: (_ArrayLike | None, None) for name in _DIMENSIONLESS_FIELDS},
+    )
+    SIParameters = create_model(
+        "SIParameters", __config__=_CONFIG,
+        **{name: (_ArrayLike | None, None) for name in _SI_FIELDS},
+    )
+
+
+class ModelSpec(_Frozen):
+    """The ordered train: the paper preset, optionally rebuilt from SI values and overridden."""
+
+    preset: Literal["LTB", "LEB"] = "LTB"
+    n_cars: int = Field(16, ge=2, le=10_000)
+    rigid_joints: bool | None = None  # default: exact rigid joints for LEB, none for LTB
+    si: SIParameters | None = None
+    dimensionless: DimensionlessOverrides | None = None
+
+
+# ------------------------------------------------------------------ disorder
+class Uniform(_Frozen):
+    """delta uniform on [low, high]."""
+
+    type: Literal["uniform"]
+    low: float
+    high: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Uniform:
+        if not self.high >= self.low:
+            raise ValueError(f"high: must be >= low = {self.low:g}, got {self.high:g}")
+        return self
+
+
+class Normal(_Frozen):
+    """delta normal (mean, sigma): unbounded, so rejected for every train property."""
+
+    type: Literal["normal"]
+    sigma: float = Field(gt=0)
+    mean: float = 0.0
+
+
+class TruncatedNormal(_Frozen):
+    """delta normal (mean, sigma) truncated to [low, high] (high may be inf)."""
+
+    type: Literal["truncated_normal"]
+    sigma: float = Field(gt=0)
+    mean: float = 0.0
+    low: float
+    high: float
+
+    @model_validator(mode="after")
+    def _ordered(self) -> TruncatedNormal:
+        if not self.high > self.low:
+            raise ValueError(f"high: must be > low = {self.low:g}, got {self.high:g}")
+        return self
+
+
+class LogNormal(_Frozen):
+    """factor 1 + delta = exp(mu + sigma z), z standard normal (median factor exp(mu))."""
+
+    type: Literal["lognormal"]
+    sigma: float = Field(ge=0, le=10)
+    mu: float = Field(0.0, ge=-50, le=50)
+
+
+Distribution = Annotated[Uniform | Normal | TruncatedNormal | LogNormal,
+                         Field(discriminator="type")]
+
+
+def _check_properties(props: tuple[str, ...]) -> str:
+    """'car' or 'coupler': the properties of one entry share one draw, so one element type."""
+    if len(set(props)) != len(props):
+        raise ValueError(f"properties: a property is listed twice in {list(props)}")
+    if all(p in CAR_PROPERTIES for p in props):
+        return "car"
+    if all(p in COUPLER_PROPERTIES for p in props):
+        return "coupler"
+    raise ValueError(
+        f"properties: {list(props)} mixes per-car {list(CAR_PROPERTIES)} and per-coupler "
+        f"{list(COUPLER_PROPERTIES)} properties; use one entry for each"
+    )
+
+
+class DistributedDisorder(_Frozen):
+    """Independent draws per car (or coupler); the listed properties share one draw."""
+
+    kind: Literal["distributed"]
+    properties: tuple[Property, ...] = Field(min_length=1)
+    distribution: Distribution
+
+    @model_validator(mode="after")
+    def _check(self) -> DistributedDisorder:
+        _check_properties(self.properties)
+        return self
+
+    @property
+    def element(self) -> str:
+        return _check_properties(self.properties)
+
+
+class LocalDisorder(_Frozen):
+    """One car (or coupler), 1-based, set to a new dimensionless value or scaled by a factor."""
+
+    kind: Literal["local"]
+    properties: tuple[Property, ...] = Field(min_length=1)
+    car: int | None = Field(None, ge=1)
+    coupler: int | None = Field(None, ge=1)
+    factor: float | None = Field(None, ge=0, allow_inf_nan=False)
+    value: float | None = Field(None, ge=0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _check(self) -> LocalDisorder:
+        element = _check_properties(self.properties)
+        if (self.factor is None) == (self.value is None):
+            raise ValueError("factor: give exactly one of 'factor' (>= 0) or 'value' (>= 0)")
+        if (self.car is None) == (self.coupler is None):
+            raise ValueError(f"{element}: give exactly one of 'car' or 'coupler' (1-based)")
+        if element == "car" and self.car is None:
+            raise ValueError(f"car: {list(self.properties)} are per-car properties; give 'car'")
+        if element == "coupler" and self.coupler is None:
+            raise ValueError(
+                f"coupler: {list(self.properties)} are per-coupler properties; give 'coupler'")
+        return self
+
+    @property
+    def element(self) -> str:
+        return _check_properties(self.properties)
+
+    @property
+    def index(self) -> int:
+        """0-based element index."""
+        return int(self.car if self.car is not None else self.coupler) - 1  # type: ignore[arg-type]
+
+
+Disorder = Annotated[DistributedDisorder | LocalDisorder, Field(discriminator="kind")]
+
+
+# ------------------------------------------------------------------ analyses, sweep, run
+class ModalAnalysis(_Frozen):
+    """Undamped modes at u = 0."""
+
+    n_modes: int = Field(ge=1, le=100_000)
+
+
+class CriticalSpeedAnalysis(_Frozen):
+    """Lowest onset of flutter or divergence in [0, u_max] (tracking grid step du)."""
+
+    u_max: float = Field(gt=0, le=1000)
+    du: float = Field(0.02, gt=0, le=10)
+
+
+class LociAnalysis(_Frozen):
+    """Tracked eigenvalues on linspace(0, u_max, n_u) for the first `realizations`."""
+
+    u_max: float = Field(gt=0, le=1000)
+    n_u: int = Field(301, ge=2, le=100_000)
+    realizations: int = Field(3, ge=0, le=1000)
+
+
+class Analyses(_Frozen):
+    modal: ModalAnalysis | None = None
+    critical_speed: CriticalSpeedAnalysis | None = None
+    loci: LociAnalysis | None = None
+
+    @model_validator(mode="after")
+    def _some(self) -> Analyses:
+        if self.modal is None and self.critical_speed is None and self.loci is None:
+            raise ValueError("give at least one of [analyses.modal], [analyses.critical_speed], "
+                             "[analyses.loci]")
+        return self
+
+
+SweepValue = bool | int | float | str
+
+
+class SweepAxis(_Frozen):
+    """One sweep dimension: the study key(s) at `path` take each of `values` in turn."""
+
+    name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)
+    path: str | tuple[str, ...]
+    values: tuple[SweepValue | tuple[SweepValue, ...], ...] = Field(min_length=1)
+    description: str = ""
+
+
+class RunOptions(_Frozen):
+    """How the study is run; not part of what makes two studies different."""
+
+    block_size: int = Field(200, ge=1, le=1_000_000)
+
+
+class Study(_Frozen):
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=128)
+    description: str = ""
+    model: ModelSpec = ModelSpec()
+    disorder: tuple[Disorder, ...] = ()
+    realizations: int = Field(ge=1, le=100_000_000)
+    seed: int = Field(ge=0, lt=2**63)
+    analyses: Analyses
+    sweep: tuple[SweepAxis, ...] = ()
+    run: RunOptions = RunOptions()
+
+
+# ------------------------------------------------------------------ error formatting
+_TAGS = {"uniform", "normal", "truncated_normal", "lognormal", "local", "distributed"}
+
+
+def dotted(loc: tuple[int | str, ...] | list[int | str]) -> str:
+    """('disorder', 0, 'distribution', 'high') -> 'disorder[0].distribution.high'."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "<study>"
+
+
+def _allowed_keys(loc: tuple[int | str, ...]) -> list[str] | None:
+    """Field names of the model at ``loc`` (tags included), for 'unknown key' messages."""
+    cls: Any = Study
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        if part in _TAGS:
+            cls = {"uniform": Uniform, "normal": Normal, "truncated_normal": TruncatedNormal,
+                   "lognormal": LogNormal, "local": LocalDisorder,
+                   "distributed": DistributedDisorder}[part]
+            continue
+        if not (isinstance(cls, type) and issubclass(cls, BaseModel)):
+            return None
+        field = cls.model_fields.get(part)
+        if field is None:
+            return None
+        cls = _model_in(field.annotation)
+    if isinstance(cls, type) and issubclass(cls, BaseModel):
+        return list(cls.model_fields)
+    return None
+
+
+def _model_in(annotation: Any) -> Any:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in getattr(annotation, "__args__", ()) or ():
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _message(err: Mapping[str, Any]) -> str:
+    loc = tuple(p for p in err["loc"] if p not in _TAGS)
+    raw = tuple(err["loc"])
+    kind, msg, ctx = err["type"], err["msg"], err.get("ctx") or {}
+    if kind == "extra_forbidden":
+        allowed = _allowed_keys(raw[:-1])
+        hint = f" (allowed: {', '.join(allowed)})" if allowed else ""
+        return f"{dotted(loc)}: unknown key{hint}"
+    if kind == "missing":
+        return f"{dotted(loc)}: required key is missing"
+    if kind == "union_tag_invalid":
+        key = ctx.get("discriminator", "").strip("'")
+        return (f"{dotted(loc + (key,))}: {ctx.get('tag')!r} is not one of "
+                f"{ctx.get('expected_tags')}")
+    if kind == "union_tag_not_found":
+        key = ctx.get("discriminator", "").strip("'")
+        return f"{dotted(loc + (key,))}: required key is missing"
+    if kind == "value_error":
+        text = str(ctx.get("error", msg))
+        m = re.match(r"^([A-Za-z_]\w*): (.*)$", text)
+        if m and m.group(1) in (_allowed_keys(raw) or ()):
+            return f"{dotted(loc + (m.group(1),))}: {m.group(2)}"
+        return f"{dotted(loc)}: {text}"
+    got = err.get("input")
+    shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
+    return f"{dotted(loc)}: {msg}{shown}"
+
+
+def study_error(exc: pydantic.ValidationError, prefix: str = "") -> StudyError:
+    """One StudyError naming every failing key (first line: the first key)."""
+    msgs = [_message(e) for e in exc.errors()]
+    text = "; ".join(msgs)
+    return StudyError(f"{prefix}{text}")
+
+
+def parse_study(data: Mapping[str, Any]) -> Study:
+    """Validate a study mapping (as read from TOML) into a frozen :class:`Study`."""
+    try:
+        return Study.model_validate(dict(data))
+    except pydantic.ValidationError as exc:
+        raise study_error(exc) from None
+
+
+def read_study_file(path: str | Path) -> dict[str, Any]:
+    """TOML -> dict; the study name defaults to the file stem."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise StudyError(f"{path}: study file not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot read the study file: {exc}") from None
+    data.setdefault("name", path.stem)
+    return data

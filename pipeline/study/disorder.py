@@ -1,0 +1,171 @@
+"""Disorder draws: multiplicative factors per realization, keyed by (root seed, point, realization).
+
+Each property p of car (or coupler) j becomes p_j (1 + delta_j) (MODEL.md); the factor
+1 + delta_j is what is drawn and stored. Realization r of grid point k draws from
+``numpy.random.SeedSequence(seed, spawn_key=(k, r))`` alone, so a realization's draws do not
+depend on the block it is computed in, on the worker, or on how often the run was
+interrupted. Every distributed entry takes one uniform per element from that stream, in the
+order of the study's ``disorder`` list, and maps it through the inverse CDF; the properties of
+one entry share the draw (the paper's k_f and k_b). Local entries draw nothing. Mass disorder
+scales the yaw inertia J with it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.special import ndtr, ndtri
+
+from pipeline.model.matrices import TrainBatch
+from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.study.config import (
+    COUPLER_PROPERTIES,
+    DistributedDisorder,
+    LocalDisorder,
+    LogNormal,
+    Study,
+    TruncatedNormal,
+    Uniform,
+)
+
+_HALF_ULP = 2.0**-54  # Generator.random() is a multiple of 2**-53 in [0, 1): shift into (0, 1)
+
+
+def realization_rng(seed: int, point: int, realization: int) -> np.random.Generator:
+    """The random stream of one realization: SeedSequence(seed, spawn_key=(point, r))."""
+    ss = np.random.SeedSequence(int(seed), spawn_key=(int(point), int(realization)))
+    return np.random.Generator(np.random.PCG64(ss))
+
+
+def n_elements(entry: DistributedDisorder | LocalDisorder, n_cars: int) -> int:
+    return n_cars - 1 if entry.properties[0] in COUPLER_PROPERTIES else n_cars
+
+
+def n_uniforms(study: Study) -> int:
+    """Uniform draws per realization (one per element of each distributed entry)."""
+    n = study.model.n_cars
+    return sum(n_elements(e, n) for e in study.disorder if isinstance(e, DistributedDisorder))
+
+
+def uniforms(seed: int, point: int, realizations: Sequence[int] | range, count: int
+             ) -> FloatArray:
+    """(B, count) uniforms in (0, 1), row b from realization ``realizations[b]``'s stream."""
+    out = np.empty((len(realizations), count))
+    for b, r in enumerate(realizations):
+        out[b] = realization_rng(seed, point, r).random(count) + _HALF_ULP
+    return out
+
+
+def _truncated_normal_ppf(u: FloatArray, mean: float, sigma: float, low: float,
+                          high: float) -> FloatArray:
+    a, b = (low - mean) / sigma, (high - mean) / sigma
+    if a > 0:  # right tail: work with the mirror image for accuracy
+        return mean - sigma * _std_truncnorm_ppf(1.0 - u, -b, -a)
+    return mean + sigma * _std_truncnorm_ppf(u, a, b)
+
+
+def _std_truncnorm_ppf(u: FloatArray, a: float, b: float) -> FloatArray:
+    pa, pb = ndtr(a), ndtr(b)
+    z = ndtri(pa + u * (pb - pa))
+    return np.clip(z, a, b)
+
+
+def delta_from_uniform(dist: Uniform | TruncatedNormal | LogNormal, u: FloatArray
+                       ) -> FloatArray:
+    """Relative imperfection delta (factor - 1) from uniforms u in (0, 1)."""
+    if isinstance(dist, Uniform):
+        return dist.low + (dist.high - dist.low) * u
+    if isinstance(dist, TruncatedNormal):
+        d = _truncated_normal_ppf(u, dist.mean, dist.sigma, dist.low, dist.high)
+        return np.clip(d, dist.low, dist.high)
+    if isinstance(dist, LogNormal):
+        return np.expm1(dist.mu + dist.sigma * ndtri(u))
+    raise TypeError(f"no sampler for {type(dist).__name__}")  # Normal is rejected upstream
+
+
+def draw_factors(study: Study, base: TrainParameters, seed: int, point: int,
+                 realizations: Sequence[int] | range, fields: Sequence[str]
+                 ) -> dict[str, FloatArray]:
+    """Multiplicative factors (B, N) or (B, N - 1) for every field in ``fields``.
+
+    Fields without disorder at this point get factors of exactly 1.
+    """
+    n_cars = base.n_cars
+    B = len(realizations)
+    factors: dict[str, FloatArray] = {
+        f: np.ones((B, n_cars - 1 if f in COUPLER_PROPERTIES else n_cars)) for f in fields
+    }
+    U = uniforms(seed, point, realizations, n_uniforms(study))
+    col = 0
+    for entry in study.disorder:
+        if isinstance(entry, DistributedDisorder):
+            n = n_elements(entry, n_cars)
+            dist = entry.distribution
+            assert isinstance(dist, Uniform | TruncatedNormal | LogNormal)
+            factor = 1.0 + delta_from_uniform(dist, U[:, col:col + n])
+            col += n
+            for prop in entry.properties:
+                factors[prop] *= factor
+        else:
+            j = entry.index
+            for prop in entry.properties:
+                if entry.factor is not None:
+                    f = float(entry.factor)
+                else:
+                    assert entry.value is not None
+                    nominal = float(np.asarray(getattr(base, prop))[j])
+                    f = 1.0 if nominal == 0 else float(entry.value) / nominal
+                factors[prop][:, j] *= f
+    if "mass" in factors and "inertia" in factors:
+        factors["inertia"] *= factors["mass"]  # MODEL.md: mass disorder scales J with it
+    for name, arr in factors.items():
+        if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+            raise ValueError(f"disorder: factor of {name} outside [0, inf)")  # guarded upstream
+    return factors
+
+
+def disordered_batch(base: TrainParameters, factors: dict[str, FloatArray], size: int
+                     ) -> TrainBatch:
+    """The B disordered trains: every per-car/per-coupler field, nominal times its factor."""
+    arrays: dict[str, FloatArray] = {}
+    for name in TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS:
+        nominal = np.asarray(getattr(base, name), dtype=float)
+        arr = np.array(np.broadcast_to(nominal, (size, nominal.size)))
+        if name in factors:
+            arr *= factors[name]
+        arrays[name] = arr
+    return TrainBatch(base, arrays)
+
+
+def member_parameters(study: Study, base: TrainParameters, seed: int, point: int,
+                      realization: int) -> TrainParameters:
+    """The validated TrainParameters of one realization (to recompute it from a store)."""
+    fields = tuple(f for f in TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS)
+    factors = draw_factors(study, base, seed, point, [realization], fields)
+    batch = disordered_batch(base, factors, 1)
+    return batch.base.replace(**{k: v[0] for k, v in batch.arrays.items()})
+
+
+def describe_distribution(dist: object) -> str:
+    """Short text for attrs, e.g. 'uniform [0, 0.1]'."""
+    if isinstance(dist, Uniform):
+        return f"uniform [{dist.low:g}, {dist.high:g}]"
+    if isinstance(dist, TruncatedNormal):
+        return (f"normal (mean {dist.mean:g}, sigma {dist.sigma:g}) truncated to "
+                f"[{dist.low:g}, {dist.high:g}]")
+    if isinstance(dist, LogNormal):
+        return f"lognormal factor exp({dist.mu:g} + {dist.sigma:g} z)"
+    return type(dist).__name__
+
+
+__all__ = [
+    "delta_from_uniform",
+    "describe_distribution",
+    "disordered_batch",
+    "draw_factors",
+    "member_parameters",
+    "n_uniforms",
+    "realization_rng",
+    "uniforms",
+]

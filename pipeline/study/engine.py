@@ -1,0 +1,263 @@
+"""Orchestration: validate, prepare the store, fan blocks out to Dask, write as they return.
+
+The client process is the only writer. Tasks (one per grid point for the ordered train and the
+loci, one per block of realizations) are submitted with at most ``2 x workers`` in flight, so
+memory does not grow with the number of realizations; each result is written (region write of
+whole chunks) and then entered in the ledger, and a rerun computes only the blocks the ledger
+lacks. ``workers=0`` runs the same tasks in this process without Dask (for debugging).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+from tqdm import tqdm
+
+from pipeline.study.kernel import BlockTask, PointTask, measures_function, run_task
+from pipeline.study.resolve import ResolvedStudy
+from pipeline.study.store import (
+    StoreError,
+    StoreWriter,
+    check_resumable,
+    create_store,
+    is_store,
+    read_state,
+)
+
+BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+class RunError(RuntimeError):
+    """A task failed on a worker (completed blocks stay in the store; rerun to resume)."""
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    name: str
+    store: Path
+    points: int
+    realizations_total: int
+    realizations_done: int
+    blocks_computed: int
+    blocks_skipped: int
+    realizations_computed: int
+    seconds: float
+    workers: int
+
+    @property
+    def complete(self) -> bool:
+        return self.realizations_done == self.realizations_total
+
+    def line(self) -> str:
+        rate = self.realizations_computed / self.seconds if self.seconds > 0 else 0.0
+        where = f"{self.points} grid points" if self.points > 1 else "1 grid point"
+        state = "complete" if self.complete else "INCOMPLETE"
+        return (f"{self.name}: {self.realizations_done}/{self.realizations_total} realizations "
+                f"({where}) {state} in {self.store}; this run: {self.blocks_computed} blocks, "
+                f"{self.realizations_computed} realizations in {self.seconds:.1f} s "
+                f"({rate:.1f} realizations/s, {self.workers} workers), "
+                f"{self.blocks_skipped} blocks already done")
+
+
+def default_store(rs: ResolvedStudy) -> Path:
+    return Path("results") / f"{rs.name}.zarr"
+
+
+def default_workers() -> int:
+    try:
+        return max(len(os.sched_getaffinity(0)), 1)
+    except AttributeError:  # not on Linux
+        return max(os.cpu_count() or 1, 1)
+
+
+def prepare_store(rs: ResolvedStudy, path: Path, *, overwrite: bool, measures: bool
+                  ) -> StoreWriter:
+    """Create, replace or reopen the store; refuse anything that would corrupt one."""
+    path = Path(path)
+    if path.exists():
+        if overwrite:
+            empty_dir = path.is_dir() and not any(path.iterdir())
+            if not (is_store(path) or empty_dir):
+                raise StoreError(f"{path}: exists and is not a pipeline store; refusing to "
+                                 "overwrite it")
+            if is_store(path):
+                read_state(path)  # refuse to delete a Zarr store that 'pipeline run' did not make
+            create_store(path, rs, measures, overwrite=True)
+        else:
+            check_resumable(read_state(path), rs, measures)
+    else:
+        create_store(path, rs, measures, overwrite=False)
+    return StoreWriter(path, rs, measures)
+
+
+def _tasks(rs: ResolvedStudy, writer: StoreWriter, measures: bool
+           ) -> list[BlockTask | PointTask]:
+    fields = rs.factor_fields
+    out: list[BlockTask | PointTask] = []
+    for p in rs.points:
+        if writer.point_counts[p.index] == 0:
+            out.append(PointTask(p, rs.seed, fields, rs.n_loci, measures))
+    for p in rs.points:
+        for b in range(rs.n_blocks):
+            if writer.block_counts[p.index, b] == 0:
+                start, stop = rs.block_range(b)
+                out.append(BlockTask(p, rs.seed, b, start, stop, fields, measures))
+    return out
+
+
+@contextmanager
+def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[Any, int]]:
+    """A distributed Client and its number of worker threads."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        client = Client(scheduler, timeout="30s")
+        try:
+            client.wait_for_workers(1, timeout=120)
+            info = client.scheduler_info(n_workers=-1)
+            n = sum(int(w.get("nthreads", 1)) for w in info["workers"].values())
+            yield client, max(n, 1)
+        finally:
+            client.close()
+        return
+    n = workers or default_workers()
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": BLAS_ENV}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=logging.ERROR,
+                               env=BLAS_ENV)
+    try:
+        client = Client(cluster)
+        try:
+            yield client, n
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+def _describe(task: BlockTask | PointTask) -> str:
+    where = f"point {task.point.index}"
+    if isinstance(task, BlockTask):
+        return f"block {task.block} (realizations {task.start}-{task.stop - 1}) of {where}"
+    return f"reference task (ordered train, loci) of {where}"
+
+
+def _key(rs: ResolvedStudy, task: BlockTask | PointTask) -> str:
+    if isinstance(task, BlockTask):
+        return f"pipeline-block-{rs.study_hash[:10]}-{task.point.index}-{task.block}"
+    return f"pipeline-point-{rs.study_hash[:10]}-{task.point.index}"
+
+
+def _results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client: Any,
+                  limit: int) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
+    from distributed import as_completed
+
+    todo = iter(tasks)
+    running: dict[str, BlockTask | PointTask] = {}
+    ac = as_completed()
+
+    def submit_next() -> None:
+        task = next(todo, None)
+        if task is not None:
+            fut = client.submit(run_task, task, key=_key(rs, task), pure=False, retries=1)
+            running[fut.key] = task
+            ac.add(fut)
+
+    for _ in range(limit):
+        submit_next()
+    try:
+        for fut in ac:
+            task = running.pop(fut.key)
+            try:
+                arrays = fut.result()
+            except Exception as exc:
+                raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}; "
+                               "completed blocks are kept, rerun to resume") from exc
+            fut.release()
+            submit_next()
+            yield task, arrays
+    finally:
+        for fut in list(ac.futures):
+            fut.cancel()
+
+
+def _results_local(tasks: list[BlockTask | PointTask]
+                   ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
+    for task in tasks:
+        try:
+            arrays = run_task(task)
+        except Exception as exc:
+            raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}") from exc
+        yield task, arrays
+
+
+def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: int | None = None,
+              scheduler: str | None = None, overwrite: bool = False, progress: bool = True,
+              stream: IO[str] | None = None) -> RunSummary:
+    """Run (or resume) a resolved study into a Zarr store and return the run's summary.
+
+    ``workers``: LocalCluster size (default: one single-threaded worker per core; 0: no Dask,
+    in this process). ``scheduler``: address of an existing dask.distributed scheduler
+    (``workers`` is then ignored). ``overwrite`` replaces an existing store of any study.
+    """
+    t0 = time.perf_counter()
+    path = Path(store) if store is not None else default_store(rs)
+    measures = measures_function() is not None
+    writer = prepare_store(rs, path, overwrite=overwrite, measures=measures)
+    tasks = _tasks(rs, writer, measures)
+    n_blocks_total = len(rs.points) * rs.n_blocks
+    total = rs.realizations * len(rs.points)
+    done = _realizations_done(rs, writer)
+    skipped = n_blocks_total - sum(isinstance(t, BlockTask) for t in tasks)
+    computed_blocks = computed_real = 0
+    n_workers = 0 if workers == 0 and not scheduler else (workers or default_workers())
+    bar = tqdm(total=total, initial=done, unit="realization", desc=rs.name,
+               disable=not progress, file=stream or sys.stderr, dynamic_ncols=True,
+               smoothing=0.05)
+    try:
+        if tasks:
+            if workers == 0 and not scheduler:
+                results = _results_local(tasks)
+                it = _consume(results, writer, bar)
+                computed_blocks, computed_real = it
+            else:
+                with dask_client(workers, scheduler) as (client, n_workers):
+                    results = _results_dask(rs, tasks, client, limit=2 * n_workers)
+                    computed_blocks, computed_real = _consume(results, writer, bar)
+    finally:
+        bar.close()
+    return RunSummary(
+        name=rs.name, store=path, points=len(rs.points), realizations_total=total,
+        realizations_done=_realizations_done(rs, writer), blocks_computed=computed_blocks,
+        blocks_skipped=skipped, realizations_computed=computed_real,
+        seconds=time.perf_counter() - t0, workers=n_workers,
+    )
+
+
+def _consume(results: Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]],
+             writer: StoreWriter, bar: Any) -> tuple[int, int]:
+    blocks = reals = 0
+    for task, arrays in results:
+        if isinstance(task, BlockTask):
+            writer.write_block(task.point, task.block, arrays)
+            blocks += 1
+            reals += task.stop - task.start
+            bar.update(task.stop - task.start)
+        else:
+            writer.write_point(task.point, arrays)
+    return blocks, reals
+
+
+def _realizations_done(rs: ResolvedStudy, writer: StoreWriter) -> int:
+    sizes = np.array([rs.block_range(b)[1] - rs.block_range(b)[0] for b in range(rs.n_blocks)])
+    return int(np.sum((writer.block_counts > 0) * sizes[None, :]))

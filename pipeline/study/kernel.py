@@ -1,0 +1,256 @@
+"""The pure per-task computation: draws -> TrainBatch -> modes -> measures -> stability.
+
+A task returns a dict of numpy arrays named as in :mod:`pipeline.study.schema` (without the
+sweep dims); it does no I/O, so workers need no shared filesystem. Tasks run with BLAS limited
+to one thread (the engine's workers get OMP/OPENBLAS/MKL_NUM_THREADS=1; threadpoolctl, when
+installed, enforces it in the task too), which also keeps results bitwise independent of the
+worker layout.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pipeline import stability
+from pipeline.modal import ModalResult, modal_analysis
+from pipeline.model.matrices import TrainBatch, assemble
+from pipeline.model.parameters import TrainParameters
+from pipeline.study.config import CriticalSpeedAnalysis, LociAnalysis
+from pipeline.study.disorder import disordered_batch, draw_factors
+from pipeline.study.resolve import StudyPoint
+from pipeline.study.schema import KIND_CODES, MEASURE_KEYS, factor_name
+
+Arrays = dict[str, np.ndarray]
+
+
+@dataclass(frozen=True)
+class BlockTask:
+    """Realizations [start, stop) of one grid point."""
+
+    point: StudyPoint
+    seed: int
+    block: int
+    start: int
+    stop: int
+    fields: tuple[str, ...]  # disorder factor fields stored
+    measures: bool  # compute pipeline.localization measures
+
+
+@dataclass(frozen=True)
+class PointTask:
+    """The ordered train of one grid point, and the loci of its first realizations."""
+
+    point: StudyPoint
+    seed: int
+    fields: tuple[str, ...]
+    n_loci: int
+    measures: bool
+
+
+def measures_function() -> Callable[..., dict[str, Any]] | None:
+    """``mode_measures`` of pipeline.localization, or None while it does not exist."""
+    for module in ("pipeline.localization", "pipeline.localization.measures"):
+        try:
+            mod = __import__(module, fromlist=["mode_measures"])
+        except ImportError:
+            continue
+        fn = getattr(mod, "mode_measures", None)
+        if callable(fn):
+            return fn  # type: ignore[no-any-return]
+    return None
+
+
+@contextlib.contextmanager
+def _single_thread_blas() -> Iterator[None]:
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # workers get OMP/OPENBLAS/MKL_NUM_THREADS=1 from the engine
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+# ------------------------------------------------------------------ pieces
+def _modal(batch: TrainBatch, n_modes: int) -> ModalResult:
+    return modal_analysis(batch, n_modes)
+
+
+def _measures(modal: ModalResult, batch: TrainBatch, reference: ModalResult) -> Arrays:
+    fn = measures_function()
+    if fn is None:
+        return {}
+    M = assemble(batch).M
+    raw = fn(modal.end_displacements, modal.shapes, M, reference.shapes)
+    out: Arrays = {name: np.asarray(raw[key]) for name, key in MEASURE_KEYS.items()
+                   if key in raw}
+    if "best_match" in raw:
+        out["mac_best_mode"] = np.asarray(raw["best_match"]) + 1
+    return out
+
+
+def _batch_search() -> Callable[..., Any] | None:
+    fn = getattr(stability, "critical_speeds_batch", None)
+    return fn if callable(fn) else None
+
+
+def _kind_codes(kind: Any) -> np.ndarray:
+    arr = np.asarray(kind)
+    if arr.dtype.kind in "iub":
+        return arr.astype(np.int8)
+    return np.array([KIND_CODES[str(k)] for k in arr.ravel()], dtype=np.int8).reshape(arr.shape)
+
+
+def _critical_speeds(batch: TrainBatch, spec: CriticalSpeedAnalysis) -> tuple[Arrays, np.ndarray]:
+    """Per realization: u, kind code, mode, onset frequency, solves; and a failure mask."""
+    B = batch.size
+    fn = _batch_search()
+    if fn is not None:
+        kwargs: dict[str, Any] = {}
+        if "du" in inspect.signature(fn).parameters:
+            kwargs["du"] = spec.du
+        res = fn(batch, spec.u_max, **kwargs)
+        out = {
+            "critical_speed": np.asarray(res["u"], dtype=float),
+            "instability_kind": _kind_codes(res["kind"]),
+            "instability_mode": np.asarray(res["mode"], dtype=np.int16),
+            "onset_frequency": np.asarray(res["frequency"], dtype=float),
+            "n_solves": np.asarray(res["n_solves"], dtype=np.int32),
+        }
+        return out, np.zeros(B, dtype=bool)
+    u = np.full(B, np.nan)
+    kind = np.zeros(B, dtype=np.int8)
+    mode = np.zeros(B, dtype=np.int16)
+    freq = np.full(B, np.nan)
+    solves = np.zeros(B, dtype=np.int32)
+    failed = np.zeros(B, dtype=bool)
+    for i in range(B):
+        try:
+            cs = stability.critical_speed(batch.member(i), spec.u_max, du=spec.du)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+            failed[i] = True
+            continue
+        u[i], kind[i], mode[i] = cs.u, KIND_CODES[cs.kind], cs.mode
+        freq[i], solves[i] = cs.frequency, cs.n_solves
+    out = {"critical_speed": u, "instability_kind": kind, "instability_mode": mode,
+           "onset_frequency": freq, "n_solves": solves}
+    return out, failed
+
+
+def _canonical_branches(br: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Branches ordered by (mode, -sign): columns (mode 1 +, mode 1 -, mode 2 +, ...)."""
+    order = np.lexsort((-np.asarray(br.sign), np.asarray(br.mode)))
+    return br.eigenvalues[:, order], np.asarray(br.mode)[order], np.asarray(br.sign)[order]
+
+
+def branch_labels(n_dof: int) -> tuple[np.ndarray, np.ndarray]:
+    """branch_mode and branch_sign of the canonical branch order for n_dof DOFs."""
+    mode = np.repeat(np.arange(1, n_dof + 1), 2)
+    sign = np.tile(np.array([1, -1]), n_dof)
+    return mode.astype(np.int16), sign.astype(np.int8)
+
+
+def _loci(params: TrainParameters, spec: LociAnalysis) -> np.ndarray:
+    grid = np.linspace(0.0, spec.u_max, spec.n_u)
+    br = stability.eigenvalue_loci(params, grid)
+    lam, mode, sign = _canonical_branches(br)
+    want_mode, want_sign = branch_labels(lam.shape[1] // 2)
+    if not (np.array_equal(mode, want_mode) and np.array_equal(sign, want_sign)):
+        raise ValueError("eigenvalue loci: branches do not pair up into modes")
+    return np.asarray(lam)
+
+
+def _scales_kmh(base: TrainParameters, u: np.ndarray) -> np.ndarray:
+    return np.asarray(base.u_to_kmh(u), dtype=float)
+
+
+# ------------------------------------------------------------------ tasks
+def compute_block(task: BlockTask) -> Arrays:
+    """All per-realization variables of realizations [start, stop) of one grid point."""
+    with _single_thread_blas():
+        return _compute_block(task)
+
+
+def _compute_block(task: BlockTask) -> Arrays:
+    point, study = task.point, task.point.study
+    base = point.base
+    reals = range(task.start, task.stop)
+    B = len(reals)
+    factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
+    batch = disordered_batch(base, factors, B)
+    out: Arrays = {factor_name(f): factors[f] for f in task.fields}
+    flag = np.zeros(B, dtype=np.int8)
+    an = study.analyses
+    if an.modal is not None:
+        modal = _modal(batch, an.modal.n_modes)
+        out["frequency"] = modal.omega
+        out["mode_shape"] = modal.end_displacements
+        finite = np.all(np.isfinite(modal.omega), axis=-1) & np.all(
+            np.isfinite(modal.end_displacements), axis=(-3, -2, -1))
+        flag |= np.where(finite, 0, 1).astype(np.int8)
+        if task.measures:
+            reference = _modal(TrainBatch.from_parameters(base), an.modal.n_modes)
+            out.update(_measures(modal, batch, reference))
+    if an.critical_speed is not None:
+        cs, failed = _critical_speeds(batch, an.critical_speed)
+        cs["critical_speed_kmh"] = _scales_kmh(base, cs["critical_speed"])
+        out.update(cs)
+        flag |= np.where(failed, 2, 0).astype(np.int8)
+    out["solver_flag"] = flag
+    return out
+
+
+def compute_point(task: PointTask) -> Arrays:
+    """The ordered train's reference values and the loci of the first realizations."""
+    with _single_thread_blas():
+        return _compute_point(task)
+
+
+def _compute_point(task: PointTask) -> Arrays:
+    point, study = task.point, task.point.study
+    base = point.base
+    an = study.analyses
+    out: Arrays = {}
+    ordered = TrainBatch.from_parameters(base)
+    if an.modal is not None:
+        modal = _modal(ordered, an.modal.n_modes)
+        out["ordered_frequency"] = modal.omega[0]
+        out["ordered_mode_shape"] = modal.end_displacements[0]
+        if task.measures:
+            m = _measures(modal, ordered, modal)
+            for key in ("participation_ratio", "localization_factor"):
+                if key in m:
+                    out[f"ordered_{key}"] = m[key][0]
+    if an.critical_speed is not None:
+        cs, _ = _critical_speeds(ordered, an.critical_speed)
+        out["ordered_critical_speed"] = cs["critical_speed"][0]
+        out["ordered_critical_speed_kmh"] = _scales_kmh(base, cs["critical_speed"])[0]
+        out["ordered_instability_kind"] = cs["instability_kind"][0]
+        out["ordered_instability_mode"] = cs["instability_mode"][0]
+        out["ordered_onset_frequency"] = cs["onset_frequency"][0]
+    if an.loci is not None:
+        lam = _loci(base, an.loci)
+        out["ordered_loci_eigenvalue_real"] = lam.real
+        out["ordered_loci_eigenvalue_imag"] = lam.imag
+        if task.n_loci:
+            reals = range(task.n_loci)
+            factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
+            batch = disordered_batch(base, factors, task.n_loci)
+            loci = np.stack([_loci(batch.member(i), an.loci) for i in range(task.n_loci)])
+            out["loci_eigenvalue_real"] = loci.real
+            out["loci_eigenvalue_imag"] = loci.imag
+    return out
+
+
+def run_task(task: BlockTask | PointTask) -> Arrays:
+    """Entry point the engine submits to workers."""
+    if isinstance(task, BlockTask):
+        return compute_block(task)
+    return compute_point(task)
+

@@ -1,0 +1,383 @@
+"""Resolve a validated :class:`Study` into grid points with their ordered trains.
+
+Resolution does every check that needs the assembled train: SI/dimensionless parameters
+(through :class:`TrainParameters`, whose ``ParameterError`` is re-raised as :class:`StudyError`
+under the study key), disorder that could make a property negative, disorder on a property
+that is zero (or unused), indices and mode counts in range. The sweep is expanded in C order
+(the last sweep axis varies fastest); each grid point is a full study validated on its own.
+The study's identity (canonical JSON and its SHA-256) leaves out ``name``, ``description``
+and ``run`` (block size), so renaming a study or changing its block size keeps its identity.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.model.parameters import ParameterError, TrainParameters
+from pipeline.study.config import (
+    COUPLER_PROPERTIES,
+    DistributedDisorder,
+    LocalDisorder,
+    LogNormal,
+    ModelSpec,
+    Normal,
+    Study,
+    StudyError,
+    TruncatedNormal,
+    Uniform,
+    parse_study,
+    read_study_file,
+)
+
+RESERVED_DIMS = ("realization", "mode", "car", "coupler", "end", "u", "branch",
+                 "loci_realization", "block", "point")
+_SWEEPABLE = re.compile(r"^(model\.(dimensionless|si)\.[A-Za-z_]\w*(\[\d+\])?"
+                        r"|disorder\[\d+\](\.[A-Za-z_]\w*(\[\d+\])?)+)$")
+
+
+@dataclass(frozen=True)
+class StudyPoint:
+    """One point of the sweep grid: its study (sweep applied) and its ordered train."""
+
+    index: int  # flat index (C order); part of the seed key of every draw
+    position: tuple[int, ...]  # index along each sweep dimension
+    study: Study
+    base: TrainParameters
+
+
+@dataclass(frozen=True)
+class ResolvedStudy:
+    """A study ready to run: validated, sweep expanded, identity fixed."""
+
+    study: Study
+    points: tuple[StudyPoint, ...]
+    sweep_dims: tuple[str, ...]
+    sweep_values: tuple[tuple[Any, ...], ...]  # per dimension: one value (or tuple) per index
+    identity_json: str
+    study_hash: str
+    block_size: int
+
+    @property
+    def name(self) -> str:
+        return self.study.name
+
+    @property
+    def realizations(self) -> int:
+        return self.study.realizations
+
+    @property
+    def seed(self) -> int:
+        return self.study.seed
+
+    @property
+    def sweep_shape(self) -> tuple[int, ...]:
+        return tuple(len(v) for v in self.sweep_values)
+
+    @property
+    def n_blocks(self) -> int:
+        return math.ceil(self.realizations / self.block_size)
+
+    @property
+    def n_cars(self) -> int:
+        return self.study.model.n_cars
+
+    @property
+    def n_dof(self) -> int:
+        """Degrees of freedom the solvers see (N + 1 with rigid joints, else 2N)."""
+        base = self.points[0].base
+        return base.n_cars + 1 if base.rigid_joints else 2 * base.n_cars
+
+    @property
+    def n_loci(self) -> int:
+        loci = self.study.analyses.loci
+        return 0 if loci is None else min(loci.realizations, self.realizations)
+
+    @property
+    def factor_fields(self) -> tuple[str, ...]:
+        """TrainParameters fields that carry a disorder factor at some point of the grid."""
+        return disorder_fields(p.study for p in self.points)
+
+    def with_block_size(self, block_size: int) -> ResolvedStudy:
+        if not 1 <= int(block_size) <= 1_000_000:
+            raise StudyError(f"run.block_size: {block_size} outside the allowed range "
+                             "[1, 1000000]")
+        return dataclasses.replace(self, block_size=int(block_size))
+
+    def block_range(self, block: int) -> tuple[int, int]:
+        start = block * self.block_size
+        return start, min(start + self.block_size, self.realizations)
+
+
+def disorder_fields(studies: Any) -> tuple[str, ...]:
+    fields: set[str] = set()
+    for st in studies:
+        for entry in st.disorder:
+            fields.update(entry.properties)
+            if "mass" in entry.properties:
+                fields.add("inertia")  # mass disorder scales J with it (MODEL.md)
+    order = TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS
+    return tuple(f for f in order if f in fields)
+
+
+# ------------------------------------------------------------------ ordered train
+def build_base(spec: ModelSpec) -> TrainParameters:
+    """The ordered train of a model spec (ParameterError re-raised under ``model.*``)."""
+    rigid = spec.rigid_joints if spec.rigid_joints is not None else spec.preset == "LEB"
+    si = {} if spec.si is None else {k: v for k, v in spec.si.model_dump().items()
+                                    if v is not None}
+    dimless = {} if spec.dimensionless is None else {
+        k: v for k, v in spec.dimensionless.model_dump().items() if v is not None}
+    try:
+        if si:
+            kwargs = {k: np.asarray(v, dtype=float) if isinstance(v, tuple) else v
+                      for k, v in si.items()}
+            base = TrainParameters.from_si(n_cars=spec.n_cars, model=spec.preset,
+                                           rigid_joints=rigid, **kwargs)
+        else:
+            base = TrainParameters.paper(spec.preset, spec.n_cars, rigid_joints=rigid)
+    except ParameterError as exc:
+        raise StudyError(f"model.si: {exc}" if si else f"model: {exc}") from None
+    if dimless:
+        try:
+            base = base.replace(**{k: np.asarray(v, dtype=float) for k, v in dimless.items()})
+        except ParameterError as exc:
+            field = str(exc).split(":", 1)[0]
+            key = f"model.dimensionless.{field}" if field in dimless else "model.dimensionless"
+            raise StudyError(f"{key}: {str(exc).split(':', 1)[-1].strip()}") from None
+    return base
+
+
+# ------------------------------------------------------------------ disorder checks
+def _lowest_delta(dist: Any) -> float:
+    if isinstance(dist, Uniform | TruncatedNormal):
+        return float(dist.low)
+    if isinstance(dist, LogNormal):
+        return -1.0 + 1e-300  # exp(.) > 0
+    return -math.inf
+
+
+def check_disorder(study: Study, base: TrainParameters) -> None:
+    """Reject disorder that can make a property negative, or that acts on nothing."""
+    n = base.n_cars
+    for i, entry in enumerate(study.disorder):
+        key = f"disorder[{i}]"
+        for prop in entry.properties:
+            if base.rigid_joints and prop in ("k_eta", "c_eta"):
+                raise StudyError(
+                    f"{key}.properties: {prop} is not used with rigid joints (LEB default); "
+                    "set model.rigid_joints = false to use the paper's shear penalty")
+            nominal = np.asarray(getattr(base, prop))
+            if isinstance(entry, DistributedDisorder) and not np.any(nominal != 0):
+                raise StudyError(
+                    f"{key}.properties: {prop} is 0 everywhere in the ordered train, so a "
+                    f"relative disorder has no effect; set model.dimensionless.{prop} first")
+        if isinstance(entry, DistributedDisorder):
+            _check_distribution(key, entry)
+        else:
+            _check_local(key, entry, base, n)
+
+
+def _check_distribution(key: str, entry: DistributedDisorder) -> None:
+    dist = entry.distribution
+    has_mass = "mass" in entry.properties
+    what = "mass" if has_mass else entry.properties[0]
+    if isinstance(dist, Normal):
+        raise StudyError(
+            f"{key}.distribution.type: 'normal' is unbounded and can make {what} negative; "
+            "use type = 'truncated_normal' with low >= -1 (low > -1 for mass)")
+    low = _lowest_delta(dist)
+    if low < -1 or (has_mass and low <= -1):
+        rng = "(-1, high]" if has_mass else "[-1, high]"
+        raise StudyError(
+            f"{key}.distribution.low: {low:g} can make {what} negative (factor 1 + delta < 0); "
+            f"allowed range {rng}")
+    for bound in ("low", "high"):
+        v = getattr(dist, bound, None)
+        if v is not None and math.isnan(v):
+            raise StudyError(f"{key}.distribution.{bound}: must be a number, got nan")
+    if isinstance(dist, Uniform) and not math.isfinite(dist.high):
+        raise StudyError(f"{key}.distribution.high: must be finite for a uniform draw, "
+                         f"got {dist.high}")
+    if isinstance(dist, TruncatedNormal) and not (math.isfinite(dist.mean)
+                                                   and math.isfinite(dist.sigma)):
+        raise StudyError(f"{key}.distribution: mean and sigma must be finite")
+
+
+def _check_local(key: str, entry: LocalDisorder, base: TrainParameters, n: int) -> None:
+    coupler = entry.properties[0] in COUPLER_PROPERTIES
+    index_key, count = ("coupler", n - 1) if coupler else ("car", n)
+    idx = entry.index
+    if not 0 <= idx < count:
+        raise StudyError(f"{key}.{index_key}: {idx + 1} outside the allowed range [1, {count}]")
+    for prop in entry.properties:
+        nominal = float(np.asarray(getattr(base, prop))[idx])
+        if entry.factor is not None:
+            if prop == "mass" and entry.factor <= 0:
+                raise StudyError(f"{key}.factor: mass needs a factor > 0 (a car cannot be "
+                                 f"massless), got {entry.factor:g}; allowed range (0, inf)")
+        else:
+            assert entry.value is not None
+            if prop == "mass" and entry.value <= 0:
+                raise StudyError(f"{key}.value: mass must be > 0, got {entry.value:g}; "
+                                 "allowed range (0, inf)")
+            if nominal == 0 and entry.value != 0:
+                raise StudyError(
+                    f"{key}.value: {prop} is 0 on {index_key} {idx + 1} of the ordered train, "
+                    f"so a relative disorder cannot set it; set model.dimensionless.{prop}")
+
+
+def _check_analyses(study: Study, base: TrainParameters) -> None:
+    n_dof = base.n_cars + 1 if base.rigid_joints else 2 * base.n_cars
+    modal = study.analyses.modal
+    if modal is not None and modal.n_modes > n_dof:
+        raise StudyError(f"analyses.modal.n_modes: {modal.n_modes} outside the allowed range "
+                         f"[1, {n_dof}] (the train's degrees of freedom)")
+    loci = study.analyses.loci
+    if loci is not None and loci.realizations > study.realizations:
+        raise StudyError(f"analyses.loci.realizations: {loci.realizations} outside the allowed "
+                         f"range [0, {study.realizations}] (realizations)")
+
+
+# ------------------------------------------------------------------ sweep
+_TOKEN = re.compile(r"([A-Za-z_]\w*)|\[(\d+)\]")
+
+
+def _tokens(path: str) -> list[str | int]:
+    out: list[str | int] = []
+    for m in _TOKEN.finditer(path):
+        out.append(m.group(1) if m.group(1) is not None else int(m.group(2)))
+    return out
+
+
+def _set_path(data: dict[str, Any], path: str, value: Any) -> None:
+    toks = _tokens(path)
+    cur: Any = data
+    for tok, nxt in zip(toks[:-1], toks[1:], strict=True):
+        if isinstance(tok, int):
+            if not isinstance(cur, list) or tok >= len(cur):
+                raise StudyError(f"{path}: index [{tok}] does not exist in the study")
+            if cur[tok] is None:
+                cur[tok] = {} if isinstance(nxt, str) else []
+            cur = cur[tok]
+        else:
+            if not isinstance(cur, dict):
+                raise StudyError(f"{path}: '{tok}' does not exist in the study")
+            if cur.get(tok) is None:
+                cur[tok] = {} if isinstance(nxt, str) else []
+            cur = cur[tok]
+    last = toks[-1]
+    if isinstance(last, int):
+        if not isinstance(cur, list) or last >= len(cur):
+            raise StudyError(f"{path}: index [{last}] does not exist in the study")
+    elif not isinstance(cur, dict):
+        raise StudyError(f"{path}: '{last}' does not exist in the study")
+    cur[last] = value
+
+
+def _as_lists(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _as_lists(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_as_lists(v) for v in obj]
+    return obj
+
+
+def _axes(study: Study) -> list[tuple[str, tuple[str, ...], tuple[Any, ...]]]:
+    axes = []
+    seen: set[str] = set()
+    for i, ax in enumerate(study.sweep):
+        key = f"sweep[{i}]"
+        if ax.name in RESERVED_DIMS or ax.name in seen:
+            raise StudyError(f"{key}.name: {ax.name!r} is reserved or already used "
+                             f"(reserved: {', '.join(RESERVED_DIMS)})")
+        seen.add(ax.name)
+        paths = (ax.path,) if isinstance(ax.path, str) else tuple(ax.path)
+        if not paths:
+            raise StudyError(f"{key}.path: give at least one study key")
+        for path in paths:
+            if not _SWEEPABLE.match(path):
+                raise StudyError(f"{key}.path: {path!r} cannot be swept (allowed: "
+                                 "model.dimensionless.<field>, model.si.<field>, "
+                                 "disorder[<k>].<key>)")
+        values = []
+        for j, v in enumerate(ax.values):
+            vv = v if isinstance(v, tuple) else (v,)
+            if len(vv) != len(paths):
+                raise StudyError(f"{key}.values[{j}]: expected {len(paths)} value(s), one per "
+                                 f"path, got {len(vv)}")
+            values.append(vv)
+        if len(set(values)) != len(values):
+            raise StudyError(f"{key}.values: the values must be distinct")
+        axes.append((ax.name, paths, tuple(values)))
+    return axes
+
+
+def canonical_json(obj: Any) -> str:
+    return json.dumps(_as_lists(obj), sort_keys=True, separators=(",", ":"), allow_nan=True)
+
+
+def resolve(study: Study) -> ResolvedStudy:
+    """Expand the sweep, build and check every grid point, fix the identity hash."""
+    axes = _axes(study)
+    raw = study.model_dump(mode="python", exclude={"sweep"})
+    points: list[StudyPoint] = []
+    shape = tuple(len(a[2]) for a in axes)
+    for flat, position in enumerate(itertools.product(*(range(s) for s in shape))):
+        data = _as_lists(copy.deepcopy(raw))
+        label = []
+        for (name, paths, values), k in zip(axes, position, strict=True):
+            for path, v in zip(paths, values[k], strict=True):
+                _set_path(data, path, v)
+            label.append(f"{name}={values[k][0] if len(paths) == 1 else list(values[k])}")
+        where = f" (at sweep point {', '.join(label)})" if label else ""
+        try:
+            point_study = parse_study(data)
+            base = build_base(point_study.model)
+            check_disorder(point_study, base)
+            _check_analyses(point_study, base)
+        except StudyError as exc:
+            raise StudyError(f"{exc}{where}") from None
+        points.append(StudyPoint(flat, tuple(position), point_study, base))
+    identity = {
+        "study": study.model_dump(mode="python", exclude={"name", "description", "run"}),
+        "ordered_trains": [p.base.as_dict() for p in points],
+    }
+    text = canonical_json(identity)
+    values = tuple(tuple(v[0] if len(a[1]) == 1 else v for v in a[2]) for a in axes)
+    return ResolvedStudy(
+        study=study,
+        points=tuple(points),
+        sweep_dims=tuple(a[0] for a in axes),
+        sweep_values=values,
+        identity_json=text,
+        study_hash=hashlib.sha256(text.encode()).hexdigest(),
+        block_size=study.run.block_size,
+    )
+
+
+def resolve_study(data: Mapping[str, Any] | Study) -> ResolvedStudy:
+    """Validate and resolve a study given as a mapping (TOML content) or a :class:`Study`."""
+    study = data if isinstance(data, Study) else parse_study(data)
+    return resolve(study)
+
+
+def load_study(path: str | Path) -> ResolvedStudy:
+    """Read, validate and resolve a study file (TOML)."""
+    return resolve_study(read_study_file(path))
+
+
+def sweep_paths(study: Study) -> tuple[tuple[str, ...], ...]:
+    return tuple((ax.path,) if isinstance(ax.path, str) else tuple(ax.path)
+                 for ax in study.sweep)

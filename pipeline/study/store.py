@@ -1,0 +1,356 @@
+"""The results store: one xarray Dataset in Zarr v3, a template first, then region writes.
+
+Layout: the root group is the Dataset (``xarray.open_zarr(path)``); the subgroup ``_ledger``
+holds the completion ledger, ``block_writes`` (point, block) and ``point_writes`` (point):
+how many times each block (each grid point's reference task) was written, set after its
+data. The template (every variable's metadata, the coordinates, the ordered-train-free
+attrs) is built in a sibling temporary directory and renamed into place, so a store at the
+path is always complete and valid. Data arrive by region writes of whole chunks:
+``realization`` is chunked by the block size, sweep dims by 1, so no two blocks share a
+chunk. Only the client process writes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import dask.array as da
+import numpy as np
+import xarray as xr
+import zarr
+
+import pipeline
+from pipeline.model.parameters import DESCRIPTIONS
+from pipeline.study.config import COUPLER_PROPERTIES
+from pipeline.study.kernel import branch_labels
+from pipeline.study.resolve import ResolvedStudy, StudyPoint, canonical_json, sweep_paths
+from pipeline.study.schema import (
+    COORD_ATTRS,
+    END_LABELS,
+    SCHEMA_VERSION,
+    VARIABLES,
+    VarSpec,
+    factor_name,
+    factor_spec,
+)
+
+LEDGER = "_ledger"
+
+
+class StoreError(ValueError):
+    """The store cannot be used for this run (other study, other block size, not a store)."""
+
+
+# ------------------------------------------------------------------ template
+def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
+    """The variables this study's store holds."""
+    an = rs.study.analyses
+    have = {
+        "always": True,
+        "modal": an.modal is not None,
+        "measures": an.modal is not None and measures,
+        "critical_speed": an.critical_speed is not None,
+        "loci": an.loci is not None,
+        "disorder": True,
+    }
+    specs: dict[str, VarSpec] = {}
+    for f in rs.factor_fields:
+        element = "coupler" if f in COUPLER_PROPERTIES else "car"
+        specs[factor_name(f)] = factor_spec(f, element, DESCRIPTIONS[f])
+    for name, spec in VARIABLES.items():
+        if not have[spec.needs]:
+            continue
+        if "loci_realization" in spec.dims and rs.n_loci == 0:
+            continue
+        specs[name] = spec
+    return specs
+
+
+def _sizes(rs: ResolvedStudy) -> dict[str, int]:
+    an = rs.study.analyses
+    sizes = {name: len(v) for name, v in zip(rs.sweep_dims, rs.sweep_values, strict=True)}
+    sizes.update(realization=rs.realizations, car=rs.n_cars, coupler=rs.n_cars - 1, end=2,
+                 branch=2 * rs.n_dof, loci_realization=rs.n_loci)
+    if an.modal is not None:
+        sizes["mode"] = an.modal.n_modes
+    if an.loci is not None:
+        sizes["u"] = an.loci.n_u
+    return sizes
+
+
+def _coords(rs: ResolvedStudy) -> dict[str, Any]:
+    an = rs.study.analyses
+    coords: dict[str, Any] = {}
+    paths = sweep_paths(rs.study)
+    for axis, name, values, ps in zip(rs.study.sweep, rs.sweep_dims, rs.sweep_values, paths,
+                                      strict=True):
+        attrs = {"long_name": axis.description or f"sweep over {', '.join(ps)}",
+                 "study_path": list(ps)}
+        if len(ps) == 1:
+            arr = np.array(values, dtype=object if isinstance(values[0], str) else None)
+            coords[name] = xr.Variable((name,), arr, attrs)
+        else:
+            coords[name] = xr.Variable((name,), np.arange(len(values)), attrs)
+            for j, p in enumerate(ps):
+                col = [v[j] for v in values]
+                arr = np.array(col, dtype=object if isinstance(col[0], str) else None)
+                coords[f"{name}_{j}"] = xr.Variable((name,), arr, {"study_path": p})
+    coords["realization"] = np.arange(rs.realizations)
+    coords["car"] = np.arange(1, rs.n_cars + 1)
+    coords["coupler"] = np.arange(1, rs.n_cars)
+    coords["end"] = np.array(END_LABELS, dtype=object)
+    if an.modal is not None:
+        coords["mode"] = np.arange(1, an.modal.n_modes + 1)
+    if an.loci is not None:
+        coords["u"] = np.linspace(0.0, an.loci.u_max, an.loci.n_u)
+        bm, bs = branch_labels(rs.n_dof)
+        coords["branch"] = np.arange(2 * rs.n_dof)
+        coords["branch_mode"] = ("branch", bm)
+        coords["branch_sign"] = ("branch", bs)
+        if rs.n_loci:
+            coords["loci_realization"] = np.arange(rs.n_loci)
+    return coords
+
+
+def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
+    st = rs.study
+    return {
+        "title": f"pipeline study {st.name}",
+        "Conventions": "CF-1.10",
+        "schema_version": SCHEMA_VERSION,
+        "pipeline_version": pipeline.__version__,
+        "study_name": st.name,
+        "study_description": st.description,
+        "study": canonical_json(st.model_dump(mode="python")),
+        "study_hash": rs.study_hash,
+        "seed": int(st.seed),
+        "seed_scheme": "numpy SeedSequence(seed, spawn_key=(point, realization)); point = flat "
+                       "index of the sweep grid point (C order), 0 without a sweep",
+        "n_realizations": int(st.realizations),
+        "block_size": int(rs.block_size),
+        "sweep_dims": list(rs.sweep_dims),
+        "n_points": len(rs.points),
+        "localization_measures": bool(measures),
+        "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
+        "disorder_model": "p_j = p_ordered_j * factor_j; factor_<p> stores the factor "
+                          "(mass disorder multiplies the inertia factor too)",
+    }
+
+
+def build_template(rs: ResolvedStudy, measures: bool) -> xr.Dataset:
+    """The Dataset of the store with lazy (never computed) data: metadata only."""
+    sizes = _sizes(rs)
+    sweep = rs.sweep_dims
+    data_vars = {}
+    for name, spec in variable_specs(rs, measures).items():
+        dims = sweep + spec.dims
+        shape = tuple(sizes[d] for d in dims)
+        chunks = tuple(1 if d in sweep else rs.block_size if d == "realization" else sizes[d]
+                       for d in dims)
+        dtype = np.dtype(spec.dtype)
+        fill = np.nan if dtype.kind == "f" else 0
+        arr = da.full(shape, fill, dtype=dtype, chunks=chunks)
+        attrs = {"units": spec.units, "long_name": spec.description, **spec.attrs}
+        data_vars[name] = xr.Variable(dims, arr, attrs)
+    ds = xr.Dataset(data_vars, coords=_coords(rs), attrs=root_attrs(rs, measures))
+    for name, attrs in COORD_ATTRS.items():
+        if name in ds.coords:
+            ds[name].attrs.update(attrs)
+    return ds
+
+
+def create_store(path: Path, rs: ResolvedStudy, measures: bool, *, overwrite: bool) -> None:
+    """Write the template and an empty ledger next to ``path``, then move it into place."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    template = build_template(rs, measures)
+    template.to_zarr(tmp, mode="w-", compute=False, consolidated=False, zarr_format=3)
+    root = zarr.open_group(tmp, mode="r+")
+    ledger = root.create_group(LEDGER, attributes={
+        "block_size": int(rs.block_size), "n_blocks": rs.n_blocks,
+        "created_unix": time.time(),
+        "description": "block_writes[point, block]: times the block's data were written "
+                       "(set after the data); point_writes[point]: the same for the "
+                       "grid point's reference task (ordered train, loci)"})
+    P = len(rs.points)
+    ledger.create_array("block_writes", shape=(P, rs.n_blocks), chunks=(1, 1), dtype="int32",
+                        fill_value=0)
+    ledger.create_array("block_finished_unix", shape=(P, rs.n_blocks), chunks=(1, 1),
+                        dtype="float64", fill_value=np.nan)
+    ledger.create_array("point_writes", shape=(P,), chunks=(1,), dtype="int32", fill_value=0)
+    with warnings.catch_warnings():  # zarr: consolidated metadata is not in the v3 spec yet
+        warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
+        zarr.consolidate_metadata(tmp)
+    if overwrite and path.exists():
+        shutil.rmtree(path)
+    os.rename(tmp, path)
+
+
+# ------------------------------------------------------------------ existing stores
+@dataclass
+class StoreState:
+    """What an existing store says about itself."""
+
+    path: Path
+    attrs: dict[str, Any]
+    block_writes: np.ndarray  # (point, block) int
+    point_writes: np.ndarray  # (point,) int
+    block_size: int
+
+    @property
+    def blocks_done(self) -> int:
+        return int(np.count_nonzero(self.block_writes))
+
+    @property
+    def points_done(self) -> int:
+        return int(np.count_nonzero(self.point_writes))
+
+
+def is_store(path: Path) -> bool:
+    return (Path(path) / "zarr.json").is_file()
+
+
+def read_state(path: Path) -> StoreState:
+    """Attrs and ledger of a store; StoreError if it is not a pipeline study store."""
+    path = Path(path)
+    if not is_store(path):
+        raise StoreError(f"{path}: not a Zarr store written by 'pipeline run' (no zarr.json)")
+    try:
+        root = zarr.open_group(path, mode="r", use_consolidated=False)
+        attrs = dict(root.attrs)
+        ledger = root[LEDGER]
+        assert isinstance(ledger, zarr.Group)
+        bw = np.asarray(ledger["block_writes"][...])
+        pw = np.asarray(ledger["point_writes"][...])
+        block_size = int(ledger.attrs["block_size"])  # type: ignore[arg-type]
+    except (KeyError, AssertionError, ValueError, OSError) as exc:
+        raise StoreError(f"{path}: not a complete pipeline study store ({exc})") from None
+    if "schema_version" not in attrs or "study_hash" not in attrs:
+        raise StoreError(f"{path}: not a pipeline study store (no schema_version/study_hash)")
+    return StoreState(path, attrs, bw, pw, block_size)
+
+
+def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> None:
+    """Refuse, with a clear message, to resume ``state`` with a different run."""
+    a, p = state.attrs, state.path
+    if a.get("schema_version") != SCHEMA_VERSION:
+        raise StoreError(f"{p}: store schema_version {a.get('schema_version')} differs from "
+                         f"this pipeline's {SCHEMA_VERSION}; use --overwrite to recompute")
+    if a.get("study_hash") != rs.study_hash:
+        raise StoreError(
+            f"{p}: holds a different study ('{a.get('study_name')}', hash "
+            f"{str(a.get('study_hash'))[:12]}) than '{rs.name}' (hash {rs.study_hash[:12]}); "
+            "use --overwrite to replace it, or --store for a new store")
+    if a.get("pipeline_version") != pipeline.__version__:
+        raise StoreError(f"{p}: written by pipeline {a.get('pipeline_version')}, this is "
+                         f"{pipeline.__version__}; results would mix versions, use --overwrite")
+    if state.block_size != rs.block_size:
+        raise StoreError(
+            f"{p}: was written with block_size {state.block_size}, this run uses "
+            f"{rs.block_size}; resume with --block-size {state.block_size} (or run.block_size "
+            f"= {state.block_size}), or use --overwrite")
+    if bool(a.get("localization_measures")) != bool(measures):
+        have = "with" if a.get("localization_measures") else "without"
+        raise StoreError(f"{p}: was started {have} localization measures "
+                         "(pipeline.localization availability changed); use --overwrite")
+
+
+# ------------------------------------------------------------------ writes
+def _region(rs: ResolvedStudy, point: StudyPoint) -> dict[str, slice]:
+    return {d: slice(i, i + 1) for d, i in zip(rs.sweep_dims, point.position, strict=True)}
+
+
+def _dataset(rs: ResolvedStudy, specs: dict[str, VarSpec], arrays: dict[str, np.ndarray],
+             group: str) -> xr.Dataset:
+    lead = (1,) * len(rs.sweep_dims)
+    data = {}
+    for name, spec in specs.items():
+        if spec.group != group:
+            continue
+        if name not in arrays:
+            raise KeyError(f"task result lacks {name!r}")
+        arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
+        data[name] = (rs.sweep_dims + spec.dims, arr.reshape(lead + arr.shape))
+    return xr.Dataset(data)
+
+
+class StoreWriter:
+    """The single writer of a run: region writes of whole chunks, then the ledger."""
+
+    def __init__(self, path: Path, rs: ResolvedStudy, measures: bool):
+        self.path = Path(path)
+        self.rs = rs
+        self.specs = variable_specs(rs, measures)
+        root = zarr.open_group(self.path, mode="r+", use_consolidated=False)
+        ledger = root[LEDGER]
+        assert isinstance(ledger, zarr.Group)
+        self._block_writes = ledger["block_writes"]
+        self._block_time = ledger["block_finished_unix"]
+        self._point_writes = ledger["point_writes"]
+        self.block_counts = np.asarray(self._block_writes[...])
+        self.point_counts = np.asarray(self._point_writes[...])
+
+    def _write(self, ds: xr.Dataset, region: dict[str, slice]) -> None:
+        if ds.data_vars:
+            ds.to_zarr(self.path, region=region, mode="r+", consolidated=False)
+
+    def write_block(self, point: StudyPoint, block: int, arrays: dict[str, np.ndarray]) -> None:
+        start, stop = self.rs.block_range(block)
+        region = _region(self.rs, point) | {"realization": slice(start, stop)}
+        self._write(_dataset(self.rs, self.specs, arrays, "block"), region)
+        count = int(self.block_counts[point.index, block]) + 1
+        self._block_time[point.index, block] = time.time()
+        self._block_writes[point.index, block] = count  # ledger entry last: the data are in
+        self.block_counts[point.index, block] = count
+
+    def write_point(self, point: StudyPoint, arrays: dict[str, np.ndarray]) -> None:
+        self._write(_dataset(self.rs, self.specs, arrays, "point"), _region(self.rs, point))
+        count = int(self.point_counts[point.index]) + 1
+        self._point_writes[point.index] = count
+        self.point_counts[point.index] = count
+
+
+# ------------------------------------------------------------------ info
+def store_info(path: Path) -> dict[str, Any]:
+    """Summary of a store: study, dims, variables, completeness."""
+    state = read_state(Path(path))
+    ds = xr.open_zarr(path, consolidated=False)
+    try:
+        blocks_total = state.block_writes.size
+        bs = state.block_size
+        R = int(state.attrs["n_realizations"])
+        per_block = np.array([min(bs, R - b * bs) for b in range(state.block_writes.shape[1])])
+        done = int(np.sum((state.block_writes > 0) * per_block[None, :]))
+        total = R * state.block_writes.shape[0]
+        return {
+            "path": str(path),
+            "study_name": state.attrs.get("study_name"),
+            "study_hash": state.attrs.get("study_hash"),
+            "pipeline_version": state.attrs.get("pipeline_version"),
+            "schema_version": state.attrs.get("schema_version"),
+            "seed": state.attrs.get("seed"),
+            "block_size": bs,
+            "dims": {str(k): int(v) for k, v in ds.sizes.items()},
+            "variables": sorted(str(v) for v in ds.data_vars),
+            "points": int(state.block_writes.shape[0]),
+            "points_done": state.points_done,
+            "blocks": blocks_total,
+            "blocks_done": state.blocks_done,
+            "realizations": total,
+            "realizations_done": done,
+            "rewritten_blocks": int(np.count_nonzero(state.block_writes > 1)),
+            "complete": done == total and state.points_done == state.point_writes.size,
+            "study": json.loads(state.attrs["study"]),
+        }
+    finally:
+        ds.close()
