@@ -61,11 +61,14 @@ class RunSummary:
         rate = self.realizations_computed / self.seconds if self.seconds > 0 else 0.0
         where = f"{self.points} grid points" if self.points > 1 else "1 grid point"
         state = "complete" if self.complete else "INCOMPLETE"
-        return (f"{self.name}: {self.realizations_done}/{self.realizations_total} realizations "
-                f"({where}) {state} in {self.store}; this run: {self.blocks_computed} blocks, "
-                f"{self.realizations_computed} realizations in {self.seconds:.1f} s "
-                f"({rate:.1f} realizations/s, {self.workers} workers), "
-                f"{self.blocks_skipped} blocks already done")
+        head = (f"{self.name}: {self.realizations_done}/{self.realizations_total} realizations "
+                f"({where}) {state} in {self.store}; ")
+        if not self.blocks_computed and not self.workers:
+            return head + f"nothing to compute ({self.blocks_skipped} blocks already done)"
+        who = f"{self.workers} workers" if self.workers else "in process"
+        return head + (f"this run: {self.blocks_computed} blocks, {self.realizations_computed} "
+                       f"realizations in {self.seconds:.1f} s ({rate:.1f} realizations/s, "
+                       f"{who}), {self.blocks_skipped} blocks already done")
 
 
 def default_store(rs: ResolvedStudy) -> Path:
@@ -124,8 +127,7 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[An
         client = Client(scheduler, timeout="30s")
         try:
             client.wait_for_workers(1, timeout=120)
-            info = client.scheduler_info(n_workers=-1)
-            n = sum(int(w.get("nthreads", 1)) for w in info["workers"].values())
+            n = sum(int(v) for v in client.nthreads().values())
             yield client, max(n, 1)
         finally:
             client.close()
@@ -220,16 +222,14 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     done = _realizations_done(rs, writer)
     skipped = n_blocks_total - sum(isinstance(t, BlockTask) for t in tasks)
     computed_blocks = computed_real = 0
-    n_workers = 0 if workers == 0 and not scheduler else (workers or default_workers())
+    n_workers = 0
     bar = tqdm(total=total, initial=done, unit="realization", desc=rs.name,
                disable=not progress, file=stream or sys.stderr, dynamic_ncols=True,
                smoothing=0.05)
     try:
         if tasks:
             if workers == 0 and not scheduler:
-                results = _results_local(tasks)
-                it = _consume(results, writer, bar)
-                computed_blocks, computed_real = it
+                computed_blocks, computed_real = _consume(_results_local(tasks), writer, bar)
             else:
                 with dask_client(workers, scheduler) as (client, n_workers):
                     results = _results_dask(rs, tasks, client, limit=2 * n_workers)

@@ -1,0 +1,196 @@
+"""Command line: ``pipeline run | info | validate | report | verify``.
+
+Errors in a study file, in the train parameters or with the store print one line naming the
+key (or the store) to stderr and exit with status 2, without a traceback; everything is
+validated before the store is touched. A task that fails while running exits with status 1
+(completed blocks stay; run again to resume); Ctrl-C exits with 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def _positive(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def _non_negative(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pipeline",
+        description="Monte Carlo studies of mode localization and flutter in disordered trains.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser("run", help="run (or resume) a study file into a Zarr store")
+    run.add_argument("study", metavar="STUDY", help="study file (TOML), e.g. studies/demo.toml")
+    run.add_argument("--store", metavar="PATH",
+                     help="Zarr store to write (default: results/<study name>.zarr)")
+    run.add_argument("--workers", type=_non_negative, metavar="N",
+                     help="local Dask workers, one thread each (default: one per core; "
+                          "0: no Dask, run in this process)")
+    run.add_argument("--scheduler", metavar="ADDRESS",
+                     help="use the dask.distributed scheduler at ADDRESS (e.g. "
+                          "tcp://127.0.0.1:8786) instead of a local cluster")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace an existing store (of any study) instead of resuming it")
+    run.add_argument("--block-size", type=_positive, metavar="N",
+                     help="realizations per task (default: the study's run.block_size)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    info = sub.add_parser("info", help="what a store holds and how complete it is")
+    info.add_argument("store", metavar="STORE")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+    val = sub.add_parser("validate", help="check a study file without running it")
+    val.add_argument("study", metavar="STUDY")
+
+    rep = sub.add_parser("report", help="build the report of a store")
+    rep.add_argument("store", metavar="STORE")
+    rep.add_argument("--out", metavar="DIR", help="output directory")
+
+    ver = sub.add_parser("verify", help="recompute a sample of realizations and compare")
+    ver.add_argument("store", metavar="STORE")
+    ver.add_argument("--sample", type=_positive, default=None, metavar="K",
+                     help="number of realizations to recompute")
+    return parser
+
+
+def _error(message: str) -> None:
+    first = str(message).strip().splitlines()[0] if str(message).strip() else "error"
+    print(f"pipeline: error: {first}", file=sys.stderr)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pipeline.study import load_study, run_study
+
+    rs = load_study(args.study)
+    if args.block_size is not None:
+        rs = rs.with_block_size(args.block_size)
+    summary = run_study(rs, args.store, workers=args.workers, scheduler=args.scheduler,
+                        overwrite=args.overwrite, progress=not args.no_progress)
+    print(summary.line())
+    return EXIT_OK
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from pipeline.study import load_study
+
+    rs = load_study(args.study)
+    an = rs.study.analyses
+    parts = [name for name in ("modal", "critical_speed", "loci") if getattr(an, name)]
+    sweep = " x ".join(f"{d}[{len(v)}]" for d, v in zip(rs.sweep_dims, rs.sweep_values,
+                                                          strict=True)) or "none"
+    print(f"{rs.name}: valid; {rs.realizations} realizations x {len(rs.points)} grid points "
+          f"(sweep: {sweep}), blocks of {rs.block_size}, analyses: {', '.join(parts)}, "
+          f"study hash {rs.study_hash[:12]}")
+    return EXIT_OK
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from pipeline.study import store_info
+
+    info = store_info(args.store)
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return EXIT_OK
+    dims = " ".join(f"{k}={v}" for k, v in info["dims"].items())
+    state = "complete" if info["complete"] else "incomplete (run the study again to resume)"
+    lines = [
+        f"store       {info['path']}",
+        f"study       {info['study_name']} (hash {str(info['study_hash'])[:12]}), seed "
+        f"{info['seed']}, pipeline {info['pipeline_version']}, schema {info['schema_version']}",
+        f"dims        {dims}",
+        f"variables   {', '.join(info['variables'])}",
+        f"progress    {info['blocks_done']}/{info['blocks']} blocks of {info['block_size']}, "
+        f"{info['realizations_done']}/{info['realizations']} realizations, "
+        f"{info['points_done']}/{info['points']} reference tasks: {state}",
+    ]
+    if info["rewritten_blocks"]:
+        lines.append(f"warning     {info['rewritten_blocks']} blocks were written more than once")
+    print("\n".join(lines))
+    return EXIT_OK
+
+
+def _lazy(module: str, name: str) -> Any:
+    try:
+        mod = __import__(module, fromlist=[name])
+        return getattr(mod, name)
+    except (ImportError, AttributeError) as exc:
+        raise _NotAvailable(f"{module}.{name} is not available in this version ({exc})") from None
+
+
+class _NotAvailable(Exception):
+    pass
+
+
+def _outcome(result: Any) -> int:
+    ok = getattr(result, "ok", result)
+    if result is None or ok is True:
+        code = EXIT_OK
+    elif ok is False:
+        code = EXIT_FAILED
+    elif isinstance(ok, int):
+        code = int(ok)
+    else:
+        code = EXIT_OK
+    if result is not None and not isinstance(result, bool | int):
+        print(result)
+    return code
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    build_report = _lazy("pipeline.report", "build_report")
+    return _outcome(build_report(args.store, args.out))
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    verify_store = _lazy("pipeline.study.verify", "verify_store")
+    return _outcome(verify_store(args.store, args.sample))
+
+
+_COMMANDS = {"run": _cmd_run, "info": _cmd_info, "validate": _cmd_validate,
+             "report": _cmd_report, "verify": _cmd_verify}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``pipeline`` console script; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    from pipeline.model.parameters import ParameterError
+    from pipeline.study.config import StudyError
+    from pipeline.study.engine import RunError
+    from pipeline.study.store import StoreError
+
+    try:
+        return _COMMANDS[args.command](args)
+    except (StudyError, ParameterError, StoreError) as exc:
+        _error(str(exc))
+        return EXIT_INVALID
+    except RunError as exc:
+        _error(str(exc))
+        return EXIT_FAILED
+    except _NotAvailable as exc:
+        _error(f"'{args.command}' not available: {exc}")
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        _error("interrupted; completed blocks are kept in the store, run again to resume")
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
