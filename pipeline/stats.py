@@ -35,7 +35,7 @@ import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 from scipy import stats as _st
 
-from pipeline.model import TrainParameters
+from pipeline.model import Scales, TrainParameters
 
 FloatArray = NDArray[np.float64]
 CIMethod = Literal["t", "bootstrap"]
@@ -84,39 +84,57 @@ class StatisticError(ValueError):
 # ----------------------------------------------------------------------------- store helpers
 def sweep_dims(ds: xr.Dataset) -> tuple[str, ...]:
     """Sweep dims of the store: the dims of ``critical_speed`` in front of ``realization``."""
-    ref = ds["critical_speed"] if "critical_speed" in ds else ds["frequency"]
-    return tuple(str(d) for d in ref.dims if d != "realization")
+    for name in ("critical_speed", "frequency", "solver_flag"):
+        if name in ds:
+            dims = ds[name].dims
+            return tuple(str(d) for d in dims[: dims.index("realization")])
+    raise StatisticError("sweep dims: the dataset has no per-realization variable "
+                         "(critical_speed, frequency or solver_flag)")
 
 
 def completed(ds: xr.Dataset) -> xr.DataArray:
-    """Boolean (sweep..., realization): realizations whose results are in the store."""
-    done = ds["frequency"].notnull().all("mode")
-    for name in ("realization_done", "realization_completed", "completed"):
-        if name in ds and "realization" in ds[name].dims:
-            done = done & ds[name].astype(bool)
-            break
+    """Boolean (sweep..., realization): realizations whose results are in the store.
+
+    A realization is complete when its ``frequency`` values are all set (without a modal
+    analysis: its ``n_solves`` is positive, else its disorder factors are set) and, when the
+    Dataset carries a ``realization_done`` mask (the report derives one from the store's
+    block ledger), that mask says so.
+    """
+    if "frequency" in ds:
+        done = ds["frequency"].notnull().all("mode")
+    elif "n_solves" in ds:
+        done = ds["n_solves"] > 0
+    else:
+        factors = [v for k, v in ds.data_vars.items() if str(k).startswith("factor_")]
+        if not factors:
+            raise StatisticError("completion: the dataset has neither 'frequency', "
+                                 "'n_solves' nor factor_<property> variables")
+        other = [d for d in factors[0].dims if d not in (*sweep_dims(ds), "realization")]
+        done = factors[0].notnull().all(other)
+    if "realization_done" in ds:
+        done = done & ds["realization_done"].astype(bool)
     return done.rename("completed")
 
 
-def _ledger(ds: xr.Dataset) -> xr.DataArray | None:
-    for name in ds.data_vars:
-        v = ds[name]
-        if v.ndim >= 1 and v.dtype == bool and any("block" in str(d) for d in v.dims):
-            return v
-    return None
+def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
+    """Completed realizations whose critical-speed search did not fail (solver_flag bit 2)."""
+    if "solver_flag" not in ds:
+        return done
+    return done & ((ds["solver_flag"].astype(int) & 2) == 0)
 
 
-def completion(ds: xr.Dataset) -> dict[str, int | None]:
-    """Realizations done / planned and blocks done / planned (None where the store has no
-    block ledger). ``planned`` is the product of the realization and sweep sizes."""
+def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[str, int | None]:
+    """Realizations done / planned, and blocks done / planned from the store's ledger
+    ``block_writes`` (point, block) when given (None otherwise). ``planned`` is the product of
+    the realization and sweep sizes."""
     done = int(completed(ds).sum())
     planned = int(np.prod([ds.sizes[d] for d in (*sweep_dims(ds), "realization")]))
-    led = _ledger(ds)
+    bw = None if block_writes is None else np.asarray(block_writes)
     return {
         "realizations_done": done,
         "realizations_planned": planned,
-        "blocks_done": None if led is None else int(led.sum()),
-        "blocks_planned": None if led is None else int(led.size),
+        "blocks_done": None if bw is None else int(np.count_nonzero(bw)),
+        "blocks_planned": None if bw is None else int(bw.size),
     }
 
 
@@ -131,25 +149,33 @@ def study_attrs(ds: xr.Dataset) -> dict[str, Any]:
     return dict(raw) if isinstance(raw, Mapping) else {}
 
 
-def kmh_per_u(ds: xr.Dataset) -> float:
-    """km/h per unit of dimensionless u: from the store's scales attrs when present, else the
-    paper's scales (``TrainParameters.paper().scales``)."""
-    for key in ("kmh_per_u", "u_to_kmh"):
-        if key in ds.attrs:
-            return float(ds.attrs[key])
-    scales = ds.attrs.get("scales")
-    if isinstance(scales, str):
+def _json_attr(ds: xr.Dataset, key: str) -> Any:
+    raw = ds.attrs.get(key)
+    if isinstance(raw, str):
         try:
-            scales = json.loads(scales)
+            return json.loads(raw)
         except json.JSONDecodeError:
-            scales = None
-    if isinstance(scales, Mapping):
-        from pipeline.model import Scales
+            return None
+    return raw
 
+
+def store_scales(ds: xr.Dataset) -> Scales:
+    """SI scales of the store: a ``scales`` root attr, else those of the first ordered train
+    (root attr ``ordered_trains``), else the paper's (``TrainParameters.paper().scales``)."""
+    scales = _json_attr(ds, "scales")
+    trains = _json_attr(ds, "ordered_trains")
+    if scales is None and isinstance(trains, list) and trains and isinstance(trains[0], Mapping):
+        scales = trains[0].get("scales")
+    if isinstance(scales, Mapping):
         known = {k: float(v) for k, v in scales.items()
                  if k in ("car_radius", "k_ref", "mass_per_length")}
-        return float(Scales(**known).u_to_kmh(1.0))
-    return float(TrainParameters.paper().scales.u_to_kmh(1.0))
+        return Scales(**known)
+    return TrainParameters.paper().scales
+
+
+def kmh_per_u(ds: xr.Dataset) -> float:
+    """km/h per unit of dimensionless u (:func:`store_scales`)."""
+    return float(store_scales(ds).u_to_kmh(1.0))
 
 
 def measure(ds: xr.Dataset, name: str) -> xr.DataArray:
@@ -373,6 +399,8 @@ def _describe(out: xr.Dataset, name: str, x: xr.DataArray, units: str, desc: str
 
 def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, n: xr.DataArray,
               qs: FloatArray, confidence: float, ci_method: CIMethod) -> None:
+    done = speed_valid(ds, done)
+    n = done.sum("realization")
     u = ds["critical_speed"].astype(float)
     unstable = u.notnull() & done
     desc = "critical flow speed u_cr (dimensionless)"
@@ -382,6 +410,8 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, n: xr.DataArr
     q = _along(_quantiles, censored, "quantile", qs.size, q=qs).assign_coords(quantile=qs)
     out["critical_speed_quantile"] = _attrs(
         q, "1", "quantiles of u_cr, stable realizations counted as +inf (inf: > u_max)")
+    out["critical_speed_n_valid"] = _attrs(n, "1", "completed realizations whose critical "
+                                           "speed search succeeded (used for u_cr statistics)")
     k = unstable.sum("realization")
     p, ci = _proportion(k, n, confidence)
     out["unstable_probability"] = _attrs(p, "1", "probability of instability below u_max")

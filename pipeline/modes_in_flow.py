@@ -1,0 +1,47 @@
+"""Mode shapes with flow: the displacement part of tracked first-order eigenvectors at a speed u
+(the paper's Figs 14, 16 and 18 show them beside the u = 0 shapes)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pipeline.modal import car_end_displacements
+from pipeline.model.matrices import TrainBatch, solver_parts
+from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.stability import eigenvalue_loci
+
+
+def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
+                         du: float = 0.05) -> tuple[FloatArray, FloatArray]:
+    """Car-end displacements (n_modes, N, 2) of modes 1..n_modes at flow speed ``u``, and their
+    eigenvalues' imaginary parts (n_modes,).
+
+    Modes are followed from u = 0 (rank by frequency there) along a grid of step <= ``du`` by
+    the tracker of :mod:`pipeline.stability`; the branch with Im lambda >= 0 at u = 0 is used.
+    The complex eigenvector's displacement part is rotated so that its largest component is
+    real and positive, then its real part is taken (the shape at the instant of peak motion)
+    and scaled to a peak end displacement of 1.
+    """
+    if not (math.isfinite(u) and u >= 0):
+        raise ValueError(f"u: must be a finite speed >= 0, got {u!r}")
+    parts, T = solver_parts(TrainBatch.from_parameters(params))
+    n_steps = max(int(math.ceil(u / du)), 1)
+    grid = np.linspace(0.0, u, n_steps + 1)
+    br = eigenvalue_loci(parts, grid, keep_vectors=True)
+    assert br.vectors is not None
+    n = parts.n
+    shapes = np.empty((params.n_dof, n_modes))
+    freq = np.empty(n_modes)
+    for k in range(n_modes):
+        cols = np.flatnonzero((br.mode == k + 1) & (br.sign == 1))
+        b = int(cols[0])
+        z = br.vectors[-1, :n, b]
+        q = z if T is None else T[0] @ z if T.ndim == 3 else T @ z
+        peak = q[np.argmax(np.abs(q))]
+        shapes[:, k] = np.real(q * np.conj(peak) / abs(peak))
+        freq[k] = float(br.eigenvalues[-1, b].imag)
+    ends = car_end_displacements(shapes, params.half_length)
+    ends = ends / np.max(np.abs(ends), axis=(-1, -2), keepdims=True)
+    return np.asarray(ends), freq

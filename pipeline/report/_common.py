@@ -1,0 +1,89 @@
+"""Shared plotting helpers: axes creation without pyplot, sweep-point selection, mode colours."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
+
+from pipeline import stats
+
+MODE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2",
+               "#7f7f7f", "#bcbd22", "#17becf")
+ORDERED_COLOR = "black"
+
+
+class FigureUnavailable(RuntimeError):
+    """The store lacks what a figure needs (the message says what)."""
+
+
+def need(ds: xr.Dataset, *names: str) -> None:
+    """FigureUnavailable unless every variable in ``names`` is in ``ds``."""
+    missing = [n for n in names if n not in ds]
+    if missing:
+        raise FigureUnavailable(f"the store has no {', '.join(missing)}")
+
+
+def mode_color(mode: int) -> str:
+    return MODE_COLORS[(int(mode) - 1) % len(MODE_COLORS)]
+
+
+def new_axes(n: int = 1, *, ncols: int = 1, figsize: tuple[float, float] | None = None,
+             sharex: bool = False) -> list[Axes]:
+    """``n`` axes on a fresh (pyplot-free) Figure, row-major."""
+    nrows = int(np.ceil(n / ncols))
+    fig = Figure(figsize=figsize or (6.4 * ncols, 3.2 * nrows), layout="constrained")
+    axs = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False).ravel().tolist()
+    for extra in axs[n:]:
+        extra.remove()
+    return axs[:n]
+
+
+def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]:
+    """The caller's axes (one or a sequence of ``n``), or ``n`` new ones."""
+    if ax is None:
+        return new_axes(n, **kw)
+    axs = [ax] if isinstance(ax, Axes) else list(ax)
+    if len(axs) != n:
+        raise ValueError(f"ax: this figure draws on {n} axes, got {len(axs)}")
+    return axs
+
+
+def default_point(ds: xr.Dataset) -> dict[str, Any]:
+    """The sweep point shown by per-point figures: the last value of every sweep dim."""
+    return {d: ds[d].values[-1] if d in ds.coords else ds.sizes[d] - 1
+            for d in stats.sweep_dims(ds)}
+
+
+def at_point(ds: xr.Dataset, point: Mapping[str, Any] | None) -> xr.Dataset:
+    """``ds`` at one sweep point (``point`` None: :func:`default_point`; {} for no sweep)."""
+    pt = default_point(ds) if point is None else dict(point)
+    sel = {d: v for d, v in pt.items() if d in ds.coords}
+    isel = {d: v for d, v in pt.items() if d not in ds.coords and d in ds.dims}
+    out = ds.sel(sel) if sel else ds
+    return out.isel(isel) if isel else out
+
+
+def point_label(point: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k} = {v:g}" if isinstance(v, int | float | np.number) else f"{k} = {v}"
+                     for k, v in point.items())
+
+
+def completed_realizations(ds: xr.Dataset) -> list[int]:
+    """Indices (positions along ``realization``) of the completed realizations at one point."""
+    done = stats.completed(ds).values
+    return [int(i) for i in np.flatnonzero(done)]
+
+
+def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train speed U (km/h)"
+             ) -> Any:
+    """A secondary axis showing dimensionless speeds in km/h."""
+    fns = (lambda u: np.asarray(u) * factor, lambda k: np.asarray(k) / factor)
+    sec = ax.secondary_xaxis("top", functions=fns) if which == "x" else ax.secondary_yaxis(
+        "right", functions=fns)
+    sec.set_xlabel(label) if which == "x" else sec.set_ylabel(label)
+    return sec

@@ -1,0 +1,391 @@
+"""``build_report``: one self-contained HTML page, every figure as PNG and SVG, tables as CSV."""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import functools
+import html
+import io
+import math
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+from matplotlib.figure import Figure
+
+import pipeline
+from pipeline import stats
+from pipeline.report._common import FigureUnavailable, default_point, point_label
+from pipeline.report._store import Ledger, open_store
+from pipeline.report.distributions import (
+    fig_convergence,
+    fig_critical_speed,
+    fig_localization,
+    fig_strong_probability,
+)
+from pipeline.report.maps import fig_infinite_chain, fig_regime_map, study_summary_text
+from pipeline.report.shapes import fig_argand, fig_mode_shapes
+from pipeline.report.tables import (
+    format_value,
+    instability_table,
+    quantile_table,
+    summary_table,
+)
+
+
+@dataclass
+class ReportResult:
+    """What :func:`build_report` wrote. ``ok`` is False when a figure failed with an error
+    (figures the store cannot support are listed in ``notes`` and do not count)."""
+
+    out_dir: Path
+    html: Path
+    figures: dict[str, Path] = field(default_factory=dict)
+    tables: dict[str, Path] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    failures: list[str] = field(default_factory=list)
+    completion: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.failures
+
+    def __str__(self) -> str:
+        c = self.completion
+        return (f"report written to {self.html} ({len(self.figures)} figures, "
+                f"{len(self.tables)} tables; {c.get('realizations_done')}/"
+                f"{c.get('realizations_planned')} realizations)"
+                + (f"; {len(self.failures)} figure(s) failed" if self.failures else ""))
+
+
+@dataclass(frozen=True)
+class _FigSpec:
+    key: str
+    title: str
+    caption: str
+    draw: Callable[[], dict[str, Any]]
+
+
+def _figure_of(result: dict[str, Any]) -> Figure:
+    fig = result["axes"][0].figure
+    assert isinstance(fig, Figure)
+    return fig
+
+
+def _flow_speed(ds: xr.Dataset) -> float:
+    """The u of the flow mode shapes: the ordered train's critical speed rounded down to 0.1
+    (the paper shows u = 9.0, the ordered LTB train's onset); else 3/4 of the loci range."""
+    d = ds
+    if "ordered_critical_speed" in d:
+        pt = default_point(ds)
+        val = d["ordered_critical_speed"]
+        for k, v in pt.items():
+            if k in val.dims:
+                val = val.sel({k: v})
+        u = float(val)
+        if math.isfinite(u) and u > 0:
+            return math.floor(u * 10) / 10
+    if "u" in ds.coords:
+        return float(np.round(0.75 * float(ds["u"].max()), 1))
+    return 9.0
+
+
+def _specs(ds: xr.Dataset, summary: xr.Dataset) -> list[_FigSpec]:
+    pt = default_point(ds)
+    where = f" Sweep point shown: {point_label(pt)}." if pt else ""
+    u_flow = _flow_speed(ds)
+    specs = [
+        _FigSpec("mode_shapes_u0", "Mode shapes at u = 0",
+                 "Lowest three modes of the ordered train (open circles, dashed) and of a "
+                 "disordered realization (filled circles). Each car is a segment between its "
+                 "front and back end displacements (as in the paper's Figs 6–13); shapes "
+                 "are scaled to a peak of 1." + where,
+                 lambda: fig_mode_shapes(ds, u=0.0)),
+        _FigSpec("mode_shapes_flow", f"Mode shapes at u = {u_flow:g}",
+                 f"The same modes with flow, at u = {u_flow:g} "
+                 f"({u_flow * stats.kmh_per_u(ds):.0f} km/h; the ordered train's critical "
+                 "speed rounded down), recomputed from the stored disorder draws and tracked "
+                 "from u = 0 (crosses: disordered; open circles: ordered; the real part of "
+                 "the complex shape, cf. the paper's Figs 14, 16, 18)." + where,
+                 lambda: fig_mode_shapes(ds, u=u_flow)),
+        _FigSpec("argand", "Argand diagram",
+                 "Eigenvalues λ of the lowest three modes along u (Figs 15, 17): ordered train "
+                 "dashed, a disordered realization solid; open circles at u = 0, dots every "
+                 "Δu = 1, stars where a branch crosses into Re λ > 0 (flutter or divergence "
+                 "onset), annotated with u." + where,
+                 lambda: fig_argand(ds)),
+        _FigSpec("critical_speed", "Critical speed",
+                 "Left: histogram of u_cr stacked by the kind and mode of the first "
+                 "instability. Right: its empirical CDF over all completed realizations "
+                 "(realizations stable up to u_max keep it below 1). Dashed: the ordered "
+                 "train's u_cr. Top axes in km/h." + where,
+                 lambda: fig_critical_speed(ds)),
+        _FigSpec("localization", "Localization measures per mode",
+                 "γ (decay rate of the mode envelope per car), participation ratio and MAC "
+                 "with the ordered mode of the same rank, per mode: boxes (quartiles), dots "
+                 "(realizations), black diamonds (ordered train), dotted lines (class "
+                 "thresholds: strong if γN ≥ 4 or PR ≤ 0.25; weak if not strong and "
+                 "MAC < 0.8)." + where,
+                 lambda: fig_localization(ds)),
+        _FigSpec("strong_probability", "Probability of strong localization",
+                 "P(strong) per mode with 95 % Wilson score intervals"
+                 + (" for each value of the first sweep dim." if pt else "."),
+                 lambda: fig_strong_probability(ds, summary=summary)),
+        _FigSpec("convergence", "Monte Carlo convergence",
+                 "Running estimates against the number of completed realizations with 95 % "
+                 "intervals (Student t for means, Wilson for probabilities); dotted: the "
+                 "final estimate." + where,
+                 lambda: fig_convergence(ds)),
+    ]
+    sweep = stats.sweep_dims(ds)
+    if sweep:
+        for st, title in (("gamma_n_mean", "Regime map: mean γN of mode 1"),
+                          ("strong_probability", "Regime map: P(strong) of mode 1")):
+            specs.append(_FigSpec(
+                f"regime_map_{st}", title,
+                "Mode 1 over the sweep" + (f" ({sweep[0]} × {sweep[1]})" if len(sweep) > 1
+                                           else f" ({sweep[0]})") + ".",
+                functools.partial(fig_regime_map, ds, statistic=st, summary=summary)))
+    specs.append(_FigSpec(
+        "infinite_chain", "Infinite chain γ(ω) and the finite train",
+        "Localization factor of the infinite disordered chain (Lyapunov exponent, "
+        "pipeline.localization; band ±2 standard errors over independent chains) with the "
+        "finite train's (ω, γ) of every completed realization and stored mode." + where,
+        lambda: fig_infinite_chain(ds)))
+    return specs
+
+
+def _png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path]:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    png = buf.getvalue()
+    png_path, svg_path = stem.with_suffix(".png"), stem.with_suffix(".svg")
+    png_path.write_bytes(png)
+    fig.set_layout_engine("none")  # keep the layout the PNG got; saves re-running it for SVG
+    fig.savefig(svg_path, format="svg")
+    return png, png_path, svg_path
+
+
+def _cell(est: Any, lo: Any, hi: Any) -> str:
+    e, a, b = format_value(est), format_value(lo), format_value(hi)
+    return f"{e} [{a}, {b}]" if e and (a or b) else e
+
+
+def _per_mode_html(table: pd.DataFrame) -> str:
+    """Per-mode statistics: one row per statistic, one column per mode, 'estimate [CI]'."""
+    per = table[table["mode"].notna()]
+    if per.empty:
+        return ""
+    modes = sorted(int(m) for m in per["mode"].unique())
+    head = "".join(f"<th>mode {m}</th>" for m in modes)
+    rows = []
+    for stat, grp in per.groupby("statistic", sort=False):
+        by_mode = {int(r["mode"]): r for _, r in grp.iterrows()}
+        cells = []
+        for m in modes:
+            r = by_mode.get(m)
+            cells.append("" if r is None else _cell(r["estimate"], r["ci_lower"], r["ci_upper"]))
+        units = str(grp["units"].iloc[0])
+        phys = grp["physical_units"].iloc[0]
+        if isinstance(phys, str):
+            for i, m in enumerate(modes):
+                r = by_mode.get(m)
+                if r is not None and cells[i]:
+                    txt = _cell(r["physical_estimate"], r["physical_ci_lower"],
+                                r["physical_ci_upper"])
+                    cells[i] += f"<br><small>{html.escape(txt)} {html.escape(phys)}</small>"
+        rows.append(f"<tr><td>{html.escape(str(stat))}</td><td>{html.escape(units)}</td>"
+                    + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    return (f"<table><thead><tr><th>statistic</th><th>units</th>{head}</tr></thead>"
+            f"<tbody>{''.join(rows)}</tbody></table>")
+
+
+def _train_html(table: pd.DataFrame, confidence: float) -> str:
+    """Train-level statistics (critical speed): estimate [CI] and the km/h value."""
+    glob = table[table["mode"].isna()]
+    if glob.empty:
+        return ""
+    rows = []
+    for _, r in glob.iterrows():
+        phys = ""
+        if isinstance(r["physical_units"], str):
+            phys = (_cell(r["physical_estimate"], r["physical_ci_lower"], r["physical_ci_upper"])
+                    + f" {r['physical_units']}")
+        rows.append("<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in (
+            str(r["statistic"]), format_value(r["estimate"]),
+            _ci_only(r), str(r["units"]),
+            phys)) + "</tr>")
+    return (f"<table><thead><tr><th>statistic</th><th>estimate</th><th>{confidence:.0%} CI"
+            "</th><th>units</th><th>train speed</th></tr></thead>"
+            f"<tbody>{''.join(rows)}</tbody></table>")
+
+
+def _ci_only(r: pd.Series) -> str:
+    a, b = format_value(r["ci_lower"]), format_value(r["ci_upper"])
+    return f"[{a}, {b}]" if a or b else ""
+
+
+def _split_html(split: pd.DataFrame) -> str:
+    rows = "".join(
+        f"<tr><td>{html.escape(str(r['instability_kind']))}</td><td>{int(r['onset_mode'])}</td>"
+        f"<td>{int(r['count'])}</td><td>{float(r['fraction']):.3f}</td></tr>"
+        for _, r in split.iterrows())
+    return ("<table><thead><tr><th>first instability</th><th>onset mode</th>"
+            "<th>realizations</th><th>fraction</th></tr></thead>"
+            f"<tbody>{rows}</tbody></table>")
+
+
+_CSS = """
+body{font-family:"Liberation Sans",Arial,sans-serif;max-width:1180px;margin:1.5em auto;
+padding:0 1em;color:#222;line-height:1.4}
+h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;margin-top:1.6em;
+border-bottom:1px solid #ccc}
+.status{padding:.6em 1em;border-radius:4px;margin:1em 0;font-weight:bold}
+.complete{background:#e6f4ea;border:1px solid #8bc79b}
+.partial{background:#fff4e0;border:1px solid #e0b060}
+table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
+td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}
+th{background:#f2f2f2}td:first-child{text-align:left}
+figure{margin:1.2em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
+figcaption{font-size:.9em;color:#444}
+.notes li{color:#7a4b00}footer{margin-top:2.5em;font-size:.85em;color:#555;
+border-top:1px solid #ccc;padding-top:.6em}pre{font-size:.8em;background:#f7f7f7;
+padding:.6em;overflow-x:auto}
+"""
+
+
+def _status_html(c: dict[str, Any]) -> str:
+    done, planned = c["realizations_done"], c["realizations_planned"]
+    frac = done / planned if planned else 0.0
+    blocks = ""
+    if c.get("blocks_planned") is not None:
+        blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
+    if done >= planned:
+        return (f'<div class="status complete">Complete: {done} / {planned} realizations '
+                f"done{blocks}.</div>")
+    return (f'<div class="status partial">Partly complete: {done} / {planned} realizations '
+            f"done ({frac:.0%}){blocks}. All statistics and figures use the completed "
+            "realizations only.</div>")
+
+
+def build_report(store_path: str | Path, out_dir: str | Path | None = None) -> ReportResult:
+    """Write ``index.html`` (self-contained: figures embedded as base64 PNG), ``figures/*.png``
+    and ``*.svg`` and ``tables/*.csv`` for the store at ``store_path`` into ``out_dir``
+    (default ``reports/<store name>``). Works on partly complete stores and says how complete
+    the store is. Returns a :class:`ReportResult`."""
+    store_path = Path(store_path)
+    out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    (out / "tables").mkdir(parents=True, exist_ok=True)
+    ds, ledger = open_store(store_path)
+    summary = stats.summarize(ds).compute()
+    comp = stats.completion(ds, None if ledger is None else ledger.block_writes)
+    result = ReportResult(out, out / "index.html", completion=comp)
+
+    tables = {
+        "summary": summary_table(summary, ds),
+        "instability_split": instability_table(summary),
+        "quantiles": quantile_table(summary),
+    }
+    for name, df in tables.items():
+        if df.empty:
+            continue
+        path = out / "tables" / f"{name}.csv"
+        df.to_csv(path, index=False)
+        result.tables[name] = path
+
+    blocks: list[str] = []
+    for spec in _specs(ds, summary):
+        try:
+            fig = _figure_of(spec.draw())
+        except FigureUnavailable as exc:
+            result.notes.append(f"{spec.title}: not shown, {exc}.")
+            continue
+        except Exception as exc:  # a broken figure must not cost the rest of the report
+            result.failures.append(f"{spec.key}: {type(exc).__name__}: {exc}")
+            result.notes.append(f"{spec.title}: failed ({type(exc).__name__}: {exc}).")
+            traceback.print_exc()
+            continue
+        png, png_path, svg_path = _png_svg(fig, out / "figures" / spec.key)
+        result.figures[spec.key] = png_path
+        b64 = base64.b64encode(png).decode("ascii")
+        blocks.append(
+            f'<figure id="{spec.key}"><h2>{html.escape(spec.title)}</h2>'
+            f'<img alt="{html.escape(spec.title)}" src="data:image/png;base64,{b64}">'
+            f"<figcaption>{html.escape(spec.caption)} Files: figures/{png_path.name}, "
+            f"figures/{svg_path.name}.</figcaption></figure>")
+
+    result.html.write_text(_page(ds, summary, comp, ledger, tables, blocks, result.notes),
+                           encoding="utf-8")
+    return result
+
+
+def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any], ledger: Ledger | None,
+          tables: dict[str, pd.DataFrame], figures: list[str], notes: list[str]) -> str:
+    a = ds.attrs
+    name = str(a.get("study_name", "study"))
+    desc = str(a.get("study_description", "") or "")
+    pt = default_point(ds)
+    table = tables["summary"]
+    if pt and not table.empty:
+        for k, v in pt.items():
+            table = table[table[k] == v]
+    conf = float(summary.attrs["confidence"])
+    summary_html = (
+        "<h3>Per mode</h3>" + _per_mode_html(table) if not table.empty else "<p>No statistics.</p>")
+    train_html = _train_html(table, conf) if not table.empty else ""
+    if train_html:
+        summary_html += "<h3>Critical speed</h3>" + train_html
+    split = tables["instability_split"]
+    if pt and not split.empty:
+        for k, v in pt.items():
+            split = split[split[k] == v]
+    split_html = ("<h3>First instability: kind and mode</h3>" + _split_html(split)
+                  ) if not split.empty else ""
+    notes_html = ("<h2>Notes</h2><ul class=\"notes\">"
+                  + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>"
+                  ) if notes else ""
+    now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
+    where = (f"<p>Per-point tables and figures show the sweep point {html.escape(point_label(pt))}"
+             "; tables/summary.csv holds every point.</p>") if pt else ""
+    footer = (
+        f"Study <b>{html.escape(name)}</b> "
+        f"(hash {html.escape(str(a.get('study_hash', ''))[:12])}), "
+        f"seed {html.escape(str(a.get('seed', '')))}, pipeline "
+        f"{html.escape(str(a.get('pipeline_version', a.get('package_version', ''))))} "
+        f"(report by {pipeline.__version__}), store schema "
+        f"{html.escape(str(a.get('schema_version', '')))}; "
+        f"{comp['realizations_done']} / {comp['realizations_planned']} realizations done"
+        + (f", {comp['blocks_done']} / {comp['blocks_planned']} blocks" if ledger else "")
+        + f"; report generated {now}. Mean intervals: {summary.attrs['mean_ci_method']}; "
+        f"proportions: {summary.attrs['proportion_ci_method']}.")
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<link rel="icon" href="data:,">
+<title>Report: {html.escape(name)}</title><style>{_CSS}</style></head>
+<body>
+<h1>Mode localization and flutter: {html.escape(name)}</h1>
+<p>{html.escape(desc)}</p>
+{_status_html(comp)}
+{where}
+<h2>Summary</h2>
+<p>Estimates with their {conf:.0%} confidence intervals in brackets. Speeds are dimensionless
+(u = U √(m0/(k0 a))) with the train speed in km/h beside them; frequencies ω are dimensionless
+with Hz beneath; u_cr statistics are over realizations that lost stability below u_max.
+Files: tables/summary.csv, tables/instability_split.csv, tables/quantiles.csv.</p>
+{summary_html}
+{split_html}
+{notes_html}
+{''.join(figures)}
+<footer>{footer}
+<details><summary>Resolved study</summary><pre>{html.escape(study_summary_text(ds))}</pre>
+</details></footer>
+</body></html>
+"""
