@@ -1,0 +1,276 @@
+"""Finite-chain localization measures of modes, vectorised over leading (..., n_modes) axes.
+
+Every measure starts from the car amplitude
+
+    A_j = max(|y_j - l_j alpha_j|, |y_j + l_j alpha_j|),
+
+the larger of car j's two end displacements (front and back, the values plotted in the paper's
+Figs 6-13). It is used rather than car j's share of kinetic energy because it is what the paper
+reads localization from, it needs no mass matrix, and a yawing car whose centre stands still
+still counts as moving.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+#: Relative noise floor of the localization-factor fit: car amplitudes below this fraction of
+#: the peak are left out. A dense symmetric eigensolver gives components with absolute errors of
+#: a few 1e-16 relative to the largest one; 1e-11 keeps a margin of ~1e4 above that.
+NOISE_FLOOR = 1e-11
+
+#: Class codes returned by :func:`localization_class`.
+EXTENDED, WEAK, STRONG = 0, 1, 2
+CLASS_NAMES: tuple[str, str, str] = ("extended", "weak", "strong")
+
+#: Strong localization: localization length at most N / 8 (gamma N >= 8; for the 16-car train
+#: xi <= 2 cars, the envelope down to e^-4 ~ 2 % four cars either side of the peak) ...
+STRONG_GAMMA_N = 8.0
+#: ... or the mode is carried by a few cars: PR <= 0.15 (about 2.4 cars of 16; an extended mode
+#: has PR ~ 2/3 or more). Catches modes split over two distant peaks, whose envelope fit is flat.
+STRONG_PR = 0.15
+#: Weak localization: not strong, but the shape has changed: MAC against the ordered mode of the
+#: same rank below 0.9.
+WEAK_MAC = 0.9
+
+
+def car_amplitudes(end_displacements: ArrayLike) -> FloatArray:
+    """Car amplitude A_j = max(|y_j - l_j alpha_j|, |y_j + l_j alpha_j|).
+
+    ``end_displacements`` (..., N, 2) with the front and back end displacements in the last
+    axis (as :attr:`pipeline.modal.ModalResult.end_displacements`, (..., n_modes, N, 2)).
+    Returns (..., N).
+    """
+    e = np.asarray(end_displacements, dtype=float)
+    if e.ndim < 2 or e.shape[-1] != 2:
+        raise ValueError(
+            f"end_displacements: expected shape (..., N, 2) (front, back), got {e.shape}"
+        )
+    return np.asarray(np.max(np.abs(e), axis=-1))
+
+
+def participation_ratio(amplitudes: ArrayLike) -> FloatArray:
+    """PR = (sum_j A_j^2)^2 / (N sum_j A_j^4) over the last (car) axis.
+
+    1 for equal amplitudes on all cars, ~2/3 for a sine-like extended mode, 1/N for a mode on
+    one car. Amplitudes (..., N) -> (...).
+    """
+    a2 = np.asarray(amplitudes, dtype=float) ** 2
+    n = a2.shape[-1]
+    s2 = np.sum(a2, axis=-1)
+    s4 = np.sum(a2 * a2, axis=-1)
+    return np.asarray(s2 * s2 / (n * s4))
+
+
+def peak_car(amplitudes: ArrayLike) -> NDArray[np.int64]:
+    """1-based index of the car with the largest amplitude, (..., N) -> (...)."""
+    return np.asarray(np.argmax(np.asarray(amplitudes), axis=-1) + 1, dtype=np.int64)
+
+
+def _envelope(a: FloatArray, peak: NDArray[np.int64]) -> FloatArray:
+    """Monotone envelope falling away from the peak: on each side of the peak, E_j is the
+    largest amplitude at or beyond car j (seen from the peak). Nodes of an oscillating tail then
+    do not count as decay; an extended mode has a flat envelope."""
+    n = a.shape[-1]
+    j = np.arange(n)
+    right = np.flip(np.maximum.accumulate(np.flip(a, axis=-1), axis=-1), axis=-1)  # max k >= j
+    left = np.maximum.accumulate(a, axis=-1)  # max k <= j
+    return np.where(j >= peak[..., None], right, left)
+
+
+def _fit_decay(lnr: FloatArray, d: FloatArray, keep: NDArray[np.bool_]) -> FloatArray:
+    """Least-squares slope of ln r against d over the kept cars, negated; NaN if < 2 distances."""
+    w = keep.astype(float)
+    sw = np.sum(w, axis=-1)
+    sd = np.sum(w * d, axis=-1)
+    sy = np.sum(w * lnr, axis=-1)
+    sdd = np.sum(w * d * d, axis=-1)
+    sdy = np.sum(w * d * lnr, axis=-1)
+    den = sw * sdd - sd * sd
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(np.where(den > 1e-9 * np.maximum(sw * sdd, 1.0),
+                                   -(sw * sdy - sd * sy) / den, np.nan))
+
+
+#: Share of the usable decay range ln(1 / noise_floor) fitted when the noise floor truncates a
+#: mode's tail (see :func:`localization_factor`).
+FIT_RANGE = 0.5
+
+
+def localization_factor(amplitudes: ArrayLike, noise_floor: float = NOISE_FLOOR) -> FloatArray:
+    """Decay rate per car of a mode's envelope (natural log, amplitude), (..., N) -> (...).
+
+    Least-squares fit of ln E_j = c - gamma |j - j_peak| over the cars on *both* sides of the
+    peak car j_peak (one intercept, one slope), where E is the monotone envelope of the car
+    amplitudes (on each side, the largest A at or beyond car j as seen from the peak), so that
+    nodes of an oscillating tail do not count as decay and an extended mode gives gamma ~ 0.
+
+    - Peak at or near an end: only the cars that exist enter the fit, so the one-sided decay
+      is measured; nothing is mirrored or extrapolated.
+    - Noise floor: cars with E_j < ``noise_floor`` * A_peak (default 1e-11, ~1e4 times the
+      rounding level of a dense eigensolver) are left out, so rounding-level tails do not
+      flatten the fit. Cutting on the data biases the slope low, though (near the cut only
+      cars that happen to lie above it survive: a truncated regression). So when the floor
+      does cut a mode's tail, the fit is repeated over the cars within
+      |j - j_peak| <= 0.5 ln(1 / noise_floor) / gamma_1 (:data:`FIT_RANGE`; gamma_1 from the
+      first fit), where the mean tail lies ~12 e-folds above the floor and the cut hardly ever
+      acts. On 2000-car trains this brings the mean over modes to within a few % of the
+      infinite chain's Lyapunov exponent (the first fit alone is 5-12 % low).
+    - If no car besides the peak remains, the mode sits on one car and gamma is reported as
+      the lower bound ln(1 / noise_floor) (~25 per car). An all-zero mode gives NaN.
+
+    gamma >= 0 by construction of the envelope.
+    """
+    a = np.asarray(amplitudes, dtype=float)
+    n = a.shape[-1]
+    peak = np.argmax(a, axis=-1)
+    a_peak = np.take_along_axis(a, peak[..., None], axis=-1)
+    env = _envelope(a, peak)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = env / a_peak
+        keep = rel >= noise_floor
+        lnr = np.log(np.where(keep, rel, 1.0))
+    d = np.abs(np.arange(n) - peak[..., None]).astype(float)
+    g1 = _fit_decay(lnr, d, keep)
+    cut = ~np.all(keep, axis=-1) & (g1 > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d_max = np.where(cut, FIT_RANGE * np.log(1.0 / noise_floor) / g1, np.inf)
+    g2 = _fit_decay(lnr, d, keep & (d <= d_max[..., None]))
+    gamma = np.where(np.isfinite(g2), g2, g1)
+    gamma = np.where(np.isfinite(gamma), gamma, np.log(1.0 / noise_floor))
+    gamma = np.where(np.isfinite(a_peak[..., 0]) & (a_peak[..., 0] > 0), gamma, np.nan)
+    return np.asarray(np.maximum(gamma, 0.0))
+
+
+def localization_length(amplitudes: ArrayLike, noise_floor: float = NOISE_FLOOR) -> FloatArray:
+    """xi = 1 / gamma in cars (inf for a flat envelope), (..., N) -> (...)."""
+    g = localization_factor(amplitudes, noise_floor)
+    with np.errstate(divide="ignore"):
+        return np.asarray(1.0 / g)
+
+
+def mac(shapes: ArrayLike, reference_shapes: ArrayLike, M: ArrayLike) -> FloatArray:
+    """Mass-weighted modal assurance criterion MAC(phi, psi) = |phi^T M psi|^2 /
+    ((phi^T M phi)(psi^T M psi)) between every mode and every reference mode.
+
+    ``shapes`` (..., n, k) and ``reference_shapes`` (..., n, k_ref) (columns are modes; leading
+    axes broadcast, so one set of ordered reference modes (n, k_ref) serves a whole batch),
+    ``M`` the mass matrix (..., n, n). Returns (..., k, k_ref) in [0, 1]; its diagonal
+    is the MAC against the reference mode of the same rank.
+    """
+    phi = np.asarray(shapes, dtype=float)
+    psi = np.asarray(reference_shapes, dtype=float)
+    Mx = np.asarray(M, dtype=float)
+    if Mx.ndim < 2 or Mx.shape[-1] != Mx.shape[-2] or Mx.shape[-1] != phi.shape[-2]:
+        raise ValueError(
+            f"M: expected a mass matrix (..., {phi.shape[-2]}, {phi.shape[-2]}), got {Mx.shape}"
+        )
+    Mpsi = Mx @ psi
+    Mphi = Mx @ phi
+    cross = np.swapaxes(phi, -1, -2) @ Mpsi
+    nphi = np.sum(phi * Mphi, axis=-2)
+    npsi = np.sum(psi * Mpsi, axis=-2)
+    return np.asarray(cross**2 / (nphi[..., :, None] * npsi[..., None, :]))
+
+
+def localization_class(
+    gamma_n: ArrayLike,
+    participation: ArrayLike,
+    mac_same_rank: ArrayLike | None = None,
+) -> NDArray[np.int8]:
+    """Classify modes: 0 extended, 1 weak, 2 strong (names in :data:`CLASS_NAMES`).
+
+    Strong: gamma N >= 8 (:data:`STRONG_GAMMA_N`) or PR <= 0.15 (:data:`STRONG_PR`).
+    Weak: not strong, and MAC against the ordered mode of the same rank < 0.9
+    (:data:`WEAK_MAC`). Extended otherwise (also when no MAC is given and the mode is not
+    strong).
+
+    How the numbers were chosen (paper train, N = 16, u = 0, 1000 realizations per
+    distributed cell of Table 2, uniform delta on [0, 0.1]); "max gamma N" is the largest over
+    the lowest three modes of a realization, quoted as 5 % / 50 % / 95 % quantiles:
+
+    ====================  ===================  ==================  ===========
+    cell                  max gamma N          min PR              P(strong)
+    ====================  ===================  ==================  ===========
+    LTB m distributed     11.9 / 15.5 / 17.4   0.067 / 0.088 / .15   1.000
+    LTB k_f,k_b distr.    12.5 / 16.0 / 18.0   0.067 / 0.083 / .14   1.000
+    LTB k_alpha, k_eta    < 0.02               > 0.67                0
+    LEB m distributed     0.88 / 3.6 / 6.6     0.24 / 0.41 / 0.68    0.007
+    LEB k_f,k_b distr.    0.92 / 3.5 / 6.6     0.23 / 0.40 / 0.68    0.007
+    LEB k_alpha           < 0.002              0.72                  0
+    local defects         15.5 - 23.4 (mode 1) 0.06 - 0.22           1
+    ====================  ===================  ==================  ===========
+
+    The two populations (LTB car disorder and local defects versus LEB car disorder and
+    coupler disorder) meet around gamma N ~ 7-9 and PR ~ 0.15-0.25; the thresholds sit
+    in that valley. The infinite chain agrees: gamma(omega) N from
+    :func:`~pipeline.localization.infinite_chain_gamma` at the frequencies of the lowest
+    modes is ~7-13 for the LTB train (k_f, k_b disorder, omega 0.380-0.390) but ~0.2-5 for the
+    LEB train (omega 0.382-0.392), whose rigid joints couple the cars far more strongly. In
+    Pierre's terms gamma N >= 8 means xi <= N / 8: the mode is confined well inside the
+    train. LEB modes with gamma N ~ 2-6 are visibly reshaped (median MAC 0.6-0.8) but still
+    spread over half the train or more: weak localization, as the paper (Figs 12-13) calls them.
+    """
+    gn = np.asarray(gamma_n, dtype=float)
+    pr = np.asarray(participation, dtype=float)
+    strong = (gn >= STRONG_GAMMA_N) | (pr <= STRONG_PR)
+    if mac_same_rank is None:
+        weak = np.zeros_like(strong)
+    else:
+        weak = np.asarray(mac_same_rank, dtype=float) < WEAK_MAC
+    out = np.where(strong, STRONG, np.where(weak, WEAK, EXTENDED))
+    return np.asarray(out, dtype=np.int8)
+
+
+def mode_measures(
+    end_displacements: ArrayLike,
+    shapes: ArrayLike,
+    M: ArrayLike,
+    reference_shapes: ArrayLike,
+    noise_floor: float = NOISE_FLOOR,
+) -> dict[str, Any]:
+    """All per-mode measures of a block of modes, for the Monte Carlo engine.
+
+    ``end_displacements`` (..., n_modes, N, 2), ``shapes`` (..., 2N, n_modes) (as returned by
+    :func:`pipeline.modal.modal_analysis`), ``M`` (..., 2N, 2N) (the realization's mass matrix),
+    ``reference_shapes`` (2N, n_ref) or (..., 2N, n_ref) with n_ref >= n_modes: the ordered
+    train's modes, lowest first. Returns arrays of shape (..., n_modes):
+
+    ``participation_ratio``, ``localization_factor`` (gamma per car), ``gamma_n`` (gamma N),
+    ``localization_length`` (1/gamma, cars), ``peak_car`` (1-based), ``mac`` (against the
+    ordered mode of the same rank), ``mac_best`` (largest MAC against any reference mode),
+    ``best_match`` (0-based rank of that reference mode), ``localization_class``.
+    """
+    amp = car_amplitudes(end_displacements)
+    n_cars = amp.shape[-1]
+    pr = participation_ratio(amp)
+    gamma = localization_factor(amp, noise_floor)
+    phi = np.asarray(shapes, dtype=float)
+    k = phi.shape[-1]
+    ref = np.asarray(reference_shapes, dtype=float)
+    if ref.shape[-1] < k:
+        raise ValueError(
+            f"reference_shapes: need at least n_modes = {k} reference modes (columns), "
+            f"got shape {ref.shape}"
+        )
+    m = mac(phi, ref, M)
+    same = np.diagonal(m[..., :k, :k], axis1=-2, axis2=-1)
+    gn = gamma * n_cars
+    with np.errstate(divide="ignore"):
+        xi = 1.0 / gamma
+    return {
+        "participation_ratio": pr,
+        "localization_factor": gamma,
+        "gamma_n": gn,
+        "localization_length": xi,
+        "peak_car": peak_car(amp),
+        "mac": np.asarray(same),
+        "mac_best": np.max(m, axis=-1),
+        "best_match": np.argmax(m, axis=-1),
+        "localization_class": localization_class(gn, pr, same),
+    }
