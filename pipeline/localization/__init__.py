@@ -39,6 +39,7 @@ from pipeline.localization.measures import (
 )
 from pipeline.localization.transfer import (
     SYMPLECTIC_FORM,
+    car_masses,
     car_matrix,
     cell_matrix,
     coupler_matrix,
@@ -64,6 +65,7 @@ __all__ = [
     "Normal",
     "Uniform",
     "car_amplitudes",
+    "car_masses",
     "car_matrix",
     "cell_matrices",
     "cell_matrix",
