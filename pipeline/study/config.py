@@ -71,7 +71,7 @@ class ModelSpec(_Frozen):
     """The ordered train: the paper preset, optionally rebuilt from SI values and overridden."""
 
     preset: Literal["LTB", "LEB"] = "LTB"
-    n_cars: int = Field(16, ge=2, le=10_000)
+    n_cars: int = Field(default=16, ge=2, le=10_000)
     rigid_joints: bool | None = None  # default: exact rigid joints for LEB, none for LTB
     si: SIParameters | None = None
     dimensionless: DimensionlessOverrides | None = None
@@ -121,7 +121,7 @@ class LogNormal(_Frozen):
 
     type: Literal["lognormal"]
     sigma: float = Field(ge=0, le=10)
-    mu: float = Field(0.0, ge=-50, le=50)
+    mu: float = Field(default=0.0, ge=-50, le=50)
 
 
 Distribution = Annotated[Uniform | Normal | TruncatedNormal | LogNormal,
@@ -164,10 +164,10 @@ class LocalDisorder(_Frozen):
 
     kind: Literal["local"]
     properties: tuple[Property, ...] = Field(min_length=1)
-    car: int | None = Field(None, ge=1)
-    coupler: int | None = Field(None, ge=1)
-    factor: float | None = Field(None, ge=0, allow_inf_nan=False)
-    value: float | None = Field(None, ge=0, allow_inf_nan=False)
+    car: int | None = Field(default=None, ge=1)
+    coupler: int | None = Field(default=None, ge=1)
+    factor: float | None = Field(default=None, ge=0, allow_inf_nan=False)
+    value: float | None = Field(default=None, ge=0, allow_inf_nan=False)
 
     @model_validator(mode="after")
     def _check(self) -> LocalDisorder:
@@ -207,15 +207,15 @@ class CriticalSpeedAnalysis(_Frozen):
     """Lowest onset of flutter or divergence in [0, u_max] (tracking grid step du)."""
 
     u_max: float = Field(gt=0, le=1000)
-    du: float = Field(0.02, gt=0, le=10)
+    du: float = Field(default=0.02, gt=0, le=10)
 
 
 class LociAnalysis(_Frozen):
     """Tracked eigenvalues on linspace(0, u_max, n_u) for the first `realizations`."""
 
     u_max: float = Field(gt=0, le=1000)
-    n_u: int = Field(301, ge=2, le=100_000)
-    realizations: int = Field(3, ge=0, le=1000)
+    n_u: int = Field(default=301, ge=2, le=100_000)
+    realizations: int = Field(default=3, ge=0, le=1000)
 
 
 class Analyses(_Frozen):
@@ -246,7 +246,7 @@ class SweepAxis(_Frozen):
 class RunOptions(_Frozen):
     """How the study is run; not part of what makes two studies different."""
 
-    block_size: int = Field(200, ge=1, le=1_000_000)
+    block_size: int = Field(default=200, ge=1, le=1_000_000)
 
 
 class Study(_Frozen):
@@ -336,9 +336,38 @@ def _message(err: Mapping[str, Any]) -> str:
     return f"{dotted(loc)}: {msg}{shown}"
 
 
+_BRANCH = re.compile(r"^(float|int|str|bool|tuple\[.*\]|list\[.*\])$")
+
+
+def _one_branch(errors: list[Any]) -> list[Any]:
+    """Errors of a plain union (``float | tuple[float, ...]``) come once per branch, under a
+    loc label naming the branch: keep the branch of the kind the user gave (sequence or
+    scalar) and drop the labels, so the key reads as written in the study file."""
+    seq_prefixes = set()
+    for e in errors:
+        loc = tuple(e["loc"])
+        for i, part in enumerate(loc):
+            if isinstance(part, str) and _BRANCH.match(part):
+                given_seq = len(loc) > i + 1 or isinstance(e.get("input"), list | tuple)
+                if given_seq and "[" in part:
+                    seq_prefixes.add(loc[:i])
+                break
+    out = []
+    for e in errors:
+        loc = tuple(e["loc"])
+        branch = next((i for i, p in enumerate(loc)
+                       if isinstance(p, str) and _BRANCH.match(p)), None)
+        if branch is not None:
+            if ("[" in loc[branch]) != (loc[:branch] in seq_prefixes):
+                continue
+            e = {**e, "loc": loc[:branch] + loc[branch + 1:]}
+        out.append(e)
+    return out or errors
+
+
 def study_error(exc: pydantic.ValidationError, prefix: str = "") -> StudyError:
     """One StudyError naming every failing key (first line: the first key)."""
-    msgs = [_message(e) for e in exc.errors()]
+    msgs = list(dict.fromkeys(_message(e) for e in _one_branch(list(exc.errors()))))
     text = "; ".join(msgs)
     return StudyError(f"{prefix}{text}")
 

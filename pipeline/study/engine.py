@@ -34,6 +34,8 @@ from pipeline.study.store import (
 )
 
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+SCHEDULER_TIMEOUT = 10.0  # s to reach a --scheduler before giving up
+WORKERS_TIMEOUT = 120.0  # s for the first worker of a --scheduler to appear
 
 
 class RunError(RuntimeError):
@@ -86,6 +88,7 @@ def prepare_store(rs: ResolvedStudy, path: Path, *, overwrite: bool, measures: b
                   ) -> StoreWriter:
     """Create, replace or reopen the store; refuse anything that would corrupt one."""
     path = Path(path)
+    _check_writable(path)
     if path.exists():
         if overwrite:
             empty_dir = path.is_dir() and not any(path.iterdir())
@@ -100,6 +103,31 @@ def prepare_store(rs: ResolvedStudy, path: Path, *, overwrite: bool, measures: b
     else:
         create_store(path, rs, measures, overwrite=False)
     return StoreWriter(path, rs, measures)
+
+
+def _writable(path: Path) -> bool:
+    # root passes os.access whatever the mode bits: honour a store made read-only (chmod a-w)
+    return os.access(path, os.W_OK) and bool(path.stat().st_mode & 0o222)
+
+
+def _check_writable(path: Path) -> None:
+    """StoreError unless the store (or the directory it will be created in) is writable."""
+    if path.exists() and not path.is_dir():
+        raise StoreError(f"{path}: exists and is a file, not a store directory; give --store a "
+                         "directory path (it is created if missing)")
+    if not path.exists():
+        parent = path.parent
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
+        if not (parent.is_dir() and _writable(parent)):
+            raise StoreError(f"{path}: cannot create the store, {parent} is not a writable "
+                             "directory")
+        return
+    dirs = [path] + [d for d in path.iterdir() if d.is_dir()]
+    locked = [d for d in dirs if not _writable(d)]
+    if locked:
+        raise StoreError(f"{path}: store is read-only (no write permission on {locked[0]}); "
+                         f"make it writable (chmod -R u+w {path}) or give another --store")
 
 
 def _tasks(rs: ResolvedStudy, writer: StoreWriter, measures: bool
@@ -124,9 +152,19 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[An
     from distributed import Client, LocalCluster
 
     if scheduler:
-        client = Client(scheduler, timeout="30s")
         try:
-            client.wait_for_workers(1, timeout=120)
+            client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT:g}s")
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise RunError(f"cannot reach the Dask scheduler at {scheduler} within "
+                           f"{SCHEDULER_TIMEOUT:g} s ({type(exc).__name__}: {exc}); check the "
+                           "address or start one with 'dask scheduler'") from None
+        try:
+            try:
+                client.wait_for_workers(1, timeout=WORKERS_TIMEOUT)
+            except TimeoutError:
+                raise RunError(f"the Dask scheduler at {scheduler} has no workers after "
+                               f"{WORKERS_TIMEOUT:g} s; start some with 'dask worker "
+                               f"{scheduler}'") from None
             n = sum(int(v) for v in client.nthreads().values())
             yield client, max(n, 1)
         finally:
@@ -135,7 +173,7 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[An
     n = workers or default_workers()
     with dask.config.set({"distributed.nanny.pre-spawn-environ": BLAS_ENV}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR,
+                               dashboard_address=":0", silence_logs=logging.ERROR,
                                env=BLAS_ENV)
     try:
         client = Client(cluster)

@@ -141,8 +141,9 @@ def build_base(spec: ModelSpec) -> TrainParameters:
         k: v for k, v in spec.dimensionless.model_dump().items() if v is not None}
     try:
         if si:
-            kwargs = {k: np.asarray(v, dtype=float) if isinstance(v, tuple) else v
-                      for k, v in si.items()}
+            kwargs: dict[str, Any] = {
+                k: np.asarray(v, dtype=float) if isinstance(v, tuple) else v
+                for k, v in si.items()}
             base = TrainParameters.from_si(n_cars=spec.n_cars, model=spec.preset,
                                            rigid_joints=rigid, **kwargs)
         else:
@@ -164,7 +165,7 @@ def _lowest_delta(dist: Any) -> float:
     if isinstance(dist, Uniform | TruncatedNormal):
         return float(dist.low)
     if isinstance(dist, LogNormal):
-        return -1.0 + 1e-300  # exp(.) > 0
+        return math.nextafter(-1.0, 0.0)  # factor exp(.) > 0
     return -math.inf
 
 

@@ -18,9 +18,20 @@ KIND_ATTRS: dict[str, Any] = {
     "flag_values": [0, 1, 2],
     "flag_meanings": "none flutter divergence",
 }
+# solver_flag bits (pipeline.study.guards): 1 and 2 say which values are NaN (0 for integers)
+MODAL_INVALID, STABILITY_INVALID, MODAL_RESIDUAL, MODAL_ILL_CONDITIONED = 1, 2, 4, 8
+ONSET_INCONSISTENT, SEARCH_FAILED, MODE_AMBIGUOUS = 16, 32, 64
 SOLVER_FLAG_ATTRS: dict[str, Any] = {
-    "flag_masks": [1, 2],
-    "flag_meanings": "modal_nonfinite stability_failed",
+    "flag_masks": [1, 2, 4, 8, 16, 32, 64],
+    "flag_meanings": "modal_invalid stability_invalid modal_residual ill_conditioned "
+                     "onset_inconsistent search_failed mode_ambiguous",
+    "comment": "1: the modal values (frequency, mode_shape, measures) of the realization are "
+               "NaN (integers 0); 2: its critical-speed values are NaN (integers 0), not a "
+               "stable train; 4: a mode failed the eigen-residual or finiteness check; 8: "
+               "ill-conditioned, estimated relative error of omega^2 above 1e-3; 16: the "
+               "reported onset (or 'stable up to u_max') disagrees with the spectrum of A(u) "
+               "there; 32: the critical-speed search failed; 64: the mode that loses "
+               "stability first is uncertain (u and the frequency are kept)",
 }
 CLASS_ATTRS: dict[str, Any] = {
     "flag_values": [0, 1, 2],

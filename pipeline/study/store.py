@@ -48,6 +48,20 @@ class StoreError(ValueError):
     """The store cannot be used for this run (other study, other block size, not a store)."""
 
 
+def _array(group: zarr.Group, name: str) -> zarr.Array:
+    node = group[name]
+    if not isinstance(node, zarr.Array):
+        raise KeyError(f"{name} is not an array")
+    return node
+
+
+def _group(group: zarr.Group, name: str) -> zarr.Group:
+    node = group[name]
+    if not isinstance(node, zarr.Group):
+        raise KeyError(f"{name} is not a group")
+    return node
+
+
 # ------------------------------------------------------------------ template
 def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
     """The variables this study's store holds."""
@@ -128,7 +142,7 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
         "pipeline_version": pipeline.__version__,
         "study_name": st.name,
         "study_description": st.description,
-        "study": canonical_json(st.model_dump(mode="python")),
+        "study": canonical_json(st.model_dump(mode="python", exclude={"run"})),
         "study_hash": rs.study_hash,
         "seed": int(st.seed),
         "seed_scheme": "numpy SeedSequence(seed, spawn_key=(point, realization)); point = flat "
@@ -228,12 +242,11 @@ def read_state(path: Path) -> StoreState:
     try:
         root = zarr.open_group(path, mode="r", use_consolidated=False)
         attrs = dict(root.attrs)
-        ledger = root[LEDGER]
-        assert isinstance(ledger, zarr.Group)
-        bw = np.asarray(ledger["block_writes"][...])
-        pw = np.asarray(ledger["point_writes"][...])
+        ledger = _group(root, LEDGER)
+        bw = np.asarray(_array(ledger, "block_writes")[...])
+        pw = np.asarray(_array(ledger, "point_writes")[...])
         block_size = int(ledger.attrs["block_size"])  # type: ignore[arg-type]
-    except (KeyError, AssertionError, ValueError, OSError) as exc:
+    except (KeyError, ValueError, OSError) as exc:
         raise StoreError(f"{path}: not a complete pipeline study store ({exc})") from None
     if "schema_version" not in attrs or "study_hash" not in attrs:
         raise StoreError(f"{path}: not a pipeline study store (no schema_version/study_hash)")
@@ -244,8 +257,11 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
     """Refuse, with a clear message, to resume ``state`` with a different run."""
     a, p = state.attrs, state.path
     if a.get("schema_version") != SCHEMA_VERSION:
+        newer = isinstance(a.get("schema_version"), int) and a["schema_version"] > SCHEMA_VERSION
+        hint = ("written by a newer pipeline: upgrade pipeline to resume it, or use "
+                "--overwrite to recompute" if newer else "use --overwrite to recompute")
         raise StoreError(f"{p}: store schema_version {a.get('schema_version')} differs from "
-                         f"this pipeline's {SCHEMA_VERSION}; use --overwrite to recompute")
+                         f"this pipeline's {SCHEMA_VERSION}; {hint}")
     if a.get("study_hash") != rs.study_hash:
         raise StoreError(
             f"{p}: holds a different study ('{a.get('study_name')}', hash "
@@ -266,55 +282,62 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
 
 
 # ------------------------------------------------------------------ writes
-def _region(rs: ResolvedStudy, point: StudyPoint) -> dict[str, slice]:
-    return {d: slice(i, i + 1) for d, i in zip(rs.sweep_dims, point.position, strict=True)}
-
-
-def _dataset(rs: ResolvedStudy, specs: dict[str, VarSpec], arrays: dict[str, np.ndarray],
-             group: str) -> xr.Dataset:
-    lead = (1,) * len(rs.sweep_dims)
-    data = {}
-    for name, spec in specs.items():
-        if spec.group != group:
-            continue
-        if name not in arrays:
-            raise KeyError(f"task result lacks {name!r}")
-        arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
-        data[name] = (rs.sweep_dims + spec.dims, arr.reshape(lead + arr.shape))
-    return xr.Dataset(data)
+def _selection(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec,
+               realizations: slice | None) -> tuple[slice, ...]:
+    sel = [slice(i, i + 1) for i in point.position]
+    for d in spec.dims:
+        sel.append(realizations if d == "realization" and realizations is not None
+                   else slice(None))
+    return tuple(sel)
 
 
 class StoreWriter:
-    """The single writer of a run: region writes of whole chunks, then the ledger."""
+    """The single writer of a run: region writes of whole chunks, then the ledger.
+
+    Writes go straight to the template's Zarr arrays (the variables' dtypes need no CF
+    encoding: floats keep NaN as their fill value, integers have none), which costs a few
+    milliseconds per block where ``Dataset.to_zarr(region=...)`` costs a few hundred.
+    """
 
     def __init__(self, path: Path, rs: ResolvedStudy, measures: bool):
         self.path = Path(path)
         self.rs = rs
         self.specs = variable_specs(rs, measures)
         root = zarr.open_group(self.path, mode="r+", use_consolidated=False)
-        ledger = root[LEDGER]
-        assert isinstance(ledger, zarr.Group)
-        self._block_writes = ledger["block_writes"]
-        self._block_time = ledger["block_finished_unix"]
-        self._point_writes = ledger["point_writes"]
+        # every chunk of a written block is stored, all-NaN/all-zero ones too: a done block
+        # with a missing chunk has then lost data (pipeline verify reports it)
+        self._arrays = {name: _array(root, name).with_config({"write_empty_chunks": True})
+                        for name in self.specs}
+        ledger = _group(root, LEDGER)
+        self._block_writes = _array(ledger, "block_writes")
+        self._block_time = _array(ledger, "block_finished_unix")
+        self._point_writes = _array(ledger, "point_writes")
         self.block_counts = np.asarray(self._block_writes[...])
         self.point_counts = np.asarray(self._point_writes[...])
 
-    def _write(self, ds: xr.Dataset, region: dict[str, slice]) -> None:
-        if ds.data_vars:
-            ds.to_zarr(self.path, region=region, mode="r+", consolidated=False)
+    def _write(self, point: StudyPoint, arrays: dict[str, np.ndarray], group: str,
+               realizations: slice | None) -> None:
+        lead = (1,) * len(self.rs.sweep_dims)
+        for name, spec in self.specs.items():
+            if spec.group != group:
+                continue
+            if name not in arrays:
+                raise KeyError(f"task result lacks {name!r}")
+            arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
+            self._arrays[name][_selection(self.rs, point, spec, realizations)] = arr.reshape(
+                lead + arr.shape)
 
     def write_block(self, point: StudyPoint, block: int, arrays: dict[str, np.ndarray]) -> None:
         start, stop = self.rs.block_range(block)
-        region = _region(self.rs, point) | {"realization": slice(start, stop)}
-        self._write(_dataset(self.rs, self.specs, arrays, "block"), region)
+        assert start % self.rs.block_size == 0  # whole chunks only
+        self._write(point, arrays, "block", slice(start, stop))
         count = int(self.block_counts[point.index, block]) + 1
         self._block_time[point.index, block] = time.time()
         self._block_writes[point.index, block] = count  # ledger entry last: the data are in
         self.block_counts[point.index, block] = count
 
     def write_point(self, point: StudyPoint, arrays: dict[str, np.ndarray]) -> None:
-        self._write(_dataset(self.rs, self.specs, arrays, "point"), _region(self.rs, point))
+        self._write(point, arrays, "point", None)
         count = int(self.point_counts[point.index]) + 1
         self._point_writes[point.index] = count
         self.point_counts[point.index] = count
