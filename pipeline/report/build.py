@@ -21,6 +21,7 @@ from matplotlib.figure import Figure
 
 import pipeline
 from pipeline import stats
+from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
 from pipeline.report._common import FigureUnavailable, default_point, point_label
 from pipeline.report._store import Ledger, open_store
 from pipeline.report.distributions import (
@@ -130,8 +131,8 @@ def _specs(ds: xr.Dataset, summary: xr.Dataset) -> list[_FigSpec]:
                  "γ (decay rate of the mode envelope per car), participation ratio and MAC "
                  "with the ordered mode of the same rank, per mode: boxes (quartiles), dots "
                  "(realizations), black diamonds (ordered train), dotted lines (class "
-                 "thresholds: strong if γN ≥ 4 or PR ≤ 0.25; weak if not strong and "
-                 "MAC < 0.8)." + where,
+                 f"thresholds of pipeline.localization: strong if γN ≥ {STRONG_GAMMA_N:g} or "
+                 f"PR ≤ {STRONG_PR:g}; weak if not strong and MAC < {WEAK_MAC:g})." + where,
                  lambda: fig_localization(ds)),
         _FigSpec("strong_probability", "Probability of strong localization",
                  "P(strong) per mode with 95 % Wilson score intervals"
@@ -191,7 +192,7 @@ def _per_mode_html(table: pd.DataFrame) -> str:
         for m in modes:
             r = by_mode.get(m)
             cells.append("" if r is None else _cell(r["estimate"], r["ci_lower"], r["ci_upper"]))
-        units = str(grp["units"].iloc[0])
+        units = _units(grp["units"].iloc[0])
         phys = grp["physical_units"].iloc[0]
         if isinstance(phys, str):
             for i, m in enumerate(modes):
@@ -219,11 +220,15 @@ def _train_html(table: pd.DataFrame, confidence: float) -> str:
                     + f" {r['physical_units']}")
         rows.append("<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in (
             str(r["statistic"]), format_value(r["estimate"]),
-            _ci_only(r), str(r["units"]),
+            _ci_only(r), _units(r["units"]),
             phys)) + "</tr>")
     return (f"<table><thead><tr><th>statistic</th><th>estimate</th><th>{confidence:.0%} CI"
             "</th><th>units</th><th>train speed</th></tr></thead>"
             f"<tbody>{''.join(rows)}</tbody></table>")
+
+
+def _units(u: Any) -> str:
+    return "–" if str(u) == "1" else str(u)
 
 
 def _ci_only(r: pd.Series) -> str:
@@ -251,7 +256,7 @@ border-bottom:1px solid #ccc}
 .partial{background:#fff4e0;border:1px solid #e0b060}
 table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
 td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}
-th{background:#f2f2f2}td:first-child{text-align:left}
+th{background:#f2f2f2}td:first-child,th:first-child{text-align:left}
 figure{margin:1.2em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.9em;color:#444}
 .notes li{color:#7a4b00}footer{margin-top:2.5em;font-size:.85em;color:#555;
@@ -379,7 +384,8 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any], ledger: Led
 <p>Estimates with their {conf:.0%} confidence intervals in brackets. Speeds are dimensionless
 (u = U √(m0/(k0 a))) with the train speed in km/h beside them; frequencies ω are dimensionless
 with Hz beneath; u_cr statistics are over realizations that lost stability below u_max.
-Files: tables/summary.csv, tables/instability_split.csv, tables/quantiles.csv.</p>
+Units "–": dimensionless. Files: tables/summary.csv, tables/instability_split.csv,
+tables/quantiles.csv.</p>
 {summary_html}
 {split_html}
 {notes_html}

@@ -62,9 +62,9 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
         nb = bins or int(np.clip(np.sqrt(len(df)) * 2, 8, 40))
         sns.histplot(data=df, x="u", hue="onset", hue_order=cats, multiple="stack", bins=nb,
                      palette=palette, ax=a0, edgecolor="white", linewidth=0.5)
-        leg = a0.get_legend()
-        if leg is not None:
-            leg.set_title("first instability")
+        if a0.get_legend() is not None:
+            sns.move_legend(a0, "upper right", title="first instability", fontsize=7,
+                            title_fontsize=7, frameon=False)
     u_ord = float(d["ordered_critical_speed"]) if "ordered_critical_speed" in d else np.nan
     lines = []
     for a in (a0, a1):
@@ -73,6 +73,10 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
                                    label=f"ordered u_cr = {u_ord:.3f} ({u_ord * factor:.0f} km/h)"))
         a.set_xlabel("critical flow speed u_cr (dimensionless)")
         kmh_axis(a, factor)
+    if np.isfinite(u_ord):
+        a0.annotate("ordered", (u_ord, 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(-3, -4), textcoords="offset points", rotation=90, ha="right",
+                    va="top", fontsize=7)
     stable = n - len(df)
     a0.set_ylabel("realizations")
     a0.set_title(f"u_cr of {n} realizations" + (f"; {stable} stable up to u_max" if stable
@@ -86,7 +90,7 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     if np.isfinite(u_ord):
         below = float(np.mean(np.r_[xs < u_ord, np.zeros(stable, bool)]))
         a1.set_title(f"P(u_cr < ordered) = {below:.2f}", fontsize=9, loc="left")
-    a1.legend(fontsize=7, loc="upper left")
+    a1.legend(fontsize=7, loc="lower right")
     return {"axes": [a0, a1], "ordered_lines": lines, "ecdf": ecdf, "categories": cats,
             "n": n}
 
@@ -111,13 +115,15 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
                      ) -> dict[str, Any]:
     """Distributions per mode of gamma, PR and MAC (box plots with the realizations as dots,
     up to 400 per mode), the ordered train's values as black diamonds and the class
-    thresholds (gamma N = 4 and PR = 0.25 for strong, MAC = 0.8 for weak) as dotted lines.
+    thresholds of pipeline.localization (STRONG_GAMMA_N, STRONG_PR, WEAK_MAC) as dotted lines.
     Returns ``axes`` (gamma, PR, MAC) and ``thresholds`` {measure: Line2D}."""
     d = at_point(ds, point)
     need(d, "localization_factor", "participation_ratio", "mac_ordered")
     all_modes = [int(m) for m in d["mode"].values]
     modes = list(modes) if modes is not None else all_modes[:8]
     df = _measure_frame(d, modes)
+    if df.empty:
+        raise FigureUnavailable("no completed realization")
     axs = axes_list(ax, 3, ncols=3, figsize=(12.0, 3.6))
     n_cars = d.sizes["car"]
     spec = {
@@ -133,9 +139,14 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     for a, (name, (label, thr, thr_label, ordered)) in zip(axs, spec.items(), strict=True):
         sub = df[df["measure"] == name]
         if not sub.empty:
-            sns.boxplot(data=sub, x="mode", y="value", hue="mode", palette=pal, order=modes,
-                        hue_order=modes, ax=a, fliersize=0, width=0.55, legend=False,
-                        boxprops={"alpha": 0.35})
+            groups = [sub.loc[sub["mode"] == m, "value"].to_numpy() for m in modes]
+            keep = [i for i, g in enumerate(groups) if g.size]
+            bp = a.boxplot([groups[i] for i in keep], positions=keep, widths=0.55,
+                           patch_artist=True, showfliers=False,
+                           medianprops={"color": "0.2"})
+            for i, box in zip(keep, bp["boxes"], strict=True):
+                box.set_facecolor(pal[modes[i]])
+                box.set_alpha(0.35)
             sns.stripplot(data=sub, x="mode", y="value", hue="mode", palette=pal, order=modes,
                           hue_order=modes, ax=a, size=2.5, alpha=0.6, jitter=0.2,
                           legend=False)
@@ -148,12 +159,15 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
         elif name == "mac_ordered":
             a.plot(np.arange(len(modes)), np.ones(len(modes)), linestyle="none", marker="D",
                    markersize=5, color=ORDERED_COLOR, label="ordered train")
+        a.set_xticks(np.arange(len(modes)), [str(m) for m in modes])
+        a.set_xlim(-0.6, len(modes) - 0.4)
         a.set_xlabel("mode")
         a.set_ylabel(label)
         a.legend(fontsize=7, loc="best")
     axs[1].set_ylim(0, 1.05)
     axs[2].set_ylim(-0.02, 1.05)
-    axs[0].set_ylim(bottom=0)
+    top = axs[0].get_ylim()[1]
+    axs[0].set_ylim(-0.03 * top, top)
     return {"axes": axs, "thresholds": thresholds, "modes": modes}
 
 
@@ -194,7 +208,9 @@ def fig_strong_probability(ds: xr.Dataset, ax: Axes | None = None, *,
     a.set_ylabel("P(strong localization)")
     a.set_ylim(-0.03, 1.03)
     conf = s.attrs.get("confidence", 0.95)
-    a.set_title(f"with {conf:.0%} Wilson intervals", fontsize=9, loc="left")
+    rest = {k: v for k, v in pt.items() if sweep and k != sweep[0]}
+    a.set_title(f"with {conf:.0%} Wilson intervals" + (f"; {point_label(rest)}" if rest else ""),
+                fontsize=9, loc="left")
     a.legend(fontsize=7, loc="best")
     return {"axes": [a], "errorbars": bars}
 
@@ -236,6 +252,8 @@ def fig_convergence(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
             usable.append((name, mode))
     if not usable:
         raise FigureUnavailable("the store has none of the variables the statistics need")
+    if not stats.completed(d).any():
+        raise FigureUnavailable("no completed realization")
     axs = axes_list(ax, len(usable), ncols=2, figsize=(11.0, 3.0 * ((len(usable) + 1) // 2)))
     lines = {}
     factor = stats.kmh_per_u(ds)

@@ -172,6 +172,8 @@ def fig_infinite_chain(ds: xr.Dataset, ax: Axes | None = None, *,
     if not uniform:
         raise FigureUnavailable("the ordered train is not uniform (no periodic cell)")
     done = stats.completed(d).values
+    if not done.any():
+        raise FigureUnavailable("no completed realization")
     w = d["frequency"].values[done]
     g = d["localization_factor"].values[done]
     lo, hi = np.nanmin(w), np.nanmax(w)
@@ -184,9 +186,15 @@ def fig_infinite_chain(ds: xr.Dataset, ax: Axes | None = None, *,
                    linewidth=0, label="±2 s.e. over chains")
     (curve,) = a.plot(omega, res.gamma, color="black", linewidth=1.6,
                       label=f"infinite chain ({n_chains} × {n_cells} cells)")
-    for j, m in enumerate(d["mode"].values):
-        a.plot(w[:, j], g[:, j], linestyle="none", marker="o", markersize=3.5, alpha=0.7,
-               color=mode_color(int(m)), label=f"train of {d.sizes['car']} cars, mode {m}")
+    modes = np.broadcast_to(d["mode"].values, w.shape)
+    ok = np.isfinite(w) & np.isfinite(g)
+    dots = a.scatter(w[ok], g[ok], c=modes[ok], cmap="viridis", s=9, alpha=0.6,
+                     linewidths=0, zorder=2,
+                     label=f"finite train ({d.sizes['car']} cars), colour = mode")
+    if modes.max() > modes.min():
+        cb = a.figure.colorbar(dots, ax=a)
+        cb.set_label("mode (rank by frequency)")
+    curve.set_zorder(4)
     a.set_xlabel("ω (dimensionless circular frequency)")
     a.set_ylabel("localization factor γ (per car)")
     a.set_ylim(bottom=0)
