@@ -16,6 +16,7 @@ from pipeline.localization import (
     cell_matrix,
     infinite_chain_gamma,
     localization_factor,
+    nominal_cell,
     ordered_exponents,
     peak_car,
 )
@@ -89,6 +90,18 @@ def test_input_errors() -> None:
         infinite_chain_gamma(p.replace(k_f=np.linspace(1, 2, 16)), 0.4, {})
     with pytest.raises(ValueError, match="low <= high"):
         Uniform(1.0, 0.0)
+    with pytest.raises(ValueError, match="missing keys"):
+        infinite_chain_gamma({"k_f": 1.0}, 0.4, {})
+
+
+def test_nominal_cell_mapping_equals_train() -> None:
+    p = TrainParameters.paper("LEB")
+    cell = {**nominal_cell(p), "beta": p.beta, "rigid_joints": True}
+    w = np.array([0.3, 0.5])
+    np.testing.assert_array_equal(cell_matrices(cell, w, {}), cell_matrices(p, w, {}))
+    a = infinite_chain_gamma(cell, w, {"k_fb": Uniform(0, 0.1)}, n_cells=500, n_chains=2)
+    b = infinite_chain_gamma(p, w, {"k_fb": Uniform(0, 0.1)}, n_cells=500, n_chains=2)
+    np.testing.assert_array_equal(a.gamma, b.gamma)
 
 
 # ------------------------------------------------------------------ long finite train

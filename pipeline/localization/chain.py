@@ -119,6 +119,26 @@ def nominal_cell(params: TrainParameters) -> dict[str, float]:
     }
 
 
+_CELL_KEYS = ("half_length", "mass", "inertia", "added_mass_y", "added_mass_alpha", "k_f", "k_b",
+              "k_eta", "k_alpha", "beta")
+
+Nominal = TrainParameters | Mapping[str, float]
+
+
+def _resolve_cell(params: Nominal) -> tuple[dict[str, float], float, bool]:
+    """(nominal cell, beta, rigid_joints) from a uniform train or a nominal-cell mapping."""
+    if isinstance(params, TrainParameters):
+        return nominal_cell(params), float(params.beta), bool(params.rigid_joints)
+    missing = [k for k in _CELL_KEYS if k not in params]
+    if missing:
+        raise ValueError(
+            f"nominal cell: missing keys {missing}; a mapping needs {list(_CELL_KEYS)} "
+            "(and optionally rigid_joints), as returned by nominal_cell plus beta"
+        )
+    cell = {k: float(params[k]) for k in _CELL_KEYS if k != "beta"}
+    return cell, float(params["beta"]), bool(params.get("rigid_joints", False))
+
+
 def _factors(disorder: Mapping[str, Distribution], rngs: dict[str, list[np.random.Generator]],
              n_chains: int, n: int) -> dict[str, FloatArray]:
     out: dict[str, FloatArray] = {}
@@ -134,14 +154,15 @@ def _factors(disorder: Mapping[str, Distribution], rngs: dict[str, list[np.rando
     return out
 
 
-def cell_matrices(params: TrainParameters, omega: ArrayLike,
+def cell_matrices(params: Nominal, omega: ArrayLike,
                   factors: Mapping[str, FloatArray]) -> FloatArray:
     """Transfer matrices of perturbed copies of the nominal cell.
 
-    ``factors``: property name -> 1 + delta, arrays of one common shape S (missing = 1);
-    ``omega`` (F,) -> (F, *S, 4, 4).
+    ``params``: a uniform train, or a nominal-cell mapping (the keys of :func:`nominal_cell`
+    plus ``beta`` and optionally ``rigid_joints``). ``factors``: property name -> 1 + delta,
+    arrays of one common shape S (missing = 1); ``omega`` (F,) -> (F, *S, 4, 4).
     """
-    c = nominal_cell(params)
+    c, beta, rigid = _resolve_cell(params)
     shape = np.broadcast_shapes(*(np.shape(f) for f in factors.values())) if factors else ()
     one = np.ones(shape)
 
@@ -160,13 +181,13 @@ def cell_matrices(params: TrainParameters, omega: ArrayLike,
         k_b=c["k_b"] * kfb * fac("k_b"),
         k_eta=c["k_eta"] * fac("k_eta"),
         k_alpha=c["k_alpha"] * fac("k_alpha"),
-        beta=params.beta,
-        rigid_joints=params.rigid_joints,
+        beta=beta,
+        rigid_joints=rigid,
     )
 
 
 def infinite_chain_gamma(
-    params: TrainParameters,
+    params: Nominal,
     omega: ArrayLike,
     disorder: Mapping[str, Distribution],
     *,
@@ -178,7 +199,8 @@ def infinite_chain_gamma(
     """Localization factor gamma(omega) of the infinite train with per-cell disorder, u = 0.
 
     ``params``: a uniform train giving the nominal cell (e.g. ``TrainParameters.paper("LTB")``;
-    ``rigid_joints`` selects the exact LEB joint). ``omega`` scalar or (n_freq,).
+    ``rigid_joints`` selects the exact LEB joint), or a nominal-cell mapping (see
+    :func:`cell_matrices`). ``omega`` scalar or (n_freq,).
     ``disorder``: property -> :class:`Uniform` or :class:`Normal` relative perturbation
     (names in the module docstring; ``{}`` gives the ordered chain). Each of ``n_chains``
     independent chains runs ``burn_in`` (default n_cells // 10) cells to align the QR frame
@@ -196,6 +218,7 @@ def infinite_chain_gamma(
     burn = n_cells // 10 if burn_in is None else int(burn_in)
     if burn < 0:
         raise ValueError(f"burn_in: must be >= 0 cells, got {burn_in}")
+    _resolve_cell(params)  # validate before drawing
     w = np.atleast_1d(np.asarray(omega, dtype=float))
     if w.ndim != 1:
         raise ValueError(f"omega: expected a scalar or 1-D array, got shape {w.shape}")
@@ -225,7 +248,7 @@ def infinite_chain_gamma(
     return ChainGamma(w, g.mean(axis=-1), np.asarray(err), ex, n_cells, burn)
 
 
-def ordered_exponents(params: TrainParameters, omega: ArrayLike) -> FloatArray:
+def ordered_exponents(params: Nominal, omega: ArrayLike) -> FloatArray:
     """Exact exponents of the ordered chain, ln |eigenvalues of T(omega)| descending,
     (...) -> (..., 4). gamma of the ordered chain is the second (0 in a pass band)."""
     w = np.asarray(omega, dtype=float)
@@ -234,7 +257,7 @@ def ordered_exponents(params: TrainParameters, omega: ArrayLike) -> FloatArray:
     return np.asarray(-np.sort(-lam, axis=-1))
 
 
-def pass_band(params: TrainParameters, omega: ArrayLike, tol: float = 1e-7) -> NDArray[np.bool_]:
+def pass_band(params: Nominal, omega: ArrayLike, tol: float = 1e-7) -> NDArray[np.bool_]:
     """True where the ordered cell has a propagating wave (an eigenvalue with |lambda| = 1)."""
     ex = ordered_exponents(params, omega)
     return np.asarray(np.min(np.abs(ex), axis=-1) <= tol)
