@@ -119,8 +119,9 @@ def localization_factor(amplitudes: ArrayLike, noise_floor: float = NOISE_FLOOR)
       does cut a mode's tail, the fit is repeated over the cars within
       |j - j_peak| <= 0.5 ln(1 / noise_floor) / gamma_1 (:data:`FIT_RANGE`; gamma_1 from the
       first fit), where the mean tail lies ~12 e-folds above the floor and the cut hardly ever
-      acts. On 2000-car trains this brings the mean over modes to within a few % of the
-      infinite chain's Lyapunov exponent (the first fit alone is 5-12 % low).
+      acts. On 2000-5000-car trains this brings the mean over the modes of a frequency window
+      to 0-9 % (typically 1-4 %) below the infinite chain's Lyapunov exponent; the first fit
+      alone is 5-12 % low.
     - If no car besides the peak remains, the mode sits on one car and gamma is reported as
       the lower bound ln(1 / noise_floor) (~25 per car). An all-zero mode gives NaN.
 
@@ -191,17 +192,18 @@ def localization_class(
     strong).
 
     How the numbers were chosen (paper train, N = 16, u = 0, 1000 realizations per
-    distributed cell of Table 2, uniform delta on [0, 0.1]); "max gamma N" is the largest over
-    the lowest three modes of a realization, quoted as 5 % / 50 % / 95 % quantiles:
+    distributed cell of Table 2 and two seeds, uniform delta on [0, 0.1]); "max gamma N" is
+    the largest over the lowest three modes of a realization, "min PR" the smallest, quoted
+    as 5 % / 50 % / 95 % quantiles:
 
     ====================  ===================  ==================  ===========
     cell                  max gamma N          min PR              P(strong)
     ====================  ===================  ==================  ===========
-    LTB m distributed     11.9 / 15.5 / 17.4   0.067 / 0.088 / .15   1.000
-    LTB k_f,k_b distr.    12.5 / 16.0 / 18.0   0.067 / 0.083 / .14   1.000
+    LTB m distributed     11.9 / 15.5 / 17.4   0.067 / 0.088 / 0.15  1.000
+    LTB k_f,k_b distr.    12.5 / 16.0 / 18.0   0.067 / 0.083 / 0.14  0.999-1.000
     LTB k_alpha, k_eta    < 0.02               > 0.67                0
-    LEB m distributed     0.88 / 3.6 / 6.6     0.24 / 0.41 / 0.68    0.007
-    LEB k_f,k_b distr.    0.92 / 3.5 / 6.6     0.23 / 0.40 / 0.68    0.007
+    LEB m distributed     0.88 / 3.5 / 6.5     0.23 / 0.41 / 0.68    0.005-0.007
+    LEB k_f,k_b distr.    0.92 / 3.5 / 6.6     0.23 / 0.40 / 0.68    0.007-0.009
     LEB k_alpha           < 0.002              0.72                  0
     local defects         15.5 - 23.4 (mode 1) 0.06 - 0.22           1
     ====================  ===================  ==================  ===========
