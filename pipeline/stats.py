@@ -124,15 +124,22 @@ def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
 
 
 def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[str, int | None]:
-    """Realizations done / planned, and blocks done / planned from the store's ledger
-    ``block_writes`` (point, block) when given (None otherwise). ``planned`` is the product of
-    the realization and sweep sizes."""
-    done = int(completed(ds).sum())
+    """Realizations done / planned, blocks done / planned from the store's ledger
+    ``block_writes`` (point, block) when given (None otherwise), and how many written
+    realizations carry a solver flag. ``planned`` is the product of the realization and sweep
+    sizes; ``done`` counts the ledger's ``realization_done`` mask when the Dataset has one
+    (written realizations, flagged or not), else :func:`completed`."""
+    written = (ds["realization_done"].astype(bool) if "realization_done" in ds
+               else completed(ds))
+    flagged = 0
+    if "solver_flag" in ds:
+        flagged = int(((ds["solver_flag"] != 0) & written).sum())
     planned = int(np.prod([ds.sizes[d] for d in (*sweep_dims(ds), "realization")]))
     bw = None if block_writes is None else np.asarray(block_writes)
     return {
-        "realizations_done": done,
+        "realizations_done": int(written.sum()),
         "realizations_planned": planned,
+        "realizations_flagged": flagged,
         "blocks_done": None if bw is None else int(np.count_nonzero(bw)),
         "blocks_planned": None if bw is None else int(bw.size),
     }

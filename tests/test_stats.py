@@ -264,3 +264,15 @@ def test_errors_name_the_choices() -> None:
         summarize(ds, ci_method="jackknife")  # type: ignore[arg-type]
     with pytest.raises(StatisticError, match="confidence"):
         summarize(ds, confidence=95)
+
+
+def test_solver_flags_leave_realizations_out_of_speed_statistics() -> None:
+    ds = synthetic(20, seed=11)
+    flag = np.zeros(20, np.int8)
+    flag[[2, 5]] = 2  # stability search failed: its u_cr (NaN) is not "stable"
+    ds["solver_flag"] = ("realization", flag)
+    ds["critical_speed"][{"realization": [2, 5]}] = np.nan
+    s = summarize(ds)
+    assert int(s["critical_speed_n_valid"]) == 18 and int(s["n_completed"]) == 20
+    assert s["unstable_probability"] == pytest.approx(1.0)  # the two failures are not stable
+    assert completion(ds)["realizations_flagged"] == 2

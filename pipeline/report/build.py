@@ -271,12 +271,16 @@ def _status_html(c: dict[str, Any]) -> str:
     blocks = ""
     if c.get("blocks_planned") is not None:
         blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
+    flagged = ""
+    if c.get("realizations_flagged"):
+        flagged = (f" {c['realizations_flagged']} realization(s) carry a solver flag "
+                   "(solver_flag) and are left out of the statistics they affect.")
     if done >= planned:
         return (f'<div class="status complete">Complete: {done} / {planned} realizations '
-                f"done{blocks}.</div>")
+                f"done{blocks}.{flagged}</div>")
     return (f'<div class="status partial">Partly complete: {done} / {planned} realizations '
             f"done ({frac:.0%}){blocks}. All statistics and figures use the completed "
-            "realizations only.</div>")
+            f"realizations only.{flagged}</div>")
 
 
 def build_report(store_path: str | Path, out_dir: str | Path | None = None) -> ReportResult:
