@@ -21,10 +21,18 @@ from pipeline import stability
 from pipeline.modal import ModalResult, modal_analysis
 from pipeline.model.matrices import TrainBatch, assemble
 from pipeline.model.parameters import TrainParameters
+from pipeline.study import guards
 from pipeline.study.config import CriticalSpeedAnalysis, LociAnalysis
 from pipeline.study.disorder import disordered_batch, draw_factors
 from pipeline.study.resolve import StudyPoint
-from pipeline.study.schema import KIND_CODES, MEASURE_KEYS, factor_name
+from pipeline.study.schema import (
+    KIND_CODES,
+    MEASURE_KEYS,
+    MODAL_INVALID,
+    SEARCH_FAILED,
+    STABILITY_INVALID,
+    factor_name,
+)
 
 Arrays = dict[str, np.ndarray]
 
@@ -62,7 +70,7 @@ def measures_function() -> Callable[..., dict[str, Any]] | None:
             continue
         fn = getattr(mod, "mode_measures", None)
         if callable(fn):
-            return fn  # type: ignore[no-any-return]
+            return fn
     return None
 
 
@@ -82,13 +90,29 @@ def _modal(batch: TrainBatch, n_modes: int) -> ModalResult:
     return modal_analysis(batch, n_modes)
 
 
-def _measures(modal: ModalResult, batch: TrainBatch, reference: ModalResult) -> Arrays:
+def _measures(modal: ModalResult, batch: TrainBatch, reference: ModalResult,
+              valid: np.ndarray | None = None) -> Arrays:
+    if valid is not None and not np.all(valid):  # measures of the valid modes only
+        if np.any(valid):
+            sub = ModalResult(modal.omega[valid], modal.shapes[valid],
+                              modal.end_displacements[valid])
+            part = _measures(sub, TrainBatch(batch.base, {k: v[valid] for k, v in
+                                                          batch.arrays.items()}), reference)
+        else:  # only for the names, shapes and dtypes
+            part = _measures(reference, TrainBatch.from_parameters(batch.base), reference)
+        out: Arrays = {}
+        for name, arr in part.items():
+            full = np.zeros((valid.size,) + arr.shape[1:], dtype=arr.dtype)
+            if np.any(valid):
+                full[valid] = arr
+            out[name] = full
+        return out  # the invalid rows are set to NaN/0 by guards.invalidate
     fn = measures_function()
     if fn is None:
         return {}
     M = assemble(batch).M
     raw = fn(modal.end_displacements, modal.shapes, M, reference.shapes)
-    out: Arrays = {name: np.asarray(raw[key]) for name, key in MEASURE_KEYS.items()
+    out = {name: np.asarray(raw[key]) for name, key in MEASURE_KEYS.items()
                    if key in raw}
     if "best_match" in raw:
         out["mac_best_mode"] = np.asarray(raw["best_match"]) + 1
@@ -108,7 +132,7 @@ def _kind_codes(kind: Any) -> np.ndarray:
 
 
 def _critical_speeds(batch: TrainBatch, spec: CriticalSpeedAnalysis) -> tuple[Arrays, np.ndarray]:
-    """Per realization: u, kind code, mode, onset frequency, solves; and a failure mask."""
+    """Per realization: u, kind code, mode, onset frequency, solves; and solver_flag bits."""
     B = batch.size
     fn = _batch_search()
     if fn is not None:
@@ -116,14 +140,14 @@ def _critical_speeds(batch: TrainBatch, spec: CriticalSpeedAnalysis) -> tuple[Ar
         if "du" in inspect.signature(fn).parameters:
             kwargs["du"] = spec.du
         res = fn(batch, spec.u_max, **kwargs)
-        out = {
+        found = {
             "critical_speed": np.asarray(res["u"], dtype=float),
             "instability_kind": _kind_codes(res["kind"]),
             "instability_mode": np.asarray(res["mode"], dtype=np.int16),
             "onset_frequency": np.asarray(res["frequency"], dtype=float),
             "n_solves": np.asarray(res["n_solves"], dtype=np.int32),
         }
-        return out, np.zeros(B, dtype=bool)
+        return found, guards.search_flags(res.get("flag"), B)
     u = np.full(B, np.nan)
     kind = np.zeros(B, dtype=np.int8)
     mode = np.zeros(B, dtype=np.int16)
@@ -140,7 +164,7 @@ def _critical_speeds(batch: TrainBatch, spec: CriticalSpeedAnalysis) -> tuple[Ar
         freq[i], solves[i] = cs.frequency, cs.n_solves
     out = {"critical_speed": u, "instability_kind": kind, "instability_mode": mode,
            "onset_frequency": freq, "n_solves": solves}
-    return out, failed
+    return out, np.where(failed, SEARCH_FAILED | STABILITY_INVALID, 0).astype(np.int8)
 
 
 def _canonical_branches(br: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -185,25 +209,26 @@ def _compute_block(task: BlockTask) -> Arrays:
     factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
     batch = disordered_batch(base, factors, B)
     out: Arrays = {factor_name(f): factors[f] for f in task.fields}
-    flag = np.zeros(B, dtype=np.int8)
+    flag = np.zeros(B, dtype=np.int8)  # guards: checked, invalid values NaN, then stored
+    modal_bits = None
     an = study.analyses
     if an.modal is not None:
         modal = _modal(batch, an.modal.n_modes)
         out["frequency"] = modal.omega
         out["mode_shape"] = modal.end_displacements
-        finite = np.all(np.isfinite(modal.omega), axis=-1) & np.all(
-            np.isfinite(modal.end_displacements), axis=(-3, -2, -1))
-        flag |= np.where(finite, 0, 1).astype(np.int8)
+        modal_bits = guards.modal_flags(batch, modal)
+        flag |= modal_bits
         if task.measures:
             reference = _modal(TrainBatch.from_parameters(base), an.modal.n_modes)
-            out.update(_measures(modal, batch, reference))
+            out.update(_measures(modal, batch, reference, valid=(flag & MODAL_INVALID) == 0))
     if an.critical_speed is not None:
-        cs, failed = _critical_speeds(batch, an.critical_speed)
+        cs, cs_flag = _critical_speeds(batch, an.critical_speed)
         cs["critical_speed_kmh"] = _scales_kmh(base, cs["critical_speed"])
         out.update(cs)
-        flag |= np.where(failed, 2, 0).astype(np.int8)
-    out["solver_flag"] = flag
-    return out
+        flag |= cs_flag | guards.conditioning_flags(batch, modal_bits)
+        flag |= guards.onset_flags(batch, cs, an.critical_speed.u_max,
+                                   skip=(flag & STABILITY_INVALID) != 0)
+    return guards.guard(out, flag)
 
 
 def compute_point(task: PointTask) -> Arrays:

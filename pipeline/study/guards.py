@@ -1,0 +1,237 @@
+"""Numerical guards of the kernel: every realization's results are checked before they are stored.
+
+A realization that fails a check gets bits in ``solver_flag`` (documented in the variable's
+attrs, ``SOLVER_FLAG_ATTRS`` in :mod:`pipeline.study.schema`) and the values of the affected
+analysis are replaced by NaN (integers by 0), so no number that failed a check is ever
+stored as a valid result. Bit 1 (modal values invalid) and bit 2
+(critical-speed values invalid) summarise the reasons in the higher bits.
+
+The checks, all cheap next to the solves they check:
+
+- modal residual: ``||K phi - w^2 M phi|| / ((||K|| + w^2 ||M||) ||phi||)`` of every stored
+  mode (the backward error, ~1e-16 for a sound solve) must stay below
+  :data:`MODAL_RESIDUAL_MAX` and every value must be finite;
+- conditioning: ``max(||r||, eps ||K|| ||phi||) / (w^2 ||M phi||)`` estimates the relative
+  error of each stored w^2. Above :data:`CONDITION_MAX` (a stiffness or mass spread of
+  ~1e12, or w^2 <= 0) the realization is ill-conditioned: its modes and its critical speed
+  are both unreliable;
+- onset consistency: at a reported onset u_c the train must be stable just below
+  (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` max(1, u_c)), with the
+  unstable eigenvalue's |Im| within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the
+  reported onset frequency (0 for divergence); "stable up to u_max" must hold at u_max;
+- the search's own flags (the batched fast search returns one per realization);
+- finiteness: an unflagged realization must have finite values wherever the schema does not
+  give NaN a meaning (critical speed and onset frequency of a stable realization).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from pipeline.modal import ModalResult
+from pipeline.model.matrices import TrainBatch, solver_parts
+from pipeline.study.schema import (
+    KIND_CODES,
+    MODAL_ILL_CONDITIONED,
+    MODAL_INVALID,
+    MODAL_RESIDUAL,
+    MODE_AMBIGUOUS,
+    ONSET_INCONSISTENT,
+    SEARCH_FAILED,
+    STABILITY_INVALID,
+)
+from pipeline.tracking import state_eig
+
+Arrays = dict[str, np.ndarray]
+
+MODAL_RESIDUAL_MAX = 1e-10
+CONDITION_MAX = 1e-3
+ONSET_STEP = 1e-5
+ONSET_FREQUENCY_TOL = 1e-3
+STABLE_RE_TOL = 1e-10  # absolute floor, as pipeline.stability's threshold
+STABLE_RE_REL = 1e-9  # ... or relative to the largest |lambda|
+
+#: variables invalidated by each summary bit (the rest of a realization stays valid)
+MODAL_VARIABLES = ("frequency", "mode_shape", "participation_ratio", "localization_factor",
+                   "localization_length", "peak_car", "mac_ordered", "mac_best",
+                   "mac_best_mode", "localization_class")
+STABILITY_VARIABLES = ("critical_speed", "critical_speed_kmh", "instability_kind",
+                       "instability_mode", "onset_frequency")
+_NAN_MEANS_STABLE = ("critical_speed", "critical_speed_kmh", "onset_frequency")
+
+# fast-search flag bits (pipeline.fast_search) -> solver_flag bits
+_SEARCH_FLAG_MAP = {
+    1: ONSET_INCONSISTENT | STABILITY_INVALID,  # residual of the critical pair
+    2: SEARCH_FAILED | STABILITY_INVALID,  # bracket collapsed / solve budget spent
+    4: MODE_AMBIGUOUS,  # mode number uncertain; u and the frequency stay
+    8: SEARCH_FAILED | STABILITY_INVALID,  # K0 not positive definite / labelling failed
+}
+
+
+def _flags(mask: np.ndarray, bits: int) -> np.ndarray:
+    return np.where(mask, bits, 0).astype(np.int8)
+
+
+def modal_flags(batch: TrainBatch, modal: ModalResult) -> np.ndarray:
+    """Residual and conditioning bits of the stored modes, per realization (B,) int8."""
+    parts, T = solver_parts(batch)
+    q = np.asarray(modal.shapes, dtype=float)
+    w2 = np.asarray(modal.omega, dtype=float) ** 2
+    with np.errstate(all="ignore"):
+        if T is not None:  # back to the reduced coordinates the solve used: q = T w
+            Tt = np.swapaxes(T, -1, -2)
+            q = np.linalg.solve(Tt @ T, Tt @ q)
+        K, M = parts.K0, parts.M
+        Mq = M @ q
+        r = np.linalg.norm(K @ q - Mq * w2[:, None, :], axis=-2)
+        nK = np.linalg.norm(K, axis=(-2, -1))[:, None]
+        nM = np.linalg.norm(M, axis=(-2, -1))[:, None]
+        nq = np.linalg.norm(q, axis=-2)
+        backward = r / ((nK + w2 * nM) * nq)
+        floor = np.finfo(float).eps * nK * nq
+        relative = np.maximum(r, floor) / (w2 * np.linalg.norm(Mq, axis=-2))
+    finite = (np.all(np.isfinite(modal.omega), axis=-1)
+              & np.all(np.isfinite(modal.end_displacements), axis=(-3, -2, -1)))
+    bad_residual = ~finite | ~np.all(backward <= MODAL_RESIDUAL_MAX, axis=-1)
+    ill = ~np.all(relative <= CONDITION_MAX, axis=-1)  # NaN or w^2 <= 0 count as ill too
+    return (_flags(bad_residual, MODAL_RESIDUAL | MODAL_INVALID)
+            | _flags(ill & ~bad_residual, MODAL_ILL_CONDITIONED | MODAL_INVALID))
+
+
+def conditioning_flags(batch: TrainBatch, modal_bits: np.ndarray | None) -> np.ndarray:
+    """Ill-conditioning of the u = 0 problem, which makes the critical speed unreliable too.
+
+    ``modal_bits``: :func:`modal_flags` of the block when the modal analysis ran (else the
+    modes are computed here for the check).
+    """
+    if modal_bits is None:
+        from pipeline.modal import modal_analysis
+
+        with np.errstate(all="ignore"):
+            modal_bits = modal_flags(batch, modal_analysis(batch))
+    bad = (modal_bits & (MODAL_ILL_CONDITIONED | MODAL_RESIDUAL)) != 0
+    return _flags(bad, MODAL_ILL_CONDITIONED | STABILITY_INVALID)
+
+
+def search_flags(raw: Any, size: int) -> np.ndarray:
+    """Map the batched search's per-realization flag (None: no flags) to solver_flag bits."""
+    out = np.zeros(size, dtype=np.int8)
+    if raw is None:
+        return out
+    raw = np.asarray(raw).astype(np.int64).reshape(size)
+    for bit, mapped in _SEARCH_FLAG_MAP.items():
+        out |= _flags((raw & bit) != 0, mapped)
+    out |= _flags((raw & ~sum(_SEARCH_FLAG_MAP)) != 0, SEARCH_FAILED | STABILITY_INVALID)
+    return out
+
+
+def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | None = None
+                ) -> np.ndarray:
+    """Consistency of each reported onset (or of "stable up to u_max") with A(u)'s spectrum.
+
+    ``skip``: realizations already invalid (not checked).
+    """
+    parts, _ = solver_parts(batch)
+    u = np.asarray(cs["critical_speed"], dtype=float)
+    kind = np.asarray(cs["instability_kind"])
+    freq = np.asarray(cs["onset_frequency"], dtype=float)
+    B = u.shape[0]
+    bad = np.zeros(B, dtype=bool)
+    todo = np.ones(B, dtype=bool) if skip is None else ~np.asarray(skip, dtype=bool)
+    with np.errstate(all="ignore"):
+        onset = todo & (kind != KIND_CODES["none"]) & np.isfinite(u)
+        stable = todo & (kind == KIND_CODES["none"])
+        bad |= todo & (kind != KIND_CODES["none"]) & ~np.isfinite(u)
+        if np.any(onset):
+            idx = np.flatnonzero(onset)
+            h = ONSET_STEP * np.maximum(1.0, u[idx])
+            sub = _subset(parts, idx)
+            lo, _ = state_eig(sub, u[idx] - h, vectors=False)
+            hi, _ = state_eig(sub, u[idx] + h, vectors=False)
+            re_lo = lo.real.max(axis=-1)
+            j = np.argmax(hi.real, axis=-1)
+            top = hi[np.arange(idx.size), j]
+            want = np.where(kind[idx] == KIND_CODES["divergence"], 0.0, freq[idx])
+            ok = ((top.real > 0) & (re_lo < 0.5 * top.real)
+                  & (np.abs(np.abs(top.imag) - want)
+                     <= ONSET_FREQUENCY_TOL * (1.0 + np.abs(want))))
+            bad[idx] |= ~ok
+        if np.any(stable):
+            idx = np.flatnonzero(stable)
+            lam, _ = state_eig(_subset(parts, idx), np.full(idx.size, float(u_max)),
+                               vectors=False)
+            tol = np.maximum(STABLE_RE_TOL, STABLE_RE_REL * np.abs(lam).max(axis=-1))
+            bad[idx] |= ~(lam.real.max(axis=-1) <= tol)
+    return _flags(bad, ONSET_INCONSISTENT | STABILITY_INVALID)
+
+
+def _subset(parts: Any, idx: np.ndarray) -> Any:
+    return type(parts)(*(getattr(parts, f)[idx] for f in ("M", "C0", "C1", "K0", "K2")))
+
+
+def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
+    """Bits for realizations holding a NaN (or inf) the schema gives no meaning."""
+    B = size
+    bits = np.zeros(B, dtype=np.int8)
+    stable = None
+    if "instability_kind" in out:
+        stable = np.asarray(out["instability_kind"]) == KIND_CODES["none"]
+    for names, summary in ((MODAL_VARIABLES, MODAL_INVALID | MODAL_RESIDUAL),
+                           (STABILITY_VARIABLES, STABILITY_INVALID | ONSET_INCONSISTENT)):
+        for name in names:
+            if name not in out:
+                continue
+            arr = np.asarray(out[name])
+            if arr.dtype.kind != "f":
+                continue
+            flat = arr.reshape(B, -1)
+            if name == "localization_length":  # inf: a flat envelope (gamma = 0)
+                good = ~np.isnan(flat).any(axis=1)
+            elif name in _NAN_MEANS_STABLE and stable is not None:
+                good = np.where(stable, np.isnan(flat).all(axis=1),
+                                np.isfinite(flat).all(axis=1))
+            else:
+                good = np.isfinite(flat).all(axis=1)
+            bits |= _flags(~good, summary)
+    return bits
+
+
+def invalidate(out: Arrays, flag: np.ndarray) -> Arrays:
+    """NaN (floats) or 0 (integers) for the variables each realization's flag invalidates."""
+    groups = ((MODAL_VARIABLES, (flag & MODAL_INVALID) != 0),
+              (STABILITY_VARIABLES, (flag & STABILITY_INVALID) != 0))
+    for names, mask in groups:
+        if not np.any(mask):
+            continue
+        for name in names:
+            if name not in out:
+                continue
+            arr = np.array(out[name], copy=True)
+            arr[mask] = np.nan if arr.dtype.kind == "f" else 0
+            out[name] = arr
+    return out
+
+
+def guard(out: Arrays, flag: np.ndarray) -> Arrays:
+    """Add the finiteness bits, invalidate what the flags say and store ``solver_flag``."""
+    flag = flag | nonfinite_flags(out, flag.shape[0])
+    out = invalidate(out, flag)
+    out["solver_flag"] = flag.astype(np.int8)
+    return out
+
+
+__all__ = [
+    "CONDITION_MAX",
+    "MODAL_RESIDUAL_MAX",
+    "MODAL_VARIABLES",
+    "STABILITY_VARIABLES",
+    "conditioning_flags",
+    "guard",
+    "invalidate",
+    "modal_flags",
+    "nonfinite_flags",
+    "onset_flags",
+    "search_flags",
+]
