@@ -1,0 +1,100 @@
+"""The command line: exit codes, one-line errors naming the key, lazy report/verify wiring."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import types
+from pathlib import Path
+
+import pytest
+from _study_helpers import pipeline_cmd, study, subprocess_env, write_study
+
+from pipeline.cli import main
+
+TINY = study(name="tiny", realizations=20, analyses={"modal": {"n_modes": 3}},
+             run={"block_size": 10})
+
+
+def _one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+def test_invalid_study_exits_2_with_the_key(tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    bad = study(TINY)
+    bad["disorder"][0]["distribution"]["high"] = -0.5
+    path = write_study(tmp_path, bad)
+    store = tmp_path / "never.zarr"
+    assert main(["run", str(path), "--store", str(store), "--workers", "0"]) == 2
+    line = _one_error_line(capsys)
+    assert line.startswith("pipeline: error: disorder[0].distribution.high: must be >= low")
+    assert not store.exists()  # validated before the store is touched
+    assert main(["validate", str(path)]) == 2
+    _one_error_line(capsys)
+
+
+def test_run_info_resume_and_conflict(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_study(tmp_path, TINY)
+    store = tmp_path / "tiny.zarr"
+    assert main(["validate", str(path)]) == 0
+    assert "tiny: valid; 20 realizations" in capsys.readouterr().out
+    assert main(["run", str(path), "--store", str(store), "--workers", "0",
+                 "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("tiny: 20/20 realizations (1 grid point) complete")
+    assert main(["info", str(store)]) == 0
+    info = capsys.readouterr().out
+    assert "2/2 blocks of 10, 20/20 realizations" in info and ": complete" in info
+    assert main(["run", str(path), "--store", str(store), "--workers", "0",
+                 "--no-progress"]) == 0
+    assert "nothing to compute (2 blocks already done)" in capsys.readouterr().out
+    other = write_study(tmp_path, study(TINY, seed=99), "other.toml")
+    assert main(["run", str(other), "--store", str(store), "--workers", "0"]) == 2
+    assert "holds a different study" in _one_error_line(capsys)
+    assert main(["run", str(path), "--store", str(store), "--workers", "0",
+                 "--block-size", "5"]) == 2
+    assert "was written with block_size 10" in _one_error_line(capsys)
+    assert main(["run", str(other), "--store", str(store), "--workers", "0", "--overwrite",
+                 "--no-progress"]) == 0
+    assert main(["info", str(tmp_path)]) == 2
+    assert "not a Zarr store" in _one_error_line(capsys)
+
+
+def test_default_store_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                            capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_study(tmp_path, TINY)
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", str(path), "--workers", "0", "--no-progress"]) == 0
+    assert (tmp_path / "results" / "tiny.zarr" / "zarr.json").is_file()
+
+
+def test_report_and_verify_are_wired_lazily(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    calls: list[tuple[object, ...]] = []
+    report = types.ModuleType("pipeline.report")
+    report.build_report = lambda store, out: calls.append(("report", store, out))  # type: ignore[attr-defined]
+    verify = types.ModuleType("pipeline.study.verify")
+    verify.verify_store = lambda store, sample: calls.append(("verify", store, sample)) or True  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "pipeline.report", report)
+    monkeypatch.setitem(sys.modules, "pipeline.study.verify", verify)
+    assert main(["report", "s.zarr", "--out", "rep"]) == 0
+    assert main(["verify", "s.zarr", "--sample", "7"]) == 0
+    assert calls == [("report", "s.zarr", "rep"), ("verify", "s.zarr", 7)]
+    monkeypatch.setitem(sys.modules, "pipeline.study.verify", None)  # import fails
+    assert main(["verify", "s.zarr"]) == 1
+    assert "'verify' not available" in _one_error_line(capsys)
+
+
+def test_module_entry_point() -> None:
+    proc = subprocess.run(pipeline_cmd("--help"), env=subprocess_env(), capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0
+    for command in ("run", "info", "report", "verify"):
+        assert command in proc.stdout
+    bad = subprocess.run(pipeline_cmd("run"), env=subprocess_env(), capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "STUDY" in bad.stderr
