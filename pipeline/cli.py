@@ -68,6 +68,14 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("store", metavar="STORE")
     ver.add_argument("--sample", type=_positive, default=None, metavar="K",
                      help="number of realizations to recompute")
+
+    t2 = sub.add_parser("table2", help="run the ten Table 2 studies (u = 0) and print the table")
+    t2.add_argument("--realizations", type=_positive, metavar="N",
+                    help="realizations per distributed cell (default: the study files', 5000)")
+    t2.add_argument("--workers", type=_non_negative, default=0, metavar="N",
+                    help="local Dask workers for all ten studies (default 0: in this process)")
+    t2.add_argument("--store-dir", default="results/table2", metavar="DIR",
+                    help="directory of the ten stores (default: results/table2)")
     return parser
 
 
@@ -164,8 +172,16 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     return _outcome(verify_store(args.store, args.sample))
 
 
+def _cmd_table2(args: argparse.Namespace) -> int:
+    from pipeline.table2 import format_table2, run_table2
+
+    cells = run_table2(args.realizations, workers=args.workers, store_dir=args.store_dir)
+    print(format_table2(cells))
+    return EXIT_OK
+
+
 _COMMANDS = {"run": _cmd_run, "info": _cmd_info, "validate": _cmd_validate,
-             "report": _cmd_report, "verify": _cmd_verify}
+             "report": _cmd_report, "verify": _cmd_verify, "table2": _cmd_table2}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
