@@ -18,7 +18,9 @@ The checks, all cheap next to the solves they check:
 - onset consistency: at a reported onset u_c the train must be stable just below
   (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` max(1, u_c)), with the
   unstable eigenvalue's |Im| within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the
-  reported onset frequency (0 for divergence); "stable up to u_max" must hold at u_max;
+  reported onset frequency (0 for divergence); "stable up to u_max" must hold at u_max and
+  at :data:`STABLE_SPOT_CHECKS` of it (spot checks, not a proof: a narrow window of
+  instability between them goes unseen);
 - the search's own flags (the batched fast search returns one per realization);
 - finiteness: an unflagged realization must have finite values wherever the schema does not
   give NaN a meaning (critical speed and onset frequency of a stable realization).
@@ -52,6 +54,7 @@ ONSET_STEP = 1e-5
 ONSET_FREQUENCY_TOL = 1e-3
 STABLE_RE_TOL = 1e-10  # absolute floor, as pipeline.stability's threshold
 STABLE_RE_REL = 1e-9  # ... or relative to the largest |lambda|
+STABLE_SPOT_CHECKS = (0.25, 0.5, 0.75, 1.0)  # fractions of u_max where "stable" is checked
 
 #: variables invalidated by each summary bit (the rest of a realization stays valid)
 MODAL_VARIABLES = ("frequency", "mode_shape", "participation_ratio", "localization_factor",
@@ -111,8 +114,10 @@ def conditioning_flags(batch: TrainBatch, modal_bits: np.ndarray | None) -> np.n
 
         with np.errstate(all="ignore"):
             modal_bits = modal_flags(batch, modal_analysis(batch))
-    bad = (modal_bits & (MODAL_ILL_CONDITIONED | MODAL_RESIDUAL)) != 0
-    return _flags(bad, MODAL_ILL_CONDITIONED | STABILITY_INVALID)
+    # a failed modal check leaves the conditioning unknown: the critical speed goes too
+    return (_flags((modal_bits & MODAL_ILL_CONDITIONED) != 0,
+                   MODAL_ILL_CONDITIONED | STABILITY_INVALID)
+            | _flags((modal_bits & MODAL_RESIDUAL) != 0, MODAL_RESIDUAL | STABILITY_INVALID))
 
 
 def search_flags(raw: Any, size: int) -> np.ndarray:
@@ -158,12 +163,13 @@ def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | 
                   & (np.abs(np.abs(top.imag) - want)
                      <= ONSET_FREQUENCY_TOL * (1.0 + np.abs(want))))
             bad[idx] |= ~ok
-        if np.any(stable):
+        if np.any(stable):  # spot checks: a search can miss a window only between them
             idx = np.flatnonzero(stable)
-            lam, _ = state_eig(_subset(parts, idx), np.full(idx.size, float(u_max)),
-                               vectors=False)
-            tol = np.maximum(STABLE_RE_TOL, STABLE_RE_REL * np.abs(lam).max(axis=-1))
-            bad[idx] |= ~(lam.real.max(axis=-1) <= tol)
+            sub = _subset(parts, idx)
+            for frac in STABLE_SPOT_CHECKS:
+                lam, _ = state_eig(sub, np.full(idx.size, frac * float(u_max)), vectors=False)
+                tol = np.maximum(STABLE_RE_TOL, STABLE_RE_REL * np.abs(lam).max(axis=-1))
+                bad[idx] |= ~(lam.real.max(axis=-1) <= tol)
     return _flags(bad, ONSET_INCONSISTENT | STABILITY_INVALID)
 
 

@@ -171,7 +171,7 @@ def _label(dims: tuple[str, ...], idx: tuple[int, ...]) -> str:
 
 def _difference(spec: VarSpec, stored: np.ndarray, fresh: np.ndarray) -> str:
     """' at mode 2: stored x, recomputed y' for the first differing element."""
-    s, f = np.atleast_1d(stored), np.atleast_1d(fresh)
+    s, f = np.ascontiguousarray(np.atleast_1d(stored)), np.ascontiguousarray(np.atleast_1d(fresh))
     if s.shape != f.shape:
         return f": shape {s.shape} stored, {f.shape} recomputed"
     sb = s.view(np.uint8).reshape(s.shape + (-1,))
