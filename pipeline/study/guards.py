@@ -3,8 +3,8 @@
 A realization that fails a check gets bits in ``solver_flag`` (documented in the variable's
 attrs, ``SOLVER_FLAG_ATTRS`` in :mod:`pipeline.study.schema`) and the values of the affected
 analysis are replaced by NaN (integers by 0), so no number that failed a check is ever
-stored as a valid result. Bit 1 (modal values invalid) and bit 2
-(critical-speed values invalid) summarise the reasons in the higher bits.
+stored as a valid result. Bit 1 (modal values invalid) and bit 2 (critical-speed values
+invalid) summarise the reasons in the higher bits.
 
 The checks, all cheap next to the solves they check:
 
@@ -12,9 +12,10 @@ The checks, all cheap next to the solves they check:
   mode (the backward error, ~1e-16 for a sound solve) must stay below
   :data:`MODAL_RESIDUAL_MAX` and every value must be finite;
 - conditioning: ``max(||r||, eps ||K|| ||phi||) / (w^2 ||M phi||)`` estimates the relative
-  error of each stored w^2. Above :data:`CONDITION_MAX` (a stiffness or mass spread of
-  ~1e12, or w^2 <= 0) the realization is ill-conditioned: its modes and its critical speed
-  are both unreliable;
+  error of each stored w^2. Above :data:`CONDITION_MAX` (one support ~1e12 stiffer than the
+  rest, or w^2 <= 0) the realization is ill-conditioned: its modes and its critical speed
+  are both unreliable. The paper's LEB shear penalty (k_eta ~ 2.8e9) estimates 1.5e-4 and
+  passes; its onsets, though, drown in rounding and fail the next check;
 - onset consistency: at a reported onset u_c the train must be stable just below
   (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` max(1, u_c)), with the
   unstable eigenvalue's |Im| within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the
