@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import inspect
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -273,9 +274,15 @@ def _compute_point(task: PointTask) -> Arrays:
     return out
 
 
+TIMING_KEYS = ("_started_unix", "_finished_unix", "_cpu_seconds")
+
+
 def run_task(task: BlockTask | PointTask) -> Arrays:
-    """Entry point the engine submits to workers."""
-    if isinstance(task, BlockTask):
-        return compute_block(task)
-    return compute_point(task)
+    """Entry point the engine submits to workers; adds the task's timing (``TIMING_KEYS``)."""
+    started, cpu = time.time(), time.process_time()
+    out = compute_block(task) if isinstance(task, BlockTask) else compute_point(task)
+    out["_started_unix"] = np.array(started)
+    out["_finished_unix"] = np.array(time.time())
+    out["_cpu_seconds"] = np.array(time.process_time() - cpu)
+    return out
 

@@ -199,8 +199,10 @@ def create_store(path: Path, rs: ResolvedStudy, measures: bool, *, overwrite: bo
     P = len(rs.points)
     ledger.create_array("block_writes", shape=(P, rs.n_blocks), chunks=(1, 1), dtype="int32",
                         fill_value=0)
-    ledger.create_array("block_finished_unix", shape=(P, rs.n_blocks), chunks=(1, 1),
-                        dtype="float64", fill_value=np.nan)
+    for name in ("block_started_unix", "block_finished_unix", "block_cpu_seconds"):
+        # timing of the task that computed the block (worker clock, wall and CPU seconds)
+        ledger.create_array(name, shape=(P, rs.n_blocks), chunks=(1, 1), dtype="float64",
+                            fill_value=np.nan)
     ledger.create_array("point_writes", shape=(P,), chunks=(1,), dtype="int32", fill_value=0)
     with warnings.catch_warnings():  # zarr: consolidated metadata is not in the v3 spec yet
         warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
@@ -310,7 +312,10 @@ class StoreWriter:
                         for name in self.specs}
         ledger = _group(root, LEDGER)
         self._block_writes = _array(ledger, "block_writes")
-        self._block_time = _array(ledger, "block_finished_unix")
+        timing = {"_started_unix": "block_started_unix",
+                  "_finished_unix": "block_finished_unix", "_cpu_seconds": "block_cpu_seconds"}
+        self._timing = {key: _array(ledger, name) for key, name in timing.items()
+                        if name in ledger}
         self._point_writes = _array(ledger, "point_writes")
         self.block_counts = np.asarray(self._block_writes[...])
         self.point_counts = np.asarray(self._point_writes[...])
@@ -332,7 +337,9 @@ class StoreWriter:
         assert start % self.rs.block_size == 0  # whole chunks only
         self._write(point, arrays, "block", slice(start, stop))
         count = int(self.block_counts[point.index, block]) + 1
-        self._block_time[point.index, block] = time.time()
+        for key, arr in self._timing.items():
+            if key in arrays:
+                arr[point.index, block] = float(np.asarray(arrays[key]))
         self._block_writes[point.index, block] = count  # ledger entry last: the data are in
         self.block_counts[point.index, block] = count
 
