@@ -153,3 +153,15 @@ def test_sweep_store(tmp_path: Path) -> None:
     assert root["frequency"].chunks == (1, 1, 5, 2)
     assert root["_ledger/block_writes"].shape == (6, 3)
     assert np.all(root["_ledger/block_writes"][...] == 1)
+
+
+def test_a_second_writer_is_refused(tmp_path: Path) -> None:
+    from pipeline.study.engine import store_lock
+
+    path = tmp_path / "busy.zarr"
+    rs = resolve_study(study(realizations=10, analyses={"modal": {"n_modes": 2}}))
+    with store_lock(path):  # as if another `pipeline run` were writing it
+        with pytest.raises(StoreError, match=r"another 'pipeline run' \(pid \d+\) is writing"):
+            run_study(rs, path, workers=0, progress=False)
+    assert not path.exists()
+    assert run_study(rs, path, workers=0, progress=False).complete

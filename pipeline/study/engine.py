@@ -105,6 +105,36 @@ def prepare_store(rs: ResolvedStudy, path: Path, *, overwrite: bool, measures: b
     return StoreWriter(path, rs, measures)
 
 
+@contextmanager
+def store_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive advisory lock (a sibling ``.<store>.lock`` file) while writing.
+
+    Two runs writing one store would each trust their own ledger counts; the second is refused.
+    The lock is released by the kernel when the process dies, SIGKILL included.
+    """
+    import fcntl
+
+    lock = path.parent / f".{path.name}.lock"
+    try:
+        lock.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:  # unwritable place: prepare_store reports it with its own message
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            other = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+            raise StoreError(f"{path}: another 'pipeline run' (pid {other}) is writing this "
+                             "store; wait for it to finish or give another --store") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        yield
+    finally:
+        os.close(fd)
+
+
 def _writable(path: Path) -> bool:
     # root passes os.access whatever the mode bits: honour a store made read-only (chmod a-w)
     return os.access(path, os.W_OK) and bool(path.stat().st_mode & 0o222)
@@ -253,6 +283,16 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     t0 = time.perf_counter()
     path = Path(store) if store is not None else default_store(rs)
     measures = measures_function() is not None
+    _check_writable(path)  # before the lock file is made next to the store
+    with store_lock(path):
+        return _run_locked(rs, path, t0, workers=workers, scheduler=scheduler,
+                           overwrite=overwrite, progress=progress, stream=stream,
+                           measures=measures)
+
+
+def _run_locked(rs: ResolvedStudy, path: Path, t0: float, *, workers: int | None,
+                scheduler: str | None, overwrite: bool, progress: bool,
+                stream: IO[str] | None, measures: bool) -> RunSummary:
     writer = prepare_store(rs, path, overwrite=overwrite, measures=measures)
     tasks = _tasks(rs, writer, measures)
     n_blocks_total = len(rs.points) * rs.n_blocks
