@@ -316,10 +316,12 @@ def fig_regime_map_marked(ds: xr.Dataset, table: xr.Dataset, path: str | Path | 
         yy = np.arange(table.sizes[yd]) + 0.5
         R = np.asarray(table["R"].values, dtype=float)
         inside = (R >= np.exp(xs[0])) & (R <= np.exp(xs[-1]))
-        ax.plot(xpos(R)[inside], yy[inside], "w--", lw=1.5, label="σ = R (effective coupling)")
+        ax.plot(xpos(R)[inside], yy[inside], "--", color="cyan", lw=1.5,
+                label="σ = R (effective coupling)")
         sc = np.asarray(table["sigma_c"].values, dtype=float)
         ok = np.isfinite(sc)
-        ax.plot(xpos(sc[ok]), yy[ok], "wo", ms=5, label="P(strong) = 0.5")
+        ax.plot(xpos(sc[ok]), yy[ok], "o", mfc="white", mec="black", ms=6,
+                label="P(strong) = 0.5 (sigma_c)")
         ok = np.isfinite(chain_c)
         if ok.any():
             ax.plot(xpos(chain_c[ok]), yy[ok], "r^", ms=5, label="infinite chain γN = 8")
@@ -328,7 +330,8 @@ def fig_regime_map_marked(ds: xr.Dataset, table: xr.Dataset, path: str | Path | 
             ax.plot(i + 0.5, j + 0.5, marker="*", ms=18, mfc="none", mec="red", mew=2,
                     label="paper's train")
         ax.tick_params(axis="x", labelrotation=45)
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.28), ncol=2)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.28), ncol=2,
+                  facecolor="0.75")
     fig.suptitle(f"{table.attrs.get('study_name', '')}: mode {MODE}, "
                  f"{int(np.min(table['n'].values))} realizations per cell", fontsize=10)
     if path is not None:
