@@ -78,8 +78,9 @@ class Cell:
 
     def text(self) -> str:
         if self.deterministic:
-            return f"{self.verdict} P={self.p_strong:.0f} (local)"
-        return f"{self.verdict} P={self.p_strong:.3f} [{self.ci[0]:.3f},{self.ci[1]:.3f}]"
+            return f"{self.verdict} {self.k}/{self.n} (local, exact)"
+        return (f"{self.verdict} {self.k}/{self.n}={self.p_strong:.3f} "
+                f"[{self.ci[0]:.3f},{self.ci[1]:.3f}]")
 
 
 def study_path(model: str, column: str, study_dir: Path | None = None) -> Path:
@@ -165,11 +166,11 @@ def format_table2(cells: Sequence[Cell]) -> str:
     """The paper's Table 2 layout, each cell 'ML'/'no' with P(strong) and its 95% Wilson CI,
     followed by the paper's verdicts and the realization counts."""
     by = {(c.model, c.column): c for c in cells}
-    width = 26
+    width = 32
     head = "imperfection | " + " | ".join(f"{h:<{width}}" for _, h in COLUMNS)
     lines = [
         "Table 2 (u = 0): ML = one of the lowest 3 modes strongly localized (gamma N >= 8 or "
-        "PR <= 0.15) in >= 50 % of realizations; P = P(strong), [95 % Wilson CI]",
+        "PR <= 0.15) in >= 50 % of realizations; k/n = P(strong) [95 % Wilson CI]",
         head, "-" * len(head)]
     for model in MODELS:
         row = [by[(model, col)].text() if (model, col) in by else "-" for col, _ in COLUMNS]

@@ -36,7 +36,7 @@ def test_all_ten_cells_match_the_paper(cells: list) -> None:
 def test_table_text(cells: list) -> None:
     text = format_table2(cells)
     assert "agreement with the paper: 10/10 cells" in text
-    assert text.count("(local)") == 4
+    assert text.count("(local, exact)") == 4
 
 
 def test_cli_verb(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
