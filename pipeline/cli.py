@@ -112,13 +112,17 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from pipeline.study import store_info
+    from pipeline.study.engine import lock_holder
 
     info = store_info(args.store)
+    info["running_pid"] = lock_holder(args.store)
     if args.json:
         print(json.dumps(info, indent=2, default=str))
         return EXIT_OK
     dims = " ".join(f"{k}={v}" for k, v in info["dims"].items())
     state = "complete" if info["complete"] else "incomplete (run the study again to resume)"
+    if info["running_pid"] is not None:
+        state = f"being written by 'pipeline run' (pid {info['running_pid']})"
     lines = [
         f"store       {info['path']}",
         f"study       {info['study_name']} (hash {str(info['study_hash'])[:12]}), seed "

@@ -98,3 +98,18 @@ def test_module_entry_point() -> None:
     bad = subprocess.run(pipeline_cmd("run"), env=subprocess_env(), capture_output=True,
                          text=True, timeout=120)
     assert bad.returncode == 2 and "STUDY" in bad.stderr
+
+
+def test_info_tells_a_running_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from pipeline.study.engine import store_lock
+
+    path = write_study(tmp_path, TINY)
+    store = tmp_path / "tiny.zarr"
+    assert main(["run", str(path), "--store", str(store), "--workers", "0",
+                 "--no-progress"]) == 0
+    capsys.readouterr()
+    with store_lock(store):
+        assert main(["info", str(store)]) == 0
+        assert "being written by 'pipeline run' (pid " in capsys.readouterr().out
+    assert main(["info", str(store)]) == 0
+    assert ": complete" in capsys.readouterr().out

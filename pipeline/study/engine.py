@@ -135,6 +135,24 @@ def store_lock(path: Path) -> Iterator[None]:
         os.close(fd)
 
 
+def lock_holder(path: Path) -> str | None:
+    """The pid of the 'pipeline run' writing ``path`` now, or None."""
+    import fcntl
+
+    lock = Path(path).parent / f".{Path(path).name}.lock"
+    try:
+        fd = os.open(lock, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+    finally:
+        os.close(fd)
+    return None
+
+
 def _writable(path: Path) -> bool:
     # root passes os.access whatever the mode bits: honour a store made read-only (chmod a-w)
     return os.access(path, os.W_OK) and bool(path.stat().st_mode & 0o222)
