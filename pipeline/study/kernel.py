@@ -125,6 +125,13 @@ def _batch_search() -> Callable[..., Any] | None:
     return fn if callable(fn) else None
 
 
+def search_name() -> str:
+    """Which critical-speed search the kernel uses (stored, and checked on resume)."""
+    if _batch_search() is not None:
+        return "pipeline.stability.critical_speeds_batch"
+    return "pipeline.stability.critical_speed"
+
+
 def _kind_codes(kind: Any) -> np.ndarray:
     arr = np.asarray(kind)
     if arr.dtype.kind in "iub":

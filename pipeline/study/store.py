@@ -29,7 +29,7 @@ import zarr
 import pipeline
 from pipeline.model.parameters import DESCRIPTIONS
 from pipeline.study.config import COUPLER_PROPERTIES
-from pipeline.study.kernel import branch_labels
+from pipeline.study.kernel import branch_labels, search_name
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, canonical_json, sweep_paths
 from pipeline.study.schema import (
     COORD_ATTRS,
@@ -152,6 +152,7 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
         "sweep_dims": list(rs.sweep_dims),
         "n_points": len(rs.points),
         "localization_measures": bool(measures),
+        "critical_speed_search": search_name(),
         "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
         "disorder_model": "p_j = p_ordered_j * factor_j; factor_<p> stores the factor "
                           "(mass disorder multiplies the inertia factor too)",
@@ -277,6 +278,11 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
             f"{p}: was written with block_size {state.block_size}, this run uses "
             f"{rs.block_size}; resume with --block-size {state.block_size} (or run.block_size "
             f"= {state.block_size}), or use --overwrite")
+    if rs.study.analyses.critical_speed is not None and a.get(
+            "critical_speed_search", search_name()) != search_name():
+        raise StoreError(f"{p}: its critical speeds come from {a.get('critical_speed_search')}, "
+                         f"this pipeline now uses {search_name()}; results would mix "
+                         "algorithms, use --overwrite")
     if bool(a.get("localization_measures")) != bool(measures):
         have = "with" if a.get("localization_measures") else "without"
         raise StoreError(f"{p}: was started {have} localization measures "
