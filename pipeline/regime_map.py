@@ -244,7 +244,12 @@ def format_regime_map(t: xr.Dataset) -> str:
     lines.append(f"{yd:>16} {'R':>9} {'sigma_c':>9} {'sigma_c/R':>9}")
     for j, y in enumerate(t[yd].values):
         r, sc = float(t["R"].values[j]), float(t["sigma_c"].values[j])
-        lines.append(f"{y:>16.5g} {r:>9.4g} {sc:>9.4g} {sc / r:>9.3g}")
+        if np.isfinite(sc):
+            lines.append(f"{y:>16.5g} {r:>9.4g} {sc:>9.4g} {sc / r:>9.3g}")
+        else:
+            where = ("below the grid" if float(t["p_strong"].values[0, j]) >= 0.5
+                     else "above the grid")
+            lines.append(f"{y:>16.5g} {r:>9.4g} {where:>19}")
     ratio = np.asarray(t["sigma_c_over_R"].values, dtype=float)
     ok = ratio[np.isfinite(ratio)]
     if ok.size:
