@@ -185,8 +185,8 @@ def create_store(path: Path, rs: ResolvedStudy, measures: bool, *, overwrite: bo
     """Write the template and an empty ledger next to ``path``, then move it into place."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
+    for stale in path.parent.glob(f".{path.name}.tmp-*"):  # a killed creation (run holds the lock)
+        shutil.rmtree(stale, ignore_errors=True)
     tmp.parent.mkdir(parents=True, exist_ok=True)
     template = build_template(rs, measures)
     template.to_zarr(tmp, mode="w-", compute=False, consolidated=False, zarr_format=3)
