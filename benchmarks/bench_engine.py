@@ -7,10 +7,12 @@ Run: ``python benchmarks/bench_engine.py`` (about three minutes on 2 idle cores)
    ``pipeline run`` in a subprocess on 2 workers. The peak of the summed RSS of the client and
    all its descendants (nanny, workers) is sampled every 20 ms with psutil. In-flight blocks are
    bounded, so the ratio should stay near 1 (criterion: below 1.5).
-2. Throughput. A light critical-speed study (modes plus a stability scan to u = 2, 960
-   realizations in 12 blocks) with 1 and with 2 workers. Throughput is realizations divided by
-   the span from the first task's start to the last task's end, both taken from the store's
-   ledger (worker clocks), so cluster start-up does not count (criterion: ratio above 1.8).
+2. Throughput. A light critical-speed study (modes plus a stability scan to u = 2, 2400
+   realizations in 12 blocks) with 1 and with 2 workers, alternately, ``--repeat`` times each
+   (the best of each is kept: other processes on the machine only ever slow a run down).
+   Throughput is realizations divided by the span from the first task's start to the last
+   task's end, both taken from the store's ledger (worker clocks), so cluster start-up does
+   not count (criterion: ratio above 1.8).
 
 Both runs of a pair happen in this one invocation; the ratios are what to read, the absolute
 times depend on the machine and its load (printed with the load average).
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -60,7 +63,7 @@ block_size = 500
 
 LIGHT = """
 name = "bench-light"
-realizations = 960
+realizations = 2400
 seed = 4243
 
 [model]
@@ -80,7 +83,7 @@ u_max = 2.0
 du = 0.1
 
 [run]
-block_size = 80
+block_size = 200
 """
 
 
@@ -126,10 +129,11 @@ def run_measured(study: Path, store: Path, workers: int) -> tuple[int, float]:
 
 def ledger_throughput(store: Path) -> tuple[float, float]:
     """(realizations per second over the tasks' span, CPU seconds per realization)."""
-    led = zarr.open_group(store / "_ledger", mode="r")
-    started = np.asarray(led["block_started_unix"][...])
-    finished = np.asarray(led["block_finished_unix"][...])
-    cpu = np.asarray(led["block_cpu_seconds"][...])
+    def ledger(name: str) -> np.ndarray:
+        return np.asarray(zarr.open_array(store / "_ledger" / name, mode="r")[...])
+
+    started, finished = ledger("block_started_unix"), ledger("block_finished_unix")
+    cpu = ledger("block_cpu_seconds")
     root = zarr.open_group(store, mode="r")
     n = int(root.attrs["n_realizations"])  # type: ignore[arg-type]
     span = float(np.nanmax(finished) - np.nanmin(started))
@@ -140,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--small", type=int, default=2000)
     parser.add_argument("--large", type=int, default=20000)
+    parser.add_argument("--repeat", type=int, default=2, help="throughput runs per worker count")
     parser.add_argument("--strict", action="store_true", help="exit 1 if a criterion fails")
     args = parser.parse_args(argv)
     print(f"machine: {psutil.cpu_count(logical=False)} cores "
@@ -161,16 +166,21 @@ def main(argv: list[str] | None = None) -> int:
 
         light = tmpd / "light.toml"
         light.write_text(LIGHT.format())
-        rate = {}
-        for workers in (1, 2):
-            print(f"throughput: light critical-speed study, {workers} worker(s)")
-            store = tmpd / f"light-{workers}.zarr"
-            _, wall = run_measured(light, store, workers)
-            rate[workers], cpu = ledger_throughput(store)
-            print(f"    {rate[workers]:.1f} realizations/s over the tasks' span "
-                  f"({cpu * 1e3:.1f} ms CPU per realization, wall {wall:.1f} s with start-up)")
+        rate: dict[int, float] = {1: 0.0, 2: 0.0}
+        for rep in range(max(args.repeat, 1)):
+            for workers in (1, 2):
+                print(f"throughput: light critical-speed study, {workers} worker(s), "
+                      f"run {rep + 1}")
+                store = tmpd / f"light-{workers}-{rep}.zarr"
+                _, wall = run_measured(light, store, workers)
+                r, cpu = ledger_throughput(store)
+                rate[workers] = max(rate[workers], r)
+                print(f"    {r:.1f} realizations/s over the tasks' span ({cpu * 1e3:.1f} ms CPU "
+                      f"per realization, wall {wall:.1f} s with start-up)")
+                shutil.rmtree(store)
         speedup = rate[2] / rate[1]
-        print(f"RESULT throughput ratio 2 / 1 workers: {speedup:.2f} "
+        print(f"RESULT throughput ratio 2 / 1 workers: {speedup:.2f} (best of {args.repeat}: "
+              f"{rate[2]:.1f} / {rate[1]:.1f} realizations/s) "
               f"(criterion >= 1.8: {'ok' if speedup >= 1.8 else 'FAILED'}); load average "
               f"{os.getloadavg()[0]:.2f}")
         ok &= speedup >= 1.8
