@@ -17,12 +17,14 @@ from pipeline.study import resolve_study, run_study, store_info
 from pipeline.study.disorder import draw_factors
 
 N_BLOCKS = 12
+#: 12 blocks of 100; most of a block's time is its 100 modal solves with localization
+#: measures, so the blocks stay long enough to be interrupted whichever stability search runs
 KILLABLE = study(
     name="killable",
-    realizations=300,
-    analyses={"modal": {"n_modes": 4}, "critical_speed": {"u_max": 1.0, "du": 0.25},
+    realizations=1200,
+    analyses={"modal": {"n_modes": 16}, "critical_speed": {"u_max": 1.0, "du": 0.25},
               "loci": {"u_max": 1.0, "n_u": 5, "realizations": 1}},
-    run={"block_size": 25},
+    run={"block_size": 100},
 )
 
 
