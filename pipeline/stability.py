@@ -1,24 +1,30 @@
 """Stability along u: eigenvalue loci, onsets of flutter and divergence, critical speed.
 
-The first-order form lambda z = A(u) z (MODEL.md) is solved on a grid of speeds, the
-eigenvalues are tracked into branches (mode number = rank by frequency at u = 0), and each
-sign change of Re lambda on a branch is refined by Brent's method to |du| <= 1e-9.
+Two ways to the same numbers. The dense one (``stability_events``, ``method="dense"``) solves
+the first-order form lambda z = A(u) z (MODEL.md) on a grid of speeds, tracks the eigenvalues
+into branches (mode number = rank by frequency at u = 0) and refines each sign change of
+Re lambda on a branch by Brent's method to |du| <= 1e-9. The fast one (``critical_speed``,
+``critical_speeds_batch``; :mod:`pipeline.fast_search`) finds only the lowest onset, with
+about ten solves per realization instead of ~750. ``reference_critical_speeds`` is the plain
+check: a 0.01-step scan of max Re lambda and Brent on it.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from scipy.optimize import brentq
 
+from pipeline import fast_search
 from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
 from pipeline.model.parameters import FloatArray, TrainParameters
-from pipeline.tracking import Branches, ComplexArray, state_eig, track
+from pipeline.tracking import Branches, ComplexArray, state_eig, state_matrix, track
 
 Kind = Literal["flutter", "divergence", "none"]
+KIND_NAMES: tuple[Kind, Kind, Kind] = ("none", "flutter", "divergence")  # codes 0, 1, 2
 EventKind = Literal["flutter", "divergence", "coalescence"]
 
 DEFAULT_DU = 0.02  # grid step of the tracking scan (refinement makes u exact to 1e-9)
@@ -32,6 +38,8 @@ class CriticalSpeed:
 
     ``u`` is nan and ``kind`` "none" (``mode`` 0, ``frequency`` nan) when stable up to u_max.
     ``frequency`` is Im lambda at onset (0 for divergence). ``n_solves`` counts eigen-solves.
+    ``flag``: 0, or the bit mask of :mod:`pipeline.fast_search` (``FLAG_*``) when a residual
+    check, a bracket or the mode continuation failed.
     """
 
     u: float
@@ -39,6 +47,7 @@ class CriticalSpeed:
     mode: int
     frequency: float
     n_solves: int = 0
+    flag: int = 0
 
 
 @dataclass(frozen=True)
@@ -81,6 +90,10 @@ class _BranchSolver:
         self.n_solves = 0
 
     def __call__(self, u: float) -> complex:
+        if u == self.u0:  # the tracked ends, so that the bracket's signs are the scan's
+            return complex(self.lam0)
+        if u == self.u1:
+            return complex(self.lam1)
         lam, _ = state_eig(self.parts, u, vectors=False)
         self.n_solves += 1
         lam = lam[0]
@@ -141,9 +154,22 @@ def stability_events(params: TrainParameters | MatrixParts, u_max: float = 15.0,
 
 
 def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *,
-                   du: float = DEFAULT_DU) -> CriticalSpeed:
-    """Lowest critical u in [0, u_max] with its kind, mode and onset frequency."""
+                   du: float = DEFAULT_DU, method: Literal["fast", "dense"] = "fast"
+                   ) -> CriticalSpeed:
+    """Lowest critical u in [0, u_max] with its kind, mode and onset frequency.
+
+    ``method="fast"`` (default): the adaptive search of :mod:`pipeline.fast_search`, u to
+    |du| <= 1e-6 (typically 1e-9). ``method="dense"``: tracking on a grid of step ``du`` with
+    Brent refinement of every onset (about 750 solves for u_max = 15).
+    """
     parts = _parts(params)
+    if method == "fast":
+        if not (math.isfinite(u_max) and u_max > 0):
+            raise ValueError(f"u_max: must be a finite number > 0, got {u_max!r}")
+        r = fast_search.search_parts(parts, u_max)[0]
+        return CriticalSpeed(r.u, KIND_NAMES[r.kind], r.mode, r.frequency, r.n_solves, r.flag)
+    if method != "dense":
+        raise ValueError(f"method: must be 'fast' or 'dense', got {method!r}")
     grid = _grid(u_max, du)
     br = eigenvalue_loci(parts, grid)
     events, solves = _events_from_branches(parts, br)
@@ -153,6 +179,66 @@ def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *
         return CriticalSpeed(math.nan, "none", 0, math.nan, n)
     e = onsets[0]
     return CriticalSpeed(e.u, e.kind, e.mode, e.frequency, n)  # type: ignore[arg-type]
+
+
+def critical_speeds_batch(batch: TrainBatch | MatrixParts, u_max: float = 15.0, *,
+                          warm_start: bool = True) -> dict[str, np.ndarray]:
+    """Lowest critical speed of every realization of ``batch``, all searched in lock-step.
+
+    Returns arrays over the batch: ``u`` (nan if stable up to u_max), ``kind`` (int8: 0 none,
+    1 flutter, 2 divergence), ``mode`` (rank by frequency at u = 0, tracked; 0 if none),
+    ``frequency`` (Im lambda at onset, 0 for divergence), ``n_solves`` (eigen-solves of the
+    realization) and ``flag`` (int8 bit mask, 0 = ok; :mod:`pipeline.fast_search`).
+    ``warm_start``: size the first step from the critical speed of the batch's mean train
+    (one extra search for the whole batch, not counted in ``n_solves``).
+    """
+    return fast_search.critical_speeds(batch, u_max, warm_start=warm_start)
+
+
+def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts,
+                              u_max: float = 15.0, *, du: float = 0.01
+                              ) -> dict[str, np.ndarray]:
+    """The plain check of the fast search: a ``du`` scan of max Re lambda, then Brent.
+
+    max over all eigenvalues of Re lambda(u) is continuous; its first sign change on the grid
+    (from u = du on) is refined by Brent's method to 1e-12. No mode numbers. Returns ``u``,
+    ``kind`` (0/1/2 as :func:`critical_speeds_batch`), ``frequency`` and ``n_solves``.
+    """
+    if isinstance(params, MatrixParts):
+        parts = params
+    else:
+        b = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
+        parts = solver_parts(b)[0]
+    B = parts.M.shape[0]
+    grid = np.arange(1, int(math.floor(u_max / du + 1e-9)) + 1) * du
+    out = {"u": np.full(B, np.nan), "kind": np.zeros(B, np.int8),
+           "frequency": np.full(B, np.nan), "n_solves": np.zeros(B, np.int64)}
+    for i in range(B):
+        member = MatrixParts(*(x[i:i + 1] for x in (parts.M, parts.C0, parts.C1, parts.K0,
+                                                    parts.K2)))
+        count = [0]
+
+        def eigs(u: Any, member: MatrixParts = member, count: list[int] = count) -> Any:
+            M, C, K = member.at(np.atleast_1d(u))
+            count[0] += np.size(u)
+            return np.linalg.eigvals(state_matrix(M, C, K))
+
+        for s in range(0, grid.size, 150):
+            g = grid[s:s + 150]
+            pos = np.flatnonzero(eigs(g).real.max(axis=1) > 0)
+            if pos.size:
+                k = s + int(pos[0])
+                lo = float(grid[k - 1]) if k > 0 else 0.0
+                uc = brentq(lambda x: float(eigs(np.array([x]))[0].real.max()), lo,
+                            float(grid[k]), xtol=1e-12, rtol=4 * np.finfo(float).eps)
+                lam = eigs(np.array([uc]))[0]
+                top = lam[np.argmax(lam.real)]
+                out["u"][i] = uc
+                out["kind"][i] = 2 if abs(top.imag) < 1e-8 else 1
+                out["frequency"][i] = abs(top.imag) if abs(top.imag) >= 1e-8 else 0.0
+                break
+        out["n_solves"][i] = count[0]
+    return out
 
 
 def branch_values(br: Branches, mode: int, sign: int = 1) -> ComplexArray:

@@ -1,0 +1,156 @@
+"""Batched first-order eigen-solves with eigenvalue velocities d lambda / du.
+
+For the quadratic problem (lambda^2 M + lambda C(u) + K(u)) x = 0 with C = C0 + u C1 and
+K = K0 + u^2 K2, the first-order matrix is A(u) = [[0, I], [-P(u), -Q(u)]] with
+P = M^-1 K and Q = M^-1 C, and A'(u) = [[0, 0], [-2u M^-1 K2, -M^-1 C1]]. For a simple
+eigenvalue with right and left eigenvectors v, w of A: d lambda/du = w^H A' v / w^H v, the
+first-order form of -y^H (lambda C1 + 2u K2) x / y^H (2 lambda M + C) x.
+
+LAPACK's ``dgeev`` gives both eigenvector sets in one call; it is called per matrix on an
+F-ordered view, in place (a batched ``numpy.linalg.eig`` computes right vectors only and then
+converts all of them to complex, which costs about as much as the left vectors do here).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import lapack
+
+from pipeline.model.matrices import MatrixParts
+from pipeline.model.parameters import FloatArray
+
+ComplexArray = NDArray[np.complex128]
+BoolArray = NDArray[np.bool_]
+REL_NOISE = 1e-13  # Re lambda within this x |lambda| (+ 1e-15) of 0 is rounding
+
+
+@dataclass
+class Candidates:
+    """The eigenvalues of A(u) with Im >= 0 (one per complex pair, every real one).
+
+    ``lam``, ``dlam`` (m,): eigenvalue and d lambda/du; ``real`` (m,): LAPACK's real flag;
+    ``unstable_complex`` / ``unstable_real``: some complex / real eigenvalue has
+    Re lambda > ``REL_NOISE`` |lambda| (beyond rounding). ``vr`` (2n, 2n) holds LAPACK's
+    real-packed right eigenvectors and ``cols`` (m,) each candidate's column in it.
+    """
+
+    u: float
+    lam: ComplexArray
+    dlam: ComplexArray
+    real: BoolArray
+    unstable_complex: bool = False
+    unstable_real: bool = False
+    vr: FloatArray | None = None
+    cols: NDArray[np.intp] | None = None
+
+    def vector(self, j: int) -> ComplexArray:
+        """Right eigenvector of candidate j."""
+        assert self.vr is not None and self.cols is not None
+        c = int(self.cols[j])
+        if self.real[j]:
+            return self.vr[:, c].astype(complex)
+        return self.vr[:, c] + 1j * self.vr[:, c + 1]
+
+
+class StateSolver:
+    """Eigen-solves of A(u) for members of a batch, each at its own speed.
+
+    ``P0 = M^-1 K0``, ``P2 = M^-1 K2``, ``Q0 = M^-1 C0``, ``Q1 = M^-1 C1`` are formed once.
+    ``solve(idx, u)`` returns one :class:`Candidates` per requested member; ``n_calls`` counts
+    the solves.
+    """
+
+    def __init__(self, parts: MatrixParts):
+        n = parts.n
+        rhs = np.concatenate([parts.K0, parts.K2, parts.C0, parts.C1], axis=-1)
+        dm = np.diagonal(parts.M, axis1=-2, axis2=-1)
+        if np.array_equal(parts.M, dm[..., :, None] * np.eye(n)) and np.all(dm != 0):
+            X = rhs / dm[..., :, None]  # the unconstrained form's M is diagonal
+        else:
+            X = np.linalg.solve(parts.M, rhs)
+        self.n = n
+        self.P0, self.P2, self.Q0, self.Q1 = (np.ascontiguousarray(X[..., i * n:(i + 1) * n])
+                                              for i in range(4))
+        self.lwork = int(lapack.dgeev_lwork(2 * n, compute_vl=1, compute_vr=1)[0])
+        self.n_calls = np.zeros(parts.M.shape[0], dtype=np.int64)
+
+    def scale(self, u_max: float) -> FloatArray:
+        """Per member, a norm of A over [0, u_max] (for noise floors)."""
+        P = np.abs(self.P0) + u_max**2 * np.abs(self.P2)
+        Q = np.abs(self.Q0) + u_max * np.abs(self.Q1)
+        return np.asarray(1.0 + np.max(np.sum(P + Q, axis=-2), axis=-1))
+
+    def _transposed_state(self, idx: NDArray[np.intp], u: FloatArray) -> FloatArray:
+        """A^T for each member (C-ordered), so that ``At[k].T`` is A in Fortran order."""
+        n = self.n
+        uu = u[:, None, None]
+        At = np.zeros((idx.size, 2 * n, 2 * n))
+        At[:, n:, :n] = np.eye(n)
+        At[:, :n, n:] = -np.swapaxes(self.P0[idx] + uu**2 * self.P2[idx], -1, -2)
+        At[:, n:, n:] = -np.swapaxes(self.Q0[idx] + uu * self.Q1[idx], -1, -2)
+        return At
+
+    def solve(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
+        idx = np.asarray(idx, dtype=np.intp)
+        u = np.asarray(u, dtype=float)
+        n, k = self.n, idx.size
+        At = self._transposed_state(idx, u)
+        wr = np.empty((k, 2 * n))
+        wi = np.empty((k, 2 * n))
+        vl = np.empty((k, 2 * n, 2 * n))
+        vr = np.empty((k, 2 * n, 2 * n))
+        dgeev, lw = lapack.dgeev, self.lwork
+        for j in range(k):
+            wr[j], wi[j], vl[j], vr[j], info = dgeev(At[j].T, compute_vl=1, compute_vr=1,
+                                                     lwork=lw, overwrite_a=1)
+            if info != 0:
+                wr[j] = wi[j] = np.nan
+        np.add.at(self.n_calls, idx, 1)
+        # d lambda = w^H A' v / w^H v with A' v = [0; -Y], Y = [2u P2, Q1] v, in real arithmetic
+        # on LAPACK's packing: a pair (j, j+1) has v = a + ib (columns j, j+1), w = c + id,
+        # so w^H X v = c.Xa + d.Xb + i (c.Xb - d.Xa).
+        G = np.concatenate([2 * u[:, None, None] * self.P2[idx], self.Q1[idx]], axis=-1)
+        Y = G @ vr
+        VLb = vl[:, n:]
+        D0 = np.einsum("kij,kij->kj", VLb, Y)
+        D1 = np.einsum("kij,kij->kj", VLb[:, :, :-1], Y[:, :, 1:])
+        D2 = np.einsum("kij,kij->kj", VLb[:, :, 1:], Y[:, :, :-1])
+        E0 = np.einsum("kij,kij->kj", vl, vr)
+        E1 = np.einsum("kij,kij->kj", vl[:, :, :-1], vr[:, :, 1:])
+        E2 = np.einsum("kij,kij->kj", vl[:, :, 1:], vr[:, :, :-1])
+        first = wi[:, :-1] > 0
+        num = -D0.astype(complex)
+        den = E0.astype(complex)
+        num[:, :-1] = np.where(first, -(D0[:, :-1] + D0[:, 1:] + 1j * (D1 - D2)), num[:, :-1])
+        den[:, :-1] = np.where(first, E0[:, :-1] + E0[:, 1:] + 1j * (E1 - E2), den[:, :-1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dlam = num / den
+        lam = wr + 1j * wi
+        keep = wi >= 0
+        real = wi == 0
+        pos = wr > REL_NOISE * np.abs(lam) + 1e-15
+        pos_c = (pos & ~real).any(axis=1).tolist()
+        pos_r = (pos & real).any(axis=1).tolist()
+        out = []
+        for j in range(k):
+            cols = np.flatnonzero(keep[j])
+            out.append(Candidates(float(u[j]), lam[j, cols], dlam[j, cols], real[j, cols],
+                                  pos_c[j], pos_r[j], vr[j], cols))
+        return out
+
+    def residual(self, i: int, c: Candidates, j: int) -> float:
+        """||A v - lambda v|| / (||A|| ||v||) for candidate j of member i (cheap, one matvec)."""
+        n, u = self.n, c.u
+        P = self.P0[i] + u**2 * self.P2[i]
+        Q = self.Q0[i] + u * self.Q1[i]
+        v = c.vector(j)
+        x, y, lam = v[:n], v[n:], c.lam[j]
+        r1 = y - lam * x
+        r2 = -(P @ x + Q @ y) - lam * y
+        nv = np.sqrt(np.vdot(v, v).real)
+        nA = 1.0 + np.abs(P).sum(axis=0).max() + np.abs(Q).sum(axis=0).max()
+        res = np.sqrt(np.vdot(r1, r1).real + np.vdot(r2, r2).real)
+        return float(res / (nA * nv)) if nv > 0 else float("inf")
