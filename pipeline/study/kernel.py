@@ -145,8 +145,13 @@ def _critical_speeds(batch: TrainBatch, spec: CriticalSpeedAnalysis) -> tuple[Ar
     fn = _batch_search()
     if fn is not None:
         kwargs: dict[str, Any] = {}
-        if "du" in inspect.signature(fn).parameters:
+        params = inspect.signature(fn).parameters
+        if "du" in params:
             kwargs["du"] = spec.du
+        if "warm_start" in params:
+            # a warm start carries one member's search into the next: results would then
+            # depend on which realizations share a block (the block size), so it stays off
+            kwargs["warm_start"] = False
         res = fn(batch, spec.u_max, **kwargs)
         found = {
             "critical_speed": np.asarray(res["u"], dtype=float),
