@@ -25,6 +25,7 @@ from pipeline.model.parameters import FloatArray
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
 REL_NOISE = 1e-13  # Re lambda within this x |lambda| (+ 1e-15) of 0 is rounding
+_CHUNK = 8
 
 
 @dataclass
@@ -74,6 +75,9 @@ class StateSolver:
         self.n = n
         self.P0, self.P2, self.Q0, self.Q1 = (np.ascontiguousarray(X[..., i * n:(i + 1) * n])
                                               for i in range(4))
+        self.P0t, self.P2t, self.Q0t, self.Q1t = (np.ascontiguousarray(np.swapaxes(x, -1, -2))
+                                                  for x in (self.P0, self.P2, self.Q0, self.Q1))
+        self._eye = np.eye(n)
         self.lwork = int(lapack.dgeev_lwork(2 * n, compute_vl=1, compute_vr=1)[0])
         self.n_calls = np.zeros(parts.M.shape[0], dtype=np.int64)
 
@@ -88,14 +92,24 @@ class StateSolver:
         n = self.n
         uu = u[:, None, None]
         At = np.zeros((idx.size, 2 * n, 2 * n))
-        At[:, n:, :n] = np.eye(n)
-        At[:, :n, n:] = -np.swapaxes(self.P0[idx] + uu**2 * self.P2[idx], -1, -2)
-        At[:, n:, n:] = -np.swapaxes(self.Q0[idx] + uu * self.Q1[idx], -1, -2)
+        At[:, n:, :n] = self._eye
+        np.multiply(self.P2t[idx], -uu**2, out=At[:, :n, n:])
+        At[:, :n, n:] -= self.P0t[idx]
+        np.multiply(self.Q1t[idx], -uu, out=At[:, n:, n:])
+        At[:, n:, n:] -= self.Q0t[idx]
         return At
 
     def solve(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
+        """Eigenvalues, d lambda/du and right vectors of A(u[k]) for members idx[k]."""
         idx = np.asarray(idx, dtype=np.intp)
         u = np.asarray(u, dtype=float)
+        np.add.at(self.n_calls, idx, 1)
+        out: list[Candidates] = []
+        for s in range(0, idx.size, _CHUNK):  # chunks keep each solve's vectors in cache
+            out.extend(self._solve_chunk(idx[s:s + _CHUNK], u[s:s + _CHUNK]))
+        return out
+
+    def _solve_chunk(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
         n, k = self.n, idx.size
         At = self._transposed_state(idx, u)
         wr = np.empty((k, 2 * n))
@@ -108,11 +122,10 @@ class StateSolver:
                                                      lwork=lw, overwrite_a=1)
             if info != 0:
                 wr[j] = wi[j] = np.nan
-        np.add.at(self.n_calls, idx, 1)
         # d lambda = w^H A' v / w^H v with A' v = [0; -Y], Y = [2u P2, Q1] v, in real arithmetic
         # on LAPACK's packing: a pair (j, j+1) has v = a + ib (columns j, j+1), w = c + id,
         # so w^H X v = c.Xa + d.Xb + i (c.Xb - d.Xa).
-        G = np.concatenate([2 * u[:, None, None] * self.P2[idx], self.Q1[idx]], axis=-1)
+        G = np.concatenate([(2 * u)[:, None, None] * self.P2[idx], self.Q1[idx]], axis=-1)
         Y = G @ vr
         VLb = vl[:, n:]
         D0 = np.einsum("kij,kij->kj", VLb, Y)

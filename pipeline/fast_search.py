@@ -549,7 +549,7 @@ def _modal_start(parts: MatrixParts) -> tuple[list[_Point | None], BoolArray]:
         w2, phi = symmetric_modes(M, K0)
     d = -0.5 * np.einsum("bji,bji->bi", phi, C1 @ phi)
     for k, b in enumerate(ids):
-        if not np.all(w2[k] > 0):
+        if not np.all(w2[k] > 1e-12 * np.max(np.abs(w2[k]))):  # rigid-body modes
             bad[b] = True
             continue
         cand = Candidates(0.0, 1j * np.sqrt(w2[k]), d[k].astype(complex),
@@ -568,7 +568,15 @@ def divergence_speeds(parts: MatrixParts, u_max: float) -> FloatArray:
     out = np.full(parts.M.shape[0], np.inf)
     if cols.size == 0:
         return out
-    X = np.linalg.solve(parts.K0, parts.K2[:, :, cols])[:, cols, :]
+    try:
+        X = np.linalg.solve(parts.K0, parts.K2[:, :, cols])[:, cols, :]
+    except np.linalg.LinAlgError:  # a member with singular K0 (flagged elsewhere)
+        X = np.zeros((out.size, cols.size, cols.size))
+        for i in range(out.size):
+            try:
+                X[i] = np.linalg.solve(parts.K0[i], parts.K2[i][:, cols])[cols]
+            except np.linalg.LinAlgError:
+                pass
     nu = np.linalg.eigvals(X)
     with np.errstate(divide="ignore", invalid="ignore"):
         s = np.where((nu.imag == 0) & (nu.real < 0), -1.0 / nu.real, np.inf)

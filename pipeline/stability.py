@@ -19,9 +19,10 @@ import numpy as np
 from scipy.optimize import brentq
 
 from pipeline import fast_search
+from pipeline.eigensolve import StateSolver
 from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
 from pipeline.model.parameters import FloatArray, TrainParameters
-from pipeline.tracking import Branches, ComplexArray, state_eig, state_matrix, track
+from pipeline.tracking import Branches, ComplexArray, state_eig, track
 
 Kind = Literal["flutter", "divergence", "none"]
 KIND_NAMES: tuple[Kind, Kind, Kind] = ("none", "flutter", "divergence")  # codes 0, 1, 2
@@ -209,29 +210,33 @@ def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts
     else:
         b = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
         parts = solver_parts(b)[0]
+    solver = StateSolver(parts)
     B = parts.M.shape[0]
     grid = np.arange(1, int(math.floor(u_max / du + 1e-9)) + 1) * du
     out = {"u": np.full(B, np.nan), "kind": np.zeros(B, np.int8),
            "frequency": np.full(B, np.nan), "n_solves": np.zeros(B, np.int64)}
     for i in range(B):
-        member = MatrixParts(*(x[i:i + 1] for x in (parts.M, parts.C0, parts.C1, parts.K0,
-                                                    parts.K2)))
         count = [0]
 
-        def eigs(u: Any, member: MatrixParts = member, count: list[int] = count) -> Any:
-            M, C, K = member.at(np.atleast_1d(u))
-            count[0] += np.size(u)
-            return np.linalg.eigvals(state_matrix(M, C, K))
+        def eigs(u: Any, i: int = i, count: list[int] = count) -> Any:
+            u = np.atleast_1d(np.asarray(u, dtype=float))
+            count[0] += u.size
+            # eigenvalues of A^T are those of A
+            return np.linalg.eigvals(solver._transposed_state(np.full(u.size, i), u))
 
-        for s in range(0, grid.size, 150):
-            g = grid[s:s + 150]
+        for s in range(0, grid.size, 50):
+            g = grid[s:s + 50]
             pos = np.flatnonzero(eigs(g).real.max(axis=1) > 0)
             if pos.size:
                 k = s + int(pos[0])
                 lo = float(grid[k - 1]) if k > 0 else 0.0
-                uc = brentq(lambda x: float(eigs(np.array([x]))[0].real.max()), lo,
-                            float(grid[k]), xtol=1e-12, rtol=4 * np.finfo(float).eps)
-                lam = eigs(np.array([uc]))[0]
+
+                def g_max(x: float) -> float:
+                    return float(eigs(x)[0].real.max())
+
+                uc = lo if g_max(lo) >= 0 else brentq(
+                    g_max, lo, float(grid[k]), xtol=1e-12, rtol=4 * np.finfo(float).eps)
+                lam = eigs(uc)[0]
                 top = lam[np.argmax(lam.real)]
                 out["u"][i] = uc
                 out["kind"][i] = 2 if abs(top.imag) < 1e-8 else 1

@@ -1,0 +1,194 @@
+"""The fast critical-speed search against the plain reference (0.01 scan + Brent) and the
+dense tracker: speeds to 1e-6, kinds, modes, solve counts, flags."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline import fast_search
+from pipeline.eigensolve import StateSolver
+from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
+from pipeline.stability import (
+    critical_speed,
+    critical_speeds_batch,
+    reference_critical_speeds,
+)
+
+PAPER = TrainParameters.paper()
+
+
+def _distributed(rng: np.random.Generator, kind: str, amp: float = 0.1) -> TrainParameters:
+    """The paper's distributed imperfections: delta uniform on [0, amp] per car / coupler."""
+    p, n = PAPER, PAPER.n_cars
+    if kind == "kfkb":  # one draw per car for both supports
+        d = rng.uniform(0, amp, n)
+        return p.replace(k_f=p.k_f * (1 + d), k_b=p.k_b * (1 + d))
+    if kind == "m":  # J scaled with m
+        d = rng.uniform(0, amp, n)
+        return p.replace(mass=p.mass * (1 + d), inertia=p.inertia * (1 + d))
+    if kind == "k_alpha":
+        return p.replace(k_alpha=p.k_alpha * (1 + rng.uniform(0, amp, n - 1)))
+    return p.replace(k_eta=p.k_eta * (1 + rng.uniform(0, amp, n - 1)))
+
+
+def _local(car: int, **scale: float) -> TrainParameters:
+    changes = {}
+    for name, f in scale.items():
+        v = np.array(getattr(PAPER, name), dtype=float)
+        v[car] *= f
+        changes[name] = v
+    return PAPER.replace(**changes)
+
+
+def _damped(c: float) -> TrainParameters:
+    return _local(15, k_f=0.0, k_b=0.0).replace(c_f=np.full(16, c), c_b=np.full(16, c))
+
+
+# realizations whose first two onsets lie within 0.03-0.09 of each other (found by a search
+# with the dense tracker): (seed, kind, amp) in the draw order kfkb 0.1, kfkb 0.3, m 0.1, m 0.3
+_CLOSE = [(0, "kfkb", 0.3), (4, "kfkb", 0.1), (8, "m", 0.3), (11, "m", 0.3)]
+
+
+def _close(seed: int, kind: str, amp: float) -> TrainParameters:
+    rng = np.random.default_rng(seed)
+    order = [("kfkb", 0.1), ("kfkb", 0.3), ("m", 0.1), ("m", 0.3)]
+    draws = [_distributed(rng, k, a) for k, a in order]
+    return draws[order.index((kind, amp))]
+
+
+def _members() -> list[TrainParameters]:
+    rng = np.random.default_rng(20260613)
+    out = [_distributed(rng, k) for k in ("kfkb", "m", "k_alpha", "k_eta") for _ in range(6)]
+    out += [_distributed(rng, k, 0.4) for k in ("kfkb", "m") for _ in range(4)]
+    out += [_close(*c) for c in _CLOSE]
+    out += [_local(15, k_f=0.0, k_b=0.0), _local(4, k_f=0.0, k_b=0.0),
+            _local(4, mass=2.0, inertia=2.0), PAPER.replace(eps=0.0), _damped(0.1)]
+    return out
+
+
+@pytest.fixture(scope="module")
+def batch_results() -> tuple[list[TrainParameters], dict[str, np.ndarray], dict[str, np.ndarray]]:
+    members = _members()
+    batch = TrainBatch.stack(members)
+    return members, critical_speeds_batch(batch, 15.0), reference_critical_speeds(batch, 15.0)
+
+
+def test_fast_search_equals_reference_to_1e6(batch_results) -> None:
+    members, fast, ref = batch_results
+    assert fast["u"].shape == (len(members),)
+    np.testing.assert_array_equal(np.isnan(fast["u"]), np.isnan(ref["u"]))
+    ok = ~np.isnan(ref["u"])
+    assert np.max(np.abs(fast["u"][ok] - ref["u"][ok])) <= 1e-6
+    np.testing.assert_array_equal(fast["kind"], ref["kind"])
+    flutter = fast["kind"] == fast_search.KIND_FLUTTER
+    np.testing.assert_allclose(fast["frequency"][flutter], ref["frequency"][flutter], atol=1e-6)
+    assert np.all(fast["flag"] == 0)
+    assert fast["kind"].dtype == np.int8 and fast["flag"].dtype == np.int8
+
+
+def test_few_solves(batch_results) -> None:
+    _, fast, ref = batch_results
+    assert np.median(fast["n_solves"]) <= 12
+    assert fast["n_solves"].max() <= 40
+    assert np.all(ref["n_solves"] > 20 * fast["n_solves"])
+
+
+def test_solve_count_is_what_the_solver_did() -> None:
+    parts, _ = solver_parts(TrainBatch.stack(_members()[:6]))
+    calls = []
+    orig = StateSolver.solve
+
+    def counting(self: StateSolver, idx: np.ndarray, u: np.ndarray) -> list:
+        calls.append(np.asarray(idx).copy())
+        return orig(self, idx, u)
+
+    StateSolver.solve = counting  # type: ignore[method-assign]
+    try:
+        res = fast_search.search_parts(parts)
+    finally:
+        StateSolver.solve = orig  # type: ignore[method-assign]
+    per = np.bincount(np.concatenate(calls), minlength=6)
+    # + the u = 0 modal solve and the small divergence solve
+    np.testing.assert_array_equal([r.n_solves for r in res], per + 2)
+
+
+@pytest.mark.parametrize("params, u, kind, mode", [
+    (PAPER, 9.0400527, "flutter", 1),
+    (_local(15, k_f=0.0, k_b=0.0), 8.2522938, "flutter", 3),
+    (_damped(0.1), 10.9820966, "divergence", 1),
+])
+def test_paper_cases(params: TrainParameters, u: float, kind: str, mode: int) -> None:
+    cs = critical_speed(params)
+    assert (cs.kind, cs.mode, cs.flag) == (kind, mode, 0)
+    assert cs.u == pytest.approx(u, abs=1e-7)
+    assert cs.n_solves <= 12
+
+
+def test_modes_match_the_dense_tracker(batch_results) -> None:
+    members, fast, _ = batch_results
+    for i in (0, 6, 24, 28):  # k_f/k_b, m, and the strong ones
+        dense = critical_speed(members[i], method="dense")
+        assert (fast["kind"][i], fast["mode"][i]) == (1, dense.mode), i
+        assert fast["u"][i] == pytest.approx(dense.u, abs=1e-6)
+
+
+def test_batch_equals_single_member_search() -> None:
+    members = _members()[::9]
+    res = critical_speeds_batch(TrainBatch.stack(members), warm_start=False)
+    for i, m in enumerate(members):
+        cs = critical_speed(m)
+        assert res["u"][i] == pytest.approx(cs.u, abs=1e-9)
+        assert res["mode"][i] == cs.mode
+
+
+def test_divergence_roots_closed_form() -> None:
+    """lambda^2 + u lambda + (1 - u^2/4): det K(u) = 1 - u^2/4 vanishes at u = 2."""
+    parts = MatrixParts(*(np.array([[[v]]]) for v in (1.0, 0.0, 1.0, 1.0, -0.25)))
+    assert fast_search.divergence_speeds(parts, 3.0)[0] == pytest.approx(2.0, abs=1e-12)
+    assert np.isinf(fast_search.divergence_speeds(parts, 1.9)[0])
+
+
+def test_velocities_match_finite_differences() -> None:
+    parts, _ = solver_parts(TrainBatch.stack([_members()[3]]))
+    u, h = 6.3, 1e-5
+    lo, mid, hi = StateSolver(parts).solve(np.zeros(3, dtype=np.intp), np.array([u - h, u, u + h]))
+    for lam, dlam in zip(mid.lam, mid.dlam, strict=True):
+        fd = (hi.lam[np.argmin(np.abs(hi.lam - lam))] - lo.lam[np.argmin(np.abs(lo.lam - lam))])
+        assert abs(fd / (2 * h) - dlam) < 1e-5 * abs(dlam) + 1e-9
+
+
+def test_stable_train_reports_none() -> None:
+    cs = critical_speed(PAPER, u_max=8.0)
+    assert (cs.kind, cs.mode, cs.flag) == ("none", 0, 0) and np.isnan(cs.u)
+    assert np.isnan(cs.frequency)
+
+
+def test_flags() -> None:
+    parts, _ = solver_parts(TrainBatch.from_parameters(PAPER))
+    # a failing residual check on the critical pair
+    orig = StateSolver.residual
+    StateSolver.residual = lambda self, i, c, j: 1.0  # type: ignore[method-assign, assignment]
+    try:
+        r = fast_search.search_parts(parts)[0]
+    finally:
+        StateSolver.residual = orig  # type: ignore[method-assign]
+    assert r.flag & fast_search.FLAG_RESIDUAL and r.u == pytest.approx(9.0400527, abs=1e-7)
+    # the solve budget runs out: no answer, flagged
+    budget = fast_search._MAX_SOLVES
+    fast_search._MAX_SOLVES = 4
+    try:
+        r = fast_search.search_parts(parts)[0]
+    finally:
+        fast_search._MAX_SOLVES = budget
+    assert r.flag & fast_search.FLAG_BRACKET and np.isnan(r.u)
+    # K0 singular (no supports at all): rigid-body modes at u = 0
+    free = PAPER.replace(k_f=np.zeros(16), k_b=np.zeros(16))
+    res = critical_speeds_batch(TrainBatch.stack([free, PAPER]))
+    assert res["flag"][0] & fast_search.FLAG_DEGENERATE and np.isnan(res["u"][0])
+    assert res["flag"][1] == 0 and res["u"][1] == pytest.approx(9.0400527, abs=1e-7)
+
+
+def test_u_max_is_validated() -> None:
+    with pytest.raises(ValueError, match="u_max"):
+        critical_speeds_batch(TrainBatch.from_parameters(PAPER), 0.0)
