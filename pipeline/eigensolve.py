@@ -35,7 +35,7 @@ class Candidates:
     ``lam``, ``dlam`` (m,): eigenvalue and d lambda/du; ``real`` (m,): LAPACK's real flag;
     ``unstable_complex`` / ``unstable_real``: some complex / real eigenvalue has
     Re lambda > ``REL_NOISE`` |lambda| (beyond rounding). ``vr`` (2n, 2n) holds LAPACK's
-    real-packed right eigenvectors and ``cols`` (m,) each candidate's column in it.
+    real-packed right eigenvectors as rows and ``cols`` (m,) each candidate's row in it.
     """
 
     u: float
@@ -52,8 +52,8 @@ class Candidates:
         assert self.vr is not None and self.cols is not None
         c = int(self.cols[j])
         if self.real[j]:
-            return self.vr[:, c].astype(complex)
-        return self.vr[:, c] + 1j * self.vr[:, c + 1]
+            return self.vr[c].astype(complex)
+        return self.vr[c] + 1j * self.vr[c + 1]
 
 
 class StateSolver:
@@ -78,6 +78,8 @@ class StateSolver:
         self.P0t, self.P2t, self.Q0t, self.Q1t = (np.ascontiguousarray(np.swapaxes(x, -1, -2))
                                                   for x in (self.P0, self.P2, self.Q0, self.Q1))
         self._eye = np.eye(n)
+        self._pair_cols = np.arange(0, 2 * n, 2)
+        self._no_real = np.zeros(n, dtype=bool)
         self.lwork = int(lapack.dgeev_lwork(2 * n, compute_vl=1, compute_vr=1)[0])
         self.n_calls = np.zeros(parts.M.shape[0], dtype=np.int64)
 
@@ -114,26 +116,29 @@ class StateSolver:
         At = self._transposed_state(idx, u)
         wr = np.empty((k, 2 * n))
         wi = np.empty((k, 2 * n))
-        vl = np.empty((k, 2 * n, 2 * n))
-        vr = np.empty((k, 2 * n, 2 * n))
+        vlt = np.empty((k, 2 * n, 2 * n))  # rows: LAPACK's (real-packed) eigenvectors
+        vrt = np.empty((k, 2 * n, 2 * n))
         dgeev, lw = lapack.dgeev, self.lwork
         for j in range(k):
-            wr[j], wi[j], vl[j], vr[j], info = dgeev(At[j].T, compute_vl=1, compute_vr=1,
-                                                     lwork=lw, overwrite_a=1)
+            w_r, w_i, v_l, v_r, info = dgeev(At[j].T, compute_vl=1, compute_vr=1, lwork=lw,
+                                             overwrite_a=1)
+            wr[j], wi[j], vlt[j], vrt[j] = w_r, w_i, v_l.T, v_r.T  # F-ordered: plain copies
             if info != 0:
                 wr[j] = wi[j] = np.nan
         # d lambda = w^H A' v / w^H v with A' v = [0; -Y], Y = [2u P2, Q1] v, in real arithmetic
-        # on LAPACK's packing: a pair (j, j+1) has v = a + ib (columns j, j+1), w = c + id,
+        # on LAPACK's packing: a pair (j, j+1) has v = a + ib (vectors j, j+1), w = c + id,
         # so w^H X v = c.Xa + d.Xb + i (c.Xb - d.Xa).
-        G = np.concatenate([(2 * u)[:, None, None] * self.P2[idx], self.Q1[idx]], axis=-1)
-        Y = G @ vr
-        VLb = vl[:, n:]
-        D0 = np.einsum("kij,kij->kj", VLb, Y)
-        D1 = np.einsum("kij,kij->kj", VLb[:, :, :-1], Y[:, :, 1:])
-        D2 = np.einsum("kij,kij->kj", VLb[:, :, 1:], Y[:, :, :-1])
-        E0 = np.einsum("kij,kij->kj", vl, vr)
-        E1 = np.einsum("kij,kij->kj", vl[:, :, :-1], vr[:, :, 1:])
-        E2 = np.einsum("kij,kij->kj", vl[:, :, 1:], vr[:, :, :-1])
+        Gt = np.concatenate([(2 * u)[:, None, None] * self.P2t[idx], self.Q1t[idx]], axis=1)
+        if not (wi == 0).any():  # all pairs complex: vectors (0, 1), (2, 3), ...
+            return self._pairs_only(u, Gt, wr, wi, vlt, vrt)
+        Y = vrt @ Gt  # (k, 2n vectors, n)
+        VLb = vlt[:, :, n:]
+        D0 = np.einsum("kji,kji->kj", VLb, Y)
+        D1 = np.einsum("kji,kji->kj", VLb[:, :-1], Y[:, 1:])
+        D2 = np.einsum("kji,kji->kj", VLb[:, 1:], Y[:, :-1])
+        E0 = np.einsum("kji,kji->kj", vlt, vrt)
+        E1 = np.einsum("kji,kji->kj", vlt[:, :-1], vrt[:, 1:])
+        E2 = np.einsum("kji,kji->kj", vlt[:, 1:], vrt[:, :-1])
         first = wi[:, :-1] > 0
         num = -D0.astype(complex)
         den = E0.astype(complex)
@@ -151,8 +156,30 @@ class StateSolver:
         for j in range(k):
             cols = np.flatnonzero(keep[j])
             out.append(Candidates(float(u[j]), lam[j, cols], dlam[j, cols], real[j, cols],
-                                  pos_c[j], pos_r[j], vr[j], cols))
+                                  pos_c[j], pos_r[j], vrt[j], cols))
         return out
+
+    def _pairs_only(self, u: FloatArray, Gt: FloatArray, wr: FloatArray, wi: FloatArray,
+                    vlt: FloatArray, vrt: FloatArray) -> list[Candidates]:
+        n = self.n
+        a, b = vrt[:, 0::2], vrt[:, 1::2]
+        c, d = vlt[:, 0::2], vlt[:, 1::2]
+        Ya, Yb = a @ Gt, b @ Gt
+        cb, db = c[:, :, n:], d[:, :, n:]
+        e = np.einsum
+        num = -(e("kji,kji->kj", cb, Ya) + e("kji,kji->kj", db, Yb)
+                + 1j * (e("kji,kji->kj", cb, Yb) - e("kji,kji->kj", db, Ya)))
+        den = (e("kji,kji->kj", c, a) + e("kji,kji->kj", d, b)
+               + 1j * (e("kji,kji->kj", c, b) - e("kji,kji->kj", d, a)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dlam = num / den
+        lam = wr[:, 0::2] + 1j * wi[:, 0::2]
+        unstable = np.asarray((wr[:, 0::2] > REL_NOISE * np.abs(lam) + 1e-15).any(axis=1))
+        pos = [bool(x) for x in unstable]
+        cols = self._pair_cols
+        real = self._no_real
+        return [Candidates(float(u[j]), lam[j], dlam[j], real, pos[j], False, vrt[j], cols)
+                for j in range(u.size)]
 
     def residual(self, i: int, c: Candidates, j: int) -> float:
         """||A v - lambda v|| / (||A|| ||v||) for candidate j of member i (cheap, one matvec)."""

@@ -78,7 +78,8 @@ class SearchResult:
 class _Point:
     """A solved speed: its candidates, the slot -> candidate assignment and slot arrays."""
 
-    __slots__ = ("u", "cand", "sel", "cost", "lam", "dlam", "re", "dre", "real", "cx", "fl")
+    __slots__ = ("u", "cand", "sel", "cost", "lam", "dlam", "re", "dre", "real", "cx", "fl",
+                 "_rs", "_ld", "allcx")
 
     def __init__(self, cand: Candidates, sel: NDArray[np.intp], cost: FloatArray | None):
         self.u = cand.u
@@ -94,7 +95,28 @@ class _Point:
         self.dre = self.dlam.real
         self.real = self.cand.real[sel]
         self.cx = ~self.real & np.isfinite(self.dre)
+        self.allcx = bool(self.cx.all())
         self.fl = REL_NOISE * np.abs(self.lam) + 1e-15  # rounding level of Re lambda
+        self._rs: FloatArray | None = None
+        self._ld: ComplexArray | None = None
+
+    @property
+    def rs(self) -> FloatArray:
+        """(2, n): Re lambda and its u-slope."""
+        if self._rs is None:
+            self._rs = np.empty((2, self.re.size))
+            self._rs[0] = self.re
+            self._rs[1] = self.dre
+        return self._rs
+
+    @property
+    def ld(self) -> ComplexArray:
+        """(2, n): lambda and its u-slope."""
+        if self._ld is None:
+            self._ld = np.empty((2, self.lam.size), dtype=complex)
+            self._ld[0] = self.lam
+            self._ld[1] = self.dlam
+        return self._ld
 
     def amb(self, j: int) -> float:
         """Cost of slot j's assignment over the best alternative for its row or column."""
@@ -103,9 +125,11 @@ class _Point:
         c = self.cost
         s = int(self.sel[j])
         best = c[j, s]
-        row = np.delete(c[j], s).min()
-        col = np.delete(c[:, s], j).min()
-        other = min(row, col)
+        row = c[j].copy()
+        row[s] = np.inf
+        col = c[:, s].copy()
+        col[j] = np.inf
+        other = min(row.min(), col.min())
         return float(best / other) if other > 0 else (0.0 if best == 0 else math.inf)
 
 
@@ -163,6 +187,11 @@ def _third(f0: ComplexArray | FloatArray, g0: ComplexArray | FloatArray,
     return 6 * (2 * (f0 - f1) + h * (g0 + g1)) / h**3
 
 
+def _c3_row(h: float) -> FloatArray:
+    """Row giving the Hermite cubic coefficient (t-units) from [f0, g0, f1, g1]."""
+    return np.array([2.0, h, -2.0, h])
+
+
 def _error(a: _Point, b: _Point, nb: _Point | None, c3: NDArray, re: bool) -> FloatArray:
     """Max error estimate of the cubic Hermite interpolant on [a, b] per slot.
 
@@ -172,19 +201,15 @@ def _error(a: _Point, b: _Point, nb: _Point | None, c3: NDArray, re: bool) -> Fl
     h = b.u - a.u
     if nb is None:
         return np.abs(c3) * (4 / 27)
-    if nb.u < a.u:
-        p, q = nb, a
-    else:
-        p, q = b, nb
+    p, q = (nb, a) if nb.u < a.u else (b, nb)
     hn = q.u - p.u
-    c3n: NDArray[np.inexact] = (2 * (p.re - q.re) + hn * (p.dre + q.dre) if re
-                                else 2 * (p.lam - q.lam) + hn * (p.dlam + q.dlam))
+    Xn = np.concatenate((p.rs, q.rs) if re else (p.ld, q.ld))
+    c3n = _c3_row(hn) @ Xn
     # |d3 - d3n| / ((h + hn) / 2) * h^4 / 384 * safety, with d3 = 6 c3 / h^3
     f = _ERR_SAFETY * 2 / 384 * h**4 / (h + hn)
     est = np.abs((6 / h**3) * c3 - (6 / hn**3) * c3n) * f
-    if not (p.cx.all() and q.cx.all() and np.isfinite(est).all()):
-        ok = p.cx & q.cx & np.isfinite(est)
-        est = np.where(ok, est, np.abs(c3) * (4 / 27))
+    if not (p.allcx and q.allcx):
+        est = np.where(p.cx & q.cx, est, np.abs(c3) * (4 / 27))
     return np.asarray(est)
 
 
@@ -230,19 +255,13 @@ def _assess(a: _Point, b: _Point, nb: _Point | None, at_div: bool) -> _Decision:
     """Is (a.u, b.u] free of flutter onsets? Else where to solve next, or the root."""
     h = b.u - a.u
     floor = np.maximum(a.fl, b.fl)
-    cx = a.cx & b.cx
-    r0, r1 = a.re, b.re
-    s0 = h * a.dre
-    s1 = h * b.dre
-    d = r1 - r0
-    c = np.empty((4, r0.size))
-    c[0] = r0
-    c[1] = s0
-    c[2] = 3 * d - 2 * s0 - s1
-    c[3] = s0 + s1 - 2 * d
-    partial = not cx.all()
+    X = np.concatenate((a.rs, b.rs))  # rows r0, s0, r1, s1
+    r1 = b.re
+    partial = not (a.allcx and b.allcx)
     if partial:
-        c[:, ~cx] = -1.0  # real or undefined at an end: not a flutter candidate here
+        cx = a.cx & b.cx
+        X[:, ~cx] = [[-1.0], [0.0], [-1.0], [0.0]]  # real or undefined: not a flutter candidate
+    c = np.array([[1.0, 0, 0, 0], [0, h, 0, 0], [-3.0, -2 * h, 3.0, -h], [2.0, h, -2.0, h]]) @ X
     err = _error(a, b, nb, c[3], True)
     if partial:
         err[~cx] = 0.0
