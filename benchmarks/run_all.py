@@ -234,18 +234,23 @@ def _block_task(args: tuple[int, int]) -> float:
 
 
 def speedup(n_blocks: int, block: int, repeat: int) -> dict[str, float]:
+    """Wall time of the same blocks on 1 and on 2 worker processes, alternately, best of each.
+
+    Other processes on the machine only ever slow a run down, so the best run of each is the
+    one least disturbed.
+    """
     tasks = [(500 + i, block) for i in range(n_blocks)]
     ctx = mp.get_context("spawn")
-    walls: dict[int, float] = {}
-    for workers in (1, 2):
-        with cf.ProcessPoolExecutor(workers, mp_context=ctx) as ex:
-            list(ex.map(_block_task, [(1, 2)] * workers))  # start and import in every worker
-            best = float("inf")
-            for _ in range(repeat):
+    walls = {1: float("inf"), 2: float("inf")}
+    with cf.ProcessPoolExecutor(1, mp_context=ctx) as one, \
+            cf.ProcessPoolExecutor(2, mp_context=ctx) as two:
+        for ex, w in ((one, 1), (two, 2)):
+            list(ex.map(_block_task, [(1, 2)] * (2 * w)))  # start and import in every worker
+        for _ in range(repeat):
+            for ex, w in ((one, 1), (two, 2)):
                 t = time.perf_counter()
                 list(ex.map(_block_task, tasks))
-                best = min(best, time.perf_counter() - t)
-        walls[workers] = best
+                walls[w] = min(walls[w], time.perf_counter() - t)
     n = n_blocks * block
     return {"n": n, "t1": walls[1], "t2": walls[2], "speedup": walls[1] / walls[2],
             "rate1": n / walls[1], "rate2": n / walls[2]}
@@ -386,12 +391,12 @@ def main(argv: list[str] | None = None) -> int:
          f"ratio **{ov['ratio']:.2f}** (against LAPACK dgeev with left and right vectors, the "
          f"call the search makes: {ov['ratio_geev']:.2f}).")
     emit("")
-    sp = speedup(4 if q else 8, 32 if q else 64, 2 if q else 3)
+    sp = speedup(8 if q else 16, 16 if q else 32, 2 if q else 4)
     emit("## (c) two workers")
     emit("")
-    emit(f"{sp['n']} k_f/k_b realizations in blocks, a pool of spawned processes with 1 BLAS "
-         "thread each, wall clock from submission to the last result (pools warmed first), "
-         "best of repeats.")
+    emit(f"{sp['n']} k_f/k_b realizations in blocks of {sp['n'] // (8 if q else 16)}, pools of "
+         "spawned processes with 1 BLAS thread each, wall clock from submission to the last "
+         "result (pools warmed first), runs on 1 and 2 workers alternated, best of each.")
     emit("")
     emit(f"**(c)** 1 worker {sp['t1']:.2f} s ({sp['rate1']:.0f} realizations/s), 2 workers "
          f"{sp['t2']:.2f} s ({sp['rate2']:.0f}/s): speed-up **{sp['speedup']:.2f}**.")
