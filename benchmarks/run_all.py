@@ -165,7 +165,7 @@ class _Recorder:
         rec = self
 
         def solve(solver: StateSolver, idx: np.ndarray, u: np.ndarray) -> Any:
-            rec.calls.append((solver.P0, np.asarray(idx).copy(), np.asarray(u).copy()))
+            rec.calls.append((solver.P0t, np.asarray(idx).copy(), np.asarray(u).copy()))
             return rec._orig(solver, idx, u)
 
         StateSolver.solve = solve  # type: ignore[method-assign]

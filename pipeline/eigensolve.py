@@ -73,10 +73,9 @@ class StateSolver:
         else:
             X = np.linalg.solve(parts.M, rhs)
         self.n = n
-        self.P0, self.P2, self.Q0, self.Q1 = (np.ascontiguousarray(X[..., i * n:(i + 1) * n])
-                                              for i in range(4))
-        self.P0t, self.P2t, self.Q0t, self.Q1t = (np.ascontiguousarray(np.swapaxes(x, -1, -2))
-                                                  for x in (self.P0, self.P2, self.Q0, self.Q1))
+        # the transposes: A^T is what is assembled (see _transposed_state)
+        self.P0t, self.P2t, self.Q0t, self.Q1t = (np.ascontiguousarray(np.swapaxes(
+            X[..., i * n:(i + 1) * n], -1, -2)) for i in range(4))
         self._eye = np.eye(n)
         self._pair_cols = np.arange(0, 2 * n, 2)
         self._no_real = np.zeros(n, dtype=bool)
@@ -84,10 +83,9 @@ class StateSolver:
         self.n_calls = np.zeros(parts.M.shape[0], dtype=np.int64)
 
     def scale(self, u_max: float) -> FloatArray:
-        """Per member, a norm of A over [0, u_max] (for noise floors)."""
-        P = np.abs(self.P0) + u_max**2 * np.abs(self.P2)
-        Q = np.abs(self.Q0) + u_max * np.abs(self.Q1)
-        return np.asarray(1.0 + np.max(np.sum(P + Q, axis=-2), axis=-1))
+        """Per member, a bound of the size of A over [0, u_max] (for rounding levels)."""
+        m = [np.abs(x).max(axis=(-2, -1)) for x in (self.P0t, self.P2t, self.Q0t, self.Q1t)]
+        return np.asarray(1.0 + self.n * (m[0] + u_max**2 * m[1] + m[2] + u_max * m[3]))
 
     def _transposed_state(self, idx: NDArray[np.intp], u: FloatArray) -> FloatArray:
         """A^T for each member (C-ordered), so that ``At[k].T`` is A in Fortran order."""
@@ -184,8 +182,8 @@ class StateSolver:
     def residual(self, i: int, c: Candidates, j: int) -> float:
         """||A v - lambda v|| / (||A|| ||v||) for candidate j of member i (cheap, one matvec)."""
         n, u = self.n, c.u
-        P = self.P0[i] + u**2 * self.P2[i]
-        Q = self.Q0[i] + u * self.Q1[i]
+        P = (self.P0t[i] + u**2 * self.P2t[i]).T
+        Q = (self.Q0t[i] + u * self.Q1t[i]).T
         v = c.vector(j)
         x, y, lam = v[:n], v[n:], c.lam[j]
         r1 = y - lam * x

@@ -401,15 +401,16 @@ def _predicted_crossing(use: list[_Point], ok: BoolArray, hmax: float) -> float:
     scale = b.u - use[0].u
     x = np.array([(p.u - b.u) / scale for p in use])
     pw = np.arange(2 * len(use))
-    V = np.concatenate([x[:, None] ** pw, pw * x[:, None] ** np.maximum(pw - 1, 0)])
-    rhs = np.concatenate([np.stack([p.re[ok] for p in use]),
-                          np.stack([p.dre[ok] * scale for p in use])])
+    V = np.empty((2 * len(use), pw.size))  # rows: value, slope (per x) at each point
+    V[0::2] = x[:, None] ** pw
+    V[1::2] = pw * x[:, None] ** np.maximum(pw - 1, 0) / scale
+    rhs = np.concatenate([p.rs for p in use])[:, ok]
     try:
         coef = np.linalg.solve(V, rhs)
     except np.linalg.LinAlgError:
         return math.inf
-    s = np.linspace(0.0, hmax, 33)[1:]
-    top = ((s / scale)[:, None] ** pw @ coef).max(axis=1)
+    s = hmax * _TGRID
+    top = (((hmax / scale) * _TGRID)[:, None] ** pw @ coef).max(axis=1)
     hit = np.flatnonzero(top >= 0)
     if hit.size == 0:
         return math.inf
