@@ -282,6 +282,9 @@ def test_garbage_critical_speed_is_flagged(monkeypatch: pytest.MonkeyPatch) -> N
         return cs
 
     monkeypatch.setattr(stability, "critical_speed", garbage)
+    # the per-member search path (the batched search's flags are tested below); the onset
+    # guards downstream are the same for both
+    monkeypatch.delattr(stability, "critical_speeds_batch", raising=False)
     out = _block(SMALL)
     flag = out["solver_flag"]
     for i in (1, 2, 4):
