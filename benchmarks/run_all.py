@@ -212,9 +212,16 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
         for a in A:
             lapack.dgeev(a, compute_vl=1, compute_vr=1, lwork=lw)
 
+    t_eig64 = float("inf")
+
+    def eig_in_blocks() -> None:
+        for s in range(0, A.shape[0], 64):
+            np.linalg.eig(A[s:s + 64])
+
     for _ in range(repeat):  # interleaved, best of each
         t_pipe = min(t_pipe, best_of(lambda: critical_speeds_batch(batch, 15.0), 1)[0])
         t_eig = min(t_eig, best_of(lambda: np.linalg.eig(A), 1)[0])
+        t_eig64 = min(t_eig64, best_of(eig_in_blocks, 1)[0])
         t_eigh = min(t_eigh, best_of(lambda: np.linalg.eigh(Ks), 1)[0])
         t_small = min(t_small, best_of(lambda: np.linalg.eigvals(X), 1)[0])
         t_geev = min(t_geev, best_of(geev_lr, 1)[0])
@@ -222,15 +229,18 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
     return {"B": B, "solves": float(res["n_solves"].mean()), "n_state": n_state / B,
             "pipe_ms": 1e3 * t_pipe / B, "bare_ms": 1e3 * bare / B,
             "eig_ms": 1e3 * t_eig / n_state, "ratio": t_pipe / bare,
-            "ratio_geev": t_pipe / (t_geev + t_eigh + t_small)}
+            "ratio_geev": t_pipe / (t_geev + t_eigh + t_small),
+            "eig64_ms": 1e3 * t_eig64 / n_state,
+            "ratio_eig64": t_pipe / (t_eig64 + t_eigh + t_small)}
 
 
 # --------------------------------------------------------------------------- (c)
 def _block_task(args: tuple[int, int]) -> float:
+    """CPU seconds of one block (the wall clock is taken by the caller)."""
     seed, n = args
-    t = time.perf_counter()
+    t = time.process_time()
     critical_speeds_batch(disordered_batch("k_f/k_b", n, seed), 15.0)
-    return time.perf_counter() - t
+    return time.process_time() - t
 
 
 def speedup(n_blocks: int, block: int, repeat: int) -> dict[str, float]:
@@ -242,6 +252,7 @@ def speedup(n_blocks: int, block: int, repeat: int) -> dict[str, float]:
     tasks = [(500 + i, block) for i in range(n_blocks)]
     ctx = mp.get_context("spawn")
     walls = {1: float("inf"), 2: float("inf")}
+    share = {1: 0.0, 2: 0.0}
     with cf.ProcessPoolExecutor(1, mp_context=ctx) as one, \
             cf.ProcessPoolExecutor(2, mp_context=ctx) as two:
         for ex, w in ((one, 1), (two, 2)):
@@ -249,11 +260,14 @@ def speedup(n_blocks: int, block: int, repeat: int) -> dict[str, float]:
         for _ in range(repeat):
             for ex, w in ((one, 1), (two, 2)):
                 t = time.perf_counter()
-                list(ex.map(_block_task, tasks))
-                walls[w] = min(walls[w], time.perf_counter() - t)
+                cpu = sum(ex.map(_block_task, tasks))
+                wall = time.perf_counter() - t
+                if wall < walls[w]:
+                    walls[w], share[w] = wall, cpu / (w * wall)
     n = n_blocks * block
     return {"n": n, "t1": walls[1], "t2": walls[2], "speedup": walls[1] / walls[2],
-            "rate1": n / walls[1], "rate2": n / walls[2]}
+            "rate1": n / walls[1], "rate2": n / walls[2], "share1": share[1],
+            "share2": share[2], "load": os.getloadavg()[0]}
 
 
 # --------------------------------------------------------------------------- (e)
@@ -388,8 +402,10 @@ def main(argv: list[str] | None = None) -> int:
          "plus `eigh` (2N) and `eigvals` (N) for the u = 0 and divergence solves.")
     emit("")
     emit(f"**(b)** pipeline {ov['pipe_ms']:.2f} ms per realization, bare {ov['bare_ms']:.2f} ms: "
-         f"ratio **{ov['ratio']:.2f}** (against LAPACK dgeev with left and right vectors, the "
-         f"call the search makes: {ov['ratio_geev']:.2f}).")
+         f"ratio **{ov['ratio']:.2f}**. The per-matrix cost of `eig` depends on the stack: in "
+         f"batched calls of 64 it is {ov['eig64_ms']:.3f} ms, and against that the ratio is "
+         f"{ov['ratio_eig64']:.2f}; against LAPACK dgeev with left and right vectors (the call "
+         f"the search makes, one matrix at a time) it is {ov['ratio_geev']:.2f}.")
     emit("")
     sp = speedup(8 if q else 16, 16 if q else 32, 2 if q else 4)
     emit("## (c) two workers")
@@ -399,7 +415,10 @@ def main(argv: list[str] | None = None) -> int:
          "result (pools warmed first), runs on 1 and 2 workers alternated, best of each.")
     emit("")
     emit(f"**(c)** 1 worker {sp['t1']:.2f} s ({sp['rate1']:.0f} realizations/s), 2 workers "
-         f"{sp['t2']:.2f} s ({sp['rate2']:.0f}/s): speed-up **{sp['speedup']:.2f}**.")
+         f"{sp['t2']:.2f} s ({sp['rate2']:.0f}/s): speed-up **{sp['speedup']:.2f}**. The "
+         f"workers got {100 * sp['share1']:.0f} % (1 worker) and {100 * sp['share2']:.0f} % "
+         "(2 workers) of their cores' time (CPU seconds / workers x wall; below ~95 % other "
+         f"processes were competing; load average {sp['load']:.2f} after the runs).")
     emit("")
     lt = localization_throughput(1000 if q else 4000, 3)
     emit("## (e) u = 0 localization study")
