@@ -107,6 +107,13 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     print(f"{rs.name}: valid; {rs.realizations} realizations x {len(rs.points)} grid points "
           f"(sweep: {sweep}), blocks of {rs.block_size}, analyses: {', '.join(parts)}, "
           f"study hash {rs.study_hash[:12]}")
+    rule = rs.study.stopping
+    if rule is not None:
+        what = rule.statistic + (f" (mode {rule.mode})" if rule.mode is not None else "")
+        print(f"stopping rule: each grid point stops at the first multiple of "
+              f"{rule.check_every} realizations (>= {rule.min_realizations or rule.check_every})"
+              f" where the {rule.confidence:.0%} CI half-width of {what} is <= {rule.target:g}"
+              f"{' x |estimate|' if rule.relative else ''}; at most {rs.realizations}")
     return EXIT_OK
 
 
@@ -133,6 +140,22 @@ def _cmd_info(args: argparse.Namespace) -> int:
         f"{info['realizations_done']}/{info['realizations']} realizations, "
         f"{info['points_done']}/{info['points']} reference tasks: {state}",
     ]
+    stop = info.get("stopping") or []
+    if stop:
+        rule = info["study"].get("stopping") or {}
+        what = rule.get("statistic", "?") + (f" mode {rule['mode']}" if rule.get("mode") else "")
+        lines.append(f"stopping    {what}, CI half-width target {rule.get('target')}"
+                     f"{' x |estimate|' if rule.get('relative') else ''}, checked every "
+                     f"{rule.get('check_every')} realizations")
+        for s in stop[:10]:
+            if s["realizations"] is None:
+                lines.append(f"  point {s['point']}: not decided yet")
+                continue
+            how = "target met" if s["target_met"] else "target NOT met"
+            lines.append(f"  point {s['point']}: {s['realizations']} realizations, estimate "
+                         f"{s['estimate']:.6g} +- {s['halfwidth']:.3g} ({how})")
+        if len(stop) > 10:
+            lines.append(f"  ... {len(stop) - 10} more points (pipeline info --json)")
     if info["rewritten_blocks"]:
         lines.append(f"warning     {info['rewritten_blocks']} blocks were written more than once")
     print("\n".join(lines))

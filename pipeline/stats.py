@@ -26,6 +26,7 @@ reported as inf ("> u_max").
 from __future__ import annotations
 
 import json
+import math
 import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any, Literal
@@ -113,7 +114,19 @@ def completed(ds: xr.Dataset) -> xr.DataArray:
         done = factors[0].notnull().all(other)
     if "realization_done" in ds:
         done = done & ds["realization_done"].astype(bool)
+    used = used_realizations(ds)
+    if used is not None:
+        done = done & (ds["realization"] < used)
     return done.rename("completed")
+
+
+def used_realizations(ds: xr.Dataset) -> xr.DataArray | None:
+    """(sweep...) realizations each grid point uses under the study's stopping rule (its
+    ``stopping_realizations``, the full count while undecided); None without a rule."""
+    if "stopping_realizations" not in ds:
+        return None
+    n = ds["stopping_realizations"]
+    return xr.where(n > 0, n, ds.sizes["realization"])
 
 
 def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
@@ -127,14 +140,26 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
     """Realizations done / planned, blocks done / planned from the store's ledger
     ``block_writes`` (point, block) when given (None otherwise), and how many written
     realizations carry a solver flag. ``planned`` is the product of the realization and sweep
-    sizes; ``done`` counts the ledger's ``realization_done`` mask when the Dataset has one
-    (written realizations, flagged or not), else :func:`completed`."""
+    sizes (under a stopping rule: the realizations each grid point uses, see
+    :func:`used_realizations`); ``done`` counts the ledger's ``realization_done`` mask when the
+    Dataset has one (written realizations, flagged or not), else :func:`completed`.
+    ``stopping_points`` / ``stopping_stopped_early`` / ``stopping_target_met``: grid points
+    with a stopping rule, those stopped before the maximum, those whose target was met (None
+    without a rule)."""
     written = (ds["realization_done"].astype(bool) if "realization_done" in ds
                else completed(ds))
     flagged = 0
     if "solver_flag" in ds:
         flagged = int(((ds["solver_flag"] != 0) & written).sum())
     planned = int(np.prod([ds.sizes[d] for d in (*sweep_dims(ds), "realization")]))
+    used = used_realizations(ds)
+    stop: dict[str, int | None] = {"points": None, "stopped_early": None, "target_met": None}
+    if used is not None:
+        written = written & (ds["realization"] < used)
+        planned = int(used.sum())
+        n = ds["stopping_realizations"]
+        stop = {"points": int(n.size), "stopped_early": int(((n > 0) & (n < ds.sizes[
+            "realization"])).sum()), "target_met": int((ds["stopping_target_met"] > 0).sum())}
     bw = None if block_writes is None else np.asarray(block_writes)
     return {
         "realizations_done": int(written.sum()),
@@ -142,6 +167,9 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
         "realizations_flagged": flagged,
         "blocks_done": None if bw is None else int(np.count_nonzero(bw)),
         "blocks_planned": None if bw is None else int(bw.size),
+        "stopping_points": stop["points"],
+        "stopping_stopped_early": stop["stopped_early"],
+        "stopping_target_met": stop["target_met"],
     }
 
 
@@ -450,6 +478,31 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, n: xr.DataArr
 
 
 # ----------------------------------------------------------------------------- convergence
+def statistic_kind(statistic: str) -> str:
+    """'proportion' (Wilson interval) or 'mean' (Student t) for a convergence statistic."""
+    if statistic not in CONVERGENCE_STATISTICS:
+        raise StatisticError(f"statistic: unknown {statistic!r}; choose one of "
+                             f"{sorted(CONVERGENCE_STATISTICS)}")
+    return "proportion" if statistic.endswith("_probability") else "mean"
+
+
+def _estimate(kind: str, n_done: FloatArray, m: FloatArray, s1: FloatArray, s2: FloatArray,
+              confidence: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Estimate and CI from the counts and sums: n_done completed realizations, m of them with
+    a value, s1 / s2 the sum of the values / of their squares (proportions: s1 = successes)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if kind == "proportion":
+            est = s1 / n_done
+            lo, hi = wilson_interval(s1, n_done, confidence)
+        else:
+            est = np.where(m > 0, s1 / m, np.nan)
+            var = np.where(m > 1, (s2 - m * est * est) / (m - 1), np.nan)
+            t = _st.t.ppf(0.5 + confidence / 2, np.maximum(m - 1, 1))
+            hw = t * np.sqrt(np.clip(var, 0, None) / m)
+            lo, hi = est - hw, est + hw
+    return np.asarray(est), np.asarray(lo), np.asarray(hi)
+
+
 def _running(x: FloatArray, done: FloatArray, kind: str, confidence: float) -> FloatArray:
     """Running estimate and CI over completed realizations in realization order.
 
@@ -462,22 +515,49 @@ def _running(x: FloatArray, done: FloatArray, kind: str, confidence: float) -> F
     n_done = np.cumsum(ds_, axis=-1).astype(float)
     valid = ~np.isnan(xs) & ds_
     xv = np.where(valid, xs, 0.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        if kind == "proportion":
-            k = np.cumsum(xv, axis=-1)
-            est = k / n_done
-            lo, hi = wilson_interval(k, n_done, confidence)
-        else:
-            m = np.cumsum(valid, axis=-1).astype(float)
-            s1 = np.cumsum(xv, axis=-1)
-            s2 = np.cumsum(xv * xv, axis=-1)
-            est = np.where(m > 0, s1 / m, np.nan)
-            var = np.where(m > 1, (s2 - m * est * est) / (m - 1), np.nan)
-            t = _st.t.ppf(0.5 + confidence / 2, np.maximum(m - 1, 1))
-            hw = t * np.sqrt(np.clip(var, 0, None) / m)
-            lo, hi = est - hw, est + hw
+    m = np.cumsum(valid, axis=-1).astype(float)
+    est, lo, hi = _estimate(kind, n_done, m, np.cumsum(xv, axis=-1),
+                            np.cumsum(xv * xv, axis=-1), confidence)
     res = np.stack([est, lo, hi], axis=-1)
     return np.where(ds_[..., None], res, np.nan)
+
+
+class RunningEstimate:
+    """:func:`convergence` for one sample, fed in realization order, one segment at a time.
+
+    ``extend(x, done)`` appends realizations (``x``: per-realization value, an indicator 0/1
+    for probabilities, NaN for no value such as a stable train's u_cr; ``done``: completed);
+    ``value()`` gives (estimate, lower, upper, n completed) over everything appended so far:
+    the same sums in the same order as :func:`convergence`, so the same bits as its value at
+    that ``n``. The stopping rule of a study (:mod:`pipeline.study.stopping`) uses it.
+    """
+
+    def __init__(self, statistic: str, confidence: float = CONFIDENCE):
+        self.kind = statistic_kind(statistic)
+        self.confidence = confidence
+        self.n_done = 0
+        self.m = 0
+        self.s1 = 0.0
+        self.s2 = 0.0
+
+    def extend(self, x: ArrayLike, done: ArrayLike) -> None:
+        xa = np.asarray(x, dtype=float).ravel()
+        da = np.asarray(done, dtype=bool).ravel()
+        valid = da & ~np.isnan(xa)
+        xv = np.where(valid, xa, 0.0)
+        self.n_done += int(np.count_nonzero(da))
+        self.m += int(np.count_nonzero(valid))
+        # np.cumsum adds left to right, as convergence's cumulative sums do
+        self.s1 = float(np.cumsum(np.concatenate([[self.s1], xv]))[-1])
+        self.s2 = float(np.cumsum(np.concatenate([[self.s2], xv * xv]))[-1])
+
+    def value(self) -> tuple[float, float, float, int]:
+        if self.n_done == 0:
+            return math.nan, math.nan, math.nan, 0
+        n, m, s1, s2 = (np.asarray(v, dtype=float) for v in
+                        (self.n_done, self.m, self.s1, self.s2))
+        est, lo, hi = _estimate(self.kind, n, m, s1, s2, self.confidence)
+        return float(est), float(lo), float(hi), self.n_done
 
 
 def convergence(ds: xr.Dataset, statistic: str, *, confidence: float = CONFIDENCE
@@ -489,23 +569,20 @@ def convergence(ds: xr.Dataset, statistic: str, *, confidence: float = CONFIDENC
     [mode], n) and ``ci`` (..., n, bound); means use the Student-t interval, probabilities the
     Wilson interval. Computed eagerly (a running estimate is sequential in n).
     """
-    if statistic not in CONVERGENCE_STATISTICS:
-        raise StatisticError(f"statistic: unknown {statistic!r}; choose one of "
-                             f"{sorted(CONVERGENCE_STATISTICS)}")
+    kind = statistic_kind(statistic)
     done = completed(ds)
-    kind = "mean"
     if statistic.endswith("_mean") and statistic != "critical_speed_mean":
         x = measure(ds, statistic[: -len("_mean")]).astype(float)
     elif statistic == "strong_probability":
-        x, kind = (ds["localization_class"] == STRONG).astype(float), "proportion"
+        x = (ds["localization_class"] == STRONG).astype(float)
     elif statistic == "critical_speed_mean":
         x = ds["critical_speed"].astype(float)
     elif statistic == "unstable_probability":
-        x, kind = ds["critical_speed"].notnull().astype(float), "proportion"
+        x = ds["critical_speed"].notnull().astype(float)
     else:
         u = ds["critical_speed"].astype(float)
         u_ord = ds["ordered_critical_speed"].astype(float).fillna(np.inf)
-        x, kind = (u.notnull() & (u < u_ord)).astype(float), "proportion"
+        x = (u.notnull() & (u < u_ord)).astype(float)
     x, done = xr.broadcast(x, done)
     r = ds.sizes["realization"]
     res = xr.apply_ufunc(

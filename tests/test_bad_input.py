@@ -205,6 +205,32 @@ CASES = [
     # the study file
     Case("study_file_missing", ("study file not found",), extra={"no_file": True}),
     Case("study_file_not_toml", ("not valid TOML",), extra={"text": "name = [unclosed\n"}),
+    # the stopping rule ([stopping]): statistic, mode, target, ranges, needed analyses
+    Case("stopping_unknown_statistic", ("stopping.statistic:", "'p_strong' is not one of",
+                                        "strong_probability"),
+         _set("stopping", {"statistic": "p_strong", "target": 0.01}), subprocess=True),
+    Case("stopping_mode_missing", ("stopping.mode:", "per-mode statistic", "give 'mode'"),
+         _set("stopping", {"statistic": "strong_probability", "target": 0.01})),
+    Case("stopping_mode_out_of_range", ("stopping.mode: 5", "allowed range [1, 4]",
+                                        "analyses.modal.n_modes"),
+         _set("stopping", {"statistic": "strong_probability", "mode": 5, "target": 0.01})),
+    Case("stopping_needs_critical_speed", ("stopping.statistic: critical_speed_mean needs",
+                                           "[analyses.critical_speed]"),
+         _set("stopping", {"statistic": "critical_speed_mean", "target": 0.01})),
+    Case("stopping_target_not_positive", ("stopping.target:", "greater than 0"),
+         _set("stopping", {"statistic": "frequency_mean", "mode": 1, "target": 0.0})),
+    Case("stopping_confidence_range", ("stopping.confidence:", "less than 1", "1.5"),
+         _set("stopping", {"statistic": "frequency_mean", "mode": 1, "target": 0.1,
+                           "confidence": 1.5})),
+    Case("stopping_check_every_zero", ("stopping.check_every:", "greater than or equal to 1"),
+         _set("stopping", {"statistic": "frequency_mean", "mode": 1, "target": 0.1,
+                           "check_every": 0})),
+    Case("stopping_min_above_maximum", ("stopping.min_realizations: 10",
+                                        "allowed range [1, 4] (realizations)"),
+         _set("stopping", {"statistic": "frequency_mean", "mode": 1, "target": 0.1,
+                           "min_realizations": 10})),
+    Case("stopping_unknown_key", ("stopping.tolerance: unknown key", "target"),
+         _set("stopping", {"statistic": "frequency_mean", "mode": 1, "tolerance": 0.1})),
 ]
 
 

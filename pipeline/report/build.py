@@ -269,12 +269,17 @@ def _status_html(c: dict[str, Any]) -> str:
     done, planned = c["realizations_done"], c["realizations_planned"]
     frac = done / planned if planned else 0.0
     blocks = ""
-    if c.get("blocks_planned") is not None:
+    if c.get("blocks_planned") is not None and not c.get("stopping_points"):
         blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
     flagged = ""
     if c.get("realizations_flagged"):
         flagged = (f" {c['realizations_flagged']} realization(s) carry a solver flag "
                    "(solver_flag) and are left out of the statistics they affect.")
+    if c.get("stopping_points"):
+        flagged += (f" Stopping rule: {c['stopping_stopped_early']} of {c['stopping_points']} "
+                    f"grid point(s) stopped before the study's maximum, the target was met at "
+                    f"{c['stopping_target_met']}; planned counts the realizations each point "
+                    "uses (stopping_realizations).")
     if done >= planned:
         return (f'<div class="status complete">Complete: {done} / {planned} realizations '
                 f"done{blocks}.{flagged}</div>")

@@ -249,6 +249,56 @@ class RunOptions(_Frozen):
     block_size: int = Field(default=200, ge=1, le=1_000_000)
 
 
+#: Statistics a stopping rule can follow (the names of ``pipeline.stats.convergence``):
+#: name -> needs ("modal", "measures" or "critical_speed") and whether it is per mode.
+STOPPING_STATISTICS: dict[str, tuple[str, bool]] = {
+    "localization_factor_mean": ("measures", True),
+    "gamma_n_mean": ("measures", True),
+    "participation_ratio_mean": ("measures", True),
+    "mac_ordered_mean": ("measures", True),
+    "frequency_mean": ("modal", True),
+    "strong_probability": ("measures", True),
+    "critical_speed_mean": ("critical_speed", False),
+    "unstable_probability": ("critical_speed", False),
+    "below_ordered_probability": ("critical_speed", False),
+}
+
+
+class StoppingRule(_Frozen):
+    """Stop a grid point's realizations once a statistic is known well enough.
+
+    At n = check_every, 2 check_every, ... (and at ``realizations``, the maximum) the rule
+    takes the first n realizations of the grid point, in realization order, and computes the
+    statistic and its confidence interval exactly as ``pipeline.stats.convergence`` does; the
+    point stops at the first such n >= ``min_realizations`` (default: no minimum beyond the
+    first check) where the half-width is <= ``target`` (relative: <= target x |estimate|).
+    The decision depends only on realizations [0, n), so it is the same for every block
+    size, worker count and interruption.
+    """
+
+    statistic: str
+    target: float = Field(gt=0, allow_inf_nan=False)
+    relative: bool = False
+    mode: int | None = Field(default=None, ge=1)
+    confidence: float = Field(default=0.95, gt=0, lt=1)
+    check_every: int = Field(default=500, ge=1, le=100_000_000)
+    min_realizations: int | None = Field(default=None, ge=1, le=100_000_000)
+
+    @model_validator(mode="after")
+    def _check(self) -> StoppingRule:
+        if self.statistic not in STOPPING_STATISTICS:
+            raise ValueError(f"statistic: {self.statistic!r} is not one of "
+                             f"{sorted(STOPPING_STATISTICS)}")
+        per_mode = STOPPING_STATISTICS[self.statistic][1]
+        if per_mode and self.mode is None:
+            raise ValueError(f"mode: {self.statistic} is a per-mode statistic; give 'mode' "
+                             "(1-based, <= analyses.modal.n_modes)")
+        if not per_mode and self.mode is not None:
+            raise ValueError(f"mode: {self.statistic} is not a per-mode statistic; remove "
+                             "'mode'")
+        return self
+
+
 class Study(_Frozen):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=128)
     description: str = ""
@@ -258,6 +308,7 @@ class Study(_Frozen):
     seed: int = Field(ge=0, lt=2**63)
     analyses: Analyses
     sweep: tuple[SweepAxis, ...] = ()
+    stopping: StoppingRule | None = None
     run: RunOptions = RunOptions()
 
 

@@ -13,7 +13,7 @@ import logging
 import os
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,10 +23,12 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline.study.kernel import BlockTask, PointTask, measures_function, run_task
-from pipeline.study.resolve import ResolvedStudy
+from pipeline.study.resolve import ResolvedStudy, StudyPoint
+from pipeline.study.stopping import Decision, PointMonitor, describe, needed_variables
 from pipeline.study.store import (
     StoreError,
     StoreWriter,
+    blank_rows,
     check_resumable,
     create_store,
     is_store,
@@ -54,6 +56,7 @@ class RunSummary:
     realizations_computed: int
     seconds: float
     workers: int
+    stopping: tuple[str, ...] = ()  # per grid point: how its stopping rule ended (if any)
 
     @property
     def complete(self) -> bool:
@@ -66,11 +69,21 @@ class RunSummary:
         head = (f"{self.name}: {self.realizations_done}/{self.realizations_total} realizations "
                 f"({where}) {state} in {self.store}; ")
         if not self.blocks_computed and not self.workers:
-            return head + f"nothing to compute ({self.blocks_skipped} blocks already done)"
+            return head + (f"nothing to compute ({self.blocks_skipped} blocks already done)"
+                           + self._stop_text())
         who = f"{self.workers} workers" if self.workers else "in process"
         return head + (f"this run: {self.blocks_computed} blocks, {self.realizations_computed} "
                        f"realizations in {self.seconds:.1f} s ({rate:.1f} realizations/s, "
-                       f"{who}), {self.blocks_skipped} blocks already done")
+                       f"{who}), {self.blocks_skipped} blocks already done") + self._stop_text()
+
+    def _stop_text(self) -> str:
+        if not self.stopping:
+            return ""
+        if len(self.stopping) == 1:
+            return f"; {self.stopping[0]}"
+        early = sum(s.startswith("stopped at") for s in self.stopping)
+        return (f"; stopping rule: {early} of {len(self.stopping)} grid points stopped early "
+                "(pipeline info shows each)")
 
 
 def default_store(rs: ResolvedStudy) -> Path:
@@ -178,7 +191,7 @@ def _check_writable(path: Path) -> None:
                          f"make it writable (chmod -R u+w {path}) or give another --store")
 
 
-def _tasks(rs: ResolvedStudy, writer: StoreWriter, measures: bool
+def _tasks(rs: ResolvedStudy, writer: StoreWriter, measures: bool, used: np.ndarray
            ) -> list[BlockTask | PointTask]:
     fields = rs.factor_fields
     out: list[BlockTask | PointTask] = []
@@ -187,7 +200,7 @@ def _tasks(rs: ResolvedStudy, writer: StoreWriter, measures: bool
             out.append(PointTask(p, rs.seed, fields, rs.n_loci, measures))
     for p in rs.points:
         for b in range(rs.n_blocks):
-            if writer.block_counts[p.index, b] == 0:
+            if writer.block_counts[p.index, b] == 0 and rs.block_range(b)[0] < used[p.index]:
                 start, stop = rs.block_range(b)
                 out.append(BlockTask(p, rs.seed, b, start, stop, fields, measures))
     return out
@@ -247,10 +260,11 @@ def _key(rs: ResolvedStudy, task: BlockTask | PointTask) -> str:
 
 
 def _results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client: Any,
-                  limit: int) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
+                  limit: int, skip: Callable[[BlockTask | PointTask], bool]
+                  ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
     from distributed import as_completed
 
-    todo = iter(tasks)
+    todo = (t for t in tasks if not skip(t))  # skip: asked at submission (stopping rule)
     running: dict[str, BlockTask | PointTask] = {}
     ac = as_completed()
 
@@ -279,9 +293,12 @@ def _results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client:
             fut.cancel()
 
 
-def _results_local(tasks: list[BlockTask | PointTask]
+def _results_local(tasks: list[BlockTask | PointTask],
+                   skip: Callable[[BlockTask | PointTask], bool]
                    ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
     for task in tasks:
+        if skip(task):
+            continue
         try:
             arrays = run_task(task)
         except Exception as exc:
@@ -312,48 +329,127 @@ def _run_locked(rs: ResolvedStudy, path: Path, t0: float, *, workers: int | None
                 scheduler: str | None, overwrite: bool, progress: bool,
                 stream: IO[str] | None, measures: bool) -> RunSummary:
     writer = prepare_store(rs, path, overwrite=overwrite, measures=measures)
-    tasks = _tasks(rs, writer, measures)
+    monitors = _monitors(rs, writer)
+    tasks = _tasks(rs, writer, measures, writer.stopped_at())
     n_blocks_total = len(rs.points) * rs.n_blocks
-    total = rs.realizations * len(rs.points)
     done = _realizations_done(rs, writer)
     skipped = n_blocks_total - sum(isinstance(t, BlockTask) for t in tasks)
     computed_blocks = computed_real = 0
     n_workers = 0
-    bar = tqdm(total=total, initial=done, unit="realization", desc=rs.name,
-               disable=not progress, file=stream or sys.stderr, dynamic_ncols=True,
-               smoothing=0.05)
+    bar = tqdm(total=int(writer.stopped_at().sum()), initial=done, unit="realization",
+               desc=rs.name, disable=not progress, file=stream or sys.stderr,
+               dynamic_ncols=True, smoothing=0.05)
+
+    def skip(task: BlockTask | PointTask) -> bool:
+        mon = monitors.get(task.point.index)
+        return isinstance(task, BlockTask) and mon is not None and task.start >= mon.stop
+
+    consumer = _Consumer(writer, bar, monitors)
     try:
         if tasks:
             if workers == 0 and not scheduler:
-                computed_blocks, computed_real = _consume(_results_local(tasks), writer, bar)
+                consumer.consume(_results_local(tasks, skip))
             else:
                 with dask_client(workers, scheduler) as (client, n_workers):
-                    results = _results_dask(rs, tasks, client, limit=2 * n_workers)
-                    computed_blocks, computed_real = _consume(results, writer, bar)
+                    consumer.consume(_results_dask(rs, tasks, client, 2 * n_workers, skip))
+        computed_blocks, computed_real = consumer.blocks, consumer.realizations
     finally:
         bar.close()
+    used = writer.stopped_at()
     return RunSummary(
-        name=rs.name, store=path, points=len(rs.points), realizations_total=total,
+        name=rs.name, store=path, points=len(rs.points), realizations_total=int(used.sum()),
         realizations_done=_realizations_done(rs, writer), blocks_computed=computed_blocks,
         blocks_skipped=skipped, realizations_computed=computed_real,
         seconds=time.perf_counter() - t0, workers=n_workers,
+        stopping=tuple(describe(m.rule, m.decision) for m in monitors.values()
+                       if m.decision is not None),
     )
 
 
-def _consume(results: Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]],
-             writer: StoreWriter, bar: Any) -> tuple[int, int]:
-    blocks = reals = 0
-    for task, arrays in results:
-        if isinstance(task, BlockTask):
-            writer.write_block(task.point, task.block, arrays)
-            blocks += 1
-            reals += task.stop - task.start
-            bar.update(task.stop - task.start)
-        else:
-            writer.write_point(task.point, arrays)
-    return blocks, reals
+def _monitors(rs: ResolvedStudy, writer: StoreWriter) -> dict[int, PointMonitor]:
+    """One stopping-rule monitor per grid point, caught up with what the store holds.
+
+    A stored decision is taken as it is (and its trim repeated: a run killed between the
+    decision and the trim leaves data past the stop); otherwise the written blocks are fed
+    in and the checkpoints they cover are evaluated now.
+    """
+    rule = rs.study.stopping
+    if rule is None:
+        return {}
+    out: dict[int, PointMonitor] = {}
+    stored = writer.read_stop()
+    names = [n for n in needed_variables(rule) if n in writer.specs]
+    for p in rs.points:
+        mon = PointMonitor(rule, rs.realizations, rs.block_size, rs.n_cars)
+        out[p.index] = mon
+        if stored[p.index] is not None:
+            mon.decision = stored[p.index]
+            writer.trim(p, mon.decision.n)
+            continue
+        blocks = np.flatnonzero(writer.block_counts[p.index] > 0)
+        if blocks.size:
+            values = writer.read_block_variables(p, names)
+            for b in blocks.tolist():
+                start, stop = rs.block_range(b)
+                mon.add_block(start, stop, {k: v[start:stop] for k, v in values.items()})
+        if writer.point_counts[p.index] > 0:
+            mon.add_point(writer.read_point_variables(p, ["ordered_critical_speed"]))
+        _decide(writer, p, mon)
+    return out
+
+
+def _decide(writer: StoreWriter, point: StudyPoint, mon: PointMonitor) -> Decision | None:
+    """Evaluate the checkpoints now covered; record (and apply) a decision when one falls."""
+    if mon.decision is not None:
+        return None
+    d = mon.advance()
+    if d is not None:
+        writer.write_stop(point, d.n, d.estimate, d.halfwidth, d.met)
+    return d
+
+
+class _Consumer:
+    """Writes results as they arrive; feeds and applies the stopping rule of each point."""
+
+    def __init__(self, writer: StoreWriter, bar: Any, monitors: dict[int, PointMonitor]):
+        self.writer, self.bar, self.monitors = writer, bar, monitors
+        self.blocks = self.realizations = 0
+
+    def consume(self, results: Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]
+                ) -> None:
+        w = self.writer
+        for task, arrays in results:
+            mon = self.monitors.get(task.point.index)
+            if isinstance(task, PointTask):
+                w.write_point(task.point, arrays)
+                if mon is not None:
+                    mon.add_point(arrays)
+                    self._after(task.point, mon)
+                continue
+            if mon is not None and task.start >= mon.stop:
+                continue  # in flight when the point stopped: past the stop, not written
+            if mon is not None and task.stop > mon.stop:
+                arrays = blank_rows(w.specs, arrays, mon.stop - task.start)
+            w.write_block(task.point, task.block, arrays)
+            n = min(task.stop, mon.stop if mon is not None else task.stop) - task.start
+            self.blocks += 1
+            self.realizations += n
+            self.bar.update(n)
+            if mon is not None and mon.decision is None:
+                mon.add_block(task.start, task.stop, arrays)
+                self._after(task.point, mon)
+
+    def _after(self, point: StudyPoint, mon: PointMonitor) -> None:
+        d = _decide(self.writer, point, mon)
+        if d is not None and d.n < mon.R:
+            self.bar.total -= mon.R - d.n
+            self.bar.refresh()
 
 
 def _realizations_done(rs: ResolvedStudy, writer: StoreWriter) -> int:
-    sizes = np.array([rs.block_range(b)[1] - rs.block_range(b)[0] for b in range(rs.n_blocks)])
-    return int(np.sum((writer.block_counts > 0) * sizes[None, :]))
+    """Realizations written, up to each grid point's stop."""
+    used = writer.stopped_at()
+    ranges = [rs.block_range(b) for b in range(rs.n_blocks)]
+    start = np.array([r[0] for r in ranges])[None, :]
+    stop = np.minimum(np.array([r[1] for r in ranges])[None, :], used[:, None])
+    return int(np.sum((writer.block_counts > 0) * np.clip(stop - start, 0, None)))

@@ -28,6 +28,7 @@ import numpy as np
 from pipeline.model.parameters import ParameterError, TrainParameters
 from pipeline.study.config import (
     COUPLER_PROPERTIES,
+    STOPPING_STATISTICS,
     DistributedDisorder,
     LocalDisorder,
     LogNormal,
@@ -249,6 +250,28 @@ def _check_analyses(study: Study, base: TrainParameters) -> None:
     if loci is not None and loci.realizations > study.realizations:
         raise StudyError(f"analyses.loci.realizations: {loci.realizations} outside the allowed "
                          f"range [0, {study.realizations}] (realizations)")
+    _check_stopping(study)
+
+
+def _check_stopping(study: Study) -> None:
+    rule = study.stopping
+    if rule is None:
+        return
+    if rule.min_realizations is not None and rule.min_realizations > study.realizations:
+        raise StudyError(f"stopping.min_realizations: {rule.min_realizations} outside the "
+                         f"allowed range [1, {study.realizations}] (realizations)")
+    needs = STOPPING_STATISTICS[rule.statistic][0]
+    an = study.analyses
+    if needs == "critical_speed" and an.critical_speed is None:
+        raise StudyError(f"stopping.statistic: {rule.statistic} needs [analyses.critical_speed]"
+                         " in the study")
+    if needs in ("modal", "measures"):
+        if an.modal is None:
+            raise StudyError(f"stopping.statistic: {rule.statistic} needs [analyses.modal] in "
+                             "the study")
+        if rule.mode is not None and rule.mode > an.modal.n_modes:
+            raise StudyError(f"stopping.mode: {rule.mode} outside the allowed range "
+                             f"[1, {an.modal.n_modes}] (analyses.modal.n_modes)")
 
 
 # ------------------------------------------------------------------ sweep

@@ -3,7 +3,8 @@
 Dims listed here exclude the sweep dims, which every variable gets in front. Groups:
 ``block`` variables have a ``realization`` dim and are written one block of realizations at a
 time; ``point`` variables (the ordered train's reference values and the eigenvalue loci) are
-written once per grid point.
+written once per grid point; ``stop`` variables (the outcome of the study's stopping rule)
+once per grid point when its rule decides.
 """
 
 from __future__ import annotations
@@ -128,6 +129,17 @@ VARIABLES: dict[str, VarSpec] = {
     "loci_eigenvalue_imag": VarSpec(("loci_realization", "u", "branch"), "float64", "1",
                                     "Im lambda along u for the first realizations (tracked "
                                     "branches)", "point", "loci"),
+    # ---- per grid point: the stopping rule ([stopping] in the study file)
+    "stopping_realizations": VarSpec((), "int64", "1", "realizations used: the first n, where "
+                                     "the stopping rule was met or the study's maximum; 0 = "
+                                     "not decided yet", "stop", "stopping"),
+    "stopping_estimate": VarSpec((), "float64", "1", "the stopping statistic over the first "
+                                 "stopping_realizations realizations", "stop", "stopping"),
+    "stopping_halfwidth": VarSpec((), "float64", "1", "half-width of the stopping statistic's "
+                                  "confidence interval there", "stop", "stopping"),
+    "stopping_target_met": VarSpec((), "int8", "1", "1: the half-width reached the target "
+                                   "(the point stopped early or at the maximum), 0: not (yet)",
+                                   "stop", "stopping"),
 }
 
 MEASURE_KEYS = {  # store name -> key returned by pipeline.localization's mode_measures

@@ -73,6 +73,7 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
         "critical_speed": an.critical_speed is not None,
         "loci": an.loci is not None,
         "disorder": True,
+        "stopping": rs.study.stopping is not None,
     }
     specs: dict[str, VarSpec] = {}
     for f in rs.factor_fields:
@@ -355,6 +356,103 @@ class StoreWriter:
         self._point_writes[point.index] = count
         self.point_counts[point.index] = count
 
+    # -------------------------------------------------------------- the stopping rule
+    def stopped_at(self) -> np.ndarray:
+        """(point,) realizations each grid point uses: its stopping decision, else all."""
+        R = self.rs.realizations
+        if "stopping_realizations" not in self._arrays:
+            return np.full(len(self.rs.points), R, dtype=np.int64)
+        n = np.asarray(self._arrays["stopping_realizations"][...]).reshape(-1)
+        return np.where(n > 0, n, R).astype(np.int64)
+
+    def read_stop(self) -> list[Any]:
+        """Per grid point: its recorded stopping :class:`~pipeline.study.stopping.Decision`,
+        or None (no decision yet, or no stopping rule)."""
+        from pipeline.study.stopping import Decision
+
+        P = len(self.rs.points)
+        if "stopping_realizations" not in self._arrays:
+            return [None] * P
+        get = {k: np.asarray(self._arrays[k][...]).reshape(-1) for k in
+               ("stopping_realizations", "stopping_estimate", "stopping_halfwidth",
+                "stopping_target_met")}
+        out: list[Any] = []
+        for p in self.rs.points:
+            i = p.index  # flat C-order index of the sweep grid, as reshape(-1) orders it
+            n = int(get["stopping_realizations"][i])
+            out.append(None if n <= 0 else Decision(
+                n, float(get["stopping_estimate"][i]), float(get["stopping_halfwidth"][i]),
+                bool(get["stopping_target_met"][i])))
+        return out
+
+    def read_block_variables(self, point: StudyPoint, names: list[str]
+                             ) -> dict[str, np.ndarray]:
+        """The point's stored values of block variables, realization first."""
+        out = {}
+        for name in names:
+            spec = self.specs[name]
+            lead = len(self.rs.sweep_dims)
+            arr = np.asarray(self._arrays[name][_selection(self.rs, point, spec, None)])
+            out[name] = arr.reshape(arr.shape[lead:])
+        return out
+
+    def read_point_variables(self, point: StudyPoint, names: list[str]
+                             ) -> dict[str, np.ndarray]:
+        """The point's stored values of point variables (those this store has)."""
+        lead = len(self.rs.sweep_dims)
+        out = {}
+        for name in names:
+            if name in self.specs:
+                arr = np.asarray(self._arrays[name][_selection(self.rs, point,
+                                                               self.specs[name], None)])
+                out[name] = arr.reshape(arr.shape[lead:])
+        return out
+
+    def write_stop(self, point: StudyPoint, n: int, estimate: float, halfwidth: float,
+                   met: bool) -> None:
+        """Record a grid point's stopping decision, then blank everything past it."""
+        self._write(point, {"stopping_realizations": np.asarray(n),
+                            "stopping_estimate": np.asarray(estimate),
+                            "stopping_halfwidth": np.asarray(halfwidth),
+                            "stopping_target_met": np.asarray(int(met))}, "stop", None)
+        self.trim(point, n)
+
+    def trim(self, point: StudyPoint, n: int) -> None:
+        """Realizations >= n of the point: fill values in written blocks, ledger entries 0
+        for the blocks that start at or after n (idempotent: a resumed run repeats it)."""
+        for block in range(self.rs.n_blocks):
+            start, stop = self.rs.block_range(block)
+            if stop <= n or self.block_counts[point.index, block] == 0:
+                continue
+            lo = max(start, n)
+            for name, spec in self.specs.items():
+                if spec.group != "block":
+                    continue
+                arr = self._arrays[name]
+                sel = _selection(self.rs, point, spec, slice(lo, stop))
+                arr[sel] = blank_like(arr.dtype, tuple(len(range(*s.indices(m))) for s, m in
+                                                       zip(sel, arr.shape, strict=True)))
+            if start >= n:
+                self._block_writes[point.index, block] = 0
+                self.block_counts[point.index, block] = 0
+
+
+def blank_like(dtype: np.dtype[Any], shape: tuple[int, ...]) -> np.ndarray:
+    """The template's fill values: NaN for floats, 0 otherwise."""
+    return np.full(shape, np.nan if dtype.kind == "f" else 0, dtype=dtype)
+
+
+def blank_rows(specs: dict[str, VarSpec], arrays: dict[str, np.ndarray], k: int
+               ) -> dict[str, np.ndarray]:
+    """A block result with its realizations from row k on set to the fill values."""
+    out = dict(arrays)
+    for name, spec in specs.items():
+        if spec.group == "block" and name in arrays and spec.dims[:1] == ("realization",):
+            a = np.array(arrays[name], copy=True)
+            a[k:] = np.nan if a.dtype.kind == "f" else 0
+            out[name] = a
+    return out
+
 
 # ------------------------------------------------------------------ info
 def store_info(path: Path) -> dict[str, Any]:
@@ -365,9 +463,22 @@ def store_info(path: Path) -> dict[str, Any]:
         blocks_total = state.block_writes.size
         bs = state.block_size
         R = int(state.attrs["n_realizations"])
-        per_block = np.array([min(bs, R - b * bs) for b in range(state.block_writes.shape[1])])
-        done = int(np.sum((state.block_writes > 0) * per_block[None, :]))
-        total = R * state.block_writes.shape[0]
+        P, nb = state.block_writes.shape
+        used = np.full(P, R, dtype=np.int64)
+        stopping: list[dict[str, Any]] = []
+        if "stopping_realizations" in ds:
+            n = np.asarray(ds["stopping_realizations"].values).reshape(-1)
+            used = np.where(n > 0, n, R)
+            est = np.asarray(ds["stopping_estimate"].values).reshape(-1)
+            hw = np.asarray(ds["stopping_halfwidth"].values).reshape(-1)
+            met = np.asarray(ds["stopping_target_met"].values).reshape(-1)
+            stopping = [{"point": i, "realizations": int(n[i]) if n[i] > 0 else None,
+                         "estimate": float(est[i]), "halfwidth": float(hw[i]),
+                         "target_met": bool(met[i])} for i in range(P)]
+        start = np.arange(nb)[None, :] * bs
+        stop = np.minimum(np.minimum(start + bs, R), used[:, None])
+        done = int(np.sum((state.block_writes > 0) * np.clip(stop - start, 0, None)))
+        total = int(used.sum())
         return {
             "path": str(path),
             "study_name": state.attrs.get("study_name"),
@@ -386,6 +497,7 @@ def store_info(path: Path) -> dict[str, Any]:
             "realizations_done": done,
             "rewritten_blocks": int(np.count_nonzero(state.block_writes > 1)),
             "complete": done == total and state.points_done == state.point_writes.size,
+            "stopping": stopping,
             "study": json.loads(state.attrs["study"]),
         }
     finally:

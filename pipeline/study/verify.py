@@ -56,7 +56,8 @@ _MAX_LISTED = 50  # problems kept in full; the rest are counted
 class Problem:
     """One thing wrong with the store."""
 
-    kind: str  # study | missing_variable | missing_chunk | unexpected_nan | flag | mismatch
+    kind: str  # study | missing_variable | missing_chunk | unexpected_nan | flag | mismatch |
+    #            past_stop (values past the stopping rule's stop)
     message: str
     variable: str | None = None
     point: int | None = None
@@ -227,9 +228,20 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
                 "it invalid")
 
 
+def _used(rs: ResolvedStudy, root: zarr.Group) -> np.ndarray:
+    """(point,) realizations each grid point uses (its stopping decision, else all)."""
+    R = rs.realizations
+    if "stopping_realizations" not in root:
+        return np.full(len(rs.points), R, dtype=np.int64)
+    arr = root["stopping_realizations"]
+    assert isinstance(arr, zarr.Array)
+    n = np.asarray(arr[...]).reshape(-1)
+    return np.where(n > 0, n, R).astype(np.int64)
+
+
 def _check_ledger(report: VerifyReport, path: Path, rs: ResolvedStudy, root: zarr.Group,
                   specs: dict[str, VarSpec], block_writes: np.ndarray,
-                  point_writes: np.ndarray) -> None:
+                  point_writes: np.ndarray, used: np.ndarray) -> None:
     arrays: dict[str, zarr.Array] = {}
     for name in specs:
         try:
@@ -273,6 +285,23 @@ def _check_ledger(report: VerifyReport, path: Path, rs: ResolvedStudy, root: zar
                     continue
                 values[name] = np.asarray(arrays[name][_block_sel(rs, point, spec, start,
                                                                   stop)])
+            keep = used[point.index] - start
+            if keep <= 0:
+                report.add(Problem("past_stop", f"{where}block {block} (realizations {start}-"
+                                   f"{stop - 1}) is marked done although the stopping rule "
+                                   f"stopped this point at {used[point.index]}", None,
+                                   point.index, start))
+                continue
+            if keep < stop - start:
+                for name, v in values.items():
+                    tail = v[keep:]
+                    if bool(np.isnan(tail).all() if tail.dtype.kind == "f" else not tail.any()):
+                        continue  # blank, as the trim leaves it
+                    report.add(Problem("past_stop", f"{name}: {where}holds values past "
+                                       f"realization {used[point.index]}, where the stopping "
+                                       "rule stopped this point", name, point.index,
+                                       used[point.index]))
+                values = {k: v[:keep] for k, v in values.items()}
             _check_block_values(report, rs, point, block, values)
 
 
@@ -362,9 +391,10 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
         report.notes.append(f"{int(np.count_nonzero(bw > 1))} blocks were written more than "
                             "once (a resumed run; harmless, results are deterministic)")
     root = zarr.open_group(path, mode="r", use_consolidated=False)
-    _check_ledger(report, path, rs, root, specs, bw, pw)
+    used = _used(rs, root)
+    _check_ledger(report, path, rs, root, specs, bw, pw, used)
     done = [(p, r) for p in rs.points for b in range(rs.n_blocks) if bw[p.index, b] > 0
-            for r in range(*rs.block_range(b))]
+            for r in range(*rs.block_range(b)) if r < used[p.index]]
     k = DEFAULT_SAMPLE if sample is None else int(sample)
     if k < 0:
         raise ValueError(f"sample: must be >= 0, got {k}")

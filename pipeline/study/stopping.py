@@ -1,0 +1,171 @@
+"""The optional Monte Carlo stopping rule of a study (``[stopping]`` in the study file).
+
+Each grid point is followed on its own. Its realizations arrive in blocks, in any order; the
+rule is evaluated only at the checkpoints n = check_every, 2 check_every, ..., and at the
+study's ``realizations`` (the maximum), and only once every realization before the checkpoint
+has arrived. At a checkpoint it takes the first n realizations in realization order and
+computes the statistic with :class:`pipeline.stats.RunningEstimate` (the same numbers as
+``pipeline.stats.convergence`` at that n). The point stops at the first checkpoint n >=
+``min_realizations`` whose confidence-interval half-width is <= ``target`` (relative:
+target x |estimate|); at the maximum it ends with the target unmet. The decision depends on
+realizations [0, n) only: every block size, worker count and interruption gives the same n.
+
+After a stop at n the engine submits no block that starts at or after n, writes nothing past
+n, and blanks (fill values, ledger entry 0) whatever had already been written past n, so the
+store holds exactly the realizations [0, n) of the grid point. The outcome is in the store's
+``stopping_realizations``, ``stopping_estimate``, ``stopping_halfwidth`` and
+``stopping_target_met`` variables (one value per grid point).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.stats import STRONG, RunningEstimate
+from pipeline.study.config import StoppingRule
+
+#: Store variables a statistic needs from the blocks (besides the completion test).
+_NEEDS: dict[str, tuple[str, ...]] = {
+    "localization_factor_mean": ("localization_factor",),
+    "gamma_n_mean": ("localization_factor",),
+    "participation_ratio_mean": ("participation_ratio",),
+    "mac_ordered_mean": ("mac_ordered",),
+    "frequency_mean": ("frequency",),
+    "strong_probability": ("localization_class",),
+    "critical_speed_mean": ("critical_speed",),
+    "unstable_probability": ("critical_speed",),
+    "below_ordered_probability": ("critical_speed",),
+}
+
+
+def needed_variables(rule: StoppingRule) -> tuple[str, ...]:
+    """Block variables the monitor reads: the statistic's and those of the completion test."""
+    return _NEEDS[rule.statistic] + ("frequency", "n_solves")
+
+
+def completed_rows(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Per realization of a block: complete, as ``pipeline.stats.completed`` decides it."""
+    if "frequency" in arrays:
+        f = np.asarray(arrays["frequency"], dtype=float)
+        return np.asarray(~np.isnan(f.reshape(f.shape[0], -1)).any(axis=1))
+    if "n_solves" in arrays:
+        return np.asarray(np.asarray(arrays["n_solves"]) > 0)
+    raise KeyError("completion: a block result has neither 'frequency' nor 'n_solves'")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """How a grid point ended: ``n`` realizations used, the estimate and half-width there."""
+
+    n: int
+    estimate: float
+    halfwidth: float
+    met: bool
+
+
+class PointMonitor:
+    """The stopping rule of one grid point (fed by :meth:`add_block` / :meth:`add_point`)."""
+
+    def __init__(self, rule: StoppingRule, realizations: int, block_size: int, n_cars: int):
+        self.rule = rule
+        self.R = realizations
+        self.block_size = block_size
+        self.n_cars = n_cars
+        self._x = np.full(realizations, np.nan)
+        self._done = np.zeros(realizations, dtype=bool)
+        self._u = np.full(realizations, np.nan) if self._below else None
+        n_blocks = math.ceil(realizations / block_size)
+        self._arrived = np.zeros(n_blocks, dtype=bool)
+        self._prefix_blocks = 0  # blocks [0, this) have all arrived
+        every = rule.check_every
+        self.checkpoints = sorted({*range(every, realizations + 1, every), realizations})
+        self._next = 0
+        self._ordered: float | None = None
+        self._est = RunningEstimate(rule.statistic, rule.confidence)
+        self._fed = 0  # realizations [0, this) are in the running estimate
+        self.decision: Decision | None = None
+
+    @property
+    def _below(self) -> bool:
+        return self.rule.statistic == "below_ordered_probability"
+
+    @property
+    def stop(self) -> int:
+        """Realizations this point uses: the decision's n, else all of them (so far)."""
+        return self.decision.n if self.decision is not None else self.R
+
+    def _values(self, arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+        st, rule = self.rule.statistic, self.rule
+        col = None if rule.mode is None else rule.mode - 1
+        if st == "strong_probability":
+            return (np.asarray(arrays["localization_class"])[:, col] == STRONG).astype(float)
+        if st in ("critical_speed_mean", "unstable_probability", "below_ordered_probability"):
+            u = np.asarray(arrays["critical_speed"], dtype=float)
+            return u if st != "unstable_probability" else (~np.isnan(u)).astype(float)
+        name = _NEEDS[st][0]
+        x = np.asarray(arrays[name], dtype=float)[:, col]
+        return x * self.n_cars if st == "gamma_n_mean" else x
+
+    def add_block(self, start: int, stop: int, arrays: Mapping[str, np.ndarray]) -> None:
+        """A block's results (realizations [start, stop)), as the kernel returns them."""
+        values = self._values(arrays)
+        if self._u is not None:
+            self._u[start:stop] = values
+        else:
+            self._x[start:stop] = values
+        self._done[start:stop] = completed_rows(arrays)
+        self._arrived[start // self.block_size] = True
+        while self._prefix_blocks < self._arrived.size and self._arrived[self._prefix_blocks]:
+            self._prefix_blocks += 1
+
+    def add_point(self, arrays: Mapping[str, np.ndarray]) -> None:
+        """The grid point's reference results (the ordered train's critical speed)."""
+        if "ordered_critical_speed" in arrays:
+            u = float(np.asarray(arrays["ordered_critical_speed"]).reshape(-1)[0])
+            self._ordered = math.inf if math.isnan(u) else u
+
+    def _arrived_upto(self) -> int:
+        return min(self._prefix_blocks * self.block_size, self.R)
+
+    def advance(self) -> Decision | None:
+        """Evaluate every checkpoint that the arrived prefix covers; the decision, if any."""
+        while self.decision is None and self._next < len(self.checkpoints):
+            c = self.checkpoints[self._next]
+            if c > self._arrived_upto() or (self._below and self._ordered is None):
+                break
+            if self._u is not None:
+                u = self._u[self._fed:c]
+                assert self._ordered is not None
+                with np.errstate(invalid="ignore"):
+                    seg = (~np.isnan(u) & (u < self._ordered)).astype(float)
+            else:
+                seg = self._x[self._fed:c]
+            self._est.extend(seg, self._done[self._fed:c])
+            self._fed = c
+            est, lo, hi, n = self._est.value()
+            half = 0.5 * (hi - lo)
+            goal = self.rule.target * (abs(est) if self.rule.relative else 1.0)
+            minimum = self.rule.min_realizations or 0
+            met = c >= minimum and n > 0 and math.isfinite(half) and half <= goal
+            if met or c == self.R:
+                self.decision = Decision(c, est, half, bool(met))
+            self._next += 1
+        return self.decision
+
+
+def describe(rule: StoppingRule, d: Decision) -> str:
+    """One line on how a grid point ended."""
+    what = rule.statistic + (f" (mode {rule.mode})" if rule.mode is not None else "")
+    goal = f"{rule.target:g}" + (" x |estimate|" if rule.relative else "")
+    if d.met:
+        return (f"stopped at {d.n} realizations: {what} = {d.estimate:.6g} +- {d.halfwidth:.3g} "
+                f"({rule.confidence:.0%} CI half-width <= {goal})")
+    return (f"ran all {d.n} realizations without meeting the target: {what} = "
+            f"{d.estimate:.6g} +- {d.halfwidth:.3g} (target {goal})")
+
+
+__all__ = ["Decision", "PointMonitor", "completed_rows", "describe", "needed_variables"]

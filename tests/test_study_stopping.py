@@ -1,0 +1,233 @@
+"""The study's Monte Carlo stopping rule ([stopping]): where it stops, and that the store is
+the same for every block size, worker count and interruption."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import xarray as xr
+import zarr
+from _study_helpers import science, study
+
+from pipeline import stats
+from pipeline.report import build_report
+from pipeline.study import resolve_study, run_study, store_info
+from pipeline.study.config import STOPPING_STATISTICS
+from pipeline.study.engine import _Consumer
+from pipeline.study.verify import verify_store
+
+#: modes and measures only (fast): stop on the mean localization factor of mode 1
+MODAL: dict[str, Any] = study(
+    realizations=600, analyses={"modal": {"n_modes": 6}},
+    stopping={"statistic": "localization_factor_mean", "mode": 1, "target": 0.03,
+              "check_every": 30})
+#: with critical speeds: stop on P(u_cr < ordered u_cr), which needs the reference task too
+SPEED: dict[str, Any] = study(
+    realizations=240, analyses={"modal": {"n_modes": 6}, "critical_speed": {"u_max": 15.0}},
+    stopping={"statistic": "below_ordered_probability", "target": 0.08, "check_every": 20,
+              "min_realizations": 60})
+
+
+def _without_rule(data: dict[str, Any]) -> dict[str, Any]:
+    out = study(data)
+    out.pop("stopping")
+    return out
+
+
+def _expected_stop(full: xr.Dataset, rule: dict[str, Any]) -> tuple[int, float]:
+    """The first checkpoint whose CI half-width meets the target, from ``convergence`` of a
+    run of all realizations without the rule."""
+    cv = stats.convergence(full, rule["statistic"])
+    if "mode" in cv.dims:
+        cv = cv.sel(mode=rule["mode"])
+    half = (cv.ci.sel(bound="upper") - cv.ci.sel(bound="lower")) / 2
+    done = stats.completed(full).values
+    R = full.sizes["realization"]
+    minimum = rule.get("min_realizations", 0)
+    for c in sorted({*range(rule["check_every"], R + 1, rule["check_every"]), R}):
+        h = float(half.sel(n=int(done[:c].sum())))
+        if c >= minimum and h <= rule["target"]:
+            return c, h
+    return R, float("nan")
+
+
+@pytest.fixture(scope="module")
+def modal_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("stopping")
+    out = {}
+    for name, data, workers in (("b50", study(MODAL, run={"block_size": 50}), 0),
+                                ("b7", study(MODAL, run={"block_size": 7}), 0),
+                                ("b64w2", study(MODAL, run={"block_size": 64}), 2),
+                                ("full", _without_rule(study(MODAL, run={"block_size": 100})), 0)):
+        out[name] = root / f"{name}.zarr"
+        run_study(resolve_study(data), out[name], workers=workers, progress=False)
+    return out
+
+
+def test_rule_statistics_are_the_convergence_statistics() -> None:
+    assert set(STOPPING_STATISTICS) == set(stats.CONVERGENCE_STATISTICS)
+
+
+def test_stop_is_the_first_checkpoint_meeting_the_target(modal_runs: dict[str, Path]) -> None:
+    with xr.open_zarr(modal_runs["full"]) as full, xr.open_zarr(modal_runs["b50"]) as ds:
+        c, h = _expected_stop(full, MODAL["stopping"])
+        n = int(ds.stopping_realizations)
+        assert 30 < n == c < MODAL["realizations"]  # stops early, not at the first check
+        assert int(ds.stopping_target_met) == 1
+        assert float(ds.stopping_halfwidth) == h <= 0.03  # the same bits as convergence
+        # the used realizations equal those of the run without the rule, bit for bit
+        for name in ("frequency", "localization_factor", "mode_shape", "factor_k_f"):
+            xr.testing.assert_identical(ds[name].isel(realization=slice(0, n)).load(),
+                                        full[name].isel(realization=slice(0, n)).load())
+        # nothing past the stop: fill values only
+        tail = ds.isel(realization=slice(n, None))
+        assert bool(tail.frequency.isnull().all()) and bool(tail.factor_k_f.isnull().all())
+        assert not tail.localization_class.any()
+        s = stats.summarize(ds)
+        assert int(s.n_completed) == n
+
+
+def test_stop_does_not_depend_on_block_size_or_workers(modal_runs: dict[str, Path]) -> None:
+    ref = science(modal_runs["b50"])
+    assert int(ref.stopping_realizations) % 7 != 0 and int(ref.stopping_realizations) % 64
+    for other in ("b7", "b64w2"):
+        xr.testing.assert_identical(ref, science(modal_runs[other]))
+
+
+def test_stopped_store_reads_as_complete(modal_runs: dict[str, Path], tmp_path: Path) -> None:
+    path = modal_runs["b7"]
+    info = store_info(path)
+    n = int(info["stopping"][0]["realizations"])
+    assert info["complete"] and info["realizations"] == info["realizations_done"] == n
+    rep = verify_store(path, sample=4, seed=3)
+    assert rep.ok, [p.message for p in rep.problems]
+    assert all(r < n for _, r in rep.sampled)
+    result = build_report(path, tmp_path / "report")
+    assert result.completion["realizations_planned"] == n
+    assert result.completion["stopping_stopped_early"] == 1
+    assert "Stopping rule: 1 of 1 grid point(s) stopped" in result.html.read_text()
+
+
+def test_verify_flags_values_past_the_stop(modal_runs: dict[str, Path], tmp_path: Path
+                                           ) -> None:
+    import shutil
+
+    path = tmp_path / "tampered.zarr"
+    shutil.copytree(modal_runs["b7"], path)
+    with xr.open_zarr(path) as ds:
+        n = int(ds.stopping_realizations)
+    root = zarr.open_group(path, mode="r+", use_consolidated=False)
+    freq = root["frequency"]
+    assert isinstance(freq, zarr.Array)
+    freq[n + 1] = np.ones(6)  # inside the block that straddles the stop (blocks of 7)
+    rep = verify_store(path, sample=0)
+    assert not rep.ok and any(p.kind == "past_stop" for p in rep.problems)
+
+
+def test_unmet_target_runs_every_realization(tmp_path: Path) -> None:
+    data = study(MODAL, realizations=90, run={"block_size": 40})
+    data["stopping"] = {**MODAL["stopping"], "target": 1e-6}
+    s = run_study(resolve_study(data), tmp_path / "a.zarr", workers=0, progress=False)
+    assert s.complete and s.realizations_done == 90 and "without meeting" in s.line()
+    run_study(resolve_study(_without_rule(data)), tmp_path / "b.zarr", workers=0,
+              progress=False)
+    a, b = science(tmp_path / "a.zarr"), science(tmp_path / "b.zarr")
+    assert int(a.stopping_realizations) == 90 and int(a.stopping_target_met) == 0
+    xr.testing.assert_identical(a.drop_vars([v for v in a.data_vars if str(v).startswith(
+        "stopping_")]), b.drop_vars([]).assign_attrs(a.attrs))
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_interrupted_and_resumed_runs_stop_at_the_same_place(
+        modal_runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    ref = science(modal_runs["b50"])
+    data = study(MODAL, run={"block_size": 50})
+    path = tmp_path / "resumed.zarr"
+    original = _Consumer.consume
+
+    def consume_some(self: _Consumer, results: Any) -> None:
+        def first(k: int) -> Any:
+            for i, item in enumerate(results):
+                if i == k:
+                    raise _Interrupt
+                yield item
+        original(self, first(2))  # the reference task and block 0
+
+    monkeypatch.setattr(_Consumer, "consume", consume_some)
+    with pytest.raises(_Interrupt):
+        run_study(resolve_study(data), path, workers=0, progress=False)
+    monkeypatch.setattr(_Consumer, "consume", original)
+    with xr.open_zarr(path) as ds:
+        assert int(ds.stopping_realizations) == 0  # not decided when interrupted
+    run_study(resolve_study(data), path, workers=0, progress=False)
+    xr.testing.assert_identical(ref, science(path))
+
+
+def test_a_run_killed_between_decision_and_trim_is_trimmed_on_resume(
+        modal_runs: dict[str, Path], tmp_path: Path) -> None:
+    """The decision is written first; data past it are blanked after. Put data back past the
+    stop (as a kill before the trim leaves them) and resume: the store ends up the same."""
+    import shutil
+
+    path = tmp_path / "untrimmed.zarr"
+    shutil.copytree(modal_runs["b50"], path)
+    with xr.open_zarr(modal_runs["full"]) as full, xr.open_zarr(path) as ds:
+        n = int(ds.stopping_realizations)
+        full_freq = full.frequency.values
+    root = zarr.open_group(path, mode="r+", use_consolidated=False)
+    freq, ledger = root["frequency"], root["_ledger/block_writes"]
+    assert isinstance(freq, zarr.Array) and isinstance(ledger, zarr.Array)
+    freq[n:] = full_freq[n:]
+    ledger[0, :] = 1
+    s = run_study(resolve_study(study(MODAL, run={"block_size": 50})), path, workers=0,
+                  progress=False)
+    assert s.blocks_computed == 0
+    xr.testing.assert_identical(science(modal_runs["b50"]), science(path))
+
+
+def test_the_ordered_reference_feeds_a_below_ordered_rule(tmp_path: Path) -> None:
+    """P(u_cr < ordered u_cr) needs the grid point's reference task; two workers and one
+    give the stop of the convergence of a full run."""
+    a = run_study(resolve_study(study(SPEED, run={"block_size": 32})), tmp_path / "a.zarr",
+                  workers=2, progress=False)
+    run_study(resolve_study(study(SPEED, run={"block_size": 50})), tmp_path / "b.zarr",
+              workers=0, progress=False)
+    run_study(resolve_study(_without_rule(study(SPEED, run={"block_size": 80}))),
+              tmp_path / "full.zarr", workers=0, progress=False)
+    assert a.complete and "stopped at" in a.line()
+    xr.testing.assert_identical(science(tmp_path / "a.zarr"), science(tmp_path / "b.zarr"))
+    with xr.open_zarr(tmp_path / "full.zarr") as full, xr.open_zarr(tmp_path / "a.zarr") as ds:
+        c, h = _expected_stop(full, SPEED["stopping"])
+        assert int(ds.stopping_realizations) == c < SPEED["realizations"]
+        assert float(ds.stopping_halfwidth) == h
+        assert c >= 60  # min_realizations holds
+
+
+def test_running_estimate_equals_convergence_bit_for_bit() -> None:
+    rng = np.random.default_rng(0)
+    R = 501
+    x = rng.normal(size=R)
+    x[rng.random(R) < 0.1] = np.nan
+    done = rng.random(R) < 0.9
+    ds = xr.Dataset({"critical_speed": ("realization", x),
+                     "n_solves": ("realization", np.where(done, 5, 0))})
+    for statistic in ("critical_speed_mean", "unstable_probability"):
+        cv = stats.convergence(ds, statistic)
+        est = stats.RunningEstimate(statistic)
+        values = x if statistic.endswith("_mean") else (~np.isnan(x)).astype(float)
+        pos = 0
+        for seg in (1, 10, 100, 3, 387):
+            est.extend(values[pos:pos + seg], done[pos:pos + seg])
+            pos += seg
+            value, lo, hi, n = est.value()
+            assert n == int(done[:pos].sum())
+            np.testing.assert_array_equal(  # bitwise (NaN = NaN: no CI from one value)
+                [value, lo, hi], [float(cv.estimate.sel(n=n)),
+                                  float(cv.ci.sel(n=n, bound="lower")),
+                                  float(cv.ci.sel(n=n, bound="upper"))])
