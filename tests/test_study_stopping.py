@@ -13,7 +13,7 @@ import zarr
 from _study_helpers import science, study
 
 from pipeline import stats
-from pipeline.report import build_report
+from pipeline.report import build_report, fig_convergence
 from pipeline.study import resolve_study, run_study, store_info
 from pipeline.study.config import STOPPING_STATISTICS
 from pipeline.study.engine import _Consumer
@@ -109,6 +109,14 @@ def test_stopped_store_reads_as_complete(modal_runs: dict[str, Path], tmp_path: 
     assert result.completion["realizations_planned"] == n
     assert result.completion["stopping_stopped_early"] == 1
     assert "Stopping rule: 1 of 1 grid point(s) stopped" in result.html.read_text()
+    with xr.open_zarr(path) as ds:
+        fig = fig_convergence(ds)
+    assert "localization_factor_mean[1]" == next(iter(fig["lines"]))  # the rule's statistic first
+    half = fig["axes"][len(fig["lines"])]  # the extra panel: CI half-width against n
+    labels = [ln.get_label() for ln in half.get_lines()]
+    assert "target 0.03" in labels and "CI half-width" in labels
+    target = next(ln for ln in half.get_lines() if ln.get_label() == "target 0.03")
+    assert target.get_ydata()[0] == 0.03
 
 
 def test_verify_flags_values_past_the_stop(modal_runs: dict[str, Path], tmp_path: Path

@@ -141,7 +141,9 @@ def _specs(ds: xr.Dataset, summary: xr.Dataset) -> list[_FigSpec]:
         _FigSpec("convergence", "Monte Carlo convergence",
                  "Running estimates against the number of completed realizations with 95 % "
                  "intervals (Student t for means, Wilson for probabilities); dotted: the "
-                 "final estimate." + where,
+                 "final estimate. With a stopping rule, its statistic comes first and the last "
+                 "panel shows its CI half-width against n with the target and the "
+                 "checkpoints." + where,
                  lambda: fig_convergence(ds)),
     ]
     sweep = stats.sweep_dims(ds)

@@ -232,14 +232,40 @@ _CONV_LABELS = {
 }
 
 
+def _stopping_panel(a: Axes, n: np.ndarray, ci: xr.DataArray, final: float,
+                    rule: Mapping[str, Any], label: str) -> None:
+    """CI half-width against n (log-log) with the stopping rule's target and checkpoints."""
+    half = 0.5 * (ci.sel(bound="upper").values - ci.sel(bound="lower").values)
+    ok = np.isfinite(half) & (half > 0)
+    a.loglog(n[ok], half[ok], color="#1f4e79", linewidth=1.5, label="CI half-width")
+    goal = float(rule["target"]) * (abs(final) if rule.get("relative") else 1.0)
+    a.axhline(goal, color="#b03a2e", linestyle="--", linewidth=1,
+              label=f"target {goal:.3g}" + (" (relative)" if rule.get("relative") else ""))
+    every = int(rule.get("check_every") or 500)
+    top = int(n[ok].max()) if ok.any() else every
+    checks = np.arange(every, top + 1, every)
+    if checks.size <= 60:
+        at = np.interp(checks, n[ok], half[ok]) if ok.any() else checks * np.nan
+        a.plot(checks, at, "o", color="#b03a2e", markersize=3, label="checkpoints")
+    a.set_xlabel("completed realizations n")
+    a.set_ylabel(f"half-width: {label}", fontsize=8)
+    a.legend(fontsize=7, loc="best")
+
+
 def fig_convergence(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
                     statistics: Sequence[tuple[str, int | None]] | None = None,
                     point: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Running Monte Carlo estimates (line) with their confidence band against the number of
     completed realizations, one panel per (statistic, mode); statistics whose variables the
-    store lacks are left out. Returns ``axes``, ``lines`` {statistic: Line2D}."""
+    store lacks are left out. A study with a stopping rule gets its statistic first, with the
+    target half-width around the final estimate (dashed). Returns ``axes``, ``lines``
+    {statistic: Line2D}."""
     d = at_point(ds, point)
     wanted = list(statistics) if statistics is not None else list(DEFAULT_CONVERGENCE)
+    rule = stats.study_attrs(ds).get("stopping") or None
+    ruled = None if not isinstance(rule, Mapping) else (str(rule["statistic"]), rule.get("mode"))
+    if ruled is not None and statistics is None:
+        wanted = [ruled] + [w for w in wanted if w != ruled]
     needs = {"strong_probability": "localization_class", "critical_speed_mean":
              "critical_speed", "below_ordered_probability": "ordered_critical_speed",
              "unstable_probability": "critical_speed"}
@@ -254,10 +280,12 @@ def fig_convergence(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
         raise FigureUnavailable("the store has none of the variables the statistics need")
     if not stats.completed(d).any():
         raise FigureUnavailable("no completed realization")
-    axs = axes_list(ax, len(usable), ncols=2, figsize=(11.0, 3.0 * ((len(usable) + 1) // 2)))
+    panels = len(usable) + (ruled in usable)
+    axs = axes_list(ax, panels, ncols=2, figsize=(11.0, 3.0 * ((panels + 1) // 2)))
+    half_ax = axs[len(usable)] if ruled in usable else None
     lines = {}
     factor = stats.kmh_per_u(ds)
-    for a, (name, mode) in zip(axs, usable, strict=True):
+    for a, (name, mode) in zip(axs, usable, strict=False):
         c = stats.convergence(d, name)
         est, ci = c["estimate"], c["ci"]
         if mode is not None and "mode" in est.dims:
@@ -272,6 +300,8 @@ def fig_convergence(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
         if good.any():
             a.axhline(est.values[good][-1], color="0.4", linestyle=":", linewidth=1)
         lab = _CONV_LABELS.get(name, name) + (f", mode {mode}" if mode is not None else "")
+        if good.any() and ruled == (name, mode) and rule is not None and half_ax is not None:
+            _stopping_panel(half_ax, n, ci, float(est.values[good][-1]), rule, lab)
         a.set_ylabel(lab, fontsize=8)
         a.set_xlabel("completed realizations n")
         if name == "critical_speed_mean":
