@@ -239,3 +239,23 @@ def test_running_estimate_equals_convergence_bit_for_bit() -> None:
                 [value, lo, hi], [float(cv.estimate.sel(n=n)),
                                   float(cv.ci.sel(n=n, bound="lower")),
                                   float(cv.ci.sel(n=n, bound="upper"))])
+
+
+def test_each_sweep_point_stops_on_its_own(tmp_path: Path) -> None:
+    data = study(MODAL, realizations=300, sweep=[{
+        "name": "width", "path": "disorder[0].distribution.high", "values": [0.05, 0.4]}])
+    data["stopping"] = {**MODAL["stopping"], "target": 0.04}
+    for name, bs, workers in (("a", 50, 0), ("b", 13, 2)):
+        run_study(resolve_study(study(data, run={"block_size": bs})), tmp_path / f"{name}.zarr",
+                  workers=workers, progress=False)
+    run_study(resolve_study(_without_rule(study(data, run={"block_size": 100}))),
+              tmp_path / "full.zarr", workers=0, progress=False)
+    a = science(tmp_path / "a.zarr")
+    xr.testing.assert_identical(a, science(tmp_path / "b.zarr"))
+    with xr.open_zarr(tmp_path / "full.zarr") as full:
+        for k in range(2):
+            c, h = _expected_stop(full.isel(width=k), data["stopping"])
+            n = int(a.stopping_realizations.isel(width=k))
+            assert n == c and float(a.stopping_halfwidth.isel(width=k)) == h
+            assert bool(a.frequency.isel(width=k, realization=slice(n, None)).isnull().all())
+    assert len(set(a.stopping_realizations.values.tolist())) == 2  # different stops
