@@ -243,31 +243,56 @@ def _block_task(args: tuple[int, int]) -> float:
     return time.process_time() - t
 
 
+def _lapack_task(args: tuple[int, int]) -> float:
+    """CPU seconds of ``n`` bare dgeev solves (left and right vectors) of 64 x 64 matrices:
+    the machine's own 2-process scaling, with no Python, memory or scheduling in the way."""
+    from scipy.linalg import lapack
+
+    seed, n = args
+    A = np.random.default_rng(seed).standard_normal((8, 64, 64))
+    lw = int(lapack.dgeev_lwork(64, compute_vl=1, compute_vr=1)[0])
+    t = time.process_time()
+    for k in range(n):
+        lapack.dgeev(A[k % 8], compute_vl=1, compute_vr=1, lwork=lw)
+    return time.process_time() - t
+
+
 def speedup(n_blocks: int, block: int, repeat: int) -> dict[str, float]:
     """Wall time of the same blocks on 1 and on 2 worker processes, alternately, best of each.
 
     Other processes on the machine only ever slow a run down, so the best run of each is the
-    one least disturbed.
+    one least disturbed. The same pools also time bare LAPACK tasks of about the same length
+    (``_lapack_task``), interleaved with the pipeline's: the speed-up this machine gives a
+    compute-bound kernel at that moment, the ceiling for any code's.
     """
     tasks = [(500 + i, block) for i in range(n_blocks)]
+    bare = [(i, 8 * block) for i in range(n_blocks)]  # ~8 solves per realization
     ctx = mp.get_context("spawn")
-    walls = {1: float("inf"), 2: float("inf")}
+    walls = {(k, w): float("inf") for k in ("pipe", "bare") for w in (1, 2)}
     share = {1: 0.0, 2: 0.0}
     with cf.ProcessPoolExecutor(1, mp_context=ctx) as one, \
             cf.ProcessPoolExecutor(2, mp_context=ctx) as two:
         for ex, w in ((one, 1), (two, 2)):
             list(ex.map(_block_task, [(1, 2)] * (2 * w)))  # start and import in every worker
+            list(ex.map(_lapack_task, [(1, 8)] * (2 * w)))
         for _ in range(repeat):
             for ex, w in ((one, 1), (two, 2)):
-                t = time.perf_counter()
-                cpu = sum(ex.map(_block_task, tasks))
-                wall = time.perf_counter() - t
-                if wall < walls[w]:
-                    walls[w], share[w] = wall, cpu / (w * wall)
+                for kind, fn, args in (("pipe", _block_task, tasks),
+                                       ("bare", _lapack_task, bare)):
+                    t = time.perf_counter()
+                    cpu = sum(ex.map(fn, args))
+                    wall = time.perf_counter() - t
+                    if wall < walls[kind, w]:
+                        walls[kind, w] = wall
+                        if kind == "pipe":
+                            share[w] = cpu / (w * wall)
     n = n_blocks * block
-    return {"n": n, "t1": walls[1], "t2": walls[2], "speedup": walls[1] / walls[2],
-            "rate1": n / walls[1], "rate2": n / walls[2], "share1": share[1],
-            "share2": share[2], "load": os.getloadavg()[0]}
+    t1, t2 = walls["pipe", 1], walls["pipe", 2]
+    ceiling = walls["bare", 1] / walls["bare", 2]
+    return {"n": n, "t1": t1, "t2": t2, "speedup": t1 / t2,
+            "rate1": n / t1, "rate2": n / t2, "share1": share[1],
+            "share2": share[2], "load": os.getloadavg()[0], "ceiling": ceiling,
+            "efficiency": (t1 / t2) / ceiling}
 
 
 # --------------------------------------------------------------------------- (e)
@@ -407,10 +432,11 @@ def main(argv: list[str] | None = None) -> int:
          f"{ov['ratio_eig64']:.2f}; against LAPACK dgeev with left and right vectors (the call "
          f"the search makes, one matrix at a time) it is {ov['ratio_geev']:.2f}.")
     emit("")
-    sp = speedup(8 if q else 16, 16 if q else 32, 2 if q else 4)
+    n_blocks, block = (8, 16) if q else (48, 32)  # 48 blocks: the last one's tail is ~2 %
+    sp = speedup(n_blocks, block, 2 if q else 3)
     emit("## (c) two workers")
     emit("")
-    emit(f"{sp['n']} k_f/k_b realizations in blocks of {sp['n'] // (8 if q else 16)}, pools of "
+    emit(f"{sp['n']} k_f/k_b realizations in {n_blocks} blocks of {block}, pools of "
          "spawned processes with 1 BLAS thread each, wall clock from submission to the last "
          "result (pools warmed first), runs on 1 and 2 workers alternated, best of each.")
     emit("")
@@ -418,7 +444,10 @@ def main(argv: list[str] | None = None) -> int:
          f"{sp['t2']:.2f} s ({sp['rate2']:.0f}/s): speed-up **{sp['speedup']:.2f}**. The "
          f"workers got {100 * sp['share1']:.0f} % (1 worker) and {100 * sp['share2']:.0f} % "
          "(2 workers) of their cores' time (CPU seconds / workers x wall; below ~95 % other "
-         f"processes were competing; load average {sp['load']:.2f} after the runs).")
+         f"processes were competing; load average {sp['load']:.2f} after the runs). The "
+         f"machine's own ceiling, bare LAPACK dgeev tasks of the same length in the same "
+         f"pools, interleaved: **{sp['ceiling']:.2f}**; the pipeline reaches "
+         f"{100 * sp['efficiency']:.0f} % of it.")
     emit("")
     lt = localization_throughput(1000 if q else 4000, 3)
     emit("## (e) u = 0 localization study")
