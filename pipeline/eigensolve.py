@@ -36,6 +36,8 @@ class Candidates:
     ``unstable_complex`` / ``unstable_real``: some complex / real eigenvalue has
     Re lambda > ``REL_NOISE`` |lambda| (beyond rounding). ``vr`` (2n, 2n) holds LAPACK's
     real-packed right eigenvectors as rows and ``cols`` (m,) each candidate's row in it.
+    Optional, for the search: ``ld`` (2, m) stacks ``lam`` and ``dlam`` (which it may back)
+    and ``fl`` (m,) is the rounding level ``REL_NOISE |lam| + 1e-15`` of Re lambda.
     """
 
     u: float
@@ -46,6 +48,8 @@ class Candidates:
     unstable_real: bool = False
     vr: FloatArray | None = None
     cols: NDArray[np.intp] | None = None
+    ld: ComplexArray | None = None
+    fl: FloatArray | None = None
 
     def vector(self, j: int) -> ComplexArray:
         """Right eigenvector of candidate j."""
@@ -76,6 +80,8 @@ class StateSolver:
         # the transposes: A^T is what is assembled (see _transposed_state)
         self.P0t, self.P2t, self.Q0t, self.Q1t = (np.ascontiguousarray(np.swapaxes(
             X[..., i * n:(i + 1) * n], -1, -2)) for i in range(4))
+        self.Gt = np.concatenate([self.P2t, self.Q1t], axis=-2)  # [P2; Q1]^T, P2 part x 2u
+        self._q0 = bool(self.Q0t.any())  # else the -Q0 term (no dampers) is skipped
         self._eye = np.eye(n)
         self._pair_cols = np.arange(0, 2 * n, 2)
         self._no_real = np.zeros(n, dtype=bool)
@@ -89,15 +95,24 @@ class StateSolver:
 
     def _transposed_state(self, idx: NDArray[np.intp], u: FloatArray) -> FloatArray:
         """A^T for each member (C-ordered), so that ``At[k].T`` is A in Fortran order."""
+        return self._state(idx, u)[0]
+
+    def _state(self, idx: NDArray[np.intp], u: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """A^T as :meth:`_transposed_state` and ``Gt`` = [2u P2; Q1]^T (for A'), per member."""
         n = self.n
         uu = u[:, None, None]
-        At = np.zeros((idx.size, 2 * n, 2 * n))
+        Gt = self.Gt[idx]
+        At = np.empty((idx.size, 2 * n, 2 * n))
+        At[:, :n, :n] = 0.0
         At[:, n:, :n] = self._eye
-        np.multiply(self.P2t[idx], -uu**2, out=At[:, :n, n:])
-        At[:, :n, n:] -= self.P0t[idx]
-        np.multiply(self.Q1t[idx], -uu, out=At[:, n:, n:])
-        At[:, n:, n:] -= self.Q0t[idx]
-        return At
+        top, bottom = At[:, :n, n:], At[:, n:, n:]
+        np.multiply(Gt[:, :n], -uu**2, out=top)
+        top -= self.P0t[idx]
+        np.multiply(Gt[:, n:], -uu, out=bottom)
+        if self._q0:
+            bottom -= self.Q0t[idx]
+        Gt[:, :n] *= 2 * uu
+        return At, Gt
 
     def solve(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
         """Eigenvalues, d lambda/du and right vectors of A(u[k]) for members idx[k]."""
@@ -111,7 +126,7 @@ class StateSolver:
 
     def _solve_chunk(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
         n, k = self.n, idx.size
-        At = self._transposed_state(idx, u)
+        At, Gt = self._state(idx, u)
         wr = np.empty((k, 2 * n))
         wi = np.empty((k, 2 * n))
         vlt = np.empty((k, 2 * n, 2 * n))  # rows: LAPACK's (real-packed) eigenvectors
@@ -126,7 +141,6 @@ class StateSolver:
         # d lambda = w^H A' v / w^H v with A' v = [0; -Y], Y = [2u P2, Q1] v, in real arithmetic
         # on LAPACK's packing: a pair (j, j+1) has v = a + ib (vectors j, j+1), w = c + id,
         # so w^H X v = c.Xa + d.Xb + i (c.Xb - d.Xa).
-        Gt = np.concatenate([(2 * u)[:, None, None] * self.P2t[idx], self.Q1t[idx]], axis=1)
         if not (wi == 0).any():  # all pairs complex: vectors (0, 1), (2, 3), ...
             return self._pairs_only(u, Gt, wr, wi, vlt, vrt)
         Y = vrt @ Gt  # (k, 2n vectors, n)
@@ -159,7 +173,7 @@ class StateSolver:
 
     def _pairs_only(self, u: FloatArray, Gt: FloatArray, wr: FloatArray, wi: FloatArray,
                     vlt: FloatArray, vrt: FloatArray) -> list[Candidates]:
-        n = self.n
+        n, k = self.n, u.size
         a, b = vrt[:, 0::2], vrt[:, 1::2]
         c, d = vlt[:, 0::2], vlt[:, 1::2]
         Ya, Yb = a @ Gt, b @ Gt
@@ -169,15 +183,17 @@ class StateSolver:
                 + 1j * (e("kji,kji->kj", cb, Yb) - e("kji,kji->kj", db, Ya)))
         den = (e("kji,kji->kj", c, a) + e("kji,kji->kj", d, b)
                + 1j * (e("kji,kji->kj", c, b) - e("kji,kji->kj", d, a)))
+        ld = np.empty((k, 2, n), dtype=complex)  # per member: lambda, d lambda/du
         with np.errstate(divide="ignore", invalid="ignore"):
-            dlam = num / den
-        lam = wr[:, 0::2] + 1j * wi[:, 0::2]
-        unstable = np.asarray((wr[:, 0::2] > REL_NOISE * np.abs(lam) + 1e-15).any(axis=1))
-        pos = [bool(x) for x in unstable]
+            np.divide(num, den, out=ld[:, 1])
+        lam = ld[:, 0]
+        np.add(wr[:, 0::2], 1j * wi[:, 0::2], out=lam)
+        fl = REL_NOISE * np.abs(lam) + 1e-15
+        pos: list[bool] = np.any(wr[:, 0::2] > fl, axis=1).tolist()
         cols = self._pair_cols
         real = self._no_real
-        return [Candidates(float(u[j]), lam[j], dlam[j], real, pos[j], False, vrt[j], cols)
-                for j in range(u.size)]
+        return [Candidates(float(u[j]), ld[j, 0], ld[j, 1], real, pos[j], False, vrt[j], cols,
+                           ld[j], fl[j]) for j in range(k)]
 
     def residual(self, i: int, c: Candidates, j: int) -> float:
         """||A v - lambda v|| / (||A|| ||v||) for candidate j of member i (cheap, one matvec)."""

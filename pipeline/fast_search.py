@@ -75,48 +75,66 @@ class SearchResult:
     flag: int
 
 
+class _Cand:
+    """One solve's candidates and the per-candidate arrays that slot selections are taken of."""
+
+    __slots__ = ("c", "u", "lam", "dlam", "ld", "rs", "real", "any_real", "cx", "all_cx", "fin",
+                 "all_fin", "fl")
+
+    def __init__(self, c: Candidates):
+        self.c = c
+        self.u = c.u
+        self.lam, self.dlam, self.real = c.lam, c.dlam, c.real
+        ld = c.ld
+        if ld is None:
+            ld = np.empty((2, c.lam.size), dtype=complex)
+            ld[0] = c.lam
+            ld[1] = c.dlam
+        self.ld = ld  # (2, m): lambda, d lambda/du
+        self.rs = ld.real  # (2, m): Re lambda and its u-slope
+        m = c.lam.size
+        self.any_real = bool(np.count_nonzero(c.real))
+        self.cx = ~c.real & np.isfinite(c.dlam.real)
+        self.all_cx = np.count_nonzero(self.cx) == m
+        self.fin = np.isfinite(c.dlam)
+        self.all_fin = np.count_nonzero(self.fin) == m
+        self.fl = REL_NOISE * np.abs(c.lam) + 1e-15 if c.fl is None else c.fl
+
+
 class _Point:
-    """A solved speed: its candidates, the slot -> candidate assignment and slot arrays."""
+    """A solved speed: its candidates, the slot -> candidate assignment and slot arrays.
 
-    __slots__ = ("u", "cand", "sel", "cost", "lam", "dlam", "re", "dre", "real", "cx", "fl",
-                 "_rs", "_ld", "allcx")
+    ``fl`` is the rounding level of Re lambda; ``fin``: d lambda/du finite; ``_c3r`` / ``_c3c``
+    cache the scaled third derivative of the interval ending here (see :func:`_c3_scaled`).
+    """
 
-    def __init__(self, cand: Candidates, sel: NDArray[np.intp], cost: FloatArray | None):
-        self.u = cand.u
-        self.cand = cand
+    __slots__ = ("u", "cd", "cand", "sel", "cost", "lam", "dlam", "re", "dre", "real", "cx",
+                 "fl", "fin", "rs", "ld", "allcx", "allfin", "_c3r", "_c3c")
+
+    def __init__(self, cd: _Cand, sel: NDArray[np.intp], cost: FloatArray | None):
+        self.u = cd.u
+        self.cd = cd
+        self.cand = cd.c
         self.cost = cost
         self.set_sel(sel)
 
     def set_sel(self, sel: NDArray[np.intp]) -> None:
+        cd = self.cd
         self.sel = sel
-        self.lam = self.cand.lam[sel]
-        self.dlam = self.cand.dlam[sel]
-        self.re = self.lam.real
-        self.dre = self.dlam.real
-        self.real = self.cand.real[sel]
-        self.cx = ~self.real & np.isfinite(self.dre)
-        self.allcx = bool(self.cx.all())
-        self.fl = REL_NOISE * np.abs(self.lam) + 1e-15  # rounding level of Re lambda
-        self._rs: FloatArray | None = None
-        self._ld: ComplexArray | None = None
-
-    @property
-    def rs(self) -> FloatArray:
-        """(2, n): Re lambda and its u-slope."""
-        if self._rs is None:
-            self._rs = np.empty((2, self.re.size))
-            self._rs[0] = self.re
-            self._rs[1] = self.dre
-        return self._rs
-
-    @property
-    def ld(self) -> ComplexArray:
-        """(2, n): lambda and its u-slope."""
-        if self._ld is None:
-            self._ld = np.empty((2, self.lam.size), dtype=complex)
-            self._ld[0] = self.lam
-            self._ld[1] = self.dlam
-        return self._ld
+        self.ld = cd.ld.take(sel, axis=1)  # (2, n), C-ordered: lambda and its u-slope
+        self.lam = self.ld[0]
+        self.dlam = self.ld[1]
+        self.rs = cd.rs.take(sel, axis=1)  # (2, n): Re lambda and its u-slope
+        self.re = self.rs[0]
+        self.dre = self.rs[1]
+        self.real = cd.real[sel]
+        self.cx = cd.cx[sel]
+        self.allcx = cd.all_cx or np.count_nonzero(self.cx) == sel.size
+        self.fin = cd.fin[sel]
+        self.allfin = cd.all_fin or np.count_nonzero(self.fin) == sel.size
+        self.fl = cd.fl[sel]
+        self._c3r: tuple[object, ...] | None = None
+        self._c3c: tuple[object, ...] | None = None
 
     def amb(self, j: int) -> float:
         """Cost of slot j's assignment over the best alternative for its row or column."""
@@ -124,16 +142,39 @@ class _Point:
             return 0.0
         c = self.cost
         s = int(self.sel[j])
-        best = c[j, s]
-        row = c[j].copy()
-        row[s] = np.inf
-        col = c[:, s].copy()
-        col[j] = np.inf
-        other = min(row.min(), col.min())
-        return float(best / other) if other > 0 else (0.0 if best == 0 else math.inf)
+        best = float(c[j, s])
+        row = c[j].tolist()
+        row[s] = math.inf
+        col = c[:, s].tolist()
+        col[j] = math.inf
+        other = min(min(row), min(col))
+        return best / other if other > 0 else (0.0 if best == 0 else math.inf)
 
 
-def _match(a: _Point, c: Candidates, prev: _Point | None) -> tuple[NDArray[np.intp], FloatArray]:
+_ARANGE: dict[int, NDArray[np.intp]] = {}
+
+
+def _assign(cost: FloatArray) -> NDArray[np.intp]:
+    """Rows -> columns of the least total cost (``linear_sum_assignment``; rows <= columns).
+
+    When every row's minimum is strict and in a column of its own, that is the assignment
+    ``linear_sum_assignment`` returns (each row's shortest augmenting path is then its minimum,
+    a free column, and the dual variables of the columns stay 0), so it is taken directly.
+    """
+    n, m = cost.shape
+    if 0 < n <= m:
+        r = cost.argmin(axis=1)
+        ar = _ARANGE.get(n)
+        if ar is None:
+            ar = _ARANGE.setdefault(n, np.arange(n))
+        if (np.count_nonzero(cost <= cost[ar, r][:, None]) == n
+                and len(set(r.tolist())) == n):
+            return r
+    rows, cols = linear_sum_assignment(cost)
+    return cols if rows.size == n else _full_sel(rows, cols, n)
+
+
+def _match(a: _Point, c: _Cand, prev: _Point | None) -> tuple[NDArray[np.intp], FloatArray]:
     """Assign a's slots to candidates c by the trapezoid residual (cost matrix returned).
 
     The residual of a true pair is -h^3 (d3 lambda / du3) / 12 + O(h^4); with a previous
@@ -144,15 +185,15 @@ def _match(a: _Point, c: Candidates, prev: _Point | None) -> tuple[NDArray[np.in
     if prev is not None:
         hp = a.u - prev.u
         d3 = (h**3 / (2 * hp**3)) * (2 * (prev.lam - a.lam) + hp * (prev.dlam + a.dlam))
-        base = base - np.where(prev.cx & a.cx, d3, 0.0)
+        base = base - (d3 if prev.allcx and a.allcx else np.where(prev.cx & a.cx, d3, 0.0))
     cost = np.abs(c.lam - (0.5 * h) * c.dlam - base[:, None])
-    if not np.isfinite(cost).all():
+    if not math.isfinite(cost.sum()):
         cost[~np.isfinite(cost)] = 1e300
-    rows, cols = linear_sum_assignment(cost)
-    sel = cols if rows.size == a.lam.size else _full_sel(rows, cols, a.lam.size)
-    newly = np.flatnonzero(~a.real & c.real[sel])
-    if newly.size and c.lam.size > sel.size:
-        sel = _larger_real(sel, newly, c)
+    sel = _assign(cost)
+    if c.any_real:
+        newly = (~a.real & c.real[sel]).nonzero()[0]
+        if newly.size and c.lam.size > sel.size:
+            sel = _larger_real(sel, newly, c.c)
     return sel, cost
 
 
@@ -192,6 +233,24 @@ def _c3_row(h: float) -> FloatArray:
     return np.array([2.0, h, -2.0, h])
 
 
+def _c3_scaled(p: _Point, q: _Point, re: bool) -> NDArray:
+    """6 / h^3 x the cubic coefficient on [p, q] of each slot (Re lambda or lambda): d3.
+
+    Cached on q for the current slot assignments of p and q.
+    """
+    got = q._c3r if re else q._c3c
+    if got is not None and got[0] is p and got[1] is p.sel and got[2] is q.sel:
+        return got[3]  # type: ignore[return-value]
+    hn = q.u - p.u
+    Xn = np.concatenate((p.rs, q.rs) if re else (p.ld, q.ld))
+    d3 = (6 / hn**3) * (_c3_row(hn) @ Xn)
+    if re:
+        q._c3r = (p, p.sel, q.sel, d3)
+    else:
+        q._c3c = (p, p.sel, q.sel, d3)
+    return d3
+
+
 def _error(a: _Point, b: _Point, nb: _Point | None, c3: NDArray, re: bool) -> FloatArray:
     """Max error estimate of the cubic Hermite interpolant on [a, b] per slot.
 
@@ -203,14 +262,12 @@ def _error(a: _Point, b: _Point, nb: _Point | None, c3: NDArray, re: bool) -> Fl
         return np.abs(c3) * (4 / 27)
     p, q = (nb, a) if nb.u < a.u else (b, nb)
     hn = q.u - p.u
-    Xn = np.concatenate((p.rs, q.rs) if re else (p.ld, q.ld))
-    c3n = _c3_row(hn) @ Xn
     # |d3 - d3n| / ((h + hn) / 2) * h^4 / 384 * safety, with d3 = 6 c3 / h^3
     f = _ERR_SAFETY * 2 / 384 * h**4 / (h + hn)
-    est = np.abs((6 / h**3) * c3 - (6 / hn**3) * c3n) * f
+    est = np.abs((6 / h**3) * c3 - _c3_scaled(p, q, re)) * f
     if not (p.allcx and q.allcx):
         est = np.where(p.cx & q.cx, est, np.abs(c3) * (4 / 27))
-    return np.asarray(est)
+    return est
 
 
 @dataclass
@@ -222,10 +279,13 @@ class _Decision:
     why: str = ""
 
 
+_SAFE = _Decision("safe")
+
+
 def _first_root(c: FloatArray) -> float:
     """First t in (0, 1] where the cubic c (4,) reaches 0, refined by bisection-Newton."""
     vals = c @ _TPOW
-    hit = np.flatnonzero(vals >= 0)
+    hit = (vals >= 0).nonzero()[0]
     if hit.size == 0:
         return 1.0  # the end value is 0 to rounding
     k = int(hit[0])
@@ -251,6 +311,13 @@ def _first_root(c: FloatArray) -> float:
     return t
 
 
+# the Hermite basis in t-units: [c0, c1, c2, c3] = (_HM0 + h _HM1) @ [r0, s0, r1, s1]
+_HM0 = np.array([[1.0, 0, 0, 0], [0, 0, 0, 0], [-3.0, 0, 3.0, 0], [2.0, 0, -2.0, 0]])
+_HM1 = np.array([[0.0, 0, 0, 0], [0, 1.0, 0, 0], [0, -2.0, 0, -1.0], [0, 1.0, 0, 1.0]])
+_TPOW_T = np.ascontiguousarray(_TPOW.T)  # (T, 4)
+_W_COL = np.ascontiguousarray(_W[:, None])  # (T, 1)
+
+
 def _assess(a: _Point, b: _Point, nb: _Point | None, at_div: bool) -> _Decision:
     """Is (a.u, b.u] free of flutter onsets? Else where to solve next, or the root."""
     h = b.u - a.u
@@ -261,34 +328,33 @@ def _assess(a: _Point, b: _Point, nb: _Point | None, at_div: bool) -> _Decision:
     if partial:
         cx = a.cx & b.cx
         X[:, ~cx] = [[-1.0], [0.0], [-1.0], [0.0]]  # real or undefined: not a flutter candidate
-    c = np.array([[1.0, 0, 0, 0], [0, h, 0, 0], [-3.0, -2 * h, 3.0, -h], [2.0, h, -2.0, h]]) @ X
+    c = (_HM0 + h * _HM1) @ X
     err = _error(a, b, nb, c[3], True)
     if partial:
         err[~cx] = 0.0
-    F = c.T @ _TPOW
-    F += err[:, None] * _W
-    Fmax = F.max(axis=1)
-    danger = Fmax > -floor
-    if not danger.any():
+    F = _TPOW_T @ c  # (T, n): the cubic plus its error bound on the t grid, per slot
+    F += _W_COL * err
+    danger = F.max(axis=0) > -floor
+    if not np.count_nonzero(danger):
         # a branch that became real inside and is positive, or any positive eigenvalue that
         # no slot accounts for: bisect (the Hermite model does not hold there)
         stray = b.cand.unstable_complex or (b.cand.unstable_real and not at_div)
-        if stray or ((a.real != b.real) & (r1 > floor)).any():
+        if stray or (partial and np.count_nonzero((a.real != b.real) & (r1 > floor))):
             if h < _H_MIN:
                 return _Decision("root", b.u, -1, 0.0)
             return _Decision("split", 0.5 * (a.u + b.u), -1, why="bisect")
-        return _Decision("safe")
-    F += floor[:, None]
+        return _SAFE
+    F += floor
     sign = danger & (r1 > -floor)  # a branch within rounding of 0 at b has its root there
-    roots = np.flatnonzero(sign)
+    roots = sign.nonzero()[0]
     t_root = {int(j): _first_root(c[:, j]) for j in roots}
     if h < _H_MIN:
         if not t_root:
-            return _Decision("safe")
+            return _SAFE
         j = min(t_root, key=t_root.__getitem__)
         return _Decision("root", a.u + t_root[j] * h, j, _imag_at(a, b, j, t_root[j], h))
-    bumps = np.flatnonzero(danger & ~sign)
-    first_danger = np.argmax(F[bumps] > 0, axis=1) if bumps.size else np.zeros(0, int)
+    bumps = (danger & ~sign).nonzero()[0]
+    first_danger = (F[:, bumps] > 0).argmax(axis=0) if bumps.size else np.zeros(0, int)
     bump_first = float(_TGRID[first_danger.min()]) if bumps.size else math.inf
     if t_root:
         j = min(t_root, key=t_root.__getitem__)
@@ -299,8 +365,8 @@ def _assess(a: _Point, b: _Point, nb: _Point | None, at_div: bool) -> _Decision:
                 return _Decision("root", ur, j, _imag_at(a, b, j, tr, h))
             return _Decision("split", ur, j, why="root")
     # a branch comes near the axis without a sign change at b: solve where it comes closest
-    jb = int(bumps[np.argmin(first_danger)])
-    tm = min(max(float(_TGRID[np.argmax(F[jb])]), 0.05), 0.95)
+    jb = int(bumps[first_danger.argmin()])
+    tm = min(max(float(_TGRID[F[:, jb].argmax()]), 0.05), 0.95)
     return _Decision("split", a.u + tm * h, jb, why="bump")
 
 
@@ -316,9 +382,8 @@ def _segment_distance(D0: ComplexArray, D1: ComplexArray) -> FloatArray:
     """Distance from 0 to each segment [D0, D1] in the complex plane."""
     e = D1 - D0
     n2 = (e * e.conj()).real
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.clip(np.where(n2 > 0, -(D0 * e.conj()).real / n2, 0.0), 0.0, 1.0)
-    return np.asarray(np.abs(D0 + t * e))
+    t = np.divide(-(D0 * e.conj()).real, n2, out=np.zeros(n2.shape), where=n2 > 0)
+    return np.abs(D0 + np.minimum(np.maximum(t, 0.0), 1.0) * e)
 
 
 def _path_check(pts: list[_Point], j: int, upto: int, cache: set[tuple[float, ...]]
@@ -327,45 +392,98 @@ def _path_check(pts: list[_Point], j: int, upto: int, cache: set[tuple[float, ..
 
     Either the assignment was ambiguous, or another branch's Hermite path passes closer to
     j's than their estimated errors (a crossing and a veering look alike at this step).
-    Returns (interval index m, speed to solve) or None.
+    Returns (interval index m, speed to solve) or None. Intervals found fine are cached.
     """
+    seq: list[tuple[int, tuple[float, ...]]] = []  # intervals to pass, in order
+    paths: list[int] = []  # those of them with Hermite paths to test
+    amb_at = -1
     for m in range(min(upto, len(pts) - 1)):
         a, b = pts[m], pts[m + 1]
         key = (a.u, b.u, float(j), float(a.sel[j]), float(b.sel[j]))
         if key in cache:
             continue
         if a.real[j] != b.real[j]:  # the pair met on the real axis inside: no smooth path
-            cache.add(key)
+            seq.append((m, key))
             continue
         if b.amb(j) > _AMB_MAX:
-            return m, 0.5 * (a.u + b.u)
+            amb_at = m
+            break
+        seq.append((m, key))
         # Hermite paths hold where a branch is complex at both ends or real at both ends
-        ok = (a.real == b.real) & np.isfinite(a.dlam) & np.isfinite(b.dlam)
-        if not ok[j]:
-            cache.add(key)
-            continue
-        ok[j] = False
-        h = b.u - a.u
-        D0, D1 = a.lam - a.lam[j], b.lam - b.lam[j]
-        G0, G1 = a.dlam - a.dlam[j], b.dlam - b.dlam[j]
-        c3 = 2 * (a.lam - b.lam) + h * (a.dlam + b.dlam)
-        nb = pts[m - 1] if m > 0 else (pts[m + 2] if m + 2 < len(pts) else None)
-        e = _error(a, b, nb, c3, False)
-        tol = _KAPPA * (e + e[j]) + 1e-13
-        lower = _segment_distance(D0, D1) - (4 / 27) * h * (np.abs(G0) + np.abs(G1))
-        near = np.flatnonzero(ok & (lower < tol))
-        if near.size:
-            dd = D1[near] - D0[near]
-            cD = np.stack([D0[near], h * G0[near], 3 * dd - h * (2 * G0[near] + G1[near]),
-                           -2 * dd + h * (G0[near] + G1[near])])
-            dist = np.abs(cD.T @ _TPOW)
-            close = dist.min(axis=1) < tol[near]
-            if close.any():
-                kk = int(np.argmin(np.where(close, dist.min(axis=1), np.inf)))
-                t = min(max(float(_TGRID[int(np.argmin(dist[kk]))]), 0.1), 0.9)
-                return m, a.u + t * h
-        cache.add(key)
+        if a.fin[j] and b.fin[j]:
+            paths.append(m)
+    found = _near_path(pts, j, paths) if paths else None
+    if found is None and amb_at >= 0:
+        found = amb_at, 0.5 * (pts[amb_at].u + pts[amb_at + 1].u)
+    stop = found[0] if found is not None else len(pts)
+    for m, k in seq:
+        if m < stop:
+            cache.add(k)
+    return found
+
+
+def _near_path(pts: list[_Point], j: int, ms: list[int]) -> tuple[int, float] | None:
+    """The first of the intervals ms (ascending) where another branch's Hermite path passes
+    within the error estimates of slot j's, and the speed to solve there; all at once."""
+    M = len(ms)
+    X = np.array([p.ld for m in ms for p in (pts[m], pts[m + 1])]).reshape(M, 4, -1)
+    hs = [pts[m + 1].u - pts[m].u for m in ms]
+    H = np.array(hs)[:, None]
+    D = X - X[:, :, j, None]  # lambda, slope at a, at b, relative to slot j's
+    D0, G0, D1, G1 = D[:, 0], D[:, 1], D[:, 2], D[:, 3]
+    c3 = 2 * (X[:, 0] - X[:, 2]) + H * (X[:, 1] + X[:, 3])
+    e = _errors(pts, ms, hs, c3)
+    tol = _KAPPA * (e + e[:, j, None]) + 1e-13
+    ok = np.array([pts[m].fin for m in ms]) & np.array([pts[m + 1].fin for m in ms])
+    if any(pts[m].cd.any_real or pts[m + 1].cd.any_real for m in ms):
+        ok &= np.array([pts[m].real for m in ms]) == np.array([pts[m + 1].real for m in ms])
+    ok[:, j] = False
+    q = np.array([(4 / 27) * h for h in hs])[:, None]
+    lower = _segment_distance(D0, D1) - q * (np.abs(G0) + np.abs(G1))
+    near_all = ok & (lower < tol)
+    for r in near_all.any(axis=1).nonzero()[0].tolist():
+        near = near_all[r].nonzero()[0]
+        h = hs[r]
+        d0, g0, g1 = D0[r][near], G0[r][near], G1[r][near]
+        dd = D1[r][near] - d0
+        cD = np.stack([d0, h * g0, 3 * dd - h * (2 * g0 + g1), -2 * dd + h * (g0 + g1)])
+        dist = np.abs(cD.T @ _TPOW)
+        close = dist.min(axis=1) < tol[r][near]
+        if close.any():
+            kk = int(np.argmin(np.where(close, dist.min(axis=1), np.inf)))
+            t = min(max(float(_TGRID[int(np.argmin(dist[kk]))]), 0.1), 0.9)
+            return ms[r], pts[ms[r]].u + t * h
     return None
+
+
+def _errors(pts: list[_Point], ms: list[int], hs: list[float], c3: ComplexArray
+            ) -> FloatArray:
+    """:func:`_error` (complex) of the intervals [pts[m], pts[m + 1]], m in ms, stacked."""
+    s6: list[float] = []
+    f: list[float] = []
+    d3n: list[ComplexArray] = []
+    rows: list[tuple[int, _Point | None, _Point | None]] = []  # not the usual estimate
+    for r, m in enumerate(ms):
+        nb = pts[m - 1] if m > 0 else (pts[m + 2] if m + 2 < len(pts) else None)
+        if nb is None:  # the cubic term itself
+            rows.append((r, None, None))
+            s6.append(1.0)
+            f.append(1.0)
+            d3n.append(np.zeros_like(c3[r]))
+            continue
+        a, b, h = pts[m], pts[m + 1], hs[r]
+        p, q = (nb, a) if nb.u < a.u else (b, nb)
+        hn = q.u - p.u
+        s6.append(6 / h**3)
+        f.append(_ERR_SAFETY * 2 / 384 * h**4 / (h + hn))
+        d3n.append(_c3_scaled(p, q, False))
+        if not (p.allcx and q.allcx):
+            rows.append((r, p, q))
+    est = np.abs(np.array(s6)[:, None] * c3 - np.array(d3n)) * np.array(f)[:, None]
+    for r, p_, q_ in rows:
+        cubic = np.abs(c3[r]) * (4 / 27)
+        est[r] = cubic if p_ is None or q_ is None else np.where(p_.cx & q_.cx, est[r], cubic)
+    return est
 
 
 def _next_step(pts: list[_Point], h_init: float) -> float:
@@ -376,46 +494,63 @@ def _next_step(pts: list[_Point], h_init: float) -> float:
     a = pts[-2]
     h = b.u - a.u
     cx = a.cx & b.cx
-    if not cx.any():
+    if not np.count_nonzero(cx):
         return _RHO_MAX * h
     c3 = 2 * (a.re - b.re) + h * (a.dre + b.dre)
     err = _error(a, b, pts[-3] if len(pts) >= 3 else None, c3, True)
-    q = float(np.max(np.where(cx, err / (_THETA * np.abs(b.re) + b.fl), 0.0)))
+    ratio = err / (_THETA * np.abs(b.re) + b.fl)
+    q = float((ratio if a.allcx and b.allcx else np.where(cx, ratio, 0.0)).max())
     rho = _RHO_MAX if q <= 0 else min(_RHO_MAX, max(0.25, 0.9 * q ** (-0.25)))
     hn = rho * h
     use = pts[-3:]
-    ok = cx.copy()
-    for p in use:
-        ok &= p.cx
+    if all(p.allcx for p in use):
+        ok = None
+    else:
+        ok = cx.copy()
+        for p in use:
+            ok &= p.cx
     sc = _predicted_crossing(use, ok, hn)
     if sc < hn:
         hn = sc * 1.01 + 1e-4 * h
     return float(hn)
 
 
-def _predicted_crossing(use: list[_Point], ok: BoolArray, hmax: float) -> float:
-    """Distance from use[-1] to the first zero of any slot's extrapolated Hermite fit."""
-    if not ok.any():
+_PW = {L: np.arange(2 * L) for L in (2, 3)}
+_PW1 = {L: np.maximum(_PW[L] - 1, 0) for L in (2, 3)}
+_TGRID_COL = np.ascontiguousarray(_TGRID[:, None])
+
+
+def _predicted_crossing(use: list[_Point], ok: BoolArray | None, hmax: float) -> float:
+    """Distance from use[-1] to the first zero of any slot's extrapolated Hermite fit.
+
+    ``ok``: the slots to extrapolate (None: all).
+    """
+    if ok is not None and not ok.any():
         return math.inf
     b = use[-1]
     scale = b.u - use[0].u
-    x = np.array([(p.u - b.u) / scale for p in use])
-    pw = np.arange(2 * len(use))
+    x = np.array([(p.u - b.u) / scale for p in use])[:, None]
+    pw, pw1 = _PW[len(use)], _PW1[len(use)]
     V = np.empty((2 * len(use), pw.size))  # rows: value, slope (per x) at each point
-    V[0::2] = x[:, None] ** pw
-    V[1::2] = pw * x[:, None] ** np.maximum(pw - 1, 0) / scale
-    rhs = np.concatenate([p.rs for p in use])[:, ok]
+    V[0::2] = x ** pw
+    V[1::2] = pw * x ** pw1 / scale
+    rhs = np.concatenate([p.rs for p in use])
+    if ok is not None:
+        rhs = rhs[:, ok]
     try:
         coef = np.linalg.solve(V, rhs)
     except np.linalg.LinAlgError:
         return math.inf
     s = hmax * _TGRID
-    top = (((hmax / scale) * _TGRID)[:, None] ** pw @ coef).max(axis=1)
-    hit = np.flatnonzero(top >= 0)
+    top = (coef.T @ (((hmax / scale) * _TGRID_COL) ** pw).T).max(axis=0)  # per t: max slot
+    hit = (top >= 0).nonzero()[0]
     if hit.size == 0:
         return math.inf
     k = int(hit[0])
-    s_lo, t_lo = (0.0, float(b.re[ok].max())) if k == 0 else (float(s[k - 1]), float(top[k - 1]))
+    if k == 0:
+        s_lo, t_lo = 0.0, float((b.re if ok is None else b.re[ok]).max())
+    else:
+        s_lo, t_lo = float(s[k - 1]), float(top[k - 1])
     t_hi = float(top[k])
     return s_lo + (float(s[k]) - s_lo) * (-t_lo) / (t_hi - t_lo) if t_hi > t_lo else float(s[k])
 
@@ -445,60 +580,51 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
         if n_solves >= _MAX_SOLVES:
             return result(math.nan, KIND_NONE, 0, math.nan, flag | FLAG_BRACKET)
         if k == len(pts) - 1:
-            if pts[k].u >= u_lim:
-                if u_lim == u_max and u_div > u_max:
-                    return result(math.nan, KIND_NONE, 0, math.nan, flag)
-                last = pts[-1]
-                z = int(np.argmin(np.abs(last.cand.lam)))  # the eigenvalue at 0
-                mine = np.flatnonzero(last.sel == z)
-                if mine.size:
-                    j = int(mine[0])
-                    fix = _path_check(pts, j, len(pts) - 1, checked)
-                else:  # no branch was continued onto it: resolve the last step
-                    real = np.flatnonzero(last.real)
-                    j = int(real[np.argmin(np.abs(last.lam[real]))]) if real.size else -1
-                    fix = (len(pts) - 2, 0.5 * (pts[-2].u + last.u))
-                if fix is not None and amb_fixes < _MAX_AMB_FIXES:
-                    m, um = fix
-                    amb_fixes += 1
-                    cand = yield um
-                    n_solves += 1
-                    why.append("mode")
-                    _insert(pts, m + 1, cand)
-                    k = m
-                    continue
-                if fix is not None:
-                    flag |= FLAG_AMBIGUOUS
-                if abs(last.cand.lam[z]) > zero_tol:
-                    flag |= FLAG_RESIDUAL
-                return result(u_div, KIND_DIVERGENCE, j + 1, 0.0, flag)
-            hn = _next_step(pts, h_init)
-            un = min(pts[k].u + hn, u_lim)
-            if u_lim - un < 1e-3 * hn:
-                un = u_lim
-            cand = yield un
-            n_solves += 1
-            why.append("step")
-            sel, cost = _match(pts[k], cand, pts[k - 1] if k > 0 else None)
-            pts.append(_Point(cand, sel, cost))
-            continue
-        a, b = pts[k], pts[k + 1]
-        nb = pts[k - 1] if k > 0 else (pts[k + 2] if k + 2 < len(pts) else None)
-        d = _assess(a, b, nb, b.u >= u_div - 1e-12)
-        if d.kind == "safe":
-            k += 1
-            continue
-        if d.kind == "split":
-            cand = yield d.u if a.u < d.u < b.u else 0.5 * (a.u + b.u)
-            n_solves += 1
-            why.append(d.why)
-            _insert(pts, k + 1, cand)
-            continue
-        j = d.slot
-        if j < 0:
-            return result(d.u, KIND_FLUTTER, 0, math.nan, flag | FLAG_BRACKET)
-        # a converged root: the critical branch's continuation must be unambiguous up to it
-        fix = _path_check(pts, j, k + 1 if abs(b.u - d.u) < abs(a.u - d.u) else k, checked)
+            if pts[k].u < u_lim:
+                hn = _next_step(pts, h_init)
+                un = min(pts[k].u + hn, u_lim)
+                if u_lim - un < 1e-3 * hn:
+                    un = u_lim
+                cd = _Cand((yield un))
+                n_solves += 1
+                why.append("step")
+                sel, cost = _match(pts[k], cd, pts[k - 1] if k > 0 else None)
+                pts.append(_Point(cd, sel, cost))
+                continue
+            if u_lim == u_max and u_div > u_max:
+                return result(math.nan, KIND_NONE, 0, math.nan, flag)
+            # divergence at u_div = pts[-1].u
+            last = pts[-1]
+            z = int(np.argmin(np.abs(last.cand.lam)))  # the eigenvalue at 0
+            mine = np.flatnonzero(last.sel == z)
+            if mine.size:
+                j = int(mine[0])
+                fix = _path_check(pts, j, len(pts) - 1, checked)
+            else:  # no branch was continued onto it: resolve the last step
+                real = np.flatnonzero(last.real)
+                j = int(real[np.argmin(np.abs(last.lam[real]))]) if real.size else -1
+                fix = (len(pts) - 2, 0.5 * (pts[-2].u + last.u))
+            onset = (u_div, KIND_DIVERGENCE, 0.0, last, z)
+        else:
+            a, b = pts[k], pts[k + 1]
+            nb = pts[k - 1] if k > 0 else (pts[k + 2] if k + 2 < len(pts) else None)
+            d = _assess(a, b, nb, b.u >= u_div - 1e-12)
+            if d.kind == "safe":
+                k += 1
+                continue
+            if d.kind == "split":
+                cand = yield d.u if a.u < d.u < b.u else 0.5 * (a.u + b.u)
+                n_solves += 1
+                why.append(d.why)
+                _insert(pts, k + 1, cand)
+                continue
+            j = d.slot
+            if j < 0:
+                return result(d.u, KIND_FLUTTER, 0, math.nan, flag | FLAG_BRACKET)
+            fix = _path_check(pts, j, k + 1 if abs(b.u - d.u) < abs(a.u - d.u) else k, checked)
+            near = a if abs(a.u - d.u) <= abs(b.u - d.u) else b
+            onset = (d.u, KIND_FLUTTER, d.frequency, near, int(near.sel[j]))
+        # an onset: the critical branch's continuation must be unambiguous up to it
         if fix is not None and amb_fixes < _MAX_AMB_FIXES:
             m, um = fix
             amb_fixes += 1
@@ -510,20 +636,25 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
             continue
         if fix is not None:
             flag |= FLAG_AMBIGUOUS
-        near = a if abs(a.u - d.u) <= abs(b.u - d.u) else b
-        if solver.residual(i, near.cand, int(near.sel[j])) > _RESID_MAX:
+        u_on, kind, freq, at, c = onset
+        if kind == KIND_DIVERGENCE:
+            bad = abs(at.cand.lam[c]) > zero_tol
+        else:
+            bad = solver.residual(i, at.cand, c) > _RESID_MAX
+        if bad:
             flag |= FLAG_RESIDUAL
-        return result(d.u, KIND_FLUTTER, j + 1, d.frequency, flag)
+        return result(u_on, kind, j + 1, freq, flag)
 
 
 def _insert(pts: list[_Point], pos: int, cand: Candidates) -> None:
     """Insert a solved speed at pts[pos] and re-continue the branches to its right."""
-    sel, cost = _match(pts[pos - 1], cand, pts[pos - 2] if pos >= 2 else None)
-    pts.insert(pos, _Point(cand, sel, cost))
+    cd = _Cand(cand)
+    sel, cost = _match(pts[pos - 1], cd, pts[pos - 2] if pos >= 2 else None)
+    pts.insert(pos, _Point(cd, sel, cost))
     for m in range(pos + 1, len(pts)):
-        sel, cost = _match(pts[m - 1], pts[m].cand, pts[m - 2] if m >= 2 else None)
+        sel, cost = _match(pts[m - 1], pts[m].cd, pts[m - 2] if m >= 2 else None)
         pts[m].cost = cost
-        if np.array_equal(sel, pts[m].sel):
+        if sel.shape == pts[m].sel.shape and not (sel != pts[m].sel).any():
             break
         pts[m].set_sel(sel)
 
@@ -540,7 +671,7 @@ def _label_start(c: Candidates) -> tuple[_Point, bool]:
     ok = bool((sel >= 0).all())
     if not ok:
         sel = np.arange(min(n, lam.size), dtype=np.intp)
-    return _Point(c, sel, None), ok
+    return _Point(_Cand(c), sel, None), ok
 
 
 def _modal_start(parts: MatrixParts) -> tuple[list[_Point | None], BoolArray]:
@@ -568,13 +699,18 @@ def _modal_start(parts: MatrixParts) -> tuple[list[_Point | None], BoolArray]:
 
         w2, phi = symmetric_modes(M, K0)
     d = -0.5 * np.einsum("bji,bji->bi", phi, C1 @ phi)
-    for k, b in enumerate(ids):
-        if not np.all(w2[k] > 1e-12 * np.max(np.abs(w2[k]))):  # rigid-body modes
-            bad[b] = True
-            continue
-        cand = Candidates(0.0, 1j * np.sqrt(w2[k]), d[k].astype(complex),
-                          np.zeros(n, dtype=bool))
-        starts[b] = _Point(cand, np.arange(n, dtype=np.intp), None)
+    good = np.all(w2 > 1e-12 * np.max(np.abs(w2), axis=1, keepdims=True), axis=1)  # no rigid
+    bad[ids[~good]] = True  # body modes
+    g = np.flatnonzero(good)
+    ld = np.empty((g.size, 2, n), dtype=complex)  # lambda = i w and d lambda/du per member
+    ld[:, 0] = 1j * np.sqrt(w2[g])
+    ld[:, 1] = d[g]
+    fl = REL_NOISE * np.abs(ld[:, 0]) + 1e-15
+    real = np.zeros(n, dtype=bool)
+    sel = np.arange(n, dtype=np.intp)
+    for r, k in enumerate(g.tolist()):
+        cand = Candidates(0.0, ld[r, 0], ld[r, 1], real, ld=ld[r], fl=fl[r])
+        starts[int(ids[k])] = _Point(_Cand(cand), sel, None)
     return starts, bad
 
 
