@@ -70,18 +70,27 @@ class StateSolver:
 
     def __init__(self, parts: MatrixParts):
         n = parts.n
-        rhs = np.concatenate([parts.K0, parts.K2, parts.C0, parts.C1], axis=-1)
+        self.n = n
+        # the transposes: A^T is what is assembled (see _transposed_state); P2 and Q1 stacked
+        # as Gt = [P2; Q1]^T, whose P2 part times 2u gives A' (see _state)
+        self.Gt = np.empty(parts.K2.shape[:-2] + (2 * n, n))
         dm = np.diagonal(parts.M, axis1=-2, axis2=-1)
         if np.array_equal(parts.M, dm[..., :, None] * np.eye(n)) and np.all(dm != 0):
-            X = rhs / dm[..., :, None]  # the unconstrained form's M is diagonal
+            d = dm[..., None, :]  # the unconstrained form's M is diagonal: column i / m_i
+            self.P0t, self.Q0t = (np.divide(np.swapaxes(K, -1, -2), d, out=np.empty(K.shape))
+                                  for K in (parts.K0, parts.C0))
+            np.divide(np.swapaxes(parts.K2, -1, -2), d, out=self.Gt[..., :n, :])
+            np.divide(np.swapaxes(parts.C1, -1, -2), d, out=self.Gt[..., n:, :])
         else:
-            X = np.linalg.solve(parts.M, rhs)
-        self.n = n
-        # the transposes: A^T is what is assembled (see _transposed_state)
-        self.P0t, self.P2t, self.Q0t, self.Q1t = (np.ascontiguousarray(np.swapaxes(
-            X[..., i * n:(i + 1) * n], -1, -2)) for i in range(4))
-        self.Gt = np.concatenate([self.P2t, self.Q1t], axis=-2)  # [P2; Q1]^T, P2 part x 2u
+            X = np.linalg.solve(parts.M, np.concatenate([parts.K0, parts.K2, parts.C0, parts.C1],
+                                                        axis=-1))
+            self.P0t, self.Q0t = (np.ascontiguousarray(np.swapaxes(X[..., i * n:(i + 1) * n],
+                                                                   -1, -2)) for i in (0, 2))
+            self.Gt[..., :n, :] = np.swapaxes(X[..., n:2 * n], -1, -2)
+            self.Gt[..., n:, :] = np.swapaxes(X[..., 3 * n:], -1, -2)
+        self.P2t, self.Q1t = self.Gt[..., :n, :], self.Gt[..., n:, :]
         self._q0 = bool(self.Q0t.any())  # else the -Q0 term (no dampers) is skipped
+        self._scratch: FloatArray | None = None
         self._eye = np.eye(n)
         self._pair_cols = np.arange(0, 2 * n, 2)
         self._no_real = np.zeros(n, dtype=bool)
@@ -97,12 +106,15 @@ class StateSolver:
         """A^T for each member (C-ordered), so that ``At[k].T`` is A in Fortran order."""
         return self._state(idx, u)[0]
 
-    def _state(self, idx: NDArray[np.intp], u: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """A^T as :meth:`_transposed_state` and ``Gt`` = [2u P2; Q1]^T (for A'), per member."""
+    def _state(self, idx: NDArray[np.intp], u: FloatArray, At: FloatArray | None = None
+               ) -> tuple[FloatArray, FloatArray]:
+        """A^T as :meth:`_transposed_state` (into ``At`` if given) and ``Gt`` = [2u P2; Q1]^T
+        (for A'), per member."""
         n = self.n
         uu = u[:, None, None]
         Gt = self.Gt[idx]
-        At = np.empty((idx.size, 2 * n, 2 * n))
+        if At is None:
+            At = np.empty((idx.size, 2 * n, 2 * n))
         At[:, :n, :n] = 0.0
         At[:, n:, :n] = self._eye
         top, bottom = At[:, :n, n:], At[:, n:, n:]
@@ -126,11 +138,13 @@ class StateSolver:
 
     def _solve_chunk(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
         n, k = self.n, idx.size
-        At, Gt = self._state(idx, u)
+        if self._scratch is None:  # A (overwritten by dgeev) and the left vectors, per chunk
+            self._scratch = np.empty((2, _CHUNK, 2 * n, 2 * n))
+        At, Gt = self._state(idx, u, self._scratch[0, :k])
         wr = np.empty((k, 2 * n))
         wi = np.empty((k, 2 * n))
-        vlt = np.empty((k, 2 * n, 2 * n))  # rows: LAPACK's (real-packed) eigenvectors
-        vrt = np.empty((k, 2 * n, 2 * n))
+        vlt = self._scratch[1, :k]  # rows: LAPACK's (real-packed) eigenvectors
+        vrt = np.empty((k, 2 * n, 2 * n))  # (kept by the Candidates)
         dgeev, lw = lapack.dgeev, self.lwork
         for j in range(k):
             w_r, w_i, v_l, v_r, info = dgeev(At[j].T, compute_vl=1, compute_vr=1, lwork=lw,
@@ -174,15 +188,14 @@ class StateSolver:
     def _pairs_only(self, u: FloatArray, Gt: FloatArray, wr: FloatArray, wi: FloatArray,
                     vlt: FloatArray, vrt: FloatArray) -> list[Candidates]:
         n, k = self.n, u.size
-        a, b = vrt[:, 0::2], vrt[:, 1::2]
-        c, d = vlt[:, 0::2], vlt[:, 1::2]
-        Ya, Yb = a @ Gt, b @ Gt
-        cb, db = c[:, :, n:], d[:, :, n:]
+        Y = vrt @ Gt  # rows: Ya, Yb of each pair
         e = np.einsum
-        num = -(e("kji,kji->kj", cb, Ya) + e("kji,kji->kj", db, Yb)
-                + 1j * (e("kji,kji->kj", cb, Yb) - e("kji,kji->kj", db, Ya)))
-        den = (e("kji,kji->kj", c, a) + e("kji,kji->kj", d, b)
-               + 1j * (e("kji,kji->kj", c, b) - e("kji,kji->kj", d, a)))
+        D = e("kji,kji->kj", vlt[:, :, n:], Y)  # cb.Ya, db.Yb of each pair
+        E = e("kji,kji->kj", vlt, vrt)  # c.a, d.b
+        num = -(D[:, 0::2] + D[:, 1::2] + 1j * (e("kji,kji->kj", vlt[:, 0::2, n:], Y[:, 1::2])
+                                               - e("kji,kji->kj", vlt[:, 1::2, n:], Y[:, 0::2])))
+        den = (E[:, 0::2] + E[:, 1::2] + 1j * (e("kji,kji->kj", vlt[:, 0::2], vrt[:, 1::2])
+                                              - e("kji,kji->kj", vlt[:, 1::2], vrt[:, 0::2])))
         ld = np.empty((k, 2, n), dtype=complex)  # per member: lambda, d lambda/du
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(num, den, out=ld[:, 1])

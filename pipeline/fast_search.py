@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Generator
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -323,7 +324,6 @@ def _assess(a: _Point, b: _Point, nb: _Point | None, at_div: bool) -> _Decision:
     h = b.u - a.u
     floor = np.maximum(a.fl, b.fl)
     X = np.concatenate((a.rs, b.rs))  # rows r0, s0, r1, s1
-    r1 = b.re
     partial = not (a.allcx and b.allcx)
     if partial:
         cx = a.cx & b.cx
@@ -334,7 +334,13 @@ def _assess(a: _Point, b: _Point, nb: _Point | None, at_div: bool) -> _Decision:
         err[~cx] = 0.0
     F = _TPOW_T @ c  # (T, n): the cubic plus its error bound on the t grid, per slot
     F += _W_COL * err
-    danger = F.max(axis=0) > -floor
+    return _decide(a, b, at_div, h, floor, c, F, F.max(axis=0) > -floor, partial)
+
+
+def _decide(a: _Point, b: _Point, at_div: bool, h: float, floor: FloatArray, c: FloatArray,
+            F: FloatArray, danger: BoolArray, partial: bool) -> _Decision:
+    """:func:`_assess` from the Hermite cubics c (4, n) and their bounds F (T, n) on [a, b]."""
+    r1 = b.re
     if not np.count_nonzero(danger):
         # a branch that became real inside and is positive, or any positive eigenvalue that
         # no slot accounts for: bisect (the Hermite model does not hold there)
@@ -432,7 +438,8 @@ def _near_path(pts: list[_Point], j: int, ms: list[int]) -> tuple[int, float] | 
     D = X - X[:, :, j, None]  # lambda, slope at a, at b, relative to slot j's
     D0, G0, D1, G1 = D[:, 0], D[:, 1], D[:, 2], D[:, 3]
     c3 = 2 * (X[:, 0] - X[:, 2]) + H * (X[:, 1] + X[:, 3])
-    e = _errors(pts, ms, hs, c3)
+    nbs = [pts[m - 1] if m > 0 else (pts[m + 2] if m + 2 < len(pts) else None) for m in ms]
+    e = _errors([(pts[m], pts[m + 1], nb) for m, nb in zip(ms, nbs, strict=True)], hs, c3, False)
     tol = _KAPPA * (e + e[:, j, None]) + 1e-13
     ok = np.array([pts[m].fin for m in ms]) & np.array([pts[m + 1].fin for m in ms])
     if any(pts[m].cd.any_real or pts[m + 1].cd.any_real for m in ms):
@@ -456,27 +463,26 @@ def _near_path(pts: list[_Point], j: int, ms: list[int]) -> tuple[int, float] | 
     return None
 
 
-def _errors(pts: list[_Point], ms: list[int], hs: list[float], c3: ComplexArray
-            ) -> FloatArray:
-    """:func:`_error` (complex) of the intervals [pts[m], pts[m + 1]], m in ms, stacked."""
+def _errors(ivals: list[tuple[_Point, _Point, _Point | None]], hs: list[float], c3: NDArray,
+            re: bool) -> FloatArray:
+    """:func:`_error` of the intervals (a, b, neighbour) in ivals, stacked (c3: (len, n))."""
     s6: list[float] = []
     f: list[float] = []
-    d3n: list[ComplexArray] = []
+    d3n: list[NDArray] = []
     rows: list[tuple[int, _Point | None, _Point | None]] = []  # not the usual estimate
-    for r, m in enumerate(ms):
-        nb = pts[m - 1] if m > 0 else (pts[m + 2] if m + 2 < len(pts) else None)
+    for r, (a, b, nb) in enumerate(ivals):
         if nb is None:  # the cubic term itself
             rows.append((r, None, None))
             s6.append(1.0)
             f.append(1.0)
             d3n.append(np.zeros_like(c3[r]))
             continue
-        a, b, h = pts[m], pts[m + 1], hs[r]
+        h = hs[r]
         p, q = (nb, a) if nb.u < a.u else (b, nb)
         hn = q.u - p.u
         s6.append(6 / h**3)
         f.append(_ERR_SAFETY * 2 / 384 * h**4 / (h + hn))
-        d3n.append(_c3_scaled(p, q, False))
+        d3n.append(_c3_scaled(p, q, re))
         if not (p.allcx and q.allcx):
             rows.append((r, p, q))
     est = np.abs(np.array(s6)[:, None] * c3 - np.array(d3n)) * np.array(f)[:, None]
@@ -555,8 +561,139 @@ def _predicted_crossing(use: list[_Point], ok: BoolArray | None, hmax: float) ->
     return s_lo + (float(s[k]) - s_lo) * (-t_lo) / (t_hi - t_lo) if t_hi > t_lo else float(s[k])
 
 
+class _MatchReq:
+    """A search's request: continue a's slots onto the candidates c (:func:`_match`)."""
+
+    __slots__ = ("a", "c", "prev")
+
+    def __init__(self, a: _Point, c: _Cand, prev: _Point | None):
+        self.a, self.c, self.prev = a, c, prev
+
+
+class _AssessReq:
+    """A search's request: :func:`_assess` of the interval [a, b]."""
+
+    __slots__ = ("a", "b", "nb", "at_div")
+
+    def __init__(self, a: _Point, b: _Point, nb: _Point | None, at_div: bool):
+        self.a, self.b, self.nb, self.at_div = a, b, nb, at_div
+
+
+# what a search yields: a speed to solve (float) or a request answered by the driver
+_Req = float | _MatchReq | _AssessReq
+_Gen = Generator[_Req, Any, SearchResult]
+
+
+_BATCH = 32  # requests per stacked batch (its arrays stay in cache)
+
+
+def _groups(keys: list[tuple[int, ...]], size: int) -> list[list[int]]:
+    """Indices of equal keys, grouped (first-seen order) in groups of at most size."""
+    out: dict[tuple[int, ...], list[int]] = {}
+    for r, key in enumerate(keys):
+        out.setdefault(key, []).append(r)
+    return [rows[s:s + size] for rows in out.values() for s in range(0, len(rows), size)]
+
+
+def _match_batch(reqs: list[_MatchReq]) -> list[tuple[NDArray[np.intp], FloatArray]]:
+    """:func:`_match` of many requests; those of equal shapes as stacked arrays (same values)."""
+    out: list[tuple[NDArray[np.intp], FloatArray]] = [None] * len(reqs)  # type: ignore[list-item]
+    keys: list[tuple[int, ...]] = [(q.a.sel.size, q.c.lam.size, int(q.prev is None))
+                                   for q in reqs]
+    for rows in _groups(keys, _BATCH):
+        if len(rows) == 1:
+            q = reqs[rows[0]]
+            out[rows[0]] = _match(q.a, q.c, q.prev)
+            continue
+        for r, res in zip(rows, _match_group([reqs[r] for r in rows]), strict=True):
+            out[r] = res
+    return out
+
+
+def _match_group(qs: list[_MatchReq]) -> list[tuple[NDArray[np.intp], FloatArray]]:
+    """:func:`_match` of requests with equal slot and candidate counts, all with or all
+    without a previous point, element by element the same operations on (B, ...) stacks."""
+    A = np.array([q.a.ld for q in qs])  # (B, 2, n): lambda, slope at a
+    C = np.array([q.c.ld for q in qs])  # (B, 2, m)
+    hs = [q.c.u - q.a.u for q in qs]
+    h5 = np.array([0.5 * h for h in hs])[:, None]
+    base = A[:, 0] + h5 * A[:, 1]
+    if qs[0].prev is not None:
+        prevs = [q.prev for q in qs]
+        P = np.array([p.ld for p in prevs])  # type: ignore[union-attr]
+        hps = [q.a.u - p.u for q, p in zip(qs, prevs, strict=True)]  # type: ignore[union-attr]
+        K = np.array([h**3 / (2 * hp**3) for h, hp in zip(hs, hps, strict=True)])[:, None]
+        d3 = K * (2 * (P[:, 0] - A[:, 0]) + np.array(hps)[:, None] * (P[:, 1] + A[:, 1]))
+        if all(p.allcx and q.a.allcx for q, p in zip(qs, prevs, strict=True)):  # type: ignore
+            base = base - d3
+        else:
+            cx = np.array([p.cx & q.a.cx for q, p in zip(qs, prevs, strict=True)])  # type: ignore
+            base = base - np.where(cx, d3, 0.0)
+    cost = np.abs((C[:, 0] - h5 * C[:, 1])[:, None, :] - base[:, :, None])  # (B, n, m)
+    if not math.isfinite(cost.sum()):
+        for cb in cost:
+            if not math.isfinite(cb.sum()):
+                cb[~np.isfinite(cb)] = 1e300
+    B, n, m = cost.shape
+    r = cost.argmin(axis=2)
+    if 0 < n <= m:  # the row minima, where _assign takes them
+        strict = np.count_nonzero(cost <= np.take_along_axis(cost, r[:, :, None], 2),
+                                  axis=(1, 2)) == n
+        rs = np.sort(r, axis=1)
+        good = (strict & (rs[:, 1:] != rs[:, :-1]).all(axis=1)).tolist()
+    else:
+        good = [False] * B
+    out = []
+    for b, q in enumerate(qs):
+        cb = cost[b]
+        sel = r[b] if good[b] else _assign(cb)
+        if q.c.any_real:
+            newly = (~q.a.real & q.c.real[sel]).nonzero()[0]
+            if newly.size and m > sel.size:
+                sel = _larger_real(sel, newly, q.c.c)
+        out.append((sel, cb))
+    return out
+
+
+def _assess_batch(reqs: list[_AssessReq]) -> list[_Decision]:
+    """:func:`_assess` of many requests: the safety test on stacked arrays (same values), the
+    rest of the assessment per request where a branch comes near the axis."""
+    out: list[_Decision] = [_SAFE] * len(reqs)
+    for rows in _groups([(q.a.sel.size,) for q in reqs], _BATCH):
+        if len(rows) == 1:
+            q = reqs[rows[0]]
+            out[rows[0]] = _assess(q.a, q.b, q.nb, q.at_div)
+            continue
+        for r, res in zip(rows, _assess_group([reqs[r] for r in rows]), strict=True):
+            out[r] = res
+    return out
+
+
+def _assess_group(qs: list[_AssessReq]) -> list[_Decision]:
+    B = len(qs)
+    hs = [q.b.u - q.a.u for q in qs]
+    floor = np.maximum(np.array([q.a.fl for q in qs]), np.array([q.b.fl for q in qs]))
+    X = np.array([(q.a.rs, q.b.rs) for q in qs]).reshape(B, 4, -1)  # rows r0, s0, r1, s1
+    partial = [b for b, q in enumerate(qs) if not (q.a.allcx and q.b.allcx)]
+    is_partial = set(partial)
+    cxs = []
+    for b in partial:
+        cx = qs[b].a.cx & qs[b].b.cx
+        X[b][:, ~cx] = [[-1.0], [0.0], [-1.0], [0.0]]  # not a flutter candidate
+        cxs.append(cx)
+    c = (_HM0 + np.array(hs)[:, None, None] * _HM1) @ X
+    err = _errors([(q.a, q.b, q.nb) for q in qs], hs, c[:, 3], True)
+    for b, cx in zip(partial, cxs, strict=True):
+        err[b][~cx] = 0.0
+    F = _TPOW_T @ c  # (B, T, n)
+    F += _W_COL * err[:, None, :]
+    danger = F.max(axis=1) > -floor
+    return [_decide(q.a, q.b, q.at_div, hs[b], floor[b], c[b], F[b], danger[b], b in is_partial)
+            for b, q in enumerate(qs)]
+
+
 def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Point | None,
-            u_div: float, zero_tol: float) -> Generator[float, Candidates, SearchResult]:
+            u_div: float, zero_tol: float) -> _Gen:
     """The search for member i (a generator: yields speeds, receives their Candidates)."""
     flag = 0
     if start is None:
@@ -588,7 +725,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
                 cd = _Cand((yield un))
                 n_solves += 1
                 why.append("step")
-                sel, cost = _match(pts[k], cd, pts[k - 1] if k > 0 else None)
+                sel, cost = yield _MatchReq(pts[k], cd, pts[k - 1] if k > 0 else None)
                 pts.append(_Point(cd, sel, cost))
                 continue
             if u_lim == u_max and u_div > u_max:
@@ -608,7 +745,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
         else:
             a, b = pts[k], pts[k + 1]
             nb = pts[k - 1] if k > 0 else (pts[k + 2] if k + 2 < len(pts) else None)
-            d = _assess(a, b, nb, b.u >= u_div - 1e-12)
+            d = yield _AssessReq(a, b, nb, b.u >= u_div - 1e-12)
             if d.kind == "safe":
                 k += 1
                 continue
@@ -616,7 +753,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
                 cand = yield d.u if a.u < d.u < b.u else 0.5 * (a.u + b.u)
                 n_solves += 1
                 why.append(d.why)
-                _insert(pts, k + 1, cand)
+                yield from _insert(pts, k + 1, cand)
                 continue
             j = d.slot
             if j < 0:
@@ -631,7 +768,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
             cand = yield um
             n_solves += 1
             why.append("mode")
-            _insert(pts, m + 1, cand)
+            yield from _insert(pts, m + 1, cand)
             k = m
             continue
         if fix is not None:
@@ -646,13 +783,13 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
         return result(u_on, kind, j + 1, freq, flag)
 
 
-def _insert(pts: list[_Point], pos: int, cand: Candidates) -> None:
+def _insert(pts: list[_Point], pos: int, cand: Candidates) -> Generator[_Req, Any, None]:
     """Insert a solved speed at pts[pos] and re-continue the branches to its right."""
     cd = _Cand(cand)
-    sel, cost = _match(pts[pos - 1], cd, pts[pos - 2] if pos >= 2 else None)
+    sel, cost = yield _MatchReq(pts[pos - 1], cd, pts[pos - 2] if pos >= 2 else None)
     pts.insert(pos, _Point(cd, sel, cost))
     for m in range(pos + 1, len(pts)):
-        sel, cost = _match(pts[m - 1], pts[m].cd, pts[m - 2] if m >= 2 else None)
+        sel, cost = yield _MatchReq(pts[m - 1], pts[m].cd, pts[m - 2] if m >= 2 else None)
         pts[m].cost = cost
         if sel.shape == pts[m].sel.shape and not (sel != pts[m].sel).any():
             break
@@ -687,13 +824,19 @@ def _modal_start(parts: MatrixParts) -> tuple[list[_Point | None], BoolArray]:
     ids = np.flatnonzero(undamped)
     if ids.size == 0:
         return starts, bad
-    M, K0, C1 = parts.M[ids], parts.K0[ids], parts.C1[ids]
+    if ids.size == B:
+        M, K0, C1 = parts.M, parts.K0, parts.C1
+    else:
+        M, K0, C1 = parts.M[ids], parts.K0[ids], parts.C1[ids]
     dm = np.diagonal(M, axis1=1, axis2=2)
     if np.array_equal(M, dm[:, :, None] * np.eye(n)) and np.all(dm > 0):
         s = 1 / np.sqrt(dm)
-        A = s[:, :, None] * K0 * s[:, None, :]
-        w2, psi = np.linalg.eigh(0.5 * (A + np.swapaxes(A, 1, 2)))
-        phi = s[:, :, None] * psi
+        A = s[:, :, None] * K0
+        A *= s[:, None, :]
+        S = A + np.swapaxes(A, 1, 2)
+        S *= 0.5
+        w2, phi = np.linalg.eigh(S)
+        phi *= s[:, :, None]
     else:
         from pipeline.modal import symmetric_modes
 
@@ -740,26 +883,48 @@ def divergence_speeds(parts: MatrixParts, u_max: float) -> FloatArray:
     return np.asarray(np.sqrt(np.min(s, axis=1)))
 
 
-def _drive(gens: dict[int, Generator[float, Candidates, SearchResult]], solver: StateSolver
-           ) -> dict[int, SearchResult]:
-    """Run the searches in lock-step: one batched solve per round for all pending requests."""
+def _drive(gens: dict[int, _Gen], solver: StateSolver) -> dict[int, SearchResult]:
+    """Run the searches in lock-step: one batched solve per round for all pending speeds.
+
+    Between solves the searches' matches and assessments are answered in batches too
+    (:func:`_match_batch`, :func:`_assess_batch`) until every search waits for a solve.
+    """
     results: dict[int, SearchResult] = {}
-    pending: dict[int, float] = {}
-    for i, g in gens.items():
+    pending: dict[int, _Req] = {}
+
+    def send(i: int, value: object) -> None:
         try:
-            pending[i] = next(g)
+            pending[i] = gens[i].send(value)
         except StopIteration as stop:
             results[i] = stop.value
+            pending.pop(i, None)
+
+    for i in gens:
+        send(i, None)
     while pending:
-        idx = np.fromiter(pending.keys(), dtype=np.intp, count=len(pending))
-        u = np.fromiter(pending.values(), dtype=float, count=len(pending))
-        sols = solver.solve(idx, u)
-        pending = {}
-        for i, c in zip(idx.tolist(), sols, strict=True):
-            try:
-                pending[i] = gens[i].send(c)
-            except StopIteration as stop:
-                results[i] = stop.value
+        while True:
+            mq: list[tuple[int, _MatchReq]] = []
+            aq: list[tuple[int, _AssessReq]] = []
+            for i, r in pending.items():
+                if isinstance(r, _MatchReq):
+                    mq.append((i, r))
+                elif isinstance(r, _AssessReq):
+                    aq.append((i, r))
+            if not (mq or aq):
+                break
+            answers: list[tuple[int, object]] = []
+            if mq:
+                answers += zip([i for i, _ in mq], _match_batch([r for _, r in mq]), strict=True)
+            if aq:
+                answers += zip([i for i, _ in aq], _assess_batch([r for _, r in aq]), strict=True)
+            for i, ans in answers:
+                send(i, ans)
+        if not pending:
+            break
+        idx = np.array(sorted(pending), dtype=np.intp)  # ascending, as every round
+        u = np.array([pending[i] for i in idx.tolist()], dtype=float)
+        for i, c in zip(idx.tolist(), solver.solve(idx, u), strict=True):
+            send(i, c)
     return results
 
 
