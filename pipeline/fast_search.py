@@ -30,7 +30,7 @@ it needs; :func:`_drive` solves all requests of one round in one batch.
 from __future__ import annotations
 
 import math
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import Any
 
@@ -155,6 +155,14 @@ class _Point:
 _ARANGE: dict[int, NDArray[np.intp]] = {}
 
 
+def _arange(n: int) -> NDArray[np.intp]:
+    """np.arange(n), cached."""
+    ar = _ARANGE.get(n)
+    if ar is None:
+        ar = _ARANGE.setdefault(n, np.arange(n))
+    return ar
+
+
 def _assign(cost: FloatArray) -> NDArray[np.intp]:
     """Rows -> columns of the least total cost (``linear_sum_assignment``; rows <= columns).
 
@@ -165,10 +173,7 @@ def _assign(cost: FloatArray) -> NDArray[np.intp]:
     n, m = cost.shape
     if 0 < n <= m:
         r = cost.argmin(axis=1)
-        ar = _ARANGE.get(n)
-        if ar is None:
-            ar = _ARANGE.setdefault(n, np.arange(n))
-        if (np.count_nonzero(cost <= cost[ar, r][:, None]) == n
+        if (np.count_nonzero(cost <= cost[_arange(n), r][:, None]) == n
                 and len(set(r.tolist())) == n):
             return r
     rows, cols = linear_sum_assignment(cost)
@@ -400,55 +405,96 @@ def _path_check(pts: list[_Point], j: int, upto: int, cache: set[tuple[float, ..
     j's than their estimated errors (a crossing and a veering look alike at this step).
     Returns (interval index m, speed to solve) or None. Intervals found fine are cached.
     """
-    seq: list[tuple[int, tuple[float, ...]]] = []  # intervals to pass, in order
-    paths: list[int] = []  # those of them with Hermite paths to test
-    amb_at = -1
-    for m in range(min(upto, len(pts) - 1)):
-        a, b = pts[m], pts[m + 1]
-        key = (a.u, b.u, float(j), float(a.sel[j]), float(b.sel[j]))
-        if key in cache:
-            continue
-        if a.real[j] != b.real[j]:  # the pair met on the real axis inside: no smooth path
+    return _path_batch([_PathReq(pts, j, upto, cache)])[0]
+
+
+class _PathReq:
+    """A search's request: :func:`_path_check` of slot j's path up to pts[upto]."""
+
+    __slots__ = ("pts", "j", "upto", "cache")
+
+    def __init__(self, pts: list[_Point], j: int, upto: int, cache: set[tuple[float, ...]]):
+        self.pts, self.j, self.upto, self.cache = pts, j, upto, cache
+
+
+def _path_batch(reqs: list[_PathReq]) -> list[tuple[int, float] | None]:
+    """:func:`_path_check` of many requests, the near-path tests of all on stacked arrays.
+
+    Each request's intervals are scanned in order up to the first ambiguous assignment;
+    the found interval is the first that is ambiguous or has a near path, and the intervals
+    before it are cached, as a test of one interval after the other would have left them.
+    """
+    scans = []
+    rows: list[tuple[list[_Point], int, int]] = []  # (pts, j, m) of the paths to test
+    owner: list[int] = []
+    for r, q in enumerate(reqs):
+        pts, j = q.pts, q.j
+        seq: list[tuple[int, tuple[float, ...]]] = []  # intervals to pass, in order
+        amb_at = -1
+        for m in range(min(q.upto, len(pts) - 1)):
+            a, b = pts[m], pts[m + 1]
+            key = (a.u, b.u, float(j), float(a.sel[j]), float(b.sel[j]))
+            if key in q.cache:
+                continue
+            if a.real[j] != b.real[j]:  # the pair met on the real axis inside: no smooth path
+                seq.append((m, key))
+                continue
+            if b.amb(j) > _AMB_MAX:
+                amb_at = m
+                break
             seq.append((m, key))
-            continue
-        if b.amb(j) > _AMB_MAX:
-            amb_at = m
-            break
-        seq.append((m, key))
-        # Hermite paths hold where a branch is complex at both ends or real at both ends
-        if a.fin[j] and b.fin[j]:
-            paths.append(m)
-    found = _near_path(pts, j, paths) if paths else None
-    if found is None and amb_at >= 0:
-        found = amb_at, 0.5 * (pts[amb_at].u + pts[amb_at + 1].u)
-    stop = found[0] if found is not None else len(pts)
-    for m, k in seq:
-        if m < stop:
-            cache.add(k)
-    return found
+            # Hermite paths hold where a branch is complex at both ends or real at both ends
+            if a.fin[j] and b.fin[j]:
+                rows.append((pts, j, m))
+                owner.append(r)
+        scans.append((seq, amb_at))
+    near: dict[int, tuple[int, float]] = {}
+    keys: list[tuple[int, ...]] = [(pts[0].sel.size,) for pts, _, _ in rows]
+    for group in _groups(keys, 4 * _BATCH):  # in order: an owner's first find stays
+        for r, at in _near_rows([rows[g] for g in group], [owner[g] for g in group]).items():
+            near.setdefault(r, at)
+    out: list[tuple[int, float] | None] = []
+    for r, (q, (seq, amb_at)) in enumerate(zip(reqs, scans, strict=True)):
+        found = near.get(r)
+        if found is None and amb_at >= 0:
+            found = amb_at, 0.5 * (q.pts[amb_at].u + q.pts[amb_at + 1].u)
+        stop = found[0] if found is not None else len(q.pts)
+        for m, k in seq:
+            if m < stop:
+                q.cache.add(k)
+        out.append(found)
+    return out
 
 
-def _near_path(pts: list[_Point], j: int, ms: list[int]) -> tuple[int, float] | None:
-    """The first of the intervals ms (ascending) where another branch's Hermite path passes
-    within the error estimates of slot j's, and the speed to solve there; all at once."""
-    M = len(ms)
-    X = np.array([p.ld for m in ms for p in (pts[m], pts[m + 1])]).reshape(M, 4, -1)
-    hs = [pts[m + 1].u - pts[m].u for m in ms]
+def _near_rows(rows: list[tuple[list[_Point], int, int]], owner: list[int]
+               ) -> dict[int, tuple[int, float]]:
+    """Per owner, the first of its rows (pts, j, m) -- in order -- where another branch's
+    Hermite path on [pts[m], pts[m + 1]] passes within the error estimates of slot j's, and
+    the speed to solve there. All rows at once (equal slot counts)."""
+    R = len(rows)
+    ar = _arange(R)
+    J = np.array([j for _, j, _ in rows])
+    ivals = [(pts[m], pts[m + 1], pts[m - 1] if m > 0 else (pts[m + 2] if m + 2 < len(pts)
+                                                           else None)) for pts, _, m in rows]
+    X = np.array([p.ld for a, b, _ in ivals for p in (a, b)]).reshape(R, 4, -1)
+    hs = [b.u - a.u for a, b, _ in ivals]
     H = np.array(hs)[:, None]
-    D = X - X[:, :, j, None]  # lambda, slope at a, at b, relative to slot j's
+    D = X - X[ar, :, J][:, :, None]  # lambda, slope at a, at b, relative to slot j's
     D0, G0, D1, G1 = D[:, 0], D[:, 1], D[:, 2], D[:, 3]
     c3 = 2 * (X[:, 0] - X[:, 2]) + H * (X[:, 1] + X[:, 3])
-    nbs = [pts[m - 1] if m > 0 else (pts[m + 2] if m + 2 < len(pts) else None) for m in ms]
-    e = _errors([(pts[m], pts[m + 1], nb) for m, nb in zip(ms, nbs, strict=True)], hs, c3, False)
-    tol = _KAPPA * (e + e[:, j, None]) + 1e-13
-    ok = np.array([pts[m].fin for m in ms]) & np.array([pts[m + 1].fin for m in ms])
-    if any(pts[m].cd.any_real or pts[m + 1].cd.any_real for m in ms):
-        ok &= np.array([pts[m].real for m in ms]) == np.array([pts[m + 1].real for m in ms])
-    ok[:, j] = False
+    e = _errors(ivals, hs, c3, False)
+    tol = _KAPPA * (e + e[ar, J][:, None]) + 1e-13
+    ok = np.array([a.fin for a, _, _ in ivals]) & np.array([b.fin for _, b, _ in ivals])
+    if any(a.cd.any_real or b.cd.any_real for a, b, _ in ivals):
+        ok &= np.array([a.real for a, _, _ in ivals]) == np.array([b.real for _, b, _ in ivals])
+    ok[ar, J] = False
     q = np.array([(4 / 27) * h for h in hs])[:, None]
     lower = _segment_distance(D0, D1) - q * (np.abs(G0) + np.abs(G1))
     near_all = ok & (lower < tol)
+    found: dict[int, tuple[int, float]] = {}
     for r in near_all.any(axis=1).nonzero()[0].tolist():
+        if owner[r] in found:
+            continue
         near = near_all[r].nonzero()[0]
         h = hs[r]
         d0, g0, g1 = D0[r][near], G0[r][near], G1[r][near]
@@ -459,33 +505,54 @@ def _near_path(pts: list[_Point], j: int, ms: list[int]) -> tuple[int, float] | 
         if close.any():
             kk = int(np.argmin(np.where(close, dist.min(axis=1), np.inf)))
             t = min(max(float(_TGRID[int(np.argmin(dist[kk]))]), 0.1), 0.9)
-            return ms[r], pts[ms[r]].u + t * h
-    return None
+            m = rows[r][2]
+            found[owner[r]] = m, ivals[r][0].u + t * h
+    return found
 
 
 def _errors(ivals: list[tuple[_Point, _Point, _Point | None]], hs: list[float], c3: NDArray,
             re: bool) -> FloatArray:
-    """:func:`_error` of the intervals (a, b, neighbour) in ivals, stacked (c3: (len, n))."""
+    """:func:`_error` of the intervals (a, b, neighbour) in ivals, stacked (c3: (len, n)).
+
+    The neighbours' third derivatives missing from the caches are formed in one batch
+    (the same products as :func:`_c3_scaled`'s).
+    """
     s6: list[float] = []
     f: list[float] = []
-    d3n: list[NDArray] = []
+    d3n = np.zeros(c3.shape, dtype=c3.dtype)
     rows: list[tuple[int, _Point | None, _Point | None]] = []  # not the usual estimate
+    missing: list[tuple[int, _Point, _Point]] = []
     for r, (a, b, nb) in enumerate(ivals):
         if nb is None:  # the cubic term itself
             rows.append((r, None, None))
             s6.append(1.0)
             f.append(1.0)
-            d3n.append(np.zeros_like(c3[r]))
             continue
         h = hs[r]
         p, q = (nb, a) if nb.u < a.u else (b, nb)
         hn = q.u - p.u
         s6.append(6 / h**3)
         f.append(_ERR_SAFETY * 2 / 384 * h**4 / (h + hn))
-        d3n.append(_c3_scaled(p, q, re))
+        got = q._c3r if re else q._c3c
+        if got is not None and got[0] is p and got[1] is p.sel and got[2] is q.sel:
+            d3n[r] = got[3]
+        else:
+            missing.append((r, p, q))
         if not (p.allcx and q.allcx):
             rows.append((r, p, q))
-    est = np.abs(np.array(s6)[:, None] * c3 - np.array(d3n)) * np.array(f)[:, None]
+    if missing:
+        hn_ = [q.u - p.u for _, p, q in missing]
+        Xn = np.array([(p.rs, q.rs) if re else (p.ld, q.ld) for _, p, q in missing])
+        rows4 = np.array([[2.0, h, -2.0, h] for h in hn_])[:, None, :]  # _c3_row
+        d3 = np.array([6 / h**3 for h in hn_])[:, None] * (rows4 @ Xn.reshape(len(hn_), 4, -1)
+                                                             )[:, 0]
+        for k, (r, p, q) in enumerate(missing):
+            d3n[r] = d3[k]
+            if re:
+                q._c3r = (p, p.sel, q.sel, d3[k])
+            else:
+                q._c3c = (p, p.sel, q.sel, d3[k])
+    est = np.abs(np.array(s6)[:, None] * c3 - d3n) * np.array(f)[:, None]
     for r, p_, q_ in rows:
         cubic = np.abs(c3[r]) * (4 / 27)
         est[r] = cubic if p_ is None or q_ is None else np.where(p_.cx & q_.cx, est[r], cubic)
@@ -547,14 +614,20 @@ def _predicted_crossing(use: list[_Point], ok: BoolArray | None, hmax: float) ->
         coef = np.linalg.solve(V, rhs)
     except np.linalg.LinAlgError:
         return math.inf
-    s = hmax * _TGRID
     top = (coef.T @ (((hmax / scale) * _TGRID_COL) ** pw).T).max(axis=0)  # per t: max slot
+    return _first_crossing(top, hmax, b.re if ok is None else b.re[ok])
+
+
+def _first_crossing(top: FloatArray, hmax: float, re: FloatArray) -> float:
+    """Distance to the first zero of top (the largest fit on the t grid of [0, hmax]), whose
+    value at 0 is the largest of re; inf if none."""
     hit = (top >= 0).nonzero()[0]
     if hit.size == 0:
         return math.inf
+    s = hmax * _TGRID
     k = int(hit[0])
     if k == 0:
-        s_lo, t_lo = 0.0, float((b.re if ok is None else b.re[ok]).max())
+        s_lo, t_lo = 0.0, float(re.max())
     else:
         s_lo, t_lo = float(s[k - 1]), float(top[k - 1])
     t_hi = float(top[k])
@@ -579,8 +652,17 @@ class _AssessReq:
         self.a, self.b, self.nb, self.at_div = a, b, nb, at_div
 
 
+class _StepReq:
+    """A search's request: the next step from its last point (:func:`_next_step`)."""
+
+    __slots__ = ("use",)
+
+    def __init__(self, use: list[_Point]):
+        self.use = use  # the last two or three points
+
+
 # what a search yields: a speed to solve (float) or a request answered by the driver
-_Req = float | _MatchReq | _AssessReq
+_Req = float | _MatchReq | _AssessReq | _StepReq | _PathReq
 _Gen = Generator[_Req, Any, SearchResult]
 
 
@@ -637,8 +719,8 @@ def _match_group(qs: list[_MatchReq]) -> list[tuple[NDArray[np.intp], FloatArray
     B, n, m = cost.shape
     r = cost.argmin(axis=2)
     if 0 < n <= m:  # the row minima, where _assign takes them
-        strict = np.count_nonzero(cost <= np.take_along_axis(cost, r[:, :, None], 2),
-                                  axis=(1, 2)) == n
+        mins = cost.reshape(B * n, m)[_arange(B * n), r.ravel()].reshape(B, n, 1)
+        strict = (cost <= mins).reshape(B, n * m).sum(axis=1) == n
         rs = np.sort(r, axis=1)
         good = (strict & (rs[:, 1:] != rs[:, :-1]).all(axis=1)).tolist()
     else:
@@ -692,6 +774,64 @@ def _assess_group(qs: list[_AssessReq]) -> list[_Decision]:
             for b, q in enumerate(qs)]
 
 
+def _step_batch(reqs: list[_StepReq]) -> list[float]:
+    """:func:`_next_step` of many requests; where all slots are complex, on stacked arrays."""
+    out = [0.0] * len(reqs)
+    keys: list[tuple[int, ...]] = [(q.use[-1].sel.size, len(q.use),
+                                    int(all(p.allcx for p in q.use))) for q in reqs]
+    for rows in _groups(keys, _BATCH):
+        if len(rows) == 1 or not keys[rows[0]][2] or not keys[rows[0]][0]:
+            for r in rows:
+                out[r] = _next_step(reqs[r].use, math.nan)
+            continue
+        for r, hn in zip(rows, _step_group([reqs[r].use for r in rows]), strict=True):
+            out[r] = hn
+    return out
+
+
+def _step_group(uses: list[list[_Point]]) -> list[float]:
+    """:func:`_next_step` (and :func:`_predicted_crossing`) of searches whose last L points
+    are all complex, with equal slot counts: element by element the same operations."""
+    B, L = len(uses), len(uses[0])
+    R = np.array([p.rs for use in uses for p in use]).reshape(B, L, 2, -1)  # Re lambda, slope
+    hs = [use[-1].u - use[-2].u for use in uses]
+    a, b = R[:, -2], R[:, -1]
+    c3 = 2 * (a[:, 0] - b[:, 0]) + np.array(hs)[:, None] * (a[:, 1] + b[:, 1])
+    err = _errors([(use[-2], use[-1], use[-3] if L == 3 else None) for use in uses], hs, c3,
+                  True)
+    fl = np.array([use[-1].fl for use in uses])
+    qs = (err / (_THETA * np.abs(b[:, 0]) + fl)).max(axis=1).tolist()
+    hn = []
+    for q, h in zip(qs, hs, strict=True):
+        rho = _RHO_MAX if q <= 0 else min(_RHO_MAX, max(0.25, 0.9 * q ** (-0.25)))
+        hn.append(rho * h)
+    # the predicted crossings (all slots)
+    scale = [use[-1].u - use[0].u for use in uses]
+    x = np.array([[(p.u - use[-1].u) / sc for p in use] for use, sc in zip(uses, scale,
+                                                                          strict=True)])
+    x = x[:, :, None]
+    pw, pw1 = _PW[L], _PW1[L]
+    V = np.empty((B, 2 * L, pw.size))  # rows: value, slope (per x) at each point
+    V[:, 0::2] = x ** pw
+    V[:, 1::2] = pw * x ** pw1 / np.array(scale)[:, None, None]
+    try:
+        coef = np.linalg.solve(V, R.reshape(B, 2 * L, -1))
+    except np.linalg.LinAlgError:  # one of them: each on its own
+        sc = [_predicted_crossing(use, None, h) for use, h in zip(uses, hn, strict=True)]
+    else:
+        P = (np.array([h / s_ for h, s_ in zip(hn, scale, strict=True)])[:, None, None]
+             * _TGRID_COL) ** pw
+        top = (np.swapaxes(coef, 1, 2) @ np.swapaxes(P, 1, 2)).max(axis=1)  # (B, T)
+        sc = [_first_crossing(top[k], hn[k], uses[k][-1].re) for k in range(B)]
+    out = []
+    for k in range(B):
+        h_next = hn[k]
+        if sc[k] < h_next:
+            h_next = sc[k] * 1.01 + 1e-4 * hs[k]
+        out.append(float(h_next))
+    return out
+
+
 def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Point | None,
             u_div: float, zero_tol: float) -> _Gen:
     """The search for member i (a generator: yields speeds, receives their Candidates)."""
@@ -718,7 +858,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
             return result(math.nan, KIND_NONE, 0, math.nan, flag | FLAG_BRACKET)
         if k == len(pts) - 1:
             if pts[k].u < u_lim:
-                hn = _next_step(pts, h_init)
+                hn = h_init if len(pts) == 1 else (yield _StepReq(pts[-3:]))
                 un = min(pts[k].u + hn, u_lim)
                 if u_lim - un < 1e-3 * hn:
                     un = u_lim
@@ -736,7 +876,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
             mine = np.flatnonzero(last.sel == z)
             if mine.size:
                 j = int(mine[0])
-                fix = _path_check(pts, j, len(pts) - 1, checked)
+                fix = yield _PathReq(pts, j, len(pts) - 1, checked)
             else:  # no branch was continued onto it: resolve the last step
                 real = np.flatnonzero(last.real)
                 j = int(real[np.argmin(np.abs(last.lam[real]))]) if real.size else -1
@@ -758,7 +898,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
             j = d.slot
             if j < 0:
                 return result(d.u, KIND_FLUTTER, 0, math.nan, flag | FLAG_BRACKET)
-            fix = _path_check(pts, j, k + 1 if abs(b.u - d.u) < abs(a.u - d.u) else k, checked)
+            fix = yield _PathReq(pts, j, k + 1 if abs(b.u - d.u) < abs(a.u - d.u) else k, checked)
             near = a if abs(a.u - d.u) <= abs(b.u - d.u) else b
             onset = (d.u, KIND_FLUTTER, d.frequency, near, int(near.sel[j]))
         # an onset: the critical branch's continuation must be unambiguous up to it
@@ -886,46 +1026,46 @@ def divergence_speeds(parts: MatrixParts, u_max: float) -> FloatArray:
 def _drive(gens: dict[int, _Gen], solver: StateSolver) -> dict[int, SearchResult]:
     """Run the searches in lock-step: one batched solve per round for all pending speeds.
 
-    Between solves the searches' matches and assessments are answered in batches too
-    (:func:`_match_batch`, :func:`_assess_batch`) until every search waits for a solve.
+    Between solves the searches' other requests are answered in batches of their kind
+    (:data:`_BATCHED`) until every search waits for a solve.
     """
     results: dict[int, SearchResult] = {}
-    pending: dict[int, _Req] = {}
+    speeds: dict[int, float] = {}
+    work: dict[type, list[tuple[int, Any]]] = {}
 
     def send(i: int, value: object) -> None:
         try:
-            pending[i] = gens[i].send(value)
+            req = gens[i].send(value)
         except StopIteration as stop:
             results[i] = stop.value
-            pending.pop(i, None)
+            return
+        if isinstance(req, float):
+            speeds[i] = req
+        else:
+            work.setdefault(type(req), []).append((i, req))
 
     for i in gens:
         send(i, None)
-    while pending:
-        while True:
-            mq: list[tuple[int, _MatchReq]] = []
-            aq: list[tuple[int, _AssessReq]] = []
-            for i, r in pending.items():
-                if isinstance(r, _MatchReq):
-                    mq.append((i, r))
-                elif isinstance(r, _AssessReq):
-                    aq.append((i, r))
-            if not (mq or aq):
-                break
-            answers: list[tuple[int, object]] = []
-            if mq:
-                answers += zip([i for i, _ in mq], _match_batch([r for _, r in mq]), strict=True)
-            if aq:
-                answers += zip([i for i, _ in aq], _assess_batch([r for _, r in aq]), strict=True)
-            for i, ans in answers:
-                send(i, ans)
-        if not pending:
-            break
-        idx = np.array(sorted(pending), dtype=np.intp)  # ascending, as every round
-        u = np.array([pending[i] for i in idx.tolist()], dtype=float)
-        for i, c in zip(idx.tolist(), solver.solve(idx, u), strict=True):
-            send(i, c)
+    while work or speeds:
+        while work:
+            batches = list(work.items())
+            work.clear()
+            for kind, items in batches:
+                answers = _BATCHED[kind]([req for _, req in items])
+                for (i, _), ans in zip(items, answers, strict=True):
+                    send(i, ans)
+        if speeds:
+            idx = np.array(sorted(speeds), dtype=np.intp)  # ascending, as every round
+            u = np.array([speeds[i] for i in idx.tolist()], dtype=float)
+            speeds.clear()
+            for i, c in zip(idx.tolist(), solver.solve(idx, u), strict=True):
+                send(i, c)
     return results
+
+
+_BATCHED: dict[type, Callable[[list[Any]], list[Any]]] = {
+    _MatchReq: _match_batch, _AssessReq: _assess_batch, _StepReq: _step_batch,
+    _PathReq: _path_batch}
 
 
 def search_parts(parts: MatrixParts, u_max: float = 15.0, *, h_init: float | None = None
