@@ -138,19 +138,17 @@ class StateSolver:
 
     def _solve_chunk(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
         n, k = self.n, idx.size
-        if self._scratch is None:  # A (overwritten by dgeev) and the left vectors, per chunk
-            self._scratch = np.empty((2, _CHUNK, 2 * n, 2 * n))
-        At, Gt = self._state(idx, u, self._scratch[0, :k])
-        wr = np.empty((k, 2 * n))
-        wi = np.empty((k, 2 * n))
-        vlt = self._scratch[1, :k]  # rows: LAPACK's (real-packed) eigenvectors
-        vrt = np.empty((k, 2 * n, 2 * n))  # (kept by the Candidates)
+        if self._scratch is None or self._scratch.shape[0] < k:  # A, overwritten by dgeev
+            self._scratch = np.empty((max(k, _CHUNK), 2 * n, 2 * n))
+        At, Gt = self._state(idx, u, self._scratch[:k])
         dgeev, lw = lapack.dgeev, self.lwork
-        for j in range(k):
-            w_r, w_i, v_l, v_r, info = dgeev(At[j].T, compute_vl=1, compute_vr=1, lwork=lw,
-                                             overwrite_a=1)
-            wr[j], wi[j], vlt[j], vrt[j] = w_r, w_i, v_l.T, v_r.T  # F-ordered: plain copies
-            if info != 0:
+        res = [dgeev(a.T, compute_vl=1, compute_vr=1, lwork=lw, overwrite_a=1) for a in At]
+        # stacked (F-ordered vectors: plain copies); rows: LAPACK's (real-packed) eigenvectors
+        wr, wi = np.array([r[0] for r in res]), np.array([r[1] for r in res])
+        vlt = np.array([r[2].T for r in res])
+        vrt = np.array([r[3].T for r in res])  # (kept by the Candidates)
+        for j, r in enumerate(res):
+            if r[4] != 0:
                 wr[j] = wi[j] = np.nan
         # d lambda = w^H A' v / w^H v with A' v = [0; -Y], Y = [2u P2, Q1] v, in real arithmetic
         # on LAPACK's packing: a pair (j, j+1) has v = a + ib (vectors j, j+1), w = c + id,
@@ -192,10 +190,13 @@ class StateSolver:
         e = np.einsum
         D = e("kji,kji->kj", vlt[:, :, n:], Y)  # cb.Ya, db.Yb of each pair
         E = e("kji,kji->kj", vlt, vrt)  # c.a, d.b
-        num = -(D[:, 0::2] + D[:, 1::2] + 1j * (e("kji,kji->kj", vlt[:, 0::2, n:], Y[:, 1::2])
-                                               - e("kji,kji->kj", vlt[:, 1::2, n:], Y[:, 0::2])))
-        den = (E[:, 0::2] + E[:, 1::2] + 1j * (e("kji,kji->kj", vlt[:, 0::2], vrt[:, 1::2])
-                                              - e("kji,kji->kj", vlt[:, 1::2], vrt[:, 0::2])))
+        # per pair with the vectors (a, b) swapped: cb.Yb, db.Ya and c.b, d.a
+        Dx = e("kpsi,kpsi->kps", vlt[:, :, n:].reshape(k, n, 2, n),
+               Y.reshape(k, n, 2, n)[:, :, ::-1])
+        Ex = e("kpsi,kpsi->kps", vlt.reshape(k, n, 2, 2 * n),
+               vrt.reshape(k, n, 2, 2 * n)[:, :, ::-1])
+        num = -(D[:, 0::2] + D[:, 1::2] + 1j * (Dx[..., 0] - Dx[..., 1]))
+        den = E[:, 0::2] + E[:, 1::2] + 1j * (Ex[..., 0] - Ex[..., 1])
         ld = np.empty((k, 2, n), dtype=complex)  # per member: lambda, d lambda/du
         with np.errstate(divide="ignore", invalid="ignore"):
             np.divide(num, den, out=ld[:, 1])

@@ -24,7 +24,10 @@ lambda and d lambda/du (:mod:`pipeline.eigensolve`).
   that step), the interval is split, so its mode number is that of a fine tracking.
 
 All realizations advance in lock-step: each search is a generator that yields the next speed
-it needs; :func:`_drive` solves all requests of one round in one batch.
+it needs; :func:`_drive` solves all requests of one round in one batch. The searches also
+yield their matches, interval assessments, next steps and mode-path checks, which the driver
+answers for many realizations at once on stacked arrays (element by element the same
+operations as one realization's, so the same numbers and decisions).
 """
 
 from __future__ import annotations
@@ -77,12 +80,15 @@ class SearchResult:
 
 
 class _Cand:
-    """One solve's candidates and the per-candidate arrays that slot selections are taken of."""
+    """One solve's candidates and the per-candidate arrays that slot selections are taken of.
+
+    ``pre``: (cx, fin) as formed here, computed for many at once (:func:`_cands`).
+    """
 
     __slots__ = ("c", "u", "lam", "dlam", "ld", "rs", "real", "any_real", "cx", "all_cx", "fin",
                  "all_fin", "fl")
 
-    def __init__(self, c: Candidates):
+    def __init__(self, c: Candidates, pre: tuple[BoolArray, BoolArray] | None = None):
         self.c = c
         self.u = c.u
         self.lam, self.dlam, self.real = c.lam, c.dlam, c.real
@@ -95,11 +101,47 @@ class _Cand:
         self.rs = ld.real  # (2, m): Re lambda and its u-slope
         m = c.lam.size
         self.any_real = bool(np.count_nonzero(c.real))
-        self.cx = ~c.real & np.isfinite(c.dlam.real)
+        if pre is None:
+            self.cx = ~c.real & np.isfinite(c.dlam.real)  # complex, with a finite slope
+            self.fin = np.isfinite(c.dlam)
+        else:
+            self.cx, self.fin = pre
         self.all_cx = np.count_nonzero(self.cx) == m
-        self.fin = np.isfinite(c.dlam)
         self.all_fin = np.count_nonzero(self.fin) == m
         self.fl = REL_NOISE * np.abs(c.lam) + 1e-15 if c.fl is None else c.fl
+
+
+def _cands(cs: list[Candidates]) -> list[_Cand]:
+    """:class:`_Cand` of many solves, the masks of those with stacked ``ld`` at once."""
+    out: list[_Cand] = []
+    keys: list[tuple[int, ...]] = [(c.lam.size if c.ld is not None else -1 - r,)
+                                   for r, c in enumerate(cs)]
+    rows_of = {}
+    for rows in _groups(keys, 8 * _BATCH):
+        if len(rows) == 1:
+            continue
+        dl = np.array([cs[r].ld for r in rows])[:, 1]  # (B, m) d lambda/du
+        cx = ~np.array([cs[r].real for r in rows]) & np.isfinite(dl.real)
+        fin = np.isfinite(dl)
+        for b, r in enumerate(rows):
+            rows_of[r] = (cx[b], fin[b])
+    for r, c in enumerate(cs):
+        out.append(_Cand(c, rows_of.get(r)))
+    return out
+
+
+_TRUE: dict[int, BoolArray] = {}
+_FALSE: dict[int, BoolArray] = {}
+
+
+def _const(table: dict[int, BoolArray], n: int, value: bool) -> BoolArray:
+    """A shared read-only array of n values (the masks of slots all complex and finite)."""
+    a = table.get(n)
+    if a is None:
+        a = np.full(n, value)
+        a.flags.writeable = False
+        table[n] = a
+    return a
 
 
 class _Point:
@@ -128,11 +170,18 @@ class _Point:
         self.rs = cd.rs.take(sel, axis=1)  # (2, n): Re lambda and its u-slope
         self.re = self.rs[0]
         self.dre = self.rs[1]
-        self.real = cd.real[sel]
-        self.cx = cd.cx[sel]
-        self.allcx = cd.all_cx or np.count_nonzero(self.cx) == sel.size
-        self.fin = cd.fin[sel]
-        self.allfin = cd.all_fin or np.count_nonzero(self.fin) == sel.size
+        n = sel.size
+        self.real = cd.real[sel] if cd.any_real else _const(_FALSE, n, False)
+        if cd.all_cx:
+            self.cx, self.allcx = _const(_TRUE, n, True), True
+        else:
+            self.cx = cd.cx[sel]
+            self.allcx = np.count_nonzero(self.cx) == n
+        if cd.all_fin:
+            self.fin, self.allfin = _const(_TRUE, n, True), True
+        else:
+            self.fin = cd.fin[sel]
+            self.allfin = np.count_nonzero(self.fin) == n
         self.fl = cd.fl[sel]
         self._c3r: tuple[object, ...] | None = None
         self._c3c: tuple[object, ...] | None = None
@@ -755,7 +804,7 @@ def _assess_group(qs: list[_AssessReq]) -> list[_Decision]:
     B = len(qs)
     hs = [q.b.u - q.a.u for q in qs]
     floor = np.maximum(np.array([q.a.fl for q in qs]), np.array([q.b.fl for q in qs]))
-    X = np.array([(q.a.rs, q.b.rs) for q in qs]).reshape(B, 4, -1)  # rows r0, s0, r1, s1
+    X = np.array([p.rs for q in qs for p in (q.a, q.b)]).reshape(B, 4, -1)  # r0, s0, r1, s1
     partial = [b for b, q in enumerate(qs) if not (q.a.allcx and q.b.allcx)]
     is_partial = set(partial)
     cxs = []
@@ -770,8 +819,15 @@ def _assess_group(qs: list[_AssessReq]) -> list[_Decision]:
     F = _TPOW_T @ c  # (B, T, n)
     F += _W_COL * err[:, None, :]
     danger = F.max(axis=1) > -floor
-    return [_decide(q.a, q.b, q.at_div, hs[b], floor[b], c[b], F[b], danger[b], b in is_partial)
-            for b, q in enumerate(qs)]
+    out = []
+    for b, (q, near) in enumerate(zip(qs, danger.any(axis=1).tolist(), strict=True)):
+        cand = q.b.cand
+        if near or b in is_partial or cand.unstable_complex or cand.unstable_real:
+            out.append(_decide(q.a, q.b, q.at_div, hs[b], floor[b], c[b], F[b], danger[b],
+                               b in is_partial))
+        else:  # _decide's verdict
+            out.append(_SAFE)
+    return out
 
 
 def _step_batch(reqs: list[_StepReq]) -> list[float]:
@@ -834,7 +890,8 @@ def _step_group(uses: list[list[_Point]]) -> list[float]:
 
 def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Point | None,
             u_div: float, zero_tol: float) -> _Gen:
-    """The search for member i (a generator: yields speeds, receives their Candidates)."""
+    """The search for member i (a generator: yields speeds and receives their candidates
+    (:class:`_Cand`), or yields requests and receives the answers; see :func:`_drive`)."""
     flag = 0
     if start is None:
         start, ok = _label_start((yield 0.0))
@@ -862,7 +919,7 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
                 un = min(pts[k].u + hn, u_lim)
                 if u_lim - un < 1e-3 * hn:
                     un = u_lim
-                cd = _Cand((yield un))
+                cd = yield un
                 n_solves += 1
                 why.append("step")
                 sel, cost = yield _MatchReq(pts[k], cd, pts[k - 1] if k > 0 else None)
@@ -923,9 +980,8 @@ def _search(solver: StateSolver, i: int, u_max: float, h_init: float, start: _Po
         return result(u_on, kind, j + 1, freq, flag)
 
 
-def _insert(pts: list[_Point], pos: int, cand: Candidates) -> Generator[_Req, Any, None]:
+def _insert(pts: list[_Point], pos: int, cd: _Cand) -> Generator[_Req, Any, None]:
     """Insert a solved speed at pts[pos] and re-continue the branches to its right."""
-    cd = _Cand(cand)
     sel, cost = yield _MatchReq(pts[pos - 1], cd, pts[pos - 2] if pos >= 2 else None)
     pts.insert(pos, _Point(cd, sel, cost))
     for m in range(pos + 1, len(pts)):
@@ -936,10 +992,10 @@ def _insert(pts: list[_Point], pos: int, cand: Candidates) -> Generator[_Req, An
         pts[m].set_sel(sel)
 
 
-def _label_start(c: Candidates) -> tuple[_Point, bool]:
+def _label_start(cd: _Cand) -> tuple[_Point, bool]:
     """Slots at u = 0 from a first-order solve (dampers present): label_modes' numbering."""
-    lam = c.lam
-    mode, sign = label_modes(np.concatenate([lam, np.conj(lam[~c.real])]))
+    lam = cd.lam
+    mode, sign = label_modes(np.concatenate([lam, np.conj(lam[~cd.real])]))
     n = int(mode.max()) if mode.size else 0
     sel = np.full(n, -1, dtype=np.intp)
     for idx in range(lam.size):
@@ -948,7 +1004,7 @@ def _label_start(c: Candidates) -> tuple[_Point, bool]:
     ok = bool((sel >= 0).all())
     if not ok:
         sel = np.arange(min(n, lam.size), dtype=np.intp)
-    return _Point(_Cand(c), sel, None), ok
+    return _Point(cd, sel, None), ok
 
 
 def _modal_start(parts: MatrixParts) -> tuple[list[_Point | None], BoolArray]:
@@ -991,9 +1047,10 @@ def _modal_start(parts: MatrixParts) -> tuple[list[_Point | None], BoolArray]:
     fl = REL_NOISE * np.abs(ld[:, 0]) + 1e-15
     real = np.zeros(n, dtype=bool)
     sel = np.arange(n, dtype=np.intp)
-    for r, k in enumerate(g.tolist()):
-        cand = Candidates(0.0, ld[r, 0], ld[r, 1], real, ld=ld[r], fl=fl[r])
-        starts[int(ids[k])] = _Point(_Cand(cand), sel, None)
+    cands = _cands([Candidates(0.0, ld[r, 0], ld[r, 1], real, ld=ld[r], fl=fl[r])
+                    for r in range(g.size)])
+    for cd, k in zip(cands, g.tolist(), strict=True):
+        starts[int(ids[k])] = _Point(cd, sel, None)
     return starts, bad
 
 
@@ -1058,7 +1115,7 @@ def _drive(gens: dict[int, _Gen], solver: StateSolver) -> dict[int, SearchResult
             idx = np.array(sorted(speeds), dtype=np.intp)  # ascending, as every round
             u = np.array([speeds[i] for i in idx.tolist()], dtype=float)
             speeds.clear()
-            for i, c in zip(idx.tolist(), solver.solve(idx, u), strict=True):
+            for i, c in zip(idx.tolist(), _cands(solver.solve(idx, u)), strict=True):
                 send(i, c)
     return results
 
