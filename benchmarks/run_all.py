@@ -209,8 +209,11 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
     lw = int(lapack.dgeev_lwork(A.shape[1], compute_vl=1, compute_vr=1)[0])
 
     def geev_lr() -> None:
-        for a in A:
-            lapack.dgeev(a, compute_vl=1, compute_vr=1, lwork=lw)
+        # as the search calls it: Fortran-ordered, in place (the copies are made untimed)
+        for a in AF.pop():
+            lapack.dgeev(a, compute_vl=1, compute_vr=1, lwork=lw, overwrite_a=1)
+
+    AF: list[list[np.ndarray]] = []
 
     t_eig64 = float("inf")
 
@@ -224,6 +227,7 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
         t_eig64 = min(t_eig64, best_of(eig_in_blocks, 1)[0])
         t_eigh = min(t_eigh, best_of(lambda: np.linalg.eigh(Ks), 1)[0])
         t_small = min(t_small, best_of(lambda: np.linalg.eigvals(X), 1)[0])
+        AF.append([np.asfortranarray(a) for a in A])
         t_geev = min(t_geev, best_of(geev_lr, 1)[0])
     bare = t_eig + t_eigh + t_small
     return {"B": B, "solves": float(res["n_solves"].mean()), "n_state": n_state / B,
@@ -231,7 +235,8 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
             "eig_ms": 1e3 * t_eig / n_state, "ratio": t_pipe / bare,
             "ratio_geev": t_pipe / (t_geev + t_eigh + t_small),
             "eig64_ms": 1e3 * t_eig64 / n_state,
-            "ratio_eig64": t_pipe / (t_eig64 + t_eigh + t_small)}
+            "ratio_eig64": t_pipe / (t_eig64 + t_eigh + t_small),
+            "geev_ms": 1e3 * (t_geev + t_eigh + t_small) / B}
 
 
 # --------------------------------------------------------------------------- (c)
@@ -421,16 +426,19 @@ def main(argv: list[str] | None = None) -> int:
     ov = overhead(B, 2 if q else 4)
     emit("## (b) overhead against bare LAPACK")
     emit("")
-    emit(f"Block of {B} k_f/k_b realizations, assembly and warm start included. Bare: "
-         f"`numpy.linalg.eig` in one batched call on exactly the {ov['n_state']:.2f} first-order "
-         f"matrices per realization the search solved (4N = 64; {ov['eig_ms']:.3f} ms each), "
-         "plus `eigh` (2N) and `eigvals` (N) for the u = 0 and divergence solves.")
+    emit(f"Block of {B} k_f/k_b realizations, assembly and warm start included. Bare: LAPACK "
+         f"on exactly the {ov['n_state']:.2f} first-order matrices per realization the search "
+         "solved (4N = 64), plus `eigh` (2N) and `eigvals` (N) for the u = 0 and divergence "
+         "solves, three ways: `dgeev` with left and right vectors, one matrix at a time, "
+         "Fortran-ordered and in place (the call the search makes); `numpy.linalg.eig` (right "
+         f"vectors only) in stacks of 64 ({ov['eig64_ms']:.3f} ms per matrix); and `eig` in one "
+         f"batched call ({ov['eig_ms']:.3f} ms per matrix).")
     emit("")
-    emit(f"**(b)** pipeline {ov['pipe_ms']:.2f} ms per realization, bare {ov['bare_ms']:.2f} ms: "
-         f"ratio **{ov['ratio']:.2f}**. The per-matrix cost of `eig` depends on the stack: in "
-         f"batched calls of 64 it is {ov['eig64_ms']:.3f} ms, and against that the ratio is "
-         f"{ov['ratio_eig64']:.2f}; against LAPACK dgeev with left and right vectors (the call "
-         f"the search makes, one matrix at a time) it is {ov['ratio_geev']:.2f}.")
+    worst = max(ov["ratio_geev"], ov["ratio_eig64"], ov["ratio"])
+    emit(f"**(b)** pipeline {ov['pipe_ms']:.2f} ms per realization. Ratio to the bare time: "
+         f"{ov['ratio_geev']:.2f} (dgeev, left and right vectors), {ov['ratio_eig64']:.2f} "
+         f"(eig in stacks of 64), {ov['ratio']:.2f} (eig in one call); the largest: "
+         f"**{worst:.2f}**.")
     emit("")
     n_blocks, block = (8, 16) if q else (48, 32)  # 48 blocks: the last one's tail is ~2 %
     sp = speedup(n_blocks, block, 2 if q else 3)
