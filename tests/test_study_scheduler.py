@@ -82,7 +82,7 @@ def test_run_through_an_external_scheduler(tmp_path: Path) -> None:
                              env=env, capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stderr
         assert "60/60 realizations" in run.stdout and "complete" in run.stdout
-        assert "1 workers" in run.stdout
+        assert "realizations/s, 1 worker)" in run.stdout
     finally:
         for proc in reversed(procs):
             _stop(proc)

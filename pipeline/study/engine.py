@@ -71,7 +71,8 @@ class RunSummary:
         if not self.blocks_computed and not self.workers:
             return head + (f"nothing to compute ({self.blocks_skipped} blocks already done)"
                            + self._stop_text())
-        who = f"{self.workers} workers" if self.workers else "in process"
+        who = (f"{self.workers} worker{'s' if self.workers != 1 else ''}" if self.workers
+               else "in process")
         return head + (f"this run: {self.blocks_computed} blocks, {self.realizations_computed} "
                        f"realizations in {self.seconds:.1f} s ({rate:.1f} realizations/s, "
                        f"{who}), {self.blocks_skipped} blocks already done") + self._stop_text()
