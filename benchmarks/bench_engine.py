@@ -34,6 +34,9 @@ import psutil
 import zarr
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pipeline.study.engine import BLAS_ENV  # noqa: E402
 
 MODAL = """
 name = "bench-modal-{n}"
@@ -91,7 +94,7 @@ def _env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(
         os.pathsep)
-    env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env.update(BLAS_ENV)  # one BLAS thread per process, as the engine's workers
     return env
 
 

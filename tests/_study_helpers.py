@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
+from pipeline.study.engine import BLAS_ENV
+
 ROOT = Path(__file__).resolve().parents[1]
 
 #: 16-car LTB train, k_f = k_b uniform [0, 0.1] (one draw per car) and mass uniform [0, 0.05];
@@ -94,7 +96,7 @@ def subprocess_env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(
         os.pathsep)
-    env.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    env.update(BLAS_ENV)  # one BLAS thread per process, as the engine's workers
     return env
 
 

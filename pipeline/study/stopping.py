@@ -75,9 +75,8 @@ class PointMonitor:
         self.R = realizations
         self.block_size = block_size
         self.n_cars = n_cars
-        self._x = np.full(realizations, np.nan)
+        self._x = np.full(realizations, np.nan)  # per realization (below-ordered: u_cr)
         self._done = np.zeros(realizations, dtype=bool)
-        self._u = np.full(realizations, np.nan) if self._below else None
         n_blocks = math.ceil(realizations / block_size)
         self._arrived = np.zeros(n_blocks, dtype=bool)
         self._prefix_blocks = 0  # blocks [0, this) have all arrived
@@ -112,11 +111,7 @@ class PointMonitor:
 
     def add_block(self, start: int, stop: int, arrays: Mapping[str, np.ndarray]) -> None:
         """A block's results (realizations [start, stop)), as the kernel returns them."""
-        values = self._values(arrays)
-        if self._u is not None:
-            self._u[start:stop] = values
-        else:
-            self._x[start:stop] = values
+        self._x[start:stop] = self._values(arrays)
         self._done[start:stop] = completed_rows(arrays)
         self._arrived[start // self.block_size] = True
         while self._prefix_blocks < self._arrived.size and self._arrived[self._prefix_blocks]:
@@ -137,13 +132,11 @@ class PointMonitor:
             c = self.checkpoints[self._next]
             if c > self._arrived_upto() or (self._below and self._ordered is None):
                 break
-            if self._u is not None:
-                u = self._u[self._fed:c]
+            seg = self._x[self._fed:c]
+            if self._below:  # the indicator needs the ordered train's u_cr
                 assert self._ordered is not None
-                with np.errstate(invalid="ignore"):
-                    seg = (~np.isnan(u) & (u < self._ordered)).astype(float)
-            else:
-                seg = self._x[self._fed:c]
+                seg = (~np.isnan(seg) & (np.nan_to_num(seg, nan=np.inf) < self._ordered)
+                       ).astype(float)
             self._est.extend(seg, self._done[self._fed:c])
             self._fed = c
             est, lo, hi, n = self._est.value()

@@ -312,7 +312,7 @@ class StoreWriter:
         self.path = Path(path)
         self.rs = rs
         self.specs = variable_specs(rs, measures)
-        root = zarr.open_group(self.path, mode="r+", use_consolidated=False)
+        root = self._root = zarr.open_group(self.path, mode="r+", use_consolidated=False)
         # every chunk of a written block is stored, all-NaN/all-zero ones too: a done block
         # with a missing chunk has then lost data (pipeline verify reports it)
         self._arrays = {name: _array(root, name).with_config({"write_empty_chunks": True})
@@ -359,11 +359,7 @@ class StoreWriter:
     # -------------------------------------------------------------- the stopping rule
     def stopped_at(self) -> np.ndarray:
         """(point,) realizations each grid point uses: its stopping decision, else all."""
-        R = self.rs.realizations
-        if "stopping_realizations" not in self._arrays:
-            return np.full(len(self.rs.points), R, dtype=np.int64)
-        n = np.asarray(self._arrays["stopping_realizations"][...]).reshape(-1)
-        return np.where(n > 0, n, R).astype(np.int64)
+        return realizations_used(self._root, len(self.rs.points), self.rs.realizations)
 
     def read_stop(self) -> list[Any]:
         """Per grid point: its recorded stopping :class:`~pipeline.study.stopping.Decision`,
@@ -425,16 +421,26 @@ class StoreWriter:
             if stop <= n or self.block_counts[point.index, block] == 0:
                 continue
             lo = max(start, n)
+            lead = len(self.rs.sweep_dims)
             for name, spec in self.specs.items():
                 if spec.group != "block":
                     continue
-                arr = self._arrays[name]
-                sel = _selection(self.rs, point, spec, slice(lo, stop))
-                arr[sel] = blank_like(arr.dtype, tuple(len(range(*s.indices(m))) for s, m in
-                                                       zip(sel, arr.shape, strict=True)))
+                arr = self._arrays[name]  # dims: sweep..., realization, ...
+                shape = (1,) * lead + (stop - lo,) + tuple(arr.shape[lead + 1:])
+                arr[_selection(self.rs, point, spec, slice(lo, stop))] = blank_like(arr.dtype,
+                                                                                    shape)
             if start >= n:
                 self._block_writes[point.index, block] = 0
                 self.block_counts[point.index, block] = 0
+
+
+def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:
+    """(point,) realizations each grid point of the store uses: its recorded stopping
+    decision (``stopping_realizations`` > 0), else all ``realizations``."""
+    if "stopping_realizations" not in root:
+        return np.full(n_points, realizations, dtype=np.int64)
+    n = np.asarray(_array(root, "stopping_realizations")[...]).reshape(-1)
+    return np.where(n > 0, n, realizations).astype(np.int64)
 
 
 def blank_like(dtype: np.dtype[Any], shape: tuple[int, ...]) -> np.ndarray:
@@ -464,11 +470,10 @@ def store_info(path: Path) -> dict[str, Any]:
         bs = state.block_size
         R = int(state.attrs["n_realizations"])
         P, nb = state.block_writes.shape
-        used = np.full(P, R, dtype=np.int64)
+        used = realizations_used(zarr.open_group(path, mode="r", use_consolidated=False), P, R)
         stopping: list[dict[str, Any]] = []
         if "stopping_realizations" in ds:
             n = np.asarray(ds["stopping_realizations"].values).reshape(-1)
-            used = np.where(n > 0, n, R)
             est = np.asarray(ds["stopping_estimate"].values).reshape(-1)
             hw = np.asarray(ds["stopping_halfwidth"].values).reshape(-1)
             met = np.asarray(ds["stopping_target_met"].values).reshape(-1)

@@ -45,7 +45,7 @@ from pipeline.study.schema import (
     STABILITY_INVALID,
     VarSpec,
 )
-from pipeline.study.store import StoreError, read_state, variable_specs
+from pipeline.study.store import StoreError, read_state, realizations_used, variable_specs
 
 DEFAULT_SAMPLE = 5
 _NAN_MEANS_STABLE = ("critical_speed", "critical_speed_kmh", "onset_frequency")
@@ -228,17 +228,6 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
                 "it invalid")
 
 
-def _used(rs: ResolvedStudy, root: zarr.Group) -> np.ndarray:
-    """(point,) realizations each grid point uses (its stopping decision, else all)."""
-    R = rs.realizations
-    if "stopping_realizations" not in root:
-        return np.full(len(rs.points), R, dtype=np.int64)
-    arr = root["stopping_realizations"]
-    assert isinstance(arr, zarr.Array)
-    n = np.asarray(arr[...]).reshape(-1)
-    return np.where(n > 0, n, R).astype(np.int64)
-
-
 def _check_ledger(report: VerifyReport, path: Path, rs: ResolvedStudy, root: zarr.Group,
                   specs: dict[str, VarSpec], block_writes: np.ndarray,
                   point_writes: np.ndarray, used: np.ndarray) -> None:
@@ -391,7 +380,7 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
         report.notes.append(f"{int(np.count_nonzero(bw > 1))} blocks were written more than "
                             "once (a resumed run; harmless, results are deterministic)")
     root = zarr.open_group(path, mode="r", use_consolidated=False)
-    used = _used(rs, root)
+    used = realizations_used(root, len(rs.points), rs.realizations)
     _check_ledger(report, path, rs, root, specs, bw, pw, used)
     done = [(p, r) for p in rs.points for b in range(rs.n_blocks) if bw[p.index, b] > 0
             for r in range(*rs.block_range(b)) if r < used[p.index]]
