@@ -277,12 +277,6 @@ def _full_sel(rows: NDArray[np.intp], cols: NDArray[np.intp], n: int) -> NDArray
     return sel
 
 
-def _third(f0: ComplexArray | FloatArray, g0: ComplexArray | FloatArray,
-           f1: ComplexArray | FloatArray, g1: ComplexArray | FloatArray, h: float) -> NDArray:
-    """Third derivative (per u^3) of the cubic Hermite interpolant of each slot."""
-    return 6 * (2 * (f0 - f1) + h * (g0 + g1)) / h**3
-
-
 def _c3_row(h: float) -> FloatArray:
     """Row giving the Hermite cubic coefficient (t-units) from [f0, g0, f1, g1]."""
     return np.array([2.0, h, -2.0, h])
@@ -446,19 +440,12 @@ def _segment_distance(D0: ComplexArray, D1: ComplexArray) -> FloatArray:
     return np.abs(D0 + np.minimum(np.maximum(t, 0.0), 1.0) * e)
 
 
-def _path_check(pts: list[_Point], j: int, upto: int, cache: set[tuple[float, ...]]
-                ) -> tuple[int, float] | None:
-    """First interval on slot j's path (pts[0..upto]) whose continuation may be wrong.
-
-    Either the assignment was ambiguous, or another branch's Hermite path passes closer to
-    j's than their estimated errors (a crossing and a veering look alike at this step).
-    Returns (interval index m, speed to solve) or None. Intervals found fine are cached.
-    """
-    return _path_batch([_PathReq(pts, j, upto, cache)])[0]
-
-
 class _PathReq:
-    """A search's request: :func:`_path_check` of slot j's path up to pts[upto]."""
+    """A search's request: the first interval on slot j's path (pts[0..upto]) whose
+    continuation may be wrong. Either the assignment was ambiguous, or another branch's
+    Hermite path passes closer to j's than their estimated errors (a crossing and a veering
+    look alike at this step). Answered by :func:`_path_batch` with (interval index m, speed
+    to solve) or None; intervals found fine are cached."""
 
     __slots__ = ("pts", "j", "upto", "cache")
 
@@ -467,7 +454,7 @@ class _PathReq:
 
 
 def _path_batch(reqs: list[_PathReq]) -> list[tuple[int, float] | None]:
-    """:func:`_path_check` of many requests, the near-path tests of all on stacked arrays.
+    """Many :class:`_PathReq`, the near-path tests of all on stacked arrays.
 
     Each request's intervals are scanned in order up to the first ambiguous assignment;
     the found interval is the first that is ambiguous or has a near path, and the intervals
