@@ -39,14 +39,14 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.eigensolve import StateSolver  # noqa: E402
-from pipeline.modal import modal_from_parts  # noqa: E402
-from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts  # noqa: E402
-from pipeline.stability import (  # noqa: E402
+from pipeline.dynamics.eigensolve import StateSolver  # noqa: E402
+from pipeline.dynamics.modal import modal_from_parts  # noqa: E402
+from pipeline.dynamics.stability import (  # noqa: E402
     critical_speed,
     critical_speeds_batch,
     reference_critical_speeds,
 )
+from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts  # noqa: E402
 
 CASES = ("k_f/k_b", "m (J with m)", "k_alpha", "k_eta")
 DENSE_SCAN = 300

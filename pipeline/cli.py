@@ -200,7 +200,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _cmd_table2(args: argparse.Namespace) -> int:
-    from pipeline.table2 import format_table2, run_table2
+    from pipeline.cases.table2 import format_table2, run_table2
 
     cells = run_table2(args.realizations, workers=args.workers, store_dir=args.store_dir)
     print(format_table2(cells))

@@ -7,6 +7,7 @@ import pytest
 from scipy.linalg import eig_banded, solve_banded
 from threadpoolctl import threadpool_limits
 
+from pipeline.dynamics.modal import car_end_displacements
 from pipeline.localization import (
     Normal,
     Uniform,
@@ -20,7 +21,6 @@ from pipeline.localization import (
     ordered_exponents,
     peak_car,
 )
-from pipeline.modal import car_end_displacements
 from pipeline.model import TrainParameters, assemble
 
 

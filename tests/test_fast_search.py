@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline import fast_search
-from pipeline.eigensolve import StateSolver
-from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
-from pipeline.stability import (
+from pipeline.dynamics.eigensolve import StateSolver
+from pipeline.dynamics.search import core as fast_search
+from pipeline.dynamics.stability import (
     critical_speed,
     critical_speeds_batch,
     reference_critical_speeds,
 )
+from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
 
 PAPER = TrainParameters.paper()
 

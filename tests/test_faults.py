@@ -24,8 +24,8 @@ import xarray as xr
 import zarr
 from _study_helpers import ROOT, pipeline_cmd, science, subprocess_env, write_study
 
-from pipeline import stability
-from pipeline.modal import ModalResult
+from pipeline.dynamics import stability
+from pipeline.dynamics.modal import ModalResult
 from pipeline.study import BlockTask, compute_block, resolve_study, run_study
 from pipeline.study import kernel as kernel_module
 from pipeline.study.schema import (
@@ -299,7 +299,7 @@ def test_garbage_critical_speed_is_flagged(monkeypatch: pytest.MonkeyPatch) -> N
 
 
 def test_batched_search_flags_are_mapped(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The fast search returns a flag per realization (pipeline.fast_search: 1 residual,
+    """The fast search returns a flag per realization (pipeline.dynamics.search: 1 residual,
     2 bracket/budget, 4 ambiguous mode, 8 degenerate K0); the kernel maps and enforces them."""
     def batch_search(batch: Any, u_max: float, du: float = 0.02) -> dict[str, np.ndarray]:
         found = [stability.critical_speed(batch.member(i), u_max, du=du)

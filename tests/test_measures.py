@@ -10,6 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from threadpoolctl import threadpool_limits
 
+from pipeline.dynamics.modal import car_end_displacements, modal_analysis
 from pipeline.localization import (
     CLASS_NAMES,
     EXTENDED,
@@ -24,7 +25,6 @@ from pipeline.localization import (
     participation_ratio,
     peak_car,
 )
-from pipeline.modal import car_end_displacements, modal_analysis
 from pipeline.model import TrainBatch, TrainParameters, assemble
 
 

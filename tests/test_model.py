@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.modal import modal_analysis
+from pipeline.dynamics.modal import modal_analysis
 from pipeline.model import (
     ParameterError,
     TrainBatch,

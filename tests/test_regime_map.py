@@ -1,5 +1,5 @@
 """The regime-map study on a tiny grid: the shipped study file with a 3 x 3 sweep and few
-realizations, run in process, then :mod:`pipeline.regime_map` on its store."""
+realizations, run in process, then :mod:`pipeline.cases.regime_map` on its store."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pipeline.regime_map import (
+from pipeline.cases.regime_map import (
     effective_coupling,
     fig_regime_map_marked,
     format_regime_map,
     regime_table,
     transition,
 )
-from pipeline.report._store import open_store
+from pipeline.results.store import open_store
 from pipeline.study import load_study, read_study_file, resolve_study, run_study
 
 ROOT = Path(__file__).resolve().parents[1]

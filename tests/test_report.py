@@ -14,10 +14,10 @@ import pytest
 import xarray as xr
 from _report_store import SMALL, SWEEP, partial_store, run_store
 
-from pipeline import stats
+from pipeline import results
 from pipeline.cli import main as cli_main
+from pipeline.dynamics.flow_modes import mode_shapes_at_speed
 from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
-from pipeline.modes_in_flow import mode_shapes_at_speed
 from pipeline.report import (
     FigureUnavailable,
     build_report,
@@ -31,7 +31,7 @@ from pipeline.report import (
     fig_strong_probability,
 )
 from pipeline.report import maps as report_maps
-from pipeline.report._store import open_store, ordered_parameters, realization_parameters
+from pipeline.results.store import open_store, ordered_parameters, realization_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -52,7 +52,7 @@ def small(small_store: Path) -> xr.Dataset:
 
 @pytest.fixture(scope="module")
 def small_summary(small: xr.Dataset) -> xr.Dataset:
-    return stats.summarize(small)
+    return results.summarize(small)
 
 
 @pytest.fixture(scope="module")
@@ -240,7 +240,7 @@ def test_convergence_ends_at_the_summary(small: xr.Dataset, small_summary: xr.Da
 
 def test_regime_map_values(sweep_store: Path) -> None:
     ds, _ = open_store(sweep_store)
-    s = stats.summarize(ds).compute()
+    s = results.summarize(ds).compute()
     r = fig_regime_map(ds, statistic="gamma_n_mean", summary=s)
     want = s["gamma_n_mean"].sel(mode=1).transpose("k_eta", "width").values
     np.testing.assert_allclose(r["values"], want)

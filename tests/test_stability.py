@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.modal import modal_analysis
+from pipeline.dynamics.modal import modal_analysis
+from pipeline.dynamics.stability import critical_speed, eigenvalue_loci, stability_events
+from pipeline.dynamics.tracking import state_eig
 from pipeline.model import MatrixParts, TrainParameters, solver_parts
-from pipeline.stability import critical_speed, eigenvalue_loci, stability_events
-from pipeline.tracking import state_eig
 
 
 def _car16_no_supports() -> TrainParameters:

@@ -1,4 +1,4 @@
-"""Ensemble statistics on synthetic stores of known distribution (pipeline.stats)."""
+"""Ensemble statistics on synthetic stores of known distribution (pipeline.results)."""
 
 from __future__ import annotations
 
@@ -10,15 +10,8 @@ import pytest
 import xarray as xr
 from scipy import stats as st
 
-from pipeline.stats import (
-    CONVERGENCE_STATISTICS,
-    StatisticError,
-    completed,
-    completion,
-    convergence,
-    summarize,
-    wilson_interval,
-)
+from pipeline.results import completed, completion, convergence, summarize
+from pipeline.stats import CONVERGENCE_STATISTICS, StatisticError, wilson_interval
 
 N_CARS = 10
 

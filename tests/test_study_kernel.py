@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from _study_helpers import study
 
-from pipeline.modal import modal_analysis
+from pipeline.dynamics.modal import modal_analysis
+from pipeline.dynamics.stability import critical_speed, eigenvalue_loci
 from pipeline.model import TrainParameters
-from pipeline.stability import critical_speed, eigenvalue_loci
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
 from pipeline.study.disorder import member_parameters
 from pipeline.study.kernel import branch_labels, measures_function

@@ -12,7 +12,7 @@ import xarray as xr
 import zarr
 from _study_helpers import science, study
 
-from pipeline import stats
+from pipeline import results, stats
 from pipeline.report import build_report, fig_convergence
 from pipeline.study import resolve_study, run_study, store_info
 from pipeline.study.config import STOPPING_STATISTICS
@@ -40,11 +40,11 @@ def _without_rule(data: dict[str, Any]) -> dict[str, Any]:
 def _expected_stop(full: xr.Dataset, rule: dict[str, Any]) -> tuple[int, float]:
     """The first checkpoint whose CI half-width meets the target, from ``convergence`` of a
     run of all realizations without the rule."""
-    cv = stats.convergence(full, rule["statistic"])
+    cv = results.convergence(full, rule["statistic"])
     if "mode" in cv.dims:
         cv = cv.sel(mode=rule["mode"])
     half = (cv.ci.sel(bound="upper") - cv.ci.sel(bound="lower")) / 2
-    done = stats.completed(full).values
+    done = results.completed(full).values
     R = full.sizes["realization"]
     minimum = rule.get("min_realizations", 0)
     for c in sorted({*range(rule["check_every"], R + 1, rule["check_every"]), R}):
@@ -86,7 +86,7 @@ def test_stop_is_the_first_checkpoint_meeting_the_target(modal_runs: dict[str, P
         tail = ds.isel(realization=slice(n, None))
         assert bool(tail.frequency.isnull().all()) and bool(tail.factor_k_f.isnull().all())
         assert not tail.localization_class.any()
-        s = stats.summarize(ds)
+        s = results.summarize(ds)
         assert int(s.n_completed) == n
 
 
@@ -226,7 +226,7 @@ def test_running_estimate_equals_convergence_bit_for_bit() -> None:
     ds = xr.Dataset({"critical_speed": ("realization", x),
                      "n_solves": ("realization", np.where(done, 5, 0))})
     for statistic in ("critical_speed_mean", "unstable_probability"):
-        cv = stats.convergence(ds, statistic)
+        cv = results.convergence(ds, statistic)
         est = stats.RunningEstimate(statistic)
         values = x if statistic.endswith("_mean") else (~np.isnan(x)).astype(float)
         pos = 0

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
+from pipeline.dynamics.modal import modal_analysis
 from pipeline.localization import STRONG, WEAK, mode_measures
-from pipeline.modal import modal_analysis
 from pipeline.model import TrainBatch, TrainParameters, assemble
 
 N_REALIZATIONS = 200

@@ -1,5 +1,5 @@
 """Table 2 through the study engine: the ten study files of ``studies/table2/`` run by
-:func:`pipeline.table2.run_table2` (in process), 200 realizations per distributed cell."""
+:func:`pipeline.cases.table2.run_table2` (in process), 200 realizations per distributed cell."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from pipeline.cases.table2 import COLUMNS, MODELS, PAPER, format_table2, run_table2
 from pipeline.cli import main
-from pipeline.table2 import COLUMNS, MODELS, PAPER, format_table2, run_table2
 
 N = 200
 

@@ -7,6 +7,7 @@ import pytest
 from scipy.linalg import eigh
 from threadpoolctl import threadpool_limits
 
+from pipeline.dynamics.modal import modal_analysis
 from pipeline.localization import (
     SYMPLECTIC_FORM,
     car_amplitudes,
@@ -17,7 +18,6 @@ from pipeline.localization import (
     pass_band,
     train_transfer_matrices,
 )
-from pipeline.modal import modal_analysis
 from pipeline.model import TrainParameters, solver_parts
 
 

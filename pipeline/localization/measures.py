@@ -43,7 +43,7 @@ def car_amplitudes(end_displacements: ArrayLike) -> FloatArray:
     """Car amplitude A_j = max(|y_j - l_j alpha_j|, |y_j + l_j alpha_j|).
 
     ``end_displacements`` (..., N, 2) with the front and back end displacements in the last
-    axis (as :attr:`pipeline.modal.ModalResult.end_displacements`, (..., n_modes, N, 2)).
+    axis (as :attr:`pipeline.dynamics.modal.ModalResult.end_displacements`, (..., n_modes, N, 2)).
     Returns (..., N).
     """
     e = np.asarray(end_displacements, dtype=float)
@@ -239,7 +239,8 @@ def mode_measures(
     """All per-mode measures of a block of modes, for the Monte Carlo engine.
 
     ``end_displacements`` (..., n_modes, N, 2), ``shapes`` (..., 2N, n_modes) (as returned by
-    :func:`pipeline.modal.modal_analysis`), ``M`` (..., 2N, 2N) (the realization's mass matrix),
+    :func:`pipeline.dynamics.modal.modal_analysis`), ``M`` (..., 2N, 2N) (the realization's mass
+    matrix),
     ``reference_shapes`` (2N, n_ref) or (..., 2N, n_ref) with n_ref >= n_modes: the ordered
     train's modes, lowest first. Returns arrays of shape (..., n_modes):
 

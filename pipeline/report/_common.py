@@ -10,7 +10,7 @@ import xarray as xr
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from pipeline import stats
+from pipeline import results
 
 MODE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2",
                "#7f7f7f", "#bcbd22", "#17becf")
@@ -56,7 +56,7 @@ def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]
 def default_point(ds: xr.Dataset) -> dict[str, Any]:
     """The sweep point shown by per-point figures: the last value of every sweep dim."""
     return {d: ds[d].values[-1] if d in ds.coords else ds.sizes[d] - 1
-            for d in stats.sweep_dims(ds)}
+            for d in results.sweep_dims(ds)}
 
 
 def at_point(ds: xr.Dataset, point: Mapping[str, Any] | None) -> xr.Dataset:
@@ -75,7 +75,7 @@ def point_label(point: Mapping[str, Any]) -> str:
 
 def completed_realizations(ds: xr.Dataset) -> list[int]:
     """Indices (positions along ``realization``) of the completed realizations at one point."""
-    done = stats.completed(ds).values
+    done = results.completed(ds).values
     return [int(i) for i in np.flatnonzero(done)]
 
 

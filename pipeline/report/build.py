@@ -20,10 +20,9 @@ import xarray as xr
 from matplotlib.figure import Figure
 
 import pipeline
-from pipeline import stats
+from pipeline import results
 from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
 from pipeline.report._common import FigureUnavailable, default_point, point_label
-from pipeline.report._store import Ledger, open_store
 from pipeline.report.distributions import (
     fig_convergence,
     fig_critical_speed,
@@ -38,6 +37,7 @@ from pipeline.report.tables import (
     quantile_table,
     summary_table,
 )
+from pipeline.results.store import Ledger, open_store
 
 
 @dataclass
@@ -110,7 +110,7 @@ def _specs(ds: xr.Dataset, summary: xr.Dataset) -> list[_FigSpec]:
                  lambda: fig_mode_shapes(ds, u=0.0)),
         _FigSpec("mode_shapes_flow", f"Mode shapes at u = {u_flow:g}",
                  f"The same modes with flow, at u = {u_flow:g} "
-                 f"({u_flow * stats.kmh_per_u(ds):.0f} km/h; the ordered train's critical "
+                 f"({u_flow * results.kmh_per_u(ds):.0f} km/h; the ordered train's critical "
                  "speed rounded down), recomputed from the stored disorder draws and tracked "
                  "from u = 0 (crosses: disordered; open circles: ordered; the real part of "
                  "the complex shape, cf. the paper's Figs 14, 16, 18)." + where,
@@ -146,7 +146,7 @@ def _specs(ds: xr.Dataset, summary: xr.Dataset) -> list[_FigSpec]:
                  "checkpoints." + where,
                  lambda: fig_convergence(ds)),
     ]
-    sweep = stats.sweep_dims(ds)
+    sweep = results.sweep_dims(ds)
     if sweep:
         for st, title in (("gamma_n_mean", "Regime map: mean γN of mode 1"),
                           ("strong_probability", "Regime map: P(strong) of mode 1")):
@@ -300,8 +300,8 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None) -> R
     (out / "figures").mkdir(parents=True, exist_ok=True)
     (out / "tables").mkdir(parents=True, exist_ok=True)
     ds, ledger = open_store(store_path)
-    summary = stats.summarize(ds).compute()
-    comp = stats.completion(ds, None if ledger is None else ledger.block_writes)
+    summary = results.summarize(ds).compute()
+    comp = results.completion(ds, None if ledger is None else ledger.block_writes)
     result = ReportResult(out, out / "index.html", completion=comp)
 
     tables = {

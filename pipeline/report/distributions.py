@@ -12,7 +12,7 @@ import seaborn as sns
 import xarray as xr
 from matplotlib.axes import Axes
 
-from pipeline import stats
+from pipeline import results
 from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
 from pipeline.report._common import (
     ORDERED_COLOR,
@@ -31,7 +31,7 @@ KIND_LABELS = {1: "flutter", 2: "divergence"}
 
 def _speed_frame(d: xr.Dataset) -> tuple[pd.DataFrame, int]:
     """Completed realizations with a successful search: u_cr, kind, onset mode; and their count."""
-    done = stats.speed_valid(d, stats.completed(d)).values
+    done = results.speed_valid(d, results.completed(d)).values
     u = d["critical_speed"].values[done]
     kind = d["instability_kind"].values[done] if "instability_kind" in d else np.ones(u.size)
     mode = d["instability_mode"].values[done] if "instability_mode" in d else np.zeros(u.size)
@@ -55,7 +55,7 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     if n == 0:
         raise FigureUnavailable("no completed realization with a critical speed")
     a0, a1 = axes_list(ax, 2, ncols=2, figsize=(11.0, 3.9))
-    factor = stats.kmh_per_u(ds)
+    factor = results.kmh_per_u(ds)
     cats = sorted(df["onset"].unique(), key=lambda c: (c.startswith("div"), int(c.split()[-1])))
     palette = {c: mode_color(int(c.split()[-1])) for c in cats}
     if not df.empty:
@@ -96,7 +96,7 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
 
 
 def _measure_frame(d: xr.Dataset, modes: Sequence[int], max_points: int = 400) -> pd.DataFrame:
-    done = stats.completed(d).values
+    done = results.completed(d).values
     rows = []
     for name in ("localization_factor", "participation_ratio", "mac_ordered"):
         if name not in d:
@@ -179,8 +179,8 @@ def fig_strong_probability(ds: xr.Dataset, ax: Axes | None = None, *,
     series per value of the first sweep dim (the other dims at the shown point).
     Returns ``axes``, ``errorbars`` [(label, ErrorbarContainer)]."""
     need(ds, "localization_class")
-    s = summary if summary is not None else stats.summarize(ds)
-    sweep = stats.sweep_dims(ds)
+    s = summary if summary is not None else results.summarize(ds)
+    sweep = results.sweep_dims(ds)
     (a,) = axes_list(ax, 1, figsize=(6.4, 3.6))
     pt = default_point(ds) if point is None else dict(point)
     series: list[tuple[str, xr.Dataset]] = []
@@ -262,7 +262,7 @@ def fig_convergence(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     {statistic: Line2D}."""
     d = at_point(ds, point)
     wanted = list(statistics) if statistics is not None else list(DEFAULT_CONVERGENCE)
-    rule = stats.study_attrs(ds).get("stopping") or None
+    rule = results.study_attrs(ds).get("stopping") or None
     ruled = None if not isinstance(rule, Mapping) else (str(rule["statistic"]), rule.get("mode"))
     if ruled is not None and statistics is None:
         wanted = [ruled] + [w for w in wanted if w != ruled]
@@ -278,15 +278,15 @@ def fig_convergence(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
             usable.append((name, mode))
     if not usable:
         raise FigureUnavailable("the store has none of the variables the statistics need")
-    if not stats.completed(d).any():
+    if not results.completed(d).any():
         raise FigureUnavailable("no completed realization")
     panels = len(usable) + (ruled in usable)
     axs = axes_list(ax, panels, ncols=2, figsize=(11.0, 3.0 * ((panels + 1) // 2)))
     half_ax = axs[len(usable)] if ruled in usable else None
     lines = {}
-    factor = stats.kmh_per_u(ds)
+    factor = results.kmh_per_u(ds)
     for a, (name, mode) in zip(axs, usable, strict=False):
-        c = stats.convergence(d, name)
+        c = results.convergence(d, name)
         est, ci = c["estimate"], c["ci"]
         if mode is not None and "mode" in est.dims:
             est, ci = est.sel(mode=mode), ci.sel(mode=mode)

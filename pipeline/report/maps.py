@@ -12,7 +12,7 @@ import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
 
-from pipeline import stats
+from pipeline import results
 from pipeline.report._common import (
     FigureUnavailable,
     at_point,
@@ -22,7 +22,7 @@ from pipeline.report._common import (
     need,
     point_label,
 )
-from pipeline.report._store import ordered_parameters
+from pipeline.results.store import ordered_parameters
 
 MAP_STATISTICS: dict[str, str] = {
     "gamma_n_mean": "mean γN",
@@ -46,12 +46,12 @@ def fig_regime_map(ds: xr.Dataset, ax: Axes | None = None, *, statistic: str = "
     default the first two; further dims at the shown point), each cell annotated, or a line
     with its confidence interval for a single sweep dim. Returns ``axes``, ``mesh`` (the
     QuadMesh, or None for a line), ``values`` (the plotted 2-D or 1-D array)."""
-    sweep = stats.sweep_dims(ds)
+    sweep = results.sweep_dims(ds)
     if not sweep:
         raise FigureUnavailable("the store has no sweep dims")
     if statistic not in MAP_STATISTICS:
         raise ValueError(f"statistic: one of {sorted(MAP_STATISTICS)}, got {statistic!r}")
-    s = summary if summary is not None else stats.summarize(ds)
+    s = summary if summary is not None else results.summarize(ds)
     if statistic not in s:
         raise FigureUnavailable(f"the summary has no {statistic}")
     da = s[statistic]
@@ -122,7 +122,7 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any]) -> dict[str, Any]:
     FigureUnavailable when the study has local disorder or non-uniform distributions, which
     the infinite-chain function does not model."""
     chain = importlib.import_module("pipeline.localization.chain")
-    study = stats.study_attrs(ds)
+    study = results.study_attrs(ds)
     entries = list(study.get("disorder", []))
     # sweep values replace study keys; the chain needs the point's own disorder
     for dim, value in point.items():
@@ -171,7 +171,7 @@ def fig_infinite_chain(ds: xr.Dataset, ax: Axes | None = None, *,
                   ("half_length", "mass", "k_f", "k_b", "k_eta", "k_alpha"))
     if not uniform:
         raise FigureUnavailable("the ordered train is not uniform (no periodic cell)")
-    done = stats.completed(d).values
+    done = results.completed(d).values
     if not done.any():
         raise FigureUnavailable("no completed realization")
     w = d["frequency"].values[done]
@@ -206,4 +206,4 @@ def fig_infinite_chain(ds: xr.Dataset, ax: Axes | None = None, *,
 
 def study_summary_text(ds: xr.Dataset) -> str:
     """The resolved study, pretty-printed JSON (for the report's reproducibility section)."""
-    return json.dumps(stats.study_attrs(ds), indent=2, sort_keys=True)
+    return json.dumps(results.study_attrs(ds), indent=2, sort_keys=True)

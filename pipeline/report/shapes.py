@@ -11,7 +11,7 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 from matplotlib.lines import Line2D
 
-from pipeline.modes_in_flow import mode_shapes_at_speed
+from pipeline.dynamics.flow_modes import mode_shapes_at_speed
 from pipeline.report._common import (
     ORDERED_COLOR,
     FigureUnavailable,
@@ -22,7 +22,7 @@ from pipeline.report._common import (
     mode_color,
     need,
 )
-from pipeline.report._store import ordered_parameters, realization_parameters
+from pipeline.results.store import ordered_parameters, realization_parameters
 
 SAMPLE_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd")
 
@@ -64,7 +64,7 @@ def fig_mode_shapes(ds: xr.Dataset, ax: Axes | Sequence[Axes] | None = None, *,
     front and back end displacements, every shape scaled to a peak of 1.
 
     At u = 0 the stored shapes are drawn; at u > 0 the trains are rebuilt from the stored
-    disorder factors and their modes tracked to u (:func:`pipeline.modes_in_flow.
+    disorder factors and their modes tracked to u (:func:`pipeline.dynamics.flow_modes.
     mode_shapes_at_speed`). Returns ``axes``, ``segments`` {mode: [LineCollection, ...]}
     (ordered first, then one per realization), ``realizations``.
     """

@@ -8,7 +8,7 @@ import numpy as np
 import pandas as pd
 import xarray as xr
 
-from pipeline import stats
+from pipeline import results
 
 # (summary variable, CI variable or None, label, units, physical conversion)
 _PER_MODE = (
@@ -55,10 +55,10 @@ def _pick(summary: xr.Dataset, key: str) -> xr.DataArray | None:
 def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
     """One row per (sweep point, statistic, mode): estimate, CI, units and the physical value
     (u in km/h, omega in Hz) where one exists. Modes are blank for train-level statistics."""
-    scales = stats.store_scales(ds)
+    scales = results.store_scales(ds)
     conv = {"kmh": (lambda v: scales.u_to_kmh(v), "km/h"),
             "hz": (lambda v: scales.omega_to_hz(v), "Hz")}
-    sweep = list(stats.sweep_dims(ds))
+    sweep = list(results.sweep_dims(ds))
     frames = []
     for key, ci_key, label, units, phys in _PER_MODE + _GLOBAL:
         da = _pick(summary, key)
@@ -107,7 +107,7 @@ def instability_table(summary: xr.Dataset) -> pd.DataFrame:
 def quantile_table(summary: xr.Dataset) -> pd.DataFrame:
     """Quantiles of every per-mode measure, one column per quantile level."""
     frames = []
-    for name in stats.MEASURES:
+    for name in results.MEASURES:
         key = f"{name}_quantile"
         if key not in summary:
             continue

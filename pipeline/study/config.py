@@ -249,7 +249,7 @@ class RunOptions(_Frozen):
     block_size: int = Field(default=200, ge=1, le=1_000_000)
 
 
-#: Statistics a stopping rule can follow (the names of ``pipeline.stats.convergence``):
+#: Statistics a stopping rule can follow (the names of ``pipeline.results.convergence``):
 #: name -> needs ("modal", "measures" or "critical_speed") and whether it is per mode.
 STOPPING_STATISTICS: dict[str, tuple[str, bool]] = {
     "localization_factor_mean": ("measures", True),
@@ -269,7 +269,7 @@ class StoppingRule(_Frozen):
 
     At n = check_every, 2 check_every, ... (and at ``realizations``, the maximum) the rule
     takes the first n realizations of the grid point, in realization order, and computes the
-    statistic and its confidence interval exactly as ``pipeline.stats.convergence`` does; the
+    statistic and its confidence interval exactly as ``pipeline.results.convergence`` does; the
     point stops at the first such n >= ``min_realizations`` (default: no minimum beyond the
     first check) where the half-width is <= ``target`` (relative: <= target x |estimate|).
     The decision depends only on realizations [0, n), so it is the same for every block

@@ -33,7 +33,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.modal import ModalResult
+from pipeline.dynamics.modal import ModalResult
+from pipeline.dynamics.tracking import state_eig
 from pipeline.model.matrices import TrainBatch, solver_parts
 from pipeline.study.schema import (
     KIND_CODES,
@@ -45,7 +46,6 @@ from pipeline.study.schema import (
     SEARCH_FAILED,
     STABILITY_INVALID,
 )
-from pipeline.tracking import state_eig
 
 Arrays = dict[str, np.ndarray]
 
@@ -53,7 +53,7 @@ MODAL_RESIDUAL_MAX = 1e-10
 CONDITION_MAX = 1e-3
 ONSET_STEP = 1e-5
 ONSET_FREQUENCY_TOL = 1e-3
-STABLE_RE_TOL = 1e-10  # absolute floor, as pipeline.stability's threshold
+STABLE_RE_TOL = 1e-10  # absolute floor, as pipeline.dynamics.stability's threshold
 STABLE_RE_REL = 1e-9  # ... or relative to the largest |lambda|
 STABLE_SPOT_CHECKS = (0.25, 0.5, 0.75, 1.0)  # fractions of u_max where "stable" is checked
 
@@ -65,7 +65,7 @@ STABILITY_VARIABLES = ("critical_speed", "critical_speed_kmh", "instability_kind
                        "instability_mode", "onset_frequency")
 _NAN_MEANS_STABLE = ("critical_speed", "critical_speed_kmh", "onset_frequency")
 
-# fast-search flag bits (pipeline.fast_search) -> solver_flag bits
+# fast-search flag bits (pipeline.dynamics.search) -> solver_flag bits
 _SEARCH_FLAG_MAP = {
     1: ONSET_INCONSISTENT | STABILITY_INVALID,  # residual of the critical pair
     2: SEARCH_FAILED | STABILITY_INVALID,  # bracket collapsed / solve budget spent
@@ -111,7 +111,7 @@ def conditioning_flags(batch: TrainBatch, modal_bits: np.ndarray | None) -> np.n
     modes are computed here for the check).
     """
     if modal_bits is None:
-        from pipeline.modal import modal_analysis
+        from pipeline.dynamics.modal import modal_analysis
 
         with np.errstate(all="ignore"):
             modal_bits = modal_flags(batch, modal_analysis(batch))

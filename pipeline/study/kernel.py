@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import stability
-from pipeline.modal import ModalResult, modal_analysis
+from pipeline.dynamics import stability
+from pipeline.dynamics.modal import ModalResult, modal_analysis
 from pipeline.model.matrices import TrainBatch, assemble
 from pipeline.model.parameters import TrainParameters
 from pipeline.study import guards
@@ -128,8 +128,8 @@ def _batch_search() -> Callable[..., Any] | None:
 def search_name() -> str:
     """Which critical-speed search the kernel uses (stored, and checked on resume)."""
     if _batch_search() is not None:
-        return "pipeline.stability.critical_speeds_batch"
-    return "pipeline.stability.critical_speed"
+        return "pipeline.dynamics.stability.critical_speeds_batch"
+    return "pipeline.dynamics.stability.critical_speed"
 
 
 def _kind_codes(kind: Any) -> np.ndarray:

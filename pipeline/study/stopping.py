@@ -5,7 +5,7 @@ rule is evaluated only at the checkpoints n = check_every, 2 check_every, ..., a
 study's ``realizations`` (the maximum), and only once every realization before the checkpoint
 has arrived. At a checkpoint it takes the first n realizations in realization order and
 computes the statistic with :class:`pipeline.stats.RunningEstimate` (the same numbers as
-``pipeline.stats.convergence`` at that n). The point stops at the first checkpoint n >=
+``pipeline.results.convergence`` at that n). The point stops at the first checkpoint n >=
 ``min_realizations`` whose confidence-interval half-width is <= ``target`` (relative:
 target x |estimate|); at the maximum it ends with the target unmet. The decision depends on
 realizations [0, n) only: every block size, worker count and interruption gives the same n.
@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.stats import STRONG, RunningEstimate
+from pipeline.codes import LocalizationClass
+from pipeline.stats import RunningEstimate
 from pipeline.study.config import StoppingRule
 
 #: Store variables a statistic needs from the blocks (besides the completion test).
@@ -48,7 +49,7 @@ def needed_variables(rule: StoppingRule) -> tuple[str, ...]:
 
 
 def completed_rows(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Per realization of a block: complete, as ``pipeline.stats.completed`` decides it."""
+    """Per realization of a block: complete, as ``pipeline.results.completed`` decides it."""
     if "frequency" in arrays:
         f = np.asarray(arrays["frequency"], dtype=float)
         return np.asarray(~np.isnan(f.reshape(f.shape[0], -1)).any(axis=1))
@@ -101,7 +102,8 @@ class PointMonitor:
         st, rule = self.rule.statistic, self.rule
         col = None if rule.mode is None else rule.mode - 1
         if st == "strong_probability":
-            return (np.asarray(arrays["localization_class"])[:, col] == STRONG).astype(float)
+            cls = np.asarray(arrays["localization_class"])[:, col]
+            return (cls == LocalizationClass.STRONG).astype(float)
         if st in ("critical_speed_mean", "unstable_probability", "below_ordered_probability"):
             u = np.asarray(arrays["critical_speed"], dtype=float)
             return u if st != "unstable_probability" else (~np.isnan(u)).astype(float)

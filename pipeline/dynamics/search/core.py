@@ -2,7 +2,7 @@
 
 Per realization the search keeps a sorted list of solved speeds. At each it holds, for every
 mode ("slot": the mode's eigenvalue with Im >= 0, numbered by rank of frequency at u = 0),
-lambda and d lambda/du (:mod:`pipeline.eigensolve`).
+lambda and d lambda/du (:mod:`pipeline.dynamics.eigensolve`).
 
 - Safety. Between two neighbouring speeds every complex branch's Re lambda is the cubic
   Hermite polynomial of the end values and slopes. Its error is estimated from the jump of the
@@ -41,10 +41,10 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from pipeline.eigensolve import REL_NOISE, BoolArray, Candidates, ComplexArray, StateSolver
+from pipeline.dynamics.eigensolve import REL_NOISE, BoolArray, Candidates, ComplexArray, StateSolver
+from pipeline.dynamics.tracking import label_modes
 from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
 from pipeline.model.parameters import FloatArray
-from pipeline.tracking import label_modes
 
 KIND_NONE, KIND_FLUTTER, KIND_DIVERGENCE = 0, 1, 2
 FLAG_RESIDUAL = 1  # an eigen-solve's residual on the critical pair failed the check
@@ -1021,7 +1021,7 @@ def _modal_start(parts: MatrixParts) -> tuple[list[_Point | None], BoolArray]:
         w2, phi = np.linalg.eigh(S)
         phi *= s[:, :, None]
     else:
-        from pipeline.modal import symmetric_modes
+        from pipeline.dynamics.modal import symmetric_modes
 
         w2, phi = symmetric_modes(M, K0)
     d = -0.5 * np.einsum("bji,bji->bi", phi, C1 @ phi)

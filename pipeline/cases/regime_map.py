@@ -15,7 +15,7 @@ The report's heatmap (:func:`pipeline.report.maps.fig_regime_map`) draws the map
 ``pipeline report STORE`` also draws the heatmap; its infinite-chain figure takes uniform
 disorder only, so for these truncated-normal studies the chain gamma lives here.
 
-Command line: ``python -m pipeline.regime_map STORE [--png PATH] [--no-chain]``.
+Command line: ``python -m pipeline.cases.regime_map STORE [--png PATH] [--no-chain]``.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import numpy as np
 import xarray as xr
 from numpy.typing import ArrayLike, NDArray
 
-from pipeline import stats
+from pipeline import results, stats
 
 FloatArray = NDArray[np.float64]
 
@@ -88,7 +88,7 @@ def point_disorder(ds: xr.Dataset, point: Mapping[str, float]) -> dict[str, Any]
     """The infinite chain's disorder spec {property: distribution} at one sweep point."""
     from pipeline.localization import chain
 
-    study = stats.study_attrs(ds)
+    study = results.study_attrs(ds)
     entries = [dict(e, distribution=dict(e.get("distribution", {})))
                for e in study.get("disorder", [])]
     holder = {"disorder": entries}
@@ -118,7 +118,7 @@ def point_disorder(ds: xr.Dataset, point: Mapping[str, float]) -> dict[str, Any]
 
 def _dims(ds: xr.Dataset) -> tuple[str, str]:
     """(disorder dim, coupling dim) of a two-dimensional sweep."""
-    sweep = stats.sweep_dims(ds)
+    sweep = results.sweep_dims(ds)
     if len(sweep) != 2:
         raise ValueError(f"a regime map needs two sweep dims, the store has {list(sweep)}")
     def is_disorder(d: str) -> bool:
@@ -135,10 +135,10 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
     """Per (disorder, coupling) cell: ``n``, ``gamma_n_mean`` (mode 1), ``p_strong`` (mode 1)
     with ``p_strong_lo`` / ``_hi`` (95 % Wilson), ``p_strong_any3``, ``omega_median`` (mode 1),
     ``chain_gamma_n`` (+ ``_err``; NaN without ``chain``); per coupling ``R`` (ordered train)."""
-    from pipeline.report._store import ordered_parameters
+    from pipeline.results.store import ordered_parameters
 
     xd, yd = _dims(ds)
-    done = np.asarray(stats.completed(ds).transpose(xd, yd, "realization").values, bool)
+    done = np.asarray(results.completed(ds).transpose(xd, yd, "realization").values, bool)
     cls = np.asarray(ds["localization_class"].transpose(xd, yd, "realization", "mode").values)
     gam = np.asarray(ds["localization_factor"].transpose(xd, yd, "realization", "mode").values,
                      dtype=float)
@@ -186,7 +186,7 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
         },
         coords=coords,
         attrs={"disorder_dim": xd, "coupling_dim": yd, "mode": MODE, "n_cars": n_cars,
-               "model": str(stats.study_attrs(ds).get("model", {}).get("preset", "")),
+               "model": str(results.study_attrs(ds).get("model", {}).get("preset", "")),
                "study_name": str(ds.attrs.get("study_name", ""))},
     )
     out["sigma_c"] = ((yd,), transition(out[xd].values, out["p_strong"].values))
@@ -306,7 +306,7 @@ def fig_regime_map_marked(ds: xr.Dataset, table: xr.Dataset, path: str | Path | 
 
     xd, yd = table.attrs["disorder_dim"], table.attrs["coupling_dim"]
     fig, axes = plt.subplots(1, 2, figsize=(13.5, 6.2), constrained_layout=True)
-    summary = stats.summarize(ds)
+    summary = results.summarize(ds)
     xs = np.log(np.asarray(table[xd].values, dtype=float))
 
     def xpos(sig: FloatArray) -> FloatArray:  # index coordinates of the heatmap (cell centres)
@@ -345,14 +345,14 @@ def fig_regime_map_marked(ds: xr.Dataset, table: xr.Dataset, path: str | Path | 
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline.regime_map",
+    parser = argparse.ArgumentParser(prog="python -m pipeline.cases.regime_map",
                                      description="print (and draw) the regime map of a store")
     parser.add_argument("store")
     parser.add_argument("--png", help="also save the two-panel figure here")
     parser.add_argument("--no-chain", action="store_true",
                         help="skip the infinite-chain gamma (faster)")
     args = parser.parse_args(argv)
-    from pipeline.report._store import open_store
+    from pipeline.results.store import open_store
 
     ds, _ = open_store(args.store)
     table = regime_table(ds, chain=not args.no_chain)

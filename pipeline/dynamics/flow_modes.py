@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 
-from pipeline.modal import car_end_displacements
+from pipeline.dynamics.modal import car_end_displacements
+from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.model.matrices import TrainBatch, solver_parts
 from pipeline.model.parameters import FloatArray, TrainParameters
-from pipeline.stability import eigenvalue_loci
 
 
 def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
@@ -19,7 +19,8 @@ def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
     eigenvalues' imaginary parts (n_modes,).
 
     Modes are followed from u = 0 (rank by frequency there) along a grid of step <= ``du`` by
-    the tracker of :mod:`pipeline.stability`; the branch with Im lambda >= 0 at u = 0 is used.
+    the tracker of :mod:`pipeline.dynamics.stability`; the branch with Im lambda >= 0 at u = 0
+    is used.
     The complex eigenvector's displacement part is rotated so that its largest component is
     real and positive, then its real part is taken (the shape at the instant of peak motion)
     and scaled to a peak end displacement of 1.

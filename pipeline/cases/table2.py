@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline import stats
+from pipeline import results, stats
 
 #: Columns of the paper's Table 2: (key of the study file, heading).
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -50,7 +50,7 @@ N_LOWEST = 3
 ML_THRESHOLD = 0.5
 STRONG = 2
 
-STUDY_DIR = Path(__file__).resolve().parents[1] / "studies" / "table2"
+STUDY_DIR = Path(__file__).resolve().parents[2] / "studies" / "table2"
 
 
 @dataclass(frozen=True)
@@ -89,13 +89,13 @@ def study_path(model: str, column: str, study_dir: Path | None = None) -> Path:
 
 def cell_from_store(store: str | Path, model: str, column: str) -> Cell:
     """P(strong in one of the lowest three modes) of a completed (or partial) store."""
-    from pipeline.report._store import open_store
+    from pipeline.results.store import open_store
 
     ds, _ = open_store(store)
     try:
-        done = np.asarray(stats.completed(ds).values, dtype=bool)
+        done = np.asarray(results.completed(ds).values, dtype=bool)
         cls = np.asarray(ds["localization_class"].values)[..., :N_LOWEST]
-        gn = np.asarray(stats.measure(ds, "gamma_n").values, dtype=float)[..., :N_LOWEST]
+        gn = np.asarray(results.measure(ds, "gamma_n").values, dtype=float)[..., :N_LOWEST]
         name = str(ds.attrs.get("study_name", ""))
     finally:
         ds.close()

@@ -1,4 +1,4 @@
-"""Reading a results store for the report: the Dataset, its ledger, one realization's train."""
+"""Opening a results store: the lazy Dataset with its ledger, and the trains it describes."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from pipeline import stats
 from pipeline.model import TrainParameters
+from pipeline.results.dataset import sweep_dims
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ def read_ledger(path: Path) -> Ledger | None:
 
 def realization_mask(ds: xr.Dataset, ledger: Ledger) -> xr.DataArray:
     """(sweep..., realization) True where the ledger marks the realization's block written."""
-    sweep = stats.sweep_dims(ds)
+    sweep = sweep_dims(ds)
     shape = tuple(ds.sizes[d] for d in sweep)
     n_real = ds.sizes["realization"]
     block = np.arange(n_real) // ledger.block_size
@@ -61,7 +61,7 @@ def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger | None]:
 
 def point_index(ds: xr.Dataset, point: Mapping[str, Any]) -> int:
     """Flat (C-order) index of a sweep point given as {dim: coordinate value}."""
-    sweep = stats.sweep_dims(ds)
+    sweep = sweep_dims(ds)
     if not sweep:
         return 0
     pos = []

@@ -4,7 +4,7 @@ Two ways to the same numbers. The dense one (``stability_events``, ``method="den
 the first-order form lambda z = A(u) z (MODEL.md) on a grid of speeds, tracks the eigenvalues
 into branches (mode number = rank by frequency at u = 0) and refines each sign change of
 Re lambda on a branch by Brent's method to |du| <= 1e-9. The fast one (``critical_speed``,
-``critical_speeds_batch``; :mod:`pipeline.fast_search`) finds only the lowest onset, with
+``critical_speeds_batch``; :mod:`pipeline.dynamics.search`) finds only the lowest onset, with
 about ten solves per realization instead of ~750. ``reference_critical_speeds`` is the plain
 check: a 0.01-step scan of max Re lambda and Brent on it.
 """
@@ -18,11 +18,11 @@ from typing import Any, Literal
 import numpy as np
 from scipy.optimize import brentq
 
-from pipeline import fast_search
-from pipeline.eigensolve import StateSolver
+from pipeline.dynamics import search as fast_search
+from pipeline.dynamics.eigensolve import StateSolver
+from pipeline.dynamics.tracking import Branches, ComplexArray, state_eig, track
 from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
 from pipeline.model.parameters import FloatArray, TrainParameters
-from pipeline.tracking import Branches, ComplexArray, state_eig, track
 
 Kind = Literal["flutter", "divergence", "none"]
 KIND_NAMES: tuple[Kind, Kind, Kind] = ("none", "flutter", "divergence")  # codes 0, 1, 2
@@ -39,7 +39,7 @@ class CriticalSpeed:
 
     ``u`` is nan and ``kind`` "none" (``mode`` 0, ``frequency`` nan) when stable up to u_max.
     ``frequency`` is Im lambda at onset (0 for divergence). ``n_solves`` counts eigen-solves.
-    ``flag``: 0, or the bit mask of :mod:`pipeline.fast_search` (``FLAG_*``) when a residual
+    ``flag``: 0, or the bit mask of :mod:`pipeline.dynamics.search` (``FLAG_*``) when a residual
     check, a bracket or the mode continuation failed.
     """
 
@@ -159,7 +159,7 @@ def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *
                    ) -> CriticalSpeed:
     """Lowest critical u in [0, u_max] with its kind, mode and onset frequency.
 
-    ``method="fast"`` (default): the adaptive search of :mod:`pipeline.fast_search`, u to
+    ``method="fast"`` (default): the adaptive search of :mod:`pipeline.dynamics.search`, u to
     |du| <= 1e-6 (typically 1e-9). ``method="dense"``: tracking on a grid of step ``du`` with
     Brent refinement of every onset (about 750 solves for u_max = 15).
     """
@@ -189,7 +189,7 @@ def critical_speeds_batch(batch: TrainBatch | MatrixParts, u_max: float = 15.0, 
     Returns arrays over the batch: ``u`` (nan if stable up to u_max), ``kind`` (int8: 0 none,
     1 flutter, 2 divergence), ``mode`` (rank by frequency at u = 0, tracked; 0 if none),
     ``frequency`` (Im lambda at onset, 0 for divergence), ``n_solves`` (eigen-solves of the
-    realization) and ``flag`` (int8 bit mask, 0 = ok; :mod:`pipeline.fast_search`).
+    realization) and ``flag`` (int8 bit mask, 0 = ok; :mod:`pipeline.dynamics.search`).
     ``warm_start``: size the first step from the critical speed of the batch's mean train
     (one extra search for the whole batch, not counted in ``n_solves``).
     """

@@ -1,0 +1,82 @@
+"""Codes shared by every layer: instability kinds, localization classes, solver flag bits,
+and the array type aliases. Each code is declared here once; the store's CF attributes
+(``flag_values``, ``flag_meanings``, ``flag_masks``) are derived from these enums.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum, IntFlag
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
+
+
+class InstabilityKind(IntEnum):
+    """Kind of the first loss of stability (store variable ``instability_kind``)."""
+
+    NONE = 0  # stable up to u_max
+    FLUTTER = 1  # a complex pair crosses into Re lambda > 0
+    DIVERGENCE = 2  # a real eigenvalue crosses 0 (det K(u) = 0)
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+class LocalizationClass(IntEnum):
+    """Localization class of a mode (store variable ``localization_class``)."""
+
+    EXTENDED = 0
+    WEAK = 1
+    STRONG = 2
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+
+class SolverFlag(IntFlag):
+    """Bits of the store variable ``solver_flag`` (0 = every check passed).
+
+    MODAL_INVALID and STABILITY_INVALID say which values of a realization are NaN (integers 0);
+    the other bits give the reasons.
+    """
+
+    MODAL_INVALID = 1
+    STABILITY_INVALID = 2
+    MODAL_RESIDUAL = 4
+    ILL_CONDITIONED = 8
+    ONSET_INCONSISTENT = 16
+    SEARCH_FAILED = 32
+    MODE_AMBIGUOUS = 64
+
+
+class SearchFlag(IntFlag):
+    """Bits of the critical-speed search's own ``flag`` (:mod:`pipeline.dynamics.search`)."""
+
+    RESIDUAL = 1  # an eigen-solve's residual on the critical pair failed the check
+    BRACKET = 2  # a bracket collapsed or the solve budget ran out
+    AMBIGUOUS = 4  # the critical branch's continuation stayed ambiguous (mode uncertain)
+    DEGENERATE = 8  # K0 not positive definite or the u = 0 labelling failed
+
+
+def enum_attrs(codes: type[IntEnum]) -> dict[str, Any]:
+    """CF ``flag_values`` / ``flag_meanings`` of an enumeration of codes."""
+    return {"flag_values": [int(c) for c in codes],
+            "flag_meanings": " ".join(c.name.lower() for c in codes)}
+
+
+def flag_attrs(bits: type[IntFlag]) -> dict[str, Any]:
+    """CF ``flag_masks`` / ``flag_meanings`` of a bit mask."""
+    return {"flag_masks": [int(b) for b in bits],
+            "flag_meanings": " ".join(str(b.name).lower() for b in bits)}
+
+
+__all__ = ["BoolArray", "ComplexArray", "FloatArray", "InstabilityKind", "IntArray",
+           "LocalizationClass", "SearchFlag", "SolverFlag", "enum_attrs", "flag_attrs"]

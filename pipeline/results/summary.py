@@ -1,0 +1,250 @@
+"""Ensemble statistics of a results store: per-mode localization measures, critical speeds,
+probabilities with confidence intervals, and Monte Carlo convergence.
+
+Works on the Dataset the engine writes (``xarray.open_zarr`` of a store, dask-backed or not),
+on in-memory Datasets of the same layout, and on partly complete stores: a realization counts
+once it is complete (all its ``frequency`` values are set and, when the store carries a
+per-realization completion ledger, the ledger says so). Sweep dims (every dim of
+``critical_speed`` before ``realization``) stay dims of every output.
+
+Confidence intervals
+--------------------
+- Means: Student-t interval mean +- t_{(1+c)/2, n-1} s / sqrt(n) (normal approximation with
+  the small-sample t quantile) by default; ``ci_method="bootstrap"`` uses
+  ``scipy.stats.bootstrap`` (BCa, 2000 resamples, fixed seed) per cell instead.
+- Proportions: Wilson score interval, ``scipy.stats.binomtest(k, n).proportion_ci(
+  method="wilson")`` in :func:`summarize`; the same closed form, vectorised, in
+  :func:`convergence` (:func:`wilson_interval`).
+
+Critical speeds are censored at the study's u_max: ``critical_speed`` is NaN for a realization
+that stays stable up to u_max. Means and deviations are taken over the realizations that lost
+stability (conditional on instability below u_max; ``unstable_probability`` gives the share);
+quantiles count stable realizations as u_cr = +inf, so a quantile above the unstable share is
+reported as inf ("> u_max").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import xarray as xr
+from numpy.typing import ArrayLike
+
+from pipeline.codes import FloatArray, InstabilityKind, LocalizationClass
+from pipeline.results.dataset import completed, kmh_per_u, measure, speed_valid, sweep_dims
+from pipeline.stats import (
+    CONFIDENCE,
+    StatisticError,
+    binom_ci,
+    bootstrap_ci,
+    histogram,
+    quantiles,
+    t_halfwidth,
+)
+
+CIMethod = Literal["t", "bootstrap"]
+
+QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+#: Per-mode measures summarised: store variable (or derived name) -> (units, description).
+MEASURES: dict[str, tuple[str, str]] = {
+    "localization_factor": ("1/car", "localization factor gamma (envelope decay rate per car)"),
+    "gamma_n": ("1", "gamma N (decay of the envelope over the whole train)"),
+    "participation_ratio": ("1", "participation ratio PR (1/N: one car, ~2/3: extended)"),
+    "mac_ordered": ("1", "MAC against the ordered mode of the same rank"),
+    "frequency": ("1", "dimensionless circular frequency omega at u = 0"),
+}
+
+
+#: Fixed histogram bin edges (the same for every store and sweep point, so densities compare).
+DEFAULT_BINS: dict[str, FloatArray] = {
+    "localization_factor": np.linspace(0.0, 3.0, 61),
+    "gamma_n": np.linspace(0.0, 48.0, 49),
+    "participation_ratio": np.linspace(0.0, 1.0, 41),
+    "mac_ordered": np.linspace(0.0, 1.0, 41),
+}
+
+
+def _t_halfwidth(std: Any, n: Any, confidence: float) -> Any:
+    return xr.apply_ufunc(t_halfwidth, std, n, kwargs={"confidence": confidence},
+                          dask="parallelized", output_dtypes=[float])
+
+
+def _along(func: Any, x: xr.DataArray, new_dim: str, size: int, vectorize: bool = False,
+           **kw: Any) -> xr.DataArray:
+    """Apply ``func`` over the realization axis, producing ``new_dim`` of ``size``."""
+    return xr.apply_ufunc(
+        func, x, input_core_dims=[["realization"]], output_core_dims=[[new_dim]],
+        dask="parallelized", vectorize=vectorize, output_dtypes=[float], kwargs=kw,
+        dask_gufunc_kwargs={"output_sizes": {new_dim: size}, "allow_rechunk": True},
+    )
+
+
+def _bound(lo: xr.DataArray, hi: xr.DataArray) -> xr.DataArray:
+    return xr.concat([lo, hi], dim="bound").assign_coords(bound=["lower", "upper"]).transpose(
+        ..., "bound")
+
+
+def _proportion(k: xr.DataArray, n: xr.DataArray, confidence: float
+                ) -> tuple[xr.DataArray, xr.DataArray]:
+    p = (k / n.where(n > 0)).astype(float)
+    lo, hi = xr.apply_ufunc(binom_ci, k, n, kwargs={"confidence": confidence},
+                            vectorize=True, dask="parallelized", output_dtypes=[float, float],
+                            output_core_dims=[[], []])
+    return p, _bound(lo, hi)
+
+
+def _attrs(da: xr.DataArray, units: str, description: str) -> xr.DataArray:
+    da.attrs = {"units": units, "description": description}
+    return da
+
+
+def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
+              quantiles: Sequence[float] = QUANTILES,
+              bins: Mapping[str, ArrayLike] | None = None,
+              ci_method: CIMethod = "t") -> xr.Dataset:
+    """Ensemble statistics of a store (see the module docstring for the CI methods).
+
+    Per mode, for gamma (``localization_factor``), gamma N, PR, MAC and omega: ``<m>_mean``,
+    ``<m>_std``, ``<m>_mean_ci`` (bound), ``<m>_quantile`` (quantile); for all but omega
+    ``<m>_density`` on the fixed bins ``<m>_bin`` (edges in the ``<m>_bin_edges`` attr) and
+    ``<m>_fraction_outside``. Per mode and class: ``class_probability`` (+ ``_ci``) and
+    ``strong_probability`` (+ ``_ci``). Critical speed: ``critical_speed_mean/std/mean_ci/
+    quantile``, ``unstable_probability``, ``below_ordered_probability`` (+ ``_ci``),
+    ``instability_count`` / ``instability_fraction`` (instability_kind, onset_mode).
+    ``n_completed`` counts the realizations used. Lazy on dask-backed input except the
+    onset-mode coordinate, which needs the largest stored onset mode.
+    """
+    if ci_method not in ("t", "bootstrap"):
+        raise StatisticError(f"ci_method: must be 't' or 'bootstrap', got {ci_method!r}")
+    if not 0 < confidence < 1:
+        raise StatisticError(f"confidence: must lie in (0, 1), got {confidence!r}")
+    qs = np.asarray(quantiles, dtype=float)
+    edges_all = {**DEFAULT_BINS, **{k: np.asarray(v, float) for k, v in (bins or {}).items()}}
+    done = completed(ds)
+    n = done.sum("realization")
+    out = xr.Dataset()
+    out["n_completed"] = _attrs(n, "1", "completed realizations used in the statistics")
+
+    for name, (units, desc) in MEASURES.items():
+        if name != "gamma_n" and name not in ds:
+            continue
+        x = measure(ds, name).where(done).astype(float)
+        _describe(out, name, x, units, desc, qs, confidence, ci_method)
+        if name in edges_all:
+            edges = edges_all[name]
+            centres = 0.5 * (edges[1:] + edges[:-1])
+            dens = _along(histogram, x, f"{name}_bin", centres.size, edges=edges)
+            dens = dens.assign_coords({f"{name}_bin": centres})
+            dens.attrs = {"units": f"1/({units})" if units != "1" else "1",
+                          "description": f"probability density of the {desc}",
+                          "bin_edges": edges.tolist()}
+            out[f"{name}_density"] = dens
+            outside = ((x < edges[0]) | (x > edges[-1])).where(x.notnull())
+            out[f"{name}_fraction_outside"] = _attrs(
+                outside.sum("realization") / x.count("realization").where(
+                    x.count("realization") > 0), "1",
+                f"share of values outside the density's bins [{edges[0]:g}, {edges[-1]:g}]")
+
+    if "localization_class" in ds:
+        cls = ds["localization_class"]
+        nm = done.sum("realization")
+        ks = xr.concat([(cls == c).where(done, False).sum("realization") for c in LocalizationClass],
+                       dim="localization_class").assign_coords(
+            localization_class=[c.label for c in LocalizationClass])
+        p, ci = _proportion(ks, nm.broadcast_like(ks), confidence)
+        out["class_probability"] = _attrs(p, "1", "probability of each localization class")
+        out["class_probability_ci"] = _attrs(ci, "1", f"{confidence:.0%} Wilson interval")
+        out["strong_probability"] = _attrs(
+            p.sel(localization_class="strong", drop=True), "1",
+            "probability of strong localization (localization_class = 2)")
+        out["strong_probability_ci"] = _attrs(
+            ci.sel(localization_class="strong", drop=True), "1",
+            f"{confidence:.0%} Wilson interval of the strong-localization probability")
+
+    if "critical_speed" in ds:
+        _critical(out, ds, done, n, qs, confidence, ci_method)
+
+    out.attrs = {
+        "confidence": confidence,
+        "mean_ci_method": ("Student t (normal approximation)" if ci_method == "t"
+                           else "scipy.stats.bootstrap, BCa, 2000 resamples"),
+        "proportion_ci_method": "Wilson score (scipy.stats.binomtest.proportion_ci)",
+        "sweep_dims": list(sweep_dims(ds)),
+        "kmh_per_u": kmh_per_u(ds),
+        "source_schema_version": ds.attrs.get("schema_version", ""),
+    }
+    return out
+
+
+def _describe(out: xr.Dataset, name: str, x: xr.DataArray, units: str, desc: str,
+              qs: FloatArray, confidence: float, ci_method: CIMethod,
+              note: str = "") -> None:
+    cnt = x.count("realization")
+    # sum / count rather than nanmean: no all-NaN warnings for empty cells
+    mean = x.sum("realization", skipna=True) / cnt.where(cnt > 0)
+    dev2 = ((x - mean) ** 2).sum("realization", skipna=True)
+    std = (dev2 / (cnt - 1).where(cnt >= 2)) ** 0.5
+    out[f"{name}_mean"] = _attrs(mean, units, f"mean {desc}{note}")
+    out[f"{name}_std"] = _attrs(std, units, f"standard deviation (ddof=1) of the {desc}{note}")
+    if ci_method == "t":
+        hw = _t_halfwidth(std, cnt, confidence)
+        ci = _bound(mean - hw, mean + hw)
+    else:
+        ci = _along(bootstrap_ci, x, "bound", 2, vectorize=True, confidence=confidence)
+        ci = ci.assign_coords(bound=["lower", "upper"])
+    out[f"{name}_mean_ci"] = _attrs(ci, units, f"{confidence:.0%} confidence interval of the "
+                                    f"mean ({'Student t' if ci_method == 't' else 'bootstrap'})")
+    q = _along(quantiles, x, "quantile", qs.size, q=qs).assign_coords(quantile=qs)
+    out[f"{name}_quantile"] = _attrs(q, units, f"quantiles of the {desc}{note}")
+
+
+def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, n: xr.DataArray,
+              qs: FloatArray, confidence: float, ci_method: CIMethod) -> None:
+    done = speed_valid(ds, done)
+    n = done.sum("realization")
+    u = ds["critical_speed"].astype(float)
+    unstable = u.notnull() & done
+    desc = "critical flow speed u_cr (dimensionless)"
+    _describe(out, "critical_speed", u.where(unstable), "1", desc, qs, confidence, ci_method,
+              note=" over realizations unstable below u_max")
+    censored = xr.where(done, u.fillna(np.inf), np.nan)
+    q = _along(quantiles, censored, "quantile", qs.size, q=qs).assign_coords(quantile=qs)
+    out["critical_speed_quantile"] = _attrs(
+        q, "1", "quantiles of u_cr, stable realizations counted as +inf (inf: > u_max)")
+    out["critical_speed_n_valid"] = _attrs(n, "1", "completed realizations whose critical "
+                                           "speed search succeeded (used for u_cr statistics)")
+    k = unstable.sum("realization")
+    p, ci = _proportion(k, n, confidence)
+    out["unstable_probability"] = _attrs(p, "1", "probability of instability below u_max")
+    out["unstable_probability_ci"] = _attrs(ci, "1", f"{confidence:.0%} Wilson interval")
+    if "ordered_critical_speed" in ds:
+        u_ord = ds["ordered_critical_speed"].astype(float).fillna(np.inf)
+        kb = ((u < u_ord) & unstable).sum("realization")
+        p, ci = _proportion(kb, n, confidence)
+        out["below_ordered_probability"] = _attrs(
+            p, "1", "probability that u_cr is below the ordered train's critical speed")
+        out["below_ordered_probability_ci"] = _attrs(ci, "1", f"{confidence:.0%} Wilson interval")
+        out["ordered_critical_speed"] = _attrs(ds["ordered_critical_speed"].astype(float), "1",
+                                               "critical speed of the ordered train")
+    if "instability_kind" in ds and "instability_mode" in ds:
+        kind = ds["instability_kind"]
+        mode = ds["instability_mode"]
+        top = int(max(int(mode.max()), 0))  # the one eager step: the onset-mode coordinate
+        counts = xr.concat([
+            xr.concat([((kind == kc) & (mode == m) & done).sum("realization")
+                       for m in range(top + 1)], dim="onset_mode")
+            for kc in InstabilityKind], dim="instability_kind")
+        counts = counts.assign_coords(instability_kind=[k.label for k in InstabilityKind],
+                                      onset_mode=np.arange(top + 1))
+        out["instability_count"] = _attrs(counts, "1", "realizations per instability kind and "
+                                          "onset mode (mode 0: none, stable up to u_max)")
+        out["instability_fraction"] = _attrs((counts / n.where(n > 0)).astype(float), "1",
+                                             "fraction of completed realizations per kind "
+                                             "and onset mode")
+
+
+__all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "summarize"]

@@ -1,0 +1,44 @@
+"""Empirical distributions on plain arrays: quantiles with missing values and +inf, and
+densities on fixed bins."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.codes import FloatArray
+
+
+def quantiles(x: FloatArray, q: FloatArray) -> FloatArray:
+    """Linear-interpolation quantiles along the last axis; NaN = missing, +inf allowed."""
+    xs = np.sort(x, axis=-1)  # NaN sorts last, after +inf
+    n = np.sum(~np.isnan(x), axis=-1)
+    out = np.full(x.shape[:-1] + (q.size,), np.nan)
+    for i, qi in enumerate(q):
+        h = (n - 1) * qi
+        lo = np.floor(h).astype(int)
+        hi = np.ceil(h).astype(int)
+        frac = h - lo
+        lo_c = np.clip(lo, 0, x.shape[-1] - 1)[..., None]
+        hi_c = np.clip(hi, 0, x.shape[-1] - 1)[..., None]
+        a = np.take_along_axis(xs, lo_c, axis=-1)[..., 0]
+        b = np.take_along_axis(xs, hi_c, axis=-1)[..., 0]
+        with np.errstate(invalid="ignore"):
+            v = np.where(frac == 0, a, np.where(np.isinf(b), np.inf, a + (b - a) * frac))
+        out[..., i] = np.where(n > 0, v, np.nan)
+    return out
+
+
+def histogram(x: FloatArray, edges: FloatArray) -> FloatArray:
+    """Density on fixed bins along the last axis (counts / (n * width)); values outside the
+    edges count in n but in no bin (see the ``_fraction_outside`` variables)."""
+    n = np.sum(~np.isnan(x), axis=-1)
+    idx = np.searchsorted(edges, x, side="right") - 1
+    idx = np.where(x == edges[-1], edges.size - 2, idx)  # right edge closed
+    nb = edges.size - 1
+    inside = (idx >= 0) & (idx < nb) & ~np.isnan(x)
+    counts = np.stack([np.sum(inside & (idx == b), axis=-1) for b in range(nb)], axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(counts / (n[..., None] * np.diff(edges)))
+
+
+__all__ = ["histogram", "quantiles"]

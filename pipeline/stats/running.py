@@ -1,0 +1,121 @@
+"""Running Monte Carlo estimates with confidence intervals, in realization order.
+
+:func:`running` gives the estimate and interval after every completed realization;
+:class:`RunningEstimate` makes the same sums in the same order one segment at a time (the
+stopping rule of a study uses it), so both give the same bits at the same n.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike
+from scipy import stats as _st
+
+from pipeline.codes import FloatArray
+from pipeline.stats.intervals import CONFIDENCE, wilson_interval
+
+
+class StatisticError(ValueError):
+    """A statistic name is unknown, or the dataset lacks the variables it needs."""
+
+
+#: Statistics :func:`convergence` can follow.
+CONVERGENCE_STATISTICS: dict[str, tuple[str, str]] = {
+    "localization_factor_mean": ("1/car", "running mean of gamma"),
+    "gamma_n_mean": ("1", "running mean of gamma N"),
+    "participation_ratio_mean": ("1", "running mean of PR"),
+    "mac_ordered_mean": ("1", "running mean of the MAC"),
+    "frequency_mean": ("1", "running mean of omega"),
+    "strong_probability": ("1", "running probability of strong localization"),
+    "critical_speed_mean": ("1", "running mean of u_cr over unstable realizations"),
+    "unstable_probability": ("1", "running probability of instability below u_max"),
+    "below_ordered_probability": ("1", "running probability that u_cr < the ordered u_cr"),
+}
+
+
+def statistic_kind(statistic: str) -> str:
+    """'proportion' (Wilson interval) or 'mean' (Student t) for a convergence statistic."""
+    if statistic not in CONVERGENCE_STATISTICS:
+        raise StatisticError(f"statistic: unknown {statistic!r}; choose one of "
+                             f"{sorted(CONVERGENCE_STATISTICS)}")
+    return "proportion" if statistic.endswith("_probability") else "mean"
+
+
+def estimate(kind: str, n_done: FloatArray, m: FloatArray, s1: FloatArray, s2: FloatArray,
+              confidence: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Estimate and CI from the counts and sums: n_done completed realizations, m of them with
+    a value, s1 / s2 the sum of the values / of their squares (proportions: s1 = successes)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if kind == "proportion":
+            est = s1 / n_done
+            lo, hi = wilson_interval(s1, n_done, confidence)
+        else:
+            est = np.where(m > 0, s1 / m, np.nan)
+            var = np.where(m > 1, (s2 - m * est * est) / (m - 1), np.nan)
+            t = _st.t.ppf(0.5 + confidence / 2, np.maximum(m - 1, 1))
+            hw = t * np.sqrt(np.clip(var, 0, None) / m)
+            lo, hi = est - hw, est + hw
+    return np.asarray(est), np.asarray(lo), np.asarray(hi)
+
+
+def running(x: FloatArray, done: FloatArray, kind: str, confidence: float) -> FloatArray:
+    """Running estimate and CI over completed realizations in realization order.
+
+    x (..., R): value per realization (NaN: excluded from the mean); done (..., R) bool.
+    Returns (..., R, 3): estimate, lower, upper at n = 1..R completed realizations.
+    """
+    order = np.argsort(~done.astype(bool), axis=-1, kind="stable")
+    xs = np.take_along_axis(x, order, axis=-1)
+    ds_ = np.take_along_axis(done.astype(bool), order, axis=-1)
+    n_done = np.cumsum(ds_, axis=-1).astype(float)
+    valid = ~np.isnan(xs) & ds_
+    xv = np.where(valid, xs, 0.0)
+    m = np.cumsum(valid, axis=-1).astype(float)
+    est, lo, hi = estimate(kind, n_done, m, np.cumsum(xv, axis=-1),
+                            np.cumsum(xv * xv, axis=-1), confidence)
+    res = np.stack([est, lo, hi], axis=-1)
+    return np.where(ds_[..., None], res, np.nan)
+
+
+class RunningEstimate:
+    """:func:`convergence` for one sample, fed in realization order, one segment at a time.
+
+    ``extend(x, done)`` appends realizations (``x``: per-realization value, an indicator 0/1
+    for probabilities, NaN for no value such as a stable train's u_cr; ``done``: completed);
+    ``value()`` gives (estimate, lower, upper, n completed) over everything appended so far:
+    the same sums in the same order as :func:`convergence`, so the same bits as its value at
+    that ``n``. The stopping rule of a study (:mod:`pipeline.study.stopping`) uses it.
+    """
+
+    def __init__(self, statistic: str, confidence: float = CONFIDENCE):
+        self.kind = statistic_kind(statistic)
+        self.confidence = confidence
+        self.n_done = 0
+        self.m = 0
+        self.s1 = 0.0
+        self.s2 = 0.0
+
+    def extend(self, x: ArrayLike, done: ArrayLike) -> None:
+        xa = np.asarray(x, dtype=float).ravel()
+        da = np.asarray(done, dtype=bool).ravel()
+        valid = da & ~np.isnan(xa)
+        xv = np.where(valid, xa, 0.0)
+        self.n_done += int(np.count_nonzero(da))
+        self.m += int(np.count_nonzero(valid))
+        # np.cumsum adds left to right, as convergence's cumulative sums do
+        self.s1 = float(np.cumsum(np.concatenate([[self.s1], xv]))[-1])
+        self.s2 = float(np.cumsum(np.concatenate([[self.s2], xv * xv]))[-1])
+
+    def value(self) -> tuple[float, float, float, int]:
+        if self.n_done == 0:
+            return math.nan, math.nan, math.nan, 0
+        n, m, s1, s2 = (np.asarray(v, dtype=float) for v in
+                        (self.n_done, self.m, self.s1, self.s2))
+        est, lo, hi = estimate(self.kind, n, m, s1, s2, self.confidence)
+        return float(est), float(lo), float(hi), self.n_done
+
+
+__all__ = ["CONVERGENCE_STATISTICS", "RunningEstimate", "StatisticError", "estimate", "running",
+           "statistic_kind"]
