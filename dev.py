@@ -5,8 +5,10 @@ Stdlib only; runs with any Python >= 3.11.
 
     python3 dev.py demo [ARGS...]   bootstrap .venv, then `pipeline run studies/demo.toml
                                     --store results/demo.zarr ARGS...` and `pipeline report`
-    python3 dev.py test [ARGS...]   bootstrap .venv, ensure Debian's chromium, then ruff check,
-                                    mypy and pytest ARGS...
+    python3 dev.py test [ARGS...]   bootstrap .venv, then ruff check, mypy and pytest ARGS...
+                                    (e.g. -m "not slow" for the quick edit-test loop)
+    python3 dev.py install-browser  install Debian's chromium and fonts-liberation (root only;
+                                    the one browser test skips without them)
     python3 dev.py lock [ARGS...]   regenerate environment.lock from pyproject.toml (ARGS go to
                                     `uv pip compile`, e.g. --upgrade)
     python3 dev.py bootstrap        only (re)build .venv
@@ -223,8 +225,8 @@ def dpkg_installed(package: str) -> bool:
 
 
 def ensure_chromium() -> None:
-    """Debian's chromium (+ fonts) for the report tests; Playwright can't download its own."""
-    header("chromium (for the report tests)")
+    """Debian's chromium (+ fonts) for the browser test; Playwright can't download its own."""
+    header("chromium (for the browser test of the report)")
     missing = [p for p in APT_PACKAGES if not dpkg_installed(p)]
     if not missing and CHROMIUM.exists():
         print(f"{CHROMIUM} and {' '.join(APT_PACKAGES)} present", flush=True)
@@ -251,7 +253,10 @@ def ensure_chromium() -> None:
 
 def cmd_test(args: list[str]) -> None:
     bootstrap()
-    ensure_chromium()
+    if not CHROMIUM.exists():
+        print(f"note: {CHROMIUM} not found, so the browser test of the report is skipped "
+              "(its reason is in pytest's summary); `python3 dev.py install-browser` installs "
+              "it (as root)", flush=True)
     env = venv_env()
     # Paths not yet in the tree (git keeps no empty folders) are left out, not errors.
     lint_paths = [p for p in LINT_PATHS if (ROOT / p).exists()]
@@ -312,6 +317,12 @@ def cmd_lock(args: list[str]) -> None:
     print(f"wrote {LOCK}", flush=True)
 
 
+def cmd_install_browser(args: list[str]) -> None:
+    if args:
+        sys.exit("dev.py install-browser takes no arguments")
+    ensure_chromium()
+
+
 def cmd_bootstrap(args: list[str]) -> None:
     if args:
         sys.exit("dev.py bootstrap takes no arguments")
@@ -323,6 +334,7 @@ COMMANDS = {
     "test": cmd_test,
     "lock": cmd_lock,
     "bootstrap": cmd_bootstrap,
+    "install-browser": cmd_install_browser,
 }
 
 
