@@ -1,0 +1,165 @@
+"""Reading a store's Dataset: sweep dims, completion, the stored study, SI scales, measures.
+
+Works on the Dataset the engine writes (``xarray.open_zarr`` of a store, dask-backed or not),
+on in-memory Datasets of the same layout, and on partly complete stores: a realization counts
+once it is complete (all its ``frequency`` values are set and, when the Dataset carries a
+``realization_done`` mask from the store's ledger, the ledger says so). Sweep dims (every dim
+of ``critical_speed`` before ``realization``) stay dims of every output.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from numpy.typing import ArrayLike
+
+from pipeline.model import Scales, TrainParameters
+from pipeline.stats import StatisticError
+
+
+def sweep_dims(ds: xr.Dataset) -> tuple[str, ...]:
+    """Sweep dims of the store: the dims of ``critical_speed`` in front of ``realization``."""
+    for name in ("critical_speed", "frequency", "solver_flag"):
+        if name in ds:
+            dims = ds[name].dims
+            return tuple(str(d) for d in dims[: dims.index("realization")])
+    raise StatisticError("sweep dims: the dataset has no per-realization variable "
+                         "(critical_speed, frequency or solver_flag)")
+
+
+def completed(ds: xr.Dataset) -> xr.DataArray:
+    """Boolean (sweep..., realization): realizations whose results are in the store.
+
+    A realization is complete when its ``frequency`` values are all set (without a modal
+    analysis: its ``n_solves`` is positive, else its disorder factors are set) and, when the
+    Dataset carries a ``realization_done`` mask (the report derives one from the store's
+    block ledger), that mask says so.
+    """
+    if "frequency" in ds:
+        done = ds["frequency"].notnull().all("mode")
+    elif "n_solves" in ds:
+        done = ds["n_solves"] > 0
+    else:
+        factors = [v for k, v in ds.data_vars.items() if str(k).startswith("factor_")]
+        if not factors:
+            raise StatisticError("completion: the dataset has neither 'frequency', "
+                                 "'n_solves' nor factor_<property> variables")
+        other = [d for d in factors[0].dims if d not in (*sweep_dims(ds), "realization")]
+        done = factors[0].notnull().all(other)
+    if "realization_done" in ds:
+        done = done & ds["realization_done"].astype(bool)
+    used = used_realizations(ds)
+    if used is not None:
+        done = done & (ds["realization"] < used)
+    return done.rename("completed")
+
+
+def used_realizations(ds: xr.Dataset) -> xr.DataArray | None:
+    """(sweep...) realizations each grid point uses under the study's stopping rule (its
+    ``stopping_realizations``, the full count while undecided); None without a rule."""
+    if "stopping_realizations" not in ds:
+        return None
+    n = ds["stopping_realizations"]
+    return xr.where(n > 0, n, ds.sizes["realization"])
+
+
+def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
+    """Completed realizations whose critical-speed search did not fail (solver_flag bit 2)."""
+    if "solver_flag" not in ds:
+        return done
+    return done & ((ds["solver_flag"].astype(int) & 2) == 0)
+
+
+def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[str, int | None]:
+    """Realizations done / planned, blocks done / planned from the store's ledger
+    ``block_writes`` (point, block) when given (None otherwise), and how many written
+    realizations carry a solver flag. ``planned`` is the product of the realization and sweep
+    sizes (under a stopping rule: the realizations each grid point uses, see
+    :func:`used_realizations`); ``done`` counts the ledger's ``realization_done`` mask when the
+    Dataset has one (written realizations, flagged or not), else :func:`completed`.
+    ``stopping_points`` / ``stopping_stopped_early`` / ``stopping_target_met``: grid points
+    with a stopping rule, those stopped before the maximum, those whose target was met (None
+    without a rule)."""
+    written = (ds["realization_done"].astype(bool) if "realization_done" in ds
+               else completed(ds))
+    flagged = 0
+    if "solver_flag" in ds:
+        flagged = int(((ds["solver_flag"] != 0) & written).sum())
+    planned = int(np.prod([ds.sizes[d] for d in (*sweep_dims(ds), "realization")]))
+    used = used_realizations(ds)
+    stop: dict[str, int | None] = {"points": None, "stopped_early": None, "target_met": None}
+    if used is not None:
+        written = written & (ds["realization"] < used)
+        planned = int(used.sum())
+        n = ds["stopping_realizations"]
+        stop = {"points": int(n.size), "stopped_early": int(((n > 0) & (n < ds.sizes[
+            "realization"])).sum()), "target_met": int((ds["stopping_target_met"] > 0).sum())}
+    bw = None if block_writes is None else np.asarray(block_writes)
+    return {
+        "realizations_done": int(written.sum()),
+        "realizations_planned": planned,
+        "realizations_flagged": flagged,
+        "blocks_done": None if bw is None else int(np.count_nonzero(bw)),
+        "blocks_planned": None if bw is None else int(bw.size),
+        "stopping_points": stop["points"],
+        "stopping_stopped_early": stop["stopped_early"],
+        "stopping_target_met": stop["target_met"],
+    }
+
+
+def study_attrs(ds: xr.Dataset) -> dict[str, Any]:
+    """The resolved study stored in the root attrs (a JSON string or a mapping), or {}."""
+    raw = ds.attrs.get("study", {})
+    if isinstance(raw, str):
+        try:
+            raw = json.loads(raw)
+        except json.JSONDecodeError:
+            return {"text": raw}
+    return dict(raw) if isinstance(raw, Mapping) else {}
+
+
+def _json_attr(ds: xr.Dataset, key: str) -> Any:
+    raw = ds.attrs.get(key)
+    if isinstance(raw, str):
+        try:
+            return json.loads(raw)
+        except json.JSONDecodeError:
+            return None
+    return raw
+
+
+def store_scales(ds: xr.Dataset) -> Scales:
+    """SI scales of the store: a ``scales`` root attr, else those of the first ordered train
+    (root attr ``ordered_trains``), else the paper's (``TrainParameters.paper().scales``)."""
+    scales = _json_attr(ds, "scales")
+    trains = _json_attr(ds, "ordered_trains")
+    if scales is None and isinstance(trains, list) and trains and isinstance(trains[0], Mapping):
+        scales = trains[0].get("scales")
+    if isinstance(scales, Mapping):
+        known = {k: float(v) for k, v in scales.items()
+                 if k in ("car_radius", "k_ref", "mass_per_length")}
+        return Scales(**known)
+    return TrainParameters.paper().scales
+
+
+def kmh_per_u(ds: xr.Dataset) -> float:
+    """km/h per unit of dimensionless u (:func:`store_scales`)."""
+    return float(store_scales(ds).u_to_kmh(1.0))
+
+
+def measure(ds: xr.Dataset, name: str) -> xr.DataArray:
+    """A per-mode measure from the store, ``gamma_n`` derived as gamma times the car count."""
+    if name == "gamma_n":
+        return ds["localization_factor"] * ds.sizes["car"]
+    if name not in ds:
+        names = sorted(map(str, ds.data_vars))
+        raise StatisticError(f"{name}: not in the dataset (variables: {names})")
+    return ds[name]
+
+
+__all__ = ["completed", "completion", "kmh_per_u", "measure", "speed_valid", "store_scales",
+           "study_attrs", "sweep_dims", "used_realizations"]
