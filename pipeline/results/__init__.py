@@ -1,5 +1,5 @@
-"""The one reader of results stores: the Dataset with its ledger, completion, ensemble
-summaries, convergence, and the derived datasets the report's figures draw."""
+"""The one reader of results stores: the Dataset with its ledger, completion, sweep points,
+ensemble summaries, convergence, and the derived datasets the report's figures draw."""
 
 from __future__ import annotations
 
@@ -15,6 +15,19 @@ from pipeline.results.dataset import (
     sweep_dims,
     used_realizations,
 )
+from pipeline.results.derived import (
+    CHAIN_TYPES,
+    DEFAULT_CONVERGENCE,
+    DataUnavailable,
+    TruncatedNormalDelta,
+    chain_and_train,
+    chain_disorder,
+    chain_gamma,
+    convergence_panels,
+    flow_mode_shapes,
+    flow_speed,
+)
+from pipeline.results.points import at_point, completed_realizations, default_point, point_dims
 from pipeline.results.store import (
     Ledger,
     open_store,
@@ -27,17 +40,31 @@ from pipeline.results.store import (
 from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, summarize
 
 __all__ = [
+    "CHAIN_TYPES",
     "DEFAULT_BINS",
+    "DEFAULT_CONVERGENCE",
     "MEASURES",
     "QUANTILES",
+    "DataUnavailable",
     "Ledger",
+    "TruncatedNormalDelta",
+    "at_point",
+    "chain_and_train",
+    "chain_disorder",
+    "chain_gamma",
     "completed",
+    "completed_realizations",
     "completion",
     "convergence",
+    "convergence_panels",
+    "default_point",
+    "flow_mode_shapes",
+    "flow_speed",
     "kmh_per_u",
     "measure",
     "open_store",
     "ordered_parameters",
+    "point_dims",
     "point_index",
     "read_ledger",
     "realization_mask",

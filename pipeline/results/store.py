@@ -13,6 +13,7 @@ import xarray as xr
 
 from pipeline.model import TrainParameters
 from pipeline.results.dataset import sweep_dims
+from pipeline.study import StoreError, read_state
 
 
 @dataclass(frozen=True)
@@ -25,10 +26,6 @@ class Ledger:
 
 def read_ledger(path: Path) -> Ledger | None:
     """The engine's ledger (``pipeline.study.read_state``), or None for a store without one."""
-    try:
-        from pipeline.study import StoreError, read_state
-    except ImportError:  # pragma: no cover - the study package is part of the pipeline
-        return None
     try:
         state = read_state(path)
     except StoreError:
@@ -96,3 +93,7 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
         factor = np.asarray(ds[key].sel(sel).isel(realization=realization).values, dtype=float)
         changes[field] = np.asarray(getattr(base, field)) * factor
     return base.replace(**changes)
+
+
+__all__ = ["Ledger", "open_store", "ordered_parameters", "point_index", "read_ledger",
+           "realization_mask", "realization_parameters"]

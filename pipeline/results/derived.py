@@ -1,0 +1,488 @@
+"""Derived datasets the report's figures and the case tables need: mode shapes at a flow speed,
+the infinite chain's gamma(omega) with the study's disorder beside the finite train, and
+running Monte Carlo estimates per figure panel.
+
+Everything here reads a store (through this package) and computes: it solves for modes, runs
+transfer-matrix chains, estimates; :mod:`pipeline.report` only draws what these return. Each
+function returns an :class:`xarray.Dataset` whose variables carry ``units`` and ``long_name``,
+and raises :class:`DataUnavailable` (the message says what is missing) when the store cannot
+support it.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from numpy.typing import ArrayLike
+
+from pipeline.codes import FloatArray
+from pipeline.dynamics.flow_modes import mode_shapes_at_speed
+from pipeline.localization.chain import CELL_PROPERTIES, Uniform, infinite_chain_gamma
+from pipeline.model import TrainParameters
+from pipeline.results.convergence import convergence
+from pipeline.results.dataset import completed, kmh_per_u, study_attrs
+from pipeline.results.points import at_point, completed_realizations, default_point
+from pipeline.results.store import ordered_parameters, realization_parameters
+from pipeline.study.config import TruncatedNormal
+from pipeline.study.disorder import delta_from_uniform
+
+#: Study distribution types the infinite chain can sample (its per-cell relative deltas).
+CHAIN_TYPES: tuple[str, ...] = ("uniform", "truncated_normal")
+
+#: Fields whose spread along the ordered train rules out one periodic cell.
+_CELL_FIELDS = ("half_length", "mass", "k_f", "k_b", "k_eta", "k_alpha")
+
+
+class DataUnavailable(ValueError):
+    """The store lacks what a derived dataset needs (the message says what)."""
+
+
+def _need(ds: xr.Dataset, *names: str) -> None:
+    missing = [n for n in names if n not in ds]
+    if missing:
+        raise DataUnavailable(f"the store has no {', '.join(missing)}")
+
+
+# ----------------------------------------------------------------------------- mode shapes
+def flow_speed(ds: xr.Dataset, point: Mapping[str, Any] | None = None) -> float:
+    """The u at which the report shows mode shapes with flow.
+
+    The ordered train's critical speed at ``point`` rounded down to 0.1 (the paper shows
+    u = 9.0, the ordered LTB train's onset); else 3/4 of the loci's u range; else 9.0.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+    point : mapping or None
+        The sweep point (None: :func:`~pipeline.results.default_point`).
+
+    Returns
+    -------
+    float
+        The dimensionless flow speed.
+    """
+    if "ordered_critical_speed" in ds:
+        pt = default_point(ds) if point is None else dict(point)
+        val = ds["ordered_critical_speed"]
+        for k, v in pt.items():
+            if k in val.dims:
+                val = val.sel({k: v})
+        u = float(val)
+        if math.isfinite(u) and u > 0:
+            return math.floor(u * 10) / 10
+    if "u" in ds.coords:
+        return float(np.round(0.75 * float(ds["u"].max()), 1))
+    return 9.0
+
+
+def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (1, 2, 3),
+                     realizations: Sequence[int] | None = None, n_samples: int = 1,
+                     point: Mapping[str, Any] | None = None) -> xr.Dataset:
+    """Car-end displacements of the lowest modes of the ordered train and of sample
+    realizations at flow speed ``u``.
+
+    At u = 0 the stored shapes and frequencies are returned as stored. At u > 0 the trains
+    are rebuilt from the stored disorder factors (:func:`~pipeline.results.
+    realization_parameters`) and their modes tracked from u = 0 to u
+    (:func:`pipeline.dynamics.flow_modes.mode_shapes_at_speed`: the real part of the complex
+    shape, scaled to a peak of 1); the frequencies are then Im lambda.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset with ``mode_shape`` and ``ordered_mode_shape``.
+    u : float
+        Dimensionless flow speed (>= 0).
+    modes : sequence of int
+        Modes (rank by frequency at u = 0); those the store lacks are left out.
+    realizations : sequence of int or None
+        Positions along ``realization``; None: the first ``n_samples`` completed ones.
+    n_samples : int
+        How many completed realizations when ``realizations`` is None.
+    point : mapping or None
+        The sweep point (None: :func:`~pipeline.results.default_point`).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``ordered_shape`` (mode, car, end), ``shape`` (realization, mode, car, end) and, where
+        known, ``ordered_frequency`` (mode) and ``frequency`` (realization, mode); attrs
+        ``u``. The ``realization`` coordinate holds the positions.
+
+    Raises
+    ------
+    DataUnavailable
+        Without stored shapes or without a completed realization.
+    """
+    pt = default_point(ds) if point is None else dict(point)
+    d = at_point(ds, pt)
+    _need(d, "mode_shape", "ordered_mode_shape")
+    picked = [int(m) for m in modes if int(m) in d["mode"].values]
+    reals = [int(r) for r in (realizations if realizations is not None
+                              else completed_realizations(d)[:n_samples])]
+    if not reals:
+        raise DataUnavailable("no completed realization to draw")
+    data: dict[str, Any] = {}
+    if u > 0:
+        top = max(picked)
+        rows = [m - 1 for m in picked]
+        o_ends, o_freq = mode_shapes_at_speed(ordered_parameters(ds, pt), u, top)
+        flows = [mode_shapes_at_speed(realization_parameters(ds, pt, r), u, top) for r in reals]
+        ordered = o_ends[rows]
+        shapes = np.stack([f[0][rows] for f in flows])
+        data["ordered_frequency"] = ("mode", o_freq[rows], {
+            "units": "1", "long_name": f"ordered train: Im lambda at u = {u:g}"})
+        data["frequency"] = (("realization", "mode"), np.stack([f[1][rows] for f in flows]),
+                             {"units": "1", "long_name": f"Im lambda at u = {u:g}"})
+        how = f"at u = {u:g}, tracked from u = 0 (real part, peak 1)"
+    else:
+        ordered = d["ordered_mode_shape"].sel(mode=picked).values
+        shapes = d["mode_shape"].sel(mode=picked).isel(realization=reals).values
+        for name in ("ordered_frequency", "frequency"):
+            if name in d:
+                sel = d[name].sel(mode=picked)
+                if "realization" in sel.dims:
+                    sel = sel.isel(realization=reals)
+                data[name] = (sel.dims, sel.values, dict(d[name].attrs))
+        how = "at u = 0 (as stored)"
+    data["ordered_shape"] = (("mode", "car", "end"), ordered, {
+        "units": "1", "long_name": f"ordered train: car-end displacements of the mode {how}"})
+    data["shape"] = (("realization", "mode", "car", "end"), shapes, {
+        "units": "1", "long_name": f"car-end displacements of the mode {how}"})
+    coords = {"mode": picked, "realization": reals, "car": d["car"].values,
+              "end": d["end"].values}
+    return xr.Dataset(data, coords=coords, attrs={"u": float(u)})
+
+
+# ----------------------------------------------------------------------------- infinite chain
+class TruncatedNormalDelta:
+    """delta normal (mean, sigma) truncated to [low, high], sampled by the engine's inverse CDF
+    (:func:`pipeline.study.disorder.delta_from_uniform`); duck-types the chain's distributions
+    (``sample(rng, n)``, ``std``).
+
+    Parameters
+    ----------
+    mean, sigma, low, high : float
+        The study's ``truncated_normal`` distribution.
+    """
+
+    def __init__(self, mean: float, sigma: float, low: float, high: float) -> None:
+        self.dist = TruncatedNormal(type="truncated_normal", mean=mean, sigma=sigma, low=low,
+                                    high=high)
+
+    def sample(self, rng: np.random.Generator, n: int) -> FloatArray:
+        """``n`` deltas from uniforms of ``rng`` (kept off 0 like the engine's)."""
+        u = rng.random(n) + 2.0**-54
+        return np.asarray(delta_from_uniform(self.dist, u))
+
+    @property
+    def std(self) -> float:
+        """The normal's sigma."""
+        return float(self.dist.sigma)
+
+
+ChainDistribution = Uniform | TruncatedNormalDelta
+
+
+def _set(node: Any, path: str, value: float) -> None:
+    parts = path.replace("]", "").replace("[", ".").split(".")
+    for key in parts[:-1]:
+        node = node[int(key)] if key.isdigit() else node[key]
+    node[parts[-1]] = value
+
+
+def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
+                   types: Sequence[str] = CHAIN_TYPES) -> dict[str, ChainDistribution]:
+    """The study's distributed disorder at one sweep point as the infinite chain's spec.
+
+    Sweep values that set disorder keys (a dim whose ``study_path`` starts with
+    ``disorder``) replace the stored study's; k_f and k_b disordered together become the
+    chain's shared ``k_fb`` draw.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset (its root attr ``study``).
+    point : mapping
+        The sweep point {dim: coordinate value}.
+    types : sequence of str
+        Distribution types accepted, a subset of :data:`CHAIN_TYPES`.
+
+    Returns
+    -------
+    dict
+        {chain property: :class:`~pipeline.localization.Uniform` or
+        :class:`TruncatedNormalDelta`}, for :func:`pipeline.localization.infinite_chain_gamma`.
+
+    Raises
+    ------
+    DataUnavailable
+        Local disorder, a distribution type outside ``types`` or a property the chain's cell
+        does not have.
+    """
+    entries = copy.deepcopy(list(study_attrs(ds).get("disorder", [])))
+    holder = {"disorder": entries}
+    for dim, value in point.items():
+        paths = ds[dim].attrs.get("study_path", []) if dim in ds.coords else []
+        for p in paths if isinstance(paths, list) else []:
+            if str(p).startswith("disorder"):
+                _set(holder, str(p), float(value))
+    spec: dict[str, ChainDistribution] = {}
+    for e in entries:
+        if e.get("kind") != "distributed":
+            raise DataUnavailable("local disorder has no infinite-chain counterpart")
+        d = e.get("distribution", {})
+        kind = d.get("type")
+        if kind not in types or kind not in CHAIN_TYPES:
+            raise DataUnavailable(f"the infinite chain takes {' or '.join(types)} disorder "
+                                  f"here, not {kind!r}")
+        dist: ChainDistribution
+        if kind == "uniform":
+            dist = Uniform(float(d["low"]), float(d["high"]))
+        else:
+            dist = TruncatedNormalDelta(float(d.get("mean", 0.0)), float(d["sigma"]),
+                                        float(d["low"]), float(d["high"]))
+        props = tuple(e.get("properties", ()))
+        for name in ("k_fb",) if set(props) == {"k_f", "k_b"} else props:
+            if name not in CELL_PROPERTIES:
+                raise DataUnavailable(f"property {name!r} has no infinite-chain counterpart")
+            spec[name] = dist
+    return spec
+
+
+def _describe(spec: Mapping[str, ChainDistribution]) -> str:
+    parts = []
+    for k, v in spec.items():
+        if isinstance(v, Uniform):
+            parts.append(f"{k}: U[{v.low:g}, {v.high:g}]")
+        else:
+            t = v.dist
+            parts.append(f"{k}: N({t.mean:g}, {t.sigma:g}²) on [{t.low:g}, {t.high:g}]")
+    return ", ".join(parts)
+
+
+def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
+                  ) -> tuple[dict[str, ChainDistribution], TrainParameters]:
+    spec = chain_disorder(ds, point, types=types)
+    base = ordered_parameters(ds, point)
+    if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in _CELL_FIELDS):
+        raise DataUnavailable("the ordered train is not uniform (no periodic cell)")
+    return spec, base
+
+
+def _run_chain(base: TrainParameters, spec: Mapping[str, ChainDistribution], omega: ArrayLike,
+               n_cells: int, n_chains: int, seed: int) -> xr.Dataset:
+    res = infinite_chain_gamma(base, omega, spec, n_cells=n_cells, n_chains=n_chains, seed=seed)
+    return xr.Dataset(
+        {"gamma": ("omega", np.asarray(res.gamma), {
+            "units": "1/car", "long_name": "localization factor gamma of the infinite chain "
+            "(smallest positive Lyapunov exponent per cell)"}),
+         "gamma_err": ("omega", np.asarray(res.gamma_err), {
+             "units": "1/car", "long_name": "standard error of gamma over the independent "
+             "chains (NaN for one chain)"})},
+        coords={"omega": ("omega", np.asarray(res.omega), {
+            "units": "1", "long_name": "dimensionless circular frequency omega"})},
+        attrs={"n_cells": int(n_cells), "n_chains": int(n_chains), "burn_in": int(res.burn_in),
+               "seed": int(seed), "disorder": _describe(spec)})
+
+
+def chain_gamma(ds: xr.Dataset, point: Mapping[str, Any], omega: ArrayLike, *,
+                n_cells: int = 4000, n_chains: int = 4, seed: int = 0,
+                types: Sequence[str] = CHAIN_TYPES) -> xr.Dataset:
+    """gamma(omega) of the infinite chain whose cell is the ordered train's at ``point`` and
+    whose disorder is the study's there (:func:`chain_disorder`), at u = 0.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+    point : mapping
+        The sweep point {dim: coordinate value} ({} without a sweep).
+    omega : array_like
+        Dimensionless circular frequencies, scalar or 1-D.
+    n_cells, n_chains, seed : int
+        Cells per chain, independent chains, seed of
+        :func:`pipeline.localization.infinite_chain_gamma`.
+    types : sequence of str
+        Distribution types accepted (:func:`chain_disorder`).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``gamma`` and ``gamma_err`` (omega), 1/car; attrs ``n_cells``, ``n_chains``,
+        ``burn_in``, ``seed`` and ``disorder`` (a one-line description of the spec).
+
+    Raises
+    ------
+    DataUnavailable
+        See :func:`chain_disorder`; also when the ordered train is not uniform.
+    """
+    spec, base = _chain_inputs(ds, point, types)
+    return _run_chain(base, spec, omega, n_cells, n_chains, seed)
+
+
+def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
+                    n_omega: int = 40, n_cells: int = 4000, n_chains: int = 4, seed: int = 0,
+                    types: Sequence[str] = CHAIN_TYPES, chain: bool = True) -> xr.Dataset:
+    """The finite train's (omega, gamma) of every completed realization and stored mode at
+    ``point``, with the infinite chain's gamma(omega) on ``n_omega`` frequencies spanning them
+    (5 % margin each side).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset with ``frequency`` and ``localization_factor``.
+    point : mapping or None
+        The sweep point (None: :func:`~pipeline.results.default_point`).
+    n_omega : int
+        Frequencies of the chain's curve.
+    n_cells, n_chains, seed : int
+        See :func:`chain_gamma`.
+    types : sequence of str
+        Distribution types accepted (:func:`chain_disorder`).
+    chain : bool
+        False: no chain is run and the result holds the finite train only.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``frequency`` and ``localization_factor`` (realization, mode) of the completed
+        realizations; with ``chain``, ``gamma`` and ``gamma_err`` (omega) and the attrs of
+        :func:`chain_gamma`. attrs ``n_cars``.
+
+    Raises
+    ------
+    DataUnavailable
+        Missing variables, no completed realization, or see :func:`chain_gamma`.
+    """
+    pt = default_point(ds) if point is None else dict(point)
+    d = at_point(ds, pt)
+    _need(d, "frequency", "localization_factor")
+    inputs = _chain_inputs(ds, pt, types) if chain else None
+    done = completed(d).values
+    if not done.any():
+        raise DataUnavailable("no completed realization")
+    w = d["frequency"].values[done]
+    g = d["localization_factor"].values[done]
+    train = xr.Dataset(
+        {"frequency": (("realization", "mode"), w, dict(d["frequency"].attrs)),
+         "localization_factor": (("realization", "mode"), g,
+                                 dict(d["localization_factor"].attrs))},
+        coords={"realization": d["realization"].values[done], "mode": d["mode"].values},
+        attrs={"n_cars": int(d.sizes["car"])})
+    if inputs is None:
+        return train
+    lo, hi = np.nanmin(w), np.nanmax(w)
+    pad = 0.05 * (hi - lo) + 1e-3
+    omega = np.linspace(lo - pad, hi + pad, n_omega)
+    curve = _run_chain(inputs[1], inputs[0], omega, n_cells, n_chains, seed)
+    out = xr.merge([train, curve], combine_attrs="drop")
+    out.attrs = {**curve.attrs, **train.attrs}
+    return out
+
+
+# ----------------------------------------------------------------------------- convergence
+#: The convergence panels of the report: (statistic, mode or None for train-level ones).
+DEFAULT_CONVERGENCE: tuple[tuple[str, int | None], ...] = (
+    ("localization_factor_mean", 1), ("strong_probability", 1),
+    ("critical_speed_mean", None), ("below_ordered_probability", None))
+
+#: Store variable a statistic needs where it is not the statistic's name less ``_mean``.
+_STATISTIC_NEEDS = {"strong_probability": "localization_class",
+                    "critical_speed_mean": "critical_speed",
+                    "below_ordered_probability": "ordered_critical_speed",
+                    "unstable_probability": "critical_speed"}
+
+
+def _panel(name: str, mode: int | None) -> str:
+    return name if mode is None else f"{name}[{mode}]"
+
+
+def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | None]] | None = None,
+                       point: Mapping[str, Any] | None = None) -> xr.Dataset:
+    """Running Monte Carlo estimates of several statistics at one sweep point, one panel each
+    (:func:`~pipeline.results.convergence`).
+
+    Statistics whose variables the store lacks are left out. Without ``statistics``, a study
+    with a stopping rule gets its statistic first.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+    statistics : sequence of (str, int or None) or None
+        (statistic, mode) pairs; mode None for train-level statistics. None:
+        :data:`DEFAULT_CONVERGENCE`.
+    point : mapping or None
+        The sweep point (None: :func:`~pipeline.results.default_point`).
+
+    Returns
+    -------
+    xarray.Dataset
+        ``estimate`` (panel, n) and ``ci`` (panel, n, bound); coordinates ``panel``
+        ("name" or "name[mode]"), ``statistic``, ``mode`` (0: train-level) and ``units`` per
+        panel. attrs ``confidence``, ``kmh_per_u``, and with a stopping rule ``stopping``
+        (the rule) and ``stopping_panel`` (its panel, when shown).
+
+    Raises
+    ------
+    DataUnavailable
+        When no statistic is usable or no realization is complete.
+    """
+    d = at_point(ds, point)
+    wanted = list(statistics) if statistics is not None else list(DEFAULT_CONVERGENCE)
+    rule = study_attrs(ds).get("stopping") or None
+    ruled = None if not isinstance(rule, Mapping) else (str(rule["statistic"]), rule.get("mode"))
+    if ruled is not None and statistics is None:
+        wanted = [ruled] + [w for w in wanted if w != ruled]
+    usable = []
+    for name, mode in wanted:
+        var = _STATISTIC_NEEDS.get(name, name[: -len("_mean")] if name.endswith("_mean")
+                                   else name)
+        if var == "gamma_n":
+            var = "localization_factor"
+        if var in d:
+            usable.append((name, mode))
+    if not usable:
+        raise DataUnavailable("the store has none of the variables the statistics need")
+    if not completed(d).any():
+        raise DataUnavailable("no completed realization")
+    ests, cis, units = [], [], []
+    confidence = None
+    for name, mode in usable:
+        c = convergence(d, name)
+        est, ci = c["estimate"], c["ci"]
+        if mode is not None and "mode" in est.dims:
+            est, ci = est.sel(mode=mode), ci.sel(mode=mode)
+        if est.dims != ("n",):
+            raise ValueError(f"{name}: give the mode of a per-mode statistic")
+        ests.append(est.reset_coords(drop=True))
+        cis.append(ci.reset_coords(drop=True).transpose("n", "bound"))
+        units.append(str(est.attrs.get("units", "")))
+        confidence = c.attrs["confidence"]
+    panels = [_panel(n, m) for n, m in usable]
+    out = xr.Dataset({"estimate": xr.concat(ests, dim="panel"), "ci": xr.concat(cis, dim="panel")})
+    out = out.assign_coords(panel=panels, statistic=("panel", [n for n, _ in usable]),
+                            mode=("panel", [0 if m is None else int(m) for _, m in usable]),
+                            units=("panel", units))
+    out["estimate"].attrs = {"long_name": "running estimate against the completed realizations"}
+    out["ci"].attrs = {"long_name": f"{confidence:.0%} confidence interval (Wilson for "
+                       "probabilities, Student t for means)"}
+    out["n"].attrs = {"units": "1", "long_name": "number of completed realizations"}
+    out.attrs = {"confidence": confidence, "kmh_per_u": kmh_per_u(ds)}
+    if rule is not None and ruled is not None:
+        out.attrs["stopping"] = dict(rule)
+        if ruled in usable:
+            out.attrs["stopping_panel"] = _panel(*ruled)
+    return out
+
+
+__all__ = ["CHAIN_TYPES", "DEFAULT_CONVERGENCE", "DataUnavailable", "TruncatedNormalDelta",
+           "chain_and_train", "chain_disorder", "chain_gamma", "convergence_panels",
+           "flow_mode_shapes", "flow_speed"]
