@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from pipeline import results, stats
+from pipeline.codes import LocalizationClass
 
 #: Columns of the paper's Table 2: (key of the study file, heading).
 COLUMNS: tuple[tuple[str, str], ...] = (
@@ -48,7 +49,7 @@ PAPER: dict[tuple[str, str], str] = {
 N_LOWEST = 3
 #: P(strong) at or above which a cell is "ML".
 ML_THRESHOLD = 0.5
-STRONG = 2
+STRONG = LocalizationClass.STRONG
 
 STUDY_DIR = Path(__file__).resolve().parents[2] / "studies" / "table2"
 
@@ -89,9 +90,7 @@ def study_path(model: str, column: str, study_dir: Path | None = None) -> Path:
 
 def cell_from_store(store: str | Path, model: str, column: str) -> Cell:
     """P(strong in one of the lowest three modes) of a completed (or partial) store."""
-    from pipeline.results.store import open_store
-
-    ds, _ = open_store(store)
+    ds, _ = results.open_store(store)
     try:
         done = np.asarray(results.completed(ds).values, dtype=bool)
         cls = np.asarray(ds["localization_class"].values)[..., :N_LOWEST]
