@@ -278,7 +278,9 @@ def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
 
 def _run_chain(base: TrainParameters, spec: Mapping[str, ChainDistribution], omega: ArrayLike,
                n_cells: int, n_chains: int, seed: int) -> xr.Dataset:
-    res = infinite_chain_gamma(base, omega, spec, n_cells=n_cells, n_chains=n_chains, seed=seed)
+    # TruncatedNormalDelta duck-types the chain's Uniform | Normal (sample, std)
+    duck: Mapping[str, Any] = spec
+    res = infinite_chain_gamma(base, omega, duck, n_cells=n_cells, n_chains=n_chains, seed=seed)
     return xr.Dataset(
         {"gamma": ("omega", np.asarray(res.gamma), {
             "units": "1/car", "long_name": "localization factor gamma of the infinite chain "
