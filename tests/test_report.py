@@ -30,8 +30,7 @@ from pipeline.report import (
     fig_regime_map,
     fig_strong_probability,
 )
-from pipeline.report import maps as report_maps
-from pipeline.results.store import open_store, ordered_parameters, realization_parameters
+from pipeline.results import open_store, ordered_parameters, realization_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -142,10 +141,8 @@ def test_store_with_no_block_done(tmp_path: Path) -> None:
     assert "argand" in res.figures  # the ordered train's loci are there already
 
 
-def test_sweep_report_maps_and_notes(sweep_store: Path, tmp_path: Path,
-                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(report_maps, "infinite_chain_function", lambda: None)
-    res = build_report(sweep_store, tmp_path / "rep")
+def test_sweep_report_maps_and_notes(sweep_store: Path, tmp_path: Path) -> None:
+    res = build_report(sweep_store, tmp_path / "rep", chain=False)
     assert res.ok, res.failures
     assert {"regime_map_gamma_n_mean", "regime_map_strong_probability"} <= set(res.figures)
     notes = " ".join(res.notes)
@@ -160,7 +157,7 @@ def test_sweep_report_maps_and_notes(sweep_store: Path, tmp_path: Path,
 
 # ----------------------------------------------------------------------------- figures
 def test_mode_shapes_segments_are_cars_times_trains(small: xr.Dataset) -> None:
-    r = fig_mode_shapes(small, realizations=[0, 3])
+    r = fig_mode_shapes(results.flow_mode_shapes(small, realizations=[0, 3]))
     n_cars = small.sizes["car"]
     assert len(r["axes"]) == 3 and sorted(r["segments"]) == [1, 2, 3]
     for m, segs in r["segments"].items():
@@ -178,7 +175,7 @@ def test_mode_shapes_with_flow_from_stored_draws(small: xr.Dataset) -> None:
     params = realization_parameters(small, {}, 1)
     np.testing.assert_allclose(params.k_f, ordered_parameters(small, {}).k_f
                                * small["factor_k_f"].isel(realization=1).values)
-    r = fig_mode_shapes(small, realizations=[1], u=9.0, modes=(1, 2))
+    r = fig_mode_shapes(results.flow_mode_shapes(small, 9.0, realizations=[1], modes=(1, 2)))
     ends, _ = mode_shapes_at_speed(params, 9.0, 2)
     drawn = np.asarray(r["segments"][2][1].get_segments())
     np.testing.assert_allclose(drawn[:, 0, 1], ends[1][:, 0])
@@ -223,14 +220,14 @@ def test_localization_and_strong_probability(small: xr.Dataset,
     assert thr["participation_ratio"].get_ydata()[0] == pytest.approx(STRONG_PR)
     assert thr["mac_ordered"].get_ydata()[0] == pytest.approx(WEAK_MAC)
     assert r["axes"][0].get_ylabel().startswith("γ")
-    p = fig_strong_probability(small, summary=small_summary)
+    p = fig_strong_probability(small_summary)
     (label, eb) = p["errorbars"][0]
     np.testing.assert_allclose(eb.lines[0].get_ydata(),
                                small_summary["strong_probability"].values)
 
 
 def test_convergence_ends_at_the_summary(small: xr.Dataset, small_summary: xr.Dataset) -> None:
-    r = fig_convergence(small)
+    r = fig_convergence(results.convergence_panels(small))
     g = r["lines"]["localization_factor_mean[1]"].get_ydata()
     assert g[-1] == pytest.approx(float(small_summary["localization_factor_mean"].sel(mode=1)))
     u = r["lines"]["critical_speed_mean"].get_ydata()
@@ -241,7 +238,7 @@ def test_convergence_ends_at_the_summary(small: xr.Dataset, small_summary: xr.Da
 def test_regime_map_values(sweep_store: Path) -> None:
     ds, _ = open_store(sweep_store)
     s = results.summarize(ds).compute()
-    r = fig_regime_map(ds, statistic="gamma_n_mean", summary=s)
+    r = fig_regime_map(s, statistic="gamma_n_mean")
     want = s["gamma_n_mean"].sel(mode=1).transpose("k_eta", "width").values
     np.testing.assert_allclose(r["values"], want)
     np.testing.assert_allclose(np.asarray(r["mesh"].get_array()).reshape(want.shape), want)
@@ -249,18 +246,17 @@ def test_regime_map_values(sweep_store: Path) -> None:
     # weak coupling and strong disorder localize more than strong coupling and weak disorder
     assert want[0, -1] > want[-1, 0]
     with pytest.raises(FigureUnavailable, match="sweep"):
-        fig_regime_map(xr.open_zarr(sweep_store, consolidated=False).isel(width=0, k_eta=0))
+        fig_regime_map(results.summarize(
+            xr.open_zarr(sweep_store, consolidated=False).isel(width=0, k_eta=0)))
 
 
-def test_infinite_chain_beside_finite_train(small: xr.Dataset,
-                                            monkeypatch: pytest.MonkeyPatch) -> None:
-    r = fig_infinite_chain(small, n_omega=8, n_cells=800, n_chains=2)
+def test_infinite_chain_beside_finite_train(small: xr.Dataset) -> None:
+    r = fig_infinite_chain(results.chain_and_train(small, n_omega=8, n_cells=800, n_chains=2))
     assert r["gamma"].shape == (8,) and np.all(r["gamma"] > 0)
     w = small["frequency"].values
     assert r["omega"][0] < w.min() and r["omega"][-1] > w.max()
-    monkeypatch.setattr(report_maps, "infinite_chain_function", lambda: None)
     with pytest.raises(FigureUnavailable, match="infinite-chain"):
-        fig_infinite_chain(small)
+        fig_infinite_chain(results.chain_and_train(small, chain=False))
 
 
 # ----------------------------------------------------------------------------- docs snippet

@@ -302,7 +302,7 @@ def fig_regime_map_marked(ds: xr.Dataset, table: xr.Dataset, path: str | Path | 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.report.maps import fig_regime_map
+    from pipeline.report import fig_regime_map
 
     xd, yd = table.attrs["disorder_dim"], table.attrs["coupling_dim"]
     fig, axes = plt.subplots(1, 2, figsize=(13.5, 6.2), constrained_layout=True)
@@ -317,7 +317,7 @@ def fig_regime_map_marked(ds: xr.Dataset, table: xr.Dataset, path: str | Path | 
     chain_c = transition(table[xd].values, np.asarray(table["chain_gamma_n"].values),
                          level=STRONG_GAMMA_N)
     for ax, stat in zip(axes, ("strong_probability", "gamma_n_mean"), strict=True):
-        fig_regime_map(ds, ax, statistic=stat, mode=MODE, summary=summary, x=xd, y=yd)
+        fig_regime_map(summary, ax, statistic=stat, mode=MODE, x=xd, y=yd)
         yy = np.arange(table.sizes[yd]) + 0.5
         R = np.asarray(table["R"].values, dtype=float)
         inside = (R >= np.exp(xs[0])) & (R <= np.exp(xs[-1]))

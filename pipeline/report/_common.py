@@ -1,4 +1,5 @@
-"""Shared plotting helpers: axes creation without pyplot, sweep-point selection, mode colours."""
+"""Shared plotting helpers: axes without pyplot, mode colours, labels, the km/h axis, and the
+exception a figure raises when the store cannot support it."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ MODE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
 ORDERED_COLOR = "black"
 
 
-class FigureUnavailable(RuntimeError):
+class FigureUnavailable(results.DataUnavailable):
     """The store lacks what a figure needs (the message says what)."""
 
 
@@ -29,6 +30,7 @@ def need(ds: xr.Dataset, *names: str) -> None:
 
 
 def mode_color(mode: int) -> str:
+    """The colour of a mode (1-based), the same in every figure."""
     return MODE_COLORS[(int(mode) - 1) % len(MODE_COLORS)]
 
 
@@ -53,30 +55,10 @@ def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]
     return axs
 
 
-def default_point(ds: xr.Dataset) -> dict[str, Any]:
-    """The sweep point shown by per-point figures: the last value of every sweep dim."""
-    return {d: ds[d].values[-1] if d in ds.coords else ds.sizes[d] - 1
-            for d in results.sweep_dims(ds)}
-
-
-def at_point(ds: xr.Dataset, point: Mapping[str, Any] | None) -> xr.Dataset:
-    """``ds`` at one sweep point (``point`` None: :func:`default_point`; {} for no sweep)."""
-    pt = default_point(ds) if point is None else dict(point)
-    sel = {d: v for d, v in pt.items() if d in ds.coords}
-    isel = {d: v for d, v in pt.items() if d not in ds.coords and d in ds.dims}
-    out = ds.sel(sel) if sel else ds
-    return out.isel(isel) if isel else out
-
-
 def point_label(point: Mapping[str, Any]) -> str:
+    """'dim = value, ...' of a sweep point."""
     return ", ".join(f"{k} = {v:g}" if isinstance(v, int | float | np.number) else f"{k} = {v}"
                      for k, v in point.items())
-
-
-def completed_realizations(ds: xr.Dataset) -> list[int]:
-    """Indices (positions along ``realization``) of the completed realizations at one point."""
-    done = results.completed(ds).values
-    return [int(i) for i in np.flatnonzero(done)]
 
 
 def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train speed U (km/h)"
@@ -87,3 +69,7 @@ def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train spee
         "right", functions=fns)
     sec.set_xlabel(label) if which == "x" else sec.set_ylabel(label)
     return sec
+
+
+__all__ = ["MODE_COLORS", "ORDERED_COLOR", "FigureUnavailable", "axes_list", "kmh_axis",
+           "mode_color", "need", "new_axes", "point_label"]

@@ -4,40 +4,29 @@ from __future__ import annotations
 
 import base64
 import datetime as _dt
-import functools
 import html
 import io
-import math
+import json
 import traceback
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 import xarray as xr
 from matplotlib.figure import Figure
 
 import pipeline
 from pipeline import results
-from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
-from pipeline.report._common import FigureUnavailable, default_point, point_label
-from pipeline.report.distributions import (
-    fig_convergence,
-    fig_critical_speed,
-    fig_localization,
-    fig_strong_probability,
-)
-from pipeline.report.maps import fig_infinite_chain, fig_regime_map, study_summary_text
-from pipeline.report.shapes import fig_argand, fig_mode_shapes
+from pipeline.report._common import point_label
+from pipeline.report.figures import REPORT_FIGURES
+from pipeline.report.registry import FigureContext
 from pipeline.report.tables import (
     format_value,
     instability_table,
     quantile_table,
     summary_table,
 )
-from pipeline.results.store import Ledger, open_store
 
 
 @dataclass
@@ -65,103 +54,15 @@ class ReportResult:
                 + (f"; {len(self.failures)} figure(s) failed" if self.failures else ""))
 
 
-@dataclass(frozen=True)
-class _FigSpec:
-    key: str
-    title: str
-    caption: str
-    draw: Callable[[], dict[str, Any]]
-
-
 def _figure_of(result: dict[str, Any]) -> Figure:
     fig = result["axes"][0].figure
     assert isinstance(fig, Figure)
     return fig
 
 
-def _flow_speed(ds: xr.Dataset) -> float:
-    """The u of the flow mode shapes: the ordered train's critical speed rounded down to 0.1
-    (the paper shows u = 9.0, the ordered LTB train's onset); else 3/4 of the loci range."""
-    d = ds
-    if "ordered_critical_speed" in d:
-        pt = default_point(ds)
-        val = d["ordered_critical_speed"]
-        for k, v in pt.items():
-            if k in val.dims:
-                val = val.sel({k: v})
-        u = float(val)
-        if math.isfinite(u) and u > 0:
-            return math.floor(u * 10) / 10
-    if "u" in ds.coords:
-        return float(np.round(0.75 * float(ds["u"].max()), 1))
-    return 9.0
-
-
-def _specs(ds: xr.Dataset, summary: xr.Dataset) -> list[_FigSpec]:
-    pt = default_point(ds)
-    where = f" Sweep point shown: {point_label(pt)}." if pt else ""
-    u_flow = _flow_speed(ds)
-    specs = [
-        _FigSpec("mode_shapes_u0", "Mode shapes at u = 0",
-                 "Lowest three modes of the ordered train (open circles, dashed) and of a "
-                 "disordered realization (filled circles). Each car is a segment between its "
-                 "front and back end displacements (as in the paper's Figs 6–13); shapes "
-                 "are scaled to a peak of 1." + where,
-                 lambda: fig_mode_shapes(ds, u=0.0)),
-        _FigSpec("mode_shapes_flow", f"Mode shapes at u = {u_flow:g}",
-                 f"The same modes with flow, at u = {u_flow:g} "
-                 f"({u_flow * results.kmh_per_u(ds):.0f} km/h; the ordered train's critical "
-                 "speed rounded down), recomputed from the stored disorder draws and tracked "
-                 "from u = 0 (crosses: disordered; open circles: ordered; the real part of "
-                 "the complex shape, cf. the paper's Figs 14, 16, 18)." + where,
-                 lambda: fig_mode_shapes(ds, u=u_flow)),
-        _FigSpec("argand", "Argand diagram",
-                 "Eigenvalues λ of the lowest three modes along u (Figs 15, 17): ordered train "
-                 "dashed, a disordered realization solid; open circles at u = 0, dots every "
-                 "Δu = 1, stars where a branch crosses into Re λ > 0 (flutter or divergence "
-                 "onset), annotated with u." + where,
-                 lambda: fig_argand(ds)),
-        _FigSpec("critical_speed", "Critical speed",
-                 "Left: histogram of u_cr stacked by the kind and mode of the first "
-                 "instability. Right: its empirical CDF over all completed realizations "
-                 "(realizations stable up to u_max keep it below 1). Dashed: the ordered "
-                 "train's u_cr. Top axes in km/h." + where,
-                 lambda: fig_critical_speed(ds)),
-        _FigSpec("localization", "Localization measures per mode",
-                 "γ (decay rate of the mode envelope per car), participation ratio and MAC "
-                 "with the ordered mode of the same rank, per mode: boxes (quartiles), dots "
-                 "(realizations), black diamonds (ordered train), dotted lines (class "
-                 f"thresholds of pipeline.localization: strong if γN ≥ {STRONG_GAMMA_N:g} or "
-                 f"PR ≤ {STRONG_PR:g}; weak if not strong and MAC < {WEAK_MAC:g})." + where,
-                 lambda: fig_localization(ds)),
-        _FigSpec("strong_probability", "Probability of strong localization",
-                 "P(strong) per mode with 95 % Wilson score intervals"
-                 + (" for each value of the first sweep dim." if pt else "."),
-                 lambda: fig_strong_probability(ds, summary=summary)),
-        _FigSpec("convergence", "Monte Carlo convergence",
-                 "Running estimates against the number of completed realizations with 95 % "
-                 "intervals (Student t for means, Wilson for probabilities); dotted: the "
-                 "final estimate. With a stopping rule, its statistic comes first and the last "
-                 "panel shows its CI half-width against n with the target and the "
-                 "checkpoints." + where,
-                 lambda: fig_convergence(ds)),
-    ]
-    sweep = results.sweep_dims(ds)
-    if sweep:
-        for st, title in (("gamma_n_mean", "Regime map: mean γN of mode 1"),
-                          ("strong_probability", "Regime map: P(strong) of mode 1")):
-            specs.append(_FigSpec(
-                f"regime_map_{st}", title,
-                "Mode 1 over the sweep" + (f" ({sweep[0]} × {sweep[1]})" if len(sweep) > 1
-                                           else f" ({sweep[0]})") + ".",
-                functools.partial(fig_regime_map, ds, statistic=st, summary=summary)))
-    specs.append(_FigSpec(
-        "infinite_chain", "Infinite chain γ(ω) and the finite train",
-        "Localization factor of the infinite disordered chain (Lyapunov exponent, "
-        "pipeline.localization; band ±2 standard errors over independent chains) with the "
-        "finite train's (ω, γ) of every completed realization and stored mode." + where,
-        lambda: fig_infinite_chain(ds)))
-    return specs
+def study_summary_text(ds: xr.Dataset) -> str:
+    """The resolved study, pretty-printed JSON (for the report's reproducibility section)."""
+    return json.dumps(results.study_attrs(ds), indent=2, sort_keys=True)
 
 
 def _png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path]:
@@ -290,16 +191,34 @@ def _status_html(c: dict[str, Any]) -> str:
             f"realizations only.{flagged}</div>")
 
 
-def build_report(store_path: str | Path, out_dir: str | Path | None = None) -> ReportResult:
-    """Write ``index.html`` (self-contained: figures embedded as base64 PNG), ``figures/*.png``
-    and ``*.svg`` and ``tables/*.csv`` for the store at ``store_path`` into ``out_dir``
-    (default ``reports/<store name>``). Works on partly complete stores and says how complete
-    the store is. Returns a :class:`ReportResult`."""
+def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
+                 chain: bool = True) -> ReportResult:
+    """Write the report of a store: ``index.html`` (self-contained: figures embedded as base64
+    PNG), ``figures/*.png`` and ``*.svg`` and ``tables/*.csv``.
+
+    Works on partly complete stores and says how complete the store is. The figures are those
+    of :data:`pipeline.report.figures.REPORT_FIGURES`, in that order; one the store cannot
+    support is left out with a note.
+
+    Parameters
+    ----------
+    store_path : str or Path
+        The Zarr store.
+    out_dir : str or Path or None
+        Output directory (default ``reports/<store name>``).
+    chain : bool
+        False: leave out the infinite-chain figure (no chain is run).
+
+    Returns
+    -------
+    ReportResult
+        What was written, the notes, and the figures that failed.
+    """
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
     (out / "figures").mkdir(parents=True, exist_ok=True)
     (out / "tables").mkdir(parents=True, exist_ok=True)
-    ds, ledger = open_store(store_path)
+    ds, ledger = results.open_store(store_path)
     summary = results.summarize(ds).compute()
     comp = results.completion(ds, None if ledger is None else ledger.block_writes)
     result = ReportResult(out, out / "index.html", completion=comp)
@@ -316,38 +235,43 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None) -> R
         df.to_csv(path, index=False)
         result.tables[name] = path
 
+    ctx = FigureContext(ds, summary, results.default_point(ds), chain=chain)
     blocks: list[str] = []
-    for spec in _specs(ds, summary):
+    for spec in REPORT_FIGURES:
+        if not spec.applies(ctx):
+            continue
+        title = spec.title_for(ctx)
         try:
-            fig = _figure_of(spec.draw())
-        except FigureUnavailable as exc:
-            result.notes.append(f"{spec.title}: not shown, {exc}.")
+            fig = _figure_of(spec.render(ctx))
+        except results.DataUnavailable as exc:  # FigureUnavailable too
+            result.notes.append(f"{title}: not shown, {exc}.")
             continue
         except Exception as exc:  # a broken figure must not cost the rest of the report
             result.failures.append(f"{spec.key}: {type(exc).__name__}: {exc}")
-            result.notes.append(f"{spec.title}: failed ({type(exc).__name__}: {exc}).")
+            result.notes.append(f"{title}: failed ({type(exc).__name__}: {exc}).")
             traceback.print_exc()
             continue
         png, png_path, svg_path = _png_svg(fig, out / "figures" / spec.key)
         result.figures[spec.key] = png_path
         b64 = base64.b64encode(png).decode("ascii")
         blocks.append(
-            f'<figure id="{spec.key}"><h2>{html.escape(spec.title)}</h2>'
-            f'<img alt="{html.escape(spec.title)}" src="data:image/png;base64,{b64}">'
-            f"<figcaption>{html.escape(spec.caption)} Files: figures/{png_path.name}, "
-            f"figures/{svg_path.name}.</figcaption></figure>")
+            f'<figure id="{spec.key}"><h2>{html.escape(title)}</h2>'
+            f'<img alt="{html.escape(title)}" src="data:image/png;base64,{b64}">'
+            f"<figcaption>{html.escape(spec.caption_for(ctx))} Files: "
+            f"figures/{png_path.name}, figures/{svg_path.name}.</figcaption></figure>")
 
     result.html.write_text(_page(ds, summary, comp, ledger, tables, blocks, result.notes),
                            encoding="utf-8")
     return result
 
 
-def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any], ledger: Ledger | None,
+def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],
+          ledger: results.Ledger | None,
           tables: dict[str, pd.DataFrame], figures: list[str], notes: list[str]) -> str:
     a = ds.attrs
     name = str(a.get("study_name", "study"))
     desc = str(a.get("study_description", "") or "")
-    pt = default_point(ds)
+    pt = results.default_point(ds)
     table = tables["summary"]
     if pt and not table.empty:
         for k, v in pt.items():
@@ -406,3 +330,6 @@ tables/quantiles.csv.</p>
 </details></footer>
 </body></html>
 """
+
+
+__all__ = ["ReportResult", "build_report", "study_summary_text"]

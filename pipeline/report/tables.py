@@ -138,3 +138,6 @@ def format_value(v: Any, digits: int = 4) -> str:
     if x == int(x) and abs(x) < 1e6:
         return f"{int(x)}"
     return f"{x:.{digits}g}"
+
+
+__all__ = ["format_value", "instability_table", "quantile_table", "summary_table"]

@@ -1,0 +1,59 @@
+"""The report's figures, one module each: a draw function (data in, artists out) and its
+:class:`~pipeline.report.registry.ReportFigure` declaration ``FIGURE``.
+
+To add a figure: write its module here (the draw function taking the data of a
+:mod:`pipeline.results` call and an optional ``ax``, and ``FIGURE``), then list its ``FIGURE``
+in :data:`REPORT_FIGURES`, whose order is the page's.
+"""
+
+from __future__ import annotations
+
+from pipeline.report.figures import (
+    argand,
+    convergence,
+    critical_speed,
+    infinite_chain,
+    localization,
+    mode_shapes,
+    mode_shapes_flow,
+    regime_map,
+    regime_map_strong,
+    strong_probability,
+)
+from pipeline.report.figures.argand import fig_argand
+from pipeline.report.figures.convergence import fig_convergence
+from pipeline.report.figures.critical_speed import fig_critical_speed
+from pipeline.report.figures.infinite_chain import fig_infinite_chain
+from pipeline.report.figures.localization import fig_localization
+from pipeline.report.figures.mode_shapes import draw_train_shape, fig_mode_shapes
+from pipeline.report.figures.regime_map import MAP_STATISTICS, fig_regime_map
+from pipeline.report.figures.strong_probability import fig_strong_probability
+from pipeline.report.registry import ReportFigure
+
+#: The figures of :func:`pipeline.report.build_report`, in page order.
+REPORT_FIGURES: tuple[ReportFigure, ...] = (
+    mode_shapes.FIGURE,
+    mode_shapes_flow.FIGURE,
+    argand.FIGURE,
+    critical_speed.FIGURE,
+    localization.FIGURE,
+    strong_probability.FIGURE,
+    convergence.FIGURE,
+    regime_map.FIGURE,
+    regime_map_strong.FIGURE,
+    infinite_chain.FIGURE,
+)
+
+__all__ = [
+    "MAP_STATISTICS",
+    "REPORT_FIGURES",
+    "draw_train_shape",
+    "fig_argand",
+    "fig_convergence",
+    "fig_critical_speed",
+    "fig_infinite_chain",
+    "fig_localization",
+    "fig_mode_shapes",
+    "fig_regime_map",
+    "fig_strong_probability",
+]

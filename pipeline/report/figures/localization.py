@@ -1,0 +1,130 @@
+"""Localization measures per mode (gamma, PR, MAC) over the realizations, with the ordered
+train's values and the class thresholds of :mod:`pipeline.localization`."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import seaborn as sns
+import xarray as xr
+from matplotlib.axes import Axes
+
+from pipeline import results
+from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
+from pipeline.report._common import ORDERED_COLOR, FigureUnavailable, axes_list, mode_color, need
+from pipeline.report.registry import FigureContext, ReportFigure, store_data
+
+
+def _measure_frame(d: xr.Dataset, modes: Sequence[int], max_points: int = 400) -> pd.DataFrame:
+    done = results.completed(d).values
+    rows = []
+    for name in ("localization_factor", "participation_ratio", "mac_ordered"):
+        if name not in d:
+            continue
+        v = d[name].sel(mode=list(modes)).values[done]  # (R_done, modes)
+        for j, m in enumerate(modes):
+            col = v[:, j]
+            col = col[np.isfinite(col)][:max_points]
+            rows.append(pd.DataFrame({"measure": name, "mode": m, "value": col}))
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(
+        columns=["measure", "mode", "value"])
+
+
+def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
+                     point: Mapping[str, Any] | None = None, modes: Sequence[int] | None = None
+                     ) -> dict[str, Any]:
+    """Distributions per mode of gamma, PR and MAC (box plots with the realizations as dots,
+    up to 400 per mode), the ordered train's values as black diamonds and the class
+    thresholds of pipeline.localization (STRONG_GAMMA_N, STRONG_PR, WEAK_MAC) as dotted lines.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset with the per-mode measures.
+    ax : sequence of three Axes or None
+        Where to draw (None: a new figure).
+    point : mapping or None
+        The sweep point (None: :func:`pipeline.results.default_point`).
+    modes : sequence of int or None
+        Modes shown (None: the lowest eight stored).
+
+    Returns
+    -------
+    dict
+        ``axes`` (gamma, PR, MAC), ``thresholds`` {measure: Line2D}, ``modes``.
+    """
+    d = results.at_point(ds, point)
+    need(d, "localization_factor", "participation_ratio", "mac_ordered")
+    all_modes = [int(m) for m in d["mode"].values]
+    modes = list(modes) if modes is not None else all_modes[:8]
+    df = _measure_frame(d, modes)
+    if df.empty:
+        raise FigureUnavailable("no completed realization")
+    axs = axes_list(ax, 3, ncols=3, figsize=(12.0, 3.6))
+    n_cars = d.sizes["car"]
+    spec = {
+        "localization_factor": ("γ (per car)", STRONG_GAMMA_N / n_cars,
+                                f"γN = {STRONG_GAMMA_N:g}: strong", "ordered_localization_factor"),
+        "participation_ratio": ("participation ratio PR", STRONG_PR,
+                                f"PR = {STRONG_PR:g}: strong", "ordered_participation_ratio"),
+        "mac_ordered": ("MAC with the ordered mode", WEAK_MAC, f"MAC = {WEAK_MAC:g}: weak",
+                        None),
+    }
+    pal = {m: mode_color(m) for m in modes}
+    thresholds = {}
+    for a, (name, (label, thr, thr_label, ordered)) in zip(axs, spec.items(), strict=True):
+        sub = df[df["measure"] == name]
+        if not sub.empty:
+            groups = [sub.loc[sub["mode"] == m, "value"].to_numpy() for m in modes]
+            keep = [i for i, g in enumerate(groups) if g.size]
+            bp = a.boxplot([groups[i] for i in keep], positions=keep, widths=0.55,
+                           patch_artist=True, showfliers=False,
+                           medianprops={"color": "0.2"})
+            for i, box in zip(keep, bp["boxes"], strict=True):
+                box.set_facecolor(pal[modes[i]])
+                box.set_alpha(0.35)
+            sns.stripplot(data=sub, x="mode", y="value", hue="mode", palette=pal, order=modes,
+                          hue_order=modes, ax=a, size=2.5, alpha=0.6, jitter=0.2,
+                          legend=False)
+        thresholds[name] = a.axhline(thr, color="0.35", linestyle=":", linewidth=1.2,
+                                     label=thr_label)
+        if ordered is not None and ordered in d:
+            vals = d[ordered].sel(mode=modes).values
+            a.plot(np.arange(len(modes)), vals, linestyle="none", marker="D", markersize=5,
+                   color=ORDERED_COLOR, label="ordered train")
+        elif name == "mac_ordered":
+            a.plot(np.arange(len(modes)), np.ones(len(modes)), linestyle="none", marker="D",
+                   markersize=5, color=ORDERED_COLOR, label="ordered train")
+        a.set_xticks(np.arange(len(modes)), [str(m) for m in modes])
+        a.set_xlim(-0.6, len(modes) - 0.4)
+        a.set_xlabel("mode")
+        a.set_ylabel(label)
+        a.legend(fontsize=7, loc="best")
+    axs[1].set_ylim(0, 1.05)
+    axs[2].set_ylim(-0.02, 1.05)
+    top = axs[0].get_ylim()[1]
+    axs[0].set_ylim(-0.03 * top, top)
+    return {"axes": axs, "thresholds": thresholds, "modes": modes}
+
+
+def _caption(ctx: FigureContext) -> str:
+    return ("γ (decay rate of the mode envelope per car), participation ratio and MAC "
+            "with the ordered mode of the same rank, per mode: boxes (quartiles), dots "
+            "(realizations), black diamonds (ordered train), dotted lines (class "
+            f"thresholds of pipeline.localization: strong if γN ≥ {STRONG_GAMMA_N:g} or "
+            f"PR ≤ {STRONG_PR:g}; weak if not strong and MAC < {WEAK_MAC:g})." + ctx.where)
+
+
+FIGURE = ReportFigure(
+    key="localization",
+    title="Localization measures per mode",
+    caption=_caption,
+    needs=("localization_factor", "participation_ratio", "mac_ordered"),
+    data=store_data,
+    draw=fig_localization,
+)
+
+__all__ = ["FIGURE", "fig_localization"]

@@ -1,0 +1,142 @@
+"""Mode shapes drawn as the paper does (Figs 6-14, 16, 18): each car a segment between its
+front and back end displacements. The report's entry shows the stored shapes at u = 0;
+:mod:`~pipeline.report.figures.mode_shapes_flow` the same figure with flow."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import xarray as xr
+from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+
+from pipeline import results
+from pipeline.report._common import ORDERED_COLOR, axes_list
+from pipeline.report.registry import FigureContext, ReportFigure
+
+SAMPLE_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd")
+
+
+def _normalised(ends: np.ndarray) -> np.ndarray:
+    peak = np.max(np.abs(ends))
+    return ends / peak if peak > 0 else ends
+
+
+def draw_train_shape(ax: Axes, ends: np.ndarray, *, color: str, filled: bool, marker: str = "o",
+                     label: str | None = None, linestyle: str = "-") -> LineCollection:
+    """One mode of one train: car j is a segment from (j - 1, front end) to (j, back end),
+    the ends marked (open or filled symbols).
+
+    Parameters
+    ----------
+    ax : matplotlib.axes.Axes
+        Where to draw.
+    ends : numpy.ndarray
+        (N, 2) front and back end displacements per car.
+    color, filled, marker, label, linestyle
+        Style of the segments and end markers (``label``: a legend entry).
+
+    Returns
+    -------
+    matplotlib.collections.LineCollection
+        The N segments.
+    """
+    n = ends.shape[0]
+    x0 = np.arange(n, dtype=float)
+    segs = np.stack([np.c_[x0, ends[:, 0]], np.c_[x0 + 1, ends[:, 1]]], axis=1)
+    lc = LineCollection(list(segs), colors=color, linewidths=1.3, linestyles=linestyle,
+                        zorder=2)
+    ax.add_collection(lc)
+    face = color if filled else "white"
+    xs, ys = np.r_[x0, x0 + 1], np.r_[ends[:, 0], ends[:, 1]]
+    if marker == "x":  # unfilled marker: colour via c=
+        ax.scatter(xs, ys, s=16, marker=marker, c=color, linewidths=0.9, zorder=3)
+    else:
+        ax.scatter(xs, ys, s=16, marker=marker, facecolors=face, edgecolors=color,
+                   linewidths=0.9, zorder=3)
+    if label:
+        ax.plot([], [], color=color, marker=marker, markerfacecolor=face, linestyle=linestyle,
+                label=label)
+    return lc
+
+
+def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
+                    ) -> dict[str, Any]:
+    """Modes of the ordered train (open circles, dashed) and of sample disordered
+    realizations (filled circles; crosses at u > 0), one axes per mode, each car a segment
+    between its front and back end displacements, every shape scaled to a peak of 1.
+
+    Parameters
+    ----------
+    data : xarray.Dataset
+        :func:`pipeline.results.flow_mode_shapes`.
+    ax : Axes or sequence of Axes or None
+        One axes per mode, or None for a new figure.
+
+    Returns
+    -------
+    dict
+        ``axes``, ``segments`` {mode: [LineCollection, ...]} (ordered first, then one per
+        realization), ``realizations``, ``u``.
+    """
+    u = float(data.attrs["u"])
+    modes = [int(m) for m in data["mode"].values]
+    reals = [int(r) for r in data["realization"].values]
+    axs = axes_list(ax, len(modes), figsize=(7.0, 2.3 * len(modes)), sharex=True)
+    segments: dict[int, list[LineCollection]] = {}
+    n_cars = data.sizes["car"]
+    for a, m in zip(axs, modes, strict=True):
+        segs = []
+        o = _normalised(data["ordered_shape"].sel(mode=m).values)
+        segs.append(draw_train_shape(a, o, color=ORDERED_COLOR, filled=False, linestyle="--",
+                                     label=f"ordered, u = {u:g}" if u > 0 else "ordered"))
+        freqs = ([float(data["ordered_frequency"].sel(mode=m))]
+                 if "ordered_frequency" in data else [])
+        if "frequency" in data:
+            freqs += [float(data["frequency"].sel(mode=m).isel(realization=k))
+                      for k in range(len(reals))]
+        for k, r in enumerate(reals):
+            color = SAMPLE_COLORS[k % len(SAMPLE_COLORS)]
+            e = _normalised(data["shape"].sel(mode=m).isel(realization=k).values)
+            if u > 0:
+                segs.append(draw_train_shape(a, e, color=color, filled=True, marker="x",
+                                             label=f"realization {r}, u = {u:g}"))
+            else:
+                segs.append(draw_train_shape(a, e, color=color, filled=True,
+                                             label=f"realization {r}"))
+        segments[m] = segs
+        a.axhline(0.0, color="0.6", linewidth=0.6, zorder=1)
+        a.set_xlim(0, n_cars)
+        a.set_ylim(-1.2, 1.2)
+        a.set_xticks(np.arange(n_cars) + 0.5, [str(j) for j in range(1, n_cars + 1)],
+                     fontsize=7)
+        what = "Im λ" if u > 0 else "ω"
+        names = ["ordered"] + [f"r{r}" for r in reals]
+        ftxt = ", ".join(f"{n} {f:.4f}" for n, f in zip(names, freqs, strict=False))
+        a.set_title(f"Mode {m}    {what}: {ftxt}", fontsize=9, loc="left")
+        a.set_ylabel("end displacement\n(peak = 1)", fontsize=8)
+    axs[-1].set_xlabel("car (1 = leading car); each segment spans one car, front to back")
+    axs[-1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.28),
+                   ncols=1 + len(reals), frameon=False)
+    return {"axes": axs, "segments": segments, "realizations": reals, "u": u}
+
+
+def _caption(ctx: FigureContext) -> str:
+    return ("Lowest three modes of the ordered train (open circles, dashed) and of a "
+            "disordered realization (filled circles). Each car is a segment between its "
+            "front and back end displacements (as in the paper's Figs 6–13); shapes "
+            "are scaled to a peak of 1." + ctx.where)
+
+
+FIGURE = ReportFigure(
+    key="mode_shapes_u0",
+    title="Mode shapes at u = 0",
+    caption=_caption,
+    needs=("mode_shape", "ordered_mode_shape"),
+    data=lambda ctx: results.flow_mode_shapes(ctx.ds, 0.0, point=ctx.point),
+    draw=fig_mode_shapes,
+)
+
+__all__ = ["FIGURE", "draw_train_shape", "fig_mode_shapes"]

@@ -1,0 +1,107 @@
+"""How a report figure declares itself: :class:`ReportFigure` (key, title, caption, what it
+needs from the store, where its data comes from, how it is drawn) and the
+:class:`FigureContext` every declaration reads. One file per figure in
+:mod:`pipeline.report.figures` holds one declaration; the package's ``REPORT_FIGURES`` lists
+them in page order and :func:`pipeline.report.build_report` iterates it."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import xarray as xr
+
+from pipeline.report._common import need, point_label
+
+
+@dataclass(frozen=True)
+class FigureContext:
+    """What a report's figures are built from.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store (``pipeline.results.open_store``, lazy).
+    summary : xarray.Dataset
+        ``pipeline.results.summarize(ds)``, computed.
+    point : dict
+        The sweep point per-point figures show (``pipeline.results.default_point``).
+    chain : bool
+        Whether the infinite chain is run (``build_report(chain=False)`` leaves it out).
+    """
+
+    ds: xr.Dataset
+    summary: xr.Dataset
+    point: Mapping[str, Any] = field(default_factory=dict)
+    chain: bool = True
+
+    @property
+    def where(self) -> str:
+        """' Sweep point shown: ...' for captions of per-point figures ('' without a sweep)."""
+        return f" Sweep point shown: {point_label(self.point)}." if self.point else ""
+
+
+Text = str | Callable[[FigureContext], str]
+
+
+def _always(ctx: FigureContext) -> bool:
+    return True
+
+
+@dataclass(frozen=True)
+class ReportFigure:
+    """One figure of the report.
+
+    Parameters
+    ----------
+    key : str
+        File stem under ``figures/`` and the HTML anchor.
+    title, caption : str or callable
+        Text, or a function of the :class:`FigureContext` giving it.
+    data : callable
+        ``data(ctx)``: what ``draw`` takes, from :mod:`pipeline.results` (the store itself for
+        figures that only read it). Raises ``pipeline.results.DataUnavailable`` (or
+        :class:`~pipeline.report.FigureUnavailable`) with the reason the figure is left out.
+    draw : callable
+        ``draw(data)``: draws on new axes, returns the dict of the axes and artists.
+    needs : tuple of str
+        Store variables the figure needs; without them it is left out with a note.
+    applies : callable
+        ``applies(ctx)``: False when the figure is not part of this store's report at all
+        (no note; e.g. sweep maps of a store without a sweep).
+    """
+
+    key: str
+    title: Text
+    caption: Text
+    data: Callable[[FigureContext], Any]
+    draw: Callable[[Any], dict[str, Any]]
+    needs: tuple[str, ...] = ()
+    applies: Callable[[FigureContext], bool] = _always
+
+    def title_for(self, ctx: FigureContext) -> str:
+        """The title in this report."""
+        return self.title if isinstance(self.title, str) else self.title(ctx)
+
+    def caption_for(self, ctx: FigureContext) -> str:
+        """The caption in this report."""
+        return self.caption if isinstance(self.caption, str) else self.caption(ctx)
+
+    def render(self, ctx: FigureContext) -> dict[str, Any]:
+        """Check the store, get the data, draw; returns what ``draw`` returns."""
+        need(ctx.ds, *self.needs)
+        return self.draw(self.data(ctx))
+
+
+def store_data(ctx: FigureContext) -> xr.Dataset:
+    """The data of figures that draw straight from the store."""
+    return ctx.ds
+
+
+def summary_data(ctx: FigureContext) -> xr.Dataset:
+    """The data of figures that draw the ensemble summary."""
+    return ctx.summary
+
+
+__all__ = ["FigureContext", "ReportFigure", "store_data", "summary_data"]
