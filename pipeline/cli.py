@@ -1,4 +1,4 @@
-"""Command line: ``pipeline run | info | validate | report | verify``.
+"""Command line: ``pipeline run | info | validate | report | verify | table2 | regime-map``.
 
 Errors in a study file, in the train parameters or with the store print one line naming the
 key (or the store) to stderr and exit with status 2, without a traceback; everything is
@@ -76,6 +76,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="local Dask workers for all ten studies (default 0: in this process)")
     t2.add_argument("--store-dir", default="results/table2", metavar="DIR",
                     help="directory of the ten stores (default: results/table2)")
+
+    rm = sub.add_parser("regime-map",
+                        help="print the weak/strong regime map of a (disorder x coupling) "
+                             "sweep store, and draw it with --png")
+    rm.add_argument("store", metavar="STORE")
+    rm.add_argument("--png", metavar="PATH", help="also save the two-panel figure here")
+    rm.add_argument("--no-chain", action="store_true",
+                    help="skip the infinite-chain gamma (faster)")
     return parser
 
 
@@ -207,8 +215,28 @@ def _cmd_table2(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_regime_map(args: argparse.Namespace) -> int:
+    from pipeline import results
+    from pipeline.cases.regime_map import format_regime_map, regime_table
+
+    try:
+        ds, _ = results.open_store(args.store)
+        table = regime_table(ds, chain=not args.no_chain)
+    except (FileNotFoundError, results.DataUnavailable) as exc:  # not a store / 2-D sweep
+        _error(str(exc))
+        return EXIT_INVALID
+    print(format_regime_map(table))
+    if args.png:
+        from pipeline.report import fig_regime_map_marked
+
+        fig_regime_map_marked(table, results.summarize(ds), path=args.png)
+        print(f"figure: {args.png}")
+    return EXIT_OK
+
+
 _COMMANDS = {"run": _cmd_run, "info": _cmd_info, "validate": _cmd_validate,
-             "report": _cmd_report, "verify": _cmd_verify, "table2": _cmd_table2}
+             "report": _cmd_report, "verify": _cmd_verify, "table2": _cmd_table2,
+             "regime-map": _cmd_regime_map}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

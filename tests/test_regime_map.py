@@ -9,14 +9,15 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from pipeline import results
 from pipeline.cases.regime_map import (
     effective_coupling,
-    fig_regime_map_marked,
     format_regime_map,
     regime_table,
     transition,
 )
-from pipeline.results.store import open_store
+from pipeline.report import fig_regime_map_marked
+from pipeline.results import open_store
 from pipeline.study import load_study, read_study_file, resolve_study, run_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,5 +88,5 @@ def test_text_and_figure(store, tmp_path: Path) -> None:
     text = format_regime_map(t)
     assert "P(strong), mode 1" in text and "sigma_c/R" in text
     png = tmp_path / "map.png"
-    fig_regime_map_marked(ds, t, png)
+    fig_regime_map_marked(t, results.summarize(ds), path=png)
     assert png.stat().st_size > 10_000

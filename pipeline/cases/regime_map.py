@@ -5,40 +5,37 @@ Reads the store of a two-dimensional sweep study (``studies/regime_map_ltb.toml`
 coupler shear stiffness ``k_eta`` / k_f) and gives per grid cell, for mode 1 (the lowest):
 the mean gamma N, P(strong) with its 95 % Wilson interval, P(one of the lowest three modes
 strong) (the Table 2 rule), the median frequency of mode 1, and the infinite chain's
-gamma N at that frequency (:func:`pipeline.localization.infinite_chain_gamma`, computed here
-rather than stored: ~0.1 s per cell). Per coupling value: the effective coupling ratio R of
-the ordered train (:func:`effective_coupling`) and the disorder sigma_c at which P(strong)
-crosses 0.5.
+gamma N at that frequency (:func:`pipeline.results.chain_gamma`, computed here rather than
+stored: ~0.1 s per cell). Per coupling value: the effective coupling ratio R of the ordered
+train (:func:`effective_coupling`), the disorder sigma_c at which P(strong) crosses 0.5, and
+the disorder at which the chain's gamma N reaches the strong threshold.
 
-The report's heatmap (:func:`pipeline.report.maps.fig_regime_map`) draws the maps;
-:func:`fig_regime_map_marked` adds the paper's train, the line sigma = R and sigma_c.
-``pipeline report STORE`` also draws the heatmap; its infinite-chain figure takes uniform
-disorder only, so for these truncated-normal studies the chain gamma lives here.
+:func:`regime_table` gives the table as a Dataset, :func:`format_regime_map` as text. The
+figure is drawn in the report layer (:func:`pipeline.report.fig_regime_map_marked`: the
+report's heatmaps with the paper's train, the line sigma = R and sigma_c). ``pipeline report
+STORE`` also draws the heatmaps; its infinite-chain figure takes uniform disorder only, so for
+these truncated-normal studies the chain gamma lives here.
 
-Command line: ``python -m pipeline.cases.regime_map STORE [--png PATH] [--no-chain]``.
+Command line: ``pipeline regime-map STORE [--png PATH] [--no-chain]``.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-from collections.abc import Mapping, Sequence
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import xarray as xr
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from pipeline import results, stats
-
-FloatArray = NDArray[np.float64]
+from pipeline.codes import FloatArray, LocalizationClass
+from pipeline.localization import STRONG_GAMMA_N
 
 #: The paper's train: delta uniform on [0, 0.1] (standard deviation 0.1 / sqrt 12), k_eta / k_f
 #: of the LTB; the LEB's rigid joints are k_eta -> infinity (the largest grid value).
 PAPER_SIGMA = 0.1 / math.sqrt(12.0)
 PAPER_K_ETA = {"LTB": 0.027762, "LEB": math.inf}
-STRONG = 2
+STRONG = LocalizationClass.STRONG
 MODE = 1
 N_LOWEST = 3
 
@@ -55,78 +52,19 @@ def effective_coupling(omega_1: ArrayLike, omega_2: ArrayLike, n_cars: int) -> F
     return np.asarray((w2**2 - w1**2) / (w1**2 * 2.0 * (1.0 - np.cos(np.pi / n_cars))))
 
 
-class TruncatedNormalDelta:
-    """delta normal (mean, sigma) truncated to [low, high], sampled by the engine's inverse CDF
-    (:func:`pipeline.study.disorder.delta_from_uniform`); duck-types the chain's distributions
-    (``sample(rng, n)``, ``std``)."""
-
-    def __init__(self, mean: float, sigma: float, low: float, high: float) -> None:
-        from pipeline.study.config import TruncatedNormal
-
-        self.dist = TruncatedNormal(type="truncated_normal", mean=mean, sigma=sigma, low=low,
-                                    high=high)
-
-    def sample(self, rng: np.random.Generator, n: int) -> FloatArray:
-        from pipeline.study.disorder import delta_from_uniform
-
-        u = rng.random(n) + 2.0**-54
-        return np.asarray(delta_from_uniform(self.dist, u))
-
-    @property
-    def std(self) -> float:
-        return float(self.dist.sigma)
-
-
-def _set(node: Any, path: str, value: float) -> None:
-    parts = path.replace("]", "").replace("[", ".").split(".")
-    for key in parts[:-1]:
-        node = node[int(key)] if key.isdigit() else node[key]
-    node[parts[-1]] = value
-
-
-def point_disorder(ds: xr.Dataset, point: Mapping[str, float]) -> dict[str, Any]:
-    """The infinite chain's disorder spec {property: distribution} at one sweep point."""
-    from pipeline.localization import chain
-
-    study = results.study_attrs(ds)
-    entries = [dict(e, distribution=dict(e.get("distribution", {})))
-               for e in study.get("disorder", [])]
-    holder = {"disorder": entries}
-    for dim, value in point.items():
-        paths = ds[dim].attrs.get("study_path", [])
-        for p in paths if isinstance(paths, list) else []:
-            if str(p).startswith("disorder"):
-                _set(holder, str(p), float(value))
-    spec: dict[str, Any] = {}
-    for e in entries:
-        if e.get("kind") != "distributed":
-            raise ValueError("local disorder has no infinite-chain counterpart")
-        d = e["distribution"]
-        props = tuple(e.get("properties", ()))
-        names = ("k_fb",) if set(props) == {"k_f", "k_b"} else props
-        if d["type"] == "uniform":
-            dist: Any = chain.Uniform(float(d["low"]), float(d["high"]))
-        elif d["type"] == "truncated_normal":
-            dist = TruncatedNormalDelta(float(d.get("mean", 0.0)), float(d["sigma"]),
-                                        float(d["low"]), float(d["high"]))
-        else:
-            raise ValueError(f"no infinite-chain sampler for {d['type']!r} disorder")
-        for name in names:
-            spec[name] = dist
-    return spec
-
-
 def _dims(ds: xr.Dataset) -> tuple[str, str]:
     """(disorder dim, coupling dim) of a two-dimensional sweep."""
     sweep = results.sweep_dims(ds)
     if len(sweep) != 2:
-        raise ValueError(f"a regime map needs two sweep dims, the store has {list(sweep)}")
+        raise results.DataUnavailable(f"a regime map needs two sweep dims, the store has "
+                                      f"{list(sweep)}")
     def is_disorder(d: str) -> bool:
         paths = ds[d].attrs.get("study_path", [])
         return any(str(p).startswith("disorder") for p in paths)
     dis = [d for d in sweep if is_disorder(d)]
     if len(dis) != 1:
-        raise ValueError("a regime map needs exactly one sweep dim over the disorder")
+        raise results.DataUnavailable("a regime map needs exactly one sweep dim over the "
+                                      "disorder")
     return dis[0], next(d for d in sweep if d != dis[0])
 
 
@@ -134,9 +72,26 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
                  n_chains: int = 4, seed: int = 0) -> xr.Dataset:
     """Per (disorder, coupling) cell: ``n``, ``gamma_n_mean`` (mode 1), ``p_strong`` (mode 1)
     with ``p_strong_lo`` / ``_hi`` (95 % Wilson), ``p_strong_any3``, ``omega_median`` (mode 1),
-    ``chain_gamma_n`` (+ ``_err``; NaN without ``chain``); per coupling ``R`` (ordered train)."""
-    from pipeline.results.store import ordered_parameters
+    ``chain_gamma_n`` (+ ``_err``; NaN without ``chain``), ``paper_train`` (True at the
+    paper's cell, :func:`paper_cell`); per coupling ``R`` (ordered train), ``sigma_c``,
+    ``sigma_c_over_R`` and ``chain_sigma_c`` (where ``chain_gamma_n`` reaches
+    STRONG_GAMMA_N going up in disorder).
 
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store of a (disorder x coupling) sweep (:func:`pipeline.results.open_store`).
+    chain : bool
+        Compute the infinite chain's gamma N per cell.
+    n_cells, n_chains, seed : int
+        Of :func:`pipeline.results.chain_gamma`.
+
+    Returns
+    -------
+    xarray.Dataset
+        The table; attrs ``disorder_dim``, ``coupling_dim``, ``mode``, ``n_cars``, ``model``,
+        ``study_name``.
+    """
     xd, yd = _dims(ds)
     done = np.asarray(results.completed(ds).transpose(xd, yd, "realization").values, bool)
     cls = np.asarray(ds["localization_class"].transpose(xd, yd, "realization", "mode").values)
@@ -162,18 +117,15 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
     cg = np.full(n.shape, np.nan)
     ce = np.full(n.shape, np.nan)
     if chain:
-        from pipeline.localization import infinite_chain_gamma
-
         xs, ys = ds[xd].values, ds[yd].values
         for i, j in np.ndindex(n.shape):
             if not np.isfinite(wmed[i, j]):
                 continue
             pt = {xd: float(xs[i]), yd: float(ys[j])}
-            base = ordered_parameters(ds, pt)
-            res = infinite_chain_gamma(base, [wmed[i, j]], point_disorder(ds, pt),
-                                       n_cells=n_cells, n_chains=n_chains, seed=seed)
-            cg[i, j] = float(res.gamma[0]) * n_cars
-            ce[i, j] = float(res.gamma_err[0]) * n_cars
+            res = results.chain_gamma(ds, pt, [wmed[i, j]], n_cells=n_cells,
+                                      n_chains=n_chains, seed=seed)
+            cg[i, j] = float(res["gamma"].values[0]) * n_cars
+            ce[i, j] = float(res["gamma_err"].values[0]) * n_cars
     coords = {xd: ds[xd].values, yd: ds[yd].values}
     dims2 = (xd, yd)
     out = xr.Dataset(
@@ -191,6 +143,15 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
     )
     out["sigma_c"] = ((yd,), transition(out[xd].values, out["p_strong"].values))
     out["sigma_c_over_R"] = out["sigma_c"] / out["R"]
+    out["chain_sigma_c"] = ((yd,), transition(out[xd].values, cg, level=STRONG_GAMMA_N),
+                            {"level": STRONG_GAMMA_N, "long_name": "disorder at which the "
+                             "infinite chain's gamma N reaches the strong threshold"})
+    paper = np.zeros(n.shape, dtype=bool)
+    pi, pj = paper_cell(out)
+    if pi is not None and pj is not None:
+        paper[pi, pj] = True
+    out["paper_train"] = (dims2, paper, {"long_name": "the paper's train (nearest cell in "
+                                         "log; all False when off the grid)"})
     return out
 
 
@@ -291,81 +252,5 @@ def paper_cell(t: xr.Dataset) -> tuple[int | None, int | None]:
     return i, j
 
 
-def fig_regime_map_marked(ds: xr.Dataset, table: xr.Dataset, path: str | Path | None = None
-                          ) -> Any:
-    """Two panels from the report's :func:`~pipeline.report.maps.fig_regime_map`: P(strong) and
-    mean gamma N of mode 1 over (disorder, coupling), each with the paper's train (star),
-    the line sigma = R (dashed) and sigma_c where P(strong) = 0.5 (white dots); and the
-    infinite chain's gamma N = 8 crossing (red). Saves to ``path`` when given."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from pipeline.report import fig_regime_map
-
-    xd, yd = table.attrs["disorder_dim"], table.attrs["coupling_dim"]
-    fig, axes = plt.subplots(1, 2, figsize=(13.5, 6.2), constrained_layout=True)
-    summary = results.summarize(ds)
-    xs = np.log(np.asarray(table[xd].values, dtype=float))
-
-    def xpos(sig: FloatArray) -> FloatArray:  # index coordinates of the heatmap (cell centres)
-        return np.asarray(np.interp(np.log(sig), xs, np.arange(xs.size)) + 0.5)
-
-    from pipeline.localization import STRONG_GAMMA_N
-
-    chain_c = transition(table[xd].values, np.asarray(table["chain_gamma_n"].values),
-                         level=STRONG_GAMMA_N)
-    for ax, stat in zip(axes, ("strong_probability", "gamma_n_mean"), strict=True):
-        fig_regime_map(summary, ax, statistic=stat, mode=MODE, x=xd, y=yd)
-        yy = np.arange(table.sizes[yd]) + 0.5
-        R = np.asarray(table["R"].values, dtype=float)
-        inside = (R >= np.exp(xs[0])) & (R <= np.exp(xs[-1]))
-        ax.plot(xpos(R)[inside], yy[inside], "--", color="cyan", lw=1.5,
-                label="σ = R (effective coupling)")
-        sc = np.asarray(table["sigma_c"].values, dtype=float)
-        ok = np.isfinite(sc)
-        ax.plot(xpos(sc[ok]), yy[ok], "o", mfc="white", mec="black", ms=6,
-                label="P(strong) = 0.5 (sigma_c)")
-        ok = np.isfinite(chain_c)
-        if ok.any():
-            ax.plot(xpos(chain_c[ok]), yy[ok], "r^", ms=5, label="infinite chain γN = 8")
-        i, j = paper_cell(table)
-        if i is not None and j is not None:
-            ax.plot(i + 0.5, j + 0.5, marker="*", ms=18, mfc="none", mec="red", mew=2,
-                    label="paper's train")
-        ax.tick_params(axis="x", labelrotation=45)
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.28), ncol=2,
-                  facecolor="0.75")
-    fig.suptitle(f"{table.attrs.get('study_name', '')}: mode {MODE}, "
-                 f"{int(np.min(table['n'].values))} realizations per cell", fontsize=10)
-    if path is not None:
-        fig.savefig(path, dpi=110)
-    return fig
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m pipeline.cases.regime_map",
-                                     description="print (and draw) the regime map of a store")
-    parser.add_argument("store")
-    parser.add_argument("--png", help="also save the two-panel figure here")
-    parser.add_argument("--no-chain", action="store_true",
-                        help="skip the infinite-chain gamma (faster)")
-    args = parser.parse_args(argv)
-    from pipeline.results.store import open_store
-
-    ds, _ = open_store(args.store)
-    table = regime_table(ds, chain=not args.no_chain)
-    print(format_regime_map(table))
-    if args.png:
-        fig_regime_map_marked(ds, table, args.png)
-        print(f"figure: {args.png}")
-    return 0
-
-
-__all__ = ["PAPER_K_ETA", "PAPER_SIGMA", "TruncatedNormalDelta", "effective_coupling",
-           "fig_regime_map_marked", "format_regime_map", "main", "paper_cell",
-           "point_disorder", "regime_table", "transition"]
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())
+__all__ = ["MODE", "N_LOWEST", "PAPER_K_ETA", "PAPER_SIGMA", "effective_coupling",
+           "format_regime_map", "paper_cell", "regime_table", "transition"]

@@ -20,6 +20,7 @@ from pipeline.report.figures import (
     fig_localization,
     fig_mode_shapes,
     fig_regime_map,
+    fig_regime_map_marked,
     fig_strong_probability,
 )
 from pipeline.report.registry import FigureContext, ReportFigure
@@ -40,6 +41,7 @@ __all__ = [
     "fig_localization",
     "fig_mode_shapes",
     "fig_regime_map",
+    "fig_regime_map_marked",
     "fig_strong_probability",
     "instability_table",
     "quantile_table",

@@ -27,6 +27,7 @@ from pipeline.report.figures.infinite_chain import fig_infinite_chain
 from pipeline.report.figures.localization import fig_localization
 from pipeline.report.figures.mode_shapes import draw_train_shape, fig_mode_shapes
 from pipeline.report.figures.regime_map import MAP_STATISTICS, fig_regime_map
+from pipeline.report.figures.regime_map_marked import fig_regime_map_marked
 from pipeline.report.figures.strong_probability import fig_strong_probability
 from pipeline.report.registry import ReportFigure
 
@@ -55,5 +56,6 @@ __all__ = [
     "fig_localization",
     "fig_mode_shapes",
     "fig_regime_map",
+    "fig_regime_map_marked",
     "fig_strong_probability",
 ]
