@@ -89,7 +89,20 @@ def study_path(model: str, column: str, study_dir: Path | None = None) -> Path:
 
 
 def cell_from_store(store: str | Path, model: str, column: str) -> Cell:
-    """P(strong in one of the lowest three modes) of a completed (or partial) store."""
+    """P(strong in one of the lowest three modes) of a completed (or partial) store.
+
+    Parameters
+    ----------
+    store : str or Path
+        The cell's store (:func:`pipeline.results.open_store`).
+    model, column : str
+        The cell: one of :data:`MODELS` and a key of :data:`COLUMNS`.
+
+    Returns
+    -------
+    Cell
+        Completed realizations, successes, the Wilson interval and the median largest gamma N.
+    """
     ds, _ = results.open_store(store)
     try:
         done = np.asarray(results.completed(ds).values, dtype=bool)

@@ -61,7 +61,18 @@ def _figure_of(result: dict[str, Any]) -> Figure:
 
 
 def study_summary_text(ds: xr.Dataset) -> str:
-    """The resolved study, pretty-printed JSON (for the report's reproducibility section)."""
+    """The resolved study, pretty-printed JSON (for the report's reproducibility section).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset (root attr ``study``).
+
+    Returns
+    -------
+    str
+        The study as indented JSON with sorted keys.
+    """
     return json.dumps(results.study_attrs(ds), indent=2, sort_keys=True)
 
 
