@@ -110,7 +110,7 @@ def test_stopped_store_reads_as_complete(modal_runs: dict[str, Path], tmp_path: 
     assert result.completion["stopping_stopped_early"] == 1
     assert "Stopping rule: 1 of 1 grid point(s) stopped" in result.html.read_text()
     with xr.open_zarr(path) as ds:
-        fig = fig_convergence(ds)
+        fig = fig_convergence(results.convergence_panels(ds))
     assert "localization_factor_mean[1]" == next(iter(fig["lines"]))  # the rule's statistic first
     half = fig["axes"][len(fig["lines"])]  # the extra panel: CI half-width against n
     labels = [ln.get_label() for ln in half.get_lines()]
