@@ -152,8 +152,8 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
     if "localization_class" in ds:
         cls = ds["localization_class"]
         nm = done.sum("realization")
-        ks = xr.concat([(cls == c).where(done, False).sum("realization") for c in LocalizationClass],
-                       dim="localization_class").assign_coords(
+        ks = xr.concat([(cls == c).where(done, False).sum("realization")
+                        for c in LocalizationClass], dim="localization_class").assign_coords(
             localization_class=[c.label for c in LocalizationClass])
         p, ci = _proportion(ks, nm.broadcast_like(ks), confidence)
         out["class_probability"] = _attrs(p, "1", "probability of each localization class")
