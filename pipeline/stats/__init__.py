@@ -1,9 +1,16 @@
 """Pure estimators on arrays: confidence intervals, empirical quantiles and densities, running
-Monte Carlo estimates. No store knowledge (:mod:`pipeline.results` applies them to stores)."""
+Monte Carlo estimates, subset simulation of rare events and FORM design points. No store
+knowledge (:mod:`pipeline.results` applies them to stores)."""
 
 from __future__ import annotations
 
 from pipeline.stats.empirical import histogram, quantiles
+from pipeline.stats.form import (
+    DesignPointSearch,
+    FormResult,
+    design_point_from_samples,
+    form_design_point,
+)
 from pipeline.stats.intervals import (
     CONFIDENCE,
     binom_ci,
@@ -19,19 +26,40 @@ from pipeline.stats.running import (
     running,
     statistic_kind,
 )
+from pipeline.stats.subset import SubsetSampler, subset_simulation
+from pipeline.stats.subset_stats import ARRAY_KEYS as SUBSET_ARRAY_KEYS
+from pipeline.stats.subset_stats import (
+    SubsetError,
+    SubsetOptions,
+    SubsetResult,
+    plain_mc_evaluations,
+    subset_estimate,
+)
 
 __all__ = [
     "CONFIDENCE",
     "CONVERGENCE_STATISTICS",
+    "SUBSET_ARRAY_KEYS",
+    "DesignPointSearch",
+    "FormResult",
     "RunningEstimate",
     "StatisticError",
+    "SubsetError",
+    "SubsetOptions",
+    "SubsetResult",
+    "SubsetSampler",
     "binom_ci",
     "bootstrap_ci",
+    "design_point_from_samples",
     "estimate",
+    "form_design_point",
     "histogram",
+    "plain_mc_evaluations",
     "quantiles",
     "running",
     "statistic_kind",
+    "subset_estimate",
+    "subset_simulation",
     "t_halfwidth",
     "wilson_interval",
 ]
