@@ -167,9 +167,12 @@ class SubsetResult:
     contains the target event, is what to report. Per level (length L): ``thresholds``,
     ``conditional_probabilities``, ``level_cov``, ``gamma``, ``acceptance``,
     ``level_evaluations``. ``final_z`` (N, d), ``final_y``, ``final_aux`` are the last level's
-    samples and ``failing`` their mask y < b*; ``z_mean``/``z_std`` and ``aux_mean``/``aux_std``
-    the mean and standard deviation over the failing ones (the disorder given the event; the
-    samples are correlated along chains, so std / sqrt(n) is not their standard error).
+    samples, ``failing`` their mask y < b* and ``final_lineage`` their level-0 ancestor;
+    ``z_mean``, ``z_std``, ``z_se`` (and ``aux_...``) the mean, standard deviation and the
+    standard error of the mean over the failing ones (the disorder given the event). The
+    failing samples descend from only ``n_lineages`` level-0 samples, so the standard error is
+    the cluster (ratio-estimator) one over lineages, sqrt(sum_i (S_i - n_i mean)^2) / n with
+    S_i, n_i the sum and count of lineage i: std / sqrt(n) would be several times too small.
     ``design_point`` is the failing sample of smallest |z| over all levels (NaN if none),
     ``design_beta`` its norm.
     """
@@ -195,10 +198,13 @@ class SubsetResult:
     final_y: FloatArray
     final_aux: FloatArray
     failing: BoolArray
+    final_lineage: IntArray
     z_mean: FloatArray
     z_std: FloatArray
+    z_se: FloatArray
     aux_mean: FloatArray
     aux_std: FloatArray
+    aux_se: FloatArray
     design_point: FloatArray
     design_beta: float
 
@@ -217,8 +223,9 @@ class SubsetResult:
         """Plain Monte Carlo evaluations for the same CoV: (1 - P) / (P cov^2)."""
         return plain_mc_evaluations(self.probability, self.cov)
 
-    def conditional(self, values: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Mean and standard deviation of ``values`` over the failing last-level samples.
+    def conditional(self, values: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Mean, standard deviation and standard error of the mean of ``values`` over the
+        failing last-level samples (the standard error clustered by lineage, as ``z_se``).
 
         Parameters
         ----------
@@ -228,14 +235,14 @@ class SubsetResult:
 
         Returns
         -------
-        mean, std : ndarray, shape values.shape[1:]
-            NaN without failing samples (std: with fewer than two).
+        mean, std, se : ndarray, shape values.shape[1:]
+            NaN without failing samples (std, se: with fewer than two).
         """
         v = np.asarray(values, dtype=float)
         if v.ndim == 0 or v.shape[0] != self.failing.size:
             raise SubsetError(f"values: shape {v.shape}; expected ({self.failing.size}, ...), "
                               "one row per last-level sample")
-        return _moments(v[self.failing])
+        return _moments(v[self.failing], self.final_lineage[self.failing])
 
 
 def plain_mc_evaluations(probability: float, cov: float) -> float:
@@ -315,42 +322,67 @@ def level_gamma(indicator: BoolArray, chain: IntArray) -> float:
     return gamma
 
 
-def lineage_cov(parent: IntArray, failing: BoolArray) -> tuple[float, int]:
-    """Genealogy CoV of a subset estimate (see the module docstring).
+def lineages(parent: IntArray) -> IntArray:
+    """The level-0 ancestor of every last-level sample.
 
     Parameters
     ----------
     parent : ndarray of int, shape (L, N)
         Per level, the seed's sample index in the previous level (level 0: unused).
+
+    Returns
+    -------
+    ndarray of int, shape (N,)
+    """
+    par = np.asarray(parent)
+    idx = np.arange(par.shape[1])
+    for k in range(par.shape[0] - 1, 0, -1):
+        idx = par[k][idx]
+    return np.asarray(idx, dtype=np.intp)
+
+
+def lineage_cov(lineage: IntArray, failing: BoolArray) -> tuple[float, int]:
+    """Genealogy CoV of a subset estimate (see the module docstring).
+
+    Parameters
+    ----------
+    lineage : ndarray of int, shape (N,)
+        Level-0 ancestor of each last-level sample (:func:`lineages`).
     failing : ndarray of bool, shape (N,)
         The last level's failing samples.
 
     Returns
     -------
     cov : float
-        sqrt(sum_i (c_i - c_mean)^2) / sum_i c_i over the level-0 samples i (inf without a
-        failing sample).
+        sqrt(sum_i (c_i - c_mean)^2) / sum_i c_i over the N level-0 samples i, c_i the failing
+        descendants of i (inf without a failing sample).
     n_lineages : int
         Level-0 samples with failing descendants.
     """
-    par = np.asarray(parent)
-    idx = np.flatnonzero(failing)
-    if idx.size == 0:
+    fail = np.asarray(failing, dtype=bool)
+    if not fail.any():
         return math.inf, 0
-    for k in range(par.shape[0] - 1, 0, -1):
-        idx = par[k][idx]
-    c = np.bincount(idx, minlength=par.shape[1]).astype(float)
+    c = np.bincount(np.asarray(lineage)[fail], minlength=fail.size).astype(float)
     total = float(c.sum())
     dev = c - total / c.size
     return math.sqrt(float(dev @ dev)) / total, int(np.count_nonzero(c))
 
 
-def _moments(v: FloatArray) -> tuple[FloatArray, FloatArray]:
-    shape = v.shape[1:]
-    if v.shape[0] == 0:
-        return np.full(shape, np.nan), np.full(shape, np.nan)
-    std = v.std(axis=0, ddof=1) if v.shape[0] > 1 else np.full(shape, np.nan)
-    return np.asarray(v.mean(axis=0)), np.asarray(std)
+def _moments(v: FloatArray, lineage: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    n, shape = v.shape[0], v.shape[1:]
+    nan = np.full(shape, np.nan)
+    if n == 0:
+        return nan, nan.copy(), nan.copy()
+    mean = v.mean(axis=0)
+    if n == 1:
+        return np.asarray(mean), nan, nan.copy()
+    # cluster standard error of a ratio estimator: residuals summed per lineage
+    _, grp = np.unique(lineage, return_inverse=True)
+    flat = (v - mean).reshape(n, -1)
+    sums = np.zeros((int(grp.max()) + 1, flat.shape[1]))
+    np.add.at(sums, grp, flat)
+    se = np.sqrt(np.sum(sums * sums, axis=0)).reshape(shape) / n
+    return np.asarray(mean), np.asarray(v.std(axis=0, ddof=1)), np.asarray(se)
 
 
 def subset_estimate(arrays: Mapping[str, np.ndarray], threshold: float, *,
@@ -395,11 +427,12 @@ def subset_estimate(arrays: Mapping[str, np.ndarray], threshold: float, *,
     cov = float(np.sqrt(np.sum(delta * delta)))
     bound = float(np.prod(p[:-1]) * int(np.asarray(arrays["n_below"])[-1]) / n)
     failing = y[-1] < threshold
-    cov_lin, n_lin = lineage_cov(np.asarray(arrays["parent"]), failing)
+    lineage = lineages(np.asarray(arrays["parent"]))
+    cov_lin, n_lin = lineage_cov(lineage, failing)
     ci = (lognormal_interval(prob, max(cov, cov_lin), confidence) if prob > 0
           else (0.0, bound))
-    z_mean, z_std = _moments(z[-1][failing])
-    aux_mean, aux_std = _moments(aux[-1][failing])
+    z_mean, z_std, z_se = _moments(z[-1][failing], lineage[failing])
+    aux_mean, aux_std, aux_se = _moments(aux[-1][failing], lineage[failing])
     fz = z[y < threshold]
     dp = (fz[int(np.argmin(np.einsum("ij,ij->i", fz, fz)))].copy() if fz.shape[0]
           else np.full(z.shape[-1], np.nan))
@@ -412,10 +445,12 @@ def subset_estimate(arrays: Mapping[str, np.ndarray], threshold: float, *,
         level_cov=delta, gamma=gamma,
         acceptance=np.asarray(arrays["acceptance"], dtype=float).copy(), level_evaluations=ev,
         final_z=z[-1].copy(), final_y=y[-1].copy(), final_aux=aux[-1].copy(), failing=failing,
-        z_mean=z_mean, z_std=z_std, aux_mean=aux_mean, aux_std=aux_std, design_point=dp,
+        final_lineage=lineage, z_mean=z_mean, z_std=z_std, z_se=z_se, aux_mean=aux_mean,
+        aux_std=aux_std, aux_se=aux_se, design_point=dp,
         design_beta=float(np.linalg.norm(dp)))
 
 
 __all__ = ["ARRAY_KEYS", "CONVERGED", "MAX_LEVELS", "PROPOSALS", "RUNNING", "STALLED",
            "SubsetError", "SubsetOptions", "SubsetResult", "check_int", "level_gamma",
-           "lineage_cov", "lognormal_interval", "plain_mc_evaluations", "subset_estimate"]
+           "lineage_cov", "lineages", "lognormal_interval", "plain_mc_evaluations",
+           "subset_estimate"]
