@@ -313,6 +313,8 @@ def test_ask_tell_protocol() -> None:
     ({"confidence": 1.5}, r"confidence: 1.5 is outside the allowed range \(0, 1\)"),
     ({"n_aux": -1}, r"n_aux: -1 is not an integer >= 0"),
     ({"spawn_prefix": (1, -2)}, r"spawn_prefix\[1\]: -2 is not an integer >= 0"),
+    ({"spawn_prefix": [1]}, r"spawn_prefix: \[1\] is not a tuple of integers"),
+    ({"p0": "0.1"}, r"p0: '0.1' is not a number"),
 ])
 def test_option_validation(kwargs: dict[str, object], message: str) -> None:
     base: dict[str, object] = {"dim": 4, "threshold": 0.0, "samples_per_level": 100}

@@ -8,8 +8,9 @@ Algorithm. Level 0 draws N independent samples. When a level is complete and at 
 N_c = N p0 of its samples lie below b*, the run stops with
 P = p_0 ... p_{m-1} n_fail / N. Otherwise the level's threshold b_k is the midpoint of the N_c-th
 and the (N_c + 1)-th smallest y (just above the N_c-th when the next one is +inf), its
-conditional probability is p_k = #{y < b_k} / N (N_c / N = p0 unless y ties at the quantile, as
-responses capped at u_max can), and the samples below b_k seed the next level's chains: each seed
+conditional probability is p_k = #{y < b_k} / N (N_c / N = p0 unless y ties at the quantile:
+responses capped at u_max, or a chain state repeated by rejected moves; then fewer samples lie
+below b_k = that value), and the samples below b_k seed the next level's chains: each seed
 grows a chain to N / n_seeds states (the seed is the first state, so a level costs
 N - n_seeds evaluations) by modified Metropolis (Au & Beck): per component, a Gaussian step of
 spread sigma_j accepted with the standard-normal density ratio; then the whole candidate is

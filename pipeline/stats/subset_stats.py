@@ -20,10 +20,17 @@ correlation within and between levels (at level 0 alone it is the binomial (1 - 
 rests on the ``n_lineages`` level-0 samples with failing descendants (about 20 at P = 1e-6 with
 N = 2000, p0 = 0.1) and becomes noisy when they are few.
 
-The interval is lognormal, P exp(-+ z_c sqrt(ln(1 + c^2))) with c = max(cov, cov_lineage): the
-estimator is a product of level estimates, right-skewed at these CoVs, and the interval keeps
-its lower end positive. With the Au-Beck CoV alone it covered the truth in 88-92 % of the
-seeds at 95 % on the analytic cases; with the maximum in 93-97 % (benchmarks/bench_subset.py).
+Both under-estimate at 1e-6 (N = 2000, p0 = 0.1, linear limit state over 100 seeds: true CoV
+0.35, Au-Beck 0.25, lineage 0.29, fully correlated 0.62; the lineage estimate is low in most
+runs, not just noisy, also with thresholds fixed in advance), so an interval from either covers
+the truth in only 79-94 % of the seeds at 95 %. The interval is therefore lognormal,
+P exp(-+ z_c sqrt(ln(1 + c^2))), from ``cov_interval`` c = sqrt(max(cov, cov_lineage) cov_upper),
+the geometric mean of the better estimate and the fully correlated bound; the lognormal form
+because the estimator is a product of level estimates, right-skewed at these CoVs, and so
+that the lower end stays positive. A heuristic, and conservative: over 100 seeds at 95 % it
+covered the truth in 98-100 % of the runs on the linear (d = 16, 32; 1e-3, 1e-6) and sphere
+(1e-6) cases, where the Au-Beck CoV alone gave 79-96 %, max(Au-Beck, lineage) 83-98 %; on a
+strongly curved paraboloid (true CoV 1.15, Au-Beck 0.30) 86 % (benchmarks/bench_subset.py).
 """
 
 from __future__ import annotations
@@ -125,8 +132,15 @@ class SubsetOptions:
         check_int("max_levels", self.max_levels, 1)
         check_int("seed", self.seed, 0)
         check_int("n_aux", self.n_aux, 0)
+        if not isinstance(self.spawn_prefix, tuple):
+            raise SubsetError(f"spawn_prefix: {self.spawn_prefix!r} is not a tuple of integers")
         for i, k in enumerate(self.spawn_prefix):
             check_int(f"spawn_prefix[{i}]", k, 0)
+        for name, v in (("threshold", self.threshold), ("p0", self.p0),
+                        ("target_acceptance", self.target_acceptance),
+                        ("initial_scale", self.initial_scale), ("confidence", self.confidence)):
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+                raise SubsetError(f"{name}: {v!r} is not a number")
         if not math.isfinite(self.threshold):
             raise SubsetError(f"threshold: {self.threshold!r} is not a finite number")
         if not 0.0 < self.p0 <= 0.5:
@@ -160,8 +174,8 @@ class SubsetResult:
     ``probability`` is prod_k p_k; ``cov`` the Au-Beck coefficient of variation with
     independent levels (it under-estimates: see the module docstring), ``cov_upper`` the one
     with fully correlated levels, ``cov_lineage`` the genealogy estimate (from
-    ``n_lineages`` level-0 ancestors), ``ci`` the lognormal interval from the larger of
-    ``cov`` and ``cov_lineage``. Unless
+    ``n_lineages`` level-0 ancestors), ``ci`` the lognormal interval from ``cov_interval`` =
+    sqrt(max(cov, cov_lineage) cov_upper). Unless
     ``status == "converged"`` the estimate is not reliable (it may be 0, then ``ci`` is
     (0, bound)) and ``bound`` = the estimated probability of the last level's event, which
     contains the target event, is what to report. Per level (length L): ``thresholds``,
@@ -181,6 +195,7 @@ class SubsetResult:
     cov: float
     cov_upper: float
     cov_lineage: float
+    cov_interval: float
     n_lineages: int
     ci: tuple[float, float]
     confidence: float
@@ -429,8 +444,9 @@ def subset_estimate(arrays: Mapping[str, np.ndarray], threshold: float, *,
     failing = y[-1] < threshold
     lineage = lineages(np.asarray(arrays["parent"]))
     cov_lin, n_lin = lineage_cov(lineage, failing)
-    ci = (lognormal_interval(prob, max(cov, cov_lin), confidence) if prob > 0
-          else (0.0, bound))
+    cov_upper = float(np.sum(delta))
+    cov_ci = math.sqrt(max(cov, cov_lin) * cov_upper)
+    ci = lognormal_interval(prob, cov_ci, confidence) if prob > 0 else (0.0, bound)
     z_mean, z_std, z_se = _moments(z[-1][failing], lineage[failing])
     aux_mean, aux_std, aux_se = _moments(aux[-1][failing], lineage[failing])
     fz = z[y < threshold]
@@ -438,7 +454,8 @@ def subset_estimate(arrays: Mapping[str, np.ndarray], threshold: float, *,
           else np.full(z.shape[-1], np.nan))
     ev = np.asarray(arrays["evaluations"]).astype(np.intp)
     return SubsetResult(
-        probability=prob, cov=cov, cov_upper=float(np.sum(delta)), cov_lineage=cov_lin,
+        probability=prob, cov=cov, cov_upper=cov_upper, cov_lineage=cov_lin,
+        cov_interval=cov_ci,
         n_lineages=n_lin, ci=ci,
         confidence=confidence, status=status, bound=bound, evaluations=int(ev.sum()),
         threshold=float(threshold), thresholds=thr.copy(), conditional_probabilities=p,
