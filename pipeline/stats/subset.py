@@ -29,7 +29,11 @@ standard deviation of the seeds' component j, and ln lambda moved by (a_s - a*) 
 each round s from the round's acceptance a_s over all chains (a* = 0.44), lambda carried from
 level to level, starting at 0.6: the adaptive scaling of Papaioannou et al. (2015), adapted
 over lock-step rounds instead of over groups of chains run one after another. ``"unit"``:
-sigma_j = 1 throughout (Au & Beck's fixed spread). benchmarks/bench_subset.py compares them.
+sigma_j = 1 throughout (Au & Beck's fixed spread). At 1e-6 (N = 2000, 100 seeds, linear d = 32
+and sphere d = 16; benchmarks/bench_subset.py) the adaptive spread keeps the acceptance at
+0.41-0.43 where the unit one falls to 0.27-0.33 (0.1 at the deepest levels), the chain
+correlation gamma at 1.9-2.1 instead of 2.6-3.1, and the empirical CoV at 0.33-0.35 instead
+of 0.40-0.42, for the same evaluations: it is the default.
 
 Random numbers. Level 0 sample i draws ``standard_normal(d)`` from
 ``Generator(PCG64(SeedSequence(seed, spawn_key=(*prefix, 0, i, 0))))``; step s of chain c at
