@@ -23,13 +23,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from pipeline.codes import BoolArray, FloatArray
 from pipeline.localization.lyapunov import LyapunovAccumulator
 from pipeline.localization.transfer import car_masses, cell_matrix
 from pipeline.model.parameters import TrainParameters
-
-FloatArray = NDArray[np.float64]
 
 CELL_PROPERTIES: tuple[str, ...] = ("mass", "inertia", "k_fb", "k_f", "k_b", "k_alpha", "k_eta")
 
@@ -257,7 +256,12 @@ def ordered_exponents(params: Nominal, omega: ArrayLike) -> FloatArray:
     return np.asarray(-np.sort(-lam, axis=-1))
 
 
-def pass_band(params: Nominal, omega: ArrayLike, tol: float = 1e-7) -> NDArray[np.bool_]:
+def pass_band(params: Nominal, omega: ArrayLike, tol: float = 1e-7) -> BoolArray:
     """True where the ordered cell has a propagating wave (an eigenvalue with |lambda| = 1)."""
     ex = ordered_exponents(params, omega)
     return np.asarray(np.min(np.abs(ex), axis=-1) <= tol)
+
+
+__all__ = ["CELL_PROPERTIES", "ChainGamma", "Distribution", "Nominal", "Normal", "Uniform",
+           "cell_matrices", "infinite_chain_gamma", "nominal_cell", "ordered_exponents",
+           "pass_band"]

@@ -27,9 +27,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from pipeline.codes import FloatArray
 
 #: Largest allowed bound on the growth ratio between frame columns within one block.
 GROWTH_BUDGET = 1e8
@@ -251,3 +251,6 @@ def lyapunov_exponents(transfer_matrices: ArrayLike, reorth_every: int | None = 
                               reorth_every=reorth_every)
     acc.update(T)
     return acc.exponents()
+
+
+__all__ = ["GROWTH_BUDGET", "MAX_INTERVAL", "LyapunovAccumulator", "lyapunov_exponents"]

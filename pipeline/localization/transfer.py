@@ -44,11 +44,10 @@ reciprocal), so its eigenvalues and Lyapunov exponents come in reciprocal / +- p
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from pipeline.codes import FloatArray
 from pipeline.model.parameters import TrainParameters
-
-FloatArray = NDArray[np.float64]
 
 #: The symplectic form preserved by the 4x4 train transfer matrices.
 SYMPLECTIC_FORM = np.array(
@@ -202,3 +201,8 @@ def mono_coupled_theta_to_omega2(theta: ArrayLike, coupling: ArrayLike) -> Float
     """Omega^2 = 1 + 2R - 2R cos(theta) of the ordered mono-coupled chain's pass band."""
     R = np.asarray(coupling, dtype=float)
     return np.asarray(1.0 + 2 * R - 2 * R * np.cos(np.asarray(theta, dtype=float)))
+
+
+__all__ = ["SYMPLECTIC_FORM", "car_masses", "car_matrix", "cell_matrix", "coupler_matrix",
+           "free_free_determinant", "mono_coupled_theta_to_omega2", "mono_coupled_transfer",
+           "train_transfer_matrices"]
