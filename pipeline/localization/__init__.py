@@ -1,8 +1,10 @@
 """Localization of modes: finite-train measures and Lyapunov exponents of infinite chains.
 
-Layering: uses :mod:`pipeline.model` (parameters) only; the Monte Carlo engine calls
-:func:`mode_measures` per block of realizations and :func:`infinite_chain_gamma` for the
-infinite-chain reference gamma(omega).
+Layering: uses :mod:`pipeline.codes` and :mod:`pipeline.model` (parameters) only; the Monte
+Carlo engine calls :func:`mode_measures` per block of realizations and
+:func:`infinite_chain_gamma` for the infinite-chain reference gamma(omega). :data:`MEASURES`
+declares the per-mode measures (name, units, description, dtype, stored or derived); the store
+schema derives its variables from it.
 """
 
 from __future__ import annotations
@@ -22,12 +24,15 @@ from pipeline.localization.lyapunov import LyapunovAccumulator, lyapunov_exponen
 from pipeline.localization.measures import (
     CLASS_NAMES,
     EXTENDED,
+    MEASURES,
     NOISE_FLOOR,
     STRONG,
     STRONG_GAMMA_N,
     STRONG_PR,
     WEAK,
     WEAK_MAC,
+    Measure,
+    ModeData,
     car_amplitudes,
     localization_class,
     localization_factor,
@@ -53,6 +58,7 @@ __all__ = [
     "CELL_PROPERTIES",
     "CLASS_NAMES",
     "EXTENDED",
+    "MEASURES",
     "NOISE_FLOOR",
     "STRONG",
     "STRONG_GAMMA_N",
@@ -62,6 +68,8 @@ __all__ = [
     "WEAK_MAC",
     "ChainGamma",
     "LyapunovAccumulator",
+    "Measure",
+    "ModeData",
     "Normal",
     "Uniform",
     "car_amplitudes",
