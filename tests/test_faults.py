@@ -24,20 +24,20 @@ import xarray as xr
 import zarr
 from _study_helpers import ROOT, pipeline_cmd, science, subprocess_env, write_study
 
+from pipeline.codes import SolverFlag
 from pipeline.dynamics import stability
 from pipeline.dynamics.modal import ModalResult
 from pipeline.study import BlockTask, compute_block, resolve_study, run_study
 from pipeline.study import kernel as kernel_module
-from pipeline.study.schema import (
-    MODAL_ILL_CONDITIONED,
-    MODAL_INVALID,
-    MODAL_RESIDUAL,
-    MODE_AMBIGUOUS,
-    ONSET_INCONSISTENT,
-    SEARCH_FAILED,
-    STABILITY_INVALID,
-)
 from pipeline.study.verify import verify_store
+
+MODAL_ILL_CONDITIONED = SolverFlag.ILL_CONDITIONED
+MODAL_INVALID = SolverFlag.MODAL_INVALID
+MODAL_RESIDUAL = SolverFlag.MODAL_RESIDUAL
+MODE_AMBIGUOUS = SolverFlag.MODE_AMBIGUOUS
+ONSET_INCONSISTENT = SolverFlag.ONSET_INCONSISTENT
+SEARCH_FAILED = SolverFlag.SEARCH_FAILED
+STABILITY_INVALID = SolverFlag.STABILITY_INVALID
 
 # ------------------------------------------------------------------ worker killed mid-task
 #: 16-car LTB up to u = 9.5: ~0.15 s per realization, so a block of 5 is ~0.7 s in flight.

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from _study_helpers import study
 
+from pipeline.codes import InstabilityKind
 from pipeline.dynamics.modal import modal_analysis
 from pipeline.dynamics.stability import critical_speed, eigenvalue_loci
 from pipeline.model import TrainParameters
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
 from pipeline.study.disorder import member_parameters
 from pipeline.study.kernel import branch_labels, measures_function
-from pipeline.study.schema import KIND_CODES
 
 
 def test_block_matches_direct_solves() -> None:
@@ -32,7 +32,7 @@ def test_block_matches_direct_solves() -> None:
         np.testing.assert_allclose(out["frequency"][b], modal.omega, rtol=1e-12)
         np.testing.assert_allclose(out["mode_shape"][b], modal.end_displacements, atol=1e-10)
         cs = critical_speed(member, 8.8, du=0.8)
-        assert out["instability_kind"][b] == KIND_CODES[cs.kind]
+        assert out["instability_kind"][b] == InstabilityKind[cs.kind.upper()]
         assert out["instability_mode"][b] == cs.mode
         assert out["n_solves"][b] > 0  # the batched search may spend other solves
         if cs.kind == "none":

@@ -30,10 +30,10 @@ from pipeline.study.store import (
     StoreWriter,
     blank_rows,
     check_resumable,
-    create_store,
     is_store,
     read_state,
 )
+from pipeline.study.template import create_store
 
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 SCHEDULER_TIMEOUT = 10.0  # s to reach a --scheduler before giving up

@@ -25,27 +25,21 @@ The checks, all cheap next to the solves they check:
 - the search's own flags (the batched fast search returns one per realization);
 - finiteness: an unflagged realization must have finite values wherever the schema does not
   give NaN a meaning (critical speed and onset frequency of a stable realization).
+
+Which variables each summary bit invalidates, and what NaN means for each, are declared in
+:data:`pipeline.study.schema.VARIABLES`; the guards derive them from there. The checks take
+the block's batch.
 """
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
+from pipeline.codes import BoolArray, InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics.modal import ModalResult
 from pipeline.dynamics.tracking import state_eig
-from pipeline.model.matrices import TrainBatch, solver_parts
-from pipeline.study.schema import (
-    KIND_CODES,
-    MODAL_ILL_CONDITIONED,
-    MODAL_INVALID,
-    MODAL_RESIDUAL,
-    MODE_AMBIGUOUS,
-    ONSET_INCONSISTENT,
-    SEARCH_FAILED,
-    STABILITY_INVALID,
-)
+from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
+from pipeline.study.schema import INVALIDATED, VARIABLES, Nan
 
 Arrays = dict[str, np.ndarray]
 
@@ -57,29 +51,43 @@ STABLE_RE_TOL = 1e-10  # absolute floor, as pipeline.dynamics.stability's thresh
 STABLE_RE_REL = 1e-9  # ... or relative to the largest |lambda|
 STABLE_SPOT_CHECKS = (0.25, 0.5, 0.75, 1.0)  # fractions of u_max where "stable" is checked
 
+_F = SolverFlag
 #: variables invalidated by each summary bit (the rest of a realization stays valid)
-MODAL_VARIABLES = ("frequency", "mode_shape", "participation_ratio", "localization_factor",
-                   "localization_length", "peak_car", "mac_ordered", "mac_best",
-                   "mac_best_mode", "localization_class")
-STABILITY_VARIABLES = ("critical_speed", "critical_speed_kmh", "instability_kind",
-                       "instability_mode", "onset_frequency")
-_NAN_MEANS_STABLE = ("critical_speed", "critical_speed_kmh", "onset_frequency")
+MODAL_VARIABLES = INVALIDATED[_F.MODAL_INVALID]
+STABILITY_VARIABLES = INVALIDATED[_F.STABILITY_INVALID]
+#: the reason bit added to a summary bit when a value is not finite where it must be
+_NONFINITE_REASON = {_F.MODAL_INVALID: _F.MODAL_RESIDUAL,
+                     _F.STABILITY_INVALID: _F.ONSET_INCONSISTENT}
 
-# fast-search flag bits (pipeline.dynamics.search) -> solver_flag bits
+#: the search's flag bits (pipeline.dynamics.search) -> solver_flag bits
 _SEARCH_FLAG_MAP = {
-    1: ONSET_INCONSISTENT | STABILITY_INVALID,  # residual of the critical pair
-    2: SEARCH_FAILED | STABILITY_INVALID,  # bracket collapsed / solve budget spent
-    4: MODE_AMBIGUOUS,  # mode number uncertain; u and the frequency stay
-    8: SEARCH_FAILED | STABILITY_INVALID,  # K0 not positive definite / labelling failed
+    SearchFlag.RESIDUAL: _F.ONSET_INCONSISTENT | _F.STABILITY_INVALID,  # the critical pair's
+    SearchFlag.BRACKET: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # bracket / budget spent
+    SearchFlag.AMBIGUOUS: _F.MODE_AMBIGUOUS,  # mode number uncertain; u, frequency stay
+    SearchFlag.DEGENERATE: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # K0 not pos. definite
 }
+_SEARCH_KNOWN = int(sum(_SEARCH_FLAG_MAP))  # an int: ~ of an IntFlag stays within its bits
 
 
-def _flags(mask: np.ndarray, bits: int) -> np.ndarray:
+def _flags(mask: BoolArray, bits: int) -> np.ndarray:
     return np.where(mask, bits, 0).astype(np.int8)
 
 
 def modal_flags(batch: TrainBatch, modal: ModalResult) -> np.ndarray:
-    """Residual and conditioning bits of the stored modes, per realization (B,) int8."""
+    """Residual and conditioning bits of the stored modes, per realization.
+
+    Parameters
+    ----------
+    batch : TrainBatch
+        The block's realizations.
+    modal : ModalResult
+        The block's modes (in the full 2N DOFs).
+
+    Returns
+    -------
+    numpy.ndarray
+        (B,) int8 solver_flag bits.
+    """
     parts, T = solver_parts(batch)
     q = np.asarray(modal.shapes, dtype=float)
     w2 = np.asarray(modal.omega, dtype=float) ** 2
@@ -100,15 +108,25 @@ def modal_flags(batch: TrainBatch, modal: ModalResult) -> np.ndarray:
               & np.all(np.isfinite(modal.end_displacements), axis=(-3, -2, -1)))
     bad_residual = ~finite | ~np.all(backward <= MODAL_RESIDUAL_MAX, axis=-1)
     ill = ~np.all(relative <= CONDITION_MAX, axis=-1)  # NaN or w^2 <= 0 count as ill too
-    return (_flags(bad_residual, MODAL_RESIDUAL | MODAL_INVALID)
-            | _flags(ill & ~bad_residual, MODAL_ILL_CONDITIONED | MODAL_INVALID))
+    return (_flags(bad_residual, _F.MODAL_RESIDUAL | _F.MODAL_INVALID)
+            | _flags(ill & ~bad_residual, _F.ILL_CONDITIONED | _F.MODAL_INVALID))
 
 
 def conditioning_flags(batch: TrainBatch, modal_bits: np.ndarray | None) -> np.ndarray:
     """Ill-conditioning of the u = 0 problem, which makes the critical speed unreliable too.
 
-    ``modal_bits``: :func:`modal_flags` of the block when the modal analysis ran (else the
-    modes are computed here for the check).
+    Parameters
+    ----------
+    batch : TrainBatch
+        The block's realizations.
+    modal_bits : numpy.ndarray or None
+        :func:`modal_flags` of the block when the modal analysis ran (else the modes are
+        computed here for the check).
+
+    Returns
+    -------
+    numpy.ndarray
+        (B,) int8 solver_flag bits.
     """
     if modal_bits is None:
         from pipeline.dynamics.modal import modal_analysis
@@ -116,20 +134,35 @@ def conditioning_flags(batch: TrainBatch, modal_bits: np.ndarray | None) -> np.n
         with np.errstate(all="ignore"):
             modal_bits = modal_flags(batch, modal_analysis(batch))
     # a failed modal check leaves the conditioning unknown: the critical speed goes too
-    return (_flags((modal_bits & MODAL_ILL_CONDITIONED) != 0,
-                   MODAL_ILL_CONDITIONED | STABILITY_INVALID)
-            | _flags((modal_bits & MODAL_RESIDUAL) != 0, MODAL_RESIDUAL | STABILITY_INVALID))
+    return (_flags((modal_bits & _F.ILL_CONDITIONED) != 0,
+                   _F.ILL_CONDITIONED | _F.STABILITY_INVALID)
+            | _flags((modal_bits & _F.MODAL_RESIDUAL) != 0,
+                     _F.MODAL_RESIDUAL | _F.STABILITY_INVALID))
 
 
-def search_flags(raw: Any, size: int) -> np.ndarray:
-    """Map the batched search's per-realization flag (None: no flags) to solver_flag bits."""
+def search_flags(raw: np.ndarray | None, size: int) -> np.ndarray:
+    """Map the batched search's per-realization flag to solver_flag bits.
+
+    Parameters
+    ----------
+    raw : numpy.ndarray or None
+        The search's ``flag`` (:class:`~pipeline.codes.SearchFlag` bits), (B,); None: no
+        flags.
+    size : int
+        B.
+
+    Returns
+    -------
+    numpy.ndarray
+        (B,) int8 solver_flag bits (unknown search bits count as a failed search).
+    """
     out = np.zeros(size, dtype=np.int8)
     if raw is None:
         return out
     raw = np.asarray(raw).astype(np.int64).reshape(size)
     for bit, mapped in _SEARCH_FLAG_MAP.items():
         out |= _flags((raw & bit) != 0, mapped)
-    out |= _flags((raw & ~sum(_SEARCH_FLAG_MAP)) != 0, SEARCH_FAILED | STABILITY_INVALID)
+    out |= _flags((raw & ~_SEARCH_KNOWN) != 0, _F.SEARCH_FAILED | _F.STABILITY_INVALID)
     return out
 
 
@@ -137,7 +170,21 @@ def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | 
                 ) -> np.ndarray:
     """Consistency of each reported onset (or of "stable up to u_max") with A(u)'s spectrum.
 
-    ``skip``: realizations already invalid (not checked).
+    Parameters
+    ----------
+    batch : TrainBatch
+        The block's realizations.
+    cs : dict
+        ``critical_speed``, ``instability_kind`` and ``onset_frequency`` of the block.
+    u_max : float
+        Upper end of the searched speeds.
+    skip : numpy.ndarray or None
+        (B,) bool: realizations already invalid (not checked).
+
+    Returns
+    -------
+    numpy.ndarray
+        (B,) int8 solver_flag bits.
     """
     parts, _ = solver_parts(batch)
     u = np.asarray(cs["critical_speed"], dtype=float)
@@ -146,10 +193,11 @@ def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | 
     B = u.shape[0]
     bad = np.zeros(B, dtype=bool)
     todo = np.ones(B, dtype=bool) if skip is None else ~np.asarray(skip, dtype=bool)
+    none = kind == InstabilityKind.NONE
     with np.errstate(all="ignore"):
-        onset = todo & (kind != KIND_CODES["none"]) & np.isfinite(u)
-        stable = todo & (kind == KIND_CODES["none"])
-        bad |= todo & (kind != KIND_CODES["none"]) & ~np.isfinite(u)
+        onset = todo & ~none & np.isfinite(u)
+        stable = todo & none
+        bad |= todo & ~none & ~np.isfinite(u)
         if np.any(onset):
             idx = np.flatnonzero(onset)
             h = ONSET_STEP * np.maximum(1.0, u[idx])
@@ -159,7 +207,7 @@ def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | 
             re_lo = lo.real.max(axis=-1)
             j = np.argmax(hi.real, axis=-1)
             top = hi[np.arange(idx.size), j]
-            want = np.where(kind[idx] == KIND_CODES["divergence"], 0.0, freq[idx])
+            want = np.where(kind[idx] == InstabilityKind.DIVERGENCE, 0.0, freq[idx])
             ok = ((top.real > 0) & (re_lo < 0.5 * top.real)
                   & (np.abs(np.abs(top.imag) - want)
                      <= ONSET_FREQUENCY_TOL * (1.0 + np.abs(want))))
@@ -171,22 +219,34 @@ def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | 
                 lam, _ = state_eig(sub, np.full(idx.size, frac * float(u_max)), vectors=False)
                 tol = np.maximum(STABLE_RE_TOL, STABLE_RE_REL * np.abs(lam).max(axis=-1))
                 bad[idx] |= ~(lam.real.max(axis=-1) <= tol)
-    return _flags(bad, ONSET_INCONSISTENT | STABILITY_INVALID)
+    return _flags(bad, _F.ONSET_INCONSISTENT | _F.STABILITY_INVALID)
 
 
-def _subset(parts: Any, idx: np.ndarray) -> Any:
-    return type(parts)(*(getattr(parts, f)[idx] for f in ("M", "C0", "C1", "K0", "K2")))
+def _subset(parts: MatrixParts, idx: np.ndarray) -> MatrixParts:
+    return MatrixParts(parts.M[idx], parts.C0[idx], parts.C1[idx], parts.K0[idx], parts.K2[idx])
 
 
 def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
-    """Bits for realizations holding a NaN (or inf) the schema gives no meaning."""
+    """Bits for realizations holding a NaN (or inf) the schema gives no meaning.
+
+    Parameters
+    ----------
+    out : dict
+        A block's results, realization first.
+    size : int
+        B.
+
+    Returns
+    -------
+    numpy.ndarray
+        (B,) int8 solver_flag bits.
+    """
     B = size
     bits = np.zeros(B, dtype=np.int8)
     stable = None
     if "instability_kind" in out:
-        stable = np.asarray(out["instability_kind"]) == KIND_CODES["none"]
-    for names, summary in ((MODAL_VARIABLES, MODAL_INVALID | MODAL_RESIDUAL),
-                           (STABILITY_VARIABLES, STABILITY_INVALID | ONSET_INCONSISTENT)):
+        stable = np.asarray(out["instability_kind"]) == InstabilityKind.NONE
+    for summary, names in INVALIDATED.items():
         for name in names:
             if name not in out:
                 continue
@@ -194,35 +254,61 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
             if arr.dtype.kind != "f":
                 continue
             flat = arr.reshape(B, -1)
-            if name == "localization_length":  # inf: a flat envelope (gamma = 0)
+            nan = VARIABLES[name].nan
+            if nan is Nan.FLAT:  # inf is a value (gamma = 0), NaN is not
                 good = ~np.isnan(flat).any(axis=1)
-            elif name in _NAN_MEANS_STABLE and stable is not None:
+            elif nan is Nan.STABLE and stable is not None:
                 good = np.where(stable, np.isnan(flat).all(axis=1),
                                 np.isfinite(flat).all(axis=1))
             else:
                 good = np.isfinite(flat).all(axis=1)
-            bits |= _flags(~good, summary)
+            bits |= _flags(~good, summary | _NONFINITE_REASON[summary])
     return bits
 
 
 def invalidate(out: Arrays, flag: np.ndarray) -> Arrays:
-    """NaN (floats) or 0 (integers) for the variables each realization's flag invalidates."""
-    groups = ((MODAL_VARIABLES, (flag & MODAL_INVALID) != 0),
-              (STABILITY_VARIABLES, (flag & STABILITY_INVALID) != 0))
-    for names, mask in groups:
+    """Fill values (NaN for floats, 0 for integers) where each realization's flag says.
+
+    Parameters
+    ----------
+    out : dict
+        A block's results, realization first.
+    flag : numpy.ndarray
+        (B,) solver_flag of the block.
+
+    Returns
+    -------
+    dict
+        ``out``, the invalidated variables replaced by copies.
+    """
+    for bit, names in INVALIDATED.items():
+        mask = (flag & bit) != 0
         if not np.any(mask):
             continue
         for name in names:
             if name not in out:
                 continue
             arr = np.array(out[name], copy=True)
-            arr[mask] = np.nan if arr.dtype.kind == "f" else 0
+            arr[mask] = VARIABLES[name].fill
             out[name] = arr
     return out
 
 
 def guard(out: Arrays, flag: np.ndarray) -> Arrays:
-    """Add the finiteness bits, invalidate what the flags say and store ``solver_flag``."""
+    """Add the finiteness bits, invalidate what the flags say and store ``solver_flag``.
+
+    Parameters
+    ----------
+    out : dict
+        A block's results, realization first.
+    flag : numpy.ndarray
+        (B,) solver_flag bits found so far.
+
+    Returns
+    -------
+    dict
+        ``out`` with invalid values replaced and ``solver_flag`` added.
+    """
     flag = flag | nonfinite_flags(out, flag.shape[0])
     out = invalidate(out, flag)
     out["solver_flag"] = flag.astype(np.int8)
@@ -233,7 +319,12 @@ __all__ = [
     "CONDITION_MAX",
     "MODAL_RESIDUAL_MAX",
     "MODAL_VARIABLES",
+    "ONSET_FREQUENCY_TOL",
+    "ONSET_STEP",
     "STABILITY_VARIABLES",
+    "STABLE_RE_REL",
+    "STABLE_RE_TOL",
+    "STABLE_SPOT_CHECKS",
     "conditioning_flags",
     "guard",
     "invalidate",

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.codes import InstabilityKind, SolverFlag
 from pipeline.dynamics import stability
 from pipeline.dynamics.modal import ModalResult, modal_analysis
 from pipeline.model.matrices import TrainBatch, assemble
@@ -26,14 +27,7 @@ from pipeline.study import guards
 from pipeline.study.config import CriticalSpeedAnalysis, LociAnalysis
 from pipeline.study.disorder import disordered_batch, draw_factors
 from pipeline.study.resolve import StudyPoint
-from pipeline.study.schema import (
-    KIND_CODES,
-    MEASURE_KEYS,
-    MODAL_INVALID,
-    SEARCH_FAILED,
-    STABILITY_INVALID,
-    factor_name,
-)
+from pipeline.study.schema import MEASURE_KEYS, factor_name
 
 Arrays = dict[str, np.ndarray]
 
@@ -113,11 +107,7 @@ def _measures(modal: ModalResult, batch: TrainBatch, reference: ModalResult,
         return {}
     M = assemble(batch).M
     raw = fn(modal.end_displacements, modal.shapes, M, reference.shapes)
-    out = {name: np.asarray(raw[key]) for name, key in MEASURE_KEYS.items()
-                   if key in raw}
-    if "best_match" in raw:
-        out["mac_best_mode"] = np.asarray(raw["best_match"]) + 1
-    return out
+    return {name: np.asarray(raw[key]) for name, key in MEASURE_KEYS.items() if key in raw}
 
 
 def _batch_search() -> Callable[..., Any] | None:
@@ -136,7 +126,8 @@ def _kind_codes(kind: Any) -> np.ndarray:
     arr = np.asarray(kind)
     if arr.dtype.kind in "iub":
         return arr.astype(np.int8)
-    return np.array([KIND_CODES[str(k)] for k in arr.ravel()], dtype=np.int8).reshape(arr.shape)
+    return np.array([InstabilityKind[str(k).upper()] for k in arr.ravel()], dtype=np.int8
+                    ).reshape(arr.shape)
 
 
 def _critical_speeds(batch: TrainBatch, spec: CriticalSpeedAnalysis) -> tuple[Arrays, np.ndarray]:
@@ -173,11 +164,12 @@ def _critical_speeds(batch: TrainBatch, spec: CriticalSpeedAnalysis) -> tuple[Ar
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             failed[i] = True
             continue
-        u[i], kind[i], mode[i] = cs.u, KIND_CODES[cs.kind], cs.mode
+        u[i], kind[i], mode[i] = cs.u, InstabilityKind[cs.kind.upper()], cs.mode
         freq[i], solves[i] = cs.frequency, cs.n_solves
     out = {"critical_speed": u, "instability_kind": kind, "instability_mode": mode,
            "onset_frequency": freq, "n_solves": solves}
-    return out, np.where(failed, SEARCH_FAILED | STABILITY_INVALID, 0).astype(np.int8)
+    failed_bits = SolverFlag.SEARCH_FAILED | SolverFlag.STABILITY_INVALID
+    return out, np.where(failed, failed_bits, 0).astype(np.int8)
 
 
 def _canonical_branches(br: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -233,14 +225,15 @@ def _compute_block(task: BlockTask) -> Arrays:
         flag |= modal_bits
         if task.measures:
             reference = _modal(TrainBatch.from_parameters(base), an.modal.n_modes)
-            out.update(_measures(modal, batch, reference, valid=(flag & MODAL_INVALID) == 0))
+            valid = (flag & SolverFlag.MODAL_INVALID) == 0
+            out.update(_measures(modal, batch, reference, valid=valid))
     if an.critical_speed is not None:
         cs, cs_flag = _critical_speeds(batch, an.critical_speed)
         cs["critical_speed_kmh"] = _scales_kmh(base, cs["critical_speed"])
         out.update(cs)
         flag |= cs_flag | guards.conditioning_flags(batch, modal_bits)
         flag |= guards.onset_flags(batch, cs, an.critical_speed.u_max,
-                                   skip=(flag & STABILITY_INVALID) != 0)
+                                   skip=(flag & SolverFlag.STABILITY_INVALID) != 0)
     return guards.guard(out, flag)
 
 

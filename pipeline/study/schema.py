@@ -1,4 +1,9 @@
-"""The store's variables, declared once: dims, dtype, units, description, CF attrs.
+"""The store's variables, declared once: dims, dtype, units, long_name, fill value, CF attrs,
+which solver_flag bit invalidates it and what NaN means for it.
+
+The writer and template (:mod:`pipeline.study.template`, :mod:`pipeline.study.store`), the
+guards (:mod:`pipeline.study.guards`) and ``pipeline verify`` derive from these declarations;
+the per-mode localization measures come from :data:`pipeline.localization.MEASURES`.
 
 Dims listed here exclude the sweep dims, which every variable gets in front. Groups:
 ``block`` variables have a ``realization`` dim and are written one block of realizations at a
@@ -9,23 +14,22 @@ once per grid point when its rule decides.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.codes import InstabilityKind, SolverFlag, enum_attrs, flag_attrs
+from pipeline.localization.measures import MEASURES, Measure
 
 SCHEMA_VERSION = 1
 
-KIND_CODES = {"none": 0, "flutter": 1, "divergence": 2}
-KIND_ATTRS: dict[str, Any] = {
-    "flag_values": [0, 1, 2],
-    "flag_meanings": "none flutter divergence",
-}
-# solver_flag bits (pipeline.study.guards): 1 and 2 say which values are NaN (0 for integers)
-MODAL_INVALID, STABILITY_INVALID, MODAL_RESIDUAL, MODAL_ILL_CONDITIONED = 1, 2, 4, 8
-ONSET_INCONSISTENT, SEARCH_FAILED, MODE_AMBIGUOUS = 16, 32, 64
+KIND_ATTRS: dict[str, Any] = enum_attrs(InstabilityKind)
 SOLVER_FLAG_ATTRS: dict[str, Any] = {
-    "flag_masks": [1, 2, 4, 8, 16, 32, 64],
-    "flag_meanings": "modal_invalid stability_invalid modal_residual ill_conditioned "
-                     "onset_inconsistent search_failed mode_ambiguous",
+    **flag_attrs(SolverFlag),
     "comment": "1: the modal values (frequency, mode_shape, measures) of the realization are "
                "NaN (integers 0); 2: its critical-speed values are NaN (integers 0), not a "
                "stable train; 4: a mode failed the eigen-residual or finiteness check; 8: "
@@ -34,65 +38,130 @@ SOLVER_FLAG_ATTRS: dict[str, Any] = {
                "there; 32: the critical-speed search failed; 64: the mode that loses "
                "stability first is uncertain (u and the frequency are kept)",
 }
-CLASS_ATTRS: dict[str, Any] = {
-    "flag_values": [0, 1, 2],
-    "flag_meanings": "extended weak strong",
-}
 END_LABELS = ("front", "back")
+
+
+class Nan(Enum):
+    """What a NaN of a variable means (its fill value, NaN or 0, also stands for "not written")."""
+
+    INVALID = "invalid"  # only where solver_flag invalidates the value
+    STABLE = "stable up to u_max"  # also when instability_kind is none, and then always
+    FLAT = "inf allowed: flat envelope"  # +inf is a value (gamma = 0); NaN is invalid
+    NEVER = "never"  # a disorder factor: always a finite number >= 0
 
 
 @dataclass(frozen=True)
 class VarSpec:
+    """One store variable.
+
+    ``dims`` exclude the sweep dims; ``group``: "block" | "point" | "stop" (when it is
+    written); ``needs``: the analysis that produces it (modal | measures | critical_speed |
+    loci | disorder | stopping | always); ``attrs``: further CF attrs; ``invalidated_by``: the
+    solver_flag bit that sets it to its fill value (None: never invalidated); ``nan``: what
+    NaN means for it; ``fill``: the template's fill value and the invalid value (default NaN
+    for floats, 0 for integers).
+    """
+
     dims: tuple[str, ...]
     dtype: str
     units: str
-    description: str
-    group: str  # "block" | "point"
-    needs: str  # analysis that produces it: modal | critical_speed | loci | measures | disorder
+    long_name: str
+    group: str
+    needs: str
     attrs: dict[str, Any] = field(default_factory=dict)
+    invalidated_by: SolverFlag | None = None
+    nan: Nan = Nan.INVALID
+    fill: float | None = None
 
+    def __post_init__(self) -> None:
+        if self.fill is None:
+            object.__setattr__(self, "fill", math.nan if np.dtype(self.dtype).kind == "f" else 0)
+
+    def blank(self, shape: tuple[int, ...]) -> NDArray[Any]:
+        """An array of fill values of this variable's dtype.
+
+        Parameters
+        ----------
+        shape : tuple of int
+            Shape of the array.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``shape`` filled with :attr:`fill`.
+        """
+        return np.full(shape, self.fill, dtype=np.dtype(self.dtype))
+
+    def is_blank(self, values: NDArray[Any]) -> bool:
+        """True if every value is the fill value (any NaN counts as NaN).
+
+        Parameters
+        ----------
+        values : numpy.ndarray
+            Values of this variable.
+
+        Returns
+        -------
+        bool
+            Whether ``values`` holds nothing but fill values.
+        """
+        a = np.asarray(values)
+        if self.fill is not None and math.isnan(self.fill):
+            return bool(np.isnan(a).all())
+        return bool(np.all(a == self.fill))
 
 _R = ("realization",)
 _RM = ("realization", "mode")
+_MODAL = SolverFlag.MODAL_INVALID
+_STABILITY = SolverFlag.STABILITY_INVALID
+
+
+def measure_spec(measure: Measure) -> VarSpec:
+    """The block variable of a stored per-mode localization measure.
+
+    Parameters
+    ----------
+    measure : Measure
+        Its declaration in :data:`pipeline.localization.MEASURES`.
+
+    Returns
+    -------
+    VarSpec
+        (realization, mode), invalidated with the modal values.
+    """
+    attrs = enum_attrs(measure.codes) if measure.codes is not None else {}
+    return VarSpec(_RM, measure.dtype, measure.units, measure.description, "block", "measures",
+                   attrs, invalidated_by=_MODAL, nan=Nan.FLAT if measure.inf_allowed else
+                   Nan.INVALID)
+
 
 VARIABLES: dict[str, VarSpec] = {
     # ---- per realization (block)
     "frequency": VarSpec(_RM, "float64", "1", "undamped circular frequency omega at u = 0 "
-                         "(dimensionless; time scaled by sqrt(m0 a / k0))", "block", "modal"),
+                         "(dimensionless; time scaled by sqrt(m0 a / k0))", "block", "modal",
+                         invalidated_by=_MODAL),
     "mode_shape": VarSpec(_RM + ("car", "end"), "float64", "1",
                           "car-end lateral displacements y_j -/+ l_j alpha_j of the "
                           "mass-normalised mode at u = 0 (dimensionless, lengths / a)",
-                          "block", "modal"),
-    "participation_ratio": VarSpec(_RM, "float64", "1", "participation ratio PR = "
-                                   "(sum A_j^2)^2 / (N sum A_j^4), A_j the larger car-end "
-                                   "displacement", "block", "measures"),
-    "localization_factor": VarSpec(_RM, "float64", "1/car", "decay rate gamma per car of the "
-                                   "mode envelope (natural log, amplitude)", "block",
-                                   "measures"),
-    "localization_length": VarSpec(_RM, "float64", "car", "localization length 1/gamma "
-                                   "(inf for a flat envelope)", "block", "measures"),
-    "peak_car": VarSpec(_RM, "int16", "1", "car (1-based) with the largest amplitude",
-                        "block", "measures"),
-    "mac_ordered": VarSpec(_RM, "float64", "1", "mass-weighted MAC against the ordered "
-                           "train's mode of the same rank", "block", "measures"),
-    "mac_best": VarSpec(_RM, "float64", "1", "largest mass-weighted MAC against any mode of "
-                        "the ordered train", "block", "measures"),
-    "mac_best_mode": VarSpec(_RM, "int16", "1", "ordered-train mode (1-based) giving mac_best",
-                             "block", "measures"),
-    "localization_class": VarSpec(_RM, "int8", "1", "0 extended, 1 weak, 2 strong "
-                                  "localization (pipeline.localization thresholds)", "block",
-                                  "measures", CLASS_ATTRS),
+                          "block", "modal", invalidated_by=_MODAL),
+    **{m.name: measure_spec(m) for m in MEASURES.values() if m.stored},
     "critical_speed": VarSpec(_R, "float64", "1", "lowest critical flow speed u in "
                               "[0, u_max] (dimensionless u = U sqrt(m0/(k0 a))); nan if "
-                              "stable up to u_max", "block", "critical_speed"),
+                              "stable up to u_max", "block", "critical_speed",
+                              invalidated_by=_STABILITY, nan=Nan.STABLE),
     "critical_speed_kmh": VarSpec(_R, "float64", "km/h", "critical train speed U",
-                                  "block", "critical_speed"),
+                                  "block", "critical_speed", invalidated_by=_STABILITY,
+                                  nan=Nan.STABLE),
     "instability_kind": VarSpec(_R, "int8", "1", "kind of the first instability",
-                                "block", "critical_speed", KIND_ATTRS),
+                                "block", "critical_speed", KIND_ATTRS,
+                                invalidated_by=_STABILITY),
     "instability_mode": VarSpec(_R, "int16", "1", "mode (rank by frequency at u = 0) that "
-                                "loses stability first; 0 = none", "block", "critical_speed"),
+                                "loses stability first; 0 = none", "block", "critical_speed",
+                                invalidated_by=_STABILITY),
     "onset_frequency": VarSpec(_R, "float64", "1", "Im lambda at the onset (dimensionless; 0 "
-                               "for divergence, nan if stable)", "block", "critical_speed"),
+                               "for divergence, nan if stable)", "block", "critical_speed",
+                               invalidated_by=_STABILITY, nan=Nan.STABLE),
+    # the solves were spent whether or not the result is valid: never invalidated
     "n_solves": VarSpec(_R, "int32", "1", "eigenvalue solves spent on the critical speed",
                         "block", "critical_speed"),
     "solver_flag": VarSpec(_R, "int8", "1", "numerical guards, bit mask; 0 = ok", "block",
@@ -103,20 +172,22 @@ VARIABLES: dict[str, VarSpec] = {
     "ordered_mode_shape": VarSpec(("mode", "car", "end"), "float64", "1",
                                   "ordered train: car-end displacements of the mode at u = 0",
                                   "point", "modal"),
+    # ordered_<measure>: the measure of the ordered train's modes (see ORDERED_MEASURES)
     "ordered_participation_ratio": VarSpec(("mode",), "float64", "1", "ordered train: "
                                            "participation ratio", "point", "measures"),
     "ordered_localization_factor": VarSpec(("mode",), "float64", "1/car", "ordered train: "
                                            "decay rate per car", "point", "measures"),
     "ordered_critical_speed": VarSpec((), "float64", "1", "ordered train: lowest critical u",
-                                      "point", "critical_speed"),
+                                      "point", "critical_speed", nan=Nan.STABLE),
     "ordered_critical_speed_kmh": VarSpec((), "float64", "km/h", "ordered train: critical "
-                                          "train speed U", "point", "critical_speed"),
+                                          "train speed U", "point", "critical_speed",
+                                          nan=Nan.STABLE),
     "ordered_instability_kind": VarSpec((), "int8", "1", "ordered train: kind of the first "
                                         "instability", "point", "critical_speed", KIND_ATTRS),
     "ordered_instability_mode": VarSpec((), "int16", "1", "ordered train: first unstable "
                                         "mode; 0 = none", "point", "critical_speed"),
     "ordered_onset_frequency": VarSpec((), "float64", "1", "ordered train: Im lambda at the "
-                                       "onset", "point", "critical_speed"),
+                                       "onset", "point", "critical_speed", nan=Nan.STABLE),
     "ordered_loci_eigenvalue_real": VarSpec(("u", "branch"), "float64", "1", "ordered train: "
                                             "Re lambda along u (tracked branches)", "point",
                                             "loci"),
@@ -129,7 +200,7 @@ VARIABLES: dict[str, VarSpec] = {
     "loci_eigenvalue_imag": VarSpec(("loci_realization", "u", "branch"), "float64", "1",
                                     "Im lambda along u for the first realizations (tracked "
                                     "branches)", "point", "loci"),
-    # ---- per grid point: the stopping rule ([stopping] in the study file)
+    # ---- per grid point: the stopping rule ([stopping] in the study file); NaN/0: undecided
     "stopping_realizations": VarSpec((), "int64", "1", "realizations used: the first n, where "
                                      "the stopping rule was met or the study's maximum; 0 = "
                                      "not decided yet", "stop", "stopping"),
@@ -142,14 +213,15 @@ VARIABLES: dict[str, VarSpec] = {
                                    "stop", "stopping"),
 }
 
-MEASURE_KEYS = {  # store name -> key returned by pipeline.localization's mode_measures
-    "participation_ratio": "participation_ratio",
-    "localization_factor": "localization_factor",
-    "localization_length": "localization_length",
-    "peak_car": "peak_car",
-    "mac_ordered": "mac",
-    "mac_best": "mac_best",
-    "localization_class": "localization_class",
+#: store name -> key in the result of pipeline.localization's mode_measures
+MEASURE_KEYS: dict[str, str] = {m.name: m.key for m in MEASURES.values() if m.stored}
+#: measures stored for the ordered train too, as ordered_<name> (point variables)
+ORDERED_MEASURES: tuple[str, ...] = tuple(
+    m.name for m in MEASURES.values() if f"ordered_{m.name}" in VARIABLES)
+#: the variables each summary bit of solver_flag invalidates (the rest stay valid)
+INVALIDATED: dict[SolverFlag, tuple[str, ...]] = {
+    bit: tuple(n for n, spec in VARIABLES.items() if spec.invalidated_by == bit)
+    for bit in (SolverFlag.MODAL_INVALID, SolverFlag.STABILITY_INVALID)
 }
 
 COORD_ATTRS: dict[str, dict[str, str]] = {
@@ -171,11 +243,57 @@ COORD_ATTRS: dict[str, dict[str, str]] = {
 
 
 def factor_name(field_name: str) -> str:
+    """Store variable of the disorder factors of a parameter field.
+
+    Parameters
+    ----------
+    field_name : str
+        A per-car or per-coupler field of :class:`~pipeline.model.TrainParameters`.
+
+    Returns
+    -------
+    str
+        ``factor_<field_name>``.
+    """
     return f"factor_{field_name}"
 
 
 def factor_spec(field_name: str, element: str, description: str) -> VarSpec:
+    """The block variable of a field's disorder factors (never NaN, never invalidated).
+
+    Parameters
+    ----------
+    field_name : str
+        The parameter field.
+    element : str
+        Its dim: "car" or "coupler".
+    description : str
+        The field's description (in the long_name).
+
+    Returns
+    -------
+    VarSpec
+        (realization, element) float64.
+    """
     return VarSpec(("realization", element), "float64", "1",
                    f"multiplicative factor 1 + delta applied to {field_name} ({description}); "
                    "the disordered value is the ordered train's value times this factor",
-                   "block", "disorder")
+                   "block", "disorder", nan=Nan.NEVER)
+
+
+__all__ = [
+    "COORD_ATTRS",
+    "END_LABELS",
+    "INVALIDATED",
+    "KIND_ATTRS",
+    "MEASURE_KEYS",
+    "ORDERED_MEASURES",
+    "SCHEMA_VERSION",
+    "SOLVER_FLAG_ATTRS",
+    "VARIABLES",
+    "Nan",
+    "VarSpec",
+    "factor_name",
+    "factor_spec",
+    "measure_spec",
+]

@@ -3,45 +3,27 @@
 Layout: the root group is the Dataset (``xarray.open_zarr(path)``); the subgroup ``_ledger``
 holds the completion ledger, ``block_writes`` (point, block) and ``point_writes`` (point):
 how many times each block (each grid point's reference task) was written, set after its
-data. The template (every variable's metadata, the coordinates, the ordered-train-free
-attrs) is built in a sibling temporary directory and renamed into place, so a store at the
-path is always complete and valid. Data arrive by region writes of whole chunks:
-``realization`` is chunked by the block size, sweep dims by 1, so no two blocks share a
-chunk. Only the client process writes.
+data. The template (:mod:`pipeline.study.template`) is written first; data arrive by region
+writes of whole chunks (:class:`StoreWriter`). Only the client process writes. This module
+reads an existing store's state and writes into it.
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import dask.array as da
 import numpy as np
 import xarray as xr
 import zarr
 
 import pipeline
-from pipeline.model.parameters import DESCRIPTIONS
-from pipeline.study.config import COUPLER_PROPERTIES
-from pipeline.study.kernel import branch_labels, search_name
-from pipeline.study.resolve import ResolvedStudy, StudyPoint, canonical_json, sweep_paths
-from pipeline.study.schema import (
-    COORD_ATTRS,
-    END_LABELS,
-    SCHEMA_VERSION,
-    VARIABLES,
-    VarSpec,
-    factor_name,
-    factor_spec,
-)
-
-LEDGER = "_ledger"
+from pipeline.study.kernel import search_name
+from pipeline.study.resolve import ResolvedStudy, StudyPoint
+from pipeline.study.schema import SCHEMA_VERSION, VarSpec
+from pipeline.study.template import LEDGER, variable_specs
 
 
 class StoreError(ValueError):
@@ -60,158 +42,6 @@ def _group(group: zarr.Group, name: str) -> zarr.Group:
     if not isinstance(node, zarr.Group):
         raise KeyError(f"{name} is not a group")
     return node
-
-
-# ------------------------------------------------------------------ template
-def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
-    """The variables this study's store holds."""
-    an = rs.study.analyses
-    have = {
-        "always": True,
-        "modal": an.modal is not None,
-        "measures": an.modal is not None and measures,
-        "critical_speed": an.critical_speed is not None,
-        "loci": an.loci is not None,
-        "disorder": True,
-        "stopping": rs.study.stopping is not None,
-    }
-    specs: dict[str, VarSpec] = {}
-    for f in rs.factor_fields:
-        element = "coupler" if f in COUPLER_PROPERTIES else "car"
-        specs[factor_name(f)] = factor_spec(f, element, DESCRIPTIONS[f])
-    for name, spec in VARIABLES.items():
-        if not have[spec.needs]:
-            continue
-        if "loci_realization" in spec.dims and rs.n_loci == 0:
-            continue
-        specs[name] = spec
-    return specs
-
-
-def _sizes(rs: ResolvedStudy) -> dict[str, int]:
-    an = rs.study.analyses
-    sizes = {name: len(v) for name, v in zip(rs.sweep_dims, rs.sweep_values, strict=True)}
-    sizes.update(realization=rs.realizations, car=rs.n_cars, coupler=rs.n_cars - 1, end=2,
-                 branch=2 * rs.n_dof, loci_realization=rs.n_loci)
-    if an.modal is not None:
-        sizes["mode"] = an.modal.n_modes
-    if an.loci is not None:
-        sizes["u"] = an.loci.n_u
-    return sizes
-
-
-def _coords(rs: ResolvedStudy) -> dict[str, Any]:
-    an = rs.study.analyses
-    coords: dict[str, Any] = {}
-    paths = sweep_paths(rs.study)
-    for axis, name, values, ps in zip(rs.study.sweep, rs.sweep_dims, rs.sweep_values, paths,
-                                      strict=True):
-        attrs = {"long_name": axis.description or f"sweep over {', '.join(ps)}",
-                 "study_path": list(ps)}
-        if len(ps) == 1:
-            arr = np.array(values, dtype=object if isinstance(values[0], str) else None)
-            coords[name] = xr.Variable((name,), arr, attrs)
-        else:
-            coords[name] = xr.Variable((name,), np.arange(len(values)), attrs)
-            for j, p in enumerate(ps):
-                col = [v[j] for v in values]
-                arr = np.array(col, dtype=object if isinstance(col[0], str) else None)
-                coords[f"{name}_{j}"] = xr.Variable((name,), arr, {"study_path": p})
-    coords["realization"] = np.arange(rs.realizations)
-    coords["car"] = np.arange(1, rs.n_cars + 1)
-    coords["coupler"] = np.arange(1, rs.n_cars)
-    coords["end"] = np.array(END_LABELS, dtype=object)
-    if an.modal is not None:
-        coords["mode"] = np.arange(1, an.modal.n_modes + 1)
-    if an.loci is not None:
-        coords["u"] = np.linspace(0.0, an.loci.u_max, an.loci.n_u)
-        bm, bs = branch_labels(rs.n_dof)
-        coords["branch"] = np.arange(2 * rs.n_dof)
-        coords["branch_mode"] = ("branch", bm)
-        coords["branch_sign"] = ("branch", bs)
-        if rs.n_loci:
-            coords["loci_realization"] = np.arange(rs.n_loci)
-    return coords
-
-
-def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
-    st = rs.study
-    return {
-        "title": f"pipeline study {st.name}",
-        "Conventions": "CF-1.10",
-        "schema_version": SCHEMA_VERSION,
-        "pipeline_version": pipeline.__version__,
-        "study_name": st.name,
-        "study_description": st.description,
-        "study": canonical_json(st.model_dump(mode="python", exclude={"run"})),
-        "study_hash": rs.study_hash,
-        "seed": int(st.seed),
-        "seed_scheme": "numpy SeedSequence(seed, spawn_key=(point, realization)); point = flat "
-                       "index of the sweep grid point (C order), 0 without a sweep",
-        "n_realizations": int(st.realizations),
-        "block_size": int(rs.block_size),
-        "sweep_dims": list(rs.sweep_dims),
-        "n_points": len(rs.points),
-        "localization_measures": bool(measures),
-        "critical_speed_search": search_name(),
-        "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
-        "disorder_model": "p_j = p_ordered_j * factor_j; factor_<p> stores the factor "
-                          "(mass disorder multiplies the inertia factor too)",
-    }
-
-
-def build_template(rs: ResolvedStudy, measures: bool) -> xr.Dataset:
-    """The Dataset of the store with lazy (never computed) data: metadata only."""
-    sizes = _sizes(rs)
-    sweep = rs.sweep_dims
-    data_vars = {}
-    for name, spec in variable_specs(rs, measures).items():
-        dims = sweep + spec.dims
-        shape = tuple(sizes[d] for d in dims)
-        chunks = tuple(1 if d in sweep else rs.block_size if d == "realization" else sizes[d]
-                       for d in dims)
-        dtype = np.dtype(spec.dtype)
-        fill = np.nan if dtype.kind == "f" else 0
-        arr = da.full(shape, fill, dtype=dtype, chunks=chunks)
-        attrs = {"units": spec.units, "long_name": spec.description, **spec.attrs}
-        data_vars[name] = xr.Variable(dims, arr, attrs)
-    ds = xr.Dataset(data_vars, coords=_coords(rs), attrs=root_attrs(rs, measures))
-    for name, attrs in COORD_ATTRS.items():
-        if name in ds.coords:
-            ds[name].attrs.update(attrs)
-    return ds
-
-
-def create_store(path: Path, rs: ResolvedStudy, measures: bool, *, overwrite: bool) -> None:
-    """Write the template and an empty ledger next to ``path``, then move it into place."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    for stale in path.parent.glob(f".{path.name}.tmp-*"):  # a killed creation (run holds the lock)
-        shutil.rmtree(stale, ignore_errors=True)
-    tmp.parent.mkdir(parents=True, exist_ok=True)
-    template = build_template(rs, measures)
-    template.to_zarr(tmp, mode="w-", compute=False, consolidated=False, zarr_format=3)
-    root = zarr.open_group(tmp, mode="r+")
-    ledger = root.create_group(LEDGER, attributes={
-        "block_size": int(rs.block_size), "n_blocks": rs.n_blocks,
-        "created_unix": time.time(),
-        "description": "block_writes[point, block]: times the block's data were written "
-                       "(set after the data); point_writes[point]: the same for the "
-                       "grid point's reference task (ordered train, loci)"})
-    P = len(rs.points)
-    ledger.create_array("block_writes", shape=(P, rs.n_blocks), chunks=(1, 1), dtype="int32",
-                        fill_value=0)
-    for name in ("block_started_unix", "block_finished_unix", "block_cpu_seconds"):
-        # timing of the task that computed the block (worker clock, wall and CPU seconds)
-        ledger.create_array(name, shape=(P, rs.n_blocks), chunks=(1, 1), dtype="float64",
-                            fill_value=np.nan)
-    ledger.create_array("point_writes", shape=(P,), chunks=(1,), dtype="int32", fill_value=0)
-    with warnings.catch_warnings():  # zarr: consolidated metadata is not in the v3 spec yet
-        warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
-        zarr.consolidate_metadata(tmp)
-    if overwrite and path.exists():
-        shutil.rmtree(path)
-    os.rename(tmp, path)
 
 
 # ------------------------------------------------------------------ existing stores
@@ -427,8 +257,7 @@ class StoreWriter:
                     continue
                 arr = self._arrays[name]  # dims: sweep..., realization, ...
                 shape = (1,) * lead + (stop - lo,) + tuple(arr.shape[lead + 1:])
-                arr[_selection(self.rs, point, spec, slice(lo, stop))] = blank_like(arr.dtype,
-                                                                                    shape)
+                arr[_selection(self.rs, point, spec, slice(lo, stop))] = spec.blank(shape)
             if start >= n:
                 self._block_writes[point.index, block] = 0
                 self.block_counts[point.index, block] = 0
@@ -443,19 +272,29 @@ def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.
     return np.where(n > 0, n, realizations).astype(np.int64)
 
 
-def blank_like(dtype: np.dtype[Any], shape: tuple[int, ...]) -> np.ndarray:
-    """The template's fill values: NaN for floats, 0 otherwise."""
-    return np.full(shape, np.nan if dtype.kind == "f" else 0, dtype=dtype)
-
-
 def blank_rows(specs: dict[str, VarSpec], arrays: dict[str, np.ndarray], k: int
                ) -> dict[str, np.ndarray]:
-    """A block result with its realizations from row k on set to the fill values."""
+    """A block result with its realizations from row k on set to the fill values.
+
+    Parameters
+    ----------
+    specs : dict
+        The store's variables.
+    arrays : dict
+        A block's results, realization first.
+    k : int
+        First row blanked.
+
+    Returns
+    -------
+    dict
+        A copy of ``arrays`` with the block variables' rows k: replaced.
+    """
     out = dict(arrays)
     for name, spec in specs.items():
         if spec.group == "block" and name in arrays and spec.dims[:1] == ("realization",):
             a = np.array(arrays[name], copy=True)
-            a[k:] = np.nan if a.dtype.kind == "f" else 0
+            a[k:] = spec.fill
             out[name] = a
     return out
 
@@ -507,3 +346,7 @@ def store_info(path: Path) -> dict[str, Any]:
         }
     finally:
         ds.close()
+
+
+__all__ = ["StoreError", "StoreState", "StoreWriter", "blank_rows", "check_resumable",
+           "is_store", "read_state", "realizations_used", "store_info"]

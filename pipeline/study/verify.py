@@ -33,22 +33,15 @@ import numpy as np
 import zarr
 
 import pipeline
+from pipeline.codes import InstabilityKind
 from pipeline.study.config import StudyError, parse_study
-from pipeline.study.guards import MODAL_VARIABLES, STABILITY_VARIABLES
 from pipeline.study.kernel import BlockTask, compute_block, measures_function
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, resolve
-from pipeline.study.schema import (
-    END_LABELS,
-    KIND_CODES,
-    MODAL_INVALID,
-    SCHEMA_VERSION,
-    STABILITY_INVALID,
-    VarSpec,
-)
-from pipeline.study.store import StoreError, read_state, realizations_used, variable_specs
+from pipeline.study.schema import END_LABELS, SCHEMA_VERSION, Nan, VarSpec
+from pipeline.study.store import StoreError, read_state, realizations_used
+from pipeline.study.template import variable_specs
 
 DEFAULT_SAMPLE = 5
-_NAN_MEANS_STABLE = ("critical_speed", "critical_speed_kmh", "onset_frequency")
 _MAX_LISTED = 50  # problems kept in full; the rest are counted
 
 
@@ -184,8 +177,9 @@ def _difference(spec: VarSpec, stored: np.ndarray, fresh: np.ndarray) -> str:
 
 # ------------------------------------------------------------------ checks
 def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoint, block: int,
-                        values: dict[str, np.ndarray]) -> None:
-    """NaN only where the schema gives it a meaning, for the done block ``block``."""
+                        specs: dict[str, VarSpec], values: dict[str, np.ndarray]) -> None:
+    """NaN only where the schema gives it a meaning (``VarSpec.nan``, ``.invalidated_by``),
+    for the done block ``block``."""
     start, _ = rs.block_range(block)
     flag = values.get("solver_flag")
     kind = values.get("instability_kind")
@@ -199,8 +193,9 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
     for name, arr in values.items():
         if arr.dtype.kind != "f":
             continue
+        spec = specs[name]
         flat = arr.reshape(arr.shape[0], -1)
-        if name.startswith("factor_"):
+        if spec.nan is Nan.NEVER:
             for b in np.flatnonzero(~np.isfinite(flat).all(axis=1) | (flat < 0).any(axis=1)):
                 add("unexpected_nan", name, b, "holds a disorder factor that is not a finite "
                     "number >= 0")
@@ -208,13 +203,11 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
         some_nan = np.isnan(flat).any(axis=1)
         all_nan = np.isnan(flat).all(axis=1)
         must_nan = np.zeros(flat.shape[0], dtype=bool)
-        if flag is not None and name in MODAL_VARIABLES:
-            must_nan = (flag & MODAL_INVALID) != 0
-        if flag is not None and name in STABILITY_VARIABLES:
-            must_nan = (flag & STABILITY_INVALID) != 0
+        if flag is not None and spec.invalidated_by is not None:
+            must_nan = (flag & spec.invalidated_by) != 0
         allowed = must_nan.copy()
-        if name in _NAN_MEANS_STABLE and kind is not None:
-            stable = kind == KIND_CODES["none"]
+        if spec.nan is Nan.STABLE and kind is not None:
+            stable = kind == InstabilityKind.NONE
             allowed |= stable
             for b in np.flatnonzero(stable & ~all_nan):
                 add("unexpected_value", name, b, "is stable (instability_kind 0) but holds a "
@@ -284,14 +277,14 @@ def _check_ledger(report: VerifyReport, path: Path, rs: ResolvedStudy, root: zar
             if keep < stop - start:
                 for name, v in values.items():
                     tail = v[keep:]
-                    if bool(np.isnan(tail).all() if tail.dtype.kind == "f" else not tail.any()):
+                    if specs[name].is_blank(tail):
                         continue  # blank, as the trim leaves it
                     report.add(Problem("past_stop", f"{name}: {where}holds values past "
                                        f"realization {used[point.index]}, where the stopping "
                                        "rule stopped this point", name, point.index,
                                        used[point.index]))
                 values = {k: v[:keep] for k, v in values.items()}
-            _check_block_values(report, rs, point, block, values)
+            _check_block_values(report, rs, point, block, specs, values)
 
 
 def _recompute(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
