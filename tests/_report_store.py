@@ -15,7 +15,6 @@ from pipeline.study import (
     run_study,
 )
 from pipeline.study.engine import prepare_store
-from pipeline.study.kernel import measures_function
 
 #: 12 cars (the ordered 12-car LTB train flutters at u = 10.6 in mode 1), k_f = k_b disorder
 #: uniform on [0, 0.1] per car (the paper's distributed imperfection), 4 modes.
@@ -68,7 +67,7 @@ def partial_store(spec: dict[str, Any], path: Path, blocks: int) -> Path:
     """A store as an interrupted run leaves it: reference tasks and only the first ``blocks``
     blocks of every grid point written (the rest still the template's fill values)."""
     rs = resolve_study(spec)
-    measures = measures_function() is not None
+    measures = True
     writer = prepare_store(rs, path, overwrite=True, measures=measures)
     fields = rs.factor_fields
     for p in rs.points:

@@ -8,7 +8,6 @@ The client killed and resumed is covered by tests/test_study_kill.py (the engine
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 import signal
 import subprocess
@@ -24,7 +23,7 @@ import xarray as xr
 import zarr
 from _study_helpers import ROOT, pipeline_cmd, science, subprocess_env, write_study
 
-from pipeline.codes import SolverFlag
+from pipeline.codes import SearchFlag, SolverFlag
 from pipeline.dynamics import stability
 from pipeline.dynamics.modal import ModalResult
 from pipeline.study import BlockTask, compute_block, resolve_study, run_study
@@ -184,8 +183,7 @@ SPEED_FLOATS = ("critical_speed", "critical_speed_kmh", "onset_frequency")
 def _block(data: dict[str, Any]) -> dict[str, np.ndarray]:
     rs = resolve_study(data)
     p = rs.points[0]
-    return compute_block(BlockTask(p, rs.seed, 0, 0, rs.realizations, rs.factor_fields,
-                                   kernel_module.measures_function() is not None))
+    return compute_block(BlockTask(p, rs.seed, 0, 0, rs.realizations, rs.factor_fields, True))
 
 
 def _assert_invalid(out: dict[str, np.ndarray], i: int, modal: bool, speed: bool) -> None:
@@ -239,10 +237,11 @@ def test_ill_conditioned_realization_is_flagged_and_nan_in_the_store(tmp_path: P
 
 
 def test_garbage_modal_solve_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = kernel_module.modal_analysis
+    real = kernel_module.modal_from_parts
 
-    def garbage(params: Any, n_modes: int | None = None) -> ModalResult:
-        res = real(params, n_modes)
+    def garbage(parts: Any, T: Any, half_length: Any, n_modes: int | None = None
+                ) -> ModalResult:
+        res = real(parts, T, half_length, n_modes)
         omega, shapes, ends = (np.array(a, copy=True) for a in
                                (res.omega, res.shapes, res.end_displacements))
         if omega.ndim == 2 and omega.shape[0] > 2:
@@ -251,7 +250,7 @@ def test_garbage_modal_solve_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None
             ends[2, 1] = np.nan
         return ModalResult(omega, shapes, ends)
 
-    monkeypatch.setattr(kernel_module, "modal_analysis", garbage)
+    monkeypatch.setattr(kernel_module, "modal_from_parts", garbage)
     out = _block(SMALL)
     flag = out["solver_flag"]
     for i in (1, 2):
@@ -264,27 +263,19 @@ def test_garbage_modal_solve_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None
 
 
 def test_garbage_critical_speed_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = stability.critical_speed
-    calls = {"n": 0}
+    real = stability.critical_speeds_batch
 
-    def garbage(params: Any, u_max: float = 15.0, **kw: Any) -> stability.CriticalSpeed:
-        i = calls["n"]
-        calls["n"] += 1
-        cs = real(params, u_max, **kw)
-        if i == 1:  # an onset 0.3 too high: already unstable below it
-            return dataclasses.replace(cs, u=cs.u + 0.3)
-        if i == 2:  # the right speed, the wrong frequency
-            return dataclasses.replace(cs, frequency=cs.frequency + 0.2)
-        if i == 4:  # "stable up to u_max" for a train still fluttering at u_max
-            return stability.CriticalSpeed(math.nan, "none", 0, math.nan, cs.n_solves)
-        if i == 3:
-            raise np.linalg.LinAlgError("eigenvalues did not converge")
-        return cs
+    def garbage(parts: Any, u_max: float = 15.0, **kw: Any) -> dict[str, np.ndarray]:
+        res = {k: np.array(v, copy=True) for k, v in real(parts, u_max, **kw).items()}
+        res["u"][1] += 0.3  # an onset 0.3 too high: already unstable below it
+        res["frequency"][2] += 0.2  # the right speed, the wrong frequency
+        # "stable up to u_max" for a train still fluttering at u_max
+        res["u"][4], res["kind"][4], res["mode"][4], res["frequency"][4] = (math.nan, 0, 0,
+                                                                            math.nan)
+        res["flag"][3] |= SearchFlag.BRACKET  # the search gave up on this one
+        return res
 
-    monkeypatch.setattr(stability, "critical_speed", garbage)
-    # the per-member search path (the batched search's flags are tested below); the onset
-    # guards downstream are the same for both
-    monkeypatch.delattr(stability, "critical_speeds_batch", raising=False)
+    monkeypatch.setattr(stability, "critical_speeds_batch", garbage)
     out = _block(SMALL)
     flag = out["solver_flag"]
     for i in (1, 2, 4):
@@ -301,17 +292,14 @@ def test_garbage_critical_speed_is_flagged(monkeypatch: pytest.MonkeyPatch) -> N
 def test_batched_search_flags_are_mapped(monkeypatch: pytest.MonkeyPatch) -> None:
     """The fast search returns a flag per realization (pipeline.dynamics.search: 1 residual,
     2 bracket/budget, 4 ambiguous mode, 8 degenerate K0); the kernel maps and enforces them."""
-    def batch_search(batch: Any, u_max: float, du: float = 0.02) -> dict[str, np.ndarray]:
-        found = [stability.critical_speed(batch.member(i), u_max, du=du)
-                 for i in range(batch.size)]
-        return {"u": np.array([c.u for c in found]),
-                "kind": np.array([1 if c.kind == "flutter" else 2 for c in found], np.int8),
-                "mode": np.array([c.mode for c in found]),
-                "frequency": np.array([c.frequency for c in found]),
-                "n_solves": np.array([c.n_solves for c in found]),
-                "flag": np.array([0, 1, 2, 4, 8, 16], dtype=np.int8)}
+    real = stability.critical_speeds_batch
 
-    monkeypatch.setattr(stability, "critical_speeds_batch", batch_search, raising=False)
+    def batch_search(parts: Any, u_max: float, **kw: Any) -> dict[str, np.ndarray]:
+        res = dict(real(parts, u_max, **kw))
+        res["flag"] = np.array([0, 1, 2, 4, 8, 16], dtype=np.int8)
+        return res
+
+    monkeypatch.setattr(stability, "critical_speeds_batch", batch_search)
     out = _block(SMALL)
     flag = out["solver_flag"]
     _assert_valid(out, 0)
@@ -328,16 +316,17 @@ def test_nan_is_never_stored_as_a_valid_result(monkeypatch: pytest.MonkeyPatch,
                                                tmp_path: Path) -> None:
     """Whatever a solver returns, an unflagged realization holds finite values (NaN only
     where the schema gives it a meaning), and verify agrees with the store."""
-    real = kernel_module.modal_analysis
+    real = kernel_module.modal_from_parts
 
-    def sometimes_nan(params: Any, n_modes: int | None = None) -> ModalResult:
-        res = real(params, n_modes)
+    def sometimes_nan(parts: Any, T: Any, half_length: Any, n_modes: int | None = None
+                      ) -> ModalResult:
+        res = real(parts, T, half_length, n_modes)
         omega = np.array(res.omega, copy=True)
         if omega.ndim == 2 and omega.shape[0] > 1:  # not the ordered reference
             omega[::3, -1] = np.nan
         return ModalResult(omega, res.shapes, res.end_displacements)
 
-    monkeypatch.setattr(kernel_module, "modal_analysis", sometimes_nan)
+    monkeypatch.setattr(kernel_module, "modal_from_parts", sometimes_nan)
     data = copy.deepcopy(SMALL)
     data["run"] = {"block_size": 4}
     store = tmp_path / "nan.zarr"

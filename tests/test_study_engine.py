@@ -14,7 +14,6 @@ from _study_helpers import science, study
 import pipeline
 from pipeline.study import StoreError, read_state, resolve_study, run_study, store_info
 from pipeline.study.disorder import draw_factors
-from pipeline.study.kernel import measures_function
 
 USER_VARIABLES = ("critical_speed", "instability_kind", "instability_mode", "onset_frequency",
                   "frequency", "mode_shape", "n_solves", "solver_flag", "ordered_frequency",
@@ -55,10 +54,9 @@ def test_store_schema(tmp_path: Path) -> None:
     ds = xr.open_zarr(tmp_path / "s.zarr")
     names = set(ds.data_vars)
     assert set(USER_VARIABLES) <= names
-    if measures_function() is not None:
-        assert set(MEASURES) <= names
-        assert ds.attrs["localization_measures"] is True
-        assert ds.localization_class.attrs["flag_meanings"] == "extended weak strong"
+    assert set(MEASURES) <= names
+    assert ds.attrs["localization_measures"] is True
+    assert ds.localization_class.attrs["flag_meanings"] == "extended weak strong"
     assert ds.frequency.dims == ("realization", "mode")
     assert ds.mode_shape.dims == ("realization", "mode", "car", "end")
     assert ds.factor_k_f.dims == ("realization", "car")

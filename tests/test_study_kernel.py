@@ -14,14 +14,14 @@ from pipeline.dynamics.stability import critical_speed, eigenvalue_loci
 from pipeline.model import TrainParameters
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
 from pipeline.study.disorder import member_parameters
-from pipeline.study.kernel import branch_labels, measures_function
+from pipeline.study.kernel import branch_labels
 
 
 def test_block_matches_direct_solves() -> None:
     data = study(realizations=12)
     rs = resolve_study(data)
     p = rs.points[0]
-    measures = measures_function() is not None
+    measures = True
     out = compute_block(BlockTask(p, rs.seed, 1, 5, 9, rs.factor_fields, measures))
     assert out["frequency"].shape == (4, 6)
     assert out["mode_shape"].shape == (4, 6, 16, 2)

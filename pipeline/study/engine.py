@@ -22,7 +22,7 @@ from typing import IO, Any
 import numpy as np
 from tqdm import tqdm
 
-from pipeline.study.kernel import BlockTask, PointTask, measures_function, run_task
+from pipeline.study.kernel import BlockTask, PointTask, run_task
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.stopping import Decision, PointMonitor, describe, needed_variables
 from pipeline.study.store import (
@@ -36,6 +36,9 @@ from pipeline.study.store import (
 from pipeline.study.template import create_store
 
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: Runs compute the localization measures with the modes (root attr ``localization_measures``;
+#: the tasks' ``measures`` option). A store started otherwise is not resumed.
+LOCALIZATION_MEASURES = True
 SCHEDULER_TIMEOUT = 10.0  # s to reach a --scheduler before giving up
 WORKERS_TIMEOUT = 120.0  # s for the first worker of a --scheduler to appear
 
@@ -312,13 +315,32 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
               stream: IO[str] | None = None) -> RunSummary:
     """Run (or resume) a resolved study into a Zarr store and return the run's summary.
 
-    ``workers``: LocalCluster size (default: one single-threaded worker per core; 0: no Dask,
-    in this process). ``scheduler``: address of an existing dask.distributed scheduler
-    (``workers`` is then ignored). ``overwrite`` replaces an existing store of any study.
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        The study.
+    store : str or pathlib.Path, optional
+        The store (default ``results/<name>.zarr``).
+    workers : int, optional
+        LocalCluster size (default: one single-threaded worker per core; 0: no Dask, in this
+        process).
+    scheduler : str, optional
+        Address of an existing dask.distributed scheduler (``workers`` is then ignored).
+    overwrite : bool
+        Replace an existing store of any study.
+    progress : bool
+        Show a progress bar.
+    stream : file, optional
+        Where the progress bar goes (default stderr).
+
+    Returns
+    -------
+    RunSummary
+        What the run computed and what the store holds now.
     """
     t0 = time.perf_counter()
     path = Path(store) if store is not None else default_store(rs)
-    measures = measures_function() is not None
+    measures = LOCALIZATION_MEASURES
     _check_writable(path)  # before the lock file is made next to the store
     with store_lock(path):
         return _run_locked(rs, path, t0, workers=workers, scheduler=scheduler,
@@ -454,3 +476,8 @@ def _realizations_done(rs: ResolvedStudy, writer: StoreWriter) -> int:
     start = np.array([r[0] for r in ranges])[None, :]
     stop = np.minimum(np.array([r[1] for r in ranges])[None, :], used[:, None])
     return int(np.sum((writer.block_counts > 0) * np.clip(stop - start, 0, None)))
+
+
+__all__ = ["BLAS_ENV", "LOCALIZATION_MEASURES", "RunError", "RunSummary", "dask_client",
+           "default_store", "default_workers", "lock_holder", "prepare_store", "run_study",
+           "store_lock"]

@@ -28,17 +28,17 @@ The checks, all cheap next to the solves they check:
 
 Which variables each summary bit invalidates, and what NaN means for each, are declared in
 :data:`pipeline.study.schema.VARIABLES`; the guards derive them from there. The checks take
-the block's batch.
+the block's matrix parts, assembled once by the kernel.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from pipeline.codes import BoolArray, InstabilityKind, SearchFlag, SolverFlag
+from pipeline.codes import BoolArray, FloatArray, InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics.modal import ModalResult
 from pipeline.dynamics.tracking import state_eig
-from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
+from pipeline.model.matrices import MatrixParts
 from pipeline.study.schema import INVALIDATED, VARIABLES, Nan
 
 Arrays = dict[str, np.ndarray]
@@ -73,13 +73,15 @@ def _flags(mask: BoolArray, bits: int) -> np.ndarray:
     return np.where(mask, bits, 0).astype(np.int8)
 
 
-def modal_flags(batch: TrainBatch, modal: ModalResult) -> np.ndarray:
+def modal_flags(parts: MatrixParts, T: FloatArray | None, modal: ModalResult) -> np.ndarray:
     """Residual and conditioning bits of the stored modes, per realization.
 
     Parameters
     ----------
-    batch : TrainBatch
-        The block's realizations.
+    parts : MatrixParts
+        The block's solver parts (reduced by ``T`` for rigid joints), as the modes were solved.
+    T : numpy.ndarray or None
+        The rigid-joint basis (B, 2N, r), or None.
     modal : ModalResult
         The block's modes (in the full 2N DOFs).
 
@@ -88,7 +90,6 @@ def modal_flags(batch: TrainBatch, modal: ModalResult) -> np.ndarray:
     numpy.ndarray
         (B,) int8 solver_flag bits.
     """
-    parts, T = solver_parts(batch)
     q = np.asarray(modal.shapes, dtype=float)
     w2 = np.asarray(modal.omega, dtype=float) ** 2
     with np.errstate(all="ignore"):
@@ -112,27 +113,19 @@ def modal_flags(batch: TrainBatch, modal: ModalResult) -> np.ndarray:
             | _flags(ill & ~bad_residual, _F.ILL_CONDITIONED | _F.MODAL_INVALID))
 
 
-def conditioning_flags(batch: TrainBatch, modal_bits: np.ndarray | None) -> np.ndarray:
+def conditioning_flags(modal_bits: np.ndarray) -> np.ndarray:
     """Ill-conditioning of the u = 0 problem, which makes the critical speed unreliable too.
 
     Parameters
     ----------
-    batch : TrainBatch
-        The block's realizations.
-    modal_bits : numpy.ndarray or None
-        :func:`modal_flags` of the block when the modal analysis ran (else the modes are
-        computed here for the check).
+    modal_bits : numpy.ndarray
+        :func:`modal_flags` of the block's modes.
 
     Returns
     -------
     numpy.ndarray
         (B,) int8 solver_flag bits.
     """
-    if modal_bits is None:
-        from pipeline.dynamics.modal import modal_analysis
-
-        with np.errstate(all="ignore"):
-            modal_bits = modal_flags(batch, modal_analysis(batch))
     # a failed modal check leaves the conditioning unknown: the critical speed goes too
     return (_flags((modal_bits & _F.ILL_CONDITIONED) != 0,
                    _F.ILL_CONDITIONED | _F.STABILITY_INVALID)
@@ -140,14 +133,13 @@ def conditioning_flags(batch: TrainBatch, modal_bits: np.ndarray | None) -> np.n
                      _F.MODAL_RESIDUAL | _F.STABILITY_INVALID))
 
 
-def search_flags(raw: np.ndarray | None, size: int) -> np.ndarray:
+def search_flags(raw: np.ndarray, size: int) -> np.ndarray:
     """Map the batched search's per-realization flag to solver_flag bits.
 
     Parameters
     ----------
-    raw : numpy.ndarray or None
-        The search's ``flag`` (:class:`~pipeline.codes.SearchFlag` bits), (B,); None: no
-        flags.
+    raw : numpy.ndarray
+        The search's ``flag`` (:class:`~pipeline.codes.SearchFlag` bits), (B,).
     size : int
         B.
 
@@ -157,8 +149,6 @@ def search_flags(raw: np.ndarray | None, size: int) -> np.ndarray:
         (B,) int8 solver_flag bits (unknown search bits count as a failed search).
     """
     out = np.zeros(size, dtype=np.int8)
-    if raw is None:
-        return out
     raw = np.asarray(raw).astype(np.int64).reshape(size)
     for bit, mapped in _SEARCH_FLAG_MAP.items():
         out |= _flags((raw & bit) != 0, mapped)
@@ -166,14 +156,14 @@ def search_flags(raw: np.ndarray | None, size: int) -> np.ndarray:
     return out
 
 
-def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | None = None
+def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray | None = None
                 ) -> np.ndarray:
     """Consistency of each reported onset (or of "stable up to u_max") with A(u)'s spectrum.
 
     Parameters
     ----------
-    batch : TrainBatch
-        The block's realizations.
+    parts : MatrixParts
+        The block's solver parts.
     cs : dict
         ``critical_speed``, ``instability_kind`` and ``onset_frequency`` of the block.
     u_max : float
@@ -186,7 +176,6 @@ def onset_flags(batch: TrainBatch, cs: Arrays, u_max: float, skip: np.ndarray | 
     numpy.ndarray
         (B,) int8 solver_flag bits.
     """
-    parts, _ = solver_parts(batch)
     u = np.asarray(cs["critical_speed"], dtype=float)
     kind = np.asarray(cs["instability_kind"])
     freq = np.asarray(cs["onset_frequency"], dtype=float)

@@ -20,7 +20,7 @@ import xarray as xr
 import zarr
 
 import pipeline
-from pipeline.study.kernel import search_name
+from pipeline.study.kernel import SEARCH_NAME
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.schema import SCHEMA_VERSION, VarSpec
 from pipeline.study.template import LEDGER, variable_specs
@@ -110,14 +110,15 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
             f"{rs.block_size}; resume with --block-size {state.block_size} (or run.block_size "
             f"= {state.block_size}), or use --overwrite")
     if rs.study.analyses.critical_speed is not None and a.get(
-            "critical_speed_search", search_name()) != search_name():
+            "critical_speed_search", SEARCH_NAME) != SEARCH_NAME:
         raise StoreError(f"{p}: its critical speeds come from {a.get('critical_speed_search')}, "
-                         f"this pipeline now uses {search_name()}; results would mix "
+                         f"this pipeline now uses {SEARCH_NAME}; results would mix "
                          "algorithms, use --overwrite")
     if bool(a.get("localization_measures")) != bool(measures):
         have = "with" if a.get("localization_measures") else "without"
-        raise StoreError(f"{p}: was started {have} localization measures "
-                         "(pipeline.localization availability changed); use --overwrite")
+        raise StoreError(f"{p}: was started {have} localization measures, this run "
+                         f"{'computes' if measures else 'does not compute'} them; use "
+                         "--overwrite")
 
 
 # ------------------------------------------------------------------ writes

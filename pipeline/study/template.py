@@ -24,7 +24,7 @@ import zarr
 import pipeline
 from pipeline.model.parameters import DESCRIPTIONS
 from pipeline.study.config import COUPLER_PROPERTIES
-from pipeline.study.kernel import branch_labels, search_name
+from pipeline.study.kernel import SEARCH_NAME, branch_labels
 from pipeline.study.resolve import ResolvedStudy, canonical_json, sweep_paths
 from pipeline.study.schema import (
     COORD_ATTRS,
@@ -157,7 +157,7 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
         "sweep_dims": list(rs.sweep_dims),
         "n_points": len(rs.points),
         "localization_measures": bool(measures),
-        "critical_speed_search": search_name(),
+        "critical_speed_search": SEARCH_NAME,
         "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
         "disorder_model": "p_j = p_ordered_j * factor_j; factor_<p> stores the factor "
                           "(mass disorder multiplies the inertia factor too)",

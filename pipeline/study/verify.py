@@ -35,7 +35,7 @@ import zarr
 import pipeline
 from pipeline.codes import InstabilityKind
 from pipeline.study.config import StudyError, parse_study
-from pipeline.study.kernel import BlockTask, compute_block, measures_function
+from pipeline.study.kernel import BlockTask, compute_block
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, resolve
 from pipeline.study.schema import END_LABELS, SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.store import StoreError, read_state, realizations_used
@@ -354,11 +354,7 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
                             f"is {pipeline.__version__}: bitwise equality is only expected "
                             "for the same code")
     measures = bool(attrs.get("localization_measures"))
-    if measures and measures_function() is None:
-        report.notes.append("the store has localization measures but pipeline.localization "
-                            "is not importable here: measures are not recomputed")
-        measures = False
-    specs = variable_specs(rs, bool(attrs.get("localization_measures")))
+    specs = variable_specs(rs, measures)
     expected = (len(rs.points), rs.n_blocks)
     bw, pw = state.block_writes, state.point_writes
     if bw.shape != expected or pw.shape != (len(rs.points),):
@@ -382,8 +378,6 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
         raise ValueError(f"sample: must be >= 0, got {k}")
     rng = np.random.default_rng(seed)
     picks = sorted(rng.choice(len(done), size=min(k, len(done)), replace=False).tolist())
-    if not measures:
-        specs = {n: s for n, s in specs.items() if s.needs != "measures"}
     for i in picks:
         point, r = done[i]
         report.sampled.append((point.index, r))
