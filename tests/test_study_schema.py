@@ -9,7 +9,7 @@ import pytest
 from pipeline.codes import SolverFlag
 from pipeline.localization import MEASURES
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, guards, resolve_study
-from pipeline.study.kernel import TIMING_KEYS, run_task
+from pipeline.study.kernel import SEARCH_NAME, TIMING_KEYS, run_task
 from pipeline.study.schema import (
     INVALIDATED,
     KIND_ATTRS,
@@ -119,3 +119,8 @@ def test_a_block_with_every_analysis_is_clean(results) -> None:
     again = compute_block(BlockTask(rs.points[0], rs.seed, 0, 0, 3, rs.factor_fields, True))
     for name, arr in again.items():  # run_task adds only the timing
         np.testing.assert_array_equal(arr, block[name])
+
+
+def test_the_stored_search_label_is_kept() -> None:
+    """Stores written before the solvers moved to pipeline.dynamics say this; resume compares."""
+    assert SEARCH_NAME == "pipeline.stability.critical_speeds_batch"

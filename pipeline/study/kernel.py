@@ -37,8 +37,9 @@ from pipeline.study.schema import MEASURE_KEYS, ORDERED_MEASURES, factor_name
 Arrays = dict[str, np.ndarray]
 
 #: The critical-speed search, as stored in the root attr ``critical_speed_search`` and checked
-#: on resume.
-SEARCH_NAME = "pipeline.dynamics.stability.critical_speeds_batch"
+#: on resume: a label of the algorithm (the batched fast search, no warm start), kept when the
+#: module moves (pipeline.stability is now pipeline.dynamics.stability).
+SEARCH_NAME = "pipeline.stability.critical_speeds_batch"
 
 
 @dataclass(frozen=True)
