@@ -225,6 +225,20 @@ def localization_class(
     Pierre's terms gamma N >= 8 means xi <= N / 8: the mode is confined well inside the
     train. LEB modes with gamma N ~ 2-6 are visibly reshaped (median MAC 0.6-0.8) but still
     spread over half the train or more: weak localization, as the paper (Figs 12-13) calls them.
+
+    Parameters
+    ----------
+    gamma_n : array_like
+        gamma N of the modes.
+    participation : array_like
+        Their participation ratios (same shape).
+    mac_same_rank : array_like, optional
+        Their MAC against the ordered mode of the same rank.
+
+    Returns
+    -------
+    numpy.ndarray
+        int8 class codes, the broadcast shape of the inputs.
     """
     gn = np.asarray(gamma_n, dtype=float)
     pr = np.asarray(participation, dtype=float)

@@ -88,7 +88,23 @@ def read_state(path: Path) -> StoreState:
 
 
 def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> None:
-    """Refuse, with a clear message, to resume ``state`` with a different run."""
+    """Refuse, with a clear message, to resume ``state`` with a different run.
+
+    Parameters
+    ----------
+    state : StoreState
+        The existing store.
+    rs : ResolvedStudy
+        The study of this run.
+    measures : bool
+        Whether this run computes the localization measures.
+
+    Raises
+    ------
+    StoreError
+        Other schema version, study, pipeline version, block size, critical-speed search or
+        measures setting.
+    """
     a, p = state.attrs, state.path
     if a.get("schema_version") != SCHEMA_VERSION:
         newer = isinstance(a.get("schema_version"), int) and a["schema_version"] > SCHEMA_VERSION

@@ -330,8 +330,24 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
                  ) -> VerifyReport:
     """Check a store's completeness and recompute ``sample`` random realizations (default 5).
 
-    ``seed`` fixes the random choice of realizations (default: a fresh choice each call).
-    Raises :class:`StoreError` when the path is not a pipeline store of this schema version.
+    Parameters
+    ----------
+    store_path : str or pathlib.Path
+        The store.
+    sample : int, optional
+        Realizations recomputed bit for bit (default :data:`DEFAULT_SAMPLE`).
+    seed : int, optional
+        Fixes the random choice of realizations (default: a fresh choice each call).
+
+    Returns
+    -------
+    VerifyReport
+        ``ok`` False on any problem, each named by variable, grid point and realization.
+
+    Raises
+    ------
+    StoreError
+        When the path is not a pipeline store of this schema version.
     """
     path = Path(store_path)
     state = read_state(path)
