@@ -1,3 +1,60 @@
+"""Monte Carlo studies of mode localization and flutter in disordered trains in a tunnel.
+
+The names users call are importable from here; each is loaded on first use, so
+``import pipeline`` stays light (the study workers import the kernel only, not the report's
+plotting stack)::
+
+    from pipeline import TrainParameters, critical_speed
+    cs = critical_speed(TrainParameters.paper("LTB"), 15.0)   # u = 9.0401, flutter, mode 1
+
+Model: :class:`TrainParameters`, :func:`system_matrices`, the model registry ``MODELS``.
+Dynamics: :func:`modal_analysis`, :func:`critical_speed`, :func:`stability_events`.
+Localization: :func:`lyapunov_exponents`. Studies: :func:`load_study`, :func:`run_study`.
+Results: :func:`summarize`, :func:`convergence`. Report: :func:`build_report`.
+"""
+
 from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING, Any
+
 __version__ = "0.1.0"
+
+#: public name -> the module that defines it
+_EXPORTS: dict[str, str] = {
+    "TrainParameters": "pipeline.model",
+    "system_matrices": "pipeline.model",
+    "modal_analysis": "pipeline.dynamics.modal",
+    "critical_speed": "pipeline.dynamics.stability",
+    "stability_events": "pipeline.dynamics.stability",
+    "lyapunov_exponents": "pipeline.localization",
+    "load_study": "pipeline.study",
+    "run_study": "pipeline.study",
+    "summarize": "pipeline.results",
+    "convergence": "pipeline.results",
+    "build_report": "pipeline.report",
+}
+
+__all__ = ["__version__", *sorted(_EXPORTS)]
+
+if TYPE_CHECKING:
+    from pipeline.dynamics.modal import modal_analysis
+    from pipeline.dynamics.stability import critical_speed, stability_events
+    from pipeline.localization import lyapunov_exponents
+    from pipeline.model import TrainParameters, system_matrices
+    from pipeline.report import build_report
+    from pipeline.results import convergence, summarize
+    from pipeline.study import load_study, run_study
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'pipeline' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -263,12 +263,12 @@ def test_infinite_chain_beside_finite_train(small: xr.Dataset) -> None:
 def test_docs_reports_snippet_runs(small_store: Path, tmp_path: Path,
                                    monkeypatch: pytest.MonkeyPatch,
                                    capsys: pytest.CaptureFixture[str]) -> None:
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    text = (ROOT / "docs" / "statistics.md").read_text(encoding="utf-8")
     blocks = [b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "open_zarr" in b]
-    assert blocks, "README.md has no ```python block that opens a store"
+    assert blocks, "docs/statistics.md has no ```python block that opens a store"
     (tmp_path / "results").mkdir()
     shutil.copytree(small_store, tmp_path / "results" / "demo.zarr")
     monkeypatch.chdir(tmp_path)
-    exec(compile(blocks[0], "README.md", "exec"), {"__name__": "__docs__"})
+    exec(compile(blocks[0], "docs/statistics.md", "exec"), {"__name__": "__docs__"})
     out = capsys.readouterr().out
     assert "P(strong localization), mode 1:" in out and "km/h" in out
