@@ -35,7 +35,20 @@ _EXPORTS: dict[str, str] = {
     "build_report": "pipeline.report",
 }
 
-__all__ = ["__version__", *sorted(_EXPORTS)]
+__all__ = [
+    "TrainParameters",
+    "__version__",
+    "build_report",
+    "convergence",
+    "critical_speed",
+    "load_study",
+    "lyapunov_exponents",
+    "modal_analysis",
+    "run_study",
+    "stability_events",
+    "summarize",
+    "system_matrices",
+]
 
 if TYPE_CHECKING:
     from pipeline.dynamics.modal import modal_analysis
@@ -43,7 +56,8 @@ if TYPE_CHECKING:
     from pipeline.localization import lyapunov_exponents
     from pipeline.model import TrainParameters, system_matrices
     from pipeline.report import build_report
-    from pipeline.results import convergence, summarize
+    from pipeline.results.convergence import convergence
+    from pipeline.results.summary import summarize
     from pipeline.study import load_study, run_study
 
 
