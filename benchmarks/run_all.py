@@ -190,9 +190,9 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
                 mean = MatrixParts(*(np.mean(x, axis=0, keepdims=True) for x in
                                      (parts.M, parts.C0, parts.C1, parts.K0, parts.K2)))
                 mean_solver = StateSolver(mean)
-            At = mean_solver._transposed_state(idx, u)
+            At = mean_solver.transposed_state(idx, u)
         else:
-            At = full._transposed_state(idx, u)
+            At = full.transposed_state(idx, u)
         mats.append(np.ascontiguousarray(np.swapaxes(At, 1, 2)))
     A = np.concatenate(mats)
     n_state = A.shape[0]
@@ -335,7 +335,7 @@ def scaling(sizes: list[tuple[int, int]]) -> list[dict[str, float]]:
         batch = disordered_batch("k_f/k_b", B, seed=11, n_cars=N)
         t, res = best_of(lambda batch=batch: critical_speeds_batch(batch, 15.0), 1)
         parts, _ = solver_parts(batch)
-        A = np.ascontiguousarray(np.swapaxes(StateSolver(parts)._transposed_state(
+        A = np.ascontiguousarray(np.swapaxes(StateSolver(parts).transposed_state(
             np.arange(B), np.full(B, 5.0)), 1, 2))
         te, _ = best_of(lambda A=A: np.linalg.eig(A), 1)
         rows.append({"N": N, "B": B, "ms": 1e3 * t / B, "solves": float(res["n_solves"].mean()),

@@ -3,11 +3,17 @@ dense tracker: speeds to 1e-6, kinds, modes, solve counts, flags."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from typing import Any
+
 import numpy as np
 import pytest
 
+from pipeline.codes import InstabilityKind, SearchFlag
+from pipeline.dynamics import search as fast_search
 from pipeline.dynamics.eigensolve import StateSolver
-from pipeline.dynamics.search import core as fast_search
+from pipeline.dynamics.search import SearchOptions
 from pipeline.dynamics.stability import (
     critical_speed,
     critical_speeds_batch,
@@ -81,7 +87,7 @@ def test_fast_search_equals_reference_to_1e6(batch_results) -> None:
     ok = ~np.isnan(ref["u"])
     assert np.max(np.abs(fast["u"][ok] - ref["u"][ok])) <= 1e-6
     np.testing.assert_array_equal(fast["kind"], ref["kind"])
-    flutter = fast["kind"] == fast_search.KIND_FLUTTER
+    flutter = fast["kind"] == InstabilityKind.FLUTTER
     np.testing.assert_allclose(fast["frequency"][flutter], ref["frequency"][flutter], atol=1e-6)
     assert np.all(fast["flag"] == 0)
     assert fast["kind"].dtype == np.int8 and fast["flag"].dtype == np.int8
@@ -142,6 +148,55 @@ def test_batch_equals_single_member_search() -> None:
         assert res["mode"][i] == cs.mode
 
 
+def _same(x: object, y: object) -> bool:
+    """Equal to the bit (nan equal to nan), through tuples, arrays and dataclasses."""
+    if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+        return (isinstance(x, np.ndarray) and isinstance(y, np.ndarray) and x.shape == y.shape
+                and x.dtype == y.dtype and np.array_equal(x, y, equal_nan=x.dtype.kind in "fc"))
+    if isinstance(x, tuple) and isinstance(y, tuple):
+        return len(x) == len(y) and all(_same(a, b) for a, b in zip(x, y, strict=True))
+    if dataclasses.is_dataclass(x) and dataclasses.is_dataclass(y):
+        return type(x) is type(y) and _same(dataclasses.astuple(x), dataclasses.astuple(y))
+    if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+        return True
+    return type(x) is type(y) and x == y
+
+
+def test_batch_of_one_rounds_as_in_a_batch(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every batched step answers each request with the numbers it gets as a batch of one
+    (the stacked matmul / solve / elementwise operations act on each slice as on the slice
+    alone), so no result depends on the batch: checked on every request of a search."""
+    from pipeline.dynamics.search import driver
+    from pipeline.dynamics.search.paths import PathReq
+
+    counts: dict[str, int] = {}
+
+    def checked(name: str, fn: Any) -> Any:
+        def answer(reqs: list[Any]) -> list[Any]:
+            alone = []
+            for q in reqs:  # a path check caches what it finds fine: alone on a copy
+                q1 = PathReq(q.pts, q.j, q.upto, set(q.cache)) if isinstance(q, PathReq) else q
+                alone.append(fn([q1])[0])
+            got = fn(reqs)
+            for a, g in zip(alone, got, strict=True):
+                assert _same(a, g), (name, a, g)
+            counts[name] = counts.get(name, 0) + len(reqs)
+            return got
+        return answer
+
+    for kind, fn in list(driver._BATCHED.items()):
+        monkeypatch.setitem(driver._BATCHED, kind, checked(kind.__name__, fn))
+    members = _members() + [_damped(1.0), _damped(2.0)]  # these with real pairs in steps
+    parts, _ = solver_parts(TrainBatch.stack(members))
+    res = fast_search.search_parts(parts)
+    assert set(counts) == {"MatchReq", "AssessReq", "StepReq", "PathReq"}, counts
+    # and end to end: each member searched alone gives its result in the batch to the bit
+    monkeypatch.undo()
+    for i in [*range(0, len(members), 4), len(members) - 1]:
+        one = MatrixParts(*(x[i:i + 1] for x in (parts.M, parts.C0, parts.C1, parts.K0, parts.K2)))
+        assert _same(fast_search.search_parts(one)[0], res[i]), i
+
+
 def test_divergence_roots_closed_form() -> None:
     """lambda^2 + u lambda + (1 - u^2/4): det K(u) = 1 - u^2/4 vanishes at u = 2."""
     parts = MatrixParts(*(np.array([[[v]]]) for v in (1.0, 0.0, 1.0, 1.0, -0.25)))
@@ -173,19 +228,14 @@ def test_flags() -> None:
         r = fast_search.search_parts(parts)[0]
     finally:
         StateSolver.residual = orig  # type: ignore[method-assign]
-    assert r.flag & fast_search.FLAG_RESIDUAL and r.u == pytest.approx(9.0400527, abs=1e-7)
+    assert r.flag & SearchFlag.RESIDUAL and r.u == pytest.approx(9.0400527, abs=1e-7)
     # the solve budget runs out: no answer, flagged
-    budget = fast_search._MAX_SOLVES
-    fast_search._MAX_SOLVES = 4
-    try:
-        r = fast_search.search_parts(parts)[0]
-    finally:
-        fast_search._MAX_SOLVES = budget
-    assert r.flag & fast_search.FLAG_BRACKET and np.isnan(r.u)
+    r = fast_search.search_parts(parts, options=SearchOptions(max_solves=4))[0]
+    assert r.flag & SearchFlag.BRACKET and np.isnan(r.u)
     # K0 singular (no supports at all): rigid-body modes at u = 0
     free = PAPER.replace(k_f=np.zeros(16), k_b=np.zeros(16))
     res = critical_speeds_batch(TrainBatch.stack([free, PAPER]))
-    assert res["flag"][0] & fast_search.FLAG_DEGENERATE and np.isnan(res["u"][0])
+    assert res["flag"][0] & SearchFlag.DEGENERATE and np.isnan(res["u"][0])
     assert res["flag"][1] == 0 and res["u"][1] == pytest.approx(9.0400527, abs=1e-7)
 
 

@@ -16,14 +16,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.linalg import lapack
 
+from pipeline.codes import BoolArray, ComplexArray, FloatArray, IntArray
 from pipeline.model.matrices import MatrixParts
-from pipeline.model.parameters import FloatArray
 
-ComplexArray = NDArray[np.complex128]
-BoolArray = NDArray[np.bool_]
 REL_NOISE = 1e-13  # Re lambda within this x |lambda| (+ 1e-15) of 0 is rounding
 _CHUNK = 8
 
@@ -47,12 +44,23 @@ class Candidates:
     unstable_complex: bool = False
     unstable_real: bool = False
     vr: FloatArray | None = None
-    cols: NDArray[np.intp] | None = None
+    cols: IntArray | None = None
     ld: ComplexArray | None = None
     fl: FloatArray | None = None
 
     def vector(self, j: int) -> ComplexArray:
-        """Right eigenvector of candidate j."""
+        """Right eigenvector of candidate j.
+
+        Parameters
+        ----------
+        j
+            Index of the candidate.
+
+        Returns
+        -------
+        ndarray
+            (2n,) the eigenvector (complex).
+        """
         assert self.vr is not None and self.cols is not None
         c = int(self.cols[j])
         if self.real[j]:
@@ -71,7 +79,7 @@ class StateSolver:
     def __init__(self, parts: MatrixParts):
         n = parts.n
         self.n = n
-        # the transposes: A^T is what is assembled (see _transposed_state); P2 and Q1 stacked
+        # the transposes: A^T is what is assembled (see transposed_state); P2 and Q1 stacked
         # as Gt = [P2; Q1]^T, whose P2 part times 2u gives A' (see _state)
         self.Gt = np.empty(parts.K2.shape[:-2] + (2 * n, n))
         dm = np.diagonal(parts.M, axis1=-2, axis2=-1)
@@ -98,17 +106,41 @@ class StateSolver:
         self.n_calls = np.zeros(parts.M.shape[0], dtype=np.int64)
 
     def scale(self, u_max: float) -> FloatArray:
-        """Per member, a bound of the size of A over [0, u_max] (for rounding levels)."""
+        """Per member, a bound of the size of A over [0, u_max] (for rounding levels).
+
+        Parameters
+        ----------
+        u_max
+            Highest speed.
+
+        Returns
+        -------
+        ndarray
+            (B,) the bounds.
+        """
         m = [np.abs(x).max(axis=(-2, -1)) for x in (self.P0t, self.P2t, self.Q0t, self.Q1t)]
         return np.asarray(1.0 + self.n * (m[0] + u_max**2 * m[1] + m[2] + u_max * m[3]))
 
-    def _transposed_state(self, idx: NDArray[np.intp], u: FloatArray) -> FloatArray:
-        """A^T for each member (C-ordered), so that ``At[k].T`` is A in Fortran order."""
+    def transposed_state(self, idx: IntArray, u: FloatArray) -> FloatArray:
+        """A^T for each member (C-ordered), so that ``At[k].T`` is A in Fortran order.
+
+        Parameters
+        ----------
+        idx
+            (k,) members.
+        u
+            (k,) their speeds.
+
+        Returns
+        -------
+        ndarray
+            (k, 2n, 2n) the transposed first-order matrices.
+        """
         return self._state(idx, u)[0]
 
-    def _state(self, idx: NDArray[np.intp], u: FloatArray, At: FloatArray | None = None
+    def _state(self, idx: IntArray, u: FloatArray, At: FloatArray | None = None
                ) -> tuple[FloatArray, FloatArray]:
-        """A^T as :meth:`_transposed_state` (into ``At`` if given) and ``Gt`` = [2u P2; Q1]^T
+        """A^T as :meth:`transposed_state` (into ``At`` if given) and ``Gt`` = [2u P2; Q1]^T
         (for A'), per member."""
         n = self.n
         uu = u[:, None, None]
@@ -126,8 +158,21 @@ class StateSolver:
         Gt[:, :n] *= 2 * uu
         return At, Gt
 
-    def solve(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
-        """Eigenvalues, d lambda/du and right vectors of A(u[k]) for members idx[k]."""
+    def solve(self, idx: IntArray, u: FloatArray) -> list[Candidates]:
+        """Eigenvalues, d lambda/du and right vectors of A(u[k]) for members idx[k].
+
+        Parameters
+        ----------
+        idx
+            (k,) members (repeats allowed).
+        u
+            (k,) their speeds.
+
+        Returns
+        -------
+        list of Candidates
+            One per request, in order.
+        """
         idx = np.asarray(idx, dtype=np.intp)
         u = np.asarray(u, dtype=float)
         np.add.at(self.n_calls, idx, 1)
@@ -136,7 +181,7 @@ class StateSolver:
             out.extend(self._solve_chunk(idx[s:s + _CHUNK], u[s:s + _CHUNK]))
         return out
 
-    def _solve_chunk(self, idx: NDArray[np.intp], u: FloatArray) -> list[Candidates]:
+    def _solve_chunk(self, idx: IntArray, u: FloatArray) -> list[Candidates]:
         n, k = self.n, idx.size
         if self._scratch is None or self._scratch.shape[0] < k:  # A, overwritten by dgeev
             self._scratch = np.empty((max(k, _CHUNK), 2 * n, 2 * n))
@@ -210,7 +255,22 @@ class StateSolver:
                            ld[j], fl[j]) for j in range(k)]
 
     def residual(self, i: int, c: Candidates, j: int) -> float:
-        """||A v - lambda v|| / (||A|| ||v||) for candidate j of member i (cheap, one matvec)."""
+        """||A v - lambda v|| / (||A|| ||v||) for candidate j of member i (cheap, one matvec).
+
+        Parameters
+        ----------
+        i
+            The member.
+        c
+            Its candidates at a speed (from :meth:`solve`, with vectors).
+        j
+            Index of the candidate.
+
+        Returns
+        -------
+        float
+            The relative residual (inf for a zero vector).
+        """
         n, u = self.n, c.u
         P = (self.P0t[i] + u**2 * self.P2t[i]).T
         Q = (self.Q0t[i] + u * self.Q1t[i]).T
@@ -222,3 +282,6 @@ class StateSolver:
         nA = 1.0 + np.abs(P).sum(axis=0).max() + np.abs(Q).sum(axis=0).max()
         res = np.sqrt(np.vdot(r1, r1).real + np.vdot(r2, r2).real)
         return float(res / (nA * nv)) if nv > 0 else float("inf")
+
+
+__all__ = ["REL_NOISE", "Candidates", "StateSolver"]

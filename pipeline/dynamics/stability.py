@@ -1,8 +1,8 @@
 """Stability along u: eigenvalue loci, onsets of flutter and divergence, critical speed.
 
 Two ways to the same numbers. The dense one (``stability_events``, ``method="dense"``) solves
-the first-order form lambda z = A(u) z (MODEL.md) on a grid of speeds, tracks the eigenvalues
-into branches (mode number = rank by frequency at u = 0) and refines each sign change of
+the first-order form lambda z = A(u) z (docs/model.md) on a grid of speeds, tracks the
+eigenvalues into branches (mode number = rank by frequency at u = 0) and refines each sign change of
 Re lambda on a branch by Brent's method to |du| <= 1e-9. The fast one (``critical_speed``,
 ``critical_speeds_batch``; :mod:`pipeline.dynamics.search`) finds only the lowest onset, with
 about ten solves per realization instead of ~750. ``reference_critical_speeds`` is the plain
@@ -13,19 +13,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 from scipy.optimize import brentq
 
-from pipeline.dynamics import search as fast_search
+from pipeline.codes import ComplexArray, FloatArray, InstabilityKind
 from pipeline.dynamics.eigensolve import StateSolver
-from pipeline.dynamics.tracking import Branches, ComplexArray, state_eig, track
+from pipeline.dynamics.search import critical_speeds, search_parts
+from pipeline.dynamics.tracking import Branches, state_eig, track
 from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
-from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.model.parameters import TrainParameters
 
 Kind = Literal["flutter", "divergence", "none"]
-KIND_NAMES: tuple[Kind, Kind, Kind] = ("none", "flutter", "divergence")  # codes 0, 1, 2
+# the names of the InstabilityKind codes, indexed by code
+KIND_NAMES = cast(tuple[Kind, Kind, Kind], tuple(k.label for k in InstabilityKind))
 EventKind = Literal["flutter", "divergence", "coalescence"]
 
 DEFAULT_DU = 0.02  # grid step of the tracking scan (refinement makes u exact to 1e-9)
@@ -39,8 +41,8 @@ class CriticalSpeed:
 
     ``u`` is nan and ``kind`` "none" (``mode`` 0, ``frequency`` nan) when stable up to u_max.
     ``frequency`` is Im lambda at onset (0 for divergence). ``n_solves`` counts eigen-solves.
-    ``flag``: 0, or the bit mask of :mod:`pipeline.dynamics.search` (``FLAG_*``) when a residual
-    check, a bracket or the mode continuation failed.
+    ``flag``: 0, or the bits of :class:`pipeline.codes.SearchFlag` when a residual check, a
+    bracket or the mode continuation of the fast search failed.
     """
 
     u: float
@@ -62,6 +64,7 @@ class StabilityEvent:
 
 
 def _parts(params: TrainParameters | MatrixParts) -> MatrixParts:
+    """The matrix parts of an entry point's argument: as given, or assembled once here."""
     if isinstance(params, MatrixParts):
         return params
     return solver_parts(TrainBatch.from_parameters(params))[0]
@@ -76,7 +79,22 @@ def _grid(u_max: float, du: float) -> FloatArray:
 
 def eigenvalue_loci(params: TrainParameters | MatrixParts, u: FloatArray, *,
                     keep_vectors: bool = False) -> Branches:
-    """Tracked eigenvalues of the first-order form at the speeds ``u`` (ascending, from 0)."""
+    """Tracked eigenvalues of the first-order form at the speeds ``u``.
+
+    Parameters
+    ----------
+    params
+        One train, or its matrix parts (batch size 1).
+    u
+        Speeds, ascending from 0.
+    keep_vectors
+        Keep the tracked eigenvectors (``Branches.vectors``).
+
+    Returns
+    -------
+    Branches
+        The eigenvalue loci, numbered by rank of frequency at u[0].
+    """
     u = np.asarray(u, dtype=float)
     lam, vec = state_eig(_parts(params), u)
     assert vec is not None
@@ -146,8 +164,20 @@ def stability_events(params: TrainParameters | MatrixParts, u_max: float = 15.0,
                      du: float = DEFAULT_DU) -> list[StabilityEvent]:
     """Every onset of flutter or divergence in [0, u_max] per mode, and every coalescence.
 
-    Sorted by u. Each event has ``u``, ``kind`` ("flutter" | "divergence" | "coalescence"),
-    ``mode`` (1-based, rank by frequency at u = 0) and ``frequency`` (Im lambda at the event).
+    Parameters
+    ----------
+    params
+        One train, or its matrix parts (batch size 1).
+    u_max
+        Highest speed scanned (finite, > 0).
+    du
+        Grid step of the tracking scan; each event is refined to |du| <= 1e-9.
+
+    Returns
+    -------
+    list of StabilityEvent
+        Sorted by u. Each has ``u``, ``kind`` ("flutter" | "divergence" | "coalescence"),
+        ``mode`` (1-based, rank by frequency at u = 0) and ``frequency`` (Im lambda there).
     """
     parts = _parts(params)
     br = eigenvalue_loci(parts, _grid(u_max, du))
@@ -159,16 +189,31 @@ def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *
                    ) -> CriticalSpeed:
     """Lowest critical u in [0, u_max] with its kind, mode and onset frequency.
 
-    ``method="fast"`` (default): the adaptive search of :mod:`pipeline.dynamics.search`, u to
-    |du| <= 1e-6 (typically 1e-9). ``method="dense"``: tracking on a grid of step ``du`` with
-    Brent refinement of every onset (about 750 solves for u_max = 15).
+    Parameters
+    ----------
+    params
+        One train, or its matrix parts (batch size 1).
+    u_max
+        Highest speed searched (finite, > 0).
+    du
+        Grid step of the dense method (unused by the fast one).
+    method
+        "fast" (default): the adaptive search of :mod:`pipeline.dynamics.search`, u to
+        |du| <= 1e-6 (typically 1e-9). "dense": tracking on a grid of step ``du`` with Brent
+        refinement of every onset (about 750 solves for u_max = 15).
+
+    Returns
+    -------
+    CriticalSpeed
+        The lowest onset; ``kind`` "none" and ``u`` nan if stable up to u_max.
     """
     parts = _parts(params)
     if method == "fast":
         if not (math.isfinite(u_max) and u_max > 0):
             raise ValueError(f"u_max: must be a finite number > 0, got {u_max!r}")
-        r = fast_search.search_parts(parts, u_max)[0]
-        return CriticalSpeed(r.u, KIND_NAMES[r.kind], r.mode, r.frequency, r.n_solves, r.flag)
+        r = search_parts(parts, u_max)[0]
+        return CriticalSpeed(r.u, KIND_NAMES[r.kind], r.mode, r.frequency, r.n_solves,
+                             int(r.flag))
     if method != "dense":
         raise ValueError(f"method: must be 'fast' or 'dense', got {method!r}")
     grid = _grid(u_max, du)
@@ -186,14 +231,27 @@ def critical_speeds_batch(batch: TrainBatch | MatrixParts, u_max: float = 15.0, 
                           warm_start: bool = True) -> dict[str, np.ndarray]:
     """Lowest critical speed of every realization of ``batch``, all searched in lock-step.
 
-    Returns arrays over the batch: ``u`` (nan if stable up to u_max), ``kind`` (int8: 0 none,
-    1 flutter, 2 divergence), ``mode`` (rank by frequency at u = 0, tracked; 0 if none),
-    ``frequency`` (Im lambda at onset, 0 for divergence), ``n_solves`` (eigen-solves of the
-    realization) and ``flag`` (int8 bit mask, 0 = ok; :mod:`pipeline.dynamics.search`).
-    ``warm_start``: size the first step from the critical speed of the batch's mean train
-    (one extra search for the whole batch, not counted in ``n_solves``).
+    Parameters
+    ----------
+    batch
+        The realizations, or their pre-assembled (possibly reduced) matrix parts.
+    u_max
+        Highest speed searched (finite, > 0).
+    warm_start
+        Size the first step from the critical speed of the batch's mean train (one extra
+        search for the whole batch, not counted in ``n_solves``). Off, each realization's
+        result is independent of the others in the batch.
+
+    Returns
+    -------
+    dict
+        Arrays over the batch: ``u`` (nan if stable up to u_max), ``kind`` (int8,
+        :class:`pipeline.codes.InstabilityKind`), ``mode`` (rank by frequency at u = 0,
+        tracked; 0 if none), ``frequency`` (Im lambda at onset, 0 for divergence),
+        ``n_solves`` (eigen-solves of the realization) and ``flag`` (int8,
+        :class:`pipeline.codes.SearchFlag`; 0 = ok).
     """
-    return fast_search.critical_speeds(batch, u_max, warm_start=warm_start)
+    return critical_speeds(batch, u_max, warm_start=warm_start)
 
 
 def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts,
@@ -202,8 +260,22 @@ def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts
     """The plain check of the fast search: a ``du`` scan of max Re lambda, then Brent.
 
     max over all eigenvalues of Re lambda(u) is continuous; its first sign change on the grid
-    (from u = du on) is refined by Brent's method to 1e-12. No mode numbers. Returns ``u``,
-    ``kind`` (0/1/2 as :func:`critical_speeds_batch`), ``frequency`` and ``n_solves``.
+    (from u = du on) is refined by Brent's method to 1e-12. No mode numbers.
+
+    Parameters
+    ----------
+    params
+        The realizations (a batch or one train), or their matrix parts.
+    u_max
+        Highest speed scanned.
+    du
+        Grid step of the scan.
+
+    Returns
+    -------
+    dict
+        Arrays over the batch: ``u``, ``kind`` (as :func:`critical_speeds_batch`),
+        ``frequency`` and ``n_solves``.
     """
     if isinstance(params, MatrixParts):
         parts = params
@@ -222,7 +294,7 @@ def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts
             u = np.atleast_1d(np.asarray(u, dtype=float))
             count[0] += u.size
             # eigenvalues of A^T are those of A
-            return np.linalg.eigvals(solver._transposed_state(np.full(u.size, i), u))
+            return np.linalg.eigvals(solver.transposed_state(np.full(u.size, i), u))
 
         for s in range(0, grid.size, 50):
             g = grid[s:s + 50]
@@ -239,7 +311,8 @@ def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts
                 lam = eigs(uc)[0]
                 top = lam[np.argmax(lam.real)]
                 out["u"][i] = uc
-                out["kind"][i] = 2 if abs(top.imag) < 1e-8 else 1
+                out["kind"][i] = (InstabilityKind.DIVERGENCE if abs(top.imag) < 1e-8
+                                  else InstabilityKind.FLUTTER)
                 out["frequency"][i] = abs(top.imag) if abs(top.imag) >= 1e-8 else 0.0
                 break
         out["n_solves"][i] = count[0]
@@ -247,6 +320,27 @@ def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts
 
 
 def branch_values(br: Branches, mode: int, sign: int = 1) -> ComplexArray:
-    """Eigenvalues along u of one branch of ``mode`` (sign +1: Im >= 0 at u = 0)."""
+    """Eigenvalues along u of one branch of ``mode``.
+
+    Parameters
+    ----------
+    br
+        Tracked loci (:func:`eigenvalue_loci`).
+    mode
+        1-based mode number.
+    sign
+        +1: the branch with Im lambda >= 0 at u = 0 (the larger of a real pair); -1: its
+        partner.
+
+    Returns
+    -------
+    ndarray
+        (n_u,) the branch's eigenvalues.
+    """
     cols = np.flatnonzero((br.mode == mode) & (br.sign == sign))
     return br.eigenvalues[:, cols[0]]
+
+
+__all__ = ["DEFAULT_DU", "KIND_NAMES", "CriticalSpeed", "EventKind", "Kind", "StabilityEvent",
+           "branch_values", "critical_speed", "critical_speeds_batch", "eigenvalue_loci",
+           "reference_critical_speeds", "stability_events"]

@@ -1,0 +1,141 @@
+"""Entry points of the critical-speed search: on pre-assembled matrix parts or a batch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.codes import InstabilityKind, SearchFlag
+from pipeline.dynamics.eigensolve import StateSolver
+from pipeline.dynamics.search.driver import Search, drive, search
+from pipeline.dynamics.search.options import DEFAULT_OPTIONS, SearchOptions, SearchResult
+from pipeline.dynamics.search.start import divergence_speeds, modal_start
+from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
+
+WARM_FRACTION = 0.38  # first step / critical speed of the mean train
+
+
+def _check_u_max(u_max: float) -> None:
+    if not (math.isfinite(u_max) and u_max > 0):
+        raise ValueError(f"u_max: must be a finite number > 0, got {u_max!r}")
+
+
+def search_parts(parts: MatrixParts, u_max: float = 15.0, *, h_init: float | None = None,
+                 options: SearchOptions = DEFAULT_OPTIONS) -> list[SearchResult]:
+    """Critical speed of every member of pre-assembled (possibly reduced) parts.
+
+    Parameters
+    ----------
+    parts
+        Matrix parts of the batch, (B, n, n) each.
+    u_max
+        Highest speed searched (finite, > 0).
+    h_init
+        First step from u = 0 (default u_max / 7; at most u_max).
+    options
+        Budgets and acceptance of the search.
+
+    Returns
+    -------
+    list of SearchResult
+        One per member, in order. Members with a rigid-body mode at u = 0 get u = nan and
+        ``SearchFlag.DEGENERATE``.
+    """
+    _check_u_max(u_max)
+    solver = StateSolver(parts)
+    B = parts.M.shape[0]
+    starts, bad = modal_start(parts)
+    u_div = divergence_speeds(parts, u_max)
+    zero_tol = 1e-10 * solver.scale(u_max)  # |lambda| of the divergence root at u_div
+    h0 = u_max / 7 if h_init is None else min(float(h_init), u_max)
+    searches: dict[int, Search] = {
+        i: search(solver, i, u_max, h0, starts[i], float(u_div[i]), float(zero_tol[i]), options)
+        for i in range(B) if not bad[i]}
+    res = drive(searches, solver)
+    return [res[i] if i in res else SearchResult(math.nan, InstabilityKind.NONE, 0, math.nan, 1,
+                                                 SearchFlag.DEGENERATE) for i in range(B)]
+
+
+def as_arrays(results: list[SearchResult]) -> dict[str, NDArray[np.generic]]:
+    """Search results as arrays over the batch.
+
+    Parameters
+    ----------
+    results
+        One result per member.
+
+    Returns
+    -------
+    dict
+        ``u``, ``kind`` (int8, :class:`~pipeline.codes.InstabilityKind`), ``mode``,
+        ``frequency``, ``n_solves`` and ``flag`` (int8, :class:`~pipeline.codes.SearchFlag`).
+    """
+    return {
+        "u": np.array([r.u for r in results], dtype=float),
+        "kind": np.array([r.kind for r in results], dtype=np.int8),
+        "mode": np.array([r.mode for r in results], dtype=np.int64),
+        "frequency": np.array([r.frequency for r in results], dtype=float),
+        "n_solves": np.array([r.n_solves for r in results], dtype=np.int64),
+        "flag": np.array([r.flag for r in results], dtype=np.int8),
+    }
+
+
+def first_step(parts: MatrixParts, u_max: float, *, options: SearchOptions = DEFAULT_OPTIONS
+               ) -> float:
+    """First step from the critical speed of the batch's mean train (the warm start).
+
+    ~0.38 u_cr puts the second speed where the Hermite fit of the first two predicts the
+    crossing well; without an onset below u_max, u_max / 7.
+
+    Parameters
+    ----------
+    parts
+        Matrix parts of the batch; their mean over the batch is the mean train.
+    u_max
+        Highest speed searched.
+    options
+        Options of the mean train's search.
+
+    Returns
+    -------
+    float
+        The first step.
+    """
+    mean = MatrixParts(*(np.mean(x, axis=0, keepdims=True)
+                         for x in (parts.M, parts.C0, parts.C1, parts.K0, parts.K2)))
+    r = search_parts(mean, u_max, options=options)[0]
+    return WARM_FRACTION * r.u if math.isfinite(r.u) and r.u > 0 else u_max / 7
+
+
+def critical_speeds(batch: TrainBatch | MatrixParts, u_max: float = 15.0, *,
+                    warm_start: bool = True, options: SearchOptions = DEFAULT_OPTIONS
+                    ) -> dict[str, NDArray[np.generic]]:
+    """Critical speeds of a batch, all realizations searched in lock-step.
+
+    Parameters
+    ----------
+    batch
+        The realizations, or their pre-assembled (possibly reduced) matrix parts.
+    u_max
+        Highest speed searched (finite, > 0).
+    warm_start
+        Size the first step from the critical speed of the batch's mean train (one extra
+        search, not counted in ``n_solves``; results then depend on the batch's members).
+    options
+        Budgets and acceptance of the search.
+
+    Returns
+    -------
+    dict
+        Arrays over the batch as :func:`as_arrays`.
+    """
+    _check_u_max(u_max)
+    parts = batch if isinstance(batch, MatrixParts) else solver_parts(batch)[0]
+    h = (first_step(parts, u_max, options=options) if warm_start and parts.M.shape[0] > 1
+         else None)
+    return as_arrays(search_parts(parts, u_max, h_init=h, options=options))
+
+
+__all__ = ["WARM_FRACTION", "as_arrays", "critical_speeds", "first_step", "search_parts"]

@@ -1,0 +1,51 @@
+"""The search's options (budgets and acceptance) and its per-realization result."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pipeline.codes import InstabilityKind, SearchFlag
+
+
+@dataclass(frozen=True)
+class SearchOptions:
+    """Budgets and acceptance of the critical-speed search (defaults: the shipped search).
+
+    ``max_solves``: eigen-solves per realization (the u = 0 and divergence solves count 2)
+    before it gives up (``SearchFlag.BRACKET``); ``max_mode_fixes``: solves spent on making the
+    critical branch's continuation unambiguous before the mode is flagged
+    (``SearchFlag.AMBIGUOUS``); ``resid_max``: the eigen-residual of the critical pair above
+    which the result is flagged (``SearchFlag.RESIDUAL``).
+    """
+
+    max_solves: int = 120
+    max_mode_fixes: int = 8
+    resid_max: float = 1e-9
+
+    def __post_init__(self) -> None:
+        if self.max_solves < 1 or self.max_mode_fixes < 0 or not self.resid_max > 0:
+            raise ValueError(f"SearchOptions: budgets must be >= 1 / >= 0 and resid_max > 0, "
+                             f"got {self!r}")
+
+
+DEFAULT_OPTIONS = SearchOptions()
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """Lowest onset of one realization.
+
+    ``u`` (nan if none up to u_max), ``kind``, ``mode`` (1-based, rank by frequency at u = 0,
+    continued along u; 0 if none), ``frequency`` (Im lambda at onset, 0 for divergence),
+    ``n_solves`` (eigen-solves of this realization) and ``flag`` (0 if every check passed).
+    """
+
+    u: float
+    kind: InstabilityKind
+    mode: int
+    frequency: float
+    n_solves: int
+    flag: SearchFlag
+
+
+__all__ = ["DEFAULT_OPTIONS", "SearchOptions", "SearchResult"]
