@@ -7,10 +7,11 @@ import math
 
 import numpy as np
 
+from pipeline.codes import FloatArray
 from pipeline.dynamics.modal import car_end_displacements
 from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.model.matrices import TrainBatch, solver_parts
-from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.model.parameters import TrainParameters
 
 
 def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
@@ -24,6 +25,22 @@ def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
     The complex eigenvector's displacement part is rotated so that its largest component is
     real and positive, then its real part is taken (the shape at the instant of peak motion)
     and scaled to a peak end displacement of 1.
+
+    Parameters
+    ----------
+    params
+        One train.
+    u
+        Flow speed (finite, >= 0).
+    n_modes
+        Number of modes, from mode 1.
+    du
+        Largest step of the tracking grid from 0 to u.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Car-end displacements (n_modes, N, 2) and Im lambda (n_modes,) at u.
     """
     if not (math.isfinite(u) and u >= 0):
         raise ValueError(f"u: must be a finite speed >= 0, got {u!r}")
@@ -46,3 +63,6 @@ def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
     ends = car_end_displacements(shapes, params.half_length)
     ends = ends / np.max(np.abs(ends), axis=(-1, -2), keepdims=True)
     return np.asarray(ends), freq
+
+
+__all__ = ["mode_shapes_at_speed"]

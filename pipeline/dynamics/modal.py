@@ -6,8 +6,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.codes import FloatArray
 from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
-from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.model.parameters import TrainParameters
 
 
 @dataclass(frozen=True)
@@ -27,7 +28,20 @@ class ModalResult:
 
 
 def car_end_displacements(shapes: FloatArray, half_length: FloatArray) -> FloatArray:
-    """(..., 2N, n_modes) shapes and (..., N) half-lengths -> (..., n_modes, N, 2) end values."""
+    """Front and back car-end displacements y_j -/+ l_j alpha_j of mode shapes.
+
+    Parameters
+    ----------
+    shapes
+        (..., 2N, n_modes) mode shapes in DOF order (y_1, alpha_1, ...).
+    half_length
+        (..., N) half-lengths l_j.
+
+    Returns
+    -------
+    ndarray
+        (..., n_modes, N, 2) the end displacements.
+    """
     y = np.swapaxes(shapes[..., 0::2, :], -1, -2)
     a = np.swapaxes(shapes[..., 1::2, :], -1, -2)
     l = np.asarray(half_length)[..., None, :]
@@ -44,7 +58,18 @@ def _normalise_sign(shapes: FloatArray) -> FloatArray:
 
 
 def symmetric_modes(M: FloatArray, K: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Batched K v = w^2 M v for SPD M: (omega^2 ascending, M-normalised vectors)."""
+    """Batched K v = w^2 M v for SPD M.
+
+    Parameters
+    ----------
+    M, K
+        (..., n, n) symmetric matrices, M positive definite.
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        omega^2 (..., n) ascending and the M-normalised vectors (..., n, n) as columns.
+    """
     L = np.linalg.cholesky(M)
     eye = np.broadcast_to(np.eye(M.shape[-1]), M.shape)
     Linv = np.linalg.solve(L, eye)
@@ -56,7 +81,24 @@ def symmetric_modes(M: FloatArray, K: FloatArray) -> tuple[FloatArray, FloatArra
 
 def modal_from_parts(parts: MatrixParts, T: FloatArray | None, half_length: FloatArray,
                      n_modes: int | None = None) -> ModalResult:
-    """Modes of pre-assembled (possibly reduced) parts; ``half_length`` (B, N)."""
+    """Modes of pre-assembled (possibly reduced) parts.
+
+    Parameters
+    ----------
+    parts
+        Matrix parts (B, n, n) (dampers and flow terms ignored).
+    T
+        Constraint map (n_dof, n) or (B, n_dof, n) from the reduced to the full DOFs, or None.
+    half_length
+        (B, N) car half-lengths.
+    n_modes
+        Number of lowest modes kept (default all).
+
+    Returns
+    -------
+    ModalResult
+        With the leading batch axis.
+    """
     w2, vec = symmetric_modes(parts.M, parts.K0)
     if T is not None:
         vec = T @ vec
@@ -73,6 +115,18 @@ def modal_analysis(params: TrainParameters | TrainBatch, n_modes: int | None = N
 
     With ``rigid_joints`` the constrained problem T^T K T w = omega^2 T^T M T w is solved and
     shapes mapped back to the 2N DOFs by q = T w.
+
+    Parameters
+    ----------
+    params
+        One train or a batch of realizations.
+    n_modes
+        Number of lowest modes kept (default all).
+
+    Returns
+    -------
+    ModalResult
+        Without the batch axis for a single train.
     """
     single = isinstance(params, TrainParameters)
     batch = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
@@ -81,3 +135,7 @@ def modal_analysis(params: TrainParameters | TrainBatch, n_modes: int | None = N
     if single:
         return ModalResult(res.omega[0], res.shapes[0], res.end_displacements[0])
     return res
+
+
+__all__ = ["ModalResult", "car_end_displacements", "modal_analysis", "modal_from_parts",
+           "symmetric_modes"]

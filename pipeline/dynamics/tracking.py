@@ -5,17 +5,25 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from pipeline.codes import ComplexArray, FloatArray, IntArray
 from pipeline.model.matrices import MatrixParts
-from pipeline.model.parameters import FloatArray
-
-ComplexArray = NDArray[np.complex128]
 
 
 def state_matrix(M: FloatArray, C: FloatArray, K: FloatArray) -> FloatArray:
-    """A = [[0, I], [-M^-1 K, -M^-1 C]] for stacks of (n, n) matrices."""
+    """A = [[0, I], [-M^-1 K, -M^-1 C]] for stacks of (n, n) matrices.
+
+    Parameters
+    ----------
+    M, C, K
+        (..., n, n) mass, damping and stiffness matrices.
+
+    Returns
+    -------
+    ndarray
+        (..., 2n, 2n) the first-order matrices.
+    """
     n = M.shape[-1]
     rhs = np.concatenate([K, C], axis=-1)
     MinvKC = np.linalg.solve(M, rhs)
@@ -27,9 +35,21 @@ def state_matrix(M: FloatArray, C: FloatArray, K: FloatArray) -> FloatArray:
 
 def state_eig(parts: MatrixParts, u: FloatArray | float, *, vectors: bool = True
               ) -> tuple[ComplexArray, ComplexArray | None]:
-    """Eigenvalues (..., 2n) and right eigenvectors (..., 2n, 2n) of A(u); batched over u / B.
+    """Eigenvalues and right eigenvectors of A(u), batched over u / B.
 
-    ``parts`` of batch size 1 broadcast against a vector of speeds ``u``.
+    Parameters
+    ----------
+    parts
+        Matrix parts (B, n, n); of batch size 1 they broadcast against a vector of speeds.
+    u
+        A speed, or speeds broadcastable against the batch axis.
+    vectors
+        Also compute the right eigenvectors.
+
+    Returns
+    -------
+    (ndarray, ndarray or None)
+        Eigenvalues (..., 2n) and, with ``vectors``, eigenvectors (..., 2n, 2n) as columns.
     """
     M, C, K = parts.at(u)
     A = state_matrix(M, C, K)
@@ -48,11 +68,25 @@ def _mac_matrix(X: ComplexArray, Y: ComplexArray) -> FloatArray:
 
 
 def match(lam_ref: ComplexArray, vec_ref: ComplexArray, lam: ComplexArray,
-          vec: ComplexArray, lam_pred: ComplexArray | None = None) -> NDArray[np.intp]:
+          vec: ComplexArray, lam_pred: ComplexArray | None = None) -> IntArray:
     """Permutation p so that lam[p[i]] continues branch i of (lam_ref, vec_ref).
 
     Cost: distance to the predicted eigenvalue (scaled by the typical eigenvalue spacing) plus
     (1 - MAC) of the displacement parts of the eigenvectors; solved by linear_sum_assignment.
+
+    Parameters
+    ----------
+    lam_ref, vec_ref
+        Eigenvalues (2n,) and eigenvectors (2n, 2n) of the branches at the previous speed.
+    lam, vec
+        Eigenvalues and eigenvectors at the new speed.
+    lam_pred
+        Predicted eigenvalues of the branches at the new speed (default lam_ref).
+
+    Returns
+    -------
+    ndarray
+        (2n,) the permutation.
     """
     n = vec_ref.shape[0] // 2
     target = lam_ref if lam_pred is None else lam_pred
@@ -78,16 +112,27 @@ class Branches:
 
     u: FloatArray
     eigenvalues: ComplexArray
-    mode: NDArray[np.intp]
-    sign: NDArray[np.intp]
+    mode: IntArray
+    sign: IntArray
     vectors: ComplexArray | None = None  # (n_u, 2n, 2n) when kept
 
 
-def label_modes(lam0: ComplexArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+def label_modes(lam0: ComplexArray) -> tuple[IntArray, IntArray]:
     """Mode numbers and branch signs for the eigenvalues at the first speed.
 
     A complex pair is ranked by |lambda| (= omega when undamped); a real pair (overdamped) by
     sqrt(lambda_1 lambda_2), its undamped frequency. Real eigenvalues pair up in sorted order.
+
+    Parameters
+    ----------
+    lam0
+        (2n,) eigenvalues (conjugate pairs and real ones).
+
+    Returns
+    -------
+    (ndarray, ndarray)
+        Per eigenvalue its 1-based mode number and its sign (+1 for the eigenvalue with
+        Im > 0, or the larger of a real pair; -1 for its partner).
     """
     idx = np.arange(lam0.size)
     upper = idx[lam0.imag > 0]
@@ -114,7 +159,22 @@ def label_modes(lam0: ComplexArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]
 
 def track(u: FloatArray, lam: ComplexArray, vec: ComplexArray, *, keep_vectors: bool = False
           ) -> Branches:
-    """Order the columns of per-speed eigen-solutions into continuous branches."""
+    """Order the columns of per-speed eigen-solutions into continuous branches.
+
+    Parameters
+    ----------
+    u
+        (n_u,) speeds, ascending.
+    lam, vec
+        Eigenvalues (n_u, 2n) and eigenvectors (n_u, 2n, 2n) at each speed, any order.
+    keep_vectors
+        Keep the tracked eigenvectors.
+
+    Returns
+    -------
+    Branches
+        The loci, numbered by rank of frequency at u[0].
+    """
     n_u = lam.shape[0]
     out = np.empty_like(lam)
     outv = np.empty_like(vec) if keep_vectors else None
@@ -135,3 +195,6 @@ def track(u: FloatArray, lam: ComplexArray, vec: ComplexArray, *, keep_vectors: 
             outv[k] = cur_v
     mode, sign = label_modes(out[0])
     return Branches(np.asarray(u, dtype=float), out, mode, sign, outv)
+
+
+__all__ = ["Branches", "label_modes", "match", "state_eig", "state_matrix", "track"]
