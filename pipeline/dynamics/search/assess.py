@@ -25,7 +25,7 @@ from pipeline.dynamics.search.hermite import (
     errors,
     first_root,
 )
-from pipeline.dynamics.search.points import BATCH, Point, groups
+from pipeline.dynamics.search.points import BATCH, Point, groups, stack
 
 DELTA_CONV = 3e-5  # a root is accepted this close to a solved speed (error ~ C delta^2)
 H_MIN = 1e-7  # shortest interval that is still split
@@ -79,7 +79,7 @@ def assess_batch(reqs: list[AssessReq]) -> list[Decision]:
 def _assess_group(qs: list[AssessReq]) -> list[Decision]:
     B, n = len(qs), qs[0].a.sel.size
     hs = [q.b.u - q.a.u for q in qs]
-    floor = np.maximum(np.array([q.a.fl for q in qs]), np.array([q.b.fl for q in qs]))
+    floor = np.maximum(stack([q.a.fl for q in qs]), stack([q.b.fl for q in qs]))
     X = np.array([p.rs for q in qs for p in (q.a, q.b)]).reshape(B, 4, n)  # r0, s0, r1, s1
     partial = [b for b, q in enumerate(qs) if not (q.a.allcx and q.b.allcx)]
     is_partial = set(partial)

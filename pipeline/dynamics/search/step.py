@@ -13,7 +13,7 @@ import numpy as np
 
 from pipeline.codes import BoolArray, FloatArray
 from pipeline.dynamics.search.hermite import TGRID, TGRID_COL, errors
-from pipeline.dynamics.search.points import BATCH, Point, groups
+from pipeline.dynamics.search.points import BATCH, Point, groups, stack
 
 RHO_MAX = 2.0  # step growth per step
 THETA = 0.1  # Hermite error allowed per step, as a fraction of a branch's distance from 0
@@ -100,7 +100,7 @@ def _controlled(live: list[tuple[int, float, BoolArray | None]], reqs: list[Step
     c3 = 2 * (a[:, 0] - b[:, 0]) + np.array(hs)[:, None] * (a[:, 1] + b[:, 1])
     err = errors([(use[-2], use[-1], use[-3] if L == 3 else None) for use in uses], hs, c3,
                  True)
-    fl = np.array([use[-1].fl for use in uses])
+    fl = stack([use[-1].fl for use in uses])
     ratio = err / (THETA * np.abs(b[:, 0]) + fl)
     for k, (_, _, cx) in enumerate(live):
         if cx is not None:
