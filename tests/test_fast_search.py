@@ -162,6 +162,53 @@ def _same(x: object, y: object) -> bool:
     return type(x) is type(y) and x == y
 
 
+def test_stacked_primitives_round_as_single() -> None:
+    """The stacked numpy calls of the batched steps (matmul on (B, ...) stacks, as matrix-matrix,
+    matrix-vector and vector-matrix products, real and complex; linalg.solve on stacks; power
+    with broadcast exponents) give each slice exactly what the slice alone gives, for every
+    batch size and slot / column count, including 1 (where matmul takes its gemv path)."""
+    from pipeline.dynamics.search.hermite import HM0, HM1, TGRID_COL, TPOW_T
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 16, 32, 33, 64):
+        for B in (1, 2, 7, 32):
+            X = rng.standard_normal((B, 4, n)) * 10.0 ** rng.integers(-8, 3, (B, 1, n))
+            hs = rng.uniform(1e-6, 3.0, B)
+            c = (HM0 + hs[:, None, None] * HM1) @ X
+            F = TPOW_T @ c
+            Xc = X + 1j * rng.standard_normal(X.shape)
+            rows4 = np.array([[2.0, h, -2.0, h] for h in hs])[:, None, :]
+            d3, d3c = (rows4 @ X)[:, 0], (rows4 @ Xc)[:, 0]
+            for L in (2, 3):
+                pw = np.arange(2 * L)
+                u = np.sort(rng.uniform(0.0, 15.0, (B, L)), axis=1)
+                scale = u[:, -1] - u[:, 0]
+                x = ((u - u[:, -1:]) / scale[:, None])[:, :, None]
+                V = np.empty((B, 2 * L, 2 * L))
+                V[:, 0::2] = x ** pw
+                V[:, 1::2] = pw * x ** np.maximum(pw - 1, 0) / scale[:, None, None]
+                R = rng.standard_normal((B, 2 * L, n))
+                coef = np.linalg.solve(V, R)
+                P = ((hs / scale)[:, None, None] * TGRID_COL) ** pw
+                top = np.swapaxes(coef, 1, 2) @ np.swapaxes(P, 1, 2)
+                for b in range(B):
+                    v1 = np.empty((2 * L, 2 * L))
+                    x1 = x[b].copy()
+                    v1[0::2] = x1 ** pw
+                    v1[1::2] = pw * x1 ** np.maximum(pw - 1, 0) / scale[b]
+                    assert np.array_equal(v1, V[b])
+                    cf = np.linalg.solve(v1, R[b].copy())
+                    assert np.array_equal(cf, coef[b])
+                    p1 = ((hs[b] / scale[b]) * TGRID_COL) ** pw
+                    assert np.array_equal(cf.T @ p1.T, top[b])
+            for b in range(B):
+                c1 = (HM0 + hs[b] * HM1) @ X[b].copy()
+                assert np.array_equal(c1, c[b]) and np.array_equal(TPOW_T @ c1, F[b])
+                r1 = np.array([2.0, hs[b], -2.0, hs[b]])
+                assert np.array_equal(r1 @ X[b].copy(), d3[b])
+                assert np.array_equal(r1 @ Xc[b].copy(), d3c[b])
+
+
 def test_batch_of_one_rounds_as_in_a_batch(monkeypatch: pytest.MonkeyPatch) -> None:
     """Every batched step answers each request with the numbers it gets as a batch of one
     (the stacked matmul / solve / elementwise operations act on each slice as on the slice
