@@ -62,25 +62,25 @@ def step_batch(reqs: list[StepReq]) -> list[float]:
             by_live[k] = h_next
     hn = [by_live[k] for k in range(len(live))]
     # aimed at the first predicted crossing, of the slots complex at all points used
-    items: list[tuple[int, BoolArray | None]] = []
-    sc = [math.inf] * len(live)
+    todo: list[tuple[int, list[Point], BoolArray | None]] = []  # (live index, use, ok)
     for k, (r, _, cx) in enumerate(live):
         use = reqs[r].use
         if all(p.allcx for p in use):
-            items.append((k, None))
+            todo.append((k, use, None))
             continue
         ok = (use[-2].cx & use[-1].cx if cx is None else cx).copy()
         for p in use:
             ok &= p.cx
         if ok.any():
-            items.append((k, ok))
-    keys = [(len(reqs[live[k][0]].use),
-             reqs[live[k][0]].use[-1].sel.size if ok is None else int(np.count_nonzero(ok)))
-            for k, ok in items]
+            todo.append((k, use, ok))
+    sc = [math.inf] * len(live)
+    keys = [(len(use), use[-1].sel.size if ok is None else int(np.count_nonzero(ok)))
+            for _, use, ok in todo]
     for g in groups(keys, BATCH):
-        grp = [(reqs[live[items[i][0]][0]].use, items[i][1], hn[items[i][0]]) for i in g]
-        for i, s in zip(g, _crossings(grp), strict=True):
-            sc[items[i][0]] = s
+        grp = [todo[i] for i in g]
+        for (k, _, _), s in zip(grp, _crossings([(use, ok, hn[k]) for k, use, ok in grp]),
+                                strict=True):
+            sc[k] = s
     for k, (r, h, _) in enumerate(live):
         h_next = hn[k]
         if sc[k] < h_next:
