@@ -80,6 +80,7 @@ def batch_results() -> tuple[list[TrainParameters], dict[str, np.ndarray], dict[
     return members, critical_speeds_batch(batch, 15.0), reference_critical_speeds(batch, 15.0)
 
 
+@pytest.mark.slow
 def test_fast_search_equals_reference_to_1e6(batch_results) -> None:
     members, fast, ref = batch_results
     assert fast["u"].shape == (len(members),)
@@ -93,6 +94,7 @@ def test_fast_search_equals_reference_to_1e6(batch_results) -> None:
     assert fast["kind"].dtype == np.int8 and fast["flag"].dtype == np.int8
 
 
+@pytest.mark.slow
 def test_few_solves(batch_results) -> None:
     _, fast, ref = batch_results
     assert np.median(fast["n_solves"]) <= 12
@@ -131,6 +133,7 @@ def test_paper_cases(params: TrainParameters, u: float, kind: str, mode: int) ->
     assert cs.n_solves <= 12
 
 
+@pytest.mark.slow
 def test_modes_match_the_dense_tracker(batch_results) -> None:
     members, fast, _ = batch_results
     for i in (0, 6, 24, 28):  # k_f/k_b, m, and the strong ones

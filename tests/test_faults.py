@@ -116,6 +116,7 @@ def _blocks_done(store: Path) -> int:
         return 0
 
 
+@pytest.mark.slow
 def test_worker_killed_mid_task_is_rescheduled_and_the_store_is_exact(
         cluster: tuple[str, dict[str, subprocess.Popen[bytes]]], tmp_path: Path) -> None:
     from distributed import Client

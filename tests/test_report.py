@@ -116,6 +116,7 @@ def test_report_in_headless_chromium(report: Any, tmp_path: Path) -> None:
     assert shot.stat().st_size > 50_000
 
 
+@pytest.mark.slow
 def test_half_finished_store_states_completion(tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
     store = partial_store(SMALL, tmp_path / "half.zarr", blocks=2)

@@ -32,6 +32,7 @@ def _tree_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.slow
 def test_worker_count_and_block_size_do_not_change_the_store(tmp_path: Path) -> None:
     one = run_study(resolve_study(study(run={"block_size": 50})), tmp_path / "one.zarr",
                     workers=1, progress=False)

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import xarray as xr
 import zarr
 from _study_helpers import pipeline_cmd, science, study, subprocess_env, write_study
@@ -53,6 +54,7 @@ def _run_and_kill(study_file: Path, store: Path, at_least: int, timeout: float =
     return int(np.count_nonzero(_ledger(store)))
 
 
+@pytest.mark.slow
 def test_sigkill_twice_then_resume_equals_uninterrupted(tmp_path: Path) -> None:
     study_file = write_study(tmp_path, KILLABLE)
     store = tmp_path / "killed.zarr"

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import xarray as xr
 from _study_helpers import pipeline_cmd, science, study, subprocess_env, write_study
 
@@ -57,6 +58,7 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
             proc.wait(timeout=10)
 
 
+@pytest.mark.slow
 def test_run_through_an_external_scheduler(tmp_path: Path) -> None:
     port, dash, wdash = _free_port(), _free_port(), _free_port()
     address = f"tcp://127.0.0.1:{port}"

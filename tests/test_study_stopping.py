@@ -97,6 +97,7 @@ def test_stop_does_not_depend_on_block_size_or_workers(modal_runs: dict[str, Pat
         xr.testing.assert_identical(ref, science(modal_runs[other]))
 
 
+@pytest.mark.slow
 def test_stopped_store_reads_as_complete(modal_runs: dict[str, Path], tmp_path: Path) -> None:
     path = modal_runs["b7"]
     info = store_info(path)
@@ -199,6 +200,7 @@ def test_a_run_killed_between_decision_and_trim_is_trimmed_on_resume(
     xr.testing.assert_identical(science(modal_runs["b50"]), science(path))
 
 
+@pytest.mark.slow
 def test_the_ordered_reference_feeds_a_below_ordered_rule(tmp_path: Path) -> None:
     """P(u_cr < ordered u_cr) needs the grid point's reference task; two workers and one
     give the stop of the convergence of a full run."""
@@ -241,6 +243,7 @@ def test_running_estimate_equals_convergence_bit_for_bit() -> None:
                                   float(cv.ci.sel(n=n, bound="upper"))])
 
 
+@pytest.mark.slow
 def test_each_sweep_point_stops_on_its_own(tmp_path: Path) -> None:
     data = study(MODAL, realizations=300, sweep=[{
         "name": "width", "path": "disorder[0].distribution.high", "values": [0.05, 0.4]}])
