@@ -9,8 +9,6 @@ from threadpoolctl import threadpool_limits
 
 from pipeline.dynamics.modal import car_end_displacements
 from pipeline.localization import (
-    Normal,
-    Uniform,
     car_amplitudes,
     car_masses,
     cell_matrices,
@@ -22,6 +20,7 @@ from pipeline.localization import (
     peak_car,
 )
 from pipeline.model import TrainParameters, assemble
+from pipeline.model.distributions import Normal, Uniform
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -49,8 +48,8 @@ def test_ordered_chain_is_exact(model: str) -> None:
 
 def test_pairs_and_reproducibility_under_strong_disorder() -> None:
     p = TrainParameters.paper("LTB")
-    spec = {"k_fb": Uniform(-0.6, 0.6), "mass": Uniform(-0.2, 0.2), "k_eta": Uniform(0.0, 1.0),
-            "k_alpha": Normal(0.1)}
+    spec = {"k_fb": Uniform(low=-0.6, high=0.6), "mass": Uniform(low=-0.2, high=0.2),
+            "k_eta": Uniform(low=0.0, high=1.0), "k_alpha": Normal(sigma=0.1)}
     w = np.array([0.3, 0.38, 0.42])
     a = infinite_chain_gamma(p, w, spec, n_cells=4000, n_chains=4, seed=5)
     ex = a.exponents
@@ -83,13 +82,14 @@ def test_cell_disorder_definitions() -> None:
 def test_input_errors() -> None:
     p = TrainParameters.paper("LTB")
     with pytest.raises(ValueError, match="unknown properties"):
-        infinite_chain_gamma(p, 0.4, {"k_z": Uniform(0, 1)})
+        infinite_chain_gamma(p, 0.4, {"k_z": Uniform(low=0, high=1)})
     with pytest.raises(ValueError, match="1 \\+ delta <= 0"):
-        infinite_chain_gamma(p, 0.4, {"mass": Uniform(-2, -1.5)}, n_cells=10, n_chains=2)
+        infinite_chain_gamma(p, 0.4, {"mass": Uniform(low=-2, high=-1.5)}, n_cells=10,
+                             n_chains=2)
     with pytest.raises(ValueError, match="uniform"):
         infinite_chain_gamma(p.replace(k_f=np.linspace(1, 2, 16)), 0.4, {})
     with pytest.raises(ValueError, match="low <= high"):
-        Uniform(1.0, 0.0)
+        Uniform(low=1.0, high=0.0)
     with pytest.raises(ValueError, match="missing keys"):
         infinite_chain_gamma({"k_f": 1.0}, 0.4, {})
 
@@ -99,8 +99,9 @@ def test_nominal_cell_mapping_equals_train() -> None:
     cell = {**nominal_cell(p), "beta": p.beta, "rigid_joints": True}
     w = np.array([0.3, 0.5])
     np.testing.assert_array_equal(cell_matrices(cell, w, {}), cell_matrices(p, w, {}))
-    a = infinite_chain_gamma(cell, w, {"k_fb": Uniform(0, 0.1)}, n_cells=500, n_chains=2)
-    b = infinite_chain_gamma(p, w, {"k_fb": Uniform(0, 0.1)}, n_cells=500, n_chains=2)
+    spec = {"k_fb": Uniform(low=0, high=0.1)}
+    a = infinite_chain_gamma(cell, w, spec, n_cells=500, n_chains=2)
+    b = infinite_chain_gamma(p, w, spec, n_cells=500, n_chains=2)
     np.testing.assert_array_equal(a.gamma, b.gamma)
 
 
@@ -187,8 +188,9 @@ def test_long_train_modes_decay_at_the_infinite_chain_rate() -> None:
     N = 3000
     p = _k_disordered(N, 7)
     grid = np.linspace(0.376, 0.394, 19)
-    chain = infinite_chain_gamma(TrainParameters.paper("LTB"), grid, {"k_fb": Uniform(0, 0.1)},
-                                 n_cells=8000, n_chains=8, seed=3)
+    chain = infinite_chain_gamma(TrainParameters.paper("LTB"), grid,
+                                 {"k_fb": Uniform(low=0, high=0.1)}, n_cells=8000, n_chains=8,
+                                 seed=3)
     assert np.all(chain.gamma_err < 0.01 * chain.gamma)
     fitted, expected = [], []
     for lo, hi in ((0.378, 0.379), (0.3845, 0.3855), (0.390, 0.391)):

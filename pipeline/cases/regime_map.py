@@ -13,8 +13,8 @@ the disorder at which the chain's gamma N reaches the strong threshold.
 :func:`regime_table` gives the table as a Dataset, :func:`format_regime_map` as text. The
 figure is drawn in the report layer (:func:`pipeline.report.fig_regime_map_marked`: the
 report's heatmaps with the paper's train, the line sigma = R and sigma_c). ``pipeline report
-STORE`` also draws the heatmaps; its infinite-chain figure takes uniform disorder only, so for
-these truncated-normal studies the chain gamma lives here.
+STORE`` also draws the heatmaps and, at its sweep point, the infinite chain's gamma(omega)
+beside the finite train; the chain gamma N of every cell lives here.
 
 Command line: ``pipeline regime-map STORE [--png PATH] [--no-chain]``.
 """

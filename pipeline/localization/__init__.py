@@ -12,8 +12,6 @@ from __future__ import annotations
 from pipeline.localization.chain import (
     CELL_PROPERTIES,
     ChainGamma,
-    Normal,
-    Uniform,
     cell_matrices,
     infinite_chain_gamma,
     nominal_cell,
@@ -70,8 +68,6 @@ __all__ = [
     "LyapunovAccumulator",
     "Measure",
     "ModeData",
-    "Normal",
-    "Uniform",
     "car_amplitudes",
     "car_masses",
     "car_matrix",

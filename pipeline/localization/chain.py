@@ -11,7 +11,8 @@ properties named in the disorder spec:
     ``k_f``, ``k_b``  each on its own
     ``k_alpha``, ``k_eta``  the coupler behind the car
 
-Random numbers: one child of ``numpy.random.SeedSequence(seed)`` per (chain, property), so a
+Random numbers: one child of ``numpy.random.SeedSequence(seed)`` per (chain, property), each
+draw the distribution's inverse CDF of one uniform of that stream, so a
 property's draws do not change when other properties are added, and all frequencies see the same
 chains (common random numbers: gamma(omega) is smooth in omega and differences between
 frequencies are resolved better than the error bars suggest).
@@ -28,53 +29,13 @@ from numpy.typing import ArrayLike
 from pipeline.codes import BoolArray, FloatArray
 from pipeline.localization.lyapunov import LyapunovAccumulator
 from pipeline.localization.transfer import car_masses, cell_matrix
+from pipeline.model.distributions import Distribution
 from pipeline.model.parameters import TrainParameters
 
 CELL_PROPERTIES: tuple[str, ...] = ("mass", "inertia", "k_fb", "k_f", "k_b", "k_alpha", "k_eta")
 
 #: Matrices per chunk fed to the accumulator (bounds memory at ~17 MB for 4 x 4).
 _CHUNK_MATRICES = 1 << 17
-
-
-@dataclass(frozen=True)
-class Uniform:
-    """delta uniform on [low, high] (the paper: [0, 0.1])."""
-
-    low: float
-    high: float
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.low) and np.isfinite(self.high) and self.high >= self.low):
-            raise ValueError(f"Uniform: need finite low <= high, got [{self.low}, {self.high}]")
-
-    def sample(self, rng: np.random.Generator, n: int) -> FloatArray:
-        return rng.uniform(self.low, self.high, n)
-
-    @property
-    def std(self) -> float:
-        return float((self.high - self.low) / np.sqrt(12.0))
-
-
-@dataclass(frozen=True)
-class Normal:
-    """delta normal with standard deviation sigma (and mean ``mean``)."""
-
-    sigma: float
-    mean: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not (np.isfinite(self.sigma) and self.sigma >= 0 and np.isfinite(self.mean)):
-            raise ValueError(f"Normal: need finite sigma >= 0, got sigma = {self.sigma}")
-
-    def sample(self, rng: np.random.Generator, n: int) -> FloatArray:
-        return rng.normal(self.mean, self.sigma, n)
-
-    @property
-    def std(self) -> float:
-        return float(self.sigma)
-
-
-Distribution = Uniform | Normal
 
 
 @dataclass(frozen=True)
@@ -140,6 +101,8 @@ def _resolve_cell(params: Nominal) -> tuple[dict[str, float], float, bool]:
 
 def _factors(disorder: Mapping[str, Distribution], rngs: dict[str, list[np.random.Generator]],
              n_chains: int, n: int) -> dict[str, FloatArray]:
+    """1 + delta, (n_chains, n) per property: each chain's ``n`` next draws by inversion of its
+    own stream (:meth:`~pipeline.model.distributions.Distribution.sample`)."""
     out: dict[str, FloatArray] = {}
     for name in disorder:
         f = 1.0 + np.stack([disorder[name].sample(g, n) for g in rngs[name]])
@@ -200,8 +163,9 @@ def infinite_chain_gamma(
     ``params``: a uniform train giving the nominal cell (e.g. ``TrainParameters.paper("LTB")``;
     ``rigid_joints`` selects the exact LEB joint), or a nominal-cell mapping (see
     :func:`cell_matrices`). ``omega`` scalar or (n_freq,).
-    ``disorder``: property -> :class:`Uniform` or :class:`Normal` relative perturbation
-    (names in the module docstring; ``{}`` gives the ordered chain). Each of ``n_chains``
+    ``disorder``: property -> relative perturbation, any member of
+    :mod:`pipeline.model.distributions` (names in the module docstring; ``{}`` gives the
+    ordered chain; draws that make a factor negative are refused). Each of ``n_chains``
     independent chains runs ``burn_in`` (default n_cells // 10) cells to align the QR frame
     with the Oseledets directions, then ``n_cells`` accumulated cells; pick
     burn_in >> 1 / gamma and n_cells * n_chains >> 1 / gamma (spread ~ sqrt(gamma / n) per
@@ -212,6 +176,11 @@ def infinite_chain_gamma(
         raise ValueError(
             f"disorder: unknown properties {sorted(unknown)}; allowed {list(CELL_PROPERTIES)}"
         )
+    for name, dist in disorder.items():
+        try:
+            dist.check_drawable()
+        except ValueError as exc:
+            raise ValueError(f"disorder[{name!r}]: {exc}") from None
     if n_cells < 1 or n_chains < 1:
         raise ValueError(f"n_cells and n_chains must be >= 1, got {n_cells}, {n_chains}")
     burn = n_cells // 10 if burn_in is None else int(burn_in)
@@ -262,6 +231,6 @@ def pass_band(params: Nominal, omega: ArrayLike, tol: float = 1e-7) -> BoolArray
     return np.asarray(np.min(np.abs(ex), axis=-1) <= tol)
 
 
-__all__ = ["CELL_PROPERTIES", "ChainGamma", "Distribution", "Nominal", "Normal", "Uniform",
+__all__ = ["CELL_PROPERTIES", "ChainGamma", "Distribution", "Nominal",
            "cell_matrices", "infinite_chain_gamma", "nominal_cell", "ordered_exponents",
            "pass_band"]

@@ -17,22 +17,22 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import pydantic
 import xarray as xr
 from numpy.typing import ArrayLike
 
-from pipeline.codes import FloatArray
 from pipeline.dynamics.flow_modes import mode_shapes_at_speed
-from pipeline.localization.chain import CELL_PROPERTIES, Uniform, infinite_chain_gamma
+from pipeline.localization.chain import CELL_PROPERTIES, infinite_chain_gamma
 from pipeline.model import TrainParameters
+from pipeline.model.distributions import DISTRIBUTIONS, Distribution, parse_distribution
 from pipeline.results.convergence import convergence
 from pipeline.results.dataset import completed, kmh_per_u, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
 from pipeline.results.store import ordered_parameters, realization_parameters
-from pipeline.study.config import TruncatedNormal
-from pipeline.study.disorder import delta_from_uniform
 
-#: Study distribution types the infinite chain can sample (its per-cell relative deltas).
-CHAIN_TYPES: tuple[str, ...] = ("uniform", "truncated_normal")
+#: Study distribution types the infinite chain can sample (its per-cell relative deltas): all
+#: of the family's.
+CHAIN_TYPES: tuple[str, ...] = tuple(DISTRIBUTIONS)
 
 #: Fields whose spread along the ordered train rules out one periodic cell.
 _CELL_FIELDS = ("half_length", "mass", "k_f", "k_b", "k_eta", "k_alpha")
@@ -161,35 +161,6 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
 
 
 # ----------------------------------------------------------------------------- infinite chain
-class TruncatedNormalDelta:
-    """delta normal (mean, sigma) truncated to [low, high], sampled by the engine's inverse CDF
-    (:func:`pipeline.study.disorder.delta_from_uniform`); duck-types the chain's distributions
-    (``sample(rng, n)``, ``std``).
-
-    Parameters
-    ----------
-    mean, sigma, low, high : float
-        The study's ``truncated_normal`` distribution.
-    """
-
-    def __init__(self, mean: float, sigma: float, low: float, high: float) -> None:
-        self.dist = TruncatedNormal(type="truncated_normal", mean=mean, sigma=sigma, low=low,
-                                    high=high)
-
-    def sample(self, rng: np.random.Generator, n: int) -> FloatArray:
-        """``n`` deltas from uniforms of ``rng`` (kept off 0 like the engine's)."""
-        u = rng.random(n) + 2.0**-54
-        return np.asarray(delta_from_uniform(self.dist, u))
-
-    @property
-    def std(self) -> float:
-        """The normal's sigma."""
-        return float(self.dist.sigma)
-
-
-ChainDistribution = Uniform | TruncatedNormalDelta
-
-
 def _set(node: Any, path: str, value: float) -> None:
     parts = path.replace("]", "").replace("[", ".").split(".")
     for key in parts[:-1]:
@@ -198,7 +169,7 @@ def _set(node: Any, path: str, value: float) -> None:
 
 
 def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
-                   types: Sequence[str] = CHAIN_TYPES) -> dict[str, ChainDistribution]:
+                   types: Sequence[str] = CHAIN_TYPES) -> dict[str, Distribution]:
     """The study's distributed disorder at one sweep point as the infinite chain's spec.
 
     Sweep values that set disorder keys (a dim whose ``study_path`` starts with
@@ -217,14 +188,14 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
     Returns
     -------
     dict
-        {chain property: :class:`~pipeline.localization.Uniform` or
-        :class:`TruncatedNormalDelta`}, for :func:`pipeline.localization.infinite_chain_gamma`.
+        {chain property: a member of :mod:`pipeline.model.distributions`}, for
+        :func:`pipeline.localization.infinite_chain_gamma`.
 
     Raises
     ------
     DataUnavailable
-        Local disorder, a distribution type outside ``types`` or a property the chain's cell
-        does not have.
+        Local disorder, a distribution type outside ``types``, a distribution the family does
+        not accept or a property the chain's cell does not have.
     """
     entries = copy.deepcopy(list(study_attrs(ds).get("disorder", [])))
     holder = {"disorder": entries}
@@ -233,7 +204,7 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
         for p in paths if isinstance(paths, list) else []:
             if str(p).startswith("disorder"):
                 _set(holder, str(p), float(value))
-    spec: dict[str, ChainDistribution] = {}
+    spec: dict[str, Distribution] = {}
     for e in entries:
         if e.get("kind") != "distributed":
             raise DataUnavailable("local disorder has no infinite-chain counterpart")
@@ -242,12 +213,10 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
         if kind not in types or kind not in CHAIN_TYPES:
             raise DataUnavailable(f"the infinite chain takes {' or '.join(types)} disorder "
                                   f"here, not {kind!r}")
-        dist: ChainDistribution
-        if kind == "uniform":
-            dist = Uniform(float(d["low"]), float(d["high"]))
-        else:
-            dist = TruncatedNormalDelta(float(d.get("mean", 0.0)), float(d["sigma"]),
-                                        float(d["low"]), float(d["high"]))
+        try:
+            dist = parse_distribution(d)
+        except pydantic.ValidationError as exc:
+            raise DataUnavailable(f"the stored {kind} distribution is not valid: {exc}") from None
         props = tuple(e.get("properties", ()))
         for name in ("k_fb",) if set(props) == {"k_f", "k_b"} else props:
             if name not in CELL_PROPERTIES:
@@ -256,19 +225,12 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
     return spec
 
 
-def _describe(spec: Mapping[str, ChainDistribution]) -> str:
-    parts = []
-    for k, v in spec.items():
-        if isinstance(v, Uniform):
-            parts.append(f"{k}: U[{v.low:g}, {v.high:g}]")
-        else:
-            t = v.dist
-            parts.append(f"{k}: N({t.mean:g}, {t.sigma:g}²) on [{t.low:g}, {t.high:g}]")
-    return ", ".join(parts)
+def _describe(spec: Mapping[str, Distribution]) -> str:
+    return ", ".join(f"{k}: {v.symbol()}" for k, v in spec.items())
 
 
 def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
-                  ) -> tuple[dict[str, ChainDistribution], TrainParameters]:
+                  ) -> tuple[dict[str, Distribution], TrainParameters]:
     spec = chain_disorder(ds, point, types=types)
     base = ordered_parameters(ds, point)
     if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in _CELL_FIELDS):
@@ -276,11 +238,9 @@ def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
     return spec, base
 
 
-def _run_chain(base: TrainParameters, spec: Mapping[str, ChainDistribution], omega: ArrayLike,
+def _run_chain(base: TrainParameters, spec: Mapping[str, Distribution], omega: ArrayLike,
                n_cells: int, n_chains: int, seed: int) -> xr.Dataset:
-    # TruncatedNormalDelta duck-types the chain's Uniform | Normal (sample, std)
-    duck: Mapping[str, Any] = spec
-    res = infinite_chain_gamma(base, omega, duck, n_cells=n_cells, n_chains=n_chains, seed=seed)
+    res = infinite_chain_gamma(base, omega, spec, n_cells=n_cells, n_chains=n_chains, seed=seed)
     return xr.Dataset(
         {"gamma": ("omega", np.asarray(res.gamma), {
             "units": "1/car", "long_name": "localization factor gamma of the infinite chain "
@@ -485,6 +445,6 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
     return out
 
 
-__all__ = ["CHAIN_TYPES", "DEFAULT_CONVERGENCE", "DataUnavailable", "TruncatedNormalDelta",
+__all__ = ["CHAIN_TYPES", "DEFAULT_CONVERGENCE", "DataUnavailable",
            "chain_and_train", "chain_disorder", "chain_gamma", "convergence_panels",
            "flow_mode_shapes", "flow_speed"]

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
+from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.model.parameters import TrainParameters
 
 
@@ -78,56 +79,6 @@ class ModelSpec(_Frozen):
 
 
 # ------------------------------------------------------------------ disorder
-class Uniform(_Frozen):
-    """delta uniform on [low, high]."""
-
-    type: Literal["uniform"]
-    low: float
-    high: float
-
-    @model_validator(mode="after")
-    def _ordered(self) -> Uniform:
-        if not self.high >= self.low:
-            raise ValueError(f"high: must be >= low = {self.low:g}, got {self.high:g}")
-        return self
-
-
-class Normal(_Frozen):
-    """delta normal (mean, sigma): unbounded, so rejected for every train property."""
-
-    type: Literal["normal"]
-    sigma: float = Field(gt=0)
-    mean: float = 0.0
-
-
-class TruncatedNormal(_Frozen):
-    """delta normal (mean, sigma) truncated to [low, high] (high may be inf)."""
-
-    type: Literal["truncated_normal"]
-    sigma: float = Field(gt=0)
-    mean: float = 0.0
-    low: float
-    high: float
-
-    @model_validator(mode="after")
-    def _ordered(self) -> TruncatedNormal:
-        if not self.high > self.low:
-            raise ValueError(f"high: must be > low = {self.low:g}, got {self.high:g}")
-        return self
-
-
-class LogNormal(_Frozen):
-    """factor 1 + delta = exp(mu + sigma z), z standard normal (median factor exp(mu))."""
-
-    type: Literal["lognormal"]
-    sigma: float = Field(ge=0, le=10)
-    mu: float = Field(default=0.0, ge=-50, le=50)
-
-
-Distribution = Annotated[Uniform | Normal | TruncatedNormal | LogNormal,
-                         Field(discriminator="type")]
-
-
 def _check_properties(props: tuple[str, ...]) -> str:
     """'car' or 'coupler': the properties of one entry share one draw, so one element type."""
     if len(set(props)) != len(props):
@@ -147,7 +98,7 @@ class DistributedDisorder(_Frozen):
 
     kind: Literal["distributed"]
     properties: tuple[Property, ...] = Field(min_length=1)
-    distribution: Distribution
+    distribution: AnyDistribution
 
     @model_validator(mode="after")
     def _check(self) -> DistributedDisorder:
@@ -313,7 +264,10 @@ class Study(_Frozen):
 
 
 # ------------------------------------------------------------------ error formatting
-_TAGS = {"uniform", "normal", "truncated_normal", "lognormal", "local", "distributed"}
+#: The tags of the discriminated unions (they appear in pydantic's error locations).
+_TAGGED: dict[str, type[BaseModel]] = {
+    **DISTRIBUTIONS, "local": LocalDisorder, "distributed": DistributedDisorder}
+_TAGS = set(_TAGGED)
 
 
 def dotted(loc: tuple[int | str, ...] | list[int | str]) -> str:
@@ -334,9 +288,7 @@ def _allowed_keys(loc: tuple[int | str, ...]) -> list[str] | None:
         if isinstance(part, int):
             continue
         if part in _TAGS:
-            cls = {"uniform": Uniform, "normal": Normal, "truncated_normal": TruncatedNormal,
-                   "lognormal": LogNormal, "local": LocalDisorder,
-                   "distributed": DistributedDisorder}[part]
+            cls = _TAGGED[part]
             continue
         if not (isinstance(cls, type) and issubclass(cls, BaseModel)):
             return None

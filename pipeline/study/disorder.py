@@ -5,9 +5,10 @@ Each property p of car (or coupler) j becomes p_j (1 + delta_j) (MODEL.md); the 
 ``numpy.random.SeedSequence(seed, spawn_key=(k, r))`` alone, so a realization's draws do not
 depend on the block it is computed in, on the worker, or on how often the run was
 interrupted. Every distributed entry takes one uniform per element from that stream, in the
-order of the study's ``disorder`` list, and maps it through the inverse CDF; the properties of
-one entry share the draw (the paper's k_f and k_b). Local entries draw nothing. Mass disorder
-scales the yaw inertia J with it.
+order of the study's ``disorder`` list, and maps it through its distribution's inverse CDF
+(``ppf``, :mod:`pipeline.model.distributions`); the properties of one entry share the draw
+(the paper's k_f and k_b). Local entries draw nothing. Mass disorder scales the yaw inertia J
+with it.
 """
 
 from __future__ import annotations
@@ -15,21 +16,16 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.special import ndtr, ndtri
 
+from pipeline.model.distributions import HALF_ULP
 from pipeline.model.matrices import TrainBatch
 from pipeline.model.parameters import FloatArray, TrainParameters
 from pipeline.study.config import (
     COUPLER_PROPERTIES,
     DistributedDisorder,
     LocalDisorder,
-    LogNormal,
     Study,
-    TruncatedNormal,
-    Uniform,
 )
-
-_HALF_ULP = 2.0**-54  # Generator.random() is a multiple of 2**-53 in [0, 1): shift into (0, 1)
 
 
 def realization_rng(seed: int, point: int, realization: int) -> np.random.Generator:
@@ -53,35 +49,8 @@ def uniforms(seed: int, point: int, realizations: Sequence[int] | range, count: 
     """(B, count) uniforms in (0, 1), row b from realization ``realizations[b]``'s stream."""
     out = np.empty((len(realizations), count))
     for b, r in enumerate(realizations):
-        out[b] = realization_rng(seed, point, r).random(count) + _HALF_ULP
+        out[b] = realization_rng(seed, point, r).random(count) + HALF_ULP
     return out
-
-
-def _truncated_normal_ppf(u: FloatArray, mean: float, sigma: float, low: float,
-                          high: float) -> FloatArray:
-    a, b = (low - mean) / sigma, (high - mean) / sigma
-    if a > 0:  # right tail: work with the mirror image for accuracy
-        return mean - sigma * _std_truncnorm_ppf(1.0 - u, -b, -a)
-    return mean + sigma * _std_truncnorm_ppf(u, a, b)
-
-
-def _std_truncnorm_ppf(u: FloatArray, a: float, b: float) -> FloatArray:
-    pa, pb = ndtr(a), ndtr(b)
-    z = ndtri(pa + u * (pb - pa))
-    return np.clip(z, a, b)
-
-
-def delta_from_uniform(dist: Uniform | TruncatedNormal | LogNormal, u: FloatArray
-                       ) -> FloatArray:
-    """Relative imperfection delta (factor - 1) from uniforms u in (0, 1)."""
-    if isinstance(dist, Uniform):
-        return dist.low + (dist.high - dist.low) * u
-    if isinstance(dist, TruncatedNormal):
-        d = _truncated_normal_ppf(u, dist.mean, dist.sigma, dist.low, dist.high)
-        return np.clip(d, dist.low, dist.high)
-    if isinstance(dist, LogNormal):
-        return np.expm1(dist.mu + dist.sigma * ndtri(u))
-    raise TypeError(f"no sampler for {type(dist).__name__}")  # Normal is rejected upstream
 
 
 def draw_factors(study: Study, base: TrainParameters, seed: int, point: int,
@@ -101,9 +70,7 @@ def draw_factors(study: Study, base: TrainParameters, seed: int, point: int,
     for entry in study.disorder:
         if isinstance(entry, DistributedDisorder):
             n = n_elements(entry, n_cars)
-            dist = entry.distribution
-            assert isinstance(dist, Uniform | TruncatedNormal | LogNormal)
-            factor = 1.0 + delta_from_uniform(dist, U[:, col:col + n])
+            factor = 1.0 + entry.distribution.ppf(U[:, col:col + n])
             col += n
             for prop in entry.properties:
                 factors[prop] *= factor
@@ -147,24 +114,11 @@ def member_parameters(study: Study, base: TrainParameters, seed: int, point: int
     return batch.base.replace(**{k: v[0] for k, v in batch.arrays.items()})
 
 
-def describe_distribution(dist: object) -> str:
-    """Short text for attrs, e.g. 'uniform [0, 0.1]'."""
-    if isinstance(dist, Uniform):
-        return f"uniform [{dist.low:g}, {dist.high:g}]"
-    if isinstance(dist, TruncatedNormal):
-        return (f"normal (mean {dist.mean:g}, sigma {dist.sigma:g}) truncated to "
-                f"[{dist.low:g}, {dist.high:g}]")
-    if isinstance(dist, LogNormal):
-        return f"lognormal factor exp({dist.mu:g} + {dist.sigma:g} z)"
-    return type(dist).__name__
-
-
 __all__ = [
-    "delta_from_uniform",
-    "describe_distribution",
     "disordered_batch",
     "draw_factors",
     "member_parameters",
+    "n_elements",
     "n_uniforms",
     "realization_rng",
     "uniforms",

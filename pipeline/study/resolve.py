@@ -31,13 +31,9 @@ from pipeline.study.config import (
     STOPPING_STATISTICS,
     DistributedDisorder,
     LocalDisorder,
-    LogNormal,
     ModelSpec,
-    Normal,
     Study,
     StudyError,
-    TruncatedNormal,
-    Uniform,
     parse_study,
     read_study_file,
 )
@@ -162,14 +158,6 @@ def build_base(spec: ModelSpec) -> TrainParameters:
 
 
 # ------------------------------------------------------------------ disorder checks
-def _lowest_delta(dist: Any) -> float:
-    if isinstance(dist, Uniform | TruncatedNormal):
-        return float(dist.low)
-    if isinstance(dist, LogNormal):
-        return math.nextafter(-1.0, 0.0)  # factor exp(.) > 0
-    return -math.inf
-
-
 def check_disorder(study: Study, base: TrainParameters) -> None:
     """Reject disorder that can make a property negative, or that acts on nothing."""
     n = base.n_cars
@@ -195,26 +183,21 @@ def _check_distribution(key: str, entry: DistributedDisorder) -> None:
     dist = entry.distribution
     has_mass = "mass" in entry.properties
     what = "mass" if has_mass else entry.properties[0]
-    if isinstance(dist, Normal):
-        raise StudyError(
-            f"{key}.distribution.type: 'normal' is unbounded and can make {what} negative; "
-            "use type = 'truncated_normal' with low >= -1 (low > -1 for mass)")
-    low = _lowest_delta(dist)
+    low = dist.lowest_delta()
     if low < -1 or (has_mass and low <= -1):
+        if dist.lowest_field is None:  # unbounded below whatever its parameters
+            raise StudyError(
+                f"{key}.distribution.type: {dist.type!r} is unbounded and can make {what} "
+                "negative; use type = 'truncated_normal' with low >= -1 (low > -1 for mass)")
         rng = "(-1, high]" if has_mass else "[-1, high]"
         raise StudyError(
-            f"{key}.distribution.low: {low:g} can make {what} negative (factor 1 + delta < 0); "
-            f"allowed range {rng}")
-    for bound in ("low", "high"):
-        v = getattr(dist, bound, None)
-        if v is not None and math.isnan(v):
-            raise StudyError(f"{key}.distribution.{bound}: must be a number, got nan")
-    if isinstance(dist, Uniform) and not math.isfinite(dist.high):
-        raise StudyError(f"{key}.distribution.high: must be finite for a uniform draw, "
-                         f"got {dist.high}")
-    if isinstance(dist, TruncatedNormal) and not (math.isfinite(dist.mean)
-                                                   and math.isfinite(dist.sigma)):
-        raise StudyError(f"{key}.distribution: mean and sigma must be finite")
+            f"{key}.distribution.{dist.lowest_field}: {low:g} can make {what} negative (factor "
+            f"1 + delta < 0); allowed range {rng}")
+    try:
+        dist.check_drawable()
+    except ValueError as exc:
+        field, text = dist.field_message(str(exc))
+        raise StudyError(f"{key}.distribution{'.' + field if field else ''}: {text}") from None
 
 
 def _check_local(key: str, entry: LocalDisorder, base: TrainParameters, n: int) -> None:

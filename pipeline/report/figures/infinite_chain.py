@@ -13,9 +13,6 @@ from pipeline import results
 from pipeline.report._common import FigureUnavailable, axes_list
 from pipeline.report.registry import FigureContext, ReportFigure
 
-#: The chain is drawn for uniform disorder: its title states U[low, high].
-TYPES = ("uniform",)
-
 
 def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, Any]:
     """gamma(omega) of the infinite chain with the study's disorder (line, band = +-2 standard
@@ -80,9 +77,8 @@ FIGURE = ReportFigure(
     title="Infinite chain γ(ω) and the finite train",
     caption=_caption,
     needs=("frequency", "localization_factor"),
-    data=lambda ctx: results.chain_and_train(ctx.ds, ctx.point, types=TYPES,
-                                             chain=ctx.chain),
+    data=lambda ctx: results.chain_and_train(ctx.ds, ctx.point, chain=ctx.chain),
     draw=fig_infinite_chain,
 )
 
-__all__ = ["FIGURE", "TYPES", "fig_infinite_chain"]
+__all__ = ["FIGURE", "fig_infinite_chain"]
