@@ -329,7 +329,8 @@ class Measure:
     dtype. ``compute`` gives its values (..., n_modes) from a :class:`ModeData`; ``key`` is its
     key in :func:`mode_measures`' result (the name unless an older key is kept). ``inf_allowed``:
     +inf is a value (a flat envelope), not a failed one; ``codes``: the enumeration of an integer
-    code (its CF ``flag_values`` / ``flag_meanings``).
+    code (its CF ``flag_values`` / ``flag_meanings``); ``bins``: (first edge, last edge, number
+    of edges) of the fixed histogram ``pipeline.results.summarize`` gives it (None: no density).
     """
 
     name: str
@@ -341,6 +342,7 @@ class Measure:
     key: str = ""
     inf_allowed: bool = False
     codes: type[IntEnum] | None = None
+    bins: tuple[float, float, int] | None = None
 
     def __post_init__(self) -> None:
         if not self.key:
@@ -357,17 +359,18 @@ def _registry(*measures: Measure) -> dict[str, Measure]:
 MEASURES: dict[str, Measure] = _registry(
     Measure("participation_ratio", "1", "participation ratio PR = (sum A_j^2)^2 / (N sum "
             "A_j^4), A_j the larger car-end displacement", "float64",
-            lambda d: d.participation_ratio),
+            lambda d: d.participation_ratio, bins=(0.0, 1.0, 41)),
     Measure("localization_factor", "1/car", "decay rate gamma per car of the mode envelope "
-            "(natural log, amplitude)", "float64", lambda d: d.gamma),
+            "(natural log, amplitude)", "float64", lambda d: d.gamma, bins=(0.0, 3.0, 61)),
     Measure("gamma_n", "1", "gamma N: decay rate times the number of cars (the "
-            "strong-localization criterion)", "float64", lambda d: d.gamma_n, stored=False),
+            "strong-localization criterion)", "float64", lambda d: d.gamma_n, stored=False,
+            bins=(0.0, 48.0, 49)),
     Measure("localization_length", "car", "localization length 1/gamma (inf for a flat "
             "envelope)", "float64", _length, inf_allowed=True),
     Measure("peak_car", "1", "car (1-based) with the largest amplitude", "int16",
             lambda d: peak_car(d.amplitudes)),
     Measure("mac_ordered", "1", "mass-weighted MAC against the ordered train's mode of the "
-            "same rank", "float64", lambda d: d.mac_same_rank, key="mac"),
+            "same rank", "float64", lambda d: d.mac_same_rank, key="mac", bins=(0.0, 1.0, 41)),
     Measure("mac_best", "1", "largest mass-weighted MAC against any mode of the ordered "
             "train", "float64", lambda d: np.max(d.mac, axis=-1)),
     Measure("mac_best_mode", "1", "ordered-train mode (1-based) giving mac_best", "int16",

@@ -29,6 +29,7 @@ from pipeline.results.convergence import convergence
 from pipeline.results.dataset import completed, kmh_per_u, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
 from pipeline.results.store import ordered_parameters, realization_parameters
+from pipeline.stats import statistic
 
 #: Study distribution types the infinite chain can sample (its per-cell relative deltas): all
 #: of the family's.
@@ -355,13 +356,6 @@ DEFAULT_CONVERGENCE: tuple[tuple[str, int | None], ...] = (
     ("localization_factor_mean", 1), ("strong_probability", 1),
     ("critical_speed_mean", None), ("below_ordered_probability", None))
 
-#: Store variable a statistic needs where it is not the statistic's name less ``_mean``.
-_STATISTIC_NEEDS = {"strong_probability": "localization_class",
-                    "critical_speed_mean": "critical_speed",
-                    "below_ordered_probability": "ordered_critical_speed",
-                    "unstable_probability": "critical_speed"}
-
-
 def _panel(name: str, mode: int | None) -> str:
     return name if mode is None else f"{name}[{mode}]"
 
@@ -403,14 +397,8 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
     ruled = None if not isinstance(rule, Mapping) else (str(rule["statistic"]), rule.get("mode"))
     if ruled is not None and statistics is None:
         wanted = [ruled] + [w for w in wanted if w != ruled]
-    usable = []
-    for name, mode in wanted:
-        var = _STATISTIC_NEEDS.get(name, name[: -len("_mean")] if name.endswith("_mean")
-                                   else name)
-        if var == "gamma_n":
-            var = "localization_factor"
-        if var in d:
-            usable.append((name, mode))
+    usable = [(name, mode) for name, mode in wanted
+              if all(v in d for v in statistic(name).reads)]
     if not usable:
         raise DataUnavailable("the store has none of the variables the statistics need")
     if not completed(d).any():

@@ -33,9 +33,12 @@ import xarray as xr
 from numpy.typing import ArrayLike
 
 from pipeline.codes import FloatArray, InstabilityKind, LocalizationClass
-from pipeline.results.dataset import completed, kmh_per_u, measure, speed_valid, sweep_dims
+from pipeline.localization import MEASURES as LOCALIZATION_MEASURES
+from pipeline.results.dataset import completed, kmh_per_u, speed_valid, sweep_dims
 from pipeline.stats import (
     CONFIDENCE,
+    STATISTICS,
+    Statistic,
     StatisticError,
     binom_ci,
     bootstrap_ci,
@@ -48,24 +51,27 @@ CIMethod = Literal["t", "bootstrap"]
 
 QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
 
+#: The per-mode means summarised (``<quantity>_mean``, ``_std``, ...), from
+#: :data:`pipeline.stats.STATISTICS`.
+_PER_MODE_MEANS: tuple[Statistic, ...] = tuple(
+    s for s in STATISTICS.values() if s.kind == "mean" and s.per_mode)
 
-#: Per-mode measures summarised: store variable (or derived name) -> (units, description).
-MEASURES: dict[str, tuple[str, str]] = {
-    "localization_factor": ("1/car", "localization factor gamma (envelope decay rate per car)"),
-    "gamma_n": ("1", "gamma N (decay of the envelope over the whole train)"),
-    "participation_ratio": ("1", "participation ratio PR (1/N: one car, ~2/3: extended)"),
-    "mac_ordered": ("1", "MAC against the ordered mode of the same rank"),
-    "frequency": ("1", "dimensionless circular frequency omega at u = 0"),
-}
+#: Per-mode quantities summarised: quantity -> (units, description), a view of the statistics.
+MEASURES: dict[str, tuple[str, str]] = {s.quantity: (s.units, s.summary) for s in _PER_MODE_MEANS}
 
-
-#: Fixed histogram bin edges (the same for every store and sweep point, so densities compare).
+#: Fixed histogram bin edges (the same for every store and sweep point, so densities compare),
+#: from the localization measures' declared ``bins``.
 DEFAULT_BINS: dict[str, FloatArray] = {
-    "localization_factor": np.linspace(0.0, 3.0, 61),
-    "gamma_n": np.linspace(0.0, 48.0, 49),
-    "participation_ratio": np.linspace(0.0, 1.0, 41),
-    "mac_ordered": np.linspace(0.0, 1.0, 41),
-}
+    m.name: np.linspace(*m.bins) for m in LOCALIZATION_MEASURES.values() if m.bins is not None}
+
+
+def n_cars(ds: xr.Dataset) -> int | None:
+    """The store's number of cars (its ``car`` dim), None without one."""
+    return int(ds.sizes["car"]) if "car" in ds.sizes else None
+
+
+def _has(ds: xr.Dataset, stat: Statistic) -> bool:
+    return all(v in ds for v in stat.reads)
 
 
 def _t_halfwidth(std: Any, n: Any, confidence: float) -> Any:
@@ -129,10 +135,12 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
     out = xr.Dataset()
     out["n_completed"] = _attrs(n, "1", "completed realizations used in the statistics")
 
-    for name, (units, desc) in MEASURES.items():
-        if name != "gamma_n" and name not in ds:
+    cars = n_cars(ds)
+    for stat in _PER_MODE_MEANS:
+        if not _has(ds, stat):
             continue
-        x = measure(ds, name).where(done).astype(float)
+        name, units, desc = stat.quantity, stat.units, stat.summary
+        x = stat.compute(ds, cars).where(done)
         _describe(out, name, x, units, desc, qs, confidence, ci_method)
         if name in edges_all:
             edges = edges_all[name]
@@ -158,15 +166,12 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
         p, ci = _proportion(ks, nm.broadcast_like(ks), confidence)
         out["class_probability"] = _attrs(p, "1", "probability of each localization class")
         out["class_probability_ci"] = _attrs(ci, "1", f"{confidence:.0%} Wilson interval")
-        out["strong_probability"] = _attrs(
-            p.sel(localization_class="strong", drop=True), "1",
-            "probability of strong localization (localization_class = 2)")
-        out["strong_probability_ci"] = _attrs(
-            ci.sel(localization_class="strong", drop=True), "1",
-            f"{confidence:.0%} Wilson interval of the strong-localization probability")
+    for stat in STATISTICS.values():
+        if stat.kind == "proportion" and stat.per_mode and _has(ds, stat):
+            _probability(out, stat, stat.compute(ds, cars), done, confidence)
 
     if "critical_speed" in ds:
-        _critical(out, ds, done, n, qs, confidence, ci_method)
+        _critical(out, ds, done, qs, confidence, ci_method, cars)
 
     out.attrs = {
         "confidence": confidence,
@@ -181,15 +186,14 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
 
 
 def _describe(out: xr.Dataset, name: str, x: xr.DataArray, units: str, desc: str,
-              qs: FloatArray, confidence: float, ci_method: CIMethod,
-              note: str = "") -> None:
+              qs: FloatArray, confidence: float, ci_method: CIMethod) -> None:
     cnt = x.count("realization")
     # sum / count rather than nanmean: no all-NaN warnings for empty cells
     mean = x.sum("realization", skipna=True) / cnt.where(cnt > 0)
     dev2 = ((x - mean) ** 2).sum("realization", skipna=True)
     std = (dev2 / (cnt - 1).where(cnt >= 2)) ** 0.5
-    out[f"{name}_mean"] = _attrs(mean, units, f"mean {desc}{note}")
-    out[f"{name}_std"] = _attrs(std, units, f"standard deviation (ddof=1) of the {desc}{note}")
+    out[f"{name}_mean"] = _attrs(mean, units, f"mean {desc}")
+    out[f"{name}_std"] = _attrs(std, units, f"standard deviation (ddof=1) of the {desc}")
     if ci_method == "t":
         hw = _t_halfwidth(std, cnt, confidence)
         ci = _bound(mean - hw, mean + hw)
@@ -199,35 +203,42 @@ def _describe(out: xr.Dataset, name: str, x: xr.DataArray, units: str, desc: str
     out[f"{name}_mean_ci"] = _attrs(ci, units, f"{confidence:.0%} confidence interval of the "
                                     f"mean ({'Student t' if ci_method == 't' else 'bootstrap'})")
     q = _along(quantiles, x, "quantile", qs.size, q=qs).assign_coords(quantile=qs)
-    out[f"{name}_quantile"] = _attrs(q, units, f"quantiles of the {desc}{note}")
+    out[f"{name}_quantile"] = _attrs(q, units, f"quantiles of the {desc}")
 
 
-def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, n: xr.DataArray,
-              qs: FloatArray, confidence: float, ci_method: CIMethod) -> None:
+def _probability(out: xr.Dataset, stat: Statistic, x: xr.DataArray, done: xr.DataArray,
+                 confidence: float) -> None:
+    """A proportion statistic and its Wilson interval over the ``done`` realizations."""
+    k = x.where(done, 0.0).sum("realization")
+    p, ci = _proportion(k, done.sum("realization"), confidence)
+    out[stat.name] = _attrs(p, stat.units, stat.summary)
+    out[f"{stat.name}_ci"] = _attrs(ci, stat.units,
+                                    f"{confidence:.0%} Wilson interval{stat.ci_note}")
+
+
+def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArray,
+              confidence: float, ci_method: CIMethod, cars: int | None) -> None:
+    """The train-level statistics (over the realizations whose critical-speed search
+    succeeded), u_cr's censored quantiles, the ordered train's u_cr and the onset counts."""
     done = speed_valid(ds, done)
     n = done.sum("realization")
+    speed = [s for s in STATISTICS.values()
+             if not s.per_mode and s.needs == "critical_speed" and _has(ds, s)]
+    for stat in speed:
+        if stat.kind == "mean":
+            _describe(out, stat.quantity, stat.compute(ds, cars).where(done), stat.units,
+                      stat.summary, qs, confidence, ci_method)
     u = ds["critical_speed"].astype(float)
-    unstable = u.notnull() & done
-    desc = "critical flow speed u_cr (dimensionless)"
-    _describe(out, "critical_speed", u.where(unstable), "1", desc, qs, confidence, ci_method,
-              note=" over realizations unstable below u_max")
     censored = xr.where(done, u.fillna(np.inf), np.nan)
     q = _along(quantiles, censored, "quantile", qs.size, q=qs).assign_coords(quantile=qs)
     out["critical_speed_quantile"] = _attrs(
         q, "1", "quantiles of u_cr, stable realizations counted as +inf (inf: > u_max)")
     out["critical_speed_n_valid"] = _attrs(n, "1", "completed realizations whose critical "
                                            "speed search succeeded (used for u_cr statistics)")
-    k = unstable.sum("realization")
-    p, ci = _proportion(k, n, confidence)
-    out["unstable_probability"] = _attrs(p, "1", "probability of instability below u_max")
-    out["unstable_probability_ci"] = _attrs(ci, "1", f"{confidence:.0%} Wilson interval")
+    for stat in speed:
+        if stat.kind == "proportion":
+            _probability(out, stat, stat.compute(ds, cars), done, confidence)
     if "ordered_critical_speed" in ds:
-        u_ord = ds["ordered_critical_speed"].astype(float).fillna(np.inf)
-        kb = ((u < u_ord) & unstable).sum("realization")
-        p, ci = _proportion(kb, n, confidence)
-        out["below_ordered_probability"] = _attrs(
-            p, "1", "probability that u_cr is below the ordered train's critical speed")
-        out["below_ordered_probability_ci"] = _attrs(ci, "1", f"{confidence:.0%} Wilson interval")
         out["ordered_critical_speed"] = _attrs(ds["ordered_critical_speed"].astype(float), "1",
                                                "critical speed of the ordered train")
     if "instability_kind" in ds and "instability_mode" in ds:
@@ -247,4 +258,4 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, n: xr.DataArr
                                              "and onset mode")
 
 
-__all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "summarize"]
+__all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "n_cars", "summarize"]

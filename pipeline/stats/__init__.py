@@ -1,6 +1,8 @@
 """Pure estimators on arrays: confidence intervals, empirical quantiles and densities, running
-Monte Carlo estimates, subset simulation of rare events and FORM design points. No store
-knowledge (:mod:`pipeline.results` applies them to stores)."""
+Monte Carlo estimates, subset simulation of rare events and FORM design points, and the
+registry of a study's Monte Carlo statistics (:data:`STATISTICS`: what each one reads from a
+store and how its per-realization value is computed). No store access
+(:mod:`pipeline.results` applies them to stores)."""
 
 from __future__ import annotations
 
@@ -18,12 +20,13 @@ from pipeline.stats.intervals import (
     t_halfwidth,
     wilson_interval,
 )
-from pipeline.stats.running import (
+from pipeline.stats.running import RunningEstimate, estimate, running
+from pipeline.stats.statistics import (
     CONVERGENCE_STATISTICS,
-    RunningEstimate,
+    STATISTICS,
+    Statistic,
     StatisticError,
-    estimate,
-    running,
+    statistic,
     statistic_kind,
 )
 from pipeline.stats.subset import SubsetSampler, subset_simulation
@@ -39,10 +42,12 @@ from pipeline.stats.subset_stats import (
 __all__ = [
     "CONFIDENCE",
     "CONVERGENCE_STATISTICS",
+    "STATISTICS",
     "SUBSET_ARRAY_KEYS",
     "DesignPointSearch",
     "FormResult",
     "RunningEstimate",
+    "Statistic",
     "StatisticError",
     "SubsetError",
     "SubsetOptions",
@@ -57,6 +62,7 @@ __all__ = [
     "plain_mc_evaluations",
     "quantiles",
     "running",
+    "statistic",
     "statistic_kind",
     "subset_estimate",
     "subset_simulation",

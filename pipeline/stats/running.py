@@ -15,32 +15,7 @@ from scipy import stats as _st
 
 from pipeline.codes import FloatArray
 from pipeline.stats.intervals import CONFIDENCE, wilson_interval
-
-
-class StatisticError(ValueError):
-    """A statistic name is unknown, or the dataset lacks the variables it needs."""
-
-
-#: Statistics :func:`convergence` can follow.
-CONVERGENCE_STATISTICS: dict[str, tuple[str, str]] = {
-    "localization_factor_mean": ("1/car", "running mean of gamma"),
-    "gamma_n_mean": ("1", "running mean of gamma N"),
-    "participation_ratio_mean": ("1", "running mean of PR"),
-    "mac_ordered_mean": ("1", "running mean of the MAC"),
-    "frequency_mean": ("1", "running mean of omega"),
-    "strong_probability": ("1", "running probability of strong localization"),
-    "critical_speed_mean": ("1", "running mean of u_cr over unstable realizations"),
-    "unstable_probability": ("1", "running probability of instability below u_max"),
-    "below_ordered_probability": ("1", "running probability that u_cr < the ordered u_cr"),
-}
-
-
-def statistic_kind(statistic: str) -> str:
-    """'proportion' (Wilson interval) or 'mean' (Student t) for a convergence statistic."""
-    if statistic not in CONVERGENCE_STATISTICS:
-        raise StatisticError(f"statistic: unknown {statistic!r}; choose one of "
-                             f"{sorted(CONVERGENCE_STATISTICS)}")
-    return "proportion" if statistic.endswith("_probability") else "mean"
+from pipeline.stats.statistics import statistic_kind
 
 
 def estimate(kind: str, n_done: FloatArray, m: FloatArray, s1: FloatArray, s2: FloatArray,
@@ -117,5 +92,4 @@ class RunningEstimate:
         return float(est), float(lo), float(hi), self.n_done
 
 
-__all__ = ["CONVERGENCE_STATISTICS", "RunningEstimate", "StatisticError", "estimate", "running",
-           "statistic_kind"]
+__all__ = ["RunningEstimate", "estimate", "running"]

@@ -22,6 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
 from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.model.parameters import TrainParameters
+from pipeline.stats import STATISTICS
 
 
 class StudyError(ValueError):
@@ -200,19 +201,10 @@ class RunOptions(_Frozen):
     block_size: int = Field(default=200, ge=1, le=1_000_000)
 
 
-#: Statistics a stopping rule can follow (the names of ``pipeline.results.convergence``):
-#: name -> needs ("modal", "measures" or "critical_speed") and whether it is per mode.
+#: Statistics a stopping rule can follow: name -> (needs, per mode), a view of
+#: :data:`pipeline.stats.STATISTICS`.
 STOPPING_STATISTICS: dict[str, tuple[str, bool]] = {
-    "localization_factor_mean": ("measures", True),
-    "gamma_n_mean": ("measures", True),
-    "participation_ratio_mean": ("measures", True),
-    "mac_ordered_mean": ("measures", True),
-    "frequency_mean": ("modal", True),
-    "strong_probability": ("measures", True),
-    "critical_speed_mean": ("critical_speed", False),
-    "unstable_probability": ("critical_speed", False),
-    "below_ordered_probability": ("critical_speed", False),
-}
+    s.name: (s.needs, s.per_mode) for s in STATISTICS.values()}
 
 
 class StoppingRule(_Frozen):
@@ -237,10 +229,10 @@ class StoppingRule(_Frozen):
 
     @model_validator(mode="after")
     def _check(self) -> StoppingRule:
-        if self.statistic not in STOPPING_STATISTICS:
+        if self.statistic not in STATISTICS:
             raise ValueError(f"statistic: {self.statistic!r} is not one of "
-                             f"{sorted(STOPPING_STATISTICS)}")
-        per_mode = STOPPING_STATISTICS[self.statistic][1]
+                             f"{sorted(STATISTICS)}")
+        per_mode = STATISTICS[self.statistic].per_mode
         if per_mode and self.mode is None:
             raise ValueError(f"mode: {self.statistic} is a per-mode statistic; give 'mode' "
                              "(1-based, <= analyses.modal.n_modes)")

@@ -24,7 +24,13 @@ from tqdm import tqdm
 
 from pipeline.study.kernel import BlockTask, PointTask, run_task
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
-from pipeline.study.stopping import Decision, PointMonitor, describe, needed_variables
+from pipeline.study.stopping import (
+    Decision,
+    PointMonitor,
+    describe,
+    needed_point_variables,
+    needed_variables,
+)
 from pipeline.study.store import (
     StoreError,
     StoreWriter,
@@ -416,7 +422,7 @@ def _monitors(rs: ResolvedStudy, writer: StoreWriter) -> dict[int, PointMonitor]
                 start, stop = rs.block_range(b)
                 mon.add_block(start, stop, {k: v[start:stop] for k, v in values.items()})
         if writer.point_counts[p.index] > 0:
-            mon.add_point(writer.read_point_variables(p, ["ordered_critical_speed"]))
+            mon.add_point(writer.read_point_variables(p, list(needed_point_variables(rule))))
         _decide(writer, p, mon)
     return out
 

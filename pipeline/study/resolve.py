@@ -26,9 +26,9 @@ from typing import Any
 import numpy as np
 
 from pipeline.model.parameters import ParameterError, TrainParameters
+from pipeline.stats import STATISTICS
 from pipeline.study.config import (
     COUPLER_PROPERTIES,
-    STOPPING_STATISTICS,
     DistributedDisorder,
     LocalDisorder,
     ModelSpec,
@@ -243,7 +243,7 @@ def _check_stopping(study: Study) -> None:
     if rule.min_realizations is not None and rule.min_realizations > study.realizations:
         raise StudyError(f"stopping.min_realizations: {rule.min_realizations} outside the "
                          f"allowed range [1, {study.realizations}] (realizations)")
-    needs = STOPPING_STATISTICS[rule.statistic][0]
+    needs = STATISTICS[rule.statistic].needs
     an = study.analyses
     if needs == "critical_speed" and an.critical_speed is None:
         raise StudyError(f"stopping.statistic: {rule.statistic} needs [analyses.critical_speed]"

@@ -25,27 +25,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.codes import LocalizationClass
-from pipeline.stats import RunningEstimate
+from pipeline.stats import RunningEstimate, statistic
 from pipeline.study.config import StoppingRule
+from pipeline.study.schema import VARIABLES
 
-#: Store variables a statistic needs from the blocks (besides the completion test).
-_NEEDS: dict[str, tuple[str, ...]] = {
-    "localization_factor_mean": ("localization_factor",),
-    "gamma_n_mean": ("localization_factor",),
-    "participation_ratio_mean": ("participation_ratio",),
-    "mac_ordered_mean": ("mac_ordered",),
-    "frequency_mean": ("frequency",),
-    "strong_probability": ("localization_class",),
-    "critical_speed_mean": ("critical_speed",),
-    "unstable_probability": ("critical_speed",),
-    "below_ordered_probability": ("critical_speed",),
-}
+
+def _reads(rule: StoppingRule, group: str) -> tuple[str, ...]:
+    return tuple(v for v in statistic(rule.statistic).reads if VARIABLES[v].group == group)
 
 
 def needed_variables(rule: StoppingRule) -> tuple[str, ...]:
     """Block variables the monitor reads: the statistic's and those of the completion test."""
-    return _NEEDS[rule.statistic] + ("frequency", "n_solves")
+    return _reads(rule, "block") + ("frequency", "n_solves")
+
+
+def needed_point_variables(rule: StoppingRule) -> tuple[str, ...]:
+    """Point variables (the ordered train's) the statistic reads, fed by ``add_point``."""
+    return _reads(rule, "point")
 
 
 def completed_rows(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
@@ -73,10 +69,14 @@ class PointMonitor:
 
     def __init__(self, rule: StoppingRule, realizations: int, block_size: int, n_cars: int):
         self.rule = rule
+        self.statistic = statistic(rule.statistic)
         self.R = realizations
         self.block_size = block_size
         self.n_cars = n_cars
-        self._x = np.full(realizations, np.nan)  # per realization (below-ordered: u_cr)
+        # per realization, the statistic's block variables (its mode's column)
+        self._block = {v: np.full(realizations, np.nan) for v in _reads(rule, "block")}
+        self._point_names = _reads(rule, "point")
+        self._point: dict[str, float] = {}
         self._done = np.zeros(realizations, dtype=bool)
         n_blocks = math.ceil(realizations / block_size)
         self._arrived = np.zeros(n_blocks, dtype=bool)
@@ -84,46 +84,32 @@ class PointMonitor:
         every = rule.check_every
         self.checkpoints = sorted({*range(every, realizations + 1, every), realizations})
         self._next = 0
-        self._ordered: float | None = None
         self._est = RunningEstimate(rule.statistic, rule.confidence)
         self._fed = 0  # realizations [0, this) are in the running estimate
         self.decision: Decision | None = None
-
-    @property
-    def _below(self) -> bool:
-        return self.rule.statistic == "below_ordered_probability"
 
     @property
     def stop(self) -> int:
         """Realizations this point uses: the decision's n, else all of them (so far)."""
         return self.decision.n if self.decision is not None else self.R
 
-    def _values(self, arrays: Mapping[str, np.ndarray]) -> np.ndarray:
-        st, rule = self.rule.statistic, self.rule
-        col = None if rule.mode is None else rule.mode - 1
-        if st == "strong_probability":
-            cls = np.asarray(arrays["localization_class"])[:, col]
-            return (cls == LocalizationClass.STRONG).astype(float)
-        if st in ("critical_speed_mean", "unstable_probability", "below_ordered_probability"):
-            u = np.asarray(arrays["critical_speed"], dtype=float)
-            return u if st != "unstable_probability" else (~np.isnan(u)).astype(float)
-        name = _NEEDS[st][0]
-        x = np.asarray(arrays[name], dtype=float)[:, col]
-        return x * self.n_cars if st == "gamma_n_mean" else x
-
     def add_block(self, start: int, stop: int, arrays: Mapping[str, np.ndarray]) -> None:
         """A block's results (realizations [start, stop)), as the kernel returns them."""
-        self._x[start:stop] = self._values(arrays)
+        col = None if self.rule.mode is None else self.rule.mode - 1
+        for name, values in self._block.items():
+            a = np.asarray(arrays[name], dtype=float)
+            values[start:stop] = a if col is None else a[:, col]
         self._done[start:stop] = completed_rows(arrays)
         self._arrived[start // self.block_size] = True
         while self._prefix_blocks < self._arrived.size and self._arrived[self._prefix_blocks]:
             self._prefix_blocks += 1
 
     def add_point(self, arrays: Mapping[str, np.ndarray]) -> None:
-        """The grid point's reference results (the ordered train's critical speed)."""
-        if "ordered_critical_speed" in arrays:
-            u = float(np.asarray(arrays["ordered_critical_speed"]).reshape(-1)[0])
-            self._ordered = math.inf if math.isnan(u) else u
+        """The grid point's reference results (the ordered train's), when the statistic reads
+        them."""
+        for name in self._point_names:
+            if name in arrays:
+                self._point[name] = float(np.asarray(arrays[name]).reshape(-1)[0])
 
     def _arrived_upto(self) -> int:
         return min(self._prefix_blocks * self.block_size, self.R)
@@ -132,14 +118,11 @@ class PointMonitor:
         """Evaluate every checkpoint that the arrived prefix covers; the decision, if any."""
         while self.decision is None and self._next < len(self.checkpoints):
             c = self.checkpoints[self._next]
-            if c > self._arrived_upto() or (self._below and self._ordered is None):
+            if c > self._arrived_upto() or len(self._point) < len(self._point_names):
                 break
-            seg = self._x[self._fed:c]
-            if self._below:  # the indicator needs the ordered train's u_cr
-                assert self._ordered is not None
-                seg = (~np.isnan(seg) & (np.nan_to_num(seg, nan=np.inf) < self._ordered)
-                       ).astype(float)
-            self._est.extend(seg, self._done[self._fed:c])
+            seg = {name: values[self._fed:c] for name, values in self._block.items()}
+            x = self.statistic.compute({**seg, **self._point}, self.n_cars)
+            self._est.extend(x, self._done[self._fed:c])
             self._fed = c
             est, lo, hi, n = self._est.value()
             half = 0.5 * (hi - lo)
@@ -163,4 +146,5 @@ def describe(rule: StoppingRule, d: Decision) -> str:
             f"{d.estimate:.6g} +- {d.halfwidth:.3g} (target {goal})")
 
 
-__all__ = ["Decision", "PointMonitor", "completed_rows", "describe", "needed_variables"]
+__all__ = ["Decision", "PointMonitor", "completed_rows", "describe", "needed_point_variables",
+           "needed_variables"]
