@@ -13,18 +13,7 @@ from matplotlib.axes import Axes
 from pipeline import results
 from pipeline.report._common import axes_list, kmh_axis
 from pipeline.report.registry import FigureContext, ReportFigure
-
-_CONV_LABELS = {
-    "localization_factor_mean": "mean γ (per car)",
-    "gamma_n_mean": "mean γN",
-    "participation_ratio_mean": "mean PR",
-    "mac_ordered_mean": "mean MAC",
-    "frequency_mean": "mean ω",
-    "strong_probability": "P(strong)",
-    "critical_speed_mean": "mean u_cr (unstable ones)",
-    "unstable_probability": "P(unstable below u_max)",
-    "below_ordered_probability": "P(u_cr < ordered u_cr)",
-}
+from pipeline.stats import STATISTICS
 
 
 def _stopping_panel(a: Axes, n: np.ndarray, ci: xr.DataArray, final: float,
@@ -85,14 +74,14 @@ def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[
                        label=f"{data.attrs['confidence']:.0%} CI")
         if good.any():
             a.axhline(est.values[good][-1], color="0.4", linestyle=":", linewidth=1)
-        lab = _CONV_LABELS.get(name, name) + (f", mode {mode}" if mode is not None else "")
+        lab = STATISTICS[name].label + (f", mode {mode}" if mode is not None else "")
         if good.any() and ruled == key and rule is not None and half_ax is not None:
             _stopping_panel(half_ax, n, ci, float(est.values[good][-1]), rule, lab)
         a.set_ylabel(lab, fontsize=8)
         a.set_xlabel("completed realizations n")
         if name == "critical_speed_mean":
             kmh_axis(a, factor, which="y", label="km/h")
-        if name.endswith("probability"):
+        if STATISTICS[name].kind == "proportion":
             a.set_ylim(-0.03, 1.03)
         lines[key] = ln
     axs[0].legend(fontsize=7, loc="best")
