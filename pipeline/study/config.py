@@ -389,3 +389,31 @@ def read_study_file(path: str | Path) -> dict[str, Any]:
         raise StudyError(f"{path}: cannot read the study file: {exc}") from None
     data.setdefault("name", path.stem)
     return data
+
+
+__all__ = [
+    "CAR_PROPERTIES",
+    "COUPLER_PROPERTIES",
+    "STOPPING_STATISTICS",
+    "Analyses",
+    "CriticalSpeedAnalysis",
+    "DimensionlessOverrides",
+    "Disorder",
+    "DistributedDisorder",
+    "LocalDisorder",
+    "LociAnalysis",
+    "ModalAnalysis",
+    "ModelSpec",
+    "Property",
+    "RunOptions",
+    "SIParameters",
+    "StoppingRule",
+    "Study",
+    "StudyError",
+    "SweepAxis",
+    "SweepValue",
+    "dotted",
+    "parse_study",
+    "read_study_file",
+    "study_error",
+]

@@ -388,3 +388,18 @@ def load_study(path: str | Path) -> ResolvedStudy:
 def sweep_paths(study: Study) -> tuple[tuple[str, ...], ...]:
     return tuple((ax.path,) if isinstance(ax.path, str) else tuple(ax.path)
                  for ax in study.sweep)
+
+
+__all__ = [
+    "RESERVED_DIMS",
+    "ResolvedStudy",
+    "StudyPoint",
+    "build_base",
+    "canonical_json",
+    "check_disorder",
+    "disorder_fields",
+    "load_study",
+    "resolve",
+    "resolve_study",
+    "sweep_paths",
+]
