@@ -53,6 +53,7 @@ def test_declarations_agree_with_the_store_and_the_measures() -> None:
     for stat in STATISTICS.values():
         for v in stat.reads:
             assert v in VARIABLES, (stat.name, v)
+        assert VARIABLES[stat.reads[0]].needs == stat.needs, stat.name
         measure = LOCALIZATION_MEASURES.get(stat.quantity)
         if measure is not None:
             assert measure.units == stat.units, stat.name
