@@ -20,7 +20,9 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
 
+from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.model.parameters import TrainParameters
+from pipeline.stats import STATISTICS
 
 
 class StudyError(ValueError):
@@ -78,56 +80,6 @@ class ModelSpec(_Frozen):
 
 
 # ------------------------------------------------------------------ disorder
-class Uniform(_Frozen):
-    """delta uniform on [low, high]."""
-
-    type: Literal["uniform"]
-    low: float
-    high: float
-
-    @model_validator(mode="after")
-    def _ordered(self) -> Uniform:
-        if not self.high >= self.low:
-            raise ValueError(f"high: must be >= low = {self.low:g}, got {self.high:g}")
-        return self
-
-
-class Normal(_Frozen):
-    """delta normal (mean, sigma): unbounded, so rejected for every train property."""
-
-    type: Literal["normal"]
-    sigma: float = Field(gt=0)
-    mean: float = 0.0
-
-
-class TruncatedNormal(_Frozen):
-    """delta normal (mean, sigma) truncated to [low, high] (high may be inf)."""
-
-    type: Literal["truncated_normal"]
-    sigma: float = Field(gt=0)
-    mean: float = 0.0
-    low: float
-    high: float
-
-    @model_validator(mode="after")
-    def _ordered(self) -> TruncatedNormal:
-        if not self.high > self.low:
-            raise ValueError(f"high: must be > low = {self.low:g}, got {self.high:g}")
-        return self
-
-
-class LogNormal(_Frozen):
-    """factor 1 + delta = exp(mu + sigma z), z standard normal (median factor exp(mu))."""
-
-    type: Literal["lognormal"]
-    sigma: float = Field(ge=0, le=10)
-    mu: float = Field(default=0.0, ge=-50, le=50)
-
-
-Distribution = Annotated[Uniform | Normal | TruncatedNormal | LogNormal,
-                         Field(discriminator="type")]
-
-
 def _check_properties(props: tuple[str, ...]) -> str:
     """'car' or 'coupler': the properties of one entry share one draw, so one element type."""
     if len(set(props)) != len(props):
@@ -147,7 +99,7 @@ class DistributedDisorder(_Frozen):
 
     kind: Literal["distributed"]
     properties: tuple[Property, ...] = Field(min_length=1)
-    distribution: Distribution
+    distribution: AnyDistribution
 
     @model_validator(mode="after")
     def _check(self) -> DistributedDisorder:
@@ -249,19 +201,10 @@ class RunOptions(_Frozen):
     block_size: int = Field(default=200, ge=1, le=1_000_000)
 
 
-#: Statistics a stopping rule can follow (the names of ``pipeline.results.convergence``):
-#: name -> needs ("modal", "measures" or "critical_speed") and whether it is per mode.
+#: Statistics a stopping rule can follow: name -> (needs, per mode), a view of
+#: :data:`pipeline.stats.STATISTICS`.
 STOPPING_STATISTICS: dict[str, tuple[str, bool]] = {
-    "localization_factor_mean": ("measures", True),
-    "gamma_n_mean": ("measures", True),
-    "participation_ratio_mean": ("measures", True),
-    "mac_ordered_mean": ("measures", True),
-    "frequency_mean": ("modal", True),
-    "strong_probability": ("measures", True),
-    "critical_speed_mean": ("critical_speed", False),
-    "unstable_probability": ("critical_speed", False),
-    "below_ordered_probability": ("critical_speed", False),
-}
+    s.name: (s.needs, s.per_mode) for s in STATISTICS.values()}
 
 
 class StoppingRule(_Frozen):
@@ -286,10 +229,10 @@ class StoppingRule(_Frozen):
 
     @model_validator(mode="after")
     def _check(self) -> StoppingRule:
-        if self.statistic not in STOPPING_STATISTICS:
+        if self.statistic not in STATISTICS:
             raise ValueError(f"statistic: {self.statistic!r} is not one of "
-                             f"{sorted(STOPPING_STATISTICS)}")
-        per_mode = STOPPING_STATISTICS[self.statistic][1]
+                             f"{sorted(STATISTICS)}")
+        per_mode = STATISTICS[self.statistic].per_mode
         if per_mode and self.mode is None:
             raise ValueError(f"mode: {self.statistic} is a per-mode statistic; give 'mode' "
                              "(1-based, <= analyses.modal.n_modes)")
@@ -313,7 +256,10 @@ class Study(_Frozen):
 
 
 # ------------------------------------------------------------------ error formatting
-_TAGS = {"uniform", "normal", "truncated_normal", "lognormal", "local", "distributed"}
+#: The tags of the discriminated unions (they appear in pydantic's error locations).
+_TAGGED: dict[str, type[BaseModel]] = {
+    **DISTRIBUTIONS, "local": LocalDisorder, "distributed": DistributedDisorder}
+_TAGS = set(_TAGGED)
 
 
 def dotted(loc: tuple[int | str, ...] | list[int | str]) -> str:
@@ -334,9 +280,7 @@ def _allowed_keys(loc: tuple[int | str, ...]) -> list[str] | None:
         if isinstance(part, int):
             continue
         if part in _TAGS:
-            cls = {"uniform": Uniform, "normal": Normal, "truncated_normal": TruncatedNormal,
-                   "lognormal": LogNormal, "local": LocalDisorder,
-                   "distributed": DistributedDisorder}[part]
+            cls = _TAGGED[part]
             continue
         if not (isinstance(cls, type) and issubclass(cls, BaseModel)):
             return None
@@ -445,3 +389,31 @@ def read_study_file(path: str | Path) -> dict[str, Any]:
         raise StudyError(f"{path}: cannot read the study file: {exc}") from None
     data.setdefault("name", path.stem)
     return data
+
+
+__all__ = [
+    "CAR_PROPERTIES",
+    "COUPLER_PROPERTIES",
+    "STOPPING_STATISTICS",
+    "Analyses",
+    "CriticalSpeedAnalysis",
+    "DimensionlessOverrides",
+    "Disorder",
+    "DistributedDisorder",
+    "LocalDisorder",
+    "LociAnalysis",
+    "ModalAnalysis",
+    "ModelSpec",
+    "Property",
+    "RunOptions",
+    "SIParameters",
+    "StoppingRule",
+    "Study",
+    "StudyError",
+    "SweepAxis",
+    "SweepValue",
+    "dotted",
+    "parse_study",
+    "read_study_file",
+    "study_error",
+]
