@@ -46,7 +46,13 @@ from pipeline.dynamics.stability import (  # noqa: E402
     critical_speeds_batch,
     reference_critical_speeds,
 )
-from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts  # noqa: E402
+from pipeline.model import (  # noqa: E402
+    MatrixParts,
+    TrainBatch,
+    TrainParameters,
+    model_of,
+    solver_parts,
+)
 
 CASES = ("k_f/k_b", "m (J with m)", "k_alpha", "k_eta")
 DENSE_SCAN = 300
@@ -309,11 +315,12 @@ def localization_throughput(n: int, repeat: int) -> dict[str, Any]:
     except ImportError:  # pragma: no cover - another module's engineer writes it
         mode_measures = None
     ref_parts, ref_T = solver_parts(ordered)
-    reference = modal_from_parts(ref_parts, ref_T, ordered.arrays["half_length"], 16)
+    reference = modal_from_parts(ref_parts, ref_T, model_of(ordered.base).site_map(ordered), 16)
+    sites = model_of(batch.base).site_map(batch)
 
     def modal_only() -> Any:
         parts, T = solver_parts(batch)
-        return modal_from_parts(parts, T, batch.arrays["half_length"], 16), parts
+        return modal_from_parts(parts, T, sites, 16), parts
 
     def with_measures() -> Any:
         res, parts = modal_only()

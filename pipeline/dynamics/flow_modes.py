@@ -7,16 +7,16 @@ import math
 
 import numpy as np
 
-from pipeline.dynamics.modal import car_end_displacements
+from pipeline.codes import FloatArray
 from pipeline.dynamics.stability import eigenvalue_loci
-from pipeline.model.matrices import TrainBatch, solver_parts
-from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.model.base import Parameters, TrainBatch
+from pipeline.model.registry import model_of
 
 
-def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
+def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
                          du: float = 0.05) -> tuple[FloatArray, FloatArray]:
-    """Car-end displacements (n_modes, N, 2) of modes 1..n_modes at flow speed ``u``, and their
-    eigenvalues' imaginary parts (n_modes,).
+    """Site displacements (n_modes, N, 2) of modes 1..n_modes at flow speed ``u`` (a train: its
+    car-end displacements), and their eigenvalues' imaginary parts (n_modes,).
 
     Modes are followed from u = 0 (rank by frequency there) along a grid of step <= ``du`` by
     the tracker of :mod:`pipeline.dynamics.stability`; the branch with Im lambda >= 0 at u = 0
@@ -27,13 +27,15 @@ def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
     """
     if not (math.isfinite(u) and u >= 0):
         raise ValueError(f"u: must be a finite speed >= 0, got {u!r}")
-    parts, T = solver_parts(TrainBatch.from_parameters(params))
+    batch = TrainBatch.from_parameters(params)
+    model = model_of(params)
+    parts, T = model.solver_parts(batch)
     n_steps = max(int(math.ceil(u / du)), 1)
     grid = np.linspace(0.0, u, n_steps + 1)
     br = eigenvalue_loci(parts, grid, keep_vectors=True)
     assert br.vectors is not None
     n = parts.n
-    shapes = np.empty((params.n_dof, n_modes))
+    shapes = np.empty((n if T is None else T.shape[-2], n_modes))
     freq = np.empty(n_modes)
     for k in range(n_modes):
         cols = np.flatnonzero((br.mode == k + 1) & (br.sign == 1))
@@ -43,6 +45,6 @@ def mode_shapes_at_speed(params: TrainParameters, u: float, n_modes: int = 3, *,
         peak = q[np.argmax(np.abs(q))]
         shapes[:, k] = np.real(q * np.conj(peak) / abs(peak))
         freq[k] = float(br.eigenvalues[-1, b].imag)
-    ends = car_end_displacements(shapes, params.half_length)
+    ends = model.site_map(batch)(shapes[None])[0]
     ends = ends / np.max(np.abs(ends), axis=(-1, -2), keepdims=True)
     return np.asarray(ends), freq

@@ -3,22 +3,26 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
-from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.codes import FloatArray
+from pipeline.model.base import MatrixParts, Parameters, SiteMap, TrainBatch
+from pipeline.model.registry import model_of
+from pipeline.model.trains import car_end_displacements
 
 
 @dataclass(frozen=True)
 class ModalResult:
     """Undamped modes at u = 0, lowest first.
 
-    ``omega`` (..., n_modes): dimensionless circular frequencies. ``shapes`` (..., 2N, n_modes):
-    mass-normalised (phi^T M phi = 1 with the full mass matrix), in DOF order
-    (y_1, alpha_1, ...). ``end_displacements`` (..., n_modes, N, 2): front and back car-end
-    displacements y_j - l_j alpha_j and y_j + l_j alpha_j (the paper's Figs 6-13).
-    Leading axis (B,) present for a batch, absent for a single ``TrainParameters``.
+    ``omega`` (..., n_modes): dimensionless circular frequencies. ``shapes`` (..., n, n_modes):
+    mass-normalised (phi^T M phi = 1 with the full mass matrix), in the model's full DOF order
+    (a train: (y_1, alpha_1, ...), n = 2N). ``end_displacements`` (..., n_modes, N, 2): the
+    model's site displacements (a train: the front and back car-end displacements
+    y_j - l_j alpha_j and y_j + l_j alpha_j, the paper's Figs 6-13).
+    Leading axis (B,) present for a batch, absent for a single parameter set.
     """
 
     omega: FloatArray
@@ -26,17 +30,10 @@ class ModalResult:
     end_displacements: FloatArray
 
 
-def car_end_displacements(shapes: FloatArray, half_length: FloatArray) -> FloatArray:
-    """(..., 2N, n_modes) shapes and (..., N) half-lengths -> (..., n_modes, N, 2) end values."""
-    y = np.swapaxes(shapes[..., 0::2, :], -1, -2)
-    a = np.swapaxes(shapes[..., 1::2, :], -1, -2)
-    l = np.asarray(half_length)[..., None, :]
-    return np.stack([y - l * a, y + l * a], axis=-1)
-
-
-def _normalise_sign(shapes: FloatArray) -> FloatArray:
-    """Make the largest lateral component of each mode positive (deterministic plots/MAC sign)."""
-    y = shapes[..., 0::2, :]
+def _normalise_sign(shapes: FloatArray, rows: slice) -> FloatArray:
+    """Make the largest component among ``rows`` (a train: the lateral y_j) of each mode
+    positive (deterministic plots/MAC sign)."""
+    y = shapes[..., rows, :]
     idx = np.argmax(np.abs(y), axis=-2)
     pick = np.take_along_axis(y, idx[..., None, :], axis=-2)
     sign = np.where(pick < 0, -1.0, 1.0)
@@ -54,30 +51,64 @@ def symmetric_modes(M: FloatArray, K: FloatArray) -> tuple[FloatArray, FloatArra
     return w2, np.swapaxes(Linv, -1, -2) @ psi
 
 
-def modal_from_parts(parts: MatrixParts, T: FloatArray | None, half_length: FloatArray,
+def modal_from_parts(parts: MatrixParts, T: FloatArray | None, sites: SiteMap,
                      n_modes: int | None = None) -> ModalResult:
-    """Modes of pre-assembled (possibly reduced) parts; ``half_length`` (B, N)."""
+    """Modes of pre-assembled (possibly reduced) parts.
+
+    Parameters
+    ----------
+    parts : MatrixParts
+        The solver's parts (B, n, n).
+    T : numpy.ndarray or None
+        The constraint basis mapping reduced vectors to the full DOFs (q = T w), or None.
+    sites : SiteMap
+        The model's site map of the batch (:meth:`pipeline.model.Model.site_map`).
+    n_modes : int or None
+        The lowest modes kept (None: all).
+
+    Returns
+    -------
+    ModalResult
+        With the leading batch axis.
+    """
     w2, vec = symmetric_modes(parts.M, parts.K0)
     if T is not None:
         vec = T @ vec
     k = w2.shape[-1] if n_modes is None else min(int(n_modes), w2.shape[-1])
     w2, vec = w2[..., :k], vec[..., :k]
     omega = np.sqrt(np.clip(w2, 0.0, None))
-    vec = _normalise_sign(vec)
-    return ModalResult(omega, vec, car_end_displacements(vec, half_length))
+    vec = _normalise_sign(vec, sites.sign_rows)
+    return ModalResult(omega, vec, sites(vec))
 
 
-def modal_analysis(params: TrainParameters | TrainBatch, n_modes: int | None = None
+def modal_analysis(params: Parameters | TrainBatch[Any], n_modes: int | None = None
                    ) -> ModalResult:
     """Frequencies and mass-normalised mode shapes at u = 0 (dampers ignored).
 
-    With ``rigid_joints`` the constrained problem T^T K T w = omega^2 T^T M T w is solved and
-    shapes mapped back to the 2N DOFs by q = T w.
+    With a constraint (a train's ``rigid_joints``) the constrained problem
+    T^T K T w = omega^2 T^T M T w is solved and shapes mapped back to the full DOFs by q = T w.
+
+    Parameters
+    ----------
+    params : Parameters or TrainBatch
+        One parameter set of any model, or a batch.
+    n_modes : int or None
+        The lowest modes kept (None: all).
+
+    Returns
+    -------
+    ModalResult
+        Without the leading axis for one parameter set.
     """
-    single = isinstance(params, TrainParameters)
-    batch = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
-    parts, T = solver_parts(batch)
-    res = modal_from_parts(parts, T, batch.arrays["half_length"], n_modes)
+    single = not isinstance(params, TrainBatch)
+    batch = TrainBatch.from_parameters(params) if not isinstance(params, TrainBatch) else params
+    model = model_of(batch.base)
+    parts, T = model.solver_parts(batch)
+    res = modal_from_parts(parts, T, model.site_map(batch), n_modes)
     if single:
         return ModalResult(res.omega[0], res.shapes[0], res.end_displacements[0])
     return res
+
+
+__all__ = ["ModalResult", "car_end_displacements", "modal_analysis", "modal_from_parts",
+           "symmetric_modes"]

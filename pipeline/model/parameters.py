@@ -1,4 +1,5 @@
-"""Dimensionless train parameters (MODEL.md) with validation, the paper preset and SI scaling.
+"""Dimensionless train parameters (docs/model.md) with validation, the paper preset and SI
+scaling: the parameter dataclass of the LTB and LEB models (:mod:`pipeline.model.trains`).
 
 Scaling (MODEL.md): lengths by the car radius ``a``; time by ``sqrt(m0 a / k0)``; flow speed
 ``u = U sqrt(m0 / (k0 a))``; masses by ``m0 a``; inertias by ``m0 a^3``; translational springs by
@@ -19,7 +20,34 @@ from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
 
-Model = Literal["LTB", "LEB"]
+TrainModelName = Literal["LTB", "LEB"]
+
+
+@dataclass(frozen=True)
+class TrainVariant:
+    """What tells the paper's two trains apart: the defaults of their presets.
+
+    ``rotary_inertia``: the structural yaw inertia J of a car (a solid cylinder; the LEB train
+    has none); ``k_eta_si``: the default coupler shear stiffness in N/m (the LEB's is the
+    paper's 1e15 N/m penalty); ``rigid_joints``: the preset imposes the rigid joints exactly.
+    """
+
+    rotary_inertia: bool
+    k_eta_si: float
+    rigid_joints: bool
+
+
+#: The two trains of the paper (Table 1): their preset defaults.
+VARIANTS: dict[str, TrainVariant] = {
+    "LTB": TrainVariant(rotary_inertia=True, k_eta_si=9800.0, rigid_joints=False),
+    "LEB": TrainVariant(rotary_inertia=False, k_eta_si=1.0e15, rigid_joints=True),
+}
+
+
+def _variant(model: str) -> TrainVariant:
+    if model not in VARIANTS:
+        raise ParameterError(f"model: must be {' or '.join(map(repr, VARIANTS))}, got {model!r}")
+    return VARIANTS[model]
 
 
 class ParameterError(ValueError):
@@ -68,6 +96,13 @@ _CAR_FIELDS = ("half_length", "mass", "inertia", "k_f", "k_b", "c_f", "c_b")
 _COUPLER_FIELDS = ("k_eta", "k_alpha", "c_eta", "c_alpha")
 _SCALAR_FIELDS = (
     "beta", "chi", "mu", "C_N", "C_T", "C_b", "drag_damping", "f_n", "f_t", "eps", "r_h",
+)
+#: The SI keys of :meth:`TrainParameters.from_si` a study's ``[model.si]`` may give (all its
+#: keyword arguments but n_cars, model and rigid_joints, which the study sets elsewhere).
+_SI_FIELDS = (
+    "car_length", "car_radius", "tunnel_radius", "car_density", "fluid_density", "car_mass",
+    "car_inertia", "k_f", "k_b", "c_f", "c_b", "k_eta", "k_alpha", "c_eta", "c_alpha", "k_ref",
+    "beta", "C_N", "C_T", "C_b", "C_D", "f_n", "f_t", "eps",
 )
 
 _RANGES: dict[str, tuple[float, bool, float, bool]] = {
@@ -200,13 +235,15 @@ class TrainParameters:
     f_t: float
     eps: float
     r_h: float
-    model: Model = "LTB"
+    model: TrainModelName = "LTB"
     rigid_joints: bool = False
     scales: Scales = field(default=PAPER_SCALES, compare=False)
 
     CAR_FIELDS: ClassVar[tuple[str, ...]] = _CAR_FIELDS
+    SITE_FIELDS: ClassVar[tuple[str, ...]] = _CAR_FIELDS  # the model interface's name
     COUPLER_FIELDS: ClassVar[tuple[str, ...]] = _COUPLER_FIELDS
     SCALAR_FIELDS: ClassVar[tuple[str, ...]] = _SCALAR_FIELDS
+    SI_FIELDS: ClassVar[tuple[str, ...]] = _SI_FIELDS
 
     def __post_init__(self) -> None:
         hl = np.atleast_1d(np.asarray(self.half_length, dtype=float))
@@ -227,8 +264,7 @@ class TrainParameters:
                 raise ParameterError(f"{name}: must be a number, got {value!r}") from exc
             _check_values(name, np.asarray(fval))
             object.__setattr__(self, name, fval)
-        if self.model not in ("LTB", "LEB"):
-            raise ParameterError(f"model: must be 'LTB' or 'LEB', got {self.model!r}")
+        _variant(self.model)
         if not isinstance(self.rigid_joints, bool | np.bool_):
             raise ParameterError(f"rigid_joints: must be true or false, got {self.rigid_joints!r}")
         object.__setattr__(self, "rigid_joints", bool(self.rigid_joints))
@@ -255,7 +291,13 @@ class TrainParameters:
         return int(self.half_length.size)
 
     @property
+    def n_sites(self) -> int:
+        """Cars: the sites of the model interface."""
+        return self.n_cars
+
+    @property
     def n_dof(self) -> int:
+        """Full degrees of freedom, 2N (the solvers see N + 1 with rigid joints)."""
         return 2 * self.n_cars
 
     def replace(self, **changes: Any) -> TrainParameters:
@@ -292,7 +334,7 @@ class TrainParameters:
     @classmethod
     def paper(
         cls,
-        model: Model = "LTB",
+        model: TrainModelName = "LTB",
         n_cars: int = 16,
         *,
         rigid_joints: bool | None = None,
@@ -304,14 +346,13 @@ class TrainParameters:
         because the penalty's ~1e10 stiffness ratio costs about ten digits in the state-space
         eigenvalues (see ``docs`` in README, "LEB constraint").
         """
-        if model not in ("LTB", "LEB"):
-            raise ParameterError(f"model: must be 'LTB' or 'LEB', got {model!r}")
+        variant = _variant(model)
         if int(n_cars) < 2:
             raise ParameterError(f"n_cars: must be >= 2, got {n_cars}")
         return cls.from_si(
             n_cars=int(n_cars),
             model=model,
-            rigid_joints=(model == "LEB") if rigid_joints is None else rigid_joints,
+            rigid_joints=variant.rigid_joints if rigid_joints is None else rigid_joints,
         )
 
     @classmethod
@@ -319,7 +360,7 @@ class TrainParameters:
         cls,
         *,
         n_cars: int,
-        model: Model = "LTB",
+        model: TrainModelName = "LTB",
         car_length: ArrayLike = 25.0,
         car_radius: float = 1.77,
         tunnel_radius: float = 2.24 * 1.77,
@@ -374,14 +415,15 @@ class TrainParameters:
             np.asarray(car_mass, dtype=float), (n,))
         half = length / (2 * a)
         mass = mass_si / (m0 * a)
-        if model == "LEB":
-            inertia = np.zeros(n) if car_inertia is None else np.broadcast_to(
-                np.asarray(car_inertia, dtype=float) / (m0 * a**3), (n,))
+        variant = _variant(model)
+        if car_inertia is not None:
+            inertia = np.broadcast_to(np.asarray(car_inertia, dtype=float) / (m0 * a**3), (n,))
+        elif variant.rotary_inertia:
+            inertia = nominal_inertia(half, mass)
         else:
-            inertia = nominal_inertia(half, mass) if car_inertia is None else np.broadcast_to(
-                np.asarray(car_inertia, dtype=float) / (m0 * a**3), (n,))
+            inertia = np.zeros(n)
         if k_eta is None:
-            k_eta = 1.0e15 if model == "LEB" else 9800.0
+            k_eta = variant.k_eta_si
         damp = math.sqrt(k0 * m0 * a)
         R = float(tunnel_radius)
         return cls(

@@ -1,4 +1,5 @@
-"""The pure per-task computation: draws -> TrainBatch -> modes -> measures -> stability.
+"""The pure per-task computation: draws -> TrainBatch (any model) -> modes -> measures ->
+stability.
 
 A task returns a dict of numpy arrays named as in :mod:`pipeline.study.schema` (without the
 sweep dims); it does no I/O, so workers need no shared filesystem. Tasks run with BLAS limited
@@ -6,10 +7,11 @@ to one thread (the engine's workers get OMP/OPENBLAS/MKL_NUM_THREADS=1; threadpo
 installed, enforces it in the task too), which also keeps results bitwise independent of the
 worker layout.
 
-Data flow: a block's matrix parts are assembled once (:class:`Matrices`: the full parts, whose
-mass matrix the measures use, and the solver's parts, reduced by the rigid-joint basis T when
-the train has rigid joints) and passed to the modal solve, the measures, the critical-speed
-search and the guards. The ordered train's reference modes are solved once per task.
+Data flow: a block's matrix parts are assembled once by its model (:class:`Matrices`: the full
+parts, whose mass matrix the measures use, and the solver's parts, reduced by the model's
+constraint basis T when it has one, e.g. a train's rigid joints) and passed to the modal solve,
+the measures, the critical-speed search and the guards. The ordered model's reference modes are
+solved once per task.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ from pipeline.dynamics import stability
 from pipeline.dynamics.modal import ModalResult, modal_from_parts
 from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
-from pipeline.model.matrices import MatrixParts, TrainBatch, assemble, rigid_joint_basis
-from pipeline.model.parameters import TrainParameters
+from pipeline.model.base import MatrixParts, Parameters, SiteMap, TrainBatch
+from pipeline.model.registry import model_of
 from pipeline.study import guards
 from pipeline.study.config import CriticalSpeedAnalysis, LociAnalysis
 from pipeline.study.disorder import disordered_batch, draw_factors
@@ -68,21 +70,22 @@ class PointTask:
 
 @dataclass(frozen=True)
 class Matrices:
-    """A batch's matrix parts, assembled once.
+    """A batch's matrix parts, assembled once by its model.
 
-    ``full``: the 2N-DOF parts (their mass matrix weighs the MACs); ``parts``: the solver's
-    parts, ``full`` projected on the rigid-joint basis ``T`` (B, 2N, r) when the train has
-    rigid joints, else ``full`` itself (``T`` None); ``half_length`` (B, N).
+    ``full``: the parts in the model's full DOFs (their mass matrix weighs the MACs);
+    ``parts``: the solver's parts, ``full`` projected on the model's constraint basis ``T``
+    (B, n, r) when it has one (a train's rigid joints), else ``full`` itself (``T`` None);
+    ``sites``: the model's map from mode shapes to site displacements.
     """
 
     full: MatrixParts
     parts: MatrixParts
     T: FloatArray | None
-    half_length: FloatArray
+    sites: SiteMap
 
     @classmethod
-    def of(cls, batch: TrainBatch) -> Matrices:
-        """Assemble ``batch`` (as :func:`pipeline.model.matrices.solver_parts` does).
+    def of(cls, batch: TrainBatch[Parameters]) -> Matrices:
+        """Assemble ``batch`` (as :meth:`pipeline.model.Model.solver_parts` does).
 
         Parameters
         ----------
@@ -94,16 +97,17 @@ class Matrices:
         Matrices
             Its full and solver parts.
         """
-        full = assemble(batch)
-        half = batch.arrays["half_length"]
-        if not batch.base.rigid_joints:
-            return cls(full, full, None, half)
-        T = rigid_joint_basis(half)
-        return cls(full, full.project(T), T, half)
+        model = model_of(batch.base)
+        full = model.assemble(batch)
+        T = model.basis(batch)
+        sites = model.site_map(batch)
+        if T is None:
+            return cls(full, full, None, sites)
+        return cls(full, full.project(T), T, sites)
 
     def modes(self, n_modes: int | None = None) -> ModalResult:
         """The lowest ``n_modes`` modes at u = 0 (all with None)."""
-        return modal_from_parts(self.parts, self.T, self.half_length, n_modes)
+        return modal_from_parts(self.parts, self.T, self.sites, n_modes)
 
 
 @dataclass(frozen=True)
@@ -186,7 +190,7 @@ def branch_labels(n_dof: int) -> tuple[np.ndarray, np.ndarray]:
     return mode.astype(np.int16), sign.astype(np.int8)
 
 
-def _loci(params: TrainParameters | MatrixParts, spec: LociAnalysis) -> np.ndarray:
+def _loci(params: MatrixParts, spec: LociAnalysis) -> np.ndarray:
     grid = np.linspace(0.0, spec.u_max, spec.n_u)
     br = stability.eigenvalue_loci(params, grid)
     lam, mode, sign = _canonical_branches(br)
@@ -196,8 +200,8 @@ def _loci(params: TrainParameters | MatrixParts, spec: LociAnalysis) -> np.ndarr
     return np.asarray(lam)
 
 
-def _scales_kmh(base: TrainParameters, u: np.ndarray) -> np.ndarray:
-    return np.asarray(base.u_to_kmh(u), dtype=float)
+def _scales_kmh(base: Parameters, u: np.ndarray) -> np.ndarray:
+    return np.asarray(model_of(base).u_to_kmh(base, u), dtype=float)
 
 
 # ------------------------------------------------------------------ tasks
@@ -301,7 +305,8 @@ def _compute_point(task: PointTask) -> Arrays:
             reals = range(task.n_loci)
             factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
             batch = disordered_batch(base, factors, task.n_loci)
-            loci = np.stack([_loci(batch.member(i), an.loci) for i in range(task.n_loci)])
+            loci = np.stack([_loci(Matrices.of(TrainBatch.from_parameters(batch.member(i))).parts,
+                                   an.loci) for i in range(task.n_loci)])
             out["loci_eigenvalue_real"] = loci.real
             out["loci_eigenvalue_imag"] = loci.imag
     return out
