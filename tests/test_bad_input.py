@@ -120,7 +120,9 @@ CASES = [
          _set("realizations", "ten")),
     Case("wrong_type_n_cars", ("model.n_cars:", "valid integer", "2.5"),
          _set("model.n_cars", 2.5)),
-    Case("wrong_type_preset", ("model.preset:", "'LTB' or 'LEB'"), _set("model.preset", "XTB")),
+    # the allowed presets are the registry's (pipeline.model.MODELS), LTB and LEB among them
+    Case("wrong_type_preset", ("model.preset:", "'XTB' is not a model preset", "'LTB'", "'LEB'"),
+         _set("model.preset", "XTB")),
     Case("wrong_type_parameter", ("model.dimensionless.k_alpha:",),
          _set("model.dimensionless.k_alpha", "stiff")),
     # negative / NaN / infinite parameters

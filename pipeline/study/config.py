@@ -3,24 +3,26 @@
 A study file is parsed with :mod:`tomllib` and validated by :class:`Study` (pydantic v2, every
 model ``extra="forbid"`` and frozen). Every problem is raised as :class:`StudyError`, a
 ``ValueError`` whose message starts with the dotted key (``disorder[0].distribution.high``)
-and states the allowed range. Checks that need the assembled train (per-car list lengths,
-disorder that would make a property negative, a disordered property that is zero) live in
-:mod:`pipeline.study.resolve`, which expands the sweep into grid points.
+and states the allowed range. The checks that need the study's model (the keys of
+``[model.si]`` and ``[model.dimensionless]``, the disorder properties, analyses that need flow)
+ask it (:data:`pipeline.model.MODELS`, :func:`check_model`). Checks that need the assembled
+model (per-car list lengths, disorder that would make a property negative, a disordered
+property that is zero) live in :mod:`pipeline.study.resolve`, which expands the sweep into grid
+points.
 """
 
 from __future__ import annotations
 
-import inspect
 import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Annotated, Any, Literal
 
 import pydantic
-from pydantic import BaseModel, ConfigDict, Field, create_model, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
-from pipeline.model.parameters import TrainParameters
+from pipeline.model import DEFAULT_PRESET, MODELS, Model, preset_names
 
 
 class StudyError(ValueError):
@@ -34,47 +36,49 @@ class _Frozen(BaseModel):
     model_config = _CONFIG
 
 
-# ------------------------------------------------------------------ properties
-CAR_PROPERTIES = ("mass", "inertia", "k_f", "k_b", "c_f", "c_b")
-COUPLER_PROPERTIES = ("k_eta", "k_alpha", "c_eta", "c_alpha")
-Property = Literal["mass", "inertia", "k_f", "k_b", "c_f", "c_b",
-                   "k_eta", "k_alpha", "c_eta", "c_alpha"]
-
+# ------------------------------------------------------------------ model
 _ArrayLike = float | tuple[float, ...]
-
-_DIMENSIONLESS_FIELDS = (
-    TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS + TrainParameters.SCALAR_FIELDS
-)
-_SI_FIELDS = tuple(
-    name for name in inspect.signature(TrainParameters.from_si).parameters
-    if name not in ("n_cars", "model", "rigid_joints")
-)
-
-if TYPE_CHECKING:
-    class DimensionlessOverrides(_Frozen):
-        """Dimensionless TrainParameters fields (scalar, or one value per car/coupler)."""
-
-    class SIParameters(_Frozen):
-        """Keyword arguments of ``TrainParameters.from_si`` (m, kg, N/m, N m/rad, ...)."""
-else:
-    DimensionlessOverrides = create_model(
-        "DimensionlessOverrides", __config__=_CONFIG,
-        **{name: (_ArrayLike | None, None) for name in _DIMENSIONLESS_FIELDS},
-    )
-    SIParameters = create_model(
-        "SIParameters", __config__=_CONFIG,
-        **{name: (_ArrayLike | None, None) for name in _SI_FIELDS},
-    )
+#: Values of ``[model.si]`` / ``[model.dimensionless]``: scalar, or one per car (coupler);
+#: None (a stored study's unset key) means not given.
+_Values = dict[str, _ArrayLike | None]
 
 
 class ModelSpec(_Frozen):
-    """The ordered train: the paper preset, optionally rebuilt from SI values and overridden."""
+    """The ordered model: a preset of :data:`pipeline.model.MODELS` (the paper's trains by
+    default), optionally rebuilt from SI values and overridden field by field.
 
-    preset: Literal["LTB", "LEB"] = "LTB"
+    The keys ``si`` and ``dimensionless`` take are the model's (:attr:`Model.si_keys`,
+    :attr:`Model.fields`), checked by :func:`check_model`; every key of the model is kept
+    (None when not given), so a study's identity lists them all.
+    """
+
+    preset: str = DEFAULT_PRESET
     n_cars: int = Field(default=16, ge=2, le=10_000)
     rigid_joints: bool | None = None  # default: exact rigid joints for LEB, none for LTB
-    si: SIParameters | None = None
-    dimensionless: DimensionlessOverrides | None = None
+    si: _Values | None = None
+    dimensionless: _Values | None = None
+
+    @field_validator("preset")
+    @classmethod
+    def _registered(cls, value: str) -> str:
+        if value not in MODELS:
+            raise ValueError(f"{value!r} is not a model preset; allowed: {preset_names()}")
+        return value
+
+    @field_validator("si", "dimensionless")
+    @classmethod
+    def _every_key(cls, value: _Values | None, info: ValidationInfo) -> _Values | None:
+        preset = str(info.data.get("preset"))
+        if value is None or preset not in MODELS:
+            return value
+        model = MODELS[preset]
+        keys = model.si_keys if info.field_name == "si" else model.fields
+        return {**dict.fromkeys(keys), **value}
+
+    @property
+    def model(self) -> Model[Any]:
+        """The model of the preset."""
+        return MODELS[self.preset]
 
 
 # ------------------------------------------------------------------ disorder
@@ -128,42 +132,33 @@ Distribution = Annotated[Uniform | Normal | TruncatedNormal | LogNormal,
                          Field(discriminator="type")]
 
 
-def _check_properties(props: tuple[str, ...]) -> str:
-    """'car' or 'coupler': the properties of one entry share one draw, so one element type."""
+def _distinct(props: tuple[str, ...]) -> None:
     if len(set(props)) != len(props):
         raise ValueError(f"properties: a property is listed twice in {list(props)}")
-    if all(p in CAR_PROPERTIES for p in props):
-        return "car"
-    if all(p in COUPLER_PROPERTIES for p in props):
-        return "coupler"
-    raise ValueError(
-        f"properties: {list(props)} mixes per-car {list(CAR_PROPERTIES)} and per-coupler "
-        f"{list(COUPLER_PROPERTIES)} properties; use one entry for each"
-    )
 
 
 class DistributedDisorder(_Frozen):
-    """Independent draws per car (or coupler); the listed properties share one draw."""
+    """Independent draws per car (or coupler); the listed properties share one draw.
+
+    The properties are fields of the study's model (its ``site_properties`` or
+    ``coupler_properties``, checked by :func:`check_model`).
+    """
 
     kind: Literal["distributed"]
-    properties: tuple[Property, ...] = Field(min_length=1)
+    properties: tuple[str, ...] = Field(min_length=1)
     distribution: Distribution
 
     @model_validator(mode="after")
     def _check(self) -> DistributedDisorder:
-        _check_properties(self.properties)
+        _distinct(self.properties)
         return self
-
-    @property
-    def element(self) -> str:
-        return _check_properties(self.properties)
 
 
 class LocalDisorder(_Frozen):
     """One car (or coupler), 1-based, set to a new dimensionless value or scaled by a factor."""
 
     kind: Literal["local"]
-    properties: tuple[Property, ...] = Field(min_length=1)
+    properties: tuple[str, ...] = Field(min_length=1)
     car: int | None = Field(default=None, ge=1)
     coupler: int | None = Field(default=None, ge=1)
     factor: float | None = Field(default=None, ge=0, allow_inf_nan=False)
@@ -171,21 +166,12 @@ class LocalDisorder(_Frozen):
 
     @model_validator(mode="after")
     def _check(self) -> LocalDisorder:
-        element = _check_properties(self.properties)
+        _distinct(self.properties)
         if (self.factor is None) == (self.value is None):
             raise ValueError("factor: give exactly one of 'factor' (>= 0) or 'value' (>= 0)")
         if (self.car is None) == (self.coupler is None):
-            raise ValueError(f"{element}: give exactly one of 'car' or 'coupler' (1-based)")
-        if element == "car" and self.car is None:
-            raise ValueError(f"car: {list(self.properties)} are per-car properties; give 'car'")
-        if element == "coupler" and self.coupler is None:
-            raise ValueError(
-                f"coupler: {list(self.properties)} are per-coupler properties; give 'coupler'")
+            raise ValueError("car: give exactly one of 'car' or 'coupler' (1-based)")
         return self
-
-    @property
-    def element(self) -> str:
-        return _check_properties(self.properties)
 
     @property
     def index(self) -> int:
@@ -423,12 +409,98 @@ def study_error(exc: pydantic.ValidationError, prefix: str = "") -> StudyError:
     return StudyError(f"{prefix}{text}")
 
 
+def element_of(key: str, properties: tuple[str, ...], model: Model[Any]) -> str:
+    """'car' or 'coupler': the properties of one disorder entry share one draw, so they are
+    all per-car (per-site) or all per-coupler fields of the model.
+
+    Parameters
+    ----------
+    key : str
+        The entry's dotted key, for messages (``disorder[0]``).
+    properties : tuple of str
+        The entry's properties.
+    model : Model
+        The study's model.
+
+    Returns
+    -------
+    str
+        "car" or "coupler", the entry's element (and its index key).
+
+    Raises
+    ------
+    StudyError
+        For a property the model does not have, or a mix of per-car and per-coupler ones.
+    """
+    sites, couplers = model.site_properties, model.coupler_properties
+    for prop in properties:
+        if prop not in sites + couplers:
+            raise StudyError(f"{key}.properties: {prop!r} is not a property of the "
+                             f"{model.name} model (allowed: {', '.join(sites + couplers)})")
+    if all(p in sites for p in properties):
+        return "car"
+    if all(p in couplers for p in properties):
+        return "coupler"
+    raise StudyError(
+        f"{key}.properties: {list(properties)} mixes per-car {list(sites)} and per-coupler "
+        f"{list(couplers)} properties; use one entry for each")
+
+
+def check_model(study: Study) -> None:
+    """The checks that need the study's model: the keys of ``[model.si]`` and
+    ``[model.dimensionless]``, the ``[model]`` options, the disorder properties and the
+    element they act on, and that analyses needing flow have a model with flow.
+
+    Parameters
+    ----------
+    study : Study
+        A validated study.
+
+    Raises
+    ------
+    StudyError
+        Naming the key.
+    """
+    spec = study.model
+    model = spec.model
+    for key, given, allowed in (("si", spec.si, model.si_keys),
+                                ("dimensionless", spec.dimensionless, model.fields)):
+        for name in given or {}:
+            if name not in allowed:
+                hint = (f"allowed: {', '.join(allowed)}" if allowed
+                        else f"the {model.name} model takes none")
+                raise StudyError(f"model.{key}.{name}: unknown key ({hint})")
+    if spec.rigid_joints is not None and "rigid_joints" not in model.options:
+        raise StudyError(f"model.rigid_joints: the {model.name} model has no rigid joints; "
+                         "remove the key")
+    if not model.has_flow:
+        for key, analysis in (("critical_speed", study.analyses.critical_speed),
+                              ("loci", study.analyses.loci)):
+            if analysis is not None:
+                raise StudyError(f"analyses.{key}: the {model.name} model ({model.description})"
+                                 f" has no flow, so no {key.replace('_', ' ')}; remove "
+                                 f"[analyses.{key}]")
+    for i, entry in enumerate(study.disorder):
+        key = f"disorder[{i}]"
+        element = element_of(key, entry.properties, model)
+        if isinstance(entry, LocalDisorder):
+            if element == "car" and entry.car is None:
+                raise StudyError(f"{key}.car: {list(entry.properties)} are per-car properties; "
+                                 "give 'car'")
+            if element == "coupler" and entry.coupler is None:
+                raise StudyError(f"{key}.coupler: {list(entry.properties)} are per-coupler "
+                                 "properties; give 'coupler'")
+
+
 def parse_study(data: Mapping[str, Any]) -> Study:
-    """Validate a study mapping (as read from TOML) into a frozen :class:`Study`."""
+    """Validate a study mapping (as read from TOML) into a frozen :class:`Study`, with the
+    checks of its model (:func:`check_model`)."""
     try:
-        return Study.model_validate(dict(data))
+        study = Study.model_validate(dict(data))
     except pydantic.ValidationError as exc:
         raise study_error(exc) from None
+    check_model(study)
+    return study
 
 
 def read_study_file(path: str | Path) -> dict[str, Any]:

@@ -1,26 +1,27 @@
 """Disorder draws: multiplicative factors per realization, keyed by (root seed, point, realization).
 
-Each property p of car (or coupler) j becomes p_j (1 + delta_j) (MODEL.md); the factor
-1 + delta_j is what is drawn and stored. Realization r of grid point k draws from
+Each property p of car (site) or coupler j becomes p_j (1 + delta_j) (docs/model.md); the
+factor 1 + delta_j is what is drawn and stored. Realization r of grid point k draws from
 ``numpy.random.SeedSequence(seed, spawn_key=(k, r))`` alone, so a realization's draws do not
 depend on the block it is computed in, on the worker, or on how often the run was
 interrupted. Every distributed entry takes one uniform per element from that stream, in the
 order of the study's ``disorder`` list, and maps it through the inverse CDF; the properties of
-one entry share the draw (the paper's k_f and k_b). Local entries draw nothing. Mass disorder
-scales the yaw inertia J with it.
+one entry share the draw (the paper's k_f and k_b). Local entries draw nothing. A property's
+factor also multiplies the factors of its model's ``linked_factors`` (a train's mass disorder
+scales the yaw inertia J with it). Which fields are per car and per coupler, the model says.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from scipy.special import ndtr, ndtri
 
-from pipeline.model.matrices import TrainBatch
-from pipeline.model.parameters import FloatArray, TrainParameters
+from pipeline.codes import FloatArray
+from pipeline.model import Model, Parameters, TrainBatch, model_of
 from pipeline.study.config import (
-    COUPLER_PROPERTIES,
     DistributedDisorder,
     LocalDisorder,
     LogNormal,
@@ -38,14 +39,17 @@ def realization_rng(seed: int, point: int, realization: int) -> np.random.Genera
     return np.random.Generator(np.random.PCG64(ss))
 
 
-def n_elements(entry: DistributedDisorder | LocalDisorder, n_cars: int) -> int:
-    return n_cars - 1 if entry.properties[0] in COUPLER_PROPERTIES else n_cars
+def n_elements(entry: DistributedDisorder | LocalDisorder, n_cars: int, model: Model[Any]
+               ) -> int:
+    """Elements an entry acts on: N - 1 couplers or N cars (sites) of the model."""
+    return n_cars - 1 if entry.properties[0] in model.coupler_properties else n_cars
 
 
 def n_uniforms(study: Study) -> int:
     """Uniform draws per realization (one per element of each distributed entry)."""
-    n = study.model.n_cars
-    return sum(n_elements(e, n) for e in study.disorder if isinstance(e, DistributedDisorder))
+    n, model = study.model.n_cars, study.model.model
+    return sum(n_elements(e, n, model) for e in study.disorder
+               if isinstance(e, DistributedDisorder))
 
 
 def uniforms(seed: int, point: int, realizations: Sequence[int] | range, count: int
@@ -84,23 +88,42 @@ def delta_from_uniform(dist: Uniform | TruncatedNormal | LogNormal, u: FloatArra
     raise TypeError(f"no sampler for {type(dist).__name__}")  # Normal is rejected upstream
 
 
-def draw_factors(study: Study, base: TrainParameters, seed: int, point: int,
+def draw_factors(study: Study, base: Parameters, seed: int, point: int,
                  realizations: Sequence[int] | range, fields: Sequence[str]
                  ) -> dict[str, FloatArray]:
     """Multiplicative factors (B, N) or (B, N - 1) for every field in ``fields``.
 
     Fields without disorder at this point get factors of exactly 1.
+
+    Parameters
+    ----------
+    study : Study
+        The grid point's study.
+    base : Parameters
+        Its ordered model.
+    seed, point : int
+        The study's seed and the grid point's flat index.
+    realizations : sequence of int
+        Realization indices (their streams).
+    fields : sequence of str
+        The fields whose factors are returned.
+
+    Returns
+    -------
+    dict
+        field -> (B, N) or (B, N - 1) factors.
     """
-    n_cars = base.n_cars
+    model = model_of(base)
+    n_cars = base.n_sites
     B = len(realizations)
     factors: dict[str, FloatArray] = {
-        f: np.ones((B, n_cars - 1 if f in COUPLER_PROPERTIES else n_cars)) for f in fields
+        f: np.ones((B, n_cars - 1 if f in model.coupler_fields else n_cars)) for f in fields
     }
     U = uniforms(seed, point, realizations, n_uniforms(study))
     col = 0
     for entry in study.disorder:
         if isinstance(entry, DistributedDisorder):
-            n = n_elements(entry, n_cars)
+            n = n_elements(entry, n_cars, model)
             dist = entry.distribution
             assert isinstance(dist, Uniform | TruncatedNormal | LogNormal)
             factor = 1.0 + delta_from_uniform(dist, U[:, col:col + n])
@@ -117,19 +140,36 @@ def draw_factors(study: Study, base: TrainParameters, seed: int, point: int,
                     nominal = float(np.asarray(getattr(base, prop))[j])
                     f = 1.0 if nominal == 0 else float(entry.value) / nominal
                 factors[prop][:, j] *= f
-    if "mass" in factors and "inertia" in factors:
-        factors["inertia"] *= factors["mass"]  # MODEL.md: mass disorder scales J with it
+    for prop, linked in model.linked_factors.items():  # a train's mass disorder scales J
+        for name in linked:
+            if prop in factors and name in factors:
+                factors[name] *= factors[prop]
     for name, arr in factors.items():
         if not np.all(np.isfinite(arr)) or np.any(arr < 0):
             raise ValueError(f"disorder: factor of {name} outside [0, inf)")  # guarded upstream
     return factors
 
 
-def disordered_batch(base: TrainParameters, factors: dict[str, FloatArray], size: int
-                     ) -> TrainBatch:
-    """The B disordered trains: every per-car/per-coupler field, nominal times its factor."""
+def disordered_batch(base: Parameters, factors: dict[str, FloatArray], size: int
+                     ) -> TrainBatch[Parameters]:
+    """The B disordered models: every per-site/per-coupler field, nominal times its factor.
+
+    Parameters
+    ----------
+    base : Parameters
+        The ordered model.
+    factors : dict
+        field -> (B, N) or (B, N - 1) factors (missing fields: 1).
+    size : int
+        B.
+
+    Returns
+    -------
+    TrainBatch
+        The batch (scalars and options from ``base``).
+    """
     arrays: dict[str, FloatArray] = {}
-    for name in TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS:
+    for name in base.SITE_FIELDS + base.COUPLER_FIELDS:
         nominal = np.asarray(getattr(base, name), dtype=float)
         arr = np.array(np.broadcast_to(nominal, (size, nominal.size)))
         if name in factors:
@@ -138,10 +178,25 @@ def disordered_batch(base: TrainParameters, factors: dict[str, FloatArray], size
     return TrainBatch(base, arrays)
 
 
-def member_parameters(study: Study, base: TrainParameters, seed: int, point: int,
-                      realization: int) -> TrainParameters:
-    """The validated TrainParameters of one realization (to recompute it from a store)."""
-    fields = tuple(f for f in TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS)
+def member_parameters(study: Study, base: Parameters, seed: int, point: int,
+                      realization: int) -> Any:
+    """The validated parameters of one realization (to recompute it from a store).
+
+    Parameters
+    ----------
+    study : Study
+        The grid point's study.
+    base : Parameters
+        Its ordered model.
+    seed, point, realization : int
+        The realization's stream key.
+
+    Returns
+    -------
+    Parameters
+        The disordered model (``base``'s dataclass).
+    """
+    fields = base.SITE_FIELDS + base.COUPLER_FIELDS
     factors = draw_factors(study, base, seed, point, [realization], fields)
     batch = disordered_batch(base, factors, 1)
     return batch.base.replace(**{k: v[0] for k, v in batch.arrays.items()})

@@ -1,10 +1,11 @@
 """Resolve a validated :class:`Study` into grid points with their ordered trains.
 
-Resolution does every check that needs the assembled train: SI/dimensionless parameters
-(through :class:`TrainParameters`, whose ``ParameterError`` is re-raised as :class:`StudyError`
-under the study key), disorder that could make a property negative, disorder on a property
-that is zero (or unused), indices and mode counts in range. The sweep is expanded in C order
-(the last sweep axis varies fastest); each grid point is a full study validated on its own.
+Resolution does every check that needs the assembled model: SI/dimensionless parameters
+(through the model's parameter dataclass, whose ``ParameterError`` is re-raised as
+:class:`StudyError` under the study key), disorder that could make a property negative,
+disorder on a property that is zero (or unused), indices and mode counts in range. The sweep is
+expanded in C order (the last sweep axis varies fastest); each grid point is a full study
+validated on its own.
 The study's identity (canonical JSON and its SHA-256) leaves out ``name``, ``description``
 and ``run`` (block size), so renaming a study or changing its block size keeps its identity.
 """
@@ -25,9 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.model.parameters import ParameterError, TrainParameters
+from pipeline.model import Model, ParameterError, Parameters, model_of
 from pipeline.study.config import (
-    COUPLER_PROPERTIES,
     STOPPING_STATISTICS,
     DistributedDisorder,
     LocalDisorder,
@@ -50,12 +50,12 @@ _SWEEPABLE = re.compile(r"^(model\.(dimensionless|si)\.[A-Za-z_]\w*(\[\d+\])?"
 
 @dataclass(frozen=True)
 class StudyPoint:
-    """One point of the sweep grid: its study (sweep applied) and its ordered train."""
+    """One point of the sweep grid: its study (sweep applied) and its ordered model."""
 
     index: int  # flat index (C order); part of the seed key of every draw
     position: tuple[int, ...]  # index along each sweep dimension
     study: Study
-    base: TrainParameters
+    base: Parameters
 
 
 @dataclass(frozen=True)
@@ -91,14 +91,19 @@ class ResolvedStudy:
         return math.ceil(self.realizations / self.block_size)
 
     @property
+    def model(self) -> Model[Any]:
+        """The study's model (:data:`pipeline.model.MODELS` of its preset)."""
+        return self.study.model.model
+
+    @property
     def n_cars(self) -> int:
+        """Sites of the model: cars of a train."""
         return self.study.model.n_cars
 
     @property
     def n_dof(self) -> int:
-        """Degrees of freedom the solvers see (N + 1 with rigid joints, else 2N)."""
-        base = self.points[0].base
-        return base.n_cars + 1 if base.rigid_joints else 2 * base.n_cars
+        """Degrees of freedom the solvers see (a train: N + 1 with rigid joints, else 2N)."""
+        return self.model.n_dof(self.points[0].base)
 
     @property
     def n_loci(self) -> int:
@@ -107,8 +112,8 @@ class ResolvedStudy:
 
     @property
     def factor_fields(self) -> tuple[str, ...]:
-        """TrainParameters fields that carry a disorder factor at some point of the grid."""
-        return disorder_fields(p.study for p in self.points)
+        """Model fields that carry a disorder factor at some point of the grid."""
+        return disorder_fields((p.study for p in self.points), self.model)
 
     def with_block_size(self, block_size: int) -> ResolvedStudy:
         if not 1 <= int(block_size) <= 1_000_000:
@@ -121,34 +126,53 @@ class ResolvedStudy:
         return start, min(start + self.block_size, self.realizations)
 
 
-def disorder_fields(studies: Any) -> tuple[str, ...]:
+def disorder_fields(studies: Any, model: Model[Any]) -> tuple[str, ...]:
+    """The fields with disorder factors in any of ``studies``, in the model's field order.
+
+    Parameters
+    ----------
+    studies : iterable of Study
+        The grid points' studies.
+    model : Model
+        Their model; a property's ``linked_factors`` (a train's mass scales the yaw inertia)
+        carry factors too.
+
+    Returns
+    -------
+    tuple of str
+        Per-site fields first, then per-coupler ones.
+    """
     fields: set[str] = set()
     for st in studies:
         for entry in st.disorder:
             fields.update(entry.properties)
-            if "mass" in entry.properties:
-                fields.add("inertia")  # mass disorder scales J with it (MODEL.md)
-    order = TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS
+            for prop in entry.properties:
+                fields.update(model.linked_factors.get(prop, ()))
+    order = model.site_fields + model.coupler_fields
     return tuple(f for f in order if f in fields)
 
 
 # ------------------------------------------------------------------ ordered train
-def build_base(spec: ModelSpec) -> TrainParameters:
-    """The ordered train of a model spec (ParameterError re-raised under ``model.*``)."""
-    rigid = spec.rigid_joints if spec.rigid_joints is not None else spec.preset == "LEB"
-    si = {} if spec.si is None else {k: v for k, v in spec.si.model_dump().items()
-                                    if v is not None}
-    dimless = {} if spec.dimensionless is None else {
-        k: v for k, v in spec.dimensionless.model_dump().items() if v is not None}
+def build_base(spec: ModelSpec) -> Parameters:
+    """The ordered model of a model spec (ParameterError re-raised under ``model.*``).
+
+    Parameters
+    ----------
+    spec : ModelSpec
+        The study's ``[model]``.
+
+    Returns
+    -------
+    Parameters
+        The preset (or its SI form, :meth:`pipeline.model.Model.build`) with the dimensionless
+        overrides applied.
+    """
+    si = {k: v for k, v in (spec.si or {}).items() if v is not None}
+    dimless = {k: v for k, v in (spec.dimensionless or {}).items() if v is not None}
     try:
-        if si:
-            kwargs: dict[str, Any] = {
-                k: np.asarray(v, dtype=float) if isinstance(v, tuple) else v
-                for k, v in si.items()}
-            base = TrainParameters.from_si(n_cars=spec.n_cars, model=spec.preset,
-                                           rigid_joints=rigid, **kwargs)
-        else:
-            base = TrainParameters.paper(spec.preset, spec.n_cars, rigid_joints=rigid)
+        kwargs: dict[str, Any] = {
+            k: np.asarray(v, dtype=float) if isinstance(v, tuple) else v for k, v in si.items()}
+        base = spec.model.build(spec.n_cars, si=kwargs, rigid_joints=spec.rigid_joints)
     except ParameterError as exc:
         raise StudyError(f"model.si: {exc}" if si else f"model: {exc}") from None
     if dimless:
@@ -170,21 +194,34 @@ def _lowest_delta(dist: Any) -> float:
     return -math.inf
 
 
-def check_disorder(study: Study, base: TrainParameters) -> None:
-    """Reject disorder that can make a property negative, or that acts on nothing."""
-    n = base.n_cars
+def check_disorder(study: Study, base: Parameters) -> None:
+    """Reject disorder that can make a property negative, or that acts on nothing.
+
+    Parameters
+    ----------
+    study : Study
+        One grid point's study.
+    base : Parameters
+        Its ordered model.
+
+    Raises
+    ------
+    StudyError
+        Naming the disorder entry's key.
+    """
+    model = model_of(base)
+    n = base.n_sites
+    unused = model.unused_fields(base)
     for i, entry in enumerate(study.disorder):
         key = f"disorder[{i}]"
         for prop in entry.properties:
-            if base.rigid_joints and prop in ("k_eta", "c_eta"):
-                raise StudyError(
-                    f"{key}.properties: {prop} is not used with rigid joints (LEB default); "
-                    "set model.rigid_joints = false to use the paper's shear penalty")
+            if prop in unused:
+                raise StudyError(f"{key}.properties: {prop} {unused[prop]}")
             nominal = np.asarray(getattr(base, prop))
             if isinstance(entry, DistributedDisorder) and not np.any(nominal != 0):
                 raise StudyError(
-                    f"{key}.properties: {prop} is 0 everywhere in the ordered train, so a "
-                    f"relative disorder has no effect; set model.dimensionless.{prop} first")
+                    f"{key}.properties: {prop} is 0 everywhere in the ordered {model.noun}, so "
+                    f"a relative disorder has no effect; set model.dimensionless.{prop} first")
         if isinstance(entry, DistributedDisorder):
             _check_distribution(key, entry)
         else:
@@ -217,8 +254,9 @@ def _check_distribution(key: str, entry: DistributedDisorder) -> None:
         raise StudyError(f"{key}.distribution: mean and sigma must be finite")
 
 
-def _check_local(key: str, entry: LocalDisorder, base: TrainParameters, n: int) -> None:
-    coupler = entry.properties[0] in COUPLER_PROPERTIES
+def _check_local(key: str, entry: LocalDisorder, base: Parameters, n: int) -> None:
+    model = model_of(base)
+    coupler = entry.properties[0] in model.coupler_properties
     index_key, count = ("coupler", n - 1) if coupler else ("car", n)
     idx = entry.index
     if not 0 <= idx < count:
@@ -236,16 +274,18 @@ def _check_local(key: str, entry: LocalDisorder, base: TrainParameters, n: int) 
                                  "allowed range (0, inf)")
             if nominal == 0 and entry.value != 0:
                 raise StudyError(
-                    f"{key}.value: {prop} is 0 on {index_key} {idx + 1} of the ordered train, "
-                    f"so a relative disorder cannot set it; set model.dimensionless.{prop}")
+                    f"{key}.value: {prop} is 0 on {index_key} {idx + 1} of the ordered "
+                    f"{model.noun}, so a relative disorder cannot set it; set "
+                    f"model.dimensionless.{prop}")
 
 
-def _check_analyses(study: Study, base: TrainParameters) -> None:
-    n_dof = base.n_cars + 1 if base.rigid_joints else 2 * base.n_cars
+def _check_analyses(study: Study, base: Parameters) -> None:
+    model = model_of(base)
+    n_dof = model.n_dof(base)
     modal = study.analyses.modal
     if modal is not None and modal.n_modes > n_dof:
         raise StudyError(f"analyses.modal.n_modes: {modal.n_modes} outside the allowed range "
-                         f"[1, {n_dof}] (the train's degrees of freedom)")
+                         f"[1, {n_dof}] (the {model.noun}'s degrees of freedom)")
     loci = study.analyses.loci
     if loci is not None and loci.realizations > study.realizations:
         raise StudyError(f"analyses.loci.realizations: {loci.realizations} outside the allowed "

@@ -9,6 +9,7 @@ share a chunk. The variables come from :data:`pipeline.study.schema.VARIABLES` (
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import shutil
 import time
@@ -22,8 +23,6 @@ import xarray as xr
 import zarr
 
 import pipeline
-from pipeline.model.parameters import DESCRIPTIONS
-from pipeline.study.config import COUPLER_PROPERTIES
 from pipeline.study.kernel import SEARCH_NAME, branch_labels
 from pipeline.study.resolve import ResolvedStudy, canonical_json, sweep_paths
 from pipeline.study.schema import (
@@ -65,15 +64,18 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
         "disorder": True,
         "stopping": rs.study.stopping is not None,
     }
+    model = rs.model
     specs: dict[str, VarSpec] = {}
     for f in rs.factor_fields:
-        element = "coupler" if f in COUPLER_PROPERTIES else "car"
-        specs[factor_name(f)] = factor_spec(f, element, DESCRIPTIONS[f])
+        element = "coupler" if f in model.coupler_fields else "car"
+        specs[factor_name(f)] = factor_spec(f, element, model.descriptions.get(f, f))
     for name, spec in VARIABLES.items():
         if not have[spec.needs]:
             continue
         if "loci_realization" in spec.dims and rs.n_loci == 0:
             continue
+        if name in model.store_attrs:  # the model's own wording (a train's is the schema's)
+            spec = dataclasses.replace(spec, long_name=model.store_attrs[name])
         specs[name] = spec
     return specs
 
@@ -194,6 +196,8 @@ def build_template(rs: ResolvedStudy, measures: bool) -> xr.Dataset:
     for name, attrs in COORD_ATTRS.items():
         if name in ds.coords:
             ds[name].attrs.update(attrs)
+            if name in rs.model.store_attrs:
+                ds[name].attrs["long_name"] = rs.model.store_attrs[name]
     return ds
 
 
