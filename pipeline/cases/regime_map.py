@@ -30,11 +30,14 @@ from numpy.typing import ArrayLike
 from pipeline import results, stats
 from pipeline.codes import FloatArray, LocalizationClass
 from pipeline.localization import STRONG_GAMMA_N
+from pipeline.model import MODELS
 
-#: The paper's train: delta uniform on [0, 0.1] (standard deviation 0.1 / sqrt 12), k_eta / k_f
-#: of the LTB; the LEB's rigid joints are k_eta -> infinity (the largest grid value).
+#: The paper's train: delta uniform on [0, 0.1] (standard deviation 0.1 / sqrt 12); the
+#: coupling of the paper's train of each model, from the model's ``paper_values`` (a rigid
+#: joint is k_eta -> infinity: the largest grid value).
 PAPER_SIGMA = 0.1 / math.sqrt(12.0)
-PAPER_K_ETA = {"LTB": 0.027762, "LEB": math.inf}
+PAPER_K_ETA = {name: m.paper_values["k_eta"] for name, m in MODELS.items()
+               if "k_eta" in m.paper_values}
 STRONG = LocalizationClass.STRONG
 MODE = 1
 N_LOWEST = 3
@@ -68,6 +71,13 @@ def _dims(ds: xr.Dataset) -> tuple[str, str]:
     return dis[0], next(d for d in sweep if d != dis[0])
 
 
+def _field(ds: xr.Dataset, dim: str) -> str:
+    """The model field a sweep dim sets (the last name of its study path; else the dim)."""
+    paths = ds[dim].attrs.get("study_path", []) if dim in ds.coords else []
+    paths = [paths] if isinstance(paths, str) else list(paths)
+    return str(paths[0]).split(".")[-1].split("[")[0] if paths else dim
+
+
 def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
                  n_chains: int = 4, seed: int = 0) -> xr.Dataset:
     """Per (disorder, coupling) cell: ``n``, ``gamma_n_mean`` (mode 1), ``p_strong`` (mode 1)
@@ -89,7 +99,8 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
     Returns
     -------
     xarray.Dataset
-        The table; attrs ``disorder_dim``, ``coupling_dim``, ``mode``, ``n_cars``, ``model``,
+        The table; attrs ``disorder_dim``, ``coupling_dim``, ``coupling_field`` (the model
+        field it sets), ``mode``, ``n_cars``, ``model``,
         ``study_name``.
     """
     xd, yd = _dims(ds)
@@ -137,7 +148,8 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
             "R": ((yd,), R),
         },
         coords=coords,
-        attrs={"disorder_dim": xd, "coupling_dim": yd, "mode": MODE, "n_cars": n_cars,
+        attrs={"disorder_dim": xd, "coupling_dim": yd, "coupling_field": _field(ds, yd),
+               "mode": MODE, "n_cars": n_cars,
                "model": str(results.study_attrs(ds).get("model", {}).get("preset", "")),
                "study_name": str(ds.attrs.get("study_name", ""))},
     )
@@ -219,9 +231,10 @@ def format_regime_map(t: xr.Dataset) -> str:
     px, py = paper_cell(t)
     if px is not None and py is not None:
         i, j = px, py
+        rigid = math.isinf(_paper_coupling(t))
         lines.append(
             f"paper's train ({xd} = {float(t[xd].values[i]):.5g}, {yd} = "
-            f"{float(t[yd].values[j]):.5g}{' (rigid-joint limit)' if model == 'LEB' else ''}): "
+            f"{float(t[yd].values[j]):.5g}{' (rigid-joint limit)' if rigid else ''}): "
             f"P(strong) = {float(t['p_strong'].values[i, j]):.3f} "
             f"[{float(t['p_strong_lo'].values[i, j]):.3f}, "
             f"{float(t['p_strong_hi'].values[i, j]):.3f}], mean gamma N = "
@@ -231,13 +244,20 @@ def format_regime_map(t: xr.Dataset) -> str:
     return "\n".join(lines)
 
 
+def _paper_coupling(t: xr.Dataset) -> float:
+    """The coupling dim's value for the paper's train of the table's model (NaN: none)."""
+    model = MODELS.get(str(t.attrs.get("model", "")))
+    field = str(t.attrs.get("coupling_field", t.attrs["coupling_dim"]))
+    return math.nan if model is None else float(model.paper_values.get(field, math.nan))
+
+
 def paper_cell(t: xr.Dataset) -> tuple[int | None, int | None]:
     """Grid indices of the paper's train (nearest in log), or None when off the grid."""
     xd, yd = t.attrs["disorder_dim"], t.attrs["coupling_dim"]
     xs = np.asarray(t[xd].values, dtype=float)
     ys = np.asarray(t[yd].values, dtype=float)
     i = int(np.argmin(np.abs(np.log(xs / PAPER_SIGMA))))
-    target = PAPER_K_ETA.get(str(t.attrs.get("model", "")), math.nan)
+    target = _paper_coupling(t)
     j: int | None
     if math.isinf(target):
         j = int(np.argmax(ys))

@@ -36,6 +36,7 @@ from pipeline.results.store import (
     read_ledger,
     realization_mask,
     realization_parameters,
+    store_model,
 )
 from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, summarize
 
@@ -70,6 +71,7 @@ __all__ = [
     "realization_mask",
     "realization_parameters",
     "speed_valid",
+    "store_model",
     "store_scales",
     "study_attrs",
     "summarize",

@@ -22,21 +22,17 @@ from numpy.typing import ArrayLike
 
 from pipeline.codes import FloatArray
 from pipeline.dynamics.flow_modes import mode_shapes_at_speed
-from pipeline.localization.chain import CELL_PROPERTIES, Uniform, infinite_chain_gamma
-from pipeline.model import TrainParameters
+from pipeline.localization.chain import Uniform, infinite_chain_gamma
+from pipeline.model import Parameters
 from pipeline.results.convergence import convergence
 from pipeline.results.dataset import completed, kmh_per_u, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
-from pipeline.results.store import ordered_parameters, realization_parameters
+from pipeline.results.store import ordered_parameters, realization_parameters, store_model
 from pipeline.study.config import TruncatedNormal
 from pipeline.study.disorder import delta_from_uniform
 
 #: Study distribution types the infinite chain can sample (its per-cell relative deltas).
 CHAIN_TYPES: tuple[str, ...] = ("uniform", "truncated_normal")
-
-#: Fields whose spread along the ordered train rules out one periodic cell.
-_CELL_FIELDS = ("half_length", "mass", "k_f", "k_b", "k_eta", "k_alpha")
-
 
 class DataUnavailable(ValueError):
     """The store lacks what a derived dataset needs (the message says what)."""
@@ -113,16 +109,22 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
     xarray.Dataset
         ``ordered_shape`` (mode, car, end), ``shape`` (realization, mode, car, end) and, where
         known, ``ordered_frequency`` (mode) and ``frequency`` (realization, mode); attrs
-        ``u``. The ``realization`` coordinate holds the positions.
+        ``u``, ``site`` (what a site is called: "car") and ``shape_text`` (how the model's
+        site displacements are drawn). The ``realization`` coordinate holds the positions.
 
     Raises
     ------
     DataUnavailable
-        Without stored shapes or without a completed realization.
+        Without stored shapes, without a completed realization, or at u > 0 for a model
+        without flow.
     """
     pt = default_point(ds) if point is None else dict(point)
     d = at_point(ds, pt)
     _need(d, "mode_shape", "ordered_mode_shape")
+    model = store_model(ds)
+    if u > 0 and not model.has_flow:
+        raise DataUnavailable(f"the {model.name} model has no flow: its modes do not change "
+                              "with u")
     picked = [int(m) for m in modes if int(m) in d["mode"].values]
     reals = [int(r) for r in (realizations if realizations is not None
                               else completed_realizations(d)[:n_samples])]
@@ -157,7 +159,8 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
         "units": "1", "long_name": f"car-end displacements of the mode {how}"})
     coords = {"mode": picked, "realization": reals, "car": d["car"].values,
               "end": d["end"].values}
-    return xr.Dataset(data, coords=coords, attrs={"u": float(u)})
+    return xr.Dataset(data, coords=coords, attrs={"u": float(u), "site": model.site_noun,
+                                                  "shape_text": model.shape_text})
 
 
 # ----------------------------------------------------------------------------- infinite chain
@@ -223,9 +226,10 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
     Raises
     ------
     DataUnavailable
-        Local disorder, a distribution type outside ``types`` or a property the chain's cell
-        does not have.
+        Local disorder, a distribution type outside ``types``, a property the chain's cell
+        does not have, or a model without a transfer cell.
     """
+    cell = store_model(ds).cell
     entries = copy.deepcopy(list(study_attrs(ds).get("disorder", [])))
     holder = {"disorder": entries}
     for dim, value in point.items():
@@ -249,8 +253,8 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
             dist = TruncatedNormalDelta(float(d.get("mean", 0.0)), float(d["sigma"]),
                                         float(d["low"]), float(d["high"]))
         props = tuple(e.get("properties", ()))
-        for name in ("k_fb",) if set(props) == {"k_f", "k_b"} else props:
-            if name not in CELL_PROPERTIES:
+        for name in cell.study_properties(props):
+            if name not in cell.properties:
                 raise DataUnavailable(f"property {name!r} has no infinite-chain counterpart")
             spec[name] = dist
     return spec
@@ -268,15 +272,19 @@ def _describe(spec: Mapping[str, ChainDistribution]) -> str:
 
 
 def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
-                  ) -> tuple[dict[str, ChainDistribution], TrainParameters]:
+                  ) -> tuple[dict[str, ChainDistribution], Parameters]:
+    model = store_model(ds)
+    if not model.cell.dim:
+        raise DataUnavailable(f"the {model.name} model has no transfer-matrix cell (no "
+                              "infinite chain)")
     spec = chain_disorder(ds, point, types=types)
-    base = ordered_parameters(ds, point)
-    if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in _CELL_FIELDS):
-        raise DataUnavailable("the ordered train is not uniform (no periodic cell)")
+    base: Parameters = ordered_parameters(ds, point)
+    if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in model.cell.uniform_fields):
+        raise DataUnavailable(f"the ordered {model.noun} is not uniform (no periodic cell)")
     return spec, base
 
 
-def _run_chain(base: TrainParameters, spec: Mapping[str, ChainDistribution], omega: ArrayLike,
+def _run_chain(base: Parameters, spec: Mapping[str, ChainDistribution], omega: ArrayLike,
                n_cells: int, n_chains: int, seed: int) -> xr.Dataset:
     # TruncatedNormalDelta duck-types the chain's Uniform | Normal (sample, std)
     duck: Mapping[str, Any] = spec

@@ -1,4 +1,5 @@
-"""Opening a results store: the lazy Dataset with its ledger, and the trains it describes."""
+"""Opening a results store: the lazy Dataset with its ledger, its model and the ordered and
+disordered models (trains) it describes."""
 
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from pipeline.model import TrainParameters
-from pipeline.results.dataset import sweep_dims
+from pipeline.model import DEFAULT_PRESET, MODELS, Model, Parameters, parameters_from_dict
+from pipeline.results.dataset import study_attrs, sweep_dims
 from pipeline.study import StoreError, read_state
 
 
@@ -68,21 +69,43 @@ def point_index(ds: xr.Dataset, point: Mapping[str, Any]) -> int:
     return int(np.ravel_multi_index(pos, tuple(ds.sizes[d] for d in sweep)))
 
 
-def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> TrainParameters:
-    """The ordered train of a sweep point, from the root attr ``ordered_trains``."""
+def store_model(ds: xr.Dataset) -> Model[Any]:
+    """The model of the store's study (:data:`pipeline.model.MODELS` of its ``[model] preset``).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset (root attr ``study``).
+
+    Returns
+    -------
+    Model
+        The model; a store without a preset has :data:`pipeline.model.DEFAULT_PRESET`'s.
+    """
+    spec = study_attrs(ds).get("model")
+    preset = str(spec.get("preset", DEFAULT_PRESET)) if isinstance(spec, Mapping) else (
+        DEFAULT_PRESET)
+    if preset not in MODELS:
+        raise KeyError(f"model.preset: the store's model {preset!r} is not registered "
+                       f"(pipeline.model.MODELS: {', '.join(MODELS)})")
+    return MODELS[preset]
+
+
+def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> Any:
+    """The ordered model (train) of a sweep point, from the root attr ``ordered_trains``."""
     trains = ds.attrs.get("ordered_trains")
     if isinstance(trains, str):
         trains = json.loads(trains)
     if not isinstance(trains, list) or not trains:
         raise KeyError("ordered_trains: the store's root attrs do not hold the ordered trains")
-    return TrainParameters.from_dict(trains[point_index(ds, point)])
+    return parameters_from_dict(trains[point_index(ds, point)])
 
 
 def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization: int
-                           ) -> TrainParameters:
-    """One disordered train: the ordered train times the stored ``factor_<property>`` draws
-    (the store's disorder model, root attr ``disorder_model``)."""
-    base = ordered_parameters(ds, point)
+                           ) -> Any:
+    """One disordered model (train): the ordered one times the stored ``factor_<property>``
+    draws (the store's disorder model, root attr ``disorder_model``)."""
+    base: Parameters = ordered_parameters(ds, point)
     sel = {d: v for d, v in point.items() if d in ds.dims}
     changes = {}
     for name in ds.data_vars:
@@ -96,4 +119,4 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
 
 
 __all__ = ["Ledger", "open_store", "ordered_parameters", "point_index", "read_ledger",
-           "realization_mask", "realization_parameters"]
+           "realization_mask", "realization_parameters", "store_model"]

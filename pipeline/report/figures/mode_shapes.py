@@ -1,5 +1,6 @@
-"""Mode shapes drawn as the paper does (Figs 6-14, 16, 18): each car a segment between its
-front and back end displacements. The report's entry shows the stored shapes at u = 0;
+"""Mode shapes drawn as the paper does (Figs 6-14, 16, 18): each car (site of the model) a
+segment between its front and back end displacements; a model with one value per site draws a
+level segment. The report's entry shows the stored shapes at u = 0;
 :mod:`~pipeline.report.figures.mode_shapes_flow` the same figure with flow."""
 
 from __future__ import annotations
@@ -87,6 +88,8 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
     axs = axes_list(ax, len(modes), figsize=(7.0, 2.3 * len(modes)), sharex=True)
     segments: dict[int, list[LineCollection]] = {}
     n_cars = data.sizes["car"]
+    site = str(data.attrs.get("site", "car"))
+    every = max(1, int(np.ceil(n_cars / 32)))  # at most ~32 tick labels
     for a, m in zip(axs, modes, strict=True):
         segs = []
         o = _normalised(data["ordered_shape"].sel(mode=m).values)
@@ -110,24 +113,25 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
         a.axhline(0.0, color="0.6", linewidth=0.6, zorder=1)
         a.set_xlim(0, n_cars)
         a.set_ylim(-1.2, 1.2)
-        a.set_xticks(np.arange(n_cars) + 0.5, [str(j) for j in range(1, n_cars + 1)],
-                     fontsize=7)
+        ticks = np.arange(0, n_cars, every)
+        a.set_xticks(ticks + 0.5, [str(j + 1) for j in ticks], fontsize=7)
         what = "Im λ" if u > 0 else "ω"
         names = ["ordered"] + [f"r{r}" for r in reals]
         ftxt = ", ".join(f"{n} {f:.4f}" for n, f in zip(names, freqs, strict=False))
         a.set_title(f"Mode {m}    {what}: {ftxt}", fontsize=9, loc="left")
         a.set_ylabel("end displacement\n(peak = 1)", fontsize=8)
-    axs[-1].set_xlabel("car (1 = leading car); each segment spans one car, front to back")
+    axs[-1].set_xlabel(f"{site} (1 = leading {site}); each segment spans one {site}, front to "
+                       "back")
     axs[-1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.28),
                    ncols=1 + len(reals), frameon=False)
     return {"axes": axs, "segments": segments, "realizations": reals, "u": u}
 
 
 def _caption(ctx: FigureContext) -> str:
-    return ("Lowest three modes of the ordered train (open circles, dashed) and of a "
-            "disordered realization (filled circles). Each car is a segment between its "
-            "front and back end displacements (as in the paper's Figs 6–13); shapes "
-            "are scaled to a peak of 1." + ctx.where)
+    model = results.store_model(ctx.ds)
+    return (f"Lowest three modes of the ordered {model.noun} (open circles, dashed) and of a "
+            f"disordered realization (filled circles), {model.shape_text}; shapes are scaled "
+            "to a peak of 1." + ctx.where)
 
 
 FIGURE = ReportFigure(

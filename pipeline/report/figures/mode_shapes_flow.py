@@ -29,6 +29,7 @@ FIGURE = ReportFigure(
     data=lambda ctx: results.flow_mode_shapes(ctx.ds, results.flow_speed(ctx.ds, ctx.point),
                                               point=ctx.point),
     draw=fig_mode_shapes,
+    applies=lambda ctx: results.store_model(ctx.ds).has_flow,  # no flow: nothing to show
 )
 
 __all__ = ["FIGURE"]
