@@ -55,6 +55,15 @@ def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]
     return axs
 
 
+def tick_labels(n: int, max_labels: int = 20) -> list[int]:
+    """1-based positions to label among ``n`` cars or modes: all of them up to
+    ``max_labels``, else 1 and the multiples of a round step (1, 2, 5 x 10^k)."""
+    if n <= max_labels:
+        return list(range(1, n + 1))
+    step = next(s * 10**k for k in range(12) for s in (1, 2, 5) if n / (s * 10**k) <= max_labels)
+    return [1] + list(range(step, n + 1, step))
+
+
 def point_label(point: Mapping[str, Any]) -> str:
     """'dim = value, ...' of a sweep point."""
     return ", ".join(f"{k} = {v:g}" if isinstance(v, int | float | np.number) else f"{k} = {v}"
@@ -72,4 +81,4 @@ def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train spee
 
 
 __all__ = ["MODE_COLORS", "ORDERED_COLOR", "FigureUnavailable", "axes_list", "kmh_axis",
-           "mode_color", "need", "new_axes", "point_label"]
+           "mode_color", "need", "new_axes", "point_label", "tick_labels"]

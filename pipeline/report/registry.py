@@ -12,6 +12,7 @@ from typing import Any
 
 import xarray as xr
 
+from pipeline import results
 from pipeline.report._common import need, point_label
 
 
@@ -94,6 +95,11 @@ class ReportFigure:
         return self.draw(self.data(ctx))
 
 
+def has_flow(ctx: FigureContext) -> bool:
+    """Whether the store's model has flow (figures of u > 0 apply only then)."""
+    return results.store_model(ctx.ds).has_flow
+
+
 def store_data(ctx: FigureContext) -> xr.Dataset:
     """The data of figures that draw straight from the store."""
     return ctx.ds
@@ -104,4 +110,4 @@ def summary_data(ctx: FigureContext) -> xr.Dataset:
     return ctx.summary
 
 
-__all__ = ["FigureContext", "ReportFigure", "store_data", "summary_data"]
+__all__ = ["FigureContext", "ReportFigure", "has_flow", "store_data", "summary_data"]

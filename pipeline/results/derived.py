@@ -364,7 +364,8 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
     xarray.Dataset
         ``frequency`` and ``localization_factor`` (realization, mode) of the completed
         realizations; with ``chain``, ``gamma`` and ``gamma_err`` (omega) and the attrs of
-        :func:`chain_gamma`. attrs ``n_cars``.
+        :func:`chain_gamma`. attrs ``n_cars``, ``noun`` and ``site`` (what the model and its
+        sites are called: "train", "car").
 
     Raises
     ------
@@ -385,7 +386,8 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
          "localization_factor": (("realization", "mode"), g,
                                  dict(d["localization_factor"].attrs))},
         coords={"realization": d["realization"].values[done], "mode": d["mode"].values},
-        attrs={"n_cars": int(d.sizes["car"])})
+        attrs={"n_cars": int(d.sizes["car"]), "noun": store_model(ds).noun,
+               "site": store_model(ds).site_noun})
     if inputs is None:
         return train
     lo, hi = np.nanmin(w), np.nanmax(w)

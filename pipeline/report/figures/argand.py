@@ -13,7 +13,7 @@ from matplotlib.lines import Line2D
 
 from pipeline import results
 from pipeline.report._common import axes_list, mode_color, need
-from pipeline.report.registry import FigureContext, ReportFigure, store_data
+from pipeline.report.registry import FigureContext, ReportFigure, has_flow, store_data
 
 
 def _onsets(u: np.ndarray, re: np.ndarray, im: np.ndarray, tol: float = 1e-9
@@ -142,6 +142,7 @@ FIGURE = ReportFigure(
     needs=("ordered_loci_eigenvalue_real", "ordered_loci_eigenvalue_imag"),
     data=store_data,
     draw=fig_argand,
+    applies=has_flow,  # a model without flow has no loci and no critical speed
 )
 
 __all__ = ["FIGURE", "fig_argand"]

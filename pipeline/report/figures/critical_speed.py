@@ -21,7 +21,7 @@ from pipeline.report._common import (
     mode_color,
     need,
 )
-from pipeline.report.registry import FigureContext, ReportFigure, store_data
+from pipeline.report.registry import FigureContext, ReportFigure, has_flow, store_data
 
 KIND_LABELS = {1: "flutter", 2: "divergence"}
 
@@ -123,6 +123,7 @@ FIGURE = ReportFigure(
     needs=("critical_speed",),
     data=store_data,
     draw=fig_critical_speed,
+    applies=has_flow,  # a model without flow has no loci and no critical speed
 )
 
 __all__ = ["FIGURE", "fig_critical_speed"]

@@ -52,17 +52,18 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, An
                       label=f"infinite chain ({n_chains} × {n_cells} cells)")
     w = data["frequency"].values
     g = data["localization_factor"].values
+    noun, site = str(data.attrs.get("noun", "train")), str(data.attrs.get("site", "car"))
     modes = np.broadcast_to(data["mode"].values, w.shape)
     ok = np.isfinite(w) & np.isfinite(g)
     dots = a.scatter(w[ok], g[ok], c=modes[ok], cmap="viridis", s=9, alpha=0.6,
                      linewidths=0, zorder=2,
-                     label=f"finite train ({data.attrs['n_cars']} cars), colour = mode")
+                     label=f"finite {noun} ({data.attrs['n_cars']} {site}s), colour = mode")
     if modes.max() > modes.min():
         cb = a.figure.colorbar(dots, ax=a)
         cb.set_label("mode (rank by frequency)")
     curve.set_zorder(4)
     a.set_xlabel("ω (dimensionless circular frequency)")
-    a.set_ylabel("localization factor γ (per car)")
+    a.set_ylabel(f"localization factor γ (per {site})")
     a.set_ylim(bottom=0)
     a.legend(fontsize=7, loc="best")
     a.set_title(str(data.attrs["disorder"]), fontsize=9, loc="left")

@@ -14,7 +14,7 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 
 from pipeline import results
-from pipeline.report._common import ORDERED_COLOR, axes_list
+from pipeline.report._common import ORDERED_COLOR, axes_list, tick_labels
 from pipeline.report.registry import FigureContext, ReportFigure
 
 SAMPLE_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd")
@@ -89,7 +89,7 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
     segments: dict[int, list[LineCollection]] = {}
     n_cars = data.sizes["car"]
     site = str(data.attrs.get("site", "car"))
-    every = max(1, int(np.ceil(n_cars / 32)))  # at most ~32 tick labels
+    labels = tick_labels(n_cars)
     for a, m in zip(axs, modes, strict=True):
         segs = []
         o = _normalised(data["ordered_shape"].sel(mode=m).values)
@@ -113,8 +113,7 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
         a.axhline(0.0, color="0.6", linewidth=0.6, zorder=1)
         a.set_xlim(0, n_cars)
         a.set_ylim(-1.2, 1.2)
-        ticks = np.arange(0, n_cars, every)
-        a.set_xticks(ticks + 0.5, [str(j + 1) for j in ticks], fontsize=7)
+        a.set_xticks(np.asarray(labels) - 0.5, [str(j) for j in labels], fontsize=7)
         what = "Im λ" if u > 0 else "ω"
         names = ["ordered"] + [f"r{r}" for r in reals]
         ftxt = ", ".join(f"{n} {f:.4f}" for n, f in zip(names, freqs, strict=False))

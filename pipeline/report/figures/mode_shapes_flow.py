@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pipeline import results
 from pipeline.report.figures.mode_shapes import fig_mode_shapes
-from pipeline.report.registry import FigureContext, ReportFigure
+from pipeline.report.registry import FigureContext, ReportFigure, has_flow
 
 
 def _title(ctx: FigureContext) -> str:
@@ -29,7 +29,7 @@ FIGURE = ReportFigure(
     data=lambda ctx: results.flow_mode_shapes(ctx.ds, results.flow_speed(ctx.ds, ctx.point),
                                               point=ctx.point),
     draw=fig_mode_shapes,
-    applies=lambda ctx: results.store_model(ctx.ds).has_flow,  # no flow: nothing to show
+    applies=has_flow,  # a model without flow: nothing to show
 )
 
 __all__ = ["FIGURE"]

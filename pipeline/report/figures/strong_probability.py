@@ -11,7 +11,7 @@ import xarray as xr
 from matplotlib.axes import Axes
 
 from pipeline import results
-from pipeline.report._common import FigureUnavailable, axes_list, point_label
+from pipeline.report._common import FigureUnavailable, axes_list, point_label, tick_labels
 from pipeline.report.registry import FigureContext, ReportFigure, summary_data
 
 
@@ -63,7 +63,8 @@ def fig_strong_probability(summary: xr.Dataset, ax: Axes | None = None, *,
         eb = a.errorbar(x, p.values, yerr=yerr, marker="o", capsize=3, linestyle="-",
                         linewidth=1, label=label)
         bars.append((label, eb))
-    a.set_xticks(s["mode"].values)
+    modes_all = [int(m) for m in s["mode"].values]
+    a.set_xticks([modes_all[i - 1] for i in tick_labels(len(modes_all))])
     a.set_xlabel("mode")
     a.set_ylabel("P(strong localization)")
     a.set_ylim(-0.03, 1.03)
