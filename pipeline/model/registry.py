@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from pipeline.model.base import Model, Parameters
+from pipeline.model.chain import CHAIN
 from pipeline.model.trains import LEB, LTB
 
 #: The preset of a study that names none (and of parameters without a ``model`` key).
@@ -20,6 +21,7 @@ DEFAULT_PRESET = LTB.name
 MODELS: Mapping[str, Model[Any]] = {model.name: model for model in (
     LTB,
     LEB,
+    CHAIN,
 )}
 
 
