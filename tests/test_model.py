@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 
 import numpy as np
@@ -10,11 +11,14 @@ import pytest
 
 from pipeline.dynamics.modal import modal_analysis
 from pipeline.model import (
+    MODELS,
     ParameterError,
     TrainBatch,
     TrainParameters,
     assemble,
+    model_of,
     rigid_joint_basis,
+    solver_parts,
     system_matrices,
 )
 
@@ -261,3 +265,26 @@ def test_replace_revalidates_and_freezes() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         q.beta = 0.5  # type: ignore[misc]
     assert TrainParameters.from_dict(q.as_dict()) == q
+
+
+def test_si_keys_are_declared_as_from_si_takes_them() -> None:
+    """The study's [model.si] keys are declared (no signature probe); they must stay from_si's."""
+    taken = [n for n in inspect.signature(TrainParameters.from_si).parameters
+             if n not in ("n_cars", "model", "rigid_joints")]
+    assert list(TrainParameters.SI_FIELDS) == taken
+    assert MODELS["LTB"].si_keys == MODELS["LEB"].si_keys == TrainParameters.SI_FIELDS
+
+
+@pytest.mark.parametrize("name", ["LTB", "LEB"])
+def test_the_trains_are_registered_models(name: str) -> None:
+    p = TrainParameters.paper(name)
+    model = model_of(p)
+    assert model is MODELS[name] and model.name == name and model.has_flow
+    parts, T = solver_parts(p)
+    assert parts.n == model.n_dof(p) == (p.n_cars + 1 if p.rigid_joints else 2 * p.n_cars)
+    assert (T is not None) == p.rigid_joints
+    assert set(model.unused_fields(p)) == ({"k_eta", "c_eta"} if p.rigid_joints else set())
+    assert model.fields == (TrainParameters.CAR_FIELDS + TrainParameters.COUPLER_FIELDS
+                            + TrainParameters.SCALAR_FIELDS)
+    batch = TrainBatch.stack([p, p.replace(k_f=p.k_f * 1.1)])
+    assert batch.size == 2 and batch.member(1).k_f[0] == pytest.approx(1.1)

@@ -151,6 +151,17 @@ def test_parameter_errors_are_study_errors_under_the_model_key() -> None:
     assert issubclass(StudyError, ValueError) and issubclass(ParameterError, ValueError)
 
 
+def test_model_keys_are_the_models() -> None:
+    msg = _error(study(model={"preset": "LTB", "dimensionless": {"k_z": 1.0}}))
+    assert msg.startswith("model.dimensionless.k_z: unknown key (allowed: half_length, mass")
+    msg = _error(study(model={"preset": "LEB", "si": {"car_lenght": 20.0}}))
+    assert msg.startswith("model.si.car_lenght: unknown key (allowed: car_length")
+    bad = study()
+    bad["disorder"][0]["properties"] = ["k_z"]
+    assert _error(bad).startswith("disorder[0].properties: 'k_z' is not a property of the LTB "
+                                  "model (allowed: mass, inertia, k_f, k_b, c_f, c_b, k_eta")
+
+
 def test_si_parameters_match_the_dimensionless_preset() -> None:
     si = resolve_study(study(model={"preset": "LTB", "si": {"k_eta": 9800.0,
                                                               "k_alpha": 3.0e7}}))
