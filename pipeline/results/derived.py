@@ -22,22 +22,18 @@ import xarray as xr
 from numpy.typing import ArrayLike
 
 from pipeline.dynamics.flow_modes import mode_shapes_at_speed
-from pipeline.localization.chain import CELL_PROPERTIES, infinite_chain_gamma
-from pipeline.model import TrainParameters
+from pipeline.localization.chain import infinite_chain_gamma
+from pipeline.model import Parameters
 from pipeline.model.distributions import DISTRIBUTIONS, Distribution, parse_distribution
 from pipeline.results.convergence import convergence
 from pipeline.results.dataset import completed, kmh_per_u, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
-from pipeline.results.store import ordered_parameters, realization_parameters
+from pipeline.results.store import ordered_parameters, realization_parameters, store_model
 from pipeline.stats import statistic
 
 #: Study distribution types the infinite chain can sample (its per-cell relative deltas): all
 #: of the family's.
 CHAIN_TYPES: tuple[str, ...] = tuple(DISTRIBUTIONS)
-
-#: Fields whose spread along the ordered train rules out one periodic cell.
-_CELL_FIELDS = ("half_length", "mass", "k_f", "k_b", "k_eta", "k_alpha")
-
 
 class DataUnavailable(ValueError):
     """The store lacks what a derived dataset needs (the message says what)."""
@@ -114,16 +110,22 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
     xarray.Dataset
         ``ordered_shape`` (mode, car, end), ``shape`` (realization, mode, car, end) and, where
         known, ``ordered_frequency`` (mode) and ``frequency`` (realization, mode); attrs
-        ``u``. The ``realization`` coordinate holds the positions.
+        ``u``, ``site`` (what a site is called: "car") and ``shape_text`` (how the model's
+        site displacements are drawn). The ``realization`` coordinate holds the positions.
 
     Raises
     ------
     DataUnavailable
-        Without stored shapes or without a completed realization.
+        Without stored shapes, without a completed realization, or at u > 0 for a model
+        without flow.
     """
     pt = default_point(ds) if point is None else dict(point)
     d = at_point(ds, pt)
     _need(d, "mode_shape", "ordered_mode_shape")
+    model = store_model(ds)
+    if u > 0 and not model.has_flow:
+        raise DataUnavailable(f"the {model.name} model has no flow: its modes do not change "
+                              "with u")
     picked = [int(m) for m in modes if int(m) in d["mode"].values]
     reals = [int(r) for r in (realizations if realizations is not None
                               else completed_realizations(d)[:n_samples])]
@@ -158,7 +160,8 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
         "units": "1", "long_name": f"car-end displacements of the mode {how}"})
     coords = {"mode": picked, "realization": reals, "car": d["car"].values,
               "end": d["end"].values}
-    return xr.Dataset(data, coords=coords, attrs={"u": float(u)})
+    return xr.Dataset(data, coords=coords, attrs={"u": float(u), "site": model.site_noun,
+                                                  "shape_text": model.shape_text})
 
 
 # ----------------------------------------------------------------------------- infinite chain
@@ -196,8 +199,10 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
     ------
     DataUnavailable
         Local disorder, a distribution type outside ``types``, a distribution the family does
-        not accept or a property the chain's cell does not have.
+        not accept, a property the chain's cell does not have, or a model without a transfer
+        cell.
     """
+    cell = store_model(ds).cell
     entries = copy.deepcopy(list(study_attrs(ds).get("disorder", [])))
     holder = {"disorder": entries}
     for dim, value in point.items():
@@ -219,8 +224,8 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
         except pydantic.ValidationError as exc:
             raise DataUnavailable(f"the stored {kind} distribution is not valid: {exc}") from None
         props = tuple(e.get("properties", ()))
-        for name in ("k_fb",) if set(props) == {"k_f", "k_b"} else props:
-            if name not in CELL_PROPERTIES:
+        for name in cell.study_properties(props):
+            if name not in cell.properties:
                 raise DataUnavailable(f"property {name!r} has no infinite-chain counterpart")
             spec[name] = dist
     return spec
@@ -231,15 +236,19 @@ def _describe(spec: Mapping[str, Distribution]) -> str:
 
 
 def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
-                  ) -> tuple[dict[str, Distribution], TrainParameters]:
+                  ) -> tuple[dict[str, Distribution], Parameters]:
+    model = store_model(ds)
+    if not model.cell.dim:
+        raise DataUnavailable(f"the {model.name} model has no transfer-matrix cell (no "
+                              "infinite chain)")
     spec = chain_disorder(ds, point, types=types)
-    base = ordered_parameters(ds, point)
-    if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in _CELL_FIELDS):
-        raise DataUnavailable("the ordered train is not uniform (no periodic cell)")
+    base: Parameters = ordered_parameters(ds, point)
+    if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in model.cell.uniform_fields):
+        raise DataUnavailable(f"the ordered {model.noun} is not uniform (no periodic cell)")
     return spec, base
 
 
-def _run_chain(base: TrainParameters, spec: Mapping[str, Distribution], omega: ArrayLike,
+def _run_chain(base: Parameters, spec: Mapping[str, Distribution], omega: ArrayLike,
                n_cells: int, n_chains: int, seed: int) -> xr.Dataset:
     res = infinite_chain_gamma(base, omega, spec, n_cells=n_cells, n_chains=n_chains, seed=seed)
     return xr.Dataset(
@@ -317,7 +326,8 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
     xarray.Dataset
         ``frequency`` and ``localization_factor`` (realization, mode) of the completed
         realizations; with ``chain``, ``gamma`` and ``gamma_err`` (omega) and the attrs of
-        :func:`chain_gamma`. attrs ``n_cars``.
+        :func:`chain_gamma`. attrs ``n_cars``, ``noun`` and ``site`` (what the model and its
+        sites are called: "train", "car").
 
     Raises
     ------
@@ -338,7 +348,8 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
          "localization_factor": (("realization", "mode"), g,
                                  dict(d["localization_factor"].attrs))},
         coords={"realization": d["realization"].values[done], "mode": d["mode"].values},
-        attrs={"n_cars": int(d.sizes["car"])})
+        attrs={"n_cars": int(d.sizes["car"]), "noun": store_model(ds).noun,
+               "site": store_model(ds).site_noun})
     if inputs is None:
         return train
     lo, hi = np.nanmin(w), np.nanmax(w)
