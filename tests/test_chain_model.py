@@ -31,7 +31,6 @@ from pipeline import results
 from pipeline.cli import EXIT_INVALID, main
 from pipeline.dynamics.modal import modal_analysis
 from pipeline.localization import (
-    Uniform,
     cell_matrices,
     infinite_chain_gamma,
     lyapunov_exponents,
@@ -49,6 +48,7 @@ from pipeline.model import (
     system_matrices,
 )
 from pipeline.model.chain import CHAIN, ChainParameters, band_theta
+from pipeline.model.distributions import Uniform
 from pipeline.study import StudyError, load_study, resolve_study, run_study
 
 WEAK = ROOT / "studies" / "chain_weak_disorder.toml"
@@ -154,8 +154,8 @@ def test_infinite_chain_matches_the_weak_disorder_closed_forms(theta: float) -> 
     sigma, R = 0.2, 1.0
     half = math.sqrt(3.0) * sigma
     w = math.sqrt(float(mono_coupled_theta_to_omega2(math.radians(theta), R)))
-    res = infinite_chain_gamma(ChainParameters.uniform(4, R), [w], {"k": Uniform(-half, half)},
-                               n_cells=200_000, n_chains=16, burn_in=2_000, seed=int(theta))
+    res = infinite_chain_gamma(ChainParameters.uniform(4, R), [w],
+                               {"k": Uniform(low=-half, high=half)}, n_cells=200_000, n_chains=16, burn_in=2_000, seed=int(theta))
     expected = (0.1142 * sigma**2 / R**2 if theta == 90.0
                 else sigma**2 / (8 * R**2 * math.sin(math.radians(theta)) ** 2))
     assert res.gamma_err[0] < 0.02 * res.gamma[0]
@@ -246,7 +246,8 @@ def test_weak_disorder_band_centre_gamma_matches_the_closed_form(tmp_path: Path)
     assert 1 / measured < N / 3  # the fit sees xi well below N
     grid = np.linspace(w[near].min(), w[near].max(), 6)
     chain = infinite_chain_gamma(results.ordered_parameters(ds, {}), grid,
-                                 {"k": Uniform(-math.sqrt(3) * sigma, math.sqrt(3) * sigma)},
+                                 {"k": Uniform(low=-math.sqrt(3) * sigma,
+                                               high=math.sqrt(3) * sigma)},
                                  n_cells=40_000, n_chains=4, seed=1)
     assert measured == pytest.approx(np.interp(w[near], grid, chain.gamma).mean(), rel=0.15)
     cls = ds["localization_class"].values[near]
