@@ -155,7 +155,8 @@ def test_infinite_chain_matches_the_weak_disorder_closed_forms(theta: float) -> 
     half = math.sqrt(3.0) * sigma
     w = math.sqrt(float(mono_coupled_theta_to_omega2(math.radians(theta), R)))
     res = infinite_chain_gamma(ChainParameters.uniform(4, R), [w],
-                               {"k": Uniform(low=-half, high=half)}, n_cells=200_000, n_chains=16, burn_in=2_000, seed=int(theta))
+                               {"k": Uniform(low=-half, high=half)}, n_cells=200_000,
+                               n_chains=16, burn_in=2_000, seed=int(theta))
     expected = (0.1142 * sigma**2 / R**2 if theta == 90.0
                 else sigma**2 / (8 * R**2 * math.sin(math.radians(theta)) ** 2))
     assert res.gamma_err[0] < 0.02 * res.gamma[0]
