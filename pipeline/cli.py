@@ -32,9 +32,13 @@ def _non_negative(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import pipeline
+
     parser = argparse.ArgumentParser(
         prog="pipeline",
         description="Monte Carlo studies of mode localization and flutter in disordered trains.")
+    parser.add_argument("--version", action="version",
+                        version=f"pipeline {pipeline.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="run (or resume) a study file into a Zarr store")
@@ -64,10 +68,17 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("store", metavar="STORE")
     rep.add_argument("--out", metavar="DIR", help="output directory")
 
-    ver = sub.add_parser("verify", help="recompute a sample of realizations and compare")
+    ver = sub.add_parser("verify", help="check every chunk of a store and recompute a sample "
+                                        "of realizations bit for bit")
     ver.add_argument("store", metavar="STORE")
-    ver.add_argument("--sample", type=_positive, default=None, metavar="K",
-                     help="number of realizations to recompute")
+    ver.add_argument("--sample", type=_non_negative, default=None, metavar="K",
+                     help="number of realizations to recompute (default 5; as many as the "
+                          "store holds for a full check)")
+    ver.add_argument("--workers", type=_non_negative, metavar="N",
+                     help="local Dask workers for the recomputation, as for 'run' (default: "
+                          "in this process up to one block's worth, else one per core)")
+    ver.add_argument("--scheduler", metavar="ADDRESS",
+                     help="recompute on the dask.distributed scheduler at ADDRESS")
 
     t2 = sub.add_parser("table2", help="run the ten Table 2 studies (u = 0) and print the table")
     t2.add_argument("--realizations", type=_positive, metavar="N",
@@ -92,10 +103,22 @@ def _error(message: str) -> None:
     print(f"pipeline: error: {first}", file=sys.stderr)
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from pipeline.study import load_study, run_study
+def _load_study(path: str) -> Any:
+    """``load_study``, with a study file that is not UTF-8 text refused in one line."""
+    from pipeline.study import load_study
+    from pipeline.study.config import StudyError
 
-    rs = load_study(args.study)
+    try:
+        return load_study(path)
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"{path}: not a text study file (not UTF-8: byte {exc.start} is "
+                         f"{exc.object[exc.start:exc.start + 1]!r})") from None
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pipeline.study import run_study
+
+    rs = _load_study(args.study)
     if args.block_size is not None:
         rs = rs.with_block_size(args.block_size)
     summary = run_study(rs, args.store, workers=args.workers, scheduler=args.scheduler,
@@ -105,14 +128,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from pipeline.study import load_study
+    from pipeline.study.engine import plural
 
-    rs = load_study(args.study)
+    rs = _load_study(args.study)
     an = rs.study.analyses
     parts = [name for name in ("modal", "critical_speed", "loci") if getattr(an, name)]
     sweep = " x ".join(f"{d}[{len(v)}]" for d, v in zip(rs.sweep_dims, rs.sweep_values,
                                                           strict=True)) or "none"
-    print(f"{rs.name}: valid; {rs.realizations} realizations x {len(rs.points)} grid points "
+    print(f"{rs.name}: valid; {plural(rs.realizations, 'realization')} x "
+          f"{plural(len(rs.points), 'grid point')} "
           f"(sweep: {sweep}), blocks of {rs.block_size}, analyses: {', '.join(parts)}, "
           f"study hash {rs.study_hash[:12]}")
     rule = rs.study.stopping
@@ -127,7 +151,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from pipeline.study import store_info
-    from pipeline.study.engine import lock_holder
+    from pipeline.study.lock import lock_holder
 
     info = store_info(args.store)
     info["running_pid"] = lock_holder(args.store)
@@ -136,6 +160,8 @@ def _cmd_info(args: argparse.Namespace) -> int:
         return EXIT_OK
     dims = " ".join(f"{k}={v}" for k, v in info["dims"].items())
     state = "complete" if info["complete"] else "incomplete (run the study again to resume)"
+    if info["damage"]:
+        state = "DAMAGED (see below)"
     if info["running_pid"] is not None:
         state = f"being written by 'pipeline run' (pid {info['running_pid']})"
     lines = [
@@ -164,8 +190,16 @@ def _cmd_info(args: argparse.Namespace) -> int:
                          f"{s['estimate']:.6g} +- {s['halfwidth']:.3g} ({how})")
         if len(stop) > 10:
             lines.append(f"  ... {len(stop) - 10} more points (pipeline info --json)")
+    if info["damage"]:
+        lines.append(f"damaged     {info['damage']}; these are not counted as done: run the "
+                     "study again to recompute them ('pipeline verify' lists every chunk)")
+    if not info["checksums"]:
+        lines.append(f"note        schema {info['schema_version']} store: its chunks carry no "
+                     "checksums, so only missing chunks are found")
     if info["rewritten_blocks"]:
-        lines.append(f"warning     {info['rewritten_blocks']} blocks were written more than once")
+        n = info["rewritten_blocks"]
+        lines.append(f"warning     {n} block{'s were' if n != 1 else ' was'} written more than "
+                     "once")
     print("\n".join(lines))
     return EXIT_OK
 
@@ -204,7 +238,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 def _cmd_verify(args: argparse.Namespace) -> int:
     verify_store = _lazy("pipeline.study.verify", "verify_store")
-    return _outcome(verify_store(args.store, args.sample))
+    options = {k: v for k, v in (("workers", args.workers), ("scheduler", args.scheduler))
+               if v is not None}  # only what was given: keeps the call a plain (store, sample)
+    return _outcome(verify_store(args.store, args.sample, **options))
 
 
 def _cmd_table2(args: argparse.Namespace) -> int:
@@ -222,7 +258,7 @@ def _cmd_regime_map(args: argparse.Namespace) -> int:
     try:
         ds, _ = results.open_store(args.store)
         table = regime_table(ds, chain=not args.no_chain)
-    except (FileNotFoundError, results.DataUnavailable) as exc:  # not a store / 2-D sweep
+    except results.DataUnavailable as exc:  # not a 2-D sweep
         _error(str(exc))
         return EXIT_INVALID
     print(format_regime_map(table))
@@ -245,11 +281,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     from pipeline.model.parameters import ParameterError
     from pipeline.study.config import StudyError
     from pipeline.study.engine import RunError
-    from pipeline.study.store import StoreError
+    from pipeline.study.errors import StoreError, UsageError
 
     try:
         return _COMMANDS[args.command](args)
-    except (StudyError, ParameterError, StoreError) as exc:
+    except (StudyError, ParameterError, StoreError, UsageError) as exc:
         _error(str(exc))
         return EXIT_INVALID
     except RunError as exc:
@@ -259,8 +295,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         _error(f"'{args.command}' not available: {exc}")
         return EXIT_FAILED
     except KeyboardInterrupt:
-        _error("interrupted; completed blocks are kept in the store, run again to resume")
+        _error("interrupted; completed blocks are kept in the store, run again to resume"
+               if args.command in ("run", "table2") else "interrupted")
         return EXIT_INTERRUPTED
+    except OSError as exc:  # the file system refused something no check foresaw
+        where = f"{exc.filename}: " if exc.filename else ""
+        _error(f"{where}{exc.strerror or exc}")
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,6 +14,7 @@ import pytest
 import xarray as xr
 from _report_store import SMALL, SWEEP, partial_store, run_store
 
+import pipeline
 from pipeline import results
 from pipeline.cli import main as cli_main
 from pipeline.dynamics.flow_modes import mode_shapes_at_speed
@@ -76,7 +77,7 @@ def test_report_files(report: Any, small: xr.Dataset) -> None:
     assert text.count('src="data:image/png;base64,') == len(expected)
     assert not re.search(r'(src|href)="(https?:|//|file:)', text)  # self-contained
     assert "Complete: 8 / 8 realizations done, 4 / 4 blocks done" in text
-    for needle in ("report-small", "seed 11", "pipeline 0.1.0", "km/h", "Wilson"):
+    for needle in ("report-small", "seed 11", f"pipeline {pipeline.__version__}", "km/h", "Wilson"):
         assert needle in text
     table = pd.read_csv(report.tables["summary"])
     row = table[table["statistic"] == "mean u_cr (unstable realizations)"].iloc[0]

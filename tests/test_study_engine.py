@@ -12,7 +12,14 @@ import zarr
 from _study_helpers import science, study
 
 import pipeline
-from pipeline.study import StoreError, read_state, resolve_study, run_study, store_info
+from pipeline.study import (
+    SCHEMA_VERSION,
+    StoreError,
+    read_state,
+    resolve_study,
+    run_study,
+    store_info,
+)
 from pipeline.study.disorder import draw_factors
 
 USER_VARIABLES = ("critical_speed", "instability_kind", "instability_mode", "onset_frequency",
@@ -80,7 +87,7 @@ def test_store_schema(tmp_path: Path) -> None:
     assert np.all(np.isnan(ds.critical_speed.values[none]))
     assert np.all(ds.instability_mode.values[~none] >= 1)
     a = ds.attrs
-    assert a["schema_version"] == 1 and isinstance(a["schema_version"], int)
+    assert a["schema_version"] == SCHEMA_VERSION and isinstance(a["schema_version"], int)
     assert a["pipeline_version"] == pipeline.__version__
     assert a["seed"] == 12345 and a["study_hash"] == rs.study_hash
     assert '"realizations":60' in a["study"]

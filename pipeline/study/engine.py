@@ -9,8 +9,11 @@ lacks. ``workers=0`` runs the same tasks in this process without Dask (for debug
 
 from __future__ import annotations
 
+import errno
+import json
 import logging
 import os
+import signal
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -22,25 +25,35 @@ from typing import IO, Any
 import numpy as np
 from tqdm import tqdm
 
+from pipeline.study.errors import StoreError, UsageError
+from pipeline.study.faults import checkpoint
 from pipeline.study.kernel import BlockTask, PointTask, run_task
+from pipeline.study.lock import lock_holder, resolve_store, store_lock
+from pipeline.study.replace import (
+    check_space,
+    create_store,
+    recover,
+    replace_store,
+    tree_bytes,
+)
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.stopping import Decision, PointMonitor, describe, needed_variables
 from pipeline.study.store import (
-    StoreError,
     StoreWriter,
     blank_rows,
+    check_integrity,
     check_resumable,
-    is_store,
     read_state,
 )
-from pipeline.study.template import create_store
+from pipeline.study.template import LEDGER, estimate_bytes, variable_specs, write_template
 
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 #: Runs compute the localization measures with the modes (root attr ``localization_measures``;
 #: the tasks' ``measures`` option). A store started otherwise is not resumed.
 LOCALIZATION_MEASURES = True
-SCHEDULER_TIMEOUT = 10.0  # s to reach a --scheduler before giving up
+SCHEDULER_TIMEOUT = 10.0  # s to reach a --scheduler (and finish its handshake)
 WORKERS_TIMEOUT = 120.0  # s for the first worker of a --scheduler to appear
+_DASK_LOGGERS = ("distributed", "tornado", "asyncio", "bokeh")
 
 
 class RunError(RuntimeError):
@@ -67,18 +80,18 @@ class RunSummary:
 
     def line(self) -> str:
         rate = self.realizations_computed / self.seconds if self.seconds > 0 else 0.0
-        where = f"{self.points} grid points" if self.points > 1 else "1 grid point"
         state = "complete" if self.complete else "INCOMPLETE"
         head = (f"{self.name}: {self.realizations_done}/{self.realizations_total} realizations "
-                f"({where}) {state} in {self.store}; ")
+                f"({plural(self.points, 'grid point')}) {state} in {self.store}; ")
         if not self.blocks_computed and not self.workers:
-            return head + (f"nothing to compute ({self.blocks_skipped} blocks already done)"
-                           + self._stop_text())
-        who = (f"{self.workers} worker{'s' if self.workers != 1 else ''}" if self.workers
-               else "in process")
-        return head + (f"this run: {self.blocks_computed} blocks, {self.realizations_computed} "
-                       f"realizations in {self.seconds:.1f} s ({rate:.1f} realizations/s, "
-                       f"{who}), {self.blocks_skipped} blocks already done") + self._stop_text()
+            return head + (f"nothing to compute ({plural(self.blocks_skipped, 'block')} "
+                           "already done)" + self._stop_text())
+        who = plural(self.workers, "worker") if self.workers else "in process"
+        return head + (f"this run: {plural(self.blocks_computed, 'block')}, "
+                       f"{plural(self.realizations_computed, 'realization')} in "
+                       f"{self.seconds:.1f} s ({rate:.1f} realizations/s, {who}), "
+                       f"{plural(self.blocks_skipped, 'block')} already done"
+                       ) + self._stop_text()
 
     def _stop_text(self) -> str:
         if not self.stopping:
@@ -88,6 +101,11 @@ class RunSummary:
         early = sum(s.startswith("stopped at") for s in self.stopping)
         return (f"; stopping rule: {early} of {len(self.stopping)} grid points stopped early "
                 "(pipeline info shows each)")
+
+
+def plural(n: int, noun: str) -> str:
+    """``"1 block"``, ``"2 blocks"``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def default_store(rs: ResolvedStudy) -> Path:
@@ -101,73 +119,114 @@ def default_workers() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
+def check_workers(workers: int | None) -> None:
+    """UsageError unless ``workers`` is None, 0 or at most one per available core.
+
+    Parameters
+    ----------
+    workers : int or None
+        Requested local workers.
+
+    Raises
+    ------
+    UsageError
+        Above the cores available to this process (each worker is a process of its own).
+    """
+    cores = default_workers()
+    if workers is not None and workers > cores:
+        raise UsageError(f"--workers {workers}: at most {cores} (the cores available to this "
+                         "process; each worker is a process of its own); use --scheduler to "
+                         "compute on more machines")
+
+
+def _is_pipeline_store(path: Path) -> bool:
+    """Whether ``path`` is something 'pipeline run' wrote, even damaged: root attrs with a
+    study hash, or a ledger."""
+    try:
+        attrs = json.loads((path / "zarr.json").read_text()).get("attributes", {})
+        if "schema_version" in attrs and "study_hash" in attrs:
+            return True
+    except (OSError, ValueError, AttributeError):
+        pass
+    return (path / LEDGER / "block_writes" / "zarr.json").is_file()
+
+
+def _nested_stores(path: Path) -> list[Path]:
+    """Zarr groups below the store other than its root and ledger (a store inside it)."""
+    found = []
+    for dirpath, dirs, files in os.walk(path):
+        here = Path(dirpath)
+        if here in (path, path / LEDGER):
+            continue
+        if "zarr.json" in files:
+            try:
+                kind = json.loads((here / "zarr.json").read_text()).get("node_type")
+            except (OSError, ValueError, AttributeError):
+                kind = None
+            if kind != "array":
+                found.append(here)
+                dirs.clear()
+    return found
+
+
+def _check_replaceable(path: Path) -> None:
+    if not _is_pipeline_store(path):
+        raise StoreError(f"{path}: exists and is not a pipeline store; refusing to overwrite "
+                         "it")
+    nested = _nested_stores(path)
+    if nested:
+        raise StoreError(f"{path}: holds another store ({nested[0]}) that 'pipeline run' did "
+                         "not write; move it out before overwriting")
+
+
 def prepare_store(rs: ResolvedStudy, path: Path, *, overwrite: bool, measures: bool
                   ) -> StoreWriter:
-    """Create, replace or reopen the store; refuse anything that would corrupt one."""
+    """Create, replace or reopen the store; refuse anything that would corrupt one.
+
+    Runs under the store's lock, with ``path`` resolved (:func:`run_study` does both).
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        The study.
+    path : pathlib.Path
+        The resolved store.
+    overwrite : bool
+        Replace an existing pipeline store.
+    measures : bool
+        Whether the localization measures are computed.
+
+    Returns
+    -------
+    StoreWriter
+        The writer, its ledger counts without the damaged blocks (which are recomputed).
+    """
     path = Path(path)
     _check_writable(path)
-    if path.exists():
+
+    def write(directory: Path) -> None:
+        write_template(directory, rs, measures)
+
+    needed = estimate_bytes(rs, measures)
+    empty_dir = path.is_dir() and not any(path.iterdir())
+    if path.exists() and not empty_dir:
         if overwrite:
-            empty_dir = path.is_dir() and not any(path.iterdir())
-            if not (is_store(path) or empty_dir):
-                raise StoreError(f"{path}: exists and is not a pipeline store; refusing to "
-                                 "overwrite it")
-            if is_store(path):
-                read_state(path)  # refuse to delete a Zarr store that 'pipeline run' did not make
-            create_store(path, rs, measures, overwrite=True)
-        else:
-            check_resumable(read_state(path), rs, measures)
-    else:
-        create_store(path, rs, measures, overwrite=False)
+            _check_replaceable(path)
+            check_space(path, needed, freed=tree_bytes(path))
+            replace_store(path, write)
+            return StoreWriter(path, rs, measures)
+        state = read_state(path)
+        check_resumable(state, rs, measures)
+        damage = check_integrity(state, list(variable_specs(rs, measures)))
+        if not damage.recomputable:
+            raise StoreError(f"{path}: {damage.summary()}; recompute it with --overwrite")
+        writer = StoreWriter(path, rs, measures, damage)
+        todo = int(np.count_nonzero(writer.block_counts == 0))
+        check_space(path, estimate_bytes(rs, measures, blocks=todo))
+        return writer
+    check_space(path, needed)
+    create_store(path, write)
     return StoreWriter(path, rs, measures)
-
-
-@contextmanager
-def store_lock(path: Path) -> Iterator[None]:
-    """Hold an exclusive advisory lock (a sibling ``.<store>.lock`` file) while writing.
-
-    Two runs writing one store would each trust their own ledger counts; the second is refused.
-    The lock is released by the kernel when the process dies, SIGKILL included.
-    """
-    import fcntl
-
-    lock = path.parent / f".{path.name}.lock"
-    try:
-        lock.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError:  # unwritable place: prepare_store reports it with its own message
-        yield
-        return
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            other = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
-            raise StoreError(f"{path}: another 'pipeline run' (pid {other}) is writing this "
-                             "store; wait for it to finish or give another --store") from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
-        yield
-    finally:
-        os.close(fd)
-
-
-def lock_holder(path: Path) -> str | None:
-    """The pid of the 'pipeline run' writing ``path`` now, or None."""
-    import fcntl
-
-    lock = Path(path).parent / f".{Path(path).name}.lock"
-    try:
-        fd = os.open(lock, os.O_RDONLY)
-    except OSError:
-        return None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except BlockingIOError:
-        return os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
-    finally:
-        os.close(fd)
-    return None
 
 
 def _writable(path: Path) -> bool:
@@ -210,13 +269,76 @@ def _tasks(rs: ResolvedStudy, writer: StoreWriter, measures: bool, used: np.ndar
     return out
 
 
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """RunError unless a Dask server at ``address`` completes its handshake within
+    ``timeout`` (a listener that is not Dask, e.g. an HTTP server, never sends one)."""
+    import asyncio
+
+    from distributed.comm import connect
+
+    async def handshake() -> None:
+        comm = await asyncio.wait_for(connect(address, timeout=timeout), timeout)
+        await comm.close()
+
+    try:
+        asyncio.run(handshake())
+    except (OSError, TimeoutError, ValueError) as exc:
+        why = f"{type(exc).__name__}: {exc}" if str(exc) else (
+            "no Dask handshake: something else listens there" if isinstance(
+                exc, TimeoutError | asyncio.TimeoutError) else type(exc).__name__)
+        raise RunError(f"cannot reach the Dask scheduler at {address} within {timeout:g} s "
+                       f"({why}); check the address or start one with 'dask scheduler'"
+                       ) from None
+
+
+@contextmanager
+def _quiet_on_interrupt() -> Iterator[None]:
+    """On Ctrl-C, silence Dask's loggers while the cluster shuts down (no worker tracebacks:
+    the CLI prints one line)."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        for name in _DASK_LOGGERS:
+            logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+        raise
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored while worker processes start: they inherit it, so Ctrl-C in a terminal
+    (sent to the whole process group) reaches only this process, which shuts them down."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 @contextmanager
 def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[Any, int]]:
-    """A distributed Client and its number of worker threads."""
+    """A distributed Client and its number of worker threads.
+
+    Parameters
+    ----------
+    workers : int or None
+        LocalCluster size (None: one per core); at most one per core.
+    scheduler : str or None
+        Address of a running scheduler (then ``workers`` is ignored).
+
+    Yields
+    ------
+    tuple
+        The client and its number of worker threads.
+    """
     import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
+        _probe_scheduler(scheduler, SCHEDULER_TIMEOUT)
         try:
             client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT:g}s")
         except (OSError, TimeoutError, ValueError) as exc:
@@ -224,28 +346,31 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[An
                            f"{SCHEDULER_TIMEOUT:g} s ({type(exc).__name__}: {exc}); check the "
                            "address or start one with 'dask scheduler'") from None
         try:
-            try:
-                client.wait_for_workers(1, timeout=WORKERS_TIMEOUT)
-            except TimeoutError:
-                raise RunError(f"the Dask scheduler at {scheduler} has no workers after "
-                               f"{WORKERS_TIMEOUT:g} s; start some with 'dask worker "
-                               f"{scheduler}'") from None
-            n = sum(int(v) for v in client.nthreads().values())
-            yield client, max(n, 1)
+            with _quiet_on_interrupt():
+                try:
+                    client.wait_for_workers(1, timeout=WORKERS_TIMEOUT)
+                except TimeoutError:
+                    raise RunError(f"the Dask scheduler at {scheduler} has no workers after "
+                                   f"{WORKERS_TIMEOUT:g} s; start some with 'dask worker "
+                                   f"{scheduler}'") from None
+                n = sum(int(v) for v in client.nthreads().values())
+                yield client, max(n, 1)
         finally:
             client.close()
         return
+    check_workers(workers)
     n = workers or default_workers()
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": BLAS_ENV}):
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": BLAS_ENV}), _sigint_ignored():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.ERROR,
                                env=BLAS_ENV)
     try:
-        client = Client(cluster)
-        try:
-            yield client, n
-        finally:
-            client.close()
+        with _quiet_on_interrupt():
+            client = Client(cluster)
+            try:
+                yield client, n
+            finally:
+                client.close()
     finally:
         cluster.close()
 
@@ -259,13 +384,36 @@ def _describe(task: BlockTask | PointTask) -> str:
 
 def _key(rs: ResolvedStudy, task: BlockTask | PointTask) -> str:
     if isinstance(task, BlockTask):
-        return f"pipeline-block-{rs.study_hash[:10]}-{task.point.index}-{task.block}"
-    return f"pipeline-point-{rs.study_hash[:10]}-{task.point.index}"
+        return f"block-{rs.study_hash[:10]}-{task.point.index}-{task.block}"
+    return f"point-{rs.study_hash[:10]}-{task.point.index}"
 
 
-def _results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client: Any,
-                  limit: int, skip: Callable[[BlockTask | PointTask], bool]
-                  ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
+def results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client: Any,
+                 limit: int, skip: Callable[[BlockTask | PointTask], bool],
+                 prefix: str = "pipeline"
+                 ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
+    """Results of ``tasks`` on the client's workers as they complete, ``limit`` in flight.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        The study (names the task keys).
+    tasks : list
+        The tasks, submitted in order.
+    client : distributed.Client
+        The client.
+    limit : int
+        Tasks in flight at most (memory does not grow with the number of tasks).
+    skip : callable
+        Asked at submission: True leaves the task out (the stopping rule).
+    prefix : str
+        Start of the task keys (``pipeline`` for runs, ``verify`` for pipeline verify).
+
+    Yields
+    ------
+    tuple
+        (task, its arrays).
+    """
     from distributed import as_completed
 
     todo = (t for t in tasks if not skip(t))  # skip: asked at submission (stopping rule)
@@ -275,7 +423,8 @@ def _results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client:
     def submit_next() -> None:
         task = next(todo, None)
         if task is not None:
-            fut = client.submit(run_task, task, key=_key(rs, task), pure=False, retries=1)
+            fut = client.submit(run_task, task, key=f"{prefix}-{_key(rs, task)}", pure=False,
+                                retries=1)
             running[fut.key] = task
             ac.add(fut)
 
@@ -297,9 +446,10 @@ def _results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client:
             fut.cancel()
 
 
-def _results_local(tasks: list[BlockTask | PointTask],
-                   skip: Callable[[BlockTask | PointTask], bool]
-                   ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
+def results_local(tasks: list[BlockTask | PointTask],
+                  skip: Callable[[BlockTask | PointTask], bool]
+                  ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
+    """Results of ``tasks`` computed one after the other in this process (``workers=0``)."""
     for task in tasks:
         if skip(task):
             continue
@@ -339,16 +489,43 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
         What the run computed and what the store holds now.
     """
     t0 = time.perf_counter()
-    path = Path(store) if store is not None else default_store(rs)
+    given = Path(store) if store is not None else default_store(rs)
+    path = resolve_store(given)  # every spelling of one store: one lock, one overwrite
     measures = LOCALIZATION_MEASURES
+    if not scheduler:
+        check_workers(workers)
     _check_writable(path)  # before the lock file is made next to the store
-    with store_lock(path):
-        return _run_locked(rs, path, t0, workers=workers, scheduler=scheduler,
-                           overwrite=overwrite, progress=progress, stream=stream,
-                           measures=measures)
+    made = _make_parents(path)
+    try:
+        with store_lock(path):
+            recover(path)  # an interrupted overwrite or creation: finish it, clean up
+            return _run_locked(rs, path, given, t0, workers=workers, scheduler=scheduler,
+                               overwrite=overwrite, progress=progress, stream=stream,
+                               measures=measures)
+    except StoreError:
+        for d in reversed(made):  # refused before anything was written: leave no trace
+            try:
+                d.rmdir()
+            except OSError:
+                break
+        raise
 
 
-def _run_locked(rs: ResolvedStudy, path: Path, t0: float, *, workers: int | None,
+def _make_parents(path: Path) -> list[Path]:
+    """Create the store's missing parent directories; return them, outermost first."""
+    missing = [p for p in reversed(path.parents) if not p.exists()]
+    for p in missing:
+        try:
+            p.mkdir()
+        except FileExistsError:
+            pass
+        except OSError as exc:
+            raise StoreError(f"{path}: cannot create the directory {p} ({exc.strerror})"
+                             ) from None
+    return missing
+
+
+def _run_locked(rs: ResolvedStudy, path: Path, given: Path, t0: float, *, workers: int | None,
                 scheduler: str | None, overwrite: bool, progress: bool,
                 stream: IO[str] | None, measures: bool) -> RunSummary:
     writer = prepare_store(rs, path, overwrite=overwrite, measures=measures)
@@ -371,16 +548,21 @@ def _run_locked(rs: ResolvedStudy, path: Path, t0: float, *, workers: int | None
     try:
         if tasks:
             if workers == 0 and not scheduler:
-                consumer.consume(_results_local(tasks, skip))
+                consumer.consume(results_local(tasks, skip))
             else:
                 with dask_client(workers, scheduler) as (client, n_workers):
-                    consumer.consume(_results_dask(rs, tasks, client, 2 * n_workers, skip))
+                    consumer.consume(results_dask(rs, tasks, client, 2 * n_workers, skip))
         computed_blocks, computed_real = consumer.blocks, consumer.realizations
+    except OSError as exc:  # disk full, store removed under us: the ledger stays consistent
+        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        raise RunError(f"{path}: {exc.strerror or exc} while writing the store"
+                       f"{' (the disk is full)' if full else ''}; completed blocks are kept, "
+                       "fix it and run again to resume") from None
     finally:
         bar.close()
     used = writer.stopped_at()
     return RunSummary(
-        name=rs.name, store=path, points=len(rs.points), realizations_total=int(used.sum()),
+        name=rs.name, store=given, points=len(rs.points), realizations_total=int(used.sum()),
         realizations_done=_realizations_done(rs, writer), blocks_computed=computed_blocks,
         blocks_skipped=skipped, realizations_computed=computed_real,
         seconds=time.perf_counter() - t0, workers=n_workers,
@@ -454,6 +636,7 @@ class _Consumer:
             if mon is not None and task.stop > mon.stop:
                 arrays = blank_rows(w.specs, arrays, mon.stop - task.start)
             w.write_block(task.point, task.block, arrays)
+            checkpoint("run:block")
             n = min(task.stop, mon.stop if mon is not None else task.stop) - task.start
             self.blocks += 1
             self.realizations += n
@@ -478,6 +661,6 @@ def _realizations_done(rs: ResolvedStudy, writer: StoreWriter) -> int:
     return int(np.sum((writer.block_counts > 0) * np.clip(stop - start, 0, None)))
 
 
-__all__ = ["BLAS_ENV", "LOCALIZATION_MEASURES", "RunError", "RunSummary", "dask_client",
-           "default_store", "default_workers", "lock_holder", "prepare_store", "run_study",
-           "store_lock"]
+__all__ = ["BLAS_ENV", "LOCALIZATION_MEASURES", "RunError", "RunSummary", "check_workers",
+           "dask_client", "default_store", "default_workers", "lock_holder", "plural",
+           "prepare_store", "results_dask", "results_local", "run_study", "store_lock"]

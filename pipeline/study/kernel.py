@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +53,8 @@ class BlockTask:
     stop: int
     fields: tuple[str, ...]  # disorder factor fields stored
     measures: bool  # compute the pipeline.localization measures of the modes
+    #: only these realizations of the block, as one batch (pipeline verify's sample)
+    only: tuple[int, ...] | None = None
 
 
 @dataclass(frozen=True)
@@ -222,7 +224,7 @@ def compute_block(task: BlockTask) -> Arrays:
 def _compute_block(task: BlockTask) -> Arrays:
     point, study = task.point, task.point.study
     base = point.base
-    reals = range(task.start, task.stop)
+    reals: Sequence[int] = range(task.start, task.stop) if task.only is None else task.only
     B = len(reals)
     factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
     batch = disordered_batch(base, factors, B)

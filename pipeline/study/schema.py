@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from pipeline.codes import InstabilityKind, SolverFlag, enum_attrs, flag_attrs
 from pipeline.localization.measures import MEASURES, Measure
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: every array carries the crc32c codec; the ledger hashes the root attrs
 
 KIND_ATTRS: dict[str, Any] = enum_attrs(InstabilityKind)
 SOLVER_FLAG_ATTRS: dict[str, Any] = {

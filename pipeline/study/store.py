@@ -11,23 +11,25 @@ reads an existing store's state and writes into it.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import xarray as xr
 import zarr
 
 import pipeline
+from pipeline.study.errors import StoreError
+from pipeline.study.integrity import Damage, read_entries, scan
 from pipeline.study.kernel import SEARCH_NAME
+from pipeline.study.replace import pending_swap
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.schema import SCHEMA_VERSION, VarSpec
 from pipeline.study.template import LEDGER, variable_specs
 
-
-class StoreError(ValueError):
-    """The store cannot be used for this run (other study, other block size, not a store)."""
+#: Oldest store schema still read (info, report, verify); resuming needs SCHEMA_VERSION.
+OLDEST_READABLE_SCHEMA = 1
 
 
 def _array(group: zarr.Group, name: str) -> zarr.Array:
@@ -47,13 +49,18 @@ def _group(group: zarr.Group, name: str) -> zarr.Group:
 # ------------------------------------------------------------------ existing stores
 @dataclass
 class StoreState:
-    """What an existing store says about itself."""
+    """What an existing store says about itself.
+
+    ``ledger_damage`` lists the ledger entries that could not be read (chunk key, index):
+    they are 0 in ``block_writes`` / ``point_writes``, i.e. not done.
+    """
 
     path: Path
     attrs: dict[str, Any]
     block_writes: np.ndarray  # (point, block) int
     point_writes: np.ndarray  # (point,) int
     block_size: int
+    ledger_damage: list[tuple[str, tuple[int, ...]]] = field(default_factory=list)
 
     @property
     def blocks_done(self) -> int:
@@ -68,23 +75,79 @@ def is_store(path: Path) -> bool:
     return (Path(path) / "zarr.json").is_file()
 
 
-def read_state(path: Path) -> StoreState:
-    """Attrs and ledger of a store; StoreError if it is not a pipeline study store."""
+def missing_store_error(path: Path) -> StoreError:
+    """The error for a path that holds no store (with the fix for an interrupted overwrite)."""
+    aside = pending_swap(Path(os.path.realpath(path)))
+    if aside is not None:
+        return StoreError(f"{path}: no store here, but an interrupted 'pipeline run "
+                          f"--overwrite' left a complete one beside it ({aside.name}); run the "
+                          "same command again to finish it")
+    if Path(path).is_symlink():
+        return StoreError(f"{path}: is a symbolic link to {os.readlink(path)}, which does not "
+                          "exist")
+    return StoreError(f"{path}: no such store (the path does not exist)")
+
+
+def open_root(path: Path) -> tuple[zarr.Group, dict[str, Any]]:
+    """The root group and attrs of a Zarr store; StoreError if it is none or unreadable."""
     path = Path(path)
+    if not path.exists():
+        raise missing_store_error(path)
+    if not path.is_dir():
+        raise StoreError(f"{path}: is a file, not a store directory")
     if not is_store(path):
         raise StoreError(f"{path}: not a Zarr store written by 'pipeline run' (no zarr.json)")
     try:
         root = zarr.open_group(path, mode="r", use_consolidated=False)
         attrs = dict(root.attrs)
-        ledger = _group(root, LEDGER)
-        bw = np.asarray(_array(ledger, "block_writes")[...])
-        pw = np.asarray(_array(ledger, "point_writes")[...])
-        block_size = int(ledger.attrs["block_size"])  # type: ignore[arg-type]
-    except (KeyError, ValueError, OSError) as exc:
-        raise StoreError(f"{path}: not a complete pipeline study store ({exc})") from None
+    except Exception as exc:  # invalid JSON, a zarr.json of another format, an array
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        raise StoreError(f"{path}: its zarr.json cannot be read ({type(exc).__name__}: "
+                         f"{text}); the store is damaged, recompute it with --overwrite"
+                         ) from None
+    return root, attrs
+
+
+def read_state(path: Path) -> StoreState:
+    """Attrs and ledger of a store; StoreError if it is not a pipeline study store."""
+    path = Path(path)
+    root, attrs = open_root(path)
     if "schema_version" not in attrs or "study_hash" not in attrs:
         raise StoreError(f"{path}: not a pipeline study store (no schema_version/study_hash)")
-    return StoreState(path, attrs, bw, pw, block_size)
+    try:
+        ledger = _group(root, LEDGER)
+        block_size = int(ledger.attrs["block_size"])  # type: ignore[arg-type]
+        bw_arr, pw_arr = _array(ledger, "block_writes"), _array(ledger, "point_writes")
+    except (KeyError, ValueError, TypeError, OSError) as exc:
+        raise StoreError(f"{path}: its ledger ({LEDGER}) is missing or damaged ({exc}), so "
+                         "nothing says which blocks are done; recompute it with --overwrite"
+                         ) from None
+    bw, bad_b = read_entries(bw_arr, 0)
+    pw, bad_p = read_entries(pw_arr, 0)
+    damage = [(k, _index(k)) for k in bad_b + bad_p]
+    return StoreState(path, attrs, bw, pw, block_size, damage)
+
+
+def _index(key: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in key.split("/c/", 1)[1].split("/"))
+
+
+def check_integrity(state: StoreState, expected: list[str] | None = None) -> Damage:
+    """:func:`pipeline.study.integrity.scan` of a store whose state was read."""
+    root = zarr.open_group(state.path, mode="r", use_consolidated=False)
+    return scan(state.path, root, state.attrs, state.block_writes, state.point_writes,
+                expected, state.ledger_damage)
+
+
+def check_readable_schema(state: StoreState) -> None:
+    """StoreError unless this pipeline can read the store's schema (info, report, verify)."""
+    version = state.attrs.get("schema_version")
+    if not isinstance(version, int) or not OLDEST_READABLE_SCHEMA <= version <= SCHEMA_VERSION:
+        newer = isinstance(version, int) and version > SCHEMA_VERSION
+        raise StoreError(f"{state.path}: store schema_version {version} differs from this "
+                         f"pipeline's {SCHEMA_VERSION}; "
+                         + ("written by a newer pipeline: upgrade pipeline to read it" if newer
+                            else "not a layout this pipeline reads"))
 
 
 def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> None:
@@ -155,7 +218,8 @@ class StoreWriter:
     milliseconds per block where ``Dataset.to_zarr(region=...)`` costs a few hundred.
     """
 
-    def __init__(self, path: Path, rs: ResolvedStudy, measures: bool):
+    def __init__(self, path: Path, rs: ResolvedStudy, measures: bool,
+                 damage: Damage | None = None):
         self.path = Path(path)
         self.rs = rs
         self.specs = variable_specs(rs, measures)
@@ -171,8 +235,13 @@ class StoreWriter:
         self._timing = {key: _array(ledger, name) for key, name in timing.items()
                         if name in ledger}
         self._point_writes = _array(ledger, "point_writes")
-        self.block_counts = np.asarray(self._block_writes[...])
-        self.point_counts = np.asarray(self._point_writes[...])
+        self.block_counts = read_entries(self._block_writes, 0)[0]
+        self.point_counts = read_entries(self._point_writes, 0)[0]
+        self.damage = damage or Damage()
+        for p, b in self.damage.blocks:  # missing or damaged chunks: not done, recomputed
+            self.block_counts[p, b] = 0
+        for p in self.damage.points:
+            self.point_counts[p] = 0
 
     def _write(self, point: StudyPoint, arrays: dict[str, np.ndarray], group: str,
                realizations: slice | None) -> None:
@@ -216,12 +285,15 @@ class StoreWriter:
         P = len(self.rs.points)
         if "stopping_realizations" not in self._arrays:
             return [None] * P
-        get = {k: np.asarray(self._arrays[k][...]).reshape(-1) for k in
+        get = {k: read_entries(self._arrays[k], 0)[0].reshape(-1) for k in
                ("stopping_realizations", "stopping_estimate", "stopping_halfwidth",
                 "stopping_target_met")}
         out: list[Any] = []
         for p in self.rs.points:
             i = p.index  # flat C-order index of the sweep grid, as reshape(-1) orders it
+            if i in self.damage.stops:  # unreadable: decided again from the blocks
+                out.append(None)
+                continue
             n = int(get["stopping_realizations"][i])
             out.append(None if n <= 0 else Decision(
                 n, float(get["stopping_estimate"][i]), float(get["stopping_halfwidth"][i]),
@@ -232,11 +304,17 @@ class StoreWriter:
                              ) -> dict[str, np.ndarray]:
         """The point's stored values of block variables, realization first."""
         out = {}
+        lead = len(self.rs.sweep_dims)
+        done = np.flatnonzero(self.block_counts[point.index] > 0)
         for name in names:
             spec = self.specs[name]
-            lead = len(self.rs.sweep_dims)
-            arr = np.asarray(self._arrays[name][_selection(self.rs, point, spec, None)])
-            out[name] = arr.reshape(arr.shape[lead:])
+            arr = self._arrays[name]
+            values = spec.blank((self.rs.realizations,) + tuple(arr.shape[lead + 1:]))
+            for b in done.tolist():  # only done blocks: a damaged chunk is never read
+                start, stop = self.rs.block_range(b)
+                part = np.asarray(arr[_selection(self.rs, point, spec, slice(start, stop))])
+                values[start:stop] = part.reshape(part.shape[lead:])
+            out[name] = values
         return out
 
     def read_point_variables(self, point: StudyPoint, names: list[str]
@@ -285,7 +363,8 @@ def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.
     decision (``stopping_realizations`` > 0), else all ``realizations``."""
     if "stopping_realizations" not in root:
         return np.full(n_points, realizations, dtype=np.int64)
-    n = np.asarray(_array(root, "stopping_realizations")[...]).reshape(-1)
+    arr = _array(root, "stopping_realizations")
+    n = read_entries(arr, 0)[0].reshape(-1)
     return np.where(n > 0, n, realizations).astype(np.int64)
 
 
@@ -317,53 +396,131 @@ def blank_rows(specs: dict[str, VarSpec], arrays: dict[str, np.ndarray], k: int
 
 
 # ------------------------------------------------------------------ info
-def store_info(path: Path) -> dict[str, Any]:
-    """Summary of a store: study, dims, variables, completeness."""
-    state = read_state(Path(path))
-    ds = xr.open_zarr(path, consolidated=False)
+def created_variables(path: Path) -> list[str]:
+    """The arrays the store was created with (its consolidated metadata), ledger aside."""
     try:
-        blocks_total = state.block_writes.size
-        bs = state.block_size
+        meta = json.loads((Path(path) / "zarr.json").read_text())["consolidated_metadata"]
+        return sorted(k for k, v in meta["metadata"].items()
+                      if "/" not in k and v.get("node_type") == "array")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return []
+
+
+def usable_state(path: str | Path) -> tuple[StoreState, Damage]:
+    """A store's state and integrity, for readers (info, report): refuses (StoreError) an
+    unreadable schema and edited root attributes; damaged blocks are returned as not done.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The store.
+
+    Returns
+    -------
+    tuple
+        The :class:`StoreState` (damaged blocks and points set to 0 in its ledger arrays) and
+        the :class:`~pipeline.study.integrity.Damage` found.
+    """
+    state = read_state(Path(path))
+    check_readable_schema(state)
+    damage = check_integrity(state, created_variables(state.path))
+    if damage.attrs_edited:
+        raise StoreError(f"{state.path}: {damage.summary()}; restore them or recompute the "
+                         "store with 'pipeline run --overwrite'")
+    for p, b in damage.blocks:
+        state.block_writes[p, b] = 0
+    for p in damage.points:
+        state.point_writes[p] = 0
+    return state, damage
+
+
+def _study_json(state: StoreState) -> Any:
+    try:
+        return json.loads(state.attrs["study"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise StoreError(f"{state.path}: root attribute 'study' is missing or not JSON "
+                         f"({exc}); recompute the store with --overwrite") from None
+
+
+def store_info(path: Path) -> dict[str, Any]:
+    """Summary of a store: study, dims, variables, completeness, damage.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store.
+
+    Returns
+    -------
+    dict
+        What ``pipeline info --json`` prints. ``complete`` is False while any block is missing,
+        and whenever a chunk is missing or damaged (``damage`` says what).
+    """
+    state, damage = usable_state(path)
+    study = _study_json(state)
+    root = zarr.open_group(state.path, mode="r", use_consolidated=False)
+    bs = state.block_size
+    try:
         R = int(state.attrs["n_realizations"])
-        P, nb = state.block_writes.shape
-        used = realizations_used(zarr.open_group(path, mode="r", use_consolidated=False), P, R)
-        stopping: list[dict[str, Any]] = []
-        if "stopping_realizations" in ds:
-            n = np.asarray(ds["stopping_realizations"].values).reshape(-1)
-            est = np.asarray(ds["stopping_estimate"].values).reshape(-1)
-            hw = np.asarray(ds["stopping_halfwidth"].values).reshape(-1)
-            met = np.asarray(ds["stopping_target_met"].values).reshape(-1)
-            stopping = [{"point": i, "realizations": int(n[i]) if n[i] > 0 else None,
-                         "estimate": float(est[i]), "halfwidth": float(hw[i]),
-                         "target_met": bool(met[i])} for i in range(P)]
-        start = np.arange(nb)[None, :] * bs
-        stop = np.minimum(np.minimum(start + bs, R), used[:, None])
-        done = int(np.sum((state.block_writes > 0) * np.clip(stop - start, 0, None)))
-        total = int(used.sum())
-        return {
-            "path": str(path),
-            "study_name": state.attrs.get("study_name"),
-            "study_hash": state.attrs.get("study_hash"),
-            "pipeline_version": state.attrs.get("pipeline_version"),
-            "schema_version": state.attrs.get("schema_version"),
-            "seed": state.attrs.get("seed"),
-            "block_size": bs,
-            "dims": {str(k): int(v) for k, v in ds.sizes.items()},
-            "variables": sorted(str(v) for v in ds.data_vars),
-            "points": int(state.block_writes.shape[0]),
-            "points_done": state.points_done,
-            "blocks": blocks_total,
-            "blocks_done": state.blocks_done,
-            "realizations": total,
-            "realizations_done": done,
-            "rewritten_blocks": int(np.count_nonzero(state.block_writes > 1)),
-            "complete": done == total and state.points_done == state.point_writes.size,
-            "stopping": stopping,
-            "study": json.loads(state.attrs["study"]),
-        }
-    finally:
-        ds.close()
+    except (KeyError, TypeError, ValueError):
+        raise StoreError(f"{state.path}: root attribute n_realizations is missing or not a "
+                         "number") from None
+    P, nb = state.block_writes.shape
+    used = realizations_used(root, P, R)
+    for p in damage.stops:
+        used[p] = R
+    stopping: list[dict[str, Any]] = []
+    if "stopping_realizations" in root:
+        get = {k: read_entries(_array(root, k), 0)[0].reshape(-1) for k in (
+            "stopping_realizations", "stopping_estimate", "stopping_halfwidth",
+            "stopping_target_met")}
+        n = get["stopping_realizations"]
+        stopping = [{"point": i, "realizations": int(n[i]) if n[i] > 0 and i not in
+                     damage.stops else None,
+                     "estimate": float(get["stopping_estimate"][i]),
+                     "halfwidth": float(get["stopping_halfwidth"][i]),
+                     "target_met": bool(get["stopping_target_met"][i])} for i in range(P)]
+    start = np.arange(nb)[None, :] * bs
+    stop = np.minimum(np.minimum(start + bs, R), used[:, None])
+    done = int(np.sum((state.block_writes > 0) * np.clip(stop - start, 0, None)))
+    total = int(used.sum())
+    arrays = sorted(root.arrays())
+    listed = {c for _, a in arrays for c in str(a.attrs.get("coordinates", "")).split()}
+    variables = [n for n, a in arrays if n not in listed
+                 and n not in (a.metadata.dimension_names or ())]  # type: ignore[union-attr]
+    dims: dict[str, int] = {}
+    for _name, arr in sorted(arrays, key=lambda na: na[0] not in variables):
+        names = arr.metadata.dimension_names or ()  # type: ignore[union-attr]
+        for d, size in zip(names, arr.shape, strict=True):
+            dims.setdefault(str(d), int(size))
+    return {
+        "path": str(path),
+        "study_name": state.attrs.get("study_name"),
+        "study_hash": state.attrs.get("study_hash"),
+        "pipeline_version": state.attrs.get("pipeline_version"),
+        "schema_version": state.attrs.get("schema_version"),
+        "seed": state.attrs.get("seed"),
+        "block_size": bs,
+        "dims": dims,
+        "variables": sorted(variables),
+        "points": int(P),
+        "points_done": state.points_done,
+        "blocks": int(state.block_writes.size),
+        "blocks_done": state.blocks_done,
+        "realizations": total,
+        "realizations_done": done,
+        "rewritten_blocks": int(np.count_nonzero(state.block_writes > 1)),
+        "complete": (done == total and state.points_done == state.point_writes.size
+                     and damage.ok),
+        "checksums": damage.checksums,
+        "damage": None if damage.ok else damage.summary(),
+        "damaged_blocks": len(damage.blocks),
+        "stopping": stopping,
+        "study": study,
+    }
 
 
-__all__ = ["StoreError", "StoreState", "StoreWriter", "blank_rows", "check_resumable",
-           "is_store", "read_state", "realizations_used", "store_info"]
+__all__ = ["OLDEST_READABLE_SCHEMA", "StoreError", "StoreState", "StoreWriter", "blank_rows",
+           "check_integrity", "check_readable_schema", "check_resumable", "created_variables",
+           "is_store", "missing_store_error", "open_root", "read_state", "realizations_used",
+           "store_info", "usable_state"]

@@ -1,22 +1,29 @@
 """``pipeline verify``: prove that a store holds what its study computes.
 
-Two kinds of checks, both read-only:
+Three kinds of checks, all read-only:
 
-- **Completeness.** Every block the ledger marks done has all its chunks on disk (the writer
-  writes every chunk of a block, all-NaN ones included, so a missing chunk is a lost one),
-  every done grid point has its reference chunks, and no value is NaN where the schema gives
+- **Integrity.** Every chunk the ledger says exists is on disk and passes its CRC-32C
+  checksum (:mod:`pipeline.study.integrity`: every block the ledger marks done, every done
+  grid point's reference chunks, the coordinates, the ledger entries), and the root attributes
+  match the hashes recorded when the store was created. This finds any flipped byte, truncated
+  or lost chunk wherever it is, without sampling. (A schema-1 store has no checksums: there
+  only lost chunks are found, and a note says so.)
+- **Values.** No value is NaN where the schema gives
   NaN no meaning: modal values are NaN only when ``solver_flag`` bit 1 is set, critical-speed
   values only when the train is stable up to u_max or bit 2 is set, disorder factors never.
 - **Recomputation.** ``sample`` realizations, drawn at random among the done ones, are
-  recomputed by the kernel from the study stored in the root attrs (resolved again, its hash
+  recomputed by the batched kernel (the sampled realizations of a block as one batch, a whole
+  block when all of it is sampled, on the same workers as ``pipeline run``: ``workers``,
+  ``scheduler``) from the study stored in the root attrs (resolved again, its hash
   checked against the stored one) and compared with the store **bit for bit**, every
   per-realization variable including the ``factor_*`` draws. The recomputation redraws the
   factors from the realization's seed key and the comparison includes them, so the values are
   recomputed from exactly the stored draws (a tampered draw is reported as such). With the
   same code and the same numerical libraries the results are bitwise reproducible: a
   realization's numbers do not depend on its block, worker or thread count (single-threaded
-  BLAS in every task). A realization that differs alone is recomputed once more with its whole
-  block, to tell a batch-dependent rounding (reported as a note) from a wrong value.
+  BLAS in every task). A realization that differs in a partial batch is recomputed once more
+  with its whole block, to tell a batch-dependent rounding (reported as a note) from a wrong
+  value.
 
 :func:`verify_store` returns a :class:`VerifyReport`; ``report.ok`` is False (the CLI exits
 with status 1) on any problem, each of which names the variable, grid point and realization.
@@ -35,13 +42,24 @@ import zarr
 import pipeline
 from pipeline.codes import InstabilityKind
 from pipeline.study.config import StudyError, parse_study
-from pipeline.study.kernel import BlockTask, compute_block
+from pipeline.study.engine import check_workers, dask_client, results_dask, results_local
+from pipeline.study.integrity import Chunk, Damage
+from pipeline.study.kernel import BlockTask, PointTask, compute_block
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, resolve
 from pipeline.study.schema import END_LABELS, SCHEMA_VERSION, Nan, VarSpec
-from pipeline.study.store import StoreError, read_state, realizations_used
+from pipeline.study.store import (
+    StoreError,
+    check_integrity,
+    check_readable_schema,
+    read_state,
+    realizations_used,
+)
 from pipeline.study.template import variable_specs
 
 DEFAULT_SAMPLE = 5
+#: with ``workers=None``, samples up to this many realizations are recomputed in this process
+#: (starting a local cluster costs about as much as computing them)
+IN_PROCESS_MAX = 200
 _MAX_LISTED = 50  # problems kept in full; the rest are counted
 
 
@@ -49,8 +67,8 @@ _MAX_LISTED = 50  # problems kept in full; the rest are counted
 class Problem:
     """One thing wrong with the store."""
 
-    kind: str  # study | missing_variable | missing_chunk | unexpected_nan | flag | mismatch |
-    #            past_stop (values past the stopping rule's stop)
+    kind: str  # study | attrs | missing_variable | missing_chunk | damaged_chunk |
+    #            unexpected_nan | flag | mismatch | past_stop (values past the rule's stop)
     message: str
     variable: str | None = None
     point: int | None = None
@@ -69,7 +87,10 @@ class VerifyReport:
     blocks_done: int = 0
     blocks_total: int = 0
     chunks_checked: int = 0
+    checksums: bool = True
     sampled: list[tuple[int, int]] = field(default_factory=list)  # (point, realization)
+    workers: int = 0  # 0: recomputed in this process
+    seconds: float = 0.0  # of the recomputation
     problems: list[Problem] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     problems_omitted: int = 0
@@ -87,14 +108,21 @@ class VerifyReport:
 
     def __str__(self) -> str:
         head = "OK" if self.ok else "FAILED"
-        sampled = ", ".join(f"{r}" if p == 0 else f"{p}:{r}" for p, r in self.sampled)
+        shown = self.sampled if len(self.sampled) <= 20 else []
+        sampled = ", ".join(f"{r}" if p == 0 else f"{p}:{r}" for p, r in shown)
+        n = len(self.sampled)
+        who = (f"{self.workers} worker{'s' if self.workers != 1 else ''}" if self.workers
+               else "in process")
+        rate = (f"; {n / self.seconds:.1f} realizations/s, {who}" if n and self.seconds > 0
+                else "")
         lines = [
             f"verify {self.store}: {head}",
             f"  study       {self.study_name}",
             f"  ledger      {self.blocks_done}/{self.blocks_total} blocks done, "
-            f"{self.chunks_checked} chunks checked",
-            f"  recomputed  {len(self.sampled)} realizations bit for bit"
-            + (f" ({sampled})" if sampled else ""),
+            f"{self.chunks_checked} chunks checked"
+            + (" (checksums)" if self.checksums else " (no checksums in this store)"),
+            f"  recomputed  {n} realization{'s' if n != 1 else ''} bit for bit"
+            + (f" ({sampled})" if sampled else "") + rate,
         ]
         lines += [f"  note        {n}" for n in self.notes]
         lines += [f"  PROBLEM     {p}" for p in self.problems]
@@ -131,19 +159,6 @@ def _block_sel(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec, start: int, 
     if spec.group == "point":
         return lead
     return lead + (slice(start, stop),)
-
-
-def _chunk_coords(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec, block: int
-                  ) -> tuple[int, ...]:
-    lead = tuple(point.position)
-    rest = spec.dims[1:] if spec.group == "block" else spec.dims
-    mid = (block,) if spec.group == "block" else ()
-    return lead + mid + (0,) * len(rest)
-
-
-def _chunk_present(root: Path, arr: zarr.Array, coords: tuple[int, ...]) -> tuple[bool, str]:
-    key = arr.metadata.encode_chunk_key(coords)
-    return (root / arr.path / key).is_file(), f"{arr.path}/{key}"
 
 
 def _bits_equal(a: np.ndarray, b: np.ndarray) -> bool:
@@ -221,123 +236,157 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
                 "it invalid")
 
 
-def _check_ledger(report: VerifyReport, path: Path, rs: ResolvedStudy, root: zarr.Group,
-                  specs: dict[str, VarSpec], block_writes: np.ndarray,
-                  point_writes: np.ndarray, used: np.ndarray) -> None:
-    arrays: dict[str, zarr.Array] = {}
+def _report_damage(report: VerifyReport, rs: ResolvedStudy, damage: Damage) -> None:
+    """One problem per missing or damaged chunk, and per edited root attribute."""
+    for name in damage.attrs_edited:
+        report.add(Problem("attrs", f"{name}: the root attribute differs from the hash "
+                           "recorded when the store was created (edited since); restore it or "
+                           "recompute the store with --overwrite", name))
+    for chunk in damage.problems:
+        report.add(_chunk_problem(rs, chunk))
+    report.problems_omitted += damage.omitted
+
+
+def _chunk_problem(rs: ResolvedStudy, c: Chunk) -> Problem:
+    kind = "missing_chunk" if c.why == "is missing" else "damaged_chunk"
+    point = rs.points[c.point] if c.point is not None and c.point < len(rs.points) else None
+    where = _where(rs, point) if point is not None else ""
+    tail = "although the ledger marks it done"
+    if c.part == "block" and c.block is not None:
+        start, stop = rs.block_range(c.block)
+        text = (f"{c.variable}: {where}chunk {c.key} (block {c.block}, realizations "
+                f"{start}-{stop - 1}) {c.why} although the ledger marks the block done")
+        return Problem(kind, text, c.variable, c.point, start)
+    if c.part == "point":
+        text = (f"{c.variable}: {where}chunk {c.key} of the ordered-train reference {c.why} "
+                f"{tail}")
+    elif c.part == "stop":
+        text = f"{c.variable}: {where}chunk {c.key} of the stopping decision {c.why}"
+    elif c.part == "ledger":
+        text = f"{c.variable}: {where}ledger chunk {c.key} {c.why}"
+    else:
+        text = f"{c.variable}: coordinate chunk {c.key} {c.why}"
+    return Problem(kind, text, c.variable, c.point)
+
+
+def _check_values(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
+                  specs: dict[str, VarSpec], blocks: list[tuple[StudyPoint, int]],
+                  used: np.ndarray) -> None:
+    """The value checks of every done, undamaged block (NaN only where it means something,
+    nothing past a stopping rule's stop)."""
+    arrays = {name: _open(root, name) for name in specs if name in root}
     for name in specs:
-        try:
-            arr = root[name]
-        except KeyError:
+        if name not in arrays:
             report.add(Problem("missing_variable", f"{name}: variable missing from the store",
                                name))
-            continue
-        assert isinstance(arr, zarr.Array)
-        arrays[name] = arr
-    for point in rs.points:
+    for point, block in blocks:
         where = _where(rs, point)
-        if point_writes[point.index] > 0:
-            for name, spec in specs.items():
-                if spec.group != "point" or name not in arrays:
-                    continue
-                present, key = _chunk_present(path, arrays[name],
-                                              _chunk_coords(rs, point, spec, 0))
-                report.chunks_checked += 1
-                if not present:
-                    report.add(Problem("missing_chunk", f"{name}: {where}chunk {key} of the "
-                                       "ordered-train reference is missing although the ledger "
-                                       "marks it done", name, point.index))
-        for block in range(rs.n_blocks):
-            if block_writes[point.index, block] <= 0:
-                continue
-            start, stop = rs.block_range(block)
-            values: dict[str, np.ndarray] = {}
-            for name, spec in specs.items():
-                if spec.group != "block" or name not in arrays:
-                    continue
-                present, key = _chunk_present(path, arrays[name],
-                                              _chunk_coords(rs, point, spec, block))
-                report.chunks_checked += 1
-                if not present:
-                    report.missing.add((name, point.index, block))
-                    report.add(Problem(
-                        "missing_chunk", f"{name}: {where}chunk {key} (block {block}, "
-                        f"realizations {start}-{stop - 1}) is missing although the ledger "
-                        "marks the block done", name, point.index, start))
-                    continue
-                values[name] = np.asarray(arrays[name][_block_sel(rs, point, spec, start,
-                                                                  stop)])
-            keep = used[point.index] - start
-            if keep <= 0:
-                report.add(Problem("past_stop", f"{where}block {block} (realizations {start}-"
-                                   f"{stop - 1}) is marked done although the stopping rule "
-                                   f"stopped this point at {used[point.index]}", None,
-                                   point.index, start))
-                continue
-            if keep < stop - start:
-                for name, v in values.items():
-                    tail = v[keep:]
-                    if specs[name].is_blank(tail):
-                        continue  # blank, as the trim leaves it
-                    report.add(Problem("past_stop", f"{name}: {where}holds values past "
-                                       f"realization {used[point.index]}, where the stopping "
-                                       "rule stopped this point", name, point.index,
-                                       used[point.index]))
-                values = {k: v[:keep] for k, v in values.items()}
-            _check_block_values(report, rs, point, block, specs, values)
+        start, stop = rs.block_range(block)
+        values = {name: np.asarray(arr[_block_sel(rs, point, specs[name], start, stop)])
+                  for name, arr in arrays.items() if specs[name].group == "block"}
+        keep = used[point.index] - start
+        if keep <= 0:
+            report.add(Problem("past_stop", f"{where}block {block} (realizations {start}-"
+                               f"{stop - 1}) is marked done although the stopping rule "
+                               f"stopped this point at {used[point.index]}", None,
+                               point.index, start))
+            continue
+        if keep < stop - start:
+            for name, v in values.items():
+                if specs[name].is_blank(v[keep:]):
+                    continue  # blank, as the trim leaves it
+                report.add(Problem("past_stop", f"{name}: {where}holds values past "
+                                   f"realization {used[point.index]}, where the stopping "
+                                   "rule stopped this point", name, point.index,
+                                   used[point.index]))
+            values = {k: v[:keep] for k, v in values.items()}
+        _check_block_values(report, rs, point, block, specs, values)
 
 
-def _recompute(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
-               specs: dict[str, VarSpec], measures: bool, point: StudyPoint,
-               realization: int) -> None:
-    block = realization // rs.block_size
-    fields = rs.factor_fields
-    fresh = compute_block(BlockTask(point, rs.seed, block, realization, realization + 1,
-                                    fields, measures))
-    whole: dict[str, np.ndarray] | None = None
+def _open(root: zarr.Group, name: str) -> zarr.Array:
+    arr = root[name]
+    assert isinstance(arr, zarr.Array)
+    return arr
+
+
+def _sample_tasks(rs: ResolvedStudy, picks: list[tuple[StudyPoint, int]], used: np.ndarray,
+                  measures: bool) -> list[BlockTask | PointTask]:
+    """One task per block with sampled realizations: those realizations as one batch, or the
+    whole block (exactly as the run computed it) when all its used realizations are picked."""
+    by_block: dict[tuple[int, int], list[int]] = {}
+    points = {p.index: p for p in rs.points}
+    for point, r in picks:
+        by_block.setdefault((point.index, r // rs.block_size), []).append(r)
+    tasks: list[BlockTask | PointTask] = []
+    for (p, b), rows in sorted(by_block.items()):
+        start, stop = rs.block_range(b)
+        valid = min(stop, int(used[p])) - start
+        only = None if len(rows) >= valid else tuple(sorted(rows))
+        tasks.append(BlockTask(points[p], rs.seed, b, start, stop, rs.factor_fields, measures,
+                               only))
+    return tasks
+
+
+def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
+             specs: dict[str, VarSpec], measures: bool, task: BlockTask,
+             fresh: dict[str, np.ndarray], used: np.ndarray) -> None:
+    """Compare a recomputed batch with the store, bit for bit, variable by variable."""
+    point, block = task.point, task.block
+    start, stop = task.start, task.stop
+    rows = list(task.only) if task.only is not None else list(
+        range(start, min(stop, int(used[point.index]))))
+    idx = np.asarray(rows) - start
     where = _where(rs, point)
+    whole: dict[str, np.ndarray] | None = None
     for name, spec in specs.items():
-        if spec.group != "block" or name not in root or (name, point.index, block) in \
-                report.missing:
+        if spec.group != "block" or name not in root:
             continue
-        arr = root[name]
-        assert isinstance(arr, zarr.Array)
-        stored = np.asarray(arr[tuple(point.position) + (realization,)])
         if name not in fresh:
-            report.add(Problem("mismatch", f"{name}: {where}realization {realization}: the "
+            report.add(Problem("mismatch", f"{name}: {where}realization {rows[0]}: the "
                                "kernel no longer computes this variable", name, point.index,
-                               realization))
+                               rows[0]))
             continue
-        value = np.asarray(fresh[name])[0].astype(spec.dtype, copy=False)
-        if _bits_equal(stored, value):
-            continue
-        if whole is None:  # batch-dependent rounding, or a wrong value?
-            start, stop = rs.block_range(block)
-            whole = compute_block(BlockTask(point, rs.seed, block, start, stop, fields,
-                                            measures))
-        again = np.asarray(whole[name])[realization - rs.block_range(block)[0]]
-        if _bits_equal(stored, again.astype(spec.dtype, copy=False)):
-            report.notes.append(f"{name}: {where}realization {realization} matches bit for bit "
-                                "only when recomputed with its whole block")
-            continue
-        diff = _difference(spec, stored, value)
-        report.add(Problem("mismatch", f"{name}: {where}realization {realization}: stored "
-                           f"value differs from the recomputed one{diff}", name, point.index,
-                           realization))
+        stored = np.asarray(_open(root, name)[_block_sel(rs, point, spec, start, stop)])[idx]
+        value = np.asarray(fresh[name]).astype(spec.dtype, copy=False)
+        if task.only is None:
+            value = value[idx]
+        s_bytes = np.ascontiguousarray(stored).view(np.uint8).reshape(len(rows), -1)
+        v_bytes = np.ascontiguousarray(value).view(np.uint8).reshape(len(rows), -1)
+        for i in np.flatnonzero(np.any(s_bytes != v_bytes, axis=1)).tolist():
+            r = rows[i]
+            if task.only is not None:  # a partial batch: batch-dependent rounding?
+                if whole is None:
+                    whole = compute_block(BlockTask(point, rs.seed, block, start, stop,
+                                                    rs.factor_fields, measures))
+                again = np.asarray(whole[name])[r - start].astype(spec.dtype, copy=False)
+                if _bits_equal(stored[i], again):
+                    report.notes.append(f"{name}: {where}realization {r} matches bit for bit "
+                                        "only when recomputed with its whole block")
+                    continue
+            diff = _difference(spec, stored[i], value[i])
+            report.add(Problem("mismatch", f"{name}: {where}realization {r}: stored value "
+                               f"differs from the recomputed one{diff}", name, point.index, r))
 
 
-def verify_store(store_path: str | Path, sample: int | None = None, seed: int | None = None
-                 ) -> VerifyReport:
-    """Check a store's completeness and recompute ``sample`` random realizations (default 5).
+def verify_store(store_path: str | Path, sample: int | None = None, seed: int | None = None,
+                 *, workers: int | None = None, scheduler: str | None = None) -> VerifyReport:
+    """Check every chunk of a store and recompute ``sample`` random realizations (default 5).
 
     Parameters
     ----------
     store_path : str or pathlib.Path
         The store.
     sample : int, optional
-        Realizations recomputed bit for bit (default :data:`DEFAULT_SAMPLE`).
+        Realizations recomputed bit for bit (default :data:`DEFAULT_SAMPLE`; all of the done
+        ones for a full check).
     seed : int, optional
         Fixes the random choice of realizations (default: a fresh choice each call).
+    workers : int, optional
+        Local Dask workers for the recomputation, as for ``run_study`` (0: in this process;
+        default: in this process up to :data:`IN_PROCESS_MAX` realizations, else one per
+        core).
+    scheduler : str, optional
+        Address of a dask.distributed scheduler to recompute on instead.
 
     Returns
     -------
@@ -347,17 +396,18 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     Raises
     ------
     StoreError
-        When the path is not a pipeline store of this schema version.
+        When the path is not a pipeline store of a schema version this pipeline reads.
+    UsageError
+        ``workers`` above the cores available.
     """
+    import time
+
     path = Path(store_path)
     state = read_state(path)
+    check_readable_schema(state)
+    if not scheduler:
+        check_workers(workers)
     attrs = state.attrs
-    version = attrs.get("schema_version")
-    if version != SCHEMA_VERSION:
-        newer = isinstance(version, int) and version > SCHEMA_VERSION
-        raise StoreError(f"{path}: store schema_version {version} differs from this pipeline's "
-                         f"{SCHEMA_VERSION}; verify it with the "
-                         f"{'newer ' if newer else ''}pipeline that wrote it")
     report = VerifyReport(path, study_name=str(attrs.get("study_name", "")))
     rs = _resolve_stored(attrs, state.block_size)
     if rs.study_hash != attrs.get("study_hash"):
@@ -365,6 +415,11 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
                            f"{rs.study_hash[:12]}, the store says "
                            f"{str(attrs.get('study_hash'))[:12]} (attrs edited, or the model "
                            "presets changed since the store was written)"))
+    if attrs.get("schema_version") != SCHEMA_VERSION:
+        report.notes.append(f"schema {attrs.get('schema_version')} store: its chunks carry no "
+                            "checksums, so a damaged chunk is found only when a realization "
+                            "in it is recomputed; recompute it with this pipeline "
+                            "(--overwrite) to get them")
     if attrs.get("pipeline_version") != pipeline.__version__:
         report.notes.append(f"store written by pipeline {attrs.get('pipeline_version')}, this "
                             f"is {pipeline.__version__}: bitwise equality is only expected "
@@ -384,21 +439,52 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     if np.any(bw > 1):
         report.notes.append(f"{int(np.count_nonzero(bw > 1))} blocks were written more than "
                             "once (a resumed run; harmless, results are deterministic)")
+    damage = check_integrity(state, [n for n in specs])
+    report.chunks_checked, report.checksums = damage.chunks_checked, damage.checksums
+    _report_damage(report, rs, damage)
     root = zarr.open_group(path, mode="r", use_consolidated=False)
     used = realizations_used(root, len(rs.points), rs.realizations)
-    _check_ledger(report, path, rs, root, specs, bw, pw, used)
-    done = [(p, r) for p in rs.points for b in range(rs.n_blocks) if bw[p.index, b] > 0
-            for r in range(*rs.block_range(b)) if r < used[p.index]]
+    sound = [(p, b) for p in rs.points for b in range(rs.n_blocks)
+             if bw[p.index, b] > 0 and (p.index, b) not in damage.blocks]
+    _check_values(report, rs, root, specs, sound, used)
     k = DEFAULT_SAMPLE if sample is None else int(sample)
     if k < 0:
         raise ValueError(f"sample: must be >= 0, got {k}")
+    counts = [max(0, min(rs.block_range(b)[1], int(used[p.index])) - rs.block_range(b)[0])
+              for p, b in sound]
+    total = int(sum(counts))
     rng = np.random.default_rng(seed)
-    picks = sorted(rng.choice(len(done), size=min(k, len(done)), replace=False).tolist())
-    for i in picks:
-        point, r = done[i]
-        report.sampled.append((point.index, r))
-        _recompute(report, rs, root, specs, measures, point, r)
+    flat: list[int] = (np.sort(rng.choice(total, size=min(k, total), replace=False)).tolist()
+                       if total else [])
+    offsets = np.cumsum([0] + counts)
+    picks: list[tuple[StudyPoint, int]] = []
+    for i in flat:
+        j = int(np.searchsorted(offsets, i, side="right")) - 1
+        point, block = sound[j]
+        picks.append((point, rs.block_range(block)[0] + i - int(offsets[j])))
+    report.sampled = [(p.index, r) for p, r in picks]
+    tasks = _sample_tasks(rs, picks, used, measures)
+    if not tasks:
+        return report
+    t0 = time.perf_counter()
+    local = (workers == 0 or (workers is None and len(picks) <= IN_PROCESS_MAX)) \
+        and not scheduler
+
+    def never(task: BlockTask | PointTask) -> bool:
+        return False
+
+    if local:
+        for task, fresh in results_local(tasks, never):
+            assert isinstance(task, BlockTask)
+            _compare(report, rs, root, specs, measures, task, fresh, used)
+    else:
+        with dask_client(workers, scheduler) as (client, n):
+            report.workers = n
+            for task, fresh in results_dask(rs, tasks, client, 2 * n, never, prefix="verify"):
+                assert isinstance(task, BlockTask)
+                _compare(report, rs, root, specs, measures, task, fresh, used)
+    report.seconds = time.perf_counter() - t0
     return report
 
 
-__all__ = ["DEFAULT_SAMPLE", "Problem", "VerifyReport", "verify_store"]
+__all__ = ["DEFAULT_SAMPLE", "IN_PROCESS_MAX", "Problem", "VerifyReport", "verify_store"]
