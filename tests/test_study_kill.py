@@ -64,7 +64,8 @@ def test_sigkill_twice_then_resume_equals_uninterrupted(tmp_path: Path) -> None:
                                        "--workers", "1", "--no-progress"),
                           env=subprocess_env(), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert f"this run: {N_BLOCKS - second} blocks" in done.stdout
+    left = N_BLOCKS - second
+    assert f"this run: {left} block{'s' if left != 1 else ''}," in done.stdout
     assert f"{second} blocks already done" in done.stdout
 
     rs = resolve_study(KILLABLE)

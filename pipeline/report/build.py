@@ -27,6 +27,7 @@ from pipeline.report.tables import (
     quantile_table,
     summary_table,
 )
+from pipeline.study.errors import UsageError
 
 
 @dataclass
@@ -202,6 +203,25 @@ def _status_html(c: dict[str, Any]) -> str:
             f"realizations only.{flagged}</div>")
 
 
+def _make_out(out: Path) -> None:
+    """Create the report's directories; UsageError (nothing created) if ``out`` cannot be one."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory; give a directory "
+                         "(it is created if missing)")
+    made = [p for p in reversed((out, *out.parents)) if not p.exists()]
+    try:
+        for sub in ("figures", "tables"):
+            (out / sub).mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        for p in reversed(made):
+            try:
+                p.rmdir()
+            except OSError:
+                pass
+        raise UsageError(f"--out {out}: cannot create the report directory "
+                         f"({exc.strerror or exc})") from None
+
+
 def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
                  chain: bool = True) -> ReportResult:
     """Write the report of a store: ``index.html`` (self-contained: figures embedded as base64
@@ -227,9 +247,8 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     """
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
-    (out / "figures").mkdir(parents=True, exist_ok=True)
-    (out / "tables").mkdir(parents=True, exist_ok=True)
-    ds, ledger = results.open_store(store_path)
+    ds, ledger = results.open_store(store_path)  # StoreError before anything is created
+    _make_out(out)
     summary = results.summarize(ds).compute()
     comp = results.completion(ds, None if ledger is None else ledger.block_writes)
     result = ReportResult(out, out / "index.html", completion=comp)

@@ -14,6 +14,7 @@ import xarray as xr
 from pipeline.model import TrainParameters
 from pipeline.results.dataset import sweep_dims
 from pipeline.study import StoreError, read_state
+from pipeline.study.store import usable_state
 
 
 @dataclass(frozen=True)
@@ -44,15 +45,42 @@ def realization_mask(ds: xr.Dataset, ledger: Ledger) -> xr.DataArray:
     return xr.DataArray(mask, dims=(*sweep, "realization"))
 
 
-def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger | None]:
-    """The store as a lazy Dataset, with ``realization_done`` from the ledger when it has one."""
-    path = Path(path)
-    if not (path / "zarr.json").is_file():
-        raise FileNotFoundError(f"{path}: not a Zarr v3 store (no zarr.json)")
-    ds = xr.open_zarr(path, consolidated=False)
-    ledger = read_ledger(path)
-    if ledger is not None:
-        ds = ds.assign(realization_done=realization_mask(ds, ledger))
+def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger]:
+    """The store as a lazy Dataset, with ``realization_done`` from its ledger.
+
+    The store is checked first (:func:`pipeline.study.store.usable_state`: every chunk the
+    ledger says exists, the root attributes against their hashes), so no statistic is ever
+    computed from a missing or damaged chunk.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The store.
+
+    Returns
+    -------
+    tuple
+        The Dataset and the :class:`Ledger`.
+
+    Raises
+    ------
+    StoreError
+        Not a pipeline store, a schema this pipeline cannot read, edited attributes, or
+        missing or damaged chunks (one line saying what and how to fix it).
+    """
+    state, damage = usable_state(path)
+    if not damage.ok:
+        fix = ("run the study again to recompute them" if damage.recomputable
+               else "recompute the store with 'pipeline run --overwrite'")
+        raise StoreError(f"{state.path}: {damage.summary()}; {fix} ('pipeline verify' lists "
+                         "every damaged chunk)")
+    try:
+        ds = xr.open_zarr(path, consolidated=False)
+    except Exception as exc:  # metadata the checks above do not read
+        raise StoreError(f"{path}: cannot be opened as a Dataset ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    ledger = Ledger(np.asarray(state.block_writes), int(state.block_size))
+    ds = ds.assign(realization_done=realization_mask(ds, ledger))
     return ds, ledger
 
 

@@ -489,8 +489,8 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
         What the run computed and what the store holds now.
     """
     t0 = time.perf_counter()
-    given = Path(store) if store is not None else default_store(rs)
-    path = resolve_store(given)  # every spelling of one store: one lock, one overwrite
+    path = resolve_store(store if store is not None else default_store(rs))  # every spelling
+    given = Path(store) if store is not None else default_store(rs)  # of one store: one lock
     measures = LOCALIZATION_MEASURES
     if not scheduler:
         check_workers(workers)

@@ -277,6 +277,8 @@ def scan(store: Path, root: zarr.Group, attrs: dict[str, Any], block_writes: np.
         else:  # a coordinate: written whole when the store was created
             for coords in np.ndindex(*arr.cdata_shape):
                 why = check(arr, tuple(int(i) for i in coords))
+                if why == "is missing" and not has_checksum(arr):
+                    continue  # schema 1 (xarray) skipped all-zero chunks: a fill value
                 if why:
                     chunk = Chunk(name, _key(arr, tuple(int(i) for i in coords)), why,
                                   "coordinate")

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import xarray as xr
 import zarr
 
 import pipeline
@@ -489,10 +490,14 @@ def store_info(path: Path) -> dict[str, Any]:
     variables = [n for n, a in arrays if n not in listed
                  and n not in (a.metadata.dimension_names or ())]  # type: ignore[union-attr]
     dims: dict[str, int] = {}
-    for _name, arr in sorted(arrays, key=lambda na: na[0] not in variables):
-        names = arr.metadata.dimension_names or ()  # type: ignore[union-attr]
-        for d, size in zip(names, arr.shape, strict=True):
-            dims.setdefault(str(d), int(size))
+    try:  # xarray's order of the dims
+        with xr.open_zarr(state.path, consolidated=False) as ds:
+            dims = {str(k): int(v) for k, v in ds.sizes.items()}
+    except Exception:  # a damaged coordinate: the arrays' own order
+        for _name, arr in sorted(arrays, key=lambda na: na[0] not in variables):
+            names = arr.metadata.dimension_names or ()  # type: ignore[union-attr]
+            for d, size in zip(names, arr.shape, strict=True):
+                dims.setdefault(str(d), int(size))
     return {
         "path": str(path),
         "study_name": state.attrs.get("study_name"),

@@ -68,6 +68,9 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     df, n = _speed_frame(d)
     if n == 0:
         raise FigureUnavailable("no completed realization with a critical speed")
+    if df.empty:  # nothing to histogram, and the ECDF would be 0 everywhere
+        raise FigureUnavailable(f"none of the {n} completed realizations loses stability "
+                                "below u_max (all stable up to it)")
     a0, a1 = axes_list(ax, 2, ncols=2, figsize=(11.0, 3.9))
     factor = results.kmh_per_u(ds)
     cats = sorted(df["onset"].unique(), key=lambda c: (c.startswith("div"), int(c.split()[-1])))
