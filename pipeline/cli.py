@@ -191,8 +191,10 @@ def _cmd_info(args: argparse.Namespace) -> int:
         if len(stop) > 10:
             lines.append(f"  ... {len(stop) - 10} more points (pipeline info --json)")
     if info["damage"]:
-        lines.append(f"damaged     {info['damage']}; these are not counted as done: run the "
-                     "study again to recompute them ('pipeline verify' lists every chunk)")
+        fix = ("run the study again to recompute them" if info["recomputable"] else
+               "recompute the store with 'pipeline run --overwrite'")
+        lines.append(f"damaged     {info['damage']}; not counted as done: {fix} ('pipeline "
+                     "verify' lists every chunk)")
     if not info["checksums"]:
         lines.append(f"note        schema {info['schema_version']} store: its chunks carry no "
                      "checksums, so only missing chunks are found")

@@ -234,8 +234,13 @@ def scan(store: Path, root: zarr.Group, attrs: dict[str, Any], block_writes: np.
         timing = [node for name, node in root[LEDGER].arrays()  # type: ignore[union-attr]
                   if name.startswith("block_") and name != "block_writes"]
     for name in expected or []:
-        if name not in arrays:
+        if name not in arrays:  # deleted: none of its chunks is there
             d.missing_variables.append(name)
+            if _group_of(name) == "block":
+                d.blocks.update((int(p), int(b)) for p, b in zip(*np.nonzero(block_writes > 0),
+                                                                 strict=True))
+            elif _group_of(name) == "point":
+                d.points.update(int(p) for p in np.flatnonzero(point_writes > 0))
     d.checksums = bool(arrays) and all(has_checksum(a) for a in arrays.values())
 
     def check(arr: zarr.Array, coords: tuple[int, ...]) -> str | None:

@@ -520,6 +520,7 @@ def store_info(path: Path) -> dict[str, Any]:
         "checksums": damage.checksums,
         "damage": None if damage.ok else damage.summary(),
         "damaged_blocks": len(damage.blocks),
+        "recomputable": damage.recomputable,
         "stopping": stopping,
         "study": study,
     }
