@@ -239,6 +239,7 @@ class StoreWriter:
         self.block_counts = read_entries(self._block_writes, 0)[0]
         self.point_counts = read_entries(self._point_writes, 0)[0]
         self.damage = damage or Damage()
+        self._on_disk = self.block_counts.copy()  # before damage: what trim must blank
         for p, b in self.damage.blocks:  # missing or damaged chunks: not done, recomputed
             self.block_counts[p, b] = 0
         for p in self.damage.points:
@@ -344,8 +345,12 @@ class StoreWriter:
         for the blocks that start at or after n (idempotent: a resumed run repeats it)."""
         for block in range(self.rs.n_blocks):
             start, stop = self.rs.block_range(block)
-            if stop <= n or self.block_counts[point.index, block] == 0:
+            done = self.block_counts[point.index, block] > 0
+            if stop <= n or not (done or self._on_disk[point.index, block] > 0):
                 continue
+            if not done and start < n:
+                continue  # damaged across the stop: recomputed (and blanked) by the run
+
             lo = max(start, n)
             lead = len(self.rs.sweep_dims)
             for name, spec in self.specs.items():
@@ -357,6 +362,7 @@ class StoreWriter:
             if start >= n:
                 self._block_writes[point.index, block] = 0
                 self.block_counts[point.index, block] = 0
+                self._on_disk[point.index, block] = 0
 
 
 def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:
