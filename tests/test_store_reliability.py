@@ -318,13 +318,15 @@ FEW = ["create:array@3", "create:done", "overwrite:built", "overwrite:aside",
        "overwrite:delete@3"]
 
 
-def _all_points() -> list[str]:
+def _all_points(old: Path) -> list[str]:
     """Every named moment of an overwrite of A by B (>= 30): each array's metadata, each
     coordinate chunk, the swap's steps, each entry of the old store deleted, the first block."""
-    points = [f"create:array@{k}" for k in range(1, 34, 2)]
+    arrays = sum(1 for f in old.rglob("zarr.json") if '"array"' in f.read_text())
+    entries = len(list(old.iterdir()))
+    points = [f"create:array@{k}" for k in range(1, arrays + 1, 2)]
     points += ["create:coords@1", "create:coords@4", "create:done", "overwrite:built",
                "overwrite:aside", "overwrite:swapped"]
-    points += [f"overwrite:delete@{k}" for k in range(1, 26, 3)]
+    points += [f"overwrite:delete@{k}" for k in range(1, entries + 1, 3)]
     points += ["run:block@1", "run:block@2"]
     return points
 
@@ -368,8 +370,8 @@ def test_overwrite_killed_leaves_a_whole_store(tmp_path: Path, old_store: Path,
 
 @pytest.mark.slow
 def test_overwrite_killed_at_every_phase(tmp_path: Path, old_store: Path) -> None:
-    points = _all_points()
-    assert len(points) >= 30
+    points = _all_points(old_store)
+    assert len(points) >= 30, len(points)
     for point in points:
         _kill_overwrite_at(tmp_path, point, old_store)
 
