@@ -18,12 +18,13 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.2.0"
+from pipeline._version import __version__
 
 #: public name -> the module that defines it
 _EXPORTS: dict[str, str] = {
     "TrainParameters": "pipeline.model",
     "system_matrices": "pipeline.model",
+    "MODELS": "pipeline.model",
     "modal_analysis": "pipeline.dynamics.modal",
     "critical_speed": "pipeline.dynamics.stability",
     "stability_events": "pipeline.dynamics.stability",
@@ -36,6 +37,7 @@ _EXPORTS: dict[str, str] = {
 }
 
 __all__ = [
+    "MODELS",
     "TrainParameters",
     "__version__",
     "build_report",
@@ -54,7 +56,7 @@ if TYPE_CHECKING:
     from pipeline.dynamics.modal import modal_analysis
     from pipeline.dynamics.stability import critical_speed, stability_events
     from pipeline.localization import lyapunov_exponents
-    from pipeline.model import TrainParameters, system_matrices
+    from pipeline.model import MODELS, TrainParameters, system_matrices
     from pipeline.report import build_report
     from pipeline.results.convergence import convergence
     from pipeline.results.summary import summarize

@@ -12,7 +12,14 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
+
+from pipeline._version import __version__
+
+if TYPE_CHECKING:
+    from pipeline.report.build import ReportResult
+    from pipeline.study.resolve import ResolvedStudy
+    from pipeline.study.verify import VerifyReport
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -32,13 +39,11 @@ def _non_negative(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    import pipeline
-
     parser = argparse.ArgumentParser(
         prog="pipeline",
         description="Monte Carlo studies of mode localization and flutter in disordered trains.")
     parser.add_argument("--version", action="version",
-                        version=f"pipeline {pipeline.__version__}")
+                        version=f"pipeline {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     run = sub.add_parser("run", help="run (or resume) a study file into a Zarr store")
@@ -103,7 +108,7 @@ def _error(message: str) -> None:
     print(f"pipeline: error: {first}", file=sys.stderr)
 
 
-def _load_study(path: str) -> Any:
+def _load_study(path: str) -> ResolvedStudy:
     """``load_study``, with a study file that is not UTF-8 text refused in one line."""
     from pipeline.study import load_study
     from pipeline.study.config import StudyError
@@ -206,43 +211,23 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _lazy(module: str, name: str) -> Any:
-    try:
-        mod = __import__(module, fromlist=[name])
-        return getattr(mod, name)
-    except (ImportError, AttributeError) as exc:
-        raise _NotAvailable(f"{module}.{name} is not available in this version ({exc})") from None
-
-
-class _NotAvailable(Exception):
-    pass
-
-
-def _outcome(result: Any) -> int:
-    ok = getattr(result, "ok", result)
-    if result is None or ok is True:
-        code = EXIT_OK
-    elif ok is False:
-        code = EXIT_FAILED
-    elif isinstance(ok, int):
-        code = int(ok)
-    else:
-        code = EXIT_OK
-    if result is not None and not isinstance(result, bool | int):
-        print(result)
-    return code
+def _outcome(result: ReportResult | VerifyReport) -> int:
+    """Print a report's or a verification's summary; exit 0 when it is ok, 1 when not."""
+    print(result)
+    return EXIT_OK if result.ok else EXIT_FAILED
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    build_report = _lazy("pipeline.report", "build_report")
+    from pipeline.report import build_report
+
     return _outcome(build_report(args.store, args.out))
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    verify_store = _lazy("pipeline.study.verify", "verify_store")
-    options = {k: v for k, v in (("workers", args.workers), ("scheduler", args.scheduler))
-               if v is not None}  # only what was given: keeps the call a plain (store, sample)
-    return _outcome(verify_store(args.store, args.sample, **options))
+    from pipeline.study.verify import verify_store
+
+    return _outcome(verify_store(args.store, args.sample, workers=args.workers,
+                                 scheduler=args.scheduler))
 
 
 def _cmd_table2(args: argparse.Namespace) -> int:
@@ -292,9 +277,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_INVALID
     except RunError as exc:
         _error(str(exc))
-        return EXIT_FAILED
-    except _NotAvailable as exc:
-        _error(f"'{args.command}' not available: {exc}")
         return EXIT_FAILED
     except KeyboardInterrupt:
         _error("interrupted; completed blocks are kept in the store, run again to resume"

@@ -74,19 +74,30 @@ def test_default_store_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
 
 def test_report_and_verify_are_wired_lazily(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """The CLI imports the report and verify modules only when their verb runs, passes the
+    arguments through and maps the result's ``ok`` to the exit status (0 / 1)."""
     calls: list[tuple[object, ...]] = []
+
+    class Result:
+        def __init__(self, ok: bool) -> None:
+            self.ok = ok
+
+        def __str__(self) -> str:
+            return f"ok={self.ok}"
+
     report = types.ModuleType("pipeline.report")
-    report.build_report = lambda store, out: calls.append(("report", store, out))  # type: ignore[attr-defined]
+    report.build_report = lambda store, out: calls.append(("report", store, out)) or Result(True)  # type: ignore[attr-defined]
     verify = types.ModuleType("pipeline.study.verify")
-    verify.verify_store = lambda store, sample: calls.append(("verify", store, sample)) or True  # type: ignore[attr-defined]
+    verify.verify_store = (  # type: ignore[attr-defined]
+        lambda store, sample, workers, scheduler: calls.append(("verify", store, sample))
+        or Result(sample != 3))
     monkeypatch.setitem(sys.modules, "pipeline.report", report)
     monkeypatch.setitem(sys.modules, "pipeline.study.verify", verify)
     assert main(["report", "s.zarr", "--out", "rep"]) == 0
     assert main(["verify", "s.zarr", "--sample", "7"]) == 0
     assert calls == [("report", "s.zarr", "rep"), ("verify", "s.zarr", 7)]
-    monkeypatch.setitem(sys.modules, "pipeline.study.verify", None)  # import fails
-    assert main(["verify", "s.zarr"]) == 1
-    assert "'verify' not available" in _one_error_line(capsys)
+    assert main(["verify", "s.zarr", "--sample", "3"]) == 1
+    assert capsys.readouterr().out.splitlines()[-1] == "ok=False"
 
 
 def test_module_entry_point() -> None:

@@ -1,7 +1,8 @@
 """Table 2 of the seed paper (mode localization at u = 0) from ensemble statistics.
 
 Each of the ten cells (LTB / LEB x m local, m distributed, k_f,k_b local, k_f,k_b distributed,
-k_alpha,k_eta distributed) is a study file in ``studies/table2/`` run by the study engine
+k_alpha,k_eta distributed) is a study file shipped with the package
+(``pipeline/cases/table2_studies/``, ``studies/table2/`` in a checkout) run by the study engine
 (:func:`pipeline.study.run_study`, modes at u = 0 only). Per realization the cell counts a
 success when one of its lowest three modes is strongly localized (``localization_class`` = 2,
 :func:`pipeline.localization.localization_class`: gamma N >= 8 or PR <= 0.15); P(strong) is the
@@ -51,7 +52,7 @@ N_LOWEST = 3
 ML_THRESHOLD = 0.5
 STRONG = LocalizationClass.STRONG
 
-STUDY_DIR = Path(__file__).resolve().parents[2] / "studies" / "table2"
+STUDY_DIR = Path(__file__).resolve().parent / "table2_studies"
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,8 @@ import pandas as pd
 import xarray as xr
 from matplotlib.figure import Figure
 
-import pipeline
 from pipeline import results
+from pipeline._version import __version__
 from pipeline.report._common import point_label
 from pipeline.report.figures import REPORT_FIGURES
 from pipeline.report.registry import FigureContext
@@ -329,7 +329,7 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],
         f"(hash {html.escape(str(a.get('study_hash', ''))[:12])}), "
         f"seed {html.escape(str(a.get('seed', '')))}, pipeline "
         f"{html.escape(str(a.get('pipeline_version', a.get('package_version', ''))))} "
-        f"(report by {pipeline.__version__}), store schema "
+        f"(report by {__version__}), store schema "
         f"{html.escape(str(a.get('schema_version', '')))}; "
         f"{comp['realizations_done']} / {comp['realizations_planned']} realizations done"
         + (f", {comp['blocks_done']} / {comp['blocks_planned']} blocks" if ledger else "")

@@ -20,7 +20,7 @@ import numpy as np
 import xarray as xr
 import zarr
 
-import pipeline
+from pipeline._version import __version__
 from pipeline.study.errors import StoreError
 from pipeline.study.integrity import Damage, read_entries, scan
 from pipeline.study.kernel import SEARCH_NAME
@@ -181,9 +181,9 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
             f"{p}: holds a different study ('{a.get('study_name')}', hash "
             f"{str(a.get('study_hash'))[:12]}) than '{rs.name}' (hash {rs.study_hash[:12]}); "
             "use --overwrite to replace it, or --store for a new store")
-    if a.get("pipeline_version") != pipeline.__version__:
+    if a.get("pipeline_version") != __version__:
         raise StoreError(f"{p}: written by pipeline {a.get('pipeline_version')}, this is "
-                         f"{pipeline.__version__}; results would mix versions, use --overwrite")
+                         f"{__version__}; results would mix versions, use --overwrite")
     if state.block_size != rs.block_size:
         raise StoreError(
             f"{p}: was written with block_size {state.block_size}, this run uses "

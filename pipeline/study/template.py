@@ -28,7 +28,7 @@ import numpy as np
 import zarr
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
 
-import pipeline
+from pipeline._version import __version__
 from pipeline.study.faults import checkpoint
 from pipeline.study.kernel import SEARCH_NAME, branch_labels
 from pipeline.study.resolve import ResolvedStudy, canonical_json, sweep_paths
@@ -185,7 +185,7 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
         "title": f"pipeline study {st.name}",
         "Conventions": "CF-1.10",
         "schema_version": SCHEMA_VERSION,
-        "pipeline_version": pipeline.__version__,
+        "pipeline_version": __version__,
         "study_name": st.name,
         "study_description": st.description,
         "study": canonical_json(st.model_dump(mode="python", exclude={"run"})),

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import zarr
 
-import pipeline
+from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
 from pipeline.study.config import StudyError, parse_study
 from pipeline.study.engine import check_workers, dask_client, results_dask, results_local
@@ -420,9 +420,9 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
                             "checksums, so a damaged chunk is found only when a realization "
                             "in it is recomputed; recompute it with this pipeline "
                             "(--overwrite) to get them")
-    if attrs.get("pipeline_version") != pipeline.__version__:
+    if attrs.get("pipeline_version") != __version__:
         report.notes.append(f"store written by pipeline {attrs.get('pipeline_version')}, this "
-                            f"is {pipeline.__version__}: bitwise equality is only expected "
+                            f"is {__version__}: bitwise equality is only expected "
                             "for the same code")
     measures = bool(attrs.get("localization_measures"))
     specs = variable_specs(rs, measures)

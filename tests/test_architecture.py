@@ -1,0 +1,168 @@
+"""The package's structure, checked: one-way layers, no import cycles, small modules.
+
+The layers, left to right (a module imports only from its own folder or from folders to its
+left; the entry points may import anything)::
+
+    _version, codes -> model -> dynamics -> localization | stats -> study -> results
+        -> report | cases -> cli, __init__, __main__
+
+``localization`` and ``stats`` are peers, as are ``report`` and ``cases``: peers do not import
+each other. Run alone with ``python3 dev.py test -k architecture``; the same rules are
+described in ``docs/architecture.md``.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "pipeline"
+
+#: folder (or top-level module) -> layer; lower layers never import higher or peer ones
+LAYERS: dict[str, int] = {
+    "_version": 0, "codes": 0,
+    "model": 1,
+    "dynamics": 2,
+    "localization": 3, "stats": 3,
+    "study": 4,
+    "results": 5,
+    "report": 6, "cases": 6,
+    "cli": 7, "__init__": 7, "__main__": 7,
+}
+ENTRY_POINTS = {"cli", "__init__", "__main__"}
+MAX_LINES = 500
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        parts = ("pipeline", *path.relative_to(PACKAGE).with_suffix("").parts)
+        if parts[-1] == "__init__" and len(parts) > 2:
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _unit(module: str) -> str:
+    """The layer unit of a module: its folder under ``pipeline/`` (or its own name)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "__init__"
+
+
+def _resolve(name: str) -> str | None:
+    """The module an imported dotted name lives in (``pipeline.results`` for
+    ``from pipeline import results``; ``pipeline.model`` for ``pipeline.model.MODELS``)."""
+    while name and name not in MODULES:
+        name = name.rpartition(".")[0]
+    return name or None
+
+
+def _imports(module: str) -> set[str]:
+    """Every pipeline module ``module`` imports, wherever the import statement stands."""
+    tree = ast.parse(MODULES[module].read_text(encoding="utf-8"))
+    package = module if MODULES[module].name == "__init__.py" else module.rpartition(".")[0]
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        names: list[str] = []
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join([*anchor, base] if base else anchor)
+            names = [f"{base}.{alias.name}" for alias in node.names] or [base]
+        for name in names:
+            if name == "pipeline" or name.startswith("pipeline."):
+                target = _resolve(name)
+                if target is not None and target != module:
+                    found.add(target)
+    return found
+
+
+GRAPH = {module: _imports(module) for module in MODULES}
+
+
+def test_every_folder_has_a_layer() -> None:
+    units = {_unit(m) for m in MODULES}
+    assert units <= set(LAYERS), f"folders without a layer: {sorted(units - set(LAYERS))}"
+    assert not [m for m in MODULES if m.count(".") == 1 and _unit(m) not in LAYERS]
+
+
+def test_imports_point_left_only() -> None:
+    wrong = []
+    for module, targets in GRAPH.items():
+        src = _unit(module)
+        if src in ENTRY_POINTS:
+            continue
+        for target in targets:
+            dst = _unit(target)
+            if dst != src and (LAYERS[dst] >= LAYERS[src] or dst in ENTRY_POINTS):
+                wrong.append(f"{module} -> {target}")
+    assert not wrong, "imports that point up or sideways:\n" + "\n".join(sorted(wrong))
+
+
+def test_no_import_cycles() -> None:
+    """Depth-first search over the module graph (package ``__init__`` edges included)."""
+    state: dict[str, int] = {}
+    cycles: list[list[str]] = []
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = 1
+        for target in sorted(GRAPH[module]):
+            if state.get(target) == 1:
+                cycles.append([*path[path.index(target):], target])
+            elif target not in state:
+                visit(target, [*path, target])
+        state[module] = 2
+
+    for module in sorted(GRAPH):
+        if module not in state and _unit(module) not in ENTRY_POINTS:
+            visit(module, [module])
+    # package __init__ re-exports: ``pipeline.model`` importing ``pipeline.model.base`` while
+    # base imports a sibling is not a cycle of behaviour, but a module importing its own
+    # package's __init__ from inside is
+    cycles = [c for c in cycles if _unit(c[0]) not in ENTRY_POINTS]
+    assert not cycles, "import cycles:\n" + "\n".join(" -> ".join(c) for c in cycles)
+
+
+@pytest.mark.parametrize("module", sorted(MODULES))
+def test_module_is_small(module: str) -> None:
+    lines = len(MODULES[module].read_text(encoding="utf-8").splitlines())
+    assert lines <= MAX_LINES, f"{module}: {lines} lines (split it by concern)"
+
+
+def test_no_solver_modules_at_the_top() -> None:
+    top = sorted(p.stem for p in PACKAGE.glob("*.py"))
+    assert top == ["__init__", "__main__", "_version", "cli", "codes"], top
+
+
+def test_table2_studies_are_package_data() -> None:
+    """``pipeline table2`` reads its ten studies from inside the package, and the wheel's
+    package-data pattern ships exactly those files (checked by hand from a built wheel)."""
+    import tomllib
+
+    from pipeline.cases.table2 import STUDY_DIR
+
+    assert STUDY_DIR.is_relative_to(PACKAGE)
+    patterns = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())[
+        "tool"]["setuptools"]["package-data"]["pipeline"]
+    shipped = {p for pattern in patterns for p in PACKAGE.glob(pattern)}
+    studies = set(STUDY_DIR.glob("*.toml"))
+    assert len(studies) == 10 and studies <= shipped
+
+
+def test_one_version() -> None:
+    import tomllib
+
+    from pipeline import __version__
+    from pipeline._version import __version__ as declared
+
+    project = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["project"]
+    assert "version" not in project and "version" in project["dynamic"]
+    assert __version__ == declared
