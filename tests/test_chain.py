@@ -108,7 +108,7 @@ def test_nominal_cell_mapping_equals_train() -> None:
 # ------------------------------------------------------------------ long finite train
 def _banded(p: TrainParameters) -> tuple[np.ndarray, np.ndarray]:
     """K at u = 0 as an upper band (4, 2N) (K[3 - s, j] = K[j - s, j]) and the diagonal of M,
-    written from MODEL.md's springs; checked against :func:`assemble` below."""
+    written from docs/model.md's springs; checked against :func:`assemble` below."""
     N, n = p.n_cars, 2 * p.n_cars
     l = p.half_length
     bl = p.beta * l

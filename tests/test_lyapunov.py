@@ -1,4 +1,5 @@
-"""Lyapunov exponents by the QR method against the closed forms of LOCALIZATION.md.
+"""Lyapunov exponents by the QR method against the closed forms (docs/model.md, "The infinite
+chain").
 
 Mono-coupled chain: masses m on ground springs k (1 + delta_j), coupling k_c, R = k_c / k.
 Statistical error of the estimate: ~ sqrt(gamma / n_total) in weak disorder, so a relative

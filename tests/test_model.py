@@ -76,7 +76,7 @@ def _car_batch(n: int, **arrays: np.ndarray) -> TrainBatch:
 
 
 def _hand_two_car(p: TrainParameters, u: float) -> tuple[np.ndarray, ...]:
-    """MODEL.md written out entry by entry for N = 2, DOFs (y1, a1, y2, a2)."""
+    """docs/model.md written out entry by entry for N = 2, DOFs (y1, a1, y2, a2)."""
     l1, l2 = p.half_length
     m1, m2 = p.mass
     J1, J2 = p.inertia

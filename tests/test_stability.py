@@ -1,4 +1,5 @@
-"""Stability against the paper (MODEL.md reference results), closed forms and cross-checks."""
+"""Stability against the paper (docs/model.md, "What the tests check"), closed forms and
+cross-checks."""
 
 from __future__ import annotations
 
@@ -90,7 +91,7 @@ def test_leb_penalty_and_exact_critical_speed_agree() -> None:
         TrainParameters.paper("LEB", rigid_joints=False).replace(k_eta=np.full(15, 1e7)),
         u_max=20.0)
     assert exact.kind == pen.kind == "flutter" and exact.mode == pen.mode
-    assert exact.u > 15.0  # MODEL.md: LEB's first instability lies above u = 15
+    assert exact.u > 15.0  # docs/model.md: LEB's first instability lies above u = 15
     assert pen.u == pytest.approx(exact.u, rel=1e-5)
 
 
@@ -139,6 +140,7 @@ def test_flutter_closed_form_two_dof() -> None:
 
 
 def test_eps_zero_flutters_near_6_7() -> None:
-    """MODEL.md's note on Table 1's "A'/A = 0": with eps = 0 the ordered train flutters early."""
+    """docs/model.md's note on Table 1's "A'/A = 0": with eps = 0 the ordered train flutters
+    early."""
     cs = critical_speed(TrainParameters.paper().replace(eps=0.0))
     assert cs.kind == "flutter" and cs.u == pytest.approx(6.7, abs=0.05)

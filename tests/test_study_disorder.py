@@ -44,7 +44,7 @@ def test_uniform_shared_draw_and_mass_scales_inertia() -> None:
     assert f["k_f"].min() >= 1.0 and f["k_f"].max() <= 1.1
     assert f["k_f"].mean() == pytest.approx(1.05, abs=0.002)  # sd of the mean ~ 0.0002
     assert stats.kstest((f["k_f"].ravel() - 1.0) / 0.1, "uniform").pvalue > 1e-3
-    np.testing.assert_array_equal(f["inertia"], f["mass"])  # J scales with m (MODEL.md)
+    np.testing.assert_array_equal(f["inertia"], f["mass"])  # J scales with m (docs/model.md)
     assert not np.array_equal(f["mass"], f["k_f"])  # independent entries
 
 

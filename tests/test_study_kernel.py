@@ -54,7 +54,7 @@ def test_ordered_ltb_reference_reproduces_the_paper() -> None:
                            "loci": {"u_max": 1.0, "n_u": 5, "realizations": 1}})
     rs = resolve_study(data)
     out = compute_point(PointTask(rs.points[0], rs.seed, (), 1, False))
-    # MODEL.md / the paper: lowest frequencies cluster at 0.374; flutter in mode 1 at u = 9.04
+    # docs/model.md / the paper: lowest frequencies cluster at 0.374; flutter in mode 1 at u = 9.04
     np.testing.assert_allclose(out["ordered_frequency"], [0.37403, 0.37411, 0.37435],
                                atol=2e-5)
     assert out["ordered_critical_speed"] == pytest.approx(9.04, abs=0.005)

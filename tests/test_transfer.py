@@ -1,4 +1,4 @@
-"""Train cell transfer matrices against the assembled model (MODEL.md) at u = 0."""
+"""Train cell transfer matrices against the assembled model (docs/model.md) at u = 0."""
 
 from __future__ import annotations
 

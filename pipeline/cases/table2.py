@@ -38,7 +38,7 @@ COLUMNS: tuple[tuple[str, str], ...] = (
 )
 MODELS: tuple[str, ...] = ("LTB", "LEB")
 
-#: The paper's verdicts (MODEL.md, "Reference results").
+#: The paper's verdicts (docs/model.md, "What the tests check").
 PAPER: dict[tuple[str, str], str] = {
     ("LTB", "m_local"): "ML", ("LTB", "m_distributed"): "ML", ("LTB", "kfkb_local"): "ML",
     ("LTB", "kfkb_distributed"): "ML", ("LTB", "kalpha_keta_distributed"): "no",

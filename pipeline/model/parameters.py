@@ -1,7 +1,7 @@
 """Dimensionless train parameters (docs/model.md) with validation, the paper preset and SI
 scaling: the parameter dataclass of the LTB and LEB models (:mod:`pipeline.model.trains`).
 
-Scaling (MODEL.md): lengths by the car radius ``a``; time by ``sqrt(m0 a / k0)``; flow speed
+Scaling (docs/model.md): lengths by the car radius ``a``; time by ``sqrt(m0 a / k0)``; flow speed
 ``u = U sqrt(m0 / (k0 a))``; masses by ``m0 a``; inertias by ``m0 a^3``; translational springs by
 ``k0``; rotational springs by ``a^2 k0``; translational dampers by ``sqrt(k0 m0 a)``; rotational
 dampers by ``a^2 sqrt(k0 m0 a)``. ``m0`` is the car mass per unit length, ``k0`` the nominal
@@ -204,7 +204,7 @@ def nominal_inertia(half_length: ArrayLike, mass: ArrayLike) -> FloatArray:
 
 @dataclass(frozen=True, eq=False)
 class TrainParameters:
-    """A train of N cars in dimensionless form (see MODEL.md).
+    """A train of N cars in dimensionless form (see docs/model.md).
 
     Per-car arrays have length ``n_cars``; per-coupler arrays length ``n_cars - 1``
     (coupler c joins car c and car c + 1, car 1 leads). ``rigid_joints`` imposes the LEB
@@ -339,7 +339,7 @@ class TrainParameters:
         *,
         rigid_joints: bool | None = None,
     ) -> TrainParameters:
-        """Table 1 of the paper, dimensionless, with eps = 1 (see MODEL.md).
+        """Table 1 of the paper, dimensionless, with eps = 1 (see docs/model.md).
 
         LEB: structural inertia 0 and the paper's shear penalty k_eta = 1e15 N/m; by default the
         exact rigid-joint constraint is used instead of the penalty (``rigid_joints=True``),
