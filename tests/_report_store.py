@@ -27,7 +27,7 @@ SMALL: dict[str, Any] = {
     "disorder": [{"kind": "distributed", "properties": ["k_f", "k_b"],
                   "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
     "analyses": {"modal": {"n_modes": 4},
-                 "critical_speed": {"u_max": 12.0, "du": 0.05},
+                 "critical_speed": {"u_max": 12.0},
                  "loci": {"u_max": 12.0, "n_u": 49, "realizations": 2}},
     "run": {"block_size": 2},
 }

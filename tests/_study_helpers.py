@@ -31,7 +31,7 @@ LIGHT: dict[str, Any] = {
     ],
     "analyses": {
         "modal": {"n_modes": 6},
-        "critical_speed": {"u_max": 8.8, "du": 0.8},
+        "critical_speed": {"u_max": 8.8},
         "loci": {"u_max": 2.0, "n_u": 11, "realizations": 2},
     },
     "run": {"block_size": 50},

@@ -113,6 +113,9 @@ CASES = [
          _set("realisations", 4), subprocess=True),
     Case("unknown_nested_key", ("analyses.modal.n_mode: unknown key", "(allowed: n_modes)"),
          _set("analyses.modal.n_mode", 3)),
+    # `du` was accepted and hashed but changed nothing (the search sets its own steps)
+    Case("removed_du_key", ("analyses.critical_speed.du: unknown key", "(allowed: u_max)"),
+         _set("analyses.critical_speed.du", 0.02)),
     Case("unknown_distribution_key", ("disorder[0].distribution.hihg: unknown key", "high"),
          _set("disorder[0].distribution.hihg", 0.2)),
     # wrong types

@@ -47,7 +47,7 @@ KILL_STUDY: dict[str, Any] = {
     "model": {"preset": "LTB", "n_cars": 16},
     "disorder": [{"kind": "distributed", "properties": ["k_f", "k_b"],
                   "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
-    "analyses": {"modal": {"n_modes": 4}, "critical_speed": {"u_max": 9.5, "du": 0.25}},
+    "analyses": {"modal": {"n_modes": 4}, "critical_speed": {"u_max": 9.5}},
     "run": {"block_size": 5},
 }
 
@@ -173,7 +173,7 @@ SMALL: dict[str, Any] = {
     "model": {"preset": "LTB", "n_cars": 4},
     "disorder": [{"kind": "distributed", "properties": ["k_f", "k_b"],
                   "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
-    "analyses": {"modal": {"n_modes": 4}, "critical_speed": {"u_max": 15.0, "du": 0.25}},
+    "analyses": {"modal": {"n_modes": 4}, "critical_speed": {"u_max": 15.0}},
     "run": {"block_size": 6},
 }
 MODAL_FLOATS = ("frequency", "mode_shape", "participation_ratio", "localization_factor",

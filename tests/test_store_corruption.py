@@ -27,7 +27,7 @@ from pipeline.study.verify import verify_store
 S = study(name="c", realizations=6, seed=3, model={"preset": "LTB", "n_cars": 4},
           disorder=[{"kind": "distributed", "properties": ["k_f", "k_b"],
                      "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
-          analyses={"modal": {"n_modes": 3}, "critical_speed": {"u_max": 14.0, "du": 0.25},
+          analyses={"modal": {"n_modes": 3}, "critical_speed": {"u_max": 14.0},
                     "loci": {"u_max": 1.0, "n_u": 3, "realizations": 1}},
           run={"block_size": 2})
 

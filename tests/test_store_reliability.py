@@ -553,7 +553,7 @@ def test_ctrl_c_prints_one_line(tmp_path: Path) -> None:
     worker tracebacks."""
     slow = study(name="slow", realizations=400, run={"block_size": 20},
                  analyses={"modal": {"n_modes": 16},
-                           "critical_speed": {"u_max": 1.0, "du": 0.25}})
+                           "critical_speed": {"u_max": 1.0}})
     f = write_study(tmp_path, slow, "slow.toml")
     store = tmp_path / "slow.zarr"
     proc = subprocess.Popen(pipeline_cmd("run", str(f), "--store", str(store), "--workers", "1",

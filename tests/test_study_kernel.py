@@ -50,7 +50,7 @@ def test_block_matches_direct_solves() -> None:
 def test_ordered_ltb_reference_reproduces_the_paper() -> None:
     data = study(disorder=[], realizations=1,
                  analyses={"modal": {"n_modes": 3},
-                           "critical_speed": {"u_max": 9.2, "du": 0.05},
+                           "critical_speed": {"u_max": 9.2},
                            "loci": {"u_max": 1.0, "n_u": 5, "realizations": 1}})
     rs = resolve_study(data)
     out = compute_point(PointTask(rs.points[0], rs.seed, (), 1, False))

@@ -23,7 +23,7 @@ N_BLOCKS = 12
 KILLABLE = study(
     name="killable",
     realizations=1200,
-    analyses={"modal": {"n_modes": 16}, "critical_speed": {"u_max": 1.0, "du": 0.25},
+    analyses={"modal": {"n_modes": 16}, "critical_speed": {"u_max": 1.0},
               "loci": {"u_max": 1.0, "n_u": 5, "realizations": 1}},
     run={"block_size": 100},
 )

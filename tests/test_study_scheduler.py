@@ -16,7 +16,7 @@ from _study_helpers import pipeline_cmd, science, study, subprocess_env, write_s
 from pipeline.study import resolve_study, run_study
 
 SMALL = study(name="remote", realizations=60,
-              analyses={"modal": {"n_modes": 4}, "critical_speed": {"u_max": 1.0, "du": 0.25},
+              analyses={"modal": {"n_modes": 4}, "critical_speed": {"u_max": 1.0},
                         "loci": {"u_max": 1.0, "n_u": 5, "realizations": 2}},
               run={"block_size": 20})
 

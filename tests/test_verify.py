@@ -26,7 +26,7 @@ STUDY: dict[str, Any] = {
     "model": {"preset": "LTB", "n_cars": 4},
     "disorder": [{"kind": "distributed", "properties": ["k_f", "k_b"],
                   "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
-    "analyses": {"modal": {"n_modes": 4}, "critical_speed": {"u_max": 14.0, "du": 0.25},
+    "analyses": {"modal": {"n_modes": 4}, "critical_speed": {"u_max": 14.0},
                  "loci": {"u_max": 1.0, "n_u": 3, "realizations": 1}},
     "run": {"block_size": 3},
 }

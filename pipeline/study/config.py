@@ -142,10 +142,9 @@ class ModalAnalysis(_Frozen):
 
 
 class CriticalSpeedAnalysis(_Frozen):
-    """Lowest onset of flutter or divergence in [0, u_max] (tracking grid step du)."""
+    """Lowest onset of flutter or divergence in [0, u_max] (the adaptive search: no step to set)."""
 
     u_max: float = Field(gt=0, le=1000)
-    du: float = Field(default=0.02, gt=0, le=10)
 
 
 class LociAnalysis(_Frozen):
