@@ -21,6 +21,8 @@ if TYPE_CHECKING:
     from pipeline.study.resolve import ResolvedStudy
     from pipeline.study.verify import VerifyReport
 
+__all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_INVALID", "EXIT_OK", "build_parser", "main"]
+
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 

@@ -16,9 +16,21 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from pipeline.codes import FloatArray
+
+__all__ = [
+    "DESCRIPTIONS",
+    "PAPER_SCALES",
+    "VARIANTS",
+    "ParameterError",
+    "Scales",
+    "TrainModelName",
+    "TrainParameters",
+    "TrainVariant",
+    "nominal_inertia",
+]
 
 TrainModelName = Literal["LTB", "LEB"]
 
