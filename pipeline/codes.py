@@ -67,13 +67,37 @@ class SearchFlag(IntFlag):
 
 
 def enum_attrs(codes: type[IntEnum]) -> dict[str, Any]:
-    """CF ``flag_values`` / ``flag_meanings`` of an enumeration of codes."""
+    """CF ``flag_values`` / ``flag_meanings`` of an enumeration of codes.
+
+    Parameters
+    ----------
+    codes : type[IntEnum]
+        The enumeration (e.g. ``InstabilityKind``, ``LocalizationClass``).
+
+    Returns
+    -------
+    dict[str, Any]
+        ``{"flag_values": [int, ...], "flag_meanings": "name1 name2 ..."}`` in the enumeration's
+        order, the names lower-cased, ready to merge into a variable's attributes.
+    """
     return {"flag_values": [int(c) for c in codes],
             "flag_meanings": " ".join(c.name.lower() for c in codes)}
 
 
 def flag_attrs(bits: type[IntFlag]) -> dict[str, Any]:
-    """CF ``flag_masks`` / ``flag_meanings`` of a bit mask."""
+    """CF ``flag_masks`` / ``flag_meanings`` of a bit mask.
+
+    Parameters
+    ----------
+    bits : type[IntFlag]
+        The bit-flag class (e.g. ``SolverFlag``, ``SearchFlag``).
+
+    Returns
+    -------
+    dict[str, Any]
+        ``{"flag_masks": [int, ...], "flag_meanings": "name1 name2 ..."}``, one mask per bit, the
+        names lower-cased.
+    """
     return {"flag_masks": [int(b) for b in bits],
             "flag_meanings": " ".join(str(b.name).lower() for b in bits)}
 

@@ -114,6 +114,27 @@ def cell_matrices(params: Nominal, omega: ArrayLike,
     ``params``: a uniform ordered model, or a train's nominal-cell mapping (the keys of
     :func:`nominal_cell`, ``rigid_joints`` optional). ``factors``: property name -> 1 + delta,
     arrays of one common shape S (missing = 1); ``omega`` (F,) -> (F, *S, d, d).
+
+    Parameters
+    ----------
+    params : Parameters or Mapping[str, float]
+        The ordered model (or the nominal-cell mapping) giving the nominal cell.
+    omega : ArrayLike
+        Angular frequencies (dimensionless), flattened to (F,).
+    factors : Mapping[str, FloatArray]
+        Property name -> factor 1 + delta, all of one shape S (broadcast); properties missing
+        here keep their nominal value.
+
+    Returns
+    -------
+    FloatArray
+        Cell matrices, shape (F, *S, d, d), d the cell's dimension (4 for the trains, 2 for the
+        mono-coupled chain).
+
+    Raises
+    ------
+    ValueError
+        If ``params`` has no transfer cell or is not uniform (from the cell resolution).
     """
     cell, nominal = _resolve_cell(params)
     shape = np.broadcast_shapes(*(np.shape(f) for f in factors.values())) if factors else ()
@@ -146,6 +167,36 @@ def infinite_chain_gamma(
     with the Oseledets directions, then ``n_cells`` accumulated cells; pick
     burn_in >> 1 / gamma and n_cells * n_chains >> 1 / gamma (spread ~ sqrt(gamma / n) per
     chain in weak disorder).
+
+    Parameters
+    ----------
+    params : Parameters or Mapping[str, float]
+        The nominal cell's model or mapping.
+    omega : ArrayLike
+        Angular frequencies (dimensionless), scalar or (n_freq,).
+    disorder : Mapping[str, Distribution]
+        Property -> distribution of delta, drawn independently per cell.
+    n_cells : int, default 20_000
+        Cells accumulated per chain after the burn-in.
+    n_chains : int, default 8
+        Independent chains (their spread gives ``gamma_err``).
+    burn_in : int or None, default None
+        Cells run before accumulating; None means ``n_cells // 10``.
+    seed : int, default 0
+        Seed of the ``SeedSequence`` spawning one generator per chain and property.
+
+    Returns
+    -------
+    ChainGamma
+        ``omega`` (n_freq,), ``gamma`` and ``gamma_err`` (n_freq,), ``exponents``
+        (n_freq, n_chains, d), ``n_cells`` and ``burn_in``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown property in ``disorder``, a distribution that can make a factor
+        negative, ``n_cells`` or ``n_chains`` < 1, ``burn_in`` < 0, ``omega`` of more than one
+        dimension, or a model without a uniform transfer cell.
     """
     cell, _ = _resolve_cell(params)  # validate before drawing
     names = cell.properties
@@ -195,7 +246,20 @@ def infinite_chain_gamma(
 
 def ordered_exponents(params: Nominal, omega: ArrayLike) -> FloatArray:
     """Exact exponents of the ordered chain, ln |eigenvalues of T(omega)| descending,
-    (...) -> (..., d). gamma of the ordered chain is the d/2-th (0 in a pass band)."""
+    (...) -> (..., d). gamma of the ordered chain is the d/2-th (0 in a pass band).
+
+    Parameters
+    ----------
+    params : Parameters or Mapping[str, float]
+        The ordered model or nominal-cell mapping.
+    omega : ArrayLike
+        Angular frequencies (dimensionless), shape (...).
+
+    Returns
+    -------
+    FloatArray
+        ln |eigenvalues| of the ordered cell, descending, shape (..., d); come in +- pairs.
+    """
     w = np.asarray(omega, dtype=float)
     T = cell_matrices(params, w.reshape(-1), {})
     T = T.reshape(w.shape + T.shape[-2:])
@@ -204,7 +268,22 @@ def ordered_exponents(params: Nominal, omega: ArrayLike) -> FloatArray:
 
 
 def pass_band(params: Nominal, omega: ArrayLike, tol: float = 1e-7) -> BoolArray:
-    """True where the ordered cell has a propagating wave (an eigenvalue with |lambda| = 1)."""
+    """True where the ordered cell has a propagating wave (an eigenvalue with |lambda| = 1).
+
+    Parameters
+    ----------
+    params : Parameters or Mapping[str, float]
+        The ordered model or nominal-cell mapping.
+    omega : ArrayLike
+        Angular frequencies (dimensionless), shape (...).
+    tol : float, default 1e-7
+        Largest |ln |lambda|| counted as |lambda| = 1.
+
+    Returns
+    -------
+    BoolArray
+        Shape (...): True inside a pass band.
+    """
     ex = ordered_exponents(params, omega)
     return np.asarray(np.min(np.abs(ex), axis=-1) <= tol)
 

@@ -237,6 +237,25 @@ def lyapunov_exponents(transfer_matrices: ArrayLike, reorth_every: int | None = 
     i of a chain is applied i-th. Returns (..., d): natural log, amplitude growth per cell,
     accumulated over the cells after the first ``burn_in``. ``reorth_every`` None chooses the
     QR interval from the matrix norms (module docstring); an integer forces it.
+
+    Parameters
+    ----------
+    transfer_matrices : ArrayLike
+        Shape (..., n_cells, d, d).
+    reorth_every : int or None, default None
+        Cells between QR re-orthonormalisations; None chooses it from the matrix norms.
+    burn_in : int, default 0
+        Leading cells applied but not accumulated (aligns the frame).
+
+    Returns
+    -------
+    FloatArray
+        The d exponents per chain, descending, shape (..., d).
+
+    Raises
+    ------
+    ValueError
+        If the input is not (..., n_cells, d, d) with square cells, or ``burn_in`` >= n_cells.
     """
     T = np.asarray(transfer_matrices, dtype=float)
     if T.ndim < 3 or T.shape[-1] != T.shape[-2]:

@@ -52,6 +52,21 @@ def car_amplitudes(end_displacements: ArrayLike) -> FloatArray:
     ``end_displacements`` (..., N, 2) with the front and back end displacements in the last
     axis (as :attr:`pipeline.dynamics.modal.ModalResult.end_displacements`, (..., n_modes, N, 2)).
     Returns (..., N).
+
+    Parameters
+    ----------
+    end_displacements : ArrayLike
+        Front and back end displacements, shape (..., N, 2).
+
+    Returns
+    -------
+    FloatArray
+        A_j >= 0, shape (..., N).
+
+    Raises
+    ------
+    ValueError
+        If the input is not at least 2-D with a last axis of length 2.
     """
     e = np.asarray(end_displacements, dtype=float)
     if e.ndim < 2 or e.shape[-1] != 2:
@@ -66,6 +81,16 @@ def participation_ratio(amplitudes: ArrayLike) -> FloatArray:
 
     1 for equal amplitudes on all cars, ~2/3 for a sine-like extended mode, 1/N for a mode on
     one car. Amplitudes (..., N) -> (...).
+
+    Parameters
+    ----------
+    amplitudes : ArrayLike
+        Car amplitudes A_j (e.g. from `car_amplitudes`), shape (..., N).
+
+    Returns
+    -------
+    FloatArray
+        PR in [1/N, 1], shape (...); NaN for an all-zero mode (0 / 0).
     """
     a2 = np.asarray(amplitudes, dtype=float) ** 2
     n = a2.shape[-1]
@@ -75,7 +100,18 @@ def participation_ratio(amplitudes: ArrayLike) -> FloatArray:
 
 
 def peak_car(amplitudes: ArrayLike) -> NDArray[np.int64]:
-    """1-based index of the car with the largest amplitude, (..., N) -> (...)."""
+    """1-based index of the car with the largest amplitude, (..., N) -> (...).
+
+    Parameters
+    ----------
+    amplitudes : ArrayLike
+        Car amplitudes A_j, shape (..., N).
+
+    Returns
+    -------
+    NDArray[np.int64]
+        The peak car, 1 .. N, shape (...); the first one on ties.
+    """
     return np.asarray(np.argmax(np.asarray(amplitudes), axis=-1) + 1, dtype=np.int64)
 
 
@@ -133,6 +169,19 @@ def localization_factor(amplitudes: ArrayLike, noise_floor: float = NOISE_FLOOR)
       the lower bound ln(1 / noise_floor) (~25 per car). An all-zero mode gives NaN.
 
     gamma >= 0 by construction of the envelope.
+
+    Parameters
+    ----------
+    amplitudes : ArrayLike
+        Car amplitudes A_j (e.g. from `car_amplitudes`), shape (..., N).
+    noise_floor : float, default NOISE_FLOOR (1e-11)
+        Relative amplitude below which cars are left out of the fit (see above).
+
+    Returns
+    -------
+    FloatArray
+        gamma per car (natural log, on amplitude), shape (...); >= 0, ln(1 / noise_floor) for a
+        mode on one car, NaN for an all-zero (or non-finite) mode.
     """
     a = np.asarray(amplitudes, dtype=float)
     n = a.shape[-1]
@@ -156,7 +205,20 @@ def localization_factor(amplitudes: ArrayLike, noise_floor: float = NOISE_FLOOR)
 
 
 def localization_length(amplitudes: ArrayLike, noise_floor: float = NOISE_FLOOR) -> FloatArray:
-    """xi = 1 / gamma in cars (inf for a flat envelope), (..., N) -> (...)."""
+    """xi = 1 / gamma in cars (inf for a flat envelope), (..., N) -> (...).
+
+    Parameters
+    ----------
+    amplitudes : ArrayLike
+        Car amplitudes A_j, shape (..., N).
+    noise_floor : float, default NOISE_FLOOR (1e-11)
+        As in `localization_factor`.
+
+    Returns
+    -------
+    FloatArray
+        xi = 1 / gamma in cars, shape (...); inf where gamma = 0, NaN where gamma is NaN.
+    """
     g = localization_factor(amplitudes, noise_floor)
     with np.errstate(divide="ignore"):
         return np.asarray(1.0 / g)
@@ -170,6 +232,25 @@ def mac(shapes: ArrayLike, reference_shapes: ArrayLike, M: ArrayLike) -> FloatAr
     axes broadcast, so one set of ordered reference modes (n, k_ref) serves a whole batch),
     ``M`` the mass matrix (..., n, n). Returns (..., k, k_ref) in [0, 1]; its diagonal
     is the MAC against the reference mode of the same rank.
+
+    Parameters
+    ----------
+    shapes : ArrayLike
+        Mode shapes as columns, shape (..., n, k) (n DOFs).
+    reference_shapes : ArrayLike
+        Reference mode shapes as columns, shape (..., n, k_ref).
+    M : ArrayLike
+        Mass matrix, shape (..., n, n).
+
+    Returns
+    -------
+    FloatArray
+        MAC values in [0, 1], shape (..., k, k_ref); NaN for a zero-norm shape.
+
+    Raises
+    ------
+    ValueError
+        If ``M`` is not square (..., n, n) with n matching the rows of ``shapes``.
     """
     phi = np.asarray(shapes, dtype=float)
     psi = np.asarray(reference_shapes, dtype=float)

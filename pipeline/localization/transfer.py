@@ -27,6 +27,23 @@ def train_transfer_matrices(params: TrainParameters, omega: ArrayLike) -> FloatA
 
     ``omega`` (...) -> (..., N - 1, 4, 4). The last car has no coupler behind it: see
     :func:`free_free_determinant`.
+
+    Parameters
+    ----------
+    params : TrainParameters
+        The train (N cars, N - 1 couplers; LTB or LEB, ``rigid_joints`` honoured).
+    omega : ArrayLike
+        Angular frequencies (dimensionless), any shape (...).
+
+    Returns
+    -------
+    FloatArray
+        Cell matrices, shape (..., N - 1, 4, 4), cell j = G(coupler j) @ C(car j).
+
+    Raises
+    ------
+    ValueError
+        From :func:`pipeline.model.train_cell.coupler_matrix` if a coupler stiffness is <= 0.
     """
     w = np.asarray(omega, dtype=float)[..., None]
     m_y, m_a = car_masses(params)
@@ -46,6 +63,18 @@ def free_free_determinant(params: TrainParameters, omega: ArrayLike) -> FloatArr
     after every cell and only the sign of the discarded det R is kept, so the value is O(1)
     and its sign changes exactly at the roots (no overflow or loss of the subdominant
     direction). ``omega`` (...) -> (...).
+
+    Parameters
+    ----------
+    params : TrainParameters
+        The train.
+    omega : ArrayLike
+        Angular frequencies (dimensionless), any shape (...).
+
+    Returns
+    -------
+    FloatArray
+        The frequency function, shape (...), O(1); its zeros are the natural frequencies.
     """
     w = np.asarray(omega, dtype=float)
     T = train_transfer_matrices(params, w)
@@ -70,6 +99,20 @@ def mono_coupled_transfer(omega2: ArrayLike, coupling: ArrayLike, delta: ArrayLi
     Omega^2 = omega^2 m / k, ``coupling`` R = k_c / k. With state (x_j, x_{j-1}),
     x_{j+1} = ((1 + delta_j + 2R - Omega^2) / R) x_j - x_{j-1}; det T = 1. Inputs broadcast;
     returns (..., 2, 2).
+
+    Parameters
+    ----------
+    omega2 : ArrayLike
+        Omega^2 = omega^2 m / k.
+    coupling : ArrayLike
+        R = k_c / k (> 0).
+    delta : ArrayLike
+        Relative ground-spring imperfections delta_j.
+
+    Returns
+    -------
+    FloatArray
+        T, shape (broadcast shape of the inputs) + (2, 2).
     """
     R = np.asarray(coupling, dtype=float)
     t = (1.0 + np.asarray(delta, dtype=float) + 2 * R - np.asarray(omega2, dtype=float)) / R
@@ -82,7 +125,20 @@ def mono_coupled_transfer(omega2: ArrayLike, coupling: ArrayLike, delta: ArrayLi
 
 
 def mono_coupled_theta_to_omega2(theta: ArrayLike, coupling: ArrayLike) -> FloatArray:
-    """Omega^2 = 1 + 2R - 2R cos(theta) of the ordered mono-coupled chain's pass band."""
+    """Omega^2 = 1 + 2R - 2R cos(theta) of the ordered mono-coupled chain's pass band.
+
+    Parameters
+    ----------
+    theta : ArrayLike
+        Wave numbers in radians (0 .. pi spans the band).
+    coupling : ArrayLike
+        R = k_c / k; broadcasts with ``theta``.
+
+    Returns
+    -------
+    FloatArray
+        Omega^2 = omega^2 m / k, of the broadcast shape.
+    """
     R = np.asarray(coupling, dtype=float)
     return np.asarray(1.0 + 2 * R - 2 * R * np.cos(np.asarray(theta, dtype=float)))
 

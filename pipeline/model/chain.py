@@ -250,7 +250,21 @@ CHAIN = ChainModel()
 
 def band_theta(omega2: ArrayLike, coupling: float) -> FloatArray:
     """Wave number theta (radians) of the ordered chain at Omega^2 inside its pass band:
-    2 cos(theta) = (1 + 2R - Omega^2) / R (NaN outside the band)."""
+    2 cos(theta) = (1 + 2R - Omega^2) / R (NaN outside the band).
+
+    Parameters
+    ----------
+    omega2 : ArrayLike
+        Squared (dimensionless) frequencies Omega^2, any shape.
+    coupling : float
+        The coupling ratio R = k_c / k (> 0).
+
+    Returns
+    -------
+    FloatArray
+        theta in [0, pi], the shape of ``omega2``; NaN where Omega^2 lies outside the pass band
+        1 <= Omega^2 <= 1 + 4R.
+    """
     c = (1.0 + 2.0 * coupling - np.asarray(omega2, dtype=float)) / (2.0 * coupling)
     with np.errstate(invalid="ignore"):
         return np.asarray(np.where(np.abs(c) <= 1.0, np.arccos(np.clip(c, -1, 1)), math.nan))

@@ -209,7 +209,20 @@ def _as_array(name: str, value: ArrayLike, n: int, what: str) -> FloatArray:
 
 
 def nominal_inertia(half_length: ArrayLike, mass: ArrayLike) -> FloatArray:
-    """Yaw inertia of a solid cylinder of radius 1, length 2l and mass m: m (1/4 + l^2/3)."""
+    """Yaw inertia of a solid cylinder of radius 1, length 2l and mass m: m (1/4 + l^2/3).
+
+    Parameters
+    ----------
+    half_length : ArrayLike
+        Half-lengths l (dimensionless, in units of a).
+    mass : ArrayLike
+        Structural masses m (in units of m0 a); broadcasts with ``half_length``.
+
+    Returns
+    -------
+    FloatArray
+        The yaw inertias J (in units of m0 a^3), of the broadcast shape.
+    """
     l = np.asarray(half_length, dtype=float)
     return np.asarray(mass, dtype=float) * (0.25 + l**2 / 3.0)
 

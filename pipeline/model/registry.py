@@ -50,7 +50,14 @@ def get_model(name: str) -> Model[Any]:
 
 
 def preset_names() -> str:
-    """The registered preset names as text: "'LTB' or 'LEB'"."""
+    """The registered preset names as text: "'LTB' or 'LEB'".
+
+    Returns
+    -------
+    str
+        The keys of ``MODELS`` in their registry order, each ``repr``-quoted, comma-separated with
+        "or" before the last (for error messages).
+    """
     names = [repr(n) for n in MODELS]
     return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
 

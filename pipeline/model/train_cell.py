@@ -74,6 +74,26 @@ def car_matrix(
 
     ``mass_y`` = m + 2 chi mu l and ``mass_alpha`` = J + (2/3) chi mu l^3 are the car's lateral
     and yaw masses including the fluid's added mass; all inputs broadcast.
+
+    Parameters
+    ----------
+    omega : ArrayLike
+        Angular frequencies (dimensionless).
+    half_length : ArrayLike
+        Car half-lengths l (in units of a).
+    mass_y : ArrayLike
+        Lateral masses with added mass (in units of m0 a).
+    mass_alpha : ArrayLike
+        Yaw masses with added mass (in units of m0 a^3).
+    k_f, k_b : ArrayLike
+        Front and back support stiffnesses (in units of k0).
+    beta : float
+        Support position as a fraction of the half-length (supports at -/+ beta l).
+
+    Returns
+    -------
+    FloatArray
+        C, shape (broadcast shape of the inputs) + (4, 4), acting on the state (w, theta, S, Q).
     """
     w2 = np.asarray(omega, dtype=float) ** 2
     l = np.asarray(half_length, dtype=float)
@@ -98,7 +118,29 @@ def car_matrix(
 
 def coupler_matrix(k_eta: ArrayLike, k_alpha: ArrayLike, *, rigid_joints: bool = False
                    ) -> FloatArray:
-    """Coupler compliance matrix G, (..., 4, 4); ``rigid_joints``: shear compliance 0 (LEB)."""
+    """Coupler compliance matrix G, (..., 4, 4); ``rigid_joints``: shear compliance 0 (LEB).
+
+    Parameters
+    ----------
+    k_eta : ArrayLike
+        Coupler shear stiffnesses (in units of k0); ignored with ``rigid_joints``.
+    k_alpha : ArrayLike
+        Coupler rotational stiffnesses (in units of a^2 k0).
+    rigid_joints : bool, default False
+        Rigid joints (the LEB train's exact constraint): no shear compliance.
+
+    Returns
+    -------
+    FloatArray
+        G, shape (broadcast shape of ``k_eta``, ``k_alpha``) + (4, 4): the identity with 1/k_eta
+        at [0, 2] (0 with rigid joints) and 1/k_alpha at [1, 3].
+
+    Raises
+    ------
+    ValueError
+        If any k_alpha <= 0, or any k_eta <= 0 without ``rigid_joints``: a broken coupler splits
+        the chain and has no transfer matrix.
+    """
     ke = np.asarray(k_eta, dtype=float)
     ka = np.asarray(k_alpha, dtype=float)
     if np.any(ka <= 0) or (not rigid_joints and np.any(ke <= 0)):
@@ -128,7 +170,30 @@ def cell_matrix(
     beta: float,
     rigid_joints: bool = False,
 ) -> FloatArray:
-    """Cell transfer matrix T = G(coupler) @ C(car), (..., 4, 4); all arrays broadcast."""
+    """Cell transfer matrix T = G(coupler) @ C(car), (..., 4, 4); all arrays broadcast.
+
+    Parameters
+    ----------
+    omega : ArrayLike
+        Angular frequencies (dimensionless).
+    half_length, mass_y, mass_alpha, k_f, k_b, beta
+        The car's quantities, as in `car_matrix`.
+    k_eta, k_alpha : ArrayLike
+        The coupler's stiffnesses behind the car, as in `coupler_matrix`.
+    rigid_joints : bool, default False
+        No shear compliance in the coupler (LEB).
+
+    Returns
+    -------
+    FloatArray
+        T, shape (broadcast shape of the inputs) + (4, 4), mapping the state at one coupler to the
+        state at the next.
+
+    Raises
+    ------
+    ValueError
+        From `coupler_matrix`, for a coupler stiffness <= 0.
+    """
     C = car_matrix(omega, half_length=half_length, mass_y=mass_y, mass_alpha=mass_alpha,
                    k_f=k_f, k_b=k_b, beta=beta)
     G = coupler_matrix(k_eta, k_alpha, rigid_joints=rigid_joints)
@@ -136,7 +201,20 @@ def cell_matrix(
 
 
 def car_masses(params: TrainParameters) -> tuple[FloatArray, FloatArray]:
-    """Per-car lateral and yaw masses with the fluid's added mass (M_y, M_alpha), (N,) each."""
+    """Per-car lateral and yaw masses with the fluid's added mass (M_y, M_alpha), (N,) each.
+
+    Parameters
+    ----------
+    params : TrainParameters
+        The train.
+
+    Returns
+    -------
+    M_y : FloatArray
+        m_j + 2 chi mu l_j, shape (N,), in units of m0 a.
+    M_alpha : FloatArray
+        J_j + (2/3) chi mu l_j^3, shape (N,), in units of m0 a^3.
+    """
     l = params.half_length
     m_y = params.mass + 2 * params.chi * params.mu * l
     m_a = params.inertia + (2.0 / 3.0) * params.chi * params.mu * l**3

@@ -141,6 +141,17 @@ def rigid_joint_basis(half_length: FloatArray) -> FloatArray:
     q = T w with w = (w_1, ..., w_{N+1}) the joint (car-end) displacements: car j spans joints
     j and j + 1, so y_j = (w_j + w_{j+1}) / 2 and alpha_j = (w_{j+1} - w_j) / (2 l_j).
     ``half_length`` (N,) or (B, N) gives T of shape (2N, N+1) or (B, 2N, N+1).
+
+    Parameters
+    ----------
+    half_length : FloatArray
+        Car half-lengths l_j (dimensionless, in units of a), shape (N,) or (B, N).
+
+    Returns
+    -------
+    FloatArray
+        T, shape (2N, N+1) or (B, 2N, N+1): rows in the DOF order (y_1, alpha_1, ..., y_N,
+        alpha_N), columns the joints.
     """
     l = np.asarray(half_length, dtype=float)
     lead = l.shape[:-1]

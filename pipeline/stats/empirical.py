@@ -9,7 +9,21 @@ from pipeline.codes import FloatArray
 
 
 def quantiles(x: FloatArray, q: FloatArray) -> FloatArray:
-    """Linear-interpolation quantiles along the last axis; NaN = missing, +inf allowed."""
+    """Linear-interpolation quantiles along the last axis; NaN = missing, +inf allowed.
+
+    Parameters
+    ----------
+    x : FloatArray
+        Values, shape (..., R); NaN marks a missing value, +inf (e.g. no onset) is a value.
+    q : FloatArray
+        Probabilities in [0, 1], shape (n_q,).
+
+    Returns
+    -------
+    FloatArray
+        Shape (..., n_q); NaN where no value is present; +inf where the interpolation reaches an
+        infinite value.
+    """
     xs = np.sort(x, axis=-1)  # NaN sorts last, after +inf
     n = np.sum(~np.isnan(x), axis=-1)
     out = np.full(x.shape[:-1] + (q.size,), np.nan)
@@ -30,7 +44,20 @@ def quantiles(x: FloatArray, q: FloatArray) -> FloatArray:
 
 def histogram(x: FloatArray, edges: FloatArray) -> FloatArray:
     """Density on fixed bins along the last axis (counts / (n * width)); values outside the
-    edges count in n but in no bin (see the ``_fraction_outside`` variables)."""
+    edges count in n but in no bin (see the ``_fraction_outside`` variables).
+
+    Parameters
+    ----------
+    x : FloatArray
+        Values, shape (..., R); NaN is not counted.
+    edges : FloatArray
+        Increasing bin edges, shape (n_bins + 1,); the last bin is closed on the right.
+
+    Returns
+    -------
+    FloatArray
+        Density per bin, shape (..., n_bins); NaN where no value is present.
+    """
     n = np.sum(~np.isnan(x), axis=-1)
     idx = np.searchsorted(edges, x, side="right") - 1
     idx = np.where(x == edges[-1], edges.size - 2, idx)  # right edge closed

@@ -18,7 +18,22 @@ CONFIDENCE = 0.95
 def wilson_interval(k: ArrayLike, n: ArrayLike, confidence: float = CONFIDENCE
                     ) -> tuple[FloatArray, FloatArray]:
     """Vectorised Wilson score interval for k successes in n trials (NaN where n = 0); equal
-    to ``scipy.stats.binomtest(k, n).proportion_ci(confidence, method="wilson")``."""
+    to ``scipy.stats.binomtest(k, n).proportion_ci(confidence, method="wilson")``.
+
+    Parameters
+    ----------
+    k : ArrayLike
+        Successes.
+    n : ArrayLike
+        Trials; broadcasts with ``k``.
+    confidence : float, default CONFIDENCE (0.95)
+        Two-sided confidence level.
+
+    Returns
+    -------
+    lower, upper : FloatArray
+        The bounds in [0, 1], of the broadcast shape; NaN where n = 0.
+    """
     k = np.asarray(k, dtype=float)
     n = np.asarray(n, dtype=float)
     z = float(_st.norm.ppf(0.5 + confidence / 2))
@@ -33,6 +48,22 @@ def wilson_interval(k: ArrayLike, n: ArrayLike, confidence: float = CONFIDENCE
 
 
 def binom_ci(k: ArrayLike, n: ArrayLike, confidence: float) -> tuple[float, float]:
+    """Wilson interval of one proportion k / n from ``scipy.stats.binomtest`` (scalars).
+
+    Parameters
+    ----------
+    k : ArrayLike
+        Successes (a scalar, converted with ``int``).
+    n : ArrayLike
+        Trials (a scalar, converted with ``int``).
+    confidence : float
+        Two-sided confidence level.
+
+    Returns
+    -------
+    tuple[float, float]
+        (lower, upper); (NaN, NaN) for n <= 0.
+    """
     kk, nn = int(np.asarray(k)), int(np.asarray(n))
     if nn <= 0:
         return np.nan, np.nan
@@ -41,6 +72,21 @@ def binom_ci(k: ArrayLike, n: ArrayLike, confidence: float) -> tuple[float, floa
 
 
 def bootstrap_ci(x: FloatArray, confidence: float) -> FloatArray:
+    """BCa bootstrap interval of the mean of ``x``, NaN ignored (2000 resamples, fixed seed).
+
+    Parameters
+    ----------
+    x : FloatArray
+        Values, 1-D; NaN values are dropped.
+    confidence : float
+        Two-sided confidence level.
+
+    Returns
+    -------
+    FloatArray
+        [lower, upper]; [NaN, NaN] for fewer than two values, [v, v] when all values equal v.
+        Reproducible: the resampling generator is seeded with a constant.
+    """
     v = x[~np.isnan(x)]
     if v.size < 2 or np.all(v == v[0]):
         return np.array([np.nan, np.nan]) if v.size < 2 else np.array([v[0], v[0]])
@@ -52,7 +98,22 @@ def bootstrap_ci(x: FloatArray, confidence: float) -> FloatArray:
 
 
 def t_halfwidth(std: ArrayLike, n: ArrayLike, confidence: float = CONFIDENCE) -> FloatArray:
-    """Student-t half-width t_{(1+c)/2, n-1} s / sqrt(n) (NaN where n < 2)."""
+    """Student-t half-width t_{(1+c)/2, n-1} s / sqrt(n) (NaN where n < 2).
+
+    Parameters
+    ----------
+    std : ArrayLike
+        Sample standard deviations s.
+    n : ArrayLike
+        Sample sizes; broadcasts with ``std``.
+    confidence : float, default CONFIDENCE (0.95)
+        Two-sided confidence level.
+
+    Returns
+    -------
+    FloatArray
+        The half-widths, of the broadcast shape; NaN where n < 2.
+    """
     s = np.asarray(std, dtype=float)
     nn = np.asarray(n, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -21,7 +21,24 @@ from pipeline.stats.statistics import statistic_kind
 def estimate(kind: str, n_done: FloatArray, m: FloatArray, s1: FloatArray, s2: FloatArray,
               confidence: float) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Estimate and CI from the counts and sums: n_done completed realizations, m of them with
-    a value, s1 / s2 the sum of the values / of their squares (proportions: s1 = successes)."""
+    a value, s1 / s2 the sum of the values / of their squares (proportions: s1 = successes).
+
+    Parameters
+    ----------
+    kind : str
+        ``"proportion"`` (estimate s1 / n_done, Wilson interval) or anything else for a mean
+        (estimate s1 / m, Student-t interval from s2).
+    n_done, m, s1, s2 : FloatArray
+        The counts and sums, broadcasting arrays.
+    confidence : float
+        Two-sided confidence level.
+
+    Returns
+    -------
+    estimate, lower, upper : FloatArray
+        Of the broadcast shape; NaN where there is no value (and the interval NaN for a mean
+        with m < 2).
+    """
     with np.errstate(divide="ignore", invalid="ignore"):
         if kind == "proportion":
             est = s1 / n_done
@@ -40,6 +57,24 @@ def running(x: FloatArray, done: FloatArray, kind: str, confidence: float) -> Fl
 
     x (..., R): value per realization (NaN: excluded from the mean); done (..., R) bool.
     Returns (..., R, 3): estimate, lower, upper at n = 1..R completed realizations.
+
+    Parameters
+    ----------
+    x : FloatArray
+        Value per realization, shape (..., R); NaN is excluded from a mean (a proportion counts
+        it in n_done but not as a success).
+    done : FloatArray
+        Completed flags, shape (..., R), read as bool.
+    kind : str
+        ``"proportion"`` or ``"mean"``, as in `estimate`.
+    confidence : float
+        Two-sided confidence level.
+
+    Returns
+    -------
+    FloatArray
+        Shape (..., R, 3); entry n - 1 holds the estimate after n completed realizations (taken
+        in realization order, incomplete ones skipped), NaN past the number completed.
     """
     order = np.argsort(~done.astype(bool), axis=-1, kind="stable")
     xs = np.take_along_axis(x, order, axis=-1)

@@ -197,7 +197,23 @@ def statistic(name: str) -> Statistic:
 
 
 def statistic_kind(name: str) -> Kind:
-    """'proportion' (Wilson interval) or 'mean' (Student t) for a statistic."""
+    """'proportion' (Wilson interval) or 'mean' (Student t) for a statistic.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`STATISTICS`.
+
+    Returns
+    -------
+    Kind
+        ``"proportion"`` or ``"mean"``.
+
+    Raises
+    ------
+    StatisticError
+        For an unknown name.
+    """
     return statistic(name).kind
 
 

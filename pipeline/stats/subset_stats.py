@@ -75,7 +75,27 @@ ARRAY_KEYS: dict[str, str] = {
 
 
 def check_int(name: str, v: object, low: int) -> int:
-    """``v`` as an int, or :class:`SubsetError` unless it is an integer >= ``low``."""
+    """``v`` as an int, or :class:`SubsetError` unless it is an integer >= ``low``.
+
+    Parameters
+    ----------
+    name : str
+        The option's name, for the message.
+    v : object
+        The value; a ``bool`` is refused.
+    low : int
+        The smallest allowed value.
+
+    Returns
+    -------
+    int
+        ``v`` as a Python int.
+
+    Raises
+    ------
+    SubsetError
+        If ``v`` is not an int (or NumPy integer) >= ``low``.
+    """
     if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
         raise SubsetError(f"{name}: {v!r} is not an integer >= {low}")
     return int(v)

@@ -41,7 +41,19 @@ def groups(keys: list[tuple[int, ...]], size: int) -> list[list[int]]:
 
 
 def stack(xs: list[Any]) -> Any:
-    """np.array(xs) (a new leading axis), for one array a view: for reading only."""
+    """np.array(xs) (a new leading axis), for one array a view: for reading only.
+
+    Parameters
+    ----------
+    xs : list[Any]
+        Arrays of one shape (at least one).
+
+    Returns
+    -------
+    Any
+        An array of shape (len(xs),) + xs[0].shape; for a single array a read-only-by-convention
+        view of it (``xs[0][None]``), not a copy.
+    """
     return xs[0][None] if len(xs) == 1 else np.array(xs)
 
 
@@ -49,7 +61,18 @@ _ARANGE: dict[int, IntArray] = {}
 
 
 def arange(n: int) -> IntArray:
-    """np.arange(n), cached."""
+    """np.arange(n), cached.
+
+    Parameters
+    ----------
+    n : int
+        The length.
+
+    Returns
+    -------
+    IntArray
+        ``np.arange(n)``, shared between callers: do not modify it.
+    """
     ar = _ARANGE.get(n)
     if ar is None:
         ar = _ARANGE.setdefault(n, np.arange(n))
