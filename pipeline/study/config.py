@@ -248,7 +248,18 @@ _TAGS = set(_TAGGED)
 
 
 def dotted(loc: tuple[int | str, ...] | list[int | str]) -> str:
-    """('disorder', 0, 'distribution', 'high') -> 'disorder[0].distribution.high'."""
+    """('disorder', 0, 'distribution', 'high') -> 'disorder[0].distribution.high'.
+
+    Parameters
+    ----------
+    loc : tuple or list of int or str
+        A pydantic error location: keys and list indices.
+
+    Returns
+    -------
+    str
+        The dotted path, ``"<study>"`` for an empty location.
+    """
     out = ""
     for part in loc:
         if isinstance(part, int):
@@ -346,7 +357,20 @@ def _one_branch(errors: list[Any]) -> list[Any]:
 
 
 def study_error(exc: pydantic.ValidationError, prefix: str = "") -> StudyError:
-    """One StudyError naming every failing key (first line: the first key)."""
+    """One StudyError naming every failing key (first line: the first key).
+
+    Parameters
+    ----------
+    exc : pydantic.ValidationError
+        The validation error (of a union, only one branch's errors are reported).
+    prefix : str, default ""
+        Text put before the message.
+
+    Returns
+    -------
+    StudyError
+        The error to raise (not raised here); the messages joined by "; ", duplicates dropped.
+    """
     msgs = list(dict.fromkeys(_message(e) for e in _one_branch(list(exc.errors()))))
     text = "; ".join(msgs)
     return StudyError(f"{prefix}{text}")
@@ -437,7 +461,23 @@ def check_model(study: Study) -> None:
 
 def parse_study(data: Mapping[str, Any]) -> Study:
     """Validate a study mapping (as read from TOML) into a frozen :class:`Study`, with the
-    checks of its model (:func:`check_model`)."""
+    checks of its model (:func:`check_model`).
+
+    Parameters
+    ----------
+    data : Mapping[str, Any]
+        The study's content (as read from TOML).
+
+    Returns
+    -------
+    Study
+        The validated, frozen study.
+
+    Raises
+    ------
+    StudyError
+        Naming every failing key, or the model's own check.
+    """
     try:
         study = Study.model_validate(dict(data))
     except pydantic.ValidationError as exc:
@@ -447,7 +487,23 @@ def parse_study(data: Mapping[str, Any]) -> Study:
 
 
 def read_study_file(path: str | Path) -> dict[str, Any]:
-    """TOML -> dict; the study name defaults to the file stem."""
+    """TOML -> dict; the study name defaults to the file stem.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The study file (TOML).
+
+    Returns
+    -------
+    dict[str, Any]
+        Its content, not validated; ``name`` set to the file's stem if absent.
+
+    Raises
+    ------
+    StudyError
+        If the file does not exist, cannot be read or is not valid TOML.
+    """
     path = Path(path)
     try:
         with path.open("rb") as fh:

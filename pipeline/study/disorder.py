@@ -30,19 +30,61 @@ from pipeline.study.config import (
 
 
 def realization_rng(seed: int, point: int, realization: int) -> np.random.Generator:
-    """The random stream of one realization: SeedSequence(seed, spawn_key=(point, r))."""
+    """The random stream of one realization: SeedSequence(seed, spawn_key=(point, r)).
+
+    Parameters
+    ----------
+    seed : int
+        The study's seed.
+    point : int
+        The grid point's flat index.
+    realization : int
+        The realization index (global, not within the block).
+
+    Returns
+    -------
+    numpy.random.Generator
+        A PCG64 generator; the same arguments always give the same stream, independent of the
+        block size and of the order in which blocks run.
+    """
     ss = np.random.SeedSequence(int(seed), spawn_key=(int(point), int(realization)))
     return np.random.Generator(np.random.PCG64(ss))
 
 
 def n_elements(entry: DistributedDisorder | LocalDisorder, n_cars: int, model: Model[Any]
                ) -> int:
-    """Elements an entry acts on: N - 1 couplers or N cars (sites) of the model."""
+    """Elements an entry acts on: N - 1 couplers or N cars (sites) of the model.
+
+    Parameters
+    ----------
+    entry : DistributedDisorder or LocalDisorder
+        A ``[[disorder]]`` entry; its first property decides coupler or site.
+    n_cars : int
+        Sites of the model (cars of a train).
+    model : Model
+        The study's model.
+
+    Returns
+    -------
+    int
+        ``n_cars - 1`` for a coupler property, else ``n_cars``.
+    """
     return n_cars - 1 if entry.properties[0] in model.coupler_properties else n_cars
 
 
 def n_uniforms(study: Study) -> int:
-    """Uniform draws per realization (one per element of each distributed entry)."""
+    """Uniform draws per realization (one per element of each distributed entry).
+
+    Parameters
+    ----------
+    study : Study
+        A validated study (one grid point's).
+
+    Returns
+    -------
+    int
+        The sum of `n_elements` over its distributed entries (local entries draw nothing).
+    """
     n, model = study.model.n_cars, study.model.model
     return sum(n_elements(e, n, model) for e in study.disorder
                if isinstance(e, DistributedDisorder))
@@ -50,7 +92,24 @@ def n_uniforms(study: Study) -> int:
 
 def uniforms(seed: int, point: int, realizations: Sequence[int] | range, count: int
              ) -> FloatArray:
-    """(B, count) uniforms in (0, 1), row b from realization ``realizations[b]``'s stream."""
+    """(B, count) uniforms in (0, 1), row b from realization ``realizations[b]``'s stream.
+
+    Parameters
+    ----------
+    seed : int
+        The study's seed.
+    point : int
+        The grid point's flat index.
+    realizations : Sequence[int] or range
+        The B realizations (global indices) of the block.
+    count : int
+        Draws per realization (`n_uniforms`).
+
+    Returns
+    -------
+    FloatArray
+        Shape (B, count); ``random() + HALF_ULP`` (2^-54), so never 0 (a ``ppf`` never sees 0).
+    """
     out = np.empty((len(realizations), count))
     for b, r in enumerate(realizations):
         out[b] = realization_rng(seed, point, r).random(count) + HALF_ULP

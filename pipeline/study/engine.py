@@ -110,15 +110,47 @@ class RunSummary:
 
 
 def plural(n: int, noun: str) -> str:
-    """``"1 block"``, ``"2 blocks"``."""
+    """``"1 block"``, ``"2 blocks"``.
+
+    Parameters
+    ----------
+    n : int
+        The count.
+    noun : str
+        The singular noun; the plural adds "s".
+
+    Returns
+    -------
+    str
+        ``"<n> <noun>"`` or ``"<n> <noun>s"``.
+    """
     return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def default_store(rs: ResolvedStudy) -> Path:
+    """The store path used when none is given: ``results/<study name>.zarr``.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        The study.
+
+    Returns
+    -------
+    pathlib.Path
+        A path relative to the current directory.
+    """
     return Path("results") / f"{rs.name}.zarr"
 
 
 def default_workers() -> int:
+    """Dask workers used by default: the CPUs this process may run on.
+
+    Returns
+    -------
+    int
+        ``len(os.sched_getaffinity(0))`` (``os.cpu_count()`` where that is missing), at least 1.
+    """
     try:
         return max(len(os.sched_getaffinity(0)), 1)
     except AttributeError:  # not on Linux
@@ -455,7 +487,25 @@ def results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client: 
 def results_local(tasks: list[BlockTask | PointTask],
                   skip: Callable[[BlockTask | PointTask], bool]
                   ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
-    """Results of ``tasks`` computed one after the other in this process (``workers=0``)."""
+    """Results of ``tasks`` computed one after the other in this process (``workers=0``).
+
+    Parameters
+    ----------
+    tasks : list[BlockTask | PointTask]
+        The tasks, in order.
+    skip : Callable[[BlockTask | PointTask], bool]
+        Tasks for which it returns True are not run (done already).
+
+    Yields
+    ------
+    tuple[BlockTask | PointTask, dict[str, numpy.ndarray]]
+        Each task run and its result arrays, as it completes.
+
+    Raises
+    ------
+    RunError
+        If a task raises (the message names the task; the original is chained).
+    """
     for task in tasks:
         if skip(task):
             continue

@@ -136,7 +136,18 @@ def chunk_ok(path: Path, checksum: bool) -> str | None:
 
 
 def has_checksum(arr: zarr.Array) -> bool:
-    """Whether the array's chunks end with a CRC-32C (the crc32c codec)."""
+    """Whether the array's chunks end with a CRC-32C (the crc32c codec).
+
+    Parameters
+    ----------
+    arr : zarr.Array
+        An array of the store.
+
+    Returns
+    -------
+    bool
+        True if its codec pipeline contains a ``Crc32cCodec``.
+    """
     return any(isinstance(c, Crc32cCodec) for c in arr.metadata.codecs)  # type: ignore[union-attr]
 
 

@@ -124,7 +124,18 @@ def resolve_store(path: str | Path) -> Path:
 
 
 def lock_file(store: Path) -> Path:
-    """The lock file of a resolved store."""
+    """The lock file of a resolved store.
+
+    Parameters
+    ----------
+    store : pathlib.Path
+        The resolved store path.
+
+    Returns
+    -------
+    pathlib.Path
+        The hidden ``.<store name>.lock`` beside it (:func:`sibling`).
+    """
     return sibling(store, LOCK_SUFFIX)
 
 
@@ -140,6 +151,11 @@ def store_lock(store: Path) -> Iterator[None]:
     ----------
     store : pathlib.Path
         The resolved store (:func:`resolve_store`); its parent directory must exist.
+
+    Yields
+    ------
+    None
+        While the lock is held; the lock file (with this process's pid) is removed on exit.
 
     Raises
     ------

@@ -28,7 +28,18 @@ from pipeline.study.lock import NEW_SUFFIX, OLD_SUFFIX, TMP_SUFFIX, sibling
 
 
 def format_bytes(n: float) -> str:
-    """``n`` bytes in kB, MB, GB or TB (powers of 1000), three significant digits."""
+    """``n`` bytes in kB, MB, GB or TB (powers of 1000), three significant digits.
+
+    Parameters
+    ----------
+    n : float
+        A number of bytes (may be negative).
+
+    Returns
+    -------
+    str
+        E.g. ``"512 B"``, ``"1.5 MB"``; whole bytes below 1000, TB for anything larger.
+    """
     for unit in ("B", "kB", "MB", "GB", "TB"):
         if abs(n) < 1000 or unit == "TB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
@@ -37,7 +48,18 @@ def format_bytes(n: float) -> str:
 
 
 def free_bytes(path: Path) -> int:
-    """Bytes free to this user on the file system that holds (or would hold) ``path``."""
+    """Bytes free to this user on the file system that holds (or would hold) ``path``.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A path that may not exist yet; its nearest existing ancestor is asked.
+
+    Returns
+    -------
+    int
+        ``f_bavail * f_frsize`` of that file system (blocks available to unprivileged users).
+    """
     while not path.exists() and path != path.parent:
         path = path.parent
     st = os.statvfs(path)
@@ -70,7 +92,19 @@ def check_space(store: Path, needed: int, *, freed: int = 0) -> None:
 
 
 def tree_bytes(path: Path) -> int:
-    """Bytes the files below ``path`` occupy on disk."""
+    """Bytes the files below ``path`` occupy on disk.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A directory (not followed through symbolic links below it).
+
+    Returns
+    -------
+    int
+        The sum of the allocated blocks (``st_blocks * 512``) of the files below it; files that
+        vanish or cannot be read while walking count 0.
+    """
     total = 0
     for dirpath, _, files in os.walk(path):
         for f in files:
@@ -82,7 +116,14 @@ def tree_bytes(path: Path) -> int:
 
 
 def delete_tree(path: Path) -> None:
-    """Delete a directory entry by entry (each a named fault point), then the directory."""
+    """Delete a directory entry by entry (each a named fault point), then the directory.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The directory to delete; a file or symbolic link is unlinked (nothing happens if it does
+        not exist).
+    """
     if path.is_symlink() or not path.is_dir():
         path.unlink(missing_ok=True)
         return
@@ -169,7 +210,19 @@ def replace_store(store: Path, write: Callable[[Path], None]) -> None:
 
 
 def leftovers(store: Path) -> list[Path]:
-    """What an interrupted creation or overwrite left beside the store."""
+    """What an interrupted creation or overwrite left beside the store.
+
+    Parameters
+    ----------
+    store : pathlib.Path
+        The resolved store path.
+
+    Returns
+    -------
+    list[pathlib.Path]
+        The hidden siblings ``.<name>`` + ``NEW_SUFFIX`` / ``OLD_SUFFIX`` / ``TMP_SUFFIX``... that
+        exist, sorted; empty if the store's parent directory does not exist.
+    """
     if not store.parent.is_dir():
         return []
     prefix = f".{store.name}"
@@ -179,7 +232,19 @@ def leftovers(store: Path) -> list[Path]:
 
 
 def pending_swap(store: Path) -> Path | None:
-    """The complete store an interrupted overwrite left beside a path that holds none."""
+    """The complete store an interrupted overwrite left beside a path that holds none.
+
+    Parameters
+    ----------
+    store : pathlib.Path
+        The resolved store path.
+
+    Returns
+    -------
+    pathlib.Path or None
+        The new (checked first) or old sibling that holds a ``zarr.json``; None if ``store``
+        exists (or is a symbolic link) or neither sibling is a store.
+    """
     if store.exists() or store.is_symlink():
         return None
     for suffix in (NEW_SUFFIX, OLD_SUFFIX):

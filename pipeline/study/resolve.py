@@ -112,12 +112,41 @@ class ResolvedStudy:
         return disorder_fields((p.study for p in self.points), self.model)
 
     def with_block_size(self, block_size: int) -> ResolvedStudy:
+        """A copy with another ``block_size`` (the identity and hash unchanged).
+
+        Parameters
+        ----------
+        block_size : int
+            Realizations per block, in [1, 1000000].
+
+        Returns
+        -------
+        ResolvedStudy
+            The copy.
+
+        Raises
+        ------
+        StudyError
+            If ``block_size`` is outside [1, 1000000].
+        """
         if not 1 <= int(block_size) <= 1_000_000:
             raise StudyError(f"run.block_size: {block_size} outside the allowed range "
                              "[1, 1000000]")
         return dataclasses.replace(self, block_size=int(block_size))
 
     def block_range(self, block: int) -> tuple[int, int]:
+        """The realizations of one block, as a half-open range.
+
+        Parameters
+        ----------
+        block : int
+            The block index, 0 .. ``n_blocks`` - 1.
+
+        Returns
+        -------
+        tuple[int, int]
+            (start, stop): realizations start .. stop - 1; the last block may be short.
+        """
         start = block * self.block_size
         return start, min(start + self.block_size, self.realizations)
 
@@ -372,11 +401,44 @@ def _axes(study: Study) -> list[tuple[str, tuple[str, ...], tuple[Any, ...]]]:
 
 
 def canonical_json(obj: Any) -> str:
+    """Canonical JSON text of ``obj``: tuples as lists, keys sorted, no spaces.
+
+    The text the study hash is taken of, so equal content gives the same hash.
+
+    Parameters
+    ----------
+    obj : Any
+        JSON-able values (dicts, lists, tuples, numbers, strings, None); NaN and inf are written
+        as ``NaN`` / ``Infinity``.
+
+    Returns
+    -------
+    str
+        The JSON text.
+    """
     return json.dumps(_as_lists(obj), sort_keys=True, separators=(",", ":"), allow_nan=True)
 
 
 def resolve(study: Study) -> ResolvedStudy:
-    """Expand the sweep, build and check every grid point, fix the identity hash."""
+    """Expand the sweep, build and check every grid point, fix the identity hash.
+
+    Parameters
+    ----------
+    study : Study
+        A validated study.
+
+    Returns
+    -------
+    ResolvedStudy
+        Its grid points (C order over the sweep dimensions), sweep dimensions and values, identity
+        JSON (the study without ``name``, ``description`` and ``run``, plus every point's ordered
+        model) and its SHA-256 ``study_hash``.
+
+    Raises
+    ------
+    StudyError
+        If a grid point is invalid (the message names the sweep point).
+    """
     axes = _axes(study)
     raw = study.model_dump(mode="python", exclude={"sweep"})
     points: list[StudyPoint] = []
@@ -415,17 +477,61 @@ def resolve(study: Study) -> ResolvedStudy:
 
 
 def resolve_study(data: Mapping[str, Any] | Study) -> ResolvedStudy:
-    """Validate and resolve a study given as a mapping (TOML content) or a :class:`Study`."""
+    """Validate and resolve a study given as a mapping (TOML content) or a :class:`Study`.
+
+    Parameters
+    ----------
+    data : Mapping[str, Any] or Study
+        The study file's content, or a study already validated.
+
+    Returns
+    -------
+    ResolvedStudy
+        As from `resolve`.
+
+    Raises
+    ------
+    StudyError
+        For an invalid study or grid point.
+    """
     study = data if isinstance(data, Study) else parse_study(data)
     return resolve(study)
 
 
 def load_study(path: str | Path) -> ResolvedStudy:
-    """Read, validate and resolve a study file (TOML)."""
+    """Read, validate and resolve a study file (TOML).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The study file.
+
+    Returns
+    -------
+    ResolvedStudy
+        As from `resolve`.
+
+    Raises
+    ------
+    StudyError
+        If the file is missing, unreadable or not valid TOML, or the study is invalid.
+    """
     return resolve_study(read_study_file(path))
 
 
 def sweep_paths(study: Study) -> tuple[tuple[str, ...], ...]:
+    """The dotted study paths each sweep axis sets (one, or several for a zipped axis).
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+
+    Returns
+    -------
+    tuple[tuple[str, ...], ...]
+        One tuple of paths per sweep axis, in the sweep's order.
+    """
     return tuple((ax.path,) if isinstance(ax.path, str) else tuple(ax.path)
                  for ax in study.sweep)
 

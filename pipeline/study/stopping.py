@@ -35,17 +35,56 @@ def _reads(rule: StoppingRule, group: str) -> tuple[str, ...]:
 
 
 def needed_variables(rule: StoppingRule) -> tuple[str, ...]:
-    """Block variables the monitor reads: the statistic's and those of the completion test."""
+    """Block variables the monitor reads: the statistic's and those of the completion test.
+
+    Parameters
+    ----------
+    rule : StoppingRule
+        The study's ``[stopping]`` section.
+
+    Returns
+    -------
+    tuple[str, ...]
+        Store variable names of the block group; ``frequency`` and ``n_solves`` always last.
+    """
     return _reads(rule, "block") + ("frequency", "n_solves")
 
 
 def needed_point_variables(rule: StoppingRule) -> tuple[str, ...]:
-    """Point variables (the ordered train's) the statistic reads, fed by ``add_point``."""
+    """Point variables (the ordered train's) the statistic reads, fed by ``add_point``.
+
+    Parameters
+    ----------
+    rule : StoppingRule
+        The study's ``[stopping]`` section.
+
+    Returns
+    -------
+    tuple[str, ...]
+        Store variable names of the point group (empty for most statistics).
+    """
     return _reads(rule, "point")
 
 
 def completed_rows(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Per realization of a block: complete, as ``pipeline.results.completed`` decides it."""
+    """Per realization of a block: complete, as ``pipeline.results.completed`` decides it.
+
+    Parameters
+    ----------
+    arrays : Mapping[str, numpy.ndarray]
+        A block's result arrays, realization first; ``frequency`` (realization, mode) is used if
+        present, else ``n_solves`` (realization,).
+
+    Returns
+    -------
+    numpy.ndarray
+        bool, shape (realization,): no NaN frequency in the row (or ``n_solves`` > 0).
+
+    Raises
+    ------
+    KeyError
+        If ``arrays`` has neither ``frequency`` nor ``n_solves``.
+    """
     if "frequency" in arrays:
         f = np.asarray(arrays["frequency"], dtype=float)
         return np.asarray(~np.isnan(f.reshape(f.shape[0], -1)).any(axis=1))
@@ -136,7 +175,21 @@ class PointMonitor:
 
 
 def describe(rule: StoppingRule, d: Decision) -> str:
-    """One line on how a grid point ended."""
+    """One line on how a grid point ended.
+
+    Parameters
+    ----------
+    rule : StoppingRule
+        The study's ``[stopping]`` section.
+    d : Decision
+        The point's decision.
+
+    Returns
+    -------
+    str
+        "stopped at n realizations: ..." when the target was met, else "ran all n realizations
+        without meeting the target: ...", with the estimate and CI half-width.
+    """
     what = rule.statistic + (f" (mode {rule.mode})" if rule.mode is not None else "")
     goal = f"{rule.target:g}" + (" x |estimate|" if rule.relative else "")
     if d.met:

@@ -73,11 +73,35 @@ class StoreState:
 
 
 def is_store(path: Path) -> bool:
+    """Whether ``path`` is a Zarr (v3) store directory: it holds a ``zarr.json``.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The candidate store directory.
+
+    Returns
+    -------
+    bool
+        True if ``path/zarr.json`` is a file (not a check that it is a pipeline store).
+    """
     return (Path(path) / "zarr.json").is_file()
 
 
 def missing_store_error(path: Path) -> StoreError:
-    """The error for a path that holds no store (with the fix for an interrupted overwrite)."""
+    """The error for a path that holds no store (with the fix for an interrupted overwrite).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The path given as the store, which holds none.
+
+    Returns
+    -------
+    StoreError
+        The error to raise (not raised here): naming a pending ``--overwrite`` swap beside the
+        path, a dangling symbolic link, or a path that does not exist.
+    """
     aside = pending_swap(Path(os.path.realpath(path)))
     if aside is not None:
         return StoreError(f"{path}: no store here, but an interrupted 'pipeline run "
@@ -90,7 +114,26 @@ def missing_store_error(path: Path) -> StoreError:
 
 
 def open_root(path: Path) -> tuple[zarr.Group, dict[str, Any]]:
-    """The root group and attrs of a Zarr store; StoreError if it is none or unreadable."""
+    """The root group and attrs of a Zarr store; StoreError if it is none or unreadable.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory.
+
+    Returns
+    -------
+    root : zarr.Group
+        The root group, opened read-only without consolidated metadata.
+    attrs : dict[str, Any]
+        A copy of its attributes.
+
+    Raises
+    ------
+    StoreError
+        If the path does not exist, is a file, has no ``zarr.json`` or its ``zarr.json`` cannot
+        be read.
+    """
     path = Path(path)
     if not path.exists():
         raise missing_store_error(path)
@@ -110,7 +153,25 @@ def open_root(path: Path) -> tuple[zarr.Group, dict[str, Any]]:
 
 
 def read_state(path: Path) -> StoreState:
-    """Attrs and ledger of a store; StoreError if it is not a pipeline study store."""
+    """Attrs and ledger of a store; StoreError if it is not a pipeline study store.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory.
+
+    Returns
+    -------
+    StoreState
+        Its path, root attributes, ledger (``block_writes`` (point, block), ``point_writes``
+        (point,)), ``block_size`` and the unreadable ledger entries (read as 0, not done).
+
+    Raises
+    ------
+    StoreError
+        As in `open_root`; also if the root has no ``schema_version`` / ``study_hash`` or the
+        ledger group is missing or damaged.
+    """
     path = Path(path)
     root, attrs = open_root(path)
     if "schema_version" not in attrs or "study_hash" not in attrs:
@@ -134,14 +195,39 @@ def _index(key: str) -> tuple[int, ...]:
 
 
 def check_integrity(state: StoreState, expected: list[str] | None = None) -> Damage:
-    """:func:`pipeline.study.integrity.scan` of a store whose state was read."""
+    """:func:`pipeline.study.integrity.scan` of a store whose state was read.
+
+    Parameters
+    ----------
+    state : StoreState
+        The store's state (`read_state`).
+    expected : list[str] or None, default None
+        The data variables the store must hold (missing ones are reported).
+
+    Returns
+    -------
+    Damage
+        What is missing or damaged; ``ok`` for a sound store.
+    """
     root = zarr.open_group(state.path, mode="r", use_consolidated=False)
     return scan(state.path, root, state.attrs, state.block_writes, state.point_writes,
                 expected, state.ledger_damage)
 
 
 def check_readable_schema(state: StoreState) -> None:
-    """StoreError unless this pipeline can read the store's schema (info, report, verify)."""
+    """StoreError unless this pipeline can read the store's schema (info, report, verify).
+
+    Parameters
+    ----------
+    state : StoreState
+        The store's state (`read_state`).
+
+    Raises
+    ------
+    StoreError
+        If its ``schema_version`` is not an int in [OLDEST_READABLE_SCHEMA, SCHEMA_VERSION] (the
+        message says whether a newer pipeline wrote it).
+    """
     version = state.attrs.get("schema_version")
     if not isinstance(version, int) or not OLDEST_READABLE_SCHEMA <= version <= SCHEMA_VERSION:
         newer = isinstance(version, int) and version > SCHEMA_VERSION
@@ -367,7 +453,23 @@ class StoreWriter:
 
 def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:
     """(point,) realizations each grid point of the store uses: its recorded stopping
-    decision (``stopping_realizations`` > 0), else all ``realizations``."""
+    decision (``stopping_realizations`` > 0), else all ``realizations``.
+
+    Parameters
+    ----------
+    root : zarr.Group
+        The store's root group.
+    n_points : int
+        The number of grid points.
+    realizations : int
+        The study's ``realizations`` (the cap).
+
+    Returns
+    -------
+    numpy.ndarray
+        int64, shape (point,); a point without a recorded decision (0, or no
+        ``stopping_realizations`` array at all) uses all ``realizations``.
+    """
     if "stopping_realizations" not in root:
         return np.full(n_points, realizations, dtype=np.int64)
     arr = _array(root, "stopping_realizations")
@@ -404,7 +506,19 @@ def blank_rows(specs: dict[str, VarSpec], arrays: dict[str, np.ndarray], k: int
 
 # ------------------------------------------------------------------ info
 def created_variables(path: Path) -> list[str]:
-    """The arrays the store was created with (its consolidated metadata), ledger aside."""
+    """The arrays the store was created with (its consolidated metadata), ledger aside.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory.
+
+    Returns
+    -------
+    list[str]
+        The root-level array names, sorted (arrays in subgroups such as the ledger excluded);
+        empty if the consolidated metadata cannot be read.
+    """
     try:
         meta = json.loads((Path(path) / "zarr.json").read_text())["consolidated_metadata"]
         return sorted(k for k, v in meta["metadata"].items()
