@@ -22,7 +22,24 @@ from pipeline.stats import StatisticError
 
 
 def sweep_dims(ds: xr.Dataset) -> tuple[str, ...]:
-    """Sweep dims of the store: the dims of ``critical_speed`` in front of ``realization``."""
+    """Sweep dims of the store: the dims of ``critical_speed`` in front of ``realization``.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+
+    Returns
+    -------
+    tuple[str, ...]
+        The sweep dimension names (empty without a sweep), from the first of ``critical_speed``,
+        ``frequency``, ``solver_flag`` present.
+
+    Raises
+    ------
+    StatisticError
+        If the dataset has none of these variables.
+    """
     for name in ("critical_speed", "frequency", "solver_flag"):
         if name in ds:
             dims = ds[name].dims
@@ -38,6 +55,23 @@ def completed(ds: xr.Dataset) -> xr.DataArray:
     analysis: its ``n_solves`` is positive, else its disorder factors are set) and, when the
     Dataset carries a ``realization_done`` mask (the report derives one from the store's
     block ledger), that mask says so.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+
+    Returns
+    -------
+    xarray.DataArray
+        bool, dims (sweep..., realization), named ``completed``; under a stopping rule also False
+        beyond the realizations a point uses (:func:`used_realizations`).
+
+    Raises
+    ------
+    StatisticError
+        If the dataset has neither ``frequency``, ``n_solves`` nor a ``factor_<property>``
+        variable.
     """
     if "frequency" in ds:
         done = ds["frequency"].notnull().all("mode")
@@ -60,7 +94,18 @@ def completed(ds: xr.Dataset) -> xr.DataArray:
 
 def used_realizations(ds: xr.Dataset) -> xr.DataArray | None:
     """(sweep...) realizations each grid point uses under the study's stopping rule (its
-    ``stopping_realizations``, the full count while undecided); None without a rule."""
+    ``stopping_realizations``, the full count while undecided); None without a rule.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+
+    Returns
+    -------
+    xarray.DataArray or None
+        Integer counts, dims (sweep...); None if the store has no ``stopping_realizations``.
+    """
     if "stopping_realizations" not in ds:
         return None
     n = ds["stopping_realizations"]
@@ -68,7 +113,21 @@ def used_realizations(ds: xr.Dataset) -> xr.DataArray | None:
 
 
 def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
-    """Completed realizations whose critical-speed search did not fail (solver_flag bit 2)."""
+    """Completed realizations whose critical-speed search did not fail (solver_flag bit 2).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+    done : xarray.DataArray
+        bool (sweep..., realization), e.g. :func:`completed`.
+
+    Returns
+    -------
+    xarray.DataArray
+        ``done`` and ``solver_flag & SolverFlag.STABILITY_INVALID`` (the value 2) is 0, i.e. the
+        realization's stability values are not NaN; ``done`` itself without ``solver_flag``.
+    """
     if "solver_flag" not in ds:
         return done
     return done & ((ds["solver_flag"].astype(int) & 2) == 0)
@@ -83,7 +142,28 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
     Dataset has one (written realizations, flagged or not), else :func:`completed`.
     ``stopping_points`` / ``stopping_stopped_early`` / ``stopping_target_met``: grid points
     with a stopping rule, those stopped before the maximum, those whose target was met (None
-    without a rule)."""
+    without a rule).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+    block_writes : ArrayLike or None, default None
+        The ledger's ``block_writes`` (point, block); nonzero = written.
+
+    Returns
+    -------
+    dict[str, int | None]
+        Keys ``realizations_done``, ``realizations_planned``, ``realizations_flagged``,
+        ``blocks_done``, ``blocks_planned`` (None without ``block_writes``), ``stopping_points``,
+        ``stopping_stopped_early``, ``stopping_target_met`` (None without a stopping rule).
+
+    Raises
+    ------
+    StatisticError
+        From :func:`completed` / :func:`sweep_dims` for a dataset without per-realization
+        variables.
+    """
     written = (ds["realization_done"].astype(bool) if "realization_done" in ds
                else completed(ds))
     flagged = 0
@@ -112,7 +192,19 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
 
 
 def study_attrs(ds: xr.Dataset) -> dict[str, Any]:
-    """The resolved study stored in the root attrs (a JSON string or a mapping), or {}."""
+    """The resolved study stored in the root attrs (a JSON string or a mapping), or {}.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+
+    Returns
+    -------
+    dict[str, Any]
+        The decoded study; ``{"text": raw}`` if the attribute is a string that is not JSON; {}
+        if it is absent or neither a string nor a mapping.
+    """
     raw = ds.attrs.get("study", {})
     if isinstance(raw, str):
         try:
@@ -134,7 +226,19 @@ def _json_attr(ds: xr.Dataset, key: str) -> Any:
 
 def store_scales(ds: xr.Dataset) -> Scales:
     """SI scales of the store: a ``scales`` root attr, else those of the first ordered train
-    (root attr ``ordered_trains``), else the paper's (``TrainParameters.paper().scales``)."""
+    (root attr ``ordered_trains``), else the paper's (``TrainParameters.paper().scales``).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+
+    Returns
+    -------
+    Scales
+        car_radius (m), k_ref (N/m), mass_per_length (kg/m); keys missing from the stored
+        mapping take the ``Scales`` defaults.
+    """
     scales = _json_attr(ds, "scales")
     trains = _json_attr(ds, "ordered_trains")
     if scales is None and isinstance(trains, list) and trains and isinstance(trains[0], Mapping):
@@ -147,12 +251,42 @@ def store_scales(ds: xr.Dataset) -> Scales:
 
 
 def kmh_per_u(ds: xr.Dataset) -> float:
-    """km/h per unit of dimensionless u (:func:`store_scales`)."""
+    """km/h per unit of dimensionless u (:func:`store_scales`).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+
+    Returns
+    -------
+    float
+        The factor converting dimensionless speeds u to km/h.
+    """
     return float(store_scales(ds).u_to_kmh(1.0))
 
 
 def measure(ds: xr.Dataset, name: str) -> xr.DataArray:
-    """A per-mode measure from the store, ``gamma_n`` derived as gamma times the car count."""
+    """A per-mode measure from the store, ``gamma_n`` derived as gamma times the car count.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+    name : str
+        A variable of the store (e.g. ``participation_ratio``, ``localization_factor``, ``mac``)
+        or ``"gamma_n"``.
+
+    Returns
+    -------
+    xarray.DataArray
+        The variable, dims as stored (sweep..., realization, mode); NaN where not computed.
+
+    Raises
+    ------
+    StatisticError
+        If ``name`` is neither ``gamma_n`` nor a variable of the dataset.
+    """
     if name == "gamma_n":
         return ds["localization_factor"] * ds.sizes["car"]
     if name not in ds:

@@ -27,7 +27,19 @@ class Ledger:
 
 
 def read_ledger(path: Path) -> Ledger | None:
-    """The engine's ledger (``pipeline.study.read_state``), or None for a store without one."""
+    """The engine's ledger (``pipeline.study.read_state``), or None for a store without one.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory.
+
+    Returns
+    -------
+    Ledger or None
+        ``block_writes`` (point, block) and ``block_size``; None if the path is not a readable
+        pipeline store (any StoreError is swallowed).
+    """
     try:
         state = read_state(path)
     except StoreError:
@@ -36,7 +48,20 @@ def read_ledger(path: Path) -> Ledger | None:
 
 
 def realization_mask(ds: xr.Dataset, ledger: Ledger) -> xr.DataArray:
-    """(sweep..., realization) True where the ledger marks the realization's block written."""
+    """(sweep..., realization) True where the ledger marks the realization's block written.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store opened as a Dataset.
+    ledger : Ledger
+        Its ledger (`read_ledger`).
+
+    Returns
+    -------
+    xarray.DataArray
+        bool, dims (sweep..., realization).
+    """
     sweep = sweep_dims(ds)
     shape = tuple(ds.sizes[d] for d in sweep)
     n_real = ds.sizes["realization"]
@@ -86,7 +111,25 @@ def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger]:
 
 
 def point_index(ds: xr.Dataset, point: Mapping[str, Any]) -> int:
-    """Flat (C-order) index of a sweep point given as {dim: coordinate value}."""
+    """Flat (C-order) index of a sweep point given as {dim: coordinate value}.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store opened as a Dataset.
+    point : Mapping[str, Any]
+        Sweep dimension -> coordinate value; a sweep dimension not given takes its *last* index.
+
+    Returns
+    -------
+    int
+        The flat index; 0 for a store without a sweep.
+
+    Raises
+    ------
+    ValueError
+        If a given value is not a coordinate of its dimension.
+    """
     sweep = sweep_dims(ds)
     if not sweep:
         return 0
@@ -120,7 +163,25 @@ def store_model(ds: xr.Dataset) -> Model[Any]:
 
 
 def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> Any:
-    """The ordered model (train) of a sweep point, from the root attr ``ordered_trains``."""
+    """The ordered model (train) of a sweep point, from the root attr ``ordered_trains``.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store opened as a Dataset.
+    point : Mapping[str, Any]
+        The sweep point, as in `point_index` ({} without a sweep).
+
+    Returns
+    -------
+    Any
+        The model's parameters (a ``TrainParameters`` for the trains).
+
+    Raises
+    ------
+    KeyError
+        If the root attrs hold no ``ordered_trains`` list.
+    """
     trains = ds.attrs.get("ordered_trains")
     if isinstance(trains, str):
         trains = json.loads(trains)
@@ -132,7 +193,29 @@ def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> Any:
 def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization: int
                            ) -> Any:
     """One disordered model (train): the ordered one times the stored ``factor_<property>``
-    draws (the store's disorder model, root attr ``disorder_model``)."""
+    draws (the store's disorder model, root attr ``disorder_model``).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store opened as a Dataset.
+    point : Mapping[str, Any]
+        The sweep point, as in `point_index`.
+    realization : int
+        The realization's position along ``realization``.
+
+    Returns
+    -------
+    Any
+        The disordered parameters (validated by ``replace``).
+
+    Raises
+    ------
+    KeyError
+        If the root attrs hold no ordered trains.
+    ParameterError
+        If a factor is NaN (an unwritten realization) or makes a field leave its range.
+    """
     base: Parameters = ordered_parameters(ds, point)
     sel = {d: v for d, v in point.items() if d in ds.dims}
     changes = {}

@@ -66,7 +66,18 @@ DEFAULT_BINS: dict[str, FloatArray] = {
 
 
 def n_cars(ds: xr.Dataset) -> int | None:
-    """The store's number of cars (its ``car`` dim), None without one."""
+    """The store's number of cars (its ``car`` dim), None without one.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store opened as a Dataset.
+
+    Returns
+    -------
+    int or None
+        The size of the ``car`` dimension.
+    """
     return int(ds.sizes["car"]) if "car" in ds.sizes else None
 
 
@@ -123,6 +134,30 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
     ``instability_count`` / ``instability_fraction`` (instability_kind, onset_mode).
     ``n_completed`` counts the realizations used. Lazy on dask-backed input except the
     onset-mode coordinate, which needs the largest stored onset mode.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store opened as a Dataset (numpy- or dask-backed).
+    confidence : float, default CONFIDENCE (0.95)
+        Two-sided level of every interval, in (0, 1).
+    quantiles : Sequence[float], default QUANTILES (0.05, 0.25, 0.5, 0.75, 0.95)
+        Probabilities of the ``<m>_quantile`` variables.
+    bins : Mapping[str, ArrayLike] or None, default None
+        Bin edges per quantity, overriding ``DEFAULT_BINS`` for the densities.
+    ci_method : {"t", "bootstrap"}, default "t"
+        Interval of the means: Student t, or BCa bootstrap.
+
+    Returns
+    -------
+    xarray.Dataset
+        The statistics above, dims (sweep..., [mode], ...) without ``realization``; incomplete
+        realizations (:func:`completed`) are left out, NaN where nothing is left.
+
+    Raises
+    ------
+    StatisticError
+        For an unknown ``ci_method`` or ``confidence`` outside (0, 1).
     """
     if ci_method not in ("t", "bootstrap"):
         raise StatisticError(f"ci_method: must be 't' or 'bootstrap', got {ci_method!r}")
