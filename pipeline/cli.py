@@ -41,6 +41,13 @@ def _non_negative(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``argparse`` parser of the ``pipeline`` command and its subcommands.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        With subcommands run, info, validate, report, verify, table2 and regime-map.
+    """
     parser = argparse.ArgumentParser(
         prog="pipeline",
         description="Monte Carlo studies of mode localization and flutter in disordered trains.")
@@ -265,7 +272,20 @@ _COMMANDS = {"run": _cmd_run, "info": _cmd_info, "validate": _cmd_validate,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``pipeline`` console script; returns the exit status."""
+    """Entry point of the ``pipeline`` console script; returns the exit status.
+
+    Parameters
+    ----------
+    argv : Sequence[str] or None, default None
+        The arguments after the program name; None reads ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        0 (success), 1 (a run failed, or the file system refused something), 2 (invalid study,
+        parameters, store or usage) or 130 (interrupted); the error is printed to stderr.
+        ``argparse`` itself exits with status 2 on bad arguments.
+    """
     args = build_parser().parse_args(argv)
     from pipeline.model.parameters import ParameterError
     from pipeline.study.config import StudyError

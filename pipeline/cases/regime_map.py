@@ -49,7 +49,20 @@ def effective_coupling(omega_1: ArrayLike, omega_2: ArrayLike, n_cars: int) -> F
     Near the bottom of its pass band the ordered train (free ends) has
     omega_n^2 = omega_0^2 [1 + 2 R (1 - cos(n pi / N))], n = 0, 1, ...; so
     R = (omega_2^2 - omega_1^2) / (omega_1^2 2 (1 - cos(pi / N))). For weak couplers
-    R = k_eta / (k_f + k_b)."""
+    R = k_eta / (k_f + k_b).
+
+    Parameters
+    ----------
+    omega_1, omega_2 : ArrayLike
+        Angular frequencies (dimensionless) of the ordered train's modes 1 and 2; broadcast.
+    n_cars : int
+        N.
+
+    Returns
+    -------
+    FloatArray
+        R (dimensionless), of the broadcast shape.
+    """
     w1 = np.asarray(omega_1, dtype=float)
     w2 = np.asarray(omega_2, dtype=float)
     return np.asarray((w2**2 - w1**2) / (w1**2 * 2.0 * (1.0 - np.cos(np.pi / n_cars))))
@@ -170,7 +183,23 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
 def transition(sigma: ArrayLike, p: ArrayLike, level: float = 0.5) -> FloatArray:
     """Per column of ``p`` (disorder, coupling): the sigma where P(strong) first reaches
     ``level`` going up in sigma, by linear interpolation in log sigma (NaN if never crossed
-    inside the grid; the grid's first sigma if already above)."""
+    inside the grid, and also NaN if already at or above it at the grid's first sigma).
+
+    Parameters
+    ----------
+    sigma : ArrayLike
+        The disorder strengths, increasing and > 0, shape (n_sigma,).
+    p : ArrayLike
+        P(strong), shape (n_sigma, n_coupling).
+    level : float, default 0.5
+        The probability to reach.
+
+    Returns
+    -------
+    FloatArray
+        sigma_c per coupling column, shape (n_coupling,); NaN where the column never crosses
+        ``level`` inside the grid or is already at or above it at the first sigma.
+    """
     s = np.log(np.asarray(sigma, dtype=float))
     P = np.asarray(p, dtype=float)
     out = np.full(P.shape[1], np.nan)
@@ -200,7 +229,20 @@ def _grid(title: str, t: xr.Dataset, values: FloatArray, fmt: str) -> list[str]:
 
 
 def format_regime_map(t: xr.Dataset) -> str:
-    """The maps (rows: coupling, columns: disorder) and the transition per coupling."""
+    """The maps (rows: coupling, columns: disorder) and the transition per coupling.
+
+    Parameters
+    ----------
+    t : xarray.Dataset
+        :func:`regime_table` of a (disorder x coupling) sweep store.
+
+    Returns
+    -------
+    str
+        Multi-line text: the header, the grids of P(strong) (mode 1 and the Table 2 rule), mean
+        gamma N and (when computed) the chain's gamma N, the transition sigma_c per coupling,
+        and the paper's train's cell when it lies on the grid.
+    """
     xd, yd = t.attrs["disorder_dim"], t.attrs["coupling_dim"]
     model = t.attrs.get("model", "")
     n = np.asarray(t["n"].values)
@@ -252,7 +294,21 @@ def _paper_coupling(t: xr.Dataset) -> float:
 
 
 def paper_cell(t: xr.Dataset) -> tuple[int | None, int | None]:
-    """Grid indices of the paper's train (nearest in log), or None when off the grid."""
+    """Grid indices of the paper's train (nearest in log), or None when off the grid.
+
+    Parameters
+    ----------
+    t : xarray.Dataset
+        :func:`regime_table` of a (disorder x coupling) sweep store.
+
+    Returns
+    -------
+    i, j : int or None
+        Indices along the disorder and the coupling dims; ``i`` None unless a disorder value lies
+        within 1 % (in log) of the paper's sigma = 0.1 / sqrt(12); ``j`` None unless a coupling
+        value lies within 1 % of the paper's (the largest one for the rigid-joint limit, inf),
+        or when the model has no paper value for the coupling field.
+    """
     xd, yd = t.attrs["disorder_dim"], t.attrs["coupling_dim"]
     xs = np.asarray(t[xd].values, dtype=float)
     ys = np.asarray(t[yd].values, dtype=float)

@@ -86,6 +86,22 @@ class Cell:
 
 
 def study_path(model: str, column: str, study_dir: Path | None = None) -> Path:
+    """The shipped study file of one cell of Table 2: ``<model>_<column>.toml``.
+
+    Parameters
+    ----------
+    model : str
+        ``"LTB"`` or ``"LEB"`` (lower-cased in the file name).
+    column : str
+        A key of ``COLUMNS`` (e.g. ``"m_local"``).
+    study_dir : pathlib.Path or None, default None
+        Directory of the study files; None means the package's ``table2_studies``.
+
+    Returns
+    -------
+    pathlib.Path
+        The path (not checked to exist).
+    """
     return (study_dir or STUDY_DIR) / f"{model.lower()}_{column}.toml"
 
 
@@ -151,6 +167,31 @@ def run_table2(realizations: int | None = None, *, workers: int = 0,
     LocalCluster of N single-threaded workers for all studies. A store already holding the
     same study is resumed; one holding another study (e.g. another realization count) is
     replaced.
+
+    Parameters
+    ----------
+    realizations : int or None, default None
+        Realizations per distributed cell; None keeps the study files'.
+    workers : int, default 0
+        0: in this process; N > 0: a local cluster of N single-threaded workers.
+    store_dir : str or pathlib.Path, default "results/table2"
+        Directory of the ten stores (``<study name>.zarr``).
+    study_dir : str, pathlib.Path or None, default None
+        Directory of the study files; None means the shipped ones.
+    progress : bool, default False
+        Show the engine's progress bars.
+
+    Returns
+    -------
+    list[Cell]
+        The ten cells, LTB row first, columns in the order of ``COLUMNS``.
+
+    Raises
+    ------
+    StudyError
+        If a study file is missing or invalid.
+    RunError
+        If a block fails.
     """
     from pipeline.study import StoreError, read_study_file, resolve_study, run_study
 
@@ -177,7 +218,19 @@ def run_table2(realizations: int | None = None, *, workers: int = 0,
 
 def format_table2(cells: Sequence[Cell]) -> str:
     """The paper's Table 2 layout, each cell 'ML'/'no' with P(strong) and its 95% Wilson CI,
-    followed by the paper's verdicts and the realization counts."""
+    followed by the paper's verdicts and the realization counts.
+
+    Parameters
+    ----------
+    cells : Sequence[Cell]
+        Cells (e.g. from `run_table2`); missing ones are shown as "-".
+
+    Returns
+    -------
+    str
+        Multi-line text: the legend, the measured rows, the paper's rows, the realization counts
+        and the number of cells agreeing with the paper.
+    """
     by = {(c.model, c.column): c for c in cells}
     width = 32
     head = "imperfection | " + " | ".join(f"{h:<{width}}" for _, h in COLUMNS)

@@ -23,20 +23,61 @@ class FigureUnavailable(results.DataUnavailable):
 
 
 def need(ds: xr.Dataset, *names: str) -> None:
-    """FigureUnavailable unless every variable in ``names`` is in ``ds``."""
+    """FigureUnavailable unless every variable in ``names`` is in ``ds``.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        The store (or summary) the figure draws from.
+    *names : str
+        The variables the figure needs.
+
+    Raises
+    ------
+    FigureUnavailable
+        Naming the missing variables (the report then leaves the figure out).
+    """
     missing = [n for n in names if n not in ds]
     if missing:
         raise FigureUnavailable(f"the store has no {', '.join(missing)}")
 
 
 def mode_color(mode: int) -> str:
-    """The colour of a mode (1-based), the same in every figure."""
+    """The colour of a mode (1-based), the same in every figure.
+
+    Parameters
+    ----------
+    mode : int
+        The mode number, 1-based; wraps around the ``MODE_COLORS`` cycle of ten.
+
+    Returns
+    -------
+    str
+        A hex colour.
+    """
     return MODE_COLORS[(int(mode) - 1) % len(MODE_COLORS)]
 
 
 def new_axes(n: int = 1, *, ncols: int = 1, figsize: tuple[float, float] | None = None,
              sharex: bool = False) -> list[Axes]:
-    """``n`` axes on a fresh (pyplot-free) Figure, row-major."""
+    """``n`` axes on a fresh (pyplot-free) Figure, row-major.
+
+    Parameters
+    ----------
+    n : int, default 1
+        Number of axes.
+    ncols : int, default 1
+        Columns of the grid; rows = ceil(n / ncols), unused cells removed.
+    figsize : tuple[float, float] or None, default None
+        Figure size in inches; None gives (6.4 ncols, 3.2 nrows).
+    sharex : bool, default False
+        Share the x axis.
+
+    Returns
+    -------
+    list[Axes]
+        The ``n`` axes of a new constrained-layout ``Figure``.
+    """
     nrows = int(np.ceil(n / ncols))
     fig = Figure(figsize=figsize or (6.4 * ncols, 3.2 * nrows), layout="constrained")
     axs = fig.subplots(nrows, ncols, sharex=sharex, squeeze=False).ravel().tolist()
@@ -46,7 +87,27 @@ def new_axes(n: int = 1, *, ncols: int = 1, figsize: tuple[float, float] | None 
 
 
 def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]:
-    """The caller's axes (one or a sequence of ``n``), or ``n`` new ones."""
+    """The caller's axes (one or a sequence of ``n``), or ``n`` new ones.
+
+    Parameters
+    ----------
+    ax : Axes, Sequence[Axes] or None
+        The caller's axes, or None for new ones.
+    n : int
+        The number of axes the figure draws on.
+    **kw : Any
+        Passed to `new_axes` when ``ax`` is None.
+
+    Returns
+    -------
+    list[Axes]
+        ``n`` axes.
+
+    Raises
+    ------
+    ValueError
+        If the caller gave a number of axes other than ``n``.
+    """
     if ax is None:
         return new_axes(n, **kw)
     axs = [ax] if isinstance(ax, Axes) else list(ax)
@@ -57,7 +118,20 @@ def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]
 
 def tick_labels(n: int, max_labels: int = 20) -> list[int]:
     """1-based positions to label among ``n`` cars or modes: all of them up to
-    ``max_labels``, else 1 and the multiples of a round step (1, 2, 5 x 10^k)."""
+    ``max_labels``, else 1 and the multiples of a round step (1, 2, 5 x 10^k).
+
+    Parameters
+    ----------
+    n : int
+        Number of cars or modes.
+    max_labels : int, default 20
+        Most labels wanted.
+
+    Returns
+    -------
+    list[int]
+        The positions to label, increasing, starting at 1.
+    """
     if n <= max_labels:
         return list(range(1, n + 1))
     step = next(s * 10**k for k in range(12) for s in (1, 2, 5) if n / (s * 10**k) <= max_labels)
@@ -65,14 +139,42 @@ def tick_labels(n: int, max_labels: int = 20) -> list[int]:
 
 
 def point_label(point: Mapping[str, Any]) -> str:
-    """'dim = value, ...' of a sweep point."""
+    """'dim = value, ...' of a sweep point.
+
+    Parameters
+    ----------
+    point : Mapping[str, Any]
+        Sweep dimension -> value; numbers are formatted with ``:g``.
+
+    Returns
+    -------
+    str
+        E.g. ``"delta_max = 0.1, n_cars = 16"``; empty for {}.
+    """
     return ", ".join(f"{k} = {v:g}" if isinstance(v, int | float | np.number) else f"{k} = {v}"
                      for k, v in point.items())
 
 
 def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train speed U (km/h)"
              ) -> Any:
-    """A secondary axis showing dimensionless speeds in km/h."""
+    """A secondary axis showing dimensionless speeds in km/h.
+
+    Parameters
+    ----------
+    ax : Axes
+        Axes whose x (or y) data are dimensionless speeds u.
+    factor : float
+        km/h per unit of u (:func:`pipeline.results.kmh_per_u`).
+    which : str, default "x"
+        ``"x"`` for a secondary x axis on top, anything else for a secondary y axis on the right.
+    label : str, default "train speed U (km/h)"
+        The secondary axis' label.
+
+    Returns
+    -------
+    Any
+        The secondary axis.
+    """
     fns = (lambda u: np.asarray(u) * factor, lambda k: np.asarray(k) / factor)
     sec = ax.secondary_xaxis("top", functions=fns) if which == "x" else ax.secondary_yaxis(
         "right", functions=fns)

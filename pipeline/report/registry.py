@@ -96,17 +96,50 @@ class ReportFigure:
 
 
 def has_flow(ctx: FigureContext) -> bool:
-    """Whether the store's model has flow (figures of u > 0 apply only then)."""
+    """Whether the store's model has flow (figures of u > 0 apply only then).
+
+    Parameters
+    ----------
+    ctx : FigureContext
+        The report's context.
+
+    Returns
+    -------
+    bool
+        ``has_flow`` of the store's model.
+    """
     return results.store_model(ctx.ds).has_flow
 
 
 def store_data(ctx: FigureContext) -> xr.Dataset:
-    """The data of figures that draw straight from the store."""
+    """The data of figures that draw straight from the store.
+
+    Parameters
+    ----------
+    ctx : FigureContext
+        The report's context.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``ctx.ds``.
+    """
     return ctx.ds
 
 
 def summary_data(ctx: FigureContext) -> xr.Dataset:
-    """The data of figures that draw the ensemble summary."""
+    """The data of figures that draw the ensemble summary.
+
+    Parameters
+    ----------
+    ctx : FigureContext
+        The report's context.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``ctx.summary``.
+    """
     return ctx.summary
 
 

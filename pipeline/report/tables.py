@@ -54,7 +54,23 @@ def _pick(summary: xr.Dataset, key: str) -> xr.DataArray | None:
 
 def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
     """One row per (sweep point, statistic, mode): estimate, CI, units and the physical value
-    (u in km/h, omega in Hz) where one exists. Modes are blank for train-level statistics."""
+    (u in km/h, omega in Hz) where one exists. Modes are blank for train-level statistics.
+
+    Parameters
+    ----------
+    summary : xarray.Dataset
+        :func:`pipeline.results.summarize` of the store.
+    ds : xarray.Dataset
+        The store (for its sweep dims and SI scales).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns: the sweep dims, ``statistic``, ``mode`` (nullable Int64), ``estimate``,
+        ``ci_lower``, ``ci_upper``, ``units``, ``physical_estimate``, ``physical_ci_lower``,
+        ``physical_ci_upper``, ``physical_units`` (NaN where there is none); empty if the summary
+        holds none of the statistics.
+    """
     scales = results.store_scales(ds)
     conv = {"kmh": (lambda v: scales.u_to_kmh(v), "km/h"),
             "hz": (lambda v: scales.omega_to_hz(v), "Hz")}
@@ -95,7 +111,19 @@ def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
 
 
 def instability_table(summary: xr.Dataset) -> pd.DataFrame:
-    """Counts and fractions of the first instability per kind and onset mode (non-zero rows)."""
+    """Counts and fractions of the first instability per kind and onset mode (non-zero rows).
+
+    Parameters
+    ----------
+    summary : xarray.Dataset
+        :func:`pipeline.results.summarize` of the store.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns: the sweep dims, ``instability_kind``, ``onset_mode``, ``count``, ``fraction``;
+        empty without ``instability_count`` in the summary.
+    """
     if "instability_count" not in summary:
         return pd.DataFrame()
     c = summary["instability_count"].to_dataframe(name="count").reset_index()
@@ -105,7 +133,19 @@ def instability_table(summary: xr.Dataset) -> pd.DataFrame:
 
 
 def quantile_table(summary: xr.Dataset) -> pd.DataFrame:
-    """Quantiles of every per-mode measure, one column per quantile level."""
+    """Quantiles of every per-mode measure, one column per quantile level.
+
+    Parameters
+    ----------
+    summary : xarray.Dataset
+        :func:`pipeline.results.summarize` of the store.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (sweep point, mode, measure), one column ``q<percent>`` per quantile level
+        (e.g. ``q5``, ``q50``); empty if the summary has no ``<measure>_quantile``.
+    """
     frames = []
     for name in results.MEASURES:
         key = f"{name}_quantile"
@@ -124,7 +164,21 @@ def quantile_table(summary: xr.Dataset) -> pd.DataFrame:
 
 
 def format_value(v: Any, digits: int = 4) -> str:
-    """Short text for a number in the HTML table."""
+    """Short text for a number in the HTML table.
+
+    Parameters
+    ----------
+    v : Any
+        A number (or anything else, shown with ``str``).
+    digits : int, default 4
+        Significant digits of a non-integer.
+
+    Returns
+    -------
+    str
+        "" for None, NA or NaN; "> u_max" for +inf (no onset in the range), "-inf"; integers
+        below 10^6 without decimals.
+    """
     if v is None or v is pd.NA:
         return ""
     try:

@@ -112,12 +112,34 @@ def fig_regime_map(summary: xr.Dataset, ax: Axes | None = None, *,
 
 
 def has_sweep(ctx: FigureContext) -> bool:
-    """Regime maps are part of the report of a store with sweep dims."""
+    """Regime maps are part of the report of a store with sweep dims.
+
+    Parameters
+    ----------
+    ctx : FigureContext
+        The report's context.
+
+    Returns
+    -------
+    bool
+        True if the store has at least one sweep dimension.
+    """
     return bool(results.sweep_dims(ctx.ds))
 
 
 def caption(ctx: FigureContext) -> str:
-    """The caption of the regime maps: mode 1 over the sweep dims."""
+    """The caption of the regime maps: mode 1 over the sweep dims.
+
+    Parameters
+    ----------
+    ctx : FigureContext
+        The report's context (with at least one sweep dimension).
+
+    Returns
+    -------
+    str
+        E.g. ``"Mode 1 over the sweep (delta_max × n_cars)."``.
+    """
     sweep = results.sweep_dims(ctx.ds)
     return ("Mode 1 over the sweep" + (f" ({sweep[0]} × {sweep[1]})" if len(sweep) > 1
                                        else f" ({sweep[0]})") + ".")
