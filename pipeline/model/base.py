@@ -127,7 +127,19 @@ class TrainBatch(Generic[P]):
         return self.base.n_sites
 
     def member(self, i: int) -> P:
-        """Member ``i`` as validated parameters."""
+        """Member ``i`` as validated parameters.
+
+        Parameters
+        ----------
+        i : int
+            The member's index along the batch axis, 0 .. B - 1.
+
+        Returns
+        -------
+        P
+            ``base`` with member ``i``'s per-site and per-coupler fields (re-validated by
+            ``replace``).
+        """
         out: P = self.base.replace(**{k: v[i] for k, v in self.arrays.items()})
         return out
 
@@ -149,7 +161,19 @@ class MatrixParts:
     K2: FloatArray
 
     def at(self, u: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(M, C, K) at speed(s) u; u scalar or broadcastable against the batch axis."""
+        """(M, C, K) at speed(s) u; u scalar or broadcastable against the batch axis.
+
+        Parameters
+        ----------
+        u : Any
+            Dimensionless flow speed: a scalar, or an array of speeds broadcasting against
+            the parts' leading axes (each speed gets a trailing (n, n)).
+
+        Returns
+        -------
+        M, C, K : FloatArray
+            The matrices, of the broadcast shape (..., n, n); M is a broadcast view.
+        """
         u = np.asarray(u, dtype=float)
         uu = u.reshape(u.shape + (1, 1)) if u.ndim else u
         C = self.C0 + uu * self.C1
@@ -158,7 +182,18 @@ class MatrixParts:
         return M, C, K
 
     def project(self, T: FloatArray) -> MatrixParts:
-        """Reduced parts T^T X T (T: (n, r) or (B, n, r))."""
+        """Reduced parts T^T X T (T: (n, r) or (B, n, r)).
+
+        Parameters
+        ----------
+        T : FloatArray
+            The constraint basis, (n, r) or (B, n, r).
+
+        Returns
+        -------
+        MatrixParts
+            The reduced parts, (B, r, r) each.
+        """
         Tt = np.swapaxes(T, -1, -2)
         return MatrixParts(*(Tt @ X @ T for X in (self.M, self.C0, self.C1, self.K0, self.K2)))
 
@@ -199,11 +234,43 @@ class TransferCell(ABC):
 
     @abstractmethod
     def nominal(self, params: Any) -> dict[str, float]:
-        """The nominal cell of a uniform ordered model (ValueError if it is not uniform)."""
+        """The nominal cell of a uniform ordered model (ValueError if it is not uniform).
+
+        Parameters
+        ----------
+        params : Any
+            The model's ordered parameters.
+
+        Returns
+        -------
+        dict[str, float]
+            The cell's nominal values, by name.
+
+        Raises
+        ------
+        ValueError
+            If a field in ``uniform_fields`` varies along the model.
+        """
 
     @abstractmethod
     def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
-        """A nominal cell given as a mapping, checked (ValueError naming missing keys)."""
+        """A nominal cell given as a mapping, checked (ValueError naming missing keys).
+
+        Parameters
+        ----------
+        cell : Mapping[str, Any]
+            The nominal values, by name.
+
+        Returns
+        -------
+        dict[str, float]
+            The checked nominal cell.
+
+        Raises
+        ------
+        ValueError
+            Naming the missing keys.
+        """
 
     @abstractmethod
     def matrices(self, nominal: Mapping[str, float], omega: FloatArray,
@@ -212,6 +279,20 @@ class TransferCell(ABC):
 
         ``omega`` broadcasts against the factors; ``factors`` has an array (1 + delta) for
         every name in ``properties``, all of one shape.
+
+        Parameters
+        ----------
+        nominal : Mapping[str, float]
+            The nominal cell (:meth:`nominal` or :meth:`from_mapping`).
+        omega : FloatArray
+            Angular frequencies (dimensionless), broadcasting against the factors.
+        factors : Mapping[str, FloatArray]
+            Name -> factor 1 + delta for every name in ``properties``.
+
+        Returns
+        -------
+        FloatArray
+            Shape (broadcast shape) + (d, d).
         """
 
     def study_properties(self, properties: Sequence[str]) -> tuple[str, ...]:
@@ -238,13 +319,64 @@ class NoCell(TransferCell):
                           "infinite chain")
 
     def nominal(self, params: Any) -> dict[str, float]:
+        """Refused: this model has no transfer-matrix cell.
+
+        Parameters
+        ----------
+        params : Any
+            Ignored.
+
+        Returns
+        -------
+        dict[str, float]
+            Never returns.
+
+        Raises
+        ------
+        ValueError
+            Always ("this model declares no transfer-matrix cell, so it has no infinite chain").
+        """
         raise self._refuse()
 
     def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
+        """Refused: this model has no transfer-matrix cell.
+
+        Parameters
+        ----------
+        cell : Mapping[str, Any]
+            Ignored.
+
+        Returns
+        -------
+        dict[str, float]
+            Never returns.
+
+        Raises
+        ------
+        ValueError
+            Always ("this model declares no transfer-matrix cell, so it has no infinite chain").
+        """
         raise self._refuse()
 
     def matrices(self, nominal: Mapping[str, float], omega: FloatArray,
                  factors: Mapping[str, FloatArray]) -> FloatArray:
+        """Refused: this model has no transfer-matrix cell.
+
+        Parameters
+        ----------
+        nominal, omega, factors
+            Ignored.
+
+        Returns
+        -------
+        FloatArray
+            Never returns.
+
+        Raises
+        ------
+        ValueError
+            Always ("this model declares no transfer-matrix cell, so it has no infinite chain").
+        """
         raise self._refuse()
 
 
@@ -428,11 +560,34 @@ class Model(ABC, Generic[P]):
 
     @abstractmethod
     def n_dof(self, params: P) -> int:
-        """Degrees of freedom the solvers see (after the constraint)."""
+        """Degrees of freedom the solvers see (after the constraint).
+
+        Parameters
+        ----------
+        params : P
+            The model's parameters.
+
+        Returns
+        -------
+        int
+            The number of DOFs (the train: N + 1 with rigid joints, else 2N).
+        """
 
     @abstractmethod
     def site_map(self, batch: TrainBatch[P]) -> SiteMap:
-        """How the batch's mode shapes map to site displacements."""
+        """How the batch's mode shapes map to site displacements.
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations.
+
+        Returns
+        -------
+        SiteMap
+            Callable mapping (..., n_full, n_modes) shapes to (..., n_modes, N, 2) site
+            displacements.
+        """
 
     def u_to_kmh(self, params: P, u: ArrayLike) -> FloatArray:
         """Dimensionless flow speed to km/h (NaN for a model without an SI speed scale).

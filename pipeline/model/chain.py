@@ -127,21 +127,78 @@ class ChainParameters:
         return self.n_sites
 
     def replace(self, **changes: Any) -> ChainParameters:
-        """``dataclasses.replace`` (re-validates)."""
+        """``dataclasses.replace`` (re-validates).
+
+        Parameters
+        ----------
+        **changes : Any
+            Field name -> new value (``mass``, ``k``: one per site; ``k_c``: one per coupler).
+
+        Returns
+        -------
+        ChainParameters
+            A new, validated chain.
+
+        Raises
+        ------
+        ParameterError
+            For a value of the wrong length or outside its range.
+        """
         return dataclasses.replace(self, **changes)
 
     def as_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict of all fields."""
+        """Plain JSON-able dict of all fields.
+
+        Returns
+        -------
+        dict[str, Any]
+            Field name -> value, arrays as lists; the input of `from_dict`.
+        """
         return {f.name: (v.tolist() if isinstance(v := getattr(self, f.name), np.ndarray)
                          else v) for f in dataclasses.fields(self)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ChainParameters:
+        """A chain from its :meth:`as_dict` form.
+
+        Parameters
+        ----------
+        data : Mapping[str, Any]
+            Field name -> value.
+
+        Returns
+        -------
+        ChainParameters
+            The validated chain.
+
+        Raises
+        ------
+        ParameterError
+            For a value of the wrong length or outside its range.
+        """
         return cls(**dict(data))
 
     @classmethod
     def uniform(cls, n_sites: int, coupling: float = 1.0) -> ChainParameters:
-        """The preset: unit masses on unit ground springs, coupling springs k_c = R."""
+        """The preset: unit masses on unit ground springs, coupling springs k_c = R.
+
+        Parameters
+        ----------
+        n_sites : int
+            N, at least 2.
+        coupling : float, default 1.0
+            R = k_c / k.
+
+        Returns
+        -------
+        ChainParameters
+            mass = k = 1 on every site, k_c = R on every coupler.
+
+        Raises
+        ------
+        ParameterError
+            For ``n_sites`` < 2.
+        """
         if int(n_sites) < 2:
             raise ParameterError(f"n_cars: a chain needs >= 2 sites, got {n_sites}")
         n = int(n_sites)
@@ -168,6 +225,23 @@ class ChainCell(TransferCell):
     uniform_fields = ("mass", "k", "k_c")
 
     def nominal(self, params: Any) -> dict[str, float]:
+        """The nominal cell of a uniform ordered chain.
+
+        Parameters
+        ----------
+        params : Any
+            The ordered chain (``ChainParameters``).
+
+        Returns
+        -------
+        dict[str, float]
+            ``mass``, ``k``, ``k_c`` of the first site and coupler.
+
+        Raises
+        ------
+        ValueError
+            If ``mass``, ``k`` or ``k_c`` varies along the chain (relative tolerance 1e-12).
+        """
         for name in self.uniform_fields:
             v = np.asarray(getattr(params, name))
             if not np.allclose(v, v[0], rtol=1e-12, atol=0.0):
@@ -176,6 +250,23 @@ class ChainCell(TransferCell):
         return {name: float(np.asarray(getattr(params, name))[0]) for name in self.properties}
 
     def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
+        """A nominal cell given as a mapping, checked.
+
+        Parameters
+        ----------
+        cell : Mapping[str, Any]
+            Must hold ``mass``, ``k`` and ``k_c``; other keys are ignored.
+
+        Returns
+        -------
+        dict[str, float]
+            The three values as floats.
+
+        Raises
+        ------
+        ValueError
+            Naming the missing keys.
+        """
         missing = [k for k in self.properties if k not in cell]
         if missing:
             raise ValueError(f"nominal cell: missing keys {missing}")
@@ -183,6 +274,22 @@ class ChainCell(TransferCell):
 
     def matrices(self, nominal: Mapping[str, float], omega: FloatArray,
                  factors: Mapping[str, FloatArray]) -> FloatArray:
+        """Transfer matrices T = [[1 + D/k_c, 1/k_c], [D, 1]], D = k - omega^2 m.
+
+        Parameters
+        ----------
+        nominal : Mapping[str, float]
+            The nominal cell (``mass``, ``k``, ``k_c``).
+        omega : FloatArray
+            Angular frequencies (dimensionless), broadcasting against the factors.
+        factors : Mapping[str, FloatArray]
+            ``mass``, ``k`` and ``k_c`` -> factor 1 + delta.
+
+        Returns
+        -------
+        FloatArray
+            Shape (broadcast shape) + (2, 2), acting on (x_j, S_{j-1}).
+        """
         d = nominal["k"] * factors["k"] - np.asarray(omega) ** 2 * nominal["mass"] * factors[
             "mass"]
         kc = nominal["k_c"] * factors["k_c"]
@@ -218,11 +325,44 @@ class ChainModel(Model[ChainParameters]):
 
     def build(self, n_sites: int, *, si: Mapping[str, Any] | None = None,
               rigid_joints: bool | None = None) -> ChainParameters:
+        """The ordered chain of a study: the preset (``ChainParameters.uniform``).
+
+        Parameters
+        ----------
+        n_sites : int
+            N, at least 2.
+        si : Mapping[str, Any] or None, default None
+            Must be empty or None: the chain takes no SI values.
+        rigid_joints : bool or None, default None
+            Ignored (the chain has no joints).
+
+        Returns
+        -------
+        ChainParameters
+            The preset with R = 1; a study sets k_c with ``[model.dimensionless]``.
+
+        Raises
+        ------
+        ParameterError
+            For SI values or ``n_sites`` < 2.
+        """
         if si:
             raise ParameterError(f"si: the chain takes no SI values, got {sorted(si)}")
         return ChainParameters.uniform(n_sites)
 
     def assemble(self, batch: TrainBatch[ChainParameters]) -> MatrixParts:
+        """The matrix parts: M = diag(m), the tridiagonal K0, C0 = C1 = K2 = 0.
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations (``mass``, ``k`` (B, N), ``k_c`` (B, N - 1)).
+
+        Returns
+        -------
+        MatrixParts
+            (B, N, N) each.
+        """
         a = batch.arrays
         m, k, kc = a["mass"], a["k"], a["k_c"]
         B, N = m.shape
@@ -239,9 +379,33 @@ class ChainModel(Model[ChainParameters]):
         return MatrixParts(M, zero, zero.copy(), K0, zero.copy())
 
     def n_dof(self, params: ChainParameters) -> int:
+        """Degrees of freedom: one displacement per site.
+
+        Parameters
+        ----------
+        params : ChainParameters
+            The chain.
+
+        Returns
+        -------
+        int
+            N.
+        """
         return params.n_sites
 
     def site_map(self, batch: TrainBatch[ChainParameters]) -> SiteMap:
+        """One value per site, stored under both ends.
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations (unused).
+
+        Returns
+        -------
+        SiteMap
+            A `SiteValues`.
+        """
         return SiteValues()
 
 

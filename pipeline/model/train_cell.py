@@ -276,7 +276,24 @@ class TrainCell(TransferCell):
         }
 
     def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
-        """A nominal cell mapping (:data:`CELL_KEYS`, optionally ``rigid_joints``), checked."""
+        """A nominal cell mapping (:data:`CELL_KEYS`, optionally ``rigid_joints``), checked.
+
+        Parameters
+        ----------
+        cell : Mapping[str, Any]
+            Must hold every key of :data:`CELL_KEYS` (dimensionless values, added masses apart);
+            ``rigid_joints`` defaults to False; other keys are ignored.
+
+        Returns
+        -------
+        dict[str, float]
+            The values as floats, ``rigid_joints`` as 1.0 or 0.0.
+
+        Raises
+        ------
+        ValueError
+            Naming the missing keys.
+        """
         missing = [k for k in CELL_KEYS if k not in cell]
         if missing:
             raise ValueError(
@@ -289,7 +306,30 @@ class TrainCell(TransferCell):
 
     def matrices(self, nominal: Mapping[str, float], omega: FloatArray,
                  factors: Mapping[str, FloatArray]) -> FloatArray:
-        """Cell matrices T = G @ C of perturbed cells, (..., 4, 4)."""
+        """Cell matrices T = G @ C of perturbed cells, (..., 4, 4).
+
+        ``mass`` scales m and J (not the added masses), ``inertia`` J on top; ``k_fb`` scales k_f
+        and k_b together, on top of their own factors.
+
+        Parameters
+        ----------
+        nominal : Mapping[str, float]
+            The nominal cell (:meth:`nominal` or :meth:`from_mapping`).
+        omega : FloatArray
+            Angular frequencies (dimensionless), broadcasting against the factors.
+        factors : Mapping[str, FloatArray]
+            Every name of ``properties`` -> factor 1 + delta.
+
+        Returns
+        -------
+        FloatArray
+            Shape (broadcast shape) + (4, 4).
+
+        Raises
+        ------
+        ValueError
+            If a perturbed coupler stiffness is <= 0 (:func:`coupler_matrix`).
+        """
         c = nominal
         mass_f = factors["mass"]
         kfb = factors["k_fb"]
@@ -307,7 +347,18 @@ class TrainCell(TransferCell):
         )
 
     def study_properties(self, properties: Any) -> tuple[str, ...]:
-        """k_f and k_b disordered by one entry (one shared draw) are the cell's ``k_fb``."""
+        """k_f and k_b disordered by one entry (one shared draw) are the cell's ``k_fb``.
+
+        Parameters
+        ----------
+        properties : Any
+            The study entry's properties (an iterable of str).
+
+        Returns
+        -------
+        tuple[str, ...]
+            ``("k_fb",)`` for exactly {k_f, k_b}, else the properties unchanged.
+        """
         props = tuple(properties)
         return ("k_fb",) if set(props) == {"k_f", "k_b"} else props
 

@@ -241,7 +241,28 @@ class TrainModel(Model[TrainParameters]):
 
     def build(self, n_sites: int, *, si: Mapping[str, Any] | None = None,
               rigid_joints: bool | None = None) -> TrainParameters:
-        """Table 1's train (``TrainParameters.paper``), or ``TrainParameters.from_si(**si)``."""
+        """Table 1's train (``TrainParameters.paper``), or ``TrainParameters.from_si(**si)``.
+
+        Parameters
+        ----------
+        n_sites : int
+            N, at least 2.
+        si : Mapping[str, Any] or None, default None
+            Keyword arguments of ``TrainParameters.from_si`` (keys in ``si_keys``); None or empty:
+            the preset.
+        rigid_joints : bool or None, default None
+            None: the variant's default (False for LTB, True for LEB).
+
+        Returns
+        -------
+        TrainParameters
+            The validated train.
+
+        Raises
+        ------
+        ParameterError
+            For an invalid value.
+        """
         rigid = self.variant.rigid_joints if rigid_joints is None else rigid_joints
         if si:
             return TrainParameters.from_si(n_cars=n_sites, model=self.name,  # type: ignore[arg-type]
@@ -250,31 +271,116 @@ class TrainModel(Model[TrainParameters]):
                                      rigid_joints=rigid)
 
     def unused_fields(self, params: TrainParameters) -> Mapping[str, str]:
-        """With rigid joints the couplers' shear spring and damper drop out."""
+        """With rigid joints the couplers' shear spring and damper drop out.
+
+        Parameters
+        ----------
+        params : TrainParameters
+            The ordered train.
+
+        Returns
+        -------
+        Mapping[str, str]
+            ``{"k_eta": why, "c_eta": why}`` with rigid joints, else {}.
+        """
         if params.rigid_joints:
             return {"k_eta": _RIGID_JOINTS_UNUSED, "c_eta": _RIGID_JOINTS_UNUSED}
         return {}
 
     def assemble(self, batch: TrainBatch[TrainParameters]) -> MatrixParts:
+        """The matrix parts in the full DOFs (:func:`assemble_train`).
+
+        With rigid joints the couplers' shear terms are left out (the constraint removes them).
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations.
+
+        Returns
+        -------
+        MatrixParts
+            (B, 2N, 2N) each.
+        """
         return assemble_train(batch)
 
     def full_parts(self, batch: TrainBatch[TrainParameters]) -> MatrixParts:
-        """With the couplers' shear spring always (for LEB: the paper's penalty form)."""
+        """With the couplers' shear spring always (for LEB: the paper's penalty form).
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations.
+
+        Returns
+        -------
+        MatrixParts
+            (B, 2N, 2N) each.
+        """
         return assemble_train(batch, include_shear=True)
 
     def basis(self, batch: TrainBatch[TrainParameters]) -> FloatArray | None:
-        """The rigid-joint basis (:func:`rigid_joint_basis`) when ``rigid_joints`` is set."""
+        """The rigid-joint basis (:func:`rigid_joint_basis`) when ``rigid_joints`` is set.
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations.
+
+        Returns
+        -------
+        FloatArray or None
+            T (B, 2N, N + 1), or None without rigid joints.
+        """
         if not batch.base.rigid_joints:
             return None
         return rigid_joint_basis(batch.arrays["half_length"])
 
     def n_dof(self, params: TrainParameters) -> int:
+        """Degrees of freedom the solvers see.
+
+        Parameters
+        ----------
+        params : TrainParameters
+            The train.
+
+        Returns
+        -------
+        int
+            N + 1 with rigid joints, else 2N.
+        """
         return params.n_cars + 1 if params.rigid_joints else 2 * params.n_cars
 
     def site_map(self, batch: TrainBatch[TrainParameters]) -> SiteMap:
+        """Car-end displacements y_j -/+ l_j alpha_j of the mode shapes.
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations (their half-lengths).
+
+        Returns
+        -------
+        SiteMap
+            A `CarEnds`.
+        """
         return CarEnds(batch.arrays["half_length"])
 
     def u_to_kmh(self, params: TrainParameters, u: ArrayLike) -> FloatArray:
+        """Dimensionless flow speed to km/h with the train's ``scales``.
+
+        Parameters
+        ----------
+        params : TrainParameters
+            The ordered train.
+        u : ArrayLike
+            Dimensionless speeds.
+
+        Returns
+        -------
+        FloatArray
+            km/h, the shape of ``u``.
+        """
         return np.asarray(params.u_to_kmh(u), dtype=float)
 
 

@@ -77,7 +77,13 @@ class Distribution(BaseModel):
     @abstractmethod
     def lowest_delta(self) -> float:
         """The infimum of delta (-inf when unbounded below): a factor 1 + delta can reach
-        1 + this, which the study compares with 0."""
+        1 + this, which the study compares with 0.
+
+        Returns
+        -------
+        float
+            The lowest delta the member can draw; -inf when unbounded below.
+        """
 
     @property
     @abstractmethod
@@ -91,11 +97,23 @@ class Distribution(BaseModel):
 
     @abstractmethod
     def describe(self) -> str:
-        """One line for attrs, e.g. 'uniform [0, 0.1]'."""
+        """One line for attrs, e.g. 'uniform [0, 0.1]'.
+
+        Returns
+        -------
+        str
+            The description, written to the store's attrs and the report.
+        """
 
     @abstractmethod
     def symbol(self) -> str:
-        """A compact formula for figure titles, e.g. 'U[0, 0.1]'."""
+        """A compact formula for figure titles, e.g. 'U[0, 0.1]'.
+
+        Returns
+        -------
+        str
+            The formula (Unicode allowed).
+        """
 
     def check_drawable(self) -> None:
         """Raise ``ValueError("<field>: ...")`` when valid fields still cannot be drawn from
@@ -123,7 +141,18 @@ class Distribution(BaseModel):
     @classmethod
     def field_message(cls, text: str) -> tuple[str | None, str]:
         """Split a validation message ``"<field>: rest"`` into (field, rest) when the field is
-        one of this member's config fields, else (None, text)."""
+        one of this member's config fields, else (None, text).
+
+        Parameters
+        ----------
+        text : str
+            A validation message.
+
+        Returns
+        -------
+        tuple[str | None, str]
+            (field, rest of the message), or (None, ``text``) when it names no config field.
+        """
         m = _FIELD_MESSAGE.match(text)
         if m and m.group(1) in cls.model_fields:
             return m.group(1), m.group(2)

@@ -22,9 +22,28 @@ class LogNormal(Distribution):
     mu: float = Field(default=0.0, ge=-50, le=50)
 
     def ppf(self, u: ArrayLike) -> FloatArray:
+        """delta = F^-1(u): exp(mu + sigma Phi^-1(u)) - 1.
+
+        Parameters
+        ----------
+        u : ArrayLike
+            Uniforms in the open interval (0, 1).
+
+        Returns
+        -------
+        FloatArray
+            The relative imperfections, the shape of ``u``.
+        """
         return np.asarray(np.expm1(self.mu + self.sigma * ndtri(np.asarray(u, dtype=float))))
 
     def lowest_delta(self) -> float:
+        """The infimum of delta.
+
+        Returns
+        -------
+        float
+            The float just above -1 (the factor exp(.) is > 0).
+        """
         return math.nextafter(-1.0, 0.0)  # factor exp(.) > 0
 
     @property
@@ -37,9 +56,23 @@ class LogNormal(Distribution):
         return math.sqrt(math.expm1(s2)) * math.exp(self.mu + 0.5 * s2)
 
     def describe(self) -> str:
+        """One line for attrs.
+
+        Returns
+        -------
+        str
+            ``"lognormal factor exp(mu + sigma z)"``, numbers formatted with ``:g``.
+        """
         return f"lognormal factor exp({self.mu:g} + {self.sigma:g} z)"
 
     def symbol(self) -> str:
+        """A compact formula for figure titles.
+
+        Returns
+        -------
+        str
+            ``"exp(N(mu, sigma²)) - 1"``.
+        """
         return f"exp(N({self.mu:g}, {self.sigma:g}²)) - 1"
 
 

@@ -27,9 +27,28 @@ class Normal(Distribution):
             raise ValueError("mean and sigma must be finite")
 
     def ppf(self, u: ArrayLike) -> FloatArray:
+        """delta = F^-1(u): mean + sigma Phi^-1(u).
+
+        Parameters
+        ----------
+        u : ArrayLike
+            Uniforms in the open interval (0, 1).
+
+        Returns
+        -------
+        FloatArray
+            The relative imperfections, the shape of ``u``.
+        """
         return np.asarray(self.mean + self.sigma * ndtri(np.asarray(u, dtype=float)))
 
     def lowest_delta(self) -> float:
+        """The infimum of delta.
+
+        Returns
+        -------
+        float
+            -inf (unbounded below).
+        """
         return -math.inf
 
     @property
@@ -41,9 +60,23 @@ class Normal(Distribution):
         return float(self.sigma)
 
     def describe(self) -> str:
+        """One line for attrs.
+
+        Returns
+        -------
+        str
+            ``"normal (mean m, sigma s)"``, numbers formatted with ``:g``.
+        """
         return f"normal (mean {self.mean:g}, sigma {self.sigma:g})"
 
     def symbol(self) -> str:
+        """A compact formula for figure titles.
+
+        Returns
+        -------
+        str
+            ``"N(m, s²)"``.
+        """
         return f"N({self.mean:g}, {self.sigma:g}²)"
 
 

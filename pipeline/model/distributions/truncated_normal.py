@@ -47,6 +47,20 @@ class TruncatedNormal(Distribution):
             raise ValueError("mean and sigma must be finite")
 
     def ppf(self, u: ArrayLike) -> FloatArray:
+        """delta = F^-1(u) of the normal (mean, sigma) truncated to [low, high].
+
+        A truncation in the right tail (low > mean) inverts the mirror image, for accuracy.
+
+        Parameters
+        ----------
+        u : ArrayLike
+            Uniforms in the open interval (0, 1).
+
+        Returns
+        -------
+        FloatArray
+            The relative imperfections, the shape of ``u``.
+        """
         uu = np.asarray(u, dtype=float)
         a, b = (self.low - self.mean) / self.sigma, (self.high - self.mean) / self.sigma
         if a > 0:  # right tail: work with the mirror image for accuracy
@@ -56,6 +70,13 @@ class TruncatedNormal(Distribution):
         return np.asarray(np.clip(d, self.low, self.high))
 
     def lowest_delta(self) -> float:
+        """The infimum of delta.
+
+        Returns
+        -------
+        float
+            ``low``.
+        """
         return float(self.low)
 
     def _moments(self) -> tuple[float, float]:
@@ -77,10 +98,24 @@ class TruncatedNormal(Distribution):
         return self.sigma * math.sqrt(max(self._moments()[1], 0.0))
 
     def describe(self) -> str:
+        """One line for attrs.
+
+        Returns
+        -------
+        str
+            ``"normal (mean m, sigma s) truncated to [low, high]"``, numbers formatted with ``:g``.
+        """
         return (f"normal (mean {self.mean:g}, sigma {self.sigma:g}) truncated to "
                 f"[{self.low:g}, {self.high:g}]")
 
     def symbol(self) -> str:
+        """A compact formula for figure titles.
+
+        Returns
+        -------
+        str
+            ``"N(m, s²) on [low, high]"``.
+        """
         return f"N({self.mean:g}, {self.sigma:g}²) on [{self.low:g}, {self.high:g}]"
 
 

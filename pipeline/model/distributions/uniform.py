@@ -34,9 +34,28 @@ class Uniform(Distribution):
             raise ValueError(f"high: must be finite for a uniform draw, got {self.high}")
 
     def ppf(self, u: ArrayLike) -> FloatArray:
+        """delta = F^-1(u): low + (high - low) u.
+
+        Parameters
+        ----------
+        u : ArrayLike
+            Uniforms in the open interval (0, 1).
+
+        Returns
+        -------
+        FloatArray
+            The relative imperfections, the shape of ``u``.
+        """
         return np.asarray(self.low + (self.high - self.low) * np.asarray(u, dtype=float))
 
     def lowest_delta(self) -> float:
+        """The infimum of delta.
+
+        Returns
+        -------
+        float
+            ``low``.
+        """
         return float(self.low)
 
     @property
@@ -48,9 +67,23 @@ class Uniform(Distribution):
         return (self.high - self.low) / math.sqrt(12.0)
 
     def describe(self) -> str:
+        """One line for attrs.
+
+        Returns
+        -------
+        str
+            ``"uniform [low, high]"``, numbers formatted with ``:g``.
+        """
         return f"uniform [{self.low:g}, {self.high:g}]"
 
     def symbol(self) -> str:
+        """A compact formula for figure titles.
+
+        Returns
+        -------
+        str
+            ``"U[low, high]"``.
+        """
         return f"U[{self.low:g}, {self.high:g}]"
 
 
