@@ -79,6 +79,14 @@ class Cell:
         return PAPER[(self.model, self.column)]
 
     def text(self) -> str:
+        """The cell as printed in the table.
+
+        Returns
+        -------
+        str
+            ``"ML k/n (local, exact)"`` for a deterministic cell, else
+            ``"ML k/n=p [lo,hi]"`` (verdict ``ML`` or ``no``; 95 % Wilson interval).
+        """
         if self.deterministic:
             return f"{self.verdict} {self.k}/{self.n} (local, exact)"
         return (f"{self.verdict} {self.k}/{self.n}={self.p_strong:.3f} "

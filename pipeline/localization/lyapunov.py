@@ -208,6 +208,20 @@ class LyapunovAccumulator:
         return np.stack([l1, ldet - l1], axis=-1)
 
     def update(self, transfer_matrices: ArrayLike) -> None:
+        """Apply the next chunk of cells to every chain.
+
+        Parameters
+        ----------
+        transfer_matrices : ArrayLike
+            Shape (*batch_shape, n, d, d), cells in chain order; n may be 0. Cells still inside the
+            burn-in are applied without being accumulated.
+
+        Raises
+        ------
+        ValueError
+            If the shape does not match (*batch_shape, n, d, d), or a matrix is singular or not
+            finite (when the QR interval is chosen from the norms).
+        """
         T = np.asarray(transfer_matrices, dtype=float)
         want = self.batch_shape + (self.dim, self.dim)
         if T.ndim != len(want) + 1 or T.shape[:-3] + T.shape[-2:] != want:
@@ -220,7 +234,19 @@ class LyapunovAccumulator:
         self._advance(T[..., skip:, :, :], accumulate=True)
 
     def exponents(self) -> FloatArray:
-        """Exponents per cell accumulated so far, descending, (*batch_shape, d)."""
+        """Exponents per cell accumulated so far, descending, (*batch_shape, d).
+
+        Returns
+        -------
+        FloatArray
+            The accumulated log growth over ``n_accumulated`` cells, per cell (natural log,
+            amplitude), shape (*batch_shape, d).
+
+        Raises
+        ------
+        ValueError
+            If no cell has been accumulated yet (all still in the burn-in).
+        """
         if self.n_accumulated == 0:
             raise ValueError(
                 f"no cells accumulated yet: {self.n_seen} seen, burn_in = {self.burn_in}"

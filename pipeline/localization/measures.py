@@ -367,6 +367,7 @@ class ModeData:
 
     @cached_property
     def participation_ratio(self) -> FloatArray:
+        """Participation ratio per mode, (..., n_modes) (:func:`participation_ratio`)."""
         return participation_ratio(self.amplitudes)
 
     @cached_property

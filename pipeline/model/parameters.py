@@ -357,6 +357,7 @@ class TrainParameters:
     # ---------------------------------------------------------------- derived
     @property
     def n_cars(self) -> int:
+        """N, the number of cars."""
         return int(self.half_length.size)
 
     @property

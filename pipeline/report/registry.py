@@ -82,15 +82,55 @@ class ReportFigure:
     applies: Callable[[FigureContext], bool] = _always
 
     def title_for(self, ctx: FigureContext) -> str:
-        """The title in this report."""
+        """The title in this report.
+
+        Parameters
+        ----------
+        ctx : FigureContext
+            The report's context.
+
+        Returns
+        -------
+        str
+            ``title``, or ``title(ctx)`` when it is a callable.
+        """
         return self.title if isinstance(self.title, str) else self.title(ctx)
 
     def caption_for(self, ctx: FigureContext) -> str:
-        """The caption in this report."""
+        """The caption in this report.
+
+        Parameters
+        ----------
+        ctx : FigureContext
+            The report's context.
+
+        Returns
+        -------
+        str
+            ``caption``, or ``caption(ctx)`` when it is a callable.
+        """
         return self.caption if isinstance(self.caption, str) else self.caption(ctx)
 
     def render(self, ctx: FigureContext) -> dict[str, Any]:
-        """Check the store, get the data, draw; returns what ``draw`` returns."""
+        """Check the store, get the data, draw; returns what ``draw`` returns.
+
+        Parameters
+        ----------
+        ctx : FigureContext
+            The report's context.
+
+        Returns
+        -------
+        dict[str, Any]
+            The axes and artists ``draw`` returns.
+
+        Raises
+        ------
+        FigureUnavailable
+            If the store lacks a variable of ``needs`` (or the data function says so).
+        pipeline.results.DataUnavailable
+            If the data the figure needs cannot be derived from the store.
+        """
         need(ctx.ds, *self.needs)
         return self.draw(self.data(ctx))
 

@@ -121,7 +121,14 @@ class DesignPointSearch:
         self.done = False
 
     def ask(self) -> FloatArray | None:
-        """The next batch: z and z + h e_i, shape (d + 1, d); None when done."""
+        """The next batch: z and z + h e_i, shape (d + 1, d); None when done.
+
+        Returns
+        -------
+        FloatArray or None
+            Points in standard-normal space, row 0 the current iterate z and row i its forward step
+            along axis i (finite differences of the limit state); None once the search has ended.
+        """
         if self.done:
             return None
         return np.vstack([self._z, self._z + self.h * np.eye(self._z.size)])

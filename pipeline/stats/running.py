@@ -108,6 +108,15 @@ class RunningEstimate:
         self.s2 = 0.0
 
     def extend(self, x: ArrayLike, done: ArrayLike) -> None:
+        """Append the next realizations, in realization order.
+
+        Parameters
+        ----------
+        x : ArrayLike
+            Value per realization (flattened); NaN: no value.
+        done : ArrayLike
+            Completed flags, the shape of ``x``; realizations not done are ignored.
+        """
         xa = np.asarray(x, dtype=float).ravel()
         da = np.asarray(done, dtype=bool).ravel()
         valid = da & ~np.isnan(xa)
@@ -119,6 +128,14 @@ class RunningEstimate:
         self.s2 = float(np.cumsum(np.concatenate([[self.s2], xv * xv]))[-1])
 
     def value(self) -> tuple[float, float, float, int]:
+        """The estimate over everything appended so far.
+
+        Returns
+        -------
+        tuple[float, float, float, int]
+            (estimate, lower, upper, n completed); (NaN, NaN, NaN, 0) before any completed
+            realization, NaN bounds for a mean with fewer than two values.
+        """
         if self.n_done == 0:
             return math.nan, math.nan, math.nan, 0
         n, m, s1, s2 = (np.asarray(v, dtype=float) for v in

@@ -85,6 +85,15 @@ class RunSummary:
         return self.realizations_done == self.realizations_total
 
     def line(self) -> str:
+        """The one-line report ``pipeline run`` prints at the end.
+
+        Returns
+        -------
+        str
+            Name, realizations done / total, grid points, complete or INCOMPLETE, the store; what
+            this run computed (blocks, realizations, seconds, rate, workers) or that nothing was
+            left to compute; and how the stopping rule ended, if there is one.
+        """
         rate = self.realizations_computed / self.seconds if self.seconds > 0 else 0.0
         state = "complete" if self.complete else "INCOMPLETE"
         head = (f"{self.name}: {self.realizations_done}/{self.realizations_total} realizations "

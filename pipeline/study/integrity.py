@@ -71,13 +71,27 @@ class Damage:
                     or self.missing_variables)
 
     def add(self, chunk: Chunk) -> None:
+        """Keep one damaged chunk (the first 50 are listed, the rest only counted).
+
+        Parameters
+        ----------
+        chunk : Chunk
+            The missing or damaged chunk.
+        """
         if len(self.problems) < _MAX_LISTED:
             self.problems.append(chunk)
         else:
             self.omitted += 1
 
     def summary(self) -> str:
-        """One line: what is damaged and what to do."""
+        """One line: what is damaged and what to do.
+
+        Returns
+        -------
+        str
+            The findings joined by "; " (edited attributes, missing variables, damaged blocks,
+            reference tasks, stopping decisions, coordinates); empty for a sound store.
+        """
         parts = []
         if self.attrs_edited:
             parts.append(f"root attributes {', '.join(self.attrs_edited)} differ from the "

@@ -108,7 +108,19 @@ class Matrices:
         return cls(full, full.project(T), T, sites)
 
     def modes(self, n_modes: int | None = None) -> ModalResult:
-        """The lowest ``n_modes`` modes at u = 0 (all with None)."""
+        """The lowest ``n_modes`` modes at u = 0 (all with None).
+
+        Parameters
+        ----------
+        n_modes : int or None, default None
+            How many of the lowest modes; None: all of the solver's DOFs.
+
+        Returns
+        -------
+        ModalResult
+            ``omega`` (B, n_modes), mass-normalised ``shapes`` in the full DOFs and the site
+            displacements (B, n_modes, N, 2).
+        """
         return modal_from_parts(self.parts, self.T, self.sites, n_modes)
 
 

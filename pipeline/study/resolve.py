@@ -68,22 +68,27 @@ class ResolvedStudy:
 
     @property
     def name(self) -> str:
+        """The study's name (the file stem unless the file sets ``name``)."""
         return self.study.name
 
     @property
     def realizations(self) -> int:
+        """Realizations per grid point (the cap under a stopping rule)."""
         return self.study.realizations
 
     @property
     def seed(self) -> int:
+        """The study's seed (with the point and realization, the key of every draw)."""
         return self.study.seed
 
     @property
     def sweep_shape(self) -> tuple[int, ...]:
+        """Grid size along each sweep dimension; () without a sweep."""
         return tuple(len(v) for v in self.sweep_values)
 
     @property
     def n_blocks(self) -> int:
+        """Blocks per grid point: ceil(realizations / block_size)."""
         return math.ceil(self.realizations / self.block_size)
 
     @property
@@ -103,6 +108,7 @@ class ResolvedStudy:
 
     @property
     def n_loci(self) -> int:
+        """Realizations whose eigenvalue loci are stored (0 without ``[analyses.loci]``)."""
         loci = self.study.analyses.loci
         return 0 if loci is None else min(loci.realizations, self.realizations)
 

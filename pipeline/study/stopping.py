@@ -133,7 +133,21 @@ class PointMonitor:
         return self.decision.n if self.decision is not None else self.R
 
     def add_block(self, start: int, stop: int, arrays: Mapping[str, np.ndarray]) -> None:
-        """A block's results (realizations [start, stop)), as the kernel returns them."""
+        """A block's results (realizations [start, stop)), as the kernel returns them.
+
+        Parameters
+        ----------
+        start, stop : int
+            The block's realizations, [start, stop).
+        arrays : Mapping[str, numpy.ndarray]
+            The block's result arrays, realization first; must hold the statistic's block
+            variables and ``frequency`` or ``n_solves`` (:func:`completed_rows`).
+
+        Raises
+        ------
+        KeyError
+            If a variable the statistic reads, or both completion variables, are missing.
+        """
         col = None if self.rule.mode is None else self.rule.mode - 1
         for name, values in self._block.items():
             a = np.asarray(arrays[name], dtype=float)
@@ -145,7 +159,14 @@ class PointMonitor:
 
     def add_point(self, arrays: Mapping[str, np.ndarray]) -> None:
         """The grid point's reference results (the ordered train's), when the statistic reads
-        them."""
+        them.
+
+        Parameters
+        ----------
+        arrays : Mapping[str, numpy.ndarray]
+            The point task's result arrays; only the statistic's point variables are kept (their
+            first value).
+        """
         for name in self._point_names:
             if name in arrays:
                 self._point[name] = float(np.asarray(arrays[name]).reshape(-1)[0])
@@ -154,7 +175,17 @@ class PointMonitor:
         return min(self._prefix_blocks * self.block_size, self.R)
 
     def advance(self) -> Decision | None:
-        """Evaluate every checkpoint that the arrived prefix covers; the decision, if any."""
+        """Evaluate every checkpoint that the arrived prefix covers; the decision, if any.
+
+        Checkpoints run in order (every ``check_every`` realizations, and the last one) once every
+        block up to them has arrived and the point variables the statistic reads are in.
+
+        Returns
+        -------
+        Decision or None
+            The decision once the target is met (at or after ``min_realizations``) or the last
+            checkpoint is reached; None while undecided. Once made it is returned unchanged.
+        """
         while self.decision is None and self._next < len(self.checkpoints):
             c = self.checkpoints[self._next]
             if c > self._arrived_upto() or len(self._point) < len(self._point_names):

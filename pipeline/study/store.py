@@ -344,6 +344,22 @@ class StoreWriter:
                 lead + arr.shape)
 
     def write_block(self, point: StudyPoint, block: int, arrays: dict[str, np.ndarray]) -> None:
+        """Write one block's results, then its ledger entry (so a crash never marks it done).
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        block : int
+            The block index.
+        arrays : dict[str, numpy.ndarray]
+            The kernel's result arrays, realization first (timing entries optional).
+
+        Raises
+        ------
+        KeyError
+            If a block variable of the store is missing from ``arrays``.
+        """
         start, stop = self.rs.block_range(block)
         assert start % self.rs.block_size == 0  # whole chunks only
         self._write(point, arrays, "block", slice(start, stop))
@@ -355,6 +371,20 @@ class StoreWriter:
         self.block_counts[point.index, block] = count
 
     def write_point(self, point: StudyPoint, arrays: dict[str, np.ndarray]) -> None:
+        """Write a grid point's reference (ordered-train) results, then its ledger entry.
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        arrays : dict[str, numpy.ndarray]
+            The point task's result arrays.
+
+        Raises
+        ------
+        KeyError
+            If a point variable of the store is missing from ``arrays``.
+        """
         self._write(point, arrays, "point", None)
         count = int(self.point_counts[point.index]) + 1
         self._point_writes[point.index] = count
@@ -362,12 +392,25 @@ class StoreWriter:
 
     # -------------------------------------------------------------- the stopping rule
     def stopped_at(self) -> np.ndarray:
-        """(point,) realizations each grid point uses: its stopping decision, else all."""
+        """(point,) realizations each grid point uses: its stopping decision, else all.
+
+        Returns
+        -------
+        numpy.ndarray
+            int64, shape (point,) (:func:`realizations_used`).
+        """
         return realizations_used(self._root, len(self.rs.points), self.rs.realizations)
 
     def read_stop(self) -> list[Any]:
         """Per grid point: its recorded stopping :class:`~pipeline.study.stopping.Decision`,
-        or None (no decision yet, or no stopping rule)."""
+        or None (no decision yet, or no stopping rule).
+
+        Returns
+        -------
+        list[Any]
+            One ``Decision`` or None per grid point, in flat (C) order; None also for a point whose
+            decision chunk is damaged (it is decided again from the blocks).
+        """
         from pipeline.study.stopping import Decision
 
         P = len(self.rs.points)
@@ -390,7 +433,21 @@ class StoreWriter:
 
     def read_block_variables(self, point: StudyPoint, names: list[str]
                              ) -> dict[str, np.ndarray]:
-        """The point's stored values of block variables, realization first."""
+        """The point's stored values of block variables, realization first.
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        names : list[str]
+            Block variables of the store.
+
+        Returns
+        -------
+        dict[str, numpy.ndarray]
+            name -> (realizations, ...) values; only blocks marked done are read, the rest hold the
+            variable's fill value (NaN for floats).
+        """
         out = {}
         lead = len(self.rs.sweep_dims)
         done = np.flatnonzero(self.block_counts[point.index] > 0)
@@ -407,7 +464,20 @@ class StoreWriter:
 
     def read_point_variables(self, point: StudyPoint, names: list[str]
                              ) -> dict[str, np.ndarray]:
-        """The point's stored values of point variables (those this store has)."""
+        """The point's stored values of point variables (those this store has).
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        names : list[str]
+            Point variables; names the store does not hold are skipped.
+
+        Returns
+        -------
+        dict[str, numpy.ndarray]
+            name -> the point's values (sweep dims dropped).
+        """
         lead = len(self.rs.sweep_dims)
         out = {}
         for name in names:
@@ -419,7 +489,19 @@ class StoreWriter:
 
     def write_stop(self, point: StudyPoint, n: int, estimate: float, halfwidth: float,
                    met: bool) -> None:
-        """Record a grid point's stopping decision, then blank everything past it."""
+        """Record a grid point's stopping decision, then blank everything past it.
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        n : int
+            Realizations the point uses.
+        estimate, halfwidth : float
+            The statistic's estimate and CI half-width at ``n``.
+        met : bool
+            Whether the target was met.
+        """
         self._write(point, {"stopping_realizations": np.asarray(n),
                             "stopping_estimate": np.asarray(estimate),
                             "stopping_halfwidth": np.asarray(halfwidth),
@@ -428,7 +510,15 @@ class StoreWriter:
 
     def trim(self, point: StudyPoint, n: int) -> None:
         """Realizations >= n of the point: fill values in written blocks, ledger entries 0
-        for the blocks that start at or after n (idempotent: a resumed run repeats it)."""
+        for the blocks that start at or after n (idempotent: a resumed run repeats it).
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        n : int
+            Realizations the point keeps, [0, n).
+        """
         for block in range(self.rs.n_blocks):
             start, stop = self.rs.block_range(block)
             done = self.block_counts[point.index, block] > 0

@@ -101,6 +101,13 @@ class VerifyReport:
         return not self.problems and not self.problems_omitted
 
     def add(self, problem: Problem) -> None:
+        """Record one problem (the first 50 are listed, the rest only counted).
+
+        Parameters
+        ----------
+        problem : Problem
+            What is wrong.
+        """
         if len(self.problems) < _MAX_LISTED:
             self.problems.append(problem)
         else:

@@ -167,7 +167,13 @@ class Point:
         self.set_sel(sel)
 
     def set_sel(self, sel: IntArray) -> None:
-        """Assign the slots to the candidates ``sel`` and take the slot arrays."""
+        """Assign the slots to the candidates ``sel`` and take the slot arrays.
+
+        Parameters
+        ----------
+        sel : IntArray
+            For each slot (tracked branch), the index of the candidate eigenvalue assigned to it.
+        """
         cd = self.cd
         self.sel = sel
         self.ld = cd.ld.take(sel, axis=1)  # (2, n), C-ordered: lambda and its u-slope
@@ -193,7 +199,20 @@ class Point:
         self.c3_cx: tuple[object, ...] | None = None
 
     def amb(self, j: int) -> float:
-        """Cost of slot j's assignment over the best alternative for its row or column."""
+        """Cost of slot j's assignment over the best alternative for its row or column.
+
+        Parameters
+        ----------
+        j : int
+            The slot.
+
+        Returns
+        -------
+        float
+            The ratio of the chosen cost to the cheapest alternative in its row or column of
+            ``cost``; 0 without a cost matrix (or a single slot), inf if the alternative costs 0
+            and the choice does not. Near 1: an ambiguous match.
+        """
         if self.cost is None or self.cost.shape[0] < 2:
             return 0.0
         c = self.cost
