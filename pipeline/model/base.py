@@ -137,8 +137,7 @@ class TrainBatch(Generic[P]):
         Returns
         -------
         P
-            ``base`` with member ``i``'s per-site and per-coupler fields (re-validated by
-            ``replace``).
+            ``base`` with member ``i``'s per-site and per-coupler fields (re-validated).
         """
         out: P = self.base.replace(**{k: v[i] for k, v in self.arrays.items()})
         return out
@@ -166,8 +165,7 @@ class MatrixParts:
         Parameters
         ----------
         u : Any
-            Dimensionless flow speed: a scalar, or an array of speeds broadcasting against
-            the parts' leading axes (each speed gets a trailing (n, n)).
+            Dimensionless speed: a scalar, or speeds broadcasting against the batch axis.
 
         Returns
         -------
@@ -182,18 +180,7 @@ class MatrixParts:
         return M, C, K
 
     def project(self, T: FloatArray) -> MatrixParts:
-        """Reduced parts T^T X T (T: (n, r) or (B, n, r)).
-
-        Parameters
-        ----------
-        T : FloatArray
-            The constraint basis, (n, r) or (B, n, r).
-
-        Returns
-        -------
-        MatrixParts
-            The reduced parts, (B, r, r) each.
-        """
+        """Reduced parts T^T X T (T: (n, r) or (B, n, r))."""
         Tt = np.swapaxes(T, -1, -2)
         return MatrixParts(*(Tt @ X @ T for X in (self.M, self.C0, self.C1, self.K0, self.K2)))
 
@@ -234,43 +221,11 @@ class TransferCell(ABC):
 
     @abstractmethod
     def nominal(self, params: Any) -> dict[str, float]:
-        """The nominal cell of a uniform ordered model (ValueError if it is not uniform).
-
-        Parameters
-        ----------
-        params : Any
-            The model's ordered parameters.
-
-        Returns
-        -------
-        dict[str, float]
-            The cell's nominal values, by name.
-
-        Raises
-        ------
-        ValueError
-            If a field in ``uniform_fields`` varies along the model.
-        """
+        """The nominal cell of a uniform ordered model (ValueError if it is not uniform)."""
 
     @abstractmethod
     def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
-        """A nominal cell given as a mapping, checked (ValueError naming missing keys).
-
-        Parameters
-        ----------
-        cell : Mapping[str, Any]
-            The nominal values, by name.
-
-        Returns
-        -------
-        dict[str, float]
-            The checked nominal cell.
-
-        Raises
-        ------
-        ValueError
-            Naming the missing keys.
-        """
+        """A nominal cell given as a mapping, checked (ValueError naming missing keys)."""
 
     @abstractmethod
     def matrices(self, nominal: Mapping[str, float], omega: FloatArray,
@@ -279,20 +234,6 @@ class TransferCell(ABC):
 
         ``omega`` broadcasts against the factors; ``factors`` has an array (1 + delta) for
         every name in ``properties``, all of one shape.
-
-        Parameters
-        ----------
-        nominal : Mapping[str, float]
-            The nominal cell (:meth:`nominal` or :meth:`from_mapping`).
-        omega : FloatArray
-            Angular frequencies (dimensionless), broadcasting against the factors.
-        factors : Mapping[str, FloatArray]
-            Name -> factor 1 + delta for every name in ``properties``.
-
-        Returns
-        -------
-        FloatArray
-            Shape (broadcast shape) + (d, d).
         """
 
     def study_properties(self, properties: Sequence[str]) -> tuple[str, ...]:
@@ -319,64 +260,13 @@ class NoCell(TransferCell):
                           "infinite chain")
 
     def nominal(self, params: Any) -> dict[str, float]:
-        """Refused: this model has no transfer-matrix cell.
-
-        Parameters
-        ----------
-        params : Any
-            Ignored.
-
-        Returns
-        -------
-        dict[str, float]
-            Never returns.
-
-        Raises
-        ------
-        ValueError
-            Always ("this model declares no transfer-matrix cell, so it has no infinite chain").
-        """
         raise self._refuse()
 
     def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
-        """Refused: this model has no transfer-matrix cell.
-
-        Parameters
-        ----------
-        cell : Mapping[str, Any]
-            Ignored.
-
-        Returns
-        -------
-        dict[str, float]
-            Never returns.
-
-        Raises
-        ------
-        ValueError
-            Always ("this model declares no transfer-matrix cell, so it has no infinite chain").
-        """
         raise self._refuse()
 
     def matrices(self, nominal: Mapping[str, float], omega: FloatArray,
                  factors: Mapping[str, FloatArray]) -> FloatArray:
-        """Refused: this model has no transfer-matrix cell.
-
-        Parameters
-        ----------
-        nominal, omega, factors
-            Ignored.
-
-        Returns
-        -------
-        FloatArray
-            Never returns.
-
-        Raises
-        ------
-        ValueError
-            Always ("this model declares no transfer-matrix cell, so it has no infinite chain").
-        """
         raise self._refuse()
 
 
@@ -585,8 +475,7 @@ class Model(ABC, Generic[P]):
         Returns
         -------
         SiteMap
-            Callable mapping (..., n_full, n_modes) shapes to (..., n_modes, N, 2) site
-            displacements.
+            Maps (..., n_full, n_modes) shapes to (..., n_modes, N, 2) displacements.
         """
 
     def u_to_kmh(self, params: P, u: ArrayLike) -> FloatArray:

@@ -85,63 +85,19 @@ class Scales:
         return math.sqrt(self.mass_per_length * self.car_radius / self.k_ref)
 
     def u_to_ms(self, u: ArrayLike) -> Any:
-        """Dimensionless flow speed u to the train speed U in m/s.
-
-        Parameters
-        ----------
-        u : ArrayLike
-            Dimensionless speeds.
-
-        Returns
-        -------
-        Any
-            ``u * speed`` (m/s), a float array of the shape of ``u``.
-        """
+        """Dimensionless flow speed u to the train speed U in m/s."""
         return np.asarray(u, dtype=float) * self.speed
 
     def u_to_kmh(self, u: ArrayLike) -> Any:
-        """Dimensionless flow speed u to the train speed U in km/h.
-
-        Parameters
-        ----------
-        u : ArrayLike
-            Dimensionless speeds.
-
-        Returns
-        -------
-        Any
-            ``u * speed * 3.6`` (km/h), a float array of the shape of ``u``.
-        """
+        """Dimensionless flow speed u to the train speed U in km/h."""
         return np.asarray(u, dtype=float) * self.speed * 3.6
 
     def ms_to_u(self, speed_ms: ArrayLike) -> Any:
-        """Train speed in m/s to the dimensionless u.
-
-        Parameters
-        ----------
-        speed_ms : ArrayLike
-            Train speeds in m/s.
-
-        Returns
-        -------
-        Any
-            The dimensionless u, a float array of the shape of ``speed_ms``.
-        """
+        """Train speed in m/s to the dimensionless u."""
         return np.asarray(speed_ms, dtype=float) / self.speed
 
     def omega_to_hz(self, omega: ArrayLike) -> Any:
-        """Dimensionless circular frequency to Hz.
-
-        Parameters
-        ----------
-        omega : ArrayLike
-            Dimensionless angular frequencies.
-
-        Returns
-        -------
-        Any
-            omega / (2 pi time) in Hz, a float array of the shape of ``omega``.
-        """
+        """Dimensionless circular frequency to Hz."""
         return np.asarray(omega, dtype=float) / (2 * math.pi * self.time)
 
 
@@ -394,44 +350,13 @@ class TrainParameters:
         return dataclasses.replace(self, **changes)
 
     def u_to_ms(self, u: ArrayLike) -> Any:
-        """Dimensionless flow speed u to the train speed U in m/s (this train's ``scales``).
-
-        Parameters
-        ----------
-        u : ArrayLike
-            Dimensionless speeds.
-
-        Returns
-        -------
-        Any
-            U in m/s, a float array of the shape of ``u``.
-        """
         return self.scales.u_to_ms(u)
 
     def u_to_kmh(self, u: ArrayLike) -> Any:
-        """Dimensionless flow speed u to the train speed U in km/h (this train's ``scales``).
-
-        Parameters
-        ----------
-        u : ArrayLike
-            Dimensionless speeds.
-
-        Returns
-        -------
-        Any
-            U in km/h, a float array of the shape of ``u``.
-        """
         return self.scales.u_to_kmh(u)
 
     def as_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict of all fields (scales included).
-
-        Returns
-        -------
-        dict[str, Any]
-            Field name -> value: arrays as lists, ``scales`` as a dict, scalars as they are; the
-            input of `from_dict`.
-        """
+        """Plain JSON-able dict of all fields (scales included)."""
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -445,26 +370,6 @@ class TrainParameters:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainParameters:
-        """A train from its :meth:`as_dict` form (``scales`` given as a dict is rebuilt).
-
-        Parameters
-        ----------
-        data : dict[str, Any]
-            Field name -> value; fields with defaults (``model``, ``rigid_joints``, ``scales``) may
-            be absent.
-
-        Returns
-        -------
-        TrainParameters
-            The validated train.
-
-        Raises
-        ------
-        ParameterError
-            For a value out of range or of the wrong length.
-        TypeError
-            For an unknown or a missing required field.
-        """
         data = dict(data)
         if isinstance(data.get("scales"), dict):
             data["scales"] = Scales(**data["scales"])
@@ -485,27 +390,6 @@ class TrainParameters:
         exact rigid-joint constraint is used instead of the penalty (``rigid_joints=True``),
         because the penalty's ~1e10 stiffness ratio costs about ten digits in the state-space
         eigenvalues (see docs/model.md, "The LEB train: two forms of the rigid joint").
-
-        Parameters
-        ----------
-        model : {"LTB", "LEB"}, default "LTB"
-            The train.
-        n_cars : int, default 16
-            N, at least 2.
-        rigid_joints : bool or None, default None
-            None: the preset's choice (False for LTB, True for LEB); False with LEB gives the
-            paper's penalty form.
-
-        Returns
-        -------
-        TrainParameters
-            The train (via `from_si` with its defaults), ``scales`` the paper's (a = 1.77 m,
-            k0 = 353 000 N/m).
-
-        Raises
-        ------
-        ParameterError
-            For an unknown model or ``n_cars`` < 2.
         """
         variant = _variant(model)
         if int(n_cars) < 2:
@@ -553,61 +437,6 @@ class TrainParameters:
         Defaults are Table 1 of the paper. ``k_eta`` defaults to 9800 N/m for LTB and the
         paper's penalty 1e15 N/m for LEB; ``car_mass`` to rho_car pi a^2 times the car length;
         ``car_inertia`` to the solid cylinder (0 for LEB); ``k_ref`` (k0) to the mean of k_f.
-
-        Parameters
-        ----------
-        n_cars : int
-            N, at least 2.
-        model : {"LTB", "LEB"}, default "LTB"
-            The train (sets the defaults of ``k_eta`` and ``car_inertia``).
-        car_length : ArrayLike, default 25.0
-            Car lengths 2 l_j in m (scalar or (N,)).
-        car_radius : float, default 1.77
-            a in m, the length scale.
-        tunnel_radius : float, default 2.24 * 1.77
-            R in m, > a.
-        car_density, fluid_density : float, default 151.6, 1.23
-            rho_car and rho_fluid in kg/m^3 (mu = rho_fluid / rho_car).
-        car_mass : ArrayLike or None, default None
-            m_j in kg (scalar or (N,)).
-        car_inertia : ArrayLike or None, default None
-            J_j in kg m^2 (scalar or (N,)).
-        k_f, k_b : ArrayLike, default 353_000.0
-            Support stiffnesses in N/m (scalar or (N,)).
-        c_f, c_b : ArrayLike, default 0.0
-            Support dampers in N s/m (scalar or (N,)).
-        k_eta : ArrayLike or None, default None
-            Coupler shear stiffness in N/m (scalar or (N - 1,)).
-        k_alpha : ArrayLike, default 3.0e7
-            Coupler rotational stiffness in N m/rad (scalar or (N - 1,)).
-        c_eta, c_alpha : ArrayLike, default 0.0
-            Coupler dampers in N s/m and N m s/rad (scalar or (N - 1,)).
-        k_ref : float or None, default None
-            k0 in N/m, the stiffness scale.
-        beta : float, default 0.72
-            Support position, a fraction of the half-length.
-        C_N, C_T, C_b, C_D : float, default 0.00644, 0.01288, 0.157, 0.0
-            Normal and tangential friction, base drag and drag coefficients (C_D becomes the
-            dimensionless ``drag_damping`` = C_D sqrt(m0 / (k0 a))).
-        f_n, f_t : float, default 1.0, 0.8
-            Nose and tail shape factors (1 = perfectly streamlined).
-        eps : float, default 1.0
-            The pressure-gradient area ratio (docs/model.md, "The eps finding").
-        rigid_joints : bool, default False
-            Impose the rigid joints exactly (then ``k_eta``, ``c_eta`` are ignored).
-
-        Returns
-        -------
-        TrainParameters
-            The dimensionless train; ``scales`` = (a, k0, m0 = rho_car pi a^2).
-
-        Raises
-        ------
-        ParameterError
-            For ``n_cars`` < 2, a <= 0, R <= a, rho_car <= 0, k0 <= 0, an unknown model, or a
-            derived value outside its field's range.
-        ValueError
-            For an array of the wrong length (from NumPy broadcasting).
         """
         n = int(n_cars)
         if n < 2:

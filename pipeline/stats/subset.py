@@ -207,18 +207,7 @@ class SubsetSampler:
         return self._pending.z.copy()
 
     def pending_rows(self) -> np.ndarray:
-        """Rows (sample numbers within the level in progress) of the asked candidates.
-
-        Returns
-        -------
-        numpy.ndarray
-            A copy, one row number per asked candidate, in the order of the asked batch.
-
-        Raises
-        ------
-        SubsetError
-            If nothing is asked (no :meth:`ask` since the last :meth:`tell`).
-        """
+        """Rows (sample numbers within the level in progress) of the asked candidates."""
         if self._pending is None:
             raise SubsetError("pending_rows: nothing asked; call ask() first")
         return self._pending.rows.copy()
