@@ -21,7 +21,6 @@ from typing import Any
 
 import pytest
 import zarr
-from _study_helpers import ROOT, pipeline_cmd, subprocess_env, toml_text
 
 from pipeline.cli import EXIT_FAILED, EXIT_INVALID, main
 from pipeline.study import SCHEMA_VERSION, resolve_study, run_study
@@ -54,9 +53,14 @@ def digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def write_toml(path: Path, data: dict[str, Any]) -> Path:
-    path.write_text(toml_text(data).replace(f'"{NAN}"', "nan"))
-    return path
+@pytest.fixture
+def write_toml(toml_text: Callable[[dict[str, Any]], str]
+               ) -> Callable[[Path, dict[str, Any]], Path]:
+    def write(path: Path, data: dict[str, Any]) -> Path:
+        path.write_text(toml_text(data).replace(f'"{NAN}"', "nan"))
+        return path
+
+    return write
 
 
 @pytest.fixture(scope="module")
@@ -279,11 +283,12 @@ def _unlock(tmp: Path) -> None:
             f.chmod(f.stat().st_mode | 0o200)
 
 
-def _run(argv: list[str], via_subprocess: bool, capsys: pytest.CaptureFixture[str]
+def _run(argv: list[str], via_subprocess: bool, capsys: pytest.CaptureFixture[str],
+         run_cli: Callable[..., subprocess.CompletedProcess[str]] | None = None
          ) -> tuple[int, str]:
     if via_subprocess:
-        proc = subprocess.run(pipeline_cmd(*argv), capture_output=True, text=True,
-                              env=subprocess_env(), cwd=ROOT, timeout=120)
+        assert run_cli is not None
+        proc = run_cli(*argv, timeout=120)
         return proc.returncode, proc.stderr
     capsys.readouterr()
     try:
@@ -295,8 +300,9 @@ def _run(argv: list[str], via_subprocess: bool, capsys: pytest.CaptureFixture[st
 
 @pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
 def test_bad_input_is_refused_and_the_store_untouched(
-        case: Case, base_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
+        case: Case, base_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        write_toml: Callable[[Path, dict[str, Any]], Path],
+        run_cli: Callable[..., subprocess.CompletedProcess[str]]) -> None:
     data = copy.deepcopy(BASE)
     if case.mutate is not None:
         case.mutate(data)
@@ -312,7 +318,7 @@ def test_bad_input_is_refused_and_the_store_untouched(
     if case.overwrite:
         argv.append("--overwrite")
     try:
-        code, err = _run(argv, case.subprocess, capsys)
+        code, err = _run(argv, case.subprocess, capsys, run_cli)
         after = digest(guarded)
     finally:
         _unlock(tmp_path)
@@ -329,7 +335,8 @@ def test_bad_input_is_refused_and_the_store_untouched(
 
 
 def test_study_keys_are_named_first(base_store: Path, tmp_path: Path,
-                                    capsys: pytest.CaptureFixture[str]) -> None:
+                                    capsys: pytest.CaptureFixture[str],
+                                    write_toml: Callable[[Path, dict[str, Any]], Path]) -> None:
     """The one-line error starts with the dotted key, so a user finds the typo at once."""
     data = copy.deepcopy(BASE)
     _set("analyses.modal.n_modes", 0)(data)
@@ -360,7 +367,8 @@ def _free_port() -> int:
 
 
 def test_unreachable_scheduler_fails_fast_naming_the_address(
-        base_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        base_store: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        write_toml: Callable[[Path, dict[str, Any]], Path]) -> None:
     address = f"tcp://127.0.0.1:{_free_port()}"
     study_file = write_toml(tmp_path / "s.toml", BASE)
     # resuming a complete store needs no scheduler: leave one block to compute

@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from _study_helpers import ROOT
 from threadpoolctl import threadpool_limits
 
 from pipeline import results
@@ -51,6 +50,7 @@ from pipeline.model.chain import CHAIN, ChainParameters, band_theta
 from pipeline.model.distributions import Uniform
 from pipeline.study import StudyError, load_study, resolve_study, run_study
 
+ROOT = Path(__file__).resolve().parents[1]
 WEAK = ROOT / "studies" / "chain_weak_disorder.toml"
 STRONG = ROOT / "studies" / "chain_strong_disorder.toml"
 

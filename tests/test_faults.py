@@ -13,7 +13,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 import xarray as xr
 import zarr
-from _study_helpers import ROOT, pipeline_cmd, science, subprocess_env, write_study
 
 from pipeline.codes import SearchFlag, SolverFlag
 from pipeline.dynamics import stability
@@ -68,10 +67,11 @@ def _wait(predicate: Any, timeout: float, what: str, poll: float = 0.05) -> Any:
 
 
 @pytest.fixture
-def cluster(tmp_path: Path) -> Iterator[tuple[str, dict[str, subprocess.Popen[bytes]]]]:
+def cluster(tmp_path: Path, subprocess_env: dict[str, str]
+            ) -> Iterator[tuple[str, dict[str, subprocess.Popen[bytes]]]]:
     """`dask scheduler` and two single-threaded `dask worker`s on 127.0.0.1 (no nannies, so a
     SIGKILL really removes a worker)."""
-    env = subprocess_env()
+    env = subprocess_env
     sched_file = tmp_path / "scheduler.json"
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -118,18 +118,18 @@ def _blocks_done(store: Path) -> int:
 
 @pytest.mark.slow
 def test_worker_killed_mid_task_is_rescheduled_and_the_store_is_exact(
-        cluster: tuple[str, dict[str, subprocess.Popen[bytes]]], tmp_path: Path) -> None:
+        cluster: tuple[str, dict[str, subprocess.Popen[bytes]]], tmp_path: Path,
+        write_study: Callable[..., Path], science: Callable[[Path], xr.Dataset],
+        start_cli: Callable[..., subprocess.Popen[str]]) -> None:
     from distributed import Client
 
     address, procs = cluster
-    study_file = write_study(tmp_path, KILL_STUDY)
+    study_file = write_study(KILL_STUDY)
     store = tmp_path / "killed.zarr"
     with Client(address, timeout="30s") as client:
         client.wait_for_workers(2, timeout=60)
-        run = subprocess.Popen(pipeline_cmd("run", str(study_file), "--store", str(store),
-                                            "--scheduler", address, "--no-progress"),
-                               env=subprocess_env(), cwd=ROOT, stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, text=True)
+        run = start_cli("run", str(study_file), "--store", str(store), "--scheduler", address,
+                        "--no-progress", stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         try:
             _wait(lambda: _blocks_done(store) >= 1, 90, "the first block in the ledger")
 

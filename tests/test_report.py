@@ -12,7 +12,6 @@ import numpy as np
 import pandas as pd
 import pytest
 import xarray as xr
-from _report_store import SMALL, SWEEP, partial_store, run_store
 
 import pipeline
 from pipeline import results
@@ -39,11 +38,7 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 
-@pytest.fixture(scope="module")
-def small_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return run_store(SMALL, tmp_path_factory.mktemp("small") / "small.zarr")
-
-
+# small_store, sweep_store, half_store and empty_store: session fixtures in conftest.py
 @pytest.fixture(scope="module")
 def small(small_store: Path) -> xr.Dataset:
     ds, _ = open_store(small_store)
@@ -58,11 +53,6 @@ def small_summary(small: xr.Dataset) -> xr.Dataset:
 @pytest.fixture(scope="module")
 def report(small_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Any:
     return build_report(small_store, tmp_path_factory.mktemp("report") / "out")
-
-
-@pytest.fixture(scope="module")
-def sweep_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return run_store(SWEEP, tmp_path_factory.mktemp("sweep") / "sweep.zarr")
 
 
 # ----------------------------------------------------------------------------- the report
@@ -118,9 +108,9 @@ def test_report_in_headless_chromium(report: Any, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_half_finished_store_states_completion(tmp_path: Path,
+def test_half_finished_store_states_completion(half_store: Path, tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
-    store = partial_store(SMALL, tmp_path / "half.zarr", blocks=2)
+    store = half_store
     out = tmp_path / "half_report"
     assert cli_main(["report", str(store), "--out", str(out)]) == 0
     assert "4/8 realizations" in capsys.readouterr().out
@@ -133,8 +123,8 @@ def test_half_finished_store_states_completion(tmp_path: Path,
     assert (out / "figures" / "mode_shapes_u0.png").exists()
 
 
-def test_store_with_no_block_done(tmp_path: Path) -> None:
-    res = build_report(partial_store(SMALL, tmp_path / "empty.zarr", blocks=0), tmp_path / "r")
+def test_store_with_no_block_done(empty_store: Path, tmp_path: Path) -> None:
+    res = build_report(empty_store, tmp_path / "r")
     assert res.ok, res.failures
     assert res.completion["realizations_done"] == 0
     text = res.html.read_text(encoding="utf-8")

@@ -11,11 +11,11 @@ import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import xarray as xr
 import zarr
-from _study_helpers import science, study, write_study
 
 from pipeline.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK, main
 from pipeline.report import build_report
@@ -24,12 +24,17 @@ from pipeline.study.verify import verify_store
 
 #: 4-car LTB with modes and a critical speed up to u = 14 (some realizations stable), 3
 #: blocks of 2, loci of one realization.
-S = study(name="c", realizations=6, seed=3, model={"preset": "LTB", "n_cars": 4},
-          disorder=[{"kind": "distributed", "properties": ["k_f", "k_b"],
-                     "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
-          analyses={"modal": {"n_modes": 3}, "critical_speed": {"u_max": 14.0},
-                    "loci": {"u_max": 1.0, "n_u": 3, "realizations": 1}},
-          run={"block_size": 2})
+S: dict[str, Any] = {
+    "name": "c",
+    "realizations": 6,
+    "seed": 3,
+    "model": {"preset": "LTB", "n_cars": 4},
+    "disorder": [{"kind": "distributed", "properties": ["k_f", "k_b"],
+                  "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
+    "analyses": {"modal": {"n_modes": 3}, "critical_speed": {"u_max": 14.0},
+                 "loci": {"u_max": 1.0, "n_u": 3, "realizations": 1}},
+    "run": {"block_size": 2},
+}
 
 
 @pytest.fixture(scope="module")
@@ -122,12 +127,13 @@ MATRIX: dict[str, tuple[Callable[[Path], None], int, str, str, int, str]] = {
 
 @pytest.mark.parametrize("damage", list(MATRIX), ids=list(MATRIX))
 def test_corruption_matrix(damage: str, clean: Path, tmp_path: Path,
-                           capsys: pytest.CaptureFixture[str]) -> None:
+                           capsys: pytest.CaptureFixture[str], write_study: Callable[..., Path],
+                           science: Callable[[Path], xr.Dataset]) -> None:
     apply, info_code, info_text, verify_text, run_code, run_text = MATRIX[damage]
     store = tmp_path / "c.zarr"
     shutil.copytree(clean, store)
     apply(store)
-    study_file = write_study(tmp_path, S, "c.toml")
+    study_file = write_study(S, "c.toml")
 
     # info: never "complete"; a damaged block is not counted as done
     code, out, err = _cli(capsys, "info", str(store))
@@ -196,7 +202,8 @@ def test_every_flipped_byte_is_found_by_the_default_verify(clean: Path, tmp_path
 
 
 def test_garbage_attrs_and_invalid_metadata_are_one_line(clean: Path, tmp_path: Path,
-                                                         capsys: pytest.CaptureFixture[str]
+                                                         capsys: pytest.CaptureFixture[str],
+                                                         write_study: Callable[..., Path]
                                                          ) -> None:
     store = tmp_path / "g.zarr"
     shutil.copytree(clean, store)
@@ -215,7 +222,7 @@ def test_garbage_attrs_and_invalid_metadata_are_one_line(clean: Path, tmp_path: 
                                                      if cmd == "report" else []))
         assert code == EXIT_INVALID, (cmd, err)
         assert "zarr.json cannot be read" in _one_line(err)
-    study_file = write_study(tmp_path, S, "c.toml")
+    study_file = write_study(S, "c.toml")
     assert _cli(capsys, "run", str(study_file), "--store", str(bad), "--overwrite",
                 "--workers", "0", "--no-progress")[0] == EXIT_OK  # still ours: the ledger says
 
@@ -257,7 +264,8 @@ def test_a_binary_study_file_is_one_line(tmp_path: Path,
 
 
 def test_old_schema_store_is_still_read(clean: Path, tmp_path: Path,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+                                        capsys: pytest.CaptureFixture[str],
+                                        write_study: Callable[..., Path]) -> None:
     """A schema-1 store (no checksums, no attrs hashes): info, report and verify read it and
     say it has no checksums; a lost chunk is still found; a run refuses to resume it."""
     old = tmp_path / "old.zarr"
@@ -284,19 +292,19 @@ def test_old_schema_store_is_still_read(clean: Path, tmp_path: Path,
     (old / CHUNK).unlink()
     code, out, _ = _cli(capsys, "verify", str(old), "--sample", "0")
     assert code == EXIT_FAILED and "frequency/c/1/0" in out
-    study_file = write_study(tmp_path, S, "c.toml")
+    study_file = write_study(S, "c.toml")
     code, _, err = _cli(capsys, "run", str(study_file), "--store", str(old), "--workers", "0")
     assert code == EXIT_INVALID and "schema_version 1 differs" in _one_line(err)
 
 
 def test_report_where_nothing_loses_stability(tmp_path: Path) -> None:
-    stable = study(name="stable", realizations=4, seed=3,
-                   model={"preset": "LEB", "n_cars": 4},
-                   disorder=[{"kind": "distributed", "properties": ["k_f", "k_b"],
-                              "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
-                   analyses={"modal": {"n_modes": 3}, "critical_speed": {"u_max": 5.0},
-                             "loci": {"u_max": 5.0, "n_u": 5, "realizations": 1}},
-                   run={"block_size": 2})
+    stable = dict(name="stable", realizations=4, seed=3,
+                  model={"preset": "LEB", "n_cars": 4},
+                  disorder=[{"kind": "distributed", "properties": ["k_f", "k_b"],
+                             "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
+                  analyses={"modal": {"n_modes": 3}, "critical_speed": {"u_max": 5.0},
+                            "loci": {"u_max": 5.0, "n_u": 5, "realizations": 1}},
+                  run={"block_size": 2})
     store = tmp_path / "stable.zarr"
     run_study(resolve_study(stable), store, workers=0, progress=False)
     kind = zarr.open_array(store / "instability_kind", mode="r")[...]

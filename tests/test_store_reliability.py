@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,6 @@ import numpy as np
 import pytest
 import xarray as xr
 import zarr
-from _study_helpers import ROOT, pipeline_cmd, science, study, subprocess_env, write_study
 from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from pipeline.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK, main
@@ -41,11 +41,17 @@ from pipeline.study.template import (
 from pipeline.study.verify import verify_store
 
 #: 4-car LTB, modes only, 3 blocks of 2: a store in a fraction of a second.
-A = study(name="a", realizations=6, seed=1, model={"preset": "LTB", "n_cars": 4},
-          disorder=[{"kind": "distributed", "properties": ["k_f", "k_b"],
-                     "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
-          analyses={"modal": {"n_modes": 3}}, run={"block_size": 2})
-B = study(A, name="b", seed=2)
+A: dict[str, Any] = {
+    "name": "a",
+    "realizations": 6,
+    "seed": 1,
+    "model": {"preset": "LTB", "n_cars": 4},
+    "disorder": [{"kind": "distributed", "properties": ["k_f", "k_b"],
+                  "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
+    "analyses": {"modal": {"n_modes": 3}},
+    "run": {"block_size": 2},
+}
+B: dict[str, Any] = {**A, "name": "b", "seed": 2}  # shares A's (never changed) tables
 
 
 def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
@@ -105,20 +111,22 @@ def _metadata(path: Path) -> dict[str, Any]:
     return out
 
 
-SWEEP_STOP = study(realizations=3, analyses={"modal": {"n_modes": 2}}, run={"block_size": 2},
-                   sweep=[{"name": "k_alpha", "path": "model.dimensionless.k_alpha",
-                           "values": [20.0, 30.0]},
-                          {"name": "pair", "path": ["model.dimensionless.k_f",
-                                                    "model.dimensionless.k_b"],
-                           "values": [[1.0, 1.0], [1.5, 2.0]]}],
-                   stopping={"statistic": "frequency_mean", "mode": 1, "target": 0.1,
-                             "check_every": 2, "min_realizations": 2})
+#: changes to the light study: two sweep dims (one a pair of paths) and a stopping rule
+SWEEP_STOP: dict[str, Any] = dict(
+    realizations=3, analyses={"modal": {"n_modes": 2}}, run={"block_size": 2},
+    sweep=[{"name": "k_alpha", "path": "model.dimensionless.k_alpha", "values": [20.0, 30.0]},
+           {"name": "pair", "path": ["model.dimensionless.k_f", "model.dimensionless.k_b"],
+            "values": [[1.0, 1.0], [1.5, 2.0]]}],
+    stopping={"statistic": "frequency_mean", "mode": 1, "target": 0.1, "check_every": 2,
+              "min_realizations": 2})
 
 
-@pytest.mark.parametrize("data", [study(), SWEEP_STOP], ids=["light", "sweep_stopping"])
-def test_template_metadata_is_what_xarray_writes(tmp_path: Path, data: dict[str, Any]) -> None:
+@pytest.mark.parametrize("changes", [{}, SWEEP_STOP], ids=["light", "sweep_stopping"])
+def test_template_metadata_is_what_xarray_writes(tmp_path: Path, changes: dict[str, Any],
+                                                 study: Callable[..., dict[str, Any]]) -> None:
     """zarr-direct creation: every zarr.json (attrs, _FillValue, coordinates, dims, chunks,
     codecs) equals xarray's for the same Dataset."""
+    data = study(**changes)
     _xarray_template(tmp_path / "xr.zarr", data)
     write_template(tmp_path / "new.zarr", resolve_study(data), True)
     ref, new = _metadata(tmp_path / "xr.zarr"), _metadata(tmp_path / "new.zarr")
@@ -134,42 +142,43 @@ def test_template_metadata_is_what_xarray_writes(tmp_path: Path, data: dict[str,
 
 _RSS = """
 import resource, sys, time
-sys.path.insert(0, {root!r})
-sys.path.insert(0, {tests!r})
-from _study_helpers import study
 from pipeline.study import resolve_study
 from pipeline.study.engine import prepare_store
-rs = resolve_study(study(realizations={n}, run={{"block_size": 500}}))
+rs = resolve_study({data!r})
 t0 = time.perf_counter()
 prepare_store(rs, __import__("pathlib").Path({path!r}), overwrite=False, measures=True)
 print(time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
 """
 
 
-def _creation(tmp: Path, n: int) -> tuple[float, int]:
-    code = _RSS.format(root=str(ROOT), tests=str(ROOT / "tests"), n=n,
+def _creation(tmp: Path, n: int, study: Callable[..., dict[str, Any]],
+              env: dict[str, str]) -> tuple[float, int]:
+    code = _RSS.format(data=study(realizations=n, run={"block_size": 500}),
                        path=str(tmp / f"r{n}.zarr"))
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          env=subprocess_env(), timeout=300)
+                          env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     seconds, rss = proc.stdout.split()
     return float(seconds), int(rss)
 
 
-def test_creation_cost_does_not_grow_with_the_realizations(tmp_path: Path) -> None:
+def test_creation_cost_does_not_grow_with_the_realizations(
+        tmp_path: Path, study: Callable[..., dict[str, Any]],
+        subprocess_env: dict[str, str]) -> None:
     """1e6 realizations: peak RSS within 1.5x of 1e3, created in seconds (was 70 s, 2.5 GB)."""
-    t_small, rss_small = _creation(tmp_path, 1000)
-    t_big, rss_big = _creation(tmp_path, 1_000_000)
+    t_small, rss_small = _creation(tmp_path, 1000, study, subprocess_env)
+    t_big, rss_big = _creation(tmp_path, 1_000_000, study, subprocess_env)
     assert rss_big <= 1.5 * rss_small, (rss_small, rss_big)
     assert t_big < 10.0, t_big
     assert verify_store(tmp_path / "r1000000.zarr", sample=0).ok
 
 
 def test_1e8_realizations_are_refused_up_front_with_the_size(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], study: Callable[..., dict[str, Any]],
+        write_study: Callable[..., Path]) -> None:
     data = study(realizations=100_000_000, analyses={"modal": {"n_modes": 16}},
                  run={"block_size": 500})
-    path = write_study(tmp_path, data)
+    path = write_study(data)
     store = tmp_path / "out" / "huge.zarr"
     t0 = time.perf_counter()
     code, _, err = _cli(capsys, "run", str(path), "--store", str(store), "--workers", "0",
@@ -187,14 +196,15 @@ def test_1e8_realizations_are_refused_up_front_with_the_size(
 
 # ------------------------------------------------------------------ the lock
 def test_two_paths_to_one_store_share_one_lock(tmp_path: Path,
-                                               capsys: pytest.CaptureFixture[str]) -> None:
+                                               capsys: pytest.CaptureFixture[str],
+                                               write_study: Callable[..., Path]) -> None:
     """alias.zarr -> real/t.zarr: a run through either path is refused while the other holds
     the store (a second study could otherwise mix its blocks into it)."""
     (tmp_path / "real").mkdir()
     real = tmp_path / "real" / "t.zarr"
     alias = tmp_path / "alias.zarr"
     alias.symlink_to(real)
-    fa, fb = write_study(tmp_path, A, "a.toml"), write_study(tmp_path, B, "b.toml")
+    fa, fb = write_study(A, "a.toml"), write_study(B, "b.toml")
     assert resolve_store(alias) == resolve_store(real)
     with store_lock(resolve_store(alias)):
         code, _, err = _cli(capsys, "run", str(fb), "--store", str(real), "--overwrite",
@@ -215,22 +225,22 @@ def test_two_paths_to_one_store_share_one_lock(tmp_path: Path,
     assert verify_store(real, sample=6).ok and _beside(real) == []
 
 
-def test_concurrent_runs_through_two_paths(tmp_path: Path) -> None:
+def test_concurrent_runs_through_two_paths(tmp_path: Path, write_study: Callable[..., Path],
+                                           run_cli: Callable[..., subprocess.CompletedProcess[str]],
+                                           start_cli: Callable[..., subprocess.Popen[str]]) -> None:
     """A real second process: the first is stopped after its first block (holding the lock),
     the second, through another path, is refused; the first then completes."""
     (tmp_path / "real").mkdir()
     real, alias = tmp_path / "real" / "t.zarr", tmp_path / "alias.zarr"
     alias.symlink_to(real)
-    fa, fb = write_study(tmp_path, A, "a.toml"), write_study(tmp_path, B, "b.toml")
-    env = {**subprocess_env(), FAULT_ENV: "stop:run:block@1"}
-    first = subprocess.Popen(pipeline_cmd("run", str(fa), "--store", str(alias), "--workers",
-                                          "0", "--no-progress"), env=env,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    fa, fb = write_study(A, "a.toml"), write_study(B, "b.toml")
+    first = start_cli("run", str(fa), "--store", str(alias), "--workers", "0", "--no-progress",
+                      env={FAULT_ENV: "stop:run:block@1"}, stdout=subprocess.PIPE,
+                      stderr=subprocess.PIPE)
     try:
         _wait_stopped(first.pid)
-        second = subprocess.run(pipeline_cmd("run", str(fb), "--store", str(real),
-                                             "--overwrite", "--workers", "0", "--no-progress"),
-                                env=subprocess_env(), capture_output=True, text=True, timeout=120)
+        second = run_cli("run", str(fb), "--store", str(real), "--overwrite", "--workers", "0",
+                         "--no-progress", timeout=120)
         assert second.returncode == EXIT_INVALID
         assert f"another 'pipeline run' (pid {first.pid})" in _one_line(second.stderr)
     finally:
@@ -251,13 +261,13 @@ def _wait_stopped(pid: int, timeout: float = 60.0) -> None:
     raise AssertionError("the process did not reach its stop point")
 
 
-def test_lock_released_on_sigkill_and_removed_by_the_next_run(tmp_path: Path) -> None:
-    fa = write_study(tmp_path, A, "a.toml")
+def test_lock_released_on_sigkill_and_removed_by_the_next_run(
+        tmp_path: Path, write_study: Callable[..., Path],
+        run_cli: Callable[..., subprocess.CompletedProcess[str]]) -> None:
+    fa = write_study(A, "a.toml")
     store = tmp_path / "k.zarr"
-    env = {**subprocess_env(), FAULT_ENV: "kill:run:block@1"}
-    killed = subprocess.run(pipeline_cmd("run", str(fa), "--store", str(store), "--workers", "0",
-                                         "--no-progress"), env=env, capture_output=True,
-                            timeout=120)
+    killed = run_cli("run", str(fa), "--store", str(store), "--workers", "0", "--no-progress",
+                     env={FAULT_ENV: "kill:run:block@1"}, timeout=120)
     assert killed.returncode == -signal.SIGKILL
     assert lock_file(store).exists()  # left behind by SIGKILL, but not locked
     summary = run_study(resolve_study(A), store, workers=0, progress=False)
@@ -293,8 +303,9 @@ def test_a_run_waiting_for_the_lock_takes_the_new_file(tmp_path: Path) -> None:
 
 
 def test_a_store_inside_a_store_is_refused(tmp_path: Path,
-                                           capsys: pytest.CaptureFixture[str]) -> None:
-    fa = write_study(tmp_path, A, "a.toml")
+                                           capsys: pytest.CaptureFixture[str],
+                                           write_study: Callable[..., Path]) -> None:
+    fa = write_study(A, "a.toml")
     outer = tmp_path / "outer.zarr"
     assert _cli(capsys, "run", str(fa), "--store", str(outer), "--workers", "0",
                 "--no-progress")[0] == EXIT_OK
@@ -331,15 +342,15 @@ def _all_points(old: Path) -> list[str]:
     return points
 
 
-def _kill_overwrite_at(tmp: Path, point: str, old: Path) -> None:
+def _kill_overwrite_at(tmp: Path, point: str, old: Path, write_study: Callable[..., Path],
+                       run_cli: Callable[..., subprocess.CompletedProcess[str]]) -> None:
     store = tmp / point.replace(":", "-").replace("@", "-") / "s.zarr"
     store.parent.mkdir()
     shutil.copytree(old, store)
-    fb = write_study(store.parent, B, "b.toml")
-    cmd = pipeline_cmd("run", str(fb), "--store", str(store), "--overwrite", "--workers", "0",
-                       "--no-progress")
-    killed = subprocess.run(cmd, env={**subprocess_env(), FAULT_ENV: f"kill:{point}"},
-                            capture_output=True, text=True, timeout=120)
+    fb = write_study(B, "b.toml", directory=store.parent)
+    args = ("run", str(fb), "--store", str(store), "--overwrite", "--workers", "0",
+            "--no-progress")
+    killed = run_cli(*args, env={FAULT_ENV: f"kill:{point}"}, timeout=120)
     assert killed.returncode == -signal.SIGKILL, (point, killed.stderr)
     if (store / "zarr.json").exists():  # the old store, whole, or the new one, whole
         assert _study_of(store) in ("a", "b"), point
@@ -347,8 +358,7 @@ def _kill_overwrite_at(tmp: Path, point: str, old: Path) -> None:
         assert report.ok, (point, str(report))
     else:  # between the two renames: both whole beside the path
         assert point == "overwrite:aside", point
-    again = subprocess.run(cmd, env=subprocess_env(), capture_output=True, text=True,
-                           timeout=120)
+    again = run_cli(*args, timeout=120)
     assert again.returncode == 0, (point, again.stderr)
     assert _study_of(store) == "b"
     assert verify_store(store, sample=6).ok, point
@@ -363,23 +373,27 @@ def old_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.mark.parametrize("point", FEW)
-def test_overwrite_killed_leaves_a_whole_store(tmp_path: Path, old_store: Path,
-                                               point: str) -> None:
-    _kill_overwrite_at(tmp_path, point, old_store)
+def test_overwrite_killed_leaves_a_whole_store(
+        tmp_path: Path, old_store: Path, point: str, write_study: Callable[..., Path],
+        run_cli: Callable[..., subprocess.CompletedProcess[str]]) -> None:
+    _kill_overwrite_at(tmp_path, point, old_store, write_study, run_cli)
 
 
 @pytest.mark.slow
-def test_overwrite_killed_at_every_phase(tmp_path: Path, old_store: Path) -> None:
+def test_overwrite_killed_at_every_phase(
+        tmp_path: Path, old_store: Path, write_study: Callable[..., Path],
+        run_cli: Callable[..., subprocess.CompletedProcess[str]]) -> None:
     points = _all_points(old_store)
     assert len(points) >= 30, len(points)
     for point in points:
-        _kill_overwrite_at(tmp_path, point, old_store)
+        _kill_overwrite_at(tmp_path, point, old_store, write_study, run_cli)
 
 
 # ------------------------------------------------------------------ resources
 def test_workers_are_bounded_by_the_cores(tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
-    fa = write_study(tmp_path, A, "a.toml")
+                                          capsys: pytest.CaptureFixture[str],
+                                          write_study: Callable[..., Path]) -> None:
+    fa = write_study(A, "a.toml")
     store = tmp_path / "w.zarr"
     t0 = time.perf_counter()
     code, _, err = _cli(capsys, "run", str(fa), "--store", str(store), "--workers", "1000",
@@ -397,7 +411,8 @@ def _free_port() -> int:
 
 
 def test_scheduler_handshake_times_out_on_a_non_dask_listener(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        write_study: Callable[..., Path]) -> None:
     port = _free_port()
     http = subprocess.Popen([sys.executable, "-m", "http.server", str(port), "--bind",
                              "127.0.0.1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -410,7 +425,7 @@ def test_scheduler_handshake_times_out_on_a_non_dask_listener(
             except OSError:
                 assert time.monotonic() < deadline
                 time.sleep(0.1)
-        fa = write_study(tmp_path, A, "a.toml")
+        fa = write_study(A, "a.toml")
         store = tmp_path / "h.zarr"
         t0 = time.perf_counter()
         code, _, err = _cli(capsys, "run", str(fa), "--store", str(store), "--scheduler",
@@ -465,7 +480,10 @@ print(json.dumps(out))
 """
 
 
-def test_disk_full_is_one_line_and_leaves_a_consistent_store(tmp_path: Path) -> None:
+def test_disk_full_is_one_line_and_leaves_a_consistent_store(
+        tmp_path: Path, study: Callable[..., dict[str, Any]], write_study: Callable[..., Path],
+        science: Callable[[Path], xr.Dataset], pipeline_cmd: Callable[..., list[str]],
+        subprocess_env: dict[str, str]) -> None:
     if not shutil.which("unshare"):
         pytest.skip("needs unshare (util-linux) for a small tmpfs")
     probe = subprocess.run(["unshare", "-Urm", "true"], capture_output=True)
@@ -473,14 +491,14 @@ def test_disk_full_is_one_line_and_leaves_a_consistent_store(tmp_path: Path) -> 
         pytest.skip("user namespaces are not available here")
     mnt = tmp_path / "mnt"
     mnt.mkdir()
-    fa = write_study(tmp_path, study(A, realizations=40, run={"block_size": 4}), "a.toml")
+    fa = write_study(study(A, realizations=40, run={"block_size": 4}), "a.toml")
     script = tmp_path / "inside.py"
     script.write_text(_IN_NAMESPACE)
     copy = tmp_path / "resumed.zarr"
     sh = (f"mount -t tmpfs -o size=8m none {mnt} && {sys.executable} {script} {mnt} {fa} "
           f"'{json.dumps(pipeline_cmd())}' {copy}")
     proc = subprocess.run(["unshare", "-Urm", "sh", "-c", sh], capture_output=True, text=True,
-                          env=subprocess_env(), timeout=300)
+                          env=subprocess_env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     create = out["create:array@5"]
@@ -499,8 +517,9 @@ def test_disk_full_is_one_line_and_leaves_a_consistent_store(tmp_path: Path) -> 
 
 
 def test_root_dir_and_empty_store_paths(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
-    fa = write_study(tmp_path, A, "a.toml")
+                                        capsys: pytest.CaptureFixture[str],
+                                        write_study: Callable[..., Path]) -> None:
+    fa = write_study(A, "a.toml")
     monkeypatch.chdir(tmp_path)
     before = sorted(os.listdir(tmp_path))
     code, _, err = _cli(capsys, "run", str(fa), "--store", "", "--workers", "0")
@@ -515,8 +534,9 @@ def test_root_dir_and_empty_store_paths(tmp_path: Path, monkeypatch: pytest.Monk
     assert not (tmp_path.parent / f".{tmp_path.name}.lock").exists()
 
 
-def test_dangling_symlink_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    fa = write_study(tmp_path, A, "a.toml")
+def test_dangling_symlink_store(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                write_study: Callable[..., Path]) -> None:
+    fa = write_study(A, "a.toml")
     link = tmp_path / "link.zarr"
     link.symlink_to(tmp_path / "target.zarr")
     code, _, err = _cli(capsys, "info", str(link))
@@ -527,9 +547,11 @@ def test_dangling_symlink_store(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 
 def test_run_summary_and_validate_use_plurals(tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+                                              capsys: pytest.CaptureFixture[str],
+                                              study: Callable[..., dict[str, Any]],
+                                              write_study: Callable[..., Path]) -> None:
     one = study(A, realizations=2, run={"block_size": 2})
-    f = write_study(tmp_path, one, "one.toml")
+    f = write_study(one, "one.toml")
     code, out, _ = _cli(capsys, "validate", str(f))
     assert code == EXIT_OK and "2 realizations x 1 grid point (" in out
     code, out, _ = _cli(capsys, "run", str(f), "--store", str(tmp_path / "o.zarr"),
@@ -548,18 +570,18 @@ def test_version(capsys: pytest.CaptureFixture[str]) -> None:
     assert code == 0 and out.strip() == f"pipeline {pipeline.__version__}"
 
 
-def test_ctrl_c_prints_one_line(tmp_path: Path) -> None:
+def test_ctrl_c_prints_one_line(tmp_path: Path, study: Callable[..., dict[str, Any]],
+                                write_study: Callable[..., Path],
+                                start_cli: Callable[..., subprocess.Popen[str]]) -> None:
     """SIGINT to the whole process group, as a terminal sends it: one line, exit 130, no
     worker tracebacks."""
     slow = study(name="slow", realizations=400, run={"block_size": 20},
                  analyses={"modal": {"n_modes": 16},
                            "critical_speed": {"u_max": 1.0}})
-    f = write_study(tmp_path, slow, "slow.toml")
+    f = write_study(slow, "slow.toml")
     store = tmp_path / "slow.zarr"
-    proc = subprocess.Popen(pipeline_cmd("run", str(f), "--store", str(store), "--workers", "1",
-                                         "--no-progress"), env=subprocess_env(),
-                            start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    proc = start_cli("run", str(f), "--store", str(store), "--workers", "1", "--no-progress",
+                     start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
         bw = store / "_ledger" / "block_writes" / "c" / "0" / "0"

@@ -5,15 +5,19 @@ from __future__ import annotations
 import subprocess
 import sys
 import types
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
-from _study_helpers import pipeline_cmd, study, subprocess_env, write_study
 
 from pipeline.cli import main
 
-TINY = study(name="tiny", realizations=20, analyses={"modal": {"n_modes": 3}},
-             run={"block_size": 10})
+
+@pytest.fixture(scope="module")
+def tiny_study(study: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    return study(name="tiny", realizations=20, analyses={"modal": {"n_modes": 3}},
+                 run={"block_size": 10})
 
 
 def _one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
@@ -24,10 +28,13 @@ def _one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
 
 
 def test_invalid_study_exits_2_with_the_key(tmp_path: Path,
-                                            capsys: pytest.CaptureFixture[str]) -> None:
-    bad = study(TINY)
+                                            capsys: pytest.CaptureFixture[str],
+                                            study: Callable[..., dict[str, Any]],
+                                            write_study: Callable[..., Path],
+                                            tiny_study: dict[str, Any]) -> None:
+    bad = study(tiny_study)
     bad["disorder"][0]["distribution"]["high"] = -0.5
-    path = write_study(tmp_path, bad)
+    path = write_study(bad)
     store = tmp_path / "never.zarr"
     assert main(["run", str(path), "--store", str(store), "--workers", "0"]) == 2
     line = _one_error_line(capsys)
@@ -37,8 +44,11 @@ def test_invalid_study_exits_2_with_the_key(tmp_path: Path,
     _one_error_line(capsys)
 
 
-def test_run_info_resume_and_conflict(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = write_study(tmp_path, TINY)
+def test_run_info_resume_and_conflict(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                      study: Callable[..., dict[str, Any]],
+                                      write_study: Callable[..., Path],
+                                      tiny_study: dict[str, Any]) -> None:
+    path = write_study(tiny_study)
     store = tmp_path / "tiny.zarr"
     assert main(["validate", str(path)]) == 0
     assert "tiny: valid; 20 realizations" in capsys.readouterr().out
@@ -52,7 +62,7 @@ def test_run_info_resume_and_conflict(tmp_path: Path, capsys: pytest.CaptureFixt
     assert main(["run", str(path), "--store", str(store), "--workers", "0",
                  "--no-progress"]) == 0
     assert "nothing to compute (2 blocks already done)" in capsys.readouterr().out
-    other = write_study(tmp_path, study(TINY, seed=99), "other.toml")
+    other = write_study(study(tiny_study, seed=99), "other.toml")
     assert main(["run", str(other), "--store", str(store), "--workers", "0"]) == 2
     assert "holds a different study" in _one_error_line(capsys)
     assert main(["run", str(path), "--store", str(store), "--workers", "0",
@@ -65,8 +75,9 @@ def test_run_info_resume_and_conflict(tmp_path: Path, capsys: pytest.CaptureFixt
 
 
 def test_default_store_path(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                            capsys: pytest.CaptureFixture[str]) -> None:
-    path = write_study(tmp_path, TINY)
+                            capsys: pytest.CaptureFixture[str],
+                            write_study: Callable[..., Path], tiny_study: dict[str, Any]) -> None:
+    path = write_study(tiny_study)
     monkeypatch.chdir(tmp_path)
     assert main(["run", str(path), "--workers", "0", "--no-progress"]) == 0
     assert (tmp_path / "results" / "tiny.zarr" / "zarr.json").is_file()
@@ -100,21 +111,21 @@ def test_report_and_verify_are_wired_lazily(tmp_path: Path, monkeypatch: pytest.
     assert capsys.readouterr().out.splitlines()[-1] == "ok=False"
 
 
-def test_module_entry_point() -> None:
-    proc = subprocess.run(pipeline_cmd("--help"), env=subprocess_env(), capture_output=True,
-                          text=True, timeout=120)
+def test_module_entry_point(run_cli: Callable[..., subprocess.CompletedProcess[str]]) -> None:
+    proc = run_cli("--help", timeout=120)
     assert proc.returncode == 0
     for command in ("run", "info", "report", "verify"):
         assert command in proc.stdout
-    bad = subprocess.run(pipeline_cmd("run"), env=subprocess_env(), capture_output=True,
-                         text=True, timeout=120)
+    bad = run_cli("run", timeout=120)
     assert bad.returncode == 2 and "STUDY" in bad.stderr
 
 
-def test_info_tells_a_running_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_tells_a_running_store(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                    write_study: Callable[..., Path],
+                                    tiny_study: dict[str, Any]) -> None:
     from pipeline.study.engine import store_lock
 
-    path = write_study(tmp_path, TINY)
+    path = write_study(tiny_study)
     store = tmp_path / "tiny.zarr"
     assert main(["run", str(path), "--store", str(store), "--workers", "0",
                  "--no-progress"]) == 0

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
-from _study_helpers import ROOT, study, write_study
 
 from pipeline.model.parameters import ParameterError
 from pipeline.study import StudyError, load_study, resolve_study
 from pipeline.study.config import DistributedDisorder, LocalDisorder, Study
 
+ROOT = Path(__file__).resolve().parents[1]
 STUDIES = sorted((ROOT / "studies").glob("*.toml"))
 
 
@@ -64,7 +66,7 @@ def test_demo_study() -> None:
     assert rs.study.disorder[0].properties == ("k_f", "k_b")
 
 
-def test_unknown_key_is_named_with_the_allowed_keys() -> None:
+def test_unknown_key_is_named_with_the_allowed_keys(study: Callable[..., dict[str, Any]]) -> None:
     msg = _error(study(analyses={"modal": {"n_modes": 4, "n_mode": 3}}))
     assert msg.startswith("analyses.modal.n_mode: unknown key")
     assert "n_modes" in msg
@@ -76,7 +78,7 @@ def test_unknown_key_is_named_with_the_allowed_keys() -> None:
     assert _error(study(colour="red")).startswith("colour: unknown key")
 
 
-def test_range_errors_name_key_and_range() -> None:
+def test_range_errors_name_key_and_range(study: Callable[..., dict[str, Any]]) -> None:
     bad = study()
     bad["disorder"][0]["distribution"] = {"type": "uniform", "low": 0.2, "high": 0.1}
     assert _error(bad).startswith("disorder[0].distribution.high: must be >= low = 0.2")
@@ -93,7 +95,8 @@ def test_range_errors_name_key_and_range() -> None:
     assert _error(study(seed=-3)).startswith("seed:")
 
 
-def test_unbounded_or_negative_disorder_is_rejected_unless_truncated() -> None:
+def test_unbounded_or_negative_disorder_is_rejected_unless_truncated(
+        study: Callable[..., dict[str, Any]]) -> None:
     bad = study()
     bad["disorder"][1]["distribution"] = {"type": "normal", "sigma": 0.05}
     msg = _error(bad)
@@ -110,7 +113,7 @@ def test_unbounded_or_negative_disorder_is_rejected_unless_truncated() -> None:
     assert _error(bad).startswith("disorder[1].distribution.type: 'gauss' is not one of")
 
 
-def test_local_disorder_checks() -> None:
+def test_local_disorder_checks(study: Callable[..., dict[str, Any]]) -> None:
     local = {"kind": "local", "properties": ["k_f", "k_b"], "car": 17, "factor": 0.0}
     assert _error(study(disorder=[local])).startswith(
         "disorder[0].car: 17 outside the allowed range [1, 16]")
@@ -129,7 +132,8 @@ def test_local_disorder_checks() -> None:
         "disorder[0].value: c_f is 0 on car 5 of the ordered train")
 
 
-def test_disorder_on_zero_or_unused_property_is_rejected() -> None:
+def test_disorder_on_zero_or_unused_property_is_rejected(
+        study: Callable[..., dict[str, Any]]) -> None:
     dampers = study(disorder=[{"kind": "distributed", "properties": ["c_f"],
                                "distribution": {"type": "uniform", "low": 0, "high": 0.1}}])
     assert _error(dampers).startswith("disorder[0].properties: c_f is 0 everywhere")
@@ -141,7 +145,8 @@ def test_disorder_on_zero_or_unused_property_is_rejected() -> None:
     assert _error(leb).startswith("disorder[0].properties: k_eta is not used with rigid joints")
 
 
-def test_parameter_errors_are_study_errors_under_the_model_key() -> None:
+def test_parameter_errors_are_study_errors_under_the_model_key(
+        study: Callable[..., dict[str, Any]]) -> None:
     msg = _error(study(model={"preset": "LTB", "dimensionless": {"k_f": [1.0, 2.0]}}))
     assert msg.startswith("model.dimensionless.k_f: expected length 16")
     msg = _error(study(model={"preset": "LTB", "dimensionless": {"beta": 2.0}}))
@@ -151,7 +156,7 @@ def test_parameter_errors_are_study_errors_under_the_model_key() -> None:
     assert issubclass(StudyError, ValueError) and issubclass(ParameterError, ValueError)
 
 
-def test_model_keys_are_the_models() -> None:
+def test_model_keys_are_the_models(study: Callable[..., dict[str, Any]]) -> None:
     msg = _error(study(model={"preset": "LTB", "dimensionless": {"k_z": 1.0}}))
     assert msg.startswith("model.dimensionless.k_z: unknown key (allowed: half_length, mass")
     msg = _error(study(model={"preset": "LEB", "si": {"car_lenght": 20.0}}))
@@ -162,7 +167,7 @@ def test_model_keys_are_the_models() -> None:
                                   "model (allowed: mass, inertia, k_f, k_b, c_f, c_b, k_eta")
 
 
-def test_si_parameters_match_the_dimensionless_preset() -> None:
+def test_si_parameters_match_the_dimensionless_preset(study: Callable[..., dict[str, Any]]) -> None:
     si = resolve_study(study(model={"preset": "LTB", "si": {"k_eta": 9800.0,
                                                               "k_alpha": 3.0e7}}))
     dimless = resolve_study(study())
@@ -171,7 +176,8 @@ def test_si_parameters_match_the_dimensionless_preset() -> None:
     assert stiff.points[0].base.k_eta[0] == pytest.approx(2 * 0.027762, rel=1e-4)
 
 
-def test_identity_ignores_name_description_and_block_size() -> None:
+def test_identity_ignores_name_description_and_block_size(
+        study: Callable[..., dict[str, Any]]) -> None:
     a = resolve_study(study())
     b = resolve_study(study(name="other", description="renamed", run={"block_size": 7}))
     assert a.study_hash == b.study_hash
@@ -179,7 +185,7 @@ def test_identity_ignores_name_description_and_block_size() -> None:
     assert resolve_study(study(realizations=199)).study_hash != a.study_hash
 
 
-def test_sweep_expansion_and_point_validation() -> None:
+def test_sweep_expansion_and_point_validation(study: Callable[..., dict[str, Any]]) -> None:
     data = study(sweep=[
         {"name": "strength", "path": "disorder[0].distribution.high", "values": [0.05, 0.2]},
         {"name": "k_eta", "path": "model.dimensionless.k_eta", "values": [0.01, 0.1, 1.0]},
@@ -201,13 +207,14 @@ def test_sweep_expansion_and_point_validation() -> None:
     assert msg.startswith("sweep[0].name: 'car' is reserved")
 
 
-def test_toml_errors(tmp_path: Path) -> None:
+def test_toml_errors(tmp_path: Path, study: Callable[..., dict[str, Any]],
+                     write_study: Callable[..., Path]) -> None:
     path = tmp_path / "broken.toml"
     path.write_text("realizations = [\n")
     with pytest.raises(StudyError, match="not valid TOML"):
         load_study(path)
     with pytest.raises(StudyError, match="study file not found"):
         load_study(tmp_path / "missing.toml")
-    good = write_study(tmp_path, study())
+    good = write_study(study())
     assert tomllib.loads(good.read_text())["realizations"] == 200
     assert load_study(good).realizations == 200

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 import pytest
-from _study_helpers import study
 from scipy import stats
 
 from pipeline.study import draw_factors, member_parameters, resolve_study
@@ -17,7 +19,7 @@ def _factors(data: dict, reals: range | list[int], point: int = 0) -> dict[str, 
     return draw_factors(p.study, p.base, rs.seed, p.index, reals, rs.factor_fields)
 
 
-def test_draws_do_not_depend_on_the_block_split() -> None:
+def test_draws_do_not_depend_on_the_block_split(study: Callable[..., dict[str, Any]]) -> None:
     whole = _factors(study(), range(0, 100))
     parts = [_factors(study(), range(a, b)) for a, b in ((0, 37), (37, 64), (64, 100))]
     for name, arr in whole.items():
@@ -26,7 +28,7 @@ def test_draws_do_not_depend_on_the_block_split() -> None:
     np.testing.assert_array_equal(odd["k_f"], whole["k_f"][[99, 3]])
 
 
-def test_seed_sequence_key_is_seed_point_realization() -> None:
+def test_seed_sequence_key_is_seed_point_realization(study: Callable[..., dict[str, Any]]) -> None:
     rs = resolve_study(study())
     p = rs.points[0]
     f = draw_factors(p.study, p.base, rs.seed, 0, [7], rs.factor_fields)
@@ -38,7 +40,7 @@ def test_seed_sequence_key_is_seed_point_realization() -> None:
                               realization_rng(12345, 0, 7).random(4))
 
 
-def test_uniform_shared_draw_and_mass_scales_inertia() -> None:
+def test_uniform_shared_draw_and_mass_scales_inertia(study: Callable[..., dict[str, Any]]) -> None:
     f = _factors(study(), range(2000))
     np.testing.assert_array_equal(f["k_f"], f["k_b"])  # the paper: one draw per car
     assert f["k_f"].min() >= 1.0 and f["k_f"].max() <= 1.1
@@ -48,7 +50,7 @@ def test_uniform_shared_draw_and_mass_scales_inertia() -> None:
     assert not np.array_equal(f["mass"], f["k_f"])  # independent entries
 
 
-def test_truncated_normal_and_lognormal() -> None:
+def test_truncated_normal_and_lognormal(study: Callable[..., dict[str, Any]]) -> None:
     tn = study(disorder=[{"kind": "distributed", "properties": ["k_alpha"],
                           "distribution": {"type": "truncated_normal", "sigma": 0.2,
                                            "mean": 0.0, "low": -0.1, "high": 0.3}}])
@@ -71,7 +73,7 @@ def test_truncated_normal_and_lognormal() -> None:
     assert np.std(np.log(f)) == pytest.approx(0.3, rel=0.03)
 
 
-def test_local_factor_and_value() -> None:
+def test_local_factor_and_value(study: Callable[..., dict[str, Any]]) -> None:
     local = study(disorder=[
         {"kind": "local", "properties": ["k_f", "k_b"], "car": 5, "factor": 0.0},
         {"kind": "local", "properties": ["mass"], "car": 16, "value": 2 * 7.0621},
@@ -91,7 +93,7 @@ def test_local_factor_and_value() -> None:
     assert f["k_alpha"][0, 2] == 0.5 and f["k_alpha"][0, [0, 1, 3]].tolist() == [1, 1, 1]
 
 
-def test_member_parameters_match_the_batch() -> None:
+def test_member_parameters_match_the_batch(study: Callable[..., dict[str, Any]]) -> None:
     rs = resolve_study(study())
     p = rs.points[0]
     f = draw_factors(p.study, p.base, rs.seed, 0, range(10), rs.factor_fields)

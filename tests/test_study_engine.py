@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import hashlib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 import xarray as xr
 import zarr
-from _study_helpers import science, study
 
 import pipeline
 from pipeline.study import (
@@ -40,7 +41,9 @@ def _tree_digest(path: Path) -> str:
 
 
 @pytest.mark.slow
-def test_worker_count_and_block_size_do_not_change_the_store(tmp_path: Path) -> None:
+def test_worker_count_and_block_size_do_not_change_the_store(
+        tmp_path: Path, study: Callable[..., dict[str, Any]],
+        science: Callable[[Path], xr.Dataset]) -> None:
     one = run_study(resolve_study(study(run={"block_size": 50})), tmp_path / "one.zarr",
                     workers=1, progress=False)
     two = run_study(resolve_study(study(run={"block_size": 128})), tmp_path / "two.zarr",
@@ -56,7 +59,7 @@ def test_worker_count_and_block_size_do_not_change_the_store(tmp_path: Path) -> 
         assert ds.mode_shape.encoding["chunks"] == (128, 6, 16, 2)
 
 
-def test_store_schema(tmp_path: Path) -> None:
+def test_store_schema(tmp_path: Path, study: Callable[..., dict[str, Any]]) -> None:
     rs = resolve_study(study(realizations=60, run={"block_size": 25}))
     run_study(rs, tmp_path / "s.zarr", workers=0, progress=False)
     ds = xr.open_zarr(tmp_path / "s.zarr")
@@ -101,7 +104,8 @@ def test_store_schema(tmp_path: Path) -> None:
     assert info["complete"] and info["blocks_done"] == 3 and info["realizations_done"] == 60
 
 
-def test_resume_refusals_and_overwrite(tmp_path: Path) -> None:
+def test_resume_refusals_and_overwrite(
+        tmp_path: Path, study: Callable[..., dict[str, Any]]) -> None:
     path = tmp_path / "r.zarr"
     first = run_study(resolve_study(study(realizations=40, analyses={"modal": {"n_modes": 3}},
                                           run={"block_size": 10})), path, workers=0,
@@ -134,7 +138,7 @@ def test_resume_refusals_and_overwrite(tmp_path: Path) -> None:
     assert (not_a_store / "keep.txt").read_text() == "precious"
 
 
-def test_sweep_store(tmp_path: Path) -> None:
+def test_sweep_store(tmp_path: Path, study: Callable[..., dict[str, Any]]) -> None:
     data = study(realizations=12, analyses={"modal": {"n_modes": 2}}, run={"block_size": 5},
                  sweep=[{"name": "strength", "path": "disorder[0].distribution.high",
                          "values": [0.05, 0.2]},
@@ -161,7 +165,7 @@ def test_sweep_store(tmp_path: Path) -> None:
     assert np.all(root["_ledger/block_writes"][...] == 1)
 
 
-def test_a_second_writer_is_refused(tmp_path: Path) -> None:
+def test_a_second_writer_is_refused(tmp_path: Path, study: Callable[..., dict[str, Any]]) -> None:
     from pipeline.study.engine import store_lock
 
     path = tmp_path / "busy.zarr"

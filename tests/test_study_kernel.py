@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
-from _study_helpers import study
 
 from pipeline.codes import InstabilityKind
 from pipeline.dynamics.modal import modal_analysis
@@ -17,7 +18,7 @@ from pipeline.study.disorder import member_parameters
 from pipeline.study.kernel import branch_labels
 
 
-def test_block_matches_direct_solves() -> None:
+def test_block_matches_direct_solves(study: Callable[..., dict[str, Any]]) -> None:
     data = study(realizations=12)
     rs = resolve_study(data)
     p = rs.points[0]
@@ -47,7 +48,7 @@ def test_block_matches_direct_solves() -> None:
         assert set(np.unique(out["localization_class"])) <= {0, 1, 2}
 
 
-def test_ordered_ltb_reference_reproduces_the_paper() -> None:
+def test_ordered_ltb_reference_reproduces_the_paper(study: Callable[..., dict[str, Any]]) -> None:
     data = study(disorder=[], realizations=1,
                  analyses={"modal": {"n_modes": 3},
                            "critical_speed": {"u_max": 9.2},
@@ -72,7 +73,7 @@ def test_ordered_ltb_reference_reproduces_the_paper() -> None:
     np.testing.assert_array_equal(out["loci_eigenvalue_real"][0], re_)
 
 
-def test_leb_uses_rigid_joints() -> None:
+def test_leb_uses_rigid_joints(study: Callable[..., dict[str, Any]]) -> None:
     data = study(model={"preset": "LEB"}, disorder=[], realizations=1,
                  analyses={"modal": {"n_modes": 17}})
     rs = resolve_study(data)

@@ -7,18 +7,22 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 import xarray as xr
-from _study_helpers import pipeline_cmd, science, study, subprocess_env, write_study
 
 from pipeline.study import resolve_study, run_study
 
-SMALL = study(name="remote", realizations=60,
-              analyses={"modal": {"n_modes": 4}, "critical_speed": {"u_max": 1.0},
-                        "loci": {"u_max": 1.0, "n_u": 5, "realizations": 2}},
-              run={"block_size": 20})
+
+@pytest.fixture(scope="module")
+def remote_study(study: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    return study(name="remote", realizations=60,
+                 analyses={"modal": {"n_modes": 4}, "critical_speed": {"u_max": 1.0},
+                           "loci": {"u_max": 1.0, "n_u": 5, "realizations": 2}},
+                 run={"block_size": 20})
 
 
 def _free_port() -> int:
@@ -59,10 +63,14 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 
 @pytest.mark.slow
-def test_run_through_an_external_scheduler(tmp_path: Path) -> None:
+def test_run_through_an_external_scheduler(tmp_path: Path, write_study: Callable[..., Path],
+                                           science: Callable[[Path], xr.Dataset],
+                                           subprocess_env: dict[str, str],
+                                           run_cli: Callable[..., subprocess.CompletedProcess[str]],
+                                           remote_study: dict[str, Any]) -> None:
     port, dash, wdash = _free_port(), _free_port(), _free_port()
     address = f"tcp://127.0.0.1:{port}"
-    env = subprocess_env()
+    env = subprocess_env
     procs: list[subprocess.Popen[bytes]] = []
     try:
         sched = subprocess.Popen(
@@ -77,11 +85,10 @@ def test_run_through_an_external_scheduler(tmp_path: Path) -> None:
                   "--local-directory", str(tmp_path / "dask-worker")),
             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         procs.append(worker)
-        study_file = write_study(tmp_path, SMALL)
+        study_file = write_study(remote_study)
         store = tmp_path / "remote.zarr"
-        run = subprocess.run(pipeline_cmd("run", str(study_file), "--store", str(store),
-                                          "--scheduler", address, "--no-progress"),
-                             env=env, capture_output=True, text=True, timeout=300)
+        run = run_cli("run", str(study_file), "--store", str(store), "--scheduler", address,
+                      "--no-progress", timeout=300)
         assert run.returncode == 0, run.stderr
         assert "60/60 realizations" in run.stdout and "complete" in run.stdout
         assert "realizations/s, 1 worker)" in run.stdout
@@ -89,5 +96,5 @@ def test_run_through_an_external_scheduler(tmp_path: Path) -> None:
         for proc in reversed(procs):
             _stop(proc)
     reference = tmp_path / "local.zarr"
-    run_study(resolve_study(SMALL), reference, workers=0, progress=False)
+    run_study(resolve_study(remote_study), reference, workers=0, progress=False)
     xr.testing.assert_identical(science(store), science(reference))

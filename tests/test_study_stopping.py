@@ -3,6 +3,8 @@ the same for every block size, worker count and interruption."""
 
 from __future__ import annotations
 
+import copy
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -10,7 +12,6 @@ import numpy as np
 import pytest
 import xarray as xr
 import zarr
-from _study_helpers import science, study
 
 from pipeline import results, stats
 from pipeline.report import build_report, fig_convergence
@@ -19,20 +20,28 @@ from pipeline.study.config import STOPPING_STATISTICS
 from pipeline.study.engine import _Consumer
 from pipeline.study.verify import verify_store
 
-#: modes and measures only (fast): stop on the mean localization factor of mode 1
-MODAL: dict[str, Any] = study(
-    realizations=600, analyses={"modal": {"n_modes": 6}},
-    stopping={"statistic": "localization_factor_mean", "mode": 1, "target": 0.03,
-              "check_every": 30})
-#: with critical speeds: stop on P(u_cr < ordered u_cr), which needs the reference task too
-SPEED: dict[str, Any] = study(
-    realizations=240, analyses={"modal": {"n_modes": 6}, "critical_speed": {"u_max": 15.0}},
-    stopping={"statistic": "below_ordered_probability", "target": 0.08, "check_every": 20,
-              "min_realizations": 60})
+
+@pytest.fixture(scope="module")
+def modal_study(study: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    """Modes and measures only (fast): stop on the mean localization factor of mode 1."""
+    return study(
+        realizations=600, analyses={"modal": {"n_modes": 6}},
+        stopping={"statistic": "localization_factor_mean", "mode": 1, "target": 0.03,
+                  "check_every": 30})
+
+
+@pytest.fixture(scope="module")
+def speed_study(study: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    """With critical speeds: stop on P(u_cr < ordered u_cr), which needs the reference task
+    too."""
+    return study(
+        realizations=240, analyses={"modal": {"n_modes": 6}, "critical_speed": {"u_max": 15.0}},
+        stopping={"statistic": "below_ordered_probability", "target": 0.08, "check_every": 20,
+                  "min_realizations": 60})
 
 
 def _without_rule(data: dict[str, Any]) -> dict[str, Any]:
-    out = study(data)
+    out = copy.deepcopy(data)
     out.pop("stopping")
     return out
 
@@ -55,13 +64,15 @@ def _expected_stop(full: xr.Dataset, rule: dict[str, Any]) -> tuple[int, float]:
 
 
 @pytest.fixture(scope="module")
-def modal_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def modal_runs(tmp_path_factory: pytest.TempPathFactory, study: Callable[..., dict[str, Any]],
+               modal_study: dict[str, Any]) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("stopping")
     out = {}
-    for name, data, workers in (("b50", study(MODAL, run={"block_size": 50}), 0),
-                                ("b7", study(MODAL, run={"block_size": 7}), 0),
-                                ("b64w2", study(MODAL, run={"block_size": 64}), 2),
-                                ("full", _without_rule(study(MODAL, run={"block_size": 100})), 0)):
+    for name, data, workers in (("b50", study(modal_study, run={"block_size": 50}), 0),
+                                ("b7", study(modal_study, run={"block_size": 7}), 0),
+                                ("b64w2", study(modal_study, run={"block_size": 64}), 2),
+                                ("full", _without_rule(study(modal_study,
+                                                             run={"block_size": 100})), 0)):
         out[name] = root / f"{name}.zarr"
         run_study(resolve_study(data), out[name], workers=workers, progress=False)
     return out
@@ -71,11 +82,12 @@ def test_rule_statistics_are_the_convergence_statistics() -> None:
     assert set(STOPPING_STATISTICS) == set(stats.CONVERGENCE_STATISTICS)
 
 
-def test_stop_is_the_first_checkpoint_meeting_the_target(modal_runs: dict[str, Path]) -> None:
+def test_stop_is_the_first_checkpoint_meeting_the_target(modal_runs: dict[str, Path],
+                                                         modal_study: dict[str, Any]) -> None:
     with xr.open_zarr(modal_runs["full"]) as full, xr.open_zarr(modal_runs["b50"]) as ds:
-        c, h = _expected_stop(full, MODAL["stopping"])
+        c, h = _expected_stop(full, modal_study["stopping"])
         n = int(ds.stopping_realizations)
-        assert 30 < n == c < MODAL["realizations"]  # stops early, not at the first check
+        assert 30 < n == c < modal_study["realizations"]  # stops early, not at the first check
         assert int(ds.stopping_target_met) == 1
         assert float(ds.stopping_halfwidth) == h <= 0.03  # the same bits as convergence
         # the used realizations equal those of the run without the rule, bit for bit
@@ -90,7 +102,8 @@ def test_stop_is_the_first_checkpoint_meeting_the_target(modal_runs: dict[str, P
         assert int(s.n_completed) == n
 
 
-def test_stop_does_not_depend_on_block_size_or_workers(modal_runs: dict[str, Path]) -> None:
+def test_stop_does_not_depend_on_block_size_or_workers(
+        modal_runs: dict[str, Path], science: Callable[[Path], xr.Dataset]) -> None:
     ref = science(modal_runs["b50"])
     assert int(ref.stopping_realizations) % 7 != 0 and int(ref.stopping_realizations) % 64
     for other in ("b7", "b64w2"):
@@ -136,9 +149,11 @@ def test_verify_flags_values_past_the_stop(modal_runs: dict[str, Path], tmp_path
     assert not rep.ok and any(p.kind == "past_stop" for p in rep.problems)
 
 
-def test_unmet_target_runs_every_realization(tmp_path: Path) -> None:
-    data = study(MODAL, realizations=90, run={"block_size": 40})
-    data["stopping"] = {**MODAL["stopping"], "target": 1e-6}
+def test_unmet_target_runs_every_realization(tmp_path: Path, study: Callable[..., dict[str, Any]],
+                                             science: Callable[[Path], xr.Dataset],
+                                             modal_study: dict[str, Any]) -> None:
+    data = study(modal_study, realizations=90, run={"block_size": 40})
+    data["stopping"] = {**modal_study["stopping"], "target": 1e-6}
     s = run_study(resolve_study(data), tmp_path / "a.zarr", workers=0, progress=False)
     assert s.complete and s.realizations_done == 90 and "without meeting" in s.line()
     run_study(resolve_study(_without_rule(data)), tmp_path / "b.zarr", workers=0,
@@ -154,9 +169,11 @@ class _Interrupt(Exception):
 
 
 def test_interrupted_and_resumed_runs_stop_at_the_same_place(
-        modal_runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        modal_runs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        study: Callable[..., dict[str, Any]], science: Callable[[Path], xr.Dataset],
+        modal_study: dict[str, Any]) -> None:
     ref = science(modal_runs["b50"])
-    data = study(MODAL, run={"block_size": 50})
+    data = study(modal_study, run={"block_size": 50})
     path = tmp_path / "resumed.zarr"
     original = _Consumer.consume
 
@@ -179,7 +196,8 @@ def test_interrupted_and_resumed_runs_stop_at_the_same_place(
 
 
 def test_a_run_killed_between_decision_and_trim_is_trimmed_on_resume(
-        modal_runs: dict[str, Path], tmp_path: Path) -> None:
+        modal_runs: dict[str, Path], tmp_path: Path, study: Callable[..., dict[str, Any]],
+        science: Callable[[Path], xr.Dataset], modal_study: dict[str, Any]) -> None:
     """The decision is written first; data past it are blanked after. Put data back past the
     stop (as a kill before the trim leaves them) and resume: the store ends up the same."""
     import shutil
@@ -194,27 +212,30 @@ def test_a_run_killed_between_decision_and_trim_is_trimmed_on_resume(
     assert isinstance(freq, zarr.Array) and isinstance(ledger, zarr.Array)
     freq[n:] = full_freq[n:]
     ledger[0, :] = 1
-    s = run_study(resolve_study(study(MODAL, run={"block_size": 50})), path, workers=0,
+    s = run_study(resolve_study(study(modal_study, run={"block_size": 50})), path, workers=0,
                   progress=False)
     assert s.blocks_computed == 0
     xr.testing.assert_identical(science(modal_runs["b50"]), science(path))
 
 
 @pytest.mark.slow
-def test_the_ordered_reference_feeds_a_below_ordered_rule(tmp_path: Path) -> None:
+def test_the_ordered_reference_feeds_a_below_ordered_rule(tmp_path: Path,
+                                                          study: Callable[..., dict[str, Any]],
+                                                          science: Callable[[Path], xr.Dataset],
+                                                          speed_study: dict[str, Any]) -> None:
     """P(u_cr < ordered u_cr) needs the grid point's reference task; two workers and one
     give the stop of the convergence of a full run."""
-    a = run_study(resolve_study(study(SPEED, run={"block_size": 32})), tmp_path / "a.zarr",
+    a = run_study(resolve_study(study(speed_study, run={"block_size": 32})), tmp_path / "a.zarr",
                   workers=2, progress=False)
-    run_study(resolve_study(study(SPEED, run={"block_size": 50})), tmp_path / "b.zarr",
+    run_study(resolve_study(study(speed_study, run={"block_size": 50})), tmp_path / "b.zarr",
               workers=0, progress=False)
-    run_study(resolve_study(_without_rule(study(SPEED, run={"block_size": 80}))),
+    run_study(resolve_study(_without_rule(study(speed_study, run={"block_size": 80}))),
               tmp_path / "full.zarr", workers=0, progress=False)
     assert a.complete and "stopped at" in a.line()
     xr.testing.assert_identical(science(tmp_path / "a.zarr"), science(tmp_path / "b.zarr"))
     with xr.open_zarr(tmp_path / "full.zarr") as full, xr.open_zarr(tmp_path / "a.zarr") as ds:
-        c, h = _expected_stop(full, SPEED["stopping"])
-        assert int(ds.stopping_realizations) == c < SPEED["realizations"]
+        c, h = _expected_stop(full, speed_study["stopping"])
+        assert int(ds.stopping_realizations) == c < speed_study["realizations"]
         assert float(ds.stopping_halfwidth) == h
         assert c >= 60  # min_realizations holds
 
@@ -244,10 +265,12 @@ def test_running_estimate_equals_convergence_bit_for_bit() -> None:
 
 
 @pytest.mark.slow
-def test_each_sweep_point_stops_on_its_own(tmp_path: Path) -> None:
-    data = study(MODAL, realizations=300, sweep=[{
+def test_each_sweep_point_stops_on_its_own(tmp_path: Path, study: Callable[..., dict[str, Any]],
+                                           science: Callable[[Path], xr.Dataset],
+                                           modal_study: dict[str, Any]) -> None:
+    data = study(modal_study, realizations=300, sweep=[{
         "name": "width", "path": "disorder[0].distribution.high", "values": [0.05, 0.4]}])
-    data["stopping"] = {**MODAL["stopping"], "target": 0.04}
+    data["stopping"] = {**modal_study["stopping"], "target": 0.04}
     for name, bs, workers in (("a", 50, 0), ("b", 13, 2)):
         run_study(resolve_study(study(data, run={"block_size": bs})), tmp_path / f"{name}.zarr",
                   workers=workers, progress=False)
