@@ -289,8 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from pipeline.model.parameters import ParameterError
     from pipeline.study.config import StudyError
-    from pipeline.study.engine import RunError
-    from pipeline.study.errors import StoreError, UsageError
+    from pipeline.study.errors import RunError, StoreError, UsageError
 
     try:
         return _COMMANDS[args.command](args)

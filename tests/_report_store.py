@@ -14,7 +14,7 @@ from pipeline.study import (
     resolve_study,
     run_study,
 )
-from pipeline.study.engine import prepare_store
+from pipeline.study.prepare import prepare_store
 
 #: 12 cars (the ordered 12-car LTB train flutters at u = 10.6 in mode 1), k_f = k_b disorder
 #: uniform on [0, 0.1] per car (the paper's distributed imperfection), 4 modes.

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from pipeline.study.engine import BLAS_ENV
+from pipeline.study.scheduler import BLAS_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 

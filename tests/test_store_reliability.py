@@ -138,7 +138,7 @@ sys.path.insert(0, {root!r})
 sys.path.insert(0, {tests!r})
 from _study_helpers import study
 from pipeline.study import resolve_study
-from pipeline.study.engine import prepare_store
+from pipeline.study.prepare import prepare_store
 rs = resolve_study(study(realizations={n}, run={{"block_size": 500}}))
 t0 = time.perf_counter()
 prepare_store(rs, __import__("pathlib").Path({path!r}), overwrite=False, measures=True)

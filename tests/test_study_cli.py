@@ -112,7 +112,7 @@ def test_module_entry_point() -> None:
 
 
 def test_info_tells_a_running_store(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from pipeline.study.engine import store_lock
+    from pipeline.study.lock import store_lock
 
     path = write_study(tmp_path, TINY)
     store = tmp_path / "tiny.zarr"

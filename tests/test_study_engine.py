@@ -162,7 +162,7 @@ def test_sweep_store(tmp_path: Path) -> None:
 
 
 def test_a_second_writer_is_refused(tmp_path: Path) -> None:
-    from pipeline.study.engine import store_lock
+    from pipeline.study.lock import store_lock
 
     path = tmp_path / "busy.zarr"
     rs = resolve_study(study(realizations=10, analyses={"modal": {"n_modes": 2}}))

@@ -22,24 +22,21 @@ from pipeline.localization.lyapunov import LyapunovAccumulator, lyapunov_exponen
 from pipeline.localization.measures import (
     CLASS_NAMES,
     EXTENDED,
-    MEASURES,
     NOISE_FLOOR,
     STRONG,
     STRONG_GAMMA_N,
     STRONG_PR,
     WEAK,
     WEAK_MAC,
-    Measure,
-    ModeData,
     car_amplitudes,
     localization_class,
     localization_factor,
     localization_length,
     mac,
-    mode_measures,
     participation_ratio,
     peak_car,
 )
+from pipeline.localization.registry import MEASURES, Measure, ModeData, mode_measures
 from pipeline.localization.transfer import (
     SYMPLECTIC_FORM,
     car_masses,

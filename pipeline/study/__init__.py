@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pipeline.study.config import Study, StudyError, parse_study, read_study_file
 from pipeline.study.disorder import draw_factors, member_parameters, realization_rng
-from pipeline.study.engine import RunError, RunSummary, default_store, run_study
+from pipeline.study.engine import RunSummary, default_store, run_study
+from pipeline.study.errors import RunError
 from pipeline.study.kernel import BlockTask, PointTask, compute_block, compute_point
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, load_study, resolve_study
 from pipeline.study.schema import SCHEMA_VERSION, VARIABLES

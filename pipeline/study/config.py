@@ -13,7 +13,6 @@ points.
 
 from __future__ import annotations
 
-import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -25,6 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validat
 from pipeline.model import DEFAULT_PRESET, MODELS, Model, preset_names
 from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.stats import STATISTICS
+from pipeline.study.messages import dotted, error_text
 
 
 class StudyError(ValueError):
@@ -244,116 +244,7 @@ class Study(_Frozen):
 #: The tags of the discriminated unions (they appear in pydantic's error locations).
 _TAGGED: dict[str, type[BaseModel]] = {
     **DISTRIBUTIONS, "local": LocalDisorder, "distributed": DistributedDisorder}
-_TAGS = set(_TAGGED)
 
-
-def dotted(loc: tuple[int | str, ...] | list[int | str]) -> str:
-    """('disorder', 0, 'distribution', 'high') -> 'disorder[0].distribution.high'.
-
-    Parameters
-    ----------
-    loc : tuple or list of int or str
-        A pydantic error location: keys and list indices.
-
-    Returns
-    -------
-    str
-        The dotted path, ``"<study>"`` for an empty location.
-    """
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        else:
-            out += ("." if out else "") + str(part)
-    return out or "<study>"
-
-
-def _allowed_keys(loc: tuple[int | str, ...]) -> list[str] | None:
-    """Field names of the model at ``loc`` (tags included), for 'unknown key' messages."""
-    cls: Any = Study
-    for part in loc:
-        if isinstance(part, int):
-            continue
-        if part in _TAGS:
-            cls = _TAGGED[part]
-            continue
-        if not (isinstance(cls, type) and issubclass(cls, BaseModel)):
-            return None
-        field = cls.model_fields.get(part)
-        if field is None:
-            return None
-        cls = _model_in(field.annotation)
-    if isinstance(cls, type) and issubclass(cls, BaseModel):
-        return list(cls.model_fields)
-    return None
-
-
-def _model_in(annotation: Any) -> Any:
-    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
-        return annotation
-    for arg in getattr(annotation, "__args__", ()) or ():
-        found = _model_in(arg)
-        if found is not None:
-            return found
-    return None
-
-
-def _message(err: Mapping[str, Any]) -> str:
-    loc = tuple(p for p in err["loc"] if p not in _TAGS)
-    raw = tuple(err["loc"])
-    kind, msg, ctx = err["type"], err["msg"], err.get("ctx") or {}
-    if kind == "extra_forbidden":
-        allowed = _allowed_keys(raw[:-1])
-        hint = f" (allowed: {', '.join(allowed)})" if allowed else ""
-        return f"{dotted(loc)}: unknown key{hint}"
-    if kind == "missing":
-        return f"{dotted(loc)}: required key is missing"
-    if kind == "union_tag_invalid":
-        key = ctx.get("discriminator", "").strip("'")
-        return (f"{dotted(loc + (key,))}: {ctx.get('tag')!r} is not one of "
-                f"{ctx.get('expected_tags')}")
-    if kind == "union_tag_not_found":
-        key = ctx.get("discriminator", "").strip("'")
-        return f"{dotted(loc + (key,))}: required key is missing"
-    if kind == "value_error":
-        text = str(ctx.get("error", msg))
-        m = re.match(r"^([A-Za-z_]\w*): (.*)$", text)
-        if m and m.group(1) in (_allowed_keys(raw) or ()):
-            return f"{dotted(loc + (m.group(1),))}: {m.group(2)}"
-        return f"{dotted(loc)}: {text}"
-    got = err.get("input")
-    shown = "" if isinstance(got, dict | list) else f" (got {got!r})"
-    return f"{dotted(loc)}: {msg}{shown}"
-
-
-_BRANCH = re.compile(r"^(float|int|str|bool|tuple\[.*\]|list\[.*\])$")
-
-
-def _one_branch(errors: list[Any]) -> list[Any]:
-    """Errors of a plain union (``float | tuple[float, ...]``) come once per branch, under a
-    loc label naming the branch: keep the branch of the kind the user gave (sequence or
-    scalar) and drop the labels, so the key reads as written in the study file."""
-    seq_prefixes = set()
-    for e in errors:
-        loc = tuple(e["loc"])
-        for i, part in enumerate(loc):
-            if isinstance(part, str) and _BRANCH.match(part):
-                given_seq = len(loc) > i + 1 or isinstance(e.get("input"), list | tuple)
-                if given_seq and "[" in part:
-                    seq_prefixes.add(loc[:i])
-                break
-    out = []
-    for e in errors:
-        loc = tuple(e["loc"])
-        branch = next((i for i, p in enumerate(loc)
-                       if isinstance(p, str) and _BRANCH.match(p)), None)
-        if branch is not None:
-            if ("[" in loc[branch]) != (loc[:branch] in seq_prefixes):
-                continue
-            e = {**e, "loc": loc[:branch] + loc[branch + 1:]}
-        out.append(e)
-    return out or errors
 
 
 def study_error(exc: pydantic.ValidationError, prefix: str = "") -> StudyError:
@@ -362,18 +253,17 @@ def study_error(exc: pydantic.ValidationError, prefix: str = "") -> StudyError:
     Parameters
     ----------
     exc : pydantic.ValidationError
-        The validation error (of a union, only one branch's errors are reported).
+        The validation error of a study (of a union, only one branch's errors are reported).
     prefix : str, default ""
         Text put before the message.
 
     Returns
     -------
     StudyError
-        The error to raise (not raised here); the messages joined by "; ", duplicates dropped.
+        The error to raise (not raised here); the messages joined by "; ", duplicates dropped
+        (:func:`pipeline.study.messages.error_text`).
     """
-    msgs = list(dict.fromkeys(_message(e) for e in _one_branch(list(exc.errors()))))
-    text = "; ".join(msgs)
-    return StudyError(f"{prefix}{text}")
+    return StudyError(f"{prefix}{error_text(exc, Study, _TAGGED)}")
 
 
 def element_of(key: str, properties: tuple[str, ...], model: Model[Any]) -> str:

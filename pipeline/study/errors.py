@@ -1,4 +1,4 @@
-"""The error a store that cannot be used raises (kept apart so every store module can raise it)."""
+"""The study layer's errors (kept apart so every module of the layer can raise them)."""
 
 from __future__ import annotations
 
@@ -11,4 +11,8 @@ class UsageError(ValueError):
     """An option of the command (or of ``run_study``) out of its bounds, e.g. ``--workers``."""
 
 
-__all__ = ["StoreError", "UsageError"]
+class RunError(RuntimeError):
+    """A task failed on a worker (completed blocks stay in the store; rerun to resume)."""
+
+
+__all__ = ["RunError", "StoreError", "UsageError"]

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.codes import InstabilityKind, SolverFlag, enum_attrs, flag_attrs
-from pipeline.localization.measures import MEASURES, Measure
+from pipeline.localization.registry import MEASURES, Measure
 
 SCHEMA_VERSION = 2  # 2: every array carries the crc32c codec; the ledger hashes the root attrs
 

@@ -4,8 +4,8 @@ Layout: the root group is the Dataset (``xarray.open_zarr(path)``); the subgroup
 holds the completion ledger, ``block_writes`` (point, block) and ``point_writes`` (point):
 how many times each block (each grid point's reference task) was written, set after its
 data. The template (:mod:`pipeline.study.template`) is written first; data arrive by region
-writes of whole chunks (:class:`StoreWriter`). Only the client process writes. This module
-reads an existing store's state and writes into it.
+writes of whole chunks (:mod:`pipeline.study.writer`). Only the client process writes. This
+module reads an existing store's state.
 """
 
 from __future__ import annotations
@@ -25,22 +25,41 @@ from pipeline.study.errors import StoreError
 from pipeline.study.integrity import Damage, read_entries, scan
 from pipeline.study.kernel import SEARCH_NAME
 from pipeline.study.replace import pending_swap
-from pipeline.study.resolve import ResolvedStudy, StudyPoint
-from pipeline.study.schema import SCHEMA_VERSION, VarSpec
-from pipeline.study.template import LEDGER, variable_specs
+from pipeline.study.resolve import ResolvedStudy
+from pipeline.study.schema import SCHEMA_VERSION
+from pipeline.study.template import LEDGER
 
 #: Oldest store schema still read (info, report, verify); resuming needs SCHEMA_VERSION.
 OLDEST_READABLE_SCHEMA = 1
 
+__all__ = [
+    "OLDEST_READABLE_SCHEMA",
+    "StoreError",
+    "StoreState",
+    "array_of",
+    "check_integrity",
+    "check_readable_schema",
+    "check_resumable",
+    "created_variables",
+    "group_of",
+    "is_store",
+    "missing_store_error",
+    "open_root",
+    "read_state",
+    "realizations_used",
+    "store_info",
+    "usable_state",
+]
 
-def _array(group: zarr.Group, name: str) -> zarr.Array:
+
+def array_of(group: zarr.Group, name: str) -> zarr.Array:
     node = group[name]
     if not isinstance(node, zarr.Array):
         raise KeyError(f"{name} is not an array")
     return node
 
 
-def _group(group: zarr.Group, name: str) -> zarr.Group:
+def group_of(group: zarr.Group, name: str) -> zarr.Group:
     node = group[name]
     if not isinstance(node, zarr.Group):
         raise KeyError(f"{name} is not a group")
@@ -177,9 +196,9 @@ def read_state(path: Path) -> StoreState:
     if "schema_version" not in attrs or "study_hash" not in attrs:
         raise StoreError(f"{path}: not a pipeline study store (no schema_version/study_hash)")
     try:
-        ledger = _group(root, LEDGER)
+        ledger = group_of(root, LEDGER)
         block_size = int(ledger.attrs["block_size"])  # type: ignore[arg-type]
-        bw_arr, pw_arr = _array(ledger, "block_writes"), _array(ledger, "point_writes")
+        bw_arr, pw_arr = array_of(ledger, "block_writes"), array_of(ledger, "point_writes")
     except (KeyError, ValueError, TypeError, OSError) as exc:
         raise StoreError(f"{path}: its ledger ({LEDGER}) is missing or damaged ({exc}), so "
                          "nothing says which blocks are done; recompute it with --overwrite"
@@ -287,313 +306,6 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
                          "--overwrite")
 
 
-# ------------------------------------------------------------------ writes
-def _selection(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec,
-               realizations: slice | None) -> tuple[slice, ...]:
-    sel = [slice(i, i + 1) for i in point.position]
-    for d in spec.dims:
-        sel.append(realizations if d == "realization" and realizations is not None
-                   else slice(None))
-    return tuple(sel)
-
-
-class StoreWriter:
-    """The single writer of a run: region writes of whole chunks, then the ledger.
-
-    Writes go straight to the template's Zarr arrays (the variables' dtypes need no CF
-    encoding: floats keep NaN as their fill value, integers have none), which costs a few
-    milliseconds per block where ``Dataset.to_zarr(region=...)`` costs a few hundred.
-    """
-
-    def __init__(self, path: Path, rs: ResolvedStudy, measures: bool,
-                 damage: Damage | None = None):
-        self.path = Path(path)
-        self.rs = rs
-        self.specs = variable_specs(rs, measures)
-        root = self._root = zarr.open_group(self.path, mode="r+", use_consolidated=False)
-        # every chunk of a written block is stored, all-NaN/all-zero ones too: a done block
-        # with a missing chunk has then lost data (pipeline verify reports it)
-        self._arrays = {name: _array(root, name).with_config({"write_empty_chunks": True})
-                        for name in self.specs}
-        ledger = _group(root, LEDGER)
-        self._block_writes = _array(ledger, "block_writes")
-        timing = {"_started_unix": "block_started_unix",
-                  "_finished_unix": "block_finished_unix", "_cpu_seconds": "block_cpu_seconds"}
-        self._timing = {key: _array(ledger, name) for key, name in timing.items()
-                        if name in ledger}
-        self._point_writes = _array(ledger, "point_writes")
-        self.block_counts = read_entries(self._block_writes, 0)[0]
-        self.point_counts = read_entries(self._point_writes, 0)[0]
-        self.damage = damage or Damage()
-        self._on_disk = self.block_counts.copy()  # before damage: what trim must blank
-        for p, b in self.damage.blocks:  # missing or damaged chunks: not done, recomputed
-            self.block_counts[p, b] = 0
-        for p in self.damage.points:
-            self.point_counts[p] = 0
-
-    def _write(self, point: StudyPoint, arrays: dict[str, np.ndarray], group: str,
-               realizations: slice | None) -> None:
-        lead = (1,) * len(self.rs.sweep_dims)
-        for name, spec in self.specs.items():
-            if spec.group != group:
-                continue
-            if name not in arrays:
-                raise KeyError(f"task result lacks {name!r}")
-            arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
-            self._arrays[name][_selection(self.rs, point, spec, realizations)] = arr.reshape(
-                lead + arr.shape)
-
-    def write_block(self, point: StudyPoint, block: int, arrays: dict[str, np.ndarray]) -> None:
-        """Write one block's results, then its ledger entry (so a crash never marks it done).
-
-        Parameters
-        ----------
-        point : StudyPoint
-            The grid point.
-        block : int
-            The block index.
-        arrays : dict[str, numpy.ndarray]
-            The kernel's result arrays, realization first (timing entries optional).
-
-        Raises
-        ------
-        KeyError
-            If a block variable of the store is missing from ``arrays``.
-        """
-        start, stop = self.rs.block_range(block)
-        assert start % self.rs.block_size == 0  # whole chunks only
-        self._write(point, arrays, "block", slice(start, stop))
-        count = int(self.block_counts[point.index, block]) + 1
-        for key, arr in self._timing.items():
-            if key in arrays:
-                arr[point.index, block] = float(np.asarray(arrays[key]))
-        self._block_writes[point.index, block] = count  # ledger entry last: the data are in
-        self.block_counts[point.index, block] = count
-
-    def write_point(self, point: StudyPoint, arrays: dict[str, np.ndarray]) -> None:
-        """Write a grid point's reference (ordered-train) results, then its ledger entry.
-
-        Parameters
-        ----------
-        point : StudyPoint
-            The grid point.
-        arrays : dict[str, numpy.ndarray]
-            The point task's result arrays.
-
-        Raises
-        ------
-        KeyError
-            If a point variable of the store is missing from ``arrays``.
-        """
-        self._write(point, arrays, "point", None)
-        count = int(self.point_counts[point.index]) + 1
-        self._point_writes[point.index] = count
-        self.point_counts[point.index] = count
-
-    # -------------------------------------------------------------- the stopping rule
-    def stopped_at(self) -> np.ndarray:
-        """(point,) realizations each grid point uses: its stopping decision, else all.
-
-        Returns
-        -------
-        numpy.ndarray
-            int64, shape (point,) (:func:`realizations_used`).
-        """
-        return realizations_used(self._root, len(self.rs.points), self.rs.realizations)
-
-    def read_stop(self) -> list[Any]:
-        """Per grid point: its recorded stopping :class:`~pipeline.study.stopping.Decision`,
-        or None (no decision yet, or no stopping rule).
-
-        Returns
-        -------
-        list[Any]
-            One ``Decision`` or None per grid point, in flat (C) order; None also for a point whose
-            decision chunk is damaged (it is decided again from the blocks).
-        """
-        from pipeline.study.stopping import Decision
-
-        P = len(self.rs.points)
-        if "stopping_realizations" not in self._arrays:
-            return [None] * P
-        get = {k: read_entries(self._arrays[k], 0)[0].reshape(-1) for k in
-               ("stopping_realizations", "stopping_estimate", "stopping_halfwidth",
-                "stopping_target_met")}
-        out: list[Any] = []
-        for p in self.rs.points:
-            i = p.index  # flat C-order index of the sweep grid, as reshape(-1) orders it
-            if i in self.damage.stops:  # unreadable: decided again from the blocks
-                out.append(None)
-                continue
-            n = int(get["stopping_realizations"][i])
-            out.append(None if n <= 0 else Decision(
-                n, float(get["stopping_estimate"][i]), float(get["stopping_halfwidth"][i]),
-                bool(get["stopping_target_met"][i])))
-        return out
-
-    def read_block_variables(self, point: StudyPoint, names: list[str]
-                             ) -> dict[str, np.ndarray]:
-        """The point's stored values of block variables, realization first.
-
-        Parameters
-        ----------
-        point : StudyPoint
-            The grid point.
-        names : list[str]
-            Block variables of the store.
-
-        Returns
-        -------
-        dict[str, numpy.ndarray]
-            name -> (realizations, ...) values; only blocks marked done are read, the rest hold the
-            variable's fill value (NaN for floats).
-        """
-        out = {}
-        lead = len(self.rs.sweep_dims)
-        done = np.flatnonzero(self.block_counts[point.index] > 0)
-        for name in names:
-            spec = self.specs[name]
-            arr = self._arrays[name]
-            values = spec.blank((self.rs.realizations,) + tuple(arr.shape[lead + 1:]))
-            for b in done.tolist():  # only done blocks: a damaged chunk is never read
-                start, stop = self.rs.block_range(b)
-                part = np.asarray(arr[_selection(self.rs, point, spec, slice(start, stop))])
-                values[start:stop] = part.reshape(part.shape[lead:])
-            out[name] = values
-        return out
-
-    def read_point_variables(self, point: StudyPoint, names: list[str]
-                             ) -> dict[str, np.ndarray]:
-        """The point's stored values of point variables (those this store has).
-
-        Parameters
-        ----------
-        point : StudyPoint
-            The grid point.
-        names : list[str]
-            Point variables; names the store does not hold are skipped.
-
-        Returns
-        -------
-        dict[str, numpy.ndarray]
-            name -> the point's values (sweep dims dropped).
-        """
-        lead = len(self.rs.sweep_dims)
-        out = {}
-        for name in names:
-            if name in self.specs:
-                arr = np.asarray(self._arrays[name][_selection(self.rs, point,
-                                                               self.specs[name], None)])
-                out[name] = arr.reshape(arr.shape[lead:])
-        return out
-
-    def write_stop(self, point: StudyPoint, n: int, estimate: float, halfwidth: float,
-                   met: bool) -> None:
-        """Record a grid point's stopping decision, then blank everything past it.
-
-        Parameters
-        ----------
-        point : StudyPoint
-            The grid point.
-        n : int
-            Realizations the point uses.
-        estimate, halfwidth : float
-            The statistic's estimate and CI half-width at ``n``.
-        met : bool
-            Whether the target was met.
-        """
-        self._write(point, {"stopping_realizations": np.asarray(n),
-                            "stopping_estimate": np.asarray(estimate),
-                            "stopping_halfwidth": np.asarray(halfwidth),
-                            "stopping_target_met": np.asarray(int(met))}, "stop", None)
-        self.trim(point, n)
-
-    def trim(self, point: StudyPoint, n: int) -> None:
-        """Realizations >= n of the point: fill values in written blocks, ledger entries 0
-        for the blocks that start at or after n (idempotent: a resumed run repeats it).
-
-        Parameters
-        ----------
-        point : StudyPoint
-            The grid point.
-        n : int
-            Realizations the point keeps, [0, n).
-        """
-        for block in range(self.rs.n_blocks):
-            start, stop = self.rs.block_range(block)
-            done = self.block_counts[point.index, block] > 0
-            if stop <= n or not (done or self._on_disk[point.index, block] > 0):
-                continue
-            if not done and start < n:
-                continue  # damaged across the stop: recomputed (and blanked) by the run
-
-            lo = max(start, n)
-            lead = len(self.rs.sweep_dims)
-            for name, spec in self.specs.items():
-                if spec.group != "block":
-                    continue
-                arr = self._arrays[name]  # dims: sweep..., realization, ...
-                shape = (1,) * lead + (stop - lo,) + tuple(arr.shape[lead + 1:])
-                arr[_selection(self.rs, point, spec, slice(lo, stop))] = spec.blank(shape)
-            if start >= n:
-                self._block_writes[point.index, block] = 0
-                self.block_counts[point.index, block] = 0
-                self._on_disk[point.index, block] = 0
-
-
-def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:
-    """(point,) realizations each grid point of the store uses: its recorded stopping
-    decision (``stopping_realizations`` > 0), else all ``realizations``.
-
-    Parameters
-    ----------
-    root : zarr.Group
-        The store's root group.
-    n_points : int
-        The number of grid points.
-    realizations : int
-        The study's ``realizations`` (the cap).
-
-    Returns
-    -------
-    numpy.ndarray
-        int64, shape (point,); a point without a recorded decision (0, or no
-        ``stopping_realizations`` array at all) uses all ``realizations``.
-    """
-    if "stopping_realizations" not in root:
-        return np.full(n_points, realizations, dtype=np.int64)
-    arr = _array(root, "stopping_realizations")
-    n = read_entries(arr, 0)[0].reshape(-1)
-    return np.where(n > 0, n, realizations).astype(np.int64)
-
-
-def blank_rows(specs: dict[str, VarSpec], arrays: dict[str, np.ndarray], k: int
-               ) -> dict[str, np.ndarray]:
-    """A block result with its realizations from row k on set to the fill values.
-
-    Parameters
-    ----------
-    specs : dict
-        The store's variables.
-    arrays : dict
-        A block's results, realization first.
-    k : int
-        First row blanked.
-
-    Returns
-    -------
-    dict
-        A copy of ``arrays`` with the block variables' rows k: replaced.
-    """
-    out = dict(arrays)
-    for name, spec in specs.items():
-        if spec.group == "block" and name in arrays and spec.dims[:1] == ("realization",):
-            a = np.array(arrays[name], copy=True)
-            a[k:] = spec.fill
-            out[name] = a
-    return out
-
-
 # ------------------------------------------------------------------ info
 def created_variables(path: Path) -> list[str]:
     """The arrays the store was created with (its consolidated metadata), ledger aside.
@@ -682,7 +394,7 @@ def store_info(path: Path) -> dict[str, Any]:
         used[p] = R
     stopping: list[dict[str, Any]] = []
     if "stopping_realizations" in root:
-        get = {k: read_entries(_array(root, k), 0)[0].reshape(-1) for k in (
+        get = {k: read_entries(array_of(root, k), 0)[0].reshape(-1) for k in (
             "stopping_realizations", "stopping_estimate", "stopping_halfwidth",
             "stopping_target_met")}
         n = get["stopping_realizations"]
@@ -736,7 +448,27 @@ def store_info(path: Path) -> dict[str, Any]:
     }
 
 
-__all__ = ["OLDEST_READABLE_SCHEMA", "StoreError", "StoreState", "StoreWriter", "blank_rows",
-           "check_integrity", "check_readable_schema", "check_resumable", "created_variables",
-           "is_store", "missing_store_error", "open_root", "read_state", "realizations_used",
-           "store_info", "usable_state"]
+def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:
+    """(point,) realizations each grid point of the store uses: its recorded stopping
+    decision (``stopping_realizations`` > 0), else all ``realizations``.
+
+    Parameters
+    ----------
+    root : zarr.Group
+        The store's root group.
+    n_points : int
+        The number of grid points.
+    realizations : int
+        The study's ``realizations`` (the cap).
+
+    Returns
+    -------
+    numpy.ndarray
+        int64, shape (point,); a point without a recorded decision (0, or no
+        ``stopping_realizations`` array at all) uses all ``realizations``.
+    """
+    if "stopping_realizations" not in root:
+        return np.full(n_points, realizations, dtype=np.int64)
+    arr = array_of(root, "stopping_realizations")
+    n = read_entries(arr, 0)[0].reshape(-1)
+    return np.where(n > 0, n, realizations).astype(np.int64)

@@ -42,10 +42,10 @@ import zarr
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
 from pipeline.study.config import StudyError, parse_study
-from pipeline.study.engine import check_workers, dask_client, results_dask, results_local
 from pipeline.study.integrity import Chunk, Damage
 from pipeline.study.kernel import BlockTask, PointTask, compute_block
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, resolve
+from pipeline.study.scheduler import check_workers, dask_client, results_dask, results_local
 from pipeline.study.schema import END_LABELS, SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.store import (
     StoreError,
