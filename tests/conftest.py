@@ -68,7 +68,8 @@ from pipeline.study import (
     resolve_study,
     run_study,
 )
-from pipeline.study.engine import BLAS_ENV, prepare_store
+from pipeline.study.prepare import prepare_store
+from pipeline.study.scheduler import BLAS_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 

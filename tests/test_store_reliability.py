@@ -143,7 +143,7 @@ def test_template_metadata_is_what_xarray_writes(tmp_path: Path, changes: dict[s
 _RSS = """
 import resource, sys, time
 from pipeline.study import resolve_study
-from pipeline.study.engine import prepare_store
+from pipeline.study.prepare import prepare_store
 rs = resolve_study({data!r})
 t0 = time.perf_counter()
 prepare_store(rs, __import__("pathlib").Path({path!r}), overwrite=False, measures=True)

@@ -123,7 +123,7 @@ def test_module_entry_point(run_cli: Callable[..., subprocess.CompletedProcess[s
 def test_info_tells_a_running_store(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                     write_study: Callable[..., Path],
                                     tiny_study: dict[str, Any]) -> None:
-    from pipeline.study.engine import store_lock
+    from pipeline.study.lock import store_lock
 
     path = write_study(tiny_study)
     store = tmp_path / "tiny.zarr"
