@@ -80,7 +80,8 @@ def test_report_files(report: Any, small: xr.Dataset) -> None:
     for needle in ("report-small", "seed 11", f"pipeline {pipeline.__version__}", "km/h", "Wilson"):
         assert needle in text
     table = pd.read_csv(report.tables["summary"])
-    row = table[table["statistic"] == "mean u_cr (unstable realizations)"].iloc[0]
+    row = table[table["label"] == "mean u_cr (unstable realizations)"].iloc[0]
+    assert row["statistic"] == "critical_speed_mean"  # machine-readable key beside the label
     u = small["critical_speed"].values
     assert row["estimate"] == pytest.approx(np.nanmean(u))
     assert row["physical_estimate"] == pytest.approx(np.nanmean(small["critical_speed_kmh"]))
@@ -128,7 +129,7 @@ def test_half_finished_store_states_completion(tmp_path: Path,
     assert "Partly complete: 4 / 8 realizations done (50%), 2 / 4 blocks done" in text
     assert "4 / 8 realizations done, 2 / 4 blocks" in text  # footer
     table = pd.read_csv(out / "tables" / "summary.csv")
-    n = table[table["statistic"] == "realizations in the u_cr statistics"]["estimate"]
+    n = table[table["label"] == "realizations in the u_cr statistics"]["estimate"]
     assert n.iloc[0] == 4
     assert (out / "figures" / "mode_shapes_u0.png").exists()
 
@@ -199,7 +200,7 @@ def test_argand_marks_the_ordered_onset(small: xr.Dataset) -> None:
 
 
 def test_critical_speed_marks_the_ordered_value(small: xr.Dataset) -> None:
-    r = fig_critical_speed(small)
+    r = fig_critical_speed(results.critical_speed_histogram(small))
     u_ord = float(small["ordered_critical_speed"])
     assert len(r["ordered_lines"]) == 2
     for ln in r["ordered_lines"]:
@@ -274,3 +275,97 @@ def test_docs_reports_snippet_runs(small_store: Path, tmp_path: Path,
     exec(compile(blocks[0], "docs/statistics.md", "exec"), {"__name__": "__docs__"})
     out = capsys.readouterr().out
     assert "P(strong localization), mode 1:" in out and "km/h" in out
+
+
+# ----------------------------------------------------------------------------- how it reads
+def test_mode_colours_at_most_eight_and_shared() -> None:
+    from pipeline.report._common import GROUPED_FROM, mode_color, mode_group
+
+    assert len({mode_color(m) for m in range(1, 40)}) <= 8
+    assert mode_color(GROUPED_FROM) == mode_color(16) and mode_group(16) == "modes 8+"
+    assert len({mode_color(m) for m in range(1, GROUPED_FROM + 1)}) == GROUPED_FROM
+
+
+def test_report_reads_well(report: Any, small: xr.Dataset) -> None:
+    from PIL import Image
+
+    from pipeline.report._common import DPI
+
+    for png in report.figures.values():
+        assert png.with_suffix(".svg").stat().st_size <= 2_000_000
+        dpi = Image.open(png).info["dpi"]
+        assert round(dpi[0]) == DPI == 200
+    table = pd.read_csv(report.tables["summary"])
+    assert table["statistic"].str.fullmatch(r"[a-z0-9_]+").all()  # machine-readable keys
+    assert {"localization_factor_mean", "strong_probability", "weak_probability",
+            "critical_speed_q5"} <= set(table["statistic"])
+    assert table["label"].notna().all()
+    text = report.html.read_text(encoding="utf-8")
+    modes_table = text.split('<table class="modes">')[1].split("</table>")[0]
+    assert modes_table.count("<tr><td>") == small.sizes["mode"]  # one row per mode
+    assert "<th>mode</th>" in modes_table and "± " in modes_table
+
+
+def test_critical_speed_histogram_on_the_bulk(small: xr.Dataset) -> None:
+    d = small.copy(deep=True)
+    u = d["critical_speed"].values
+    i = int(np.flatnonzero(np.isfinite(u))[0])
+    u[i] = 80.0  # an outlier far past the rest
+    h = results.critical_speed_histogram(d)
+    assert h.attrs["above"] == 1 and h.attrs["high"] < 80.0
+    assert int(h["count"].sum()) == int(np.isfinite(u).sum()) - 1
+    r = fig_critical_speed(h)
+    assert r["outside"].startswith("not shown: 1 above")
+    assert r["axes"][0].get_xlim()[1] < 80.0 and "not shown" in r["axes"][0].get_title(loc="left")
+
+
+def test_infinite_chain_is_a_density_with_words(small: xr.Dataset) -> None:
+    r = fig_infinite_chain(results.chain_and_train(small, n_omega=8, n_cells=800, n_chains=2))
+    assert r["density"].get_rasterized() and r["band"].get_alpha() >= 0.3
+    title = r["axes"][0].get_title(loc="left")
+    assert "k_f and k_b" in title and "k_fb" not in title and "uniform" in title
+
+
+def test_flag_banner_names_bits_and_exclusions() -> None:
+    from pipeline.codes import SolverFlag
+    from pipeline.report.build import flag_text
+
+    ambiguous = results.FlagCount(SolverFlag.MODE_AMBIGUOUS, 19, "uncertain onset mode",
+                                  results.exclusions(SolverFlag.MODE_AMBIGUOUS))
+    assert ambiguous.excludes == ()
+    text = flag_text([ambiguous])
+    assert "bit 64 mode_ambiguous" in text and "in 19: left out of no statistic" in text
+    assert "first-instability table" in text
+    unstable = results.exclusions(SolverFlag.STABILITY_INVALID)
+    assert "critical_speed_mean" in unstable
+    assert any("first-instability" in x for x in unstable)
+    assert results.exclusions(SolverFlag.MODAL_INVALID) == ("all",)
+    both = flag_text([ambiguous, results.FlagCount(SolverFlag.STABILITY_INVALID, 2, "x",
+                                                   unstable)])
+    assert "bit 2 stability_invalid (x) in 2: left out of the u_cr statistics" in both
+
+
+def test_figures_never_drawn_empty(small: xr.Dataset) -> None:
+    one = small.isel(realization=slice(0, 1))
+    with pytest.raises(results.DataUnavailable, match="one completed realization"):
+        results.convergence_panels(one)
+
+
+def test_weak_and_strong_side_by_side(sweep_store: Path) -> None:
+    from pipeline.report import fig_classes_side_by_side
+
+    ds, _ = open_store(sweep_store)
+    s = results.summarize(ds).compute()
+    data = results.localization_sides(ds, s)
+    assert data.attrs["dim"] == "width" and data.sizes["side"] == 3
+    np.testing.assert_allclose(data["probability"].sum("localization_class"), 1.0)
+    want = s["class_probability"].sel(k_eta=0.3, width=0.01, localization_class="strong")
+    np.testing.assert_allclose(data["probability"].isel(side=0).sel(
+        localization_class="strong"), want)
+    r = fig_classes_side_by_side(data)
+    assert len(r["axes"]) == 6 and set(r["verdicts"]) == {"width = 0.01", "width = 0.1",
+                                                          "width = 0.3"}
+    heights = [sum(b.get_height() for b in bc) for bc in r["bars"]["width = 0.3"]]
+    assert sum(heights) == pytest.approx(s.sizes["mode"])
+    with pytest.raises(results.DataUnavailable, match="one grid point"):
+        results.localization_sides(results.at_point(ds, {"width": 0.1, "k_eta": 0.3}), s)

@@ -1,5 +1,6 @@
-"""Shared plotting helpers: axes without pyplot, mode colours, labels, the km/h axis, and the
-exception a figure raises when the store cannot support it."""
+"""Shared plotting helpers: axes without pyplot, mode colours, labels, the km/h axis, the
+resolution figures are saved at, and the exception a figure raises when the store cannot
+support it."""
 
 from __future__ import annotations
 
@@ -13,9 +14,15 @@ from matplotlib.figure import Figure
 
 from pipeline import results
 
+#: One colour per mode, the same in every figure: modes 1 to 7 their own, modes 8 and higher
+#: share the last one ("modes 8+"). Eight colours stay tellable apart (tab10 less grey and olive).
 MODE_COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b", "#e377c2",
-               "#7f7f7f", "#bcbd22", "#17becf")
+               "#17becf")
+#: The first mode that shares the last colour.
+GROUPED_FROM = len(MODE_COLORS)
 ORDERED_COLOR = "black"
+#: PNG (and the SVGs' rasterized layers) resolution.
+DPI = 200
 
 
 class FigureUnavailable(results.DataUnavailable):
@@ -30,8 +37,14 @@ def need(ds: xr.Dataset, *names: str) -> None:
 
 
 def mode_color(mode: int) -> str:
-    """The colour of a mode (1-based), the same in every figure."""
-    return MODE_COLORS[(int(mode) - 1) % len(MODE_COLORS)]
+    """The colour of a mode (1-based), the same in every figure; modes from
+    :data:`GROUPED_FROM` on share one."""
+    return MODE_COLORS[min(max(int(mode), 1), GROUPED_FROM) - 1]
+
+
+def mode_group(mode: int) -> str:
+    """The legend label of a mode's colour: "mode 3", or "modes 8+" for the grouped ones."""
+    return f"modes {GROUPED_FROM}+" if int(mode) >= GROUPED_FROM else f"mode {int(mode)}"
 
 
 def new_axes(n: int = 1, *, ncols: int = 1, figsize: tuple[float, float] | None = None,
@@ -80,5 +93,6 @@ def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train spee
     return sec
 
 
-__all__ = ["MODE_COLORS", "ORDERED_COLOR", "FigureUnavailable", "axes_list", "kmh_axis",
-           "mode_color", "need", "new_axes", "point_label", "tick_labels"]
+__all__ = ["DPI", "GROUPED_FROM", "MODE_COLORS", "ORDERED_COLOR", "FigureUnavailable",
+           "axes_list", "kmh_axis", "mode_color", "mode_group", "need", "new_axes",
+           "point_label", "tick_labels"]

@@ -12,16 +12,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import xarray as xr
 from matplotlib.figure import Figure
 
 import pipeline
 from pipeline import results
-from pipeline.report._common import point_label
+from pipeline.report._common import DPI, point_label
 from pipeline.report.figures import REPORT_FIGURES
 from pipeline.report.registry import FigureContext
 from pipeline.report.tables import (
+    STATISTIC_LABELS,
     format_value,
     instability_table,
     quantile_table,
@@ -55,6 +57,11 @@ class ReportResult:
                 + (f"; {len(self.failures)} figure(s) failed" if self.failures else ""))
 
 
+def _width(fig: Figure) -> int:
+    """CSS width of a figure on the page: 100 px per inch (the PNG has DPI per inch)."""
+    return int(round(fig.get_size_inches()[0] * 100))
+
+
 def _figure_of(result: dict[str, Any]) -> Figure:
     fig = result["axes"][0].figure
     assert isinstance(fig, Figure)
@@ -79,12 +86,12 @@ def study_summary_text(ds: xr.Dataset) -> str:
 
 def _png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path]:
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
+    fig.savefig(buf, format="png", dpi=DPI)
     png = buf.getvalue()
     png_path, svg_path = stem.with_suffix(".png"), stem.with_suffix(".svg")
     png_path.write_bytes(png)
     fig.set_layout_engine("none")  # keep the layout the PNG got; saves re-running it for SVG
-    fig.savefig(svg_path, format="svg")
+    fig.savefig(svg_path, format="svg", dpi=DPI)  # dpi: of the rasterized (dense) layers
     return png, png_path, svg_path
 
 
@@ -93,32 +100,57 @@ def _cell(est: Any, lo: Any, hi: Any) -> str:
     return f"{e} [{a}, {b}]" if e and (a or b) else e
 
 
+def _short(est: Any, lo: Any, hi: Any, digits: int = 4) -> str:
+    """'0.4338 ± 0.0017' for a symmetric interval, '0.996 [0.994, 0.997]' otherwise."""
+    try:
+        e, a, b = float(est), float(lo), float(hi)
+    except (TypeError, ValueError):
+        return format_value(est)
+    if not np.isfinite(e):
+        return format_value(est)
+    if not (np.isfinite(a) and np.isfinite(b)):
+        return format_value(e, digits)
+    half = 0.5 * (b - a)
+    if abs((b - e) - (e - a)) <= 1e-9 * max(abs(e), half, 1e-300):
+        return f"{format_value(e, digits)} ± {half:.2g}"
+    return f"{e:.3f} [{a:.3f}, {b:.3f}]"
+
+
+#: The per-mode table's columns (statistic names of the summary table), in order.
+PER_MODE_COLUMNS = ("localization_factor_mean", "gamma_n_mean", "participation_ratio_mean",
+                    "mac_ordered_mean", "strong_probability", "weak_probability",
+                    "frequency_mean")
+
+
 def _per_mode_html(table: pd.DataFrame) -> str:
-    """Per-mode statistics: one row per statistic, one column per mode, 'estimate [CI]'."""
+    """Per-mode statistics: one row per mode, one column per statistic, 'estimate ± CI
+    half-width' (means) or 'estimate [CI]' (probabilities); ω with its value in Hz."""
     per = table[table["mode"].notna()]
     if per.empty:
         return ""
-    modes = sorted(int(m) for m in per["mode"].unique())
-    head = "".join(f"<th>mode {m}</th>" for m in modes)
+    stats = [s for s in PER_MODE_COLUMNS if s in set(per["statistic"])]
+    by = {(str(r["statistic"]), int(r["mode"])): r for _, r in per.iterrows()}
+    heads = []
+    for s in stats:
+        units = str(per.loc[per["statistic"] == s, "units"].iloc[0])
+        heads.append(f"<th>{html.escape(STATISTIC_LABELS[s])}"
+                     + (f" ({html.escape(units)})" if units != "1" else "") + "</th>")
+    head = "".join(heads)
     rows = []
-    for stat, grp in per.groupby("statistic", sort=False):
-        by_mode = {int(r["mode"]): r for _, r in grp.iterrows()}
+    for m in sorted(int(x) for x in per["mode"].unique()):
         cells = []
-        for m in modes:
-            r = by_mode.get(m)
-            cells.append("" if r is None else _cell(r["estimate"], r["ci_lower"], r["ci_upper"]))
-        units = _units(grp["units"].iloc[0])
-        phys = grp["physical_units"].iloc[0]
-        if isinstance(phys, str):
-            for i, m in enumerate(modes):
-                r = by_mode.get(m)
-                if r is not None and cells[i]:
-                    txt = _cell(r["physical_estimate"], r["physical_ci_lower"],
-                                r["physical_ci_upper"])
-                    cells[i] += f"<br><small>{html.escape(txt)} {html.escape(phys)}</small>"
-        rows.append(f"<tr><td>{html.escape(str(stat))}</td><td>{html.escape(units)}</td>"
-                    + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    return (f"<table><thead><tr><th>statistic</th><th>units</th>{head}</tr></thead>"
+        for s in stats:
+            r = by.get((s, m))
+            if r is None:
+                cells.append("<td></td>")
+                continue
+            txt = html.escape(_short(r["estimate"], r["ci_lower"], r["ci_upper"]))
+            if isinstance(r["physical_units"], str) and np.isfinite(r["physical_estimate"]):
+                txt += (f" <small>({format_value(r['physical_estimate'])} "
+                        f"{html.escape(r['physical_units'])})</small>")
+            cells.append(f"<td>{txt}</td>")
+        rows.append(f"<tr><td>{m}</td>{''.join(cells)}</tr>")
+    return (f'<table class="modes"><thead><tr><th>mode</th>{head}</tr></thead>'
             f"<tbody>{''.join(rows)}</tbody></table>")
 
 
@@ -134,7 +166,7 @@ def _train_html(table: pd.DataFrame, confidence: float) -> str:
             phys = (_cell(r["physical_estimate"], r["physical_ci_lower"], r["physical_ci_upper"])
                     + f" {r['physical_units']}")
         rows.append("<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in (
-            str(r["statistic"]), format_value(r["estimate"]),
+            str(r["label"]), format_value(r["estimate"]),
             _ci_only(r), _units(r["units"]),
             phys)) + "</tr>")
     return (f"<table><thead><tr><th>statistic</th><th>estimate</th><th>{confidence:.0%} CI"
@@ -171,6 +203,7 @@ border-bottom:1px solid #ccc}
 .partial{background:#fff4e0;border:1px solid #e0b060}
 table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
 td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}
+table.modes td{white-space:nowrap}table.modes th{font-weight:normal;font-size:.95em}
 th{background:#f2f2f2}td:first-child,th:first-child{text-align:left}
 figure{margin:1.2em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.9em;color:#444}
@@ -180,16 +213,55 @@ padding:.6em;overflow-x:auto}
 """
 
 
-def _status_html(c: dict[str, Any]) -> str:
+def flag_text(flags: list[results.FlagCount]) -> str:
+    """The banner's sentence on solver flags: the bits found, how many realizations carry
+    each and which statistics leave them out (:func:`pipeline.results.flag_counts`).
+
+    Parameters
+    ----------
+    flags : list of FlagCount
+        The bits found.
+
+    Returns
+    -------
+    str
+        The sentence ("" without flags).
+    """
+    if not flags:
+        return ""
+    parts = []
+    for f in flags:
+        if f.excludes == ("all",):
+            fate = "left out of every statistic and table"
+        elif f.excludes:
+            named = [_EXCLUDED.get(x, x) for x in f.excludes]
+            fate = "left out of " + ", ".join(dict.fromkeys(named))
+        else:
+            fate = "left out of no statistic"
+        parts.append(f"bit {int(f.bit)} {f.name} ({f.text}) in {f.count}: {fate}")
+    kept = all(not f.excludes for f in flags)
+    tail = (" They count in every statistic and in the first-instability table, with the "
+            "onset mode as found." if kept else
+            " A realization is left out only where bit 1 or 2 invalidates what a statistic "
+            "reads (troubleshooting.md, numerical flags).")
+    return " Solver flags: " + "; ".join(parts) + "." + tail
+
+
+#: How the banner names the statistics a flag excludes.
+_EXCLUDED = {
+    "critical_speed_mean": "the u_cr statistics (mean, standard deviation, quantiles)",
+    "unstable_probability": "P(unstable)",
+    "below_ordered_probability": "P(u_cr < ordered)",
+}
+
+
+def _status_html(c: dict[str, Any], flags: list[results.FlagCount] | None = None) -> str:
     done, planned = c["realizations_done"], c["realizations_planned"]
     frac = done / planned if planned else 0.0
     blocks = ""
     if c.get("blocks_planned") is not None and not c.get("stopping_points"):
         blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
-    flagged = ""
-    if c.get("realizations_flagged"):
-        flagged = (f" {c['realizations_flagged']} realization(s) carry a solver flag "
-                   "(solver_flag) and are left out of the statistics they affect.")
+    flagged = flag_text(flags or [])
     if c.get("stopping_points"):
         flagged += (f" Stopping rule: {c['stopping_stopped_early']} of {c['stopping_points']} "
                     f"grid point(s) stopped before the study's maximum, the target was met at "
@@ -286,18 +358,21 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
         b64 = base64.b64encode(png).decode("ascii")
         blocks.append(
             f'<figure id="{spec.key}"><h2>{html.escape(title)}</h2>'
-            f'<img alt="{html.escape(title)}" src="data:image/png;base64,{b64}">'
+            f'<img alt="{html.escape(title)}" style="width:{_width(fig)}px" '
+            f'src="data:image/png;base64,{b64}">'
             f"<figcaption>{html.escape(spec.caption_for(ctx))} Files: "
             f"figures/{png_path.name}, figures/{svg_path.name}.</figcaption></figure>")
 
-    result.html.write_text(_page(ds, summary, comp, ledger, tables, blocks, result.notes),
-                           encoding="utf-8")
+    flags = results.flag_counts(ds)
+    result.html.write_text(_page(ds, summary, comp, ledger, tables, blocks, result.notes,
+                                 flags), encoding="utf-8")
     return result
 
 
 def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],
           ledger: results.Ledger | None,
-          tables: dict[str, pd.DataFrame], figures: list[str], notes: list[str]) -> str:
+          tables: dict[str, pd.DataFrame], figures: list[str], notes: list[str],
+          flags: list[results.FlagCount]) -> str:
     a = ds.attrs
     name = str(a.get("study_name", "study"))
     desc = str(a.get("study_description", "") or "")
@@ -343,7 +418,7 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],
 <body>
 <h1>Mode localization and flutter: {html.escape(name)}</h1>
 <p>{html.escape(desc)}</p>
-{_status_html(comp)}
+{_status_html(comp, flags)}
 {where}
 <h2>Summary</h2>
 <p>Estimates with their {conf:.0%} confidence intervals in brackets. Speeds are dimensionless
@@ -362,4 +437,4 @@ tables/quantiles.csv.</p>
 """
 
 
-__all__ = ["ReportResult", "build_report", "study_summary_text"]
+__all__ = ["PER_MODE_COLUMNS", "ReportResult", "build_report", "flag_text", "study_summary_text"]

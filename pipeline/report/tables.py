@@ -10,13 +10,17 @@ import xarray as xr
 
 from pipeline import results
 
-# (summary variable, CI variable or None, label, units, physical conversion)
+# (statistic: summary variable[@quantile or @class], CI variable or None, label, units,
+# physical conversion). ``statistic`` in the CSV is the first field with "@q" written "_q<%>"
+# and "@class" as "<class>_probability": a machine-readable name beside the label.
 _PER_MODE = (
     ("localization_factor_mean", "localization_factor_mean_ci", "mean γ", "1/car", None),
     ("gamma_n_mean", "gamma_n_mean_ci", "mean γN", "1", None),
     ("participation_ratio_mean", "participation_ratio_mean_ci", "mean PR", "1", None),
     ("mac_ordered_mean", "mac_ordered_mean_ci", "mean MAC with the ordered mode", "1", None),
     ("strong_probability", "strong_probability_ci", "P(strong localization)", "1", None),
+    ("class_probability@weak", "class_probability_ci", "P(weak localization)", "1", None),
+    ("class_probability@extended", "class_probability_ci", "P(extended)", "1", None),
     ("frequency_mean", "frequency_mean_ci", "mean ω at u = 0", "1", "hz"),
 )
 _GLOBAL = (
@@ -34,6 +38,34 @@ _GLOBAL = (
 )
 
 
+def statistic_name(key: str) -> str:
+    """The CSV's machine-readable name of a table entry: ``critical_speed_quantile@0.05`` ->
+    ``critical_speed_q5``, ``class_probability@weak`` -> ``weak_probability``, others as
+    they are (the names of :data:`pipeline.stats.STATISTICS` and of ``summarize``).
+
+    Parameters
+    ----------
+    key : str
+        An entry of the table's declarations.
+
+    Returns
+    -------
+    str
+        The name.
+    """
+    name, _, sel = key.partition("@")
+    if not sel:
+        return name
+    if name == "class_probability":
+        return f"{sel}_probability"
+    return f"{name.removesuffix('_quantile')}_q{float(sel) * 100:g}"
+
+
+#: Every statistic of the summary table: machine-readable name -> label (the HTML's words).
+STATISTIC_LABELS: dict[str, str] = {statistic_name(k): lab for k, _, lab, _, _ in
+                                    _PER_MODE + _GLOBAL}
+
+
 def _frame(da: xr.DataArray, name: str) -> pd.DataFrame:
     if da.ndim == 0:
         return pd.DataFrame({name: [float(da)]})
@@ -45,6 +77,10 @@ def _pick(summary: xr.Dataset, key: str) -> xr.DataArray | None:
     if name not in summary:
         return None
     da = summary[name]
+    if q and "localization_class" in da.dims:
+        if q not in da["localization_class"].values:
+            return None
+        return da.sel(localization_class=q, drop=True)
     if q:
         if "quantile" not in da.dims or float(q) not in da["quantile"].values:
             return None
@@ -53,8 +89,22 @@ def _pick(summary: xr.Dataset, key: str) -> xr.DataArray | None:
 
 
 def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
-    """One row per (sweep point, statistic, mode): estimate, CI, units and the physical value
-    (u in km/h, omega in Hz) where one exists. Modes are blank for train-level statistics."""
+    """One row per (sweep point, statistic, mode): the statistic's machine-readable name
+    (:data:`STATISTIC_LABELS`) and its label, estimate, CI, units and the physical value (u in
+    km/h, omega in Hz) where one exists. Modes are blank for train-level statistics.
+
+    Parameters
+    ----------
+    summary : xarray.Dataset
+        :func:`pipeline.results.summarize` of the store, computed.
+    ds : xarray.Dataset
+        The store (its SI scales and sweep dims).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The table (empty without statistics).
+    """
     scales = results.store_scales(ds)
     conv = {"kmh": (lambda v: scales.u_to_kmh(v), "km/h"),
             "hz": (lambda v: scales.omega_to_hz(v), "Hz")}
@@ -67,12 +117,15 @@ def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
         df = _frame(da.drop_vars([c for c in da.coords if c not in da.dims]), "estimate")
         if ci_key and ci_key in summary:
             ci = summary[ci_key]
+            if "localization_class" in ci.dims:
+                ci = ci.sel(localization_class=key.partition("@")[2], drop=True)
             df["ci_lower"] = _frame(ci.sel(bound="lower", drop=True), "x")["x"].to_numpy()
             df["ci_upper"] = _frame(ci.sel(bound="upper", drop=True), "x")["x"].to_numpy()
         else:
             df["ci_lower"] = np.nan
             df["ci_upper"] = np.nan
-        df["statistic"] = label
+        df["statistic"] = statistic_name(key)
+        df["label"] = label
         df["units"] = units
         if phys:
             fn, punits = conv[phys]
@@ -85,7 +138,7 @@ def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
     out = pd.concat(frames, ignore_index=True)
     if "mode" not in out:
         out["mode"] = np.nan
-    cols = [*sweep, "statistic", "mode", "estimate", "ci_lower", "ci_upper", "units",
+    cols = [*sweep, "statistic", "label", "mode", "estimate", "ci_lower", "ci_upper", "units",
             "physical_estimate", "physical_ci_lower", "physical_ci_upper", "physical_units"]
     for c in cols:
         if c not in out:
@@ -140,4 +193,5 @@ def format_value(v: Any, digits: int = 4) -> str:
     return f"{x:.{digits}g}"
 
 
-__all__ = ["format_value", "instability_table", "quantile_table", "summary_table"]
+__all__ = ["STATISTIC_LABELS", "format_value", "instability_table", "quantile_table",
+           "statistic_name", "summary_table"]

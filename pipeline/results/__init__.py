@@ -3,6 +3,7 @@ ensemble summaries, convergence, and the derived datasets the report's figures d
 
 from __future__ import annotations
 
+from pipeline.results.classes import CLASS_ORDER, localization_sides
 from pipeline.results.convergence import convergence
 from pipeline.results.dataset import (
     completed,
@@ -26,7 +27,9 @@ from pipeline.results.derived import (
     flow_mode_shapes,
     flow_speed,
 )
+from pipeline.results.flags import FlagCount, exclusions, flag_counts
 from pipeline.results.points import at_point, completed_realizations, default_point, point_dims
+from pipeline.results.speeds import critical_speed_histogram
 from pipeline.results.store import (
     Ledger,
     open_store,
@@ -38,14 +41,17 @@ from pipeline.results.store import (
     store_model,
 )
 from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, summarize
+from pipeline.results.words import disorder_words
 
 __all__ = [
     "CHAIN_TYPES",
+    "CLASS_ORDER",
     "DEFAULT_BINS",
     "DEFAULT_CONVERGENCE",
     "MEASURES",
     "QUANTILES",
     "DataUnavailable",
+    "FlagCount",
     "Ledger",
     "at_point",
     "chain_and_train",
@@ -56,10 +62,15 @@ __all__ = [
     "completion",
     "convergence",
     "convergence_panels",
+    "critical_speed_histogram",
     "default_point",
+    "disorder_words",
+    "exclusions",
+    "flag_counts",
     "flow_mode_shapes",
     "flow_speed",
     "kmh_per_u",
+    "localization_sides",
     "measure",
     "open_store",
     "ordered_parameters",

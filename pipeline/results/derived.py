@@ -29,6 +29,7 @@ from pipeline.results.convergence import convergence
 from pipeline.results.dataset import completed, kmh_per_u, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
 from pipeline.results.store import ordered_parameters, realization_parameters, store_model
+from pipeline.results.words import disorder_words, set_path
 from pipeline.stats import statistic
 
 #: Study distribution types the infinite chain can sample (its per-cell relative deltas): all
@@ -165,13 +166,6 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
 
 
 # ----------------------------------------------------------------------------- infinite chain
-def _set(node: Any, path: str, value: float) -> None:
-    parts = path.replace("]", "").replace("[", ".").split(".")
-    for key in parts[:-1]:
-        node = node[int(key)] if key.isdigit() else node[key]
-    node[parts[-1]] = value
-
-
 def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
                    types: Sequence[str] = CHAIN_TYPES) -> dict[str, Distribution]:
     """The study's distributed disorder at one sweep point as the infinite chain's spec.
@@ -209,7 +203,7 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
         paths = ds[dim].attrs.get("study_path", []) if dim in ds.coords else []
         for p in paths if isinstance(paths, list) else []:
             if str(p).startswith("disorder"):
-                _set(holder, str(p), float(value))
+                set_path(holder, str(p), float(value))
     spec: dict[str, Distribution] = {}
     for e in entries:
         if e.get("kind") != "distributed":
@@ -325,9 +319,10 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
     -------
     xarray.Dataset
         ``frequency`` and ``localization_factor`` (realization, mode) of the completed
-        realizations; with ``chain``, ``gamma`` and ``gamma_err`` (omega) and the attrs of
-        :func:`chain_gamma`. attrs ``n_cars``, ``noun`` and ``site`` (what the model and its
-        sites are called: "train", "car").
+        realizations, ``mode_frequency`` and ``mode_gamma`` (mode: their medians); with
+        ``chain``, ``gamma`` and ``gamma_err`` (omega) and the attrs of :func:`chain_gamma`.
+        attrs ``n_cars``, ``noun`` and ``site`` (what the model and its sites are called:
+        "train", "car") and ``disorder_words`` (:func:`disorder_words`).
 
     Raises
     ------
@@ -350,6 +345,12 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
         coords={"realization": d["realization"].values[done], "mode": d["mode"].values},
         attrs={"n_cars": int(d.sizes["car"]), "noun": store_model(ds).noun,
                "site": store_model(ds).site_noun})
+    # per mode, where its realizations lie: the medians (the figure marks them)
+    train["mode_frequency"] = ("mode", np.nanmedian(w, axis=0), {
+        "units": "1", "long_name": "median omega of the mode over the realizations"})
+    train["mode_gamma"] = ("mode", np.nanmedian(np.where(np.isfinite(g), g, np.nan), axis=0), {
+        "units": "1/car", "long_name": "median gamma of the mode over the realizations"})
+    train.attrs["disorder_words"] = disorder_words(ds, pt)
     if inputs is None:
         return train
     lo, hi = np.nanmin(w), np.nanmax(w)
@@ -376,7 +377,8 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
     """Running Monte Carlo estimates of several statistics at one sweep point, one panel each
     (:func:`~pipeline.results.convergence`).
 
-    Statistics whose variables the store lacks are left out. Without ``statistics``, a study
+    Statistics whose variables the store lacks, and those without an interval at any n (no
+    realization with a value, or only one), are left out. Without ``statistics``, a study
     with a stopping rule gets its statistic first.
 
     Parameters
@@ -400,7 +402,7 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
     Raises
     ------
     DataUnavailable
-        When no statistic is usable or no realization is complete.
+        When no statistic is usable, or fewer than two realizations are complete.
     """
     d = at_point(ds, point)
     wanted = list(statistics) if statistics is not None else list(DEFAULT_CONVERGENCE)
@@ -412,9 +414,12 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
               if all(v in d for v in statistic(name).reads)]
     if not usable:
         raise DataUnavailable("the store has none of the variables the statistics need")
-    if not completed(d).any():
-        raise DataUnavailable("no completed realization")
+    n_done = int(completed(d).sum())
+    if n_done < 2:
+        raise DataUnavailable("no completed realization" if not n_done else
+                              "one completed realization: a running estimate needs two")
     ests, cis, units = [], [], []
+    kept: list[tuple[str, int | None]] = []
     confidence = None
     for name, mode in usable:
         c = convergence(d, name)
@@ -423,10 +428,17 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
             est, ci = est.sel(mode=mode), ci.sel(mode=mode)
         if est.dims != ("n",):
             raise ValueError(f"{name}: give the mode of a per-mode statistic")
+        if not np.isfinite(ci.values).any():  # no interval at any n: an empty panel
+            continue
+        kept.append((name, mode))
         ests.append(est.reset_coords(drop=True))
         cis.append(ci.reset_coords(drop=True).transpose("n", "bound"))
         units.append(str(est.attrs.get("units", "")))
         confidence = c.attrs["confidence"]
+    if not kept:
+        raise DataUnavailable("no statistic has an interval yet (too few realizations with "
+                              "a value)")
+    usable = kept
     panels = [_panel(n, m) for n, m in usable]
     out = xr.Dataset({"estimate": xr.concat(ests, dim="panel"), "ci": xr.concat(cis, dim="panel")})
     out = out.assign_coords(panel=panels, statistic=("panel", [n for n, _ in usable]),
@@ -446,4 +458,4 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
 
 __all__ = ["CHAIN_TYPES", "DEFAULT_CONVERGENCE", "DataUnavailable",
            "chain_and_train", "chain_disorder", "chain_gamma", "convergence_panels",
-           "flow_mode_shapes", "flow_speed"]
+           "disorder_words", "flow_mode_shapes", "flow_speed"]

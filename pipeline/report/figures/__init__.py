@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from pipeline.report.figures import (
     argand,
+    classes_side_by_side,
     convergence,
     critical_speed,
     infinite_chain,
@@ -21,6 +22,7 @@ from pipeline.report.figures import (
     strong_probability,
 )
 from pipeline.report.figures.argand import fig_argand
+from pipeline.report.figures.classes_side_by_side import fig_classes_side_by_side
 from pipeline.report.figures.convergence import fig_convergence
 from pipeline.report.figures.critical_speed import fig_critical_speed
 from pipeline.report.figures.infinite_chain import fig_infinite_chain
@@ -33,6 +35,7 @@ from pipeline.report.registry import ReportFigure
 
 #: The figures of :func:`pipeline.report.build_report`, in page order.
 REPORT_FIGURES: tuple[ReportFigure, ...] = (
+    classes_side_by_side.FIGURE,
     mode_shapes.FIGURE,
     mode_shapes_flow.FIGURE,
     argand.FIGURE,
@@ -50,6 +53,7 @@ __all__ = [
     "REPORT_FIGURES",
     "draw_train_shape",
     "fig_argand",
+    "fig_classes_side_by_side",
     "fig_convergence",
     "fig_critical_speed",
     "fig_infinite_chain",

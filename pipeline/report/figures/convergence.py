@@ -11,9 +11,12 @@ import xarray as xr
 from matplotlib.axes import Axes
 
 from pipeline import results
-from pipeline.report._common import axes_list, kmh_axis
+from pipeline.report._common import axes_list, kmh_axis, mode_color
 from pipeline.report.registry import FigureContext, ReportFigure
 from pipeline.stats import STATISTICS
+
+#: Train-level statistics (u_cr) are drawn in dark grey; per-mode ones in their mode's colour.
+TRAIN_COLOR = "#333333"
 
 
 def _stopping_panel(a: Axes, n: np.ndarray, ci: xr.DataArray, final: float,
@@ -67,10 +70,11 @@ def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[
         name, mode = str(sel["statistic"].values), int(sel["mode"].values) or None
         est, ci = sel["estimate"], sel["ci"]
         good = np.isfinite(est.values)
-        (ln,) = a.plot(n[good], est.values[good], color="#1f4e79", linewidth=1.5,
+        color = mode_color(mode) if mode is not None else TRAIN_COLOR  # a mode's own colour
+        (ln,) = a.plot(n[good], est.values[good], color=color, linewidth=1.5,
                        label="running estimate")
         a.fill_between(n, ci.sel(bound="lower").values, ci.sel(bound="upper").values,
-                       color="#1f4e79", alpha=0.18, linewidth=0,
+                       color=color, alpha=0.18, linewidth=0, rasterized=True,
                        label=f"{data.attrs['confidence']:.0%} CI")
         if good.any():
             a.axhline(est.values[good][-1], color="0.4", linestyle=":", linewidth=1)
@@ -90,7 +94,8 @@ def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[
 
 def _caption(ctx: FigureContext) -> str:
     return ("Running estimates against the number of completed realizations with 95 % "
-            "intervals (Student t for means, Wilson for probabilities); dotted: the "
+            "intervals (Student t for means, Wilson for probabilities; per-mode statistics in "
+            "the mode's colour); statistics without an interval yet are left out; dotted: the "
             "final estimate. With a stopping rule, its statistic comes first and the last "
             "panel shows its CI half-width against n with the target and the "
             "checkpoints." + ctx.where)
@@ -104,4 +109,4 @@ FIGURE = ReportFigure(
     draw=fig_convergence,
 )
 
-__all__ = ["FIGURE", "fig_convergence"]
+__all__ = ["FIGURE", "TRAIN_COLOR", "fig_convergence"]

@@ -1,5 +1,5 @@
-"""The infinite disordered chain's gamma(omega) (a Lyapunov exponent) beside the finite
-train's (omega, gamma) of every completed realization and stored mode."""
+"""The infinite disordered chain's gamma(omega) (a Lyapunov exponent) over the density of the
+finite train's (omega, gamma) of every completed realization and stored mode."""
 
 from __future__ import annotations
 
@@ -8,16 +8,21 @@ from typing import Any
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.colors import LogNorm
+from matplotlib.lines import Line2D
 
 from pipeline import results
-from pipeline.report._common import FigureUnavailable, axes_list
+from pipeline.report._common import FigureUnavailable, axes_list, mode_color, mode_group
 from pipeline.report.registry import FigureContext, ReportFigure
+
+BAND_COLOR = "#e6550d"
 
 
 def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, Any]:
-    """gamma(omega) of the infinite chain with the study's disorder (line, band = +-2 standard
-    errors over chains) beside the finite trains' (omega, gamma) of every completed
-    realization and stored mode (dots, one colour per mode).
+    """gamma(omega) of the infinite chain with the study's disorder (black line, orange band
+    = +-2 standard errors over chains) over the density of the finite trains' (omega, gamma)
+    of every completed realization and stored mode (hexagonal bins, grey scale, rasterized),
+    each mode's median marked in its colour.
 
     Parameters
     ----------
@@ -29,7 +34,8 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, An
     Returns
     -------
     dict
-        ``axes``, ``curve`` (Line2D), ``omega``, ``gamma``.
+        ``axes``, ``curve`` (Line2D), ``band`` (the PolyCollection), ``density`` (the hexbin
+        PolyCollection), ``omega``, ``gamma``.
 
     Raises
     ------
@@ -39,38 +45,56 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, An
     if "gamma" not in data:
         raise FigureUnavailable("no infinite-chain γ function run (chain=False)")
     omega = data["omega"].values
-    gamma = data["gamma"].values
+    gamma = np.asarray(data["gamma"].values)
     n_cells, n_chains = int(data.attrs["n_cells"]), int(data.attrs["n_chains"])
-    (a,) = axes_list(ax, 1, figsize=(6.8, 4.2))
-    band = 2 * np.nan_to_num(data["gamma_err"].values)
-    a.fill_between(omega, gamma - band, gamma + band, color="0.6", alpha=0.35,
-                   linewidth=0, label="±2 s.e. over chains")
-    (curve,) = a.plot(omega, gamma, color="black", linewidth=1.6,
-                      label=f"infinite chain ({n_chains} × {n_cells} cells)")
-    w = data["frequency"].values
-    g = data["localization_factor"].values
+    (a,) = axes_list(ax, 1, figsize=(7.4, 4.4))
+    w = data["frequency"].values.ravel()
+    g = data["localization_factor"].values.ravel()
     noun, site = str(data.attrs.get("noun", "train")), str(data.attrs.get("site", "car"))
-    modes = np.broadcast_to(data["mode"].values, w.shape)
     ok = np.isfinite(w) & np.isfinite(g)
-    dots = a.scatter(w[ok], g[ok], c=modes[ok], cmap="viridis", s=9, alpha=0.6,
-                     linewidths=0, zorder=2,
-                     label=f"finite {noun} ({data.attrs['n_cars']} {site}s), colour = mode")
-    if modes.max() > modes.min():
-        cb = a.figure.colorbar(dots, ax=a)
-        cb.set_label("mode (rank by frequency)")
-    curve.set_zorder(4)
-    a.set_xlabel("ω (dimensionless circular frequency)")
+    top = max(float(np.nanmax(g[ok])) if ok.any() else 0.0, float(np.nanmax(gamma)))
+    density = a.hexbin(w[ok], g[ok], gridsize=(60, 30), cmap="Greys", norm=LogNorm(),
+                       mincnt=1, linewidths=0.2, extent=(omega[0], omega[-1], 0.0, top * 1.05),
+                       rasterized=True, zorder=1)
+    cb = a.figure.colorbar(density, ax=a, pad=0.01)
+    cb.set_label(f"finite-{noun} modes per bin ({int(ok.sum())} in all)")
+    err = 2 * np.nan_to_num(np.asarray(data["gamma_err"].values))
+    band = a.fill_between(omega, gamma - err, gamma + err, color=BAND_COLOR, alpha=0.45,
+                          linewidth=0.8, edgecolor=BAND_COLOR, zorder=3,
+                          label="infinite chain ±2 s.e.")
+    (curve,) = a.plot(omega, gamma, color="black", linewidth=1.8, zorder=4,
+                      label=f"infinite chain γ(ω) ({n_chains} chains × {n_cells} cells)")
+    handles: list[Any] = [curve, band]
+    seen: set[str] = set()
+    for m, wm, gm in zip(data["mode"].values, data["mode_frequency"].values,
+                         data["mode_gamma"].values, strict=True):
+        if not (np.isfinite(wm) and np.isfinite(gm)):
+            continue
+        a.plot(wm, gm, marker="o", markersize=6, color=mode_color(int(m)),
+               markeredgecolor="white", linestyle="none", zorder=5)
+        group = mode_group(int(m))
+        if group not in seen and len(seen) < 8:
+            seen.add(group)
+            handles.append(Line2D([], [], marker="o", linestyle="none",
+                                  color=mode_color(int(m)), markeredgecolor="white",
+                                  label=f"median, {group}"))
+    a.set_xlim(omega[0], omega[-1])
+    a.set_ylim(0, top * 1.05)
+    a.set_xlabel("ω, circular frequency (dimensionless)")
     a.set_ylabel(f"localization factor γ (per {site})")
-    a.set_ylim(bottom=0)
-    a.legend(fontsize=7, loc="best")
-    a.set_title(str(data.attrs["disorder"]), fontsize=9, loc="left")
-    return {"axes": [a], "curve": curve, "omega": omega, "gamma": np.asarray(gamma)}
+    a.legend(handles=handles, fontsize=7, loc="upper left", ncols=2, framealpha=0.85)
+    a.set_title(f"Disorder: {data.attrs.get('disorder_words', data.attrs.get('disorder', ''))}"
+                f"; finite {noun} of {data.attrs['n_cars']} {site}s", fontsize=9, loc="left")
+    return {"axes": [a], "curve": curve, "band": band, "density": density, "omega": omega,
+            "gamma": gamma}
 
 
 def _caption(ctx: FigureContext) -> str:
-    return ("Localization factor of the infinite disordered chain (Lyapunov exponent, "
-            "pipeline.localization; band ±2 standard errors over independent chains) with the "
-            "finite train's (ω, γ) of every completed realization and stored mode." + ctx.where)
+    return ("Localization factor of the infinite disordered chain (black: Lyapunov exponent, "
+            "pipeline.localization; orange band: ±2 standard errors over independent chains) "
+            "over the density of the finite train's (ω, γ) of every completed realization and "
+            "stored mode (grey hexagons, logarithmic scale); dots: each mode's median, in its "
+            "colour." + ctx.where)
 
 
 FIGURE = ReportFigure(
@@ -82,4 +106,4 @@ FIGURE = ReportFigure(
     draw=fig_infinite_chain,
 )
 
-__all__ = ["FIGURE", "fig_infinite_chain"]
+__all__ = ["BAND_COLOR", "FIGURE", "fig_infinite_chain"]

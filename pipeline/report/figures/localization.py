@@ -88,7 +88,7 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
                 box.set_alpha(0.35)
             sns.stripplot(data=sub, x="mode", y="value", hue="mode", palette=pal, order=modes,
                           hue_order=modes, ax=a, size=2.5, alpha=0.6, jitter=0.2,
-                          legend=False)
+                          legend=False, rasterized=True)  # dense: a bitmap in the SVG
         thresholds[name] = a.axhline(thr, color="0.35", linestyle=":", linewidth=1.2,
                                      label=thr_label)
         if ordered is not None and ordered in d:

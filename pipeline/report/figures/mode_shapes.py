@@ -14,10 +14,11 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 
 from pipeline import results
-from pipeline.report._common import ORDERED_COLOR, axes_list, tick_labels
+from pipeline.report._common import ORDERED_COLOR, axes_list, mode_color, tick_labels
 from pipeline.report.registry import FigureContext, ReportFigure
 
-SAMPLE_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#9467bd")
+#: Markers of the disordered realizations (drawn in their mode's colour), one per sample.
+SAMPLE_MARKERS = ("o", "s", "^", "D")
 
 
 def _normalised(ends: np.ndarray) -> np.ndarray:
@@ -65,9 +66,10 @@ def draw_train_shape(ax: Axes, ends: np.ndarray, *, color: str, filled: bool, ma
 
 def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
                     ) -> dict[str, Any]:
-    """Modes of the ordered train (open circles, dashed) and of sample disordered
-    realizations (filled circles; crosses at u > 0), one axes per mode, each car a segment
-    between its front and back end displacements, every shape scaled to a peak of 1.
+    """Modes of the ordered train (black open circles, dashed) and of sample disordered
+    realizations (in the mode's colour: filled circles, crosses at u > 0; further samples
+    other markers and line styles), one axes per mode, each car a segment between its front
+    and back end displacements, every shape scaled to a peak of 1.
 
     Parameters
     ----------
@@ -100,15 +102,18 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
         if "frequency" in data:
             freqs += [float(data["frequency"].sel(mode=m).isel(realization=k))
                       for k in range(len(reals))]
+        color = mode_color(m)  # the mode's colour, as in every figure
         for k, r in enumerate(reals):
-            color = SAMPLE_COLORS[k % len(SAMPLE_COLORS)]
             e = _normalised(data["shape"].sel(mode=m).isel(realization=k).values)
+            style = {"linestyle": ("-", "-.", ":", "-")[k % 4]}
             if u > 0:
-                segs.append(draw_train_shape(a, e, color=color, filled=True, marker="x",
-                                             label=f"realization {r}, u = {u:g}"))
+                segs.append(draw_train_shape(a, e, color=color, filled=True,
+                                             marker="x" if k == 0 else SAMPLE_MARKERS[k % 4],
+                                             label=f"realization {r}, u = {u:g}", **style))
             else:
                 segs.append(draw_train_shape(a, e, color=color, filled=True,
-                                             label=f"realization {r}"))
+                                             marker=SAMPLE_MARKERS[k % 4],
+                                             label=f"realization {r}", **style))
         segments[m] = segs
         a.axhline(0.0, color="0.6", linewidth=0.6, zorder=1)
         a.set_xlim(0, n_cars)
@@ -142,4 +147,4 @@ FIGURE = ReportFigure(
     draw=fig_mode_shapes,
 )
 
-__all__ = ["FIGURE", "draw_train_shape", "fig_mode_shapes"]
+__all__ = ["FIGURE", "SAMPLE_MARKERS", "draw_train_shape", "fig_mode_shapes"]
