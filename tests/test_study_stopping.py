@@ -3,6 +3,7 @@ the same for every block size, worker count and interruption."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -262,3 +263,22 @@ def test_each_sweep_point_stops_on_its_own(tmp_path: Path) -> None:
             assert n == c and float(a.stopping_halfwidth.isel(width=k)) == h
             assert bool(a.frequency.isel(width=k, realization=slice(n, None)).isnull().all())
     assert len(set(a.stopping_realizations.values.tolist())) == 2  # different stops
+
+
+def test_bar_runs_to_the_next_checkpoint_with_the_half_width(tmp_path: Path) -> None:
+    import io
+
+    from pipeline.study.stopping import PointMonitor
+
+    rs = resolve_study(study(MODAL, run={"block_size": 30}))
+    mon = PointMonitor(rs.study.stopping, rs.realizations, rs.block_size, rs.n_cars)
+    assert mon.horizon == 30 < rs.realizations  # the first checkpoint, not the maximum
+    out = io.StringIO()
+    run_study(rs, tmp_path / "bar.zarr", workers=0, progress=True, stream=out)
+    text = out.getvalue()
+    with xr.open_zarr(tmp_path / "bar.zarr") as ds:
+        n = int(ds.stopping_realizations)
+    assert n < rs.realizations
+    assert f"/{rs.realizations}" not in text  # never shown against the maximum
+    assert f"{n}/{n}" in text and "1/1 stopped" in text
+    assert re.search(r"half-width [0-9.e-]+ \(target 0\.03\)", text)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import math
 import os
 import signal
 import sys
@@ -542,9 +543,13 @@ def _run_locked(rs: ResolvedStudy, path: Path, given: Path, t0: float, *, worker
     skipped = n_blocks_total - sum(isinstance(t, BlockTask) for t in tasks)
     computed_blocks = computed_real = 0
     n_workers = 0
-    bar = tqdm(total=int(writer.stopped_at().sum()), initial=done, unit="realization",
+    # with a stopping rule the bar runs to the next checkpoints, not to the maximum
+    total = (sum(m.horizon for m in monitors.values()) if monitors
+             else int(writer.stopped_at().sum()))
+    bar = tqdm(total=max(total, done), initial=done, unit="realization",
                desc=rs.name, disable=not progress, file=stream or sys.stderr,
                dynamic_ncols=True, smoothing=0.05)
+    _stopping_postfix(bar, monitors)
 
     def skip(task: BlockTask | PointTask) -> bool:
         mon = monitors.get(task.point.index)
@@ -652,10 +657,29 @@ class _Consumer:
                 self._after(task.point, mon)
 
     def _after(self, point: StudyPoint, mon: PointMonitor) -> None:
-        d = _decide(self.writer, point, mon)
-        if d is not None and d.n < mon.R:
-            self.bar.total -= mon.R - d.n
-            self.bar.refresh()
+        _decide(self.writer, point, mon)
+        total = max(sum(m.horizon for m in self.monitors.values()), int(self.bar.n))
+        if total != self.bar.total:
+            self.bar.total = total
+        _stopping_postfix(self.bar, self.monitors)
+        self.bar.refresh()
+
+
+def _stopping_postfix(bar: Any, monitors: dict[int, PointMonitor]) -> None:
+    """The bar's note on the stopping rule: grid points stopped, and the widest current
+    half-width of the others against its target (NaN before the first checkpoint)."""
+    if not monitors:
+        return
+    open_ = [m for m in monitors.values() if m.decision is None]
+    stopped = len(monitors) - len(open_)
+    text = f"{stopped}/{len(monitors)} stopped"
+    checked = [m for m in open_ if math.isfinite(m.halfwidth)]
+    if checked:
+        worst = max(checked, key=lambda m: m.halfwidth / m.goal if m.goal else math.inf)
+        text += f", half-width {worst.halfwidth:.3g} (target {worst.goal:.3g})"
+    elif open_:
+        text += f", first check at {min(m.horizon for m in open_)}"
+    bar.set_postfix_str(text, refresh=False)
 
 
 def _realizations_done(rs: ResolvedStudy, writer: StoreWriter) -> int:

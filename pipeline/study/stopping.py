@@ -87,6 +87,17 @@ class PointMonitor:
         self._est = RunningEstimate(rule.statistic, rule.confidence)
         self._fed = 0  # realizations [0, this) are in the running estimate
         self.decision: Decision | None = None
+        #: the half-width at the last checkpoint and the target it had to meet (the bar's)
+        self.halfwidth = math.nan
+        self.goal = math.nan
+
+    @property
+    def horizon(self) -> int:
+        """Realizations this point runs to as far as is known: the decision's n, else the
+        next checkpoint (where the rule may stop it)."""
+        if self.decision is not None:
+            return self.decision.n
+        return self.checkpoints[self._next] if self._next < len(self.checkpoints) else self.R
 
     @property
     def stop(self) -> int:
@@ -129,6 +140,7 @@ class PointMonitor:
             goal = self.rule.target * (abs(est) if self.rule.relative else 1.0)
             minimum = self.rule.min_realizations or 0
             met = c >= minimum and n > 0 and math.isfinite(half) and half <= goal
+            self.halfwidth, self.goal = half, goal
             if met or c == self.R:
                 self.decision = Decision(c, est, half, bool(met))
             self._next += 1
