@@ -7,6 +7,9 @@ Stdlib only; runs with any Python >= 3.11.
                                     --store results/demo.zarr ARGS...` and `pipeline report`
     python3 dev.py test [ARGS...]   bootstrap .venv, then ruff check, mypy and pytest ARGS...
                                     (e.g. -m "not slow" for the quick edit-test loop)
+    python3 dev.py docs             bootstrap .venv, then build the documentation (docs/*.md and
+                                    the API reference) with Sphinx into docs/_build/html,
+                                    warnings as errors
     python3 dev.py install-browser  install Debian's chromium and fonts-liberation (root only;
                                     the one browser test skips without them)
     python3 dev.py lock [ARGS...]   regenerate environment.lock from pyproject.toml (ARGS go to
@@ -296,6 +299,18 @@ def cmd_demo(args: list[str]) -> None:
     )
 
 
+DOCS_OUT = ROOT / "docs" / "_build" / "html"
+
+
+def cmd_docs(args: list[str]) -> None:
+    bootstrap()
+    header("sphinx-build -W docs docs/_build/html")
+    # -E: read every page again, so every warning shows (and fails) on every build
+    run([venv_bin("python"), "-m", "sphinx", "-E", "-W", "--keep-going", "-q", "-b", "html",
+         "docs", DOCS_OUT, *args], "sphinx-build", env=venv_env())
+    print(f"open {DOCS_OUT / 'index.html'}", flush=True)
+
+
 def cmd_lock(args: list[str]) -> None:
     # uv keeps the pins already in environment.lock where pyproject still allows them; extra
     # arguments go to `uv pip compile`, e.g. --upgrade or --upgrade-package NAME.
@@ -332,6 +347,7 @@ def cmd_bootstrap(args: list[str]) -> None:
 COMMANDS = {
     "demo": cmd_demo,
     "test": cmd_test,
+    "docs": cmd_docs,
     "lock": cmd_lock,
     "bootstrap": cmd_bootstrap,
     "install-browser": cmd_install_browser,

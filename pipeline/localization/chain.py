@@ -113,7 +113,7 @@ def cell_matrices(params: Nominal, omega: ArrayLike,
 
     ``params``: a uniform ordered model, or a train's nominal-cell mapping (the keys of
     :func:`nominal_cell`, ``rigid_joints`` optional). ``factors``: property name -> 1 + delta,
-    arrays of one common shape S (missing = 1); ``omega`` (F,) -> (F, *S, d, d).
+    arrays of one common shape S (missing = 1); ``omega`` (F,) -> ``(F, *S, d, d)``.
     """
     cell, nominal = _resolve_cell(params)
     shape = np.broadcast_shapes(*(np.shape(f) for f in factors.values())) if factors else ()

@@ -115,9 +115,9 @@ def _block_products_2x2(ent: list[FloatArray], k: int) -> list[FloatArray]:
 class LyapunovAccumulator:
     """Streaming QR estimate of the Lyapunov spectra of ``batch_shape`` independent chains.
 
-    Feed consecutive chunks of cells with :meth:`update` (arrays (*batch_shape, n, d, d), in
+    Feed consecutive chunks of cells with :meth:`update` (arrays ``(*batch_shape, n, d, d)``, in
     order T_1, T_2, ...); the first ``burn_in`` cells are multiplied but not accumulated.
-    :meth:`exponents` returns (*batch_shape, d), descending. Chunked feeding lets chains of
+    :meth:`exponents` returns ``(*batch_shape, d)``, descending. Chunked feeding lets chains of
     10^5 - 10^7 cells run in bounded memory.
     """
 
@@ -220,7 +220,7 @@ class LyapunovAccumulator:
         self._advance(T[..., skip:, :, :], accumulate=True)
 
     def exponents(self) -> FloatArray:
-        """Exponents per cell accumulated so far, descending, (*batch_shape, d)."""
+        """Exponents per cell accumulated so far, descending, ``(*batch_shape, d)``."""
         if self.n_accumulated == 0:
             raise ValueError(
                 f"no cells accumulated yet: {self.n_seen} seen, burn_in = {self.burn_in}"

@@ -204,17 +204,17 @@ def localization_class(
     the largest over the lowest three modes of a realization, "min PR" the smallest, quoted
     as 5 % / 50 % / 95 % quantiles:
 
-    ====================  ===================  ==================  ===========
-    cell                  max gamma N          min PR              P(strong)
-    ====================  ===================  ==================  ===========
-    LTB m distributed     11.9 / 15.5 / 17.4   0.067 / 0.088 / 0.15  1.000
-    LTB k_f,k_b distr.    12.5 / 16.0 / 18.0   0.067 / 0.083 / 0.14  0.999-1.000
-    LTB k_alpha, k_eta    < 0.02               > 0.67                0
-    LEB m distributed     0.88 / 3.5 / 6.5     0.23 / 0.41 / 0.68    0.005-0.007
-    LEB k_f,k_b distr.    0.92 / 3.5 / 6.6     0.23 / 0.40 / 0.68    0.007-0.009
-    LEB k_alpha           < 0.002              0.72                  0
-    local defects         15.5 - 23.4 (mode 1) 0.06 - 0.22           1
-    ====================  ===================  ==================  ===========
+    ====================  ====================  ====================  ===========
+    cell                  max gamma N           min PR                P(strong)
+    ====================  ====================  ====================  ===========
+    LTB m distributed     11.9 / 15.5 / 17.4    0.067 / 0.088 / 0.15  1.000
+    LTB k_f,k_b distr.    12.5 / 16.0 / 18.0    0.067 / 0.083 / 0.14  0.999-1.000
+    LTB k_alpha, k_eta    < 0.02                > 0.67                0
+    LEB m distributed     0.88 / 3.5 / 6.5      0.23 / 0.41 / 0.68    0.005-0.007
+    LEB k_f,k_b distr.    0.92 / 3.5 / 6.6      0.23 / 0.40 / 0.68    0.007-0.009
+    LEB k_alpha           < 0.002               0.72                  0
+    local defects         15.5 - 23.4 (mode 1)  0.06 - 0.22           1
+    ====================  ====================  ====================  ===========
 
     The two populations (LTB car disorder and local defects versus LEB car disorder and
     coupler disorder) meet around gamma N ~ 7-9 and PR ~ 0.15-0.25; the thresholds sit
