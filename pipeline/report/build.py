@@ -421,9 +421,10 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],
 {_status_html(comp, flags)}
 {where}
 <h2>Summary</h2>
-<p>Estimates with their {conf:.0%} confidence intervals in brackets. Speeds are dimensionless
+<p>Estimates with their {conf:.0%} confidence intervals: means as estimate ± half-width,
+probabilities and other intervals in brackets. Speeds are dimensionless
 (u = U √(m0/(k0 a))) with the train speed in km/h beside them; frequencies ω are dimensionless
-with Hz beneath; u_cr statistics are over realizations that lost stability below u_max.
+with Hz beside them; u_cr statistics are over realizations that lost stability below u_max.
 Units "–": dimensionless. Files: tables/summary.csv, tables/instability_split.csv,
 tables/quantiles.csv.</p>
 {summary_html}

@@ -29,7 +29,8 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
                        max_sides: int = 4) -> xr.Dataset:
     """The localization classes at each value of the first sweep dim (the other dims at
     ``point``), side by side, and per value one mode shape of the mode whose P(strong) varies
-    across them the most clearly (the highest P(weak) at one value plus P(strong) at another):
+    across them the most clearly (the lowest mode within 0.1 of the highest P(weak) at one
+    value plus P(strong) at another):
     the first completed realization in which that mode has the class it most often has there.
 
     Parameters
@@ -84,7 +85,9 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
     both = weak[:, None, :] + strong[None, :, :]  # (value of weak, value of strong, mode)
     both[np.arange(len(values)), np.arange(len(values))] = -1.0  # two different values
     modes = prob["mode"].values
-    shape_mode = int(modes[int(np.argmax(both.max(axis=(0, 1))))])
+    score = both.max(axis=(0, 1))
+    # the lowest mode within 0.1 of the best: low modes have shapes that read at a glance
+    shape_mode = int(modes[int(np.flatnonzero(score >= score.max() - 0.1)[0])])
     n_cars = int(d.sizes["car"])
     shapes, ordered, g_n, prs, cls_, reals = [], [], [], [], [], []
     for v in values:

@@ -71,7 +71,8 @@ def fig_classes_side_by_side(data: xr.Dataset, ax: Sequence[Axes] | None = None
             base += np.nan_to_num(p[:, j])
         verdicts[side] = _verdict(p, labels)
         a.set_title(f"{side}: {verdicts[side]}", fontsize=9, loc="left")
-        a.set_ylim(0, 1)
+        a.set_ylim(0, 1.16)  # the band above 1 holds the class legend
+        a.set_yticks(np.linspace(0, 1, 6))
         a.set_xticks([int(modes[t - 1]) for t in tick_labels(modes.size)])
         a.set_xlabel("mode")
         if i == 0:
@@ -88,16 +89,17 @@ def fig_classes_side_by_side(data: xr.Dataset, ax: Sequence[Axes] | None = None
                              filled=False, linestyle="--", label="ordered train")
         b.axhline(0.0, color="0.6", linewidth=0.6, zorder=1)
         b.set_xlim(0, int(data.attrs["n_cars"]))
-        b.set_ylim(-1.1, 1.1)
+        b.set_ylim(-1.1, 1.45)  # the band above 1 holds the legend
+        b.set_yticks(np.linspace(-1, 1, 5))
         b.set_xlabel(f"{data.attrs['site']} position")
         if i == 0:
             b.set_ylabel(f"mode {m_shape}, end displacement (peak 1)")
         b.set_title(f"mode {m_shape}: {data['shape_class'].values[i]} "
                     f"(γN = {float(data['shape_gamma_n'].values[i]):.2g}, "
                     f"PR = {float(data['shape_pr'].values[i]):.2g})", fontsize=9, loc="left")
-        b.legend(fontsize=7, loc="lower right", frameon=False)
+        b.legend(fontsize=7, loc="upper center", ncols=2, frameon=False)
     top[0].legend(handles=[Patch(color=CLASS_COLORS.get(c, "0.7"), label=c) for c in labels],
-                  fontsize=7, loc="upper right", title="class", title_fontsize=7)
+                  fontsize=7, loc="upper center", ncols=3, frameon=False)
     return {"axes": axes, "bars": bars, "verdicts": verdicts, "shapes": shapes}
 
 

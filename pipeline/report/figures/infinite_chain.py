@@ -59,10 +59,11 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, An
     cb = a.figure.colorbar(density, ax=a, pad=0.01)
     cb.set_label(f"finite-{noun} modes per bin ({int(ok.sum())} in all)")
     err = 2 * np.nan_to_num(np.asarray(data["gamma_err"].values))
-    band = a.fill_between(omega, gamma - err, gamma + err, color=BAND_COLOR, alpha=0.45,
-                          linewidth=0.8, edgecolor=BAND_COLOR, zorder=3,
-                          label="infinite chain ±2 s.e.")
-    (curve,) = a.plot(omega, gamma, color="black", linewidth=1.8, zorder=4,
+    widest = float(np.max(err)) if err.size else 0.0
+    band = a.fill_between(omega, gamma - err, gamma + err, color=BAND_COLOR, alpha=0.6,
+                          linewidth=1.6, edgecolor=BAND_COLOR, zorder=3,
+                          label=f"infinite chain ±2 s.e. (at most ±{widest:.2g})")
+    (curve,) = a.plot(omega, gamma, color="black", linewidth=1.0, zorder=4,
                       label=f"infinite chain γ(ω) ({n_chains} chains × {n_cells} cells)")
     handles: list[Any] = [curve, band]
     seen: set[str] = set()
@@ -91,7 +92,8 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, An
 
 def _caption(ctx: FigureContext) -> str:
     return ("Localization factor of the infinite disordered chain (black: Lyapunov exponent, "
-            "pipeline.localization; orange band: ±2 standard errors over independent chains) "
+            "pipeline.localization; orange band: ±2 standard errors over independent chains, "
+            "its widest half-width in the legend) "
             "over the density of the finite train's (ω, γ) of every completed realization and "
             "stored mode (grey hexagons, logarithmic scale); dots: each mode's median, in its "
             "colour." + ctx.where)
