@@ -62,6 +62,11 @@ def test_demo_study() -> None:
     assert an.modal is not None and an.critical_speed is not None and an.loci is not None
     assert 0 < rs.n_loci <= 5
     assert rs.study.disorder[0].properties == ("k_f", "k_b")
+    # weak (3 %) and strong (10 %) localization side by side, about the old 10 000 in all
+    assert rs.sweep_dims == ("width",)
+    assert [p.study.disorder[0].distribution.high  # type: ignore[union-attr]
+            for p in rs.points] == [0.03, 0.1]
+    assert len(rs.points) * rs.realizations == 10_000
 
 
 def test_unknown_key_is_named_with_the_allowed_keys() -> None:
