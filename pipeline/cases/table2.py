@@ -1,7 +1,8 @@
 """Table 2 of the seed paper (mode localization at u = 0) from ensemble statistics.
 
 Each of the ten cells (LTB / LEB x m local, m distributed, k_f,k_b local, k_f,k_b distributed,
-k_alpha,k_eta distributed) is a study file in ``studies/table2/`` run by the study engine
+k_alpha,k_eta distributed) is a study file shipped with the package
+(``pipeline/cases/table2_studies/``, ``studies/table2/`` in a checkout) run by the study engine
 (:func:`pipeline.study.run_study`, modes at u = 0 only). Per realization the cell counts a
 success when one of its lowest three modes is strongly localized (``localization_class`` = 2,
 :func:`pipeline.localization.localization_class`: gamma N >= 8 or PR <= 0.15); P(strong) is the
@@ -37,7 +38,7 @@ COLUMNS: tuple[tuple[str, str], ...] = (
 )
 MODELS: tuple[str, ...] = ("LTB", "LEB")
 
-#: The paper's verdicts (MODEL.md, "Reference results").
+#: The paper's verdicts (docs/model.md, "What the tests check").
 PAPER: dict[tuple[str, str], str] = {
     ("LTB", "m_local"): "ML", ("LTB", "m_distributed"): "ML", ("LTB", "kfkb_local"): "ML",
     ("LTB", "kfkb_distributed"): "ML", ("LTB", "kalpha_keta_distributed"): "no",
@@ -51,7 +52,7 @@ N_LOWEST = 3
 ML_THRESHOLD = 0.5
 STRONG = LocalizationClass.STRONG
 
-STUDY_DIR = Path(__file__).resolve().parents[2] / "studies" / "table2"
+STUDY_DIR = Path(__file__).resolve().parent / "table2_studies"
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,14 @@ class Cell:
         return PAPER[(self.model, self.column)]
 
     def text(self) -> str:
+        """The cell as printed in the table.
+
+        Returns
+        -------
+        str
+            ``"ML k/n (local, exact)"`` for a deterministic cell, else
+            ``"ML k/n=p [lo,hi]"`` (verdict ``ML`` or ``no``; 95 % Wilson interval).
+        """
         if self.deterministic:
             return f"{self.verdict} {self.k}/{self.n} (local, exact)"
         return (f"{self.verdict} {self.k}/{self.n}={self.p_strong:.3f} "
@@ -85,6 +94,22 @@ class Cell:
 
 
 def study_path(model: str, column: str, study_dir: Path | None = None) -> Path:
+    """The shipped study file of one cell of Table 2: ``<model>_<column>.toml``.
+
+    Parameters
+    ----------
+    model : str
+        ``"LTB"`` or ``"LEB"`` (lower-cased in the file name).
+    column : str
+        A key of ``COLUMNS`` (e.g. ``"m_local"``).
+    study_dir : pathlib.Path or None, default None
+        Directory of the study files; None means the package's ``table2_studies``.
+
+    Returns
+    -------
+    pathlib.Path
+        The path (not checked to exist).
+    """
     return (study_dir or STUDY_DIR) / f"{model.lower()}_{column}.toml"
 
 
@@ -150,6 +175,31 @@ def run_table2(realizations: int | None = None, *, workers: int = 0,
     LocalCluster of N single-threaded workers for all studies. A store already holding the
     same study is resumed; one holding another study (e.g. another realization count) is
     replaced.
+
+    Parameters
+    ----------
+    realizations : int or None, default None
+        Realizations per distributed cell; None keeps the study files'.
+    workers : int, default 0
+        0: in this process; N > 0: a local cluster of N single-threaded workers.
+    store_dir : str or pathlib.Path, default "results/table2"
+        Directory of the ten stores (``<study name>.zarr``).
+    study_dir : str, pathlib.Path or None, default None
+        Directory of the study files; None means the shipped ones.
+    progress : bool, default False
+        Show the engine's progress bars.
+
+    Returns
+    -------
+    list[Cell]
+        The ten cells, LTB row first, columns in the order of ``COLUMNS``.
+
+    Raises
+    ------
+    StudyError
+        If a study file is missing or invalid.
+    RunError
+        If a block fails.
     """
     from pipeline.study import StoreError, read_study_file, resolve_study, run_study
 
@@ -176,7 +226,19 @@ def run_table2(realizations: int | None = None, *, workers: int = 0,
 
 def format_table2(cells: Sequence[Cell]) -> str:
     """The paper's Table 2 layout, each cell 'ML'/'no' with P(strong) and its 95% Wilson CI,
-    followed by the paper's verdicts and the realization counts."""
+    followed by the paper's verdicts and the realization counts.
+
+    Parameters
+    ----------
+    cells : Sequence[Cell]
+        Cells (e.g. from `run_table2`); missing ones are shown as "-".
+
+    Returns
+    -------
+    str
+        Multi-line text: the legend, the measured rows, the paper's rows, the realization counts
+        and the number of cells agreeing with the paper.
+    """
     by = {(c.model, c.column): c for c in cells}
     width = 32
     head = "imperfection | " + " | ".join(f"{h:<{width}}" for _, h in COLUMNS)

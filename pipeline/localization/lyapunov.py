@@ -208,6 +208,20 @@ class LyapunovAccumulator:
         return np.stack([l1, ldet - l1], axis=-1)
 
     def update(self, transfer_matrices: ArrayLike) -> None:
+        """Apply the next chunk of cells to every chain.
+
+        Parameters
+        ----------
+        transfer_matrices : ArrayLike
+            Shape (*batch_shape, n, d, d), cells in chain order; n may be 0. Cells still inside the
+            burn-in are applied without being accumulated.
+
+        Raises
+        ------
+        ValueError
+            If the shape does not match (*batch_shape, n, d, d), or a matrix is singular or not
+            finite (when the QR interval is chosen from the norms).
+        """
         T = np.asarray(transfer_matrices, dtype=float)
         want = self.batch_shape + (self.dim, self.dim)
         if T.ndim != len(want) + 1 or T.shape[:-3] + T.shape[-2:] != want:
@@ -220,7 +234,19 @@ class LyapunovAccumulator:
         self._advance(T[..., skip:, :, :], accumulate=True)
 
     def exponents(self) -> FloatArray:
-        """Exponents per cell accumulated so far, descending, ``(*batch_shape, d)``."""
+        """Exponents per cell accumulated so far, descending, ``(*batch_shape, d)``.
+
+        Returns
+        -------
+        FloatArray
+            The accumulated log growth over ``n_accumulated`` cells, per cell (natural log,
+            amplitude), shape ``(*batch_shape, d)``.
+
+        Raises
+        ------
+        ValueError
+            If no cell has been accumulated yet (all still in the burn-in).
+        """
         if self.n_accumulated == 0:
             raise ValueError(
                 f"no cells accumulated yet: {self.n_seen} seen, burn_in = {self.burn_in}"
@@ -237,6 +263,25 @@ def lyapunov_exponents(transfer_matrices: ArrayLike, reorth_every: int | None = 
     i of a chain is applied i-th. Returns (..., d): natural log, amplitude growth per cell,
     accumulated over the cells after the first ``burn_in``. ``reorth_every`` None chooses the
     QR interval from the matrix norms (module docstring); an integer forces it.
+
+    Parameters
+    ----------
+    transfer_matrices : ArrayLike
+        Shape (..., n_cells, d, d).
+    reorth_every : int or None, default None
+        Cells between QR re-orthonormalisations; None chooses it from the matrix norms.
+    burn_in : int, default 0
+        Leading cells applied but not accumulated (aligns the frame).
+
+    Returns
+    -------
+    FloatArray
+        The d exponents per chain, descending, shape (..., d).
+
+    Raises
+    ------
+    ValueError
+        If the input is not (..., n_cells, d, d) with square cells, or ``burn_in`` >= n_cells.
     """
     T = np.asarray(transfer_matrices, dtype=float)
     if T.ndim < 3 or T.shape[-1] != T.shape[-2]:

@@ -127,7 +127,18 @@ class TrainBatch(Generic[P]):
         return self.base.n_sites
 
     def member(self, i: int) -> P:
-        """Member ``i`` as validated parameters."""
+        """Member ``i`` as validated parameters.
+
+        Parameters
+        ----------
+        i : int
+            The member's index along the batch axis, 0 .. B - 1.
+
+        Returns
+        -------
+        P
+            ``base`` with member ``i``'s per-site and per-coupler fields (re-validated).
+        """
         out: P = self.base.replace(**{k: v[i] for k, v in self.arrays.items()})
         return out
 
@@ -149,7 +160,18 @@ class MatrixParts:
     K2: FloatArray
 
     def at(self, u: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(M, C, K) at speed(s) u; u scalar or broadcastable against the batch axis."""
+        """(M, C, K) at speed(s) u; u scalar or broadcastable against the batch axis.
+
+        Parameters
+        ----------
+        u : Any
+            Dimensionless speed: a scalar, or speeds broadcasting against the batch axis.
+
+        Returns
+        -------
+        M, C, K : FloatArray
+            The matrices, of the broadcast shape (..., n, n); M is a broadcast view.
+        """
         u = np.asarray(u, dtype=float)
         uu = u.reshape(u.shape + (1, 1)) if u.ndim else u
         C = self.C0 + uu * self.C1
@@ -428,11 +450,33 @@ class Model(ABC, Generic[P]):
 
     @abstractmethod
     def n_dof(self, params: P) -> int:
-        """Degrees of freedom the solvers see (after the constraint)."""
+        """Degrees of freedom the solvers see (after the constraint).
+
+        Parameters
+        ----------
+        params : P
+            The model's parameters.
+
+        Returns
+        -------
+        int
+            The number of DOFs (the train: N + 1 with rigid joints, else 2N).
+        """
 
     @abstractmethod
     def site_map(self, batch: TrainBatch[P]) -> SiteMap:
-        """How the batch's mode shapes map to site displacements."""
+        """How the batch's mode shapes map to site displacements.
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations.
+
+        Returns
+        -------
+        SiteMap
+            Maps (..., n_full, n_modes) shapes to (..., n_modes, N, 2) displacements.
+        """
 
     def u_to_kmh(self, params: P, u: ArrayLike) -> FloatArray:
         """Dimensionless flow speed to km/h (NaN for a model without an SI speed scale).

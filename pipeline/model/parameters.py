@@ -1,7 +1,7 @@
 """Dimensionless train parameters (docs/model.md) with validation, the paper preset and SI
 scaling: the parameter dataclass of the LTB and LEB models (:mod:`pipeline.model.trains`).
 
-Scaling (MODEL.md): lengths by the car radius ``a``; time by ``sqrt(m0 a / k0)``; flow speed
+Scaling (docs/model.md): lengths by the car radius ``a``; time by ``sqrt(m0 a / k0)``; flow speed
 ``u = U sqrt(m0 / (k0 a))``; masses by ``m0 a``; inertias by ``m0 a^3``; translational springs by
 ``k0``; rotational springs by ``a^2 k0``; translational dampers by ``sqrt(k0 m0 a)``; rotational
 dampers by ``a^2 sqrt(k0 m0 a)``. ``m0`` is the car mass per unit length, ``k0`` the nominal
@@ -16,9 +16,21 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-FloatArray = NDArray[np.float64]
+from pipeline.codes import FloatArray
+
+__all__ = [
+    "DESCRIPTIONS",
+    "PAPER_SCALES",
+    "VARIANTS",
+    "ParameterError",
+    "Scales",
+    "TrainModelName",
+    "TrainParameters",
+    "TrainVariant",
+    "nominal_inertia",
+]
 
 TrainModelName = Literal["LTB", "LEB"]
 
@@ -197,14 +209,27 @@ def _as_array(name: str, value: ArrayLike, n: int, what: str) -> FloatArray:
 
 
 def nominal_inertia(half_length: ArrayLike, mass: ArrayLike) -> FloatArray:
-    """Yaw inertia of a solid cylinder of radius 1, length 2l and mass m: m (1/4 + l^2/3)."""
+    """Yaw inertia of a solid cylinder of radius 1, length 2l and mass m: m (1/4 + l^2/3).
+
+    Parameters
+    ----------
+    half_length : ArrayLike
+        Half-lengths l (dimensionless, in units of a).
+    mass : ArrayLike
+        Structural masses m (in units of m0 a); broadcasts with ``half_length``.
+
+    Returns
+    -------
+    FloatArray
+        The yaw inertias J (in units of m0 a^3), of the broadcast shape.
+    """
     l = np.asarray(half_length, dtype=float)
     return np.asarray(mass, dtype=float) * (0.25 + l**2 / 3.0)
 
 
 @dataclass(frozen=True, eq=False)
 class TrainParameters:
-    """A train of N cars in dimensionless form (see MODEL.md).
+    """A train of N cars in dimensionless form (see docs/model.md).
 
     Per-car arrays have length ``n_cars``; per-coupler arrays length ``n_cars - 1``
     (coupler c joins car c and car c + 1, car 1 leads). ``rigid_joints`` imposes the LEB
@@ -288,6 +313,7 @@ class TrainParameters:
     # ---------------------------------------------------------------- derived
     @property
     def n_cars(self) -> int:
+        """N, the number of cars."""
         return int(self.half_length.size)
 
     @property
@@ -301,7 +327,26 @@ class TrainParameters:
         return 2 * self.n_cars
 
     def replace(self, **changes: Any) -> TrainParameters:
-        """``dataclasses.replace`` (re-validates)."""
+        """``dataclasses.replace`` (re-validates).
+
+        Parameters
+        ----------
+        **changes : Any
+            Field name -> new value (per-car / per-coupler fields as a scalar or one value per car
+            or coupler).
+
+        Returns
+        -------
+        TrainParameters
+            A new, validated train; ``self`` is unchanged.
+
+        Raises
+        ------
+        ParameterError
+            If a new value has the wrong length or lies outside its field's range.
+        TypeError
+            For a name that is not a field.
+        """
         return dataclasses.replace(self, **changes)
 
     def u_to_ms(self, u: ArrayLike) -> Any:
@@ -339,12 +384,12 @@ class TrainParameters:
         *,
         rigid_joints: bool | None = None,
     ) -> TrainParameters:
-        """Table 1 of the paper, dimensionless, with eps = 1 (see MODEL.md).
+        """Table 1 of the paper, dimensionless, with eps = 1 (see docs/model.md).
 
         LEB: structural inertia 0 and the paper's shear penalty k_eta = 1e15 N/m; by default the
         exact rigid-joint constraint is used instead of the penalty (``rigid_joints=True``),
         because the penalty's ~1e10 stiffness ratio costs about ten digits in the state-space
-        eigenvalues (see ``docs`` in README, "LEB constraint").
+        eigenvalues (see docs/model.md, "The LEB train: two forms of the rigid joint").
         """
         variant = _variant(model)
         if int(n_cars) < 2:

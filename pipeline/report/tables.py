@@ -103,7 +103,11 @@ def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
     Returns
     -------
     pandas.DataFrame
-        The table (empty without statistics).
+        Columns: the sweep dims, ``statistic`` (the machine-readable name), ``label`` (its
+        words), ``mode`` (blank for train-level statistics), ``estimate``, ``ci_lower``,
+        ``ci_upper``, ``units``, ``physical_estimate``, ``physical_ci_lower``,
+        ``physical_ci_upper``, ``physical_units`` (NaN where there is none); empty if the
+        summary holds none of the statistics.
     """
     scales = results.store_scales(ds)
     conv = {"kmh": (lambda v: scales.u_to_kmh(v), "km/h"),
@@ -148,7 +152,19 @@ def summary_table(summary: xr.Dataset, ds: xr.Dataset) -> pd.DataFrame:
 
 
 def instability_table(summary: xr.Dataset) -> pd.DataFrame:
-    """Counts and fractions of the first instability per kind and onset mode (non-zero rows)."""
+    """Counts and fractions of the first instability per kind and onset mode (non-zero rows).
+
+    Parameters
+    ----------
+    summary : xarray.Dataset
+        :func:`pipeline.results.summarize` of the store.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns: the sweep dims, ``instability_kind``, ``onset_mode``, ``count``, ``fraction``;
+        empty without ``instability_count`` in the summary.
+    """
     if "instability_count" not in summary:
         return pd.DataFrame()
     c = summary["instability_count"].to_dataframe(name="count").reset_index()
@@ -158,7 +174,19 @@ def instability_table(summary: xr.Dataset) -> pd.DataFrame:
 
 
 def quantile_table(summary: xr.Dataset) -> pd.DataFrame:
-    """Quantiles of every per-mode measure, one column per quantile level."""
+    """Quantiles of every per-mode measure, one column per quantile level.
+
+    Parameters
+    ----------
+    summary : xarray.Dataset
+        :func:`pipeline.results.summarize` of the store.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per (sweep point, mode, measure), one column ``q<percent>`` per quantile level
+        (e.g. ``q5``, ``q50``); empty if the summary has no ``<measure>_quantile``.
+    """
     frames = []
     for name in results.MEASURES:
         key = f"{name}_quantile"
@@ -177,7 +205,21 @@ def quantile_table(summary: xr.Dataset) -> pd.DataFrame:
 
 
 def format_value(v: Any, digits: int = 4) -> str:
-    """Short text for a number in the HTML table."""
+    """Short text for a number in the HTML table.
+
+    Parameters
+    ----------
+    v : Any
+        A number (or anything else, shown with ``str``).
+    digits : int, default 4
+        Significant digits of a non-integer.
+
+    Returns
+    -------
+    str
+        "" for None, NA or NaN; "> u_max" for +inf (no onset in the range), "-inf"; integers
+        below 10^6 without decimals.
+    """
     if v is None or v is pd.NA:
         return ""
     try:

@@ -68,22 +68,27 @@ class ResolvedStudy:
 
     @property
     def name(self) -> str:
+        """The study's name (the file stem unless the file sets ``name``)."""
         return self.study.name
 
     @property
     def realizations(self) -> int:
+        """Realizations per grid point (the cap under a stopping rule)."""
         return self.study.realizations
 
     @property
     def seed(self) -> int:
+        """The study's seed (with the point and realization, the key of every draw)."""
         return self.study.seed
 
     @property
     def sweep_shape(self) -> tuple[int, ...]:
+        """Grid size along each sweep dimension; () without a sweep."""
         return tuple(len(v) for v in self.sweep_values)
 
     @property
     def n_blocks(self) -> int:
+        """Blocks per grid point: ceil(realizations / block_size)."""
         return math.ceil(self.realizations / self.block_size)
 
     @property
@@ -103,6 +108,7 @@ class ResolvedStudy:
 
     @property
     def n_loci(self) -> int:
+        """Realizations whose eigenvalue loci are stored (0 without ``[analyses.loci]``)."""
         loci = self.study.analyses.loci
         return 0 if loci is None else min(loci.realizations, self.realizations)
 
@@ -112,12 +118,41 @@ class ResolvedStudy:
         return disorder_fields((p.study for p in self.points), self.model)
 
     def with_block_size(self, block_size: int) -> ResolvedStudy:
+        """A copy with another ``block_size`` (the identity and hash unchanged).
+
+        Parameters
+        ----------
+        block_size : int
+            Realizations per block, in [1, 1000000].
+
+        Returns
+        -------
+        ResolvedStudy
+            The copy.
+
+        Raises
+        ------
+        StudyError
+            If ``block_size`` is outside [1, 1000000].
+        """
         if not 1 <= int(block_size) <= 1_000_000:
             raise StudyError(f"run.block_size: {block_size} outside the allowed range "
                              "[1, 1000000]")
         return dataclasses.replace(self, block_size=int(block_size))
 
     def block_range(self, block: int) -> tuple[int, int]:
+        """The realizations of one block, as a half-open range.
+
+        Parameters
+        ----------
+        block : int
+            The block index, 0 .. ``n_blocks`` - 1.
+
+        Returns
+        -------
+        tuple[int, int]
+            (start, stop): realizations start .. stop - 1; the last block may be short.
+        """
         start = block * self.block_size
         return start, min(start + self.block_size, self.realizations)
 
@@ -372,11 +407,44 @@ def _axes(study: Study) -> list[tuple[str, tuple[str, ...], tuple[Any, ...]]]:
 
 
 def canonical_json(obj: Any) -> str:
+    """Canonical JSON text of ``obj``: tuples as lists, keys sorted, no spaces.
+
+    The text the study hash is taken of, so equal content gives the same hash.
+
+    Parameters
+    ----------
+    obj : Any
+        JSON-able values (dicts, lists, tuples, numbers, strings, None); NaN and inf are written
+        as ``NaN`` / ``Infinity``.
+
+    Returns
+    -------
+    str
+        The JSON text.
+    """
     return json.dumps(_as_lists(obj), sort_keys=True, separators=(",", ":"), allow_nan=True)
 
 
 def resolve(study: Study) -> ResolvedStudy:
-    """Expand the sweep, build and check every grid point, fix the identity hash."""
+    """Expand the sweep, build and check every grid point, fix the identity hash.
+
+    Parameters
+    ----------
+    study : Study
+        A validated study.
+
+    Returns
+    -------
+    ResolvedStudy
+        Its grid points (C order over the sweep dimensions), sweep dimensions and values, identity
+        JSON (the study without ``name``, ``description`` and ``run``, plus every point's ordered
+        model) and its SHA-256 ``study_hash``.
+
+    Raises
+    ------
+    StudyError
+        If a grid point is invalid (the message names the sweep point).
+    """
     axes = _axes(study)
     raw = study.model_dump(mode="python", exclude={"sweep"})
     points: list[StudyPoint] = []
@@ -415,17 +483,61 @@ def resolve(study: Study) -> ResolvedStudy:
 
 
 def resolve_study(data: Mapping[str, Any] | Study) -> ResolvedStudy:
-    """Validate and resolve a study given as a mapping (TOML content) or a :class:`Study`."""
+    """Validate and resolve a study given as a mapping (TOML content) or a :class:`Study`.
+
+    Parameters
+    ----------
+    data : Mapping[str, Any] or Study
+        The study file's content, or a study already validated.
+
+    Returns
+    -------
+    ResolvedStudy
+        As from `resolve`.
+
+    Raises
+    ------
+    StudyError
+        For an invalid study or grid point.
+    """
     study = data if isinstance(data, Study) else parse_study(data)
     return resolve(study)
 
 
 def load_study(path: str | Path) -> ResolvedStudy:
-    """Read, validate and resolve a study file (TOML)."""
+    """Read, validate and resolve a study file (TOML).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The study file.
+
+    Returns
+    -------
+    ResolvedStudy
+        As from `resolve`.
+
+    Raises
+    ------
+    StudyError
+        If the file is missing, unreadable or not valid TOML, or the study is invalid.
+    """
     return resolve_study(read_study_file(path))
 
 
 def sweep_paths(study: Study) -> tuple[tuple[str, ...], ...]:
+    """The dotted study paths each sweep axis sets (one, or several for a zipped axis).
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+
+    Returns
+    -------
+    tuple[tuple[str, ...], ...]
+        One tuple of paths per sweep axis, in the sweep's order.
+    """
     return tuple((ax.path,) if isinstance(ax.path, str) else tuple(ax.path)
                  for ax in study.sweep)
 

@@ -35,17 +35,56 @@ def _reads(rule: StoppingRule, group: str) -> tuple[str, ...]:
 
 
 def needed_variables(rule: StoppingRule) -> tuple[str, ...]:
-    """Block variables the monitor reads: the statistic's and those of the completion test."""
+    """Block variables the monitor reads: the statistic's and those of the completion test.
+
+    Parameters
+    ----------
+    rule : StoppingRule
+        The study's ``[stopping]`` section.
+
+    Returns
+    -------
+    tuple[str, ...]
+        Store variable names of the block group; ``frequency`` and ``n_solves`` always last.
+    """
     return _reads(rule, "block") + ("frequency", "n_solves")
 
 
 def needed_point_variables(rule: StoppingRule) -> tuple[str, ...]:
-    """Point variables (the ordered train's) the statistic reads, fed by ``add_point``."""
+    """Point variables (the ordered train's) the statistic reads, fed by ``add_point``.
+
+    Parameters
+    ----------
+    rule : StoppingRule
+        The study's ``[stopping]`` section.
+
+    Returns
+    -------
+    tuple[str, ...]
+        Store variable names of the point group (empty for most statistics).
+    """
     return _reads(rule, "point")
 
 
 def completed_rows(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
-    """Per realization of a block: complete, as ``pipeline.results.completed`` decides it."""
+    """Per realization of a block: complete, as ``pipeline.results.completed`` decides it.
+
+    Parameters
+    ----------
+    arrays : Mapping[str, numpy.ndarray]
+        A block's result arrays, realization first; ``frequency`` (realization, mode) is used if
+        present, else ``n_solves`` (realization,).
+
+    Returns
+    -------
+    numpy.ndarray
+        bool, shape (realization,): no NaN frequency in the row (or ``n_solves`` > 0).
+
+    Raises
+    ------
+    KeyError
+        If ``arrays`` has neither ``frequency`` nor ``n_solves``.
+    """
     if "frequency" in arrays:
         f = np.asarray(arrays["frequency"], dtype=float)
         return np.asarray(~np.isnan(f.reshape(f.shape[0], -1)).any(axis=1))
@@ -105,7 +144,21 @@ class PointMonitor:
         return self.decision.n if self.decision is not None else self.R
 
     def add_block(self, start: int, stop: int, arrays: Mapping[str, np.ndarray]) -> None:
-        """A block's results (realizations [start, stop)), as the kernel returns them."""
+        """A block's results (realizations [start, stop)), as the kernel returns them.
+
+        Parameters
+        ----------
+        start, stop : int
+            The block's realizations, [start, stop).
+        arrays : Mapping[str, numpy.ndarray]
+            The block's result arrays, realization first; must hold the statistic's block
+            variables and ``frequency`` or ``n_solves`` (:func:`completed_rows`).
+
+        Raises
+        ------
+        KeyError
+            If a variable the statistic reads, or both completion variables, are missing.
+        """
         col = None if self.rule.mode is None else self.rule.mode - 1
         for name, values in self._block.items():
             a = np.asarray(arrays[name], dtype=float)
@@ -117,7 +170,14 @@ class PointMonitor:
 
     def add_point(self, arrays: Mapping[str, np.ndarray]) -> None:
         """The grid point's reference results (the ordered train's), when the statistic reads
-        them."""
+        them.
+
+        Parameters
+        ----------
+        arrays : Mapping[str, numpy.ndarray]
+            The point task's result arrays; only the statistic's point variables are kept (their
+            first value).
+        """
         for name in self._point_names:
             if name in arrays:
                 self._point[name] = float(np.asarray(arrays[name]).reshape(-1)[0])
@@ -126,7 +186,17 @@ class PointMonitor:
         return min(self._prefix_blocks * self.block_size, self.R)
 
     def advance(self) -> Decision | None:
-        """Evaluate every checkpoint that the arrived prefix covers; the decision, if any."""
+        """Evaluate every checkpoint that the arrived prefix covers; the decision, if any.
+
+        Checkpoints run in order (every ``check_every`` realizations, and the last one) once every
+        block up to them has arrived and the point variables the statistic reads are in.
+
+        Returns
+        -------
+        Decision or None
+            The decision once the target is met (at or after ``min_realizations``) or the last
+            checkpoint is reached; None while undecided. Once made it is returned unchanged.
+        """
         while self.decision is None and self._next < len(self.checkpoints):
             c = self.checkpoints[self._next]
             if c > self._arrived_upto() or len(self._point) < len(self._point_names):
@@ -148,7 +218,21 @@ class PointMonitor:
 
 
 def describe(rule: StoppingRule, d: Decision) -> str:
-    """One line on how a grid point ended."""
+    """One line on how a grid point ended.
+
+    Parameters
+    ----------
+    rule : StoppingRule
+        The study's ``[stopping]`` section.
+    d : Decision
+        The point's decision.
+
+    Returns
+    -------
+    str
+        "stopped at n realizations: ..." when the target was met, else "ran all n realizations
+        without meeting the target: ...", with the estimate and CI half-width.
+    """
     what = rule.statistic + (f" (mode {rule.mode})" if rule.mode is not None else "")
     goal = f"{rule.target:g}" + (" x |estimate|" if rule.relative else "")
     if d.met:

@@ -20,7 +20,7 @@ import numpy as np
 import xarray as xr
 import zarr
 
-import pipeline
+from pipeline._version import __version__
 from pipeline.study.errors import StoreError
 from pipeline.study.integrity import Damage, read_entries, scan
 from pipeline.study.kernel import SEARCH_NAME
@@ -73,11 +73,35 @@ class StoreState:
 
 
 def is_store(path: Path) -> bool:
+    """Whether ``path`` is a Zarr (v3) store directory: it holds a ``zarr.json``.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The candidate store directory.
+
+    Returns
+    -------
+    bool
+        True if ``path/zarr.json`` is a file (not a check that it is a pipeline store).
+    """
     return (Path(path) / "zarr.json").is_file()
 
 
 def missing_store_error(path: Path) -> StoreError:
-    """The error for a path that holds no store (with the fix for an interrupted overwrite)."""
+    """The error for a path that holds no store (with the fix for an interrupted overwrite).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The path given as the store, which holds none.
+
+    Returns
+    -------
+    StoreError
+        The error to raise (not raised here): naming a pending ``--overwrite`` swap beside the
+        path, a dangling symbolic link, or a path that does not exist.
+    """
     aside = pending_swap(Path(os.path.realpath(path)))
     if aside is not None:
         return StoreError(f"{path}: no store here, but an interrupted 'pipeline run "
@@ -90,7 +114,26 @@ def missing_store_error(path: Path) -> StoreError:
 
 
 def open_root(path: Path) -> tuple[zarr.Group, dict[str, Any]]:
-    """The root group and attrs of a Zarr store; StoreError if it is none or unreadable."""
+    """The root group and attrs of a Zarr store; StoreError if it is none or unreadable.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory.
+
+    Returns
+    -------
+    root : zarr.Group
+        The root group, opened read-only without consolidated metadata.
+    attrs : dict[str, Any]
+        A copy of its attributes.
+
+    Raises
+    ------
+    StoreError
+        If the path does not exist, is a file, has no ``zarr.json`` or its ``zarr.json`` cannot
+        be read.
+    """
     path = Path(path)
     if not path.exists():
         raise missing_store_error(path)
@@ -110,7 +153,25 @@ def open_root(path: Path) -> tuple[zarr.Group, dict[str, Any]]:
 
 
 def read_state(path: Path) -> StoreState:
-    """Attrs and ledger of a store; StoreError if it is not a pipeline study store."""
+    """Attrs and ledger of a store; StoreError if it is not a pipeline study store.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory.
+
+    Returns
+    -------
+    StoreState
+        Its path, root attributes, ledger (``block_writes`` (point, block), ``point_writes``
+        (point,)), ``block_size`` and the unreadable ledger entries (read as 0, not done).
+
+    Raises
+    ------
+    StoreError
+        As in `open_root`; also if the root has no ``schema_version`` / ``study_hash`` or the
+        ledger group is missing or damaged.
+    """
     path = Path(path)
     root, attrs = open_root(path)
     if "schema_version" not in attrs or "study_hash" not in attrs:
@@ -134,14 +195,39 @@ def _index(key: str) -> tuple[int, ...]:
 
 
 def check_integrity(state: StoreState, expected: list[str] | None = None) -> Damage:
-    """:func:`pipeline.study.integrity.scan` of a store whose state was read."""
+    """:func:`pipeline.study.integrity.scan` of a store whose state was read.
+
+    Parameters
+    ----------
+    state : StoreState
+        The store's state (`read_state`).
+    expected : list[str] or None, default None
+        The data variables the store must hold (missing ones are reported).
+
+    Returns
+    -------
+    Damage
+        What is missing or damaged; ``ok`` for a sound store.
+    """
     root = zarr.open_group(state.path, mode="r", use_consolidated=False)
     return scan(state.path, root, state.attrs, state.block_writes, state.point_writes,
                 expected, state.ledger_damage)
 
 
 def check_readable_schema(state: StoreState) -> None:
-    """StoreError unless this pipeline can read the store's schema (info, report, verify)."""
+    """StoreError unless this pipeline can read the store's schema (info, report, verify).
+
+    Parameters
+    ----------
+    state : StoreState
+        The store's state (`read_state`).
+
+    Raises
+    ------
+    StoreError
+        If its ``schema_version`` is not an int in [OLDEST_READABLE_SCHEMA, SCHEMA_VERSION] (the
+        message says whether a newer pipeline wrote it).
+    """
     version = state.attrs.get("schema_version")
     if not isinstance(version, int) or not OLDEST_READABLE_SCHEMA <= version <= SCHEMA_VERSION:
         newer = isinstance(version, int) and version > SCHEMA_VERSION
@@ -181,9 +267,9 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
             f"{p}: holds a different study ('{a.get('study_name')}', hash "
             f"{str(a.get('study_hash'))[:12]}) than '{rs.name}' (hash {rs.study_hash[:12]}); "
             "use --overwrite to replace it, or --store for a new store")
-    if a.get("pipeline_version") != pipeline.__version__:
+    if a.get("pipeline_version") != __version__:
         raise StoreError(f"{p}: written by pipeline {a.get('pipeline_version')}, this is "
-                         f"{pipeline.__version__}; results would mix versions, use --overwrite")
+                         f"{__version__}; results would mix versions, use --overwrite")
     if state.block_size != rs.block_size:
         raise StoreError(
             f"{p}: was written with block_size {state.block_size}, this run uses "
@@ -258,6 +344,22 @@ class StoreWriter:
                 lead + arr.shape)
 
     def write_block(self, point: StudyPoint, block: int, arrays: dict[str, np.ndarray]) -> None:
+        """Write one block's results, then its ledger entry (so a crash never marks it done).
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        block : int
+            The block index.
+        arrays : dict[str, numpy.ndarray]
+            The kernel's result arrays, realization first (timing entries optional).
+
+        Raises
+        ------
+        KeyError
+            If a block variable of the store is missing from ``arrays``.
+        """
         start, stop = self.rs.block_range(block)
         assert start % self.rs.block_size == 0  # whole chunks only
         self._write(point, arrays, "block", slice(start, stop))
@@ -269,6 +371,20 @@ class StoreWriter:
         self.block_counts[point.index, block] = count
 
     def write_point(self, point: StudyPoint, arrays: dict[str, np.ndarray]) -> None:
+        """Write a grid point's reference (ordered-train) results, then its ledger entry.
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        arrays : dict[str, numpy.ndarray]
+            The point task's result arrays.
+
+        Raises
+        ------
+        KeyError
+            If a point variable of the store is missing from ``arrays``.
+        """
         self._write(point, arrays, "point", None)
         count = int(self.point_counts[point.index]) + 1
         self._point_writes[point.index] = count
@@ -276,12 +392,25 @@ class StoreWriter:
 
     # -------------------------------------------------------------- the stopping rule
     def stopped_at(self) -> np.ndarray:
-        """(point,) realizations each grid point uses: its stopping decision, else all."""
+        """(point,) realizations each grid point uses: its stopping decision, else all.
+
+        Returns
+        -------
+        numpy.ndarray
+            int64, shape (point,) (:func:`realizations_used`).
+        """
         return realizations_used(self._root, len(self.rs.points), self.rs.realizations)
 
     def read_stop(self) -> list[Any]:
         """Per grid point: its recorded stopping :class:`~pipeline.study.stopping.Decision`,
-        or None (no decision yet, or no stopping rule)."""
+        or None (no decision yet, or no stopping rule).
+
+        Returns
+        -------
+        list[Any]
+            One ``Decision`` or None per grid point, in flat (C) order; None also for a point whose
+            decision chunk is damaged (it is decided again from the blocks).
+        """
         from pipeline.study.stopping import Decision
 
         P = len(self.rs.points)
@@ -304,7 +433,21 @@ class StoreWriter:
 
     def read_block_variables(self, point: StudyPoint, names: list[str]
                              ) -> dict[str, np.ndarray]:
-        """The point's stored values of block variables, realization first."""
+        """The point's stored values of block variables, realization first.
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        names : list[str]
+            Block variables of the store.
+
+        Returns
+        -------
+        dict[str, numpy.ndarray]
+            name -> (realizations, ...) values; only blocks marked done are read, the rest hold the
+            variable's fill value (NaN for floats).
+        """
         out = {}
         lead = len(self.rs.sweep_dims)
         done = np.flatnonzero(self.block_counts[point.index] > 0)
@@ -321,7 +464,20 @@ class StoreWriter:
 
     def read_point_variables(self, point: StudyPoint, names: list[str]
                              ) -> dict[str, np.ndarray]:
-        """The point's stored values of point variables (those this store has)."""
+        """The point's stored values of point variables (those this store has).
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        names : list[str]
+            Point variables; names the store does not hold are skipped.
+
+        Returns
+        -------
+        dict[str, numpy.ndarray]
+            name -> the point's values (sweep dims dropped).
+        """
         lead = len(self.rs.sweep_dims)
         out = {}
         for name in names:
@@ -333,7 +489,19 @@ class StoreWriter:
 
     def write_stop(self, point: StudyPoint, n: int, estimate: float, halfwidth: float,
                    met: bool) -> None:
-        """Record a grid point's stopping decision, then blank everything past it."""
+        """Record a grid point's stopping decision, then blank everything past it.
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        n : int
+            Realizations the point uses.
+        estimate, halfwidth : float
+            The statistic's estimate and CI half-width at ``n``.
+        met : bool
+            Whether the target was met.
+        """
         self._write(point, {"stopping_realizations": np.asarray(n),
                             "stopping_estimate": np.asarray(estimate),
                             "stopping_halfwidth": np.asarray(halfwidth),
@@ -342,7 +510,15 @@ class StoreWriter:
 
     def trim(self, point: StudyPoint, n: int) -> None:
         """Realizations >= n of the point: fill values in written blocks, ledger entries 0
-        for the blocks that start at or after n (idempotent: a resumed run repeats it)."""
+        for the blocks that start at or after n (idempotent: a resumed run repeats it).
+
+        Parameters
+        ----------
+        point : StudyPoint
+            The grid point.
+        n : int
+            Realizations the point keeps, [0, n).
+        """
         for block in range(self.rs.n_blocks):
             start, stop = self.rs.block_range(block)
             done = self.block_counts[point.index, block] > 0
@@ -367,7 +543,23 @@ class StoreWriter:
 
 def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:
     """(point,) realizations each grid point of the store uses: its recorded stopping
-    decision (``stopping_realizations`` > 0), else all ``realizations``."""
+    decision (``stopping_realizations`` > 0), else all ``realizations``.
+
+    Parameters
+    ----------
+    root : zarr.Group
+        The store's root group.
+    n_points : int
+        The number of grid points.
+    realizations : int
+        The study's ``realizations`` (the cap).
+
+    Returns
+    -------
+    numpy.ndarray
+        int64, shape (point,); a point without a recorded decision (0, or no
+        ``stopping_realizations`` array at all) uses all ``realizations``.
+    """
     if "stopping_realizations" not in root:
         return np.full(n_points, realizations, dtype=np.int64)
     arr = _array(root, "stopping_realizations")
@@ -404,7 +596,19 @@ def blank_rows(specs: dict[str, VarSpec], arrays: dict[str, np.ndarray], k: int
 
 # ------------------------------------------------------------------ info
 def created_variables(path: Path) -> list[str]:
-    """The arrays the store was created with (its consolidated metadata), ledger aside."""
+    """The arrays the store was created with (its consolidated metadata), ledger aside.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory.
+
+    Returns
+    -------
+    list[str]
+        The root-level array names, sorted (arrays in subgroups such as the ledger excluded);
+        empty if the consolidated metadata cannot be read.
+    """
     try:
         meta = json.loads((Path(path) / "zarr.json").read_text())["consolidated_metadata"]
         return sorted(k for k, v in meta["metadata"].items()
