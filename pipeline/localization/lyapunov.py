@@ -213,13 +213,13 @@ class LyapunovAccumulator:
         Parameters
         ----------
         transfer_matrices : ArrayLike
-            Shape (*batch_shape, n, d, d), cells in chain order; n may be 0. Cells still inside the
-            burn-in are applied without being accumulated.
+            Shape ``(*batch_shape, n, d, d)``, cells in chain order; n may be 0. Cells still
+            inside the burn-in are applied without being accumulated.
 
         Raises
         ------
         ValueError
-            If the shape does not match (*batch_shape, n, d, d), or a matrix is singular or not
+            If the shape does not match ``(*batch_shape, n, d, d)``, or a matrix is singular or not
             finite (when the QR interval is chosen from the norms).
         """
         T = np.asarray(transfer_matrices, dtype=float)
