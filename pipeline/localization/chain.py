@@ -113,7 +113,7 @@ def cell_matrices(params: Nominal, omega: ArrayLike,
 
     ``params``: a uniform ordered model, or a train's nominal-cell mapping (the keys of
     :func:`nominal_cell`, ``rigid_joints`` optional). ``factors``: property name -> 1 + delta,
-    arrays of one common shape S (missing = 1); ``omega`` (F,) -> (F, *S, d, d).
+    arrays of one common shape S (missing = 1); ``omega`` (F,) -> ``(F, *S, d, d)``.
 
     Parameters
     ----------
@@ -128,7 +128,7 @@ def cell_matrices(params: Nominal, omega: ArrayLike,
     Returns
     -------
     FloatArray
-        Cell matrices, shape (F, *S, d, d), d the cell's dimension (4 for the trains, 2 for the
+        Cell matrices, shape ``(F, *S, d, d)``, d the cell's dimension (4 for the trains, 2 for the
         mono-coupled chain).
 
     Raises

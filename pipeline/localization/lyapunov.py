@@ -115,9 +115,9 @@ def _block_products_2x2(ent: list[FloatArray], k: int) -> list[FloatArray]:
 class LyapunovAccumulator:
     """Streaming QR estimate of the Lyapunov spectra of ``batch_shape`` independent chains.
 
-    Feed consecutive chunks of cells with :meth:`update` (arrays (*batch_shape, n, d, d), in
+    Feed consecutive chunks of cells with :meth:`update` (arrays ``(*batch_shape, n, d, d)``, in
     order T_1, T_2, ...); the first ``burn_in`` cells are multiplied but not accumulated.
-    :meth:`exponents` returns (*batch_shape, d), descending. Chunked feeding lets chains of
+    :meth:`exponents` returns ``(*batch_shape, d)``, descending. Chunked feeding lets chains of
     10^5 - 10^7 cells run in bounded memory.
     """
 
@@ -213,13 +213,13 @@ class LyapunovAccumulator:
         Parameters
         ----------
         transfer_matrices : ArrayLike
-            Shape (*batch_shape, n, d, d), cells in chain order; n may be 0. Cells still inside the
-            burn-in are applied without being accumulated.
+            Shape ``(*batch_shape, n, d, d)``, cells in chain order; n may be 0. Cells still
+            inside the burn-in are applied without being accumulated.
 
         Raises
         ------
         ValueError
-            If the shape does not match (*batch_shape, n, d, d), or a matrix is singular or not
+            If the shape does not match ``(*batch_shape, n, d, d)``, or a matrix is singular or not
             finite (when the QR interval is chosen from the norms).
         """
         T = np.asarray(transfer_matrices, dtype=float)
@@ -234,13 +234,13 @@ class LyapunovAccumulator:
         self._advance(T[..., skip:, :, :], accumulate=True)
 
     def exponents(self) -> FloatArray:
-        """Exponents per cell accumulated so far, descending, (*batch_shape, d).
+        """Exponents per cell accumulated so far, descending, ``(*batch_shape, d)``.
 
         Returns
         -------
         FloatArray
             The accumulated log growth over ``n_accumulated`` cells, per cell (natural log,
-            amplitude), shape (*batch_shape, d).
+            amplitude), shape ``(*batch_shape, d)``.
 
         Raises
         ------
