@@ -66,12 +66,29 @@ def participation_ratio(amplitudes: ArrayLike) -> FloatArray:
 
     1 for equal amplitudes on all cars, ~2/3 for a sine-like extended mode, 1/N for a mode on
     one car. Amplitudes (..., N) -> (...).
+
+    An all-zero mode has no shape and gives NaN, without a warning (as
+    :func:`localization_factor` does): the measures run on whole blocks of modes, where one
+    degenerate mode must not stop the others, and the study's guards mark a NaN measure as
+    an invalid modal result (``solver_flag`` bits 1 and 4). PR does not depend on the scale
+    of the amplitudes: those whose squares under- or overflow are rescaled first.
     """
-    a2 = np.asarray(amplitudes, dtype=float) ** 2
+    a = np.asarray(amplitudes, dtype=float)
+    with np.errstate(all="ignore"):
+        pr = _pr(a)
+        redo = ~np.isfinite(pr) & np.isfinite(a).all(axis=-1)
+        if np.any(redo):  # tiny or huge amplitudes (an all-zero mode stays NaN)
+            top = np.max(np.abs(a[redo]), axis=-1, keepdims=True)
+            pr[redo] = _pr(a[redo] / top)
+    return pr
+
+
+def _pr(a: FloatArray) -> FloatArray:
+    a2 = a**2
     n = a2.shape[-1]
     s2 = np.sum(a2, axis=-1)
     s4 = np.sum(a2 * a2, axis=-1)
-    return np.asarray(s2 * s2 / (n * s4))
+    return np.asarray(s2 * s2 / (n * s4), dtype=float).reshape(a.shape[:-1])
 
 
 def peak_car(amplitudes: ArrayLike) -> NDArray[np.int64]:
