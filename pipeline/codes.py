@@ -23,6 +23,7 @@ class InstabilityKind(IntEnum):
     NONE = 0  # stable up to u_max
     FLUTTER = 1  # a complex pair crosses into Re lambda > 0
     DIVERGENCE = 2  # a real eigenvalue crosses 0 (det K(u) = 0)
+    FAILED = 3  # no valid result: the search failed or the guards rejected it (not stable)
 
     @property
     def label(self) -> str:

@@ -1,21 +1,33 @@
 """Issue 12, "answers that read as right but are not": each case of the issue, exactly.
 
+2. a failed search has its own kind ("failed", code 3), in the API and in the store;
 6. the participation ratio of an all-zero mode is NaN without a warning.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 from functools import cache
+from pathlib import Path
 from typing import Any
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+import xarray as xr
+from _failing_store import FAILED_MEMBER, failing_store
 
+from pipeline import results, summarize
+from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
+from pipeline.dynamics.search import SearchOptions, search_parts
+from pipeline.dynamics.stability import critical_speeds_batch
 from pipeline.localization.measures import participation_ratio
 from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
-from pipeline.study import resolve_study
+from pipeline.report import build_report, fig_critical_speed
+from pipeline.study import guards, resolve_study
 from pipeline.study.disorder import member_parameters
+from pipeline.study.verify import verify_store
 
 U_LEB = 16.2066670  # the exact (rigid-joint) LEB train's flutter onset, mode 1
 U_LTB = 9.0400527  # the paper's LTB train, mode 1
@@ -50,6 +62,64 @@ def _parts(p: TrainParameters | list[TrainParameters]) -> MatrixParts:
 def _leb_penalty(k_eta: float | None = None) -> TrainParameters:
     p = TrainParameters.paper("LEB", rigid_joints=False)
     return p if k_eta is None else p.replace(k_eta=np.full_like(p.k_eta, k_eta))
+
+
+# ---------------------------------------------------------------- 2. a failed search
+def test_a_failed_search_has_its_own_kind() -> None:
+    p = TrainParameters.paper("LTB")
+    parts = _parts(p)
+    (r,) = search_parts(parts, 15.0, options=SearchOptions(max_solves=3))  # budget spent
+    assert r.flag & SearchFlag.BRACKET and r.kind == InstabilityKind.FAILED
+    assert math.isnan(r.u) and math.isnan(r.frequency) and r.mode == 0
+    free = p.replace(k_f=np.zeros(16), k_b=np.zeros(16))
+    res = critical_speeds_batch(TrainBatch.stack([p, free]), 15.0, warm_start=False)
+    assert res["kind"].tolist() == [InstabilityKind.FLUTTER, InstabilityKind.FAILED]
+    assert res["flag"][1] & SearchFlag.DEGENERATE and np.isnan(res["u"][1])
+    assert InstabilityKind.FAILED == 3 and InstabilityKind.FAILED.label == "failed"
+
+
+def test_the_guards_store_failures_as_failed() -> None:
+    """A realization whose search failed, or whose critical speed the guards rejected, is
+    stored with instability_kind 3 (failed), never 0 (stable)."""
+    failed = {"critical_speed": np.array([9.0, np.nan, 9.1, np.nan]),
+              "instability_kind": np.array([1, 3, 1, 0], np.int8),
+              "instability_mode": np.array([1, 0, 2, 0], np.int16),
+              "onset_frequency": np.array([0.37, np.nan, 0.38, np.nan])}
+    flag = np.array([0, 0, SolverFlag.ONSET_INCONSISTENT | SolverFlag.STABILITY_INVALID, 0],
+                    np.int8)
+    out = guards.guard(dict(failed), flag)
+    assert out["instability_kind"].tolist() == [1, 3, 3, 0]
+    assert out["solver_flag"][1] == SolverFlag.SEARCH_FAILED | SolverFlag.STABILITY_INVALID
+    assert out["solver_flag"][3] == 0  # stable: NaN is its meaning
+    assert np.isnan(out["critical_speed"][2]) and out["instability_mode"][2] == 0
+
+
+def test_a_store_shows_a_failed_search_as_failed(tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """A study whose search fails for one realization: failed (3) in instability_kind, with
+    its CF attrs; not counted as stable by P(unstable); named by the report's status and its
+    critical-speed figure; and the store verifies."""
+    store = failing_store(tmp_path, monkeypatch)
+    i = FAILED_MEMBER
+    with xr.open_zarr(store, consolidated=False) as ds:
+        kind = ds["instability_kind"].values
+        assert kind[i] == InstabilityKind.FAILED and np.all(np.delete(kind, i) == 1)
+        assert ds["solver_flag"].values[i] & SolverFlag.SEARCH_FAILED
+        assert ds["instability_kind"].attrs["flag_values"] == [0, 1, 2, 3]
+        assert ds["instability_kind"].attrs["flag_meanings"].split()[3] == "failed"
+        s = summarize(ds).compute()
+        assert int(s["n_completed"]) == 6 and int(s["critical_speed_n_valid"]) == 5
+        assert float(s["unstable_probability"]) == 1.0  # 5 of 5, not 5 of 6
+        c = results.completion(ds)
+        assert c["realizations_failed"] == 1
+        fig = fig_critical_speed(ds)
+        assert fig["failed"] == 1 and fig["n"] == 5
+        assert "1 failed" in fig["axes"][0].get_title(loc="left")
+        plt.close("all")
+    out = build_report(store, tmp_path / "report")
+    page = (tmp_path / "report" / "index.html").read_text()
+    assert out.ok and "1 of them have no valid critical speed (failed" in page
+    assert verify_store(store, sample=2, seed=1).ok
 
 
 # ---------------------------------------------------------------- 6. participation ratio

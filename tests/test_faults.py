@@ -23,7 +23,7 @@ import xarray as xr
 import zarr
 from _study_helpers import ROOT, pipeline_cmd, science, subprocess_env, write_study
 
-from pipeline.codes import SearchFlag, SolverFlag
+from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics import stability
 from pipeline.dynamics.modal import ModalResult
 from pipeline.study import BlockTask, compute_block, resolve_study, run_study
@@ -195,8 +195,9 @@ def _assert_invalid(out: dict[str, np.ndarray], i: int, modal: bool, speed: bool
             assert np.all(out[name][i] == 0), name
     for name in SPEED_FLOATS if speed else ():
         assert np.isnan(out[name][i]), name
-    if speed:
-        assert out["instability_kind"][i] == 0 and out["instability_mode"][i] == 0
+    if speed:  # "failed" (issue 12: an invalid critical speed never reads as stable)
+        assert out["instability_kind"][i] == InstabilityKind.FAILED
+        assert out["instability_mode"][i] == 0
 
 
 def _assert_valid(out: dict[str, np.ndarray], i: int) -> None:

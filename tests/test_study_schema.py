@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.codes import SolverFlag
+from pipeline.codes import InstabilityKind, SolverFlag
 from pipeline.localization import MEASURES
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, guards, resolve_study
 from pipeline.study.kernel import SEARCH_NAME, TIMING_KEYS, run_task
@@ -97,12 +97,19 @@ def test_invalidated_values_are_the_fill_values(results) -> None:
     for bit, names in INVALIDATED.items():
         for name in names:
             rows = (flag & bit) != 0
-            assert specs[name].is_blank(out[name][rows]), name
+            if name == "instability_kind":  # issue 12: invalid is "failed" (3), not "none"
+                assert np.all(out[name][rows] == InstabilityKind.FAILED)
+            else:
+                assert specs[name].is_blank(out[name][rows]), name
             np.testing.assert_array_equal(out[name][~rows], block[name][~rows])
 
 
 def test_stored_code_attrs() -> None:
-    assert KIND_ATTRS == {"flag_values": [0, 1, 2], "flag_meanings": "none flutter divergence"}
+    # issue 12: a failed (or invalidated) critical speed has its own code, never "none"
+    assert KIND_ATTRS == {"flag_values": [0, 1, 2, 3],
+                          "flag_meanings": "none flutter divergence failed"}
+    kind = VARIABLES["instability_kind"]
+    assert kind.invalid == InstabilityKind.FAILED and kind.fill == 0  # 0: not written
     assert VARIABLES["localization_class"].attrs == {
         "flag_values": [0, 1, 2], "flag_meanings": "extended weak strong"}
     assert SOLVER_FLAG_ATTRS["flag_masks"] == [1, 2, 4, 8, 16, 32, 64]

@@ -25,9 +25,9 @@ from pipeline.dynamics.tracking import Branches, state_eig, track
 from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
 from pipeline.model.parameters import TrainParameters
 
-Kind = Literal["flutter", "divergence", "none"]
+Kind = Literal["flutter", "divergence", "none", "failed"]
 # the names of the InstabilityKind codes, indexed by code
-KIND_NAMES = cast(tuple[Kind, Kind, Kind], tuple(k.label for k in InstabilityKind))
+KIND_NAMES = cast(tuple[Kind, ...], tuple(k.label for k in InstabilityKind))
 EventKind = Literal["flutter", "divergence", "coalescence"]
 
 DEFAULT_DU = 0.02  # grid step of the tracking scan (refinement makes u exact to 1e-9)
@@ -40,9 +40,12 @@ class CriticalSpeed:
     """Lowest onset of instability in [0, u_max].
 
     ``u`` is nan and ``kind`` "none" (``mode`` 0, ``frequency`` nan) when stable up to u_max.
-    ``frequency`` is Im lambda at onset (0 for divergence). ``n_solves`` counts eigen-solves.
-    ``flag``: 0, or the bits of :class:`pipeline.codes.SearchFlag` when a residual check, a
-    bracket or the mode continuation of the fast search failed.
+    ``kind`` "failed" (``u``, ``frequency`` nan, ``mode`` 0) when the fast search failed
+    (``flag`` has ``SearchFlag.BRACKET`` or ``SearchFlag.DEGENERATE``): nothing is known about
+    the train's stability. ``frequency`` is Im lambda at onset (0 for divergence).
+    ``n_solves`` counts eigen-solves. ``flag``: 0, or the bits of
+    :class:`pipeline.codes.SearchFlag` when a residual check, a bracket, the mode continuation
+    or the u = 0 start of the fast search failed.
     """
 
     u: float
@@ -205,7 +208,8 @@ def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *
     Returns
     -------
     CriticalSpeed
-        The lowest onset; ``kind`` "none" and ``u`` nan if stable up to u_max.
+        The lowest onset; ``kind`` "none" and ``u`` nan if stable up to u_max, "failed" (``u``
+        nan) if the fast search failed.
     """
     parts = _parts(params)
     if method == "fast":
@@ -245,9 +249,9 @@ def critical_speeds_batch(batch: TrainBatch | MatrixParts, u_max: float = 15.0, 
     Returns
     -------
     dict
-        Arrays over the batch: ``u`` (nan if stable up to u_max), ``kind`` (int8,
-        :class:`pipeline.codes.InstabilityKind`), ``mode`` (rank by frequency at u = 0,
-        tracked; 0 if none), ``frequency`` (Im lambda at onset, 0 for divergence),
+        Arrays over the batch: ``u`` (nan if stable up to u_max or failed), ``kind`` (int8,
+        :class:`pipeline.codes.InstabilityKind`; 3 = failed), ``mode`` (rank by frequency at
+        u = 0, tracked; 0 if none), ``frequency`` (Im lambda at onset, 0 for divergence),
         ``n_solves`` (eigen-solves of the realization) and ``flag`` (int8,
         :class:`pipeline.codes.SearchFlag`; 0 = ok).
     """

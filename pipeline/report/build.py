@@ -189,6 +189,10 @@ def _status_html(c: dict[str, Any]) -> str:
     if c.get("realizations_flagged"):
         flagged = (f" {c['realizations_flagged']} realization(s) carry a solver flag "
                    "(solver_flag) and are left out of the statistics they affect.")
+    if c.get("realizations_failed"):
+        flagged += (f" {c['realizations_failed']} of them have no valid critical speed "
+                    "(failed: the search failed or the guards rejected its result; "
+                    "instability_kind 3): neither stable nor unstable in the statistics.")
     if c.get("stopping_points"):
         flagged += (f" Stopping rule: {c['stopping_stopped_early']} of {c['stopping_points']} "
                     f"grid point(s) stopped before the study's maximum, the target was met at "

@@ -77,8 +77,10 @@ def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
 def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[str, int | None]:
     """Realizations done / planned, blocks done / planned from the store's ledger
     ``block_writes`` (point, block) when given (None otherwise), and how many written
-    realizations carry a solver flag. ``planned`` is the product of the realization and sweep
-    sizes (under a stopping rule: the realizations each grid point uses, see
+    realizations carry a solver flag and how many have no valid critical speed
+    (``realizations_failed``: solver_flag bit 2, stored as instability_kind 3 = failed).
+    ``planned`` is the product of the realization and sweep sizes (under a stopping rule:
+    the realizations each grid point uses, see
     :func:`used_realizations`); ``done`` counts the ledger's ``realization_done`` mask when the
     Dataset has one (written realizations, flagged or not), else :func:`completed`.
     ``stopping_points`` / ``stopping_stopped_early`` / ``stopping_target_met``: grid points
@@ -98,11 +100,15 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
         n = ds["stopping_realizations"]
         stop = {"points": int(n.size), "stopped_early": int(((n > 0) & (n < ds.sizes[
             "realization"])).sum()), "target_met": int((ds["stopping_target_met"] > 0).sum())}
+    failed = 0
+    if "solver_flag" in ds and "critical_speed" in ds:
+        failed = int((((ds["solver_flag"].astype(int) & 2) != 0) & written).sum())
     bw = None if block_writes is None else np.asarray(block_writes)
     return {
         "realizations_done": int(written.sum()),
         "realizations_planned": planned,
         "realizations_flagged": flagged,
+        "realizations_failed": failed,
         "blocks_done": None if bw is None else int(np.count_nonzero(bw)),
         "blocks_planned": None if bw is None else int(bw.size),
         "stopping_points": stop["points"],

@@ -2,9 +2,10 @@
 
 A realization that fails a check gets bits in ``solver_flag`` (documented in the variable's
 attrs, ``SOLVER_FLAG_ATTRS`` in :mod:`pipeline.study.schema`) and the values of the affected
-analysis are replaced by NaN (integers by 0), so no number that failed a check is ever
-stored as a valid result. Bit 1 (modal values invalid) and bit 2 (critical-speed values
-invalid) summarise the reasons in the higher bits.
+analysis are replaced by their invalid values (``VarSpec.invalid``): NaN, integers 0,
+``instability_kind`` 3 (failed: a realization without a valid critical speed never reads as
+stable). No number that failed a check is ever stored as a valid result. Bit 1 (modal values
+invalid) and bit 2 (critical-speed values invalid) summarise the reasons in the higher bits.
 
 The checks, all cheap next to the solves they check:
 
@@ -182,6 +183,7 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
     B = u.shape[0]
     bad = np.zeros(B, dtype=bool)
     todo = np.ones(B, dtype=bool) if skip is None else ~np.asarray(skip, dtype=bool)
+    todo &= kind != InstabilityKind.FAILED  # nothing to check: guard() flags it
     none = kind == InstabilityKind.NONE
     with np.errstate(all="ignore"):
         onset = todo & ~none & np.isfinite(u)
@@ -233,8 +235,9 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
     B = size
     bits = np.zeros(B, dtype=np.int8)
     stable = None
-    if "instability_kind" in out:
-        stable = np.asarray(out["instability_kind"]) == InstabilityKind.NONE
+    if "instability_kind" in out:  # NaN means stable; a failed search's NaN is flagged already
+        stable = np.isin(np.asarray(out["instability_kind"]),
+                         (InstabilityKind.NONE, InstabilityKind.FAILED))
     for summary, names in INVALIDATED.items():
         for name in names:
             if name not in out:
@@ -256,7 +259,8 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
 
 
 def invalidate(out: Arrays, flag: np.ndarray) -> Arrays:
-    """Fill values (NaN for floats, 0 for integers) where each realization's flag says.
+    """Invalid values (NaN for floats, 0 for integers, 3 for ``instability_kind``) where each
+    realization's flag says.
 
     Parameters
     ----------
@@ -278,13 +282,14 @@ def invalidate(out: Arrays, flag: np.ndarray) -> Arrays:
             if name not in out:
                 continue
             arr = np.array(out[name], copy=True)
-            arr[mask] = VARIABLES[name].fill
+            arr[mask] = VARIABLES[name].invalid
             out[name] = arr
     return out
 
 
 def guard(out: Arrays, flag: np.ndarray) -> Arrays:
-    """Add the finiteness bits, invalidate what the flags say and store ``solver_flag``.
+    """Add the finiteness bits and those of a failed search (``instability_kind`` 3),
+    invalidate what the flags say and store ``solver_flag``.
 
     Parameters
     ----------
@@ -299,6 +304,9 @@ def guard(out: Arrays, flag: np.ndarray) -> Arrays:
         ``out`` with invalid values replaced and ``solver_flag`` added.
     """
     flag = flag | nonfinite_flags(out, flag.shape[0])
+    if "instability_kind" in out:  # a failed search is always flagged as one
+        failed = np.asarray(out["instability_kind"]) == InstabilityKind.FAILED
+        flag = flag | _flags(failed, _F.SEARCH_FAILED | _F.STABILITY_INVALID)
     out = invalidate(out, flag)
     out["solver_flag"] = flag.astype(np.int8)
     return out

@@ -31,12 +31,13 @@ KIND_ATTRS: dict[str, Any] = enum_attrs(InstabilityKind)
 SOLVER_FLAG_ATTRS: dict[str, Any] = {
     **flag_attrs(SolverFlag),
     "comment": "1: the modal values (frequency, mode_shape, measures) of the realization are "
-               "NaN (integers 0); 2: its critical-speed values are NaN (integers 0), not a "
-               "stable train; 4: a mode failed the eigen-residual or finiteness check; 8: "
-               "ill-conditioned, estimated relative error of omega^2 above 1e-3; 16: the "
-               "reported onset (or 'stable up to u_max') disagrees with the spectrum of A(u) "
-               "there; 32: the critical-speed search failed; 64: the mode that loses "
-               "stability first is uncertain (u and the frequency are kept)",
+               "NaN (integers 0); 2: its critical-speed values are NaN (integers 0, "
+               "instability_kind 3 = failed), not a stable train; 4: a mode failed the "
+               "eigen-residual or finiteness check; 8: ill-conditioned, estimated relative "
+               "error of omega^2 above 1e-3; 16: the reported onset (or 'stable up to "
+               "u_max') disagrees with the spectrum of A(u) there; 32: the critical-speed "
+               "search failed; 64: the mode that loses stability first is uncertain (u and "
+               "the frequency are kept)",
 }
 END_LABELS = ("front", "back")
 
@@ -57,9 +58,11 @@ class VarSpec:
     ``dims`` exclude the sweep dims; ``group``: "block" | "point" | "stop" (when it is
     written); ``needs``: the analysis that produces it (modal | measures | critical_speed |
     loci | disorder | stopping | always); ``attrs``: further CF attrs; ``invalidated_by``: the
-    solver_flag bit that sets it to its fill value (None: never invalidated); ``nan``: what
-    NaN means for it; ``fill``: the template's fill value and the invalid value (default NaN
-    for floats, 0 for integers).
+    solver_flag bit that sets it to its invalid value (None: never invalidated); ``nan``:
+    what NaN means for it; ``fill``: the template's fill value, which also stands for "not
+    written" (default NaN for floats, 0 for integers); ``invalid``: the value an invalidated
+    entry gets (default: ``fill``; ``instability_kind``: 3 = failed, so that an invalid
+    critical speed never reads as "none", stable).
     """
 
     dims: tuple[str, ...]
@@ -72,10 +75,13 @@ class VarSpec:
     invalidated_by: SolverFlag | None = None
     nan: Nan = Nan.INVALID
     fill: float | None = None
+    invalid: float | None = None
 
     def __post_init__(self) -> None:
         if self.fill is None:
             object.__setattr__(self, "fill", math.nan if np.dtype(self.dtype).kind == "f" else 0)
+        if self.invalid is None:
+            object.__setattr__(self, "invalid", self.fill)
 
     def blank(self, shape: tuple[int, ...]) -> NDArray[Any]:
         """An array of fill values of this variable's dtype.
@@ -152,9 +158,12 @@ VARIABLES: dict[str, VarSpec] = {
     "critical_speed_kmh": VarSpec(_R, "float64", "km/h", "critical train speed U",
                                   "block", "critical_speed", invalidated_by=_STABILITY,
                                   nan=Nan.STABLE),
-    "instability_kind": VarSpec(_R, "int8", "1", "kind of the first instability",
+    # a realization without a valid critical speed is "failed" (3), never "none" (stable)
+    "instability_kind": VarSpec(_R, "int8", "1", "kind of the first instability; 3 = failed: "
+                                "no valid critical speed (solver_flag bit 2), not stable",
                                 "block", "critical_speed", KIND_ATTRS,
-                                invalidated_by=_STABILITY),
+                                invalidated_by=_STABILITY,
+                                invalid=int(InstabilityKind.FAILED)),
     "instability_mode": VarSpec(_R, "int16", "1", "mode (rank by frequency at u = 0) that "
                                 "loses stability first; 0 = none", "block", "critical_speed",
                                 invalidated_by=_STABILITY),

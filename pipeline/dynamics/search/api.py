@@ -40,8 +40,8 @@ def search_parts(parts: MatrixParts, u_max: float = 15.0, *, h_init: float | Non
     Returns
     -------
     list of SearchResult
-        One per member, in order. Members with a rigid-body mode at u = 0 get u = nan and
-        ``SearchFlag.DEGENERATE``.
+        One per member, in order. Members with a rigid-body mode at u = 0 fail: kind
+        ``InstabilityKind.FAILED``, u = nan and ``SearchFlag.DEGENERATE``.
     """
     _check_u_max(u_max)
     solver = StateSolver(parts)
@@ -54,8 +54,9 @@ def search_parts(parts: MatrixParts, u_max: float = 15.0, *, h_init: float | Non
         i: search(solver, i, u_max, h0, starts[i], float(u_div[i]), float(zero_tol[i]), options)
         for i in range(B) if not bad[i]}
     res = drive(searches, solver)
-    return [res[i] if i in res else SearchResult(math.nan, InstabilityKind.NONE, 0, math.nan, 1,
-                                                 SearchFlag.DEGENERATE) for i in range(B)]
+    return [res[i] if i in res else SearchResult.found(math.nan, InstabilityKind.NONE, 0,
+                                                       math.nan, 1, SearchFlag.DEGENERATE)
+            for i in range(B)]
 
 
 def as_arrays(results: list[SearchResult]) -> dict[str, NDArray[np.generic]]:

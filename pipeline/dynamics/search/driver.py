@@ -77,7 +77,8 @@ def search(solver: StateSolver, i: int, u_max: float, h_init: float, start: Poin
     none = InstabilityKind.NONE
     while True:
         if n_solves >= options.max_solves:
-            return SearchResult(math.nan, none, 0, math.nan, n_solves, flag | SearchFlag.BRACKET)
+            return SearchResult.found(math.nan, none, 0, math.nan, n_solves,
+                                      flag | SearchFlag.BRACKET)
         if k == len(pts) - 1:
             if pts[k].u < u_lim:
                 hn = h_init if len(pts) == 1 else (yield StepReq(pts[-3:]))
@@ -90,7 +91,7 @@ def search(solver: StateSolver, i: int, u_max: float, h_init: float, start: Poin
                 pts.append(Point(cd, sel, cost))
                 continue
             if u_lim == u_max and u_div > u_max:
-                return SearchResult(math.nan, none, 0, math.nan, n_solves, flag)
+                return SearchResult.found(math.nan, none, 0, math.nan, n_solves, flag)
             # divergence at u_div = pts[-1].u
             last = pts[-1]
             z = int(np.argmin(np.abs(last.cand.lam)))  # the eigenvalue at 0
@@ -117,8 +118,8 @@ def search(solver: StateSolver, i: int, u_max: float, h_init: float, start: Poin
                 continue
             j = d.slot
             if j < 0:
-                return SearchResult(d.u, InstabilityKind.FLUTTER, 0, math.nan, n_solves,
-                                    flag | SearchFlag.BRACKET)
+                return SearchResult.found(d.u, InstabilityKind.FLUTTER, 0, math.nan, n_solves,
+                                          flag | SearchFlag.BRACKET)
             fix = yield PathReq(pts, j, k + 1 if abs(b.u - d.u) < abs(a.u - d.u) else k, checked)
             near = a if abs(a.u - d.u) <= abs(b.u - d.u) else b
             onset = (d.u, InstabilityKind.FLUTTER, d.frequency, near, int(near.sel[j]))
@@ -140,7 +141,7 @@ def search(solver: StateSolver, i: int, u_max: float, h_init: float, start: Poin
             bad = solver.residual(i, at.cand, c) > options.resid_max
         if bad:
             flag |= SearchFlag.RESIDUAL
-        return SearchResult(u_on, kind, j + 1, freq, n_solves, flag)
+        return SearchResult.found(u_on, kind, j + 1, freq, n_solves, flag)
 
 
 def _insert(pts: list[Point], pos: int, cd: Cand) -> Generator[Req, Any, None]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from pipeline.codes import InstabilityKind, SearchFlag
@@ -31,6 +32,10 @@ class SearchOptions:
 DEFAULT_OPTIONS = SearchOptions()
 
 
+#: search flag bits that mean the search failed: its result is ``InstabilityKind.FAILED``
+FAILED_BITS = SearchFlag.BRACKET | SearchFlag.DEGENERATE
+
+
 @dataclass(frozen=True)
 class SearchResult:
     """Lowest onset of one realization.
@@ -38,6 +43,9 @@ class SearchResult:
     ``u`` (nan if none up to u_max), ``kind``, ``mode`` (1-based, rank by frequency at u = 0,
     continued along u; 0 if none), ``frequency`` (Im lambda at onset, 0 for divergence),
     ``n_solves`` (eigen-solves of this realization) and ``flag`` (0 if every check passed).
+    A failed search (a bit of :data:`FAILED_BITS` in ``flag``) has kind
+    ``InstabilityKind.FAILED``, u and frequency nan and mode 0 (:meth:`found`): it is never
+    read as "stable up to u_max".
     """
 
     u: float
@@ -47,5 +55,24 @@ class SearchResult:
     n_solves: int
     flag: SearchFlag
 
+    @classmethod
+    def found(cls, u: float, kind: InstabilityKind, mode: int, frequency: float,
+              n_solves: int, flag: SearchFlag) -> SearchResult:
+        """The result of a search: as given, or the failed result if ``flag`` says it failed.
 
-__all__ = ["DEFAULT_OPTIONS", "SearchOptions", "SearchResult"]
+        Parameters
+        ----------
+        u, kind, mode, frequency, n_solves, flag
+            As the fields.
+
+        Returns
+        -------
+        SearchResult
+            The result.
+        """
+        if flag & FAILED_BITS:
+            return cls(math.nan, InstabilityKind.FAILED, 0, math.nan, n_solves, flag)
+        return cls(u, kind, mode, frequency, n_solves, flag)
+
+
+__all__ = ["DEFAULT_OPTIONS", "FAILED_BITS", "SearchOptions", "SearchResult"]

@@ -26,9 +26,12 @@ from pipeline.report.registry import FigureContext, ReportFigure, store_data
 KIND_LABELS = {1: "flutter", 2: "divergence"}
 
 
-def _speed_frame(d: xr.Dataset) -> tuple[pd.DataFrame, int]:
-    """Completed realizations with a successful search: u_cr, kind, onset mode; and their count."""
-    done = results.speed_valid(d, results.completed(d)).values
+def _speed_frame(d: xr.Dataset) -> tuple[pd.DataFrame, int, int]:
+    """Completed realizations with a successful search: u_cr, kind, onset mode; their count,
+    and the count of completed realizations without a valid critical speed (failed)."""
+    completed = results.completed(d)
+    finished = completed.values
+    done = results.speed_valid(d, completed).values
     u = d["critical_speed"].values[done]
     kind = d["instability_kind"].values[done] if "instability_kind" in d else np.ones(u.size)
     mode = d["instability_mode"].values[done] if "instability_mode" in d else np.zeros(u.size)
@@ -36,16 +39,17 @@ def _speed_frame(d: xr.Dataset) -> tuple[pd.DataFrame, int]:
     df = pd.DataFrame({"u": u[ok], "kind": kind[ok].astype(int), "mode": mode[ok].astype(int)})
     df["onset"] = [f"{KIND_LABELS.get(k, 'other')}, mode {m}"
                    for k, m in zip(df["kind"], df["mode"], strict=True)]
-    return df, int(done.sum())
+    return df, int(done.sum()), int((finished & ~done).sum())
 
 
 def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
                        point: Mapping[str, Any] | None = None, bins: int | None = None
                        ) -> dict[str, Any]:
     """Distribution of the critical speed u_cr: (left) histogram stacked by instability kind and
-    onset mode, (right) the ECDF over all completed realizations (stable ones never reach it,
-    so it tops out at P(unstable below u_max)); the ordered train's u_cr marked on both, km/h
-    on the top axes.
+    onset mode, (right) the ECDF over all completed realizations with a valid critical speed
+    (stable ones never reach it, so it tops out at P(unstable below u_max); failed ones,
+    instability_kind 3, are left out and counted in the title); the ordered train's u_cr
+    marked on both, km/h on the top axes.
 
     Parameters
     ----------
@@ -61,13 +65,15 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     Returns
     -------
     dict
-        ``axes``, ``ordered_lines``, ``ecdf``, ``categories``, ``n``.
+        ``axes``, ``ordered_lines``, ``ecdf``, ``categories``, ``n`` (realizations with a
+        valid critical speed), ``failed`` (completed without one).
     """
     d = results.at_point(ds, point)
     need(d, "critical_speed")
-    df, n = _speed_frame(d)
+    df, n, failed = _speed_frame(d)
     if n == 0:
-        raise FigureUnavailable("no completed realization with a critical speed")
+        raise FigureUnavailable("no completed realization with a valid critical speed"
+                                + (f" ({failed} failed)" if failed else ""))
     a0, a1 = axes_list(ax, 2, ncols=2, figsize=(11.0, 3.9))
     factor = results.kmh_per_u(ds)
     cats = sorted(df["onset"].unique(), key=lambda c: (c.startswith("div"), int(c.split()[-1])))
@@ -94,7 +100,9 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     stable = n - len(df)
     a0.set_ylabel("realizations")
     a0.set_title(f"u_cr of {n} realizations" + (f"; {stable} stable up to u_max" if stable
-                                                 else ""), fontsize=9, loc="left")
+                                                 else "")
+                 + (f"; {failed} failed (no valid u_cr, left out)" if failed else ""),
+                 fontsize=9, loc="left")
     xs = np.sort(df["u"].to_numpy())
     y = np.arange(1, xs.size + 1) / n
     (ecdf,) = a1.step(np.r_[xs[:1], xs], np.r_[0.0, y], where="post", color="#333",
@@ -106,14 +114,16 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
         a1.set_title(f"P(u_cr < ordered) = {below:.2f}", fontsize=9, loc="left")
     a1.legend(fontsize=7, loc="lower right")
     return {"axes": [a0, a1], "ordered_lines": lines, "ecdf": ecdf, "categories": cats,
-            "n": n}
+            "n": n, "failed": failed}
 
 
 def _caption(ctx: FigureContext) -> str:
     return ("Left: histogram of u_cr stacked by the kind and mode of the first "
-            "instability. Right: its empirical CDF over all completed realizations "
-            "(realizations stable up to u_max keep it below 1). Dashed: the ordered "
-            "train's u_cr. Top axes in km/h." + ctx.where)
+            "instability. Right: its empirical CDF over all completed realizations with a "
+            "valid critical speed (realizations stable up to u_max keep it below 1; failed "
+            "ones, whose search failed or whose result the guards rejected, are left out "
+            "and counted in the title). Dashed: the ordered train's u_cr. Top axes in km/h."
+            + ctx.where)
 
 
 FIGURE = ReportFigure(
