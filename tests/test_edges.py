@@ -1,5 +1,6 @@
 """Issue 12, "answers that read as right but are not": each case of the issue, exactly.
 
+1. the LEB penalty form (stiffness ratio 7e-13) is searched, not flagged degenerate;
 2. a failed search has its own kind ("failed", code 3), in the API and in the store;
 6. the participation ratio of an all-zero mode is NaN without a warning.
 """
@@ -21,7 +22,7 @@ from _failing_store import FAILED_MEMBER, failing_store
 from pipeline import results, summarize
 from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics.search import SearchOptions, search_parts
-from pipeline.dynamics.stability import critical_speeds_batch
+from pipeline.dynamics.stability import critical_speed, critical_speeds_batch
 from pipeline.localization.measures import participation_ratio
 from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
 from pipeline.report import build_report, fig_critical_speed
@@ -62,6 +63,41 @@ def _parts(p: TrainParameters | list[TrainParameters]) -> MatrixParts:
 def _leb_penalty(k_eta: float | None = None) -> TrainParameters:
     p = TrainParameters.paper("LEB", rigid_joints=False)
     return p if k_eta is None else p.replace(k_eta=np.full_like(p.k_eta, k_eta))
+
+
+# ---------------------------------------------------------------- 1. the LEB penalty form
+def test_leb_penalty_form_gives_its_onset() -> None:
+    """The u = 0 start's rigid-body test is scale-aware: the paper's penalty form (w^2_min /
+    w^2_max = 7.1e-13) is searched. Its onset is only known to the rounding of its 1e10
+    matrix entries (Re lambda to ~3e-7 against a slope of 7.5e-5 per unit u): within 1e-3 of
+    the exact form at k_eta = 1e9, 2e9, 2.8e9; the preset's own k_eta (2.833e9) lands 1.1e-3
+    away, inside the same band."""
+    exact = critical_speed(TrainParameters.paper("LEB"), 20.0)
+    assert (exact.kind, exact.mode, exact.flag) == ("flutter", 1, 0)
+    assert exact.u == pytest.approx(U_LEB, abs=1e-7)
+    for k_eta, tol in ((1e9, 1e-3), (2e9, 1e-3), (2.8e9, 1e-3), (None, 2e-3)):
+        cs = critical_speed(_leb_penalty(k_eta), 20.0)
+        assert (cs.kind, cs.mode, cs.flag) == ("flutter", 1, 0), (k_eta, cs)
+        assert cs.u == pytest.approx(U_LEB, abs=tol), (k_eta, cs)
+        assert cs.frequency == pytest.approx(exact.frequency, rel=1e-5)
+
+
+@pytest.mark.parametrize(("model", "rigid"), [("LTB", False), ("LEB", False), ("LEB", True)])
+def test_rigid_body_modes_still_fail_the_start(model: str, rigid: bool) -> None:
+    """Without supports the train has rigid-body modes at u = 0: the search fails (and says
+    so), whatever the form."""
+    p = TrainParameters.paper(model, rigid_joints=rigid)
+    free = p.replace(k_f=np.zeros(p.n_cars), k_b=np.zeros(p.n_cars))
+    cs = critical_speed(free, 20.0)
+    assert cs.flag & SearchFlag.DEGENERATE and cs.kind == "failed" and math.isnan(cs.u)
+
+
+def test_a_penalty_beyond_double_precision_fails_the_start() -> None:
+    """k_eta = 1e11: the lowest w^2 is within 1e3 of its rounding level; searched, it would
+    return noise (an onset at u = 2e-7). It fails instead, as the guards' conditioning check
+    would."""
+    cs = critical_speed(_leb_penalty(1e11), 20.0)
+    assert cs.flag & SearchFlag.DEGENERATE and cs.kind == "failed"
 
 
 # ---------------------------------------------------------------- 2. a failed search

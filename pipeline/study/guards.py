@@ -16,7 +16,9 @@ The checks, all cheap next to the solves they check:
   error of each stored w^2. Above :data:`CONDITION_MAX` (one support ~1e12 stiffer than the
   rest, or w^2 <= 0) the realization is ill-conditioned: its modes and its critical speed
   are both unreliable. The paper's LEB shear penalty (k_eta ~ 2.8e9) estimates 1.5e-4 and
-  passes; its onsets, though, drown in rounding and fail the next check;
+  passes; its onsets, though, drown in rounding (Re lambda of the critical pair is only known
+  to ~3e-7 once K2 u^2 is added to the penalty's 1e10 entries, against a slope of 7.5e-5 per
+  unit u: u_c to a few 1e-3) and most of them fail the next check;
 - onset consistency: at a reported onset u_c the train must be stable just below
   (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` max(1, u_c)), with the
   unstable eigenvalue's |Im| within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the
@@ -65,7 +67,7 @@ _SEARCH_FLAG_MAP = {
     SearchFlag.RESIDUAL: _F.ONSET_INCONSISTENT | _F.STABILITY_INVALID,  # the critical pair's
     SearchFlag.BRACKET: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # bracket / budget spent
     SearchFlag.AMBIGUOUS: _F.MODE_AMBIGUOUS,  # mode number uncertain; u, frequency stay
-    SearchFlag.DEGENERATE: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # K0 not pos. definite
+    SearchFlag.DEGENERATE: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # no trusted u = 0 start
 }
 _SEARCH_KNOWN = int(sum(_SEARCH_FLAG_MAP))  # an int: ~ of an IntFlag stays within its bits
 

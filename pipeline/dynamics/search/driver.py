@@ -122,6 +122,8 @@ def search(solver: StateSolver, i: int, u_max: float, h_init: float, start: Poin
                                           flag | SearchFlag.BRACKET)
             fix = yield PathReq(pts, j, k + 1 if abs(b.u - d.u) < abs(a.u - d.u) else k, checked)
             near = a if abs(a.u - d.u) <= abs(b.u - d.u) else b
+            if near.cand.vr is None:  # the u = 0 point of the symmetric start: no vectors
+                near = b
             onset = (d.u, InstabilityKind.FLUTTER, d.frequency, near, int(near.sel[j]))
         # an onset: the critical branch's continuation must be unambiguous up to it
         if fix is not None and mode_fixes < options.max_mode_fixes:

@@ -46,6 +46,41 @@ def label_start(cd: Cand) -> tuple[Point, bool]:
     return Point(cd, sel, None), ok
 
 
+#: a mode at u = 0 is trusted when its w^2 exceeds its rounding level this many times (the
+#: study guards' CONDITION_MAX: an estimated relative error of w^2 up to 1e-3)
+START_CONDITION_MAX = 1e-3
+
+
+def start_trusted(M: FloatArray, K0: FloatArray, w2: FloatArray, phi: FloatArray) -> BoolArray:
+    """Members whose every mode at u = 0 stands clear of rounding: no rigid-body mode.
+
+    The rounding level of a computed w^2 is eps ||K0|| ||phi|| / ||M phi|| (the floor of the
+    residual of a backward-stable solve, as :func:`pipeline.study.guards.modal_flags`
+    estimates it); a rigid-body mode's w^2 lies at that level (either sign), a genuine mode far
+    above it. A member is trusted when every w^2 > 0 exceeds its level 1 / START_CONDITION_MAX
+    times. Scale-aware, unlike a fixed ratio w^2_min / w^2_max: the paper's LEB penalty form
+    (k_eta ~ 2.8e9, w^2_min / w^2_max = 7.1e-13) is 7e3 times above its level; a free-free
+    train's rigid-body modes are within a few times of theirs.
+
+    Parameters
+    ----------
+    M, K0
+        (B, n, n) mass and stiffness at u = 0.
+    w2, phi
+        (B, n) the eigenvalues w^2 and (B, n, n) the M-normalised modes (columns).
+
+    Returns
+    -------
+    ndarray
+        (B,) True where every mode is trusted.
+    """
+    eps = np.finfo(float).eps
+    nK = np.linalg.norm(K0, axis=(-2, -1))[:, None]
+    ratio = np.linalg.norm(M @ phi, axis=-2) / np.linalg.norm(phi, axis=-2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.asarray(np.all(w2 * ratio * START_CONDITION_MAX > eps * nK, axis=-1))
+
+
 def modal_start(parts: MatrixParts) -> tuple[list[Point | None], BoolArray]:
     """u = 0 from the symmetric problem K0 phi = w^2 M phi where there are no dampers.
 
@@ -61,7 +96,9 @@ def modal_start(parts: MatrixParts) -> tuple[list[Point | None], BoolArray]:
     -------
     (list, ndarray)
         Per member the start point (None where there are dampers: :func:`label_start` after a
-        first-order solve), and (B,) True where K0 has a rigid-body mode (degenerate).
+        first-order solve), and (B,) True where K0 has a rigid-body mode, is not positive
+        definite or is too ill-conditioned for a mode to be told from one
+        (:func:`start_trusted`; degenerate).
     """
     B, n = parts.M.shape[0], parts.n
     undamped = ~np.any(parts.C0 != 0, axis=(1, 2))
@@ -86,8 +123,8 @@ def modal_start(parts: MatrixParts) -> tuple[list[Point | None], BoolArray]:
     else:
         w2, phi = symmetric_modes(M, K0)
     d = -0.5 * np.einsum("bji,bji->bi", phi, C1 @ phi)
-    good = np.all(w2 > 1e-12 * np.max(np.abs(w2), axis=1, keepdims=True), axis=1)  # no rigid
-    bad[ids[~good]] = True  # body modes
+    good = start_trusted(M, K0, w2, phi)
+    bad[ids[~good]] = True
     g = np.flatnonzero(good)
     ld = np.empty((g.size, 2, n), dtype=complex)  # lambda = i w and d lambda/du per member
     ld[:, 0] = 1j * np.sqrt(w2[g])
@@ -140,4 +177,5 @@ def divergence_speeds(parts: MatrixParts, u_max: float) -> FloatArray:
     return np.asarray(np.sqrt(np.min(s, axis=1)))
 
 
-__all__ = ["divergence_speeds", "label_start", "modal_start"]
+__all__ = ["divergence_speeds", "label_start", "modal_start", "start_trusted",
+           "START_CONDITION_MAX"]
