@@ -2,6 +2,7 @@
 
 1. the LEB penalty form (stiffness ratio 7e-13) is searched, not flagged degenerate;
 2. a failed search has its own kind ("failed", code 3), in the API and in the store;
+5. u_c has the same relative accuracy near u = 0 (all stiffnesses scaled);
 6. the participation ratio of an all-zero mode is NaN without a warning.
 """
 
@@ -156,6 +157,32 @@ def test_a_store_shows_a_failed_search_as_failed(tmp_path: Path,
     page = (tmp_path / "report" / "index.html").read_text()
     assert out.ok and "1 of them have no valid critical speed (failed" in page
     assert verify_store(store, sample=2, seed=1).ok
+
+
+# ---------------------------------------------------------------- 5. relative accuracy
+def _scaled(s: float) -> TrainParameters:
+    p = TrainParameters.paper("LTB")
+    return p.replace(k_f=p.k_f * s, k_b=p.k_b * s, k_eta=p.k_eta * s, k_alpha=p.k_alpha * s)
+
+
+@pytest.mark.parametrize("u_c", [9e-2, 9e-3, 9e-4, 9e-5, 9e-6, 1e-6])
+def test_relative_accuracy_near_zero(u_c: float) -> None:
+    """Every stiffness scaled by s: u_c = 9.0400527 sqrt(s) exactly. The acceptance of a root
+    was 3e-5 absolute (relative error 1e-4 at u_c ~ 9e-5); now relative below u = 3."""
+    u1 = critical_speed(TrainParameters.paper("LTB"), 15.0).u
+    assert u1 == pytest.approx(U_LTB, abs=1e-7)
+    s = (u_c / u1) ** 2
+    p = _scaled(s)
+    for u_max in (15.0 * math.sqrt(s), 15.0):
+        cs = critical_speed(p, u_max)
+        assert (cs.kind, cs.mode, cs.flag) == ("flutter", 1, 0)
+        assert abs(cs.u / (u1 * math.sqrt(s)) - 1) <= 1e-8, (u_max, cs)
+        assert abs(cs.u / (U_LTB * math.sqrt(s)) - 1) <= 1e-8
+    parts = _parts(p)
+    res = critical_speeds_batch(parts, 15.0, warm_start=False)
+    cs_ = {"critical_speed": res["u"], "instability_kind": res["kind"],
+           "onset_frequency": res["frequency"]}
+    assert guards.onset_flags(parts, cs_, 15.0).tolist() == [0]
 
 
 # ---------------------------------------------------------------- 6. participation ratio

@@ -20,11 +20,11 @@ The checks, all cheap next to the solves they check:
   to ~3e-7 once K2 u^2 is added to the penalty's 1e10 entries, against a slope of 7.5e-5 per
   unit u: u_c to a few 1e-3) and most of them fail the next check;
 - onset consistency: at a reported onset u_c the train must be stable just below
-  (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` max(1, u_c)), with the
-  unstable eigenvalue's |Im| within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the
-  reported onset frequency (0 for divergence); "stable up to u_max" must hold at u_max and
-  at :data:`STABLE_SPOT_CHECKS` of it (spot checks, not a proof: a narrow window of
-  instability between them goes unseen);
+  (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` u_c, relative so that
+  onsets near u = 0 are checked on their own scale), with the unstable eigenvalue's |Im|
+  within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the reported onset frequency (0 for
+  divergence); "stable up to u_max" must hold at u_max and at :data:`STABLE_SPOT_CHECKS` of
+  it (spot checks, not a proof: a narrow window of instability between them goes unseen);
 - the search's own flags (the batched fast search returns one per realization);
 - finiteness: an unflagged realization must have finite values wherever the schema does not
   give NaN a meaning (critical speed and onset frequency of a stable realization).
@@ -48,7 +48,8 @@ Arrays = dict[str, np.ndarray]
 
 MODAL_RESIDUAL_MAX = 1e-10
 CONDITION_MAX = 1e-3
-ONSET_STEP = 1e-5
+ONSET_STEP = 1e-5  # relative: u_c +- ONSET_STEP u_c (at least ONSET_U_FLOOR)
+ONSET_U_FLOOR = 1e-9
 ONSET_FREQUENCY_TOL = 1e-3
 STABLE_RE_TOL = 1e-10  # absolute floor, as pipeline.dynamics.stability's threshold
 STABLE_RE_REL = 1e-9  # ... or relative to the largest |lambda|
@@ -193,7 +194,7 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
         bad |= todo & ~none & ~np.isfinite(u)
         if np.any(onset):
             idx = np.flatnonzero(onset)
-            h = ONSET_STEP * np.maximum(1.0, u[idx])
+            h = ONSET_STEP * np.maximum(ONSET_U_FLOOR, u[idx])
             sub = _subset(parts, idx)
             lo, _ = state_eig(sub, u[idx] - h, vectors=False)
             hi, _ = state_eig(sub, u[idx] + h, vectors=False)
@@ -320,6 +321,7 @@ __all__ = [
     "MODAL_VARIABLES",
     "ONSET_FREQUENCY_TOL",
     "ONSET_STEP",
+    "ONSET_U_FLOOR",
     "STABILITY_VARIABLES",
     "STABLE_RE_REL",
     "STABLE_RE_TOL",

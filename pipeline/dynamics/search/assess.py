@@ -5,7 +5,8 @@ polynomial of the end values and slopes, with the error bound of
 :func:`pipeline.dynamics.search.hermite.errors`. The interval is safe when no branch's cubic
 plus its bound comes within rounding of 0. Otherwise it is split where the danger is: at the
 Hermite root of a sign change (a Newton step that uses both ends) until the root is within
-``DELTA_CONV`` of a solved speed, or where a branch comes closest to the axis.
+``DELTA_CONV`` of a solved speed (relative below ``U_REF``: :func:`tolerance_scale`), or where
+a branch comes closest to the axis.
 """
 
 from __future__ import annotations
@@ -29,6 +30,27 @@ from pipeline.dynamics.search.points import BATCH, Point, groups, stack
 
 DELTA_CONV = 3e-5  # a root is accepted this close to a solved speed (error ~ C delta^2)
 H_MIN = 1e-7  # shortest interval that is still split
+#: DELTA_CONV and H_MIN hold from this speed up; below it they shrink in proportion to u
+#: (DELTA_CONV / U_REF = 1e-5 relative), so that u has the same relative accuracy near u = 0
+U_REF = 3.0
+#: ... down to this speed (the absolute floor of both, far below any onset of interest)
+U_FLOOR = 1e-12
+
+
+def tolerance_scale(u: float) -> float:
+    """Factor on DELTA_CONV and H_MIN at speed u: 1 from U_REF up, u / U_REF below it.
+
+    Parameters
+    ----------
+    u
+        The speed (of the root, or of the interval's end).
+
+    Returns
+    -------
+    float
+        The factor, in [U_FLOOR / U_REF, 1].
+    """
+    return 1.0 if u >= U_REF else max(u, U_FLOOR) / U_REF
 
 
 @dataclass
@@ -110,12 +132,13 @@ def _decide(a: Point, b: Point, at_div: bool, h: float, floor: FloatArray, c: Fl
             F: FloatArray, danger: BoolArray, partial: bool) -> Decision:
     """The assessment of [a, b] from the Hermite cubics c (4, n) and their bounds F (T, n)."""
     r1 = b.re
+    h_min = H_MIN * tolerance_scale(b.u)
     if not np.count_nonzero(danger):
         # a branch that became real inside and is positive, or any positive eigenvalue that
         # no slot accounts for: bisect (the Hermite model does not hold there)
         stray = b.cand.unstable_complex or (b.cand.unstable_real and not at_div)
         if stray or (partial and np.count_nonzero((a.real != b.real) & (r1 > floor))):
-            if h < H_MIN:
+            if h < h_min:
                 return Decision("root", b.u, -1, 0.0)
             return Decision("split", 0.5 * (a.u + b.u), -1)  # bisect
         return SAFE
@@ -123,7 +146,7 @@ def _decide(a: Point, b: Point, at_div: bool, h: float, floor: FloatArray, c: Fl
     sign = danger & (r1 > -floor)  # a branch within rounding of 0 at b has its root there
     roots = sign.nonzero()[0]
     t_root = {int(j): first_root(c[:, j]) for j in roots}
-    if h < H_MIN:
+    if h < h_min:
         if not t_root:
             return SAFE
         j = min(t_root, key=t_root.__getitem__)
@@ -136,7 +159,7 @@ def _decide(a: Point, b: Point, at_div: bool, h: float, floor: FloatArray, c: Fl
         tr = t_root[j]
         if bump_first > tr:
             ur = a.u + tr * h
-            if min(tr, 1 - tr) * h <= DELTA_CONV:
+            if min(tr, 1 - tr) * h <= DELTA_CONV * tolerance_scale(ur):
                 return Decision("root", ur, j, _imag_at(a, b, j, tr, h))
             return Decision("split", ur, j)  # at the root
     # a branch comes near the axis without a sign change at b: solve where it comes closest
@@ -154,4 +177,5 @@ def _imag_at(a: Point, b: Point, j: int, t: float, h: float) -> float:
     return float(abs(v))
 
 
-__all__ = ["DELTA_CONV", "H_MIN", "SAFE", "AssessReq", "Decision", "assess_batch"]
+__all__ = ["DELTA_CONV", "H_MIN", "SAFE", "U_FLOOR", "U_REF", "AssessReq", "Decision",
+           "assess_batch", "tolerance_scale"]
