@@ -1,4 +1,5 @@
-"""Opening a results store: the lazy Dataset with its ledger, and the trains it describes."""
+"""Opening a results store: the lazy Dataset with its ledger, its model and the ordered and
+disordered models (trains) it describes."""
 
 from __future__ import annotations
 
@@ -11,9 +12,10 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from pipeline.model import TrainParameters
-from pipeline.results.dataset import sweep_dims
+from pipeline.model import DEFAULT_PRESET, MODELS, Model, Parameters, parameters_from_dict
+from pipeline.results.dataset import study_attrs, sweep_dims
 from pipeline.study import StoreError, read_state
+from pipeline.study.store import usable_state
 
 
 @dataclass(frozen=True)
@@ -44,15 +46,42 @@ def realization_mask(ds: xr.Dataset, ledger: Ledger) -> xr.DataArray:
     return xr.DataArray(mask, dims=(*sweep, "realization"))
 
 
-def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger | None]:
-    """The store as a lazy Dataset, with ``realization_done`` from the ledger when it has one."""
-    path = Path(path)
-    if not (path / "zarr.json").is_file():
-        raise FileNotFoundError(f"{path}: not a Zarr v3 store (no zarr.json)")
-    ds = xr.open_zarr(path, consolidated=False)
-    ledger = read_ledger(path)
-    if ledger is not None:
-        ds = ds.assign(realization_done=realization_mask(ds, ledger))
+def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger]:
+    """The store as a lazy Dataset, with ``realization_done`` from its ledger.
+
+    The store is checked first (:func:`pipeline.study.store.usable_state`: every chunk the
+    ledger says exists, the root attributes against their hashes), so no statistic is ever
+    computed from a missing or damaged chunk.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The store.
+
+    Returns
+    -------
+    tuple
+        The Dataset and the :class:`Ledger`.
+
+    Raises
+    ------
+    StoreError
+        Not a pipeline store, a schema this pipeline cannot read, edited attributes, or
+        missing or damaged chunks (one line saying what and how to fix it).
+    """
+    state, damage = usable_state(path)
+    if not damage.ok:
+        fix = ("run the study again to recompute them" if damage.recomputable
+               else "recompute the store with 'pipeline run --overwrite'")
+        raise StoreError(f"{state.path}: {damage.summary()}; {fix} ('pipeline verify' lists "
+                         "every damaged chunk)")
+    try:
+        ds = xr.open_zarr(path, consolidated=False)
+    except Exception as exc:  # metadata the checks above do not read
+        raise StoreError(f"{path}: cannot be opened as a Dataset ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    ledger = Ledger(np.asarray(state.block_writes), int(state.block_size))
+    ds = ds.assign(realization_done=realization_mask(ds, ledger))
     return ds, ledger
 
 
@@ -68,21 +97,43 @@ def point_index(ds: xr.Dataset, point: Mapping[str, Any]) -> int:
     return int(np.ravel_multi_index(pos, tuple(ds.sizes[d] for d in sweep)))
 
 
-def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> TrainParameters:
-    """The ordered train of a sweep point, from the root attr ``ordered_trains``."""
+def store_model(ds: xr.Dataset) -> Model[Any]:
+    """The model of the store's study (:data:`pipeline.model.MODELS` of its ``[model] preset``).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset (root attr ``study``).
+
+    Returns
+    -------
+    Model
+        The model; a store without a preset has :data:`pipeline.model.DEFAULT_PRESET`'s.
+    """
+    spec = study_attrs(ds).get("model")
+    preset = str(spec.get("preset", DEFAULT_PRESET)) if isinstance(spec, Mapping) else (
+        DEFAULT_PRESET)
+    if preset not in MODELS:
+        raise KeyError(f"model.preset: the store's model {preset!r} is not registered "
+                       f"(pipeline.model.MODELS: {', '.join(MODELS)})")
+    return MODELS[preset]
+
+
+def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> Any:
+    """The ordered model (train) of a sweep point, from the root attr ``ordered_trains``."""
     trains = ds.attrs.get("ordered_trains")
     if isinstance(trains, str):
         trains = json.loads(trains)
     if not isinstance(trains, list) or not trains:
         raise KeyError("ordered_trains: the store's root attrs do not hold the ordered trains")
-    return TrainParameters.from_dict(trains[point_index(ds, point)])
+    return parameters_from_dict(trains[point_index(ds, point)])
 
 
 def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization: int
-                           ) -> TrainParameters:
-    """One disordered train: the ordered train times the stored ``factor_<property>`` draws
-    (the store's disorder model, root attr ``disorder_model``)."""
-    base = ordered_parameters(ds, point)
+                           ) -> Any:
+    """One disordered model (train): the ordered one times the stored ``factor_<property>``
+    draws (the store's disorder model, root attr ``disorder_model``)."""
+    base: Parameters = ordered_parameters(ds, point)
     sel = {d: v for d, v in point.items() if d in ds.dims}
     changes = {}
     for name in ds.data_vars:
@@ -96,4 +147,4 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
 
 
 __all__ = ["Ledger", "open_store", "ordered_parameters", "point_index", "read_ledger",
-           "realization_mask", "realization_parameters"]
+           "realization_mask", "realization_parameters", "store_model"]

@@ -21,7 +21,7 @@ from pipeline.report._common import (
     mode_color,
     need,
 )
-from pipeline.report.registry import FigureContext, ReportFigure, store_data
+from pipeline.report.registry import FigureContext, ReportFigure, has_flow, store_data
 
 KIND_LABELS = {1: "flutter", 2: "divergence"}
 
@@ -74,6 +74,10 @@ def fig_critical_speed(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     if n == 0:
         raise FigureUnavailable("no completed realization with a valid critical speed"
                                 + (f" ({failed} failed)" if failed else ""))
+    if df.empty:  # nothing to histogram, and the ECDF would be 0 everywhere
+        raise FigureUnavailable(f"none of the {n} completed realizations loses stability "
+                                "below u_max (all stable up to it)"
+                                + (f"; {failed} failed" if failed else ""))
     a0, a1 = axes_list(ax, 2, ncols=2, figsize=(11.0, 3.9))
     factor = results.kmh_per_u(ds)
     cats = sorted(df["onset"].unique(), key=lambda c: (c.startswith("div"), int(c.split()[-1])))
@@ -133,6 +137,7 @@ FIGURE = ReportFigure(
     needs=("critical_speed",),
     data=store_data,
     draw=fig_critical_speed,
+    applies=has_flow,  # a model without flow has no loci and no critical speed
 )
 
 __all__ = ["FIGURE", "fig_critical_speed"]
