@@ -2,6 +2,7 @@
 
 1. the LEB penalty form (stiffness ratio 7e-13) is searched, not flagged degenerate;
 2. a failed search has its own kind ("failed", code 3), in the API and in the store;
+3. the onset guard checks the reported branch, not the eigenvalue with the largest real part;
 5. u_c has the same relative accuracy near u = 0 (all stiffnesses scaled);
 6. the participation ratio of an all-zero mode is NaN without a warning.
 """
@@ -19,16 +20,19 @@ import numpy as np
 import pytest
 import xarray as xr
 from _failing_store import FAILED_MEMBER, failing_store
+from scipy.linalg import block_diag
 
 from pipeline import results, summarize
 from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics.search import SearchOptions, search_parts
 from pipeline.dynamics.stability import critical_speed, critical_speeds_batch
+from pipeline.dynamics.tracking import state_eig
 from pipeline.localization.measures import participation_ratio
 from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
 from pipeline.report import build_report, fig_critical_speed
 from pipeline.study import guards, resolve_study
 from pipeline.study.disorder import member_parameters
+from pipeline.study.kernel import BlockTask, compute_block
 from pipeline.study.verify import verify_store
 
 U_LEB = 16.2066670  # the exact (rigid-joint) LEB train's flutter onset, mode 1
@@ -157,6 +161,81 @@ def test_a_store_shows_a_failed_search_as_failed(tmp_path: Path,
     page = (tmp_path / "report" / "index.html").read_text()
     assert out.ok and "1 of them have no valid critical speed (failed" in page
     assert verify_store(store, sample=2, seed=1).ok
+
+
+# ---------------------------------------------------------------- 3. the onset guard
+#: (block, realization) -> (u_c, mode) of the search, flag 0 (an independent 0.01-scan
+#: reference agrees to 2e-11); a second mode crosses Re lambda = 0 about 3e-6 later
+ISSUE_ONSETS = {(48, 96444): (9.3270041018, 1), (57, 114689): (9.3434367182, 4)}
+
+
+def _kernel(block: int, only: tuple[int, ...] | None) -> dict[str, np.ndarray]:
+    rs = _issue_study()
+    start, stop = rs.block_range(block)
+    return compute_block(BlockTask(rs.points[0], rs.seed, block, start, stop,
+                                   rs.factor_fields, True, only))
+
+
+@pytest.mark.parametrize(("block", "r"), list(ISSUE_ONSETS))
+def test_the_guard_keeps_an_onset_followed_by_a_second_crossing(block: int, r: int) -> None:
+    """Realizations 96444 and 114689 of the issue's study, through the kernel (as pipeline
+    verify recomputes them: bit for bit the block's values): flag 0 and the search's onset,
+    where the guard used to store flag 18 and NaN."""
+    out = _kernel(block, (r,))
+    u, mode = ISSUE_ONSETS[(block, r)]
+    assert out["solver_flag"][0] == 0
+    assert out["instability_kind"][0] == InstabilityKind.FLUTTER
+    assert out["instability_mode"][0] == mode
+    assert out["critical_speed"][0] == pytest.approx(u, abs=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("block", "r"), list(ISSUE_ONSETS))
+def test_the_issue_blocks_through_the_kernel(block: int, r: int) -> None:
+    """Blocks 48 and 57 whole (2000 realizations each, ~2 min on a loaded core)."""
+    out = _kernel(block, None)
+    i = r - _issue_study().block_range(block)[0]
+    u, mode = ISSUE_ONSETS[(block, r)]
+    assert out["solver_flag"][i] == 0 and out["instability_mode"][i] == mode
+    assert out["critical_speed"][i] == pytest.approx(u, abs=1e-9)
+    assert not np.any(out["solver_flag"] & SolverFlag.ONSET_INCONSISTENT)
+
+
+def _two_trains(delta: float) -> tuple[MatrixParts, float, float]:
+    """The paper's LTB train (mode 1 flutters at u_A, omega_A = 0.3704, slope of Re lambda
+    4e-5 per unit u) and, uncoupled, a 4-car train whose onset (omega_B = 0.3993) is moved
+    to u_A (1 + delta) by scaling its u (C1 / a, K2 / a^2) and whose Re lambda then grows
+    ~20 times faster: just past u_A, B's eigenvalue has the largest real part."""
+    pa, pb = TrainParameters.paper("LTB"), TrainParameters.from_si(n_cars=4, model="LTB")
+    ca, cb = critical_speed(pa, 15.0), critical_speed(pb, 20.0)
+    a = ca.u * (1 + delta) / cb.u
+    A, B = _parts(pa), _parts(pb)
+    scale = {"M": 1.0, "C0": 1.0, "C1": 1 / a, "K0": 1.0, "K2": 1 / a**2}
+    parts = MatrixParts(*(block_diag(getattr(A, k)[0], getattr(B, k)[0] * f)[None]
+                          for k, f in scale.items()))
+    return parts, ca.u, ca.frequency
+
+
+@pytest.mark.parametrize("delta", [1e-6, 1e-7, 1e-8, 1e-9])
+def test_the_guard_on_near_tied_crossings(delta: float) -> None:
+    """Train A's onset reported, B crossing delta u_A later (down to 1e-9 apart): the guard
+    follows A's branch (nearest i omega_A) and passes; the top eigenvalue at u_A + h is B's."""
+    parts, u, omega = _two_trains(delta)
+    cs = {"critical_speed": np.array([u]), "instability_kind": np.array([1], np.int8),
+          "onset_frequency": np.array([omega])}
+    assert guards.onset_flags(parts, cs, 15.0).tolist() == [0]
+    hi, _ = state_eig(parts, np.array([u * (1 + guards.ONSET_STEP)]), vectors=False)
+    top = hi[0, np.argmax(hi[0].real)]
+    assert abs(abs(top.imag) - omega) > 0.02  # the old test looked at this one and failed
+
+
+def test_the_guard_still_rejects_a_later_onset() -> None:
+    """B crossing 1e-3 u_A before A: reporting A's onset is inconsistent (unstable below)."""
+    parts, u, omega = _two_trains(-1e-3)
+    cs = {"critical_speed": np.array([u]), "instability_kind": np.array([1], np.int8),
+          "onset_frequency": np.array([omega])}
+    assert guards.onset_flags(parts, cs, 15.0).tolist() == [
+        SolverFlag.ONSET_INCONSISTENT | SolverFlag.STABILITY_INVALID]
 
 
 # ---------------------------------------------------------------- 5. relative accuracy

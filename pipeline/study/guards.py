@@ -21,10 +21,12 @@ The checks, all cheap next to the solves they check:
   unit u: u_c to a few 1e-3) and most of them fail the next check;
 - onset consistency: at a reported onset u_c the train must be stable just below
   (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` u_c, relative so that
-  onsets near u = 0 are checked on their own scale), with the unstable eigenvalue's |Im|
-  within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the reported onset frequency (0 for
-  divergence); "stable up to u_max" must hold at u_max and at :data:`STABLE_SPOT_CHECKS` of
-  it (spot checks, not a proof: a narrow window of instability between them goes unseen);
+  onsets near u = 0 are checked on their own scale): at u_c + h the reported branch (the
+  eigenvalue nearest i omega_c, so that a second mode crossing just after u_c does not
+  stand in for it) must be unstable with |Im| within :data:`ONSET_FREQUENCY_TOL`
+  (1 + |omega_c|) of the reported onset frequency (0 for divergence); "stable up to u_max"
+  must hold at u_max and at :data:`STABLE_SPOT_CHECKS` of it (spot checks, not a proof: a
+  narrow window of instability between them goes unseen);
 - the search's own flags (the batched fast search returns one per realization);
 - finiteness: an unflagged realization must have finite values wherever the schema does not
   give NaN a meaning (critical speed and onset frequency of a stable realization).
@@ -199,11 +201,14 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
             lo, _ = state_eig(sub, u[idx] - h, vectors=False)
             hi, _ = state_eig(sub, u[idx] + h, vectors=False)
             re_lo = lo.real.max(axis=-1)
-            j = np.argmax(hi.real, axis=-1)
-            top = hi[np.arange(idx.size), j]
             want = np.where(kind[idx] == InstabilityKind.DIVERGENCE, 0.0, freq[idx])
-            ok = ((top.real > 0) & (re_lo < 0.5 * top.real)
-                  & (np.abs(np.abs(top.imag) - want)
+            # the reported branch: the eigenvalue at u_c + h nearest the reported one (0 +
+            # i omega_c), not the one with the largest real part, which may be a second
+            # mode crossing between u_c and u_c + h
+            j = np.argmin(np.abs(hi.real) + np.abs(np.abs(hi.imag) - want[:, None]), axis=-1)
+            branch = hi[np.arange(idx.size), j]
+            ok = ((branch.real > 0) & (re_lo < 0.5 * branch.real)
+                  & (np.abs(np.abs(branch.imag) - want)
                      <= ONSET_FREQUENCY_TOL * (1.0 + np.abs(want))))
             bad[idx] |= ~ok
         if np.any(stable):  # spot checks: a search can miss a window only between them
