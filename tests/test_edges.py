@@ -3,6 +3,7 @@
 1. the LEB penalty form (stiffness ratio 7e-13) is searched, not flagged degenerate;
 2. a failed search has its own kind ("failed", code 3), in the API and in the store;
 3. the onset guard checks the reported branch, not the eigenvalue with the largest real part;
+4. TrainBatch.stack refuses members whose shared fields (eps, beta, ...) differ;
 5. u_c has the same relative accuracy near u = 0 (all stiffnesses scaled);
 6. the participation ratio of an all-zero mode is NaN without a warning.
 """
@@ -28,7 +29,13 @@ from pipeline.dynamics.search import SearchOptions, search_parts
 from pipeline.dynamics.stability import critical_speed, critical_speeds_batch
 from pipeline.dynamics.tracking import state_eig
 from pipeline.localization.measures import participation_ratio
-from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
+from pipeline.model import (
+    MatrixParts,
+    ParameterError,
+    TrainBatch,
+    TrainParameters,
+    solver_parts,
+)
 from pipeline.report import build_report, fig_critical_speed
 from pipeline.study import guards, resolve_study
 from pipeline.study.disorder import member_parameters
@@ -103,6 +110,18 @@ def test_a_penalty_beyond_double_precision_fails_the_start() -> None:
     would."""
     cs = critical_speed(_leb_penalty(1e11), 20.0)
     assert cs.flag & SearchFlag.DEGENERATE and cs.kind == "failed"
+
+
+def test_from_si_and_paper_agree_on_the_leb_default() -> None:
+    """from_si's LEB default was the penalty form (rigid_joints=False), paper's the exact
+    rigid joints: both are now the exact form, which gives the LEB onset."""
+    p = TrainParameters.from_si(n_cars=16, model="LEB")
+    assert p.rigid_joints and p == TrainParameters.paper("LEB")
+    assert not TrainParameters.from_si(n_cars=16, model="LTB").rigid_joints
+    assert not TrainParameters.from_si(n_cars=16, model="LEB", rigid_joints=False).rigid_joints
+    cs = critical_speed(p, 20.0)
+    assert (cs.kind, cs.mode, cs.flag) == ("flutter", 1, 0)
+    assert cs.u == pytest.approx(U_LEB, abs=1e-7)
 
 
 # ---------------------------------------------------------------- 2. a failed search
@@ -236,6 +255,25 @@ def test_the_guard_still_rejects_a_later_onset() -> None:
           "onset_frequency": np.array([omega])}
     assert guards.onset_flags(parts, cs, 15.0).tolist() == [
         SolverFlag.ONSET_INCONSISTENT | SolverFlag.STABILITY_INVALID]
+
+
+# ---------------------------------------------------------------- 4. stacking
+def test_stacking_mixed_scalars_raises() -> None:
+    """An eps = 1 and an eps = 0 train stacked used to give 9.04 for both (the first's eps)."""
+    p = TrainParameters.paper("LTB")
+    q = p.replace(eps=0.0)
+    assert critical_speed(p, 15.0).u != critical_speed(q, 15.0).u
+    with pytest.raises(ParameterError, match=r"member 1 .*eps"):
+        TrainBatch.stack([p, q])
+    with pytest.raises(ParameterError, match="beta"):
+        TrainBatch.stack([p, p, p.replace(beta=0.5)])
+    with pytest.raises(ParameterError, match="rigid_joints"):
+        TrainBatch.stack([TrainParameters.paper("LEB"), _leb_penalty()])
+    with pytest.raises(ParameterError, match="no members"):
+        TrainBatch.stack([])
+    # per-car fields may differ: that is what a batch is for
+    batch = TrainBatch.stack([p, p.replace(k_f=p.k_f * 0.5)])
+    assert batch.size == 2 and batch.k_f[1, 0] == 0.5 * p.k_f[0]
 
 
 # ---------------------------------------------------------------- 5. relative accuracy

@@ -69,7 +69,9 @@ def _members() -> list[TrainParameters]:
     out += [_distributed(rng, k, 0.4) for k in ("kfkb", "m") for _ in range(4)]
     out += [_close(*c) for c in _CLOSE]
     out += [_local(15, k_f=0.0, k_b=0.0), _local(4, k_f=0.0, k_b=0.0),
-            _local(4, mass=2.0, inertia=2.0), PAPER.replace(eps=0.0), _damped(0.1)]
+            _local(4, mass=2.0, inertia=2.0), PAPER, _damped(0.1)]
+    # PAPER was PAPER.replace(eps=0.0), but TrainBatch.stack took the first member's eps = 1
+    # for it: it always was the paper's train (issue 12 item 4; stack now refuses the mix)
     return out
 
 

@@ -29,6 +29,7 @@ Everything outside the model files asks the model (``pipeline.model.model_of(par
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -39,8 +40,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pipeline.codes import FloatArray
+from pipeline.model.parameters import ParameterError
 
 _EMPTY: Mapping[str, Any] = MappingProxyType({})
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Shared values equal (NaN equal to NaN)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return bool(a == b)
 
 
 class Parameters(Protocol):
@@ -98,20 +107,41 @@ class TrainBatch(Generic[P]):
 
     @classmethod
     def stack(cls, members: Sequence[P]) -> TrainBatch[P]:
-        """The batch of ``members`` (scalars and options from the first).
+        """The batch of ``members``, which must share their scalars and options.
 
         Parameters
         ----------
         members : sequence of Parameters
-            Parameters of one model with the same number of sites.
+            Parameters of one model with the same number of sites and the same scalars
+            (eps, beta, ...), options (model, rigid joints) and SI scales.
 
         Returns
         -------
         TrainBatch
-            Per-site and per-coupler fields stacked along a leading axis.
+            Per-site and per-coupler fields stacked along a leading axis; the scalars and
+            options those of every member (the batch keeps one copy).
+
+        Raises
+        ------
+        ParameterError
+            When ``members`` is empty, or a member's shared fields differ from the first's
+            (the batch would silently give every member the first one's).
         """
+        if not members:
+            raise ParameterError("TrainBatch.stack: no members")
         first = members[0]
         fields = first.SITE_FIELDS + first.COUPLER_FIELDS
+        shared = {k: v for k, v in first.as_dict().items() if k not in fields}
+        for i, p in enumerate(members[1:], start=1):
+            other = p.as_dict()
+            bad = sorted(k for k, v in shared.items() if not _same(v, other.get(k)))
+            bad += sorted(k for k in other if k not in shared and k not in fields)
+            if bad:
+                raise ParameterError(
+                    f"TrainBatch.stack: member {i} differs from member 0 in the shared "
+                    f"field(s) {', '.join(bad)} (" + "; ".join(
+                        f"{k}: {shared.get(k)!r} vs {other.get(k)!r}" for k in bad[:3])
+                    + "); a batch holds one value of each: stack trains that share them")
         return cls(first, {k: np.stack([getattr(p, k) for p in members]) for k in fields})
 
     @property

@@ -385,14 +385,18 @@ class TrainParameters:
         f_n: float = 1.0,
         f_t: float = 0.8,
         eps: float = 1.0,
-        rigid_joints: bool = False,
+        rigid_joints: bool | None = None,
     ) -> TrainParameters:
         """Build from SI values (m, kg, N/m, N m/rad, N s/m, N m s/rad; densities kg/m^3).
 
         Defaults are Table 1 of the paper. ``k_eta`` defaults to 9800 N/m for LTB and the
         paper's penalty 1e15 N/m for LEB; ``car_mass`` to rho_car pi a^2 times the car length;
-        ``car_inertia`` to the solid cylinder (0 for LEB); ``k_ref`` (k0) to the mean of k_f.
+        ``car_inertia`` to the solid cylinder (0 for LEB); ``k_ref`` (k0) to the mean of k_f;
+        ``rigid_joints`` to the preset's, as :meth:`paper` (exact rigid joints for LEB, the
+        shear spring for LTB).
         """
+        if rigid_joints is None:
+            rigid_joints = _variant(model).rigid_joints
         n = int(n_cars)
         if n < 2:
             raise ParameterError(f"n_cars: must be >= 2, got {n}")
