@@ -174,6 +174,12 @@ def _cmd_info(args: argparse.Namespace) -> int:
         f"{info['realizations_done']}/{info['realizations']} realizations, "
         f"{info['points_done']}/{info['points']} reference tasks: {state}",
     ]
+    failed = info.get("realizations_failed")
+    if failed:
+        lines.append(f"failed      {failed} realization{'s' if failed != 1 else ''} without a "
+                     "valid critical speed (search failed or rejected by the guards; "
+                     "instability_kind 3 = failed, not stable): left out of every u_cr "
+                     "statistic")
     stop = info.get("stopping") or []
     if stop:
         rule = info["study"].get("stopping") or {}

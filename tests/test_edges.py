@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 from functools import cache
@@ -23,7 +24,8 @@ import xarray as xr
 from _failing_store import FAILED_MEMBER, failing_store
 from scipy.linalg import block_diag
 
-from pipeline import results, summarize
+from pipeline import convergence, results, summarize
+from pipeline.cli import main as cli_main
 from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics.search import SearchOptions, search_parts
 from pipeline.dynamics.stability import critical_speed, critical_speeds_batch
@@ -37,7 +39,7 @@ from pipeline.model import (
     solver_parts,
 )
 from pipeline.report import build_report, fig_critical_speed
-from pipeline.study import guards, resolve_study
+from pipeline.study import guards, resolve_study, store_info
 from pipeline.study.disorder import member_parameters
 from pipeline.study.kernel import BlockTask, compute_block
 from pipeline.study.verify import verify_store
@@ -180,6 +182,49 @@ def test_a_store_shows_a_failed_search_as_failed(tmp_path: Path,
     page = (tmp_path / "report" / "index.html").read_text()
     assert out.ok and "1 of them have no valid critical speed (failed" in page
     assert verify_store(store, sample=2, seed=1).ok
+
+
+def test_every_statistic_counts_a_failed_search_alike(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """convergence, the stopping rule and summarize count the same realizations: the failed
+    one in none of the critical-speed statistics (convergence and the stopping monitor
+    used to count it as stable: P(unstable) = 5/6 against summarize's 5/5)."""
+    rule = {"statistic": "unstable_probability", "target": 1e-9, "check_every": 6}
+    store = failing_store(tmp_path, monkeypatch, stopping=rule)
+    with xr.open_zarr(store, consolidated=False) as ds:
+        s = summarize(ds).compute()
+        assert int(s["critical_speed_n_failed"]) == 1
+        assert int(s["instability_count"].sel(instability_kind="failed").sum()) == 1
+        assert float(s["instability_fraction"].sum()) == pytest.approx(1.0)
+        for name in ("unstable_probability", "below_ordered_probability",
+                     "critical_speed_mean"):
+            est = convergence(ds, name)["estimate"].dropna("n")
+            assert est.sizes["n"] == 5  # the failed one is not one of the n realizations
+            assert float(est.isel(n=-1)) == pytest.approx(float(s[name]), rel=1e-12)
+        est = convergence(ds, "unstable_probability")["estimate"].dropna("n")
+        assert float(est.isel(n=-1)) == 1.0
+        # the stopping rule's estimate at its last checkpoint (n = 6) is summarize's
+        assert int(ds["stopping_realizations"].values.reshape(-1)[0]) == 6
+        assert float(ds["stopping_estimate"].values.reshape(-1)[0]) == 1.0
+        old = ds.load().copy(deep=True)
+    # an older store's failure (instability_kind 0, solver_flag bit 2) is failed too
+    old["instability_kind"].values[FAILED_MEMBER] = 0
+    s = summarize(old)
+    assert int(s["instability_count"].sel(instability_kind="failed").sum()) == 1
+    assert int(s["instability_count"].sel(instability_kind="none").sum()) == 0
+
+
+def test_pipeline_info_shows_the_failed_realization(tmp_path: Path,
+                                                    monkeypatch: pytest.MonkeyPatch,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    store = failing_store(tmp_path, monkeypatch)
+    assert store_info(store)["realizations_failed"] == 1
+    assert cli_main(["info", str(store)]) == 0
+    out = capsys.readouterr().out
+    assert "failed      1 realization without a valid critical speed" in out
+    assert "not stable" in out
+    assert cli_main(["info", "--json", str(store)]) == 0
+    assert json.loads(capsys.readouterr().out)["realizations_failed"] == 1
 
 
 # ---------------------------------------------------------------- 3. the onset guard

@@ -15,6 +15,8 @@ def convergence(ds: xr.Dataset, statistic: str, *, confidence: float = CONFIDENC
                 ) -> xr.Dataset:
     """Running Monte Carlo estimate of a statistic with its confidence interval against the
     number of completed realizations ``n`` (1..R, in realization order; NaN past the last one).
+    A critical-speed statistic counts, as ``summarize`` and the stopping rule do, only the
+    realizations with a valid critical speed (a failed search is neither stable nor unstable).
 
     Means use the Student-t interval, probabilities the Wilson interval. Computed eagerly (a
     running estimate is sequential in n).
@@ -41,7 +43,7 @@ def convergence(ds: xr.Dataset, statistic: str, *, confidence: float = CONFIDENC
         For an unknown statistic or one whose variables the store lacks.
     """
     stat = declaration(statistic)
-    done = completed(ds)
+    done = stat.counted(ds, completed(ds))  # a failed search: not counted, as in summarize
     x, done = xr.broadcast(stat.compute(ds, n_cars(ds)), done)
     r = ds.sizes["realization"]
     res = xr.apply_ufunc(

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike
 
 from pipeline.model import Scales, TrainParameters
 from pipeline.stats import StatisticError
+from pipeline.stats import speed_valid as stats_speed_valid
 
 
 def sweep_dims(ds: xr.Dataset) -> tuple[str, ...]:
@@ -68,10 +69,10 @@ def used_realizations(ds: xr.Dataset) -> xr.DataArray | None:
 
 
 def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
-    """Completed realizations whose critical-speed search did not fail (solver_flag bit 2)."""
-    if "solver_flag" not in ds:
-        return done
-    return done & ((ds["solver_flag"].astype(int) & 2) == 0)
+    """Completed realizations whose critical-speed search did not fail (solver_flag bit 2),
+    as every critical-speed statistic counts them (:func:`pipeline.stats.speed_valid`)."""
+    out: xr.DataArray = stats_speed_valid(ds, done)
+    return out
 
 
 def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[str, int | None]:

@@ -220,6 +220,7 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArra
               confidence: float, ci_method: CIMethod, cars: int | None) -> None:
     """The train-level statistics (over the realizations whose critical-speed search
     succeeded), u_cr's censored quantiles, the ordered train's u_cr and the onset counts."""
+    completed_ = done
     done = speed_valid(ds, done)
     n = done.sum("realization")
     speed = [s for s in STATISTICS.values()
@@ -235,6 +236,9 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArra
         q, "1", "quantiles of u_cr, stable realizations counted as +inf (inf: > u_max)")
     out["critical_speed_n_valid"] = _attrs(n, "1", "completed realizations whose critical "
                                            "speed search succeeded (used for u_cr statistics)")
+    out["critical_speed_n_failed"] = _attrs(
+        (completed_ & ~done).sum("realization"), "1", "completed realizations without a valid "
+        "critical speed (search failed or rejected by the guards; in no u_cr statistic)")
     for stat in speed:
         if stat.kind == "proportion":
             _probability(out, stat, stat.compute(ds, cars), done, confidence)
@@ -242,20 +246,25 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArra
         out["ordered_critical_speed"] = _attrs(ds["ordered_critical_speed"].astype(float), "1",
                                                "critical speed of the ordered train")
     if "instability_kind" in ds and "instability_mode" in ds:
-        kind = ds["instability_kind"]
-        mode = ds["instability_mode"]
+        # every completed realization, an invalid one as failed (mode 0) even where a store
+        # written before the 'failed' code holds 0 (stable) for it
+        invalid = completed_ & ~done
+        kind = xr.where(invalid, int(InstabilityKind.FAILED), ds["instability_kind"])
+        mode = xr.where(invalid, 0, ds["instability_mode"])
         top = int(max(int(mode.max()), 0))  # the one eager step: the onset-mode coordinate
         counts = xr.concat([
-            xr.concat([((kind == kc) & (mode == m) & done).sum("realization")
+            xr.concat([((kind == kc) & (mode == m) & completed_).sum("realization")
                        for m in range(top + 1)], dim="onset_mode")
             for kc in InstabilityKind], dim="instability_kind")
         counts = counts.assign_coords(instability_kind=[k.label for k in InstabilityKind],
                                       onset_mode=np.arange(top + 1))
-        out["instability_count"] = _attrs(counts, "1", "realizations per instability kind and "
-                                          "onset mode (mode 0: none, stable up to u_max)")
-        out["instability_fraction"] = _attrs((counts / n.where(n > 0)).astype(float), "1",
-                                             "fraction of completed realizations per kind "
-                                             "and onset mode")
+        out["instability_count"] = _attrs(counts, "1", "completed realizations per instability "
+                                          "kind and onset mode (mode 0: none, stable up to "
+                                          "u_max, or failed)")
+        n_all = completed_.sum("realization")
+        out["instability_fraction"] = _attrs((counts / n_all.where(n_all > 0)).astype(float),
+                                             "1", "fraction of completed realizations per "
+                                             "kind and onset mode")
 
 
 __all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "n_cars", "summarize"]

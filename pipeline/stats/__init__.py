@@ -26,6 +26,7 @@ from pipeline.stats.statistics import (
     STATISTICS,
     Statistic,
     StatisticError,
+    speed_valid,
     statistic,
     statistic_kind,
 )
@@ -49,6 +50,7 @@ __all__ = [
     "RunningEstimate",
     "Statistic",
     "StatisticError",
+    "speed_valid",
     "SubsetError",
     "SubsetOptions",
     "SubsetResult",

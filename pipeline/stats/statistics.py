@@ -7,6 +7,10 @@ computed from them. That one function works on numpy arrays (a block of realizat
 stopping rule's monitor) and on xarray variables (``convergence`` and ``summarize``), using
 only arithmetic, comparisons and ufuncs, which both support elementwise with the same bits.
 
+A critical-speed statistic counts only the realizations with a valid critical speed
+(:meth:`Statistic.counted`): a failed search is neither stable nor unstable, in every one of
+them alike.
+
 ``pipeline.results.summarize`` and ``convergence``, the study's stopping rule (its validation
 and its monitor) and the report's convergence panels derive from :data:`STATISTICS`; a new
 statistic is one declaration there.
@@ -20,7 +24,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from pipeline.codes import LocalizationClass
+from pipeline.codes import LocalizationClass, SolverFlag
 
 
 class StatisticError(ValueError):
@@ -76,6 +80,25 @@ class Statistic:
         """The interval's name: 'Wilson' for proportions, 'Student t' for means."""
         return "Wilson" if self.kind == "proportion" else "Student t"
 
+    def counted(self, variables: Mapping[Any, Any], done: Any) -> Any:
+        """The realizations of ``done`` this statistic counts: for a critical-speed statistic,
+        those with a valid critical speed (:func:`speed_valid`), so that a failed search is
+        never counted as stable; ``done`` itself for the others.
+
+        Parameters
+        ----------
+        variables : mapping
+            The store's variables (numpy arrays or xarray variables; a Dataset will do).
+        done : numpy.ndarray or xarray.DataArray
+            Boolean, per realization: complete.
+
+        Returns
+        -------
+        numpy.ndarray or xarray.DataArray
+            Boolean, ``done`` and valid for this statistic.
+        """
+        return speed_valid(variables, done) if self.needs == "critical_speed" else done
+
     def compute(self, variables: Mapping[Any, Any], n_cars: int | None = None) -> Any:
         """The per-realization value from ``variables`` (numpy arrays or xarray variables).
 
@@ -102,6 +125,29 @@ class Statistic:
             raise StatisticError(f"{self.name}: needs {', '.join(missing)}, which the data "
                                  "does not have")
         return self.value(variables, n_cars).astype(float)
+
+
+def speed_valid(variables: Mapping[Any, Any], done: Any) -> Any:
+    """``done`` less the realizations without a valid critical speed: solver_flag bit
+    STABILITY_INVALID (2: the search failed or the guards rejected its result; stored as
+    instability_kind 3 = failed, and as 0 by stores written before that code).
+
+    Parameters
+    ----------
+    variables : mapping
+        With ``solver_flag`` (without it every realization of ``done`` is valid).
+    done : numpy.ndarray or xarray.DataArray
+        Boolean, per realization.
+
+    Returns
+    -------
+    numpy.ndarray or xarray.DataArray
+        Boolean, the valid realizations of ``done``.
+    """
+    if "solver_flag" not in variables:
+        return done
+    return done & ((variables["solver_flag"].astype(int) & int(SolverFlag.STABILITY_INVALID))
+                   == 0)
 
 
 def _read(name: str) -> ValueFunction:
@@ -202,4 +248,4 @@ def statistic_kind(name: str) -> Kind:
 
 
 __all__ = ["CONVERGENCE_STATISTICS", "STATISTICS", "Kind", "Needs", "Statistic",
-           "StatisticError", "ValueFunction", "statistic", "statistic_kind"]
+           "StatisticError", "ValueFunction", "speed_valid", "statistic", "statistic_kind"]

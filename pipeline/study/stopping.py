@@ -35,8 +35,10 @@ def _reads(rule: StoppingRule, group: str) -> tuple[str, ...]:
 
 
 def needed_variables(rule: StoppingRule) -> tuple[str, ...]:
-    """Block variables the monitor reads: the statistic's and those of the completion test."""
-    return _reads(rule, "block") + ("frequency", "n_solves")
+    """Block variables the monitor reads: the statistic's, those of the completion test and,
+    for a critical-speed statistic, ``solver_flag`` (which realizations it counts)."""
+    counted = ("solver_flag",) if statistic(rule.statistic).needs == "critical_speed" else ()
+    return _reads(rule, "block") + ("frequency", "n_solves") + counted
 
 
 def needed_point_variables(rule: StoppingRule) -> tuple[str, ...]:
@@ -99,7 +101,8 @@ class PointMonitor:
         for name, values in self._block.items():
             a = np.asarray(arrays[name], dtype=float)
             values[start:stop] = a if col is None else a[:, col]
-        self._done[start:stop] = completed_rows(arrays)
+        # a failed search is not counted by a critical-speed statistic (as in summarize)
+        self._done[start:stop] = self.statistic.counted(arrays, completed_rows(arrays))
         self._arrived[start // self.block_size] = True
         while self._prefix_blocks < self._arrived.size and self._arrived[self._prefix_blocks]:
             self._prefix_blocks += 1

@@ -21,6 +21,7 @@ import xarray as xr
 import zarr
 
 import pipeline
+from pipeline.codes import SolverFlag
 from pipeline.study.errors import StoreError
 from pipeline.study.integrity import Damage, read_entries, scan
 from pipeline.study.kernel import SEARCH_NAME
@@ -449,6 +450,24 @@ def _study_json(state: StoreState) -> Any:
                          f"({exc}); recompute the store with --overwrite") from None
 
 
+def _failed_realizations(root: zarr.Group, block_writes: np.ndarray, used: np.ndarray,
+                         block_size: int) -> int | None:
+    """Written realizations without a valid critical speed (solver_flag bit 2; stored as
+    instability_kind 3 = failed); None without a critical speed or when unreadable."""
+    if "solver_flag" not in root or "critical_speed" not in root:
+        return None
+    try:
+        flag = np.asarray(_array(root, "solver_flag")[...]).astype(np.int64)
+    except Exception:  # a damaged chunk: the damage line says so
+        return None
+    P, nb = block_writes.shape
+    flag = flag.reshape(P, -1)
+    r = np.arange(flag.shape[1])
+    written = (block_writes[:, np.minimum(r // block_size, nb - 1)] > 0) & (
+        r[None, :] < used[:, None])
+    return int(np.count_nonzero(written & ((flag & int(SolverFlag.STABILITY_INVALID)) != 0)))
+
+
 def store_info(path: Path) -> dict[str, Any]:
     """Summary of a store: study, dims, variables, completeness, damage.
 
@@ -462,6 +481,8 @@ def store_info(path: Path) -> dict[str, Any]:
     dict
         What ``pipeline info --json`` prints. ``complete`` is False while any block is missing,
         and whenever a chunk is missing or damaged (``damage`` says what).
+        ``realizations_failed``: written realizations without a valid critical speed
+        (instability_kind 3 = failed, not stable; None without a critical-speed analysis).
     """
     state, damage = usable_state(path)
     study = _study_json(state)
@@ -520,6 +541,7 @@ def store_info(path: Path) -> dict[str, Any]:
         "blocks_done": state.blocks_done,
         "realizations": total,
         "realizations_done": done,
+        "realizations_failed": _failed_realizations(root, state.block_writes, used, bs),
         "rewritten_blocks": int(np.count_nonzero(state.block_writes > 1)),
         "complete": (done == total and state.points_done == state.point_writes.size
                      and damage.ok),
