@@ -76,8 +76,9 @@ def participation_ratio(amplitudes: ArrayLike) -> FloatArray:
     a = np.asarray(amplitudes, dtype=float)
     with np.errstate(all="ignore"):
         pr = _pr(a)
-        redo = ~np.isfinite(pr) & np.isfinite(a).all(axis=-1)
-        if np.any(redo):  # tiny or huge amplitudes (an all-zero mode stays NaN)
+        bad = ~np.isfinite(pr)
+        if np.any(bad):  # tiny or huge amplitudes (an all-zero mode stays NaN)
+            redo = bad & np.isfinite(a).all(axis=-1)  # only then: the check costs a pass
             top = np.max(np.abs(a[redo]), axis=-1, keepdims=True)
             pr[redo] = _pr(a[redo] / top)
     return pr
