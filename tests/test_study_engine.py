@@ -80,8 +80,8 @@ def test_store_schema(tmp_path: Path) -> None:
     assert ds.critical_speed_kmh.attrs["units"] == "km/h"
     kind = ds.instability_kind
     assert kind.dtype == np.int8
-    assert kind.attrs["flag_values"] == [0, 1, 2]
-    assert kind.attrs["flag_meanings"] == "none flutter divergence"
+    assert kind.attrs["flag_values"] == [0, 1, 2, 3]  # 3: failed (issue 12 item 2)
+    assert kind.attrs["flag_meanings"] == "none flutter divergence failed"
     assert ds.solver_flag.dtype == np.int8 and int(ds.solver_flag.max()) == 0
     none = kind.values == 0
     assert np.all(ds.instability_mode.values[none] == 0)
