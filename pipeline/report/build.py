@@ -262,6 +262,10 @@ def _status_html(c: dict[str, Any], flags: list[results.FlagCount] | None = None
     if c.get("blocks_planned") is not None and not c.get("stopping_points"):
         blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
     flagged = flag_text(flags or [])
+    if c.get("realizations_failed"):
+        flagged += (f" {c['realizations_failed']} realization(s) have no valid critical speed "
+                    "(failed: the search failed or the guards rejected its result; "
+                    "instability_kind 3): neither stable nor unstable in the statistics.")
     if c.get("stopping_points"):
         flagged += (f" Stopping rule: {c['stopping_stopped_early']} of {c['stopping_points']} "
                     f"grid point(s) stopped before the study's maximum, the target was met at "

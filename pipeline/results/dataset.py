@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike
 
 from pipeline.model import Scales, TrainParameters
 from pipeline.stats import StatisticError
+from pipeline.stats import speed_valid as stats_speed_valid
 
 
 def sweep_dims(ds: xr.Dataset) -> tuple[str, ...]:
@@ -113,7 +114,8 @@ def used_realizations(ds: xr.Dataset) -> xr.DataArray | None:
 
 
 def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
-    """Completed realizations whose critical-speed search did not fail (solver_flag bit 2).
+    """Completed realizations with a valid critical speed, as every critical-speed statistic
+    counts them (:func:`pipeline.stats.speed_valid`).
 
     Parameters
     ----------
@@ -125,19 +127,21 @@ def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
     Returns
     -------
     xarray.DataArray
-        ``done`` and ``solver_flag & SolverFlag.STABILITY_INVALID`` (the value 2) is 0, i.e. the
-        realization's stability values are not NaN; ``done`` itself without ``solver_flag``.
+        ``done`` and ``solver_flag & SolverFlag.STABILITY_INVALID`` (the value 2) is 0: the
+        realization's critical-speed values are not NaN for a failed search or a rejected
+        result (instability_kind 3, 'failed'); ``done`` itself without ``solver_flag``.
     """
-    if "solver_flag" not in ds:
-        return done
-    return done & ((ds["solver_flag"].astype(int) & 2) == 0)
+    out: xr.DataArray = stats_speed_valid(ds, done)
+    return out
 
 
 def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[str, int | None]:
     """Realizations done / planned, blocks done / planned from the store's ledger
     ``block_writes`` (point, block) when given (None otherwise), and how many written
-    realizations carry a solver flag. ``planned`` is the product of the realization and sweep
-    sizes (under a stopping rule: the realizations each grid point uses, see
+    realizations carry a solver flag and how many have no valid critical speed
+    (``realizations_failed``: solver_flag bit 2, stored as instability_kind 3 = failed).
+    ``planned`` is the product of the realization and sweep sizes (under a stopping rule:
+    the realizations each grid point uses, see
     :func:`used_realizations`); ``done`` counts the ledger's ``realization_done`` mask when the
     Dataset has one (written realizations, flagged or not), else :func:`completed`.
     ``stopping_points`` / ``stopping_stopped_early`` / ``stopping_target_met``: grid points
@@ -178,11 +182,15 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
         n = ds["stopping_realizations"]
         stop = {"points": int(n.size), "stopped_early": int(((n > 0) & (n < ds.sizes[
             "realization"])).sum()), "target_met": int((ds["stopping_target_met"] > 0).sum())}
+    failed = 0
+    if "solver_flag" in ds and "critical_speed" in ds:
+        failed = int((((ds["solver_flag"].astype(int) & 2) != 0) & written).sum())
     bw = None if block_writes is None else np.asarray(block_writes)
     return {
         "realizations_done": int(written.sum()),
         "realizations_planned": planned,
         "realizations_flagged": flagged,
+        "realizations_failed": failed,
         "blocks_done": None if bw is None else int(np.count_nonzero(bw)),
         "blocks_planned": None if bw is None else int(bw.size),
         "stopping_points": stop["points"],

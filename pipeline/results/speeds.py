@@ -58,8 +58,10 @@ def critical_speed_histogram(ds: xr.Dataset, point: Mapping[str, Any] | None = N
         over the bulk and ``edges`` (edge); coordinates ``category`` (labels such as
         "flutter, mode 1", "flutter, modes 8+"), ``category_kind`` and ``category_mode`` (the
         mode, ``group_from`` for the group). attrs ``n`` (completed realizations with a
-        successful search), ``stable`` (of them stable up to u_max), ``low`` / ``high`` (the
-        bulk), ``below`` / ``above`` (unstable realizations outside it), ``ordered`` (the
+        successful search), ``failed`` (completed ones without a valid critical speed:
+        instability_kind 3, left out), ``stable`` (of them stable up to u_max), ``low`` /
+        ``high`` (the bulk), ``below`` / ``above`` (unstable realizations outside it),
+        ``ordered`` (the
         ordered train's u_cr, NaN if unknown or stable), ``kmh_per_u``.
 
     Raises
@@ -71,10 +73,12 @@ def critical_speed_histogram(ds: xr.Dataset, point: Mapping[str, Any] | None = N
     d = at_point(ds, point)
     if "critical_speed" not in d:
         raise DataUnavailable("the store has no critical_speed")
-    done = speed_valid(d, completed(d)).values
-    n = int(done.sum())
+    finished = completed(d)
+    done = speed_valid(d, finished).values
+    n, failed = int(done.sum()), int((finished.values & ~done).sum())
     if n == 0:
-        raise DataUnavailable("no completed realization with a critical speed")
+        raise DataUnavailable("no completed realization with a valid critical speed"
+                              + (f" ({failed} failed)" if failed else ""))
     u = d["critical_speed"].values[done]
     kind = (d["instability_kind"].values[done] if "instability_kind" in d
             else np.full(u.size, int(InstabilityKind.FLUTTER)))
@@ -82,7 +86,8 @@ def critical_speed_histogram(ds: xr.Dataset, point: Mapping[str, Any] | None = N
     ok = np.isfinite(u)
     if not ok.any():
         raise DataUnavailable(f"none of the {n} completed realizations loses stability below "
-                              "u_max (all stable up to it)")
+                              "u_max (all stable up to it)"
+                              + (f"; {failed} failed" if failed else ""))
     u, kind, mode = u[ok], kind[ok].astype(int), np.minimum(mode[ok].astype(int), group_from)
     q1, q3 = np.percentile(u, [25, 75])
     lo = max(float(u.min()), q1 - whisker * (q3 - q1))
@@ -104,7 +109,7 @@ def critical_speed_histogram(ds: xr.Dataset, point: Mapping[str, Any] | None = N
          "edges": ("edge", edges, {"units": "1", "long_name": "bin edges"})},
         coords={"category": labels, "category_kind": ("category", [k for k, _ in cats]),
                 "category_mode": ("category", [m for _, m in cats])},
-        attrs={"n": n, "stable": int(n - u.size), "low": float(edges[0]),
+        attrs={"n": n, "failed": failed, "stable": int(n - u.size), "low": float(edges[0]),
                "high": float(edges[-1]), "below": int(np.sum(u < edges[0])),
                "above": int(np.sum(u > edges[-1])), "ordered": ordered,
                "kmh_per_u": kmh_per_u(ds)})

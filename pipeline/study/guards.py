@@ -2,9 +2,10 @@
 
 A realization that fails a check gets bits in ``solver_flag`` (documented in the variable's
 attrs, ``SOLVER_FLAG_ATTRS`` in :mod:`pipeline.study.schema`) and the values of the affected
-analysis are replaced by NaN (integers by 0), so no number that failed a check is ever
-stored as a valid result. Bit 1 (modal values invalid) and bit 2 (critical-speed values
-invalid) summarise the reasons in the higher bits.
+analysis are replaced by their invalid values (``VarSpec.invalid``): NaN, integers 0,
+``instability_kind`` 3 (failed: a realization without a valid critical speed never reads as
+stable). No number that failed a check is ever stored as a valid result. Bit 1 (modal values
+invalid) and bit 2 (critical-speed values invalid) summarise the reasons in the higher bits.
 
 The checks, all cheap next to the solves they check:
 
@@ -15,13 +16,17 @@ The checks, all cheap next to the solves they check:
   error of each stored w^2. Above :data:`CONDITION_MAX` (one support ~1e12 stiffer than the
   rest, or w^2 <= 0) the realization is ill-conditioned: its modes and its critical speed
   are both unreliable. The paper's LEB shear penalty (k_eta ~ 2.8e9) estimates 1.5e-4 and
-  passes; its onsets, though, drown in rounding and fail the next check;
+  passes; its onsets, though, drown in rounding (Re lambda of the critical pair is only known
+  to ~3e-7 once K2 u^2 is added to the penalty's 1e10 entries, against a slope of 7.5e-5 per
+  unit u: u_c to a few 1e-3) and most of them fail the next check;
 - onset consistency: at a reported onset u_c the train must be stable just below
-  (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` max(1, u_c)), with the
-  unstable eigenvalue's |Im| within :data:`ONSET_FREQUENCY_TOL` (1 + |omega_c|) of the
-  reported onset frequency (0 for divergence); "stable up to u_max" must hold at u_max and
-  at :data:`STABLE_SPOT_CHECKS` of it (spot checks, not a proof: a narrow window of
-  instability between them goes unseen);
+  (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` u_c, relative so that
+  onsets near u = 0 are checked on their own scale): at u_c + h the reported branch (the
+  eigenvalue nearest i omega_c, so that a second mode crossing just after u_c does not
+  stand in for it) must be unstable with |Im| within :data:`ONSET_FREQUENCY_TOL`
+  (1 + |omega_c|) of the reported onset frequency (0 for divergence); "stable up to u_max"
+  must hold at u_max and at :data:`STABLE_SPOT_CHECKS` of it (spot checks, not a proof: a
+  narrow window of instability between them goes unseen);
 - the search's own flags (the batched fast search returns one per realization);
 - finiteness: an unflagged realization must have finite values wherever the schema does not
   give NaN a meaning (critical speed and onset frequency of a stable realization).
@@ -45,7 +50,8 @@ Arrays = dict[str, np.ndarray]
 
 MODAL_RESIDUAL_MAX = 1e-10
 CONDITION_MAX = 1e-3
-ONSET_STEP = 1e-5
+ONSET_STEP = 1e-5  # relative: u_c +- ONSET_STEP u_c (at least ONSET_U_FLOOR)
+ONSET_U_FLOOR = 1e-9
 ONSET_FREQUENCY_TOL = 1e-3
 STABLE_RE_TOL = 1e-10  # absolute floor, as pipeline.dynamics.stability's threshold
 STABLE_RE_REL = 1e-9  # ... or relative to the largest |lambda|
@@ -64,7 +70,7 @@ _SEARCH_FLAG_MAP = {
     SearchFlag.RESIDUAL: _F.ONSET_INCONSISTENT | _F.STABILITY_INVALID,  # the critical pair's
     SearchFlag.BRACKET: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # bracket / budget spent
     SearchFlag.AMBIGUOUS: _F.MODE_AMBIGUOUS,  # mode number uncertain; u, frequency stay
-    SearchFlag.DEGENERATE: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # K0 not pos. definite
+    SearchFlag.DEGENERATE: _F.SEARCH_FAILED | _F.STABILITY_INVALID,  # no trusted u = 0 start
 }
 _SEARCH_KNOWN = int(sum(_SEARCH_FLAG_MAP))  # an int: ~ of an IntFlag stays within its bits
 
@@ -182,6 +188,7 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
     B = u.shape[0]
     bad = np.zeros(B, dtype=bool)
     todo = np.ones(B, dtype=bool) if skip is None else ~np.asarray(skip, dtype=bool)
+    todo &= kind != InstabilityKind.FAILED  # nothing to check: guard() flags it
     none = kind == InstabilityKind.NONE
     with np.errstate(all="ignore"):
         onset = todo & ~none & np.isfinite(u)
@@ -189,16 +196,19 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
         bad |= todo & ~none & ~np.isfinite(u)
         if np.any(onset):
             idx = np.flatnonzero(onset)
-            h = ONSET_STEP * np.maximum(1.0, u[idx])
+            h = ONSET_STEP * np.maximum(ONSET_U_FLOOR, u[idx])
             sub = _subset(parts, idx)
             lo, _ = state_eig(sub, u[idx] - h, vectors=False)
             hi, _ = state_eig(sub, u[idx] + h, vectors=False)
             re_lo = lo.real.max(axis=-1)
-            j = np.argmax(hi.real, axis=-1)
-            top = hi[np.arange(idx.size), j]
             want = np.where(kind[idx] == InstabilityKind.DIVERGENCE, 0.0, freq[idx])
-            ok = ((top.real > 0) & (re_lo < 0.5 * top.real)
-                  & (np.abs(np.abs(top.imag) - want)
+            # the reported branch: the eigenvalue at u_c + h nearest the reported one (0 +
+            # i omega_c), not the one with the largest real part, which may be a second
+            # mode crossing between u_c and u_c + h
+            j = np.argmin(np.abs(hi.real) + np.abs(np.abs(hi.imag) - want[:, None]), axis=-1)
+            branch = hi[np.arange(idx.size), j]
+            ok = ((branch.real > 0) & (re_lo < 0.5 * branch.real)
+                  & (np.abs(np.abs(branch.imag) - want)
                      <= ONSET_FREQUENCY_TOL * (1.0 + np.abs(want))))
             bad[idx] |= ~ok
         if np.any(stable):  # spot checks: a search can miss a window only between them
@@ -233,8 +243,9 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
     B = size
     bits = np.zeros(B, dtype=np.int8)
     stable = None
-    if "instability_kind" in out:
-        stable = np.asarray(out["instability_kind"]) == InstabilityKind.NONE
+    if "instability_kind" in out:  # NaN means stable; a failed search's NaN is flagged already
+        stable = np.isin(np.asarray(out["instability_kind"]),
+                         (InstabilityKind.NONE, InstabilityKind.FAILED))
     for summary, names in INVALIDATED.items():
         for name in names:
             if name not in out:
@@ -256,7 +267,8 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
 
 
 def invalidate(out: Arrays, flag: np.ndarray) -> Arrays:
-    """Fill values (NaN for floats, 0 for integers) where each realization's flag says.
+    """Invalid values (NaN for floats, 0 for integers, 3 for ``instability_kind``) where each
+    realization's flag says.
 
     Parameters
     ----------
@@ -278,13 +290,14 @@ def invalidate(out: Arrays, flag: np.ndarray) -> Arrays:
             if name not in out:
                 continue
             arr = np.array(out[name], copy=True)
-            arr[mask] = VARIABLES[name].fill
+            arr[mask] = VARIABLES[name].invalid
             out[name] = arr
     return out
 
 
 def guard(out: Arrays, flag: np.ndarray) -> Arrays:
-    """Add the finiteness bits, invalidate what the flags say and store ``solver_flag``.
+    """Add the finiteness bits and those of a failed search (``instability_kind`` 3),
+    invalidate what the flags say and store ``solver_flag``.
 
     Parameters
     ----------
@@ -299,6 +312,9 @@ def guard(out: Arrays, flag: np.ndarray) -> Arrays:
         ``out`` with invalid values replaced and ``solver_flag`` added.
     """
     flag = flag | nonfinite_flags(out, flag.shape[0])
+    if "instability_kind" in out:  # a failed search is always flagged as one
+        failed = np.asarray(out["instability_kind"]) == InstabilityKind.FAILED
+        flag = flag | _flags(failed, _F.SEARCH_FAILED | _F.STABILITY_INVALID)
     out = invalidate(out, flag)
     out["solver_flag"] = flag.astype(np.int8)
     return out
@@ -310,6 +326,7 @@ __all__ = [
     "MODAL_VARIABLES",
     "ONSET_FREQUENCY_TOL",
     "ONSET_STEP",
+    "ONSET_U_FLOOR",
     "STABILITY_VARIABLES",
     "STABLE_RE_REL",
     "STABLE_RE_TOL",

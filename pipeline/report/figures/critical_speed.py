@@ -88,8 +88,11 @@ def fig_critical_speed(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> di
         outside = (f"not shown: {' and '.join(parts)} (all u_cr within "
                    f"[{u_all[0]:.2f}, {u_all[-1]:.2f}])")
     a0.set_ylabel(f"realizations per bin ({np.diff(edges)[0]:.3g} wide)")
+    failed = int(data.attrs.get("failed", 0))
     a0.set_title(f"u_cr of {n} realizations" + (f"; {stable} stable up to u_max" if stable
-                                                 else "") + (f"\n{outside}" if outside else ""),
+                                                 else "")
+                 + (f"; {failed} failed (left out)" if failed else "")
+                 + (f"\n{outside}" if outside else ""),
                  fontsize=9, loc="left")
     xs = data["u"].values
     y = np.arange(1, xs.size + 1) / n
