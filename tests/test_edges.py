@@ -218,7 +218,7 @@ def test_a_store_shows_a_failed_search_as_failed(tmp_path: Path,
         assert float(s["unstable_probability"]) == 1.0  # 5 of 5, not 5 of 6
         c = results.completion(ds)
         assert c["realizations_failed"] == 1
-        fig = fig_critical_speed(ds)
+        fig = fig_critical_speed(results.critical_speed_histogram(ds))
         assert fig["failed"] == 1 and fig["n"] == 5
         assert "1 failed" in fig["axes"][0].get_title(loc="left")
         plt.close("all")

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pipeline.codes import FloatArray
+from pipeline.model.scales import PAPER_SCALES, Scales
 
 __all__ = [
     "DESCRIPTIONS",
@@ -65,43 +66,6 @@ def _variant(model: str) -> TrainVariant:
 class ParameterError(ValueError):
     """A train parameter is missing, has the wrong shape, or lies outside its allowed range."""
 
-
-@dataclass(frozen=True)
-class Scales:
-    """Reference quantities of the dimensionless form (SI units)."""
-
-    car_radius: float = 1.77  # a, m
-    k_ref: float = 353_000.0  # k0, N/m
-    mass_per_length: float = 151.6 * math.pi * 1.77**2  # m0 = rho_car * pi a^2, kg/m
-
-    @property
-    def speed(self) -> float:
-        """U per unit u, in m/s."""
-        return math.sqrt(self.k_ref * self.car_radius / self.mass_per_length)
-
-    @property
-    def time(self) -> float:
-        """Seconds per unit dimensionless time."""
-        return math.sqrt(self.mass_per_length * self.car_radius / self.k_ref)
-
-    def u_to_ms(self, u: ArrayLike) -> Any:
-        """Dimensionless flow speed u to the train speed U in m/s."""
-        return np.asarray(u, dtype=float) * self.speed
-
-    def u_to_kmh(self, u: ArrayLike) -> Any:
-        """Dimensionless flow speed u to the train speed U in km/h."""
-        return np.asarray(u, dtype=float) * self.speed * 3.6
-
-    def ms_to_u(self, speed_ms: ArrayLike) -> Any:
-        """Train speed in m/s to the dimensionless u."""
-        return np.asarray(speed_ms, dtype=float) / self.speed
-
-    def omega_to_hz(self, omega: ArrayLike) -> Any:
-        """Dimensionless circular frequency to Hz."""
-        return np.asarray(omega, dtype=float) / (2 * math.pi * self.time)
-
-
-PAPER_SCALES = Scales()
 
 # (name, where, lower bound, lower inclusive, upper bound, description)
 _CAR_FIELDS = ("half_length", "mass", "inertia", "k_f", "k_b", "c_f", "c_b")

@@ -263,7 +263,7 @@ def _status_html(c: dict[str, Any], flags: list[results.FlagCount] | None = None
         blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
     flagged = flag_text(flags or [])
     if c.get("realizations_failed"):
-        flagged += (f" {c['realizations_failed']} realization(s) have no valid critical speed "
+        flagged += (f" {c['realizations_failed']} of them have no valid critical speed "
                     "(failed: the search failed or the guards rejected its result; "
                     "instability_kind 3): neither stable nor unstable in the statistics.")
     if c.get("stopping_points"):

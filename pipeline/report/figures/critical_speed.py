@@ -43,7 +43,8 @@ def fig_critical_speed(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> di
     Returns
     -------
     dict
-        ``axes``, ``ordered_lines``, ``ecdf``, ``categories``, ``n``, ``outside`` (the note,
+        ``axes``, ``ordered_lines``, ``ecdf``, ``categories``, ``n``, ``failed`` (completed
+        without a valid critical speed), ``outside`` (the note,
         "" when every value is in the bulk).
     """
     a0, a1 = axes_list(ax, 2, ncols=2, figsize=(11.0, 3.9))
@@ -105,7 +106,7 @@ def fig_critical_speed(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> di
         a1.set_title(f"P(u_cr < ordered) = {below_ord:.2f}", fontsize=9, loc="left")
     a1.legend(fontsize=7, loc="lower right")
     return {"axes": [a0, a1], "ordered_lines": lines, "ecdf": ecdf, "categories": cats,
-            "n": n, "outside": outside}
+            "n": n, "failed": failed, "outside": outside}
 
 
 def _caption(ctx: FigureContext) -> str:
