@@ -131,6 +131,17 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.study.engine import plural
 
     rs = _load_study(args.study)
+    re = rs.study.rare_event
+    if re is not None:
+        from pipeline.study.rare_engine import subset_options
+
+        o = subset_options(rs)
+        print(f"{rs.name}: valid rare-event study; P[u_cr < {o.threshold:.6g}] by subset "
+              f"simulation in {o.dim} standard-normal variables: p0 = {o.p0}, "
+              f"{o.samples_per_level} samples per level, at most {o.max_levels} levels, "
+              f"proposal {o.proposal}, blocks of {rs.block_size}, study hash "
+              f"{rs.study_hash[:12]}")
+        return EXIT_OK
     an = rs.study.analyses
     parts = [name for name in ("modal", "critical_speed", "loci") if getattr(an, name)]
     sweep = " x ".join(f"{d}[{len(v)}]" for d, v in zip(rs.sweep_dims, rs.sweep_values,
@@ -152,9 +163,14 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_info(args: argparse.Namespace) -> int:
     from pipeline.study import store_info
     from pipeline.study.lock import lock_holder
+    from pipeline.study.rare_store import format_rare_info, is_rare_store, rare_info
 
-    info = store_info(args.store)
+    rare = is_rare_store(args.store)
+    info = rare_info(args.store) if rare else store_info(args.store)
     info["running_pid"] = lock_holder(args.store)
+    if rare:
+        print(json.dumps(info, indent=2, default=str) if args.json else format_rare_info(info))
+        return EXIT_OK
     if args.json:
         print(json.dumps(info, indent=2, default=str))
         return EXIT_OK

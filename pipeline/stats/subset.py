@@ -153,7 +153,7 @@ class SubsetSampler:
         self.options = options
         self._levels: list[_Level] = []
         self._status = RUNNING
-        self._lam = options.initial_scale if options.proposal == "adaptive" else 1.0
+        self._lam = options.initial_scale if options.proposal != "unit" else 1.0
         self._round = 0
         self._pending: _Round | None = None
         n, d, na = options.samples_per_level, options.dim, options.n_aux
@@ -258,7 +258,7 @@ class SubsetSampler:
             n_ok = int(np.count_nonzero(ok))
             lv.accepted += n_ok
             lv.proposed += ar.size
-            if o.proposal == "adaptive":
+            if o.proposal != "unit":
                 rate = n_ok / ar.size
                 lam = math.log(self._lam) + (rate - o.target_acceptance) / math.sqrt(self._round)
                 self._lam = min(_LAMBDA_MAX, max(_LAMBDA_MIN, math.exp(lam)))
@@ -288,6 +288,12 @@ class SubsetSampler:
             g = _rng(o, (lv.index, int(c), s))
             eps[j] = g.standard_normal(d)
             u[j] = g.random(d)
+        if o.proposal == "acs":
+            # conditional sampling: z' = sqrt(1 - s^2) z + s eps leaves N(0, 1) invariant, so
+            # every component moves and only the level's event can reject
+            s_acs = np.minimum(1.0, self._lam * lv.sigma_hat)
+            cand = np.sqrt(1.0 - s_acs * s_acs) * cur + s_acs * eps
+            return _Round(z=cand, rows=rows, active_rows=rows)
         sigma = np.minimum(1.0, self._lam * lv.sigma_hat) if o.proposal == "adaptive" else 1.0
         cand = cur + sigma * eps
         # component-wise Metropolis on the standard-normal density: accept w.p. phi(c)/phi(z)

@@ -56,7 +56,7 @@ class SubsetError(ValueError):
     """Invalid options, arrays or use of the ask/tell protocol of a subset simulation."""
 
 
-PROPOSALS = ("adaptive", "unit")
+PROPOSALS = ("adaptive", "acs", "unit")
 
 #: Keys of :meth:`SubsetSampler.to_arrays` and their per-level shapes (L levels in front).
 ARRAY_KEYS: dict[str, str] = {

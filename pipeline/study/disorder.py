@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from scipy.special import ndtr
 
 from pipeline.codes import FloatArray
 from pipeline.model import Model, Parameters, TrainBatch, model_of
@@ -57,9 +58,26 @@ def uniforms(seed: int, point: int, realizations: Sequence[int] | range, count: 
     return out
 
 
+def normal_uniforms(z: FloatArray) -> FloatArray:
+    """Phi(z), kept inside (0, 1) so that every inverse CDF stays finite.
+
+    Parameters
+    ----------
+    z : ndarray
+        Standard-normal coordinates.
+
+    Returns
+    -------
+    ndarray
+        Uniforms in [HALF_ULP, 1 - HALF_ULP].
+    """
+    u = ndtr(np.asarray(z, dtype=float))
+    return np.asarray(np.clip(u, HALF_ULP, 1.0 - HALF_ULP))
+
+
 def draw_factors(study: Study, base: Parameters, seed: int, point: int,
-                 realizations: Sequence[int] | range, fields: Sequence[str]
-                 ) -> dict[str, FloatArray]:
+                 realizations: Sequence[int] | range, fields: Sequence[str], *,
+                 normal: FloatArray | None = None) -> dict[str, FloatArray]:
     """Multiplicative factors (B, N) or (B, N - 1) for every field in ``fields``.
 
     Fields without disorder at this point get factors of exactly 1.
@@ -76,6 +94,9 @@ def draw_factors(study: Study, base: Parameters, seed: int, point: int,
         Realization indices (their streams).
     fields : sequence of str
         The fields whose factors are returned.
+    normal : ndarray, shape (B, n_uniforms), optional
+        Standard-normal coordinates z of each realization (a rare-event study's samples):
+        the uniforms are then Phi(z) instead of the realization streams' draws.
 
     Returns
     -------
@@ -88,7 +109,8 @@ def draw_factors(study: Study, base: Parameters, seed: int, point: int,
     factors: dict[str, FloatArray] = {
         f: np.ones((B, n_cars - 1 if f in model.coupler_fields else n_cars)) for f in fields
     }
-    U = uniforms(seed, point, realizations, n_uniforms(study))
+    U = (uniforms(seed, point, realizations, n_uniforms(study)) if normal is None
+         else normal_uniforms(normal))
     col = 0
     for entry in study.disorder:
         if isinstance(entry, DistributedDisorder):
@@ -175,6 +197,7 @@ __all__ = [
     "member_parameters",
     "n_elements",
     "n_uniforms",
+    "normal_uniforms",
     "realization_rng",
     "uniforms",
 ]

@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -57,6 +57,9 @@ class BlockTask:
     measures: bool  # compute the pipeline.localization measures of the modes
     #: only these realizations of the block, as one batch (pipeline verify's sample)
     only: tuple[int, ...] | None = None
+    #: (B, n_uniforms) standard-normal coordinates of the rows (a rare-event study's
+    #: samples): the factors are F^-1(Phi(z)) instead of the realization streams' draws
+    normal: FloatArray | None = field(default=None, compare=False)
 
 
 @dataclass(frozen=True)
@@ -230,7 +233,8 @@ def _compute_block(task: BlockTask) -> Arrays:
     base = point.base
     reals: Sequence[int] = range(task.start, task.stop) if task.only is None else task.only
     B = len(reals)
-    factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
+    factors = draw_factors(study, base, task.seed, point.index, reals, task.fields,
+                           normal=task.normal)
     batch = disordered_batch(base, factors, B)
     mats = Matrices.of(batch)
     out: Arrays = {factor_name(f): factors[f] for f in task.fields}

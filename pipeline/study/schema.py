@@ -242,6 +242,103 @@ COORD_ATTRS: dict[str, dict[str, str]] = {
 }
 
 
+# ---- rare-event stores ([rare_event]): one subset simulation, written level by level
+_L, _LS = ("level",), ("level", "sample")
+RARE_STORE_KIND = "rare_event"  # root attr ``store_kind`` of a rare-event store
+RARE_VARIABLES: dict[str, VarSpec] = {
+    # per level (written when the level completes; NaN / 0: level not reached)
+    "level_threshold": VarSpec(_L, "float64", "1", "intermediate threshold b_k of u_cr "
+                               "(dimensionless); the last level: the event's threshold",
+                               "level", "rare_event"),
+    "level_probability": VarSpec(_L, "float64", "1", "conditional probability p_k = "
+                                 "#{u_cr < b_k} / N of the level", "level", "rare_event"),
+    "level_cov": VarSpec(_L, "float64", "1", "CoV delta_k of p_k with the chains' "
+                         "correlation (Au-Beck)", "level", "rare_event"),
+    "level_gamma": VarSpec(_L, "float64", "1", "chain-correlation factor gamma_k of the "
+                           "level (0 at level 0)", "level", "rare_event"),
+    "level_acceptance": VarSpec(_L, "float64", "1", "accepted / proposed chain moves (level "
+                                "0: NaN)", "level", "rare_event"),
+    "level_scale": VarSpec(_L, "float64", "1", "adaptive proposal scale lambda at the end "
+                           "of the level", "level", "rare_event"),
+    "level_n_below": VarSpec(_L, "int64", "1", "samples below the level's threshold",
+                             "level", "rare_event"),
+    "level_evaluations": VarSpec(_L, "int64", "1", "model evaluations (critical-speed "
+                                 "searches) of the level", "level", "rare_event"),
+    "sample_z": VarSpec(_LS + ("variable",), "float64", "1", "standard-normal coordinates z "
+                        "of the sample; its disorder is x = F^-1(Phi(z))", "level",
+                        "rare_event"),
+    "sample_critical_speed": VarSpec(_LS, "float64", "1", "critical speed u_cr of the "
+                                     "sample; nan if stable up to u_max (or invalid: "
+                                     "sample_solver_flag)", "level", "rare_event",
+                                     nan=Nan.STABLE),
+    "sample_instability_mode": VarSpec(_LS, "int16", "1", "mode that loses stability first; "
+                                       "0 = none", "level", "rare_event"),
+    "sample_solver_flag": VarSpec(_LS, "int8", "1", "solver flags of the sample (as "
+                                  "solver_flag of a plain study)", "level", "rare_event",
+                                  SOLVER_FLAG_ATTRS),
+    "sample_chain": VarSpec(_LS, "int64", "1", "chain of the sample (level 0: the sample "
+                            "index)", "level", "rare_event"),
+    "sample_step": VarSpec(_LS, "int64", "1", "position along the chain (0: the seed)",
+                           "level", "rare_event"),
+    "sample_parent": VarSpec(_LS, "int64", "1", "the chain seed's sample index in the "
+                             "previous level (level 0: -1)", "level", "rare_event"),
+    # final (written when the run stops)
+    "event_probability": VarSpec((), "float64", "1", "estimated P[u_cr < threshold] (the "
+                                 "product of the levels' p_k)", "final", "rare_event"),
+    "event_probability_ci": VarSpec(("bound",), "float64", "1", "confidence interval of "
+                                    "event_probability (lognormal, from the interval CoV)",
+                                    "final", "rare_event"),
+    "event_cov": VarSpec((), "float64", "1", "coefficient of variation of event_probability "
+                         "(Au-Beck, with the chains' correlation, levels independent)",
+                         "final", "rare_event"),
+    "event_cov_lineage": VarSpec((), "float64", "1", "CoV of event_probability from the "
+                                 "level-0 lineages (includes correlation between levels)",
+                                 "final", "rare_event"),
+    "event_cov_interval": VarSpec((), "float64", "1", "CoV the interval is built from: "
+                                  "sqrt(max(event_cov, event_cov_lineage) x fully correlated "
+                                  "CoV)", "final", "rare_event"),
+    "event_bound": VarSpec((), "float64", "1", "estimated probability of the last level's "
+                           "event, which contains the target event (the answer when the "
+                           "run did not converge)", "final", "rare_event"),
+    "event_converged": VarSpec((), "int8", "1", "1: the last level reached the threshold; "
+                               "0: stopped at max_levels (event_probability is then not an "
+                               "estimate; read event_bound)", "final", "rare_event"),
+    "event_cov_target_met": VarSpec((), "int8", "1", "1: event_cov_interval <= "
+                                    "rare_event.target_cov (0 also without a target)",
+                                    "final", "rare_event"),
+    "model_evaluations": VarSpec((), "int64", "1", "critical-speed searches of the run",
+                                 "final", "rare_event"),
+    "plain_mc_evaluations": VarSpec((), "float64", "1", "plain Monte Carlo realizations for "
+                                    "the same CoV: (1 - P) / (P event_cov_interval^2)",
+                                    "final", "rare_event"),
+    "event_disorder_mean": VarSpec(("variable",), "float64", "1", "mean disorder factor "
+                                   "1 + delta given the event (the pattern that causes "
+                                   "early flutter)", "final", "rare_event"),
+    "event_disorder_std": VarSpec(("variable",), "float64", "1", "standard deviation of the "
+                                  "disorder factor given the event", "final", "rare_event"),
+    "event_disorder_se": VarSpec(("variable",), "float64", "1", "standard error of "
+                                 "event_disorder_mean (clustered by level-0 lineage)",
+                                 "final", "rare_event"),
+    "disorder_mean": VarSpec(("variable",), "float64", "1", "unconditional mean disorder "
+                             "factor (the level-0 samples)", "final", "rare_event"),
+    "event_mode_fraction": VarSpec(("mode",), "float64", "1", "fraction of the failing "
+                                   "samples whose first unstable mode is this one",
+                                   "final", "rare_event"),
+    "ordered_critical_speed": VarSpec((), "float64", "1", "critical speed of the ordered "
+                                      "train", "final", "rare_event", nan=Nan.STABLE),
+}
+RARE_COORD_ATTRS: dict[str, dict[str, str]] = {
+    "level": {"long_name": "subset level (0: plain Monte Carlo)", "units": "1"},
+    "sample": {"long_name": "sample within the level, chain-major", "units": "1"},
+    "variable": {"long_name": "standard-normal variable: one per disordered element",
+                 "units": "1"},
+    "variable_entry": {"long_name": "index of the variable's [[disorder]] entry",
+                       "units": "1"},
+    "variable_element": {"long_name": "car (or coupler) number of the variable, 1-based",
+                         "units": "1"},
+    "bound": {"long_name": "interval bound: 0 = lower, 1 = upper", "units": "1"},
+}
+
 def factor_name(field_name: str) -> str:
     """Store variable of the disorder factors of a parameter field.
 
@@ -291,6 +388,9 @@ __all__ = [
     "SCHEMA_VERSION",
     "SOLVER_FLAG_ATTRS",
     "VARIABLES",
+    "RARE_COORD_ATTRS",
+    "RARE_STORE_KIND",
+    "RARE_VARIABLES",
     "Nan",
     "VarSpec",
     "factor_name",

@@ -36,13 +36,17 @@ class Distribution(BaseModel):
     Subclasses declare ``type: Literal["<name>"] = "<name>"`` and so register under that name
     (:data:`DISTRIBUTIONS`). ``lowest_field`` names the config field that sets the lowest
     delta (the key an error about a negative factor points at); None when the member is
-    unbounded below by nature (its ``type`` is then the key).
+    unbounded below by nature (its ``type`` is then the key). ``inverse_cdf`` says whether
+    :meth:`ppf` is the exact inverse of the CDF, so that x = F^-1(Phi(z)) maps the
+    standard-normal space onto the distribution (a rare-event study needs it); a member that
+    can only be sampled declares False.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     type: str
     lowest_field: ClassVar[str | None] = None
+    inverse_cdf: ClassVar[bool] = True
 
     @classmethod
     def __pydantic_init_subclass__(cls, **kwargs: Any) -> None:
