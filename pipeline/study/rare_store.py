@@ -22,7 +22,7 @@ import zarr
 
 import pipeline
 from pipeline.study.errors import StoreError
-from pipeline.study.resolve import ResolvedStudy
+from pipeline.study.resolve import ResolvedStudy, canonical_json
 from pipeline.study.schema import (
     RARE_COORD_ATTRS,
     RARE_STORE_KIND,
@@ -99,7 +99,8 @@ def template(rs: ResolvedStudy, threshold: float) -> xr.Dataset:
     }
     attrs = {
         "store_kind": RARE_STORE_KIND, "study_name": rs.name, "study_hash": rs.study_hash,
-        "study": rs.identity_json, "seed": rs.seed, "schema_version": SCHEMA_VERSION,
+        "study": canonical_json(rs.study.model_dump(mode="python", exclude={"run"})),
+        "seed": rs.seed, "schema_version": SCHEMA_VERSION,
         "pipeline_version": pipeline.__version__, "threshold": float(threshold),
         "p0": re.p0, "samples_per_level": re.samples_per_level, "max_levels": re.max_levels,
         "proposal": re.proposal, "confidence": re.confidence,

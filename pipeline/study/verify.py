@@ -45,6 +45,8 @@ from pipeline.study.config import StudyError, parse_study
 from pipeline.study.engine import check_workers, dask_client, results_dask, results_local
 from pipeline.study.integrity import Chunk, Damage
 from pipeline.study.kernel import BlockTask, PointTask, compute_block
+from pipeline.study.rare_store import is_rare_store
+from pipeline.study.rare_verify import RareVerifyReport, verify_rare
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, resolve
 from pipeline.study.schema import END_LABELS, SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.store import (
@@ -369,7 +371,8 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
 
 
 def verify_store(store_path: str | Path, sample: int | None = None, seed: int | None = None,
-                 *, workers: int | None = None, scheduler: str | None = None) -> VerifyReport:
+                 *, workers: int | None = None, scheduler: str | None = None
+                 ) -> VerifyReport | RareVerifyReport:
     """Check every chunk of a store and recompute ``sample`` random realizations (default 5).
 
     Parameters
@@ -403,6 +406,8 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     import time
 
     path = Path(store_path)
+    if is_rare_store(path):
+        return verify_rare(path, sample, seed)
     state = read_state(path)
     check_readable_schema(state)
     if not scheduler:

@@ -1,0 +1,140 @@
+"""``pipeline verify`` of a rare-event store: replay, recompute, compare bit for bit.
+
+Three checks: (1) the stored levels replay through the sampler (every chain state is the
+candidate its (seed, level, chain, step) stream proposes, or the previous state; thresholds,
+acceptance and counts agree); (2) the final values (estimate, interval, CoVs, the disorder
+pattern given the event, the modes) are recomputed from the stored levels and equal the stored
+ones bit for bit; (3) ``sample`` random samples are recomputed through the kernel and their
+critical speed, instability mode and solver flag equal the stored ones bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import xarray as xr
+
+from pipeline.stats.subset import SubsetSampler
+from pipeline.stats.subset_stats import SubsetError
+from pipeline.study.config import StudyError, parse_study
+from pipeline.study.errors import StoreError
+from pipeline.study.kernel import BlockTask, compute_block
+from pipeline.study.rare_engine import _ordered_u, final_values, subset_options
+from pipeline.study.rare_store import final_done, levels_done, read_levels
+from pipeline.study.resolve import ResolvedStudy, resolve
+from pipeline.study.store import open_root
+
+DEFAULT_SAMPLE = 5
+
+
+@dataclass
+class RareVerifyReport:
+    """Outcome of :func:`verify_rare`; ``ok`` is True when no problem was found."""
+
+    store: Path
+    study_name: str = ""
+    levels: int = 0
+    final: bool = False
+    sampled: list[tuple[int, int]] = field(default_factory=list)  # (level, sample)
+    seconds: float = 0.0
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def __str__(self) -> str:
+        lines = [f"verify {self.store}: {'OK' if self.ok else 'FAILED'}",
+                 f"  study       {self.study_name} (rare-event store)",
+                 f"  levels      {self.levels} replayed through the sampler",
+                 f"  final       {'recomputed bit for bit' if self.final else 'not written'}",
+                 f"  recomputed  {len(self.sampled)} samples bit for bit ("
+                 + ", ".join(f"level {k} sample {i}" for k, i in self.sampled[:10])
+                 + f") in {self.seconds:.1f} s"]
+        lines += [f"  problem     {p}" for p in self.problems]
+        return "\n".join(lines)
+
+
+def _resolve_stored(attrs: dict[str, Any]) -> ResolvedStudy:
+    try:
+        data = json.loads(attrs["study"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise StoreError(f"root attribute 'study' is missing or not JSON ({exc})") from None
+    try:
+        return resolve(parse_study(data))
+    except StudyError as exc:
+        raise StoreError(f"the study stored in the root attrs is not valid: {exc}") from None
+
+
+def verify_rare(store_path: str | Path, sample: int | None = None, seed: int | None = None
+                ) -> RareVerifyReport:
+    """Verify a rare-event store (the checks: module docstring).
+
+    Parameters
+    ----------
+    store_path : str or pathlib.Path
+        The store.
+    sample : int, optional
+        Samples recomputed through the kernel (default :data:`DEFAULT_SAMPLE`).
+    seed : int, optional
+        Fixes the random choice of samples.
+
+    Returns
+    -------
+    RareVerifyReport
+    """
+    path = Path(store_path)
+    _, attrs = open_root(path)
+    report = RareVerifyReport(path, study_name=str(attrs.get("study_name", "")))
+    rs = _resolve_stored(attrs)
+    if rs.study_hash != attrs.get("study_hash"):
+        report.problems.append("study_hash: the stored study resolves to another hash")
+        return report
+    n = levels_done(path)
+    report.levels = n
+    levels = read_levels(path, n)
+    try:
+        sampler = SubsetSampler.from_arrays(subset_options(rs), levels)
+    except SubsetError as exc:
+        report.problems.append(f"levels do not replay: {exc}")
+        return report
+    with xr.open_zarr(path, consolidated=False) as ds:
+        stored = ds.load()
+    if final_done(path) and n:
+        report.final = True
+        want = final_values(rs, sampler.result(), levels["z"][0], _ordered_u(rs))
+        for name, v in want.items():
+            got = stored[name].values
+            if name.startswith("level_"):
+                got = got[:n]
+            if not np.array_equal(np.asarray(v, dtype=got.dtype), got, equal_nan=True):
+                report.problems.append(f"{name}: stored {got!r} != recomputed {v!r}")
+    k = DEFAULT_SAMPLE if sample is None else int(sample)
+    rng = np.random.default_rng(seed)
+    n_s = levels["y"].shape[1] if n else 0
+    picks = sorted({(int(rng.integers(n)), int(rng.integers(n_s))) for _ in range(k)}
+                   ) if n and k else []
+    t0 = time.perf_counter()
+    for lev, i in picks:
+        z = levels["z"][lev][i:i + 1]
+        out = compute_block(BlockTask(rs.points[0], rs.seed, 0, 0, 1, rs.factor_fields, False,
+                                      normal=z))
+        for name, store_name in (("critical_speed", "sample_critical_speed"),
+                                 ("instability_mode", "sample_instability_mode"),
+                                 ("solver_flag", "sample_solver_flag")):
+            a = np.asarray(out[name][0])
+            b = np.asarray(stored[store_name].values[lev, i])
+            if not np.array_equal(a.astype(b.dtype), b, equal_nan=True):
+                report.problems.append(f"{store_name}[level {lev}, sample {i}]: stored {b} != "
+                                       f"recomputed {a}")
+        report.sampled.append((lev, i))
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+__all__ = ["DEFAULT_SAMPLE", "RareVerifyReport", "verify_rare"]

@@ -1,0 +1,113 @@
+"""Rare-event studies ([rare_event]): validation, the run through the engine, SIGKILL mid-level
+and resume to the identical store, block-size independence, info and verify."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import xarray as xr
+from _study_helpers import pipeline_cmd, study, subprocess_env, write_study
+
+from pipeline.study import resolve_study, run_study
+from pipeline.study.config import StudyError
+from pipeline.study.rare_store import rare_info
+
+#: 4-car LTB train, k_f = k_b uniform [0, 0.1]; 20 samples per level (2 chains), coarse search
+RARE: dict[str, Any] = study(
+    name="rare_small", seed=3, model={"preset": "LTB", "n_cars": 4},
+    disorder=[{"kind": "distributed", "properties": ["k_f", "k_b"],
+               "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
+    analyses={"critical_speed": {"u_max": 15.0, "du": 0.5}},
+    rare_event={"below": 10.5, "p0": 0.1, "samples_per_level": 20, "max_levels": 4},
+    run={"block_size": 7},
+)
+del RARE["realizations"]
+
+
+def _rare(**changes: Any) -> dict[str, Any]:
+    out = study(RARE)
+    out["rare_event"] = {**RARE["rare_event"], **changes}
+    return out
+
+
+def _load(path: Path) -> xr.Dataset:
+    with xr.open_zarr(path, consolidated=False) as ds:
+        return ds.load()
+
+
+@pytest.mark.parametrize(("changes", "key"), [
+    ({"p0": 0.7}, "rare_event.p0"),
+    ({"p0": 0.0}, "rare_event.p0"),
+    ({"samples_per_level": 5}, "rare_event.samples_per_level"),
+    ({"samples_per_level": 25}, "samples_per_level"),  # 25 x 0.1 is not an integer
+    ({"max_levels": 0}, "rare_event.max_levels"),
+    ({"below": -1.0}, "rare_event.below"),
+    ({"below": 20.0}, "rare_event.below"),  # above u_max
+    ({"below_kmh": 500.0}, "below"),  # both given
+    ({"confidence": 1.5}, "rare_event.confidence"),
+    ({"target_cov": 0.0}, "rare_event.target_cov"),
+    ({"proposal": "gibbs"}, "rare_event.proposal"),
+    ({"seeds": 3}, "rare_event.seeds"),
+])
+def test_bad_rare_event_tables_name_the_key(changes: dict[str, Any], key: str) -> None:
+    with pytest.raises(StudyError) as err:
+        resolve_study(_rare(**changes))
+    assert key in str(err.value)
+
+
+def test_rare_event_refuses_what_it_cannot_do() -> None:
+    data = study(RARE, realizations=100)
+    with pytest.raises(StudyError, match="realizations"):
+        resolve_study(data)
+    data = study(RARE, analyses={"modal": {"n_modes": 4},
+                                 "critical_speed": {"u_max": 15.0, "du": 0.5}})
+    with pytest.raises(StudyError, match="analyses.modal"):
+        resolve_study(data)
+    data = study(RARE, analyses={"modal": {"n_modes": 4}})
+    with pytest.raises(StudyError, match="critical_speed"):
+        resolve_study(data)
+
+
+def test_plain_study_identity_unchanged_by_the_rare_event_key() -> None:
+    # the study hash of a plain study must not see the new (absent) table
+    rs = resolve_study(study())
+    assert "rare_event" not in rs.identity_json
+
+
+@pytest.mark.slow
+def test_rare_run_kill_mid_level_resume_identical(tmp_path: Path) -> None:
+    ref = tmp_path / "ref.zarr"
+    summary = run_study(resolve_study(RARE), ref, workers=0, progress=False)
+    assert summary.levels_done >= 2
+    a = _load(ref)
+    assert int(a.model_evaluations) == int(a.level_evaluations.sum())
+    lo, hi = a.event_probability_ci.values
+    assert lo <= float(a.event_probability) <= hi
+    # killed in the middle of level 1 (its third round), with another block size
+    study_file = write_study(tmp_path, _rare())
+    killed = tmp_path / "killed.zarr"
+    env = {**subprocess_env(), "PIPELINE_FAULT": "kill:rare:round@3"}
+    cmd = pipeline_cmd("run", str(study_file), "--store", str(killed), "--workers", "0",
+                       "--no-progress", "--block-size", "3")
+    proc = subprocess.run(cmd, env=env, capture_output=True, timeout=600)
+    assert proc.returncode == -9, proc.stderr.decode()
+    assert rare_info(killed)["levels_done"] == 1 and not rare_info(killed)["complete"]
+    proc = subprocess.run(cmd, env=subprocess_env(), capture_output=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr.decode()
+    b = _load(killed)
+    assert a.attrs == b.attrs
+    xr.testing.assert_identical(a, b)
+    for name in a.data_vars:
+        assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
+    # info and verify understand the store
+    out = subprocess.run(pipeline_cmd("info", str(killed)), env=subprocess_env(),
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "level 1: threshold" in out.stdout
+    out = subprocess.run(pipeline_cmd("verify", str(killed), "--sample", "3"),
+                         env=subprocess_env(), capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "OK" in out.stdout
