@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 import xarray as xr
 from matplotlib.figure import Figure
@@ -28,6 +29,7 @@ from pipeline.report.tables import (
     summary_table,
 )
 from pipeline.study.errors import UsageError
+from pipeline.study.rare_store import is_rare_store
 
 
 @dataclass
@@ -49,9 +51,10 @@ class ReportResult:
 
     def __str__(self) -> str:
         c = self.completion
+        done = (c["progress"] if "progress" in c else f"{c.get('realizations_done')}/"
+                f"{c.get('realizations_planned')} realizations")
         return (f"report written to {self.html} ({len(self.figures)} figures, "
-                f"{len(self.tables)} tables; {c.get('realizations_done')}/"
-                f"{c.get('realizations_planned')} realizations)"
+                f"{len(self.tables)} tables; {done})"
                 + (f"; {len(self.failures)} figure(s) failed" if self.failures else ""))
 
 
@@ -247,6 +250,8 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     """
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
+    if is_rare_store(store_path):
+        return build_rare_report(store_path, out)
     ds, ledger = results.open_store(store_path)  # StoreError before anything is created
     _make_out(out)
     summary = results.summarize(ds).compute()
@@ -268,7 +273,7 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     ctx = FigureContext(ds, summary, results.default_point(ds), chain=chain)
     blocks: list[str] = []
     for spec in REPORT_FIGURES:
-        if not spec.applies(ctx):
+        if spec.store_kind != "study" or not spec.applies(ctx):
             continue
         title = spec.title_for(ctx)
         try:
@@ -362,4 +367,83 @@ tables/quantiles.csv.</p>
 """
 
 
-__all__ = ["ReportResult", "build_report", "study_summary_text"]
+def build_rare_report(store_path: Path, out: Path) -> ReportResult:
+    """The report of a rare-event store: the estimate, the levels, the rare-event figures.
+
+    Parameters
+    ----------
+    store_path : pathlib.Path
+        A rare-event store.
+    out : pathlib.Path
+        Output directory.
+
+    Returns
+    -------
+    ReportResult
+    """
+    ds = xr.open_zarr(store_path, consolidated=False)
+    _make_out(out)
+    n = int((ds["level_evaluations"] > 0).sum())
+    done = int(ds["model_evaluations"]) > 0
+    comp = {"complete": done, "levels_done": n,
+            "progress": f"{n} levels, {int(ds['level_evaluations'].values[:n].sum())} model "
+                        f"evaluations, {'complete' if done else 'incomplete'}"}
+    result = ReportResult(out, out / "index.html", completion=comp)
+    levels = pd.DataFrame({
+        "level": np.arange(n), "threshold": ds["level_threshold"].values[:n],
+        "conditional_probability": ds["level_probability"].values[:n],
+        "cov": ds["level_cov"].values[:n], "gamma": ds["level_gamma"].values[:n],
+        "acceptance": ds["level_acceptance"].values[:n],
+        "evaluations": ds["level_evaluations"].values[:n]})
+    path = out / "tables" / "levels.csv"
+    levels.to_csv(path, index=False)
+    result.tables["levels"] = path
+    ctx = FigureContext(ds, xr.Dataset())
+    blocks: list[str] = []
+    for spec in REPORT_FIGURES:
+        if spec.store_kind != "rare_event" or not spec.applies(ctx):
+            continue
+        title = spec.title_for(ctx)
+        try:
+            fig = _figure_of(spec.render(ctx))
+        except results.DataUnavailable as exc:
+            result.notes.append(f"{title}: not shown, {exc}.")
+            continue
+        png, png_path, svg_path = _png_svg(fig, out / "figures" / spec.key)
+        result.figures[spec.key] = png_path
+        b64 = base64.b64encode(png).decode("ascii")
+        blocks.append(f'<figure id="{spec.key}"><h2>{html.escape(title)}</h2>'
+                      f'<img alt="{html.escape(title)}" src="data:image/png;base64,{b64}">'
+                      f"<figcaption>{html.escape(spec.caption_for(ctx))}</figcaption></figure>")
+    a = ds.attrs
+    if done:
+        p, (lo, hi) = float(ds.event_probability), ds.event_probability_ci.values
+        conv = ("" if int(ds.event_converged) else " <b>Not converged</b> (max_levels): "
+                f"read the bound {float(ds.event_bound):.3g}.")
+        est = (f"<p>P[u_cr &lt; {float(a['threshold']):g}] = <b>{p:.4g}</b> "
+               f"[{float(lo):.3g}, {float(hi):.3g}] ({float(a['confidence']):.0%} interval), "
+               f"CoV {float(ds.event_cov):.3f} (Au-Beck), {float(ds.event_cov_interval):.3f} "
+               f"(interval), from {int(ds.model_evaluations)} model evaluations; plain Monte "
+               f"Carlo would need {float(ds.plain_mc_evaluations):.3g}.{conv}</p>")
+    else:
+        est = f"<p><b>Incomplete</b>: {n} levels done; run the study again to resume.</p>"
+    notes = "".join(f"<li>{html.escape(x)}</li>" for x in result.notes)
+    result.html.write_text(f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><link rel="icon" href="data:,">
+<title>Report: {html.escape(str(a.get("study_name", "")))}</title><style>{_CSS}</style></head>
+<body><h1>Rare event: {html.escape(str(a.get("study_name", "")))}</h1>
+<h2>Estimate</h2>{est}
+<h2>Levels</h2>{levels.to_html(index=False, float_format=lambda v: f"{v:.4g}")}
+{"<ul class='notes'>" + notes + "</ul>" if notes else ""}
+{"".join(blocks)}
+<footer>Study {html.escape(str(a.get("study_name", "")))} (hash
+{html.escape(str(a.get("study_hash", ""))[:12])}), seed {html.escape(str(a.get("seed", "")))},
+p0 = {a.get("p0")}, {a.get("samples_per_level")} samples per level, proposal
+{html.escape(str(a.get("proposal", "")))}; pipeline {pipeline.__version__}. How to read it:
+docs/rare_events.md.</footer></body></html>
+""", encoding="utf-8")
+    ds.close()
+    return result
+
+
+__all__ = ["ReportResult", "build_rare_report", "build_report", "study_summary_text"]

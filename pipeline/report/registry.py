@@ -71,6 +71,8 @@ class ReportFigure:
     applies : callable
         ``applies(ctx)``: False when the figure is not part of this store's report at all
         (no note; e.g. sweep maps of a store without a sweep).
+    store_kind : str
+        The stores whose report has the figure: "study" (plain studies) or "rare_event".
     """
 
     key: str
@@ -80,6 +82,7 @@ class ReportFigure:
     draw: Callable[[Any], dict[str, Any]]
     needs: tuple[str, ...] = ()
     applies: Callable[[FigureContext], bool] = _always
+    store_kind: str = "study"
 
     def title_for(self, ctx: FigureContext) -> str:
         """The title in this report."""

@@ -25,6 +25,7 @@ from pipeline.results.derived import (
     convergence_panels,
     flow_mode_shapes,
     flow_speed,
+    rare_event_data,
 )
 from pipeline.results.points import at_point, completed_realizations, default_point, point_dims
 from pipeline.results.store import (
@@ -46,6 +47,7 @@ __all__ = [
     "MEASURES",
     "QUANTILES",
     "DataUnavailable",
+    "rare_event_data",
     "Ledger",
     "at_point",
     "chain_and_train",

@@ -16,6 +16,7 @@ from pipeline.report.figures import (
     localization,
     mode_shapes,
     mode_shapes_flow,
+    rare_event,
     regime_map,
     regime_map_strong,
     strong_probability,
@@ -26,6 +27,7 @@ from pipeline.report.figures.critical_speed import fig_critical_speed
 from pipeline.report.figures.infinite_chain import fig_infinite_chain
 from pipeline.report.figures.localization import fig_localization
 from pipeline.report.figures.mode_shapes import draw_train_shape, fig_mode_shapes
+from pipeline.report.figures.rare_event import fig_rare_event
 from pipeline.report.figures.regime_map import MAP_STATISTICS, fig_regime_map
 from pipeline.report.figures.regime_map_marked import fig_regime_map_marked
 from pipeline.report.figures.strong_probability import fig_strong_probability
@@ -43,6 +45,7 @@ REPORT_FIGURES: tuple[ReportFigure, ...] = (
     regime_map.FIGURE,
     regime_map_strong.FIGURE,
     infinite_chain.FIGURE,
+    rare_event.FIGURE,
 )
 
 __all__ = [
@@ -55,6 +58,7 @@ __all__ = [
     "fig_infinite_chain",
     "fig_localization",
     "fig_mode_shapes",
+    "fig_rare_event",
     "fig_regime_map",
     "fig_regime_map_marked",
     "fig_strong_probability",
