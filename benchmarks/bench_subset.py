@@ -17,7 +17,9 @@ Cases: the linear g = beta - sum(z) / sqrt(d) (P = Phi(-beta)) in d = 16, 32 at 
 the outside of a sphere g = c - |z|^2 (P = chi2.sf(c, d)) in d = 16 at 1e-6; a paraboloid
 g = 4 - z_1 + 0.1 sum_{i>1} z_i^2 in d = 16 (P = 2.31e-7 by quadrature over the chi-square law
 of the other 15 components; FORM says 3.2e-5): strongly curved, a hard case. The second table
-compares the proposals ("adaptive": Papaioannou et al. 2015 scaling, "unit": sigma = 1).
+compares the proposals ("adaptive": component-wise modified Metropolis with the Papaioannou et
+al. 2015 scaling, "acs": their adaptive conditional sampling, "unit": sigma = 1), with the
+gain over plain Monte Carlo at equal (empirical) CoV.
 """
 
 from __future__ import annotations
@@ -77,8 +79,9 @@ CASES = [
     Case("sphere", 16, 1e-6, "sphere"),
     Case("paraboloid", 16, paraboloid_probability(16), "paraboloid"),
 ]
-PROPOSAL_CASES = [Case("linear", 32, 1e-6, "linear", p) for p in ("adaptive", "unit")] + [
-    Case("sphere", 16, 1e-6, "sphere", p) for p in ("adaptive", "unit")]
+PROPOSAL_CASES = [Case("linear", 32, 1e-3, "linear", p) for p in ("adaptive", "acs")] + [
+    Case("linear", 32, 1e-6, "linear", p) for p in ("adaptive", "acs", "unit")] + [
+    Case("sphere", 16, 1e-6, "sphere", p) for p in ("adaptive", "acs", "unit")]
 
 
 def one(case: Case, seed: int, n: int) -> tuple[float, ...]:
@@ -151,13 +154,15 @@ def main() -> None:
               flush=True)
     print("\nproposals (same seeds):\n")
     print("| case | d | proposal | acceptance | mean gamma (levels >= 1) | emp CoV "
-          "| Au-Beck CoV | lineage CoV | lineages | coverage (shipped) | mean P^/P |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| Au-Beck CoV | lineage CoV | lineages | coverage (shipped) | mean P^/P "
+          "| evaluations | gain |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for c in PROPOSAL_CASES:
         r = run_case(c, args.seeds, args.samples, pool)
         print(f"| {c.name} | {c.dim} | {c.proposal} | {r['acc']:.2f} | {r['gamma']:.2f} | "
               f"{r['emp_cov']:.3f} | {r['ab_cov']:.3f} | {r['lin_cov']:.3f} | "
-              f"{r['lineages']:.0f} | {r['cover']:.2f} | {r['mean/P']:.3f} |", flush=True)
+              f"{r['lineages']:.0f} | {r['cover']:.2f} | {r['mean/P']:.3f} | "
+              f"{r['evals']:.0f} | {r['mc_evals'] / r['evals']:.1f} |", flush=True)
     if pool:
         pool.shutdown()
     print(f"\n{time.perf_counter() - t0:.0f} s")
