@@ -33,7 +33,13 @@ sigma_j = 1 throughout (Au & Beck's fixed spread). At 1e-6 (N = 2000, 100 seeds,
 and sphere d = 16; benchmarks/bench_subset.py) the adaptive spread keeps the acceptance at
 0.41-0.43 where the unit one falls to 0.27-0.33 (0.1 at the deepest levels), the chain
 correlation gamma at 1.9-2.1 instead of 2.6-3.1, and the empirical CoV at 0.33-0.35 instead
-of 0.40-0.42, for the same evaluations: it is the default.
+of 0.40-0.42, for the same evaluations: it is the default. ``"acs"``: adaptive conditional
+sampling (Papaioannou et al. 2015): the candidate z' = sqrt(1 - s_j^2) z_j + s_j eps_j with
+s_j = min(1, lambda sigma_hat_j) (same adaptation) leaves N(0, I) invariant, so every
+component moves and only the level's event rejects (the component draws u are still taken,
+so the streams stay those of the other proposals). On the linear d = 32 case at 1e-3 (N = 1000,
+40 seeds) it gave gamma 1.8 against 2.0 and an empirical CoV of 0.22 against 0.26 for the same
+evaluations; the rare-event studies use it.
 
 Random numbers. Level 0 sample i draws ``standard_normal(d)`` from
 ``Generator(PCG64(SeedSequence(seed, spawn_key=(*prefix, 0, i, 0))))``; step s of chain c at

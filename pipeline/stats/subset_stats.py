@@ -56,7 +56,7 @@ class SubsetError(ValueError):
     """Invalid options, arrays or use of the ask/tell protocol of a subset simulation."""
 
 
-PROPOSALS = ("adaptive", "acs", "unit")
+PROPOSALS = ("adaptive", "unit", "acs")
 
 #: Keys of :meth:`SubsetSampler.to_arrays` and their per-level shapes (L levels in front).
 ARRAY_KEYS: dict[str, str] = {
@@ -101,7 +101,7 @@ class SubsetOptions:
         Root of every random stream, >= 0.
     spawn_prefix : tuple of int
         Leading spawn-key entries (e.g. a grid point), so several runs can share ``seed``.
-    proposal : {"adaptive", "unit"}
+    proposal : {"adaptive", "unit", "acs"}
         Proposal spread of the component steps (see :mod:`pipeline.stats.subset`).
     target_acceptance : float
         a* of the adaptive spread, in (0, 1).

@@ -34,6 +34,7 @@ from pydantic import (
 from pipeline.model import DEFAULT_PRESET, MODELS, Model, preset_names
 from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.stats import STATISTICS
+from pipeline.study.rare_config import RareEvent, rare_event_problem, rare_sample_slots
 
 
 class StudyError(ValueError):
@@ -237,47 +238,6 @@ class StoppingRule(_Frozen):
         return self
 
 
-class RareEvent(_Frozen):
-    """``[rare_event]``: the probability that the critical speed falls below a threshold,
-    P[u_cr < below], by subset simulation in the standard-normal image of the disorder
-    (:mod:`pipeline.study.rare_engine`, docs/rare_events.md).
-
-    ``below`` is dimensionless (or ``below_kmh`` a train speed); each level has
-    ``samples_per_level`` samples and conditional probability about ``p0``; at most
-    ``max_levels`` levels (level 0 included). ``target_cov``, optional, is only checked: the
-    store records whether the estimate's CoV met it (``event_cov_target_met``).
-    ``confidence``: level of the interval. ``proposal``: the chains' move (``acs``:
-    adaptive conditional sampling, Papaioannou et al. 2015; ``adaptive``: component-wise
-    modified Metropolis with the same adaptive spread).
-    """
-
-    below: float | None = Field(default=None, gt=0, le=1000, allow_inf_nan=False)
-    below_kmh: float | None = Field(default=None, gt=0, le=100_000, allow_inf_nan=False)
-    p0: float = Field(default=0.1, ge=0.01, le=0.5)
-    samples_per_level: int = Field(default=2000, ge=10, le=1_000_000)
-    max_levels: int = Field(default=8, ge=1, le=30)
-    target_cov: float | None = Field(default=None, gt=0, le=10, allow_inf_nan=False)
-    confidence: float = Field(default=0.95, ge=0.5, lt=1)
-    proposal: Literal["acs", "adaptive"] = "acs"
-
-    @model_validator(mode="after")
-    def _check(self) -> RareEvent:
-        if (self.below is None) == (self.below_kmh is None):
-            raise ValueError("below: give exactly one of 'below' (dimensionless u, > 0) or "
-                             "'below_kmh' (km/h, > 0)")
-        n = self.samples_per_level
-        nc = n * self.p0
-        if abs(nc - round(nc)) > 1e-9 * n or round(nc) < 2:
-            raise ValueError(f"samples_per_level: {n} x p0 = {nc:g} must be an integer >= 2 "
-                             "(the chains per level); e.g. 2000 with p0 = 0.1")
-        return self
-
-    @property
-    def n_chains(self) -> int:
-        """Chains per level, samples_per_level x p0."""
-        return round(self.samples_per_level * self.p0)
-
-
 class Study(_Frozen):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]*$", max_length=128)
     description: str = ""
@@ -301,16 +261,7 @@ class Study(_Frozen):
         if "realizations" in data:
             raise ValueError("realizations: not used by a rare-event study (each level has "
                              "rare_event.samples_per_level samples); remove it")
-        rare = data["rare_event"]
-        slots = 1
-        if isinstance(rare, Mapping):
-            try:
-                n, levels = (int(rare.get("samples_per_level", 2000)),
-                             int(rare.get("max_levels", 8)))
-                slots = n * levels if n >= 1 and levels >= 1 else 1
-            except (TypeError, ValueError):
-                slots = 1  # the [rare_event] table's own checks name the key
-        return {**data, "realizations": min(max(slots, 1), 100_000_000)}
+        return {**data, "realizations": rare_sample_slots(data["rare_event"])}
 
     @model_serializer(mode="wrap")
     def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
@@ -520,9 +471,8 @@ def check_model(study: Study) -> None:
 
 
 def check_rare_event(study: Study) -> None:
-    """What a ``[rare_event]`` study needs beyond its own table: the critical-speed analysis
-    and only it, no sweep and no stopping rule, and random (distributed) disorder whose
-    distributions have an inverse CDF.
+    """What a ``[rare_event]`` study needs beyond its own table
+    (:func:`pipeline.study.rare_config.rare_event_problem`).
 
     Parameters
     ----------
@@ -534,37 +484,9 @@ def check_rare_event(study: Study) -> None:
     StudyError
         Naming the key.
     """
-    if study.rare_event is None:
-        return
-    an = study.analyses
-    if an.critical_speed is None:
-        raise StudyError("rare_event: needs [analyses.critical_speed] (the event is u_cr < "
-                         "below, searched up to its u_max)")
-    for key, given in (("modal", an.modal), ("loci", an.loci)):
-        if given is not None:
-            raise StudyError(f"analyses.{key}: a rare-event study computes only the critical "
-                             f"speed of its samples; remove [analyses.{key}]")
-    if study.sweep:
-        raise StudyError("sweep: not supported with [rare_event] (one threshold, one train); "
-                         "write one study per sweep value")
-    if study.stopping is not None:
-        raise StudyError("stopping: not used with [rare_event]; its own rare_event.target_cov "
-                         "stops the runs")
-    re, u_max = study.rare_event, an.critical_speed.u_max
-    if re.below is not None and re.below >= u_max:
-        raise StudyError(f"rare_event.below: {re.below:g} must be below "
-                         f"analyses.critical_speed.u_max = {u_max:g} (the search limit)")
-    distributed = [(i, e) for i, e in enumerate(study.disorder)
-                   if isinstance(e, DistributedDisorder)]
-    if not distributed:
-        raise StudyError("rare_event: the disorder has no distributed (random) entry, so "
-                         "nothing is random and there is no probability to estimate; add a "
-                         "[[disorder]] with kind = 'distributed'")
-    for i, entry in distributed:
-        if not entry.distribution.inverse_cdf:
-            raise StudyError(f"disorder[{i}].distribution.type: {entry.distribution.type!r} "
-                             "has no inverse CDF, which a rare-event study needs (its samples "
-                             "are x = F^-1(Phi(z))); use a distribution that has one")
+    problem = rare_event_problem(study)
+    if problem is not None:
+        raise StudyError(problem)
 
 
 def parse_study(data: Mapping[str, Any]) -> Study:

@@ -1,0 +1,119 @@
+"""The ``[rare_event]`` table of a study file and the checks of a study that has one
+(:mod:`pipeline.study.config` uses them; docs/rare_events.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+if TYPE_CHECKING:
+    from pipeline.study.config import Study
+
+
+class RareEvent(BaseModel):
+    """``[rare_event]``: the probability that the critical speed falls below a threshold,
+    P[u_cr < below], by subset simulation in the standard-normal image of the disorder
+    (:mod:`pipeline.study.rare_engine`, docs/rare_events.md).
+
+    ``below`` is dimensionless (or ``below_kmh`` a train speed); each level has
+    ``samples_per_level`` samples and conditional probability about ``p0``; at most
+    ``max_levels`` levels (level 0 included). ``target_cov``, optional, is only checked: the
+    store records whether the estimate's CoV met it (``event_cov_target_met``).
+    ``confidence``: level of the interval. ``proposal``: the chains' move (``acs``:
+    adaptive conditional sampling, Papaioannou et al. 2015; ``adaptive``: component-wise
+    modified Metropolis with the same adaptive spread).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    below: float | None = Field(default=None, gt=0, le=1000, allow_inf_nan=False)
+    below_kmh: float | None = Field(default=None, gt=0, le=100_000, allow_inf_nan=False)
+    p0: float = Field(default=0.1, ge=0.01, le=0.5)
+    samples_per_level: int = Field(default=2000, ge=10, le=1_000_000)
+    max_levels: int = Field(default=8, ge=1, le=30)
+    target_cov: float | None = Field(default=None, gt=0, le=10, allow_inf_nan=False)
+    confidence: float = Field(default=0.95, ge=0.5, lt=1)
+    proposal: Literal["acs", "adaptive"] = "acs"
+
+    @model_validator(mode="after")
+    def _check(self) -> RareEvent:
+        if (self.below is None) == (self.below_kmh is None):
+            raise ValueError("below: give exactly one of 'below' (dimensionless u, > 0) or "
+            "'below_kmh' (km/h, > 0)")
+        n = self.samples_per_level
+        nc = n * self.p0
+        if abs(nc - round(nc)) > 1e-9 * n or round(nc) < 2:
+            raise ValueError(f"samples_per_level: {n} x p0 = {nc:g} must be an integer >= 2 "
+            "(the chains per level); e.g. 2000 with p0 = 0.1")
+        return self
+
+    @property
+    def n_chains(self) -> int:
+        """Chains per level, samples_per_level x p0."""
+        return round(self.samples_per_level * self.p0)
+
+
+def rare_sample_slots(rare: Any) -> int:
+    """The ``realizations`` a rare-event study stands for: levels x samples per level (1 when
+    the table is not readable: its own checks then name the key)."""
+    if not isinstance(rare, Mapping):
+        return 1
+    try:
+        n, levels = int(rare.get("samples_per_level", 2000)), int(rare.get("max_levels", 8))
+    except (TypeError, ValueError):
+        return 1
+    return min(max(n * levels, 1), 100_000_000)
+
+
+def rare_event_problem(study: Study) -> str | None:
+    """What is wrong with a ``[rare_event]`` study beyond its own table, or None: it needs the
+    critical-speed analysis and only it, no sweep and no stopping rule, and random
+    (distributed) disorder whose distributions have an inverse CDF; ``below`` under u_max.
+
+    Parameters
+    ----------
+    study : Study
+        A validated study (None without ``[rare_event]``).
+
+    Returns
+    -------
+    str or None
+        The message, naming the key.
+    """
+    if study.rare_event is None:
+        return None
+    an = study.analyses
+    if an.critical_speed is None:
+        return ("rare_event: needs [analyses.critical_speed] (the event is u_cr < "
+            "below, searched up to its u_max)")
+    for key, given in (("modal", an.modal), ("loci", an.loci)):
+        if given is not None:
+            return (f"analyses.{key}: a rare-event study computes only the critical "
+            f"speed of its samples; remove [analyses.{key}]")
+    if study.sweep:
+        return ("sweep: not supported with [rare_event] (one threshold, one train); "
+            "write one study per sweep value")
+    if study.stopping is not None:
+        return ("stopping: not used with [rare_event] (the levels stop at rare_event.below); "
+            "remove [stopping]")
+    re, u_max = study.rare_event, an.critical_speed.u_max
+    if re.below is not None and re.below >= u_max:
+        return (f"rare_event.below: {re.below:g} must be below "
+            f"analyses.critical_speed.u_max = {u_max:g} (the search limit)")
+    distributed = [(i, e) for i, e in enumerate(study.disorder)
+                   if e.kind == "distributed"]
+    if not distributed:
+        return ("rare_event: the disorder has no distributed (random) entry, so "
+            "nothing is random and there is no probability to estimate; add a "
+            "[[disorder]] with kind = 'distributed'")
+    for i, entry in distributed:
+        if not entry.distribution.inverse_cdf:
+            return (f"disorder[{i}].distribution.type: {entry.distribution.type!r} "
+            "has no inverse CDF, which a rare-event study needs (its samples "
+            "are x = F^-1(Phi(z))); use a distribution that has one")
+    return None
+
+
+__all__ = ["RareEvent", "rare_event_problem", "rare_sample_slots"]
