@@ -12,6 +12,7 @@ import pytest
 import xarray as xr
 from _study_helpers import pipeline_cmd, study, subprocess_env, write_study
 
+from pipeline.report import build_report
 from pipeline.study import resolve_study, run_study
 from pipeline.study.config import StudyError
 from pipeline.study.rare_store import rare_info
@@ -111,3 +112,7 @@ def test_rare_run_kill_mid_level_resume_identical(tmp_path: Path) -> None:
                          env=subprocess_env(), capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "OK" in out.stdout
+    # the report has the rare-event section
+    rep = build_report(killed, tmp_path / "report")
+    assert rep.ok and "rare_event" in rep.figures
+    assert "Rare event" in rep.html.read_text()
