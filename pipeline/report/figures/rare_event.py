@@ -47,7 +47,7 @@ def fig_rare_event(data: xr.Dataset) -> dict[str, Any]:
                    label=f"estimate, {conf:.0%} interval")
         n_ev, n_mc = int(data["model_evaluations"]), float(data["plain_mc_evaluations"])
         b.set_title(f"P = {p:.3g} [{lo:.2g}, {hi:.2g}], CoV "
-                    f"{float(data['event_cov_interval']):.2f}: {n_ev} evaluations "
+                    f"{float(data['event_cov_interval']):.2f}\n{n_ev} evaluations "
                     f"(plain MC: {n_mc:.2g})", fontsize=8, loc="left")
     b.set_xlabel("level")
     b.set_ylabel("probability")
