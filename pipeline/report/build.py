@@ -5,22 +5,21 @@ from __future__ import annotations
 import base64
 import datetime as _dt
 import html
-import io
 import json
 import traceback
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 import xarray as xr
-from matplotlib.figure import Figure
 
 from pipeline import results
 from pipeline._version import __version__
-from pipeline.report._common import DPI, point_label
+from pipeline.report._common import point_label
 from pipeline.report.figures import REPORT_FIGURES
+from pipeline.report.page import CSS, ReportResult, css_width, figure_of, make_out, save_png_svg
+from pipeline.report.rare import build_rare_report
 from pipeline.report.registry import FigureContext
 from pipeline.report.tables import (
     STATISTIC_LABELS,
@@ -29,43 +28,7 @@ from pipeline.report.tables import (
     quantile_table,
     summary_table,
 )
-from pipeline.study.errors import UsageError
-
-
-@dataclass
-class ReportResult:
-    """What :func:`build_report` wrote. ``ok`` is False when a figure failed with an error
-    (figures the store cannot support are listed in ``notes`` and do not count)."""
-
-    out_dir: Path
-    html: Path
-    figures: dict[str, Path] = field(default_factory=dict)
-    tables: dict[str, Path] = field(default_factory=dict)
-    notes: list[str] = field(default_factory=list)
-    failures: list[str] = field(default_factory=list)
-    completion: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return not self.failures
-
-    def __str__(self) -> str:
-        c = self.completion
-        return (f"report written to {self.html} ({len(self.figures)} figures, "
-                f"{len(self.tables)} tables; {c.get('realizations_done')}/"
-                f"{c.get('realizations_planned')} realizations)"
-                + (f"; {len(self.failures)} figure(s) failed" if self.failures else ""))
-
-
-def _width(fig: Figure) -> int:
-    """CSS width of a figure on the page: 100 px per inch (the PNG has DPI per inch)."""
-    return int(round(fig.get_size_inches()[0] * 100))
-
-
-def _figure_of(result: dict[str, Any]) -> Figure:
-    fig = result["axes"][0].figure
-    assert isinstance(fig, Figure)
-    return fig
+from pipeline.study.rare_store import is_rare_store
 
 
 def study_summary_text(ds: xr.Dataset) -> str:
@@ -82,17 +45,6 @@ def study_summary_text(ds: xr.Dataset) -> str:
         The study as indented JSON with sorted keys.
     """
     return json.dumps(results.study_attrs(ds), indent=2, sort_keys=True)
-
-
-def _png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path]:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
-    png = buf.getvalue()
-    png_path, svg_path = stem.with_suffix(".png"), stem.with_suffix(".svg")
-    png_path.write_bytes(png)
-    fig.set_layout_engine("none")  # keep the layout the PNG got; saves re-running it for SVG
-    fig.savefig(svg_path, format="svg", dpi=DPI)  # dpi: of the rasterized (dense) layers
-    return png, png_path, svg_path
 
 
 def _cell(est: Any, lo: Any, hi: Any) -> str:
@@ -193,26 +145,6 @@ def _split_html(split: pd.DataFrame) -> str:
             f"<tbody>{rows}</tbody></table>")
 
 
-_CSS = """
-body{font-family:"Liberation Sans",Arial,sans-serif;max-width:1180px;margin:1.5em auto;
-padding:0 1em;color:#222;line-height:1.4}
-h1{font-size:1.6em;margin-bottom:.2em}h2{font-size:1.25em;margin-top:1.6em;
-border-bottom:1px solid #ccc}
-.status{padding:.6em 1em;border-radius:4px;margin:1em 0;font-weight:bold}
-.complete{background:#e6f4ea;border:1px solid #8bc79b}
-.partial{background:#fff4e0;border:1px solid #e0b060}
-table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
-td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}
-table.modes td{white-space:nowrap}table.modes th{font-weight:normal;font-size:.95em}
-th{background:#f2f2f2}td:first-child,th:first-child{text-align:left}
-figure{margin:1.2em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
-figcaption{font-size:.9em;color:#444}
-.notes li{color:#7a4b00}footer{margin-top:2.5em;font-size:.85em;color:#555;
-border-top:1px solid #ccc;padding-top:.6em}pre{font-size:.8em;background:#f7f7f7;
-padding:.6em;overflow-x:auto}
-"""
-
-
 def flag_text(flags: list[results.FlagCount]) -> str:
     """The banner's sentence on solver flags: the bits found, how many realizations carry
     each and which statistics leave them out (:func:`pipeline.results.flag_counts`).
@@ -279,25 +211,6 @@ def _status_html(c: dict[str, Any], flags: list[results.FlagCount] | None = None
             f"realizations only.{flagged}</div>")
 
 
-def _make_out(out: Path) -> None:
-    """Create the report's directories; UsageError (nothing created) if ``out`` cannot be one."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory; give a directory "
-                         "(it is created if missing)")
-    made = [p for p in reversed((out, *out.parents)) if not p.exists()]
-    try:
-        for sub in ("figures", "tables"):
-            (out / sub).mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        for p in reversed(made):
-            try:
-                p.rmdir()
-            except OSError:
-                pass
-        raise UsageError(f"--out {out}: cannot create the report directory "
-                         f"({exc.strerror or exc})") from None
-
-
 def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
                  chain: bool = True) -> ReportResult:
     """Write the report of a store: ``index.html`` (self-contained: figures embedded as base64
@@ -323,8 +236,10 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     """
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
+    if is_rare_store(store_path):
+        return build_rare_report(store_path, out)
     ds, ledger = results.open_store(store_path)  # StoreError before anything is created
-    _make_out(out)
+    make_out(out)
     summary = results.summarize(ds).compute()
     comp = results.completion(ds, None if ledger is None else ledger.block_writes)
     result = ReportResult(out, out / "index.html", completion=comp)
@@ -344,11 +259,11 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     ctx = FigureContext(ds, summary, results.default_point(ds), chain=chain)
     blocks: list[str] = []
     for spec in REPORT_FIGURES:
-        if not spec.applies(ctx):
+        if spec.store_kind != "study" or not spec.applies(ctx):
             continue
         title = spec.title_for(ctx)
         try:
-            fig = _figure_of(spec.render(ctx))
+            fig = figure_of(spec.render(ctx))
         except results.DataUnavailable as exc:  # FigureUnavailable too
             result.notes.append(f"{title}: not shown, {exc}.")
             continue
@@ -357,12 +272,12 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
             result.notes.append(f"{title}: failed ({type(exc).__name__}: {exc}).")
             traceback.print_exc()
             continue
-        png, png_path, svg_path = _png_svg(fig, out / "figures" / spec.key)
+        png, png_path, svg_path = save_png_svg(fig, out / "figures" / spec.key)
         result.figures[spec.key] = png_path
         b64 = base64.b64encode(png).decode("ascii")
         blocks.append(
             f'<figure id="{spec.key}"><h2>{html.escape(title)}</h2>'
-            f'<img alt="{html.escape(title)}" style="width:{_width(fig)}px" '
+            f'<img alt="{html.escape(title)}" style="width:{css_width(fig)}px" '
             f'src="data:image/png;base64,{b64}">'
             f"<figcaption>{html.escape(spec.caption_for(ctx))} Files: "
             f"figures/{png_path.name}, figures/{svg_path.name}.</figcaption></figure>")
@@ -418,7 +333,7 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <link rel="icon" href="data:,">
-<title>Report: {html.escape(name)}</title><style>{_CSS}</style></head>
+<title>Report: {html.escape(name)}</title><style>{CSS}</style></head>
 <body>
 <h1>Mode localization and flutter: {html.escape(name)}</h1>
 <p>{html.escape(desc)}</p>

@@ -29,6 +29,7 @@ from pipeline.results.derived import (
 )
 from pipeline.results.flags import FlagCount, exclusions, flag_counts
 from pipeline.results.points import at_point, completed_realizations, default_point, point_dims
+from pipeline.results.rare import rare_event_data
 from pipeline.results.speeds import critical_speed_histogram
 from pipeline.results.store import (
     Ledger,
@@ -52,6 +53,7 @@ __all__ = [
     "QUANTILES",
     "DataUnavailable",
     "FlagCount",
+    "rare_event_data",
     "Ledger",
     "at_point",
     "chain_and_train",

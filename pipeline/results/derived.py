@@ -40,7 +40,7 @@ class DataUnavailable(ValueError):
     """The store lacks what a derived dataset needs (the message says what)."""
 
 
-def _need(ds: xr.Dataset, *names: str) -> None:
+def need(ds: xr.Dataset, *names: str) -> None:
     missing = [n for n in names if n not in ds]
     if missing:
         raise DataUnavailable(f"the store has no {', '.join(missing)}")
@@ -122,7 +122,7 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
     """
     pt = default_point(ds) if point is None else dict(point)
     d = at_point(ds, pt)
-    _need(d, "mode_shape", "ordered_mode_shape")
+    need(d, "mode_shape", "ordered_mode_shape")
     model = store_model(ds)
     if u > 0 and not model.has_flow:
         raise DataUnavailable(f"the {model.name} model has no flow: its modes do not change "
@@ -331,7 +331,7 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
     """
     pt = default_point(ds) if point is None else dict(point)
     d = at_point(ds, pt)
-    _need(d, "frequency", "localization_factor")
+    need(d, "frequency", "localization_factor")
     inputs = _chain_inputs(ds, pt, types) if chain else None
     done = completed(d).values
     if not done.any():

@@ -30,7 +30,8 @@ from pipeline.stats.statistics import (
     statistic,
     statistic_kind,
 )
-from pipeline.stats.subset import SubsetSampler, subset_simulation
+from pipeline.stats.subset import SubsetSampler
+from pipeline.stats.subset_run import subset_simulation
 from pipeline.stats.subset_stats import ARRAY_KEYS as SUBSET_ARRAY_KEYS
 from pipeline.stats.subset_stats import (
     SubsetError,

@@ -33,7 +33,13 @@ sigma_j = 1 throughout (Au & Beck's fixed spread). At 1e-6 (N = 2000, 100 seeds,
 and sphere d = 16; benchmarks/bench_subset.py) the adaptive spread keeps the acceptance at
 0.41-0.43 where the unit one falls to 0.27-0.33 (0.1 at the deepest levels), the chain
 correlation gamma at 1.9-2.1 instead of 2.6-3.1, and the empirical CoV at 0.33-0.35 instead
-of 0.40-0.42, for the same evaluations: it is the default.
+of 0.40-0.42, for the same evaluations: it is the default. ``"acs"``: adaptive conditional
+sampling (Papaioannou et al. 2015): the candidate z' = sqrt(1 - s_j^2) z_j + s_j eps_j with
+s_j = min(1, lambda sigma_hat_j) (same adaptation) leaves N(0, I) invariant, so every
+component moves and only the level's event rejects (the component draws u are still taken,
+so the streams stay those of the other proposals). On the linear d = 32 case at 1e-3 (N = 1000,
+40 seeds) it gave gamma 1.8 against 2.0 and an empirical CoV of 0.22 against 0.26 for the same
+evaluations; the rare-event studies use it.
 
 Random numbers. Level 0 sample i draws ``standard_normal(d)`` from
 ``Generator(PCG64(SeedSequence(seed, spawn_key=(*prefix, 0, i, 0))))``; step s of chain c at
@@ -48,7 +54,7 @@ Statistics: :mod:`pipeline.stats.subset_stats` (:func:`subset_estimate` works on
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,7 +69,6 @@ from pipeline.stats.subset_stats import (
     SubsetError,
     SubsetOptions,
     SubsetResult,
-    check_int,
     subset_estimate,
 )
 
@@ -153,7 +158,7 @@ class SubsetSampler:
         self.options = options
         self._levels: list[_Level] = []
         self._status = RUNNING
-        self._lam = options.initial_scale if options.proposal == "adaptive" else 1.0
+        self._lam = options.initial_scale if options.proposal != "unit" else 1.0
         self._round = 0
         self._pending: _Round | None = None
         n, d, na = options.samples_per_level, options.dim, options.n_aux
@@ -258,7 +263,7 @@ class SubsetSampler:
             n_ok = int(np.count_nonzero(ok))
             lv.accepted += n_ok
             lv.proposed += ar.size
-            if o.proposal == "adaptive":
+            if o.proposal != "unit":
                 rate = n_ok / ar.size
                 lam = math.log(self._lam) + (rate - o.target_acceptance) / math.sqrt(self._round)
                 self._lam = min(_LAMBDA_MAX, max(_LAMBDA_MIN, math.exp(lam)))
@@ -288,6 +293,12 @@ class SubsetSampler:
             g = _rng(o, (lv.index, int(c), s))
             eps[j] = g.standard_normal(d)
             u[j] = g.random(d)
+        if o.proposal == "acs":
+            # conditional sampling: z' = sqrt(1 - s^2) z + s eps leaves N(0, 1) invariant, so
+            # every component moves and only the level's event can reject
+            s_acs = np.minimum(1.0, self._lam * lv.sigma_hat)
+            cand = np.sqrt(1.0 - s_acs * s_acs) * cur + s_acs * eps
+            return _Round(z=cand, rows=rows, active_rows=rows)
         sigma = np.minimum(1.0, self._lam * lv.sigma_hat) if o.proposal == "adaptive" else 1.0
         cand = cur + sigma * eps
         # component-wise Metropolis on the standard-normal density: accept w.p. phi(c)/phi(z)
@@ -451,46 +462,4 @@ class SubsetSampler:
                                status=self._status)
 
 
-def subset_simulation(fn: Callable[[FloatArray], FloatArray | tuple[FloatArray, FloatArray]],
-                      dim: int, threshold: float, *, samples_per_level: int = 2000,
-                      p0: float = 0.1, max_levels: int = 8, seed: int = 0,
-                      proposal: str = "adaptive", confidence: float = 0.95, n_aux: int = 0,
-                      batch_size: int | None = None) -> SubsetResult:
-    """Subset simulation of P[fn(z) < threshold] with a vectorised response function.
-
-    Parameters
-    ----------
-    fn : callable
-        ``fn(z)`` with z of shape (m, dim) returns y of shape (m,), or ``(y, aux)`` with aux
-        of shape (m, n_aux) when ``n_aux`` > 0.
-    dim, threshold, samples_per_level, p0, max_levels, seed, proposal, confidence, n_aux
-        As in :class:`SubsetOptions`.
-    batch_size : int, optional
-        Evaluate each round in blocks of at most this many rows (the result does not depend
-        on it).
-
-    Returns
-    -------
-    SubsetResult
-    """
-    o = SubsetOptions(dim=dim, threshold=threshold, samples_per_level=samples_per_level, p0=p0,
-                      max_levels=max_levels, seed=seed, proposal=proposal,
-                      confidence=confidence, n_aux=n_aux)
-    if batch_size is not None:
-        check_int("batch_size", batch_size, 1)
-    s = SubsetSampler(o)
-    while (z := s.ask()) is not None:
-        step = batch_size or max(z.shape[0], 1)
-        ys, auxs = [], []
-        for i in range(0, z.shape[0], step):
-            out = fn(z[i:i + step])
-            yb, ab = out if n_aux else (out, None)
-            ys.append(np.asarray(yb, dtype=float).reshape(-1))
-            auxs.append(np.asarray(ab, dtype=float).reshape(-1, n_aux) if n_aux else
-                        np.empty((0, 0)))
-        y = np.concatenate(ys) if ys else np.empty(0)
-        s.tell(y, np.concatenate(auxs) if n_aux and auxs else None)
-    return s.result()
-
-
-__all__ = ["SubsetSampler", "subset_simulation"]
+__all__ = ["SubsetSampler"]

@@ -19,12 +19,22 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import pydantic
-from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    ValidationInfo,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from pipeline.model import DEFAULT_PRESET, MODELS, Model, preset_names
 from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.stats import STATISTICS
 from pipeline.study.messages import dotted, error_text
+from pipeline.study.rare_config import RareEvent, rare_event_problem, rare_sample_slots
 
 
 class StudyError(ValueError):
@@ -237,7 +247,31 @@ class Study(_Frozen):
     analyses: Analyses
     sweep: tuple[SweepAxis, ...] = ()
     stopping: StoppingRule | None = None
+    rare_event: RareEvent | None = None
     run: RunOptions = RunOptions()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _rare_samples(cls, data: Any) -> Any:
+        """A rare-event study has no ``realizations``: its samples are the levels'
+        (``realizations`` is set to the sample slots, levels x samples per level)."""
+        if not isinstance(data, Mapping) or data.get("rare_event") is None:
+            return data
+        if "realizations" in data:
+            raise ValueError("realizations: not used by a rare-event study (each level has "
+                             "rare_event.samples_per_level samples); remove it")
+        return {**data, "realizations": rare_sample_slots(data["rare_event"])}
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # without [rare_event] the dump (the study's identity) is what it always was; with it,
+        # realizations is derived and left out (parsing the dump sets it again)
+        out: dict[str, Any] = handler(self)
+        if self.rare_event is None:
+            out.pop("rare_event", None)
+        else:
+            out.pop("realizations", None)
+        return out
 
 
 # ------------------------------------------------------------------ error formatting
@@ -349,9 +383,29 @@ def check_model(study: Study) -> None:
                                  "properties; give 'coupler'")
 
 
+def check_rare_event(study: Study) -> None:
+    """What a ``[rare_event]`` study needs beyond its own table
+    (:func:`pipeline.study.rare_config.rare_event_problem`).
+
+    Parameters
+    ----------
+    study : Study
+        A validated study (nothing is checked without ``[rare_event]``).
+
+    Raises
+    ------
+    StudyError
+        Naming the key.
+    """
+    problem = rare_event_problem(study)
+    if problem is not None:
+        raise StudyError(problem)
+
+
 def parse_study(data: Mapping[str, Any]) -> Study:
     """Validate a study mapping (as read from TOML) into a frozen :class:`Study`, with the
-    checks of its model (:func:`check_model`).
+    checks of its model (:func:`check_model`) and of its ``[rare_event]``
+    (:func:`check_rare_event`).
 
     Parameters
     ----------
@@ -373,6 +427,7 @@ def parse_study(data: Mapping[str, Any]) -> Study:
     except pydantic.ValidationError as exc:
         raise study_error(exc) from None
     check_model(study)
+    check_rare_event(study)
     return study
 
 
@@ -418,6 +473,7 @@ __all__ = [
     "LociAnalysis",
     "ModalAnalysis",
     "ModelSpec",
+    "RareEvent",
     "RunOptions",
     "StoppingRule",
     "Study",
@@ -425,6 +481,7 @@ __all__ = [
     "SweepAxis",
     "SweepValue",
     "check_model",
+    "check_rare_event",
     "dotted",
     "element_of",
     "parse_study",

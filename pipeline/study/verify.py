@@ -42,11 +42,14 @@ import zarr
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
 from pipeline.study.config import StudyError, parse_study
+from pipeline.study.differences import bits_equal, first_difference
 from pipeline.study.integrity import Chunk, Damage
 from pipeline.study.kernel import BlockTask, PointTask, compute_block
+from pipeline.study.rare_store import is_rare_store
+from pipeline.study.rare_verify import RareVerifyReport, verify_rare
 from pipeline.study.resolve import ResolvedStudy, StudyPoint, resolve
 from pipeline.study.scheduler import check_workers, dask_client, results_dask, results_local
-from pipeline.study.schema import END_LABELS, SCHEMA_VERSION, Nan, VarSpec
+from pipeline.study.schema import SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.store import (
     StoreError,
     check_integrity,
@@ -166,35 +169,6 @@ def _block_sel(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec, start: int, 
     if spec.group == "point":
         return lead
     return lead + (slice(start, stop),)
-
-
-def _bits_equal(a: np.ndarray, b: np.ndarray) -> bool:
-    a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
-    return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
-
-
-def _label(dims: tuple[str, ...], idx: tuple[int, ...]) -> str:
-    parts = []
-    for d, i in zip(dims, idx, strict=True):
-        if d in ("mode", "car", "coupler"):
-            parts.append(f"{d} {i + 1}")
-        elif d == "end":
-            parts.append(f"end {END_LABELS[i]}")
-        else:
-            parts.append(f"{d} index {i}")
-    return ", ".join(parts)
-
-
-def _difference(spec: VarSpec, stored: np.ndarray, fresh: np.ndarray) -> str:
-    """' at mode 2: stored x, recomputed y' for the first differing element."""
-    s, f = np.ascontiguousarray(np.atleast_1d(stored)), np.ascontiguousarray(np.atleast_1d(fresh))
-    if s.shape != f.shape:
-        return f": shape {s.shape} stored, {f.shape} recomputed"
-    sb = s.view(np.uint8).reshape(s.shape + (-1,))
-    fb = f.view(np.uint8).reshape(f.shape + (-1,))
-    idx = tuple(int(i) for i in np.argwhere(np.any(sb != fb, axis=-1))[0])
-    where = f" at {_label(spec.dims[1:], idx)}" if stored.ndim else ""
-    return f"{where}: stored {s[idx].item()!r}, recomputed {f[idx].item()!r}"
 
 
 # ------------------------------------------------------------------ checks
@@ -366,17 +340,18 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
                     whole = compute_block(BlockTask(point, rs.seed, block, start, stop,
                                                     rs.factor_fields, measures))
                 again = np.asarray(whole[name])[r - start].astype(spec.dtype, copy=False)
-                if _bits_equal(stored[i], again):
+                if bits_equal(stored[i], again):
                     report.notes.append(f"{name}: {where}realization {r} matches bit for bit "
                                         "only when recomputed with its whole block")
                     continue
-            diff = _difference(spec, stored[i], value[i])
+            diff = first_difference(spec, stored[i], value[i])
             report.add(Problem("mismatch", f"{name}: {where}realization {r}: stored value "
                                f"differs from the recomputed one{diff}", name, point.index, r))
 
 
 def verify_store(store_path: str | Path, sample: int | None = None, seed: int | None = None,
-                 *, workers: int | None = None, scheduler: str | None = None) -> VerifyReport:
+                 *, workers: int | None = None, scheduler: str | None = None
+                 ) -> VerifyReport | RareVerifyReport:
     """Check every chunk of a store and recompute ``sample`` random realizations (default 5).
 
     Parameters
@@ -410,6 +385,8 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     import time
 
     path = Path(store_path)
+    if is_rare_store(path):
+        return verify_rare(path, sample, seed)
     state = read_state(path)
     check_readable_schema(state)
     if not scheduler:

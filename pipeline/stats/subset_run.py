@@ -1,0 +1,56 @@
+"""Subset simulation of a plain Python function: the ask/tell sampler driven to the end in
+one call (the study engine drives :class:`~pipeline.stats.subset.SubsetSampler` itself)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from pipeline.codes import FloatArray
+from pipeline.stats.subset import SubsetSampler
+from pipeline.stats.subset_stats import SubsetOptions, SubsetResult, check_int
+
+__all__ = ["subset_simulation"]
+
+
+def subset_simulation(fn: Callable[[FloatArray], FloatArray | tuple[FloatArray, FloatArray]],
+                      dim: int, threshold: float, *, samples_per_level: int = 2000,
+                      p0: float = 0.1, max_levels: int = 8, seed: int = 0,
+                      proposal: str = "adaptive", confidence: float = 0.95, n_aux: int = 0,
+                      batch_size: int | None = None) -> SubsetResult:
+    """Subset simulation of P[fn(z) < threshold] with a vectorised response function.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(z)`` with z of shape (m, dim) returns y of shape (m,), or ``(y, aux)`` with aux
+        of shape (m, n_aux) when ``n_aux`` > 0.
+    dim, threshold, samples_per_level, p0, max_levels, seed, proposal, confidence, n_aux
+        As in :class:`SubsetOptions`.
+    batch_size : int, optional
+        Evaluate each round in blocks of at most this many rows (the result does not depend
+        on it).
+
+    Returns
+    -------
+    SubsetResult
+    """
+    o = SubsetOptions(dim=dim, threshold=threshold, samples_per_level=samples_per_level, p0=p0,
+                      max_levels=max_levels, seed=seed, proposal=proposal,
+                      confidence=confidence, n_aux=n_aux)
+    if batch_size is not None:
+        check_int("batch_size", batch_size, 1)
+    s = SubsetSampler(o)
+    while (z := s.ask()) is not None:
+        step = batch_size or max(z.shape[0], 1)
+        ys, auxs = [], []
+        for i in range(0, z.shape[0], step):
+            out = fn(z[i:i + step])
+            yb, ab = out if n_aux else (out, None)
+            ys.append(np.asarray(yb, dtype=float).reshape(-1))
+            auxs.append(np.asarray(ab, dtype=float).reshape(-1, n_aux) if n_aux else
+                        np.empty((0, 0)))
+        y = np.concatenate(ys) if ys else np.empty(0)
+        s.tell(y, np.concatenate(auxs) if n_aux and auxs else None)
+    return s.result()
