@@ -62,13 +62,26 @@ def _resolve(name: str) -> str | None:
     return name or None
 
 
-def _imports(module: str) -> set[str]:
-    """Every pipeline module ``module`` imports, wherever the import statement stands."""
+def _type_only(tree: ast.Module) -> set[int]:
+    """ids of the import nodes under ``if TYPE_CHECKING:`` (no runtime edge)."""
+    out: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            out |= {id(n) for stmt in node.body for n in ast.walk(stmt)}
+    return out
+
+
+def _imports(module: str, runtime_only: bool = False) -> set[str]:
+    """Every pipeline module ``module`` imports, wherever the import statement stands (with
+    ``runtime_only``: leaving out the imports under ``if TYPE_CHECKING:``)."""
     tree = ast.parse(MODULES[module].read_text(encoding="utf-8"))
+    skip = _type_only(tree) if runtime_only else set()
     package = module if MODULES[module].name == "__init__.py" else module.rpartition(".")[0]
     found: set[str] = set()
     for node in ast.walk(tree):
         names: list[str] = []
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.Import):
             names = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
@@ -86,6 +99,7 @@ def _imports(module: str) -> set[str]:
 
 
 GRAPH = {module: _imports(module) for module in MODULES}
+RUNTIME = {module: _imports(module, runtime_only=True) for module in MODULES}
 
 
 def test_every_folder_has_a_layer() -> None:
@@ -108,20 +122,21 @@ def test_imports_point_left_only() -> None:
 
 
 def test_no_import_cycles() -> None:
-    """Depth-first search over the module graph (package ``__init__`` edges included)."""
+    """Depth-first search over the runtime module graph (package ``__init__`` edges included;
+    an import only for type annotations, under ``if TYPE_CHECKING:``, is no edge)."""
     state: dict[str, int] = {}
     cycles: list[list[str]] = []
 
     def visit(module: str, path: list[str]) -> None:
         state[module] = 1
-        for target in sorted(GRAPH[module]):
+        for target in sorted(RUNTIME[module]):
             if state.get(target) == 1:
                 cycles.append([*path[path.index(target):], target])
             elif target not in state:
                 visit(target, [*path, target])
         state[module] = 2
 
-    for module in sorted(GRAPH):
+    for module in sorted(RUNTIME):
         if module not in state and _unit(module) not in ENTRY_POINTS:
             visit(module, [module])
     # package __init__ re-exports: ``pipeline.model`` importing ``pipeline.model.base`` while
