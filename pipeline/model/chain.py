@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike
 
 from pipeline.codes import FloatArray
 from pipeline.model.base import MatrixParts, Model, SiteMap, TrainBatch, TransferCell
-from pipeline.model.parameters import ParameterError
+from pipeline.model.parameters import ParameterError, fields_equal
 
 #: field -> (lowest allowed value, lowest included); no upper bound.
 _RANGES: dict[str, tuple[float, bool]] = {"mass": (0.0, False), "k": (0.0, True),
@@ -108,8 +108,7 @@ class ChainParameters:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ChainParameters):
             return NotImplemented
-        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name))
-                   for f in dataclasses.fields(self))
+        return fields_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
 

@@ -25,6 +25,7 @@ __all__ = [
     "DESCRIPTIONS",
     "PAPER_SCALES",
     "VARIANTS",
+    "fields_equal",
     "ParameterError",
     "Scales",
     "TrainModelName",
@@ -172,6 +173,13 @@ def _as_array(name: str, value: ArrayLike, n: int, what: str) -> FloatArray:
     return arr
 
 
+def fields_equal(a: Any, b: Any) -> bool:
+    """Equality of two parameter dataclasses of one type: every compared field, arrays element
+    by element (the ``__eq__`` of the models' parameter classes)."""
+    return all(np.array_equal(getattr(a, f.name), getattr(b, f.name))
+               for f in dataclasses.fields(a) if f.compare)
+
+
 def nominal_inertia(half_length: ArrayLike, mass: ArrayLike) -> FloatArray:
     """Yaw inertia of a solid cylinder of radius 1, length 2l and mass m: m (1/4 + l^2/3).
 
@@ -267,10 +275,7 @@ class TrainParameters:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TrainParameters):
             return NotImplemented
-        return all(
-            np.array_equal(getattr(self, f.name), getattr(other, f.name))
-            for f in dataclasses.fields(self) if f.compare
-        )
+        return fields_equal(self, other)
 
     __hash__ = None  # type: ignore[assignment]
 
