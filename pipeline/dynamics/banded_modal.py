@@ -1,0 +1,332 @@
+"""The lowest modes at u = 0 of a long train in O(N) per mode, from the banded parts.
+
+K0 phi = w^2 M phi with K0, M symmetric banded (bandwidth 3 in the car DOFs, M diagonal there;
+bandwidth 2 in the rigid-joint DOFs, M tridiagonal). Per realization:
+
+1. **Shift below the spectrum.** K0 - tau M is positive definite exactly when tau < w_1^2,
+   which the banded Cholesky ``dpbtrf`` decides in O(N p^2). Bisection on tau, from
+   [0, min_i K_ii / M_ii] (a Rayleigh quotient, so >= w_1^2), ends with sigma < w_1^2 within
+   ``SHIFT_REL`` of it.
+2. **Shift-invert Lanczos** (``scipy.sparse.linalg.eigsh``, ARPACK, mode 3) with the Cholesky
+   factor of K0 - sigma M as the inverse (``dpbtrs``, O(N) per step): since sigma lies below
+   every eigenvalue, the n_modes + 1 eigenvalues nearest sigma are the lowest ones, and in the
+   transformed spectrum 1 / (w^2 - sigma) the lowest modes are well separated even where the
+   lowest pass band is dense (its N modes within a few per cent). The start vector is fixed, so
+   results are reproducible bit for bit. The Ritz vectors are M-orthonormal by construction,
+   within clusters too (no per-vector inverse iteration that would need reorthogonalising).
+3. **Checks.** Residuals ``||K phi - w^2 M phi|| / ((||K|| + w^2 ||M||) ||phi||)`` (the study
+   guard's backward error), M-orthonormality, and a Sylvester count: the number of negative
+   pivots of an unpivoted LDL^T of K0 - tau M, tau midway between the n_modes-th and the next
+   eigenvalue, must be n_modes (no eigenvalue missed). A member failing a check is solved
+   again with a larger Krylov space, then densely (``fallback``).
+
+Why not ``eig_banded(select='i')`` (LAPACK ``dsbevx``): its reduction to tridiagonal form
+(``dsbtrd``) chases bulges through the whole band, O(N^2 p) even for eigenvalues only, and
+with vectors forms the n x n orthogonal factor (O(N^2) memory) and back-transforms with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import scipy.linalg as sl
+import scipy.sparse.linalg as sla
+from scipy.linalg import lapack
+
+from pipeline.codes import BoolArray, FloatArray
+from pipeline.dynamics.modal import ModalResult, car_end_displacements, modal_from_parts
+from pipeline.model.banded import (
+    BandedParts,
+    band_matvec,
+    expand_joints,
+    solver_parts_banded,
+    symmetric_lower,
+)
+from pipeline.model.matrices import TrainBatch, solver_parts
+from pipeline.model.parameters import TrainParameters
+
+SHIFT_REL = 1e-6  # the shift sigma ends within this x w_1^2 (relative to the bracket) below it
+RESIDUAL_MAX = 1e-12  # backward error accepted per mode (dense eigh reaches ~1e-16)
+ORTHO_MAX = 1e-10  # max |Phi^T M Phi - I|
+DENSE_MAX_CARS = 128  # auto: the batched dense eigh up to this N, banded above (benchmark)
+_SEED = 20261214  # fixed Lanczos start vector: reproducible results
+
+
+@dataclass(frozen=True)
+class BandedModalInfo:
+    """Per member: ``residual`` (B, n_modes) backward errors, ``orthogonality`` (B,),
+    ``count_ok`` (B,) the Sylvester count matched, ``shift`` (B,) sigma, and ``fallback`` (B,)
+    solved again (larger Krylov space) or densely."""
+
+    residual: FloatArray
+    orthogonality: FloatArray
+    count_ok: BoolArray
+    shift: FloatArray
+    fallback: BoolArray
+
+
+def _pd(sK: FloatArray, sM: FloatArray, tau: float) -> bool:
+    """K - tau M positive definite (banded Cholesky succeeds)."""
+    return int(lapack.dpbtrf(sK - tau * sM, lower=1)[1]) == 0
+
+
+def lower_shift(sK: FloatArray, sM: FloatArray, rel: float = SHIFT_REL) -> float:
+    """A shift sigma < w_1^2 within ``rel`` of the bracket [sigma, w_1^2], by bisection.
+
+    Parameters
+    ----------
+    sK, sM
+        Lower symmetric band storage (p + 1, n) of K and M (M positive definite).
+    rel
+        Bisection stops when the bracket is below rel x its initial upper end.
+
+    Returns
+    -------
+    float
+        sigma with K - sigma M positive definite.
+    """
+    hi = float(np.min(sK[0] / sM[0]))  # Rayleigh quotients of unit vectors: >= w_1^2
+    lo = 0.0
+    step = max(abs(hi), 1.0)
+    while not _pd(sK, sM, lo):  # K singular or indefinite (e.g. no supports): go below
+        lo -= step
+        step *= 4
+    width = rel * max(abs(hi), abs(lo), 1e-300)
+    while hi - lo > width:
+        mid = 0.5 * (lo + hi)
+        if _pd(sK, sM, mid):
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+def sylvester_count(parts: BandedParts, b: int, tau: float) -> int:
+    """Number of eigenvalues of K0 phi = w^2 M phi below tau, or -1 if undecided.
+
+    Negative pivots of an LDL^T of K0 - tau M without pivoting (SuperLU in natural order with
+    diagonal pivots; Sylvester's law of inertia). -1 when SuperLU pivoted anyway or a pivot is
+    zero: the count is then not the inertia.
+
+    Parameters
+    ----------
+    parts
+        The banded parts.
+    b
+        The member.
+    tau
+        The shift.
+
+    Returns
+    -------
+    int
+        The count, or -1.
+    """
+    A = (parts.sparse("K0", b) - tau * parts.sparse("M", b)).tocsc()
+    try:
+        lu = sla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+    except RuntimeError:  # exactly singular
+        return -1
+    n = A.shape[0]
+    if not (np.array_equal(lu.perm_r, np.arange(n)) and np.array_equal(lu.perm_c, np.arange(n))):
+        return -1
+    d = lu.U.diagonal()
+    if np.any(d == 0) or not np.all(np.isfinite(d)):
+        return -1
+    return int(np.count_nonzero(d < 0))
+
+
+def _band_norm1(ab: FloatArray) -> float:
+    """The 1-norm of a band matrix (max column sum of |a|)."""
+    return float(np.abs(ab).sum(axis=0).max())
+
+
+def _lanczos(parts: BandedParts, b: int, k: int, sigma: float, ncv: int | None
+             ) -> tuple[FloatArray, FloatArray]:
+    """The k eigenpairs nearest sigma (< w_1^2) by shift-invert Lanczos, ascending."""
+    p = parts.p
+    sK, sM = symmetric_lower(parts.K0[b], p), symmetric_lower(parts.M[b], p)
+    c, info = lapack.dpbtrf(sK - sigma * sM, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("K0 - sigma M not positive definite")
+    n = parts.n
+
+    def solve(x: FloatArray) -> FloatArray:
+        return np.asarray(lapack.dpbtrs(c, np.asarray(x, dtype=float).reshape(n), lower=1)[0])
+
+    op = sla.LinearOperator((n, n), matvec=solve, dtype=float)
+    v0 = np.random.default_rng(_SEED).standard_normal(n)
+    w2, V = sla.eigsh(parts.sparse("K0", b), k, parts.sparse("M", b), sigma=sigma, which="LM",
+                      OPinv=op, v0=v0, ncv=ncv)
+    o = np.argsort(w2)
+    return w2[o], V[:, o]
+
+
+def _checks(parts: BandedParts, b: int, w2: FloatArray, V: FloatArray
+            ) -> tuple[FloatArray, float]:
+    """Backward errors per mode and max |V^T M V - I|."""
+    p = parts.p
+    KV = band_matvec(parts.K0[b], p, V)
+    MV = band_matvec(parts.M[b], p, V)
+    nK, nM = _band_norm1(parts.K0[b]), _band_norm1(parts.M[b])
+    r = np.linalg.norm(KV - MV * w2, axis=0)
+    res = r / ((nK + np.abs(w2) * nM) * np.linalg.norm(V, axis=0))
+    G = V.T @ MV
+    return res, float(np.abs(G - np.eye(G.shape[0])).max())
+
+
+def _dense_member(parts: BandedParts, b: int, k: int) -> tuple[FloatArray, FloatArray]:
+    """The fallback: dense eigh of member b (O(N^3))."""
+    d = parts.member(b).dense()
+    w2, V = sl.eigh(d.K0[0], d.M[0], subset_by_index=(0, k - 1))
+    return w2, V
+
+
+def banded_modes(parts: BandedParts, n_modes: int) -> tuple[FloatArray, FloatArray,
+                                                             BandedModalInfo]:
+    """The n_modes lowest eigenpairs of K0 phi = w^2 M phi of every member, in O(N) each.
+
+    Parameters
+    ----------
+    parts
+        Banded parts (car or joint DOFs); dampers and flow terms ignored.
+    n_modes
+        Number of lowest modes (< n - 1).
+
+    Returns
+    -------
+    (ndarray, ndarray, BandedModalInfo)
+        w^2 (B, n_modes) ascending, M-normalised vectors (B, n, n_modes) in the parts' DOFs
+        (signs as LAPACK/ARPACK leave them), and the checks.
+    """
+    B, n, k = parts.size, parts.n, int(n_modes)
+    if not 1 <= k < n - 2:
+        raise ValueError(f"n_modes: must be in [1, {n - 3}] for {n} DOFs, got {n_modes}")
+    w2 = np.empty((B, k))
+    V = np.empty((B, n, k))
+    res = np.empty((B, k))
+    orth = np.empty(B)
+    count_ok = np.zeros(B, dtype=bool)
+    shift = np.empty(B)
+    fallback = np.zeros(B, dtype=bool)
+    for b in range(B):
+        sK, sM = symmetric_lower(parts.K0[b], parts.p), symmetric_lower(parts.M[b], parts.p)
+        sigma = lower_shift(sK, sM)
+        shift[b] = sigma
+        ok = False
+        for ncv in (None, min(n, 4 * (k + 1) + 20)):
+            try:
+                lam, X = _lanczos(parts, b, k + 1, sigma, ncv)
+            except (sla.ArpackNoConvergence, np.linalg.LinAlgError):
+                continue
+            X = X / np.sqrt(np.einsum("ik,ik->k", X, _mv(parts, "M", b, X)))
+            r, o = _checks(parts, b, lam, X)
+            cnt = sylvester_count(parts, b, 0.5 * (lam[k - 1] + lam[k]))
+            ok = bool(np.all(r <= RESIDUAL_MAX) and o <= ORTHO_MAX and cnt == k)
+            if ok:
+                break
+            fallback[b] = True
+        if not ok:
+            fallback[b] = True
+            lam, X = _dense_member(parts, b, k + 1)
+            r, o = _checks(parts, b, lam, X)
+            cnt = sylvester_count(parts, b, 0.5 * (lam[k - 1] + lam[k]))
+        w2[b], V[b], res[b], orth[b] = lam[:k], X[:, :k], r[:k], o
+        count_ok[b] = cnt == k
+    return w2, V, BandedModalInfo(res, orth, count_ok, shift, fallback)
+
+
+def _mv(parts: BandedParts, name: str, b: int, X: FloatArray) -> FloatArray:
+    return np.asarray(band_matvec(parts.part(name)[b], parts.p, X))
+
+
+def normalise_sign(shapes: FloatArray) -> FloatArray:
+    """Largest lateral component of each mode positive (``pipeline.dynamics.modal``'s rule).
+
+    Parameters
+    ----------
+    shapes
+        (..., 2N, n_modes) shapes in the car DOFs.
+
+    Returns
+    -------
+    ndarray
+        The shapes with signs fixed.
+    """
+    y = shapes[..., 0::2, :]
+    idx = np.argmax(np.abs(y), axis=-2)
+    pick = np.take_along_axis(y, idx[..., None, :], axis=-2)
+    return shapes * np.where(pick < 0, -1.0, 1.0)
+
+
+def modal_from_banded(parts: BandedParts, half_length: FloatArray, n_modes: int
+                      ) -> tuple[ModalResult, BandedModalInfo]:
+    """Modes of banded parts as :class:`~pipeline.dynamics.modal.ModalResult` (batch axis).
+
+    Parameters
+    ----------
+    parts
+        Banded solver parts (:func:`pipeline.model.banded.solver_parts_banded`).
+    half_length
+        (B, N) car half-lengths (for the joint map and the end displacements).
+    n_modes
+        Number of lowest modes.
+
+    Returns
+    -------
+    (ModalResult, BandedModalInfo)
+        Shapes in the 2N car DOFs, mass-normalised with the full mass matrix, signs as
+        ``modal_analysis``; and the checks.
+    """
+    w2, V, info = banded_modes(parts, n_modes)
+    if parts.joints:
+        V = expand_joints(V, half_length)
+    omega = np.sqrt(np.clip(w2, 0.0, None))
+    V = normalise_sign(V)
+    return ModalResult(omega, V, car_end_displacements(V, half_length)), info
+
+
+def modal_analysis_auto(params: TrainParameters | TrainBatch, n_modes: int, *,
+                        method: Literal["auto", "dense", "banded"] = "auto") -> ModalResult:
+    """``modal_analysis(params, n_modes)`` with the solver chosen by the train length.
+
+    Parameters
+    ----------
+    params
+        One train or a batch.
+    n_modes
+        Number of lowest modes.
+    method
+        "dense": :func:`pipeline.dynamics.modal.modal_from_parts` (batched eigh, O(N^3));
+        "banded": :func:`modal_from_banded` (O(N) per mode); "auto": dense up to
+        ``DENSE_MAX_CARS`` cars or when n_modes is not small against the DOFs, banded above.
+
+    Returns
+    -------
+    ModalResult
+        Without the batch axis for a single train.
+    """
+    single = isinstance(params, TrainParameters)
+    batch = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
+    N = batch.arrays["mass"].shape[1]
+    hl = batch.arrays["half_length"]
+    if method == "auto":
+        method = "dense" if N <= DENSE_MAX_CARS or 4 * (n_modes + 3) > N else "banded"
+    if method == "dense":
+        parts, T = solver_parts(batch)
+        res = modal_from_parts(parts, T, hl, n_modes)
+    elif method == "banded":
+        res = modal_from_banded(solver_parts_banded(batch), hl, n_modes)[0]
+    else:
+        raise ValueError(f"method: must be 'auto', 'dense' or 'banded', got {method!r}")
+    if single:
+        return ModalResult(res.omega[0], res.shapes[0], res.end_displacements[0])
+    return res
+
+
+__all__ = ["DENSE_MAX_CARS", "ORTHO_MAX", "RESIDUAL_MAX", "SHIFT_REL", "BandedModalInfo",
+           "banded_modes", "lower_shift", "modal_analysis_auto", "modal_from_banded",
+           "normalise_sign", "sylvester_count"]
