@@ -76,8 +76,8 @@ class BandedParts:
 
     def member(self, b: int) -> BandedParts:
         """Member b alone (batch size 1, views)."""
-        return BandedParts(*(self.part(k)[b:b + 1] for k in PARTS), p=self.p,
-                           joints=self.joints)
+        return BandedParts(self.M[b:b + 1], self.C0[b:b + 1], self.C1[b:b + 1],
+                           self.K0[b:b + 1], self.K2[b:b + 1], p=self.p, joints=self.joints)
 
 
 def band_to_dense(ab: FloatArray, p: int) -> FloatArray:
@@ -391,7 +391,7 @@ def expand_joints(w: FloatArray, half_length: FloatArray) -> FloatArray:
     return q
 
 
-def band_matvec(ab: FloatArray, p: int, x: np.ndarray) -> np.ndarray:
+def band_matvec(ab: np.ndarray, p: int, x: np.ndarray) -> np.ndarray:
     """A x for band arrays (..., 2p + 1, n) and vectors (..., n) or (..., n, k), in O(n p).
 
     Parameters

@@ -1,0 +1,543 @@
+"""Critical speed of long trains: the dense search on overlapping windows, refined exactly.
+
+The modes of a long disordered train are localized (docs/model.md): a mode whose amplitude
+has decayed to e^-(gamma g) at g cars from its peak is, to that order, a mode of any window
+of the train that holds those cars. So, per train:
+
+1. **Windows.** The cars are cut into blocks of ``block`` cars; window k is block k with
+   ``margin`` cars on each side (shifted inward at the train's ends, so all windows have
+   W = block + 2 margin cars). A window is a train of its own: its cars and couplers, free at
+   its cuts, with the nose terms only if it holds car 1 and the tail terms only if it holds
+   car N. A mode is *owned* by the window whose block holds its peak car.
+2. **Window searches.** The dense search (:func:`pipeline.dynamics.search.search_parts`)
+   runs on all windows of all trains in lock-step, each a 4W x 4W problem. Its safety argument
+   holds for each window's own spectrum: every eigenvalue of window k is stable below the
+   window's onset u_k.
+3. **Candidates.** In increasing u_k: the window's critical eigenpair at u_k (one dense solve
+   of the window) must be owned, at u_k and at u = 0 (its mode at rank ``mode`` of the
+   window's u = 0 modes); a window whose critical mode is not owned (a mode at a cut) is
+   searched again with twice the margin, up to ``max_grow`` times, then the train falls back
+   to the dense search of the whole train.
+4. **Refinement.** An owned candidate is refined on the full train (:mod:`.banded_eig`):
+   Newton in u on Re lambda = 0 with the banded LU of the full quadratic problem, O(N) per
+   step, so u is exact to rounding. Its mode number is the rank of the branch's u = 0
+   frequency among the full train's, from two Sylvester counts
+   (:func:`pipeline.dynamics.banded_modal.sylvester_count`). Windows whose u_k lies within
+   ``ORDER_MARGIN`` (plus ten times the largest window-to-full shift seen) of the best refined
+   onset are refined too, and the lowest refined onset wins.
+
+What is bounded, and what is assumed. The dense search bounds each window's branches (its
+Hermite safety test). A full-train mode equals a window mode up to the window error (the
+refinement measures it: ``window_shift`` = |u_full - u_window| of the refined onsets). The
+method assumes that every full-train mode on [0, u_cr] is owned by a window in which it has
+decayed by the cuts (checked for the critical mode only, at u = 0 and at onset); trains whose
+modes are extended over more than a window (the ordered train, weak disorder, the LEB train's
+long localization length) need larger margins or the dense search. For N <= ``DENSE_MAX_CARS``
+the dense search is used directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.codes import FloatArray, InstabilityKind, SearchFlag
+from pipeline.dynamics.banded_eig import BandedQuadratic
+from pipeline.dynamics.banded_modal import sylvester_count
+from pipeline.dynamics.modal import symmetric_modes
+from pipeline.dynamics.search import SearchResult, search_parts
+from pipeline.dynamics.tracking import state_eig
+from pipeline.model.banded import BandedParts, banded_from_arrays
+from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
+from pipeline.model.parameters import TrainParameters
+
+DENSE_MAX_CARS = 96  # auto: the dense search of the whole train up to this N (benchmark)
+ORDER_MARGIN = 1e-3  # windows with onsets this close above the best refined one are refined
+RANK_REL = 1e-11  # Sylvester counts at w^2 (1 -/+ this) give a branch's rank at u = 0
+
+
+@dataclass(frozen=True)
+class WindowOptions:
+    """Window layout: ``block`` cars owned per window, ``margin`` cars on each side, and
+    ``max_grow`` doublings of the margin for a window whose critical mode is not owned."""
+
+    block: int = 16
+    margin: int = 16
+    max_grow: int = 2
+
+    def __post_init__(self) -> None:
+        if self.block < 1 or self.margin < 1 or self.max_grow < 0:
+            raise ValueError(f"WindowOptions: block, margin >= 1 and max_grow >= 0, got {self}")
+
+
+DEFAULT_WINDOWS = WindowOptions()
+# per model, from the localization length at the critical frequency (LTB ~2 cars, LEB ~14)
+MODEL_WINDOWS = {"LTB": WindowOptions(block=12, margin=6), "LEB": WindowOptions(block=16,
+                                                                                margin=16)}
+SHIFT_MAX = 1e-2  # a refined onset this far from its window's: margins doubled, searched again
+
+
+def default_windows(params: TrainParameters | TrainBatch) -> WindowOptions:
+    """The window layout for a train's model (``MODEL_WINDOWS``).
+
+    Parameters
+    ----------
+    params
+        A train or a batch.
+
+    Returns
+    -------
+    WindowOptions
+        The layout.
+    """
+    base = params if isinstance(params, TrainParameters) else params.base
+    return MODEL_WINDOWS.get(base.model, DEFAULT_WINDOWS)
+
+
+@dataclass
+class LongResult:
+    """Lowest onset of one long train (as :class:`pipeline.dynamics.search.SearchResult`),
+    with the window diagnostics: ``n_windows`` searched (regrown ones included),
+    ``window_solves`` (eigen-solves of all its windows), ``n_lu`` (banded LUs of the
+    refinement), ``window_shift`` (largest |u_full - u_window| of the refined onsets),
+    ``residual`` (backward error of the refined pair) and ``method`` ("windows" or "dense")."""
+
+    u: float
+    kind: InstabilityKind
+    mode: int
+    frequency: float
+    flag: SearchFlag
+    n_windows: int = 0
+    window_solves: int = 0
+    n_lu: int = 0
+    window_shift: float = 0.0
+    residual: float = math.nan
+    method: str = "windows"
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Window:
+    """Cars [start, stop) of a train; it owns cars [own_lo, own_hi)."""
+
+    start: int
+    stop: int
+    own_lo: int
+    own_hi: int
+
+
+def layout(n_cars: int, opts: WindowOptions) -> list[Window]:
+    """The windows of an N-car train (W = block + 2 margin cars each; needs N >= W).
+
+    Parameters
+    ----------
+    n_cars
+        N.
+    opts
+        The layout.
+
+    Returns
+    -------
+    list of Window
+        Blocks partition the cars; each window holds its blocks with >= margin cars to each
+        cut (windows at the train's ends are shifted inward, and blocks sharing a window are
+        merged into one).
+    """
+    W = opts.block + 2 * opts.margin
+    if n_cars < W:
+        raise ValueError(f"layout: N = {n_cars} is shorter than a window ({W} cars)")
+    out: list[Window] = []
+    for lo in range(0, n_cars, opts.block):
+        hi = min(lo + opts.block, n_cars)
+        s = min(max(lo - opts.margin, 0), n_cars - W)
+        if out and out[-1].start == s:
+            out[-1] = Window(s, s + W, out[-1].own_lo, hi)
+        else:
+            out.append(Window(s, s + W, lo, hi))
+    return out
+
+
+def _cut_triplets(arrays: dict[str, FloatArray], members: list[int], wins: list[Window],
+                  n_cars: int, shear: bool) -> dict[str, list[tuple[list[int], list[int],
+                                                                 FloatArray]]]:
+    """The cut couplers' springs and dampers with the outside neighbour at rest, for windows
+    of equal length and equal cuts (values stacked over the windows)."""
+    out: dict[str, list[tuple[list[int], list[int], FloatArray]]] = {"K0": [], "C0": []}
+    w0 = wins[0]
+    W = w0.stop - w0.start
+    mem = np.array(members)
+    starts = np.array([w.start for w in wins])
+    sides = []
+    if w0.start > 0:
+        sides.append((starts - 1, 0, 1.0))
+    if w0.stop < n_cars:
+        sides.append((starts + W - 1, W - 1, -1.0))
+    for c, car, sign in sides:
+        ia = 2 * car + 1
+        for part, key in (("K0", "k_alpha"), ("C0", "c_alpha")):
+            out[part].append(([ia], [ia], arrays[key][mem, c][:, None]))
+        if shear:  # b = e(y) - l e(alpha) (left cut), -(e(y) + l e(alpha)) (right cut)
+            iy = 2 * car
+            la = -sign * arrays["half_length"][mem, starts + car]
+            for part, key in (("K0", "k_eta"), ("C0", "c_eta")):
+                v = arrays[key][mem, c]
+                out[part].append(([iy, iy, ia, ia], [iy, ia, iy, ia],
+                                  np.stack([v, v * la, v * la, v * la * la], axis=1)))
+    return out
+
+
+def window_parts(base: TrainParameters, arrays: dict[str, FloatArray], members: list[int],
+                 wins: list[Window], n_cars: int) -> tuple[MatrixParts, int]:
+    """Dense solver parts of windows of equal length and equal cuts, stacked, and the full
+    DOF of their first DOF relative to their first car.
+
+    A window is a train of its own (nose terms only if it holds car 1, tail terms only if
+    it holds car N) whose cut couplers hold it to neighbours at rest: their springs and
+    dampers act with the outside car fixed, and in the rigid-joint form the cut joint is
+    pinned (its DOF dropped). So a car at a cut keeps its interior stiffness.
+
+    Parameters
+    ----------
+    base
+        Scalars of the train.
+    arrays
+        Per-car / per-coupler fields of the batch.
+    members
+        The member of each window.
+    wins
+        The windows (equal length; all or none at car 1, all or none at car N).
+    n_cars
+        N of the train.
+
+    Returns
+    -------
+    (MatrixParts, int)
+        The windows' parts (len(wins), n_w, n_w), in the solver form of the train, and the
+        offset: window DOF i is full DOF (start or 2 start) + offset + i.
+    """
+    from pipeline.model.banded import BandPattern, element_triplets, joint_triplets
+
+    w0 = wins[0]
+    W = w0.stop - w0.start
+    sc = base.replace(f_n=base.f_n if w0.start == 0 else 1.0,
+                      f_t=base.f_t if w0.stop == n_cars else 1.0,
+                      C_b=base.C_b if w0.stop == n_cars else 0.0)
+    mem = np.array(members)
+    cars = np.array([np.arange(w.start, w.stop) for w in wins])
+    wa = {k: (np.take_along_axis(v[mem], cars, axis=1) if v.shape[1] == n_cars
+              else np.take_along_axis(v[mem], cars[:, :-1], axis=1))
+          for k, v in arrays.items()}
+    shear = not base.rigid_joints
+    trip = element_triplets(sc, wa, shear)
+    for part, extra in _cut_triplets(arrays, members, wins, n_cars, shear).items():
+        r, c, v = trip[part]
+        trip[part] = (np.concatenate([r] + [np.asarray(e[0]) for e in extra]),
+                      np.concatenate([c] + [np.asarray(e[1]) for e in extra]),
+                      np.concatenate([v] + [e[2] for e in extra], axis=1))
+    if base.rigid_joints:
+        trip = {k: joint_triplets(v, wa["half_length"]) for k, v in trip.items()}
+        n, p = W + 1, 2
+    else:
+        n, p = 2 * W, 3
+    bp = BandedParts(**{k: BandPattern(r, c, n, p).scatter(v) for k, (r, c, v) in trip.items()},
+                     p=p, joints=base.rigid_joints)
+    d = bp.dense()
+    off = 0
+    if base.rigid_joints:
+        keep = np.arange(n)
+        if w0.start > 0:
+            keep = keep[1:]
+            off = 1
+        if w0.stop < n_cars:
+            keep = keep[:-1]
+        d = MatrixParts(*(getattr(d, k)[:, keep][:, :, keep] for k in PARTS))
+    return d, off
+
+
+PARTS = ("M", "C0", "C1", "K0", "K2")
+
+
+def _stack(ps: list[MatrixParts]) -> MatrixParts:
+    return MatrixParts(*(np.concatenate([getattr(p, k) for p in ps]) for k in PARTS))
+
+
+def _dof_car(joints: bool, n_dof: int) -> np.ndarray:
+    """Car of each DOF (joint i sits between cars i - 1 and i: counted to car min(i, N-1))."""
+    if joints:
+        return np.minimum(np.arange(n_dof), n_dof - 2)
+    return np.arange(n_dof) // 2
+
+
+def _peak_car(x: np.ndarray, joints: bool, scale: np.ndarray) -> int:
+    """Car of a displacement vector's largest scaled component."""
+    return int(_dof_car(joints, x.size)[int(np.argmax(np.abs(x) * scale))])
+
+
+def _dof_scale(n_dof: int, joints: bool, half_length: FloatArray) -> np.ndarray:
+    """Per DOF, what turns it into an end displacement (1 for y and joints, l for alpha)."""
+    if joints:
+        return np.ones(n_dof)
+    s = np.ones(n_dof)
+    s[1::2] = half_length
+    return s
+
+
+@dataclass
+class _Pending:
+    """A searched window: its onset, parts, DOF offset and how often it was grown."""
+
+    w: Window
+    parts: MatrixParts
+    off: int
+    r: SearchResult
+    grown: int
+
+    @property
+    def u(self) -> float:
+        return self.r.u if math.isfinite(self.r.u) else math.inf
+
+
+def _search_windows(base: TrainParameters, arrays: dict[str, FloatArray],
+                    items: list[tuple[int, Window, int]], n_cars: int, u_max: float
+                    ) -> list[_Pending]:
+    """Dense searches of windows (member, window, grown): those of equal length and cuts
+    assembled together, those of equal size searched in one lock-step batch."""
+    kinds: dict[tuple[int, bool, bool], list[int]] = {}
+    for i, (_, w, _) in enumerate(items):
+        kinds.setdefault((w.stop - w.start, w.start == 0, w.stop == n_cars), []).append(i)
+    built: list[tuple[MatrixParts, int, int]] = []  # (parts of a kind, offset, row) per item
+    slot: list[tuple[int, int]] = [(0, 0)] * len(items)
+    groups: list[tuple[MatrixParts, int]] = []
+    for rows in kinds.values():
+        d, off = window_parts(base, arrays, [items[i][0] for i in rows],
+                              [items[i][1] for i in rows], n_cars)
+        groups.append((d, off))
+        for k, i in enumerate(rows):
+            slot[i] = (len(groups) - 1, k)
+    del built
+    by_size: dict[int, list[int]] = {}
+    for i in range(len(items)):
+        by_size.setdefault(groups[slot[i][0]][0].n, []).append(i)
+    out: list[_Pending | None] = [None] * len(items)
+    for rows in by_size.values():
+        one = [_member_parts(groups[slot[i][0]][0], slot[i][1]) for i in rows]
+        res = search_parts(_stack(one), u_max)
+        for i, part, r in zip(rows, one, res, strict=True):
+            b, w, g = items[i]
+            base_off = w.start if base.rigid_joints else 2 * w.start
+            out[i] = _Pending(w, part, base_off + groups[slot[i][0]][1], r, g)
+    return [p for p in out if p is not None]
+
+
+def _member_parts(d: MatrixParts, k: int) -> MatrixParts:
+    return MatrixParts(*(getattr(d, f)[k:k + 1] for f in PARTS))
+
+
+def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.0, *,
+                         windows: WindowOptions | None = None) -> list[LongResult]:
+    """Critical speed of every member of a batch of long trains (windows + exact refinement).
+
+    Parameters
+    ----------
+    batch
+        The trains (N >= block + 2 margin).
+    u_max
+        Highest speed searched.
+    windows
+        The window layout (default: :func:`default_windows`). A member whose refined onset
+        lies more than ``SHIFT_MAX`` from its window's is searched again with the margins
+        doubled (the windows were too short for its localization length), ``max_grow``
+        times, then densely.
+
+    Returns
+    -------
+    list of LongResult
+        One per member.
+    """
+    b_ = TrainBatch.from_parameters(batch) if isinstance(batch, TrainParameters) else batch
+    opts = default_windows(b_) if windows is None else windows
+    base, arrays = b_.base, b_.arrays
+    B, N = arrays["mass"].shape
+    full = banded_from_arrays(base, arrays)
+    out: list[LongResult | None] = [None] * B
+    todo = list(range(B))
+    spent = [(0, 0)] * B  # windows and solves of earlier rounds
+    for grow in range(opts.max_grow + 1):
+        cur = WindowOptions(opts.block, opts.margin * 2**grow, opts.max_grow)
+        if N < 3 * (cur.block + 2 * cur.margin) // 2:  # windows about as long as the train
+            for b in todo:
+                out[b] = _dense_fallback(base, arrays, b, u_max, ["train too short for windows"])
+            todo = []
+            break
+        lay = layout(N, cur)
+        # the windows of all members in lock-step, one search per window size
+        pend = _search_windows(base, arrays, [(b, w, 0) for b in todo for w in lay], N, u_max)
+        K = len(lay)
+        again = []
+        for i, b in enumerate(todo):
+            r = _finish(base, arrays, b, N, full, pend[i * K:(i + 1) * K], u_max, cur)
+            r.n_windows += spent[b][0]
+            r.window_solves += spent[b][1]
+            if r.method == "windows" and r.window_shift > SHIFT_MAX and grow < opts.max_grow:
+                spent[b] = (r.n_windows, r.window_solves)
+                again.append(b)
+            else:
+                out[b] = r
+        todo = again
+        if not todo:
+            break
+    for b in todo:
+        out[b] = _dense_fallback(base, arrays, b, u_max, ["window shift above SHIFT_MAX"])
+    return [r for r in out if r is not None]
+
+
+def _window_pair(pw: _Pending) -> tuple[complex, np.ndarray]:
+    """The window's critical eigenpair at its onset (one dense solve of the window)."""
+    lam, V = state_eig(pw.parts, pw.r.u)
+    assert V is not None
+    lam, V = lam[0], V[0]
+    target = 1j * pw.r.frequency if pw.r.kind == InstabilityKind.FLUTTER else 0.0
+    j = int(np.argmin(np.abs(lam - target)))
+    return complex(lam[j]), V[:pw.parts.n, j]
+
+
+def _rank0(full: BandedParts, b: int, x0: np.ndarray, w2: float) -> tuple[int, bool]:
+    """Rank at u = 0 of the full-train mode near (w2, x0): (rank, unambiguous)."""
+    from scipy.linalg import solve_banded
+
+    from pipeline.model.banded import band_matvec
+
+    p = full.p
+    K, M = full.K0[b], full.M[b]
+    x = x0.copy()
+    lam = w2
+    for _ in range(8):  # Rayleigh quotient iteration on the full train (banded solves)
+        try:
+            v = solve_banded((p, p), K - lam * M, band_matvec(M, p, x))
+        except (np.linalg.LinAlgError, ValueError):
+            break
+        x = v / np.linalg.norm(v)
+        new = float(x @ band_matvec(K, p, x) / (x @ band_matvec(M, p, x)))
+        done = abs(new - lam) <= 1e-15 * abs(new)
+        lam = new
+        if done:
+            break
+    lo = sylvester_count(full, b, lam * (1 - RANK_REL))
+    hi = sylvester_count(full, b, lam * (1 + RANK_REL))
+    return lo + 1, lo >= 0 and hi == lo + 1
+
+
+def _grow(w: Window, margin: int, n_cars: int) -> Window:
+    """The window with ``margin`` more cars on each side (clipped at the train's ends)."""
+    return Window(max(w.start - margin, 0), min(w.stop + margin, n_cars), w.own_lo, w.own_hi)
+
+
+def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int,
+            full: BandedParts, pend: list[_Pending], u_max: float, opts: WindowOptions
+            ) -> LongResult:
+    """One member's windows: ownership, regrowth, refinement, mode number."""
+    joints = full.joints
+    hl = arrays["half_length"][b]
+    n_full = full.n
+    scale_full = _dof_scale(n_full, joints, hl)
+    bq = BandedQuadratic(full, b)
+    n_windows, solves = len(pend), sum(p.r.n_solves for p in pend)
+    best: LongResult | None = None
+    max_shift = 0.0
+    flag = SearchFlag(0)
+    notes: list[str] = []
+    pend = list(pend)
+    while pend:
+        pend.sort(key=lambda q: q.u)
+        pw = pend.pop(0)
+        limit = math.inf if best is None else best.u + ORDER_MARGIN + 10 * max_shift
+        if not math.isfinite(pw.u) or pw.u > limit:
+            break
+        r, w = pw.r, pw.w
+        lam, xw = _window_pair(pw)
+        x = np.zeros(n_full, dtype=complex)
+        x[pw.off:pw.off + xw.size] = xw
+        w2v, Phi = symmetric_modes(pw.parts.M[0], pw.parts.K0[0])
+        w2, phi = float(w2v[r.mode - 1]), Phi[:, r.mode - 1]
+        x0 = np.zeros(n_full)
+        x0[pw.off:pw.off + phi.size] = phi
+        owned = (w.own_lo <= _peak_car(x, joints, scale_full) < w.own_hi
+                 and w.own_lo <= _peak_car(x0, joints, scale_full) < w.own_hi)
+        if not owned:
+            if best is not None and pw.u >= best.u:
+                continue  # its own cars are stable up to the best onset already
+            if pw.grown >= opts.max_grow:
+                notes.append(f"window {w.start}-{w.stop}: critical mode not owned")
+                return _dense_fallback(base, arrays, b, u_max, notes)
+            nw = _grow(w, opts.margin * 2 ** pw.grown, N)
+            if nw.stop - nw.start >= N:
+                return _dense_fallback(base, arrays, b, u_max, notes + ["window grew to N"])
+            pend.extend(_search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
+            n_windows += 1
+            solves += pend[-1].r.n_solves
+            continue
+        flag |= r.flag
+        if r.kind == InstabilityKind.DIVERGENCE:
+            notes.append("divergence: window onset not refined")
+            u_on, freq, resid = r.u, 0.0, math.nan
+        else:
+            pr, steps = bq.onset(lam, x, r.u)
+            if steps >= 30 or not abs(pr.u - r.u) < 0.5:
+                notes.append(f"window {w.start}-{w.stop}: refinement did not converge")
+                return _dense_fallback(base, arrays, b, u_max, notes)
+            u_on, freq, resid = pr.u, abs(pr.lam.imag), pr.residual
+            max_shift = max(max_shift, abs(pr.u - r.u))
+        mode, clear = _rank0(full, b, x0, w2)
+        cand_flag = SearchFlag(0) if clear else SearchFlag.AMBIGUOUS
+        if best is None or u_on < best.u:
+            best = LongResult(u_on, r.kind, mode, freq, cand_flag, residual=resid)
+    if best is None:
+        return LongResult(math.nan, InstabilityKind.NONE, 0, math.nan, flag, n_windows, solves,
+                          bq.n_lu, 0.0, method="windows", notes=notes)
+    best.flag |= flag
+    best.n_windows, best.window_solves, best.n_lu = n_windows, solves, bq.n_lu
+    best.window_shift = max_shift
+    best.notes = notes
+    return best
+
+
+def _dense_fallback(base: TrainParameters, arrays: dict[str, FloatArray], b: int,
+                    u_max: float, notes: list[str]) -> LongResult:
+    member = TrainBatch(base, arrays).member(b)
+    parts, _ = solver_parts(member)
+    r = search_parts(parts, u_max)[0]
+    return LongResult(r.u, r.kind, r.mode, r.frequency, r.flag, window_solves=r.n_solves,
+                      method="dense", notes=notes)
+
+
+def critical_speed_auto(params: TrainParameters, u_max: float = 15.0, *,
+                        windows: WindowOptions | None = None) -> LongResult:
+    """Critical speed of one train: the dense search up to ``DENSE_MAX_CARS`` cars (or when
+    the train is shorter than three windows), the windowed search above.
+
+    Parameters
+    ----------
+    params
+        The train.
+    u_max
+        Highest speed searched.
+    windows
+        Window layout of the long-train search.
+
+    Returns
+    -------
+    LongResult
+        ``method`` tells which search ran.
+    """
+    opts = default_windows(params) if windows is None else windows
+    if params.n_cars <= max(DENSE_MAX_CARS, 3 * (opts.block + 2 * opts.margin)):
+        b = TrainBatch.from_parameters(params)
+        return _dense_fallback(b.base, b.arrays, 0, u_max, [])
+    return long_critical_speeds(params, u_max, windows=opts)[0]
+
+
+__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MODEL_WINDOWS", "ORDER_MARGIN", "SHIFT_MAX",
+           "LongResult", "Window", "WindowOptions", "critical_speed_auto", "default_windows",
+           "layout", "long_critical_speeds", "window_parts"]
