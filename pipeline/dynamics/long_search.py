@@ -217,7 +217,7 @@ def window_parts(base: TrainParameters, arrays: dict[str, FloatArray], members: 
         The windows' parts (len(wins), n_w, n_w), in the solver form of the train, and the
         offset: window DOF i is full DOF (start or 2 start) + offset + i.
     """
-    from pipeline.model.banded import BandPattern, element_triplets, joint_triplets
+    from pipeline.model.banded import cached_pattern, element_triplets, joint_triplets
 
     w0 = wins[0]
     W = w0.stop - w0.start
@@ -241,8 +241,9 @@ def window_parts(base: TrainParameters, arrays: dict[str, FloatArray], members: 
         n, p = W + 1, 2
     else:
         n, p = 2 * W, 3
-    bp = BandedParts(**{k: BandPattern(r, c, n, p).scatter(v) for k, (r, c, v) in trip.items()},
-                     p=p, joints=base.rigid_joints)
+    key = ("window", W, w0.start == 0, w0.stop == n_cars, shear, base.rigid_joints)
+    bp = BandedParts(**{k: cached_pattern(key + (k,), r, c, n, p).scatter(v)
+                        for k, (r, c, v) in trip.items()}, p=p, joints=base.rigid_joints)
     d = bp.dense()
     off = 0
     if base.rigid_joints:

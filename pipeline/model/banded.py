@@ -166,6 +166,37 @@ class BandPattern:
         return np.ascontiguousarray(out.reshape(vals.shape[0], 2 * self.p + 1, self.n))
 
 
+_PATTERNS: dict[tuple[object, ...], BandPattern] = {}
+_PATTERNS_MAX = 64
+
+
+def cached_pattern(key: tuple[object, ...], rows: np.ndarray, cols: np.ndarray, n: int, p: int
+                   ) -> BandPattern:
+    """The :class:`BandPattern` of a triplet pattern, cached under ``key`` (which must fix the
+    pattern: e.g. the form, the number of cars and which end terms are present).
+
+    Parameters
+    ----------
+    key
+        The cache key.
+    rows, cols
+        The pattern (used when not cached).
+    n, p
+        Size and bandwidth.
+
+    Returns
+    -------
+    BandPattern
+        The scatter.
+    """
+    pat = _PATTERNS.get(key)
+    if pat is None or pat.S.shape[0] != rows.size:
+        if len(_PATTERNS) >= _PATTERNS_MAX:
+            _PATTERNS.clear()
+        pat = _PATTERNS[key] = BandPattern(rows, cols, n, p)
+    return pat
+
+
 def _cat(items: list[tuple[Any, Any, Any]], B: int) -> Triplets:
     """Concatenate (rows, cols, values) pieces; values broadcast to (B, k)."""
     if not items:
@@ -324,7 +355,8 @@ def banded_from_arrays(base: TrainParameters, arrays: dict[str, FloatArray], *,
         n, p = N + 1, JOINT_BANDWIDTH
     else:
         n, p = 2 * N, FULL_BANDWIDTH
-    out = {k: BandPattern(r, c, n, p).scatter(v) for k, (r, c, v) in trip.items()}
+    key = ("parts", N, include_shear, joints)
+    out = {k: cached_pattern(key + (k,), r, c, n, p).scatter(v) for k, (r, c, v) in trip.items()}
     return BandedParts(**out, p=p, joints=joints)
 
 
@@ -423,6 +455,6 @@ def band_matvec(ab: np.ndarray, p: int, x: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["FULL_BANDWIDTH", "JOINT_BANDWIDTH", "PARTS", "BandPattern", "BandedParts",
-           "assemble_banded", "band_matvec", "band_to_dense", "band_to_sparse",
+           "assemble_banded", "cached_pattern", "band_matvec", "band_to_dense", "band_to_sparse",
            "banded_from_arrays", "element_triplets", "expand_joints", "joint_triplets",
            "solver_parts_banded", "symmetric_lower"]
