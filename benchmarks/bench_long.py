@@ -149,7 +149,30 @@ def bench_critical(k: int, quick: bool, model: str, reals: int) -> tuple[list[st
     return rows, e
 
 
-def accuracy(model: str, n_cars: int, reals: int, seed: int, chunk: int) -> list[str]:
+def _dense_cached(path: str | None, key: str, sub: TrainBatch, u_max: float
+                  ) -> list[tuple[float, int, int, int]]:
+    """(u, kind, mode, flag) of the dense search of ``sub``, read from / added to a JSON
+    lines cache (the dense search at N = 256 costs ~30 s per realization)."""
+    import json
+
+    cache: dict[str, list[list[float]]] = {}
+    if path and os.path.exists(path):
+        with open(path) as fh:
+            for line in fh:
+                rec = json.loads(line)
+                cache[rec["key"]] = rec["res"]
+    if key in cache:
+        return [(float(r[0]), int(r[1]), int(r[2]), int(r[3])) for r in cache[key]]
+    dr = search_parts(solver_parts(sub)[0], u_max)
+    res = [(r.u, int(r.kind), r.mode, int(r.flag)) for r in dr]
+    if path:
+        with open(path, "a") as fh:
+            fh.write(json.dumps({"key": key, "res": res}) + "\n")
+    return res
+
+
+def accuracy(model: str, n_cars: int, reals: int, seed: int, chunk: int,
+             cache: str | None = None) -> list[str]:
     """Windowed against dense search on the same trains."""
     b = trains(model, n_cars, reals, seed)
     u_max = U_MAX[model]
@@ -162,23 +185,24 @@ def accuracy(model: str, n_cars: int, reals: int, seed: int, chunk: int) -> list
         lr = long_critical_speeds(sub, u_max)
         t_long += time.perf_counter() - t0
         t0 = time.perf_counter()
-        dr = search_parts(solver_parts(sub)[0], u_max)
+        dr = _dense_cached(cache, f"{model}-{n_cars}-{seed}-{s}-{chunk}", sub, u_max)
         t_dense += time.perf_counter() - t0
-        for i, (x, d) in enumerate(zip(lr, dr, strict=True)):
-            du = abs(x.u - d.u) if math.isfinite(d.u) else (0.0 if not math.isfinite(x.u)
-                                                              else math.inf)
+        for i, (x, (du_, dk, dm, dfl)) in enumerate(zip(lr, dr, strict=True)):
+            du = abs(x.u - du_) if math.isfinite(du_) else (0.0 if not math.isfinite(x.u)
+                                                             else math.inf)
             worst = max(worst, du)
-            same_kind += int(x.kind == d.kind)
-            same_mode += int(x.mode == d.mode)
+            same_kind += int(x.kind == dk)
+            same_mode += int(x.mode == dm)
             dense_count += int(x.method == "dense")
-            line = (f"{s + i:3d} u {x.u:.10f} dense {d.u:.10f} du {du:.1e} kind {int(x.kind)}/"
-                    f"{int(d.kind)} mode {x.mode}/{d.mode} flag {int(x.flag)}/{int(d.flag)} "
+            line = (f"{s + i:3d} u {x.u:.10f} dense {du_:.10f} du {du:.1e} kind {int(x.kind)}/"
+                    f"{dk} mode {x.mode}/{dm} flag {int(x.flag)}/{dfl} "
                     f"windows {x.n_windows} shift {x.window_shift:.1e} {x.method}")
             print(line, flush=True)
             lines.append(line)
     lines.append(f"{model} N={n_cars}, {reals} realizations: max |du| {worst:.1e}, same kind "
                  f"{same_kind}/{reals}, same mode {same_mode}/{reals}, dense fallbacks "
-                 f"{dense_count}; time windowed {t_long:.1f} s, dense search {t_dense:.1f} s")
+                 f"{dense_count}; time windowed {t_long:.1f} s, dense search {t_dense:.1f} s "
+                 "(0 if cached)")
     print(lines[-1], flush=True)
     return lines
 
@@ -194,9 +218,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=7)
     ap.add_argument("--chunk", type=int, default=10)
     ap.add_argument("--critical-realizations", type=int, default=3)
+    ap.add_argument("--dense-cache", default=None, help="JSON lines cache of dense results")
     a = ap.parse_args(argv)
     if a.what == "accuracy":
-        accuracy(a.model, a.cars, a.realizations, a.seed, a.chunk)
+        accuracy(a.model, a.cars, a.realizations, a.seed, a.chunk, a.dense_cache)
         return 0
     print(f"# bench_long, {time.strftime('%Y-%m-%d %H:%M')}, load average {load()}, "
           f"{os.cpu_count()} CPUs, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")

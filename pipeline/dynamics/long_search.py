@@ -16,8 +16,8 @@ of the train that holds those cars. So, per train:
 3. **Candidates.** In increasing u_k: the window's critical eigenpair at u_k (one dense solve
    of the window) must be owned, at u_k and at u = 0 (its mode at rank ``mode`` of the
    window's u = 0 modes); a window whose critical mode is not owned (a mode at a cut) is
-   searched again with twice the margin, up to ``max_grow`` times, then the train falls back
-   to the dense search of the whole train.
+   searched again grown to own the critical mode's peak car too, with twice the margin, up to
+   ``max_grow`` times; then the train falls back to the dense search of the whole train.
 4. **Refinement.** An owned candidate is refined on the full train (:mod:`.banded_eig`):
    Newton in u on Re lambda = 0 with the banded LU of the full quadratic problem, O(N) per
    step, so u is exact to rounding. Its mode number is the rank of the branch's u = 0
@@ -430,9 +430,11 @@ def _rank0(full: BandedParts, b: int, x0: np.ndarray, w2: float) -> tuple[int, b
     return lo + 1, lo >= 0 and hi == lo + 1
 
 
-def _grow(w: Window, margin: int, n_cars: int) -> Window:
-    """The window with ``margin`` more cars on each side (clipped at the train's ends)."""
-    return Window(max(w.start - margin, 0), min(w.stop + margin, n_cars), w.own_lo, w.own_hi)
+def _grow(w: Window, peaks: list[int], margin: int, n_cars: int) -> Window:
+    """The window grown to own the cars up to the given peak cars too, with ``margin`` cars
+    on each side (clipped at the train's ends)."""
+    lo, hi = min([w.own_lo] + peaks), max([w.own_hi] + [c + 1 for c in peaks])
+    return Window(max(lo - margin, 0), min(hi + margin, n_cars), lo, hi)
 
 
 def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int,
@@ -464,15 +466,15 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
         w2, phi = float(w2v[r.mode - 1]), Phi[:, r.mode - 1]
         x0 = np.zeros(n_full)
         x0[pw.off:pw.off + phi.size] = phi
-        owned = (w.own_lo <= _peak_car(x, joints, scale_full) < w.own_hi
-                 and w.own_lo <= _peak_car(x0, joints, scale_full) < w.own_hi)
+        peaks = [_peak_car(x, joints, scale_full), _peak_car(x0, joints, scale_full)]
+        owned = all(w.own_lo <= c < w.own_hi for c in peaks)
         if not owned:
             if best is not None and pw.u >= best.u:
                 continue  # its own cars are stable up to the best onset already
             if pw.grown >= opts.max_grow:
                 notes.append(f"window {w.start}-{w.stop}: critical mode not owned")
                 return _dense_fallback(base, arrays, b, u_max, notes)
-            nw = _grow(w, opts.margin * 2 ** pw.grown, N)
+            nw = _grow(w, peaks, opts.margin * 2 ** (pw.grown + 1), N)
             if nw.stop - nw.start >= N:
                 return _dense_fallback(base, arrays, b, u_max, notes + ["window grew to N"])
             pend.extend(_search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
