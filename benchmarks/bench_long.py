@@ -72,10 +72,13 @@ def bench_assembly(k: int, quick: bool) -> list[str]:
     rows = ["| N | dense assemble (ms) | banded (ms) | ratio |", "|---|---|---|---|"]
     for N in ((256, 512) if quick else (256, 1024, 2048)):
         b = trains("LTB", N, 1, 1)
+        assemble_banded(b)  # (the first call of a length builds its scatter pattern)
         td = best_of(lambda b=b: assemble(b), k)
         tb = best_of(lambda b=b: assemble_banded(b), k)
         rows.append(f"| {N} | {td * 1e3:.1f} | {tb * 1e3:.2f} | {td / tb:.0f} |")
-    tb = best_of(lambda: assemble_banded(trains("LTB", 8192, 1, 1)), 1)
+    big = trains("LTB", 8192, 1, 1)
+    assemble_banded(big)
+    tb = best_of(lambda: assemble_banded(big), k)
     rows.append(f"| 8192 | (not formed: 2.1 GB per part) | {tb * 1e3:.1f} | |")
     return rows
 
@@ -114,17 +117,20 @@ def bench_modal(k: int, quick: bool, model: str) -> tuple[list[str], dict[str, f
     return rows, out
 
 
-def one_eigvals(b: TrainBatch, u: float, k: int) -> float:
-    """Best-of-k time of one dense eigvals of the 4N x 4N state matrix (the search's A)."""
-    parts, _ = solver_parts(b.member(0) if b.size > 1 else b)
+def one_eigvals(b: TrainBatch, u: float, k: int, penalty: bool = False) -> float:
+    """Best-of-k time of one dense eigvals of the search's state matrix A (4N x 4N; for the
+    exact LEB form 2(N + 1) x 2(N + 1), or its 4N x 4N penalty form with ``penalty``)."""
+    m = b.member(0) if b.size > 1 else b
+    parts = assemble(m, include_shear=True) if penalty else solver_parts(m)[0]
     A = StateSolver(parts).transposed_state(np.array([0]), np.array([u]))[0]
     return best_of(lambda: np.linalg.eigvals(A), k)
 
 
 def bench_critical(k: int, quick: bool, model: str, reals: int) -> tuple[list[str], float]:
     rows = [f"| {model} N | state size | one dense eigvals (s) | windowed critical_speed, "
-            "median (s) | ratio | windows | window solves | max window shift |",
-            "|---|---|---|---|---|---|---|---|"]
+            "median (s) | ratio | windows | window solves | max window shift | dense fallbacks "
+            "| ratio to one 4N eigvals (LEB penalty form) |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
     ns = (128, 256) if quick else (64, 128, 256, 512, 1024)
     med = []
     for N in ns:
@@ -139,10 +145,13 @@ def bench_critical(k: int, quick: bool, model: str, reals: int) -> tuple[list[st
         tm = float(np.median(ts))
         med.append(tm)
         n_state = 2 * solver_parts(b.member(0))[0].n
+        t4 = (f"{tm / one_eigvals(b, 9.0, 1 if N >= 512 else k, penalty=True):.2f}"
+              if model == "LEB" else "")
         rows.append(f"| {N} | {n_state} | {te:.3f} | {tm:.3f} | {tm / te:.2f} "
                     f"| {np.median([r.n_windows for r in res]):.0f} "
                     f"| {np.median([r.window_solves for r in res]):.0f} "
-                    f"| {max(r.window_shift for r in res):.1e} |")
+                    f"| {max(r.window_shift for r in res):.1e} "
+                    f"| {sum(r.method == 'dense' for r in res)} | {t4} |")
     i0 = list(ns).index(256)
     e = exponent(list(ns)[i0:], med[i0:])
     rows.append(f"| exponent N = 256..{ns[-1]} | | | {e:.2f} | | | | |")
@@ -210,6 +219,7 @@ def accuracy(model: str, n_cars: int, reals: int, seed: int, chunk: int,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="table", choices=("table", "accuracy"))
+    ap.add_argument("--only", default=None, choices=("assembly", "modal", "critical"))
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--model", default="LTB", choices=("LTB", "LEB"))
@@ -225,12 +235,13 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     print(f"# bench_long, {time.strftime('%Y-%m-%d %H:%M')}, load average {load()}, "
           f"{os.cpu_count()} CPUs, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
-    print("\n## Assembly (LTB)\n")
-    print("\n".join(bench_assembly(a.repeat, a.quick)), flush=True)
-    for model in ("LTB", "LEB"):
+    if a.only in (None, "assembly"):
+        print("\n## Assembly (LTB)\n")
+        print("\n".join(bench_assembly(a.repeat, a.quick)), flush=True)
+    for model in ("LTB", "LEB") if a.only in (None, "modal") else ():
         print(f"\n## Modes at u = 0 ({model}, 16 lowest)\n")
         print("\n".join(bench_modal(a.repeat, a.quick, model)[0]), flush=True)
-    for model in ("LTB", "LEB"):
+    for model in ("LTB", "LEB") if a.only in (None, "critical") else ():
         print(f"\n## Critical speed ({model}, u_max = {U_MAX[model]:g})\n")
         print("\n".join(bench_critical(a.repeat, a.quick, model,
                                        a.critical_realizations)[0]), flush=True)

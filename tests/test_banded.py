@@ -19,7 +19,9 @@ from pipeline.dynamics.banded_modal import (
 from pipeline.dynamics.long_search import (
     Window,
     WindowOptions,
+    critical_speeds_auto,
     layout,
+    long_as_arrays,
     long_critical_speeds,
     window_parts,
 )
@@ -215,3 +217,15 @@ def test_windowed_search_equals_dense(model: str, n: int, opts: WindowOptions) -
         assert x.mode == d.mode
         assert x.frequency == pytest.approx(d.frequency, rel=1e-7)
         assert x.residual < 1e-13
+    arr = long_as_arrays(long)
+    assert np.abs(arr["u"] - np.array([d.u for d in dense])).max() <= 1e-8
+    assert not arr["dense_fallback"].any()
+
+
+def test_critical_speeds_auto_short_train_is_the_dense_search() -> None:
+    b = _kfkb("LTB", 16, 2, seed=9)
+    arr = critical_speeds_auto(b, 15.0)
+    dense = search_parts(solver_parts(b)[0], 15.0)
+    assert np.array_equal(arr["u"], [d.u for d in dense])
+    assert np.array_equal(arr["mode"], [d.mode for d in dense])
+    assert arr["dense_fallback"].all()

@@ -515,6 +515,64 @@ def _dense_fallback(base: TrainParameters, arrays: dict[str, FloatArray], b: int
                       method="dense", notes=notes)
 
 
+def long_as_arrays(results: list[LongResult]) -> dict[str, np.ndarray]:
+    """Results as the arrays of :func:`pipeline.dynamics.search.as_arrays` (the engine's
+    keys: ``n_solves`` is the window solves), plus ``n_windows``, ``window_shift`` and
+    ``dense_fallback``.
+
+    Parameters
+    ----------
+    results
+        One per member.
+
+    Returns
+    -------
+    dict
+        Arrays over the batch.
+    """
+    return {
+        "u": np.array([r.u for r in results], dtype=float),
+        "kind": np.array([r.kind for r in results], dtype=np.int8),
+        "mode": np.array([r.mode for r in results], dtype=np.int64),
+        "frequency": np.array([r.frequency for r in results], dtype=float),
+        "n_solves": np.array([r.window_solves for r in results], dtype=np.int64),
+        "flag": np.array([r.flag for r in results], dtype=np.int8),
+        "n_windows": np.array([r.n_windows for r in results], dtype=np.int64),
+        "window_shift": np.array([r.window_shift for r in results], dtype=float),
+        "dense_fallback": np.array([r.method == "dense" for r in results], dtype=bool),
+    }
+
+
+def critical_speeds_auto(batch: TrainBatch, u_max: float = 15.0, *,
+                         windows: WindowOptions | None = None) -> dict[str, np.ndarray]:
+    """The batched entry point for the study layer: arrays as
+    :func:`pipeline.dynamics.search.critical_speeds` (warm start off), by the dense search up
+    to ``DENSE_MAX_CARS`` cars and by windows above.
+
+    Parameters
+    ----------
+    batch
+        The realizations (one N).
+    u_max
+        Highest speed searched.
+    windows
+        Window layout (default per model).
+
+    Returns
+    -------
+    dict
+        :func:`long_as_arrays` of the results.
+    """
+    opts = default_windows(batch) if windows is None else windows
+    N = batch.arrays["mass"].shape[1]
+    if N <= max(DENSE_MAX_CARS, 3 * (opts.block + 2 * opts.margin)):
+        res = search_parts(solver_parts(batch)[0], u_max)
+        return long_as_arrays([LongResult(r.u, r.kind, r.mode, r.frequency, r.flag,
+                                          window_solves=r.n_solves, method="dense")
+                               for r in res])
+    return long_as_arrays(long_critical_speeds(batch, u_max, windows=opts))
+
+
 def critical_speed_auto(params: TrainParameters, u_max: float = 15.0, *,
                         windows: WindowOptions | None = None) -> LongResult:
     """Critical speed of one train: the dense search up to ``DENSE_MAX_CARS`` cars (or when
@@ -542,5 +600,6 @@ def critical_speed_auto(params: TrainParameters, u_max: float = 15.0, *,
 
 
 __all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MODEL_WINDOWS", "ORDER_MARGIN", "SHIFT_MAX",
-           "LongResult", "Window", "WindowOptions", "critical_speed_auto", "default_windows",
+           "LongResult", "Window", "WindowOptions", "critical_speed_auto", "critical_speeds_auto",
+           "default_windows", "long_as_arrays",
            "layout", "long_critical_speeds", "window_parts"]
