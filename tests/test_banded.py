@@ -153,6 +153,8 @@ def test_modal_auto_chooses_by_size() -> None:
     d = modal_analysis_auto(b, 6)  # N = 24: the dense path
     assert a.omega == pytest.approx(d.omega, rel=1e-12)
     assert a.shapes == pytest.approx(d.shapes, abs=1e-9)
+    one = modal_analysis_auto(b.member(1), 6, method="banded")  # bit for bit as in the batch
+    assert np.array_equal(one.omega, a.omega[1]) and np.array_equal(one.shapes, a.shapes[1])
 
 
 @pytest.mark.parametrize("model", ["LTB", "LEB"])
@@ -217,6 +219,8 @@ def test_windowed_search_equals_dense(model: str, n: int, opts: WindowOptions) -
         assert x.mode == d.mode
         assert x.frequency == pytest.approx(d.frequency, rel=1e-7)
         assert x.residual < 1e-13
+    alone = long_critical_speeds(b.member(2), u_max, windows=opts)[0]
+    assert (alone.u, alone.mode, alone.frequency) == (long[2].u, long[2].mode, long[2].frequency)
     arr = long_as_arrays(long)
     assert np.abs(arr["u"] - np.array([d.u for d in dense])).max() <= 1e-8
     assert not arr["dense_fallback"].any()

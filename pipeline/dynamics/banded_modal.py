@@ -50,7 +50,8 @@ from pipeline.model.parameters import TrainParameters
 SHIFT_REL = 1e-6  # the shift sigma ends within this x w_1^2 (relative to the bracket) below it
 RESIDUAL_MAX = 1e-12  # backward error accepted per mode (dense eigh reaches ~1e-16)
 ORTHO_MAX = 1e-10  # max |Phi^T M Phi - I|
-DENSE_MAX_CARS = 128  # auto: the batched dense eigh up to this N, banded above (benchmark)
+DENSE_MAX_DOF = 256  # auto: batched dense eigh up to this many solver DOFs, banded above
+# (bench_long: at 512 DOFs banded is 4x (LTB N = 256) faster, at 257 (LEB N = 256) even)
 _SEED = 20261214  # fixed Lanczos start vector: reproducible results
 
 
@@ -302,7 +303,8 @@ def modal_analysis_auto(params: TrainParameters | TrainBatch, n_modes: int, *,
     method
         "dense": :func:`pipeline.dynamics.modal.modal_from_parts` (batched eigh, O(N^3));
         "banded": :func:`modal_from_banded` (O(N) per mode); "auto": dense up to
-        ``DENSE_MAX_CARS`` cars or when n_modes is not small against the DOFs, banded above.
+        ``DENSE_MAX_DOF`` solver DOFs (2N, or N + 1 with rigid joints) or when n_modes is not
+        small against them, banded above.
 
     Returns
     -------
@@ -313,8 +315,9 @@ def modal_analysis_auto(params: TrainParameters | TrainBatch, n_modes: int, *,
     batch = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
     N = batch.arrays["mass"].shape[1]
     hl = batch.arrays["half_length"]
+    n_dof = N + 1 if batch.base.rigid_joints else 2 * N
     if method == "auto":
-        method = "dense" if N <= DENSE_MAX_CARS or 4 * (n_modes + 3) > N else "banded"
+        method = "dense" if n_dof <= DENSE_MAX_DOF or 4 * (n_modes + 3) > n_dof else "banded"
     if method == "dense":
         parts, T = solver_parts(batch)
         res = modal_from_parts(parts, T, hl, n_modes)
@@ -327,6 +330,6 @@ def modal_analysis_auto(params: TrainParameters | TrainBatch, n_modes: int, *,
     return res
 
 
-__all__ = ["DENSE_MAX_CARS", "ORTHO_MAX", "RESIDUAL_MAX", "SHIFT_REL", "BandedModalInfo",
+__all__ = ["DENSE_MAX_DOF", "ORTHO_MAX", "RESIDUAL_MAX", "SHIFT_REL", "BandedModalInfo",
            "banded_modes", "lower_shift", "modal_analysis_auto", "modal_from_banded",
            "normalise_sign", "sylvester_count"]
