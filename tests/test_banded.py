@@ -226,6 +226,32 @@ def test_windowed_search_equals_dense(model: str, n: int, opts: WindowOptions) -
     assert not arr["dense_fallback"].any()
 
 
+def test_windowed_divergence_and_stable_trains() -> None:
+    # a support-free car with weak rotational couplers: flutter first, u exact; and a train
+    # stable up to u_max gives no onset, like the dense search
+    p = TrainParameters.paper("LTB", 48)
+    kf, kb = p.k_f.copy(), p.k_b.copy()
+    kf[30] = kb[30] = 0.0
+    q = p.replace(k_f=kf, k_b=kb, k_alpha=p.k_alpha * 0.1)
+    d = search_parts(solver_parts(q)[0], 20.0)[0]
+    x = long_critical_speeds(q, 20.0, windows=WindowOptions(8, 4))[0]
+    assert abs(x.u - d.u) <= 1e-8 and x.mode == d.mode == 1 and int(x.flag) == 0
+    s = long_critical_speeds(_kfkb("LTB", 48, 1, seed=3), 5.0, windows=WindowOptions(8, 4))[0]
+    assert math.isnan(s.u) and s.kind == InstabilityKind.NONE
+    # divergence refinement on the full train: K(u) singular at the dense divergence speed
+    from pipeline.dynamics.banded_eig import BandedQuadratic
+    from pipeline.dynamics.search import divergence_speeds
+
+    parts = solver_parts(q)[0]
+    ud = float(divergence_speeds(parts, 20.0)[0])
+    K = parts.K0[0] + ud**2 * parts.K2[0]
+    w, V = np.linalg.eig(K)
+    j = int(np.argmin(np.abs(w)))
+    bq = BandedQuadratic(solver_parts_banded(q))
+    pr, steps = bq.divergence(V[:, j] * (1 + 1e-3), ud * (1 + 1e-4))
+    assert steps < 30 and abs(pr.u - ud) <= 1e-9 and pr.residual < 1e-14
+
+
 def test_critical_speeds_auto_short_train_is_the_dense_search() -> None:
     b = _kfkb("LTB", 16, 2, seed=9)
     arr = critical_speeds_auto(b, 15.0)

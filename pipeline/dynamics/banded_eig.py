@@ -164,5 +164,44 @@ class BandedQuadratic:
                 return pr, k
         return pr, max_iter
 
+    def divergence(self, x: ComplexArray, u: float, max_iter: int = 30) -> tuple[Pair, int]:
+        """The speed near u where K(u) = K0 + u^2 K2 is singular along the null vector near x
+        (a real eigenvalue through 0): nonlinear inverse iteration in s = u^2.
+
+        Parameters
+        ----------
+        x
+            Guess of the null vector (n,).
+        u
+            Guess of the divergence speed.
+        max_iter
+            Iteration limit.
+
+        Returns
+        -------
+        (Pair, int)
+            The pair (lambda = 0) at the divergence speed, and the iterations (max_iter: not
+            converged).
+        """
+        x = np.asarray(x, dtype=complex)
+        c = x / np.vdot(x, x)
+        s = u * u
+        k = 0
+        while k < max_iter:
+            k += 1
+            f = self.lu(0.0, math.sqrt(max(s, 0.0)))
+            v = self.solve(f, self.mv(np.asarray(self.K2, dtype=complex), x))
+            step = 1.0 / np.vdot(c, v)
+            s_new = float((s - step).real)
+            x = v / np.vdot(c, v)
+            done = abs(s_new - s) <= U_TOL * max(abs(s_new), 1e-300)
+            s = s_new
+            if done:
+                break
+        else:
+            k = max_iter
+        ud = math.sqrt(max(s, 0.0))
+        return Pair(ud, 0j, x, c, complex(math.nan), self.residual(0.0, ud, x), k), k
+
 
 __all__ = ["PAIR_TOL", "U_TOL", "BandedQuadratic", "Pair"]

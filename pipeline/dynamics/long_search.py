@@ -22,7 +22,10 @@ of the train that holds those cars. So, per train:
    Newton in u on Re lambda = 0 with the banded LU of the full quadratic problem, O(N) per
    step, so u is exact to rounding. Its mode number is the rank of the branch's u = 0
    frequency among the full train's, from two Sylvester counts
-   (:func:`pipeline.dynamics.banded_modal.sylvester_count`). Windows whose u_k lies within
+   (:func:`pipeline.dynamics.banded_modal.sylvester_count`); the mode is flagged AMBIGUOUS
+   when the window's mode is not the train's (MAC < ``MAC_MIN`` at u = 0 or at onset: the
+   window followed the branch through other near-crossings than the train would, which
+   happens where the train's modes are extended). Windows whose u_k lies within
    ``ORDER_MARGIN`` (plus ten times the largest window-to-full shift seen) of the best refined
    onset are refined too, and the lowest refined onset wins.
 
@@ -404,8 +407,22 @@ def _window_pair(pw: _Pending) -> tuple[complex, np.ndarray]:
     return complex(lam[j]), V[:pw.parts.n, j]
 
 
+MAC_MIN = 0.99  # window mode against the full train's (u = 0 and onset): below, AMBIGUOUS
+
+
+def _mac(a: np.ndarray, b: np.ndarray, M: np.ndarray, p: int) -> float:
+    """Mass-weighted MAC of two displacement vectors."""
+    from pipeline.model.banded import band_matvec
+
+    ab = abs(np.vdot(a, band_matvec(M, p, b))) ** 2
+    return float(ab / (abs(np.vdot(a, band_matvec(M, p, a))) * abs(np.vdot(b, band_matvec(
+        M, p, b)))))
+
+
 def _rank0(full: BandedParts, b: int, x0: np.ndarray, w2: float) -> tuple[int, bool]:
-    """Rank at u = 0 of the full-train mode near (w2, x0): (rank, unambiguous)."""
+    """Rank at u = 0 of the full-train mode near (w2, x0): (rank, unambiguous). Ambiguous
+    when the Sylvester counts do not differ by one, or the full-train mode is not the
+    window's (MAC < ``MAC_MIN``: the window's mode is not a mode of the train)."""
     from scipy.linalg import solve_banded
 
     from pipeline.model.banded import band_matvec
@@ -427,7 +444,8 @@ def _rank0(full: BandedParts, b: int, x0: np.ndarray, w2: float) -> tuple[int, b
             break
     lo = sylvester_count(full, b, lam * (1 - RANK_REL))
     hi = sylvester_count(full, b, lam * (1 + RANK_REL))
-    return lo + 1, lo >= 0 and hi == lo + 1
+    same = _mac(x0, x, M, p) >= MAC_MIN
+    return lo + 1, lo >= 0 and hi == lo + 1 and same
 
 
 def _grow(w: Window, peaks: list[int], margin: int, n_cars: int) -> Window:
@@ -483,8 +501,12 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
             continue
         flag |= r.flag
         if r.kind == InstabilityKind.DIVERGENCE:
-            notes.append("divergence: window onset not refined")
-            u_on, freq, resid = r.u, 0.0, math.nan
+            pr, steps = bq.divergence(x, r.u)
+            if steps >= 30 or not abs(pr.u - r.u) < 0.5:
+                notes.append(f"window {w.start}-{w.stop}: divergence did not converge")
+                return _dense_fallback(base, arrays, b, u_max, notes)
+            u_on, freq, resid = pr.u, 0.0, pr.residual
+            max_shift = max(max_shift, abs(pr.u - r.u))
         else:
             pr, steps = bq.onset(lam, x, r.u)
             if steps >= 30 or not abs(pr.u - r.u) < 0.5:
@@ -492,6 +514,9 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
                 return _dense_fallback(base, arrays, b, u_max, notes)
             u_on, freq, resid = pr.u, abs(pr.lam.imag), pr.residual
             max_shift = max(max_shift, abs(pr.u - r.u))
+            if _mac(x, pr.x, full.M[b], full.p) < MAC_MIN:
+                notes.append(f"window {w.start}-{w.stop}: onset mode differs from the train's")
+                flag |= SearchFlag.AMBIGUOUS
         mode, clear = _rank0(full, b, x0, w2)
         cand_flag = SearchFlag(0) if clear else SearchFlag.AMBIGUOUS
         if best is None or u_on < best.u:
@@ -599,7 +624,7 @@ def critical_speed_auto(params: TrainParameters, u_max: float = 15.0, *,
     return long_critical_speeds(params, u_max, windows=opts)[0]
 
 
-__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MODEL_WINDOWS", "ORDER_MARGIN", "SHIFT_MAX",
-           "LongResult", "Window", "WindowOptions", "critical_speed_auto", "critical_speeds_auto",
-           "default_windows", "long_as_arrays",
-           "layout", "long_critical_speeds", "window_parts"]
+__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MAC_MIN", "MODEL_WINDOWS", "ORDER_MARGIN",
+           "SHIFT_MAX", "LongResult", "Window", "WindowOptions", "critical_speed_auto",
+           "critical_speeds_auto", "default_windows", "layout", "long_as_arrays",
+           "long_critical_speeds", "window_parts"]
