@@ -26,7 +26,7 @@ of the train that holds those cars. So, per train:
    when the window's mode is not the train's (MAC < ``MAC_MIN`` at u = 0 or at onset: the
    window followed the branch through other near-crossings than the train would, which
    happens where the train's modes are extended). Windows whose u_k lies within
-   ``ORDER_MARGIN`` (plus ten times the largest window-to-full shift seen) of the best refined
+   ``order_margin`` (plus ten times the largest window-to-full shift seen) of the best refined
    onset are refined too, and the lowest refined onset wins.
 
 What is bounded, and what is assumed. The dense search bounds each window's branches (its
@@ -57,28 +57,32 @@ from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
 from pipeline.model.parameters import TrainParameters
 
 DENSE_MAX_CARS = 96  # auto: the dense search of the whole train up to this N (benchmark)
-ORDER_MARGIN = 1e-3  # windows with onsets this close above the best refined one are refined
 RANK_REL = 1e-11  # Sylvester counts at w^2 (1 -/+ this) give a branch's rank at u = 0
 
 
 @dataclass(frozen=True)
 class WindowOptions:
-    """Window layout: ``block`` cars owned per window, ``margin`` cars on each side, and
-    ``max_grow`` doublings of the margin for a window whose critical mode is not owned."""
+    """Window layout: ``block`` cars owned per window, ``margin`` cars on each side,
+    ``max_grow`` doublings of the margin for a window whose critical mode is not owned, and
+    ``order_margin``: windows whose onsets lie this close above the best refined onset (plus
+    ten times the largest window shift seen) are refined too."""
 
     block: int = 16
     margin: int = 16
     max_grow: int = 2
+    order_margin: float = 0.1
 
     def __post_init__(self) -> None:
-        if self.block < 1 or self.margin < 1 or self.max_grow < 0:
+        if self.block < 1 or self.margin < 1 or self.max_grow < 0 or not self.order_margin >= 0:
             raise ValueError(f"WindowOptions: block, margin >= 1 and max_grow >= 0, got {self}")
 
 
 DEFAULT_WINDOWS = WindowOptions()
 # per model, from the localization length at the critical frequency (LTB ~2 cars, LEB ~14)
-MODEL_WINDOWS = {"LTB": WindowOptions(block=12, margin=6), "LEB": WindowOptions(block=16,
-                                                                                margin=16)}
+# and the window-to-train shifts of onsets measured on 50 trains of 256 cars (LTB <= 7e-3,
+# LEB ~ 2e-2; bench_long accuracy)
+MODEL_WINDOWS = {"LTB": WindowOptions(block=12, margin=6, order_margin=0.02),
+                 "LEB": WindowOptions(block=16, margin=16, order_margin=0.1)}
 SHIFT_MAX = 1e-2  # a refined onset this far from its window's: margins doubled, searched again
 
 
@@ -369,7 +373,7 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
     todo = list(range(B))
     spent = [(0, 0)] * B  # windows and solves of earlier rounds
     for grow in range(opts.max_grow + 1):
-        cur = WindowOptions(opts.block, opts.margin * 2**grow, opts.max_grow)
+        cur = WindowOptions(opts.block, opts.margin * 2**grow, opts.max_grow, opts.order_margin)
         if N < 3 * (cur.block + 2 * cur.margin) // 2:  # windows about as long as the train
             for b in todo:
                 out[b] = _dense_fallback(base, arrays, b, u_max, ["train too short for windows"])
@@ -473,7 +477,7 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
     while pend:
         pend.sort(key=lambda q: q.u)
         pw = pend.pop(0)
-        limit = math.inf if best is None else best.u + ORDER_MARGIN + 10 * max_shift
+        limit = math.inf if best is None else best.u + opts.order_margin + 10 * max_shift
         if not math.isfinite(pw.u) or pw.u > limit:
             break
         r, w = pw.r, pw.w
@@ -624,7 +628,7 @@ def critical_speed_auto(params: TrainParameters, u_max: float = 15.0, *,
     return long_critical_speeds(params, u_max, windows=opts)[0]
 
 
-__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MAC_MIN", "MODEL_WINDOWS", "ORDER_MARGIN",
+__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MAC_MIN", "MODEL_WINDOWS",
            "SHIFT_MAX", "LongResult", "Window", "WindowOptions", "critical_speed_auto",
            "critical_speeds_auto", "default_windows", "layout", "long_as_arrays",
            "long_critical_speeds", "window_parts"]
