@@ -50,57 +50,26 @@ from pipeline.codes import FloatArray, InstabilityKind, SearchFlag
 from pipeline.dynamics.banded_eig import BandedQuadratic
 from pipeline.dynamics.banded_modal import sylvester_count
 from pipeline.dynamics.modal import symmetric_modes
-from pipeline.dynamics.search import SearchResult, search_parts
+from pipeline.dynamics.search import search_parts
 from pipeline.dynamics.tracking import state_eig
+from pipeline.dynamics.windows import (
+    DEFAULT_WINDOWS,
+    MODEL_WINDOWS,
+    Pending,
+    Window,
+    WindowOptions,
+    default_windows,
+    layout,
+    search_windows,
+    window_parts,
+)
 from pipeline.model.banded import BandedParts, banded_from_arrays
-from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
+from pipeline.model.matrices import TrainBatch, solver_parts
 from pipeline.model.parameters import TrainParameters
 
 DENSE_MAX_CARS = 96  # auto: the dense search of the whole train up to this N (benchmark)
-RANK_REL = 1e-11  # Sylvester counts at w^2 (1 -/+ this) give a branch's rank at u = 0
-
-
-@dataclass(frozen=True)
-class WindowOptions:
-    """Window layout: ``block`` cars owned per window, ``margin`` cars on each side,
-    ``max_grow`` doublings of the margin for a window whose critical mode is not owned, and
-    ``order_margin``: windows whose onsets lie this close above the best refined onset (plus
-    ten times the largest window shift seen) are refined too."""
-
-    block: int = 16
-    margin: int = 16
-    max_grow: int = 2
-    order_margin: float = 0.1
-
-    def __post_init__(self) -> None:
-        if self.block < 1 or self.margin < 1 or self.max_grow < 0 or not self.order_margin >= 0:
-            raise ValueError(f"WindowOptions: block, margin >= 1 and max_grow >= 0, got {self}")
-
-
-DEFAULT_WINDOWS = WindowOptions()
-# per model, from the localization length at the critical frequency (LTB ~2 cars, LEB ~14)
-# and the window-to-train shifts of onsets measured on 50 trains of 256 cars (LTB <= 7e-3,
-# LEB ~ 2e-2; bench_long accuracy)
-MODEL_WINDOWS = {"LTB": WindowOptions(block=12, margin=6, order_margin=0.02),
-                 "LEB": WindowOptions(block=16, margin=16, order_margin=0.1)}
 SHIFT_MAX = 1e-2  # a refined onset this far from its window's: margins doubled, searched again
-
-
-def default_windows(params: TrainParameters | TrainBatch) -> WindowOptions:
-    """The window layout for a train's model (``MODEL_WINDOWS``).
-
-    Parameters
-    ----------
-    params
-        A train or a batch.
-
-    Returns
-    -------
-    WindowOptions
-        The layout.
-    """
-    base = params if isinstance(params, TrainParameters) else params.base
-    return MODEL_WINDOWS.get(base.model, DEFAULT_WINDOWS)
+RANK_REL = 1e-11  # Sylvester counts at w^2 (1 -/+ this) give a branch's rank at u = 0
 
 
 @dataclass
@@ -125,152 +94,6 @@ class LongResult:
     notes: list[str] = field(default_factory=list)
 
 
-@dataclass(frozen=True)
-class Window:
-    """Cars [start, stop) of a train; it owns cars [own_lo, own_hi)."""
-
-    start: int
-    stop: int
-    own_lo: int
-    own_hi: int
-
-
-def layout(n_cars: int, opts: WindowOptions) -> list[Window]:
-    """The windows of an N-car train (W = block + 2 margin cars each; needs N >= W).
-
-    Parameters
-    ----------
-    n_cars
-        N.
-    opts
-        The layout.
-
-    Returns
-    -------
-    list of Window
-        Blocks partition the cars; each window holds its blocks with >= margin cars to each
-        cut (windows at the train's ends are shifted inward, and blocks sharing a window are
-        merged into one).
-    """
-    W = opts.block + 2 * opts.margin
-    if n_cars < W:
-        raise ValueError(f"layout: N = {n_cars} is shorter than a window ({W} cars)")
-    out: list[Window] = []
-    for lo in range(0, n_cars, opts.block):
-        hi = min(lo + opts.block, n_cars)
-        s = min(max(lo - opts.margin, 0), n_cars - W)
-        if out and out[-1].start == s:
-            out[-1] = Window(s, s + W, out[-1].own_lo, hi)
-        else:
-            out.append(Window(s, s + W, lo, hi))
-    return out
-
-
-def _cut_triplets(arrays: dict[str, FloatArray], members: list[int], wins: list[Window],
-                  n_cars: int, shear: bool) -> dict[str, list[tuple[list[int], list[int],
-                                                                 FloatArray]]]:
-    """The cut couplers' springs and dampers with the outside neighbour at rest, for windows
-    of equal length and equal cuts (values stacked over the windows)."""
-    out: dict[str, list[tuple[list[int], list[int], FloatArray]]] = {"K0": [], "C0": []}
-    w0 = wins[0]
-    W = w0.stop - w0.start
-    mem = np.array(members)
-    starts = np.array([w.start for w in wins])
-    sides = []
-    if w0.start > 0:
-        sides.append((starts - 1, 0, 1.0))
-    if w0.stop < n_cars:
-        sides.append((starts + W - 1, W - 1, -1.0))
-    for c, car, sign in sides:
-        ia = 2 * car + 1
-        for part, key in (("K0", "k_alpha"), ("C0", "c_alpha")):
-            out[part].append(([ia], [ia], arrays[key][mem, c][:, None]))
-        if shear:  # b = e(y) - l e(alpha) (left cut), -(e(y) + l e(alpha)) (right cut)
-            iy = 2 * car
-            la = -sign * arrays["half_length"][mem, starts + car]
-            for part, key in (("K0", "k_eta"), ("C0", "c_eta")):
-                v = arrays[key][mem, c]
-                out[part].append(([iy, iy, ia, ia], [iy, ia, iy, ia],
-                                  np.stack([v, v * la, v * la, v * la * la], axis=1)))
-    return out
-
-
-def window_parts(base: TrainParameters, arrays: dict[str, FloatArray], members: list[int],
-                 wins: list[Window], n_cars: int) -> tuple[MatrixParts, int]:
-    """Dense solver parts of windows of equal length and equal cuts, stacked, and the full
-    DOF of their first DOF relative to their first car.
-
-    A window is a train of its own (nose terms only if it holds car 1, tail terms only if
-    it holds car N) whose cut couplers hold it to neighbours at rest: their springs and
-    dampers act with the outside car fixed, and in the rigid-joint form the cut joint is
-    pinned (its DOF dropped). So a car at a cut keeps its interior stiffness.
-
-    Parameters
-    ----------
-    base
-        Scalars of the train.
-    arrays
-        Per-car / per-coupler fields of the batch.
-    members
-        The member of each window.
-    wins
-        The windows (equal length; all or none at car 1, all or none at car N).
-    n_cars
-        N of the train.
-
-    Returns
-    -------
-    (MatrixParts, int)
-        The windows' parts (len(wins), n_w, n_w), in the solver form of the train, and the
-        offset: window DOF i is full DOF (start or 2 start) + offset + i.
-    """
-    from pipeline.model.banded import cached_pattern, element_triplets, joint_triplets
-
-    w0 = wins[0]
-    W = w0.stop - w0.start
-    sc = base.replace(f_n=base.f_n if w0.start == 0 else 1.0,
-                      f_t=base.f_t if w0.stop == n_cars else 1.0,
-                      C_b=base.C_b if w0.stop == n_cars else 0.0)
-    mem = np.array(members)
-    cars = np.array([np.arange(w.start, w.stop) for w in wins])
-    wa = {k: (np.take_along_axis(v[mem], cars, axis=1) if v.shape[1] == n_cars
-              else np.take_along_axis(v[mem], cars[:, :-1], axis=1))
-          for k, v in arrays.items()}
-    shear = not base.rigid_joints
-    trip = element_triplets(sc, wa, shear)
-    for part, extra in _cut_triplets(arrays, members, wins, n_cars, shear).items():
-        r, c, v = trip[part]
-        trip[part] = (np.concatenate([r] + [np.asarray(e[0]) for e in extra]),
-                      np.concatenate([c] + [np.asarray(e[1]) for e in extra]),
-                      np.concatenate([v] + [e[2] for e in extra], axis=1))
-    if base.rigid_joints:
-        trip = {k: joint_triplets(v, wa["half_length"]) for k, v in trip.items()}
-        n, p = W + 1, 2
-    else:
-        n, p = 2 * W, 3
-    key = ("window", W, w0.start == 0, w0.stop == n_cars, shear, base.rigid_joints)
-    bp = BandedParts(**{k: cached_pattern(key + (k,), r, c, n, p).scatter(v)
-                        for k, (r, c, v) in trip.items()}, p=p, joints=base.rigid_joints)
-    d = bp.dense()
-    off = 0
-    if base.rigid_joints:
-        keep = np.arange(n)
-        if w0.start > 0:
-            keep = keep[1:]
-            off = 1
-        if w0.stop < n_cars:
-            keep = keep[:-1]
-        d = MatrixParts(*(getattr(d, k)[:, keep][:, :, keep] for k in PARTS))
-    return d, off
-
-
-PARTS = ("M", "C0", "C1", "K0", "K2")
-
-
-def _stack(ps: list[MatrixParts]) -> MatrixParts:
-    return MatrixParts(*(np.concatenate([getattr(p, k) for p in ps]) for k in PARTS))
-
-
 def _dof_car(joints: bool, n_dof: int) -> np.ndarray:
     """Car of each DOF (joint i sits between cars i - 1 and i: counted to car min(i, N-1))."""
     if joints:
@@ -290,57 +113,6 @@ def _dof_scale(n_dof: int, joints: bool, half_length: FloatArray) -> np.ndarray:
     s = np.ones(n_dof)
     s[1::2] = half_length
     return s
-
-
-@dataclass
-class _Pending:
-    """A searched window: its onset, parts, DOF offset and how often it was grown."""
-
-    w: Window
-    parts: MatrixParts
-    off: int
-    r: SearchResult
-    grown: int
-
-    @property
-    def u(self) -> float:
-        return self.r.u if math.isfinite(self.r.u) else math.inf
-
-
-def _search_windows(base: TrainParameters, arrays: dict[str, FloatArray],
-                    items: list[tuple[int, Window, int]], n_cars: int, u_max: float
-                    ) -> list[_Pending]:
-    """Dense searches of windows (member, window, grown): those of equal length and cuts
-    assembled together, those of equal size searched in one lock-step batch."""
-    kinds: dict[tuple[int, bool, bool], list[int]] = {}
-    for i, (_, w, _) in enumerate(items):
-        kinds.setdefault((w.stop - w.start, w.start == 0, w.stop == n_cars), []).append(i)
-    built: list[tuple[MatrixParts, int, int]] = []  # (parts of a kind, offset, row) per item
-    slot: list[tuple[int, int]] = [(0, 0)] * len(items)
-    groups: list[tuple[MatrixParts, int]] = []
-    for rows in kinds.values():
-        d, off = window_parts(base, arrays, [items[i][0] for i in rows],
-                              [items[i][1] for i in rows], n_cars)
-        groups.append((d, off))
-        for k, i in enumerate(rows):
-            slot[i] = (len(groups) - 1, k)
-    del built
-    by_size: dict[int, list[int]] = {}
-    for i in range(len(items)):
-        by_size.setdefault(groups[slot[i][0]][0].n, []).append(i)
-    out: list[_Pending | None] = [None] * len(items)
-    for rows in by_size.values():
-        one = [_member_parts(groups[slot[i][0]][0], slot[i][1]) for i in rows]
-        res = search_parts(_stack(one), u_max)
-        for i, part, r in zip(rows, one, res, strict=True):
-            b, w, g = items[i]
-            base_off = w.start if base.rigid_joints else 2 * w.start
-            out[i] = _Pending(w, part, base_off + groups[slot[i][0]][1], r, g)
-    return [p for p in out if p is not None]
-
-
-def _member_parts(d: MatrixParts, k: int) -> MatrixParts:
-    return MatrixParts(*(getattr(d, f)[k:k + 1] for f in PARTS))
 
 
 def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.0, *,
@@ -381,7 +153,7 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
             break
         lay = layout(N, cur)
         # the windows of all members in lock-step, one search per window size
-        pend = _search_windows(base, arrays, [(b, w, 0) for b in todo for w in lay], N, u_max)
+        pend = search_windows(base, arrays, [(b, w, 0) for b in todo for w in lay], N, u_max)
         K = len(lay)
         again = []
         for i, b in enumerate(todo):
@@ -401,7 +173,7 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
     return [r for r in out if r is not None]
 
 
-def _window_pair(pw: _Pending) -> tuple[complex, np.ndarray]:
+def _window_pair(pw: Pending) -> tuple[complex, np.ndarray]:
     """The window's critical eigenpair at its onset (one dense solve of the window)."""
     lam, V = state_eig(pw.parts, pw.r.u)
     assert V is not None
@@ -460,7 +232,7 @@ def _grow(w: Window, peaks: list[int], margin: int, n_cars: int) -> Window:
 
 
 def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int,
-            full: BandedParts, pend: list[_Pending], u_max: float, opts: WindowOptions
+            full: BandedParts, pend: list[Pending], u_max: float, opts: WindowOptions
             ) -> LongResult:
     """One member's windows: ownership, regrowth, refinement, mode number."""
     joints = full.joints
@@ -499,7 +271,7 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
             nw = _grow(w, peaks, opts.margin * 2 ** (pw.grown + 1), N)
             if nw.stop - nw.start >= N:
                 return _dense_fallback(base, arrays, b, u_max, notes + ["window grew to N"])
-            pend.extend(_search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
+            pend.extend(search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
             n_windows += 1
             solves += pend[-1].r.n_solves
             continue
