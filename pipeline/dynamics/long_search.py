@@ -31,7 +31,7 @@ of the train that holds those cars. So, per train:
 
 What is bounded, and what is assumed. The dense search bounds each window's branches (its
 Hermite safety test). A full-train mode equals a window mode up to the window error (the
-refinement measures it: ``window_shift`` = |u_full - u_window| of the refined onsets). The
+refinement measures it: ``window_shift`` = |u_full - u_window| of the winning onset). The
 method assumes that every full-train mode on [0, u_cr] is owned by a window in which it has
 decayed by the cuts (checked for the critical mode only, at u = 0 and at onset); trains whose
 modes are extended over more than a window (the ordered train, weak disorder, the LEB train's
@@ -77,7 +77,8 @@ class LongResult:
     """Lowest onset of one long train (as :class:`pipeline.dynamics.search.SearchResult`),
     with the window diagnostics: ``n_windows`` searched (regrown ones included),
     ``window_solves`` (eigen-solves of all its windows), ``n_lu`` (banded LUs of the
-    refinement), ``window_shift`` (largest |u_full - u_window| of the refined onsets),
+    refinement), ``window_shift`` (|u_full - u_window| of the winning onset; the guard
+    ``SHIFT_MAX`` reads it), ``max_shift`` (the largest over all refined onsets),
     ``residual`` (backward error of the refined pair) and ``method`` ("windows" or "dense")."""
 
     u: float
@@ -89,6 +90,7 @@ class LongResult:
     window_solves: int = 0
     n_lu: int = 0
     window_shift: float = 0.0
+    max_shift: float = 0.0
     residual: float = math.nan
     method: str = "windows"
     notes: list[str] = field(default_factory=list)
@@ -275,7 +277,7 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
             n_windows += 1
             solves += pend[-1].r.n_solves
             continue
-        flag |= r.flag
+        cflag = SearchFlag(r.flag)  # the flags of this candidate (the winner's are returned)
         if r.kind == InstabilityKind.DIVERGENCE:
             pr, steps = bq.divergence(x, r.u)
             if steps >= 30 or not abs(pr.u - r.u) < 0.5:
@@ -291,18 +293,18 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
             u_on, freq, resid = pr.u, abs(pr.lam.imag), pr.residual
             max_shift = max(max_shift, abs(pr.u - r.u))
             if _mac(x, pr.x, full.M[b], full.p) < MAC_MIN:
-                notes.append(f"window {w.start}-{w.stop}: onset mode differs from the train's")
-                flag |= SearchFlag.AMBIGUOUS
+                cflag |= SearchFlag.AMBIGUOUS  # the window's onset mode is not the train's
         mode, clear = _rank0(full, b, x0, w2)
-        cand_flag = SearchFlag(0) if clear else SearchFlag.AMBIGUOUS
+        if not clear:
+            cflag |= SearchFlag.AMBIGUOUS
         if best is None or u_on < best.u:
-            best = LongResult(u_on, r.kind, mode, freq, cand_flag, residual=resid)
+            best = LongResult(u_on, r.kind, mode, freq, cflag, residual=resid,
+                              window_shift=abs(u_on - r.u))
     if best is None:
         return LongResult(math.nan, InstabilityKind.NONE, 0, math.nan, flag, n_windows, solves,
                           bq.n_lu, 0.0, method="windows", notes=notes)
-    best.flag |= flag
     best.n_windows, best.window_solves, best.n_lu = n_windows, solves, bq.n_lu
-    best.window_shift = max_shift
+    best.max_shift = max_shift
     best.notes = notes
     return best
 
