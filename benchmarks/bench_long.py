@@ -220,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("what", nargs="?", default="table", choices=("table", "accuracy"))
     ap.add_argument("--only", default=None, choices=("assembly", "modal", "critical"))
+    ap.add_argument("--models", default="LTB,LEB", help="comma-separated: LTB,LEB")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--model", default="LTB", choices=("LTB", "LEB"))
@@ -238,10 +239,11 @@ def main(argv: list[str] | None = None) -> int:
     if a.only in (None, "assembly"):
         print("\n## Assembly (LTB)\n")
         print("\n".join(bench_assembly(a.repeat, a.quick)), flush=True)
-    for model in ("LTB", "LEB") if a.only in (None, "modal") else ():
+    models = [m for m in ("LTB", "LEB") if m in a.models.split(",")]
+    for model in models if a.only in (None, "modal") else ():
         print(f"\n## Modes at u = 0 ({model}, 16 lowest)\n")
         print("\n".join(bench_modal(a.repeat, a.quick, model)[0]), flush=True)
-    for model in ("LTB", "LEB") if a.only in (None, "critical") else ():
+    for model in models if a.only in (None, "critical") else ():
         print(f"\n## Critical speed ({model}, u_max = {U_MAX[model]:g})\n")
         print("\n".join(bench_critical(a.repeat, a.quick, model,
                                        a.critical_realizations)[0]), flush=True)
