@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import xarray as xr
 import zarr
 from _study_helpers import pipeline_cmd, science, study, subprocess_env, write_study
@@ -53,6 +54,7 @@ def _run_and_kill(study_file: Path, store: Path, at_least: int, timeout: float =
     return int(np.count_nonzero(_ledger(store)))
 
 
+@pytest.mark.slow
 def test_sigkill_twice_then_resume_equals_uninterrupted(tmp_path: Path) -> None:
     study_file = write_study(tmp_path, KILLABLE)
     store = tmp_path / "killed.zarr"
@@ -64,7 +66,8 @@ def test_sigkill_twice_then_resume_equals_uninterrupted(tmp_path: Path) -> None:
                                        "--workers", "1", "--no-progress"),
                           env=subprocess_env(), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert f"this run: {N_BLOCKS - second} blocks" in done.stdout
+    left = N_BLOCKS - second
+    assert f"this run: {left} block{'s' if left != 1 else ''}," in done.stdout
     assert f"{second} blocks already done" in done.stdout
 
     rs = resolve_study(KILLABLE)

@@ -19,7 +19,6 @@ from pipeline.results.derived import (
     CHAIN_TYPES,
     DEFAULT_CONVERGENCE,
     DataUnavailable,
-    TruncatedNormalDelta,
     chain_and_train,
     chain_disorder,
     chain_gamma,
@@ -36,6 +35,7 @@ from pipeline.results.store import (
     read_ledger,
     realization_mask,
     realization_parameters,
+    store_model,
 )
 from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, summarize
 
@@ -47,7 +47,6 @@ __all__ = [
     "QUANTILES",
     "DataUnavailable",
     "Ledger",
-    "TruncatedNormalDelta",
     "at_point",
     "chain_and_train",
     "chain_disorder",
@@ -70,6 +69,7 @@ __all__ = [
     "realization_mask",
     "realization_parameters",
     "speed_valid",
+    "store_model",
     "store_scales",
     "study_attrs",
     "summarize",

@@ -17,26 +17,23 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import pydantic
 import xarray as xr
 from numpy.typing import ArrayLike
 
-from pipeline.codes import FloatArray
 from pipeline.dynamics.flow_modes import mode_shapes_at_speed
-from pipeline.localization.chain import CELL_PROPERTIES, Uniform, infinite_chain_gamma
-from pipeline.model import TrainParameters
+from pipeline.localization.chain import infinite_chain_gamma
+from pipeline.model import Parameters
+from pipeline.model.distributions import DISTRIBUTIONS, Distribution, parse_distribution
 from pipeline.results.convergence import convergence
 from pipeline.results.dataset import completed, kmh_per_u, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
-from pipeline.results.store import ordered_parameters, realization_parameters
-from pipeline.study.config import TruncatedNormal
-from pipeline.study.disorder import delta_from_uniform
+from pipeline.results.store import ordered_parameters, realization_parameters, store_model
+from pipeline.stats import statistic
 
-#: Study distribution types the infinite chain can sample (its per-cell relative deltas).
-CHAIN_TYPES: tuple[str, ...] = ("uniform", "truncated_normal")
-
-#: Fields whose spread along the ordered train rules out one periodic cell.
-_CELL_FIELDS = ("half_length", "mass", "k_f", "k_b", "k_eta", "k_alpha")
-
+#: Study distribution types the infinite chain can sample (its per-cell relative deltas): all
+#: of the family's.
+CHAIN_TYPES: tuple[str, ...] = tuple(DISTRIBUTIONS)
 
 class DataUnavailable(ValueError):
     """The store lacks what a derived dataset needs (the message says what)."""
@@ -113,16 +110,22 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
     xarray.Dataset
         ``ordered_shape`` (mode, car, end), ``shape`` (realization, mode, car, end) and, where
         known, ``ordered_frequency`` (mode) and ``frequency`` (realization, mode); attrs
-        ``u``. The ``realization`` coordinate holds the positions.
+        ``u``, ``site`` (what a site is called: "car") and ``shape_text`` (how the model's
+        site displacements are drawn). The ``realization`` coordinate holds the positions.
 
     Raises
     ------
     DataUnavailable
-        Without stored shapes or without a completed realization.
+        Without stored shapes, without a completed realization, or at u > 0 for a model
+        without flow.
     """
     pt = default_point(ds) if point is None else dict(point)
     d = at_point(ds, pt)
     _need(d, "mode_shape", "ordered_mode_shape")
+    model = store_model(ds)
+    if u > 0 and not model.has_flow:
+        raise DataUnavailable(f"the {model.name} model has no flow: its modes do not change "
+                              "with u")
     picked = [int(m) for m in modes if int(m) in d["mode"].values]
     reals = [int(r) for r in (realizations if realizations is not None
                               else completed_realizations(d)[:n_samples])]
@@ -157,39 +160,11 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
         "units": "1", "long_name": f"car-end displacements of the mode {how}"})
     coords = {"mode": picked, "realization": reals, "car": d["car"].values,
               "end": d["end"].values}
-    return xr.Dataset(data, coords=coords, attrs={"u": float(u)})
+    return xr.Dataset(data, coords=coords, attrs={"u": float(u), "site": model.site_noun,
+                                                  "shape_text": model.shape_text})
 
 
 # ----------------------------------------------------------------------------- infinite chain
-class TruncatedNormalDelta:
-    """delta normal (mean, sigma) truncated to [low, high], sampled by the engine's inverse CDF
-    (:func:`pipeline.study.disorder.delta_from_uniform`); duck-types the chain's distributions
-    (``sample(rng, n)``, ``std``).
-
-    Parameters
-    ----------
-    mean, sigma, low, high : float
-        The study's ``truncated_normal`` distribution.
-    """
-
-    def __init__(self, mean: float, sigma: float, low: float, high: float) -> None:
-        self.dist = TruncatedNormal(type="truncated_normal", mean=mean, sigma=sigma, low=low,
-                                    high=high)
-
-    def sample(self, rng: np.random.Generator, n: int) -> FloatArray:
-        """``n`` deltas from uniforms of ``rng`` (kept off 0 like the engine's)."""
-        u = rng.random(n) + 2.0**-54
-        return np.asarray(delta_from_uniform(self.dist, u))
-
-    @property
-    def std(self) -> float:
-        """The normal's sigma."""
-        return float(self.dist.sigma)
-
-
-ChainDistribution = Uniform | TruncatedNormalDelta
-
-
 def _set(node: Any, path: str, value: float) -> None:
     parts = path.replace("]", "").replace("[", ".").split(".")
     for key in parts[:-1]:
@@ -198,7 +173,7 @@ def _set(node: Any, path: str, value: float) -> None:
 
 
 def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
-                   types: Sequence[str] = CHAIN_TYPES) -> dict[str, ChainDistribution]:
+                   types: Sequence[str] = CHAIN_TYPES) -> dict[str, Distribution]:
     """The study's distributed disorder at one sweep point as the infinite chain's spec.
 
     Sweep values that set disorder keys (a dim whose ``study_path`` starts with
@@ -217,15 +192,17 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
     Returns
     -------
     dict
-        {chain property: :class:`~pipeline.localization.Uniform` or
-        :class:`TruncatedNormalDelta`}, for :func:`pipeline.localization.infinite_chain_gamma`.
+        {chain property: a member of :mod:`pipeline.model.distributions`}, for
+        :func:`pipeline.localization.infinite_chain_gamma`.
 
     Raises
     ------
     DataUnavailable
-        Local disorder, a distribution type outside ``types`` or a property the chain's cell
-        does not have.
+        Local disorder, a distribution type outside ``types``, a distribution the family does
+        not accept, a property the chain's cell does not have, or a model without a transfer
+        cell.
     """
+    cell = store_model(ds).cell
     entries = copy.deepcopy(list(study_attrs(ds).get("disorder", [])))
     holder = {"disorder": entries}
     for dim, value in point.items():
@@ -233,7 +210,7 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
         for p in paths if isinstance(paths, list) else []:
             if str(p).startswith("disorder"):
                 _set(holder, str(p), float(value))
-    spec: dict[str, ChainDistribution] = {}
+    spec: dict[str, Distribution] = {}
     for e in entries:
         if e.get("kind") != "distributed":
             raise DataUnavailable("local disorder has no infinite-chain counterpart")
@@ -242,45 +219,38 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
         if kind not in types or kind not in CHAIN_TYPES:
             raise DataUnavailable(f"the infinite chain takes {' or '.join(types)} disorder "
                                   f"here, not {kind!r}")
-        dist: ChainDistribution
-        if kind == "uniform":
-            dist = Uniform(float(d["low"]), float(d["high"]))
-        else:
-            dist = TruncatedNormalDelta(float(d.get("mean", 0.0)), float(d["sigma"]),
-                                        float(d["low"]), float(d["high"]))
+        try:
+            dist = parse_distribution(d)
+        except pydantic.ValidationError as exc:
+            raise DataUnavailable(f"the stored {kind} distribution is not valid: {exc}") from None
         props = tuple(e.get("properties", ()))
-        for name in ("k_fb",) if set(props) == {"k_f", "k_b"} else props:
-            if name not in CELL_PROPERTIES:
+        for name in cell.study_properties(props):
+            if name not in cell.properties:
                 raise DataUnavailable(f"property {name!r} has no infinite-chain counterpart")
             spec[name] = dist
     return spec
 
 
-def _describe(spec: Mapping[str, ChainDistribution]) -> str:
-    parts = []
-    for k, v in spec.items():
-        if isinstance(v, Uniform):
-            parts.append(f"{k}: U[{v.low:g}, {v.high:g}]")
-        else:
-            t = v.dist
-            parts.append(f"{k}: N({t.mean:g}, {t.sigma:g}²) on [{t.low:g}, {t.high:g}]")
-    return ", ".join(parts)
+def _describe(spec: Mapping[str, Distribution]) -> str:
+    return ", ".join(f"{k}: {v.symbol()}" for k, v in spec.items())
 
 
 def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
-                  ) -> tuple[dict[str, ChainDistribution], TrainParameters]:
+                  ) -> tuple[dict[str, Distribution], Parameters]:
+    model = store_model(ds)
+    if not model.cell.dim:
+        raise DataUnavailable(f"the {model.name} model has no transfer-matrix cell (no "
+                              "infinite chain)")
     spec = chain_disorder(ds, point, types=types)
-    base = ordered_parameters(ds, point)
-    if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in _CELL_FIELDS):
-        raise DataUnavailable("the ordered train is not uniform (no periodic cell)")
+    base: Parameters = ordered_parameters(ds, point)
+    if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in model.cell.uniform_fields):
+        raise DataUnavailable(f"the ordered {model.noun} is not uniform (no periodic cell)")
     return spec, base
 
 
-def _run_chain(base: TrainParameters, spec: Mapping[str, ChainDistribution], omega: ArrayLike,
+def _run_chain(base: Parameters, spec: Mapping[str, Distribution], omega: ArrayLike,
                n_cells: int, n_chains: int, seed: int) -> xr.Dataset:
-    # TruncatedNormalDelta duck-types the chain's Uniform | Normal (sample, std)
-    duck: Mapping[str, Any] = spec
-    res = infinite_chain_gamma(base, omega, duck, n_cells=n_cells, n_chains=n_chains, seed=seed)
+    res = infinite_chain_gamma(base, omega, spec, n_cells=n_cells, n_chains=n_chains, seed=seed)
     return xr.Dataset(
         {"gamma": ("omega", np.asarray(res.gamma), {
             "units": "1/car", "long_name": "localization factor gamma of the infinite chain "
@@ -356,7 +326,8 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
     xarray.Dataset
         ``frequency`` and ``localization_factor`` (realization, mode) of the completed
         realizations; with ``chain``, ``gamma`` and ``gamma_err`` (omega) and the attrs of
-        :func:`chain_gamma`. attrs ``n_cars``.
+        :func:`chain_gamma`. attrs ``n_cars``, ``noun`` and ``site`` (what the model and its
+        sites are called: "train", "car").
 
     Raises
     ------
@@ -377,7 +348,8 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
          "localization_factor": (("realization", "mode"), g,
                                  dict(d["localization_factor"].attrs))},
         coords={"realization": d["realization"].values[done], "mode": d["mode"].values},
-        attrs={"n_cars": int(d.sizes["car"])})
+        attrs={"n_cars": int(d.sizes["car"]), "noun": store_model(ds).noun,
+               "site": store_model(ds).site_noun})
     if inputs is None:
         return train
     lo, hi = np.nanmin(w), np.nanmax(w)
@@ -394,13 +366,6 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
 DEFAULT_CONVERGENCE: tuple[tuple[str, int | None], ...] = (
     ("localization_factor_mean", 1), ("strong_probability", 1),
     ("critical_speed_mean", None), ("below_ordered_probability", None))
-
-#: Store variable a statistic needs where it is not the statistic's name less ``_mean``.
-_STATISTIC_NEEDS = {"strong_probability": "localization_class",
-                    "critical_speed_mean": "critical_speed",
-                    "below_ordered_probability": "ordered_critical_speed",
-                    "unstable_probability": "critical_speed"}
-
 
 def _panel(name: str, mode: int | None) -> str:
     return name if mode is None else f"{name}[{mode}]"
@@ -443,14 +408,8 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
     ruled = None if not isinstance(rule, Mapping) else (str(rule["statistic"]), rule.get("mode"))
     if ruled is not None and statistics is None:
         wanted = [ruled] + [w for w in wanted if w != ruled]
-    usable = []
-    for name, mode in wanted:
-        var = _STATISTIC_NEEDS.get(name, name[: -len("_mean")] if name.endswith("_mean")
-                                   else name)
-        if var == "gamma_n":
-            var = "localization_factor"
-        if var in d:
-            usable.append((name, mode))
+    usable = [(name, mode) for name, mode in wanted
+              if all(v in d for v in statistic(name).reads)]
     if not usable:
         raise DataUnavailable("the store has none of the variables the statistics need")
     if not completed(d).any():
@@ -485,6 +444,6 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
     return out
 
 
-__all__ = ["CHAIN_TYPES", "DEFAULT_CONVERGENCE", "DataUnavailable", "TruncatedNormalDelta",
+__all__ = ["CHAIN_TYPES", "DEFAULT_CONVERGENCE", "DataUnavailable",
            "chain_and_train", "chain_disorder", "chain_gamma", "convergence_panels",
            "flow_mode_shapes", "flow_speed"]
