@@ -35,6 +35,7 @@ from pipeline.localization.measures import mode_measures  # noqa: E402
 from pipeline.model.banded import assemble_banded, solver_parts_banded  # noqa: E402
 from pipeline.model.matrices import TrainBatch, assemble, solver_parts  # noqa: E402
 from pipeline.model.parameters import TrainParameters  # noqa: E402
+from pipeline.model.trains import CarEnds, assemble_train  # noqa: E402
 
 U_MAX = {"LTB": 15.0, "LEB": 30.0}
 
@@ -100,10 +101,10 @@ def bench_modal(k: int, quick: bool, model: str) -> tuple[list[str], dict[str, f
         tb = best_of(lambda bp=bp, hl=hl: modal_from_banded(bp, hl, 16), k)
         tbs.append(tb)
         res, info = modal_from_banded(bp, hl, 16)
-        ref = modal_from_parts(dp, T, hl, 16)
+        ref = modal_from_parts(dp, T, CarEnds(hl), 16)
         err = float(np.max(np.abs(res.omega**2 - ref.omega**2) / ref.omega**2))
         ang = float(sl.subspace_angles(res.shapes[0], ref.shapes[0]).max())
-        Mf = assemble(b, include_shear=True).M
+        Mf = assemble_train(b, include_shear=True).M
         m1 = mode_measures(res.end_displacements, res.shapes, Mf, ref.shapes[0])
         m2 = mode_measures(ref.end_displacements, ref.shapes, Mf, ref.shapes[0])
         dm = [float(np.nanmax(np.abs(np.asarray(m1[key], float) - np.asarray(m2[key], float))))
@@ -121,7 +122,7 @@ def one_eigvals(b: TrainBatch, u: float, k: int, penalty: bool = False) -> float
     """Best-of-k time of one dense eigvals of the search's state matrix A (4N x 4N; for the
     exact LEB form 2(N + 1) x 2(N + 1), or its 4N x 4N penalty form with ``penalty``)."""
     m = b.member(0) if b.size > 1 else b
-    parts = assemble(m, include_shear=True) if penalty else solver_parts(m)[0]
+    parts = assemble_train(m, include_shear=True) if penalty else solver_parts(m)[0]
     A = StateSolver(parts).transposed_state(np.array([0]), np.array([u]))[0]
     return best_of(lambda: np.linalg.eigvals(A), k)
 

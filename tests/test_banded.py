@@ -29,7 +29,7 @@ from pipeline.dynamics.modal import modal_analysis, modal_from_parts
 from pipeline.dynamics.search import search_parts
 from pipeline.dynamics.tracking import state_eig
 from pipeline.localization.measures import mode_measures
-from pipeline.model import TrainBatch, TrainParameters, assemble, rigid_joint_basis, solver_parts
+from pipeline.model import TrainBatch, TrainParameters, rigid_joint_basis, solver_parts
 from pipeline.model.banded import (
     PARTS,
     assemble_banded,
@@ -37,6 +37,7 @@ from pipeline.model.banded import (
     expand_joints,
     solver_parts_banded,
 )
+from pipeline.model.trains import CarEnds, assemble_train
 
 
 def _random_batch(model: str, n: int, count: int, seed: int, rigid: bool | None = None
@@ -71,7 +72,7 @@ def _kfkb(model: str, n: int, count: int, seed: int) -> TrainBatch:
 def test_banded_parts_equal_dense(model: str, rigid: bool | None, n: int) -> None:
     b = _random_batch(model, n, 3, seed=n)
     for dense, banded in ((solver_parts(b)[0], solver_parts_banded(b).dense()),
-                          (assemble(b, include_shear=True),
+                          (assemble_train(b, include_shear=True),
                            assemble_banded(b, include_shear=True).dense())):
         for k in PARTS:
             x, y = getattr(dense, k), getattr(banded, k)
@@ -103,11 +104,11 @@ def test_banded_modes_equal_dense(model: str) -> None:
     dp, T = solver_parts(b)
     hl = b.arrays["half_length"]
     res, info = modal_from_banded(solver_parts_banded(b), hl, 12)
-    ref = modal_from_parts(dp, T, hl, 12)
+    ref = modal_from_parts(dp, T, CarEnds(hl), 12)
     assert np.all(np.abs(res.omega**2 - ref.omega**2) <= 1e-10 * ref.omega**2)
     assert info.count_ok.all() and not info.fallback.any()
     assert info.residual.max() < 1e-13
-    Mf = assemble(b, include_shear=True).M
+    Mf = assemble_train(b, include_shear=True).M
     for i in range(3):  # the subspace, not only single vectors (near-degenerate lowest band)
         assert sl.subspace_angles(res.shapes[i], ref.shapes[i]).max() < 1e-9
     # mass-normalised with the full mass matrix, the same signs as modal_analysis

@@ -46,6 +46,7 @@ from pipeline.model.banded import (
 )
 from pipeline.model.matrices import TrainBatch, solver_parts
 from pipeline.model.parameters import TrainParameters
+from pipeline.model.trains import CarEnds
 
 SHIFT_REL = 1e-6  # the shift sigma ends within this x w_1^2 (relative to the bracket) below it
 RESIDUAL_MAX = 1e-12  # backward error accepted per mode (dense eigh reaches ~1e-16)
@@ -320,7 +321,7 @@ def modal_analysis_auto(params: TrainParameters | TrainBatch, n_modes: int, *,
         method = "dense" if n_dof <= DENSE_MAX_DOF or 4 * (n_modes + 3) > n_dof else "banded"
     if method == "dense":
         parts, T = solver_parts(batch)
-        res = modal_from_parts(parts, T, hl, n_modes)
+        res = modal_from_parts(parts, T, CarEnds(hl), n_modes)
     elif method == "banded":
         res = modal_from_banded(solver_parts_banded(batch), hl, n_modes)[0]
     else:
