@@ -65,9 +65,45 @@ DEFAULT_BINS: dict[str, FloatArray] = {
     m.name: np.linspace(*m.bins) for m in LOCALIZATION_MEASURES.values() if m.bins is not None}
 
 
-def n_cars(ds: xr.Dataset) -> int | None:
-    """The store's number of cars (its ``car`` dim), None without one."""
+def n_cars(ds: xr.Dataset) -> int | xr.DataArray | None:
+    """The store's number of cars (its ``car`` dim), None without one; for a ``model.n_cars``
+    sweep (padded car dim) the sweep coordinate: each grid point's own N.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+
+    Returns
+    -------
+    int, xarray.DataArray or None
+        N, or N along the length sweep's dim.
+    """
+    length = length_coord(ds)
+    if length is not None:
+        return ds[length].astype(int)
     return int(ds.sizes["car"]) if "car" in ds.sizes else None
+
+
+def length_coord(ds: xr.Dataset) -> str | None:
+    """The sweep coordinate that sets ``model.n_cars`` (its ``study_path``), None without.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+
+    Returns
+    -------
+    str or None
+        The coordinate's name.
+    """
+    for name, coord in ds.coords.items():
+        path = coord.attrs.get("study_path")
+        if path == "model.n_cars" or (isinstance(path, list | tuple) and list(path)
+                                      == ["model.n_cars"]):
+            return str(name)
+    return None
 
 
 def _has(ds: xr.Dataset, stat: Statistic) -> bool:
@@ -217,7 +253,7 @@ def _probability(out: xr.Dataset, stat: Statistic, x: xr.DataArray, done: xr.Dat
 
 
 def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArray,
-              confidence: float, ci_method: CIMethod, cars: int | None) -> None:
+              confidence: float, ci_method: CIMethod, cars: int | xr.DataArray | None) -> None:
     """The train-level statistics (over the realizations whose critical-speed search
     succeeded), u_cr's censored quantiles, the ordered train's u_cr and the onset counts."""
     done = speed_valid(ds, done)
@@ -258,4 +294,4 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArra
                                              "and onset mode")
 
 
-__all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "n_cars", "summarize"]
+__all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "length_coord", "n_cars", "summarize"]

@@ -30,7 +30,7 @@ class StatisticError(ValueError):
 Kind = Literal["mean", "proportion"]
 Needs = Literal["modal", "measures", "critical_speed"]
 #: (variables by store name, number of cars or None) -> per-realization value
-ValueFunction = Callable[[Mapping[Any, Any], int | None], Any]
+ValueFunction = Callable[[Mapping[Any, Any], Any], Any]
 
 
 @dataclass(frozen=True)
@@ -76,15 +76,16 @@ class Statistic:
         """The interval's name: 'Wilson' for proportions, 'Student t' for means."""
         return "Wilson" if self.kind == "proportion" else "Student t"
 
-    def compute(self, variables: Mapping[Any, Any], n_cars: int | None = None) -> Any:
+    def compute(self, variables: Mapping[Any, Any], n_cars: Any = None) -> Any:
         """The per-realization value from ``variables`` (numpy arrays or xarray variables).
 
         Parameters
         ----------
         variables : mapping
             At least :attr:`reads`, by store name (a Dataset will do).
-        n_cars : int or None
-            The number of cars (for values that scale by it).
+        n_cars : int, array or None
+            The number of cars (for values that scale by it; an array broadcasting against
+            the variables for a store of trains of different length).
 
         Returns
         -------
@@ -108,7 +109,7 @@ def _read(name: str) -> ValueFunction:
     return lambda v, n: v[name]
 
 
-def _gamma_n(v: Mapping[Any, Any], n_cars: int | None) -> Any:
+def _gamma_n(v: Mapping[Any, Any], n_cars: Any) -> Any:
     if n_cars is None:
         raise StatisticError("gamma_n_mean: needs the number of cars")
     return v["localization_factor"] * n_cars

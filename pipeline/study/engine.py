@@ -591,7 +591,7 @@ def _monitors(rs: ResolvedStudy, writer: StoreWriter) -> dict[int, PointMonitor]
     stored = writer.read_stop()
     names = [n for n in needed_variables(rule) if n in writer.specs]
     for p in rs.points:
-        mon = PointMonitor(rule, rs.realizations, rs.block_size, rs.n_cars)
+        mon = PointMonitor(rule, rs.realizations, rs.block_size, p.base.n_sites)
         out[p.index] = mon
         if stored[p.index] is not None:
             mon.decision = stored[p.index]

@@ -25,10 +25,14 @@ import numpy as np
 
 from pipeline.codes import FloatArray, SolverFlag
 from pipeline.dynamics import stability
+from pipeline.dynamics.banded_modal import DENSE_MAX_DOF, modal_from_banded
+from pipeline.dynamics.long_search import DENSE_MAX_CARS, critical_speeds_auto
 from pipeline.dynamics.modal import ModalResult, modal_from_parts
 from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
+from pipeline.model.banded import BandedParts, assemble_banded, solver_parts_banded
 from pipeline.model.base import MatrixParts, Parameters, SiteMap, TrainBatch
+from pipeline.model.parameters import TrainParameters
 from pipeline.model.registry import model_of
 from pipeline.study import guards
 from pipeline.study.config import CriticalSpeedAnalysis, LociAnalysis
@@ -42,6 +46,44 @@ Arrays = dict[str, np.ndarray]
 #: on resume: a label of the algorithm (the batched fast search, no warm start), kept when the
 #: module moves (pipeline.stability is now pipeline.dynamics.stability).
 SEARCH_NAME = "pipeline.stability.critical_speeds_batch"
+#: ... and for a study with trains longer than DENSE_MAX_CARS (a model.n_cars sweep)
+LONG_SEARCH_NAME = (f"{SEARCH_NAME} up to N = {DENSE_MAX_CARS} cars; "
+                    "pipeline.dynamics.long_search.critical_speeds_auto above")
+
+
+def search_name(n_cars: int) -> str:
+    """The root attr ``critical_speed_search`` of a study whose longest train has ``n_cars``.
+
+    Parameters
+    ----------
+    n_cars : int
+        The longest train of the grid.
+
+    Returns
+    -------
+    str
+        :data:`SEARCH_NAME` up to :data:`DENSE_MAX_CARS` cars, :data:`LONG_SEARCH_NAME` above.
+    """
+    return SEARCH_NAME if n_cars <= DENSE_MAX_CARS else LONG_SEARCH_NAME
+
+
+def is_long(base: Parameters) -> bool:
+    """Whether a train is solved by the O(N) paths: modes by banded shift-invert Lanczos
+    (above :data:`~pipeline.dynamics.banded_modal.DENSE_MAX_DOF` solver DOFs) and the critical
+    speed by windows (above :data:`~pipeline.dynamics.long_search.DENSE_MAX_CARS` cars).
+    Shorter trains, and models other than the trains, take the dense paths unchanged.
+
+    Parameters
+    ----------
+    base : Parameters
+        The ordered model.
+
+    Returns
+    -------
+    bool
+        True for a train with more than DENSE_MAX_CARS cars.
+    """
+    return isinstance(base, TrainParameters) and base.n_sites > DENSE_MAX_CARS
 
 
 @dataclass(frozen=True)
@@ -84,6 +126,9 @@ class Matrices:
     parts: MatrixParts
     T: FloatArray | None
     sites: SiteMap
+    #: the solver's parts in band storage for a long train (:func:`is_long`), else None
+    banded: BandedParts | None = None
+    batch: TrainBatch[Parameters] | None = None
 
     @classmethod
     def of(cls, batch: TrainBatch[Parameters]) -> Matrices:
@@ -100,6 +145,10 @@ class Matrices:
             Its full and solver parts.
         """
         model = model_of(batch.base)
+        if is_long(batch.base):  # O(N) banded assembly; dense forms for the guards
+            banded = solver_parts_banded(batch)
+            return cls(assemble_banded(batch).dense(), banded.dense(), model.basis(batch),
+                       model.site_map(batch), banded, batch)
         full = model.assemble(batch)
         T = model.basis(batch)
         sites = model.site_map(batch)
@@ -108,7 +157,14 @@ class Matrices:
         return cls(full, full.project(T), T, sites)
 
     def modes(self, n_modes: int | None = None) -> ModalResult:
-        """The lowest ``n_modes`` modes at u = 0 (all with None)."""
+        """The lowest ``n_modes`` modes at u = 0 (all with None); banded shift-invert
+        Lanczos for a long train with few modes against its DOFs (as
+        :func:`~pipeline.dynamics.banded_modal.modal_analysis_auto` chooses)."""
+        n_dof = self.parts.M.shape[-1]
+        if (self.banded is not None and self.batch is not None and n_modes is not None
+                and n_dof > DENSE_MAX_DOF and 4 * (n_modes + 3) <= n_dof):
+            hl = self.batch.arrays["half_length"]
+            return modal_from_banded(self.banded, hl, n_modes)[0]
         return modal_from_parts(self.parts, self.T, self.sites, n_modes)
 
 
@@ -153,11 +209,15 @@ def _measures(modal: ModalResult, M: FloatArray, reference: _Reference,
     return {name: np.asarray(raw[key]) for name, key in MEASURE_KEYS.items()}
 
 
-def _critical_speeds(parts: MatrixParts, spec: CriticalSpeedAnalysis) -> tuple[Arrays, np.ndarray]:
+def _critical_speeds(mats: Matrices, spec: CriticalSpeedAnalysis) -> tuple[Arrays, np.ndarray]:
     """Per realization: u, kind code, mode, onset frequency, solves; and solver_flag bits."""
-    # a warm start carries one member's search into the next: results would then depend on
-    # which realizations share a block (the block size), so it stays off
-    res = stability.critical_speeds_batch(parts, spec.u_max, warm_start=False)
+    parts = mats.parts
+    if mats.batch is not None:  # a long train: windows (critical_speeds_auto), no warm start
+        res = critical_speeds_auto(mats.batch, spec.u_max)
+    else:
+        # a warm start carries one member's search into the next: results would then depend
+        # on which realizations share a block (the block size), so it stays off
+        res = stability.critical_speeds_batch(parts, spec.u_max, warm_start=False)
     found = {
         "critical_speed": np.asarray(res["u"], dtype=float),
         "instability_kind": np.asarray(res["kind"]).astype(np.int8),
@@ -252,7 +312,7 @@ def _compute_block(task: BlockTask) -> Arrays:
         if modal_bits is None:  # the conditioning check needs the modes
             with np.errstate(all="ignore"):
                 modal_bits = guards.modal_flags(mats.parts, mats.T, mats.modes())
-        cs, cs_flag = _critical_speeds(mats.parts, an.critical_speed)
+        cs, cs_flag = _critical_speeds(mats, an.critical_speed)
         cs["critical_speed_kmh"] = _scales_kmh(base, cs["critical_speed"])
         out.update(cs)
         flag |= cs_flag | guards.conditioning_flags(modal_bits)
@@ -293,7 +353,7 @@ def _compute_point(task: PointTask) -> Arrays:
             for name in ORDERED_MEASURES:
                 out[f"ordered_{name}"] = m[name][0]
     if an.critical_speed is not None:
-        cs, _ = _critical_speeds(ordered.parts, an.critical_speed)
+        cs, _ = _critical_speeds(ordered, an.critical_speed)
         out["ordered_critical_speed"] = cs["critical_speed"][0]
         out["ordered_critical_speed_kmh"] = _scales_kmh(base, cs["critical_speed"])[0]
         out["ordered_instability_kind"] = cs["instability_kind"][0]
@@ -339,5 +399,6 @@ def run_task(task: BlockTask | PointTask) -> Arrays:
     return out
 
 
-__all__ = ["SEARCH_NAME", "TIMING_KEYS", "BlockTask", "Matrices", "PointTask", "branch_labels",
-           "compute_block", "compute_point", "run_task"]
+__all__ = ["LONG_SEARCH_NAME", "SEARCH_NAME", "TIMING_KEYS", "BlockTask", "Matrices", "PointTask",
+           "branch_labels", "compute_block", "compute_point", "is_long", "run_task",
+           "search_name"]

@@ -40,7 +40,7 @@ from pipeline.study.config import (
 
 RESERVED_DIMS = ("realization", "mode", "car", "coupler", "end", "u", "branch",
                  "loci_realization", "block", "point")
-_SWEEPABLE = re.compile(r"^(model\.(dimensionless|si)\.[A-Za-z_]\w*(\[\d+\])?"
+_SWEEPABLE = re.compile(r"^(model\.n_cars|model\.(dimensionless|si)\.[A-Za-z_]\w*(\[\d+\])?"
                         r"|disorder\[\d+\](\.[A-Za-z_]\w*(\[\d+\])?)+)$")
 
 
@@ -93,13 +93,41 @@ class ResolvedStudy:
 
     @property
     def n_cars(self) -> int:
-        """Sites of the model: cars of a train."""
-        return self.study.model.n_cars
+        """Sites of the model (cars of a train): the largest over the grid, the size of the
+        store's ``car`` dim (a ``model.n_cars`` sweep pads the shorter trains)."""
+        return max(p.base.n_sites for p in self.points)
 
     @property
     def n_dof(self) -> int:
-        """Degrees of freedom the solvers see (a train: N + 1 with rigid joints, else 2N)."""
-        return self.model.n_dof(self.points[0].base)
+        """Degrees of freedom the solvers see (a train: N + 1 with rigid joints, else 2N),
+        the largest over the grid."""
+        return max(self.model.n_dof(p.base) for p in self.points)
+
+    @property
+    def varying_length(self) -> bool:
+        """Whether the grid points differ in their number of sites (a ``model.n_cars``
+        sweep): the store's car, coupler and branch dims are then padded."""
+        return len({p.base.n_sites for p in self.points}) > 1
+
+    def padded_sizes(self, point: StudyPoint | None = None) -> dict[str, int]:
+        """Sizes of the padded dims (:data:`pipeline.study.schema.PADDED_DIMS`): the store's
+        (the largest train of the grid), or one grid point's own.
+
+        Parameters
+        ----------
+        point : StudyPoint or None
+            The grid point; None: the store's sizes.
+
+        Returns
+        -------
+        dict
+            ``car``, ``coupler`` and ``branch`` sizes.
+        """
+        if point is None:
+            n, dof = self.n_cars, self.n_dof
+        else:
+            n, dof = point.base.n_sites, self.model.n_dof(point.base)
+        return {"car": n, "coupler": n - 1, "branch": 2 * dof}
 
     @property
     def n_loci(self) -> int:
@@ -356,7 +384,7 @@ def _axes(study: Study) -> list[tuple[str, tuple[str, ...], tuple[Any, ...]]]:
         for path in paths:
             if not _SWEEPABLE.match(path):
                 raise StudyError(f"{key}.path: {path!r} cannot be swept (allowed: "
-                                 "model.dimensionless.<field>, model.si.<field>, "
+                                 "model.n_cars, model.dimensionless.<field>, model.si.<field>, "
                                  "disorder[<k>].<key>)")
         values = []
         for j, v in enumerate(ax.values):

@@ -10,6 +10,12 @@ Dims listed here exclude the sweep dims, which every variable gets in front. Gro
 time; ``point`` variables (the ordered train's reference values and the eigenvalue loci) are
 written once per grid point; ``stop`` variables (the outcome of the study's stopping rule)
 once per grid point when its rule decides.
+
+Padding: a ``model.n_cars`` sweep puts trains of different length in one store. The ``car``,
+``coupler`` and ``branch`` dims (:data:`PADDED_DIMS`) are then sized to the largest train of
+the grid, and a grid point's values occupy the first N cars, N - 1 couplers and 2 n_dof
+branches; the positions past them hold the variable's ``fill`` (NaN for floats, 0 for
+integers; :meth:`VarSpec.pad`), and such variables carry a ``padding`` attr saying so.
 """
 
 from __future__ import annotations
@@ -59,7 +65,9 @@ class VarSpec:
     loci | disorder | stopping | always); ``attrs``: further CF attrs; ``invalidated_by``: the
     solver_flag bit that sets it to its fill value (None: never invalidated); ``nan``: what
     NaN means for it; ``fill``: the template's fill value and the invalid value (default NaN
-    for floats, 0 for integers).
+    for floats, 0 for integers), and the value of the padded positions of a ``model.n_cars``
+    sweep (car, coupler or branch positions past a grid point's train; NaN in ``mode_shape``,
+    ``factor_*`` and the loci, whatever ``nan`` says of the values themselves).
     """
 
     dims: tuple[str, ...]
@@ -109,6 +117,58 @@ class VarSpec:
         if self.fill is not None and math.isnan(self.fill):
             return bool(np.isnan(a).all())
         return bool(np.all(a == self.fill))
+
+    def pad(self, values: NDArray[Any], sizes: dict[str, int], lead: int = 0) -> NDArray[Any]:
+        """``values`` padded with :attr:`fill` to ``sizes`` along the :data:`PADDED_DIMS`.
+
+        Parameters
+        ----------
+        values : numpy.ndarray
+            This variable's values for one grid point; ``lead`` axes before :attr:`dims`.
+        sizes : dict
+            Store size of each padded dim (dims not named keep their size).
+        lead : int
+            Axes in front of :attr:`dims` (a block's ``realization`` is one of the dims).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``values`` itself when nothing is padded, else a padded copy.
+        """
+        a = np.asarray(values)
+        widths = [(0, 0)] * lead + [
+            (0, sizes[d] - a.shape[lead + i]) if d in sizes and d in PADDED_DIMS else (0, 0)
+            for i, d in enumerate(self.dims)]
+        if not any(w[1] for w in widths):
+            return a
+        if any(w[1] < 0 for w in widths):
+            raise ValueError(f"values {a.shape} larger than the store's {sizes}")
+        return np.pad(a, widths, constant_values=np.array(self.fill, dtype=a.dtype))
+
+    def crop(self, values: NDArray[Any], sizes: dict[str, int], lead: int = 0) -> NDArray[Any]:
+        """The inverse of :meth:`pad`: the first ``sizes[d]`` positions of each padded dim.
+
+        Parameters
+        ----------
+        values : numpy.ndarray
+            Stored values; ``lead`` axes before :attr:`dims`.
+        sizes : dict
+            A grid point's own size of each padded dim.
+        lead : int
+            Axes in front of :attr:`dims`.
+
+        Returns
+        -------
+        numpy.ndarray
+            A view of ``values``.
+        """
+        sel = [slice(None)] * lead + [slice(0, sizes[d]) if d in sizes and d in PADDED_DIMS
+                                      else slice(None) for d in self.dims]
+        return np.asarray(values)[tuple(sel)]
+
+
+#: dims a ``model.n_cars`` sweep pads to the largest train (see the module docstring)
+PADDED_DIMS = ("car", "coupler", "branch")
 
 _R = ("realization",)
 _RM = ("realization", "mode")
@@ -288,6 +348,7 @@ __all__ = [
     "KIND_ATTRS",
     "MEASURE_KEYS",
     "ORDERED_MEASURES",
+    "PADDED_DIMS",
     "SCHEMA_VERSION",
     "SOLVER_FLAG_ATTRS",
     "VARIABLES",

@@ -23,7 +23,7 @@ import zarr
 import pipeline
 from pipeline.study.errors import StoreError
 from pipeline.study.integrity import Damage, read_entries, scan
-from pipeline.study.kernel import SEARCH_NAME
+from pipeline.study.kernel import SEARCH_NAME, search_name
 from pipeline.study.replace import pending_swap
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.schema import SCHEMA_VERSION, VarSpec
@@ -189,10 +189,11 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
             f"{p}: was written with block_size {state.block_size}, this run uses "
             f"{rs.block_size}; resume with --block-size {state.block_size} (or run.block_size "
             f"= {state.block_size}), or use --overwrite")
+    search = search_name(rs.n_cars)
     if rs.study.analyses.critical_speed is not None and a.get(
-            "critical_speed_search", SEARCH_NAME) != SEARCH_NAME:
+            "critical_speed_search", SEARCH_NAME) != search:
         raise StoreError(f"{p}: its critical speeds come from {a.get('critical_speed_search')}, "
-                         f"this pipeline now uses {SEARCH_NAME}; results would mix "
+                         f"this pipeline now uses {search}; results would mix "
                          "algorithms, use --overwrite")
     if bool(a.get("localization_measures")) != bool(measures):
         have = "with" if a.get("localization_measures") else "without"
@@ -254,6 +255,8 @@ class StoreWriter:
             if name not in arrays:
                 raise KeyError(f"task result lacks {name!r}")
             arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
+            if self.rs.varying_length:  # a model.n_cars sweep: fill past this point's train
+                arr = spec.pad(arr, self.rs.padded_sizes())
             self._arrays[name][_selection(self.rs, point, spec, realizations)] = arr.reshape(
                 lead + arr.shape)
 

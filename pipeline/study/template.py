@@ -30,11 +30,12 @@ from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
 
 import pipeline
 from pipeline.study.faults import checkpoint
-from pipeline.study.kernel import SEARCH_NAME, branch_labels
+from pipeline.study.kernel import branch_labels, search_name
 from pipeline.study.resolve import ResolvedStudy, canonical_json, sweep_paths
 from pipeline.study.schema import (
     COORD_ATTRS,
     END_LABELS,
+    PADDED_DIMS,
     SCHEMA_VERSION,
     VARIABLES,
     VarSpec,
@@ -198,7 +199,7 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
         "sweep_dims": list(rs.sweep_dims),
         "n_points": len(rs.points),
         "localization_measures": bool(measures),
-        "critical_speed_search": SEARCH_NAME,
+        "critical_speed_search": search_name(rs.n_cars),
         "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
         "disorder_model": "p_j = p_ordered_j * factor_j; factor_<p> stores the factor "
                           "(mass disorder multiplies the inertia factor too)",
@@ -319,6 +320,10 @@ def write_template(directory: Path, rs: ResolvedStudy, measures: bool) -> None:
         dtype = np.dtype(spec.dtype)
         var_attrs = {"units": spec.units, "long_name": spec.long_name, **spec.attrs,
                      **_coordinates_attr(name, dims, coords), **_fill_attr(dtype, spec.fill)}
+        padded = [d for d in spec.dims if d in PADDED_DIMS]
+        if rs.varying_length and padded:
+            var_attrs["padding"] = (f"{', '.join(padded)} positions past a grid point's own "
+                                    f"train (model.n_cars) hold {spec.fill!r}")
         fill = dtype.type(spec.fill)
         _create_array(root, name, tuple(sizes[d] for d in dims), _chunks(rs, dims, sizes),
                       dtype, fill, var_attrs, dims or None)

@@ -284,6 +284,8 @@ def _check_values(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
         start, stop = rs.block_range(block)
         values = {name: np.asarray(arr[_block_sel(rs, point, specs[name], start, stop)])
                   for name, arr in arrays.items() if specs[name].group == "block"}
+        if rs.varying_length:  # a model.n_cars sweep: the padding is checked apart
+            values = _crop_padding(report, rs, point, specs, values, where)
         keep = used[point.index] - start
         if keep <= 0:
             report.add(Problem("past_stop", f"{where}block {block} (realizations {start}-"
@@ -301,6 +303,27 @@ def _check_values(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
                                    used[point.index]))
             values = {k: v[:keep] for k, v in values.items()}
         _check_block_values(report, rs, point, block, specs, values)
+
+
+def _crop_padding(report: VerifyReport, rs: ResolvedStudy, point: StudyPoint,
+                  specs: dict[str, VarSpec], values: dict[str, np.ndarray], where: str
+                  ) -> dict[str, np.ndarray]:
+    """The values within the point's own train; a padded position that is not the fill value
+    is a problem."""
+    own = rs.padded_sizes(point)
+    out = {}
+    for name, v in values.items():
+        spec = specs[name]
+        cropped = spec.crop(v, own)
+        if cropped.shape != v.shape:
+            rest = v.copy()
+            rest[tuple(slice(0, n) for n in cropped.shape)] = spec.fill
+            if not spec.is_blank(rest):
+                report.add(Problem("unexpected_value", f"{name}: {where}holds values past the "
+                                   f"point's {point.base.n_sites} cars (padding)", name,
+                                   point.index))
+        out[name] = cropped
+    return out
 
 
 def _open(root: zarr.Group, name: str) -> zarr.Array:
@@ -348,6 +371,8 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
             continue
         stored = np.asarray(_open(root, name)[_block_sel(rs, point, spec, start, stop)])[idx]
         value = np.asarray(fresh[name]).astype(spec.dtype, copy=False)
+        if rs.varying_length:  # the recomputed point's own train, padded as the writer does
+            value = spec.pad(value, rs.padded_sizes())
         if task.only is None:
             value = value[idx]
         s_bytes = np.ascontiguousarray(stored).view(np.uint8).reshape(len(rows), -1)
