@@ -26,6 +26,7 @@ from pipeline.results.derived import (
     flow_mode_shapes,
     flow_speed,
 )
+from pipeline.results.length import length_sweep
 from pipeline.results.points import at_point, completed_realizations, default_point, point_dims
 from pipeline.results.store import (
     Ledger,
@@ -37,7 +38,7 @@ from pipeline.results.store import (
     realization_parameters,
     store_model,
 )
-from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, summarize
+from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, length_coord, summarize
 
 __all__ = [
     "CHAIN_TYPES",
@@ -57,6 +58,8 @@ __all__ = [
     "convergence",
     "convergence_panels",
     "default_point",
+    "length_coord",
+    "length_sweep",
     "flow_mode_shapes",
     "flow_speed",
     "kmh_per_u",

@@ -142,7 +142,8 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
             continue
         field = key[len("factor_"):]
         factor = np.asarray(ds[key].sel(sel).isel(realization=realization).values, dtype=float)
-        changes[field] = np.asarray(getattr(base, field)) * factor
+        nominal = np.asarray(getattr(base, field))
+        changes[field] = nominal * factor[:nominal.shape[-1]]  # a length sweep pads the rest
     return base.replace(**changes)
 
 

@@ -13,6 +13,7 @@ from pipeline.report.figures import (
     convergence,
     critical_speed,
     infinite_chain,
+    length_sweep,
     localization,
     mode_shapes,
     mode_shapes_flow,
@@ -24,6 +25,7 @@ from pipeline.report.figures.argand import fig_argand
 from pipeline.report.figures.convergence import fig_convergence
 from pipeline.report.figures.critical_speed import fig_critical_speed
 from pipeline.report.figures.infinite_chain import fig_infinite_chain
+from pipeline.report.figures.length_sweep import fig_length_sweep
 from pipeline.report.figures.localization import fig_localization
 from pipeline.report.figures.mode_shapes import draw_train_shape, fig_mode_shapes
 from pipeline.report.figures.regime_map import MAP_STATISTICS, fig_regime_map
@@ -39,6 +41,7 @@ REPORT_FIGURES: tuple[ReportFigure, ...] = (
     critical_speed.FIGURE,
     localization.FIGURE,
     strong_probability.FIGURE,
+    length_sweep.FIGURE,
     convergence.FIGURE,
     regime_map.FIGURE,
     regime_map_strong.FIGURE,
@@ -53,6 +56,7 @@ __all__ = [
     "fig_convergence",
     "fig_critical_speed",
     "fig_infinite_chain",
+    "fig_length_sweep",
     "fig_localization",
     "fig_mode_shapes",
     "fig_regime_map",
