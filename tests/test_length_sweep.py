@@ -75,7 +75,7 @@ def test_padded_block_equals_the_unswept_train(tmp_path: Path) -> None:
     np.testing.assert_array_equal(stored[:, :, :3, :], out["mode_shape"])
 
 
-def test_length_sweep_resume_and_block_size_workers(tmp_path: Path) -> None:
+def test_length_sweep_resume_and_block_size(tmp_path: Path) -> None:
     ref = tmp_path / "ref.zarr"
     run_study(resolve_study(_sweep(block_size=2)), ref, workers=0, progress=False)
     # interrupted: two blocks not in the ledger, their data blank
@@ -88,10 +88,19 @@ def test_length_sweep_resume_and_block_size_workers(tmp_path: Path) -> None:
     again = run_study(resolve_study(_sweep(block_size=2)), cut, workers=0, progress=False)
     assert again.blocks_computed == 2 and again.complete
     xr.testing.assert_identical(science(ref), science(cut))
-    # another block size on two workers: the same numbers
+    # another block size: the same numbers
     other = tmp_path / "other.zarr"
-    run_study(resolve_study(_sweep(block_size=3)), other, workers=2, progress=False)
+    run_study(resolve_study(_sweep(block_size=3)), other, workers=0, progress=False)
     xr.testing.assert_identical(science(ref), science(other))
+
+
+@pytest.mark.slow
+def test_length_sweep_on_two_workers(tmp_path: Path) -> None:
+    run_study(resolve_study(_sweep(block_size=2)), tmp_path / "one.zarr", workers=0,
+              progress=False)
+    run_study(resolve_study(_sweep(block_size=4)), tmp_path / "two.zarr", workers=2,
+              progress=False)
+    xr.testing.assert_identical(science(tmp_path / "one.zarr"), science(tmp_path / "two.zarr"))
 
 
 def test_length_sweep_refusals() -> None:
