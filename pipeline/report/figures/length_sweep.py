@@ -35,7 +35,7 @@ def fig_length_sweep(data: xr.Dataset, ax: list[Axes] | None = None) -> dict[str
     dim = data.attrs["length_dim"]
     n = data[dim].values.astype(float)
     has_speed = "critical_speed_mean" in data
-    axes = axes_list(ax, 3 if has_speed else 2, figsize=(12.0, 3.6))
+    axes = axes_list(ax, 3 if has_speed else 2, figsize=(6.4, 8.4))
     a, b = axes[0], axes[1]
     lines: dict[str, Any] = {}
     for k in range(data.sizes["mode"]):
