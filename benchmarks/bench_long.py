@@ -122,7 +122,8 @@ def one_eigvals(b: TrainBatch, u: float, k: int, penalty: bool = False) -> float
     """Best-of-k time of one dense eigvals of the search's state matrix A (4N x 4N; for the
     exact LEB form 2(N + 1) x 2(N + 1), or its 4N x 4N penalty form with ``penalty``)."""
     m = b.member(0) if b.size > 1 else b
-    parts = assemble_train(m, include_shear=True) if penalty else solver_parts(m)[0]
+    mb = m if isinstance(m, TrainBatch) else TrainBatch.from_parameters(m)
+    parts = assemble_train(mb, include_shear=True) if penalty else solver_parts(mb)[0]
     A = StateSolver(parts).transposed_state(np.array([0]), np.array([u]))[0]
     return best_of(lambda: np.linalg.eigvals(A), k)
 
