@@ -31,7 +31,8 @@ def test_shipped_studies_validate(path: Path) -> None:
         rs.study.realizations = 5  # type: ignore[misc]
     random = any(isinstance(d, DistributedDisorder) for d in rs.study.disorder)
     if random:
-        assert rs.realizations >= 1000 or path.stem == "demo"
+        # demo and the length sweep (N up to 512) are sized to run in minutes
+        assert rs.realizations >= 1000 or path.stem in ("demo", "leb_length_sweep")
     if rs.study.model.preset == "LEB" and rs.study.analyses.critical_speed is not None:
         assert rs.study.analyses.critical_speed.u_max > 15  # LEB flutters above u = 15
 
