@@ -28,6 +28,7 @@ from pipeline.results.derived import (
     flow_speed,
 )
 from pipeline.results.flags import FlagCount, exclusions, flag_counts
+from pipeline.results.length import length_sweep
 from pipeline.results.points import at_point, completed_realizations, default_point, point_dims
 from pipeline.results.rare import rare_event_data
 from pipeline.results.speeds import critical_speed_histogram
@@ -41,7 +42,7 @@ from pipeline.results.store import (
     realization_parameters,
     store_model,
 )
-from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, summarize
+from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, length_coord, summarize
 from pipeline.results.words import disorder_words
 
 __all__ = [
@@ -72,6 +73,8 @@ __all__ = [
     "flow_mode_shapes",
     "flow_speed",
     "kmh_per_u",
+    "length_coord",
+    "length_sweep",
     "localization_sides",
     "measure",
     "open_store",

@@ -10,7 +10,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline.codes import LocalizationClass
-from pipeline.results.dataset import completed
+from pipeline.results.dataset import completed, length_coord
 from pipeline.results.derived import DataUnavailable
 from pipeline.results.points import at_point, default_point, point_dims
 from pipeline.results.store import store_model
@@ -89,6 +89,7 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
     # the lowest mode within 0.1 of the best: low modes have shapes that read at a glance
     shape_mode = int(modes[int(np.flatnonzero(score >= score.max() - 0.1)[0])])
     n_cars = int(d.sizes["car"])
+    length = length_coord(d)  # a model.n_cars sweep: the car dim is the longest train's
     shapes, ordered, g_n, prs, cls_, reals = [], [], [], [], [], []
     for v in values:
         dv_all = d.sel({dim: v})
@@ -103,7 +104,8 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
         shapes.append(np.asarray(dv["mode_shape"].isel(realization=r).values))
         ordered.append(np.asarray(dv["ordered_mode_shape"].values) if "ordered_mode_shape" in dv
                        else np.full((n_cars, 2), np.nan))
-        g_n.append(float(dv["localization_factor"].values[r]) * n_cars)
+        cars = n_cars if length is None else int(dv_all[length])  # the side's own N
+        g_n.append(float(dv["localization_factor"].values[r]) * cars)
         prs.append(float(dv["participation_ratio"].values[r]))
         cls_.append(LocalizationClass(usual).label)
         reals.append(int(dv["realization"].values[r]))

@@ -296,12 +296,55 @@ def measure(ds: xr.Dataset, name: str) -> xr.DataArray:
         If ``name`` is neither ``gamma_n`` nor a variable of the dataset.
     """
     if name == "gamma_n":
-        return ds["localization_factor"] * ds.sizes["car"]
+        length = length_coord(ds)  # a model.n_cars sweep: each grid point's own N
+        return ds["localization_factor"] * (ds[length] if length is not None
+                                            else ds.sizes["car"])
     if name not in ds:
         names = sorted(map(str, ds.data_vars))
         raise StatisticError(f"{name}: not in the dataset (variables: {names})")
     return ds[name]
 
 
-__all__ = ["completed", "completion", "kmh_per_u", "measure", "speed_valid", "store_scales",
-           "study_attrs", "sweep_dims", "used_realizations"]
+def n_cars(ds: xr.Dataset) -> int | xr.DataArray | None:
+    """The store's number of cars (its ``car`` dim), None without one; for a ``model.n_cars``
+    sweep (padded car dim) the sweep coordinate: each grid point's own N.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+
+    Returns
+    -------
+    int, xarray.DataArray or None
+        N, or N along the length sweep's dim.
+    """
+    length = length_coord(ds)
+    if length is not None:
+        return ds[length].astype(int)
+    return int(ds.sizes["car"]) if "car" in ds.sizes else None
+
+
+def length_coord(ds: xr.Dataset) -> str | None:
+    """The sweep coordinate that sets ``model.n_cars`` (its ``study_path``), None without.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+
+    Returns
+    -------
+    str or None
+        The coordinate's name.
+    """
+    for name, coord in ds.coords.items():
+        path = coord.attrs.get("study_path")
+        if path == "model.n_cars" or (isinstance(path, list | tuple) and list(path)
+                                      == ["model.n_cars"]):
+            return str(name)
+    return None
+
+
+__all__ = ["completed", "completion", "kmh_per_u", "length_coord", "measure", "n_cars",
+           "speed_valid", "store_scales", "study_attrs", "sweep_dims", "used_realizations"]

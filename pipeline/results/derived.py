@@ -26,7 +26,7 @@ from pipeline.localization.chain import infinite_chain_gamma
 from pipeline.model import Parameters
 from pipeline.model.distributions import DISTRIBUTIONS, Distribution, parse_distribution
 from pipeline.results.convergence import convergence
-from pipeline.results.dataset import completed, kmh_per_u, study_attrs
+from pipeline.results.dataset import completed, kmh_per_u, length_coord, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
 from pipeline.results.store import ordered_parameters, realization_parameters, store_model
 from pipeline.results.words import disorder_words, set_path
@@ -338,12 +338,14 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
         raise DataUnavailable("no completed realization")
     w = d["frequency"].values[done]
     g = d["localization_factor"].values[done]
+    length = length_coord(d)  # a model.n_cars sweep: the point's own N (car dim padded)
+    cars = int(d[length]) if length is not None else int(d.sizes["car"])
     train = xr.Dataset(
         {"frequency": (("realization", "mode"), w, dict(d["frequency"].attrs)),
          "localization_factor": (("realization", "mode"), g,
                                  dict(d["localization_factor"].attrs))},
         coords={"realization": d["realization"].values[done], "mode": d["mode"].values},
-        attrs={"n_cars": int(d.sizes["car"]), "noun": store_model(ds).noun,
+        attrs={"n_cars": cars, "noun": store_model(ds).noun,
                "site": store_model(ds).site_noun})
     # per mode, where its realizations lie: the medians (the figure marks them)
     train["mode_frequency"] = ("mode", np.nanmedian(w, axis=0), {

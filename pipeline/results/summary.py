@@ -34,7 +34,14 @@ from numpy.typing import ArrayLike
 
 from pipeline.codes import FloatArray, InstabilityKind, LocalizationClass
 from pipeline.localization import MEASURES as LOCALIZATION_MEASURES
-from pipeline.results.dataset import completed, kmh_per_u, speed_valid, sweep_dims
+from pipeline.results.dataset import (
+    completed,
+    kmh_per_u,
+    length_coord,
+    n_cars,
+    speed_valid,
+    sweep_dims,
+)
 from pipeline.stats import (
     CONFIDENCE,
     STATISTICS,
@@ -63,22 +70,6 @@ MEASURES: dict[str, tuple[str, str]] = {s.quantity: (s.units, s.summary) for s i
 #: from the localization measures' declared ``bins``.
 DEFAULT_BINS: dict[str, FloatArray] = {
     m.name: np.linspace(*m.bins) for m in LOCALIZATION_MEASURES.values() if m.bins is not None}
-
-
-def n_cars(ds: xr.Dataset) -> int | None:
-    """The store's number of cars (its ``car`` dim), None without one.
-
-    Parameters
-    ----------
-    ds : xarray.Dataset
-        The store opened as a Dataset.
-
-    Returns
-    -------
-    int or None
-        The size of the ``car`` dimension.
-    """
-    return int(ds.sizes["car"]) if "car" in ds.sizes else None
 
 
 def _has(ds: xr.Dataset, stat: Statistic) -> bool:
@@ -252,7 +243,7 @@ def _probability(out: xr.Dataset, stat: Statistic, x: xr.DataArray, done: xr.Dat
 
 
 def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArray,
-              confidence: float, ci_method: CIMethod, cars: int | None) -> None:
+              confidence: float, ci_method: CIMethod, cars: int | xr.DataArray | None) -> None:
     """The train-level statistics (over the realizations whose critical-speed search
     succeeded), u_cr's censored quantiles, the ordered train's u_cr and the onset counts."""
     completed_ = done
@@ -302,4 +293,4 @@ def _critical(out: xr.Dataset, ds: xr.Dataset, done: xr.DataArray, qs: FloatArra
                                              "kind and onset mode")
 
 
-__all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "n_cars", "summarize"]
+__all__ = ["DEFAULT_BINS", "MEASURES", "QUANTILES", "length_coord", "n_cars", "summarize"]

@@ -42,7 +42,7 @@ import zarr
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
 from pipeline.study.config import StudyError, parse_study
-from pipeline.study.differences import bits_equal, first_difference
+from pipeline.study.differences import as_stored, bits_equal, first_difference
 from pipeline.study.integrity import Chunk, Damage
 from pipeline.study.kernel import BlockTask, PointTask, compute_block
 from pipeline.study.rare_store import is_rare_store
@@ -265,6 +265,8 @@ def _check_values(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
         start, stop = rs.block_range(block)
         values = {name: np.asarray(arr[_block_sel(rs, point, specs[name], start, stop)])
                   for name, arr in arrays.items() if specs[name].group == "block"}
+        if rs.varying_length:  # a model.n_cars sweep: the padding is checked apart
+            values = _crop_padding(report, rs, point, specs, values, where)
         keep = used[point.index] - start
         if keep <= 0:
             report.add(Problem("past_stop", f"{where}block {block} (realizations {start}-"
@@ -282,6 +284,27 @@ def _check_values(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
                                    used[point.index]))
             values = {k: v[:keep] for k, v in values.items()}
         _check_block_values(report, rs, point, block, specs, values)
+
+
+def _crop_padding(report: VerifyReport, rs: ResolvedStudy, point: StudyPoint,
+                  specs: dict[str, VarSpec], values: dict[str, np.ndarray], where: str
+                  ) -> dict[str, np.ndarray]:
+    """The values within the point's own train; a padded position that is not the fill value
+    is a problem."""
+    own = rs.padded_sizes(point)
+    out = {}
+    for name, v in values.items():
+        spec = specs[name]
+        cropped = spec.crop(v, own)
+        if cropped.shape != v.shape:
+            rest = v.copy()
+            rest[tuple(slice(0, n) for n in cropped.shape)] = spec.fill
+            if not spec.is_blank(rest):
+                report.add(Problem("unexpected_value", f"{name}: {where}holds values past the "
+                                   f"point's {point.base.n_sites} cars (padding)", name,
+                                   point.index))
+        out[name] = cropped
+    return out
 
 
 def _open(root: zarr.Group, name: str) -> zarr.Array:
@@ -319,6 +342,8 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
     idx = np.asarray(rows) - start
     where = _where(rs, point)
     whole: dict[str, np.ndarray] | None = None
+    # a model.n_cars sweep: the recomputed point's own train, padded as the writer does
+    padded = rs.padded_sizes() if rs.varying_length else None
     for name, spec in specs.items():
         if spec.group != "block" or name not in root:
             continue
@@ -328,7 +353,7 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
                                rows[0]))
             continue
         stored = np.asarray(_open(root, name)[_block_sel(rs, point, spec, start, stop)])[idx]
-        value = np.asarray(fresh[name]).astype(spec.dtype, copy=False)
+        value = as_stored(spec, fresh[name], padded)
         if task.only is None:
             value = value[idx]
         s_bytes = np.ascontiguousarray(stored).view(np.uint8).reshape(len(rows), -1)
@@ -339,7 +364,7 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
                 if whole is None:
                     whole = compute_block(BlockTask(point, rs.seed, block, start, stop,
                                                     rs.factor_fields, measures))
-                again = np.asarray(whole[name])[r - start].astype(spec.dtype, copy=False)
+                again = as_stored(spec, whole[name], padded)[r - start]
                 if bits_equal(stored[i], again):
                     report.notes.append(f"{name}: {where}realization {r} matches bit for bit "
                                         "only when recomputed with its whole block")

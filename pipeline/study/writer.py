@@ -76,6 +76,8 @@ class StoreWriter:
             if name not in arrays:
                 raise KeyError(f"task result lacks {name!r}")
             arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
+            if self.rs.varying_length:  # a model.n_cars sweep: fill past this point's train
+                arr = spec.pad(arr, self.rs.padded_sizes())
             self._arrays[name][_selection(self.rs, point, spec, realizations)] = arr.reshape(
                 lead + arr.shape)
 

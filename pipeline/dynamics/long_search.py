@@ -1,0 +1,408 @@
+"""Critical speed of long trains: the dense search on overlapping windows, refined exactly.
+
+The modes of a long disordered train are localized (docs/model.md): a mode whose amplitude
+has decayed to e^-(gamma g) at g cars from its peak is, to that order, a mode of any window
+of the train that holds those cars. So, per train:
+
+1. **Windows.** The cars are cut into blocks of ``block`` cars; window k is block k with
+   ``margin`` cars on each side (shifted inward at the train's ends, so all windows have
+   W = block + 2 margin cars). A window is a train of its own: its cars and couplers, free at
+   its cuts, with the nose terms only if it holds car 1 and the tail terms only if it holds
+   car N. A mode is *owned* by the window whose block holds its peak car.
+2. **Window searches.** The dense search (:func:`pipeline.dynamics.search.search_parts`)
+   runs on all windows of all trains in lock-step, each a 4W x 4W problem. Its safety argument
+   holds for each window's own spectrum: every eigenvalue of window k is stable below the
+   window's onset u_k.
+3. **Candidates.** In increasing u_k: the window's critical eigenpair at u_k (one dense solve
+   of the window) must be owned, at u_k and at u = 0 (its mode at rank ``mode`` of the
+   window's u = 0 modes); a window whose critical mode is not owned (a mode at a cut) is
+   searched again grown to own the critical mode's peak car too, with twice the margin, up to
+   ``max_grow`` times; then the train falls back to the dense search of the whole train.
+4. **Refinement.** An owned candidate is refined on the full train (:mod:`.banded_eig`):
+   Newton in u on Re lambda = 0 with the banded LU of the full quadratic problem, O(N) per
+   step, so u is exact to rounding. Its mode number is the rank of the branch's u = 0
+   frequency among the full train's, from two Sylvester counts
+   (:func:`pipeline.dynamics.banded_modal.sylvester_count`); the mode is flagged AMBIGUOUS
+   when the window's mode is not the train's (MAC < ``MAC_MIN`` at u = 0 or at onset: the
+   window followed the branch through other near-crossings than the train would, which
+   happens where the train's modes are extended). Windows whose u_k lies within
+   ``order_margin`` (plus ten times the largest window-to-full shift seen) of the best refined
+   onset are refined too, and the lowest refined onset wins.
+
+What is bounded, and what is assumed. The dense search bounds each window's branches (its
+Hermite safety test). A full-train mode equals a window mode up to the window error (the
+refinement measures it: ``window_shift`` = |u_full - u_window| of the winning onset). The
+method assumes that every full-train mode on [0, u_cr] is owned by a window in which it has
+decayed by the cuts (checked for the critical mode only, at u = 0 and at onset); trains whose
+modes are extended over more than a window (the ordered train, weak disorder, the LEB train's
+long localization length) need larger margins or the dense search. For N <= ``DENSE_MAX_CARS``
+the dense search is used directly.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.codes import FloatArray, InstabilityKind, SearchFlag
+from pipeline.dynamics.banded_eig import BandedQuadratic
+from pipeline.dynamics.banded_modal import sylvester_count
+from pipeline.dynamics.modal import symmetric_modes
+from pipeline.dynamics.search import search_parts
+from pipeline.dynamics.tracking import state_eig
+from pipeline.dynamics.windows import (
+    DEFAULT_WINDOWS,
+    MODEL_WINDOWS,
+    Pending,
+    Window,
+    WindowOptions,
+    default_windows,
+    layout,
+    search_windows,
+    window_parts,
+)
+from pipeline.model.banded import BandedParts, banded_from_arrays
+from pipeline.model.matrices import TrainBatch, solver_parts
+from pipeline.model.parameters import TrainParameters
+
+DENSE_MAX_CARS = 96  # auto: the dense search of the whole train up to this N (benchmark)
+SHIFT_MAX = 1e-2  # a refined onset this far from its window's: margins doubled, searched again
+RANK_REL = 1e-11  # Sylvester counts at w^2 (1 -/+ this) give a branch's rank at u = 0
+
+
+@dataclass
+class LongResult:
+    """Lowest onset of one long train (as :class:`pipeline.dynamics.search.SearchResult`),
+    with the window diagnostics: ``n_windows`` searched (regrown ones included),
+    ``window_solves`` (eigen-solves of all its windows), ``n_lu`` (banded LUs of the
+    refinement), ``window_shift`` (|u_full - u_window| of the winning onset; the guard
+    ``SHIFT_MAX`` reads it), ``max_shift`` (the largest over all refined onsets),
+    ``residual`` (backward error of the refined pair) and ``method`` ("windows" or "dense")."""
+
+    u: float
+    kind: InstabilityKind
+    mode: int
+    frequency: float
+    flag: SearchFlag
+    n_windows: int = 0
+    window_solves: int = 0
+    n_lu: int = 0
+    window_shift: float = 0.0
+    max_shift: float = 0.0
+    residual: float = math.nan
+    method: str = "windows"
+    notes: list[str] = field(default_factory=list)
+
+
+def _dof_car(joints: bool, n_dof: int) -> np.ndarray:
+    """Car of each DOF (joint i sits between cars i - 1 and i: counted to car min(i, N-1))."""
+    if joints:
+        return np.minimum(np.arange(n_dof), n_dof - 2)
+    return np.arange(n_dof) // 2
+
+
+def _peak_car(x: np.ndarray, joints: bool, scale: np.ndarray) -> int:
+    """Car of a displacement vector's largest scaled component."""
+    return int(_dof_car(joints, x.size)[int(np.argmax(np.abs(x) * scale))])
+
+
+def _dof_scale(n_dof: int, joints: bool, half_length: FloatArray) -> np.ndarray:
+    """Per DOF, what turns it into an end displacement (1 for y and joints, l for alpha)."""
+    if joints:
+        return np.ones(n_dof)
+    s = np.ones(n_dof)
+    s[1::2] = half_length
+    return s
+
+
+def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.0, *,
+                         windows: WindowOptions | None = None) -> list[LongResult]:
+    """Critical speed of every member of a batch of long trains (windows + exact refinement).
+
+    Parameters
+    ----------
+    batch
+        The trains (N >= block + 2 margin).
+    u_max
+        Highest speed searched.
+    windows
+        The window layout (default: :func:`default_windows`). A member whose refined onset
+        lies more than ``SHIFT_MAX`` from its window's is searched again with the margins
+        doubled (the windows were too short for its localization length), ``max_grow``
+        times, then densely.
+
+    Returns
+    -------
+    list of LongResult
+        One per member.
+    """
+    b_ = TrainBatch.from_parameters(batch) if isinstance(batch, TrainParameters) else batch
+    opts = default_windows(b_) if windows is None else windows
+    base, arrays = b_.base, b_.arrays
+    B, N = arrays["mass"].shape
+    full = banded_from_arrays(base, arrays)
+    out: list[LongResult | None] = [None] * B
+    todo = list(range(B))
+    spent = [(0, 0)] * B  # windows and solves of earlier rounds
+    for grow in range(opts.max_grow + 1):
+        cur = WindowOptions(opts.block, opts.margin * 2**grow, opts.max_grow, opts.order_margin)
+        if N < 3 * (cur.block + 2 * cur.margin) // 2:  # windows about as long as the train
+            for b in todo:
+                out[b] = _dense_fallback(base, arrays, b, u_max, ["train too short for windows"])
+            todo = []
+            break
+        lay = layout(N, cur)
+        # the windows of all members in lock-step, one search per window size
+        pend = search_windows(base, arrays, [(b, w, 0) for b in todo for w in lay], N, u_max)
+        K = len(lay)
+        again = []
+        for i, b in enumerate(todo):
+            r = _finish(base, arrays, b, N, full, pend[i * K:(i + 1) * K], u_max, cur)
+            r.n_windows += spent[b][0]
+            r.window_solves += spent[b][1]
+            if r.method == "windows" and r.window_shift > SHIFT_MAX and grow < opts.max_grow:
+                spent[b] = (r.n_windows, r.window_solves)
+                again.append(b)
+            else:
+                out[b] = r
+        todo = again
+        if not todo:
+            break
+    for b in todo:
+        out[b] = _dense_fallback(base, arrays, b, u_max, ["window shift above SHIFT_MAX"])
+    return [r for r in out if r is not None]
+
+
+def _window_pair(pw: Pending) -> tuple[complex, np.ndarray]:
+    """The window's critical eigenpair at its onset (one dense solve of the window)."""
+    lam, V = state_eig(pw.parts, pw.r.u)
+    assert V is not None
+    lam, V = lam[0], V[0]
+    target = 1j * pw.r.frequency if pw.r.kind == InstabilityKind.FLUTTER else 0.0
+    j = int(np.argmin(np.abs(lam - target)))
+    return complex(lam[j]), V[:pw.parts.n, j]
+
+
+MAC_MIN = 0.99  # window mode against the full train's (u = 0 and onset): below, AMBIGUOUS
+
+
+def _mac(a: np.ndarray, b: np.ndarray, M: np.ndarray, p: int) -> float:
+    """Mass-weighted MAC of two displacement vectors."""
+    from pipeline.model.banded import band_matvec
+
+    ab = abs(np.vdot(a, band_matvec(M, p, b))) ** 2
+    return float(ab / (abs(np.vdot(a, band_matvec(M, p, a))) * abs(np.vdot(b, band_matvec(
+        M, p, b)))))
+
+
+def _rank0(full: BandedParts, b: int, x0: np.ndarray, w2: float) -> tuple[int, bool]:
+    """Rank at u = 0 of the full-train mode near (w2, x0): (rank, unambiguous). Ambiguous
+    when the Sylvester counts do not differ by one, or the full-train mode is not the
+    window's (MAC < ``MAC_MIN``: the window's mode is not a mode of the train)."""
+    from scipy.linalg import solve_banded
+
+    from pipeline.model.banded import band_matvec
+
+    p = full.p
+    K, M = full.K0[b], full.M[b]
+    x = x0.copy()
+    lam = w2
+    for _ in range(8):  # Rayleigh quotient iteration on the full train (banded solves)
+        try:
+            v = solve_banded((p, p), K - lam * M, band_matvec(M, p, x))
+        except (np.linalg.LinAlgError, ValueError):
+            break
+        x = v / np.linalg.norm(v)
+        new = float(x @ band_matvec(K, p, x) / (x @ band_matvec(M, p, x)))
+        done = abs(new - lam) <= 1e-15 * abs(new)
+        lam = new
+        if done:
+            break
+    lo = sylvester_count(full, b, lam * (1 - RANK_REL))
+    hi = sylvester_count(full, b, lam * (1 + RANK_REL))
+    same = _mac(x0, x, M, p) >= MAC_MIN
+    return lo + 1, lo >= 0 and hi == lo + 1 and same
+
+
+def _grow(w: Window, peaks: list[int], margin: int, n_cars: int) -> Window:
+    """The window grown to own the cars up to the given peak cars too, with ``margin`` cars
+    on each side (clipped at the train's ends)."""
+    lo, hi = min([w.own_lo] + peaks), max([w.own_hi] + [c + 1 for c in peaks])
+    return Window(max(lo - margin, 0), min(hi + margin, n_cars), lo, hi)
+
+
+def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int,
+            full: BandedParts, pend: list[Pending], u_max: float, opts: WindowOptions
+            ) -> LongResult:
+    """One member's windows: ownership, regrowth, refinement, mode number."""
+    joints = full.joints
+    hl = arrays["half_length"][b]
+    n_full = full.n
+    scale_full = _dof_scale(n_full, joints, hl)
+    bq = BandedQuadratic(full, b)
+    n_windows, solves = len(pend), sum(p.r.n_solves for p in pend)
+    best: LongResult | None = None
+    max_shift = 0.0
+    flag = SearchFlag(0)
+    notes: list[str] = []
+    pend = list(pend)
+    while pend:
+        pend.sort(key=lambda q: q.u)
+        pw = pend.pop(0)
+        limit = math.inf if best is None else best.u + opts.order_margin + 10 * max_shift
+        if not math.isfinite(pw.u) or pw.u > limit:
+            break
+        r, w = pw.r, pw.w
+        lam, xw = _window_pair(pw)
+        x = np.zeros(n_full, dtype=complex)
+        x[pw.off:pw.off + xw.size] = xw
+        w2v, Phi = symmetric_modes(pw.parts.M[0], pw.parts.K0[0])
+        w2, phi = float(w2v[r.mode - 1]), Phi[:, r.mode - 1]
+        x0 = np.zeros(n_full)
+        x0[pw.off:pw.off + phi.size] = phi
+        peaks = [_peak_car(x, joints, scale_full), _peak_car(x0, joints, scale_full)]
+        owned = all(w.own_lo <= c < w.own_hi for c in peaks)
+        if not owned:
+            if best is not None and pw.u >= best.u:
+                continue  # its own cars are stable up to the best onset already
+            if pw.grown >= opts.max_grow:
+                notes.append(f"window {w.start}-{w.stop}: critical mode not owned")
+                return _dense_fallback(base, arrays, b, u_max, notes)
+            nw = _grow(w, peaks, opts.margin * 2 ** (pw.grown + 1), N)
+            if nw.stop - nw.start >= N:
+                return _dense_fallback(base, arrays, b, u_max, notes + ["window grew to N"])
+            pend.extend(search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
+            n_windows += 1
+            solves += pend[-1].r.n_solves
+            continue
+        cflag = SearchFlag(r.flag)  # the flags of this candidate (the winner's are returned)
+        if r.kind == InstabilityKind.DIVERGENCE:
+            pr, steps = bq.divergence(x, r.u)
+            if steps >= 30 or not abs(pr.u - r.u) < 0.5:
+                notes.append(f"window {w.start}-{w.stop}: divergence did not converge")
+                return _dense_fallback(base, arrays, b, u_max, notes)
+            u_on, freq, resid = pr.u, 0.0, pr.residual
+            max_shift = max(max_shift, abs(pr.u - r.u))
+        else:
+            pr, steps = bq.onset(lam, x, r.u)
+            if steps >= 30 or not abs(pr.u - r.u) < 0.5:
+                notes.append(f"window {w.start}-{w.stop}: refinement did not converge")
+                return _dense_fallback(base, arrays, b, u_max, notes)
+            u_on, freq, resid = pr.u, abs(pr.lam.imag), pr.residual
+            max_shift = max(max_shift, abs(pr.u - r.u))
+            if _mac(x, pr.x, full.M[b], full.p) < MAC_MIN:
+                cflag |= SearchFlag.AMBIGUOUS  # the window's onset mode is not the train's
+        mode, clear = _rank0(full, b, x0, w2)
+        if not clear:
+            cflag |= SearchFlag.AMBIGUOUS
+        if best is None or u_on < best.u:
+            best = LongResult(u_on, r.kind, mode, freq, cflag, residual=resid,
+                              window_shift=abs(u_on - r.u))
+    if best is None:
+        return LongResult(math.nan, InstabilityKind.NONE, 0, math.nan, flag, n_windows, solves,
+                          bq.n_lu, 0.0, method="windows", notes=notes)
+    best.n_windows, best.window_solves, best.n_lu = n_windows, solves, bq.n_lu
+    best.max_shift = max_shift
+    best.notes = notes
+    return best
+
+
+def _dense_fallback(base: TrainParameters, arrays: dict[str, FloatArray], b: int,
+                    u_max: float, notes: list[str]) -> LongResult:
+    member = TrainBatch(base, arrays).member(b)
+    parts, _ = solver_parts(member)
+    r = search_parts(parts, u_max)[0]
+    return LongResult(r.u, r.kind, r.mode, r.frequency, r.flag, window_solves=r.n_solves,
+                      method="dense", notes=notes)
+
+
+def long_as_arrays(results: list[LongResult]) -> dict[str, np.ndarray]:
+    """Results as the arrays of :func:`pipeline.dynamics.search.as_arrays` (the engine's
+    keys: ``n_solves`` is the window solves), plus ``n_windows``, ``window_shift`` and
+    ``dense_fallback``.
+
+    Parameters
+    ----------
+    results
+        One per member.
+
+    Returns
+    -------
+    dict
+        Arrays over the batch.
+    """
+    return {
+        "u": np.array([r.u for r in results], dtype=float),
+        "kind": np.array([r.kind for r in results], dtype=np.int8),
+        "mode": np.array([r.mode for r in results], dtype=np.int64),
+        "frequency": np.array([r.frequency for r in results], dtype=float),
+        "n_solves": np.array([r.window_solves for r in results], dtype=np.int64),
+        "flag": np.array([r.flag for r in results], dtype=np.int8),
+        "n_windows": np.array([r.n_windows for r in results], dtype=np.int64),
+        "window_shift": np.array([r.window_shift for r in results], dtype=float),
+        "dense_fallback": np.array([r.method == "dense" for r in results], dtype=bool),
+    }
+
+
+def critical_speeds_auto(batch: TrainBatch, u_max: float = 15.0, *,
+                         windows: WindowOptions | None = None) -> dict[str, np.ndarray]:
+    """The batched entry point for the study layer: arrays as
+    :func:`pipeline.dynamics.search.critical_speeds` (warm start off), by the dense search up
+    to ``DENSE_MAX_CARS`` cars and by windows above.
+
+    Parameters
+    ----------
+    batch
+        The realizations (one N).
+    u_max
+        Highest speed searched.
+    windows
+        Window layout (default per model).
+
+    Returns
+    -------
+    dict
+        :func:`long_as_arrays` of the results.
+    """
+    opts = default_windows(batch) if windows is None else windows
+    N = batch.arrays["mass"].shape[1]
+    if N <= max(DENSE_MAX_CARS, 3 * (opts.block + 2 * opts.margin)):
+        res = search_parts(solver_parts(batch)[0], u_max)
+        return long_as_arrays([LongResult(r.u, r.kind, r.mode, r.frequency, r.flag,
+                                          window_solves=r.n_solves, method="dense")
+                               for r in res])
+    return long_as_arrays(long_critical_speeds(batch, u_max, windows=opts))
+
+
+def critical_speed_auto(params: TrainParameters, u_max: float = 15.0, *,
+                        windows: WindowOptions | None = None) -> LongResult:
+    """Critical speed of one train: the dense search up to ``DENSE_MAX_CARS`` cars (or when
+    the train is shorter than three windows), the windowed search above.
+
+    Parameters
+    ----------
+    params
+        The train.
+    u_max
+        Highest speed searched.
+    windows
+        Window layout of the long-train search.
+
+    Returns
+    -------
+    LongResult
+        ``method`` tells which search ran.
+    """
+    opts = default_windows(params) if windows is None else windows
+    if params.n_cars <= max(DENSE_MAX_CARS, 3 * (opts.block + 2 * opts.margin)):
+        b = TrainBatch.from_parameters(params)
+        return _dense_fallback(b.base, b.arrays, 0, u_max, [])
+    return long_critical_speeds(params, u_max, windows=opts)[0]
+
+
+__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MAC_MIN", "MODEL_WINDOWS",
+           "SHIFT_MAX", "LongResult", "Window", "WindowOptions", "critical_speed_auto",
+           "critical_speeds_auto", "default_windows", "layout", "long_as_arrays",
+           "long_critical_speeds", "window_parts"]
