@@ -227,6 +227,46 @@ def test_windowed_search_equals_dense(model: str, n: int, opts: WindowOptions) -
     assert not arr["dense_fallback"].any()
 
 
+#: bench_long accuracy (LEB, N = 256, seed 7): realization -> the dense search's
+#: (search_parts of the whole train: u, mode), each flutter with flag 0
+LEB_256_DENSE = {37: (13.835474349635863, 11), 12: (13.754751202923968, 15)}
+
+
+@pytest.mark.parametrize("realization", sorted(LEB_256_DENSE))
+def test_windowed_search_leb_256_as_dense(realization: int) -> None:
+    """37: mode 11, extended over about 80 cars, crosses at u = 13.8355 on the train but at
+    13.889 in its window (cars 16-64), whose search stops at the window's first onset, the
+    localized mode 1 (13.8437; 13.8430 on the train): the windowed search returned mode 1,
+    7.5e-3 too high, until windows were scanned past their first onset. 12: the same u, but
+    mode 13 for 15 while the mode number came from the window's labels instead of the
+    train's branch continued to u = 0."""
+    u, mode = LEB_256_DENSE[realization]
+    d = 1 + np.random.default_rng(7).uniform(0.0, 0.1, (realization + 1, 256))[realization]
+    p = TrainParameters.paper("LEB", 256)
+    r = long_critical_speeds(p.replace(k_f=p.k_f * d, k_b=p.k_b * d), 30.0)[0]
+    assert r.method == "windows", r.notes
+    assert r.kind == InstabilityKind.FLUTTER and r.mode == mode
+    assert abs(r.u - u) <= 1e-8
+
+
+def test_scan_past_a_windows_first_onset() -> None:
+    """The scan reports a branch of the window that turns unstable after its first onset, and
+    not the one unstable from the start."""
+    from pipeline.dynamics.hidden import scan_window
+    from pipeline.dynamics.tracking import state_eig
+
+    d = 1 + np.random.default_rng(7).uniform(0.0, 0.1, (38, 256))[37]
+    p = TrainParameters.paper("LEB", 256)
+    b = TrainBatch.from_parameters(p.replace(k_f=p.k_f * d, k_b=p.k_b * d))
+    parts, _ = window_parts(b.base, b.arrays, [0], [Window(16, 64, 32, 48)], 256)
+    first = search_parts(parts, 30.0)[0]
+    lam, V = state_eig(parts, first.u)
+    j = int(np.argmin(np.abs(lam[0] - 1j * first.frequency)))
+    found, known, solves = scan_window(parts, [V[0][:parts.n, j]], first.u, 13.95, 0.05)
+    assert [round(c.u, 2) for c in found] == [13.89] and solves > 0
+    assert abs(found[0].lam.imag - 0.37965) < 1e-4 and len(known) == 2
+
+
 def test_windowed_divergence_and_stable_trains() -> None:
     # a support-free car with weak rotational couplers: flutter first, u exact; and a train
     # stable up to u_max gives no onset, like the dense search

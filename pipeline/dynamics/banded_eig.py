@@ -204,4 +204,52 @@ class BandedQuadratic:
         return Pair(ud, 0j, x, c, complex(math.nan), self.residual(0.0, ud, x), k), k
 
 
-__all__ = ["PAIR_TOL", "U_TOL", "BandedQuadratic", "Pair"]
+    def to_rest(self, pr: Pair, h_max: float = 0.25, max_steps: int = 2000) -> Pair | None:
+        """The branch through ``pr`` continued down to u = 0 (its label there is the mode
+        number, as the dense search continues its branches up from u = 0).
+
+        Predictor d lambda/du, corrector :meth:`pair`; a step is halved (down to 1e-4) when
+        the corrected pair is not the branch's (MAC of the vectors below ``CONT_MAC``, or a
+        corrector move of more than a tenth of the predicted change: another branch near).
+
+        Parameters
+        ----------
+        pr
+            A converged pair (the refined onset).
+        h_max
+            The largest step in u.
+        max_steps
+            Corrector solves at most.
+
+        Returns
+        -------
+        Pair or None
+            The pair at u = 0; None where the continuation could not tell the branch.
+        """
+        h = h_max
+        for _ in range(max_steps):
+            if pr.u <= 0:
+                return pr
+            un = max(pr.u - h, 0.0)
+            guess = pr.lam + pr.dlam * (un - pr.u)
+            q = self.pair(guess, pr.x, un)
+            moved = abs(q.lam - guess)
+            if (q.iterations < 30 and math.isfinite(moved) and self.mac(q.x, pr.x) >= CONT_MAC
+                    and moved <= 0.1 * abs(pr.lam - guess) + 1e-12 * abs(pr.lam)):
+                pr, h = q, min(1.5 * h, h_max)
+            elif h > 1e-4:
+                h *= 0.5
+            else:
+                return None
+        return None
+
+    def mac(self, a: ComplexArray, b: ComplexArray) -> float:
+        """Mass-weighted MAC of two displacement vectors."""
+        Ma, Mb = self.mv(self.M.astype(complex), a), self.mv(self.M.astype(complex), b)
+        return float(abs(np.vdot(a, Mb)) ** 2 / (abs(np.vdot(a, Ma)) * abs(np.vdot(b, Mb))))
+
+
+#: :meth:`BandedQuadratic.to_rest`: consecutive pairs of a branch have at least this MAC
+CONT_MAC = 0.9
+
+__all__ = ["CONT_MAC", "PAIR_TOL", "U_TOL", "BandedQuadratic", "Pair"]

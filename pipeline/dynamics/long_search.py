@@ -22,35 +22,48 @@ of the train that holds those cars. So, per train:
    Newton in u on Re lambda = 0 with the banded LU of the full quadratic problem, O(N) per
    step, so u is exact to rounding. Its mode number is the rank of the branch's u = 0
    frequency among the full train's, from two Sylvester counts
-   (:func:`pipeline.dynamics.banded_modal.sylvester_count`); the mode is flagged AMBIGUOUS
-   when the window's mode is not the train's (MAC < ``MAC_MIN`` at u = 0 or at onset: the
-   window followed the branch through other near-crossings than the train would, which
-   happens where the train's modes are extended). Windows whose u_k lies within
-   ``order_margin`` (plus ten times the largest window-to-full shift seen) of the best refined
-   onset are refined too, and the lowest refined onset wins.
+   (:func:`pipeline.dynamics.banded_modal.sylvester_count`): of the train's mode nearest the
+   window's u = 0 mode of that label, or, when the window's branch is not the train's (MAC <
+   ``MAC_MIN`` at u = 0 or at onset) or has no label (5), of the train's branch continued
+   down to u = 0 (:meth:`~.banded_eig.BandedQuadratic.to_rest`, banded solves). The mode is
+   flagged AMBIGUOUS when neither is clear, or when the window's onset pair is not the
+   train's. Windows whose u_k lies within ``order_margin`` (plus ten times the largest
+   window-to-full shift seen, of refined pairs that are their window's branch: MAC >=
+   ``SHIFT_MAC``) of the best refined onset are refined too, and the lowest refined onset
+   wins. A refinement that does not converge sends the train to the dense search, unless
+   its window onset lies above the best by more than ``order_margin`` plus the largest
+   shift seen.
+5. **Past the first onset.** A window's search stops at its first onset, but a second branch
+   of the same window can be the train's first onset (its window error can exceed the gap:
+   LEB, N = 256, a mode extended over 80 cars, moved by 5e-2 by windows of 48, hid behind a
+   localized one 7e-3 above it). So every examined window is scanned past its first onset up
+   to that same limit (:func:`pipeline.dynamics.hidden.scan_window`), and each branch that
+   turns unstable there is a candidate as in 3 and 4.
 
 What is bounded, and what is assumed. The dense search bounds each window's branches (its
 Hermite safety test). A full-train mode equals a window mode up to the window error (the
 refinement measures it: ``window_shift`` = |u_full - u_window| of the winning onset). The
-method assumes that every full-train mode on [0, u_cr] is owned by a window in which it has
-decayed by the cuts (checked for the critical mode only, at u = 0 and at onset); trains whose
-modes are extended over more than a window (the ordered train, weak disorder, the LEB train's
-long localization length) need larger margins or the dense search. For N <= ``DENSE_MAX_CARS``
-the dense search is used directly.
+scan of 5 sees each window's eigenvalues at steps of ``scan_step`` (a branch unstable only
+between two of them is missed). The method assumes that every full-train mode on [0, u_cr]
+has a window whose error on it is below the ordering limit (checked for the critical mode
+only, at u = 0 and at onset); trains whose modes are extended over more than a window (the
+ordered train, weak disorder, the LEB train's long localization length) need larger margins
+or the dense search. For N <= ``DENSE_MAX_CARS`` the dense search is used directly.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from pipeline.codes import FloatArray, InstabilityKind, SearchFlag
-from pipeline.dynamics.banded_eig import BandedQuadratic
+from pipeline.dynamics.banded_eig import BandedQuadratic, Pair
 from pipeline.dynamics.banded_modal import sylvester_count
+from pipeline.dynamics.hidden import Crossing, scan_window
 from pipeline.dynamics.modal import symmetric_modes
-from pipeline.dynamics.search import search_parts
+from pipeline.dynamics.search import SearchResult, search_parts
 from pipeline.dynamics.tracking import state_eig
 from pipeline.dynamics.windows import (
     DEFAULT_WINDOWS,
@@ -147,7 +160,7 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
     todo = list(range(B))
     spent = [(0, 0)] * B  # windows and solves of earlier rounds
     for grow in range(opts.max_grow + 1):
-        cur = WindowOptions(opts.block, opts.margin * 2**grow, opts.max_grow, opts.order_margin)
+        cur = replace(opts, margin=opts.margin * 2**grow)
         if N < 3 * (cur.block + 2 * cur.margin) // 2:  # windows about as long as the train
             for b in todo:
                 out[b] = _dense_fallback(base, arrays, b, u_max, ["train too short for windows"])
@@ -186,6 +199,9 @@ def _window_pair(pw: Pending) -> tuple[complex, np.ndarray]:
 
 
 MAC_MIN = 0.99  # window mode against the full train's (u = 0 and onset): below, AMBIGUOUS
+#: a refined onset's shift from its window's counts as a window error (widening the ordering
+#: limit) when the refined pair is the window's branch: MAC at least this
+SHIFT_MAC = 0.9
 
 
 def _mac(a: np.ndarray, b: np.ndarray, M: np.ndarray, p: int) -> float:
@@ -226,6 +242,19 @@ def _rank0(full: BandedParts, b: int, x0: np.ndarray, w2: float) -> tuple[int, b
     return lo + 1, lo >= 0 and hi == lo + 1 and same
 
 
+def _rank_at_rest(full: BandedParts, b: int, bq: BandedQuadratic, pr: Pair
+                  ) -> tuple[int, bool]:
+    """Mode number of the full train's branch through the onset pair ``pr``: continued down
+    to u = 0 (:meth:`BandedQuadratic.to_rest`), then ranked among the train's u = 0 modes
+    (:func:`_rank0` from its vector there). (rank, unambiguous); (0, False) when the
+    continuation loses the branch."""
+    rest = bq.to_rest(pr)
+    if rest is None:
+        return 0, False
+    x = rest.x * np.exp(-1j * np.angle(rest.x[int(np.argmax(np.abs(rest.x)))]))
+    return _rank0(full, b, x.real.copy(), float(abs(rest.lam) ** 2))
+
+
 def _grow(w: Window, peaks: list[int], margin: int, n_cars: int) -> Window:
     """The window grown to own the cars up to the given peak cars too, with ``margin`` cars
     on each side (clipped at the train's ends)."""
@@ -233,10 +262,28 @@ def _grow(w: Window, peaks: list[int], margin: int, n_cars: int) -> Window:
     return Window(max(lo - margin, 0), min(hi + margin, n_cars), lo, hi)
 
 
+@dataclass
+class _Scan:
+    """An examined window, scanned past its first onset up to ``to`` (``known``: the vectors
+    of its branches unstable there)."""
+
+    pw: Pending
+    to: float
+    known: list[np.ndarray]
+
+
+def _hidden(pw: Pending, c: Crossing) -> Pending:
+    """A branch of pw's window found by its scan, as a candidate (label unknown: mode 0)."""
+    kind = InstabilityKind.DIVERGENCE if c.lam.imag == 0 else InstabilityKind.FLUTTER
+    r = SearchResult(c.u, kind, 0, abs(c.lam.imag), 0, SearchFlag(0))
+    return Pending(pw.w, pw.parts, pw.off, r, pw.grown, c)
+
+
 def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int,
             full: BandedParts, pend: list[Pending], u_max: float, opts: WindowOptions
             ) -> LongResult:
-    """One member's windows: ownership, regrowth, refinement, mode number."""
+    """One member's windows: ownership, regrowth, the scan past each examined window's first
+    onset (:mod:`.hidden`), refinement, mode number."""
     joints = full.joints
     hl = arrays["half_length"][b]
     n_full = full.n
@@ -248,58 +295,87 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
     flag = SearchFlag(0)
     notes: list[str] = []
     pend = list(pend)
-    while pend:
-        pend.sort(key=lambda q: q.u)
-        pw = pend.pop(0)
+    scans: list[_Scan] = []
+    while True:
         limit = math.inf if best is None else best.u + opts.order_margin + 10 * max_shift
-        if not math.isfinite(pw.u) or pw.u > limit:
+        for s in scans:  # the branches the searches of examined windows did not report
+            top = min(limit, u_max)
+            if s.to < top:
+                found, s.known, k = scan_window(s.pw.parts, s.known, s.to, top, opts.scan_step)
+                s.to, solves = top, solves + k
+                pend.extend(_hidden(s.pw, c) for c in found)
+        pend.sort(key=lambda q: q.u)
+        if not pend or not math.isfinite(pend[0].u) or pend[0].u > limit:
             break
+        pw = pend.pop(0)
         r, w = pw.r, pw.w
-        lam, xw = _window_pair(pw)
+        lam, xw = _window_pair(pw) if pw.pair is None else (pw.pair.lam, pw.pair.x)
         x = np.zeros(n_full, dtype=complex)
         x[pw.off:pw.off + xw.size] = xw
         w2v, Phi = symmetric_modes(pw.parts.M[0], pw.parts.K0[0])
-        w2, phi = float(w2v[r.mode - 1]), Phi[:, r.mode - 1]
-        x0 = np.zeros(n_full)
-        x0[pw.off:pw.off + phi.size] = phi
-        peaks = [_peak_car(x, joints, scale_full), _peak_car(x0, joints, scale_full)]
-        owned = all(w.own_lo <= c < w.own_hi for c in peaks)
-        if not owned:
-            if best is not None and pw.u >= best.u:
-                continue  # its own cars are stable up to the best onset already
-            if pw.grown >= opts.max_grow:
-                notes.append(f"window {w.start}-{w.stop}: critical mode not owned")
-                return _dense_fallback(base, arrays, b, u_max, notes)
-            nw = _grow(w, peaks, opts.margin * 2 ** (pw.grown + 1), N)
-            if nw.stop - nw.start >= N:
-                return _dense_fallback(base, arrays, b, u_max, notes + ["window grew to N"])
-            pend.extend(search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
-            n_windows += 1
-            solves += pend[-1].r.n_solves
-            continue
+        if pw.pair is not None:  # found by a scan: refined if owned at onset (else its own
+            # window's search or scan has it)
+            if not w.own_lo <= _peak_car(x, joints, scale_full) < w.own_hi:
+                continue
+        else:
+            w2, phi = float(w2v[r.mode - 1]), Phi[:, r.mode - 1]
+            x0 = np.zeros(n_full)
+            x0[pw.off:pw.off + phi.size] = phi
+            peaks = [_peak_car(x, joints, scale_full), _peak_car(x0, joints, scale_full)]
+            owned = all(w.own_lo <= c < w.own_hi for c in peaks)
+            if not owned:
+                if best is not None and pw.u >= best.u:
+                    # its own cars are stable up to the best onset, but for the branches
+                    # its search did not report
+                    scans.append(_Scan(pw, pw.u, [xw]))
+                    continue
+                if pw.grown >= opts.max_grow:
+                    notes.append(f"window {w.start}-{w.stop}: critical mode not owned")
+                    return _dense_fallback(base, arrays, b, u_max, notes)
+                nw = _grow(w, peaks, opts.margin * 2 ** (pw.grown + 1), N)
+                if nw.stop - nw.start >= N:
+                    return _dense_fallback(base, arrays, b, u_max,
+                                           notes + ["window grew to N"])
+                pend.extend(search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
+                n_windows += 1
+                solves += pend[-1].r.n_solves
+                continue
+            scans.append(_Scan(pw, pw.u, [xw]))
         cflag = SearchFlag(r.flag)  # the flags of this candidate (the winner's are returned)
         if r.kind == InstabilityKind.DIVERGENCE:
             pr, steps = bq.divergence(x, r.u)
-            if steps >= 30 or not abs(pr.u - r.u) < 0.5:
-                notes.append(f"window {w.start}-{w.stop}: divergence did not converge")
-                return _dense_fallback(base, arrays, b, u_max, notes)
-            u_on, freq, resid = pr.u, 0.0, pr.residual
-            max_shift = max(max_shift, abs(pr.u - r.u))
+            u_on, freq = pr.u, 0.0
         else:
             pr, steps = bq.onset(lam, x, r.u)
-            if steps >= 30 or not abs(pr.u - r.u) < 0.5:
-                notes.append(f"window {w.start}-{w.stop}: refinement did not converge")
-                return _dense_fallback(base, arrays, b, u_max, notes)
-            u_on, freq, resid = pr.u, abs(pr.lam.imag), pr.residual
+            u_on, freq = pr.u, abs(pr.lam.imag)
+        if steps >= 30 or not abs(pr.u - r.u) < 0.5:
+            if best is not None and r.u > best.u + opts.order_margin + max_shift:
+                # earlier than the best only with a window error beyond every one measured
+                notes.append(f"window {w.start}-{w.stop}: not refined, u = {r.u:.4g}")
+                continue
+            notes.append(f"window {w.start}-{w.stop}: refinement did not converge")
+            return _dense_fallback(base, arrays, b, u_max, notes)
+        same = _mac(x, pr.x, full.M[b], full.p)
+        if same >= SHIFT_MAC:  # (else Newton went to another branch: no window error)
             max_shift = max(max_shift, abs(pr.u - r.u))
-            if _mac(x, pr.x, full.M[b], full.p) < MAC_MIN:
-                cflag |= SearchFlag.AMBIGUOUS  # the window's onset mode is not the train's
-        mode, clear = _rank0(full, b, x0, w2)
+        if r.kind == InstabilityKind.FLUTTER and same < MAC_MIN:
+            cflag |= SearchFlag.AMBIGUOUS  # the window's onset mode is not the train's
+        if best is not None and u_on >= best.u:
+            continue
+        mode, clear = 0, False
+        if pw.pair is None:  # the window search's label, as the train's mode at u = 0
+            mode, clear = _rank0(full, b, x0, w2)
+        elif r.kind == InstabilityKind.DIVERGENCE:  # (no label: rare, left to the dense search)
+            notes.append(f"window {w.start}-{w.stop}: scanned divergence branch")
+            return _dense_fallback(base, arrays, b, u_max, notes)
+        if r.kind == InstabilityKind.FLUTTER and (not clear or same < MAC_MIN):
+            # no window label, or the window's branch is not the train's: the train's branch
+            # continued down to u = 0, ranked there
+            mode, clear = _rank_at_rest(full, b, bq, pr)
         if not clear:
             cflag |= SearchFlag.AMBIGUOUS
-        if best is None or u_on < best.u:
-            best = LongResult(u_on, r.kind, mode, freq, cflag, residual=resid,
-                              window_shift=abs(u_on - r.u))
+        best = LongResult(u_on, r.kind, mode, freq, cflag, residual=pr.residual,
+                          window_shift=abs(u_on - r.u))
     if best is None:
         return LongResult(math.nan, InstabilityKind.NONE, 0, math.nan, flag, n_windows, solves,
                           bq.n_lu, 0.0, method="windows", notes=notes)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.codes import FloatArray
+from pipeline.dynamics.hidden import Crossing
 from pipeline.dynamics.search import SearchResult, search_parts
 from pipeline.model.banded import BandedParts
 from pipeline.model.matrices import MatrixParts, TrainBatch
@@ -30,16 +31,21 @@ class WindowOptions:
     """Window layout: ``block`` cars owned per window, ``margin`` cars on each side,
     ``max_grow`` doublings of the margin for a window whose critical mode is not owned, and
     ``order_margin``: windows whose onsets lie this close above the best refined onset (plus
-    ten times the largest window shift seen) are refined too."""
+    ten times the largest window shift seen) are refined too; ``scan_step``: the largest
+    step of the scan of an examined window past its first onset, up to that limit
+    (:func:`pipeline.dynamics.hidden.scan_window`)."""
 
     block: int = 16
     margin: int = 16
     max_grow: int = 2
     order_margin: float = 0.1
+    scan_step: float = 0.05
 
     def __post_init__(self) -> None:
-        if self.block < 1 or self.margin < 1 or self.max_grow < 0 or not self.order_margin >= 0:
-            raise ValueError(f"WindowOptions: block, margin >= 1 and max_grow >= 0, got {self}")
+        if (self.block < 1 or self.margin < 1 or self.max_grow < 0
+                or not self.order_margin >= 0 or not self.scan_step > 0):
+            raise ValueError(f"WindowOptions: block, margin >= 1, max_grow >= 0 and "
+                             f"scan_step > 0, got {self}")
 
 
 DEFAULT_WINDOWS = WindowOptions()
@@ -214,13 +220,16 @@ def _stack(ps: list[MatrixParts]) -> MatrixParts:
 
 @dataclass
 class Pending:
-    """A searched window: its onset, parts, DOF offset and how often it was grown."""
+    """A searched window: its onset, parts, DOF offset and how often it was grown; ``pair``:
+    for a branch its search did not report, its crossing (:mod:`pipeline.dynamics.hidden`;
+    its ``r.mode`` is 0: not labelled yet)."""
 
     w: Window
     parts: MatrixParts
     off: int
     r: SearchResult
     grown: int
+    pair: Crossing | None = None
 
     @property
     def u(self) -> float:
