@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import re
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,23 @@ def _without_rule(data: dict[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(data)
     out.pop("stopping")
     return out
+
+
+def _uncut(path: Path) -> None:
+    """Give a stopped store back the ``realization`` length of the study (as it is before
+    the run's last step cuts it, e.g. when a run is killed between a decision and its trim)."""
+    root = zarr.open_group(path, mode="r+", use_consolidated=False)
+    R = int(root.attrs["n_realizations"])  # type: ignore[arg-type]
+    for _, arr in root.arrays():
+        dims = tuple(arr.metadata.dimension_names or ())  # type: ignore[union-attr]
+        if "realization" in dims:
+            shape = list(arr.shape)
+            shape[dims.index("realization")] = R
+            arr.resize(tuple(shape))
+    root["realization"][:] = np.arange(R)  # type: ignore[index]
+    with warnings.catch_warnings():  # zarr: consolidated metadata is not in the v3 spec yet
+        warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
+        zarr.consolidate_metadata(str(path))
 
 
 def _expected_stop(full: xr.Dataset, rule: dict[str, Any]) -> tuple[int, float]:
@@ -140,8 +158,10 @@ def test_verify_flags_values_past_the_stop(modal_runs: dict[str, Path], tmp_path
 
     path = tmp_path / "tampered.zarr"
     shutil.copytree(modal_runs["b7"], path)
+    _uncut(path)  # a store killed before its cut: the rows past the stop are there, blank
     with xr.open_zarr(path) as ds:
         n = int(ds.stopping_realizations)
+    assert verify_store(path, sample=0).ok  # blank past the stop: sound
     root = zarr.open_group(path, mode="r+", use_consolidated=False)
     freq = root["frequency"]
     assert isinstance(freq, zarr.Array)
@@ -205,6 +225,7 @@ def test_a_run_killed_between_decision_and_trim_is_trimmed_on_resume(
 
     path = tmp_path / "untrimmed.zarr"
     shutil.copytree(modal_runs["b50"], path)
+    _uncut(path)  # killed before the trim: not cut either
     with xr.open_zarr(modal_runs["full"]) as full, xr.open_zarr(path) as ds:
         n = int(ds.stopping_realizations)
         full_freq = full.frequency.values
@@ -212,6 +233,7 @@ def test_a_run_killed_between_decision_and_trim_is_trimmed_on_resume(
     freq, ledger = root["frequency"], root["_ledger/block_writes"]
     assert isinstance(freq, zarr.Array) and isinstance(ledger, zarr.Array)
     freq[n:] = full_freq[n:]
+    assert freq.shape[0] == full_freq.shape[0] > n
     ledger[0, :] = 1
     s = run_study(resolve_study(study(modal_study, run={"block_size": 50})), path, workers=0,
                   progress=False)
@@ -286,6 +308,8 @@ def test_each_sweep_point_stops_on_its_own(tmp_path: Path, study: Callable[..., 
             assert n == c and float(a.stopping_halfwidth.isel(width=k)) == h
             assert bool(a.frequency.isel(width=k, realization=slice(n, None)).isnull().all())
     assert len(set(a.stopping_realizations.values.tolist())) == 2  # different stops
+    # every point stopped: the dimension is cut to the larger stop, the smaller one padded
+    assert a.sizes["realization"] == int(a.stopping_realizations.max()) < 300
 
 
 def test_bar_runs_to_the_next_checkpoint_with_the_half_width(
@@ -307,3 +331,49 @@ def test_bar_runs_to_the_next_checkpoint_with_the_half_width(
     assert f"/{rs.realizations}" not in text  # never shown against the maximum
     assert f"{n}/{n}" in text and "1/1 stopped" in text
     assert re.search(r"half-width [0-9.e-]+ \(target 0\.03\)", text)
+
+
+def test_the_store_is_cut_once_every_point_stopped(
+        modal_runs: dict[str, Path], modal_study: dict[str, Any], tmp_path: Path,
+        study: Callable[..., dict[str, Any]], science: Callable[[Path], xr.Dataset],
+        write_study: Callable[..., Path],
+        run_cli: Callable[..., Any]) -> None:
+    """The ``realization`` dimension ends at the stop (not at the study's maximum), for
+    xarray with and without the consolidated metadata; no chunk file lies past it; a resumed
+    run computes nothing and leaves it as it is; a run killed in the middle of the cut is
+    cut by the next one, to the same store."""
+    import shutil
+
+    path = modal_runs["b50"]
+    with xr.open_zarr(path) as ds, xr.open_zarr(path, consolidated=False) as raw:
+        n = int(ds.stopping_realizations)
+        assert ds.sizes["realization"] == raw.sizes["realization"] == n
+        assert ds.attrs["n_realizations"] == modal_study["realizations"] > n
+        assert int(ds.realization[-1]) == n - 1
+    chunks = sorted(p.name for p in (path / "frequency" / "c").iterdir())
+    assert chunks == [str(b) for b in range(-(-n // 50))]  # blocks of 50 up to the stop
+    info = store_info(path)
+    assert info["complete"] and info["realizations"] == n
+    assert verify_store(path, sample=3, seed=1).ok
+    data = study(modal_study, run={"block_size": 50})
+    again = tmp_path / "again.zarr"
+    shutil.copytree(path, again)
+    s = run_study(resolve_study(data), again, workers=0, progress=False)
+    assert s.blocks_computed == 0 and s.realizations_done == n
+    xr.testing.assert_identical(science(path), science(again))
+
+    killed = tmp_path / "killed.zarr"
+    study_file = write_study(data)
+    r = run_cli("run", str(study_file), "--store", str(killed), "--workers", "0",
+                "--no-progress", env={"PIPELINE_FAULT": "kill:cut:array@3"})
+    assert r.returncode == -9, r.stderr  # killed with some arrays cut, others not
+    root = zarr.open_group(killed, mode="r", use_consolidated=False)
+    lengths = {a.shape[0] for name, a in root.arrays() if name in ("frequency", "realization",
+                                                                   "mode_shape", "factor_k_f")}
+    assert lengths == {n, modal_study["realizations"]}
+    r = run_cli("run", str(study_file), "--store", str(killed), "--workers", "0",
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "nothing to compute" in r.stdout
+    xr.testing.assert_identical(science(path), science(killed))
+    assert verify_store(killed, sample=2, seed=2).ok

@@ -110,7 +110,26 @@ def used_realizations(ds: xr.Dataset) -> xr.DataArray | None:
     if "stopping_realizations" not in ds:
         return None
     n = ds["stopping_realizations"]
-    return xr.where(n > 0, n, ds.sizes["realization"])
+    return xr.where(n > 0, n, max_realizations(ds))
+
+
+def max_realizations(ds: xr.Dataset) -> int:
+    """The study's ``realizations`` (the cap of a stopping rule): the root attribute
+    ``n_realizations``, else the length of the ``realization`` dimension. Once every grid
+    point of a stopping rule has stopped, the store's dimension is cut to the largest number
+    used, so it can be shorter than the cap.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened as a Dataset.
+
+    Returns
+    -------
+    int
+        Realizations per grid point the study asked for.
+    """
+    return int(ds.attrs.get("n_realizations", ds.sizes["realization"]))
 
 
 def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
@@ -180,8 +199,8 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
         written = written & (ds["realization"] < used)
         planned = int(used.sum())
         n = ds["stopping_realizations"]
-        stop = {"points": int(n.size), "stopped_early": int(((n > 0) & (n < ds.sizes[
-            "realization"])).sum()), "target_met": int((ds["stopping_target_met"] > 0).sum())}
+        stop = {"points": int(n.size), "stopped_early": int(((n > 0) & (n < max_realizations(
+            ds))).sum()), "target_met": int((ds["stopping_target_met"] > 0).sum())}
     failed = 0
     if "solver_flag" in ds and "critical_speed" in ds:
         failed = int((((ds["solver_flag"].astype(int) & 2) != 0) & written).sum())
@@ -303,5 +322,5 @@ def measure(ds: xr.Dataset, name: str) -> xr.DataArray:
     return ds[name]
 
 
-__all__ = ["completed", "completion", "kmh_per_u", "measure", "speed_valid", "store_scales",
-           "study_attrs", "sweep_dims", "used_realizations"]
+__all__ = ["completed", "completion", "kmh_per_u", "max_realizations", "measure", "speed_valid",
+           "store_scales", "study_attrs", "sweep_dims", "used_realizations"]

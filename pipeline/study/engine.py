@@ -251,6 +251,8 @@ def _run_locked(rs: ResolvedStudy, path: Path, given: Path, t0: float, *, worker
     finally:
         bar.close()
     used = writer.stopped_at()
+    if monitors and all(m.decision is not None for m in monitors.values()):
+        writer.cut(int(used.max()))  # every point stopped: the rows past the last are blank
     return RunSummary(
         name=rs.name, store=given, points=len(rs.points), realizations_total=int(used.sum()),
         realizations_done=_realizations_done(rs, writer), blocks_computed=computed_blocks,

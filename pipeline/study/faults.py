@@ -23,6 +23,7 @@ PHASES: dict[str, str] = {
     "overwrite:swapped": "the new store is in place, the old one aside",
     "overwrite:delete": "after each entry of the old store deleted",
     "run:block": "after each block written and entered in the ledger",
+    "cut:array": "every grid point stopped: after each array's realization dimension is cut",
     "rare:round": "a rare-event study: after each round of chain moves evaluated (mid-level)",
     "rare:level": "a rare-event study: after each completed level written",
 }

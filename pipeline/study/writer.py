@@ -3,7 +3,9 @@
 :class:`StoreWriter` is the only writer of a run (the client process): each block's arrays go
 to their region, then the block's ledger count is raised, so a kill between the two leaves a
 block the ledger does not count and a rerun recomputes. It also trims the blocks past a grid
-point's stop (the stopping rule) and blanks rows with the schema's fill values.
+point's stop (the stopping rule), blanks rows with the schema's fill values, and, once every
+grid point has stopped, cuts the ``realization`` dimension to the largest number used
+(:meth:`StoreWriter.cut`).
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any
 import numpy as np
 import zarr
 
+from pipeline.study.faults import checkpoint
 from pipeline.study.integrity import Damage, read_entries
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.schema import VarSpec
@@ -31,6 +34,11 @@ def _selection(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec,
         sel.append(realizations if d == "realization" and realizations is not None
                    else slice(None))
     return tuple(sel)
+
+
+def _clip(rows: slice, n_rows: int) -> slice:
+    """``rows`` (realizations [start, stop)) within a store cut to ``n_rows``."""
+    return slice(min(rows.start, n_rows), min(rows.stop, n_rows))
 
 
 class StoreWriter:
@@ -58,6 +66,7 @@ class StoreWriter:
         self._timing = {key: array_of(ledger, name) for key, name in timing.items()
                         if name in ledger}
         self._point_writes = array_of(ledger, "point_writes")
+        self._realization = array_of(root, "realization")
         self.block_counts = read_entries(self._block_writes, 0)[0]
         self.point_counts = read_entries(self._point_writes, 0)[0]
         self.damage = damage or Damage()
@@ -76,7 +85,11 @@ class StoreWriter:
             if name not in arrays:
                 raise KeyError(f"task result lacks {name!r}")
             arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
-            self._arrays[name][_selection(self.rs, point, spec, realizations)] = arr.reshape(
+            rows = realizations
+            if rows is not None and "realization" in spec.dims and rows.stop > self.n_rows:
+                rows = _clip(rows, self.n_rows)  # a cut store: the rows past it are blank
+                arr = arr[:rows.stop - rows.start]
+            self._arrays[name][_selection(self.rs, point, spec, rows)] = arr.reshape(
                 lead + arr.shape)
 
     def write_block(self, point: StudyPoint, block: int, arrays: dict[str, np.ndarray]) -> None:
@@ -125,6 +138,12 @@ class StoreWriter:
         count = int(self.point_counts[point.index]) + 1
         self._point_writes[point.index] = count
         self.point_counts[point.index] = count
+
+    @property
+    def n_rows(self) -> int:
+        """Length of the store's ``realization`` dimension: the study's ``realizations``,
+        or less once :meth:`cut`."""
+        return int(self._realization.shape[0])
 
     # -------------------------------------------------------------- the stopping rule
     def stopped_at(self) -> np.ndarray:
@@ -194,7 +213,8 @@ class StoreWriter:
             for b in done.tolist():  # only done blocks: a damaged chunk is never read
                 start, stop = self.rs.block_range(b)
                 part = np.asarray(arr[_selection(self.rs, point, spec, slice(start, stop))])
-                values[start:stop] = part.reshape(part.shape[lead:])
+                rows = part.reshape(part.shape[lead:])
+                values[start:start + len(rows)] = rows  # a cut store: fewer rows
             out[name] = values
         return out
 
@@ -263,18 +283,86 @@ class StoreWriter:
             if not done and start < n:
                 continue  # damaged across the stop: recomputed (and blanked) by the run
 
-            lo = max(start, n)
+            rows = _clip(slice(max(start, n), stop), self.n_rows)
             lead = len(self.rs.sweep_dims)
             for name, spec in self.specs.items():
-                if spec.group != "block":
+                if spec.group != "block" or rows.stop <= rows.start:
                     continue
                 arr = self._arrays[name]  # dims: sweep..., realization, ...
-                shape = (1,) * lead + (stop - lo,) + tuple(arr.shape[lead + 1:])
-                arr[_selection(self.rs, point, spec, slice(lo, stop))] = spec.blank(shape)
+                shape = (1,) * lead + (rows.stop - rows.start,) + tuple(arr.shape[lead + 1:])
+                arr[_selection(self.rs, point, spec, rows)] = spec.blank(shape)
             if start >= n:
                 self._block_writes[point.index, block] = 0
                 self.block_counts[point.index, block] = 0
                 self._on_disk[point.index, block] = 0
+
+
+    # -------------------------------------------------------------- the cut
+    def cut(self, n: int) -> bool:
+        """Cut the ``realization`` dimension of the store to its first ``n`` rows.
+
+        Called once every grid point's stopping rule has decided, with ``n`` the largest
+        number of realizations a point uses: the rows past it are blank in every point, so
+        nothing is lost. Each array with a ``realization`` dimension (the block variables and
+        the coordinate) is resized, the chunk files wholly past ``n`` are deleted and the
+        consolidated metadata rewritten. Idempotent: a run killed during the cut leaves
+        arrays of two lengths, and the next run (which finds nothing to compute) cuts again.
+
+        Parameters
+        ----------
+        n : int
+            Realizations kept, [0, n); at most the study's ``realizations``.
+
+        Returns
+        -------
+        bool
+            Whether anything was cut (False when the store already has ``n`` rows).
+        """
+        import warnings
+
+        arrays = [(name, arr) for name, arr in self._arrays.items()
+                  if "realization" in self.specs[name].dims]
+        arrays.append(("realization", self._realization))
+        lead = len(self.rs.sweep_dims)
+        changed = False
+        for name, arr in arrays:
+            axis = lead + self.specs[name].dims.index("realization") if name in self.specs \
+                else 0
+            if arr.shape[axis] <= n:
+                continue
+            old_chunks = arr.cdata_shape[axis]
+            shape = list(arr.shape)
+            shape[axis] = n
+            arr.resize(tuple(shape))
+            keep = arr.cdata_shape[axis] if n > 0 else 0
+            self._delete_chunks(arr, axis, keep, old_chunks)
+            changed = True
+            checkpoint("cut:array")
+        if changed or self._consolidated_rows() != n:
+            with warnings.catch_warnings():  # zarr: consolidated metadata not in the v3 spec
+                warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
+                zarr.consolidate_metadata(str(self.path))
+        return changed
+
+    def _consolidated_rows(self) -> int | None:
+        """The ``realization`` length the consolidated metadata records (None: unreadable)."""
+        import json
+
+        try:
+            meta = json.loads((self.path / "zarr.json").read_text())["consolidated_metadata"]
+            return int(meta["metadata"]["realization"]["shape"][0])
+        except (OSError, ValueError, KeyError, TypeError, IndexError):
+            return None
+
+    def _delete_chunks(self, arr: zarr.Array, axis: int, keep: int, old: int) -> None:
+        """Remove the chunk files of ``arr`` at chunk index >= keep along ``axis``."""
+        import itertools
+
+        grid = [range(k) for k in arr.cdata_shape]
+        grid[axis] = range(keep, old)
+        for coords in itertools.product(*grid):
+            f = self.path / arr.path / arr.metadata.encode_chunk_key(tuple(coords))
+            f.unlink(missing_ok=True)
 
 
 def blank_rows(specs: dict[str, VarSpec], arrays: dict[str, np.ndarray], k: int
