@@ -374,6 +374,8 @@ def test_the_store_is_cut_once_every_point_stopped(
     r = run_cli("run", str(study_file), "--store", str(killed), "--workers", "0",
                 "--no-progress")
     assert r.returncode == 0, r.stderr
-    assert "nothing to compute" in r.stdout
+    blocks = -(-n // 50)
+    assert (f"nothing to compute ({blocks} blocks already done, "
+            f"{modal_study['realizations'] // 50 - blocks} past the stop)") in r.stdout
     xr.testing.assert_identical(science(path), science(killed))
     assert verify_store(killed, sample=2, seed=2).ok

@@ -58,6 +58,7 @@ class RunSummary:
     seconds: float
     workers: int
     stopping: tuple[str, ...] = ()  # per grid point: how its stopping rule ended (if any)
+    blocks_past_stop: int = 0  # blocks a stopping rule left out (not computed, not counted)
 
     @property
     def complete(self) -> bool:
@@ -77,14 +78,15 @@ class RunSummary:
         state = "complete" if self.complete else "INCOMPLETE"
         head = (f"{self.name}: {self.realizations_done}/{self.realizations_total} realizations "
                 f"({plural(self.points, 'grid point')}) {state} in {self.store}; ")
+        past = (f", {self.blocks_past_stop} past the stop" if self.blocks_past_stop else "")
         if not self.blocks_computed and not self.workers:
             return head + (f"nothing to compute ({plural(self.blocks_skipped, 'block')} "
-                           "already done)" + self._stop_text())
+                           f"already done{past})" + self._stop_text())
         who = plural(self.workers, "worker") if self.workers else "in process"
         return head + (f"this run: {plural(self.blocks_computed, 'block')}, "
                        f"{plural(self.realizations_computed, 'realization')} in "
                        f"{self.seconds:.1f} s ({rate:.1f} realizations/s, {who}), "
-                       f"{plural(self.blocks_skipped, 'block')} already done"
+                       f"{plural(self.blocks_skipped, 'block')} already done{past}"
                        ) + self._stop_text()
 
     def _stop_text(self) -> str:
@@ -217,9 +219,8 @@ def _run_locked(rs: ResolvedStudy, path: Path, given: Path, t0: float, *, worker
     writer = prepare_store(rs, path, overwrite=overwrite, measures=measures)
     monitors = _monitors(rs, writer)
     tasks = _tasks(rs, writer, measures, writer.stopped_at())
-    n_blocks_total = len(rs.points) * rs.n_blocks
     done = _realizations_done(rs, writer)
-    skipped = n_blocks_total - sum(isinstance(t, BlockTask) for t in tasks)
+    skipped = int(np.count_nonzero(writer.block_counts > 0))  # done before this run
     computed_blocks = computed_real = 0
     n_workers = 0
     # with a stopping rule the bar runs to the next checkpoints, not to the maximum
@@ -253,10 +254,12 @@ def _run_locked(rs: ResolvedStudy, path: Path, given: Path, t0: float, *, worker
     used = writer.stopped_at()
     if monitors and all(m.decision is not None for m in monitors.values()):
         writer.cut(int(used.max()))  # every point stopped: the rows past the last are blank
+    starts = np.array([rs.block_range(b)[0] for b in range(rs.n_blocks)])
+    past = int(np.count_nonzero(starts[None, :] >= used[:, None]))
     return RunSummary(
         name=rs.name, store=given, points=len(rs.points), realizations_total=int(used.sum()),
         realizations_done=_realizations_done(rs, writer), blocks_computed=computed_blocks,
-        blocks_skipped=skipped, realizations_computed=computed_real,
+        blocks_skipped=skipped, blocks_past_stop=past, realizations_computed=computed_real,
         seconds=time.perf_counter() - t0, workers=n_workers,
         stopping=tuple(describe(m.rule, m.decision) for m in monitors.values()
                        if m.decision is not None),
