@@ -16,7 +16,8 @@ declares
 - its matrices as polynomials in the flow speed u, ``M``, ``C0 + u C1``, ``K0 + u^2 K2``
   (:meth:`Model.assemble`, in the full DOFs), and the basis of a constraint the solvers impose
   (:meth:`Model.basis`, e.g. the LEB train's rigid joints), hence the degrees of freedom the
-  solvers see (:meth:`Model.n_dof`);
+  solvers see (:meth:`Model.n_dof`); optionally a constraint it imposes by a stiff penalty,
+  kept apart from the soft terms (:meth:`Model.penalty_form`, the LEB train's shear coupler);
 - whether it has flow (``has_flow``): a model without flow has no critical speed and no loci;
 - how a mode shape maps to site displacements (:meth:`Model.site_map`): (..., n_modes, N, 2),
   two values per site (a car's front and back end), the store's ``mode_shape`` layout;
@@ -34,7 +35,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Any, ClassVar, Generic, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -42,6 +43,9 @@ from numpy.typing import ArrayLike
 from pipeline.codes import FloatArray
 from pipeline.model.cells import NO_CELL, NoCell, SiteMap, TransferCell
 from pipeline.model.parameters import ParameterError
+
+if TYPE_CHECKING:
+    from pipeline.model.penalty import PenaltyForm
 
 _EMPTY: Mapping[str, Any] = MappingProxyType({})
 
@@ -375,6 +379,22 @@ class Model(ABC, Generic[P]):
         -------
         numpy.ndarray or None
             (B, n, r), or None.
+        """
+        return None
+
+    def penalty_form(self, batch: TrainBatch[P]) -> PenaltyForm | None:
+        """The parts with a penalty-imposed constraint kept apart (None: the model has none).
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations.
+
+        Returns
+        -------
+        PenaltyForm or None
+            Its soft parts, penalty and (z, g) coordinates (:mod:`pipeline.model.penalty`);
+            ``full()`` of it equals :meth:`assemble` up to rounding.
         """
         return None
 

@@ -14,6 +14,7 @@ import numpy as np
 
 from pipeline.codes import FloatArray
 from pipeline.model.base import MatrixParts, Parameters, TrainBatch
+from pipeline.model.penalty import PenaltyForm
 from pipeline.model.registry import model_of
 from pipeline.model.trains import rigid_joint_basis
 
@@ -100,5 +101,23 @@ def solver_parts(batch: TrainBatch[Any] | Parameters) -> tuple[MatrixParts, Floa
     return model_of(b.base).solver_parts(b)
 
 
-__all__ = ["MatrixParts", "TrainBatch", "assemble", "rigid_joint_basis", "solver_parts",
-           "system_matrices", "system_matrices_batch"]
+def penalty_form(batch: TrainBatch[Any] | Parameters) -> PenaltyForm | None:
+    """The model's penalty-imposed constraint kept apart from its soft parts, if it has one.
+
+    Parameters
+    ----------
+    batch : TrainBatch or Parameters
+        Realizations of one model, or one parameter set.
+
+    Returns
+    -------
+    PenaltyForm or None
+        :meth:`pipeline.model.base.Model.penalty_form` (None without a penalty, e.g. a train
+        with rigid joints).
+    """
+    b = _batch(batch)
+    return model_of(b.base).penalty_form(b)
+
+
+__all__ = ["MatrixParts", "PenaltyForm", "TrainBatch", "assemble", "penalty_form",
+           "rigid_joint_basis", "solver_parts", "system_matrices", "system_matrices_batch"]

@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike
 from pipeline.codes import FloatArray
 from pipeline.model.base import MatrixParts, Model, SiteMap, TrainBatch
 from pipeline.model.parameters import DESCRIPTIONS, VARIANTS, TrainParameters
+from pipeline.model.penalty import PenaltyForm
 from pipeline.model.train_cell import TRAIN_CELL
 
 
@@ -163,6 +164,41 @@ def rigid_joint_basis(half_length: FloatArray) -> FloatArray:
     T[..., 2 * j + 1, j] = -0.5 / l
     T[..., 2 * j + 1, j + 1] = 0.5 / l
     return T
+
+
+def shear_penalty(batch: TrainBatch[TrainParameters]) -> PenaltyForm:
+    """The couplers' shear spring and damper as a penalty on the rigid-joint constraint.
+
+    G's row j is the shear b_j of coupler j (y_{j+1} - l_{j+1} a_{j+1} - y_j - l_j a_j), so
+    the shear terms of :func:`assemble_train` are G^T diag(k_eta) G and G^T diag(c_eta) G; the
+    soft parts are the assembly without them. T is :func:`rigid_joint_basis` (G T = 0) and
+    column j of S moves cars j + 1, ..., N sideways by 1 (G S = I exactly: only joint j opens).
+
+    Parameters
+    ----------
+    batch : TrainBatch
+        The trains (any ``rigid_joints``: the form is the one of ``rigid_joints=False``).
+
+    Returns
+    -------
+    PenaltyForm
+        Soft parts (B, 2N, 2N), G (B, N - 1, 2N), k_eta and c_eta (B, N - 1), T (B, 2N, N + 1)
+        and S (B, 2N, N - 1).
+    """
+    a = batch.arrays
+    l = a["half_length"]
+    B, N = l.shape
+    c = np.arange(N - 1)
+    G = np.zeros((B, N - 1, 2 * N))
+    G[:, c, 2 * c] = -1.0
+    G[:, c, 2 * c + 1] = -l[:, :-1]
+    G[:, c, 2 * c + 2] = 1.0
+    G[:, c, 2 * c + 3] = -l[:, 1:]
+    S = np.zeros((B, 2 * N, N - 1))
+    S[:, 0::2, :] = (np.arange(N)[:, None] > c[None, :]).astype(float)
+    return PenaltyForm(assemble_train(batch, include_shear=False), G,
+                       np.array(a["k_eta"], dtype=float), np.array(a["c_eta"], dtype=float),
+                       rigid_joint_basis(l), S)
 
 
 def car_end_displacements(shapes: FloatArray, half_length: FloatArray) -> FloatArray:
@@ -336,6 +372,21 @@ class TrainModel(Model[TrainParameters]):
             return None
         return rigid_joint_basis(batch.arrays["half_length"])
 
+    def penalty_form(self, batch: TrainBatch[TrainParameters]) -> PenaltyForm | None:
+        """The shear coupler as a penalty on the rigid joint (:func:`shear_penalty`).
+
+        Parameters
+        ----------
+        batch : TrainBatch
+            The realizations.
+
+        Returns
+        -------
+        PenaltyForm or None
+            None with rigid joints (no penalty: the constraint is exact).
+        """
+        return None if batch.base.rigid_joints else shear_penalty(batch)
+
     def n_dof(self, params: TrainParameters) -> int:
         """Degrees of freedom the solvers see.
 
@@ -390,4 +441,4 @@ LEB = TrainModel("LEB", "lumped Euler-Bernoulli-beam train, rigid joints (Sakuma
                  "Price 2010)", {"k_eta": float("inf")})
 
 __all__ = ["LEB", "LTB", "CarEnds", "TrainModel", "assemble_train", "car_end_displacements",
-           "rigid_joint_basis"]
+           "rigid_joint_basis", "shear_penalty"]
