@@ -126,14 +126,15 @@ def _leb_penalty(k_eta: float | None = None) -> TrainParameters:
 # ---------------------------------------------------------------- 1. the LEB penalty form
 def test_leb_penalty_form_gives_its_onset() -> None:
     """The u = 0 start's rigid-body test is scale-aware: the paper's penalty form (w^2_min /
-    w^2_max = 7.1e-13) is searched. Its onset is only known to the rounding of its 1e10
-    matrix entries (Re lambda to ~3e-7 against a slope of 7.5e-5 per unit u): within 1e-3 of
-    the exact form at k_eta = 1e9, 2e9, 2.8e9; the preset's own k_eta (2.833e9) lands 1.1e-3
-    away, inside the same band."""
+    w^2_max = 7.1e-13) is searched. The search's onset is only known to the rounding of its
+    1e10 matrix entries (Re lambda to ~3e-7 against a slope of 7.5e-5 per unit u: 1.1e-3 off
+    at the preset's k_eta = 2.833e9); critical_speed refines it in the penalty coordinates
+    (pipeline.dynamics.penalty), within 1e-3 of the exact form at every k_eta, the preset's
+    included (tests/test_penalty.py: to 1.4e-10)."""
     exact = critical_speed(TrainParameters.paper("LEB"), 20.0)
     assert (exact.kind, exact.mode, exact.flag) == ("flutter", 1, 0)
     assert exact.u == pytest.approx(U_LEB, abs=1e-7)
-    for k_eta, tol in ((1e9, 1e-3), (2e9, 1e-3), (2.8e9, 1e-3), (None, 2e-3)):
+    for k_eta, tol in ((1e9, 1e-3), (2e9, 1e-3), (2.8e9, 1e-3), (None, 1e-3)):
         cs = critical_speed(_leb_penalty(k_eta), 20.0)
         assert (cs.kind, cs.mode, cs.flag) == ("flutter", 1, 0), (k_eta, cs)
         assert cs.u == pytest.approx(U_LEB, abs=tol), (k_eta, cs)

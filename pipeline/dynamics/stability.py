@@ -12,17 +12,18 @@ check: a 0.01-step scan of max Re lambda and Brent on it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal, cast
 
 import numpy as np
 from scipy.optimize import brentq
 
-from pipeline.codes import ComplexArray, FloatArray, InstabilityKind
+from pipeline.codes import ComplexArray, FloatArray, InstabilityKind, SearchFlag
 from pipeline.dynamics.eigensolve import StateSolver
+from pipeline.dynamics.penalty import refine_search_onset
 from pipeline.dynamics.search import critical_speeds, search_parts
 from pipeline.dynamics.tracking import Branches, state_eig, track
-from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
+from pipeline.model.matrices import MatrixParts, PenaltyForm, TrainBatch, penalty_form, solver_parts
 from pipeline.model.parameters import TrainParameters
 
 Kind = Literal["flutter", "divergence", "none", "failed"]
@@ -71,6 +72,24 @@ def _parts(params: TrainParameters | MatrixParts) -> MatrixParts:
     if isinstance(params, MatrixParts):
         return params
     return solver_parts(TrainBatch.from_parameters(params))[0]
+
+
+def _penalty(params: TrainParameters | TrainBatch | MatrixParts) -> PenaltyForm | None:
+    """The penalty form of a train or batch (None for matrix parts or without a penalty)."""
+    return None if isinstance(params, MatrixParts) else penalty_form(params)
+
+
+def _refined(cs: CriticalSpeed, form: PenaltyForm | None, parts: MatrixParts) -> CriticalSpeed:
+    """``cs`` with its onset refined in the penalty coordinates where the dense one is too
+    inaccurate (:mod:`pipeline.dynamics.penalty`); a failed refinement keeps the dense onset
+    and sets ``SearchFlag.RESIDUAL``."""
+    if form is None or cs.kind not in ("flutter", "divergence") or not math.isfinite(cs.u):
+        return cs
+    got = refine_search_onset(form, parts, 0, cs.u, cs.frequency, cs.kind == "divergence")
+    if got is None:
+        return cs
+    u, f, ok = got
+    return replace(cs, u=u, frequency=f, flag=cs.flag | (0 if ok else int(SearchFlag.RESIDUAL)))
 
 
 def _grid(u_max: float, du: float) -> FloatArray:
@@ -216,8 +235,8 @@ def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *
         if not (math.isfinite(u_max) and u_max > 0):
             raise ValueError(f"u_max: must be a finite number > 0, got {u_max!r}")
         r = search_parts(parts, u_max)[0]
-        return CriticalSpeed(r.u, KIND_NAMES[r.kind], r.mode, r.frequency, r.n_solves,
-                             int(r.flag))
+        return _refined(CriticalSpeed(r.u, KIND_NAMES[r.kind], r.mode, r.frequency, r.n_solves,
+                                      int(r.flag)), _penalty(params), parts)
     if method != "dense":
         raise ValueError(f"method: must be 'fast' or 'dense', got {method!r}")
     grid = _grid(u_max, du)
@@ -228,7 +247,8 @@ def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *
     if not onsets:
         return CriticalSpeed(math.nan, "none", 0, math.nan, n)
     e = onsets[0]
-    return CriticalSpeed(e.u, e.kind, e.mode, e.frequency, n)  # type: ignore[arg-type]
+    return _refined(CriticalSpeed(e.u, e.kind, e.mode, e.frequency, n),  # type: ignore[arg-type]
+                    _penalty(params), parts)
 
 
 def critical_speeds_batch(batch: TrainBatch | MatrixParts, u_max: float = 15.0, *,
@@ -255,7 +275,23 @@ def critical_speeds_batch(batch: TrainBatch | MatrixParts, u_max: float = 15.0, 
         ``n_solves`` (eigen-solves of the realization) and ``flag`` (int8,
         :class:`pipeline.codes.SearchFlag`; 0 = ok).
     """
-    return critical_speeds(batch, u_max, warm_start=warm_start)
+    if isinstance(batch, MatrixParts):
+        return critical_speeds(batch, u_max, warm_start=warm_start)
+    parts = solver_parts(batch)[0]
+    out = critical_speeds(parts, u_max, warm_start=warm_start)
+    form = _penalty(batch)
+    if form is None:
+        return out
+    for i in np.flatnonzero(np.isin(out["kind"], (InstabilityKind.FLUTTER,
+                                                  InstabilityKind.DIVERGENCE))).tolist():
+        got = refine_search_onset(form, parts, i, float(out["u"][i]),
+                                  float(out["frequency"][i]),
+                                  out["kind"][i] == InstabilityKind.DIVERGENCE)
+        if got is not None:
+            out["u"][i], out["frequency"][i] = got[0], got[1]
+            if not got[2]:
+                out["flag"][i] |= int(SearchFlag.RESIDUAL)
+    return out
 
 
 def reference_critical_speeds(params: TrainBatch | TrainParameters | MatrixParts,

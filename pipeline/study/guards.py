@@ -18,7 +18,9 @@ The checks, all cheap next to the solves they check:
   are both unreliable. The paper's LEB shear penalty (k_eta ~ 2.8e9) estimates 1.5e-4 and
   passes; its onsets, though, drown in rounding (Re lambda of the critical pair is only known
   to ~3e-7 once K2 u^2 is added to the penalty's 1e10 entries, against a slope of 7.5e-5 per
-  unit u: u_c to a few 1e-3) and most of them fail the next check;
+  unit u: u_c to a few 1e-3; ``critical_speed`` on a train refines them in the penalty's
+  coordinates, :mod:`pipeline.dynamics.penalty`, the kernel's search of the matrix parts does
+  not) and most of them fail the next check;
 - onset consistency: at a reported onset u_c the train must be stable just below
   (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` u_c, relative so that
   onsets near u = 0 are checked on their own scale): at u_c + h the reported branch (the
