@@ -6,7 +6,9 @@ eigenvalues into branches (mode number = rank by frequency at u = 0) and refines
 Re lambda on a branch by Brent's method to |du| <= 1e-9. The fast one (``critical_speed``,
 ``critical_speeds_batch``; :mod:`pipeline.dynamics.search`) finds only the lowest onset, with
 about ten solves per realization instead of ~750. ``reference_critical_speeds`` is the plain
-check: a 0.01-step scan of max Re lambda and Brent on it.
+check: a 0.01-step scan of max Re lambda and Brent on it. For a train or batch with a stiff
+penalty (the LEB penalty form) both refine the onset in the penalty's coordinates
+(:mod:`pipeline.dynamics.penalty`), where the dense solve loses digits to the penalty.
 """
 
 from __future__ import annotations
@@ -228,7 +230,11 @@ def critical_speed(params: TrainParameters | MatrixParts, u_max: float = 15.0, *
     -------
     CriticalSpeed
         The lowest onset; ``kind`` "none" and ``u`` nan if stable up to u_max, "failed" (``u``
-        nan) if the fast search failed.
+        nan) if the fast search failed. For a train whose model has a penalty form
+        (``rigid_joints=False``) ``u`` and ``frequency`` are refined in the penalty's
+        coordinates where the dense rounding estimate exceeds 1e-9
+        (:func:`pipeline.dynamics.penalty.refine_search_onset`; ``n_solves`` counts the
+        search's eigen-solves only; ``SearchFlag.RESIDUAL`` if the refinement failed).
     """
     parts = _parts(params)
     if method == "fast":
@@ -273,7 +279,8 @@ def critical_speeds_batch(batch: TrainBatch | MatrixParts, u_max: float = 15.0, 
         :class:`pipeline.codes.InstabilityKind`; 3 = failed), ``mode`` (rank by frequency at
         u = 0, tracked; 0 if none), ``frequency`` (Im lambda at onset, 0 for divergence),
         ``n_solves`` (eigen-solves of the realization) and ``flag`` (int8,
-        :class:`pipeline.codes.SearchFlag`; 0 = ok).
+        :class:`pipeline.codes.SearchFlag`; 0 = ok). Given a batch (not matrix parts), the
+        onsets refined as :func:`critical_speed`'s.
     """
     if isinstance(batch, MatrixParts):
         return critical_speeds(batch, u_max, warm_start=warm_start)
