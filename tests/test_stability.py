@@ -144,3 +144,23 @@ def test_eps_zero_flutters_near_6_7() -> None:
     early."""
     cs = critical_speed(TrainParameters.paper().replace(eps=0.0))
     assert cs.kind == "flutter" and cs.u == pytest.approx(6.7, abs=0.05)
+
+
+def test_dense_events_find_a_divergence_that_coalesces_within_one_step() -> None:
+    """The rigid-joint LEB train without car 16's supports diverges at u = 12.0298: its mode-1
+    pair coalesces at 12.0259 and the rising real root crosses 0 at 12.0298, both inside one
+    0.02 step of the dense scan. The dense events used to skip that crossing (its branch
+    entered the step with Im < 0, read as a conjugate partner's) and report mode 3's flutter
+    at 13.84; they now agree with the fast search and the plain max Re scan."""
+    from pipeline.dynamics.stability import reference_critical_speeds
+
+    p = TrainParameters.paper("LEB")
+    k_f, k_b = p.k_f.copy(), p.k_b.copy()
+    k_f[-1] = k_b[-1] = 0.0
+    q = p.replace(k_f=k_f, k_b=k_b)
+    fast = critical_speed(q, 20.0)
+    dense = critical_speed(q, 20.0, method="dense")
+    ref = reference_critical_speeds(q, 20.0)
+    assert fast.kind == dense.kind == "divergence" and fast.mode == dense.mode == 1
+    assert abs(dense.u - fast.u) < 1e-9 and abs(dense.u - float(ref["u"][0])) < 1e-9
+    assert abs(dense.u - 12.0298358) < 1e-6

@@ -142,7 +142,9 @@ class _BranchSolver:
         lam = lam[0]
         t = (u - self.u0) / (self.u1 - self.u0)
         target = self.lam0 + t * (self.lam1 - self.lam0)
-        same_half = lam if target.imag == 0 else lam[np.sign(lam.imag) == np.sign(target.imag)]
+        # the target's half plane, and the real axis (a branch that coalesces in the bracket)
+        same_half = lam if target.imag == 0 else lam[
+            (np.sign(lam.imag) == np.sign(target.imag)) | (lam.imag == 0)]
         if same_half.size == 0:
             same_half = lam
         return complex(same_half[np.argmin(np.abs(same_half - target))])
@@ -158,8 +160,9 @@ def _events_from_branches(parts: MatrixParts, br: Branches) -> tuple[list[Stabil
         for k in range(2, u.size):
             a_, b_ = lam[k - 1, b], lam[k, b]
             if re[k - 1, b] <= _RE_TOL < re[k, b]:
-                if a_.imag < 0 or b_.imag < 0:
+                if b_.imag < 0 or (a_.imag < 0 and b_.imag != 0):
                     continue  # the conjugate partner reports the flutter onset
+                # (b_ real: a divergence, even when the branch coalesced within this step)
                 f = _BranchSolver(parts, u[k - 1], a_, u[k], b_)
                 uc = brentq(lambda x, f=f: f(x).real, u[k - 1], u[k], xtol=_U_TOL, rtol=1e-15)
                 lc = f(uc)
