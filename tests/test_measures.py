@@ -1,8 +1,6 @@
-"""Finite-chain localization measures on synthetic modes of known shape, and their speed."""
+"""Finite-chain localization measures on synthetic modes of known shape (their speed: benchmarks/run_all.py (e))."""
 
 from __future__ import annotations
-
-import time
 
 import numpy as np
 import pytest
@@ -175,7 +173,7 @@ def _batch(model: str, B: int, seed: int) -> TrainBatch:
     return TrainBatch(base, a)
 
 
-def test_mode_measures_on_trains_and_speed() -> None:
+def test_mode_measures_on_trains() -> None:
     base = TrainParameters.paper("LTB")
     ref = modal_analysis(base, 16)
     batch = _batch("LTB", 2000, 0)
@@ -192,9 +190,4 @@ def test_mode_measures_on_trains_and_speed() -> None:
     own = mode_measures(ref.end_displacements, ref.shapes, assemble(base).M[0], ref.shapes)
     np.testing.assert_allclose(own["mac"], 1.0, atol=1e-9)
     assert np.all(own["localization_class"] == EXTENDED)
-    # speed: >= several thousand realizations per second (16 modes, N = 16)
-    t0 = time.perf_counter()
-    for _ in range(3):
-        mode_measures(res.end_displacements, res.shapes, M, ref.shapes)
-    per_s = 3 * 2000 / (time.perf_counter() - t0)
-    assert per_s > 5000, f"{per_s:.0f} realizations/s"
+    # (their throughput is measured by benchmarks/run_all.py, part (e): a timing is no test)
