@@ -1,4 +1,5 @@
-"""Finite-chain localization measures on synthetic modes of known shape (their speed: benchmarks/run_all.py (e))."""
+"""Finite-chain localization measures on synthetic modes of known shape (their speed is
+measured by benchmarks/run_all.py, part (e))."""
 
 from __future__ import annotations
 
