@@ -110,7 +110,7 @@ def main() -> None:
     flagged = np.flatnonzero((flag & 64) != 0)
     print(f"{args.store}: {flagged.size} of {flag.size} realizations carry bit 64")
     todo = flagged[:args.limit] if args.limit else flagged
-    rows = []
+    rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     for i, r in enumerate(todo.tolist()):
         p = member_parameters(point.study, point.base, rs.seed, point.index, r)
@@ -139,12 +139,13 @@ def main() -> None:
                   f", max {np.nanmax(g):.1e}")
     moved = max((r[f"du_{b}"] for r in rows for b in BUDGETS[1:]), default=0.0)
     print(f"largest |u change| with a larger budget: {moved:.1e}")
-    dense = [r for r in rows if r["dense_mode"] is not None]
-    if dense:
-        agree = sum(r["dense_mode"] == (r["mode_512"]) for r in dense)
-        print(f"dense tracking (du = 0.02) on {len(dense)}: mode = the 512-fix search's in "
-              f"{agree}, = the stored one in {sum(r['dense_mode'] == r['mode'] for r in dense)}"
-              f"; max |u_dense - u| {max(r['dense_du'] for r in dense):.1e}")
+    checked = [r for r in rows if r["dense_mode"] is not None]
+    if checked:
+        agree = sum(r["dense_mode"] == (r["mode_512"]) for r in checked)
+        stored = sum(r["dense_mode"] == r["mode"] for r in checked)
+        print(f"dense tracking (du = 0.02) on {len(checked)}: mode = the 512-fix search's in "
+              f"{agree}, = the stored one in {stored}; max |u_dense - u| "
+              f"{max(r['dense_du'] for r in checked):.1e}")
 
 
 if __name__ == "__main__":
