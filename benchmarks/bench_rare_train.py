@@ -3,20 +3,20 @@
 Run: ``python benchmarks/bench_rare_train.py --plain STORE [STORE ...] [--seeds 5]
 [--samples 1000] [--below 8.43] [--workers 2]``
 
-The model is the demo's: the paper's 16-car LTB train, k_f and k_b of each car raised by a
-uniform 0-10 % (one draw per car, d = 16 standard-normal variables), critical speed searched
-up to u_max = 15. The event is u_cr < ``below`` (8.43: p ~ 1e-3).
+The model is the demo's 10 % point: the paper's 16-car LTB train, k_f and k_b of each car
+raised by a uniform 0-10 % (one draw per car, d = 16 standard-normal variables), critical speed
+searched up to u_max = 15. The event is u_cr < ``below`` (8.43: p ~ 1e-3).
 
 Plain Monte Carlo: the realizations of the given plain-study stores of that model (their
-written blocks; e.g. ``pipeline run studies/demo.toml``, 10 000 realizations, and any other
-seed), p = k / n with its Wilson interval and binomial CoV. Subset simulation: ``--seeds``
-runs of the rare-event study (seeds 1 .. S) through ``pipeline.run_study``, each with its own
-estimate, interval and CoVs. Printed: every estimate with its interval; whether the subset
-intervals and the plain one overlap; the evaluations each method used; and the ratio of
-evaluations at equal CoV, plain (1 - p) / (p c^2) over the subset's mean evaluations, for
-three CoVs c of the subset estimate: the empirical one over the seeds (the honest one, noisy
-with few seeds), the mean Au-Beck CoV (``event_cov``) and the mean interval CoV
-(``event_cov_interval``, conservative).
+written blocks; one-point studies of this model with any seed and size, e.g. 120 000
+realizations with seed 777123; the demo, a two-point sweep, is refused), p = k / n with its
+Wilson interval and binomial CoV. Subset simulation: ``--seeds`` runs of the rare-event study
+(seeds 1 .. S) through ``pipeline.run_study``, each with its own estimate, interval and CoVs.
+Printed: every estimate with its interval; whether the subset intervals and the plain one
+overlap; the evaluations each method used; and the ratio of evaluations at equal CoV, plain (1
+- p) / (p c^2) over the subset's mean evaluations, for three CoVs c of the subset estimate: the
+empirical one over the seeds (the honest one, noisy with few seeds), the mean Au-Beck CoV
+(``event_cov``) and the mean interval CoV (``event_cov_interval``, conservative).
 """
 
 from __future__ import annotations
@@ -47,10 +47,32 @@ MODEL: dict[str, Any] = {
 }
 
 
+def check_plain(path: Path) -> None:
+    """SystemExit unless ``path`` is a one-point store of MODEL (the benchmark's train and
+    disorder, critical speeds up to the same u_max): the demo, a two-point sweep, is not."""
+    import json
+
+    with xr.open_zarr(path, consolidated=False) as ds:
+        study = json.loads(ds.attrs["study"])
+    same = (study.get("model", {}).get("preset") == MODEL["model"]["preset"]
+            and study.get("model", {}).get("n_cars") == MODEL["model"]["n_cars"]
+            and not study.get("sweep")
+            and [{k: d.get(k) for k in ("kind", "properties", "distribution")}
+                 for d in study.get("disorder", [])] == [
+                {k: d.get(k) for k in ("kind", "properties", "distribution")}
+                for d in MODEL["disorder"]]
+            and (study.get("analyses", {}).get("critical_speed") or {}).get("u_max")
+            == MODEL["analyses"]["critical_speed"]["u_max"])
+    if not same:
+        raise SystemExit(f"{path}: not a one-point store of the benchmark's model (LTB, "
+                         "N = 16, k_f/k_b uniform [0, 0.1] per car, u_max 15, no sweep)")
+
+
 def plain_counts(stores: list[Path], below: float) -> tuple[int, int]:
     """(events, realizations) over the written blocks of plain-study stores."""
     k = n = 0
     for path in stores:
+        check_plain(path)
         writes = np.asarray(zarr.open_array(str(path / "_ledger" / "block_writes"),
                                             mode="r")[...]).reshape(-1)
         bs = int(zarr.open_group(str(path / "_ledger"), mode="r").attrs["block_size"])
