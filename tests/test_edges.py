@@ -29,7 +29,7 @@ from pipeline.cli import main as cli_main
 from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics import stability
 from pipeline.dynamics.search import SearchOptions, as_arrays, search_parts
-from pipeline.dynamics.stability import critical_speed, critical_speeds_batch
+from pipeline.dynamics.stability import critical_speed, critical_speeds_batch, stability_events
 from pipeline.dynamics.tracking import state_eig
 from pipeline.localization.measures import participation_ratio
 from pipeline.model import (
@@ -308,6 +308,28 @@ def test_the_issue_blocks_through_the_kernel(block: int, r: int) -> None:
     assert out["solver_flag"][i] == 0 and out["instability_mode"][i] == mode
     assert out["critical_speed"][i] == pytest.approx(u, abs=1e-9)
     assert not np.any(out["solver_flag"] & SolverFlag.ONSET_INCONSISTENT)
+
+
+
+#: Realizations of the issue's study that 8 mode fixes left ambiguous (flag 64, mode 1, 5, 6
+#: stored) and whose mode the dense tracking (du = 0.02) gives as 2, 4 and 7
+#: (benchmarks/audit_mode_flags.py on the whole store: 272 such, all settled by 64 fixes).
+SETTLED = {671: (9.5108301875, 2), 2651: (9.5641250094, 4), 2788: (9.2939143029, 7)}
+
+
+@pytest.mark.parametrize("r", list(SETTLED))
+def test_the_search_settles_the_mode_eight_fixes_left_uncertain(r: int) -> None:
+    parts = _parts(_realization(r))
+    u, mode = SETTLED[r]
+    old = search_parts(parts, 15.0, options=SearchOptions(max_mode_fixes=8))[0]
+    assert old.flag & SearchFlag.AMBIGUOUS and old.mode != mode  # as the store had it
+    new = search_parts(parts, 15.0)[0]
+    assert new.flag == 0 and new.mode == mode
+    assert new.u == pytest.approx(u, abs=1e-9) and abs(new.u - old.u) < 1e-9
+    if r == 671:  # the independent mode number, from the dense tracking of every branch
+        dense = [e for e in stability_events(parts, 15.0, du=0.02)
+                 if e.kind in ("flutter", "divergence")][0]
+        assert dense.mode == mode and dense.u == pytest.approx(u, abs=1e-8)
 
 
 def _two_trains(delta: float) -> tuple[MatrixParts, float, float]:

@@ -20,7 +20,12 @@ class SearchOptions:
     """
 
     max_solves: int = 120
-    max_mode_fixes: int = 8
+    # 64, not 8: of the 272 realizations of a 120,000-realization LTB study that 8 fixes
+    # left ambiguous (solver_flag 64), 64 fixes settled all 272 (512 settle the same
+    # modes), and 61 of them on another mode than the one 8 fixes reported; the dense
+    # tracking agreed with the settled mode on each one checked (benchmarks/
+    # audit_mode_flags.py). Only realizations in doubt spend the extra solves.
+    max_mode_fixes: int = 64
     resid_max: float = 1e-9
 
     def __post_init__(self) -> None:
