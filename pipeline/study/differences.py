@@ -1,5 +1,6 @@
 """Bit-for-bit comparison of stored and recomputed arrays, and the one-line description of the
-first element that differs (``pipeline verify``'s messages)."""
+first element that differs (``pipeline verify``'s messages); recomputed values in the stored
+form (dtype, and a ``model.n_cars`` sweep's padding)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,44 @@ import numpy as np
 
 from pipeline.study.schema import END_LABELS, VarSpec
 
-__all__ = ["bits_equal", "first_difference"]
+__all__ = ["as_stored", "bits_equal", "first_difference"]
+
+
+def as_stored(spec: VarSpec, fresh: np.ndarray, padded: dict[str, int] | None) -> np.ndarray:
+    """A kernel result as the writer stores it: ``spec``'s dtype and, in a ``model.n_cars``
+    sweep (``padded``: the store's sizes of the padded dims), padded with the fill value.
+
+    Parameters
+    ----------
+    spec : VarSpec
+        The variable.
+    fresh : numpy.ndarray
+        The recomputed values of one grid point, realization first.
+    padded : dict or None
+        The store's padded dim sizes; None: not a length sweep, no padding.
+
+    Returns
+    -------
+    numpy.ndarray
+        The values to compare with the stored ones.
+    """
+    value = np.asarray(fresh).astype(spec.dtype, copy=False)
+    return value if padded is None else spec.pad(value, padded)
 
 
 def bits_equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two arrays have the same shape, dtype and bytes (NaN equals the same NaN).
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        The arrays.
+
+    Returns
+    -------
+    bool
+        True when bit for bit equal.
+    """
     a, b = np.ascontiguousarray(a), np.ascontiguousarray(b)
     return a.shape == b.shape and a.dtype == b.dtype and a.tobytes() == b.tobytes()
 
@@ -28,7 +63,20 @@ def _label(dims: tuple[str, ...], idx: tuple[int, ...]) -> str:
 
 
 def first_difference(spec: VarSpec, stored: np.ndarray, fresh: np.ndarray) -> str:
-    """' at mode 2: stored x, recomputed y' for the first differing element."""
+    """' at mode 2: stored x, recomputed y' for the first differing element.
+
+    Parameters
+    ----------
+    spec : VarSpec
+        The variable (its dims name the element).
+    stored, fresh : numpy.ndarray
+        One realization's stored and recomputed values.
+
+    Returns
+    -------
+    str
+        The phrase to append to a mismatch message.
+    """
     s, f = np.ascontiguousarray(np.atleast_1d(stored)), np.ascontiguousarray(np.atleast_1d(fresh))
     if s.shape != f.shape:
         return f": shape {s.shape} stored, {f.shape} recomputed"

@@ -85,6 +85,8 @@ class StoreWriter:
             if name not in arrays:
                 raise KeyError(f"task result lacks {name!r}")
             arr = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
+            if self.rs.varying_length:  # a model.n_cars sweep: fill past this point's train
+                arr = spec.pad(arr, self.rs.padded_sizes())
             rows = realizations
             if rows is not None and "realization" in spec.dims and rows.stop > self.n_rows:
                 rows = _clip(rows, self.n_rows)  # a cut store: the rows past it are blank

@@ -64,7 +64,8 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     if df.empty:
         raise FigureUnavailable("no completed realization")
     axs = axes_list(ax, 3, ncols=3, figsize=(12.0, 3.6))
-    n_cars = d.sizes["car"]
+    length = results.length_coord(d)  # a model.n_cars sweep: the point's own N
+    n_cars = int(d[length]) if length is not None else d.sizes["car"]
     spec = {
         "localization_factor": ("γ (per car)", STRONG_GAMMA_N / n_cars,
                                 f"γN = {STRONG_GAMMA_N:g}: strong", "ordered_localization_factor"),
