@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import copy
 import re
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from pipeline.report import build_report, fig_convergence
 from pipeline.study import resolve_study, run_study, store_info
 from pipeline.study.config import STOPPING_STATISTICS
 from pipeline.study.engine import _Consumer
+from pipeline.study.template import consolidate
 from pipeline.study.verify import verify_store
 
 
@@ -60,9 +60,7 @@ def _uncut(path: Path) -> None:
             shape[dims.index("realization")] = R
             arr.resize(tuple(shape))
     root["realization"][:] = np.arange(R)  # type: ignore[index]
-    with warnings.catch_warnings():  # zarr: consolidated metadata is not in the v3 spec yet
-        warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
-        zarr.consolidate_metadata(str(path))
+    consolidate(path)
 
 
 def _expected_stop(full: xr.Dataset, rule: dict[str, Any]) -> tuple[int, float]:

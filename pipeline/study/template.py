@@ -340,10 +340,21 @@ def write_template(directory: Path, rs: ResolvedStudy, measures: bool) -> None:
         # timing of the task that computed the block (worker clock, wall and CPU seconds)
         _create_array(ledger, name, (P, rs.n_blocks), (1, 1), "float64", np.nan, {}, None)
     _create_array(ledger, "point_writes", (P,), (1,), "int32", 0, {}, None)
+    consolidate(directory)
+    checkpoint("create:done")
+
+
+def consolidate(directory: Path) -> None:
+    """Rewrite the store's consolidated metadata (what ``xarray.open_zarr`` reads first).
+
+    Parameters
+    ----------
+    directory : pathlib.Path
+        The store.
+    """
     with warnings.catch_warnings():  # zarr: consolidated metadata is not in the v3 spec yet
         warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
         zarr.consolidate_metadata(str(directory))
-    checkpoint("create:done")
 
 
 # ------------------------------------------------------------------ size
@@ -383,5 +394,5 @@ def estimate_bytes(rs: ResolvedStudy, measures: bool, blocks: int | None = None)
     return int(total)
 
 
-__all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "attrs_hashes", "estimate_bytes",
+__all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "attrs_hashes", "consolidate", "estimate_bytes",
            "root_attrs", "template_coords", "variable_specs", "write_template"]

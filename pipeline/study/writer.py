@@ -10,6 +10,8 @@ grid point has stopped, cuts the ``realization`` dimension to the largest number
 
 from __future__ import annotations
 
+import itertools
+import json
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +23,7 @@ from pipeline.study.integrity import Damage, read_entries
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.schema import VarSpec
 from pipeline.study.store import array_of, group_of, realizations_used
-from pipeline.study.template import LEDGER, variable_specs
+from pipeline.study.template import LEDGER, consolidate, variable_specs
 
 __all__ = ["StoreWriter", "blank_rows"]
 
@@ -320,8 +322,6 @@ class StoreWriter:
         bool
             Whether anything was cut (False when the store already has ``n`` rows).
         """
-        import warnings
-
         arrays = [(name, arr) for name, arr in self._arrays.items()
                   if "realization" in self.specs[name].dims]
         arrays.append(("realization", self._realization))
@@ -341,15 +341,11 @@ class StoreWriter:
             changed = True
             checkpoint("cut:array")
         if changed or self._consolidated_rows() != n:
-            with warnings.catch_warnings():  # zarr: consolidated metadata not in the v3 spec
-                warnings.filterwarnings("ignore", message=".*[Cc]onsolidated metadata.*")
-                zarr.consolidate_metadata(str(self.path))
+            consolidate(self.path)
         return changed
 
     def _consolidated_rows(self) -> int | None:
         """The ``realization`` length the consolidated metadata records (None: unreadable)."""
-        import json
-
         try:
             meta = json.loads((self.path / "zarr.json").read_text())["consolidated_metadata"]
             return int(meta["metadata"]["realization"]["shape"][0])
@@ -358,8 +354,6 @@ class StoreWriter:
 
     def _delete_chunks(self, arr: zarr.Array, axis: int, keep: int, old: int) -> None:
         """Remove the chunk files of ``arr`` at chunk index >= keep along ``axis``."""
-        import itertools
-
         grid = [range(k) for k in arr.cdata_shape]
         grid[axis] = range(keep, old)
         for coords in itertools.product(*grid):
