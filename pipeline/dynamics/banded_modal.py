@@ -7,13 +7,15 @@ bandwidth 2 in the rigid-joint DOFs, M tridiagonal). Per realization:
    which the banded Cholesky ``dpbtrf`` decides in O(N p^2). Bisection on tau, from
    [0, min_i K_ii / M_ii] (a Rayleigh quotient, so >= w_1^2), ends with sigma < w_1^2 within
    ``SHIFT_REL`` of it.
-2. **Shift-invert Lanczos** (``scipy.sparse.linalg.eigsh``, ARPACK, mode 3) with the Cholesky
-   factor of K0 - sigma M as the inverse (``dpbtrs``, O(N) per step): since sigma lies below
-   every eigenvalue, the n_modes + 1 eigenvalues nearest sigma are the lowest ones, and in the
-   transformed spectrum 1 / (w^2 - sigma) the lowest modes are well separated even where the
-   lowest pass band is dense (its N modes within a few per cent). The start vector is fixed, so
-   results are reproducible bit for bit. The Ritz vectors are M-orthonormal by construction,
-   within clusters too (no per-vector inverse iteration that would need reorthogonalising).
+2. **Shift-invert Lanczos** (``scipy.sparse.linalg.eigsh``, ARPACK) on the standard symmetric
+   form L^-1 M L^-T, L L^T = K0 - sigma M the banded Cholesky (two banded triangular solves
+   and one banded product per step, O(N)): since sigma lies below every eigenvalue, the
+   n_modes + 1 eigenvalues nearest sigma are the lowest ones, and in the transformed spectrum
+   1 / (w^2 - sigma) the lowest modes are well separated even where the lowest pass band is
+   dense (its N modes within a few per cent). The start vector is fixed, so results are
+   reproducible bit for bit. The Ritz vectors w are orthonormal, so phi = L^-T w are
+   (K0 - sigma M)-orthogonal and, being eigenvectors, M-orthogonal, within clusters too (no
+   per-vector inverse iteration that would need reorthogonalising).
 3. **Checks.** Residuals ``||K phi - w^2 M phi|| / ((||K|| + w^2 ||M||) ||phi||)`` (the study
    guard's backward error), M-orthonormality, and a Sylvester count: the number of negative
    pivots of an unpivoted LDL^T of K0 - tau M, tau midway between the n_modes-th and the next
@@ -33,13 +35,14 @@ from typing import Literal
 import numpy as np
 import scipy.linalg as sl
 import scipy.sparse.linalg as sla
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from pipeline.codes import BoolArray, FloatArray
 from pipeline.dynamics.modal import ModalResult, car_end_displacements, modal_from_parts
 from pipeline.model.banded import (
     BandedParts,
     band_matvec,
+    band_to_sparse,
     expand_joints,
     solver_parts_banded,
     symmetric_lower,
@@ -48,9 +51,12 @@ from pipeline.model.matrices import TrainBatch, solver_parts
 from pipeline.model.parameters import TrainParameters
 from pipeline.model.trains import CarEnds
 
-SHIFT_REL = 1e-6  # the shift sigma ends within this x w_1^2 (relative to the bracket) below it
+#: the shift sigma ends within this x the bracket's top below w_1^2 (closer: no fewer Lanczos
+#: steps, and K0 - sigma M worse conditioned)
+SHIFT_REL = 1e-3
 RESIDUAL_MAX = 1e-12  # backward error accepted per mode (dense eigh reaches ~1e-16)
 ORTHO_MAX = 1e-10  # max |Phi^T M Phi - I|
+LANCZOS_TOL = 1e-13  # ARPACK's relative tolerance on the Ritz values (the residual check is 1e-12)
 DENSE_MAX_DOF = 256  # auto: batched dense eigh up to this many solver DOFs, banded above
 # (bench_long: at 512 DOFs banded is 4x (LTB N = 256) faster, at 257 (LEB N = 256) even)
 _SEED = 20261214  # fixed Lanczos start vector: reproducible results
@@ -126,7 +132,7 @@ def sylvester_count(parts: BandedParts, b: int, tau: float) -> int:
     int
         The count, or -1.
     """
-    A = (parts.sparse("K0", b) - tau * parts.sparse("M", b)).tocsc()
+    A = band_to_sparse(parts.K0[b] - tau * parts.M[b], parts.p)
     try:
         lu = sla.splu(A, permc_spec="NATURAL", diag_pivot_thresh=0.0,
                       options={"SymmetricMode": True})
@@ -148,7 +154,14 @@ def _band_norm1(ab: FloatArray) -> float:
 
 def _lanczos(parts: BandedParts, b: int, k: int, sigma: float, ncv: int | None
              ) -> tuple[FloatArray, FloatArray]:
-    """The k eigenpairs nearest sigma (< w_1^2) by shift-invert Lanczos, ascending."""
+    """The k eigenpairs nearest sigma (< w_1^2) by shift-invert Lanczos, ascending.
+
+    Standard form: with K0 - sigma M = L L^T (banded Cholesky), A = L^-1 M L^-T is symmetric
+    with eigenvalues 1 / (w^2 - sigma) and eigenvectors L^T phi, so ARPACK runs in its regular
+    mode (one operator call per Lanczos step: two banded triangular solves and a banded M
+    product) rather than the generalized shift-invert mode (which adds M products and
+    reverse-communication calls per step; half the cost at LEB N = 1024, bench_long).
+    """
     p = parts.p
     sK, sM = symmetric_lower(parts.K0[b], p), symmetric_lower(parts.M[b], p)
     c, info = lapack.dpbtrf(sK - sigma * sM, lower=1)
@@ -156,15 +169,18 @@ def _lanczos(parts: BandedParts, b: int, k: int, sigma: float, ncv: int | None
         raise np.linalg.LinAlgError("K0 - sigma M not positive definite")
     n = parts.n
 
-    def solve(x: FloatArray) -> FloatArray:
-        return np.asarray(lapack.dpbtrs(c, np.asarray(x, dtype=float).reshape(n), lower=1)[0])
+    def apply(v: FloatArray) -> FloatArray:
+        x = blas.dtbsv(p, c, np.asarray(v, dtype=float).reshape(n), lower=1, trans=1)
+        return np.asarray(blas.dtbsv(p, c, blas.dsbmv(p, 1.0, sM, x, lower=1), lower=1))
 
-    op = sla.LinearOperator((n, n), matvec=solve, dtype=float)
+    op = sla.LinearOperator((n, n), matvec=apply, dtype=float)
     v0 = np.random.default_rng(_SEED).standard_normal(n)
-    w2, V = sla.eigsh(parts.sparse("K0", b), k, parts.sparse("M", b), sigma=sigma, which="LM",
-                      OPinv=op, v0=v0, ncv=ncv)
-    o = np.argsort(w2)
-    return w2[o], V[:, o]
+    theta, W = sla.eigsh(op, k, which="LA", v0=v0, ncv=ncv, tol=LANCZOS_TOL)
+    o = np.argsort(-theta)  # largest 1 / (w^2 - sigma) first: ascending w^2
+    X, info = lapack.dtbtrs(c, np.ascontiguousarray(W[:, o]), uplo="L", trans="T")
+    if info != 0:
+        raise np.linalg.LinAlgError("banded triangular solve failed")
+    return sigma + 1.0 / theta[o], np.asarray(X)
 
 
 def _checks(parts: BandedParts, b: int, w2: FloatArray, V: FloatArray
