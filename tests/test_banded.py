@@ -252,7 +252,7 @@ def test_windowed_search_leb_256_as_dense(realization: int) -> None:
 def test_scan_past_a_windows_first_onset() -> None:
     """The scan reports a branch of the window that turns unstable after its first onset, and
     not the one unstable from the start."""
-    from pipeline.dynamics.hidden import scan_window
+    from pipeline.dynamics.hidden import Deferred, scan_window
     from pipeline.dynamics.tracking import state_eig
 
     d = 1 + np.random.default_rng(7).uniform(0.0, 0.1, (38, 256))[37]
@@ -264,7 +264,11 @@ def test_scan_past_a_windows_first_onset() -> None:
     j = int(np.argmin(np.abs(lam[0] - 1j * first.frequency)))
     found, known, solves = scan_window(parts, [V[0][:parts.n, j]], first.u, 13.95, 0.05)
     assert [round(c.u, 2) for c in found] == [13.89] and solves > 0
-    assert abs(found[0].lam.imag - 0.37965) < 1e-4 and len(known) == 2
+    assert abs(found[0].lam.imag - 0.37965) < 1e-4
+    # two branches unstable at the end, their vectors deferred to a scan that goes on
+    assert isinstance(known, Deferred) and (known.u, known.count) == (13.95, 2)
+    more, _, _ = scan_window(parts, known, 13.95, 14.0, 0.05)
+    assert all(c.u > 13.95 for c in more)
 
 
 def test_windowed_divergence_and_stable_trains() -> None:

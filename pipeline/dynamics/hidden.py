@@ -61,8 +61,22 @@ def _macs(a: ComplexArray, b: ComplexArray, M: FloatArray) -> FloatArray:
     return np.asarray(g / np.outer(na, nb))
 
 
-def scan_window(parts: MatrixParts, known: list[ComplexArray], lo: float, hi: float,
-                step: float) -> tuple[list[Crossing], list[ComplexArray], int]:
+@dataclass(frozen=True)
+class Deferred:
+    """The ``count`` branches of a window unstable at speed ``u``, their vectors not solved
+    for: a scan that goes on from ``u`` solves for them only if a branch crosses in its first
+    step (the same solve, so the same vectors, as solving at the end of the earlier scan)."""
+
+    u: float
+    count: int
+
+
+#: the branches unstable where a scan starts: their vectors, or :class:`Deferred`
+Known = list[ComplexArray] | Deferred
+
+
+def scan_window(parts: MatrixParts, known: Known, lo: float, hi: float,
+                step: float) -> tuple[list[Crossing], Known, int]:
     """The branches of a window (batch of one) that turn unstable in (lo, hi].
 
     Parameters
@@ -70,7 +84,8 @@ def scan_window(parts: MatrixParts, known: list[ComplexArray], lo: float, hi: fl
     parts
         The window's parts.
     known
-        Displacement vectors of the branches unstable (or at their onset) at ``lo``.
+        Displacement vectors of the branches unstable (or at their onset) at ``lo``, or the
+        :class:`Deferred` an earlier scan up to ``lo`` returned.
     lo, hi
         The speeds scanned (lo: the window's first onset, or the end of an earlier scan).
     step
@@ -78,21 +93,25 @@ def scan_window(parts: MatrixParts, known: list[ComplexArray], lo: float, hi: fl
 
     Returns
     -------
-    (list of Crossing, list of ndarray, int)
-        The crossings in (lo, hi], in order of u; the vectors of the branches unstable at
-        ``hi`` (the ``known`` of a scan that goes on from there); the eigen-solves spent.
+    (list of Crossing, list of ndarray or Deferred, int)
+        The crossings in (lo, hi], in order of u; the branches unstable at ``hi`` (the
+        ``known`` of a scan that goes on from there: their vectors if the last step solved
+        for them, else :class:`Deferred`); the eigen-solves spent.
     """
     if not hi > lo:
-        return [], list(known), 0
+        return [], known if isinstance(known, Deferred) else list(known), 0
+    if isinstance(known, Deferred) and known.u != lo:
+        raise ValueError(f"known: deferred at u = {known.u}, the scan starts at {lo}")
     n, M = parts.n, parts.M[0]
     us = np.linspace(lo, hi, max(int(math.ceil((hi - lo) / step)), 1) + 1)
     # eigenvalues first; where the count of unstable ones rises, the vectors tell which is new
-    count = [len(known)] + [_unstable(z).size for z in
-                            state_eig(parts, us[1:], vectors=False)[0]]
+    n_known = known.count if isinstance(known, Deferred) else len(known)
+    count = [n_known] + [_unstable(z).size for z in
+                         state_eig(parts, us[1:], vectors=False)[0]]
     solves = us.size - 1
     out: list[Crossing] = []
-    prev: list[ComplexArray] | None = list(known)
-    now = list(known)
+    prev: list[ComplexArray] | None = None if isinstance(known, Deferred) else list(known)
+    now: Known = Deferred(float(us[-1]), count[-1])
     solved: dict[int, tuple[ComplexArray, ComplexArray]] = {}
 
     def eig(i: int) -> tuple[ComplexArray, ComplexArray]:
@@ -101,23 +120,22 @@ def scan_window(parts: MatrixParts, known: list[ComplexArray], lo: float, hi: fl
         return solved[i]
 
     for i in range(1, us.size):
-        rise = count[i] > count[i - 1]
-        if not rise and i < us.size - 1:
+        if not count[i] > count[i - 1]:
             prev = None  # (not needed unless the count rises next)
             continue
         lam_b, V_b = eig(i)
-        now = [V_b[:, j] for j in _unstable(lam_b).tolist()]
-        if rise:
-            a = float(us[i - 1])
-            lam_a, V_a = eig(i - 1)
-            if prev is None:
-                prev = [V_a[:, j] for j in _unstable(lam_a).tolist()]
-            old = np.stack(prev, axis=1) if prev else np.zeros((n, 0), dtype=complex)
-            for j in _unstable(lam_b).tolist():
-                x = V_b[:, j]
-                if not old.shape[1] or not (_macs(old, x[:, None], M) >= SAME_MAC).any():
-                    out.append(_crossing(lam_a, V_a, M, a, float(us[i]), complex(lam_b[j]), x))
-        prev = now
+        a = float(us[i - 1])
+        lam_a, V_a = eig(i - 1)
+        if prev is None:
+            prev = [V_a[:, j] for j in _unstable(lam_a).tolist()]
+        old = np.stack(prev, axis=1) if prev else np.zeros((n, 0), dtype=complex)
+        for j in _unstable(lam_b).tolist():
+            x = V_b[:, j]
+            if not old.shape[1] or not (_macs(old, x[:, None], M) >= SAME_MAC).any():
+                out.append(_crossing(lam_a, V_a, M, a, float(us[i]), complex(lam_b[j]), x))
+        prev = [V_b[:, j] for j in _unstable(lam_b).tolist()]
+        if i == us.size - 1:
+            now = prev
     return sorted(out, key=lambda c: c.u), now, solves + len(solved)
 
 
@@ -142,4 +160,4 @@ def _crossing(lam_a: ComplexArray, V_a: ComplexArray, M: FloatArray, a: float, b
     return Crossing(a + t * (b - a), b, lam, x)
 
 
-__all__ = ["SAME_MAC", "Crossing", "scan_window"]
+__all__ = ["SAME_MAC", "Crossing", "Deferred", "Known", "scan_window"]

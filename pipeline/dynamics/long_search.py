@@ -27,9 +27,9 @@ of the train that holds those cars. So, per train:
    ``MAC_MIN`` at u = 0 or at onset) or has no label (5), of the train's branch continued
    down to u = 0 (:meth:`~.banded_eig.BandedQuadratic.to_rest`, banded solves). The mode is
    flagged AMBIGUOUS when neither is clear, or when the window's onset pair is not the
-   train's. Windows whose u_k lies within ``order_margin`` (plus ten times the largest
-   window-to-full shift seen, of refined pairs that are their window's branch: MAC >=
-   ``SHIFT_MAC``) of the best refined onset are refined too, and the lowest refined onset
+   train's. Windows whose u_k lies within ``order_margin`` (plus ``shift_factor`` times the
+   largest window-to-full shift seen, of refined pairs that are their window's branch: MAC
+   >= ``SHIFT_MAC``) of the best refined onset are refined too, and the lowest refined onset
    wins. A refinement that does not converge sends the train to the dense search, unless
    its window onset lies above the best by more than ``order_margin`` plus the largest
    shift seen.
@@ -61,7 +61,7 @@ import numpy as np
 from pipeline.codes import FloatArray, InstabilityKind, SearchFlag
 from pipeline.dynamics.banded_eig import BandedQuadratic, Pair
 from pipeline.dynamics.banded_modal import sylvester_count
-from pipeline.dynamics.hidden import Crossing, scan_window
+from pipeline.dynamics.hidden import Crossing, Known, scan_window
 from pipeline.dynamics.modal import symmetric_modes
 from pipeline.dynamics.search import SearchResult, search_parts
 from pipeline.dynamics.tracking import state_eig
@@ -264,12 +264,12 @@ def _grow(w: Window, peaks: list[int], margin: int, n_cars: int) -> Window:
 
 @dataclass
 class _Scan:
-    """An examined window, scanned past its first onset up to ``to`` (``known``: the vectors
-    of its branches unstable there)."""
+    """An examined window, scanned past its first onset up to ``to`` (``known``: its branches
+    unstable there, :data:`pipeline.dynamics.hidden.Known`)."""
 
     pw: Pending
     to: float
-    known: list[np.ndarray]
+    known: Known
 
 
 def _hidden(pw: Pending, c: Crossing) -> Pending:
@@ -297,7 +297,8 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
     pend = list(pend)
     scans: list[_Scan] = []
     while True:
-        limit = math.inf if best is None else best.u + opts.order_margin + 10 * max_shift
+        limit = (math.inf if best is None
+                 else best.u + opts.order_margin + opts.shift_factor * max_shift)
         for s in scans:  # the branches the searches of examined windows did not report
             top = min(limit, u_max)
             if s.to < top:

@@ -31,21 +31,30 @@ class WindowOptions:
     """Window layout: ``block`` cars owned per window, ``margin`` cars on each side,
     ``max_grow`` doublings of the margin for a window whose critical mode is not owned, and
     ``order_margin``: windows whose onsets lie this close above the best refined onset (plus
-    ten times the largest window shift seen) are refined too; ``scan_step``: the largest
-    step of the scan of an examined window past its first onset, up to that limit
-    (:func:`pipeline.dynamics.hidden.scan_window`)."""
+    ``shift_factor`` times the largest window shift seen) are refined too; ``scan_step``:
+    the largest step of the scan of an examined window past its first onset, up to that
+    limit (:func:`pipeline.dynamics.hidden.scan_window`).
+
+    ``shift_factor`` is 3, not more: the largest shift seen only grows, and each widening of
+    the limit brings in windows of more extended modes, whose refined onsets move further
+    from their windows' and widen it again. At 10 the LEB train of 1024 cars (bench_long)
+    refined 62 windows in 3477 solves (11 s; the largest shift 0.19), at 3 in 565 solves
+    (1.6 s), with the same onset; at N = 256, 50 trains, 3 gives the dense search's onset,
+    kind and mode on all 50, no dense fallback."""
 
     block: int = 16
     margin: int = 16
     max_grow: int = 2
     order_margin: float = 0.1
     scan_step: float = 0.05
+    shift_factor: float = 3.0
 
     def __post_init__(self) -> None:
         if (self.block < 1 or self.margin < 1 or self.max_grow < 0
-                or not self.order_margin >= 0 or not self.scan_step > 0):
-            raise ValueError(f"WindowOptions: block, margin >= 1, max_grow >= 0 and "
-                             f"scan_step > 0, got {self}")
+                or not self.order_margin >= 0 or not self.scan_step > 0
+                or not self.shift_factor >= 0):
+            raise ValueError(f"WindowOptions: block, margin >= 1, max_grow, order_margin, "
+                             f"shift_factor >= 0 and scan_step > 0, got {self}")
 
 
 DEFAULT_WINDOWS = WindowOptions()
