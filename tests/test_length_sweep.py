@@ -12,7 +12,14 @@ import pytest
 import xarray as xr
 import zarr
 
-from pipeline.results import length_coord, length_sweep, localization_sides, measure, summarize
+from pipeline.results import (
+    flow_mode_shapes,
+    length_coord,
+    length_sweep,
+    localization_sides,
+    measure,
+    summarize,
+)
 from pipeline.study import StudyError, resolve_study, run_study
 from pipeline.study.kernel import LONG_SEARCH_NAME, SEARCH_NAME, BlockTask, compute_block
 from pipeline.study.verify import verify_store
@@ -142,6 +149,13 @@ def test_length_sweep_derived_data(tmp_path: Path, sweep: Sweep) -> None:
     assert np.all((d["strong_fraction"] >= 0) & (d["strong_fraction"] <= 1))
     assert np.isfinite(d.attrs["xi_inf"]) and d.attrs["n_strong_predicted"] > 0
     assert "critical_speed_mean" in d and "ordered_critical_speed" in d
+    # mode shapes span the point's own cars, at u = 0 and with flow
+    with xr.open_zarr(tmp_path / "s.zarr") as ds:
+        for u in (0.0, 1.0):
+            for length in LENGTHS:
+                f = flow_mode_shapes(ds, u, point={"n_cars": length})
+                assert f["shape"].sizes["car"] == length
+                assert np.isfinite(f["shape"].values).all()
 
 
 @pytest.mark.slow

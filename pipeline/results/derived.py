@@ -109,7 +109,8 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
     Returns
     -------
     xarray.Dataset
-        ``ordered_shape`` (mode, car, end), ``shape`` (realization, mode, car, end) and, where
+        ``ordered_shape`` (mode, car, end), ``shape`` (realization, mode, car, end) (car: the
+        point's own N in a ``model.n_cars`` sweep, not the padded dim) and, where
         known, ``ordered_frequency`` (mode) and ``frequency`` (realization, mode); attrs
         ``u``, ``site`` (what a site is called: "car") and ``shape_text`` (how the model's
         site displacements are drawn). The ``realization`` coordinate holds the positions.
@@ -155,11 +156,14 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
                     sel = sel.isel(realization=reals)
                 data[name] = (sel.dims, sel.values, dict(d[name].attrs))
         how = "at u = 0 (as stored)"
+    length = length_coord(d)  # a model.n_cars sweep: the point's own N (car dim padded)
+    cars = int(d[length]) if length is not None else int(d.sizes["car"])
+    ordered, shapes = ordered[:, :cars], shapes[:, :, :cars]
     data["ordered_shape"] = (("mode", "car", "end"), ordered, {
         "units": "1", "long_name": f"ordered train: car-end displacements of the mode {how}"})
     data["shape"] = (("realization", "mode", "car", "end"), shapes, {
         "units": "1", "long_name": f"car-end displacements of the mode {how}"})
-    coords = {"mode": picked, "realization": reals, "car": d["car"].values,
+    coords = {"mode": picked, "realization": reals, "car": d["car"].values[:cars],
               "end": d["end"].values}
     return xr.Dataset(data, coords=coords, attrs={"u": float(u), "site": model.site_noun,
                                                   "shape_text": model.shape_text})
