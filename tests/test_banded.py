@@ -304,3 +304,20 @@ def test_critical_speeds_auto_short_train_is_the_dense_search() -> None:
     assert np.array_equal(arr["u"], [d.u for d in dense])
     assert np.array_equal(arr["mode"], [d.mode for d in dense])
     assert arr["dense_fallback"].all()
+
+
+@pytest.mark.parametrize("model,n,u", [("LTB", 40, 5.0), ("LTB", 24, 8.5), ("LEB", 40, 10.0)])
+def test_banded_mode_shapes_with_flow_equal_the_dense_tracker(model: str, n: int, u: float
+                                                              ) -> None:
+    """Modes 1-3 continued alone on the banded parts (the long-train path of the report's
+    mode shapes with flow) give the dense tracker's shapes and Im lambda (LTB 24 at 8.5:
+    modes 1 and 2 within 1e-4 of each other)."""
+    from pipeline.dynamics.flow_modes import mode_shapes_at_speed
+
+    p = TrainParameters.paper(model, n)
+    d = 1 + np.random.default_rng(1).uniform(0, 0.1, n)
+    p = p.replace(k_f=p.k_f * d, k_b=p.k_b * d)
+    e1, f1 = mode_shapes_at_speed(p, u, 3, method="dense")
+    e2, f2 = mode_shapes_at_speed(p, u, 3, method="banded")
+    assert np.abs(e1 - e2).max() < 1e-9
+    assert np.abs(f1 - f2).max() < 1e-12

@@ -206,11 +206,8 @@ class BandedQuadratic:
 
     def to_rest(self, pr: Pair, h_max: float = 0.25, max_steps: int = 2000) -> Pair | None:
         """The branch through ``pr`` continued down to u = 0 (its label there is the mode
-        number, as the dense search continues its branches up from u = 0).
-
-        Predictor d lambda/du, corrector :meth:`pair`; a step is halved (down to 1e-4) when
-        the corrected pair is not the branch's (MAC of the vectors below ``CONT_MAC``, or a
-        corrector move of more than a tenth of the predicted change: another branch near).
+        number, as the dense search continues its branches up from u = 0):
+        :meth:`continue_to` 0.
 
         Parameters
         ----------
@@ -226,11 +223,39 @@ class BandedQuadratic:
         Pair or None
             The pair at u = 0; None where the continuation could not tell the branch.
         """
+        return self.continue_to(pr, 0.0, h_max, max_steps)
+
+    def continue_to(self, pr: Pair, u_end: float, h_max: float = 0.25, max_steps: int = 2000
+                    ) -> Pair | None:
+        """The branch through ``pr`` continued to speed ``u_end`` (up or down).
+
+        Predictor d lambda/du, corrector :meth:`pair`; a step is halved (down to 1e-4) when
+        the corrected pair is not the branch's (MAC of the vectors below ``CONT_MAC``, or a
+        corrector move of more than a tenth of the predicted change: another branch near).
+
+        Parameters
+        ----------
+        pr
+            A converged pair.
+        u_end
+            The speed to reach.
+        h_max
+            The largest step in u.
+        max_steps
+            Corrector solves at most.
+
+        Returns
+        -------
+        Pair or None
+            The pair at ``u_end``; None where the continuation could not tell the branch.
+        """
         h = h_max
+        sign = 1.0 if u_end >= pr.u else -1.0
         for _ in range(max_steps):
-            if pr.u <= 0:
+            if sign * (u_end - pr.u) <= 0:
                 return pr
-            un = max(pr.u - h, 0.0)
+            un = pr.u + sign * h
+            un = min(un, u_end) if sign > 0 else max(un, u_end)
             guess = pr.lam + pr.dlam * (un - pr.u)
             q = self.pair(guess, pr.x, un)
             moved = abs(q.lam - guess)

@@ -1,5 +1,13 @@
 """Mode shapes with flow: the displacement part of tracked first-order eigenvectors at a speed u
-(the paper's Figs 14, 16 and 18 show them beside the u = 0 shapes)."""
+(the paper's Figs 14, 16 and 18 show them beside the u = 0 shapes).
+
+Two ways to follow modes 1..n from u = 0: the dense tracker of every branch on a grid
+(:func:`pipeline.dynamics.stability.eigenvalue_loci`, O(N^3) per step), or, for long trains,
+the banded continuation of those n branches alone (the lowest modes at u = 0 from
+:func:`pipeline.dynamics.banded_modal.banded_modes`, then
+:meth:`pipeline.dynamics.banded_eig.BandedQuadratic.continue_to`, O(N) per step). A length
+sweep's 512-car LEB train took minutes per train the dense way.
+"""
 
 from __future__ import annotations
 
@@ -8,13 +16,18 @@ import math
 import numpy as np
 
 from pipeline.codes import FloatArray
+from pipeline.dynamics.banded_eig import BandedQuadratic
+from pipeline.dynamics.banded_modal import DENSE_MAX_DOF, banded_modes
 from pipeline.dynamics.stability import eigenvalue_loci
+from pipeline.model.banded import expand_joints, solver_parts_banded
 from pipeline.model.base import Parameters, TrainBatch
+from pipeline.model.parameters import TrainParameters
 from pipeline.model.registry import model_of
 
 
 def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
-                         du: float = 0.05) -> tuple[FloatArray, FloatArray]:
+                         du: float = 0.05, method: str = "auto"
+                         ) -> tuple[FloatArray, FloatArray]:
     """Site displacements (n_modes, N, 2) of modes 1..n_modes at flow speed ``u`` (a train: its
     car-end displacements), and their eigenvalues' imaginary parts (n_modes,).
 
@@ -34,7 +47,11 @@ def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
     n_modes
         Number of modes, from mode 1.
     du
-        Largest step of the tracking grid from 0 to u.
+        Largest step of the tracking grid from 0 to u (dense).
+    method
+        "dense", "banded" (trains only: the n_modes branches continued alone; any branch the
+        continuation cannot tell falls back to dense) or "auto": banded for trains above
+        ``DENSE_MAX_DOF`` solver DOFs, like the modal analysis.
 
     Returns
     -------
@@ -43,8 +60,19 @@ def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
     """
     if not (math.isfinite(u) and u >= 0):
         raise ValueError(f"u: must be a finite speed >= 0, got {u!r}")
+    if method not in ("auto", "dense", "banded"):
+        raise ValueError(f"method: must be 'auto', 'dense' or 'banded', got {method!r}")
     batch = TrainBatch.from_parameters(params)
     model = model_of(params)
+    if isinstance(params, TrainParameters) and method != "dense":
+        n_dof = params.n_cars + 1 if params.rigid_joints else 2 * params.n_cars
+        if method == "banded" or n_dof > DENSE_MAX_DOF:
+            got = _banded_shapes(batch, u, n_modes)
+            if got is not None:
+                shapes, freq = got
+                ends = model.site_map(batch)(shapes[None])[0]
+                ends = ends / np.max(np.abs(ends), axis=(-1, -2), keepdims=True)
+                return np.asarray(ends), freq
     parts, T = model.solver_parts(batch)
     n_steps = max(int(math.ceil(u / du)), 1)
     grid = np.linspace(0.0, u, n_steps + 1)
@@ -58,12 +86,40 @@ def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
         b = int(cols[0])
         z = br.vectors[-1, :n, b]
         q = z if T is None else T[0] @ z if T.ndim == 3 else T @ z
-        peak = q[np.argmax(np.abs(q))]
-        shapes[:, k] = np.real(q * np.conj(peak) / abs(peak))
+        shapes[:, k] = _peak_real(q)
         freq[k] = float(br.eigenvalues[-1, b].imag)
     ends = model.site_map(batch)(shapes[None])[0]
     ends = ends / np.max(np.abs(ends), axis=(-1, -2), keepdims=True)
     return np.asarray(ends), freq
+
+
+def _peak_real(q: np.ndarray) -> FloatArray:
+    """The real part of q rotated so that its largest component is real and positive."""
+    peak = q[np.argmax(np.abs(q))]
+    return np.real(q * np.conj(peak) / abs(peak))
+
+
+def _banded_shapes(batch: TrainBatch, u: float, n_modes: int
+                   ) -> tuple[FloatArray, FloatArray] | None:
+    """Car-DOF shapes (2N, n_modes) and Im lambda of modes 1..n_modes at u by banded
+    continuation from u = 0; None if a branch is lost (the caller tracks densely)."""
+    bp = solver_parts_banded(batch)
+    w2, V, _ = banded_modes(bp, n_modes)
+    bq = BandedQuadratic(bp, 0)
+    hl = batch.arrays["half_length"]
+    shapes = np.empty((2 * hl.shape[-1], n_modes))
+    freq = np.empty(n_modes)
+    for k in range(n_modes):
+        start = bq.pair(1j * math.sqrt(max(float(w2[0, k]), 0.0)), V[0, :, k], 0.0)
+        if start.iterations >= 30:
+            return None
+        pr = bq.continue_to(start, u)
+        if pr is None:
+            return None
+        z = expand_joints(pr.x[None, :, None], hl)[0, :, 0] if bp.joints else pr.x
+        shapes[:, k] = _peak_real(z)
+        freq[k] = abs(pr.lam.imag)
+    return shapes, freq
 
 
 __all__ = ["mode_shapes_at_speed"]
