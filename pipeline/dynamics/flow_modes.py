@@ -110,7 +110,7 @@ def _banded_shapes(batch: TrainBatch, u: float, n_modes: int
     shapes = np.empty((2 * hl.shape[-1], n_modes))
     freq = np.empty(n_modes)
     for k in range(n_modes):
-        start = bq.pair(1j * math.sqrt(max(float(w2[0, k]), 0.0)), V[0, :, k], 0.0)
+        start = bq.pair(1j * math.sqrt(max(float(w2[0, k]), 0.0)), V[0, :, k].astype(complex), 0.0)
         if start.iterations >= 30:
             return None
         pr = bq.continue_to(start, u)

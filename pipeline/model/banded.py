@@ -400,7 +400,7 @@ def solver_parts_banded(batch: TrainBatch | TrainParameters) -> BandedParts:
     return banded_from_arrays(b.base, b.arrays)
 
 
-def expand_joints(w: FloatArray, half_length: FloatArray) -> FloatArray:
+def expand_joints(w: np.ndarray, half_length: FloatArray) -> np.ndarray:
     """q = T w without forming T: (..., N + 1, k) joint vectors to (..., 2N, k) car DOFs.
 
     Parameters
