@@ -15,7 +15,9 @@ import xarray as xr
 from pipeline.report import build_report
 from pipeline.study import resolve_study, run_study
 from pipeline.study.config import StudyError
-from pipeline.study.rare_store import rare_info
+from pipeline.study.errors import StoreError
+from pipeline.study.kernel import SEARCH_NAME
+from pipeline.study.rare_store import check_same_study, rare_info
 
 
 @pytest.fixture(scope="module")
@@ -116,7 +118,7 @@ def test_rare_run_kill_mid_level_resume_identical(
     proc = subprocess.run(cmd, env=subprocess_env, capture_output=True, timeout=600)
     assert proc.returncode == 0, proc.stderr.decode()
     b = _load(killed)
-    assert a.attrs == b.attrs
+    assert a.attrs == b.attrs and a.attrs["critical_speed_search"] == SEARCH_NAME
     xr.testing.assert_identical(a, b)
     for name in a.data_vars:
         assert np.array_equal(a[name].values, b[name].values, equal_nan=True), name
@@ -132,3 +134,19 @@ def test_rare_run_kill_mid_level_resume_identical(
     rep = build_report(killed, tmp_path / "report")
     assert rep.ok and "rare_event" in rep.figures
     assert "Rare event" in rep.html.read_text()
+
+
+def test_rare_store_records_its_search(tmp_path: Path, rare_study: dict[str, Any]) -> None:
+    """Like a plain store, a rare-event store names its critical-speed search, and a store
+    whose search is not this pipeline's is not resumed."""
+    import zarr
+
+    rs = resolve_study(rare_study)
+    path = tmp_path / "r.zarr"
+    run_study(rs, path, workers=0, progress=False)
+    assert check_same_study(path, rs)["critical_speed_search"] == SEARCH_NAME
+    root = zarr.open_group(str(path), mode="r+")
+    root.attrs["critical_speed_search"] = "another search"
+    with pytest.raises(StoreError, match="another search"):
+        check_same_study(path, rs)
+

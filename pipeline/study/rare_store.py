@@ -7,7 +7,8 @@ final estimate. A level is complete when its ``level_evaluations`` (written afte
 array of the level) is > 0; the final values are complete when ``model_evaluations`` (written
 last) is > 0. A run killed while writing a level rewrites that level whole on resume, with the
 same values (the sampler is deterministic), so the resumed store equals an uninterrupted one.
-Root attrs: ``store_kind = "rare_event"``, the study (JSON), its hash and seed, the options.
+Root attrs: ``store_kind = "rare_event"``, the study (JSON), its hash and seed, the options,
+``critical_speed_search`` (the search, as in a plain store; checked on resume).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ import zarr
 
 import pipeline
 from pipeline.study.errors import StoreError
+from pipeline.study.kernel import SEARCH_NAME, search_name
 from pipeline.study.resolve import ResolvedStudy, canonical_json
 from pipeline.study.schema import (
     RARE_COORD_ATTRS,
@@ -105,6 +107,7 @@ def template(rs: ResolvedStudy, threshold: float) -> xr.Dataset:
         "p0": re.p0, "samples_per_level": re.samples_per_level, "max_levels": re.max_levels,
         "proposal": re.proposal, "confidence": re.confidence,
         "target_cov": re.target_cov if re.target_cov is not None else "none",
+        "critical_speed_search": search_name(rs.n_cars),
         "title": f"rare-event study {rs.name}: P[u_cr < {threshold:g}] by subset simulation",
     }
     return xr.Dataset(data, coords=coords, attrs=attrs)
@@ -136,6 +139,11 @@ def check_same_study(path: Path, rs: ResolvedStudy) -> dict[str, Any]:
         raise StoreError(f"{path}: holds another study ({attrs.get('study_name')}, hash "
                          f"{str(attrs.get('study_hash'))[:12]}); give another --store or "
                          "--overwrite")
+    search = search_name(rs.n_cars)
+    if attrs.get("critical_speed_search", SEARCH_NAME) != search:
+        raise StoreError(f"{path}: its critical speeds come from "
+                         f"{attrs.get('critical_speed_search')}, this pipeline now uses "
+                         f"{search}; results would mix algorithms, use --overwrite")
     return attrs
 
 
