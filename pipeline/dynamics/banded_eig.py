@@ -205,18 +205,13 @@ class BandedQuadratic:
 
 
     def to_rest(self, pr: Pair, h_max: float = 0.25, max_steps: int = 2000) -> Pair | None:
-        """The branch through ``pr`` continued down to u = 0 (its label there is the mode
-        number, as the dense search continues its branches up from u = 0):
-        :meth:`continue_to` 0.
+        """The branch through ``pr`` (a refined onset) continued down to u = 0, where its
+        label is the mode number, as the dense search continues its branches up from u = 0.
 
         Parameters
         ----------
-        pr
-            A converged pair (the refined onset).
-        h_max
-            The largest step in u.
-        max_steps
-            Corrector solves at most.
+        pr, h_max, max_steps
+            As :meth:`continue_to` (``u_end`` = 0).
 
         Returns
         -------
