@@ -20,6 +20,13 @@ of the other 15 components; FORM says 3.2e-5): strongly curved, a hard case. The
 compares the proposals ("adaptive": component-wise modified Metropolis with the Papaioannou et
 al. 2015 scaling, "acs": their adaptive conditional sampling, "unit": sigma = 1), with the
 gain over plain Monte Carlo at equal (empirical) CoV.
+
+The third table (``--tables p0``) is the gain at p = 1e-3 against p0 (1000 samples per level
+with ``--samples 1000``, aCS) on the linear case and on an orthant, the event that z_1 .. z_6
+all lie below c = Phi^-1(P^(1/6)) (a parallel system, P = Phi(c)^6, d = 16): the geometry of
+the train's early flutter, where the first six cars must all be nearly unstiffened. With
+uncorrelated chains (gamma = 0) subset simulation at p = 1e-3, p0 = 0.1 saves at most
+1 / (p (9 + 18) / N) / (2.8 N) = 13 times plain Monte Carlo's evaluations.
 """
 
 from __future__ import annotations
@@ -50,8 +57,9 @@ class Case:
     name: str
     dim: int
     probability: float
-    kind: str  # linear | sphere | paraboloid
+    kind: str  # linear | sphere | paraboloid | orthant
     proposal: str = "adaptive"
+    p0: float = 0.1
 
     def fn(self) -> Callable[[np.ndarray], np.ndarray]:
         d = self.dim
@@ -61,7 +69,13 @@ class Case:
         if self.kind == "sphere":
             c = float(st.chi2.isf(self.probability, d))
             return lambda z: c - np.einsum("ij,ij->i", z, z)
+        if self.kind == "orthant":
+            c = float(st.norm.ppf(self.probability ** (1 / ORTHANT_K)))
+            return lambda z: np.max(z[:, :ORTHANT_K] - c, axis=1)
         return lambda z: 4.0 - z[:, 0] + 0.1 * np.sum(z[:, 1:] ** 2, axis=1)
+
+
+ORTHANT_K = 6  # the orthant case: z_1 .. z_6 all below c
 
 
 def paraboloid_probability(d: int) -> float:
@@ -82,11 +96,13 @@ CASES = [
 PROPOSAL_CASES = [Case("linear", 32, 1e-3, "linear", p) for p in ("adaptive", "acs")] + [
     Case("linear", 32, 1e-6, "linear", p) for p in ("adaptive", "acs", "unit")] + [
     Case("sphere", 16, 1e-6, "sphere", p) for p in ("adaptive", "acs", "unit")]
+P0_CASES = [Case(kind, 16, 1e-3, kind, "acs", p0) for p0 in (0.1, 0.2, 0.25, 0.5)
+            for kind in ("linear", "orthant")]
 
 
 def one(case: Case, seed: int, n: int) -> tuple[float, ...]:
     r = subset_simulation(case.fn(), case.dim, 0.0, samples_per_level=n, seed=seed,
-                          proposal=case.proposal)
+                          proposal=case.proposal, p0=case.p0, max_levels=20)
     return (r.probability, r.cov, r.cov_lineage, r.ci[0], r.ci[1], float(r.evaluations),
             float(np.nanmean(r.acceptance)), float(np.mean(r.gamma[1:])), float(r.n_levels),
             float(r.converged), float(r.n_lineages), r.cov_upper, r.cov_interval)
@@ -134,9 +150,24 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=100, help="seeds per case (default 100)")
     ap.add_argument("--samples", type=int, default=2000, help="samples per level (2000)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    ap.add_argument("--tables", default="cases,proposals,p0",
+                    help="comma-separated: cases, proposals, p0 (default all)")
     args = ap.parse_args()
+    tables = set(args.tables.split(","))
     t0 = time.perf_counter()
     pool = ProcessPoolExecutor(args.jobs) if args.jobs > 1 else None
+    if "cases" in tables:
+        _table_cases(args, pool)
+    if "proposals" in tables:
+        _table_proposals(args, pool)
+    if "p0" in tables:
+        _table_p0(args, pool)
+    if pool:
+        pool.shutdown()
+    print(f"\n{time.perf_counter() - t0:.0f} s")
+
+
+def _table_cases(args: argparse.Namespace, pool: ProcessPoolExecutor | None) -> None:
     print(f"subset simulation, N = {args.samples}, p0 = 0.1, {args.seeds} seeds per case, "
           "95 % intervals\n")
     print("| case | d | P | mean P^/P (+- se) | emp CoV | Au-Beck CoV | emp/AB | lineage CoV "
@@ -152,6 +183,9 @@ def main() -> None:
               f"{r['cover_ab_norm']:.2f} | {r['levels']:.2f} | "
               f"{r['evals']:.0f} | {r['mc_evals']:.3g} | {r['mc_evals'] / r['evals']:.0f} |",
               flush=True)
+
+
+def _table_proposals(args: argparse.Namespace, pool: ProcessPoolExecutor | None) -> None:
     print("\nproposals (same seeds):\n")
     print("| case | d | proposal | acceptance | mean gamma (levels >= 1) | emp CoV "
           "| Au-Beck CoV | lineage CoV | lineages | coverage (shipped) | mean P^/P "
@@ -163,9 +197,19 @@ def main() -> None:
               f"{r['emp_cov']:.3f} | {r['ab_cov']:.3f} | {r['lin_cov']:.3f} | "
               f"{r['lineages']:.0f} | {r['cover']:.2f} | {r['mean/P']:.3f} | "
               f"{r['evals']:.0f} | {r['mc_evals'] / r['evals']:.1f} |", flush=True)
-    if pool:
-        pool.shutdown()
-    print(f"\n{time.perf_counter() - t0:.0f} s")
+
+
+def _table_p0(args: argparse.Namespace, pool: ProcessPoolExecutor | None) -> None:
+    print(f"\ngain at p = 1e-3 against p0 (aCS, N = {args.samples}, {args.seeds} seeds):\n")
+    print("| case | p0 | mean P^/P | emp CoV | Au-Beck CoV | mean gamma | evaluations "
+          "| gain (emp CoV) | gain (Au-Beck CoV) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for c in P0_CASES:
+        r = run_case(c, args.seeds, args.samples, pool)
+        ab = plain_mc_evaluations(c.probability, r["ab_cov"])
+        print(f"| {c.name} | {c.p0:g} | {r['mean/P']:.3f} | {r['emp_cov']:.3f} | "
+              f"{r['ab_cov']:.3f} | {r['gamma']:.2f} | {r['evals']:.0f} | "
+              f"{r['mc_evals'] / r['evals']:.1f} | {ab / r['evals']:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
