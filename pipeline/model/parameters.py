@@ -175,7 +175,18 @@ def _as_array(name: str, value: ArrayLike, n: int, what: str) -> FloatArray:
 
 def fields_equal(a: Any, b: Any) -> bool:
     """Equality of two parameter dataclasses of one type: every compared field, arrays element
-    by element (the ``__eq__`` of the models' parameter classes)."""
+    by element (the ``__eq__`` of the models' parameter classes).
+
+    Parameters
+    ----------
+    a, b : dataclass instance
+        Two parameter dataclasses of the same type (e.g. two :class:`TrainParameters`).
+
+    Returns
+    -------
+    bool
+        True when every field with ``compare=True`` holds equal values (same shape and elements).
+    """
     return all(np.array_equal(getattr(a, f.name), getattr(b, f.name))
                for f in dataclasses.fields(a) if f.compare)
 

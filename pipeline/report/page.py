@@ -43,6 +43,19 @@ class ReportResult:
 
 
 def figure_of(result: dict[str, Any]) -> Figure:
+    """The Figure a figure function drew on: the one of its first axes.
+
+    Parameters
+    ----------
+    result : dict[str, Any]
+        What a figure function returns (``ReportFigure.render``); ``result["axes"]`` is the
+        sequence of its Axes.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        The Figure of ``result["axes"][0]``.
+    """
     fig = result["axes"][0].figure
     assert isinstance(fig, Figure)
     return fig
@@ -69,7 +82,20 @@ padding:.6em;overflow-x:auto}
 
 
 def make_out(out: Path) -> None:
-    """Create the report's directories; UsageError (nothing created) if ``out`` cannot be one."""
+    """Create the report's directories; UsageError (nothing created) if ``out`` cannot be one.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The report directory; it and its ``figures/`` and ``tables/`` subdirectories are
+        created if missing (with any missing parents).
+
+    Raises
+    ------
+    UsageError
+        If ``out`` exists and is not a directory, or cannot be created (the directories this
+        call made are removed again).
+    """
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory; give a directory "
                          "(it is created if missing)")
@@ -88,11 +114,41 @@ def make_out(out: Path) -> None:
 
 
 def css_width(fig: Figure) -> int:
-    """CSS width of a figure on the page: 100 px per inch (the PNG has DPI per inch)."""
+    """CSS width of a figure on the page: 100 px per inch (the PNG has DPI per inch).
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        A drawn figure.
+
+    Returns
+    -------
+    int
+        Its width in CSS pixels, 100 per inch of figure width, rounded.
+    """
     return int(round(fig.get_size_inches()[0] * 100))
 
 
 def save_png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path]:
+    """Save a figure as ``stem.png`` (at DPI) and ``stem.svg`` with the PNG's layout.
+
+    The figure's layout engine is switched off after the PNG is saved, so the SVG keeps the
+    layout the PNG got.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+        A drawn figure.
+    stem : pathlib.Path
+        The files' path without suffix (e.g. ``out / "figures" / key``); its directory exists.
+
+    Returns
+    -------
+    png : bytes
+        The PNG file's content (for embedding in the page).
+    png_path, svg_path : pathlib.Path
+        The two files written.
+    """
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     png = buf.getvalue()

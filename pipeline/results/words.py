@@ -16,7 +16,17 @@ from pipeline.results.store import store_model
 
 
 def set_path(node: Any, path: str, value: float) -> None:
-    """Set ``value`` at a study key such as ``disorder[0].distribution.high`` in ``node``."""
+    """Set ``value`` at a study key such as ``disorder[0].distribution.high`` in ``node``.
+
+    Parameters
+    ----------
+    node : Any
+        Nested dicts and lists of a study (modified in place).
+    path : str
+        Dotted key with list indices in brackets (a sweep dim's ``study_path``).
+    value : float
+        The value to set at the last key.
+    """
     parts = path.replace("]", "").replace("[", ".").split(".")
     for key in parts[:-1]:
         node = node[int(key)] if key.isdigit() else node[key]

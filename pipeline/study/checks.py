@@ -98,6 +98,21 @@ def _check_local(key: str, entry: LocalDisorder, base: Parameters, n: int) -> No
 
 
 def check_analyses(study: Study, base: Parameters) -> None:
+    """Reject mode counts beyond the model's degrees of freedom, more loci realizations than
+    realizations, and a stopping rule the study cannot evaluate.
+
+    Parameters
+    ----------
+    study : Study
+        One grid point's study.
+    base : Parameters
+        Its ordered model.
+
+    Raises
+    ------
+    StudyError
+        Naming the ``analyses`` or ``stopping`` key and its allowed range.
+    """
     model = model_of(base)
     n_dof = model.n_dof(base)
     modal = study.analyses.modal

@@ -119,7 +119,20 @@ def _writable(path: Path) -> bool:
 
 
 def check_writable(path: Path) -> None:
-    """StoreError unless the store (or the directory it will be created in) is writable."""
+    """StoreError unless the store (or the directory it will be created in) is writable.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store directory; it need not exist yet.
+
+    Raises
+    ------
+    StoreError
+        If ``path`` is a file; if it does not exist and its nearest existing ancestor is not a
+        writable directory; or if the store or one of its immediate subdirectories is
+        read-only.
+    """
     if path.exists() and not path.is_dir():
         raise StoreError(f"{path}: exists and is a file, not a store directory; give --store a "
                          "directory path (it is created if missing)")

@@ -57,7 +57,19 @@ class RareEvent(BaseModel):
 
 def rare_sample_slots(rare: Any) -> int:
     """The ``realizations`` a rare-event study stands for: levels x samples per level (1 when
-    the table is not readable: its own checks then name the key)."""
+    the table is not readable: its own checks then name the key).
+
+    Parameters
+    ----------
+    rare : Any
+        The raw ``[rare_event]`` table of a study file, before validation.
+
+    Returns
+    -------
+    int
+        ``samples_per_level x max_levels`` (defaults 2000 and 8), clipped to [1, 10^8]; 1 if
+        ``rare`` is not a mapping or the two values are not integers.
+    """
     if not isinstance(rare, Mapping):
         return 1
     try:

@@ -86,7 +86,23 @@ class RareSummary:
 
 
 def event_threshold(rs: ResolvedStudy) -> float:
-    """b* in dimensionless u: ``below``, or ``below_kmh`` converted with the ordered train."""
+    """b* in dimensionless u: ``below``, or ``below_kmh`` converted with the ordered train.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+
+    Returns
+    -------
+    float
+        The event threshold b* (the event is u_cr < b*).
+
+    Raises
+    ------
+    StoreError
+        If ``below_kmh`` converts to a u not below ``analyses.critical_speed.u_max``.
+    """
     re = rs.study.rare_event
     assert re is not None
     if re.below is not None:
@@ -102,7 +118,19 @@ def event_threshold(rs: ResolvedStudy) -> float:
 
 
 def subset_options(rs: ResolvedStudy) -> SubsetOptions:
-    """The sampler's options from the study (d = the distributed disorder's elements)."""
+    """The sampler's options from the study (d = the distributed disorder's elements).
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+
+    Returns
+    -------
+    SubsetOptions
+        Dimension, threshold (:func:`event_threshold`), the ``[rare_event]`` settings, the
+        study's seed and :data:`N_AUX` auxiliary outputs per sample.
+    """
     from pipeline.study.disorder import n_uniforms
 
     re = rs.study.rare_event
@@ -114,7 +142,20 @@ def subset_options(rs: ResolvedStudy) -> SubsetOptions:
 
 
 def disorder_factors(rs: ResolvedStudy, z: np.ndarray) -> np.ndarray:
-    """(B, d) factors 1 + F^-1(Phi(z)) of the standard-normal variables, entry by entry."""
+    """(B, d) factors 1 + F^-1(Phi(z)) of the standard-normal variables, entry by entry.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+    z : ndarray, shape (B, d)
+        Standard-normal samples, columns in the order of the distributed disorder's elements.
+
+    Returns
+    -------
+    ndarray, shape (B, d)
+        The multiplicative factors, each column through its entry's distribution.
+    """
     u = normal_uniforms(z)
     out = np.empty_like(u)
     col = 0
@@ -184,7 +225,27 @@ def _level_stats(arrays: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]
 
 def final_values(rs: ResolvedStudy, r: SubsetResult, level0_z: np.ndarray,
                  ordered_u: float) -> dict[str, np.ndarray]:
-    """The final variables of the store from the sampler's result."""
+    """The final variables of the store from the sampler's result.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+    r : SubsetResult
+        The sampler's result.
+    level0_z : ndarray, shape (N, d)
+        The level-0 samples (for the unconditional disorder mean ``disorder_mean``).
+    ordered_u : float
+        The ordered train's critical speed.
+
+    Returns
+    -------
+    dict of str to ndarray
+        Store variable name -> value: the per-level probabilities, CoVs and gammas, the event
+        estimate, interval, CoVs and bound, convergence flags, the disorder given the event,
+        the fraction of failing samples per instability mode, the ordered critical speed
+        and the evaluation counts.
+    """
     re = rs.study.rare_event
     assert re is not None
     fac = disorder_factors(rs, r.final_z)

@@ -43,7 +43,18 @@ LEVEL_KEYS: dict[str, str] = {
 
 
 def is_rare_store(path: str | Path) -> bool:
-    """True if ``path`` is a store whose root attrs say it is a rare-event store."""
+    """True if ``path`` is a store whose root attrs say it is a rare-event store.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A store directory (or any path).
+
+    Returns
+    -------
+    bool
+        False also when ``path`` is no readable store.
+    """
     try:
         _, attrs = open_root(Path(path))
     except StoreError:
@@ -52,7 +63,20 @@ def is_rare_store(path: str | Path) -> bool:
 
 
 def variables_layout(rs: ResolvedStudy) -> tuple[np.ndarray, np.ndarray]:
-    """The standard-normal variables: (entry index, 1-based element) of each, in order."""
+    """The standard-normal variables: (entry index, 1-based element) of each, in order.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+
+    Returns
+    -------
+    entry : ndarray of int64, shape (d,)
+        Index into ``study.disorder`` of each variable's (distributed) entry.
+    element : ndarray of int64, shape (d,)
+        The car (site) or coupler, 1-based, of each variable within its entry.
+    """
     from pipeline.study.config import DistributedDisorder
     from pipeline.study.disorder import n_elements
 
@@ -114,7 +138,17 @@ def template(rs: ResolvedStudy, threshold: float) -> xr.Dataset:
 
 
 def write_template(directory: Path, rs: ResolvedStudy, threshold: float) -> None:
-    """Write the empty store into ``directory`` (level arrays chunked one level each)."""
+    """Write the empty store into ``directory`` (level arrays chunked one level each).
+
+    Parameters
+    ----------
+    directory : pathlib.Path
+        Where the Zarr v3 store is written (overwritten).
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+    threshold : float
+        The event's threshold b* (dimensionless).
+    """
     ds = template(rs, threshold)
     enc: dict[str, dict[str, Any]] = {}
     for name, var in ds.data_vars.items():
@@ -130,7 +164,26 @@ def _arr(path: Path, name: str, mode: str = "r") -> zarr.Array:
 
 
 def check_same_study(path: Path, rs: ResolvedStudy) -> dict[str, Any]:
-    """The root attrs of an existing rare-event store of this very study, else StoreError."""
+    """The root attrs of an existing rare-event store of this very study, else StoreError.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        An existing store.
+    rs : ResolvedStudy
+        The study to resume into it.
+
+    Returns
+    -------
+    dict[str, Any]
+        The store's root attrs.
+
+    Raises
+    ------
+    StoreError
+        If the path is no readable store, holds a plain study's store or another study's
+        (another study hash), or its critical speeds come from another search.
+    """
     _, attrs = open_root(path)
     if attrs.get("store_kind") != RARE_STORE_KIND:
         raise StoreError(f"{path}: holds a plain study's store, not a rare-event one; give "
@@ -148,7 +201,23 @@ def check_same_study(path: Path, rs: ResolvedStudy) -> dict[str, Any]:
 
 
 def levels_done(path: Path) -> int:
-    """Completed levels: the leading levels whose ``level_evaluations`` is written (> 0)."""
+    """Completed levels: the leading levels whose ``level_evaluations`` is written (> 0).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A rare-event store.
+
+    Returns
+    -------
+    int
+        The number of leading complete levels.
+
+    Raises
+    ------
+    StoreError
+        If ``level_evaluations`` cannot be read.
+    """
     try:
         ev = np.asarray(_arr(path, "level_evaluations")[:])
     except Exception as exc:  # a chunk torn by a kill: its level is recomputed
@@ -161,7 +230,18 @@ def levels_done(path: Path) -> int:
 
 
 def final_done(path: Path) -> bool:
-    """True when the final values are written (``model_evaluations`` > 0)."""
+    """True when the final values are written (``model_evaluations`` > 0).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A rare-event store.
+
+    Returns
+    -------
+    bool
+        False also when ``model_evaluations`` cannot be read.
+    """
     try:
         return int(np.asarray(_arr(path, "model_evaluations")[...])) > 0
     except Exception:
@@ -173,6 +253,19 @@ def read_levels(path: Path, n_levels: int) -> dict[str, np.ndarray]:
 
     ``y`` is the critical speed with NaN (stable up to u_max, or invalid) as +inf; ``aux``
     the instability mode and solver flag.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A rare-event store.
+    n_levels : int
+        How many leading levels to read (e.g. :func:`levels_done`).
+
+    Returns
+    -------
+    dict of str to ndarray
+        The values of :data:`LEVEL_KEYS` (``z``, ``chain``, ...) plus ``y`` and ``aux`` as
+        keys, each array with a leading level axis of length ``n_levels``.
     """
     out = {key: np.asarray(_arr(path, name)[:n_levels]) for name, key in LEVEL_KEYS.items()}
     u = np.asarray(_arr(path, "sample_critical_speed")[:n_levels], dtype=float)
@@ -184,7 +277,18 @@ def read_levels(path: Path, n_levels: int) -> dict[str, np.ndarray]:
 
 
 def write_level(path: Path, level: int, arrays: dict[str, np.ndarray]) -> None:
-    """Write one completed level (``SubsetSampler.level_arrays``); the marker last."""
+    """Write one completed level (``SubsetSampler.level_arrays``); the marker last.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A rare-event store.
+    level : int
+        The level's index (0-based).
+    arrays : dict of str to ndarray
+        The level's arrays, keyed by the values of :data:`LEVEL_KEYS` plus ``y`` and ``aux``;
+        optionally also ``level_probability``, ``level_cov`` and ``level_gamma``.
+    """
     y = np.asarray(arrays["y"], dtype=float)
     values: dict[str, np.ndarray] = {
         "sample_critical_speed": np.where(np.isinf(y), np.nan, y),
@@ -203,7 +307,16 @@ def write_level(path: Path, level: int, arrays: dict[str, np.ndarray]) -> None:
 
 
 def write_final(path: Path, values: dict[str, np.ndarray]) -> None:
-    """Write the final values; ``model_evaluations`` (the completion marker) last."""
+    """Write the final values; ``model_evaluations`` (the completion marker) last.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A rare-event store.
+    values : dict of str to ndarray
+        Store variable name -> value (cast to the stored dtype); must include
+        ``model_evaluations``.
+    """
     for name, v in values.items():
         if name != "model_evaluations":
             a = _arr(path, name, "r+")
@@ -260,7 +373,20 @@ def rare_info(path: str | Path) -> dict[str, Any]:
 
 
 def format_rare_info(info: dict[str, Any]) -> str:
-    """The text of ``pipeline info`` for a rare-event store."""
+    """The text of ``pipeline info`` for a rare-event store.
+
+    Parameters
+    ----------
+    info : dict[str, Any]
+        :func:`rare_info` of the store, with ``running_pid`` (None unless a run holds the
+        store's lock) added.
+
+    Returns
+    -------
+    str
+        Multi-line text: store, study, event, progress by level and, when complete, the
+        estimate.
+    """
     state = "complete" if info["complete"] else "incomplete (run the study again to resume)"
     if info.get("running_pid") is not None:
         state = f"being written by 'pipeline run' (pid {info['running_pid']})"

@@ -54,6 +54,7 @@ __all__ = [
 
 
 def array_of(group: zarr.Group, name: str) -> zarr.Array:
+    """The array ``name`` of ``group``; KeyError if there is none or it is a group."""
     node = group[name]
     if not isinstance(node, zarr.Array):
         raise KeyError(f"{name} is not an array")
@@ -61,6 +62,7 @@ def array_of(group: zarr.Group, name: str) -> zarr.Array:
 
 
 def group_of(group: zarr.Group, name: str) -> zarr.Group:
+    """The subgroup ``name`` of ``group``; KeyError if there is none or it is an array."""
     node = group[name]
     if not isinstance(node, zarr.Group):
         raise KeyError(f"{name} is not a group")
