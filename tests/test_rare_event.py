@@ -16,7 +16,7 @@ from pipeline.report import build_report
 from pipeline.study import resolve_study, run_study
 from pipeline.study.config import StudyError
 from pipeline.study.errors import StoreError
-from pipeline.study.kernel import SEARCH_NAME
+from pipeline.study.kernel import SEARCH_NAME, search_mismatch
 from pipeline.study.rare_store import check_same_study, rare_info
 
 
@@ -149,4 +149,6 @@ def test_rare_store_records_its_search(tmp_path: Path, rare_study: dict[str, Any
     root.attrs["critical_speed_search"] = "another search"
     with pytest.raises(StoreError, match="another search"):
         check_same_study(path, rs)
+    assert search_mismatch(None, 16) is None  # a store from before the attr: the dense search
+    assert "another search" in str(search_mismatch("another search", 16))
 

@@ -65,8 +65,7 @@ def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
     batch = TrainBatch.from_parameters(params)
     model = model_of(params)
     if isinstance(params, TrainParameters) and method != "dense":
-        n_dof = params.n_cars + 1 if params.rigid_joints else 2 * params.n_cars
-        if method == "banded" or n_dof > DENSE_MAX_DOF:
+        if method == "banded" or model.n_dof(params) > DENSE_MAX_DOF:
             got = _banded_shapes(batch, u, n_modes)
             if got is not None:
                 shapes, freq = got

@@ -63,7 +63,7 @@ from pipeline.dynamics.banded_eig import BandedQuadratic, Pair
 from pipeline.dynamics.banded_modal import sylvester_count
 from pipeline.dynamics.hidden import Crossing, Known, scan_window
 from pipeline.dynamics.modal import symmetric_modes
-from pipeline.dynamics.search import SearchResult, search_parts
+from pipeline.dynamics.search import SearchResult, as_arrays, search_parts
 from pipeline.dynamics.tracking import state_eig
 from pipeline.dynamics.windows import (
     DEFAULT_WINDOWS,
@@ -107,6 +107,11 @@ class LongResult:
     residual: float = math.nan
     method: str = "windows"
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def n_solves(self) -> int:
+        """The window solves, under the name the dense search's results use."""
+        return self.window_solves
 
 
 def _dof_car(joints: bool, n_dof: int) -> np.ndarray:
@@ -411,12 +416,7 @@ def long_as_arrays(results: list[LongResult]) -> dict[str, np.ndarray]:
         Arrays over the batch.
     """
     return {
-        "u": np.array([r.u for r in results], dtype=float),
-        "kind": np.array([r.kind for r in results], dtype=np.int8),
-        "mode": np.array([r.mode for r in results], dtype=np.int64),
-        "frequency": np.array([r.frequency for r in results], dtype=float),
-        "n_solves": np.array([r.window_solves for r in results], dtype=np.int64),
-        "flag": np.array([r.flag for r in results], dtype=np.int8),
+        **as_arrays(results),  # type: ignore[arg-type]  # (LongResult has the same fields)
         "n_windows": np.array([r.n_windows for r in results], dtype=np.int64),
         "window_shift": np.array([r.window_shift for r in results], dtype=float),
         "dense_fallback": np.array([r.method == "dense" for r in results], dtype=bool),

@@ -344,6 +344,26 @@ def n_cars(ds: xr.Dataset) -> int | xr.DataArray | None:
     return int(ds.sizes["car"]) if "car" in ds.sizes else None
 
 
+def point_n_cars(d: xr.Dataset) -> int:
+    """The number of cars of one grid point's data (:func:`n_cars` at a point: in a
+    ``model.n_cars`` sweep the point's own N, not the padded car dim).
+
+    Parameters
+    ----------
+    d : xarray.Dataset
+        A store's Dataset at one grid point (:func:`~pipeline.results.at_point`).
+
+    Returns
+    -------
+    int
+        N.
+    """
+    n = n_cars(d)
+    if n is None:
+        raise ValueError("point_n_cars: the dataset has no car dim")
+    return int(n.values) if isinstance(n, xr.DataArray) else n
+
+
 def length_coord(ds: xr.Dataset) -> str | None:
     """The sweep coordinate that sets ``model.n_cars`` (its ``study_path``), None without.
 
@@ -366,5 +386,5 @@ def length_coord(ds: xr.Dataset) -> str | None:
 
 
 __all__ = ["completed", "completion", "kmh_per_u", "length_coord", "max_realizations", "measure",
-           "n_cars", "speed_valid", "store_scales", "study_attrs", "sweep_dims",
+           "n_cars", "point_n_cars", "speed_valid", "store_scales", "study_attrs", "sweep_dims",
            "used_realizations"]

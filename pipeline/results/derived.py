@@ -26,7 +26,7 @@ from pipeline.localization.chain import infinite_chain_gamma
 from pipeline.model import Parameters
 from pipeline.model.distributions import DISTRIBUTIONS, Distribution, parse_distribution
 from pipeline.results.convergence import convergence
-from pipeline.results.dataset import completed, kmh_per_u, length_coord, study_attrs
+from pipeline.results.dataset import completed, kmh_per_u, point_n_cars, study_attrs
 from pipeline.results.points import at_point, completed_realizations, default_point
 from pipeline.results.store import ordered_parameters, realization_parameters, store_model
 from pipeline.results.words import disorder_words, set_path
@@ -156,8 +156,7 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
                     sel = sel.isel(realization=reals)
                 data[name] = (sel.dims, sel.values, dict(d[name].attrs))
         how = "at u = 0 (as stored)"
-    length = length_coord(d)  # a model.n_cars sweep: the point's own N (car dim padded)
-    cars = int(d[length]) if length is not None else int(d.sizes["car"])
+    cars = point_n_cars(d)  # a model.n_cars sweep: the point's own N (car dim padded)
     ordered, shapes = ordered[:, :cars], shapes[:, :, :cars]
     data["ordered_shape"] = (("mode", "car", "end"), ordered, {
         "units": "1", "long_name": f"ordered train: car-end displacements of the mode {how}"})
@@ -342,8 +341,7 @@ def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
         raise DataUnavailable("no completed realization")
     w = d["frequency"].values[done]
     g = d["localization_factor"].values[done]
-    length = length_coord(d)  # a model.n_cars sweep: the point's own N (car dim padded)
-    cars = int(d[length]) if length is not None else int(d.sizes["car"])
+    cars = point_n_cars(d)  # a model.n_cars sweep: the point's own N (car dim padded)
     train = xr.Dataset(
         {"frequency": (("realization", "mode"), w, dict(d["frequency"].attrs)),
          "localization_factor": (("realization", "mode"), g,

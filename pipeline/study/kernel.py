@@ -67,6 +67,30 @@ def search_name(n_cars: int) -> str:
     return SEARCH_NAME if n_cars <= DENSE_MAX_CARS else LONG_SEARCH_NAME
 
 
+def search_mismatch(stored: object, n_cars: int) -> str | None:
+    """Why a store's critical speeds cannot be resumed with this pipeline's search, or None.
+
+    Parameters
+    ----------
+    stored : object
+        The store's root attr ``critical_speed_search`` (None: absent, written before the
+        attr existed, i.e. :data:`SEARCH_NAME`).
+    n_cars : int
+        The study's longest train.
+
+    Returns
+    -------
+    str or None
+        The reason (for a StoreError after the store's path), None if the searches agree.
+    """
+    search = search_name(n_cars)
+    have = SEARCH_NAME if stored is None else stored
+    if have == search:
+        return None
+    return (f"its critical speeds come from {have}, this pipeline now uses {search}; results "
+            "would mix algorithms, use --overwrite")
+
+
 def is_long(base: Parameters) -> bool:
     """Whether a train is solved by the O(N) paths: modes by banded shift-invert Lanczos
     (above :data:`~pipeline.dynamics.banded_modal.DENSE_MAX_DOF` solver DOFs) and the critical
@@ -417,4 +441,4 @@ def run_task(task: BlockTask | PointTask) -> Arrays:
 
 __all__ = ["LONG_SEARCH_NAME", "SEARCH_NAME", "TIMING_KEYS", "BlockTask", "Matrices", "PointTask",
            "branch_labels", "compute_block", "compute_point", "is_long", "run_task",
-           "search_name"]
+           "search_mismatch", "search_name"]

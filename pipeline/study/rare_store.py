@@ -23,7 +23,7 @@ import zarr
 
 import pipeline
 from pipeline.study.errors import StoreError
-from pipeline.study.kernel import SEARCH_NAME, search_name
+from pipeline.study.kernel import search_mismatch, search_name
 from pipeline.study.resolve import ResolvedStudy, canonical_json
 from pipeline.study.schema import (
     RARE_COORD_ATTRS,
@@ -192,11 +192,9 @@ def check_same_study(path: Path, rs: ResolvedStudy) -> dict[str, Any]:
         raise StoreError(f"{path}: holds another study ({attrs.get('study_name')}, hash "
                          f"{str(attrs.get('study_hash'))[:12]}); give another --store or "
                          "--overwrite")
-    search = search_name(rs.n_cars)
-    if attrs.get("critical_speed_search", SEARCH_NAME) != search:
-        raise StoreError(f"{path}: its critical speeds come from "
-                         f"{attrs.get('critical_speed_search')}, this pipeline now uses "
-                         f"{search}; results would mix algorithms, use --overwrite")
+    why = search_mismatch(attrs.get("critical_speed_search"), rs.n_cars)
+    if why:
+        raise StoreError(f"{path}: {why}")
     return attrs
 
 

@@ -24,7 +24,7 @@ from pipeline._version import __version__
 from pipeline.codes import SolverFlag
 from pipeline.study.errors import StoreError
 from pipeline.study.integrity import Damage, read_entries, scan
-from pipeline.study.kernel import SEARCH_NAME, search_name
+from pipeline.study.kernel import search_mismatch
 from pipeline.study.replace import pending_swap
 from pipeline.study.resolve import ResolvedStudy
 from pipeline.study.schema import SCHEMA_VERSION
@@ -297,12 +297,9 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
             f"{p}: was written with block_size {state.block_size}, this run uses "
             f"{rs.block_size}; resume with --block-size {state.block_size} (or run.block_size "
             f"= {state.block_size}), or use --overwrite")
-    search = search_name(rs.n_cars)
-    if rs.study.analyses.critical_speed is not None and a.get(
-            "critical_speed_search", SEARCH_NAME) != search:
-        raise StoreError(f"{p}: its critical speeds come from {a.get('critical_speed_search')}, "
-                         f"this pipeline now uses {search}; results would mix "
-                         "algorithms, use --overwrite")
+    why = search_mismatch(a.get("critical_speed_search"), rs.n_cars)
+    if rs.study.analyses.critical_speed is not None and why:
+        raise StoreError(f"{p}: {why}")
     if bool(a.get("localization_measures")) != bool(measures):
         have = "with" if a.get("localization_measures") else "without"
         raise StoreError(f"{p}: was started {have} localization measures, this run "

@@ -16,6 +16,7 @@ from pipeline import results
 from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
 from pipeline.report._common import ORDERED_COLOR, FigureUnavailable, axes_list, mode_color, need
 from pipeline.report.registry import FigureContext, ReportFigure, store_data
+from pipeline.results.dataset import point_n_cars
 
 
 def _measure_frame(d: xr.Dataset, modes: Sequence[int], max_points: int = 400) -> pd.DataFrame:
@@ -64,8 +65,7 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     if df.empty:
         raise FigureUnavailable("no completed realization")
     axs = axes_list(ax, 3, ncols=3, figsize=(12.0, 3.6))
-    length = results.length_coord(d)  # a model.n_cars sweep: the point's own N
-    n_cars = int(d[length]) if length is not None else d.sizes["car"]
+    n_cars = point_n_cars(d)  # a model.n_cars sweep: the point's own N
     spec = {
         "localization_factor": ("γ (per car)", STRONG_GAMMA_N / n_cars,
                                 f"γN = {STRONG_GAMMA_N:g}: strong", "ordered_localization_factor"),
