@@ -144,6 +144,8 @@ def test_length_sweep_derived_data(tmp_path: Path, sweep: Sweep) -> None:
             gamma = float(ds["localization_factor"].sel(n_cars=length, mode=mode,
                                                         realization=r))
             assert float(sides["shape_gamma_n"][i]) == pytest.approx(gamma * length)
+            assert int(sides["shape_n_cars"][i]) == length  # the figure draws its own cars
+            assert np.isfinite(sides["ordered_shape"][i][:length]).all()
     assert list(d["n_cars"].values) == LENGTHS
     assert d["gamma_n_mean"].shape == (2, 4)
     assert np.all((d["strong_fraction"] >= 0) & (d["strong_fraction"] <= 1))

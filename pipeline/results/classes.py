@@ -10,7 +10,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline.codes import LocalizationClass
-from pipeline.results.dataset import completed, length_coord
+from pipeline.results.dataset import completed, point_n_cars
 from pipeline.results.derived import DataUnavailable
 from pipeline.results.points import at_point, default_point, point_dims
 from pipeline.results.store import store_model
@@ -50,9 +50,11 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
     xarray.Dataset
         ``probability`` (side, mode, localization_class) and ``probability_ci`` (..., bound);
         ``shape`` (side, car, end), ``ordered_shape`` (side, car, end); ``shape_gamma_n``,
-        ``shape_pr``, ``shape_class``, ``shape_realization`` (side). Coordinate ``side``
-        holds labels ("k_eta = 0.3"), ``side_value`` the dim's values. attrs ``dim``,
-        ``shape_mode``, ``n_cars``, ``site``, ``rest`` (the other dims, in words).
+        ``shape_pr``, ``shape_class``, ``shape_realization``, ``shape_n_cars`` (side: the
+        side's own N; in a ``model.n_cars`` sweep the shapes are padded with NaN past it).
+        Coordinate ``side`` holds labels ("k_eta = 0.3"), ``side_value`` the dim's values.
+        attrs ``dim``, ``shape_mode``, ``n_cars`` (the car dim), ``site``, ``rest`` (the other
+        dims, in words).
 
     Raises
     ------
@@ -88,9 +90,8 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
     score = both.max(axis=(0, 1))
     # the lowest mode within 0.1 of the best: low modes have shapes that read at a glance
     shape_mode = int(modes[int(np.flatnonzero(score >= score.max() - 0.1)[0])])
-    n_cars = int(d.sizes["car"])
-    length = length_coord(d)  # a model.n_cars sweep: the car dim is the longest train's
-    shapes, ordered, g_n, prs, cls_, reals = [], [], [], [], [], []
+    n_cars = int(d.sizes["car"])  # a model.n_cars sweep: the longest train's
+    shapes, ordered, g_n, prs, cls_, reals, own = [], [], [], [], [], [], []
     for v in values:
         dv_all = d.sel({dim: v})
         done = completed(dv_all).values
@@ -104,7 +105,8 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
         shapes.append(np.asarray(dv["mode_shape"].isel(realization=r).values))
         ordered.append(np.asarray(dv["ordered_mode_shape"].values) if "ordered_mode_shape" in dv
                        else np.full((n_cars, 2), np.nan))
-        cars = n_cars if length is None else int(dv_all[length])  # the side's own N
+        cars = point_n_cars(dv_all)  # the side's own N
+        own.append(cars)
         g_n.append(float(dv["localization_factor"].values[r]) * cars)
         prs.append(float(dv["participation_ratio"].values[r]))
         cls_.append(LocalizationClass(usual).label)
@@ -118,7 +120,8 @@ def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
          "shape": (("side", "car", "end"), np.stack(shapes)),
          "ordered_shape": (("side", "car", "end"), np.stack(ordered)),
          "shape_gamma_n": ("side", g_n), "shape_pr": ("side", prs),
-         "shape_class": ("side", cls_), "shape_realization": ("side", reals)},
+         "shape_class": ("side", cls_), "shape_realization": ("side", reals),
+         "shape_n_cars": ("side", own)},
         coords={"side": side, "side_value": ("side", values), "mode": modes,
                 "localization_class": labels, "bound": ["lower", "upper"]},
         attrs={"dim": dim, "shape_mode": shape_mode, "n_cars": n_cars,

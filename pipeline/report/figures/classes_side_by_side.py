@@ -79,16 +79,18 @@ def fig_classes_side_by_side(data: xr.Dataset, ax: Sequence[Axes] | None = None
             a.set_ylabel("probability of the class")
         a.axvline(m_shape, color="0.2", linewidth=0.8, linestyle=":")
         b = bottom[i]
+        n = (int(data["shape_n_cars"].values[i]) if "shape_n_cars" in data
+             else int(data.attrs["n_cars"]))  # the side's own cars (a length sweep pads)
+        shape = data["shape"].isel(side=i).values[:n]
         shapes[side] = draw_train_shape(
-            b, data["shape"].isel(side=i).values / np.nanmax(np.abs(
-                data["shape"].isel(side=i).values)), color=mode_color(m_shape), filled=True,
+            b, shape / np.nanmax(np.abs(shape)), color=mode_color(m_shape), filled=True,
             label=f"realization {int(data['shape_realization'].values[i])}")
-        ordered = data["ordered_shape"].isel(side=i).values
+        ordered = data["ordered_shape"].isel(side=i).values[:n]
         if np.isfinite(ordered).all() and np.abs(ordered).max() > 0:
             draw_train_shape(b, ordered / np.abs(ordered).max(), color=ORDERED_COLOR,
                              filled=False, linestyle="--", label="ordered train")
         b.axhline(0.0, color="0.6", linewidth=0.6, zorder=1)
-        b.set_xlim(0, int(data.attrs["n_cars"]))
+        b.set_xlim(0, n)
         b.set_ylim(-1.1, 1.45)  # the band above 1 holds the legend
         b.set_yticks(np.linspace(-1, 1, 5))
         b.set_xlabel(f"{data.attrs['site']} position")
