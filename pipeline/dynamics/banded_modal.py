@@ -152,7 +152,7 @@ def _band_norm1(ab: FloatArray) -> float:
     return float(np.abs(ab).sum(axis=0).max())
 
 
-def _lanczos(parts: BandedParts, b: int, k: int, sigma: float, ncv: int | None
+def _lanczos(sK: FloatArray, sM: FloatArray, k: int, sigma: float, ncv: int | None
              ) -> tuple[FloatArray, FloatArray]:
     """The k eigenpairs nearest sigma (< w_1^2) by shift-invert Lanczos, ascending.
 
@@ -161,13 +161,13 @@ def _lanczos(parts: BandedParts, b: int, k: int, sigma: float, ncv: int | None
     mode (one operator call per Lanczos step: two banded triangular solves and a banded M
     product) rather than the generalized shift-invert mode (which adds M products and
     reverse-communication calls per step; half the cost at LEB N = 1024, bench_long).
+    ``sK``, ``sM``: lower symmetric band storage (p + 1, n) of K0 and M (the caller's, which
+    also placed sigma).
     """
-    p = parts.p
-    sK, sM = symmetric_lower(parts.K0[b], p), symmetric_lower(parts.M[b], p)
+    p, n = sK.shape[0] - 1, sK.shape[1]
     c, info = lapack.dpbtrf(sK - sigma * sM, lower=1)
     if info != 0:
         raise np.linalg.LinAlgError("K0 - sigma M not positive definite")
-    n = parts.n
 
     def apply(v: FloatArray) -> FloatArray:
         x = blas.dtbsv(p, c, np.asarray(v, dtype=float).reshape(n), lower=1, trans=1)
@@ -237,7 +237,7 @@ def banded_modes(parts: BandedParts, n_modes: int) -> tuple[FloatArray, FloatArr
         ok = False
         for ncv in (None, min(n, 4 * (k + 1) + 20)):
             try:
-                lam, X = _lanczos(parts, b, k + 1, sigma, ncv)
+                lam, X = _lanczos(sK, sM, k + 1, sigma, ncv)
             except (sla.ArpackNoConvergence, np.linalg.LinAlgError):
                 continue
             X = X / np.sqrt(np.einsum("ik,ik->k", X, _mv(parts, "M", b, X)))
