@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
@@ -289,6 +290,18 @@ def _cmd_regime_map(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _drop_echoes_of_a_full_disk(record: logging.LogRecord) -> bool:
+    """Logging filter: drop asyncio's "Task exception was never retrieved" for a full disk.
+
+    zarr writes a store's chunks as concurrent tasks; when the disk fills, the first failure
+    is reported as one line and the sibling tasks' identical errors are never awaited, so
+    asyncio would print each with its traceback at garbage collection.
+    """
+    from pipeline.study.replace import disk_full
+
+    return not (record.exc_info and disk_full(record.exc_info[1]))
+
+
 _COMMANDS = {"run": _cmd_run, "info": _cmd_info, "validate": _cmd_validate,
              "report": _cmd_report, "verify": _cmd_verify, "table2": _cmd_table2,
              "regime-map": _cmd_regime_map}
@@ -310,6 +323,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         ``argparse`` itself exits with status 2 on bad arguments.
     """
     args = build_parser().parse_args(argv)
+    asyncio_log = logging.getLogger("asyncio")
+    if _drop_echoes_of_a_full_disk not in asyncio_log.filters:
+        asyncio_log.addFilter(_drop_echoes_of_a_full_disk)
     from pipeline.model.parameters import ParameterError
     from pipeline.study.config import StudyError
     from pipeline.study.errors import RunError, StoreError, UsageError

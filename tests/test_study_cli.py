@@ -135,3 +135,30 @@ def test_info_tells_a_running_store(tmp_path: Path, capsys: pytest.CaptureFixtur
         assert "being written by 'pipeline run' (pid " in capsys.readouterr().out
     assert main(["info", str(store)]) == 0
     assert ": complete" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("error", "printed"), [
+    (OSError(28, "No space left on device"), False),  # ENOSPC: already reported in one line
+    (OSError(5, "Input/output error"), True),
+    (ValueError("a bug"), True),
+])
+def test_unawaited_disk_full_tasks_stay_silent(tmp_path: Path, caplog: pytest.LogCaptureFixture,
+                                               error: Exception, printed: bool) -> None:
+    """zarr's sibling chunk writes that also hit the full disk are never awaited; asyncio
+    would log each with a traceback after the one-line error (a flaky CI failure)."""
+    import asyncio
+    import gc
+
+    assert main(["info", str(tmp_path / "absent.zarr")]) == 2  # installs the filter
+
+    async def write() -> None:
+        raise error
+
+    loop = asyncio.new_event_loop()
+    task = loop.create_task(write())
+    loop.run_until_complete(asyncio.sleep(0))
+    del task
+    gc.collect()
+    loop.close()
+    logged = [r for r in caplog.records if "never retrieved" in r.getMessage()]
+    assert bool(logged) == printed, logged

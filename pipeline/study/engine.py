@@ -9,7 +9,6 @@ lacks. ``workers=0`` runs the same tasks in this process without Dask (for debug
 
 from __future__ import annotations
 
-import errno
 import math
 import sys
 import time
@@ -26,9 +25,7 @@ from pipeline.study.faults import checkpoint
 from pipeline.study.kernel import BlockTask, PointTask
 from pipeline.study.lock import lock_holder, resolve_store, store_lock
 from pipeline.study.prepare import check_writable, prepare_store
-from pipeline.study.replace import (
-    recover,
-)
+from pipeline.study.replace import disk_full, recover
 from pipeline.study.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.scheduler import check_workers, dask_client, results_dask, results_local
 from pipeline.study.stopping import (
@@ -245,10 +242,9 @@ def _run_locked(rs: ResolvedStudy, path: Path, given: Path, t0: float, *, worker
                     consumer.consume(results_dask(rs, tasks, client, 2 * n_workers, skip))
         computed_blocks, computed_real = consumer.blocks, consumer.realizations
     except OSError as exc:  # disk full, store removed under us: the ledger stays consistent
-        full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
-        raise RunError(f"{path}: {exc.strerror or exc} while writing the store"
-                       f"{' (the disk is full)' if full else ''}; completed blocks are kept, "
-                       "fix it and run again to resume") from None
+        full = " (the disk is full)" if disk_full(exc) else ""
+        raise RunError(f"{path}: {exc.strerror or exc} while writing the store{full}; "
+                       "completed blocks are kept, fix it and run again to resume") from None
     finally:
         bar.close()
     used = writer.stopped_at()

@@ -136,8 +136,9 @@ def delete_tree(path: Path) -> None:
     path.rmdir()
 
 
-def _no_space(exc: OSError) -> bool:
-    return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+def disk_full(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is the file system's "no space left" or "quota exceeded" error."""
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
 
 
 def _build(store: Path, write: Callable[[Path], None]) -> Path:
@@ -151,7 +152,7 @@ def _build(store: Path, write: Callable[[Path], None]) -> Path:
         _fsync_dir(tmp)
     except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
-        if isinstance(exc, OSError) and _no_space(exc):
+        if disk_full(exc):
             raise StoreError(f"{store}: no space left on the device while creating the store; "
                              "nothing was written, free some space and run again") from None
         raise
@@ -280,5 +281,5 @@ def recover(store: Path) -> list[str]:
     return done
 
 
-__all__ = ["check_space", "create_store", "delete_tree", "format_bytes", "free_bytes",
-           "leftovers", "pending_swap", "recover", "replace_store", "tree_bytes"]
+__all__ = ["check_space", "create_store", "delete_tree", "disk_full", "format_bytes",
+           "free_bytes", "leftovers", "pending_swap", "recover", "replace_store", "tree_bytes"]
