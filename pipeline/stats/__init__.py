@@ -31,7 +31,8 @@ from pipeline.stats.statistics import (
     statistic_kind,
 )
 from pipeline.stats.subset import SubsetSampler
-from pipeline.stats.subset_run import subset_simulation
+from pipeline.stats.importance import ImportanceResult
+from pipeline.stats.subset_run import subset_importance, subset_simulation
 from pipeline.stats.subset_stats import ARRAY_KEYS as SUBSET_ARRAY_KEYS
 from pipeline.stats.subset_stats import (
     SubsetError,
@@ -48,6 +49,7 @@ __all__ = [
     "SUBSET_ARRAY_KEYS",
     "DesignPointSearch",
     "FormResult",
+    "ImportanceResult",
     "RunningEstimate",
     "Statistic",
     "StatisticError",
@@ -68,6 +70,7 @@ __all__ = [
     "statistic",
     "statistic_kind",
     "subset_estimate",
+    "subset_importance",
     "subset_simulation",
     "t_halfwidth",
     "wilson_interval",
