@@ -94,10 +94,11 @@ def wilson(k: int, n: int, conf: float = 0.95) -> tuple[float, float]:
 
 
 def subset_run(seed: int, below: float, n: int, p0: float, workers: int,
-               tmp: Path) -> dict[str, float]:
+               tmp: Path, importance: int = 0) -> dict[str, float]:
     data = {"name": f"bench_rare_{seed}", "seed": seed, **MODEL,
             "rare_event": {"below": below, "p0": p0, "samples_per_level": n,
-                           "max_levels": 8}, "run": {"block_size": 50}}
+                           "max_levels": 8, "importance_samples": importance},
+            "run": {"block_size": 50}}
     store = tmp / f"rare_{seed}.zarr"
     t0 = time.perf_counter()
     run_study(resolve_study(data), store, workers=workers, progress=False)
@@ -107,7 +108,8 @@ def subset_run(seed: int, below: float, n: int, p0: float, workers: int,
                 "cov": float(ds.event_cov), "cov_int": float(ds.event_cov_interval),
                 "evals": float(ds.model_evaluations), "seconds": time.perf_counter() - t0,
                 "converged": float(ds.event_converged),
-                "gamma": float(np.nanmean(ds.level_gamma.values[1:]))}
+                "gamma": float(np.nanmean(ds.level_gamma.values[1:])),
+                "used": float(ds.importance_used) if "importance_used" in ds else 0.0}
 
 
 def main() -> None:
@@ -119,6 +121,9 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=1000, help="samples per level (1000)")
     ap.add_argument("--p0", type=float, default=0.1, help="p0 (0.1)")
     ap.add_argument("--workers", type=int, default=2, help="Dask workers (default 2)")
+    ap.add_argument("--first", type=int, default=1, help="first seed (default 1)")
+    ap.add_argument("--importance", type=int, default=0,
+                    help="rare_event.importance_samples (default 0: subset simulation only)")
     args = ap.parse_args()
     k, n = plain_counts(args.plain, args.below)
     p_mc = k / n
@@ -126,24 +131,29 @@ def main() -> None:
     cov_mc = math.sqrt((1 - p_mc) / (n * p_mc)) if k else math.inf
     print(f"event u_cr < {args.below}; plain Monte Carlo: {k} / {n} = {p_mc:.4g} "
           f"[{lo_mc:.3g}, {hi_mc:.3g}] (Wilson 95 %), CoV {cov_mc:.3f}, {n} evaluations\n")
-    print(f"subset simulation, N = {args.samples}, p0 = {args.p0}, acs proposal:\n")
-    print("| seed | P | 95 % interval | overlaps plain | Au-Beck CoV | interval CoV "
-          "| mean gamma | evaluations | s |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    stage = (f", then {args.importance} importance samples (rare_event.importance_samples)"
+             if args.importance else "")
+    print(f"subset simulation, N = {args.samples}, p0 = {args.p0}, acs proposal{stage}:\n")
+    print("| seed | P | 95 % interval | overlaps plain | event_cov | interval CoV "
+          "| mean gamma | evaluations | importance used | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for s in range(1, args.seeds + 1):
-            r = subset_run(s, args.below, args.samples, args.p0, args.workers, Path(tmp))
+        for s in range(args.first, args.first + args.seeds):
+            r = subset_run(s, args.below, args.samples, args.p0, args.workers, Path(tmp),
+                           args.importance)
             rows.append(r)
             ok = r["lo"] <= hi_mc and lo_mc <= r["hi"]
             print(f"| {s} | {r['p']:.4g} | [{r['lo']:.3g}, {r['hi']:.3g}] | "
                   f"{'yes' if ok else 'NO'} | {r['cov']:.3f} | {r['cov_int']:.3f} | "
-                  f"{r['gamma']:.2f} | {r['evals']:.0f} | {r['seconds']:.0f} |", flush=True)
+                  f"{r['gamma']:.2f} | {r['evals']:.0f} | {'yes' if r['used'] else 'no'} | "
+                  f"{r['seconds']:.0f} |", flush=True)
     p = np.array([r["p"] for r in rows])
     ev = float(np.mean([r["evals"] for r in rows]))
     emp = float(p.std(ddof=1) / p.mean()) if p.size > 1 else math.nan
     covs = {"empirical over seeds": emp,
-            "mean Au-Beck": float(np.mean([r["cov"] for r in rows])),
+            "mean event_cov (Au-Beck, or the importance stage's)":
+                float(np.mean([r["cov"] for r in rows])),
             "mean interval": float(np.mean([r["cov_int"] for r in rows]))}
     ref = p_mc if k else float(p.mean())
     print(f"\nmean subset estimate {p.mean():.4g} (se {p.std(ddof=1) / math.sqrt(p.size):.2g}"

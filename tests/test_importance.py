@@ -1,7 +1,7 @@
 """Importance sampling after subset simulation (pipeline.stats.importance): unbiased and
 covering on limit states of known probability, refusing itself where its surrogate fails,
-deterministic, with bounded weights. The train's benchmark is benchmarks/bench_rare_train.py
-(``--importance``)."""
+deterministic, with bounded weights. Repetitions over 20 seeds, 1e-6 and the train:
+benchmarks/bench_importance.py."""
 
 from __future__ import annotations
 
@@ -35,12 +35,11 @@ def _orthant(p: float, k: int = 6):
     ("linear d=16", _linear(16, BETA3), 16, 1e-3),
     ("linear d=32", _linear(32, BETA3), 32, 1e-3),
     ("orthant d=16", _orthant(1e-3), 16, 1e-3),
-    ("linear d=32, 1e-6", _linear(32, float(-st.norm.ppf(1e-6))), 32, 1e-6),
 ])
 def test_unbiased_and_covering_with_fewer_evaluations(name: str, fn, dim: int,
                                                       truth: float) -> None:
     est, cov, covered, evals = [], [], 0, []
-    for seed in range(8):
+    for seed in range(6):
         r, imp = subset_importance(fn, dim, 0.0, seed=seed)
         assert imp is not None and imp.usable, name
         assert imp.outside == 0 and np.all(imp.weights <= 1 / ALPHA + 1e-12)
@@ -50,7 +49,7 @@ def test_unbiased_and_covering_with_fewer_evaluations(name: str, fn, dim: int,
         evals.append(r.evaluations + 1000)
     est_a = np.array(est)
     assert abs(est_a.mean() / truth - 1) < 0.15, (name, est_a / truth)
-    assert covered >= 7, (name, covered)
+    assert covered >= 5, (name, covered)
     emp = est_a.std(ddof=1) / est_a.mean()
     assert emp < 0.2 and 0.5 < np.mean(cov) / emp < 2.0, (name, emp, np.mean(cov))
     # plain Monte Carlo would need (1 - P) / (P cov^2) evaluations for this CoV

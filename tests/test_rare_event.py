@@ -18,6 +18,7 @@ from pipeline.study.config import StudyError
 from pipeline.study.errors import StoreError
 from pipeline.study.kernel import SEARCH_NAME, search_mismatch
 from pipeline.study.rare_store import check_same_study, rare_info
+from pipeline.study.rare_verify import verify_rare
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +66,8 @@ def _load(path: Path) -> xr.Dataset:
     ({"target_cov": 0.0}, "rare_event.target_cov"),
     ({"proposal": "gibbs"}, "rare_event.proposal"),
     ({"seeds": 3}, "rare_event.seeds"),
+    ({"importance_samples": 50}, "importance_samples"),
+    ({"importance_samples": -1}, "rare_event.importance_samples"),
 ])
 def test_bad_rare_event_tables_name_the_key(changes: dict[str, Any], key: str,
                                             rare: Callable[..., dict[str, Any]]) -> None:
@@ -152,3 +155,62 @@ def test_rare_store_records_its_search(tmp_path: Path, rare_study: dict[str, Any
     assert search_mismatch(None, 16) is None  # a store from before the attr: the dense search
     assert "another search" in str(search_mismatch("another search", 16))
 
+
+
+@pytest.mark.slow
+def test_importance_stage_through_the_engine_kill_and_resume(
+        tmp_path: Path, rare_study: dict[str, Any], rare: Callable[..., dict[str, Any]],
+        write_study: Callable[..., Path], subprocess_env: dict[str, str],
+        pipeline_cmd: Callable[..., list[str]]) -> None:
+    """importance_samples: the stage runs after the same levels, its estimate replaces the
+    subset one when usable, a kill after it (before the final values) resumes to the
+    identical store, and the stage's key leaves stores without it (and their hash) alone."""
+    plain_ref = tmp_path / "subset.zarr"
+    subset_only = rare(samples_per_level=100)
+    run_study(resolve_study(subset_only), plain_ref, workers=0, progress=False)
+    s = _load(plain_ref)
+    assert not [v for v in s.data_vars if str(v).startswith(("importance_", "subset_"))]
+    assert "importance_samples" not in s.attrs
+    with_is = rare(samples_per_level=100, importance_samples=200)
+    assert resolve_study(with_is).study_hash != resolve_study(subset_only).study_hash
+    ref = tmp_path / "ref.zarr"
+    summary = run_study(resolve_study(with_is), ref, workers=0, progress=False)
+    a = _load(ref)
+    assert a.sizes["importance_sample"] == 200 and a.attrs["importance_samples"] == 200
+    for name in s.data_vars:  # the levels are those of the study without the stage
+        if str(name).startswith(("level_", "sample_")):
+            assert np.array_equal(a[name].values, s[name].values, equal_nan=True), name
+    assert float(a.subset_probability) == float(s.event_probability)
+    assert int(a.model_evaluations) == int(a.level_evaluations.sum()) + 200
+    assert int(a.importance_used) == 1 and int(a.importance_hits) >= 10
+    assert float(a.event_probability) == float(a.importance_probability)
+    assert float(a.event_cov) == float(a.importance_cov) < float(s.event_cov_interval)
+    assert np.all(a.importance_weight.values <= 10.0 + 1e-12)
+    assert summary.probability == float(a.event_probability)
+    assert summary.evaluations == int(a.model_evaluations)
+    study_file = write_study(with_is)
+    killed = tmp_path / "killed.zarr"
+    cmd = pipeline_cmd("run", str(study_file), "--store", str(killed), "--workers", "0",
+                       "--no-progress", "--block-size", "3")
+    proc = subprocess.run(cmd, env={**subprocess_env, "PIPELINE_FAULT": "kill:rare:importance@1"},
+                          capture_output=True, timeout=600)
+    assert proc.returncode == -9, proc.stderr.decode()
+    assert not rare_info(killed)["complete"]
+    proc = subprocess.run(cmd, env=subprocess_env, capture_output=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr.decode()
+    b = _load(killed)
+    xr.testing.assert_identical(a, b)
+    out = subprocess.run(pipeline_cmd("info", str(killed)), env=subprocess_env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "importance  200 samples after the levels" in out.stdout
+    out = subprocess.run(pipeline_cmd("verify", str(killed), "--sample", "2"),
+                         env=subprocess_env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0 and "importance sample" in out.stdout, out.stdout + out.stderr
+    rep = build_report(killed, tmp_path / "report")
+    assert rep.ok and "The estimate is the importance stage's" in rep.html.read_text()
+    import zarr
+
+    w = zarr.open_array(str(killed / "importance_weight"), mode="r+")
+    w[0] = w[0] * 2
+    tampered = verify_rare(killed, sample=0)
+    assert not tampered.ok and any("importance_weight" in p for p in tampered.problems)

@@ -72,13 +72,17 @@ def build_rare_report(store_path: Path, out: Path) -> ReportResult:
     a = ds.attrs
     if done:
         p, (lo, hi) = float(ds.event_probability), ds.event_probability_ci.values
+        kind = ("importance stage" if "importance_used" in ds and int(ds.importance_used)
+                else "Au-Beck")
         conv = ("" if int(ds.event_converged) else " <b>Not converged</b> (max_levels): "
                 f"read the bound {float(ds.event_bound):.3g}.")
         est = (f"<p>P[u_cr &lt; {float(a['threshold']):g}] = <b>{p:.4g}</b> "
                f"[{float(lo):.3g}, {float(hi):.3g}] ({float(a['confidence']):.0%} interval), "
-               f"CoV {float(ds.event_cov):.3f} (Au-Beck), {float(ds.event_cov_interval):.3f} "
+               f"CoV {float(ds.event_cov):.3f} ({kind}), {float(ds.event_cov_interval):.3f} "
                f"(interval), from {int(ds.model_evaluations)} model evaluations; plain Monte "
                f"Carlo would need {float(ds.plain_mc_evaluations):.3g}.{conv}</p>")
+        if "importance_used" in ds:
+            est += _importance_paragraph(ds)
     else:
         est = f"<p><b>Incomplete</b>: {n} levels done; run the study again to resume.</p>"
     notes = "".join(f"<li>{html.escape(x)}</li>" for x in result.notes)
@@ -98,3 +102,19 @@ docs/rare_events.md.</footer></body></html>
 """, encoding="utf-8")
     ds.close()
     return result
+
+
+def _importance_paragraph(ds: xr.Dataset) -> str:
+    """What the importance stage did, and the subset estimate it replaced (or not)."""
+    n, hits = int(ds.sizes["importance_sample"]), int(ds.importance_hits)
+    lo, hi = (float(x) for x in ds.subset_probability_ci.values)
+    sub = (f"subset simulation alone: {float(ds.subset_probability):.4g} [{lo:.3g}, {hi:.3g}]"
+           f" (interval CoV {float(ds.subset_cov_interval):.3f})")
+    if int(ds.importance_used):
+        return (f"<p>The estimate is the importance stage's: {n} samples after the levels, "
+                f"90 % of them drawn where a quadratic surrogate of u_cr (fitted to every "
+                f"level's samples) is below the threshold, {hits} in the event, "
+                f"{int(ds.importance_outside)} of them outside the surrogate's event; "
+                f"{sub}.</p>")
+    return (f"<p>The importance stage ({n} samples) found only {hits} samples in the event and "
+            f"is not used: the estimate is the {sub}.</p>")

@@ -13,6 +13,7 @@ from pipeline.stats.form import (
     design_point_from_samples,
     form_design_point,
 )
+from pipeline.stats.importance import ImportanceResult
 from pipeline.stats.intervals import (
     CONFIDENCE,
     binom_ci,
@@ -31,7 +32,6 @@ from pipeline.stats.statistics import (
     statistic_kind,
 )
 from pipeline.stats.subset import SubsetSampler
-from pipeline.stats.importance import ImportanceResult
 from pipeline.stats.subset_run import subset_importance, subset_simulation
 from pipeline.stats.subset_stats import ARRAY_KEYS as SUBSET_ARRAY_KEYS
 from pipeline.stats.subset_stats import (

@@ -5,31 +5,35 @@ evaluations by 3-5 times only: three levels of correlated chains (13 times at mo
 uncorrelated chains, p0 = 0.1). Its samples, though, trace the response from the bulk down to
 the event. This stage fits a cheap surrogate to them and spends its evaluations where the
 surrogate says the event is (multifidelity importance sampling: Peherstorfer, Cui, Marzouk &
-Willcox 2016, Comput. Methods Appl. Mech. Engrg. 300, 490-509), with a defensive share drawn
-from the prior, so that the estimate is unbiased whatever the surrogate: a poor one only
-raises the variance, and every weight is at most 1 / alpha.
+Willcox 2016, Comput. Methods Appl. Mech. Engrg. 300, 490-509), with a defensive share from
+the prior, so that the estimate is unbiased whatever the surrogate: a poor one only raises the
+variance, and every weight is at most 1 / ALPHA.
 
 Method, with u = Phi(z) (uniform on [0, 1]^d, the disorder's own probability scale):
 
-1. Surrogate: a quadratic polynomial s(u) = c + b.u + u.A.u (A symmetric), fitted by weighted
-   least squares to every subset sample (responses y - b*, capped at ``cap``; weight
-   1 / (1 + max(y - b*, 0) / sd(y)), so the samples near the event count most).
-2. Surrogate event F~ = {s(u) < m}: m is the largest s over the subset samples in the event
-   (at least 0), plus the residual standard deviation of the fit over the lowest fifth of the responses;
-   every failing subset sample lies inside F~.
-3. Proposal: the mixture q = alpha phi + (1 - alpha) phi 1[F~] / P~, with fixed counts: the
-   first n_prior = round(alpha n) samples from the prior, the other n - n_prior from the prior
-   restricted to F~ (drawn by rejection on s, no model evaluation). P~ is the fraction of the
-   rejection draws inside F~ (at least ``SURROGATE_DRAWS`` of them).
-4. Estimate: P = mean(w 1[y < b*]) with w = 1 / (alpha + (1 - alpha) 1[F~] / P~), the
-   balance-heuristic weights of the two-component mixture; CoV = std(w 1[y < b*]) /
-   (sqrt(n) P), plus P~'s own relative variance (1 - P~) / (draws P~); lognormal interval.
+1. Surrogate: a quadratic polynomial s(u) = c + b.u + u.A.u (full with at least PER_TERM
+   samples per term, else with the squares only: 1 + 2d terms), fitted by weighted least
+   squares to every distinct subset sample (responses y - b*, capped at ``cap``; weight
+   1 / (1 + max(y - b*, 0) / sd(y)), so that the samples near the event count most).
+2. Surrogate event F~ = {s(u) < m}: m is the largest leave-one-out prediction over the subset
+   samples in the event (at least 0) plus the spread of the leave-one-out residuals over the
+   lowest fifth of the responses. Leave-one-out, because in-sample residuals of a flexible
+   fit are too small: with them the margin missed part of a linear event in d = 32 and the
+   estimate came out at 0.78 of the truth.
+3. Proposal: q = ALPHA phi + (1 - ALPHA) phi 1[F~] / P~ with fixed counts: the first
+   n_prior = round(ALPHA n) samples from the prior, the other n - n_prior from the prior
+   restricted to F~ (by rejection on s, no model evaluation). P~ is the fraction of the
+   rejection draws inside F~ (at least SURROGATE_DRAWS of them).
+4. Estimate: P = mean(w 1[y < b*]) with w = 1 / (ALPHA + (1 - ALPHA) 1[F~] / P~), the
+   balance-heuristic weights of the two-component mixture (unbiased for any F~);
+   CoV^2 = var(w 1[y < b*]) / (n P^2) + (1 - P~) / (draws P~); lognormal interval.
 
-Diagnostics (:class:`ImportanceResult`): ``hits`` (samples in the event; below ``MIN_HITS``
-the result is ``usable = False`` and the subset estimate stands), ``outside`` (failing
-samples outside F~: the surrogate missed part of the event there; they carry weight 1 / alpha
-and make the estimate noisy, not biased) and ``surrogate_probability`` / P (the proposal's
-waste: the share of the restricted samples that fail is about P / P~).
+Diagnostics (:class:`ImportanceResult`): ``hits`` (samples in the event; below MIN_HITS the
+result is not ``usable`` and the subset estimate stands: where a quadratic cannot follow the
+event, e.g. outside a sphere, the restricted samples find nothing), ``outside`` (failing
+samples outside F~: the surrogate missed part of the event there; they carry weight
+1 / ALPHA) and ``surrogate_probability`` / P (the share of restricted samples that fail is
+about P / P~).
 
 Random numbers: the prior samples draw ``standard_normal((n_prior, d))`` from
 ``SeedSequence(seed, spawn_key=(*prefix, KEY, 0, 0))``; rejection batch b draws
@@ -53,9 +57,10 @@ __all__ = ["ALPHA", "ImportanceError", "ImportancePlan", "ImportanceResult",
 ALPHA = 0.1  #: the prior's share of the samples (defensive mixture)
 KEY = 1_000_000  #: spawn-key element of this stage's streams (levels use 0 .. max_levels - 1)
 BATCH = 200_000  #: rejection draws per batch
-SURROGATE_DRAWS = 4_000_000  #: at least this many draws estimate P~
+SURROGATE_DRAWS = 1_000_000  #: at least this many draws estimate P~
 MAX_DRAWS = 200_000_000  #: give up beyond this (F~ too small for its samples)
 MIN_HITS = 10  #: fewer samples in the event: the estimate is not used
+PER_TERM = 5.0  #: subset samples per term needed for the full quadratic surrogate
 
 
 class ImportanceError(ValueError):
@@ -83,17 +88,24 @@ def _features(u: FloatArray) -> FloatArray:
     return np.hstack([np.ones((u.shape[0], 1)), u, u[:, iu[0]] * u[:, iu[1]]])
 
 
-def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float) -> QuadraticSurrogate:
+def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float, margin: str = "loo",
+                  per_term: float = PER_TERM) -> QuadraticSurrogate:
     """Fit the quadratic surrogate of y (the response minus b*; y < 0 is the event).
 
     Parameters
     ----------
     z : ndarray, shape (n, d)
-        The subset samples (standard-normal coordinates).
+        The subset samples (standard-normal coordinates); repeated rows (chain states kept by
+        a rejected move) count once.
     y : ndarray, shape (n,)
         Their responses minus the event's threshold; +inf (e.g. stable up to u_max) allowed.
     cap : float
         Responses above it (and +inf) count as ``cap``.
+    margin : {"loo", "fit"}, default "loo"
+        Leave-one-out or in-sample predictions and residuals set the margin ("fit" is
+        unsafe: it let the surrogate miss part of a linear event in d = 32).
+    per_term : float, default PER_TERM
+        The full quadratic needs this many samples per term; else only the squares.
 
     Returns
     -------
@@ -105,6 +117,10 @@ def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float) -> QuadraticSurro
         Without failing samples, or with fewer samples than the surrogate's terms.
     """
     z, y = np.asarray(z, dtype=float), np.asarray(y, dtype=float)
+    # a chain that rejects a move repeats its state: a repeated sample would make its own
+    # leave-one-out prediction exact and the margin too small
+    z, first = np.unique(z, axis=0, return_index=True)
+    y = y[first]
     n, d = z.shape
     n_terms = 1 + d + d * (d + 1) // 2
     fail = y < 0
@@ -115,7 +131,7 @@ def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float) -> QuadraticSurro
                               f"terms (need >= {2 * (1 + 2 * d)})")
     u = special.ndtr(z)
     yc = np.minimum(y, cap)
-    full = n >= 10 * n_terms
+    full = n >= per_term * n_terms
     x = _features(u) if full else np.hstack([np.ones((n, 1)), u, u * u])
     wt = 1.0 / (1.0 + np.maximum(yc, 0.0) / (float(np.std(yc)) + 1e-300))
     a = x * wt[:, None]
@@ -123,7 +139,7 @@ def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float) -> QuadraticSurro
     coef = np.linalg.solve(r, q.T @ (yc * wt))
     lev = np.minimum(np.einsum("ij,ij->i", q, q), 1.0 - 1e-12)
     s = x @ coef
-    loo = yc - (yc - s) / (1.0 - lev)  # leave-one-out prediction of each sample
+    loo = yc - (yc - s) / (1.0 - lev) if margin == "loo" else s  # leave-one-out predictions
     near = yc <= np.quantile(yc, 0.2)
     res = float(np.std((loo - yc)[near]))
     quad = np.zeros((d, d))

@@ -11,6 +11,7 @@ import numpy as np
 
 from pipeline.codes import FloatArray
 from pipeline.stats.importance import (
+    PER_TERM,
     ImportanceError,
     ImportanceResult,
     fit_surrogate,
@@ -73,7 +74,8 @@ def subset_simulation(fn: Callable[[FloatArray], FloatArray | tuple[FloatArray, 
 def subset_importance(fn: Callable[[FloatArray], FloatArray], dim: int, threshold: float, *,
                       importance_samples: int = 1000, cap: float = math.inf,
                       samples_per_level: int = 500, p0: float = 0.1, max_levels: int = 8,
-                      seed: int = 0, proposal: str = "acs", confidence: float = 0.95
+                      seed: int = 0, proposal: str = "acs", confidence: float = 0.95,
+                      margin: str = "loo", per_term: float = PER_TERM
                       ) -> tuple[SubsetResult, ImportanceResult | None]:
     """Subset simulation, then importance sampling guided by a surrogate fitted to all its
     samples (:mod:`pipeline.stats.importance`).
@@ -89,6 +91,8 @@ def subset_importance(fn: Callable[[FloatArray], FloatArray], dim: int, threshol
     cap : float, default inf
         Responses above threshold + cap count as threshold + cap in the surrogate's fit
         (e.g. u_max - below for critical speeds, whose +inf means stable up to u_max).
+    margin, per_term
+        As in :func:`~pipeline.stats.importance.fit_surrogate`.
 
     Returns
     -------
@@ -114,7 +118,8 @@ def subset_importance(fn: Callable[[FloatArray], FloatArray], dim: int, threshol
     if not r.converged:
         return r, None
     try:
-        plan = importance_plan(fit_surrogate(np.vstack(zs), np.concatenate(ys), cap=cap),
+        plan = importance_plan(fit_surrogate(np.vstack(zs), np.concatenate(ys), cap=cap,
+                                             margin=margin, per_term=per_term),
                                importance_samples, dim, seed)
     except ImportanceError:
         return r, None

@@ -26,6 +26,8 @@ PHASES: dict[str, str] = {
     "cut:array": "every grid point stopped: after each array's realization dimension is cut",
     "rare:round": "a rare-event study: after each round of chain moves evaluated (mid-level)",
     "rare:level": "a rare-event study: after each completed level written",
+    "rare:importance": "a rare-event study: after the importance stage evaluated (before "
+                       "the final values)",
 }
 _seen: dict[str, int] = {}
 

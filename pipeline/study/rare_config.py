@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 if TYPE_CHECKING:
     from pipeline.study.config import Study
@@ -23,7 +23,10 @@ class RareEvent(BaseModel):
     store records whether the estimate's CoV met it (``event_cov_target_met``).
     ``confidence``: level of the interval. ``proposal``: the chains' move (``acs``:
     adaptive conditional sampling, Papaioannou et al. 2015; ``adaptive``: component-wise
-    modified Metropolis with the same adaptive spread).
+    modified Metropolis with the same adaptive spread). ``importance_samples`` > 0 adds an
+    importance-sampling stage of that many evaluations after the levels, guided by a surrogate
+    of u_cr fitted to all subset samples (:mod:`pipeline.stats.importance`); its estimate
+    replaces the subset one when usable.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -36,6 +39,7 @@ class RareEvent(BaseModel):
     target_cov: float | None = Field(default=None, gt=0, le=10, allow_inf_nan=False)
     confidence: float = Field(default=0.95, ge=0.5, lt=1)
     proposal: Literal["acs", "adaptive"] = "acs"
+    importance_samples: int = Field(default=0, ge=0, le=1_000_000)
 
     @model_validator(mode="after")
     def _check(self) -> RareEvent:
@@ -47,7 +51,19 @@ class RareEvent(BaseModel):
         if abs(nc - round(nc)) > 1e-9 * n or round(nc) < 2:
             raise ValueError(f"samples_per_level: {n} x p0 = {nc:g} must be an integer >= 2 "
             "(the chains per level); e.g. 2000 with p0 = 0.1")
+        if 0 < self.importance_samples < 100:
+            raise ValueError(f"importance_samples: {self.importance_samples} must be 0 (no "
+            "importance-sampling stage) or >= 100")
         return self
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: Any) -> dict[str, Any]:
+        # without the stage the dump (and so the study hash of every store made before the
+        # key existed) stays what it was
+        out: dict[str, Any] = handler(self)
+        if not self.importance_samples:
+            out.pop("importance_samples", None)
+        return out
 
     @property
     def n_chains(self) -> int:

@@ -22,6 +22,8 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -39,10 +41,12 @@ from pipeline.study.faults import checkpoint
 from pipeline.study.kernel import BlockTask, PointTask, run_task
 from pipeline.study.lock import resolve_store, store_lock
 from pipeline.study.prepare import check_writable
+from pipeline.study.rare_importance import importance_values, run_importance
 from pipeline.study.rare_store import (
     check_same_study,
     final_done,
     levels_done,
+    rare_info,
     read_levels,
     write_final,
     write_level,
@@ -337,30 +341,52 @@ def run_rare(rs: ResolvedStudy, store: str | Path | None = None, *,
         _prepare(rs, path, options.threshold, overwrite)
         n_done = levels_done(path)
         sampler = SubsetSampler.from_arrays(options, read_levels(path, n_done))
-        computed, n_workers = 0, 0
+        computed, n_workers, stage = 0, 0, None
         bar = tqdm(total=None, initial=sampler.evaluations, unit="evaluation",
                    desc=f"{rs.name} level {sampler.levels_completed}",
                    disable=not progress, file=stream or sys.stderr, dynamic_ncols=True)
+        re = rs.study.rare_event
+        stage_due = bool(re.importance_samples) and not final_done(path)
         try:
-            if not sampler.done:
-                if workers == 0 and not scheduler:
-                    computed = _levels(sampler, _Evaluator(rs, None, 1), path, bar)
-                else:
-                    with dask_client(workers, scheduler) as (client, n_workers):
-                        computed = _levels(sampler, _Evaluator(rs, client, 2 * n_workers),
-                                           path, bar)
+            if not sampler.done or stage_due:
+                with _evaluation(rs, workers, scheduler) as (evaluate, n_workers):
+                    if not sampler.done:
+                        computed = _levels(sampler, evaluate, path, bar)
+                    if stage_due and sampler.result().converged:
+                        bar.set_description(f"{rs.name} importance stage")
+                        stage = run_importance(rs, options,
+                                               read_levels(path, sampler.levels_completed),
+                                               evaluate)
+                        bar.update(re.importance_samples)
+                        checkpoint("rare:importance")
         finally:
             bar.close()
         r = sampler.result()
         if not final_done(path):
             z0 = np.asarray(read_levels(path, 1)["z"][0])
             values = final_values(rs, r, z0, _ordered_u(rs))
+            if stage is not None:
+                values.update(importance_values(stage, r))
+                values["model_evaluations"] = np.asarray(r.evaluations + stage.y.size)
             _write_final_levels(path, values, sampler.levels_completed)
+        summary = rare_info(path)
     return RareSummary(name=rs.name, store=given, levels_done=sampler.levels_completed,
-                       levels_computed=computed, evaluations=r.evaluations,
-                       probability=r.probability, ci=r.ci, cov=r.cov_interval,
-                       converged=r.converged, seconds=time.perf_counter() - t0,
-                       workers=n_workers)
+                       levels_computed=computed, evaluations=summary["model_evaluations"],
+                       probability=summary["event_probability"],
+                       ci=tuple(summary["event_probability_ci"]),
+                       cov=summary["event_cov_interval"], converged=r.converged,
+                       seconds=time.perf_counter() - t0, workers=n_workers)
+
+
+@contextmanager
+def _evaluation(rs: ResolvedStudy, workers: int | None, scheduler: str | None
+                ) -> Iterator[tuple[_Evaluator, int]]:
+    """The evaluator: in process (``workers == 0``, no scheduler) or on a Dask client."""
+    if workers == 0 and not scheduler:
+        yield _Evaluator(rs, None, 1), 0
+        return
+    with dask_client(workers, scheduler) as (client, n_workers):
+        yield _Evaluator(rs, client, 2 * n_workers), n_workers
 
 
 def _levels(sampler: SubsetSampler, evaluate: _Evaluator, path: Path, bar: Any) -> int:

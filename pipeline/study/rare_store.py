@@ -107,9 +107,11 @@ def template(rs: ResolvedStudy, threshold: float) -> xr.Dataset:
     assert re is not None
     entry, element = variables_layout(rs)
     sizes = {"level": re.max_levels, "sample": re.samples_per_level, "variable": entry.size,
-             "bound": 2, "mode": rs.n_dof}
+             "bound": 2, "mode": rs.n_dof, "importance_sample": re.importance_samples}
     data: dict[str, Any] = {}
     for name, spec in RARE_VARIABLES.items():
+        if spec.needs == "importance" and not re.importance_samples:
+            continue  # no stage: the store is what it was before the stage existed
         shape = tuple(sizes[d] for d in spec.dims)
         attrs = {"units": spec.units, "long_name": spec.long_name, **spec.attrs}
         data[name] = xr.Variable(spec.dims, spec.blank(shape), attrs)
@@ -123,6 +125,9 @@ def template(rs: ResolvedStudy, threshold: float) -> xr.Dataset:
         "mode": ("mode", np.arange(1, rs.n_dof + 1), {"long_name": "mode number, rank by "
                                                        "frequency at u = 0", "units": "1"}),
     }
+    if re.importance_samples:
+        coords["importance_sample"] = ("importance_sample", np.arange(re.importance_samples),
+                                       RARE_COORD_ATTRS["importance_sample"])
     attrs = {
         "store_kind": RARE_STORE_KIND, "study_name": rs.name, "study_hash": rs.study_hash,
         "study": canonical_json(rs.study.model_dump(mode="python", exclude={"run"})),
@@ -132,6 +137,7 @@ def template(rs: ResolvedStudy, threshold: float) -> xr.Dataset:
         "proposal": re.proposal, "confidence": re.confidence,
         "target_cov": re.target_cov if re.target_cov is not None else "none",
         "critical_speed_search": search_name(rs.n_cars),
+        **({"importance_samples": re.importance_samples} if re.importance_samples else {}),
         "title": f"rare-event study {rs.name}: P[u_cr < {threshold:g}] by subset simulation",
     }
     return xr.Dataset(data, coords=coords, attrs=attrs)
@@ -366,6 +372,11 @@ def rare_info(path: str | Path) -> dict[str, Any]:
             "model_evaluations": int(ds.model_evaluations),
             "plain_mc_evaluations": float(ds.plain_mc_evaluations),
         })
+        if "importance_used" in ds:
+            out["importance"] = {k: float(ds[f"importance_{k}"]) for k in (
+                "probability", "cov", "surrogate_probability", "hits", "outside", "used")}
+            out["importance"]["samples"] = int(ds.sizes["importance_sample"])
+            out["subset_probability"] = float(ds.subset_probability)
     ds.close()
     return out
 
@@ -409,6 +420,14 @@ def format_rare_info(info: dict[str, Any]) -> str:
                      f"{info['event_cov_interval']:.3f}), {info['model_evaluations']} "
                      f"evaluations (plain Monte Carlo: {info['plain_mc_evaluations']:.3g})"
                      f"{conv}")
+        imp = info.get("importance")
+        if imp:
+            use = ("its estimate above" if imp["used"] else "not used (fewer than 10 samples "
+                   "in the event): the estimate above is the subset one")
+            lines.append(f"importance  {imp['samples']} samples after the levels, "
+                         f"{imp['hits']:.0f} in the event ({imp['outside']:.0f} outside the "
+                         f"surrogate's event, P~ = {imp['surrogate_probability']:.3g}): {use}; "
+                         f"subset simulation alone: P = {info['subset_probability']:.4g}")
     return "\n".join(lines)
 
 

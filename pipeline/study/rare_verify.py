@@ -5,7 +5,9 @@ candidate its (seed, level, chain, step) stream proposes, or the previous state;
 acceptance and counts agree); (2) the final values (estimate, interval, CoVs, the disorder
 pattern given the event, the modes) are recomputed from the stored levels and equal the stored
 ones bit for bit; (3) ``sample`` random samples are recomputed through the kernel and their
-critical speed, instability mode and solver flag equal the stored ones bit for bit.
+critical speed, instability mode and solver flag equal the stored ones bit for bit. With an
+importance stage, (2) also redraws its samples from the levels and recomputes its estimate
+from the stored critical speeds, and (3) also recomputes ``sample`` of its samples.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pipeline.study.config import StudyError, parse_study
 from pipeline.study.errors import StoreError
 from pipeline.study.kernel import BlockTask, compute_block
 from pipeline.study.rare_engine import _ordered_u, final_values, subset_options
+from pipeline.study.rare_importance import importance_values, run_importance
 from pipeline.study.rare_store import final_done, levels_done, read_levels
 from pipeline.study.resolve import ResolvedStudy, resolve
 from pipeline.study.store import open_root
@@ -54,7 +57,8 @@ class RareVerifyReport:
                  f"  levels      {self.levels} replayed through the sampler",
                  f"  final       {'recomputed bit for bit' if self.final else 'not written'}",
                  f"  recomputed  {len(self.sampled)} samples bit for bit ("
-                 + ", ".join(f"level {k} sample {i}" for k, i in self.sampled[:10])
+                 + ", ".join(f"level {k} sample {i}" if k >= 0 else f"importance sample {i}"
+                             for k, i in self.sampled[:10])
                  + f") in {self.seconds:.1f} s"]
         lines += [f"  problem     {p}" for p in self.problems]
         return "\n".join(lines)
@@ -108,6 +112,8 @@ def verify_rare(store_path: str | Path, sample: int | None = None, seed: int | N
     if final_done(path) and n:
         report.final = True
         want = final_values(rs, sampler.result(), levels["z"][0], _ordered_u(rs))
+        if "importance_used" in stored:
+            want.update(_replayed_stage(rs, sampler, levels, stored, report.problems))
         for name, v in want.items():
             got = stored[name].values
             if name.startswith("level_"):
@@ -133,8 +139,37 @@ def verify_rare(store_path: str | Path, sample: int | None = None, seed: int | N
                 report.problems.append(f"{store_name}[level {lev}, sample {i}]: stored {b} != "
                                        f"recomputed {a}")
         report.sampled.append((lev, i))
+    if "importance_z" in stored and k:  # and samples of the importance stage
+        z_is = stored.importance_z.values
+        for i in sorted({int(rng.integers(z_is.shape[0])) for _ in range(k)}):
+            out = compute_block(BlockTask(rs.points[0], rs.seed, 0, 0, 1, rs.factor_fields,
+                                          False, normal=z_is[i:i + 1]))
+            a, b = np.asarray(out["critical_speed"][0]), stored.importance_critical_speed[i]
+            if not np.array_equal(a, b.values, equal_nan=True):
+                report.problems.append(f"importance_critical_speed[{i}]: stored {b.values} != "
+                                       f"recomputed {a}")
+            report.sampled.append((-1, i))
     report.seconds = time.perf_counter() - t0
     return report
+
+
+def _replayed_stage(rs: ResolvedStudy, sampler: SubsetSampler, levels: dict[str, np.ndarray],
+                    stored: xr.Dataset, problems: list[str]) -> dict[str, np.ndarray]:
+    """The importance stage's final values recomputed from the levels (its samples redrawn,
+    which costs no model evaluation) and its stored critical speeds."""
+    u = stored.importance_critical_speed.values
+    aux = np.stack([stored.importance_instability_mode.values,
+                    stored.importance_solver_flag.values], axis=-1).astype(float)
+
+    def replay(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not np.array_equal(z, stored.importance_z.values):
+            problems.append("importance_z: the stage's samples do not replay from the levels")
+        return np.where(np.isnan(u), np.inf, u), aux
+
+    r = sampler.result()
+    stage = run_importance(rs, subset_options(rs), levels, replay)
+    return {**importance_values(stage, r),
+            "model_evaluations": np.asarray(r.evaluations + stage.y.size)}
 
 
 __all__ = ["DEFAULT_SAMPLE", "RareVerifyReport", "verify_rare"]

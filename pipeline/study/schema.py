@@ -313,7 +313,7 @@ COORD_ATTRS: dict[str, dict[str, str]] = {
 
 
 # ---- rare-event stores ([rare_event]): one subset simulation, written level by level
-_L, _LS = ("level",), ("level", "sample")
+_L, _LS, _IS = ("level",), ("level", "sample"), ("importance_sample",)
 RARE_STORE_KIND = "rare_event"  # root attr ``store_kind`` of a rare-event store
 RARE_VARIABLES: dict[str, VarSpec] = {
     # per level (written when the level completes; NaN / 0: level not reached)
@@ -396,6 +396,30 @@ RARE_VARIABLES: dict[str, VarSpec] = {
                                    "final", "rare_event"),
     "ordered_critical_speed": VarSpec((), "float64", "1", "critical speed of the ordered "
                                       "train", "final", "rare_event", nan=Nan.STABLE),
+    # the importance-sampling stage (only with rare_event.importance_samples > 0)
+    **{f"importance_{k}": VarSpec(dims, t, "1", text, "final", "importance", **kw)
+       for k, dims, t, text, kw in (
+        ("z", _IS + ("variable",), "float64", "standard-normal coordinates z of the sample "
+         "(the first round(0.1 n): from the disorder, the rest: from the surrogate's event)", {}),
+        ("critical_speed", _IS, "float64", "critical speed u_cr of the sample; nan if stable "
+         "up to u_max", {"nan": Nan.STABLE}),
+        ("instability_mode", _IS, "int16", "mode that loses stability first; 0 = none", {}),
+        ("solver_flag", _IS, "int8", "solver flags of the sample", {"attrs": SOLVER_FLAG_ATTRS}),
+        ("weight", _IS, "float64", "importance weight 1 / (0.1 + 0.9 inside / P~)", {}),
+        ("inside", _IS, "int8", "1: the sample lies in the surrogate's event", {}),
+        ("probability", (), "float64", "estimate of the importance stage", {}),
+        ("probability_ci", ("bound",), "float64", "its interval (lognormal)", {}),
+        ("cov", (), "float64", "its coefficient of variation (sample variance and P~'s)", {}),
+        ("surrogate_probability", (), "float64", "P~: probability of the surrogate's event", {}),
+        ("hits", (), "int64", "samples in the event", {}),
+        ("outside", (), "int64", "samples in the event outside the surrogate's event", {}),
+        ("used", (), "int8", "1: event_probability is this stage's estimate (>= 10 hits); "
+         "0: the subset estimate stands", {}))},
+    **{f"subset_{k}": VarSpec(dims, "float64", "1", f"{text} of subset simulation alone",
+                              "final", "importance")
+       for k, dims, text in (("probability", (), "the estimate"),
+                             ("probability_ci", ("bound",), "the interval"),
+                             ("cov_interval", (), "the interval CoV"))},
 }
 RARE_COORD_ATTRS: dict[str, dict[str, str]] = {
     "level": {"long_name": "subset level (0: plain Monte Carlo)", "units": "1"},
@@ -407,6 +431,8 @@ RARE_COORD_ATTRS: dict[str, dict[str, str]] = {
     "variable_element": {"long_name": "car (or coupler) number of the variable, 1-based",
                          "units": "1"},
     "bound": {"long_name": "interval bound: 0 = lower, 1 = upper", "units": "1"},
+    "importance_sample": {"long_name": "sample of the importance-sampling stage",
+                          "units": "1"},
 }
 
 def factor_name(field_name: str) -> str:
