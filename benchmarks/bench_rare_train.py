@@ -1,7 +1,9 @@
 """Subset simulation against plain Monte Carlo on the train, at p ~ 1e-3, through the engine.
 
 Run: ``python benchmarks/bench_rare_train.py --plain STORE [STORE ...] [--seeds 5]
-[--samples 1000] [--below 8.43] [--workers 2]``
+[--first 1] [--samples 1000] [--below 8.43] [--workers 2] [--importance N]``
+(``--importance N``: ``rare_event.importance_samples = N``, the importance stage after the
+levels; ``--first``: the first seed, so that two processes can split the seeds).
 
 The model is the demo's 10 % point: the paper's 16-car LTB train, k_f and k_b of each car
 raised by a uniform 0-10 % (one draw per car, d = 16 standard-normal variables), critical speed

@@ -155,7 +155,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         print(f"{rs.name}: valid rare-event study; P[u_cr < {o.threshold:.6g}] by subset "
               f"simulation in {o.dim} standard-normal variables: p0 = {o.p0}, "
               f"{o.samples_per_level} samples per level, at most {o.max_levels} levels, "
-              f"proposal {o.proposal}, blocks of {rs.block_size}, study hash "
+              f"proposal {o.proposal}"
+              + (f", then {re.importance_samples} importance samples"
+                 if re.importance_samples else "")
+              + f", blocks of {rs.block_size}, study hash "
               f"{rs.study_hash[:12]}")
         return EXIT_OK
     an = rs.study.analyses

@@ -39,9 +39,11 @@ def build_rare_report(store_path: Path, out: Path) -> ReportResult:
     make_out(out)
     n = int((ds["level_evaluations"] > 0).sum())
     done = int(ds["model_evaluations"]) > 0
+    n_ev = (int(ds["model_evaluations"]) if done
+            else int(ds["level_evaluations"].values[:n].sum()))
     comp = {"complete": done, "levels_done": n,
-            "progress": f"{n} levels, {int(ds['level_evaluations'].values[:n].sum())} model "
-                        f"evaluations, {'complete' if done else 'incomplete'}"}
+            "progress": f"{n} levels, {n_ev} model evaluations, "
+                        f"{'complete' if done else 'incomplete'}"}
     result = ReportResult(out, out / "index.html", completion=comp)
     levels = pd.DataFrame({
         "level": np.arange(n), "threshold": ds["level_threshold"].values[:n],

@@ -50,7 +50,8 @@ def rare_event_data(ds: xr.Dataset) -> xr.Dataset:
     for name in ("event_probability", "event_probability_ci", "event_cov",
                  "event_cov_interval", "model_evaluations", "plain_mc_evaluations",
                  "event_converged", "event_bound", "event_disorder_mean", "event_disorder_se",
-                 "disorder_mean", "event_mode_fraction", "ordered_critical_speed"):
+                 "disorder_mean", "event_mode_fraction", "ordered_critical_speed",
+                 "importance_used"):
         if name in ds:
             out[name] = ds[name].load()
     return out

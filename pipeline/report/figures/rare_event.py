@@ -43,8 +43,10 @@ def fig_rare_event(data: xr.Dataset) -> dict[str, Any]:
     if np.isfinite(p) and p > 0:
         lo, hi = (float(x) for x in data["event_probability_ci"].values)
         conf = float(data.attrs.get("confidence", 0.95))
+        stage = "importance_used" in data and int(data["importance_used"])
         b.errorbar([lev[-1]], [p], yerr=[[p - lo], [hi - p]], fmt="s", color="C3", capsize=4,
-                   label=f"estimate, {conf:.0%} interval")
+                   label=f"estimate{' (importance stage)' if stage else ''}, {conf:.0%} "
+                   "interval")
         n_ev, n_mc = int(data["model_evaluations"]), float(data["plain_mc_evaluations"])
         b.set_title(f"P = {p:.3g} [{lo:.2g}, {hi:.2g}], CoV "
                     f"{float(data['event_cov_interval']):.2f}\n{n_ev} evaluations "
