@@ -1,7 +1,8 @@
 """Importance sampling after subset simulation (pipeline.stats.importance) on limit states of
 known probability, and on the train at p ~ 1e-3 through the engine's block evaluator.
 
-Run: ``python benchmarks/bench_importance.py analytic [--seeds 20]`` (a few minutes) and
+Run: ``python benchmarks/bench_importance.py analytic [--seeds 20]`` (the 1e-3 cases take a minute;
+the 1e-6 ones about two minutes per seed, for the rejection sampler's ~10^8 draws) and
 ``python benchmarks/bench_importance.py train --plain STORE [--seeds 20] [--importance 4000]
 [--margin loo|fit] [--per-term 5]`` (about one minute per seed on one core; ``--first`` picks
 the first seed, so two processes can split the seeds). Subset simulation with 500 samples per
