@@ -374,7 +374,9 @@ def rare_info(path: str | Path) -> dict[str, Any]:
         })
         if "importance_used" in ds:
             out["importance"] = {k: float(ds[f"importance_{k}"]) for k in (
-                "probability", "cov", "surrogate_probability", "hits", "outside", "used")}
+                "probability", "cov", "surrogate_probability")}
+            out["importance"].update({k: int(ds[f"importance_{k}"]) for k in (
+                "hits", "outside", "used")})
             out["importance"]["samples"] = int(ds.sizes["importance_sample"])
             out["subset_probability"] = float(ds.subset_probability)
     ds.close()
