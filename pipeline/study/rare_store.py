@@ -42,6 +42,11 @@ LEVEL_KEYS: dict[str, str] = {
 }
 
 
+#: The final variables the importance stage's estimate replaces when it is used.
+_STAGE_REPLACES = frozenset({"event_probability", "event_probability_ci", "event_cov",
+                             "event_cov_interval", "plain_mc_evaluations"})
+
+
 def is_rare_store(path: str | Path) -> bool:
     """True if ``path`` is a store whose root attrs say it is a rare-event store.
 
@@ -114,6 +119,9 @@ def template(rs: ResolvedStudy, threshold: float) -> xr.Dataset:
             continue  # no stage: the store is what it was before the stage existed
         shape = tuple(sizes[d] for d in spec.dims)
         attrs = {"units": spec.units, "long_name": spec.long_name, **spec.attrs}
+        if re.importance_samples and name in _STAGE_REPLACES:
+            attrs["long_name"] += ("; the importance stage's instead when importance_used = 1 "
+                                   "(subset simulation's own: subset_*)")
         data[name] = xr.Variable(spec.dims, spec.blank(shape), attrs)
     coords = {
         "level": ("level", np.arange(re.max_levels), RARE_COORD_ATTRS["level"]),
