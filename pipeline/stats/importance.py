@@ -50,6 +50,7 @@ import numpy as np
 from scipy import special
 
 from pipeline.codes import FloatArray
+from pipeline.stats.subset_stats import spawn_rng
 
 __all__ = ["ALPHA", "ImportanceError", "ImportancePlan", "ImportanceResult",
            "QuadraticSurrogate", "fit_surrogate", "importance_estimate", "importance_plan"]
@@ -165,10 +166,6 @@ class ImportancePlan:
     draws: int
 
 
-def _rng(seed: int, key: tuple[int, ...]) -> np.random.Generator:
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
-
-
 def importance_plan(surrogate: QuadraticSurrogate, n: int, dim: int, seed: int,
                     prefix: tuple[int, ...] = ()) -> ImportancePlan:
     """Draw the ``n`` importance samples (no model evaluation).
@@ -196,13 +193,13 @@ def importance_plan(surrogate: QuadraticSurrogate, n: int, dim: int, seed: int,
         If F~ holds fewer than n - n_prior of ``MAX_DRAWS`` prior draws.
     """
     n_prior = round(ALPHA * n)
-    prior = _rng(seed, (*prefix, KEY, 0, 0)).standard_normal((n_prior, dim))
+    prior = spawn_rng(seed, (*prefix, KEY, 0, 0)).standard_normal((n_prior, dim))
     need, kept, inside, draws, b = n - n_prior, [], 0, 0, 0
     while draws < SURROGATE_DRAWS or inside < need:
         if draws >= MAX_DRAWS:
             raise ImportanceError(f"the surrogate event holds {inside} of {draws} prior draws; "
                                   f"{need} are needed")
-        u = _rng(seed, (*prefix, KEY, 1, b)).random((BATCH, dim))
+        u = spawn_rng(seed, (*prefix, KEY, 1, b)).random((BATCH, dim))
         hit = surrogate(u) < surrogate.margin
         if inside < need:
             kept.append(u[hit][:need - inside])

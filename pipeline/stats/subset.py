@@ -69,6 +69,7 @@ from pipeline.stats.subset_stats import (
     SubsetError,
     SubsetOptions,
     SubsetResult,
+    spawn_rng,
     subset_estimate,
 )
 
@@ -126,8 +127,7 @@ class _Round:
 
 
 def _rng(o: SubsetOptions, key: tuple[int, ...]) -> np.random.Generator:
-    ss = np.random.SeedSequence(o.seed, spawn_key=(*o.spawn_prefix, *key))
-    return np.random.Generator(np.random.PCG64(ss))
+    return spawn_rng(o.seed, (*o.spawn_prefix, *key))
 
 
 def _equal(a: np.ndarray, b: np.ndarray) -> bool:

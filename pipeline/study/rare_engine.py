@@ -367,7 +367,6 @@ def run_rare(rs: ResolvedStudy, store: str | Path | None = None, *,
             values = final_values(rs, r, z0, _ordered_u(rs))
             if stage is not None:
                 values.update(importance_values(stage, r))
-                values["model_evaluations"] = np.asarray(r.evaluations + stage.y.size)
             _write_final_levels(path, values, sampler.levels_completed)
         summary = rare_info(path)
     return RareSummary(name=rs.name, store=given, levels_done=sampler.levels_completed,

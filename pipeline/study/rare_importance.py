@@ -23,7 +23,12 @@ from pipeline.stats.importance import (
     importance_estimate,
     importance_plan,
 )
-from pipeline.stats.subset_stats import SubsetOptions, SubsetResult, lognormal_interval
+from pipeline.stats.subset_stats import (
+    SubsetOptions,
+    SubsetResult,
+    lognormal_interval,
+    plain_mc_evaluations,
+)
 from pipeline.study.resolve import ResolvedStudy
 
 __all__ = ["ImportanceStage", "importance_values", "run_importance"]
@@ -95,7 +100,8 @@ def importance_values(stage: ImportanceStage, r: SubsetResult) -> dict[str, np.n
     Returns
     -------
     dict of str to ndarray
-        ``importance_*`` and ``subset_*`` variables; when the stage is used also
+        ``importance_*`` and ``subset_*`` variables and ``model_evaluations`` (the levels'
+        and the stage's); when the stage is used also
         ``event_probability``, ``event_probability_ci``, ``event_cov``,
         ``event_cov_interval`` and ``plain_mc_evaluations`` with its estimate.
     """
@@ -120,11 +126,12 @@ def importance_values(stage: ImportanceStage, r: SubsetResult) -> dict[str, np.n
         "subset_probability": np.asarray(r.probability),
         "subset_probability_ci": np.asarray(r.ci),
         "subset_cov_interval": np.asarray(r.cov_interval),
+        "model_evaluations": np.asarray(r.evaluations + n),
     }
     if stage.used and res is not None:
         p, c = res.probability, res.cov
         out.update({"event_probability": np.asarray(p), "event_probability_ci":
                     np.asarray(res.ci), "event_cov": np.asarray(c),
                     "event_cov_interval": np.asarray(c),
-                    "plain_mc_evaluations": np.asarray((1 - p) / (p * c * c))})
+                    "plain_mc_evaluations": np.asarray(plain_mc_evaluations(p, c))})
     return out

@@ -166,10 +166,8 @@ def _replayed_stage(rs: ResolvedStudy, sampler: SubsetSampler, levels: dict[str,
             problems.append("importance_z: the stage's samples do not replay from the levels")
         return np.where(np.isnan(u), np.inf, u), aux
 
-    r = sampler.result()
-    stage = run_importance(rs, subset_options(rs), levels, replay)
-    return {**importance_values(stage, r),
-            "model_evaluations": np.asarray(r.evaluations + stage.y.size)}
+    return importance_values(run_importance(rs, subset_options(rs), levels, replay),
+                             sampler.result())
 
 
 __all__ = ["DEFAULT_SAMPLE", "RareVerifyReport", "verify_rare"]
