@@ -50,7 +50,7 @@ import numpy as np
 from scipy import special
 
 from pipeline.codes import FloatArray
-from pipeline.stats.subset_stats import spawn_rng
+from pipeline.stats.streams import spawn_rng
 
 __all__ = ["ALPHA", "ImportanceError", "ImportancePlan", "ImportanceResult",
            "QuadraticSurrogate", "fit_surrogate", "importance_estimate", "importance_plan"]

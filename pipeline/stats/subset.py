@@ -60,6 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.codes import FloatArray
+from pipeline.stats.streams import spawn_rng
 from pipeline.stats.subset_stats import (
     ARRAY_KEYS,
     CONVERGED,
@@ -69,7 +70,6 @@ from pipeline.stats.subset_stats import (
     SubsetError,
     SubsetOptions,
     SubsetResult,
-    spawn_rng,
     subset_estimate,
 )
 

@@ -280,23 +280,6 @@ class SubsetResult:
         return _moments(v[self.failing], self.final_lineage[self.failing])
 
 
-def spawn_rng(seed: int, key: tuple[int, ...]) -> np.random.Generator:
-    """The generator ``Generator(PCG64(SeedSequence(seed, spawn_key=key)))`` of one stream.
-
-    Parameters
-    ----------
-    seed : int
-        The study seed.
-    key : tuple of int
-        The stream's spawn key (prefix included).
-
-    Returns
-    -------
-    numpy.random.Generator
-    """
-    return np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed, spawn_key=key)))
-
-
 def plain_mc_evaluations(probability: float, cov: float) -> float:
     """Plain Monte Carlo sample size for coefficient of variation ``cov``: (1 - P)/(P cov^2).
 
@@ -506,5 +489,5 @@ def subset_estimate(arrays: Mapping[str, np.ndarray], threshold: float, *,
 
 __all__ = ["ARRAY_KEYS", "CONVERGED", "MAX_LEVELS", "PROPOSALS", "RUNNING", "STALLED",
            "SubsetError", "SubsetOptions", "SubsetResult", "check_int", "level_gamma",
-           "lineage_cov", "lineages", "lognormal_interval", "plain_mc_evaluations", "spawn_rng",
+           "lineage_cov", "lineages", "lognormal_interval", "plain_mc_evaluations",
            "subset_estimate"]
