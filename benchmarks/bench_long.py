@@ -1,5 +1,7 @@
 """Long trains (issue 15): banded assembly, banded modes and the windowed critical-speed
-search against the dense paths, as ratios within one run.
+search against the dense paths, as ratios within one run. The pipeline is measured through
+its public front doors only: ``modal_analysis`` and ``critical_speed`` with their automatic
+choice of method (banded modes, windowed search), against ``method="dense"`` and bare LAPACK.
 
     python benchmarks/bench_long.py [--quick] [--repeat K]      # the table of all ratios
     python benchmarks/bench_long.py accuracy --model LTB --cars 256 --realizations 50
@@ -26,16 +28,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 import scipy.linalg as sl  # noqa: E402
 
-from pipeline.dynamics.banded_modal import modal_from_banded  # noqa: E402
+from pipeline import critical_speed, modal_analysis  # noqa: E402
 from pipeline.dynamics.eigensolve import StateSolver  # noqa: E402
-from pipeline.dynamics.long_search import long_critical_speeds  # noqa: E402
-from pipeline.dynamics.modal import modal_from_parts  # noqa: E402
-from pipeline.dynamics.search import search_parts  # noqa: E402
 from pipeline.localization import mode_measures  # noqa: E402
-from pipeline.model.banded import assemble_banded, solver_parts_banded  # noqa: E402
+from pipeline.model.banded import assemble_banded  # noqa: E402
 from pipeline.model.matrices import TrainBatch, assemble, solver_parts  # noqa: E402
 from pipeline.model.parameters import TrainParameters  # noqa: E402
-from pipeline.model.trains import CarEnds, assemble_train  # noqa: E402
+from pipeline.model.trains import assemble_train  # noqa: E402
 
 U_MAX = {"LTB": 15.0, "LEB": 30.0}
 
@@ -96,12 +95,11 @@ def bench_modal(k: int, quick: bool, model: str) -> tuple[list[str], dict[str, f
         K, M = dp.K0[0], dp.M[0]
         kd = 1 if N >= 1024 else k
         td = best_of(lambda K=K, M=M: sl.eigh(K, M), kd)
-        bp = solver_parts_banded(b)
-        hl = b.arrays["half_length"]
-        tb = best_of(lambda bp=bp, hl=hl: modal_from_banded(bp, hl, 16), k)
+        tb = best_of(lambda b=b: modal_analysis(b, 16), k)  # (auto: banded above 256 DOFs)
         tbs.append(tb)
-        res, info = modal_from_banded(bp, hl, 16)
-        ref = modal_from_parts(dp, T, CarEnds(hl), 16)
+        res = modal_analysis(b, 16)
+        assert res.method == "banded", res.method
+        ref = modal_analysis(b, 16, method="dense")
         err = float(np.max(np.abs(res.omega**2 - ref.omega**2) / ref.omega**2))
         ang = float(sl.subspace_angles(res.shapes[0], ref.shapes[0]).max())
         Mf = assemble_train(b, include_shear=True).M
@@ -142,7 +140,7 @@ def bench_critical(k: int, quick: bool, model: str, reals: int) -> tuple[list[st
         for i in range(reals):
             m = b.member(i)
             t0 = time.perf_counter()
-            res.append(long_critical_speeds(m, U_MAX[model])[0])
+            res.append(critical_speed(m, U_MAX[model]))  # (auto: windowed above 96 cars)
             ts.append(time.perf_counter() - t0)
         tm = float(np.median(ts))
         med.append(tm)
@@ -150,14 +148,24 @@ def bench_critical(k: int, quick: bool, model: str, reals: int) -> tuple[list[st
         t4 = (f"{tm / one_eigvals(b, 9.0, 1 if N >= 512 else k, penalty=True):.2f}"
               if model == "LEB" else "")
         rows.append(f"| {N} | {n_state} | {te:.3f} | {tm:.3f} | {tm / te:.2f} "
-                    f"| {np.median([r.n_windows for r in res]):.0f} "
-                    f"| {np.median([r.window_solves for r in res]):.0f} "
-                    f"| {max(r.window_shift for r in res):.1e} "
-                    f"| {sum(r.method == 'dense' for r in res)} | {t4} |")
+                    f"| {np.median([_detail(r, 'n_windows') for r in res]):.0f} "
+                    f"| {np.median([r.n_solves for r in res]):.0f} "
+                    f"| {max(_detail(r, 'window_shift') for r in res):.1e} "
+                    f"| {sum(_dense(r) for r in res)} | {t4} |")
     i0 = list(ns).index(256)
     e = exponent(list(ns)[i0:], med[i0:])
     rows.append(f"| exponent N = 256..{ns[-1]} | | | {e:.2f} | | | | |")
     return rows, e
+
+
+def _detail(r: Any, key: str) -> float:
+    """A windowed result's diagnostic (0 when the dense method ran)."""
+    return float(np.asarray(r.details.get(key, [0.0])).reshape(-1)[0])
+
+
+def _dense(r: Any) -> bool:
+    """The train took the dense search (auto below the windows, or a windowed fallback)."""
+    return bool(r.method == "dense" or _detail(r, "dense_fallback"))
 
 
 def _dense_cached(path: str | None, key: str, sub: TrainBatch, u_max: float
@@ -174,8 +182,9 @@ def _dense_cached(path: str | None, key: str, sub: TrainBatch, u_max: float
                 cache[rec["key"]] = rec["res"]
     if key in cache:
         return [(float(r[0]), int(r[1]), int(r[2]), int(r[3])) for r in cache[key]]
-    dr = search_parts(solver_parts(sub)[0], u_max)
-    res = [(r.u, int(r.kind), r.mode, int(r.flag)) for r in dr]
+    dr = critical_speed(sub, u_max, method="dense")
+    res = [(float(u), int(k), int(m), int(f)) for u, k, m, f in zip(
+        dr.u, dr.kind, dr.mode, dr.flag, strict=True)]  # type: ignore[arg-type]
     if path:
         with open(path, "a") as fh:
             fh.write(json.dumps({"key": key, "res": res}) + "\n")
@@ -193,21 +202,23 @@ def accuracy(model: str, n_cars: int, reals: int, seed: int, chunk: int,
     for s in range(0, reals, chunk):
         sub = TrainBatch(b.base, {k: v[s:s + chunk] for k, v in b.arrays.items()})
         t0 = time.perf_counter()
-        lr = long_critical_speeds(sub, u_max)
+        lr = critical_speed(sub, u_max)  # (auto: windowed)
         t_long += time.perf_counter() - t0
         t0 = time.perf_counter()
         dr = _dense_cached(cache, f"{model}-{n_cars}-{seed}-{s}-{chunk}", sub, u_max)
         t_dense += time.perf_counter() - t0
-        for i, (x, (du_, dk, dm, dfl)) in enumerate(zip(lr, dr, strict=True)):
+        for i, (du_, dk, dm, dfl) in enumerate(dr):
+            x = lr[i]
             du = abs(x.u - du_) if math.isfinite(du_) else (0.0 if not math.isfinite(x.u)
                                                              else math.inf)
             worst = max(worst, du)
-            same_kind += int(x.kind == dk)
+            same_kind += int(x.kind == ("none", "flutter", "divergence", "failed")[dk])
             same_mode += int(x.mode == dm)
-            dense_count += int(x.method == "dense")
-            line = (f"{s + i:3d} u {x.u:.10f} dense {du_:.10f} du {du:.1e} kind {int(x.kind)}/"
+            dense_count += int(_dense(x))
+            line = (f"{s + i:3d} u {x.u:.10f} dense {du_:.10f} du {du:.1e} kind {x.kind}/"
                     f"{dk} mode {x.mode}/{dm} flag {int(x.flag)}/{dfl} "
-                    f"windows {x.n_windows} shift {x.window_shift:.1e} {x.method}")
+                    f"windows {_detail(x, 'n_windows'):.0f} shift "
+                    f"{_detail(x, 'window_shift'):.1e} {'dense' if _dense(x) else 'windows'}")
             print(line, flush=True)
             lines.append(line)
     lines.append(f"{model} N={n_cars}, {reals} realizations: max |du| {worst:.1e}, same kind "

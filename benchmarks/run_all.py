@@ -39,18 +39,11 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pipeline.dynamics import critical_speed, modal_analysis  # noqa: E402
 from pipeline.dynamics.eigensolve import StateSolver  # noqa: E402
-from pipeline.dynamics.modal import modal_from_parts  # noqa: E402
-from pipeline.dynamics.stability import (  # noqa: E402
-    critical_speed,
-    critical_speeds_batch,
-    reference_critical_speeds,
-)
 from pipeline.model import (  # noqa: E402
-    MatrixParts,
     TrainBatch,
     TrainParameters,
-    model_of,
     solver_parts,
 )
 
@@ -99,17 +92,17 @@ def _agreement_task(args: tuple[str, int, int, int]) -> dict[str, Any]:
     case, n, seed, n_modes = args
     batch = disordered_batch(case, n, seed)
     t = time.process_time()
-    fast = critical_speeds_batch(batch, 15.0)
+    fast = critical_speed(batch, 15.0)
     t_fast = time.process_time() - t
     t = time.process_time()
-    ref = reference_critical_speeds(batch, 15.0, du=0.01)
+    ref = critical_speed(batch, 15.0, method="scan", du=0.01)
     t_ref = time.process_time() - t
     modes = []
     for i in range(min(n_modes, n)):
-        d = critical_speed(batch.member(i), 15.0, method="dense")
-        modes.append((int(fast["mode"][i]), d.mode, float(fast["u"][i]), d.u))
-    return {"case": case, "fast": fast, "ref": ref, "t_fast": t_fast, "t_ref": t_ref,
-            "modes": modes}
+        d = critical_speed(batch.member(i), 15.0, method="tracking")
+        modes.append((int(fast.mode[i]), d.mode, float(fast.u[i]), d.u))
+    return {"case": case, "fast": fast.arrays(), "ref": ref.arrays(), "t_fast": t_fast,
+            "t_ref": t_ref, "modes": modes}
 
 
 def agreement(n_per_case: int, n_modes: int, workers: int) -> dict[str, Any]:
@@ -185,30 +178,20 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
     batch = disordered_batch("k_f/k_b", B, seed=77)
     parts, _ = solver_parts(batch)
     with _Recorder() as rec:
-        res = critical_speeds_batch(batch, 15.0)
-    # rebuild exactly the matrices that were solved (warm start included)
+        res = critical_speed(batch, 15.0)
+    # rebuild exactly the matrices that were solved
     mats = []
-    mean_solver = None
     full = StateSolver(parts)
-    for P0, idx, u in rec.calls:
-        if P0.shape[0] == 1:  # the warm start's mean train
-            if mean_solver is None:
-                mean = MatrixParts(*(np.mean(x, axis=0, keepdims=True) for x in
-                                     (parts.M, parts.C0, parts.C1, parts.K0, parts.K2)))
-                mean_solver = StateSolver(mean)
-            At = mean_solver.transposed_state(idx, u)
-        else:
-            At = full.transposed_state(idx, u)
+    for _P0, idx, u in rec.calls:
+        At = full.transposed_state(idx, u)
         mats.append(np.ascontiguousarray(np.swapaxes(At, 1, 2)))
     A = np.concatenate(mats)
     n_state = A.shape[0]
     dm = np.diagonal(parts.M, axis1=1, axis2=2)
     s = 1 / np.sqrt(dm)
     Ks = s[:, :, None] * parts.K0 * s[:, None, :]
-    Ks = np.concatenate([Ks, Ks[:1]])  # + the mean train's
     cols = np.flatnonzero(np.any(parts.K2 != 0, axis=(0, 1)))
     X = np.linalg.solve(parts.K0, parts.K2[:, :, cols])[:, cols, :]
-    X = np.concatenate([X, X[:1]])
     t_pipe, t_eig, t_eigh, t_small, t_geev = (float("inf"),) * 5
     from scipy.linalg import lapack
 
@@ -228,7 +211,7 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
             np.linalg.eig(A[s:s + 64])
 
     for _ in range(repeat):  # interleaved, best of each
-        t_pipe = min(t_pipe, best_of(lambda: critical_speeds_batch(batch, 15.0), 1)[0])
+        t_pipe = min(t_pipe, best_of(lambda: critical_speed(batch, 15.0), 1)[0])
         t_eig = min(t_eig, best_of(lambda: np.linalg.eig(A), 1)[0])
         t_eig64 = min(t_eig64, best_of(eig_in_blocks, 1)[0])
         t_eigh = min(t_eigh, best_of(lambda: np.linalg.eigh(Ks), 1)[0])
@@ -236,7 +219,7 @@ def overhead(B: int, repeat: int) -> dict[str, float]:
         AF.append([np.asfortranarray(a) for a in A])
         t_geev = min(t_geev, best_of(geev_lr, 1)[0])
     bare = t_eig + t_eigh + t_small
-    return {"B": B, "solves": float(res["n_solves"].mean()), "n_state": n_state / B,
+    return {"B": B, "solves": float(np.mean(res.n_solves)), "n_state": n_state / B,
             "pipe_ms": 1e3 * t_pipe / B, "bare_ms": 1e3 * bare / B,
             "eig_ms": 1e3 * t_eig / n_state, "ratio": t_pipe / bare,
             "ratio_geev": t_pipe / (t_geev + t_eigh + t_small),
@@ -250,7 +233,7 @@ def _block_task(args: tuple[int, int]) -> float:
     """CPU seconds of one block (the wall clock is taken by the caller)."""
     seed, n = args
     t = time.process_time()
-    critical_speeds_batch(disordered_batch("k_f/k_b", n, seed), 15.0)
+    critical_speed(disordered_batch("k_f/k_b", n, seed), 15.0)
     return time.process_time() - t
 
 
@@ -314,13 +297,10 @@ def localization_throughput(n: int, repeat: int) -> dict[str, Any]:
         from pipeline.localization import mode_measures
     except ImportError:  # pragma: no cover - another module's engineer writes it
         mode_measures = None
-    ref_parts, ref_T = solver_parts(ordered)
-    reference = modal_from_parts(ref_parts, ref_T, model_of(ordered.base).site_map(ordered), 16)
-    sites = model_of(batch.base).site_map(batch)
+    reference = modal_analysis(ordered, 16)
 
     def modal_only() -> Any:
-        parts, T = solver_parts(batch)
-        return modal_from_parts(parts, T, sites, 16), parts
+        return modal_analysis(batch, 16), solver_parts(batch)[0]
 
     def with_measures() -> Any:
         res, parts = modal_only()
@@ -340,13 +320,13 @@ def scaling(sizes: list[tuple[int, int]]) -> list[dict[str, float]]:
     rows = []
     for N, B in sizes:
         batch = disordered_batch("k_f/k_b", B, seed=11, n_cars=N)
-        t, res = best_of(lambda batch=batch: critical_speeds_batch(batch, 15.0), 1)
+        t, res = best_of(lambda batch=batch: critical_speed(batch, 15.0), 1)
         parts, _ = solver_parts(batch)
         A = np.ascontiguousarray(np.swapaxes(StateSolver(parts).transposed_state(
             np.arange(B), np.full(B, 5.0)), 1, 2))
         te, _ = best_of(lambda A=A: np.linalg.eig(A), 1)
-        rows.append({"N": N, "B": B, "ms": 1e3 * t / B, "solves": float(res["n_solves"].mean()),
-                     "eig_ms": 1e3 * te / B, "u_med": float(np.nanmedian(res["u"]))})
+        rows.append({"N": N, "B": B, "ms": 1e3 * t / B, "solves": float(np.mean(res.n_solves)),
+                     "eig_ms": 1e3 * te / B, "u_med": float(np.nanmedian(res.u))})
     return rows
 
 
@@ -433,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
     ov = overhead(B, 2 if q else 4)
     emit("## (b) overhead against bare LAPACK")
     emit("")
-    emit(f"Block of {B} k_f/k_b realizations, assembly and warm start included. Bare: LAPACK "
+    emit(f"Block of {B} k_f/k_b realizations, assembly included. Bare: LAPACK "
          f"on exactly the {ov['n_state']:.2f} first-order matrices per realization the search "
          "solved (4N = 64), plus `eigh` (2N) and `eigvals` (N) for the u = 0 and divergence "
          "solves, three ways: `dgeev` with left and right vectors, one matrix at a time, "

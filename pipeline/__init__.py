@@ -25,9 +25,9 @@ _EXPORTS: dict[str, str] = {
     "TrainParameters": "pipeline.model",
     "system_matrices": "pipeline.model",
     "MODELS": "pipeline.model",
-    "modal_analysis": "pipeline.dynamics.modal",
-    "critical_speed": "pipeline.dynamics.stability",
-    "stability_events": "pipeline.dynamics.stability",
+    "modal_analysis": "pipeline.dynamics",
+    "critical_speed": "pipeline.dynamics",
+    "stability_events": "pipeline.dynamics",
     "lyapunov_exponents": "pipeline.localization",
     "load_study": "pipeline.study",
     "run_study": "pipeline.study",
@@ -53,8 +53,7 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from pipeline.dynamics.modal import modal_analysis
-    from pipeline.dynamics.stability import critical_speed, stability_events
+    from pipeline.dynamics import critical_speed, modal_analysis, stability_events
     from pipeline.localization import lyapunov_exponents
     from pipeline.model import MODELS, TrainParameters, system_matrices
     from pipeline.report import build_report

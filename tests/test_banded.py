@@ -9,23 +9,16 @@ import pytest
 import scipy.linalg as sl
 
 from pipeline.codes import InstabilityKind
+from pipeline.dynamics import System, critical_speed, modal_analysis
 from pipeline.dynamics.banded_eig import BandedQuadratic
-from pipeline.dynamics.banded_modal import (
-    banded_modes,
-    modal_analysis_auto,
-    modal_from_banded,
-    sylvester_count,
-)
-from pipeline.dynamics.long_search import (
+from pipeline.dynamics.critical.windowed import (
     Window,
     WindowOptions,
-    critical_speeds_auto,
     layout,
-    long_as_arrays,
     long_critical_speeds,
     window_parts,
 )
-from pipeline.dynamics.modal import modal_analysis, modal_from_parts
+from pipeline.dynamics.modal.banded import banded_modes, sylvester_count
 from pipeline.dynamics.search import search_parts
 from pipeline.dynamics.tracking import state_eig
 from pipeline.localization import mode_measures
@@ -37,7 +30,7 @@ from pipeline.model.banded import (
     expand_joints,
     solver_parts_banded,
 )
-from pipeline.model.trains import CarEnds, assemble_train
+from pipeline.model.trains import assemble_train
 
 
 def _random_batch(model: str, n: int, count: int, seed: int, rigid: bool | None = None
@@ -101,10 +94,9 @@ def test_banded_assembly_memory_is_linear() -> None:
 @pytest.mark.parametrize("model", ["LTB", "LEB"])
 def test_banded_modes_equal_dense(model: str) -> None:
     b = _kfkb(model, 48, 3, seed=4)
-    dp, T = solver_parts(b)
-    hl = b.arrays["half_length"]
-    res, info = modal_from_banded(solver_parts_banded(b), hl, 12)
-    ref = modal_from_parts(dp, T, CarEnds(hl), 12)
+    res = modal_analysis(b, 12, method="banded")
+    _, _, info = banded_modes(solver_parts_banded(b), 12)
+    ref = modal_analysis(b, 12, method="dense")
     assert np.all(np.abs(res.omega**2 - ref.omega**2) <= 1e-10 * ref.omega**2)
     assert info.count_ok.all() and not info.fallback.any()
     assert info.residual.max() < 1e-13
@@ -150,11 +142,12 @@ def test_closed_form_frequencies() -> None:
 
 def test_modal_auto_chooses_by_size() -> None:
     b = _kfkb("LTB", 24, 2, seed=5)
-    a = modal_analysis_auto(b, 6, method="banded")
-    d = modal_analysis_auto(b, 6)  # N = 24: the dense path
+    a = modal_analysis(b, 6, method="banded")
+    d = modal_analysis(b, 6)  # N = 24: the dense path
+    assert (a.method, d.method) == ("banded", "dense")
     assert a.omega == pytest.approx(d.omega, rel=1e-12)
     assert a.shapes == pytest.approx(d.shapes, abs=1e-9)
-    one = modal_analysis_auto(b.member(1), 6, method="banded")  # bit for bit as in the batch
+    one = modal_analysis(b.member(1), 6, method="banded")  # bit for bit as in the batch
     assert np.array_equal(one.omega, a.omega[1]) and np.array_equal(one.shapes, a.shapes[1])
 
 
@@ -211,7 +204,7 @@ def test_layout_and_whole_train_window() -> None:
 def test_windowed_search_equals_dense(model: str, n: int, opts: WindowOptions) -> None:
     b = _kfkb(model, n, 3, seed=8)
     u_max = 15.0 if model == "LTB" else 30.0
-    long = long_critical_speeds(b, u_max, windows=opts)
+    long = long_critical_speeds(System.of(b), u_max, windows=opts)
     dense = search_parts(solver_parts(b)[0], u_max)
     for x, d in zip(long, dense, strict=True):
         assert x.method == "windows", x.notes
@@ -220,11 +213,11 @@ def test_windowed_search_equals_dense(model: str, n: int, opts: WindowOptions) -
         assert x.mode == d.mode
         assert x.frequency == pytest.approx(d.frequency, rel=1e-7)
         assert x.residual < 1e-13
-    alone = long_critical_speeds(b.member(2), u_max, windows=opts)[0]
+    alone = long_critical_speeds(System.of(b.member(2)), u_max, windows=opts)[0]
     assert (alone.u, alone.mode, alone.frequency) == (long[2].u, long[2].mode, long[2].frequency)
-    arr = long_as_arrays(long)
-    assert np.abs(arr["u"] - np.array([d.u for d in dense])).max() <= 1e-8
-    assert not arr["dense_fallback"].any()
+    arr = critical_speed(b, u_max, method="windowed", windows=opts)
+    assert np.abs(arr.u - np.array([d.u for d in dense])).max() <= 1e-8
+    assert not arr.details["dense_fallback"].any()
 
 
 #: bench_long accuracy (LEB, N = 256, seed 7): realization -> the dense search's
@@ -243,7 +236,7 @@ def test_windowed_search_leb_256_as_dense(realization: int) -> None:
     u, mode = LEB_256_DENSE[realization]
     d = 1 + np.random.default_rng(7).uniform(0.0, 0.1, (realization + 1, 256))[realization]
     p = TrainParameters.paper("LEB", 256)
-    r = long_critical_speeds(p.replace(k_f=p.k_f * d, k_b=p.k_b * d), 30.0)[0]
+    r = long_critical_speeds(System.of(p.replace(k_f=p.k_f * d, k_b=p.k_b * d)), 30.0)[0]
     assert r.method == "windows", r.notes
     assert r.kind == InstabilityKind.FLUTTER and r.mode == mode
     assert abs(r.u - u) <= 1e-8
@@ -279,9 +272,10 @@ def test_windowed_divergence_and_stable_trains() -> None:
     kf[30] = kb[30] = 0.0
     q = p.replace(k_f=kf, k_b=kb, k_alpha=p.k_alpha * 0.1)
     d = search_parts(solver_parts(q)[0], 20.0)[0]
-    x = long_critical_speeds(q, 20.0, windows=WindowOptions(8, 4))[0]
+    x = long_critical_speeds(System.of(q), 20.0, windows=WindowOptions(8, 4))[0]
     assert abs(x.u - d.u) <= 1e-8 and x.mode == d.mode == 1 and int(x.flag) == 0
-    s = long_critical_speeds(_kfkb("LTB", 48, 1, seed=3), 5.0, windows=WindowOptions(8, 4))[0]
+    s = long_critical_speeds(System.of(_kfkb("LTB", 48, 1, seed=3)), 5.0,
+                             windows=WindowOptions(8, 4))[0]
     assert math.isnan(s.u) and s.kind == InstabilityKind.NONE
     # divergence refinement on the full train: K(u) singular at the dense divergence speed
     from pipeline.dynamics.banded_eig import BandedQuadratic
@@ -297,13 +291,13 @@ def test_windowed_divergence_and_stable_trains() -> None:
     assert steps < 30 and abs(pr.u - ud) <= 1e-9 and pr.residual < 1e-14
 
 
-def test_critical_speeds_auto_short_train_is_the_dense_search() -> None:
+def test_critical_speed_auto_short_train_is_the_dense_search() -> None:
     b = _kfkb("LTB", 16, 2, seed=9)
-    arr = critical_speeds_auto(b, 15.0)
+    arr = critical_speed(b, 15.0)
     dense = search_parts(solver_parts(b)[0], 15.0)
-    assert np.array_equal(arr["u"], [d.u for d in dense])
-    assert np.array_equal(arr["mode"], [d.mode for d in dense])
-    assert arr["dense_fallback"].all()
+    assert np.array_equal(arr.u, [d.u for d in dense])
+    assert np.array_equal(arr.mode, [d.mode for d in dense])
+    assert arr.method == "dense"  # (was: every member flagged as the dense fallback)
 
 
 @pytest.mark.parametrize("model,n,u", [("LTB", 40, 5.0), ("LTB", 24, 8.5), ("LEB", 40, 10.0)])

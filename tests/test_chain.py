@@ -7,7 +7,6 @@ import pytest
 from scipy.linalg import eig_banded, solve_banded
 from threadpoolctl import threadpool_limits
 
-from pipeline.dynamics.modal import car_end_displacements
 from pipeline.localization import (
     car_amplitudes,
     car_masses,
@@ -21,6 +20,7 @@ from pipeline.localization import (
 )
 from pipeline.model import TrainParameters, assemble
 from pipeline.model.distributions import Normal, Uniform
+from pipeline.model.trains import car_end_displacements
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -28,7 +28,7 @@ from threadpoolctl import threadpool_limits
 
 from pipeline import results
 from pipeline.cli import EXIT_INVALID, main
-from pipeline.dynamics.modal import modal_analysis
+from pipeline.dynamics import modal_analysis
 from pipeline.localization import (
     cell_matrices,
     infinite_chain_gamma,

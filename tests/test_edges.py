@@ -27,9 +27,8 @@ from scipy.linalg import block_diag
 from pipeline import convergence, results, summarize
 from pipeline.cli import main as cli_main
 from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
-from pipeline.dynamics import stability
-from pipeline.dynamics.search import SearchOptions, as_arrays, search_parts
-from pipeline.dynamics.stability import critical_speed, critical_speeds_batch, stability_events
+from pipeline.dynamics import CriticalSpeed, System, critical_speed, stability_events
+from pipeline.dynamics.search import SearchOptions, search_parts
 from pipeline.dynamics.tracking import state_eig
 from pipeline.localization.measures import participation_ratio
 from pipeline.model import (
@@ -41,6 +40,7 @@ from pipeline.model import (
 )
 from pipeline.report import build_report, fig_critical_speed
 from pipeline.study import guards, resolve_study, run_study, store_info
+from pipeline.study import kernel as kernel_module
 from pipeline.study.disorder import member_parameters
 from pipeline.study.kernel import BlockTask, compute_block
 from pipeline.study.verify import verify_store
@@ -63,20 +63,22 @@ FAILED_MEMBER = 1
 def fail_one_search(monkeypatch: pytest.MonkeyPatch) -> None:
     """Realization FAILED_MEMBER of every block is searched with a budget of 3 solves: a
     genuine failed search (SearchFlag.BRACKET), the others as usual."""
-    real = stability.critical_speeds_batch
+    real = kernel_module.critical_speed
 
-    def batch(parts: MatrixParts, u_max: float = 15.0, **kw: Any) -> dict[str, np.ndarray]:
-        res = {k: np.array(v, copy=True) for k, v in real(parts, u_max, **kw).items()}
+    def batch(system: System, u_max: float = 15.0, **kw: Any) -> CriticalSpeed:
+        got = real(system, u_max, **kw)
+        res = {k: np.array(v, copy=True) for k, v in got.arrays().items()}
         i = FAILED_MEMBER
-        if parts.M.shape[0] > i:  # not the ordered train
-            one = MatrixParts(*(x[i:i + 1] for x in (parts.M, parts.C0, parts.C1, parts.K0,
-                                                     parts.K2)))
-            failed = as_arrays(search_parts(one, u_max, options=SearchOptions(max_solves=3)))
+        if system.size > i:  # not the ordered train
+            one = System.from_parts(MatrixParts(*(x[i:i + 1] for x in (
+                system.parts.M, system.parts.C0, system.parts.C1, system.parts.K0,
+                system.parts.K2))))
+            failed = real(one, u_max, search=SearchOptions(max_solves=3)).arrays()
             for k in res:
                 res[k][i] = failed[k][0]
-        return res
+        return CriticalSpeed.from_arrays(res, got.method)
 
-    monkeypatch.setattr(stability, "critical_speeds_batch", batch)
+    monkeypatch.setattr(kernel_module, "critical_speed", batch)
 
 
 def failing_store(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, **changes: Any) -> Path:
@@ -179,9 +181,9 @@ def test_a_failed_search_has_its_own_kind() -> None:
     assert r.flag & SearchFlag.BRACKET and r.kind == InstabilityKind.FAILED
     assert math.isnan(r.u) and math.isnan(r.frequency) and r.mode == 0
     free = p.replace(k_f=np.zeros(16), k_b=np.zeros(16))
-    res = critical_speeds_batch(TrainBatch.stack([p, free]), 15.0, warm_start=False)
-    assert res["kind"].tolist() == [InstabilityKind.FLUTTER, InstabilityKind.FAILED]
-    assert res["flag"][1] & SearchFlag.DEGENERATE and np.isnan(res["u"][1])
+    res = critical_speed(TrainBatch.stack([p, free]), 15.0)
+    assert res.kind.tolist() == [InstabilityKind.FLUTTER, InstabilityKind.FAILED]
+    assert res.flag[1] & SearchFlag.DEGENERATE and np.isnan(res.u[1])
     assert InstabilityKind.FAILED == 3 and InstabilityKind.FAILED.label == "failed"
 
 
@@ -327,7 +329,7 @@ def test_the_search_settles_the_mode_eight_fixes_left_uncertain(r: int) -> None:
     assert new.flag == 0 and new.mode == mode
     assert new.u == pytest.approx(u, abs=1e-9) and abs(new.u - old.u) < 1e-9
     if r == 671:  # the independent mode number, from the dense tracking of every branch
-        dense = [e for e in stability_events(parts, 15.0, du=0.02)
+        dense = [e for e in stability_events(System.from_parts(parts), 15.0, du=0.02)
                  if e.kind in ("flutter", "divergence")][0]
         assert dense.mode == mode and dense.u == pytest.approx(u, abs=1e-8)
 
@@ -354,7 +356,7 @@ def test_the_guard_on_near_tied_crossings(delta: float) -> None:
     parts, u, omega = _two_trains(delta)
     cs = {"critical_speed": np.array([u]), "instability_kind": np.array([1], np.int8),
           "onset_frequency": np.array([omega])}
-    assert guards.onset_flags(parts, cs, 15.0).tolist() == [0]
+    assert guards.onset_flags(System.from_parts(parts), cs, 15.0).tolist() == [0]
     hi, _ = state_eig(parts, np.array([u * (1 + guards.ONSET_STEP)]), vectors=False)
     top = hi[0, np.argmax(hi[0].real)]
     assert abs(abs(top.imag) - omega) > 0.02  # the old test looked at this one and failed
@@ -365,7 +367,7 @@ def test_the_guard_still_rejects_a_later_onset() -> None:
     parts, u, omega = _two_trains(-1e-3)
     cs = {"critical_speed": np.array([u]), "instability_kind": np.array([1], np.int8),
           "onset_frequency": np.array([omega])}
-    assert guards.onset_flags(parts, cs, 15.0).tolist() == [
+    assert guards.onset_flags(System.from_parts(parts), cs, 15.0).tolist() == [
         SolverFlag.ONSET_INCONSISTENT | SolverFlag.STABILITY_INVALID]
 
 
@@ -407,11 +409,11 @@ def test_relative_accuracy_near_zero(u_c: float) -> None:
         assert (cs.kind, cs.mode, cs.flag) == ("flutter", 1, 0)
         assert abs(cs.u / (u1 * math.sqrt(s)) - 1) <= 1e-8, (u_max, cs)
         assert abs(cs.u / (U_LTB * math.sqrt(s)) - 1) <= 1e-8
-    parts = _parts(p)
-    res = critical_speeds_batch(parts, 15.0, warm_start=False)
-    cs_ = {"critical_speed": res["u"], "instability_kind": res["kind"],
-           "onset_frequency": res["frequency"]}
-    assert guards.onset_flags(parts, cs_, 15.0).tolist() == [0]
+    system = System(TrainBatch.from_parameters(p))
+    res = critical_speed(system, 15.0)
+    cs_ = {"critical_speed": res.u, "instability_kind": res.kind,
+           "onset_frequency": res.frequency}
+    assert guards.onset_flags(system, cs_, 15.0).tolist() == [0]
 
 
 # ---------------------------------------------------------------- 6. participation ratio

@@ -1,5 +1,5 @@
-"""The fast critical-speed search against the plain reference (0.01 scan + Brent) and the
-dense tracker: speeds to 1e-6, kinds, modes, solve counts, flags."""
+"""The dense critical-speed search against the plain reference (the scan method: 0.01 scan +
+Brent) and the tracking method: speeds to 1e-6, kinds, modes, solve counts, flags."""
 
 from __future__ import annotations
 
@@ -11,14 +11,10 @@ import numpy as np
 import pytest
 
 from pipeline.codes import InstabilityKind, SearchFlag
+from pipeline.dynamics import CriticalSpeed, critical_speed
 from pipeline.dynamics import search as fast_search
 from pipeline.dynamics.eigensolve import StateSolver
 from pipeline.dynamics.search import SearchOptions
-from pipeline.dynamics.stability import (
-    critical_speed,
-    critical_speeds_batch,
-    reference_critical_speeds,
-)
 from pipeline.model import MatrixParts, TrainBatch, TrainParameters, solver_parts
 
 PAPER = TrainParameters.paper()
@@ -76,32 +72,32 @@ def _members() -> list[TrainParameters]:
 
 
 @pytest.fixture(scope="module")
-def batch_results() -> tuple[list[TrainParameters], dict[str, np.ndarray], dict[str, np.ndarray]]:
+def batch_results() -> tuple[list[TrainParameters], CriticalSpeed, CriticalSpeed]:
     members = _members()
     batch = TrainBatch.stack(members)
-    return members, critical_speeds_batch(batch, 15.0), reference_critical_speeds(batch, 15.0)
+    return members, critical_speed(batch, 15.0), critical_speed(batch, 15.0, method="scan")
 
 
 @pytest.mark.slow
 def test_fast_search_equals_reference_to_1e6(batch_results) -> None:
     members, fast, ref = batch_results
-    assert fast["u"].shape == (len(members),)
-    np.testing.assert_array_equal(np.isnan(fast["u"]), np.isnan(ref["u"]))
-    ok = ~np.isnan(ref["u"])
-    assert np.max(np.abs(fast["u"][ok] - ref["u"][ok])) <= 1e-6
-    np.testing.assert_array_equal(fast["kind"], ref["kind"])
-    flutter = fast["kind"] == InstabilityKind.FLUTTER
-    np.testing.assert_allclose(fast["frequency"][flutter], ref["frequency"][flutter], atol=1e-6)
-    assert np.all(fast["flag"] == 0)
-    assert fast["kind"].dtype == np.int8 and fast["flag"].dtype == np.int8
+    assert fast.u.shape == (len(members),)
+    np.testing.assert_array_equal(np.isnan(fast.u), np.isnan(ref.u))
+    ok = ~np.isnan(ref.u)
+    assert np.max(np.abs(fast.u[ok] - ref.u[ok])) <= 1e-6
+    np.testing.assert_array_equal(fast.kind, ref.kind)
+    flutter = fast.kind == InstabilityKind.FLUTTER
+    np.testing.assert_allclose(fast.frequency[flutter], ref.frequency[flutter], atol=1e-6)
+    assert np.all(fast.flag == 0)
+    assert fast.kind.dtype == np.int8 and fast.flag.dtype == np.int8
 
 
 @pytest.mark.slow
 def test_few_solves(batch_results) -> None:
     _, fast, ref = batch_results
-    assert np.median(fast["n_solves"]) <= 12
-    assert fast["n_solves"].max() <= 40
-    assert np.all(ref["n_solves"] > 20 * fast["n_solves"])
+    assert np.median(fast.n_solves) <= 12
+    assert fast.n_solves.max() <= 40
+    assert np.all(ref.n_solves > 20 * fast.n_solves)
 
 
 def test_solve_count_is_what_the_solver_did() -> None:
@@ -139,18 +135,18 @@ def test_paper_cases(params: TrainParameters, u: float, kind: str, mode: int) ->
 def test_modes_match_the_dense_tracker(batch_results) -> None:
     members, fast, _ = batch_results
     for i in (0, 6, 24, 28):  # k_f/k_b, m, and the strong ones
-        dense = critical_speed(members[i], method="dense")
-        assert (fast["kind"][i], fast["mode"][i]) == (1, dense.mode), i
-        assert fast["u"][i] == pytest.approx(dense.u, abs=1e-6)
+        dense = critical_speed(members[i], method="tracking")
+        assert (fast.kind[i], fast.mode[i]) == (1, dense.mode), i
+        assert fast.u[i] == pytest.approx(dense.u, abs=1e-6)
 
 
 def test_batch_equals_single_member_search() -> None:
     members = _members()[::9]
-    res = critical_speeds_batch(TrainBatch.stack(members), warm_start=False)
+    res = critical_speed(TrainBatch.stack(members))
     for i, m in enumerate(members):
         cs = critical_speed(m)
-        assert res["u"][i] == pytest.approx(cs.u, abs=1e-9)
-        assert res["mode"][i] == cs.mode
+        assert res.u[i] == pytest.approx(cs.u, abs=1e-9)
+        assert res.mode[i] == cs.mode
 
 
 def _same(x: object, y: object) -> bool:
@@ -286,11 +282,11 @@ def test_flags() -> None:
     assert r.flag & SearchFlag.BRACKET and np.isnan(r.u)
     # K0 singular (no supports at all): rigid-body modes at u = 0
     free = PAPER.replace(k_f=np.zeros(16), k_b=np.zeros(16))
-    res = critical_speeds_batch(TrainBatch.stack([free, PAPER]))
-    assert res["flag"][0] & SearchFlag.DEGENERATE and np.isnan(res["u"][0])
-    assert res["flag"][1] == 0 and res["u"][1] == pytest.approx(9.0400527, abs=1e-7)
+    res = critical_speed(TrainBatch.stack([free, PAPER]))
+    assert res.flag[0] & SearchFlag.DEGENERATE and np.isnan(res.u[0])
+    assert res.flag[1] == 0 and res.u[1] == pytest.approx(9.0400527, abs=1e-7)
 
 
 def test_u_max_is_validated() -> None:
     with pytest.raises(ValueError, match="u_max"):
-        critical_speeds_batch(TrainBatch.from_parameters(PAPER), 0.0)
+        critical_speed(TrainBatch.from_parameters(PAPER), 0.0)

@@ -23,8 +23,7 @@ import xarray as xr
 import zarr
 
 from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
-from pipeline.dynamics import stability
-from pipeline.dynamics.modal import ModalResult
+from pipeline.dynamics import CriticalSpeed, ModalResult
 from pipeline.study import BlockTask, compute_block, resolve_study, run_study
 from pipeline.study import kernel as kernel_module
 from pipeline.study.verify import verify_store
@@ -239,11 +238,10 @@ def test_ill_conditioned_realization_is_flagged_and_nan_in_the_store(tmp_path: P
 
 
 def test_garbage_modal_solve_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = kernel_module.modal_from_parts
+    real = kernel_module.modal_analysis
 
-    def garbage(parts: Any, T: Any, half_length: Any, n_modes: int | None = None
-                ) -> ModalResult:
-        res = real(parts, T, half_length, n_modes)
+    def garbage(system: Any, n_modes: int | None = None, **kw: Any) -> ModalResult:
+        res = real(system, n_modes, **kw)
         omega, shapes, ends = (np.array(a, copy=True) for a in
                                (res.omega, res.shapes, res.end_displacements))
         if omega.ndim == 2 and omega.shape[0] > 2:
@@ -252,7 +250,7 @@ def test_garbage_modal_solve_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None
             ends[2, 1] = np.nan
         return ModalResult(omega, shapes, ends)
 
-    monkeypatch.setattr(kernel_module, "modal_from_parts", garbage)
+    monkeypatch.setattr(kernel_module, "modal_analysis", garbage)
     out = _block(SMALL)
     flag = out["solver_flag"]
     for i in (1, 2):
@@ -265,19 +263,19 @@ def test_garbage_modal_solve_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None
 
 
 def test_garbage_critical_speed_is_flagged(monkeypatch: pytest.MonkeyPatch) -> None:
-    real = stability.critical_speeds_batch
+    real = kernel_module.critical_speed
 
-    def garbage(parts: Any, u_max: float = 15.0, **kw: Any) -> dict[str, np.ndarray]:
-        res = {k: np.array(v, copy=True) for k, v in real(parts, u_max, **kw).items()}
+    def garbage(system: Any, u_max: float = 15.0, **kw: Any) -> CriticalSpeed:
+        res = {k: np.array(v, copy=True) for k, v in real(system, u_max, **kw).arrays().items()}
         res["u"][1] += 0.3  # an onset 0.3 too high: already unstable below it
         res["frequency"][2] += 0.2  # the right speed, the wrong frequency
         # "stable up to u_max" for a train still fluttering at u_max
         res["u"][4], res["kind"][4], res["mode"][4], res["frequency"][4] = (math.nan, 0, 0,
                                                                             math.nan)
         res["flag"][3] |= SearchFlag.BRACKET  # the search gave up on this one
-        return res
+        return CriticalSpeed.from_arrays(res, "dense")
 
-    monkeypatch.setattr(stability, "critical_speeds_batch", garbage)
+    monkeypatch.setattr(kernel_module, "critical_speed", garbage)
     out = _block(SMALL)
     flag = out["solver_flag"]
     for i in (1, 2, 4):
@@ -294,14 +292,14 @@ def test_garbage_critical_speed_is_flagged(monkeypatch: pytest.MonkeyPatch) -> N
 def test_batched_search_flags_are_mapped(monkeypatch: pytest.MonkeyPatch) -> None:
     """The fast search returns a flag per realization (pipeline.dynamics.search: 1 residual,
     2 bracket/budget, 4 ambiguous mode, 8 degenerate K0); the kernel maps and enforces them."""
-    real = stability.critical_speeds_batch
+    real = kernel_module.critical_speed
 
-    def batch_search(parts: Any, u_max: float, **kw: Any) -> dict[str, np.ndarray]:
-        res = dict(real(parts, u_max, **kw))
+    def batch_search(system: Any, u_max: float, **kw: Any) -> CriticalSpeed:
+        res = dict(real(system, u_max, **kw).arrays())
         res["flag"] = np.array([0, 1, 2, 4, 8, 16], dtype=np.int8)
-        return res
+        return CriticalSpeed.from_arrays(res, "dense")
 
-    monkeypatch.setattr(stability, "critical_speeds_batch", batch_search)
+    monkeypatch.setattr(kernel_module, "critical_speed", batch_search)
     out = _block(SMALL)
     flag = out["solver_flag"]
     _assert_valid(out, 0)
@@ -318,17 +316,16 @@ def test_nan_is_never_stored_as_a_valid_result(monkeypatch: pytest.MonkeyPatch,
                                                tmp_path: Path) -> None:
     """Whatever a solver returns, an unflagged realization holds finite values (NaN only
     where the schema gives it a meaning), and verify agrees with the store."""
-    real = kernel_module.modal_from_parts
+    real = kernel_module.modal_analysis
 
-    def sometimes_nan(parts: Any, T: Any, half_length: Any, n_modes: int | None = None
-                      ) -> ModalResult:
-        res = real(parts, T, half_length, n_modes)
+    def sometimes_nan(system: Any, n_modes: int | None = None, **kw: Any) -> ModalResult:
+        res = real(system, n_modes, **kw)
         omega = np.array(res.omega, copy=True)
         if omega.ndim == 2 and omega.shape[0] > 1:  # not the ordered reference
             omega[::3, -1] = np.nan
         return ModalResult(omega, res.shapes, res.end_displacements)
 
-    monkeypatch.setattr(kernel_module, "modal_from_parts", sometimes_nan)
+    monkeypatch.setattr(kernel_module, "modal_analysis", sometimes_nan)
     data = copy.deepcopy(SMALL)
     data["run"] = {"block_size": 4}
     store = tmp_path / "nan.zarr"

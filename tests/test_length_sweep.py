@@ -174,7 +174,7 @@ def test_long_train_point_takes_the_banded_paths(tmp_path: Path, sweep: Sweep) -
         long = ds.isel(n_cars=1)
         assert np.isfinite(long["frequency"].values).all()
         assert np.isfinite(long["critical_speed"].values).all()
-    from pipeline.dynamics.modal import modal_analysis
+    from pipeline.dynamics import modal_analysis
     from pipeline.study.disorder import disordered_batch, draw_factors
 
     p = rs.points[1]

@@ -9,7 +9,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from threadpoolctl import threadpool_limits
 
-from pipeline.dynamics.modal import car_end_displacements, modal_analysis
+from pipeline.dynamics import modal_analysis
 from pipeline.localization import (
     CLASS_NAMES,
     EXTENDED,
@@ -25,6 +25,7 @@ from pipeline.localization import (
     peak_car,
 )
 from pipeline.model import TrainBatch, TrainParameters, assemble
+from pipeline.model.trains import car_end_displacements
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.dynamics.modal import modal_analysis
+from pipeline.dynamics import modal_analysis
 from pipeline.model import (
     MODELS,
     ParameterError,

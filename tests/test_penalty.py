@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.codes import InstabilityKind, SearchFlag
-from pipeline.dynamics import penalty
+from pipeline.dynamics import System, critical_speed, penalty
 from pipeline.dynamics.eigensolve import StateSolver
 from pipeline.dynamics.penalty import (
     PenaltyProblem,
@@ -21,7 +21,6 @@ from pipeline.dynamics.penalty import (
     refine_search_onset,
 )
 from pipeline.dynamics.search import search_parts
-from pipeline.dynamics.stability import critical_speed, critical_speeds_batch
 from pipeline.model import TrainBatch, TrainParameters, solver_parts
 from pipeline.model.matrices import penalty_form
 from pipeline.model.penalty import PenaltyForm
@@ -153,17 +152,17 @@ def test_the_ltb_and_rigid_joint_paths_are_untouched() -> None:
 
 def test_a_batch_is_refined_member_by_member(rigid: tuple[float, float]) -> None:
     members = [_leb_penalty(), _leb_penalty(1e9), _leb_penalty(1e11)]
-    out = critical_speeds_batch(TrainBatch.stack(members), 20.0)
+    out = critical_speed(TrainBatch.stack(members), 20.0)
     for i, p in enumerate(members[:2]):
         cs = critical_speed(p, 20.0)
-        assert out["u"][i] == pytest.approx(cs.u, abs=1e-12)
-        assert out["kind"][i] == InstabilityKind.FLUTTER and out["flag"][i] == 0
-        assert out["u"][i] == pytest.approx(rigid[0] - C_PENALTY / p.k_eta[0], abs=1e-12)
-    assert out["kind"][2] == InstabilityKind.FAILED  # the u = 0 start fails, as test_edges
+        assert out.u[i] == pytest.approx(cs.u, abs=1e-12)
+        assert out.kind[i] == InstabilityKind.FLUTTER and out.flag[i] == 0
+        assert out.u[i] == pytest.approx(rigid[0] - C_PENALTY / p.k_eta[0], abs=1e-12)
+    assert out.kind[2] == InstabilityKind.FAILED  # the u = 0 start fails, as test_edges
     # bare matrix parts are searched as before, without refinement
-    raw = critical_speeds_batch(solver_parts(TrainBatch.stack(members[:1]))[0], 20.0,
-                                warm_start=False)
-    assert abs(raw["u"][0] - U_LEB) > 1e-3
+    raw = critical_speed(System.from_parts(solver_parts(TrainBatch.stack(members[:1]))[0]),
+                         20.0)
+    assert abs(raw.u[0] - U_LEB) > 1e-3
 
 
 def test_divergence_is_refined_too() -> None:

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from pipeline.dynamics.modal import modal_analysis
-from pipeline.dynamics.stability import critical_speed, eigenvalue_loci, stability_events
+from pipeline.dynamics import System, critical_speed, modal_analysis, stability_events
+from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.dynamics.tracking import state_eig
 from pipeline.model import MatrixParts, TrainParameters, solver_parts
 
@@ -102,12 +102,12 @@ def _parts(M: list, C0: list, C1: list, K0: list, K2: list) -> MatrixParts:
 def test_single_dof_coalescence_then_divergence_closed_form() -> None:
     """lambda^2 + u lambda + (1 - u^2/4) = 0: pair real at u = sqrt(2), root through 0 at u = 2."""
     parts = _parts([[1.0]], [[0.0]], [[1.0]], [[1.0]], [[-0.25]])
-    ev = stability_events(parts, u_max=3.0)
+    ev = stability_events(System.from_parts(parts), u_max=3.0)
     kinds = [(e.kind, e.mode) for e in ev]
     assert kinds == [("coalescence", 1), ("divergence", 1)]
     assert ev[0].u == pytest.approx(math.sqrt(2), abs=1e-8)
     assert ev[1].u == pytest.approx(2.0, abs=1e-8)
-    cs = critical_speed(parts, u_max=3.0)
+    cs = critical_speed(System.from_parts(parts), u_max=3.0)[0]
     assert (cs.kind, cs.mode, cs.frequency) == ("divergence", 1, 0.0)
 
 
@@ -133,7 +133,7 @@ def test_flutter_closed_form_two_dof() -> None:
     c, k = 0.1, 0.02
     parts = _parts(np.eye(2), c * np.eye(2), np.zeros((2, 2)), np.eye(2),
                    [[0.0, k], [-k, 0.0]])
-    cs = critical_speed(parts, u_max=5.0)
+    cs = critical_speed(System.from_parts(parts), u_max=5.0)[0]
     assert cs.kind == "flutter"
     assert cs.u == pytest.approx(math.sqrt(c / k), abs=1e-6)
     assert cs.frequency == pytest.approx(1.0, abs=1e-6)
@@ -152,15 +152,13 @@ def test_dense_events_find_a_divergence_that_coalesces_within_one_step() -> None
     0.02 step of the dense scan. The dense events used to skip that crossing (its branch
     entered the step with Im < 0, read as a conjugate partner's) and report mode 3's flutter
     at 13.84; they now agree with the fast search and the plain max Re scan."""
-    from pipeline.dynamics.stability import reference_critical_speeds
-
     p = TrainParameters.paper("LEB")
     k_f, k_b = p.k_f.copy(), p.k_b.copy()
     k_f[-1] = k_b[-1] = 0.0
     q = p.replace(k_f=k_f, k_b=k_b)
     fast = critical_speed(q, 20.0)
-    dense = critical_speed(q, 20.0, method="dense")
-    ref = reference_critical_speeds(q, 20.0)
+    dense = critical_speed(q, 20.0, method="tracking")
+    ref = critical_speed(q, 20.0, method="scan")
     assert fast.kind == dense.kind == "divergence" and fast.mode == dense.mode == 1
-    assert abs(dense.u - fast.u) < 1e-9 and abs(dense.u - float(ref["u"][0])) < 1e-9
+    assert abs(dense.u - fast.u) < 1e-9 and abs(dense.u - ref.u) < 1e-9
     assert abs(dense.u - 12.0298358) < 1e-6

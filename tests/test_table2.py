@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from pipeline.dynamics.modal import modal_analysis
+from pipeline.dynamics import modal_analysis
 from pipeline.localization import STRONG, WEAK, mode_measures
 from pipeline.model import TrainBatch, TrainParameters, assemble
 

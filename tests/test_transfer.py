@@ -7,7 +7,7 @@ import pytest
 from scipy.linalg import eigh
 from threadpoolctl import threadpool_limits
 
-from pipeline.dynamics.modal import modal_analysis
+from pipeline.dynamics import modal_analysis
 from pipeline.localization import (
     SYMPLECTIC_FORM,
     car_amplitudes,

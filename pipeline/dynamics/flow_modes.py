@@ -4,7 +4,7 @@
 Two ways to follow modes 1..n from u = 0: the dense tracker of every branch on a grid
 (:func:`pipeline.dynamics.stability.eigenvalue_loci`, O(N^3) per step), or, for long trains,
 the banded continuation of those n branches alone (the lowest modes at u = 0 from
-:func:`pipeline.dynamics.banded_modal.banded_modes`, then
+:func:`pipeline.dynamics.modal_analysis` by its banded method, then
 :meth:`pipeline.dynamics.banded_eig.BandedQuadratic.continue_to`, O(N) per step). A length
 sweep's 512-car LEB train took minutes per train the dense way.
 """
@@ -17,15 +17,13 @@ import numpy as np
 
 from pipeline.codes import FloatArray
 from pipeline.dynamics.banded_eig import BandedQuadratic
-from pipeline.dynamics.banded_modal import DENSE_MAX_DOF, banded_modes
+from pipeline.dynamics.modal import DENSE_MAX_DOF, modal_analysis
 from pipeline.dynamics.stability import eigenvalue_loci
-from pipeline.model.banded import expand_joints, solver_parts_banded
-from pipeline.model.base import Parameters, TrainBatch
-from pipeline.model.parameters import TrainParameters
-from pipeline.model.registry import model_of
+from pipeline.dynamics.system import System, Trains
+from pipeline.model.banded import expand_joints
 
 
-def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
+def mode_shapes_at_speed(train: Trains, u: float, n_modes: int = 3, *,
                          du: float = 0.05, method: str = "auto"
                          ) -> tuple[FloatArray, FloatArray]:
     """Site displacements (n_modes, N, 2) of modes 1..n_modes at flow speed ``u`` (a train: its
@@ -40,8 +38,8 @@ def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
 
     Parameters
     ----------
-    params
-        One train.
+    train
+        One train (or a system of one).
     u
         Flow speed (finite, >= 0).
     n_modes
@@ -62,17 +60,19 @@ def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
         raise ValueError(f"u: must be a finite speed >= 0, got {u!r}")
     if method not in ("auto", "dense", "banded"):
         raise ValueError(f"method: must be 'auto', 'dense' or 'banded', got {method!r}")
-    batch = TrainBatch.from_parameters(params)
-    model = model_of(params)
-    if isinstance(params, TrainParameters) and method != "dense":
-        if method == "banded" or model.n_dof(params) > DENSE_MAX_DOF:
-            got = _banded_shapes(batch, u, n_modes)
+    system = System.of(train)
+    sites = system.sites
+    if system.size != 1 or sites is None:
+        raise ValueError("mode_shapes_at_speed: one train (of a model with sites)")
+    if system.banded is not None and method != "dense":
+        if method == "banded" or system.n_dof > DENSE_MAX_DOF:
+            got = _banded_shapes(system, u, n_modes)
             if got is not None:
                 shapes, freq = got
-                ends = model.site_map(batch)(shapes[None])[0]
+                ends = sites(shapes[None])[0]
                 ends = ends / np.max(np.abs(ends), axis=(-1, -2), keepdims=True)
                 return np.asarray(ends), freq
-    parts, T = model.solver_parts(batch)
+    parts, T = system.parts, system.T
     n_steps = max(int(math.ceil(u / du)), 1)
     grid = np.linspace(0.0, u, n_steps + 1)
     br = eigenvalue_loci(parts, grid, keep_vectors=True)
@@ -87,7 +87,7 @@ def mode_shapes_at_speed(params: Parameters, u: float, n_modes: int = 3, *,
         q = z if T is None else T[0] @ z if T.ndim == 3 else T @ z
         shapes[:, k] = _peak_real(q)
         freq[k] = float(br.eigenvalues[-1, b].imag)
-    ends = model.site_map(batch)(shapes[None])[0]
+    ends = sites(shapes[None])[0]
     ends = ends / np.max(np.abs(ends), axis=(-1, -2), keepdims=True)
     return np.asarray(ends), freq
 
@@ -98,18 +98,20 @@ def _peak_real(q: np.ndarray) -> FloatArray:
     return np.real(q * np.conj(peak) / abs(peak))
 
 
-def _banded_shapes(batch: TrainBatch, u: float, n_modes: int
+def _banded_shapes(system: System, u: float, n_modes: int
                    ) -> tuple[FloatArray, FloatArray] | None:
     """Car-DOF shapes (2N, n_modes) and Im lambda of modes 1..n_modes at u by banded
     continuation from u = 0; None if a branch is lost (the caller tracks densely)."""
-    bp = solver_parts_banded(batch)
-    w2, V, _ = banded_modes(bp, n_modes)
+    bp = system.banded
+    assert bp is not None
+    rest = modal_analysis(system, n_modes, method="banded")
+    assert rest.reduced is not None
     bq = BandedQuadratic(bp, 0)
-    hl = batch.arrays["half_length"]
+    hl = system.site_arrays("half_length")
     shapes = np.empty((2 * hl.shape[-1], n_modes))
     freq = np.empty(n_modes)
     for k in range(n_modes):
-        start = bq.pair(1j * math.sqrt(max(float(w2[0, k]), 0.0)), V[0, :, k].astype(complex), 0.0)
+        start = bq.pair(1j * float(rest.omega[k]), rest.reduced[:, k].astype(complex), 0.0)
         if start.iterations >= 30:
             return None
         pr = bq.continue_to(start, u)

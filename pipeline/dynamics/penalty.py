@@ -16,8 +16,8 @@ residual P~(lambda, u) x is evaluated to rounding relative to its terms, and a b
 iteration on (x, omega, u) with lambda = i omega (flutter; lambda = 0 and x real for
 divergence), normalised by c^H x = 1, converges to the onset of the penalty form to ~1e-12.
 
-When (:func:`refine_search_onset`, called by ``critical_speed`` and ``critical_speeds_batch``
-for a train or a batch, not for bare matrix parts): a search's onset is refined when the dense
+When (:func:`refine_search_onset`, called by :func:`pipeline.dynamics.critical_speed` for every
+method, for trains with a penalty form): a search's onset is refined when the dense
 rounding estimate of it, ``eps ||A(u_c)|| / |dRe lambda/du|`` (:func:`dense_onset_error`, a
 1-norm bound, 10^2-10^3 above the errors measured), exceeds :data:`REFINE_TOL` (1e-9, the
 search's own accuracy). The slope comes from the eigenvector pair at the search's onset (one

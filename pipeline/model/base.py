@@ -259,6 +259,9 @@ class Model(ABC, Generic[P]):
         (inf: the field is replaced by a constraint, e.g. rigid joints).
     cell : TransferCell
         The infinite chain's cell, or :data:`NO_CELL`.
+    banded : bool
+        The model has the O(N) banded assembly of :mod:`pipeline.model.banded` (the trains),
+        which the long-train solvers use.
     """
 
     name: str
@@ -278,6 +281,7 @@ class Model(ABC, Generic[P]):
     store_attrs: Mapping[str, str] = _EMPTY
     paper_values: Mapping[str, float] = _EMPTY
     cell: TransferCell = NO_CELL
+    banded: bool = False
 
     # ------------------------------------------------------------------ fields
     @property

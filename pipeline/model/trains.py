@@ -254,6 +254,7 @@ class TrainModel(Model[TrainParameters]):
 
     parameters = TrainParameters
     has_flow = True
+    banded = True
     noun = "train"
     site_noun = "car"
     shape_text = ("each car a segment between its front and back end displacements (as in the "

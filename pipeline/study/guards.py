@@ -19,8 +19,8 @@ The checks, all cheap next to the solves they check:
   passes; its onsets, though, drown in rounding (Re lambda of the critical pair is only known
   to ~3e-7 once K2 u^2 is added to the penalty's 1e10 entries, against a slope of 7.5e-5 per
   unit u: u_c to a few 1e-3; ``critical_speed`` on a train refines them in the penalty's
-  coordinates, :mod:`pipeline.dynamics.penalty`, the kernel's search of the matrix parts does
-  not) and most of them fail the next check;
+  coordinates, :mod:`pipeline.dynamics.penalty`, for every train with a penalty form, and the
+  next check follows the onset's branch there too);
 - onset consistency: at a reported onset u_c the train must be stable just below
   (u_c - h) and unstable just above (u_c + h, h = :data:`ONSET_STEP` u_c, relative so that
   onsets near u = 0 are checked on their own scale): at u_c + h the reported branch (the
@@ -42,8 +42,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.codes import BoolArray, FloatArray, InstabilityKind, SearchFlag, SolverFlag
-from pipeline.dynamics.modal import ModalResult
+from pipeline.codes import BoolArray, InstabilityKind, SearchFlag, SolverFlag
+from pipeline.dynamics import ModalResult, System
+from pipeline.dynamics.penalty import refine_eigenpair
 from pipeline.dynamics.tracking import state_eig
 from pipeline.model.matrices import MatrixParts
 from pipeline.study.schema import INVALIDATED, VARIABLES, Nan
@@ -81,15 +82,14 @@ def _flags(mask: BoolArray, bits: int) -> np.ndarray:
     return np.where(mask, bits, 0).astype(np.int8)
 
 
-def modal_flags(parts: MatrixParts, T: FloatArray | None, modal: ModalResult) -> np.ndarray:
+def modal_flags(system: System, modal: ModalResult) -> np.ndarray:
     """Residual and conditioning bits of the stored modes, per realization.
 
     Parameters
     ----------
-    parts : MatrixParts
-        The block's solver parts (reduced by ``T`` for rigid joints), as the modes were solved.
-    T : numpy.ndarray or None
-        The rigid-joint basis (B, 2N, r), or None.
+    system : System
+        The block's trains: the solver parts (reduced by ``T`` for rigid joints) the modes
+        were solved from.
     modal : ModalResult
         The block's modes (in the full 2N DOFs).
 
@@ -98,6 +98,7 @@ def modal_flags(parts: MatrixParts, T: FloatArray | None, modal: ModalResult) ->
     numpy.ndarray
         (B,) int8 solver_flag bits.
     """
+    parts, T = system.parts, system.T
     q = np.asarray(modal.shapes, dtype=float)
     w2 = np.asarray(modal.omega, dtype=float) ** 2
     with np.errstate(all="ignore"):
@@ -164,14 +165,20 @@ def search_flags(raw: np.ndarray, size: int) -> np.ndarray:
     return out
 
 
-def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray | None = None
+def onset_flags(system: System, cs: Arrays, u_max: float, skip: np.ndarray | None = None
                 ) -> np.ndarray:
     """Consistency of each reported onset (or of "stable up to u_max") with A(u)'s spectrum.
 
+    For a train with a penalty form (:attr:`System.penalty`) the reported branch is followed
+    in the penalty's coordinates (:func:`pipeline.dynamics.penalty.refine_eigenpair`), where
+    its Re lambda is known to rounding; the dense solve, which knows Re lambda only to
+    ~1e-9 |lambda|_max there, checks the other eigenvalues below the onset against that
+    rounding level.
+
     Parameters
     ----------
-    parts : MatrixParts
-        The block's solver parts.
+    system : System
+        The block's trains (their solver parts and penalty form).
     cs : dict
         ``critical_speed``, ``instability_kind`` and ``onset_frequency`` of the block.
     u_max : float
@@ -184,6 +191,7 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
     numpy.ndarray
         (B,) int8 solver_flag bits.
     """
+    parts = system.parts
     u = np.asarray(cs["critical_speed"], dtype=float)
     kind = np.asarray(cs["instability_kind"])
     freq = np.asarray(cs["onset_frequency"], dtype=float)
@@ -199,20 +207,9 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
         if np.any(onset):
             idx = np.flatnonzero(onset)
             h = ONSET_STEP * np.maximum(ONSET_U_FLOOR, u[idx])
-            sub = _subset(parts, idx)
-            lo, _ = state_eig(sub, u[idx] - h, vectors=False)
-            hi, _ = state_eig(sub, u[idx] + h, vectors=False)
-            re_lo = lo.real.max(axis=-1)
             want = np.where(kind[idx] == InstabilityKind.DIVERGENCE, 0.0, freq[idx])
-            # the reported branch: the eigenvalue at u_c + h nearest the reported one (0 +
-            # i omega_c), not the one with the largest real part, which may be a second
-            # mode crossing between u_c and u_c + h
-            j = np.argmin(np.abs(hi.real) + np.abs(np.abs(hi.imag) - want[:, None]), axis=-1)
-            branch = hi[np.arange(idx.size), j]
-            ok = ((branch.real > 0) & (re_lo < 0.5 * branch.real)
-                  & (np.abs(np.abs(branch.imag) - want)
-                     <= ONSET_FREQUENCY_TOL * (1.0 + np.abs(want))))
-            bad[idx] |= ~ok
+            check = _penalty_onsets_ok if system.penalty is not None else _onsets_ok
+            bad[idx] |= ~check(system, idx, u[idx], h, want)
         if np.any(stable):  # spot checks: a search can miss a window only between them
             idx = np.flatnonzero(stable)
             sub = _subset(parts, idx)
@@ -221,6 +218,49 @@ def onset_flags(parts: MatrixParts, cs: Arrays, u_max: float, skip: np.ndarray |
                 tol = np.maximum(STABLE_RE_TOL, STABLE_RE_REL * np.abs(lam).max(axis=-1))
                 bad[idx] |= ~(lam.real.max(axis=-1) <= tol)
     return _flags(bad, _F.ONSET_INCONSISTENT | _F.STABILITY_INVALID)
+
+
+def _onsets_ok(system: System, idx: np.ndarray, u: np.ndarray, h: np.ndarray,
+               want: np.ndarray) -> BoolArray:
+    """Stable at u - h, and the reported branch (the eigenvalue at u + h nearest 0 + i
+    omega_c, not the one with the largest real part, which may be a second mode crossing
+    between u_c and u_c + h) unstable at u + h with its frequency."""
+    sub = _subset(system.parts, idx)
+    lo, _ = state_eig(sub, u - h, vectors=False)
+    hi, _ = state_eig(sub, u + h, vectors=False)
+    re_lo = lo.real.max(axis=-1)
+    j = np.argmin(np.abs(hi.real) + np.abs(np.abs(hi.imag) - want[:, None]), axis=-1)
+    branch = hi[np.arange(idx.size), j]
+    return np.asarray((branch.real > 0) & (re_lo < 0.5 * branch.real)
+                      & (np.abs(np.abs(branch.imag) - want)
+                         <= ONSET_FREQUENCY_TOL * (1.0 + np.abs(want))))
+
+
+def _penalty_onsets_ok(system: System, idx: np.ndarray, u: np.ndarray, h: np.ndarray,
+                       want: np.ndarray) -> BoolArray:
+    """As :func:`_onsets_ok`, the reported branch followed in the penalty's coordinates
+    (stable at u - h, unstable at u + h with its frequency); the other eigenvalues of the dense
+    solve at u - h (all but the two nearest +-i omega_c) stable within its rounding."""
+    form = system.penalty
+    assert form is not None
+    sub = _subset(system.parts, idx)
+    lo, _ = state_eig(sub, u - h, vectors=False)
+    ok = np.zeros(idx.size, dtype=bool)
+    for k, i in enumerate(idx.tolist()):
+        try:
+            below = refine_eigenpair(form, float(u[k] - h[k]), 1j * want[k], member=i)[0]
+            above = refine_eigenpair(form, float(u[k] + h[k]), 1j * want[k], member=i)[0]
+        except np.linalg.LinAlgError:
+            continue
+        lam = lo[k]
+        near = np.argsort(np.abs(np.abs(lam.imag) - want[k]) + np.abs(lam.real))[:2]
+        rest = np.delete(lam, near)
+        noise = max(STABLE_RE_TOL, STABLE_RE_REL * float(np.abs(lam).max()))
+        ok[k] = bool(below.real < 0 < above.real
+                     and (rest.size == 0 or rest.real.max() <= noise)
+                     and abs(abs(above.imag) - want[k])
+                     <= ONSET_FREQUENCY_TOL * (1.0 + abs(want[k])))
+    return ok
 
 
 def _subset(parts: MatrixParts, idx: np.ndarray) -> MatrixParts:

@@ -7,11 +7,13 @@ to one thread (the engine's workers get OMP/OPENBLAS/MKL_NUM_THREADS=1; threadpo
 installed, enforces it in the task too), which also keeps results bitwise independent of the
 worker layout.
 
-Data flow: a block's matrix parts are assembled once by its model (:class:`Matrices`: the full
-parts, whose mass matrix the measures use, and the solver's parts, reduced by the model's
-constraint basis T when it has one, e.g. a train's rigid joints) and passed to the modal solve,
-the measures, the critical-speed search and the guards. The ordered model's reference modes are
-solved once per task.
+Data flow: a block's trains become one :class:`~pipeline.dynamics.system.System`, whose
+matrices are assembled once (the full parts, whose mass matrix the measures use; the solver's
+parts, reduced by the model's constraint basis T when it has one, e.g. a train's rigid joints;
+the band of a long train) and which is passed to the public front doors
+:func:`~pipeline.dynamics.modal_analysis` and :func:`~pipeline.dynamics.critical_speed` (the
+same functions users call, with the same automatic choice of method), the measures and the
+guards. The ordered model's reference modes are solved once per task.
 """
 
 from __future__ import annotations
@@ -24,15 +26,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.codes import FloatArray, SolverFlag
-from pipeline.dynamics import stability
-from pipeline.dynamics.banded_modal import DENSE_MAX_DOF, modal_from_banded
-from pipeline.dynamics.long_search import DENSE_MAX_CARS, critical_speeds_auto
-from pipeline.dynamics.modal import ModalResult, modal_from_parts
+from pipeline.dynamics import ModalResult, System, critical_speed, modal_analysis
+from pipeline.dynamics.critical.windowed import DENSE_MAX_CARS
+from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
-from pipeline.model.banded import BandedParts, assemble_banded, solver_parts_banded
-from pipeline.model.base import MatrixParts, Parameters, SiteMap, TrainBatch
-from pipeline.model.parameters import TrainParameters
+from pipeline.model.base import MatrixParts, Parameters, TrainBatch
 from pipeline.model.registry import model_of
 from pipeline.study import guards
 from pipeline.study.config import CriticalSpeedAnalysis, LociAnalysis
@@ -43,12 +42,12 @@ from pipeline.study.schema import MEASURE_KEYS, ORDERED_MEASURES, factor_name
 Arrays = dict[str, np.ndarray]
 
 #: The critical-speed search, as stored in the root attr ``critical_speed_search`` and checked
-#: on resume: a label of the algorithm (the batched fast search, no warm start), kept when the
-#: module moves (pipeline.stability is now pipeline.dynamics.stability).
+#: on resume: a label of the algorithm (the batched dense search, no warm start; now
+#: ``pipeline.dynamics.critical_speed`` with ``method="auto"``), kept when the code moves.
 SEARCH_NAME = "pipeline.stability.critical_speeds_batch"
 #: ... and for a study with trains longer than DENSE_MAX_CARS (a model.n_cars sweep)
 LONG_SEARCH_NAME = (f"{SEARCH_NAME} up to N = {DENSE_MAX_CARS} cars; "
-                    "pipeline.dynamics.long_search.critical_speeds_auto above")
+                    "pipeline.dynamics.long_search.critical_speeds_auto above")  # (windowed)
 
 
 def search_name(n_cars: int) -> str:
@@ -91,25 +90,6 @@ def search_mismatch(stored: object, n_cars: int) -> str | None:
             "would mix algorithms, use --overwrite")
 
 
-def is_long(base: Parameters) -> bool:
-    """Whether a train is solved by the O(N) paths: modes by banded shift-invert Lanczos
-    (above :data:`~pipeline.dynamics.banded_modal.DENSE_MAX_DOF` solver DOFs) and the critical
-    speed by windows (above :data:`~pipeline.dynamics.long_search.DENSE_MAX_CARS` cars).
-    Shorter trains, and models other than the trains, take the dense paths unchanged.
-
-    Parameters
-    ----------
-    base : Parameters
-        The ordered model.
-
-    Returns
-    -------
-    bool
-        True for a train with more than DENSE_MAX_CARS cars.
-    """
-    return isinstance(base, TrainParameters) and base.n_sites > DENSE_MAX_CARS
-
-
 @dataclass(frozen=True)
 class BlockTask:
     """Realizations [start, stop) of one grid point."""
@@ -137,74 +117,6 @@ class PointTask:
     fields: tuple[str, ...]
     n_loci: int
     measures: bool
-
-
-@dataclass(frozen=True)
-class Matrices:
-    """A batch's matrix parts, assembled once by its model.
-
-    ``full``: the parts in the model's full DOFs (their mass matrix weighs the MACs);
-    ``parts``: the solver's parts, ``full`` projected on the model's constraint basis ``T``
-    (B, n, r) when it has one (a train's rigid joints), else ``full`` itself (``T`` None);
-    ``sites``: the model's map from mode shapes to site displacements.
-    """
-
-    full: MatrixParts
-    parts: MatrixParts
-    T: FloatArray | None
-    sites: SiteMap
-    #: the solver's parts in band storage for a long train (:func:`is_long`), else None
-    banded: BandedParts | None = None
-    batch: TrainBatch[Parameters] | None = None
-
-    @classmethod
-    def of(cls, batch: TrainBatch[Parameters]) -> Matrices:
-        """Assemble ``batch`` (as :meth:`pipeline.model.Model.solver_parts` does).
-
-        Parameters
-        ----------
-        batch : TrainBatch
-            The realizations.
-
-        Returns
-        -------
-        Matrices
-            Its full and solver parts.
-        """
-        model = model_of(batch.base)
-        if is_long(batch.base):  # O(N) banded assembly; dense forms for the guards
-            banded = solver_parts_banded(batch)
-            return cls(assemble_banded(batch).dense(), banded.dense(), model.basis(batch),
-                       model.site_map(batch), banded, batch)
-        full = model.assemble(batch)
-        T = model.basis(batch)
-        sites = model.site_map(batch)
-        if T is None:
-            return cls(full, full, None, sites)
-        return cls(full, full.project(T), T, sites)
-
-    def modes(self, n_modes: int | None = None) -> ModalResult:
-        """The lowest ``n_modes`` modes at u = 0 (all with None); banded shift-invert
-        Lanczos for a long train with few modes against its DOFs (as
-        :func:`~pipeline.dynamics.banded_modal.modal_analysis_auto` chooses).
-
-        Parameters
-        ----------
-        n_modes : int or None, default None
-            How many of the lowest modes; None: all of the solver's DOFs.
-
-        Returns
-        -------
-        ModalResult
-            ``omega`` (B, n_modes), mass-normalised ``shapes`` in the full DOFs and the site
-            displacements (B, n_modes, N, 2).
-        """
-        n_dof = self.parts.M.shape[-1]
-        if (self.banded is not None and self.batch is not None and n_modes is not None
-                and n_dof > DENSE_MAX_DOF and 4 * (n_modes + 3) <= n_dof):
-            hl = self.batch.arrays["half_length"]
-            return modal_from_banded(self.banded, hl, n_modes)[0]
-        return modal_from_parts(self.parts, self.T, self.sites, n_modes)
 
 
 @dataclass(frozen=True)
@@ -248,15 +160,9 @@ def _measures(modal: ModalResult, M: FloatArray, reference: _Reference,
     return {name: np.asarray(raw[key]) for name, key in MEASURE_KEYS.items()}
 
 
-def _critical_speeds(mats: Matrices, spec: CriticalSpeedAnalysis) -> tuple[Arrays, np.ndarray]:
+def _critical_speeds(system: System, spec: CriticalSpeedAnalysis) -> tuple[Arrays, np.ndarray]:
     """Per realization: u, kind code, mode, onset frequency, solves; and solver_flag bits."""
-    parts = mats.parts
-    if mats.batch is not None:  # a long train: windows (critical_speeds_auto), no warm start
-        res = critical_speeds_auto(mats.batch, spec.u_max)
-    else:
-        # a warm start carries one member's search into the next: results would then depend
-        # on which realizations share a block (the block size), so it stays off
-        res = stability.critical_speeds_batch(parts, spec.u_max, warm_start=False)
+    res = critical_speed(system, spec.u_max).arrays()
     found = {
         "critical_speed": np.asarray(res["u"], dtype=float),
         "instability_kind": np.asarray(res["kind"]).astype(np.int8),
@@ -264,7 +170,7 @@ def _critical_speeds(mats: Matrices, spec: CriticalSpeedAnalysis) -> tuple[Array
         "onset_frequency": np.asarray(res["frequency"], dtype=float),
         "n_solves": np.asarray(res["n_solves"], dtype=np.int32),
     }
-    return found, guards.search_flags(res["flag"], parts.M.shape[0])
+    return found, guards.search_flags(res["flag"], system.size)
 
 
 def _canonical_branches(br: Branches) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -293,7 +199,7 @@ def branch_labels(n_dof: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _loci(params: MatrixParts, spec: LociAnalysis) -> np.ndarray:
     grid = np.linspace(0.0, spec.u_max, spec.n_u)
-    br = stability.eigenvalue_loci(params, grid)
+    br = eigenvalue_loci(params, grid)
     lam, mode, sign = _canonical_branches(br)
     want_mode, want_sign = branch_labels(lam.shape[1] // 2)
     if not (np.array_equal(mode, want_mode) and np.array_equal(sign, want_sign)):
@@ -331,32 +237,32 @@ def _compute_block(task: BlockTask) -> Arrays:
     B = len(reals)
     factors = draw_factors(study, base, task.seed, point.index, reals, task.fields,
                            normal=task.normal)
-    batch = disordered_batch(base, factors, B)
-    mats = Matrices.of(batch)
+    system = System(disordered_batch(base, factors, B))  # assembled once, on first use
     out: Arrays = {factor_name(f): factors[f] for f in task.fields}
     flag = np.zeros(B, dtype=np.int8)  # guards: checked, invalid values NaN, then stored
     modal_bits: np.ndarray | None = None
     an = study.analyses
     if an.modal is not None:
-        modal = mats.modes(an.modal.n_modes)
+        modal = modal_analysis(system, an.modal.n_modes)
         out["frequency"] = modal.omega
         out["mode_shape"] = modal.end_displacements
-        modal_bits = guards.modal_flags(mats.parts, mats.T, modal)
+        modal_bits = guards.modal_flags(system, modal)
         flag |= modal_bits
         if task.measures:
-            ordered = Matrices.of(TrainBatch.from_parameters(base))
-            reference = _Reference(ordered.modes(an.modal.n_modes), ordered.full.M)
+            ordered = System(TrainBatch.from_parameters(base))
+            reference = _Reference(modal_analysis(ordered, an.modal.n_modes), ordered.full.M)
             valid = (flag & SolverFlag.MODAL_INVALID) == 0
-            out.update(_measures(modal, mats.full.M, reference, valid=valid))
+            out.update(_measures(modal, system.full.M, reference, valid=valid))
     if an.critical_speed is not None:
         if modal_bits is None:  # the conditioning check needs the modes
             with np.errstate(all="ignore"):
-                modal_bits = guards.modal_flags(mats.parts, mats.T, mats.modes())
-        cs, cs_flag = _critical_speeds(mats, an.critical_speed)
+                modal_bits = guards.modal_flags(system, modal_analysis(system,
+                                                                       method="dense"))
+        cs, cs_flag = _critical_speeds(system, an.critical_speed)
         cs["critical_speed_kmh"] = _scales_kmh(base, cs["critical_speed"])
         out.update(cs)
         flag |= cs_flag | guards.conditioning_flags(modal_bits)
-        flag |= guards.onset_flags(mats.parts, cs, an.critical_speed.u_max,
+        flag |= guards.onset_flags(system, cs, an.critical_speed.u_max,
                                    skip=(flag & SolverFlag.STABILITY_INVALID) != 0)
     return guards.guard(out, flag)
 
@@ -383,9 +289,9 @@ def _compute_point(task: PointTask) -> Arrays:
     base = point.base
     an = study.analyses
     out: Arrays = {}
-    ordered = Matrices.of(TrainBatch.from_parameters(base))
+    ordered = System(TrainBatch.from_parameters(base))
     if an.modal is not None:
-        modal = ordered.modes(an.modal.n_modes)
+        modal = modal_analysis(ordered, an.modal.n_modes)
         out["ordered_frequency"] = modal.omega[0]
         out["ordered_mode_shape"] = modal.end_displacements[0]
         if task.measures:
@@ -407,8 +313,9 @@ def _compute_point(task: PointTask) -> Arrays:
             reals = range(task.n_loci)
             factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
             batch = disordered_batch(base, factors, task.n_loci)
-            loci = np.stack([_loci(Matrices.of(TrainBatch.from_parameters(batch.member(i))).parts,
-                                   an.loci) for i in range(task.n_loci)])
+            members = System(batch)
+            loci = np.stack([_loci(members.member(i).parts, an.loci)
+                             for i in range(task.n_loci)])
             out["loci_eigenvalue_real"] = loci.real
             out["loci_eigenvalue_imag"] = loci.imag
     return out
@@ -439,6 +346,6 @@ def run_task(task: BlockTask | PointTask) -> Arrays:
     return out
 
 
-__all__ = ["LONG_SEARCH_NAME", "SEARCH_NAME", "TIMING_KEYS", "BlockTask", "Matrices", "PointTask",
-           "branch_labels", "compute_block", "compute_point", "is_long", "run_task",
-           "search_mismatch", "search_name"]
+__all__ = ["LONG_SEARCH_NAME", "SEARCH_NAME", "TIMING_KEYS", "BlockTask", "PointTask",
+           "branch_labels", "compute_block", "compute_point", "run_task", "search_mismatch",
+           "search_name"]

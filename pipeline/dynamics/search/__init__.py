@@ -13,8 +13,7 @@ lambda and d lambda/du (:mod:`pipeline.dynamics.eigensolve`).
 - Refinement (:mod:`.assess`). A sign change is refined by splitting at the Hermite root (a
   Newton step that uses both ends) until the root is within ``DELTA_CONV`` of a solved speed.
 - Steps (:mod:`.step`) grow by error control and aim at the first crossing predicted by the
-  Hermite polynomial through the last three speeds. :func:`first_step` sizes the first step
-  from the critical speed of the batch's mean train (the warm start).
+  Hermite polynomial through the last three speeds; the first step is u_max / 7.
 - Divergence (:mod:`.start`), a real eigenvalue through 0, is exactly the roots of
   det K(u) = 0: u^2 = -1 / nu for the real negative eigenvalues nu of K0^-1 K2, one small
   solve; the scan stops there.
@@ -37,9 +36,9 @@ each slice as on the slice alone; ``tests/test_fast_search.py`` checks it).
 from __future__ import annotations
 
 from pipeline.codes import InstabilityKind, SearchFlag
-from pipeline.dynamics.search.api import as_arrays, critical_speeds, first_step, search_parts
+from pipeline.dynamics.search.api import as_arrays, check_u_max, search_parts
 from pipeline.dynamics.search.options import DEFAULT_OPTIONS, SearchOptions, SearchResult
 from pipeline.dynamics.search.start import divergence_speeds
 
 __all__ = ["DEFAULT_OPTIONS", "InstabilityKind", "SearchFlag", "SearchOptions", "SearchResult",
-           "as_arrays", "critical_speeds", "divergence_speeds", "first_step", "search_parts"]
+           "as_arrays", "check_u_max", "divergence_speeds", "search_parts"]

@@ -1,4 +1,5 @@
-"""Entry points of the critical-speed search: on pre-assembled matrix parts or a batch."""
+"""Entry point of the critical-speed search on pre-assembled matrix parts (the dense method of
+:mod:`pipeline.dynamics.critical` calls it; so do the windowed method's window searches)."""
 
 from __future__ import annotations
 
@@ -12,12 +13,17 @@ from pipeline.dynamics.eigensolve import StateSolver
 from pipeline.dynamics.search.driver import Search, drive, search
 from pipeline.dynamics.search.options import DEFAULT_OPTIONS, SearchOptions, SearchResult
 from pipeline.dynamics.search.start import divergence_speeds, modal_start
-from pipeline.model.matrices import MatrixParts, TrainBatch, solver_parts
-
-WARM_FRACTION = 0.38  # first step / critical speed of the mean train
+from pipeline.model.base import MatrixParts
 
 
-def _check_u_max(u_max: float) -> None:
+def check_u_max(u_max: float) -> None:
+    """ValueError unless ``u_max`` is a finite number > 0.
+
+    Parameters
+    ----------
+    u_max : float
+        Highest speed searched.
+    """
     if not (math.isfinite(u_max) and u_max > 0):
         raise ValueError(f"u_max: must be a finite number > 0, got {u_max!r}")
 
@@ -43,7 +49,7 @@ def search_parts(parts: MatrixParts, u_max: float = 15.0, *, h_init: float | Non
         One per member, in order. Members with a rigid-body mode at u = 0 fail: kind
         ``InstabilityKind.FAILED``, u = nan and ``SearchFlag.DEGENERATE``.
     """
-    _check_u_max(u_max)
+    check_u_max(u_max)
     solver = StateSolver(parts)
     B = parts.M.shape[0]
     starts, bad = modal_start(parts)
@@ -83,60 +89,4 @@ def as_arrays(results: list[SearchResult]) -> dict[str, NDArray[np.generic]]:
     }
 
 
-def first_step(parts: MatrixParts, u_max: float, *, options: SearchOptions = DEFAULT_OPTIONS
-               ) -> float:
-    """First step from the critical speed of the batch's mean train (the warm start).
-
-    ~0.38 u_cr puts the second speed where the Hermite fit of the first two predicts the
-    crossing well; without an onset below u_max, u_max / 7.
-
-    Parameters
-    ----------
-    parts
-        Matrix parts of the batch; their mean over the batch is the mean train.
-    u_max
-        Highest speed searched.
-    options
-        Options of the mean train's search.
-
-    Returns
-    -------
-    float
-        The first step.
-    """
-    mean = MatrixParts(*(np.mean(x, axis=0, keepdims=True)
-                         for x in (parts.M, parts.C0, parts.C1, parts.K0, parts.K2)))
-    r = search_parts(mean, u_max, options=options)[0]
-    return WARM_FRACTION * r.u if math.isfinite(r.u) and r.u > 0 else u_max / 7
-
-
-def critical_speeds(batch: TrainBatch | MatrixParts, u_max: float = 15.0, *,
-                    warm_start: bool = True, options: SearchOptions = DEFAULT_OPTIONS
-                    ) -> dict[str, NDArray[np.generic]]:
-    """Critical speeds of a batch, all realizations searched in lock-step.
-
-    Parameters
-    ----------
-    batch
-        The realizations, or their pre-assembled (possibly reduced) matrix parts.
-    u_max
-        Highest speed searched (finite, > 0).
-    warm_start
-        Size the first step from the critical speed of the batch's mean train (one extra
-        search, not counted in ``n_solves``; results then depend on the batch's members).
-    options
-        Budgets and acceptance of the search.
-
-    Returns
-    -------
-    dict
-        Arrays over the batch as :func:`as_arrays`.
-    """
-    _check_u_max(u_max)
-    parts = batch if isinstance(batch, MatrixParts) else solver_parts(batch)[0]
-    h = (first_step(parts, u_max, options=options) if warm_start and parts.M.shape[0] > 1
-         else None)
-    return as_arrays(search_parts(parts, u_max, h_init=h, options=options))
-
-
-__all__ = ["WARM_FRACTION", "as_arrays", "critical_speeds", "first_step", "search_parts"]
+__all__ = ["as_arrays", "check_u_max", "search_parts"]

@@ -13,7 +13,7 @@ import numpy as np
 
 from pipeline.codes import BoolArray, FloatArray
 from pipeline.dynamics.eigensolve import REL_NOISE, Candidates
-from pipeline.dynamics.modal import symmetric_modes
+from pipeline.dynamics.modal.dense import symmetric_modes
 from pipeline.dynamics.search.points import Cand, Point, cands
 from pipeline.dynamics.tracking import label_modes
 from pipeline.model.matrices import MatrixParts

@@ -1,4 +1,5 @@
-"""Critical speed of long trains: the dense search on overlapping windows, refined exactly.
+"""The windowed method: the critical speed of long trains from the dense search on
+overlapping windows, refined exactly on the whole train (O(N) per step).
 
 The modes of a long disordered train are localized (docs/model.md): a mode whose amplitude
 has decayed to e^-(gamma g) at g cars from its peak is, to that order, a mode of any window
@@ -48,22 +49,27 @@ between two of them is missed). The method assumes that every full-train mode on
 has a window whose error on it is below the ordering limit (checked for the critical mode
 only, at u = 0 and at onset); trains whose modes are extended over more than a window (the
 ordered train, weak disorder, the LEB train's long localization length) need larger margins
-or the dense search. For N <= ``DENSE_MAX_CARS`` the dense search is used directly.
+or the dense search. ``"auto"`` picks this method for trains of more than
+``DENSE_MAX_CARS`` cars that are at least three windows long; shorter ones take the dense
+method.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 
 from pipeline.codes import FloatArray, InstabilityKind, SearchFlag
 from pipeline.dynamics.banded_eig import BandedQuadratic, Pair
-from pipeline.dynamics.banded_modal import sylvester_count
+from pipeline.dynamics.critical.base import CriticalSpeed, CriticalSpeedMethod
 from pipeline.dynamics.hidden import Crossing, Known, scan_window
-from pipeline.dynamics.modal import symmetric_modes
-from pipeline.dynamics.search import SearchResult, as_arrays, search_parts
+from pipeline.dynamics.modal.banded import sylvester_count
+from pipeline.dynamics.modal.dense import symmetric_modes
+from pipeline.dynamics.search import SearchResult, search_parts
+from pipeline.dynamics.system import System
 from pipeline.dynamics.tracking import state_eig
 from pipeline.dynamics.windows import (
     DEFAULT_WINDOWS,
@@ -76,9 +82,8 @@ from pipeline.dynamics.windows import (
     search_windows,
     window_parts,
 )
-from pipeline.model.banded import BandedParts, banded_from_arrays
-from pipeline.model.matrices import TrainBatch, solver_parts
-from pipeline.model.parameters import TrainParameters
+from pipeline.model.banded import BandedParts
+from pipeline.model.base import MatrixParts
 
 DENSE_MAX_CARS = 96  # auto: the dense search of the whole train up to this N (benchmark)
 SHIFT_MAX = 1e-2  # a refined onset this far from its window's: margins doubled, searched again
@@ -135,14 +140,14 @@ def _dof_scale(n_dof: int, joints: bool, half_length: FloatArray) -> np.ndarray:
     return s
 
 
-def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.0, *,
+def long_critical_speeds(system: System, u_max: float = 15.0, *,
                          windows: WindowOptions | None = None) -> list[LongResult]:
     """Critical speed of every member of a batch of long trains (windows + exact refinement).
 
     Parameters
     ----------
-    batch
-        The trains (N >= block + 2 margin).
+    system
+        The trains (a banded model; N >= block + 2 margin).
     u_max
         Highest speed searched.
     windows
@@ -156,11 +161,11 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
     list of LongResult
         One per member.
     """
-    b_ = TrainBatch.from_parameters(batch) if isinstance(batch, TrainParameters) else batch
-    opts = default_windows(b_) if windows is None else windows
-    base, arrays = b_.base, b_.arrays
+    assert system.batch is not None and system.banded is not None
+    opts = default_windows(system.batch) if windows is None else windows
+    base, arrays = system.batch.base, system.batch.arrays
     B, N = arrays["mass"].shape
-    full = banded_from_arrays(base, arrays)
+    full = system.banded
     out: list[LongResult | None] = [None] * B
     todo = list(range(B))
     spent = [(0, 0)] * B  # windows and solves of earlier rounds
@@ -168,7 +173,7 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
         cur = replace(opts, margin=opts.margin * 2**grow)
         if N < 3 * (cur.block + 2 * cur.margin) // 2:  # windows about as long as the train
             for b in todo:
-                out[b] = _dense_fallback(base, arrays, b, u_max, ["train too short for windows"])
+                out[b] = _dense_fallback(system, b, u_max, ["train too short for windows"])
             todo = []
             break
         lay = layout(N, cur)
@@ -177,7 +182,7 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
         K = len(lay)
         again = []
         for i, b in enumerate(todo):
-            r = _finish(base, arrays, b, N, full, pend[i * K:(i + 1) * K], u_max, cur)
+            r = _finish(system, b, N, full, pend[i * K:(i + 1) * K], u_max, cur)
             r.n_windows += spent[b][0]
             r.window_solves += spent[b][1]
             if r.method == "windows" and r.window_shift > SHIFT_MAX and grow < opts.max_grow:
@@ -189,7 +194,7 @@ def long_critical_speeds(batch: TrainBatch | TrainParameters, u_max: float = 15.
         if not todo:
             break
     for b in todo:
-        out[b] = _dense_fallback(base, arrays, b, u_max, ["window shift above SHIFT_MAX"])
+        out[b] = _dense_fallback(system, b, u_max, ["window shift above SHIFT_MAX"])
     return [r for r in out if r is not None]
 
 
@@ -284,11 +289,12 @@ def _hidden(pw: Pending, c: Crossing) -> Pending:
     return Pending(pw.w, pw.parts, pw.off, r, pw.grown, c)
 
 
-def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int,
-            full: BandedParts, pend: list[Pending], u_max: float, opts: WindowOptions
-            ) -> LongResult:
+def _finish(system: System, b: int, N: int, full: BandedParts, pend: list[Pending],
+            u_max: float, opts: WindowOptions) -> LongResult:
     """One member's windows: ownership, regrowth, the scan past each examined window's first
     onset (:mod:`.hidden`), refinement, mode number."""
+    assert system.batch is not None
+    base, arrays = system.batch.base, system.batch.arrays
     joints = full.joints
     hl = arrays["half_length"][b]
     n_full = full.n
@@ -337,11 +343,10 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
                     continue
                 if pw.grown >= opts.max_grow:
                     notes.append(f"window {w.start}-{w.stop}: critical mode not owned")
-                    return _dense_fallback(base, arrays, b, u_max, notes)
+                    return _dense_fallback(system, b, u_max, notes)
                 nw = _grow(w, peaks, opts.margin * 2 ** (pw.grown + 1), N)
                 if nw.stop - nw.start >= N:
-                    return _dense_fallback(base, arrays, b, u_max,
-                                           notes + ["window grew to N"])
+                    return _dense_fallback(system, b, u_max, notes + ["window grew to N"])
                 pend.extend(search_windows(base, arrays, [(b, nw, pw.grown + 1)], N, u_max))
                 n_windows += 1
                 solves += pend[-1].r.n_solves
@@ -360,7 +365,7 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
                 notes.append(f"window {w.start}-{w.stop}: not refined, u = {r.u:.4g}")
                 continue
             notes.append(f"window {w.start}-{w.stop}: refinement did not converge")
-            return _dense_fallback(base, arrays, b, u_max, notes)
+            return _dense_fallback(system, b, u_max, notes)
         same = _mac(x, pr.x, full.M[b], full.p)
         if same >= SHIFT_MAC:  # (else Newton went to another branch: no window error)
             max_shift = max(max_shift, abs(pr.u - r.u))
@@ -373,7 +378,7 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
             mode, clear = _rank0(full, b, x0, w2)
         elif r.kind == InstabilityKind.DIVERGENCE:  # (no label: rare, left to the dense search)
             notes.append(f"window {w.start}-{w.stop}: scanned divergence branch")
-            return _dense_fallback(base, arrays, b, u_max, notes)
+            return _dense_fallback(system, b, u_max, notes)
         if r.kind == InstabilityKind.FLUTTER and (not clear or same < MAC_MIN):
             # no window label, or the window's branch is not the train's: the train's branch
             # continued down to u = 0, ranked there
@@ -391,95 +396,70 @@ def _finish(base: TrainParameters, arrays: dict[str, FloatArray], b: int, N: int
     return best
 
 
-def _dense_fallback(base: TrainParameters, arrays: dict[str, FloatArray], b: int,
-                    u_max: float, notes: list[str]) -> LongResult:
-    member = TrainBatch(base, arrays).member(b)
-    parts, _ = solver_parts(member)
-    r = search_parts(parts, u_max)[0]
+def _dense_fallback(system: System, b: int, u_max: float, notes: list[str]) -> LongResult:
+    """Member b by the dense search of the whole train (the system's dense parts)."""
+    p = system.parts
+    one = MatrixParts(p.M[b:b + 1], p.C0[b:b + 1], p.C1[b:b + 1], p.K0[b:b + 1], p.K2[b:b + 1])
+    r = search_parts(one, u_max)[0]
     return LongResult(r.u, r.kind, r.mode, r.frequency, r.flag, window_solves=r.n_solves,
                       method="dense", notes=notes)
 
 
-def long_as_arrays(results: list[LongResult]) -> dict[str, np.ndarray]:
-    """Results as the arrays of :func:`pipeline.dynamics.search.as_arrays` (the engine's
-    keys: ``n_solves`` is the window solves), plus ``n_windows``, ``window_shift`` and
-    ``dense_fallback``.
+class WindowedSearch(CriticalSpeedMethod):
+    """The windowed search of long trains (module docstring). ``"auto"`` picks it for a
+    banded model's trains of more than :data:`DENSE_MAX_CARS` cars that are at least three
+    windows long (shorter trains: the dense method).
 
     Parameters
     ----------
-    results
-        One per member.
-
-    Returns
-    -------
-    dict
-        Arrays over the batch.
+    windows : WindowOptions or None
+        The window layout (default per model, :data:`MODEL_WINDOWS`).
     """
-    return {
-        **as_arrays(results),  # type: ignore[arg-type]  # (LongResult has the same fields)
-        "n_windows": np.array([r.n_windows for r in results], dtype=np.int64),
-        "window_shift": np.array([r.window_shift for r in results], dtype=float),
-        "dense_fallback": np.array([r.method == "dense" for r in results], dtype=bool),
-    }
+
+    name: ClassVar[str] = "windowed"
+
+    def __init__(self, *, windows: WindowOptions | None = None) -> None:
+        self.windows = windows
+
+    @classmethod
+    def suits(cls, system: System) -> bool:
+        """A banded model's train above ``DENSE_MAX_CARS`` cars and three windows."""
+        if system.banded is None or system.batch is None:
+            return False
+        opts = default_windows(system.batch)
+        return system.n_sites > max(DENSE_MAX_CARS, 3 * (opts.block + 2 * opts.margin))
+
+    def solve(self, system: System, u_max: float) -> CriticalSpeed:
+        """The windowed search of every member; ``details``: ``n_windows``,
+        ``window_shift`` and ``dense_fallback`` per train.
+
+        Parameters
+        ----------
+        system : System
+            Trains of a banded model.
+        u_max : float
+            Highest speed searched.
+
+        Returns
+        -------
+        CriticalSpeed
+        """
+        if system.banded is None:
+            raise ValueError(f"method: 'windowed' needs a model with a banded assembly (the "
+                             f"trains), not {system.model.name if system.model else 'parts'}")
+        res = long_critical_speeds(system, u_max, windows=self.windows)
+        return CriticalSpeed(
+            np.array([r.u for r in res], dtype=float),
+            np.array([r.kind for r in res], dtype=np.int8),
+            np.array([r.mode for r in res], dtype=np.int64),
+            np.array([r.frequency for r in res], dtype=float),
+            np.array([r.n_solves for r in res], dtype=np.int64),
+            np.array([r.flag for r in res], dtype=np.int8), self.name,
+            {"n_windows": np.array([r.n_windows for r in res], dtype=np.int64),
+             "window_shift": np.array([r.window_shift for r in res], dtype=float),
+             "dense_fallback": np.array([r.method == "dense" for r in res], dtype=bool)})
 
 
-def critical_speeds_auto(batch: TrainBatch, u_max: float = 15.0, *,
-                         windows: WindowOptions | None = None) -> dict[str, np.ndarray]:
-    """The batched entry point for the study layer: arrays as
-    :func:`pipeline.dynamics.search.critical_speeds` (warm start off), by the dense search up
-    to ``DENSE_MAX_CARS`` cars and by windows above.
-
-    Parameters
-    ----------
-    batch
-        The realizations (one N).
-    u_max
-        Highest speed searched.
-    windows
-        Window layout (default per model).
-
-    Returns
-    -------
-    dict
-        :func:`long_as_arrays` of the results.
-    """
-    opts = default_windows(batch) if windows is None else windows
-    N = batch.arrays["mass"].shape[1]
-    if N <= max(DENSE_MAX_CARS, 3 * (opts.block + 2 * opts.margin)):
-        res = search_parts(solver_parts(batch)[0], u_max)
-        return long_as_arrays([LongResult(r.u, r.kind, r.mode, r.frequency, r.flag,
-                                          window_solves=r.n_solves, method="dense")
-                               for r in res])
-    return long_as_arrays(long_critical_speeds(batch, u_max, windows=opts))
-
-
-def critical_speed_auto(params: TrainParameters, u_max: float = 15.0, *,
-                        windows: WindowOptions | None = None) -> LongResult:
-    """Critical speed of one train: the dense search up to ``DENSE_MAX_CARS`` cars (or when
-    the train is shorter than three windows), the windowed search above.
-
-    Parameters
-    ----------
-    params
-        The train.
-    u_max
-        Highest speed searched.
-    windows
-        Window layout of the long-train search.
-
-    Returns
-    -------
-    LongResult
-        ``method`` tells which search ran.
-    """
-    opts = default_windows(params) if windows is None else windows
-    if params.n_cars <= max(DENSE_MAX_CARS, 3 * (opts.block + 2 * opts.margin)):
-        b = TrainBatch.from_parameters(params)
-        return _dense_fallback(b.base, b.arrays, 0, u_max, [])
-    return long_critical_speeds(params, u_max, windows=opts)[0]
-
-
-__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MAC_MIN", "MODEL_WINDOWS",
-           "SHIFT_MAX", "LongResult", "Window", "WindowOptions", "critical_speed_auto",
-           "critical_speeds_auto", "default_windows", "layout", "long_as_arrays",
-           "long_critical_speeds", "window_parts"]
+__all__ = ["DEFAULT_WINDOWS", "DENSE_MAX_CARS", "MAC_MIN", "MODEL_WINDOWS", "SHIFT_MAX",
+           "LongResult", "Window", "WindowOptions", "WindowedSearch", "default_windows",
+           "layout", "long_critical_speeds", "window_parts"]

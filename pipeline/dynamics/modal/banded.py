@@ -30,7 +30,7 @@ with vectors forms the n x n orthogonal factor (O(N^2) memory) and back-transfor
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar
 
 import numpy as np
 import scipy.linalg as sl
@@ -38,18 +38,16 @@ import scipy.sparse.linalg as sla
 from scipy.linalg import blas, lapack
 
 from pipeline.codes import BoolArray, FloatArray
-from pipeline.dynamics.modal import ModalResult, car_end_displacements, modal_from_parts
+from pipeline.dynamics.modal.base import ModalMethod, ModalResult, sign_of
+from pipeline.dynamics.system import System
 from pipeline.model.banded import (
     BandedParts,
     band_matvec,
     band_to_sparse,
     expand_joints,
-    solver_parts_banded,
     symmetric_lower,
 )
-from pipeline.model.matrices import TrainBatch, solver_parts
-from pipeline.model.parameters import TrainParameters
-from pipeline.model.trains import CarEnds
+from pipeline.model.trains import car_end_displacements
 
 #: the shift sigma ends within this x the bracket's top below w_1^2 (closer: no fewer Lanczos
 #: steps, and K0 - sigma M worse conditioned)
@@ -261,92 +259,52 @@ def _mv(parts: BandedParts, name: str, b: int, X: FloatArray) -> FloatArray:
     return np.asarray(band_matvec(parts.part(name)[b], parts.p, X))
 
 
-def normalise_sign(shapes: FloatArray) -> FloatArray:
-    """Largest lateral component of each mode positive (``pipeline.dynamics.modal``'s rule).
+class BandedModal(ModalMethod):
+    """Shift-invert Lanczos on the banded parts, O(N) per mode (the trains; the default above
+    :data:`DENSE_MAX_DOF` solver DOFs when few modes are asked for)."""
 
-    Parameters
-    ----------
-    shapes
-        (..., 2N, n_modes) shapes in the car DOFs.
+    name: ClassVar[str] = "banded"
 
-    Returns
-    -------
-    ndarray
-        The shapes with signs fixed.
-    """
-    y = shapes[..., 0::2, :]
-    idx = np.argmax(np.abs(y), axis=-2)
-    pick = np.take_along_axis(y, idx[..., None, :], axis=-2)
-    return shapes * np.where(pick < 0, -1.0, 1.0)
+    @classmethod
+    def suits(cls, system: System, n_modes: int | None) -> bool:
+        """A banded model above :data:`DENSE_MAX_DOF` solver DOFs, with n_modes given and
+        small against them (4 (n_modes + 3) <= n_dof)."""
+        return (system.banded is not None and n_modes is not None
+                and system.n_dof > DENSE_MAX_DOF and 4 * (n_modes + 3) <= system.n_dof)
 
+    def solve(self, system: System, n_modes: int | None) -> ModalResult:
+        """The lowest ``n_modes`` modes of every member (shapes in the 2N car DOFs,
+        mass-normalised with the full mass matrix, signs as the dense method's).
 
-def modal_from_banded(parts: BandedParts, half_length: FloatArray, n_modes: int
-                      ) -> tuple[ModalResult, BandedModalInfo]:
-    """Modes of banded parts as :class:`~pipeline.dynamics.modal.ModalResult` (batch axis).
+        Parameters
+        ----------
+        system : System
+            Trains of a banded model.
+        n_modes : int
+            How many (< n_dof - 2).
 
-    Parameters
-    ----------
-    parts
-        Banded solver parts (:func:`pipeline.model.banded.solver_parts_banded`).
-    half_length
-        (B, N) car half-lengths (for the joint map and the end displacements).
-    n_modes
-        Number of lowest modes.
-
-    Returns
-    -------
-    (ModalResult, BandedModalInfo)
-        Shapes in the 2N car DOFs, mass-normalised with the full mass matrix, signs as
-        ``modal_analysis``; and the checks.
-    """
-    w2, V, info = banded_modes(parts, n_modes)
-    if parts.joints:
-        V = expand_joints(V, half_length)
-    omega = np.sqrt(np.clip(w2, 0.0, None))
-    V = normalise_sign(V)
-    return ModalResult(omega, V, car_end_displacements(V, half_length)), info
-
-
-def modal_analysis_auto(params: TrainParameters | TrainBatch, n_modes: int, *,
-                        method: Literal["auto", "dense", "banded"] = "auto") -> ModalResult:
-    """``modal_analysis(params, n_modes)`` with the solver chosen by the train length.
-
-    Parameters
-    ----------
-    params
-        One train or a batch.
-    n_modes
-        Number of lowest modes.
-    method
-        "dense": :func:`pipeline.dynamics.modal.modal_from_parts` (batched eigh, O(N^3));
-        "banded": :func:`modal_from_banded` (O(N) per mode); "auto": dense up to
-        ``DENSE_MAX_DOF`` solver DOFs (2N, or N + 1 with rigid joints) or when n_modes is not
-        small against them, banded above.
-
-    Returns
-    -------
-    ModalResult
-        Without the batch axis for a single train.
-    """
-    single = isinstance(params, TrainParameters)
-    batch = TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
-    N = batch.arrays["mass"].shape[1]
-    hl = batch.arrays["half_length"]
-    n_dof = N + 1 if batch.base.rigid_joints else 2 * N
-    if method == "auto":
-        method = "dense" if n_dof <= DENSE_MAX_DOF or 4 * (n_modes + 3) > n_dof else "banded"
-    if method == "dense":
-        parts, T = solver_parts(batch)
-        res = modal_from_parts(parts, T, CarEnds(hl), n_modes)
-    elif method == "banded":
-        res = modal_from_banded(solver_parts_banded(batch), hl, n_modes)[0]
-    else:
-        raise ValueError(f"method: must be 'auto', 'dense' or 'banded', got {method!r}")
-    if single:
-        return ModalResult(res.omega[0], res.shapes[0], res.end_displacements[0])
-    return res
+        Returns
+        -------
+        ModalResult
+        """
+        parts = system.banded
+        if parts is None:
+            raise ValueError(f"method: 'banded' needs a model with a banded assembly (the "
+                             f"trains), not {system.model.name if system.model else 'parts'}")
+        if n_modes is None:
+            raise ValueError("n_modes: the banded method solves the lowest few modes; give "
+                             "n_modes")
+        hl = system.site_arrays("half_length")
+        w2, V, _ = banded_modes(parts, n_modes)
+        reduced = V
+        if parts.joints:
+            V = expand_joints(V, hl)
+        omega = np.sqrt(np.clip(w2, 0.0, None))
+        sign = sign_of(V, slice(0, None, 2))
+        V = V * sign
+        return ModalResult(omega, V, car_end_displacements(V, hl), V if not parts.joints
+                           else reduced * sign, self.name)
 
 
-__all__ = ["DENSE_MAX_DOF", "ORTHO_MAX", "RESIDUAL_MAX", "SHIFT_REL", "BandedModalInfo",
-           "banded_modes", "lower_shift", "modal_analysis_auto", "modal_from_banded",
-           "normalise_sign", "sylvester_count"]
+__all__ = ["DENSE_MAX_DOF", "ORTHO_MAX", "RESIDUAL_MAX", "SHIFT_REL", "BandedModal",
+           "BandedModalInfo", "banded_modes", "lower_shift", "sylvester_count"]
