@@ -33,6 +33,7 @@ from pipeline.model.base import Parameters, TransferCell
 from pipeline.model.distributions import Distribution
 from pipeline.model.registry import model_of
 from pipeline.model.train_cell import TRAIN_CELL
+from pipeline.streams import stream
 
 #: The train cell's disorder names (:class:`pipeline.model.train_cell.TrainCell`).
 CELL_PROPERTIES: tuple[str, ...] = TRAIN_CELL.properties
@@ -218,9 +219,8 @@ def infinite_chain_gamma(
     w = np.atleast_1d(np.asarray(omega, dtype=float))
     if w.ndim != 1:
         raise ValueError(f"omega: expected a scalar or 1-D array, got shape {w.shape}")
-    children = np.random.SeedSequence(seed).spawn(n_chains * len(names))
-    rngs = {
-        name: [np.random.default_rng(children[c * len(names) + i]) for c in range(n_chains)]
+    rngs = {  # SeedSequence(seed).spawn(k)[j] is the stream (seed, (j,))
+        name: [stream(seed, (c * len(names) + i,)) for c in range(n_chains)]
         for i, name in enumerate(names) if name in disorder
     }
     d = cell.dim

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from pipeline.codes import FloatArray
+from pipeline.streams import fixed
 
 #: Largest allowed bound on the growth ratio between frame columns within one block.
 GROWTH_BUDGET = 1e8
@@ -39,7 +40,7 @@ MAX_INTERVAL = 64
 
 def _initial_frame(d: int) -> FloatArray:
     """A fixed, generic orthonormal frame (no column starts in a special subspace)."""
-    q, _ = np.linalg.qr(np.random.default_rng(20100101).standard_normal((d, d)))
+    q, _ = np.linalg.qr(fixed("lyapunov_frame").standard_normal((d, d)))
     return np.asarray(q)
 
 

@@ -50,7 +50,7 @@ import numpy as np
 from scipy import special
 
 from pipeline.codes import FloatArray
-from pipeline.stats.streams import spawn_rng
+from pipeline.streams import stream
 
 __all__ = ["ALPHA", "ImportanceError", "ImportancePlan", "ImportanceResult",
            "QuadraticSurrogate", "fit_surrogate", "importance_estimate", "importance_plan"]
@@ -193,13 +193,13 @@ def importance_plan(surrogate: QuadraticSurrogate, n: int, dim: int, seed: int,
         If F~ holds fewer than n - n_prior of ``MAX_DRAWS`` prior draws.
     """
     n_prior = round(ALPHA * n)
-    prior = spawn_rng(seed, (*prefix, KEY, 0, 0)).standard_normal((n_prior, dim))
+    prior = stream(seed, (*prefix, KEY, 0, 0)).standard_normal((n_prior, dim))
     need, kept, inside, draws, b = n - n_prior, [], 0, 0, 0
     while draws < SURROGATE_DRAWS or inside < need:
         if draws >= MAX_DRAWS:
             raise ImportanceError(f"the surrogate event holds {inside} of {draws} prior draws; "
                                   f"{need} are needed")
-        u = spawn_rng(seed, (*prefix, KEY, 1, b)).random((BATCH, dim))
+        u = stream(seed, (*prefix, KEY, 1, b)).random((BATCH, dim))
         hit = surrogate(u) < surrogate.margin
         if inside < need:
             kept.append(u[hit][:need - inside])

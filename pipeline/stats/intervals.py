@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike
 from scipy import stats as _st
 
 from pipeline.codes import FloatArray
+from pipeline.streams import fixed
 
 CONFIDENCE = 0.95
 
@@ -71,8 +72,9 @@ def binom_ci(k: ArrayLike, n: ArrayLike, confidence: float) -> tuple[float, floa
     return float(ci.low), float(ci.high)
 
 
-def bootstrap_ci(x: FloatArray, confidence: float) -> FloatArray:
-    """BCa bootstrap interval of the mean of ``x``, NaN ignored (2000 resamples, fixed seed).
+def bootstrap_ci(x: FloatArray, confidence: float, rng: np.random.Generator | None = None
+                 ) -> FloatArray:
+    """BCa bootstrap interval of the mean of ``x``, NaN ignored (2000 resamples).
 
     Parameters
     ----------
@@ -80,12 +82,14 @@ def bootstrap_ci(x: FloatArray, confidence: float) -> FloatArray:
         Values, 1-D; NaN values are dropped.
     confidence : float
         Two-sided confidence level.
+    rng : numpy.random.Generator, optional
+        The resampling generator (default: the fixed stream ``"bootstrap"`` of
+        :mod:`pipeline.streams`, so that the interval is reproducible).
 
     Returns
     -------
     FloatArray
         [lower, upper]; [NaN, NaN] for fewer than two values, [v, v] when all values equal v.
-        Reproducible: the resampling generator is seeded with a constant.
     """
     v = x[~np.isnan(x)]
     if v.size < 2 or np.all(v == v[0]):
@@ -93,7 +97,7 @@ def bootstrap_ci(x: FloatArray, confidence: float) -> FloatArray:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = _st.bootstrap((v,), np.mean, confidence_level=confidence, n_resamples=2000,
-                            method="BCa", rng=np.random.default_rng(20100101))
+                            method="BCa", rng=fixed("bootstrap") if rng is None else rng)
     return np.array([res.confidence_interval.low, res.confidence_interval.high])
 
 

@@ -60,7 +60,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.codes import FloatArray
-from pipeline.stats.streams import spawn_rng
 from pipeline.stats.subset_stats import (
     ARRAY_KEYS,
     CONVERGED,
@@ -72,6 +71,7 @@ from pipeline.stats.subset_stats import (
     SubsetResult,
     subset_estimate,
 )
+from pipeline.streams import stream
 
 _INT = np.int64
 _LAMBDA_MIN, _LAMBDA_MAX = 1e-3, 1e3  # keeps an extreme acceptance run from over/underflowing
@@ -127,7 +127,7 @@ class _Round:
 
 
 def _rng(o: SubsetOptions, key: tuple[int, ...]) -> np.random.Generator:
-    return spawn_rng(o.seed, (*o.spawn_prefix, *key))
+    return stream(o.seed, (*o.spawn_prefix, *key))
 
 
 def _equal(a: np.ndarray, b: np.ndarray) -> bool:

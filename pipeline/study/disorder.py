@@ -23,6 +23,7 @@ from scipy.special import ndtr
 from pipeline.codes import FloatArray
 from pipeline.model import Model, Parameters, TrainBatch, model_of
 from pipeline.model.distributions import HALF_ULP
+from pipeline.streams import stream
 from pipeline.study.config import (
     DistributedDisorder,
     LocalDisorder,
@@ -48,8 +49,7 @@ def realization_rng(seed: int, point: int, realization: int) -> np.random.Genera
         A PCG64 generator; the same arguments always give the same stream, independent of the
         block size and of the order in which blocks run.
     """
-    ss = np.random.SeedSequence(int(seed), spawn_key=(int(point), int(realization)))
-    return np.random.Generator(np.random.PCG64(ss))
+    return stream(seed, (point, realization))
 
 
 def n_elements(entry: DistributedDisorder | LocalDisorder, n_cars: int, model: Model[Any]

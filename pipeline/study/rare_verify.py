@@ -23,6 +23,7 @@ import xarray as xr
 
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import SubsetError
+from pipeline.streams import choice
 from pipeline.study.config import StudyError, parse_study
 from pipeline.study.errors import StoreError
 from pipeline.study.kernel import BlockTask, compute_block
@@ -121,7 +122,7 @@ def verify_rare(store_path: str | Path, sample: int | None = None, seed: int | N
             if not np.array_equal(np.asarray(v, dtype=got.dtype), got, equal_nan=True):
                 report.problems.append(f"{name}: stored {got!r} != recomputed {v!r}")
     k = DEFAULT_SAMPLE if sample is None else int(sample)
-    rng = np.random.default_rng(seed)
+    rng = choice(seed)
     n_s = levels["y"].shape[1] if n else 0
     picks = sorted({(int(rng.integers(n)), int(rng.integers(n_s))) for _ in range(k)}
                    ) if n and k else []

@@ -41,6 +41,7 @@ import zarr
 
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
+from pipeline.streams import choice
 from pipeline.study.config import StudyError, parse_study
 from pipeline.study.differences import as_stored, bits_equal, first_difference
 from pipeline.study.integrity import Chunk, Damage
@@ -462,7 +463,7 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     counts = [max(0, min(rs.block_range(b)[1], int(used[p.index])) - rs.block_range(b)[0])
               for p, b in sound]
     total = int(sum(counts))
-    rng = np.random.default_rng(seed)
+    rng = choice(seed)
     flat: list[int] = (np.sort(rng.choice(total, size=min(k, total), replace=False)).tolist()
                        if total else [])
     offsets = np.cumsum([0] + counts)

@@ -48,6 +48,7 @@ from pipeline.model.banded import (
     symmetric_lower,
 )
 from pipeline.model.trains import car_end_displacements
+from pipeline.streams import fixed
 
 #: the shift sigma ends within this x the bracket's top below w_1^2 (closer: no fewer Lanczos
 #: steps, and K0 - sigma M worse conditioned)
@@ -57,7 +58,6 @@ ORTHO_MAX = 1e-10  # max |Phi^T M Phi - I|
 LANCZOS_TOL = 1e-13  # ARPACK's relative tolerance on the Ritz values (the residual check is 1e-12)
 DENSE_MAX_DOF = 256  # auto: batched dense eigh up to this many solver DOFs, banded above
 # (bench_long: at 512 DOFs banded is 4x (LTB N = 256) faster, at 257 (LEB N = 256) even)
-_SEED = 20261214  # fixed Lanczos start vector: reproducible results
 
 
 @dataclass(frozen=True)
@@ -172,7 +172,7 @@ def _lanczos(sK: FloatArray, sM: FloatArray, k: int, sigma: float, ncv: int | No
         return np.asarray(blas.dtbsv(p, c, blas.dsbmv(p, 1.0, sM, x, lower=1), lower=1))
 
     op = sla.LinearOperator((n, n), matvec=apply, dtype=float)
-    v0 = np.random.default_rng(_SEED).standard_normal(n)
+    v0 = fixed("lanczos_start").standard_normal(n)  # reproducible modes
     theta, W = sla.eigsh(op, k, which="LA", v0=v0, ncv=ncv, tol=LANCZOS_TOL)
     o = np.argsort(-theta)  # largest 1 / (w^2 - sigma) first: ascending w^2
     X, info = lapack.dtbtrs(c, np.ascontiguousarray(W[:, o]), uplo="L", trans="T")
