@@ -41,7 +41,7 @@ from pipeline.dynamics.tracking import label_modes, state_eig  # noqa: E402
 from pipeline.model import solver_parts  # noqa: E402
 from pipeline.model.matrices import TrainBatch  # noqa: E402
 from pipeline.study import resolve_study  # noqa: E402
-from pipeline.study.disorder import member_parameters  # noqa: E402
+from pipeline.study.definition.disorder import member_parameters  # noqa: E402
 
 BUDGETS = (8, 64, 512)
 AMBIGUOUS = int(SearchFlag.AMBIGUOUS)  # the search's bit; stored as solver_flag bit 64

@@ -83,7 +83,7 @@ def train(plain: list[Path], first: int, seeds: int, n_is: int, below: float) ->
     import bench_rare_train as brt
 
     from pipeline.study import resolve_study
-    from pipeline.study.rare_engine import _Evaluator
+    from pipeline.study.running.rare_engine import _Evaluator
 
     for pth in plain:
         brt.check_plain(pth)

@@ -25,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from pipeline.study.scheduler import BLAS_ENV  # noqa: E402
+from pipeline.study.running.scheduler import BLAS_ENV  # noqa: E402
 
 
 def _env() -> dict[str, str]:

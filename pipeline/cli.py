@@ -19,9 +19,9 @@ from pipeline._version import __version__
 
 if TYPE_CHECKING:
     from pipeline.report.build import ReportResult
-    from pipeline.study.rare_verify import RareVerifyReport
-    from pipeline.study.resolve import ResolvedStudy
-    from pipeline.study.verify import VerifyReport
+    from pipeline.study.definition.resolve import ResolvedStudy
+    from pipeline.study.verify.rare_verify import RareVerifyReport
+    from pipeline.study.verify.verify import VerifyReport
 
 __all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_INVALID", "EXIT_OK", "build_parser", "main"]
 
@@ -122,7 +122,7 @@ def _error(message: str) -> None:
 def _load_study(path: str) -> ResolvedStudy:
     """``load_study``, with a study file that is not UTF-8 text refused in one line."""
     from pipeline.study import load_study
-    from pipeline.study.config import StudyError
+    from pipeline.study.definition.config import StudyError
 
     try:
         return load_study(path)
@@ -144,12 +144,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from pipeline.study.engine import plural
+    from pipeline.study.running.engine import plural
 
     rs = _load_study(args.study)
     re = rs.study.rare_event
     if re is not None:
-        from pipeline.study.rare_engine import subset_options
+        from pipeline.study.running.rare_engine import subset_options
 
         o = subset_options(rs)
         print(f"{rs.name}: valid rare-event study; P[u_cr < {o.threshold:.6g}] by subset "
@@ -181,8 +181,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from pipeline.study import store_info
-    from pipeline.study.lock import lock_holder
-    from pipeline.study.rare_store import format_rare_info, is_rare_store, rare_info
+    from pipeline.study.store.lock import lock_holder
+    from pipeline.study.store.rare_store import format_rare_info, is_rare_store, rare_info
 
     rare = is_rare_store(args.store)
     info = rare_info(args.store) if rare else store_info(args.store)
@@ -260,7 +260,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
-    from pipeline.study.verify import verify_store
+    from pipeline.study.verify.verify import verify_store
 
     return _outcome(verify_store(args.store, args.sample, workers=args.workers,
                                  scheduler=args.scheduler))
@@ -300,7 +300,7 @@ def _drop_echoes_of_a_full_disk(record: logging.LogRecord) -> bool:
     is reported as one line and the sibling tasks' identical errors are never awaited, so
     asyncio would print each with its traceback at garbage collection.
     """
-    from pipeline.study.replace import disk_full
+    from pipeline.study.store.replace import disk_full
 
     return not (record.exc_info and disk_full(record.exc_info[1]))
 
@@ -330,7 +330,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if _drop_echoes_of_a_full_disk not in asyncio_log.filters:
         asyncio_log.addFilter(_drop_echoes_of_a_full_disk)
     from pipeline.model.parameters import ParameterError
-    from pipeline.study.config import StudyError
+    from pipeline.study.definition.config import StudyError
     from pipeline.study.errors import RunError, StoreError, UsageError
 
     try:

@@ -68,8 +68,8 @@ from pipeline.study import (
     resolve_study,
     run_study,
 )
-from pipeline.study.prepare import prepare_store
-from pipeline.study.scheduler import BLAS_ENV
+from pipeline.study.running.scheduler import BLAS_ENV
+from pipeline.study.store.prepare import prepare_store
 
 ROOT = Path(__file__).resolve().parents[1]
 

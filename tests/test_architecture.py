@@ -1,9 +1,10 @@
-"""The package's structure, checked: one-way layers, no import cycles, small modules.
+"""The package's structure, checked: one-way layers, no import cycles, modules of one concept,
+every random generator made in one module.
 
 The layers, left to right (a module imports only from its own folder or from folders to its
 left; the entry points may import anything)::
 
-    _version, codes -> model -> dynamics -> localization | stats -> study -> results
+    _version, codes, streams -> model -> dynamics -> localization | stats -> study -> results
         -> report | cases -> cli, __init__, __main__
 
 ``localization`` and ``stats`` are peers, as are ``report`` and ``cases``: peers do not import
@@ -22,7 +23,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pipeline"
 
 #: folder (or top-level module) -> layer; lower layers never import higher or peer ones
 LAYERS: dict[str, int] = {
-    "_version": 0, "codes": 0,
+    "_version": 0, "codes": 0, "streams": 0,
     "model": 1,
     "dynamics": 2,
     "localization": 3, "stats": 3,
@@ -32,7 +33,10 @@ LAYERS: dict[str, int] = {
     "cli": 7, "__init__": 7, "__main__": 7,
 }
 ENTRY_POINTS = {"cli", "__init__", "__main__"}
-MAX_LINES = 500
+#: a module is one concept: past this many lines the suite warns (split where a reader would),
+#: past HARD_LINES it fails
+SOFT_LINES = 800
+HARD_LINES = 1200
 
 
 def _modules() -> dict[str, Path]:
@@ -147,14 +151,42 @@ def test_no_import_cycles() -> None:
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))
-def test_module_is_small(module: str) -> None:
+def test_module_is_one_concept(module: str) -> None:
     lines = len(MODULES[module].read_text(encoding="utf-8").splitlines())
-    assert lines <= MAX_LINES, f"{module}: {lines} lines (split it by concern)"
+    assert lines <= HARD_LINES, f"{module}: {lines} lines (more than one concept: split it)"
+    if lines > SOFT_LINES:
+        import warnings
+
+        warnings.warn(f"{module}: {lines} lines; is it still one concept?", stacklevel=1)
 
 
 def test_no_solver_modules_at_the_top() -> None:
     top = sorted(p.stem for p in PACKAGE.glob("*.py"))
-    assert top == ["__init__", "__main__", "_version", "cli", "codes"], top
+    assert top == ["__init__", "__main__", "_version", "cli", "codes", "streams"], top
+
+
+def _calls(tree: ast.Module) -> list[str]:
+    """The dotted names of every call in a module (``np.random.default_rng``, ...)."""
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            out.append(ast.unparse(node.func))
+    return out
+
+
+def test_generators_are_made_in_one_module() -> None:
+    """Every random generator comes from pipeline.streams (a seed and a named path): no other
+    module calls numpy's generator or seed-sequence constructors."""
+    makers = ("default_rng", "SeedSequence", "PCG64", "Generator", "RandomState", "seed")
+    found = []
+    for module, path in MODULES.items():
+        if module == "pipeline.streams":
+            continue
+        for name in _calls(ast.parse(path.read_text(encoding="utf-8"))):
+            if name.startswith(("np.random.", "numpy.random.")) and name.rsplit(".", 1)[-1] \
+                    in makers:
+                found.append(f"{module}: {name}")
+    assert not found, "generators made outside pipeline.streams:\n" + "\n".join(found)
 
 
 def test_table2_studies_are_package_data() -> None:

@@ -39,11 +39,12 @@ from pipeline.model import (
     solver_parts,
 )
 from pipeline.report import build_report, fig_critical_speed
-from pipeline.study import guards, resolve_study, run_study, store_info
-from pipeline.study import kernel as kernel_module
-from pipeline.study.disorder import member_parameters
-from pipeline.study.kernel import BlockTask, compute_block
-from pipeline.study.verify import verify_store
+from pipeline.study import resolve_study, run_study, store_info
+from pipeline.study.definition.disorder import member_parameters
+from pipeline.study.running import guards
+from pipeline.study.running import kernel as kernel_module
+from pipeline.study.running.kernel import BlockTask, compute_block
+from pipeline.study.verify.verify import verify_store
 
 # ---- a small study store in which one realization's critical-speed search really fails
 #: 6 realizations of a 4-car LTB train, all fluttering below u_max (as in test_faults.py).

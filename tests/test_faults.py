@@ -25,8 +25,8 @@ import zarr
 from pipeline.codes import InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics import CriticalSpeed, ModalResult
 from pipeline.study import BlockTask, compute_block, resolve_study, run_study
-from pipeline.study import kernel as kernel_module
-from pipeline.study.verify import verify_store
+from pipeline.study.running import kernel as kernel_module
+from pipeline.study.verify.verify import verify_store
 
 MODAL_ILL_CONDITIONED = SolverFlag.ILL_CONDITIONED
 MODAL_INVALID = SolverFlag.MODAL_INVALID

@@ -21,8 +21,8 @@ from pipeline.results import (
     summarize,
 )
 from pipeline.study import StudyError, resolve_study, run_study
-from pipeline.study.kernel import LONG_SEARCH_NAME, SEARCH_NAME, BlockTask, compute_block
-from pipeline.study.verify import verify_store
+from pipeline.study.running.kernel import LONG_SEARCH_NAME, SEARCH_NAME, BlockTask, compute_block
+from pipeline.study.verify.verify import verify_store
 
 LENGTHS = [3, 5]
 
@@ -175,7 +175,7 @@ def test_long_train_point_takes_the_banded_paths(tmp_path: Path, sweep: Sweep) -
         assert np.isfinite(long["frequency"].values).all()
         assert np.isfinite(long["critical_speed"].values).all()
     from pipeline.dynamics import modal_analysis
-    from pipeline.study.disorder import disordered_batch, draw_factors
+    from pipeline.study.definition.disorder import disordered_batch, draw_factors
 
     p = rs.points[1]
     f = draw_factors(p.study, p.base, rs.seed, p.index, range(1), rs.factor_fields)

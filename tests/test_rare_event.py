@@ -14,11 +14,11 @@ import xarray as xr
 
 from pipeline.report import build_report
 from pipeline.study import resolve_study, run_study
-from pipeline.study.config import StudyError
+from pipeline.study.definition.config import StudyError
 from pipeline.study.errors import StoreError
-from pipeline.study.kernel import SEARCH_NAME, search_mismatch
-from pipeline.study.rare_store import check_same_study, rare_info
-from pipeline.study.rare_verify import verify_rare
+from pipeline.study.running.kernel import SEARCH_NAME, search_mismatch
+from pipeline.study.store.rare_store import check_same_study, rare_info
+from pipeline.study.verify.rare_verify import verify_rare
 
 
 @pytest.fixture(scope="module")

@@ -10,8 +10,8 @@ import xarray as xr
 from pipeline.localization import MEASURES as LOCALIZATION_MEASURES
 from pipeline.results import DEFAULT_BINS, MEASURES
 from pipeline.stats import CONVERGENCE_STATISTICS, STATISTICS, StatisticError, statistic
-from pipeline.study.config import STOPPING_STATISTICS
-from pipeline.study.schema import VARIABLES
+from pipeline.study.definition.config import STOPPING_STATISTICS
+from pipeline.study.store.schema import VARIABLES
 
 
 def _store(R: int = 40, modes: int = 3, cars: int = 5, seed: int = 0) -> xr.Dataset:

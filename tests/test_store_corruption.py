@@ -20,7 +20,7 @@ import zarr
 from pipeline.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK, main
 from pipeline.report import build_report
 from pipeline.study import resolve_study, run_study
-from pipeline.study.verify import verify_store
+from pipeline.study.verify.verify import verify_store
 
 #: 4-car LTB with modes and a critical speed up to u = 14 (some realizations stable), 3
 #: blocks of 2, loci of one realization.

@@ -26,10 +26,8 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from pipeline.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK, main
 from pipeline.study import resolve_study, run_study
-from pipeline.study.faults import ENV as FAULT_ENV
-from pipeline.study.lock import lock_file, resolve_store, store_lock
-from pipeline.study.replace import format_bytes, leftovers
-from pipeline.study.template import (
+from pipeline.study.running.faults import ENV as FAULT_ENV
+from pipeline.study.store.layout import (
     _chunks,
     _sizes,
     estimate_bytes,
@@ -38,7 +36,9 @@ from pipeline.study.template import (
     variable_specs,
     write_template,
 )
-from pipeline.study.verify import verify_store
+from pipeline.study.store.lock import lock_file, resolve_store, store_lock
+from pipeline.study.store.replace import format_bytes, leftovers
+from pipeline.study.verify.verify import verify_store
 
 #: 4-car LTB, modes only, 3 blocks of 2: a store in a fraction of a second.
 A: dict[str, Any] = {
@@ -143,7 +143,7 @@ def test_template_metadata_is_what_xarray_writes(tmp_path: Path, changes: dict[s
 _RSS = """
 import resource, sys, time
 from pipeline.study import resolve_study
-from pipeline.study.prepare import prepare_store
+from pipeline.study.store.prepare import prepare_store
 rs = resolve_study({data!r})
 t0 = time.perf_counter()
 prepare_store(rs, __import__("pathlib").Path({path!r}), overwrite=False, measures=True)

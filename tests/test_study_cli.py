@@ -98,12 +98,12 @@ def test_report_and_verify_are_wired_lazily(tmp_path: Path, monkeypatch: pytest.
 
     report = types.ModuleType("pipeline.report")
     report.build_report = lambda store, out: calls.append(("report", store, out)) or Result(True)  # type: ignore[attr-defined]
-    verify = types.ModuleType("pipeline.study.verify")
+    verify = types.ModuleType("pipeline.study.verify.verify")
     verify.verify_store = (  # type: ignore[attr-defined]
         lambda store, sample, workers, scheduler: calls.append(("verify", store, sample))
         or Result(sample != 3))
     monkeypatch.setitem(sys.modules, "pipeline.report", report)
-    monkeypatch.setitem(sys.modules, "pipeline.study.verify", verify)
+    monkeypatch.setitem(sys.modules, "pipeline.study.verify.verify", verify)
     assert main(["report", "s.zarr", "--out", "rep"]) == 0
     assert main(["verify", "s.zarr", "--sample", "7"]) == 0
     assert calls == [("report", "s.zarr", "rep"), ("verify", "s.zarr", 7)]
@@ -123,7 +123,7 @@ def test_module_entry_point(run_cli: Callable[..., subprocess.CompletedProcess[s
 def test_info_tells_a_running_store(tmp_path: Path, capsys: pytest.CaptureFixture[str],
                                     write_study: Callable[..., Path],
                                     tiny_study: dict[str, Any]) -> None:
-    from pipeline.study.lock import store_lock
+    from pipeline.study.store.lock import store_lock
 
     path = write_study(tiny_study)
     store = tmp_path / "tiny.zarr"

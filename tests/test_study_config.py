@@ -11,7 +11,7 @@ import pytest
 
 from pipeline.model.parameters import ParameterError
 from pipeline.study import StudyError, load_study, resolve_study
-from pipeline.study.config import DistributedDisorder, LocalDisorder, Study
+from pipeline.study.definition.config import DistributedDisorder, LocalDisorder, Study
 
 ROOT = Path(__file__).resolve().parents[1]
 STUDIES = sorted((ROOT / "studies").glob("*.toml"))

@@ -10,7 +10,7 @@ import pytest
 from scipy import stats
 
 from pipeline.study import draw_factors, member_parameters, resolve_study
-from pipeline.study.disorder import disordered_batch, realization_rng
+from pipeline.study.definition.disorder import disordered_batch, realization_rng
 
 
 def _factors(data: dict, reals: range | list[int], point: int = 0) -> dict[str, np.ndarray]:

@@ -21,7 +21,7 @@ from pipeline.study import (
     run_study,
     store_info,
 )
-from pipeline.study.disorder import draw_factors
+from pipeline.study.definition.disorder import draw_factors
 
 USER_VARIABLES = ("critical_speed", "instability_kind", "instability_mode", "onset_frequency",
                   "frequency", "mode_shape", "n_solves", "solver_flag", "ordered_frequency",
@@ -166,7 +166,7 @@ def test_sweep_store(tmp_path: Path, study: Callable[..., dict[str, Any]]) -> No
 
 
 def test_a_second_writer_is_refused(tmp_path: Path, study: Callable[..., dict[str, Any]]) -> None:
-    from pipeline.study.lock import store_lock
+    from pipeline.study.store.lock import store_lock
 
     path = tmp_path / "busy.zarr"
     rs = resolve_study(study(realizations=10, analyses={"modal": {"n_modes": 2}}))

@@ -14,8 +14,8 @@ from pipeline.dynamics import System, critical_speed, modal_analysis
 from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.model import TrainParameters
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
-from pipeline.study.disorder import member_parameters
-from pipeline.study.kernel import branch_labels
+from pipeline.study.definition.disorder import member_parameters
+from pipeline.study.running.kernel import branch_labels
 
 
 def test_block_matches_direct_solves(study: Callable[..., dict[str, Any]]) -> None:

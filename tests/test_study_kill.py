@@ -16,7 +16,7 @@ import xarray as xr
 import zarr
 
 from pipeline.study import resolve_study, run_study, store_info
-from pipeline.study.disorder import draw_factors
+from pipeline.study.definition.disorder import draw_factors
 
 N_BLOCKS = 12
 #: 12 blocks of 100; most of a block's time is its 100 modal solves with localization

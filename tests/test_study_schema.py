@@ -8,9 +8,11 @@ import pytest
 
 from pipeline.codes import InstabilityKind, SolverFlag
 from pipeline.localization import MEASURES
-from pipeline.study import BlockTask, PointTask, compute_block, compute_point, guards, resolve_study
-from pipeline.study.kernel import SEARCH_NAME, TIMING_KEYS, run_task
-from pipeline.study.schema import (
+from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
+from pipeline.study.running import guards
+from pipeline.study.running.kernel import SEARCH_NAME, TIMING_KEYS, run_task
+from pipeline.study.store.layout import variable_specs
+from pipeline.study.store.schema import (
     INVALIDATED,
     KIND_ATTRS,
     MEASURE_KEYS,
@@ -19,7 +21,6 @@ from pipeline.study.schema import (
     Nan,
     measure_spec,
 )
-from pipeline.study.template import variable_specs
 
 #: 4-car LTB, every analysis: modes, measures, critical speed and the loci of one realization.
 STUDY = {

@@ -17,10 +17,10 @@ import zarr
 from pipeline import results, stats
 from pipeline.report import build_report, fig_convergence
 from pipeline.study import resolve_study, run_study, store_info
-from pipeline.study.config import STOPPING_STATISTICS
-from pipeline.study.engine import _Consumer
-from pipeline.study.template import consolidate
-from pipeline.study.verify import verify_store
+from pipeline.study.definition.config import STOPPING_STATISTICS
+from pipeline.study.running.engine import _Consumer
+from pipeline.study.store.layout import consolidate
+from pipeline.study.verify.verify import verify_store
 
 
 @pytest.fixture(scope="module")
@@ -315,7 +315,7 @@ def test_bar_runs_to_the_next_checkpoint_with_the_half_width(
         modal_study: dict[str, Any]) -> None:
     import io
 
-    from pipeline.study.stopping import PointMonitor
+    from pipeline.study.sampling.stopping import PointMonitor
 
     rs = resolve_study(study(modal_study, run={"block_size": 30}))
     mon = PointMonitor(rs.study.stopping, rs.realizations, rs.block_size, rs.n_cars)

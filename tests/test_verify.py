@@ -15,7 +15,7 @@ import zarr
 
 from pipeline.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK, main
 from pipeline.study import SCHEMA_VERSION, StoreError, resolve_study, run_study
-from pipeline.study.verify import verify_store
+from pipeline.study.verify.verify import verify_store
 
 #: 4-car LTB, modes, a critical speed up to u = 14 (some realizations stable: NaN speeds
 #: that verify must accept) and the loci of one realization; 3 blocks of 3 (the last 2).

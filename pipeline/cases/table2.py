@@ -148,7 +148,7 @@ def _local_scheduler(workers: int) -> AbstractContextManager[Any]:
     """One LocalCluster for all ten studies (its address), so workers start once."""
     if workers <= 0:
         return nullcontext(None)
-    from pipeline.study.scheduler import dask_client
+    from pipeline.study.running.scheduler import dask_client
 
     class _Address:
         def __init__(self) -> None:

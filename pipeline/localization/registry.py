@@ -1,7 +1,7 @@
 """The per-mode localization measures, declared once (:data:`MEASURES`), and the block of
 modes they are computed from (:class:`ModeData`, each intermediate result computed once).
 
-The store's measure variables (:mod:`pipeline.study.schema`), :func:`mode_measures` and the
+The store's measure variables (:mod:`pipeline.study.store.schema`), :func:`mode_measures` and the
 statistics derive from :data:`MEASURES`; adding a measure is one entry there. The measures
 themselves are the functions of :mod:`pipeline.localization.measures`.
 """
@@ -135,7 +135,7 @@ def _registry(*measures: Measure) -> dict[str, Measure]:
 
 
 #: The per-mode measures, declared once: name -> :class:`Measure`. The store's measure
-#: variables (:mod:`pipeline.study.schema`) and :func:`mode_measures` derive from it; adding
+#: variables (:mod:`pipeline.study.store.schema`) and :func:`mode_measures` derive from it; adding
 #: a measure is one entry here.
 MEASURES: dict[str, Measure] = _registry(
     Measure("participation_ratio", "1", "participation ratio PR = (sum A_j^2)^2 / (N sum "

@@ -28,7 +28,7 @@ from pipeline.report.tables import (
     quantile_table,
     summary_table,
 )
-from pipeline.study.rare_store import is_rare_store
+from pipeline.study.store.rare_store import is_rare_store
 
 
 def study_summary_text(ds: xr.Dataset) -> str:

@@ -1,7 +1,7 @@
 """What the solver flags of a store's realizations mean for its statistics.
 
 Which bits exist is :class:`pipeline.codes.SolverFlag`; which variables a bit sets to NaN is
-:data:`pipeline.study.schema.INVALIDATED`; which variables a statistic reads is its
+:data:`pipeline.study.store.schema.INVALIDATED`; which variables a statistic reads is its
 declaration in :data:`pipeline.stats.STATISTICS`. A statistic leaves a realization out exactly
 when one of its bits invalidates a variable the statistic reads, or the variable that decides
 whether a realization is complete (``frequency``: then it is left out of every statistic).
@@ -17,7 +17,7 @@ import xarray as xr
 
 from pipeline.codes import SolverFlag
 from pipeline.stats import STATISTICS
-from pipeline.study.schema import INVALIDATED
+from pipeline.study.store.schema import INVALIDATED
 
 #: What each bit says, in a few words (the store's ``solver_flag`` comment says it in full).
 BIT_TEXT: dict[SolverFlag, str] = {

@@ -15,7 +15,7 @@ import xarray as xr
 from pipeline.model import DEFAULT_PRESET, MODELS, Model, Parameters, parameters_from_dict
 from pipeline.results.dataset import study_attrs, sweep_dims
 from pipeline.study import StoreError, read_state
-from pipeline.study.store import usable_state
+from pipeline.study.store.reader import usable_state
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ def realization_mask(ds: xr.Dataset, ledger: Ledger) -> xr.DataArray:
 def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger]:
     """The store as a lazy Dataset, with ``realization_done`` from its ledger.
 
-    The store is checked first (:func:`pipeline.study.store.usable_state`: every chunk the
+    The store is checked first (:func:`pipeline.study.store.reader.usable_state`: every chunk the
     ledger says exists, the root attributes against their hashes), so no statistic is ever
     computed from a missing or damaged chunk.
 

@@ -96,7 +96,7 @@ class RunningEstimate:
     for probabilities, NaN for no value such as a stable train's u_cr; ``done``: completed);
     ``value()`` gives (estimate, lower, upper, n completed) over everything appended so far:
     the same sums in the same order as :func:`convergence`, so the same bits as its value at
-    that ``n``. The stopping rule of a study (:mod:`pipeline.study.stopping`) uses it.
+    that ``n``. The stopping rule of a study (:mod:`pipeline.study.sampling.stopping`) uses it.
     """
 
     def __init__(self, statistic: str, confidence: float = CONFIDENCE):

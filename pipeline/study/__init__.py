@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from pipeline.study.config import Study, StudyError, parse_study, read_study_file
-from pipeline.study.disorder import draw_factors, member_parameters, realization_rng
-from pipeline.study.engine import RunSummary, default_store
+from pipeline.study.definition.config import Study, StudyError, parse_study, read_study_file
+from pipeline.study.definition.disorder import draw_factors, member_parameters, realization_rng
+from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint, load_study, resolve_study
 from pipeline.study.errors import RunError
-from pipeline.study.kernel import BlockTask, PointTask, compute_block, compute_point
-from pipeline.study.resolve import ResolvedStudy, StudyPoint, load_study, resolve_study
-from pipeline.study.run import run_study
-from pipeline.study.schema import SCHEMA_VERSION, VARIABLES
-from pipeline.study.store import StoreError, read_state, store_info
+from pipeline.study.running.engine import RunSummary, default_store
+from pipeline.study.running.kernel import BlockTask, PointTask, compute_block, compute_point
+from pipeline.study.running.run import run_study
+from pipeline.study.store.reader import StoreError, read_state, store_info
+from pipeline.study.store.schema import SCHEMA_VERSION, VARIABLES
 
 __all__ = [
     "SCHEMA_VERSION",

@@ -55,7 +55,7 @@ def start_trusted(M: FloatArray, K0: FloatArray, w2: FloatArray, phi: FloatArray
     """Members whose every mode at u = 0 stands clear of rounding: no rigid-body mode.
 
     The rounding level of a computed w^2 is eps ||K0|| ||phi|| / ||M phi|| (the floor of the
-    residual of a backward-stable solve, as :func:`pipeline.study.guards.modal_flags`
+    residual of a backward-stable solve, as :func:`pipeline.study.running.guards.modal_flags`
     estimates it); a rigid-body mode's w^2 lies at that level (either sign), a genuine mode far
     above it. A member is trusted when every w^2 > 0 exceeds its level 1 / START_CONDITION_MAX
     times. Scale-aware, unlike a fixed ratio w^2_min / w^2_max: the paper's LEB penalty form

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from pipeline.model import Model, ParameterError, Parameters
-from pipeline.study.checks import check_analyses, check_disorder
-from pipeline.study.config import (
+from pipeline.study.definition.checks import check_analyses, check_disorder
+from pipeline.study.definition.config import (
     ModelSpec,
     Study,
     StudyError,
@@ -113,7 +113,7 @@ class ResolvedStudy:
         return len({p.base.n_sites for p in self.points}) > 1
 
     def padded_sizes(self, point: StudyPoint | None = None) -> dict[str, int]:
-        """Sizes of the padded dims (:data:`pipeline.study.schema.PADDED_DIMS`): the store's
+        """Sizes of the padded dims (:data:`pipeline.study.store.schema.PADDED_DIMS`): the store's
         (the largest train of the grid), or one grid point's own.
 
         Parameters

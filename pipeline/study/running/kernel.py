@@ -1,7 +1,7 @@
 """The pure per-task computation: draws -> TrainBatch (any model) -> modes -> measures ->
 stability.
 
-A task returns a dict of numpy arrays named as in :mod:`pipeline.study.schema` (without the
+A task returns a dict of numpy arrays named as in :mod:`pipeline.study.store.schema` (without the
 sweep dims); it does no I/O, so workers need no shared filesystem. Tasks run with BLAS limited
 to one thread (the engine's workers get OMP/OPENBLAS/MKL_NUM_THREADS=1; threadpoolctl, when
 installed, enforces it in the task too), which also keeps results bitwise independent of the
@@ -33,11 +33,11 @@ from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
 from pipeline.model.base import MatrixParts, Parameters, TrainBatch
 from pipeline.model.registry import model_of
-from pipeline.study import guards
-from pipeline.study.config import CriticalSpeedAnalysis, LociAnalysis
-from pipeline.study.disorder import disordered_batch, draw_factors
-from pipeline.study.resolve import StudyPoint
-from pipeline.study.schema import MEASURE_KEYS, ORDERED_MEASURES, factor_name
+from pipeline.study.definition.config import CriticalSpeedAnalysis, LociAnalysis
+from pipeline.study.definition.disorder import disordered_batch, draw_factors
+from pipeline.study.definition.resolve import StudyPoint
+from pipeline.study.running import guards
+from pipeline.study.store.schema import MEASURE_KEYS, ORDERED_MEASURES, factor_name
 
 Arrays = dict[str, np.ndarray]
 
@@ -223,8 +223,8 @@ def compute_block(task: BlockTask) -> Arrays:
     Returns
     -------
     dict
-        Block variables of :data:`pipeline.study.schema.VARIABLES` (and ``factor_*``),
-        realization first, checked and invalidated by :mod:`pipeline.study.guards`.
+        Block variables of :data:`pipeline.study.store.schema.VARIABLES` (and ``factor_*``),
+        realization first, checked and invalidated by :mod:`pipeline.study.running.guards`.
     """
     with _single_thread_blas():
         return _compute_block(task)
@@ -278,7 +278,7 @@ def compute_point(task: PointTask) -> Arrays:
     Returns
     -------
     dict
-        Point variables of :data:`pipeline.study.schema.VARIABLES`.
+        Point variables of :data:`pipeline.study.store.schema.VARIABLES`.
     """
     with _single_thread_blas():
         return _compute_point(task)

@@ -3,7 +3,7 @@
 Three kinds of checks, all read-only:
 
 - **Integrity.** Every chunk the ledger says exists is on disk and passes its CRC-32C
-  checksum (:mod:`pipeline.study.integrity`: every block the ledger marks done, every done
+  checksum (:mod:`pipeline.study.store.integrity`: every block the ledger marks done, every done
   grid point's reference chunks, the coordinates, the ledger entries), and the root attributes
   match the hashes recorded when the store was created. This finds any flipped byte, truncated
   or lost chunk wherever it is, without sampling. (A schema-1 store has no checksums: there
@@ -42,23 +42,23 @@ import zarr
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
 from pipeline.streams import choice
-from pipeline.study.config import StudyError, parse_study
-from pipeline.study.differences import as_stored, bits_equal, first_difference
-from pipeline.study.integrity import Chunk, Damage
-from pipeline.study.kernel import BlockTask, PointTask, compute_block
-from pipeline.study.rare_store import is_rare_store
-from pipeline.study.rare_verify import RareVerifyReport, verify_rare
-from pipeline.study.resolve import ResolvedStudy, StudyPoint, resolve
-from pipeline.study.scheduler import check_workers, dask_client, results_dask, results_local
-from pipeline.study.schema import SCHEMA_VERSION, Nan, VarSpec
-from pipeline.study.store import (
+from pipeline.study.definition.config import StudyError, parse_study
+from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint, resolve
+from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
+from pipeline.study.running.scheduler import check_workers, dask_client, results_dask, results_local
+from pipeline.study.store.integrity import Chunk, Damage
+from pipeline.study.store.layout import variable_specs
+from pipeline.study.store.rare_store import is_rare_store
+from pipeline.study.store.reader import (
     StoreError,
     check_integrity,
     check_readable_schema,
     read_state,
     realizations_used,
 )
-from pipeline.study.template import variable_specs
+from pipeline.study.store.schema import SCHEMA_VERSION, Nan, VarSpec
+from pipeline.study.verify.differences import as_stored, bits_equal, first_difference
+from pipeline.study.verify.rare_verify import RareVerifyReport, verify_rare
 
 DEFAULT_SAMPLE = 5
 #: with ``workers=None``, samples up to this many realizations are recomputed in this process

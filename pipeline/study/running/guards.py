@@ -1,7 +1,7 @@
 """Numerical guards of the kernel: every realization's results are checked before they are stored.
 
 A realization that fails a check gets bits in ``solver_flag`` (documented in the variable's
-attrs, ``SOLVER_FLAG_ATTRS`` in :mod:`pipeline.study.schema`) and the values of the affected
+attrs, ``SOLVER_FLAG_ATTRS`` in :mod:`pipeline.study.store.schema`) and the values of the affected
 analysis are replaced by their invalid values (``VarSpec.invalid``): NaN, integers 0,
 ``instability_kind`` 3 (failed: a realization without a valid critical speed never reads as
 stable). No number that failed a check is ever stored as a valid result. Bit 1 (modal values
@@ -34,7 +34,7 @@ The checks, all cheap next to the solves they check:
   give NaN a meaning (critical speed and onset frequency of a stable realization).
 
 Which variables each summary bit invalidates, and what NaN means for each, are declared in
-:data:`pipeline.study.schema.VARIABLES`; the guards derive them from there. The checks take
+:data:`pipeline.study.store.schema.VARIABLES`; the guards derive them from there. The checks take
 the block's matrix parts, assembled once by the kernel.
 """
 
@@ -47,7 +47,7 @@ from pipeline.dynamics import ModalResult, System
 from pipeline.dynamics.penalty import refine_eigenpair
 from pipeline.dynamics.tracking import state_eig
 from pipeline.model.matrices import MatrixParts
-from pipeline.study.schema import INVALIDATED, VARIABLES, Nan
+from pipeline.study.store.schema import INVALIDATED, VARIABLES, Nan
 
 Arrays = dict[str, np.ndarray]
 

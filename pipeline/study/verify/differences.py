@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.study.schema import END_LABELS, VarSpec
+from pipeline.study.store.schema import END_LABELS, VarSpec
 
 __all__ = ["as_stored", "bits_equal", "first_difference"]
 

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.stats import RunningEstimate, statistic
-from pipeline.study.config import StoppingRule
-from pipeline.study.schema import VARIABLES
+from pipeline.study.definition.config import StoppingRule
+from pipeline.study.store.schema import VARIABLES
 
 
 def _reads(rule: StoppingRule, group: str) -> tuple[str, ...]:

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import RunError, UsageError
-from pipeline.study.kernel import BlockTask, PointTask, run_task
-from pipeline.study.resolve import ResolvedStudy
+from pipeline.study.running.kernel import BlockTask, PointTask, run_task
 
 __all__ = [
     "BLAS_ENV",

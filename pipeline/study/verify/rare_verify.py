@@ -24,14 +24,14 @@ import xarray as xr
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import SubsetError
 from pipeline.streams import choice
-from pipeline.study.config import StudyError, parse_study
+from pipeline.study.definition.config import StudyError, parse_study
+from pipeline.study.definition.resolve import ResolvedStudy, resolve
 from pipeline.study.errors import StoreError
-from pipeline.study.kernel import BlockTask, compute_block
-from pipeline.study.rare_engine import _ordered_u, final_values, subset_options
-from pipeline.study.rare_importance import importance_values, run_importance
-from pipeline.study.rare_store import final_done, levels_done, read_levels
-from pipeline.study.resolve import ResolvedStudy, resolve
-from pipeline.study.store import open_root
+from pipeline.study.running.kernel import BlockTask, compute_block
+from pipeline.study.running.rare_engine import _ordered_u, final_values, subset_options
+from pipeline.study.sampling.rare_importance import importance_values, run_importance
+from pipeline.study.store.rare_store import final_done, levels_done, read_levels
+from pipeline.study.store.reader import open_root
 
 DEFAULT_SAMPLE = 5
 

@@ -1,6 +1,6 @@
 """The store of a rare-event study ([rare_event]): one subset simulation, level by level.
 
-Layout (variables: :data:`pipeline.study.schema.RARE_VARIABLES`): per-level arrays with a
+Layout (variables: :data:`pipeline.study.store.schema.RARE_VARIABLES`): per-level arrays with a
 ``level`` dim of length ``max_levels`` (chunked one level per chunk), the samples of each
 level (``sample_z`` in the standard-normal space, their critical speeds, chains), and the
 final estimate. A level is complete when its ``level_evaluations`` (written after every other
@@ -22,16 +22,16 @@ import xarray as xr
 import zarr
 
 import pipeline
+from pipeline.study.definition.resolve import ResolvedStudy, canonical_json
 from pipeline.study.errors import StoreError
-from pipeline.study.kernel import search_mismatch, search_name
-from pipeline.study.resolve import ResolvedStudy, canonical_json
-from pipeline.study.schema import (
+from pipeline.study.running.kernel import search_mismatch, search_name
+from pipeline.study.store.reader import open_root
+from pipeline.study.store.schema import (
     RARE_COORD_ATTRS,
     RARE_STORE_KIND,
     RARE_VARIABLES,
     SCHEMA_VERSION,
 )
-from pipeline.study.store import open_root
 
 #: The level arrays the sampler's checkpoint needs, store name -> its key in ARRAY_KEYS.
 LEVEL_KEYS: dict[str, str] = {
@@ -82,8 +82,8 @@ def variables_layout(rs: ResolvedStudy) -> tuple[np.ndarray, np.ndarray]:
     element : ndarray of int64, shape (d,)
         The car (site) or coupler, 1-based, of each variable within its entry.
     """
-    from pipeline.study.config import DistributedDisorder
-    from pipeline.study.disorder import n_elements
+    from pipeline.study.definition.config import DistributedDisorder
+    from pipeline.study.definition.disorder import n_elements
 
     entry, element = [], []
     for i, e in enumerate(rs.study.disorder):

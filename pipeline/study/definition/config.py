@@ -7,7 +7,8 @@ and states the allowed range. The checks that need the study's model (the keys o
 ``[model.si]`` and ``[model.dimensionless]``, the disorder properties, analyses that need flow)
 ask it (:data:`pipeline.model.MODELS`, :func:`check_model`). Checks that need the assembled
 model (per-car list lengths, disorder that would make a property negative, a disordered
-property that is zero) live in :mod:`pipeline.study.resolve`, which expands the sweep into grid
+property that is zero) live in :mod:`pipeline.study.definition.resolve`, which expands the sweep
+into grid
 points.
 """
 
@@ -33,8 +34,8 @@ from pydantic import (
 from pipeline.model import DEFAULT_PRESET, MODELS, Model, preset_names
 from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.stats import STATISTICS
-from pipeline.study.messages import dotted, error_text
-from pipeline.study.rare_config import RareEvent, rare_event_problem, rare_sample_slots
+from pipeline.study.definition.messages import dotted, error_text
+from pipeline.study.definition.rare import RareEvent, rare_event_problem, rare_sample_slots
 
 
 class StudyError(ValueError):
@@ -295,7 +296,7 @@ def study_error(exc: pydantic.ValidationError, prefix: str = "") -> StudyError:
     -------
     StudyError
         The error to raise (not raised here); the messages joined by "; ", duplicates dropped
-        (:func:`pipeline.study.messages.error_text`).
+        (:func:`pipeline.study.definition.messages.error_text`).
     """
     return StudyError(f"{prefix}{error_text(exc, Study, _TAGGED)}")
 
@@ -385,7 +386,7 @@ def check_model(study: Study) -> None:
 
 def check_rare_event(study: Study) -> None:
     """What a ``[rare_event]`` study needs beyond its own table
-    (:func:`pipeline.study.rare_config.rare_event_problem`).
+    (:func:`pipeline.study.definition.rare.rare_event_problem`).
 
     Parameters
     ----------

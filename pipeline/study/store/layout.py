@@ -4,13 +4,13 @@ The template is created with zarr directly, array by array (metadata only: no ch
 variable is written), so its cost does not depend on the number of realizations; only the
 coordinate values are written, in chunks of at most :data:`COORD_CHUNK` elements. Every array
 carries the ``crc32c`` codec after ``zstd``: each chunk ends with a checksum of its bytes, so a
-damaged chunk is found without recomputing it (:mod:`pipeline.study.integrity`). The metadata
+damaged chunk is found without recomputing it (:mod:`pipeline.study.store.integrity`). The metadata
 is what ``xarray.Dataset.to_zarr`` writes for the store's Dataset (same attrs, ``_FillValue``,
 ``coordinates``, dimension names; ``tests/test_store_template.py`` compares them). The ledger's
 attrs record a SHA-256 of every root attribute. ``realization`` is chunked by the block size,
 sweep dims by 1, so no two blocks share a chunk. The variables come from
-:data:`pipeline.study.schema.VARIABLES` (and one ``factor_<field>`` per disordered field).
-Creating, publishing and replacing the store's directory is :mod:`pipeline.study.replace`.
+:data:`pipeline.study.store.schema.VARIABLES` (and one ``factor_<field>`` per disordered field).
+Creating, publishing and replacing the store's directory is :mod:`pipeline.study.store.replace`.
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ import zarr
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
 
 from pipeline._version import __version__
-from pipeline.study.faults import checkpoint
-from pipeline.study.kernel import branch_labels, search_name
-from pipeline.study.resolve import ResolvedStudy, canonical_json, sweep_paths
-from pipeline.study.schema import (
+from pipeline.study.definition.resolve import ResolvedStudy, canonical_json, sweep_paths
+from pipeline.study.running.faults import checkpoint
+from pipeline.study.running.kernel import branch_labels, search_name
+from pipeline.study.store.schema import (
     COORD_ATTRS,
     END_LABELS,
     PADDED_DIMS,
@@ -70,7 +70,7 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
     Returns
     -------
     dict
-        name -> :class:`~pipeline.study.schema.VarSpec`, the ``factor_*`` variables first.
+        name -> :class:`~pipeline.study.store.schema.VarSpec`, the ``factor_*`` variables first.
     """
     an = rs.study.analyses
     have = {
@@ -304,7 +304,7 @@ def write_template(directory: Path, rs: ResolvedStudy, measures: bool) -> None:
     Parameters
     ----------
     directory : pathlib.Path
-        Where (a temporary directory that :mod:`pipeline.study.replace` moves into place).
+        Where (a temporary directory that :mod:`pipeline.study.store.replace` moves into place).
     rs : ResolvedStudy
         The study.
     measures : bool

@@ -2,7 +2,7 @@
 could make a property negative or that acts on nothing (a zero or unused property), local
 defects on a car or coupler that exists, mode counts within the model's degrees of freedom,
 and a stopping rule whose statistic the study computes. Each failure is a
-:class:`~pipeline.study.config.StudyError` naming the key and the allowed range.
+:class:`~pipeline.study.definition.config.StudyError` naming the key and the allowed range.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 
 from pipeline.model import Parameters, model_of
 from pipeline.stats import STATISTICS
-from pipeline.study.config import DistributedDisorder, LocalDisorder, Study, StudyError
+from pipeline.study.definition.config import DistributedDisorder, LocalDisorder, Study, StudyError
 
 __all__ = ["check_analyses", "check_disorder"]
 

@@ -1,5 +1,5 @@
 """The ``[rare_event]`` table of a study file and the checks of a study that has one
-(:mod:`pipeline.study.config` uses them; docs/rare_events.md)."""
+(:mod:`pipeline.study.definition.config` uses them; docs/rare_events.md)."""
 
 from __future__ import annotations
 
@@ -9,13 +9,13 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
 
 if TYPE_CHECKING:
-    from pipeline.study.config import Study
+    from pipeline.study.definition.config import Study
 
 
 class RareEvent(BaseModel):
     """``[rare_event]``: the probability that the critical speed falls below a threshold,
     P[u_cr < below], by subset simulation in the standard-normal image of the disorder
-    (:mod:`pipeline.study.rare_engine`, docs/rare_events.md).
+    (:mod:`pipeline.study.running.rare_engine`, docs/rare_events.md).
 
     ``below`` is dimensionless (or ``below_kmh`` a train speed); each level has
     ``samples_per_level`` samples and conditional probability about ``p0``; at most

@@ -1,15 +1,15 @@
-"""``run_study``: a plain study through :mod:`pipeline.study.engine`, a rare-event study
-(``[rare_event]``) through :mod:`pipeline.study.rare_engine`."""
+"""``run_study``: a plain study through :mod:`pipeline.study.running.engine`, a rare-event study
+(``[rare_event]``) through :mod:`pipeline.study.running.rare_engine`."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import IO
 
-from pipeline.study.engine import RunSummary
-from pipeline.study.engine import run_study as run_plain
-from pipeline.study.rare_engine import RareSummary, run_rare
-from pipeline.study.resolve import ResolvedStudy
+from pipeline.study.definition.resolve import ResolvedStudy
+from pipeline.study.running.engine import RunSummary
+from pipeline.study.running.engine import run_study as run_plain
+from pipeline.study.running.rare_engine import RareSummary, run_rare
 
 
 def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: int | None = None,
@@ -22,7 +22,7 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     rs : ResolvedStudy
         The study.
     store, workers, scheduler, overwrite, progress, stream
-        As for :func:`pipeline.study.engine.run_study`.
+        As for :func:`pipeline.study.running.engine.run_study`.
 
     Returns
     -------

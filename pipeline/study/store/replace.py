@@ -1,6 +1,6 @@
 """Creating and replacing a store's directory so that its path always names a whole store.
 
-Every name a run makes lives beside the resolved store (:mod:`pipeline.study.lock`), and
+Every name a run makes lives beside the resolved store (:mod:`pipeline.study.store.lock`), and
 everything here runs under the store's lock:
 
 - **create**: the template is written into ``.<name>.tmp~<pid>`` and renamed to the path;
@@ -23,8 +23,8 @@ from collections.abc import Callable
 from pathlib import Path
 
 from pipeline.study.errors import StoreError
-from pipeline.study.faults import checkpoint
-from pipeline.study.lock import NEW_SUFFIX, OLD_SUFFIX, TMP_SUFFIX, sibling
+from pipeline.study.running.faults import checkpoint
+from pipeline.study.store.lock import NEW_SUFFIX, OLD_SUFFIX, TMP_SUFFIX, sibling
 
 
 def format_bytes(n: float) -> str:
@@ -74,7 +74,7 @@ def check_space(store: Path, needed: int, *, freed: int = 0) -> None:
     store : pathlib.Path
         The resolved store.
     needed : int
-        :func:`pipeline.study.template.estimate_bytes` of what the run writes.
+        :func:`pipeline.study.store.layout.estimate_bytes` of what the run writes.
     freed : int
         Bytes of an old store the run deletes before it writes the blocks.
 

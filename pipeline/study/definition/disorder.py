@@ -24,7 +24,7 @@ from pipeline.codes import FloatArray
 from pipeline.model import Model, Parameters, TrainBatch, model_of
 from pipeline.model.distributions import HALF_ULP
 from pipeline.streams import stream
-from pipeline.study.config import (
+from pipeline.study.definition.config import (
     DistributedDisorder,
     LocalDisorder,
     Study,

@@ -1,7 +1,8 @@
 """One-line messages from pydantic's validation errors: the dotted key as written in the study
 file (``disorder[0].distribution.high``), what is wrong, and the allowed keys or range.
 
-Used by :func:`pipeline.study.config.study_error` with the study's root model and the tags of
+Used by :func:`pipeline.study.definition.config.study_error` with the study's root model and the
+tags of
 its discriminated unions (which pydantic puts in error locations and a user never writes).
 """
 

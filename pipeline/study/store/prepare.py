@@ -13,12 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import StoreError
-from pipeline.study.replace import check_space, create_store, replace_store, tree_bytes
-from pipeline.study.resolve import ResolvedStudy
-from pipeline.study.store import check_integrity, check_resumable, read_state
-from pipeline.study.template import LEDGER, estimate_bytes, variable_specs, write_template
-from pipeline.study.writer import StoreWriter
+from pipeline.study.store.layout import LEDGER, estimate_bytes, variable_specs, write_template
+from pipeline.study.store.reader import check_integrity, check_resumable, read_state
+from pipeline.study.store.replace import check_space, create_store, replace_store, tree_bytes
+from pipeline.study.store.writer import StoreWriter
 
 __all__ = ["check_writable", "prepare_store"]
 

@@ -2,15 +2,16 @@
 
 The sampler (:class:`pipeline.stats.subset.SubsetSampler`) works in the standard-normal image
 of the study's distributed disorder, z in R^d with d the disordered elements; a sample's
-disorder factors are 1 + F^-1(Phi(z)) (:func:`pipeline.study.disorder.normal_uniforms`), its
+disorder factors are 1 + F^-1(Phi(z)) (:func:`pipeline.study.definition.disorder.normal_uniforms`),
+its
 response y is the critical speed (stable up to u_max, or invalid: +inf) and the event is
 y < ``below``. Each round's candidates go out in blocks of ``block_size`` rows as ordinary
-:class:`~pipeline.study.kernel.BlockTask` s (with ``normal`` set) to the same Dask workers
+:class:`~pipeline.study.running.kernel.BlockTask` s (with ``normal`` set) to the same Dask workers
 (or in process with ``workers=0``) as a plain study, and come back in any order: a row's
 critical speed does not depend on its block, and the sampler's random numbers come from
 (seed, level, chain, step) alone, so the store depends only on the study file.
 
-Each completed level is written (:mod:`pipeline.study.rare_store`) before the next starts; a
+Each completed level is written (:mod:`pipeline.study.store.rare_store`) before the next starts; a
 rerun replays the stored levels through the sampler (which checks them against their random
 streams) and continues with the first missing level, so a run killed at any point resumes to
 the identical store. The final values (estimate, interval, CoV, the disorder pattern given
@@ -33,16 +34,18 @@ from tqdm import tqdm
 
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import SubsetOptions, SubsetResult, level_gamma
-from pipeline.study.config import DistributedDisorder
-from pipeline.study.disorder import normal_uniforms
-from pipeline.study.engine import _make_parents, default_store, plural
+from pipeline.study.definition.config import DistributedDisorder
+from pipeline.study.definition.disorder import normal_uniforms
+from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import StoreError
-from pipeline.study.faults import checkpoint
-from pipeline.study.kernel import BlockTask, PointTask, run_task
-from pipeline.study.lock import resolve_store, store_lock
-from pipeline.study.prepare import check_writable
-from pipeline.study.rare_importance import importance_values, run_importance
-from pipeline.study.rare_store import (
+from pipeline.study.running.engine import _make_parents, default_store, plural
+from pipeline.study.running.faults import checkpoint
+from pipeline.study.running.kernel import BlockTask, PointTask, run_task
+from pipeline.study.running.scheduler import check_workers, dask_client, results_dask, results_local
+from pipeline.study.sampling.rare_importance import importance_values, run_importance
+from pipeline.study.store.lock import resolve_store, store_lock
+from pipeline.study.store.prepare import check_writable
+from pipeline.study.store.rare_store import (
     check_same_study,
     final_done,
     levels_done,
@@ -52,10 +55,8 @@ from pipeline.study.rare_store import (
     write_level,
     write_template,
 )
-from pipeline.study.replace import create_store, recover, replace_store
-from pipeline.study.resolve import ResolvedStudy
-from pipeline.study.scheduler import check_workers, dask_client, results_dask, results_local
-from pipeline.study.store import is_store
+from pipeline.study.store.reader import is_store
+from pipeline.study.store.replace import create_store, recover, replace_store
 
 N_AUX = 2  # per sample: instability mode, solver flag
 
@@ -135,7 +136,7 @@ def subset_options(rs: ResolvedStudy) -> SubsetOptions:
         Dimension, threshold (:func:`event_threshold`), the ``[rare_event]`` settings, the
         study's seed and :data:`N_AUX` auxiliary outputs per sample.
     """
-    from pipeline.study.disorder import n_uniforms
+    from pipeline.study.definition.disorder import n_uniforms
 
     re = rs.study.rare_event
     assert re is not None
@@ -172,7 +173,7 @@ def disorder_factors(rs: ResolvedStudy, z: np.ndarray) -> np.ndarray:
 
 
 def _n_elements(rs: ResolvedStudy, e: DistributedDisorder) -> int:
-    from pipeline.study.disorder import n_elements
+    from pipeline.study.definition.disorder import n_elements
 
     return n_elements(e, rs.n_cars, rs.model)
 
@@ -320,7 +321,7 @@ def run_rare(rs: ResolvedStudy, store: str | Path | None = None, *,
     rs : ResolvedStudy
         A study with ``[rare_event]``.
     store, workers, scheduler, overwrite, progress, stream
-        As for :func:`pipeline.study.engine.run_study`.
+        As for :func:`pipeline.study.running.engine.run_study`.
 
     Returns
     -------

@@ -29,7 +29,7 @@ from pipeline.stats.subset_stats import (
     lognormal_interval,
     plain_mc_evaluations,
 )
-from pipeline.study.resolve import ResolvedStudy
+from pipeline.study.definition.resolve import ResolvedStudy
 
 __all__ = ["ImportanceStage", "importance_values", "run_importance"]
 
@@ -62,7 +62,7 @@ def run_importance(rs: ResolvedStudy, options: SubsetOptions, levels: dict[str, 
     options : SubsetOptions
         The sampler's options (dimension, threshold, seed, spawn prefix, confidence).
     levels : dict of str to ndarray
-        :func:`pipeline.study.rare_store.read_levels` of the completed levels.
+        :func:`pipeline.study.store.rare_store.read_levels` of the completed levels.
     evaluate : callable
         Rows of z -> (u_cr with +inf for none, aux), as the levels' evaluator.
 

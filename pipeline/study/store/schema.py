@@ -1,8 +1,10 @@
 """The store's variables, declared once: dims, dtype, units, long_name, fill value, CF attrs,
 which solver_flag bit invalidates it and what NaN means for it.
 
-The writer and template (:mod:`pipeline.study.template`, :mod:`pipeline.study.store`), the
-guards (:mod:`pipeline.study.guards`) and ``pipeline verify`` derive from these declarations;
+The writer and template (:mod:`pipeline.study.store.layout`, :mod:`pipeline.study.store.reader`),
+the
+guards (:mod:`pipeline.study.running.guards`) and ``pipeline verify`` derive from these
+declarations;
 the per-mode localization measures come from :data:`pipeline.localization.MEASURES`.
 
 Dims listed here exclude the sweep dims, which every variable gets in front. Groups:

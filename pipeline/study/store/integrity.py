@@ -22,8 +22,8 @@ import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec
 
-from pipeline.study.schema import VARIABLES
-from pipeline.study.template import ATTRS_HASH, LEDGER, attrs_hashes
+from pipeline.study.store.layout import ATTRS_HASH, LEDGER, attrs_hashes
+from pipeline.study.store.schema import VARIABLES
 
 _MAX_LISTED = 50
 

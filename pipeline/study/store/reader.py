@@ -3,8 +3,8 @@
 Layout: the root group is the Dataset (``xarray.open_zarr(path)``); the subgroup ``_ledger``
 holds the completion ledger, ``block_writes`` (point, block) and ``point_writes`` (point):
 how many times each block (each grid point's reference task) was written, set after its
-data. The template (:mod:`pipeline.study.template`) is written first; data arrive by region
-writes of whole chunks (:mod:`pipeline.study.writer`). Only the client process writes. This
+data. The template (:mod:`pipeline.study.store.layout`) is written first; data arrive by region
+writes of whole chunks (:mod:`pipeline.study.store.writer`). Only the client process writes. This
 module reads an existing store's state.
 """
 
@@ -22,13 +22,13 @@ import zarr
 
 from pipeline._version import __version__
 from pipeline.codes import SolverFlag
+from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import StoreError
-from pipeline.study.integrity import Damage, read_entries, scan
-from pipeline.study.kernel import search_mismatch
-from pipeline.study.replace import pending_swap
-from pipeline.study.resolve import ResolvedStudy
-from pipeline.study.schema import SCHEMA_VERSION
-from pipeline.study.template import LEDGER
+from pipeline.study.running.kernel import search_mismatch
+from pipeline.study.store.integrity import Damage, read_entries, scan
+from pipeline.study.store.layout import LEDGER
+from pipeline.study.store.replace import pending_swap
+from pipeline.study.store.schema import SCHEMA_VERSION
 
 #: Oldest store schema still read (info, report, verify); resuming needs SCHEMA_VERSION.
 OLDEST_READABLE_SCHEMA = 1
@@ -217,7 +217,7 @@ def _index(key: str) -> tuple[int, ...]:
 
 
 def check_integrity(state: StoreState, expected: list[str] | None = None) -> Damage:
-    """:func:`pipeline.study.integrity.scan` of a store whose state was read.
+    """:func:`pipeline.study.store.integrity.scan` of a store whose state was read.
 
     Parameters
     ----------
@@ -343,7 +343,7 @@ def usable_state(path: str | Path) -> tuple[StoreState, Damage]:
     -------
     tuple
         The :class:`StoreState` (damaged blocks and points set to 0 in its ledger arrays) and
-        the :class:`~pipeline.study.integrity.Damage` found.
+        the :class:`~pipeline.study.store.integrity.Damage` found.
     """
     state = read_state(Path(path))
     check_readable_schema(state)

@@ -18,12 +18,12 @@ from typing import Any
 import numpy as np
 import zarr
 
-from pipeline.study.faults import checkpoint
-from pipeline.study.integrity import Damage, read_entries
-from pipeline.study.resolve import ResolvedStudy, StudyPoint
-from pipeline.study.schema import VarSpec
-from pipeline.study.store import array_of, group_of, realizations_used
-from pipeline.study.template import LEDGER, consolidate, variable_specs
+from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
+from pipeline.study.running.faults import checkpoint
+from pipeline.study.store.integrity import Damage, read_entries
+from pipeline.study.store.layout import LEDGER, consolidate, variable_specs
+from pipeline.study.store.reader import array_of, group_of, realizations_used
+from pipeline.study.store.schema import VarSpec
 
 __all__ = ["StoreWriter", "blank_rows"]
 
@@ -161,7 +161,8 @@ class StoreWriter:
         return realizations_used(self._root, len(self.rs.points), self.rs.realizations)
 
     def read_stop(self) -> list[Any]:
-        """Per grid point: its recorded stopping :class:`~pipeline.study.stopping.Decision`,
+        """Per grid point: its recorded stopping
+        :class:`~pipeline.study.sampling.stopping.Decision`,
         or None (no decision yet, or no stopping rule).
 
         Returns
@@ -170,7 +171,7 @@ class StoreWriter:
             One ``Decision`` or None per grid point, in flat (C) order; None also for a point whose
             decision chunk is damaged (it is decided again from the blocks).
         """
-        from pipeline.study.stopping import Decision
+        from pipeline.study.sampling.stopping import Decision
 
         P = len(self.rs.points)
         if "stopping_realizations" not in self._arrays:

@@ -20,22 +20,22 @@ from typing import IO, Any
 import numpy as np
 from tqdm import tqdm
 
+from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.errors import RunError, StoreError
-from pipeline.study.faults import checkpoint
-from pipeline.study.kernel import BlockTask, PointTask
-from pipeline.study.lock import lock_holder, resolve_store, store_lock
-from pipeline.study.prepare import check_writable, prepare_store
-from pipeline.study.replace import disk_full, recover
-from pipeline.study.resolve import ResolvedStudy, StudyPoint
-from pipeline.study.scheduler import check_workers, dask_client, results_dask, results_local
-from pipeline.study.stopping import (
+from pipeline.study.running.faults import checkpoint
+from pipeline.study.running.kernel import BlockTask, PointTask
+from pipeline.study.running.scheduler import check_workers, dask_client, results_dask, results_local
+from pipeline.study.sampling.stopping import (
     Decision,
     PointMonitor,
     describe,
     needed_point_variables,
     needed_variables,
 )
-from pipeline.study.writer import StoreWriter, blank_rows
+from pipeline.study.store.lock import lock_holder, resolve_store, store_lock
+from pipeline.study.store.prepare import check_writable, prepare_store
+from pipeline.study.store.replace import disk_full, recover
+from pipeline.study.store.writer import StoreWriter, blank_rows
 
 #: Runs compute the localization measures with the modes (root attr ``localization_measures``;
 #: the tasks' ``measures`` option). A store started otherwise is not resumed.
