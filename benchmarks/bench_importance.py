@@ -82,8 +82,7 @@ def analytic(seeds: int, n_is: int) -> None:
 def train(plain: list[Path], first: int, seeds: int, n_is: int, below: float) -> None:
     import bench_rare_train as brt
 
-    from pipeline.study import resolve_study
-    from pipeline.study.running.rare_engine import _Evaluator
+    from pipeline.study import BlockTask, compute_block, resolve_study
 
     for pth in plain:
         brt.check_plain(pth)
@@ -92,11 +91,15 @@ def train(plain: list[Path], first: int, seeds: int, n_is: int, below: float) ->
     print(f"plain Monte Carlo: {k}/{n} = {k / n:.4g} [{lo:.3g}, {hi:.3g}]", flush=True)
     data = {**brt.MODEL, "name": "bench_importance", "seed": 1,
             "rare_event": {"below": below, "samples_per_level": 500}}
-    ev = _Evaluator(resolve_study(data), None, 0)
+    rs = resolve_study(data)
     u_max = float(brt.MODEL["analyses"]["critical_speed"]["u_max"])
 
     def fn(z: FloatArray) -> FloatArray:
-        return ev(z)[0] - below
+        """u_cr (+inf: none) of the rows of z, through the study kernel, in this process."""
+        out = compute_block(BlockTask(rs.points[0], rs.seed, 0, 0, z.shape[0],
+                                      rs.factor_fields, False, normal=z))
+        u = np.asarray(out["critical_speed"], dtype=float)
+        return np.where(np.isnan(u), np.inf, u) - below
 
     rows = []
     for s in range(first, first + seeds):

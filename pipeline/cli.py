@@ -13,17 +13,17 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from pipeline._version import __version__
 
 if TYPE_CHECKING:
     from pipeline.report.build import ReportResult
     from pipeline.study.definition.resolve import ResolvedStudy
-    from pipeline.study.verify.rare_verify import RareVerifyReport
     from pipeline.study.verify.verify import VerifyReport
 
-__all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_INVALID", "EXIT_OK", "build_parser", "main"]
+__all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_INVALID", "EXIT_OK", "build_parser",
+           "format_rare_info", "main"]
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -144,12 +144,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    from pipeline.study.running.engine import plural
+    from pipeline.study.sampling.plain import plural
 
     rs = _load_study(args.study)
     re = rs.study.rare_event
     if re is not None:
-        from pipeline.study.running.rare_engine import subset_options
+        from pipeline.study.sampling.subset import subset_options
 
         o = subset_options(rs)
         print(f"{rs.name}: valid rare-event study; P[u_cr < {o.threshold:.6g}] by subset "
@@ -182,12 +182,10 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 def _cmd_info(args: argparse.Namespace) -> int:
     from pipeline.study import store_info
     from pipeline.study.store.lock import lock_holder
-    from pipeline.study.store.rare_store import format_rare_info, is_rare_store, rare_info
 
-    rare = is_rare_store(args.store)
-    info = rare_info(args.store) if rare else store_info(args.store)
+    info = store_info(args.store)
     info["running_pid"] = lock_holder(args.store)
-    if rare:
+    if info.get("store_kind") == "rare_event":
         print(json.dumps(info, indent=2, default=str) if args.json else format_rare_info(info))
         return EXIT_OK
     if args.json:
@@ -247,7 +245,64 @@ def _cmd_info(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _outcome(result: ReportResult | VerifyReport | RareVerifyReport) -> int:
+def format_rare_info(info: dict[str, Any]) -> str:
+    """The text of ``pipeline info`` for a rare-event store.
+
+    Parameters
+    ----------
+    info : dict[str, Any]
+        :func:`pipeline.study.store_info` of the store, with ``running_pid`` (None unless a run
+        holds the store's lock) added.
+
+    Returns
+    -------
+    str
+        Multi-line text: store, study, event, progress by level and, when complete, the
+        estimate.
+    """
+    state = "complete" if info["complete"] else "incomplete (run the study again to resume)"
+    if info["damage"]:
+        state = "DAMAGED (see below)"
+    if info.get("running_pid") is not None:
+        state = f"being written by 'pipeline run' (pid {info['running_pid']})"
+    lines = [
+        f"store       {info['path']} (rare-event study)",
+        f"study       {info['study_name']} (hash {str(info['study_hash'])[:12]}), seed "
+        f"{info['seed']}, pipeline {info['pipeline_version']}, schema {info['schema_version']}",
+        f"event       u_cr < {info['threshold']:g}; p0 = {info['p0']}, "
+        f"{info['samples_per_level']} samples per level, at most {info['max_levels']} levels",
+        f"progress    {info['levels_done']} levels done: {state}",
+    ]
+    for lv in info["levels"]:
+        lines.append(f"  level {lv['level']}: threshold {lv['threshold']:.5g}, p = "
+                     f"{lv['probability']:.4g}, acceptance {lv['acceptance']:.2f}, "
+                     f"{lv['evaluations']} evaluations")
+    if info["complete"]:
+        lo, hi = info["event_probability_ci"]
+        conv = "" if info["converged"] else (f" NOT CONVERGED (max_levels): bound "
+                                             f"{info['event_bound']:.3g}")
+        lines.append(f"estimate    P = {info['event_probability']:.4g} [{lo:.3g}, {hi:.3g}], "
+                     f"CoV {info['event_cov']:.3f} (interval CoV "
+                     f"{info['event_cov_interval']:.3f}), {info['model_evaluations']} "
+                     f"evaluations (plain Monte Carlo: {info['plain_mc_evaluations']:.3g})"
+                     f"{conv}")
+        imp = info.get("importance")
+        if imp:
+            use = ("its estimate above" if imp["used"] else "not used (fewer than 10 samples "
+                   "in the event): the estimate above is the subset one")
+            lines.append(f"importance  {imp['samples']} samples after the levels, "
+                         f"{imp['hits']:.0f} in the event ({imp['outside']:.0f} outside the "
+                         f"surrogate's event, P~ = {imp['surrogate_probability']:.3g}): {use}; "
+                         f"subset simulation alone: P = {info['subset_probability']:.4g}")
+    if info["damage"]:
+        fix = ("run the study again to recompute them" if info["recomputable"] else
+               "recompute the store with 'pipeline run --overwrite'")
+        lines.append(f"damaged     {info['damage']}; not counted as done: {fix} ('pipeline "
+                     "verify' lists every chunk)")
+    return "\n".join(lines)
+
+
+def _outcome(result: ReportResult | VerifyReport) -> int:
     """Print a report's or a verification's summary; exit 0 when it is ok, 1 when not."""
     print(result)
     return EXIT_OK if result.ok else EXIT_FAILED
@@ -298,11 +353,18 @@ def _drop_echoes_of_a_full_disk(record: logging.LogRecord) -> bool:
 
     zarr writes a store's chunks as concurrent tasks; when the disk fills, the first failure
     is reported as one line and the sibling tasks' identical errors are never awaited, so
-    asyncio would print each with its traceback at garbage collection.
+    asyncio would print each with its traceback at garbage collection. So would a sibling
+    write into the temporary directory of a store whose creation failed, which is deleted
+    before that write ends (FileNotFoundError inside ``.<name>.tmp~<pid>``).
     """
+    from pipeline.study.store.lock import TMP_SUFFIX
     from pipeline.study.store.replace import disk_full
 
-    return not (record.exc_info and disk_full(record.exc_info[1]))
+    exc = record.exc_info[1] if record.exc_info else None
+    if disk_full(exc):
+        return False
+    names = (str(getattr(exc, "filename", "") or ""), str(getattr(exc, "filename2", "") or ""))
+    return not (isinstance(exc, FileNotFoundError) and any(TMP_SUFFIX in n for n in names))
 
 
 _COMMANDS = {"run": _cmd_run, "info": _cmd_info, "validate": _cmd_validate,

@@ -21,7 +21,8 @@ from pipeline.results import (
     summarize,
 )
 from pipeline.study import StudyError, resolve_study, run_study
-from pipeline.study.running.kernel import LONG_SEARCH_NAME, SEARCH_NAME, BlockTask, compute_block
+from pipeline.study.running.kernel import BlockTask, compute_block
+from pipeline.study.store.layout import LONG_SEARCH_NAME, SEARCH_NAME
 from pipeline.study.verify.verify import verify_store
 
 LENGTHS = [3, 5]

@@ -13,12 +13,11 @@ import pytest
 import xarray as xr
 
 from pipeline.report import build_report
-from pipeline.study import resolve_study, run_study
+from pipeline.study import read_state, resolve_study, run_study, store_info, verify_store
 from pipeline.study.definition.config import StudyError
 from pipeline.study.errors import StoreError
-from pipeline.study.running.kernel import SEARCH_NAME, search_mismatch
-from pipeline.study.store.rare_store import check_same_study, rare_info
-from pipeline.study.verify.rare_verify import verify_rare
+from pipeline.study.store.layout import SEARCH_NAME, search_mismatch
+from pipeline.study.store.reader import check_resumable
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +116,7 @@ def test_rare_run_kill_mid_level_resume_identical(
                        "--no-progress", "--block-size", "3")
     proc = subprocess.run(cmd, env=env, capture_output=True, timeout=600)
     assert proc.returncode == -9, proc.stderr.decode()
-    assert rare_info(killed)["levels_done"] == 1 and not rare_info(killed)["complete"]
+    assert store_info(killed)["levels_done"] == 1 and not store_info(killed)["complete"]
     proc = subprocess.run(cmd, env=subprocess_env, capture_output=True, timeout=600)
     assert proc.returncode == 0, proc.stderr.decode()
     b = _load(killed)
@@ -147,11 +146,12 @@ def test_rare_store_records_its_search(tmp_path: Path, rare_study: dict[str, Any
     rs = resolve_study(rare_study)
     path = tmp_path / "r.zarr"
     run_study(rs, path, workers=0, progress=False)
-    assert check_same_study(path, rs)["critical_speed_search"] == SEARCH_NAME
+    check_resumable(read_state(path), rs, False)
+    assert read_state(path).attrs["critical_speed_search"] == SEARCH_NAME
     root = zarr.open_group(str(path), mode="r+")
     root.attrs["critical_speed_search"] = "another search"
     with pytest.raises(StoreError, match="another search"):
-        check_same_study(path, rs)
+        check_resumable(read_state(path), rs, False)
     assert search_mismatch(None, 16) is None  # a store from before the attr: the dense search
     assert "another search" in str(search_mismatch("another search", 16))
 
@@ -195,7 +195,7 @@ def test_importance_stage_through_the_engine_kill_and_resume(
     proc = subprocess.run(cmd, env={**subprocess_env, "PIPELINE_FAULT": "kill:rare:importance@1"},
                           capture_output=True, timeout=600)
     assert proc.returncode == -9, proc.stderr.decode()
-    assert not rare_info(killed)["complete"]
+    assert not store_info(killed)["complete"]
     proc = subprocess.run(cmd, env=subprocess_env, capture_output=True, timeout=600)
     assert proc.returncode == 0, proc.stderr.decode()
     b = _load(killed)
@@ -212,5 +212,5 @@ def test_importance_stage_through_the_engine_kill_and_resume(
 
     w = zarr.open_array(str(killed / "importance_weight"), mode="r+")
     w[0] = w[0] * 2
-    tampered = verify_rare(killed, sample=0)
-    assert not tampered.ok and any("importance_weight" in p for p in tampered.problems)
+    tampered = verify_store(killed, sample=0)
+    assert not tampered.ok and any("importance_weight" in str(p) for p in tampered.problems)

@@ -26,10 +26,9 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 
 from pipeline.cli import EXIT_FAILED, EXIT_INVALID, EXIT_OK, main
 from pipeline.study import resolve_study, run_study
-from pipeline.study.running.faults import ENV as FAULT_ENV
+from pipeline.study.faults import ENV as FAULT_ENV
 from pipeline.study.store.layout import (
-    _chunks,
-    _sizes,
+    Layout,
     estimate_bytes,
     root_attrs,
     template_coords,
@@ -84,12 +83,13 @@ def _study_of(store: Path) -> str:
 def _xarray_template(path: Path, data: dict[str, Any]) -> None:
     """What xarray writes for the store's Dataset (lazy data, never computed)."""
     rs = resolve_study(data)
-    sizes = _sizes(rs)
+    layout = Layout.of(rs, True)
+    sizes = layout.sizes
     data_vars = {}
     for name, spec in variable_specs(rs, True).items():
         dims = rs.sweep_dims + spec.dims
         arr = da.full(tuple(sizes[d] for d in dims), spec.fill, dtype=np.dtype(spec.dtype),
-                      chunks=_chunks(rs, dims, sizes))
+                      chunks=layout.chunks_of(dims))
         data_vars[name] = xr.Variable(dims, arr, {"units": spec.units,
                                                   "long_name": spec.long_name, **spec.attrs})
     coords = {n: xr.Variable(d, np.arange(len(v)) if isinstance(v, range) else v, a)
@@ -128,7 +128,7 @@ def test_template_metadata_is_what_xarray_writes(tmp_path: Path, changes: dict[s
     codecs) equals xarray's for the same Dataset."""
     data = study(**changes)
     _xarray_template(tmp_path / "xr.zarr", data)
-    write_template(tmp_path / "new.zarr", resolve_study(data), True)
+    write_template(tmp_path / "new.zarr", Layout.of(resolve_study(data), True))
     ref, new = _metadata(tmp_path / "xr.zarr"), _metadata(tmp_path / "new.zarr")
     assert sorted(ref) == sorted(new)
     for key in ref:
@@ -184,7 +184,7 @@ def test_1e8_realizations_are_refused_up_front_with_the_size(
     code, _, err = _cli(capsys, "run", str(path), "--store", str(store), "--workers", "0",
                         "--no-progress")
     assert time.perf_counter() - t0 < 30
-    needed = estimate_bytes(resolve_study(data), True)
+    needed = estimate_bytes(Layout.of(resolve_study(data), True))
     if shutil.disk_usage(tmp_path).free > needed:  # pragma: no cover - a machine that fits it
         pytest.skip("this machine has the space")
     assert code == EXIT_INVALID

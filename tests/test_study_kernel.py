@@ -15,7 +15,7 @@ from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.model import TrainParameters
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
 from pipeline.study.definition.disorder import member_parameters
-from pipeline.study.running.kernel import branch_labels
+from pipeline.study.store.schema import branch_labels
 
 
 def test_block_matches_direct_solves(study: Callable[..., dict[str, Any]]) -> None:

@@ -10,8 +10,8 @@ from pipeline.codes import InstabilityKind, SolverFlag
 from pipeline.localization import MEASURES
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
 from pipeline.study.running import guards
-from pipeline.study.running.kernel import SEARCH_NAME, TIMING_KEYS, run_task
-from pipeline.study.store.layout import variable_specs
+from pipeline.study.running.kernel import TIMING_KEYS, run_task
+from pipeline.study.store.layout import SEARCH_NAME, variable_specs
 from pipeline.study.store.schema import (
     INVALIDATED,
     KIND_ATTRS,

@@ -18,7 +18,7 @@ from pipeline import results, stats
 from pipeline.report import build_report, fig_convergence
 from pipeline.study import resolve_study, run_study, store_info
 from pipeline.study.definition.config import STOPPING_STATISTICS
-from pipeline.study.running.engine import _Consumer
+from pipeline.study.sampling.stopping import StoppingMonteCarlo
 from pipeline.study.store.layout import consolidate
 from pipeline.study.verify.verify import verify_store
 
@@ -194,20 +194,19 @@ def test_interrupted_and_resumed_runs_stop_at_the_same_place(
     ref = science(modal_runs["b50"])
     data = study(modal_study, run={"block_size": 50})
     path = tmp_path / "resumed.zarr"
-    original = _Consumer.consume
+    original = StoppingMonteCarlo.receive
+    seen = [0]
 
-    def consume_some(self: _Consumer, results: Any) -> None:
-        def first(k: int) -> Any:
-            for i, item in enumerate(results):
-                if i == k:
-                    raise _Interrupt
-                yield item
-        original(self, first(2))  # the reference task and block 0
+    def receive_some(self: StoppingMonteCarlo, task: Any, arrays: Any) -> None:
+        if seen[0] == 2:  # the reference task and block 0 are written
+            raise _Interrupt
+        seen[0] += 1
+        original(self, task, arrays)
 
-    monkeypatch.setattr(_Consumer, "consume", consume_some)
+    monkeypatch.setattr(StoppingMonteCarlo, "receive", receive_some)
     with pytest.raises(_Interrupt):
         run_study(resolve_study(data), path, workers=0, progress=False)
-    monkeypatch.setattr(_Consumer, "consume", original)
+    monkeypatch.setattr(StoppingMonteCarlo, "receive", original)
     with xr.open_zarr(path) as ds:
         assert int(ds.stopping_realizations) == 0  # not decided when interrupted
     run_study(resolve_study(data), path, workers=0, progress=False)

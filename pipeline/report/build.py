@@ -1,4 +1,12 @@
-"""``build_report``: one self-contained HTML page, every figure as PNG and SVG, tables as CSV."""
+"""``build_report``: one self-contained HTML page, every figure as PNG and SVG, tables as CSV,
+for every store kind.
+
+The builder is one: it opens the store (:func:`pipeline.results.open_store`, which checks every
+chunk first), asks the store kind's page content for its tables and sections (a plain study's:
+the summary, per-mode and first-instability tables, here; a rare-event study's: the estimate
+and the levels, :mod:`pipeline.report.rare`), draws the figures of
+:data:`pipeline.report.figures.REPORT_FIGURES` declared for that kind, in order, and writes the
+page."""
 
 from __future__ import annotations
 
@@ -19,8 +27,8 @@ from pipeline._version import __version__
 from pipeline.report._common import point_label
 from pipeline.report.figures import REPORT_FIGURES
 from pipeline.report.page import CSS, ReportResult, css_width, figure_of, make_out, save_png_svg
-from pipeline.report.rare import build_rare_report
-from pipeline.report.registry import FigureContext
+from pipeline.report.rare import rare_page
+from pipeline.report.registry import FigureContext, Page
 from pipeline.report.tables import (
     STATISTIC_LABELS,
     format_value,
@@ -28,7 +36,6 @@ from pipeline.report.tables import (
     quantile_table,
     summary_table,
 )
-from pipeline.study.store.rare_store import is_rare_store
 
 
 def study_summary_text(ds: xr.Dataset) -> str:
@@ -217,13 +224,13 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     PNG), ``figures/*.png`` and ``*.svg`` and ``tables/*.csv``.
 
     Works on partly complete stores and says how complete the store is. The figures are those
-    of :data:`pipeline.report.figures.REPORT_FIGURES`, in that order; one the store cannot
-    support is left out with a note.
+    of :data:`pipeline.report.figures.REPORT_FIGURES` for the store's kind, in that order; one
+    the store cannot support is left out with a note.
 
     Parameters
     ----------
     store_path : str or Path
-        The Zarr store.
+        The Zarr store (of any study: plain, with a sweep or a stopping rule, or rare-event).
     out_dir : str or Path or None
         Output directory (default ``reports/<store name>``).
     chain : bool
@@ -236,30 +243,28 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     """
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
-    if is_rare_store(store_path):
-        return build_rare_report(store_path, out)
     ds, ledger = results.open_store(store_path)  # StoreError before anything is created
     make_out(out)
-    summary = results.summarize(ds).compute()
-    comp = results.completion(ds, None if ledger is None else ledger.block_writes)
-    result = ReportResult(out, out / "index.html", completion=comp)
-
-    tables = {
-        "summary": summary_table(summary, ds),
-        "instability_split": instability_table(summary),
-        "quantiles": quantile_table(summary),
-    }
-    for name, df in tables.items():
+    page = (rare_page(ds) if results.store_kind(ds) == "rare_event"
+            else _study_page(ds, ledger, chain))
+    result = ReportResult(out, out / "index.html", completion=page.completion)
+    for name, df in page.tables.items():
         if df.empty:
             continue
         path = out / "tables" / f"{name}.csv"
         df.to_csv(path, index=False)
         result.tables[name] = path
+    blocks = _figures(page.context, page.kind, out, result)
+    result.html.write_text(page.html(blocks, result.notes), encoding="utf-8")
+    ds.close()
+    return result
 
-    ctx = FigureContext(ds, summary, results.default_point(ds), chain=chain)
+
+def _figures(ctx: FigureContext, kind: str, out: Path, result: ReportResult) -> list[str]:
+    """Every figure of the store kind that applies, drawn and saved; their HTML blocks."""
     blocks: list[str] = []
     for spec in REPORT_FIGURES:
-        if spec.store_kind != "study" or not spec.applies(ctx):
+        if spec.store_kind != kind or not spec.applies(ctx):
             continue
         title = spec.title_for(ctx)
         try:
@@ -281,11 +286,25 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
             f'src="data:image/png;base64,{b64}">'
             f"<figcaption>{html.escape(spec.caption_for(ctx))} Files: "
             f"figures/{png_path.name}, figures/{svg_path.name}.</figcaption></figure>")
+    return blocks
 
+
+def _study_page(ds: xr.Dataset, ledger: results.Ledger | None, chain: bool) -> Page:
+    """The content of a plain study's page."""
+    summary = results.summarize(ds).compute()
+    comp = results.completion(ds, None if ledger is None else ledger.block_writes)
+    tables = {
+        "summary": summary_table(summary, ds),
+        "instability_split": instability_table(summary),
+        "quantiles": quantile_table(summary),
+    }
+    ctx = FigureContext(ds, summary, results.default_point(ds), chain=chain)
     flags = results.flag_counts(ds)
-    result.html.write_text(_page(ds, summary, comp, ledger, tables, blocks, result.notes,
-                                 flags), encoding="utf-8")
-    return result
+
+    def page_html(blocks: list[str], notes: list[str]) -> str:
+        return _page(ds, summary, comp, ledger, tables, blocks, notes, flags)
+
+    return Page("study", comp, tables, ctx, page_html)
 
 
 def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],

@@ -1,42 +1,36 @@
-"""The report of a rare-event store (subset simulation): the estimate with its interval and
-CoV, the levels, and the rare-event figures of :data:`~pipeline.report.figures.REPORT_FIGURES`
-(docs/rare_events.md tells how to read it)."""
+"""A rare-event store's page content (subset simulation) for the one report builder
+(:func:`pipeline.report.build_report`): the estimate with its interval and CoV, and the levels;
+its figures are the ``store_kind="rare_event"`` ones of
+:data:`~pipeline.report.figures.REPORT_FIGURES` (docs/rare_events.md tells how to read it)."""
 
 from __future__ import annotations
 
-import base64
 import html
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import xarray as xr
 
-from pipeline import results
 from pipeline._version import __version__
-from pipeline.report.figures import REPORT_FIGURES
-from pipeline.report.page import CSS, ReportResult, figure_of, make_out, save_png_svg
-from pipeline.report.registry import FigureContext
+from pipeline.report.page import CSS
+from pipeline.report.registry import FigureContext, Page
 
-__all__ = ["build_rare_report"]
+__all__ = ["rare_page"]
 
 
-def build_rare_report(store_path: Path, out: Path) -> ReportResult:
-    """The report of a rare-event store: the estimate, the levels, the rare-event figures.
+def rare_page(ds: xr.Dataset) -> Page:
+    """The content of a rare-event store's page: the estimate, the levels' table and the
+    rare-event figures.
 
     Parameters
     ----------
-    store_path : pathlib.Path
-        A rare-event store.
-    out : pathlib.Path
-        Output directory.
+    ds : xarray.Dataset
+        A rare-event store (:func:`pipeline.results.open_store`).
 
     Returns
     -------
-    ReportResult
+    Page
     """
-    ds = xr.open_zarr(store_path, consolidated=False)
-    make_out(out)
     n = int((ds["level_evaluations"] > 0).sum())
     done = int(ds["model_evaluations"]) > 0
     n_ev = (int(ds["model_evaluations"]) if done
@@ -44,33 +38,12 @@ def build_rare_report(store_path: Path, out: Path) -> ReportResult:
     comp = {"complete": done, "levels_done": n,
             "progress": f"{n} levels, {n_ev} model evaluations, "
                         f"{'complete' if done else 'incomplete'}"}
-    result = ReportResult(out, out / "index.html", completion=comp)
     levels = pd.DataFrame({
         "level": np.arange(n), "threshold": ds["level_threshold"].values[:n],
         "conditional_probability": ds["level_probability"].values[:n],
         "cov": ds["level_cov"].values[:n], "gamma": ds["level_gamma"].values[:n],
         "acceptance": ds["level_acceptance"].values[:n],
         "evaluations": ds["level_evaluations"].values[:n]})
-    path = out / "tables" / "levels.csv"
-    levels.to_csv(path, index=False)
-    result.tables["levels"] = path
-    ctx = FigureContext(ds, xr.Dataset())
-    blocks: list[str] = []
-    for spec in REPORT_FIGURES:
-        if spec.store_kind != "rare_event" or not spec.applies(ctx):
-            continue
-        title = spec.title_for(ctx)
-        try:
-            fig = figure_of(spec.render(ctx))
-        except results.DataUnavailable as exc:
-            result.notes.append(f"{title}: not shown, {exc}.")
-            continue
-        png, png_path, svg_path = save_png_svg(fig, out / "figures" / spec.key)
-        result.figures[spec.key] = png_path
-        b64 = base64.b64encode(png).decode("ascii")
-        blocks.append(f'<figure id="{spec.key}"><h2>{html.escape(title)}</h2>'
-                      f'<img alt="{html.escape(title)}" src="data:image/png;base64,{b64}">'
-                      f"<figcaption>{html.escape(spec.caption_for(ctx))}</figcaption></figure>")
     a = ds.attrs
     if done:
         p, (lo, hi) = float(ds.event_probability), ds.event_probability_ci.values
@@ -87,8 +60,10 @@ def build_rare_report(store_path: Path, out: Path) -> ReportResult:
             est += _importance_paragraph(ds)
     else:
         est = f"<p><b>Incomplete</b>: {n} levels done; run the study again to resume.</p>"
-    notes = "".join(f"<li>{html.escape(x)}</li>" for x in result.notes)
-    result.html.write_text(f"""<!DOCTYPE html>
+
+    def page_html(blocks: list[str], notes_list: list[str]) -> str:
+        notes = "".join(f"<li>{html.escape(x)}</li>" for x in notes_list)
+        return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><link rel="icon" href="data:,">
 <title>Report: {html.escape(str(a.get("study_name", "")))}</title><style>{CSS}</style></head>
 <body><h1>Rare event: {html.escape(str(a.get("study_name", "")))}</h1>
@@ -101,9 +76,10 @@ def build_rare_report(store_path: Path, out: Path) -> ReportResult:
 p0 = {a.get("p0")}, {a.get("samples_per_level")} samples per level, proposal
 {html.escape(str(a.get("proposal", "")))}; pipeline {__version__}. How to read it:
 docs/rare_events.md.</footer></body></html>
-""", encoding="utf-8")
-    ds.close()
-    return result
+"""
+
+    return Page("rare_event", comp, {"levels": levels}, FigureContext(ds, xr.Dataset()),
+                page_html)
 
 
 def _importance_paragraph(ds: xr.Dataset) -> str:

@@ -46,6 +46,32 @@ class FigureContext:
 Text = str | Callable[[FigureContext], str]
 
 
+@dataclass(frozen=True)
+class Page:
+    """A store kind's content of the report's page (:func:`pipeline.report.build_report`
+    writes its tables, draws the figures of its ``kind`` and calls ``html``).
+
+    Parameters
+    ----------
+    kind : str
+        The figures' ``store_kind``: "study" or "rare_event".
+    completion : dict
+        How complete the store is (``progress`` text or realization counts).
+    tables : dict
+        name -> table, written to ``tables/<name>.csv``.
+    context : FigureContext
+        What the figures are built from.
+    html : callable
+        ``html(figure_blocks, notes)``: the whole page.
+    """
+
+    kind: str
+    completion: dict[str, Any]
+    tables: dict[str, Any]
+    context: FigureContext
+    html: Callable[[list[str], list[str]], str]
+
+
 def _always(ctx: FigureContext) -> bool:
     return True
 
@@ -186,4 +212,4 @@ def summary_data(ctx: FigureContext) -> xr.Dataset:
     return ctx.summary
 
 
-__all__ = ["FigureContext", "ReportFigure", "has_flow", "store_data", "summary_data"]
+__all__ = ["Page", "FigureContext", "ReportFigure", "has_flow", "store_data", "summary_data"]

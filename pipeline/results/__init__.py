@@ -40,6 +40,7 @@ from pipeline.results.store import (
     read_ledger,
     realization_mask,
     realization_parameters,
+    store_kind,
     store_model,
 )
 from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, length_coord, summarize
@@ -85,6 +86,7 @@ __all__ = [
     "realization_mask",
     "realization_parameters",
     "speed_valid",
+    "store_kind",
     "store_model",
     "store_scales",
     "study_attrs",

@@ -15,7 +15,8 @@ import xarray as xr
 from pipeline.model import DEFAULT_PRESET, MODELS, Model, Parameters, parameters_from_dict
 from pipeline.results.dataset import study_attrs, sweep_dims
 from pipeline.study import StoreError, read_state
-from pipeline.study.store.reader import usable_state
+from pipeline.study.store.reader import open_dataset, usable_state
+from pipeline.study.store.schema import RARE_STORE_KIND
 
 
 @dataclass(frozen=True)
@@ -100,14 +101,26 @@ def open_store(path: str | Path) -> tuple[xr.Dataset, Ledger]:
                else "recompute the store with 'pipeline run --overwrite'")
         raise StoreError(f"{state.path}: {damage.summary()}; {fix} ('pipeline verify' lists "
                          "every damaged chunk)")
-    try:
-        ds = xr.open_zarr(path, consolidated=False)
-    except Exception as exc:  # metadata the checks above do not read
-        raise StoreError(f"{path}: cannot be opened as a Dataset ({type(exc).__name__}: "
-                         f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+    ds = open_dataset(path)
     ledger = Ledger(np.asarray(state.block_writes), int(state.block_size))
-    ds = ds.assign(realization_done=realization_mask(ds, ledger))
+    if not state.rare:
+        ds = ds.assign(realization_done=realization_mask(ds, ledger))
     return ds, ledger
+
+
+def store_kind(ds: xr.Dataset) -> str:
+    """"rare_event" for a rare-event store, "study" for a plain one (the report's kinds).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store opened by :func:`open_store`.
+
+    Returns
+    -------
+    str
+    """
+    return "rare_event" if ds.attrs.get("store_kind") == RARE_STORE_KIND else "study"
 
 
 def point_index(ds: xr.Dataset, point: Mapping[str, Any]) -> int:
@@ -231,4 +244,4 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
 
 
 __all__ = ["Ledger", "open_store", "ordered_parameters", "point_index", "read_ledger",
-           "realization_mask", "realization_parameters", "store_model"]
+           "realization_mask", "realization_parameters", "store_kind", "store_model"]

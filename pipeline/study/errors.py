@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 
+class StudyError(ValueError):
+    """A study file (or a store it is run against) is invalid; the message names the key."""
+
+
 class StoreError(ValueError):
     """The store cannot be used (other study, other block size, not a store, damaged, ...)."""
 
@@ -15,4 +19,4 @@ class RunError(RuntimeError):
     """A task failed on a worker (completed blocks stay in the store; rerun to resume)."""
 
 
-__all__ = ["RunError", "StoreError", "UsageError"]
+__all__ = ["RunError", "StoreError", "StudyError", "UsageError"]

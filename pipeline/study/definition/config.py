@@ -36,11 +36,7 @@ from pipeline.model.distributions import DISTRIBUTIONS, AnyDistribution
 from pipeline.stats import STATISTICS
 from pipeline.study.definition.messages import dotted, error_text
 from pipeline.study.definition.rare import RareEvent, rare_event_problem, rare_sample_slots
-
-
-class StudyError(ValueError):
-    """A study file (or a store it is run against) is invalid; the message names the key."""
-
+from pipeline.study.errors import StudyError
 
 _CONFIG = ConfigDict(extra="forbid", frozen=True)
 

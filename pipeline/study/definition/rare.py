@@ -6,16 +6,20 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_serializer, model_validator
+
+from pipeline.study.errors import StudyError
 
 if TYPE_CHECKING:
     from pipeline.study.definition.config import Study
+    from pipeline.study.definition.resolve import ResolvedStudy
 
 
 class RareEvent(BaseModel):
     """``[rare_event]``: the probability that the critical speed falls below a threshold,
     P[u_cr < below], by subset simulation in the standard-normal image of the disorder
-    (:mod:`pipeline.study.running.rare_engine`, docs/rare_events.md).
+    (:mod:`pipeline.study.sampling.subset`, docs/rare_events.md).
 
     ``below`` is dimensionless (or ``below_kmh`` a train speed); each level has
     ``samples_per_level`` samples and conditional probability about ``p0``; at most
@@ -144,4 +148,35 @@ def rare_event_problem(study: Study) -> str | None:
     return None
 
 
-__all__ = ["RareEvent", "rare_event_problem", "rare_sample_slots"]
+def event_threshold(rs: ResolvedStudy) -> float:
+    """b* in dimensionless u: ``below``, or ``below_kmh`` converted with the ordered train.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+
+    Returns
+    -------
+    float
+        The event threshold b* (the event is u_cr < b*).
+
+    Raises
+    ------
+    StudyError
+        If ``below_kmh`` converts to a u not below ``analyses.critical_speed.u_max``.
+    """
+    re, cs = rs.study.rare_event, rs.study.analyses.critical_speed
+    assert re is not None and cs is not None
+    if re.below is not None:
+        return float(re.below)
+    assert re.below_kmh is not None
+    per_u = float(np.asarray(rs.model.u_to_kmh(rs.points[0].base, 1.0)))
+    u = float(re.below_kmh) / per_u
+    if u >= cs.u_max:
+        raise StudyError(f"rare_event.below_kmh: {re.below_kmh:g} km/h is u = {u:.4g}, not "
+                         f"below analyses.critical_speed.u_max = {cs.u_max:g}")
+    return u
+
+
+__all__ = ["RareEvent", "event_threshold", "rare_event_problem", "rare_sample_slots"]

@@ -27,7 +27,6 @@ import numpy as np
 
 from pipeline.codes import FloatArray, SolverFlag
 from pipeline.dynamics import ModalResult, System, critical_speed, modal_analysis
-from pipeline.dynamics.critical.windowed import DENSE_MAX_CARS
 from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
@@ -37,58 +36,14 @@ from pipeline.study.definition.config import CriticalSpeedAnalysis, LociAnalysis
 from pipeline.study.definition.disorder import disordered_batch, draw_factors
 from pipeline.study.definition.resolve import StudyPoint
 from pipeline.study.running import guards
-from pipeline.study.store.schema import MEASURE_KEYS, ORDERED_MEASURES, factor_name
+from pipeline.study.store.schema import (
+    MEASURE_KEYS,
+    ORDERED_MEASURES,
+    branch_labels,
+    factor_name,
+)
 
 Arrays = dict[str, np.ndarray]
-
-#: The critical-speed search, as stored in the root attr ``critical_speed_search`` and checked
-#: on resume: a label of the algorithm (the batched dense search, no warm start; now
-#: ``pipeline.dynamics.critical_speed`` with ``method="auto"``), kept when the code moves.
-SEARCH_NAME = "pipeline.stability.critical_speeds_batch"
-#: ... and for a study with trains longer than DENSE_MAX_CARS (a model.n_cars sweep)
-LONG_SEARCH_NAME = (f"{SEARCH_NAME} up to N = {DENSE_MAX_CARS} cars; "
-                    "pipeline.dynamics.long_search.critical_speeds_auto above")  # (windowed)
-
-
-def search_name(n_cars: int) -> str:
-    """The root attr ``critical_speed_search`` of a study whose longest train has ``n_cars``.
-
-    Parameters
-    ----------
-    n_cars : int
-        The longest train of the grid.
-
-    Returns
-    -------
-    str
-        :data:`SEARCH_NAME` up to :data:`DENSE_MAX_CARS` cars, :data:`LONG_SEARCH_NAME` above.
-    """
-    return SEARCH_NAME if n_cars <= DENSE_MAX_CARS else LONG_SEARCH_NAME
-
-
-def search_mismatch(stored: object, n_cars: int) -> str | None:
-    """Why a store's critical speeds cannot be resumed with this pipeline's search, or None.
-
-    Parameters
-    ----------
-    stored : object
-        The store's root attr ``critical_speed_search`` (None: absent, written before the
-        attr existed, i.e. :data:`SEARCH_NAME`).
-    n_cars : int
-        The study's longest train.
-
-    Returns
-    -------
-    str or None
-        The reason (for a StoreError after the store's path), None if the searches agree.
-    """
-    search = search_name(n_cars)
-    have = SEARCH_NAME if stored is None else stored
-    if have == search:
-        return None
-    return (f"its critical speeds come from {have}, this pipeline now uses {search}; results "
-            "would mix algorithms, use --overwrite")
-
 
 @dataclass(frozen=True)
 class BlockTask:
@@ -177,24 +132,6 @@ def _canonical_branches(br: Branches) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """Branches ordered by (mode, -sign): columns (mode 1 +, mode 1 -, mode 2 +, ...)."""
     order = np.lexsort((-np.asarray(br.sign), np.asarray(br.mode)))
     return br.eigenvalues[:, order], np.asarray(br.mode)[order], np.asarray(br.sign)[order]
-
-
-def branch_labels(n_dof: int) -> tuple[np.ndarray, np.ndarray]:
-    """branch_mode and branch_sign of the canonical branch order for n_dof DOFs.
-
-    Parameters
-    ----------
-    n_dof : int
-        Degrees of freedom of the solver's parts (2N, or N + 1 with rigid joints).
-
-    Returns
-    -------
-    tuple of numpy.ndarray
-        (2 n_dof,) int16 mode numbers and (2 n_dof,) int8 signs.
-    """
-    mode = np.repeat(np.arange(1, n_dof + 1), 2)
-    sign = np.tile(np.array([1, -1]), n_dof)
-    return mode.astype(np.int16), sign.astype(np.int8)
 
 
 def _loci(params: MatrixParts, spec: LociAnalysis) -> np.ndarray:
@@ -346,6 +283,5 @@ def run_task(task: BlockTask | PointTask) -> Arrays:
     return out
 
 
-__all__ = ["LONG_SEARCH_NAME", "SEARCH_NAME", "TIMING_KEYS", "BlockTask", "PointTask",
-           "branch_labels", "compute_block", "compute_point", "run_task", "search_mismatch",
-           "search_name"]
+__all__ = ["TIMING_KEYS", "Arrays", "BlockTask", "PointTask", "compute_block", "compute_point",
+           "run_task"]

@@ -1,9 +1,12 @@
 """Where a study's tasks run: a local Dask cluster, a running scheduler, or this process.
 
-``dask_client`` starts (or connects to) the cluster with one BLAS thread per worker process;
-``results_dask`` streams task results as they complete with a bounded number in flight, so
-memory does not grow with the number of realizations; ``results_local`` is the same loop in
-this process (``workers=0``). The engine and ``pipeline verify`` both run through here.
+``dask_client`` starts (or connects to) the cluster with one BLAS thread per worker process.
+An :class:`Executor` takes tasks (:meth:`Executor.submit`) and hands back their results as
+they complete (:meth:`Executor.next_result`); the engine keeps at most ``limit`` in flight, so
+memory does not grow with the number of realizations. :class:`DaskExecutor` runs them on the
+client's workers, :class:`LocalExecutor` in this process (``workers=0``), one after the other in
+the order submitted. The engine (every sampling algorithm) and ``pipeline verify`` run through
+here (:func:`executor`).
 """
 
 from __future__ import annotations
@@ -11,25 +14,27 @@ from __future__ import annotations
 import logging
 import os
 import signal
-from collections.abc import Callable, Iterator
+import uuid
+from collections import deque
+from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-import numpy as np
-
 from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import RunError, UsageError
-from pipeline.study.running.kernel import BlockTask, PointTask, run_task
+from pipeline.study.running.kernel import Arrays, BlockTask, PointTask, run_task
 
 __all__ = [
     "BLAS_ENV",
     "SCHEDULER_TIMEOUT",
     "WORKERS_TIMEOUT",
+    "DaskExecutor",
+    "Executor",
+    "LocalExecutor",
     "check_workers",
     "dask_client",
     "default_workers",
-    "results_dask",
-    "results_local",
+    "executor",
 ]
 
 
@@ -185,104 +190,132 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[An
         cluster.close()
 
 
-def _describe(task: BlockTask | PointTask) -> str:
+Task = BlockTask | PointTask
+
+
+def _describe(task: Task) -> str:
     where = f"point {task.point.index}"
     if isinstance(task, BlockTask):
+        if task.normal is not None:
+            return f"block {task.block} ({task.stop - task.start} samples) of the rare-event study"
         return f"block {task.block} (realizations {task.start}-{task.stop - 1}) of {where}"
     return f"reference task (ordered train, loci) of {where}"
 
 
-def _key(rs: ResolvedStudy, task: BlockTask | PointTask) -> str:
-    if isinstance(task, BlockTask):
-        return f"block-{rs.study_hash[:10]}-{task.point.index}-{task.block}"
-    return f"point-{rs.study_hash[:10]}-{task.point.index}"
+class Executor:
+    """Tasks in, results out as they complete (the interface; see the module docstring).
+
+    ``workers``: Dask worker threads (0 in this process); ``limit``: tasks the engine keeps in
+    flight; ``pending``: tasks submitted whose results have not been handed back.
+    """
+
+    workers: int = 0
+    limit: int = 1
+
+    @property
+    def pending(self) -> int:
+        raise NotImplementedError
+
+    def submit(self, task: Task) -> None:
+        """Start a task (its result comes back from :meth:`next_result`)."""
+        raise NotImplementedError
+
+    def next_result(self) -> tuple[Task, Arrays]:
+        """The next completed task and its result (RunError if the task failed)."""
+        raise NotImplementedError
 
 
-def results_dask(rs: ResolvedStudy, tasks: list[BlockTask | PointTask], client: Any,
-                 limit: int, skip: Callable[[BlockTask | PointTask], bool],
-                 prefix: str = "pipeline"
-                 ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
-    """Results of ``tasks`` on the client's workers as they complete, ``limit`` in flight.
+class LocalExecutor(Executor):
+    """The tasks in this process, one after the other in the order submitted."""
+
+    def __init__(self) -> None:
+        self._todo: deque[Task] = deque()
+
+    @property
+    def pending(self) -> int:
+        return len(self._todo)
+
+    def submit(self, task: Task) -> None:
+        self._todo.append(task)
+
+    def next_result(self) -> tuple[Task, Arrays]:
+        task = self._todo.popleft()
+        try:
+            arrays = run_task(task)
+        except Exception as exc:
+            raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}") from exc
+        return task, arrays
+
+
+class DaskExecutor(Executor):
+    """The tasks on a distributed client's workers (``2 x workers`` in flight)."""
+
+    def __init__(self, client: Any, workers: int, prefix: str, tag: str) -> None:
+        from distributed import as_completed
+
+        self.client, self.workers, self.limit = client, workers, 2 * workers
+        self.prefix, self.tag = prefix, tag
+        self._running: dict[str, Task] = {}
+        self._ac = as_completed()
+        self._n = 0
+
+    @property
+    def pending(self) -> int:
+        return len(self._running)
+
+    def submit(self, task: Task) -> None:
+        kind = "block" if isinstance(task, BlockTask) else "point"
+        key = f"{self.prefix}-{kind}-{self.tag}-{self._n}"  # e.g. pipeline-block-<study>-<run>-7
+        self._n += 1
+        fut = self.client.submit(run_task, task, key=key, pure=False, retries=1)
+        self._running[fut.key] = task
+        self._ac.add(fut)
+
+    def next_result(self) -> tuple[Task, Arrays]:
+        fut = next(self._ac)
+        task = self._running.pop(fut.key)
+        try:
+            arrays = fut.result()
+        except Exception as exc:
+            raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}; "
+                           "completed blocks are kept, rerun to resume") from exc
+        fut.release()
+        return task, arrays
+
+    def close(self) -> None:
+        """Cancel whatever is still in flight."""
+        for fut in list(self._ac.futures):
+            fut.cancel()
+
+
+@contextmanager
+def executor(rs: ResolvedStudy, workers: int | None, scheduler: str | None,
+             prefix: str = "pipeline") -> Iterator[Executor]:
+    """The executor of a run or a verification: in this process (``workers == 0`` and no
+    scheduler) or on a Dask client (a local cluster of ``workers``, or the scheduler at
+    ``scheduler``).
 
     Parameters
     ----------
     rs : ResolvedStudy
         The study (names the task keys).
-    tasks : list
-        The tasks, submitted in order.
-    client : distributed.Client
-        The client.
-    limit : int
-        Tasks in flight at most (memory does not grow with the number of tasks).
-    skip : callable
-        Asked at submission: True leaves the task out (the stopping rule).
+    workers : int or None
+        Local workers (None: one per core; 0: in this process).
+    scheduler : str or None
+        Address of a running scheduler.
     prefix : str
         Start of the task keys (``pipeline`` for runs, ``verify`` for pipeline verify).
 
     Yields
     ------
-    tuple
-        (task, its arrays).
+    Executor
     """
-    from distributed import as_completed
-
-    todo = (t for t in tasks if not skip(t))  # skip: asked at submission (stopping rule)
-    running: dict[str, BlockTask | PointTask] = {}
-    ac = as_completed()
-
-    def submit_next() -> None:
-        task = next(todo, None)
-        if task is not None:
-            fut = client.submit(run_task, task, key=f"{prefix}-{_key(rs, task)}", pure=False,
-                                retries=1)
-            running[fut.key] = task
-            ac.add(fut)
-
-    for _ in range(limit):
-        submit_next()
-    try:
-        for fut in ac:
-            task = running.pop(fut.key)
-            try:
-                arrays = fut.result()
-            except Exception as exc:
-                raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}; "
-                               "completed blocks are kept, rerun to resume") from exc
-            fut.release()
-            submit_next()
-            yield task, arrays
-    finally:
-        for fut in list(ac.futures):
-            fut.cancel()
-
-
-def results_local(tasks: list[BlockTask | PointTask],
-                  skip: Callable[[BlockTask | PointTask], bool]
-                  ) -> Iterator[tuple[BlockTask | PointTask, dict[str, np.ndarray]]]:
-    """Results of ``tasks`` computed one after the other in this process (``workers=0``).
-
-    Parameters
-    ----------
-    tasks : list[BlockTask | PointTask]
-        The tasks, in order.
-    skip : Callable[[BlockTask | PointTask], bool]
-        Tasks for which it returns True are not run (done already).
-
-    Yields
-    ------
-    tuple[BlockTask | PointTask, dict[str, numpy.ndarray]]
-        Each task run and its result arrays, as it completes.
-
-    Raises
-    ------
-    RunError
-        If a task raises (the message names the task; the original is chained).
-    """
-    for task in tasks:
-        if skip(task):
-            continue
+    if workers == 0 and not scheduler:
+        yield LocalExecutor()
+        return
+    with dask_client(workers, scheduler) as (client, n):
+        ex = DaskExecutor(client, n, prefix, f"{rs.study_hash[:10]}-{uuid.uuid4().hex[:8]}")
         try:
-            arrays = run_task(task)
-        except Exception as exc:
-            raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}") from exc
-        yield task, arrays
+            yield ex
+        finally:
+            ex.close()

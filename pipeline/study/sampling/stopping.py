@@ -1,4 +1,5 @@
-"""The optional Monte Carlo stopping rule of a study (``[stopping]`` in the study file).
+"""The stopping rule (``[stopping]`` in the study file): plain Monte Carlo that stops each grid
+point once a statistic is known well enough.
 
 Each grid point is followed on its own. Its realizations arrive in blocks, in any order; the
 rule is evaluated only at the checkpoints n = check_every, 2 check_every, ..., and at the
@@ -21,13 +22,18 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from pipeline.stats import RunningEstimate, statistic
 from pipeline.study.definition.config import StoppingRule
+from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
+from pipeline.study.running.kernel import Arrays, BlockTask, PointTask
+from pipeline.study.sampling.base import BarStart, Task
+from pipeline.study.sampling.plain import PlainMonteCarlo
 from pipeline.study.store.schema import VARIABLES
+from pipeline.study.store.writer import Decision, StoreWriter, blank_rows
 
 
 def _reads(rule: StoppingRule, group: str) -> tuple[str, ...]:
@@ -94,16 +100,6 @@ def completed_rows(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
     if "n_solves" in arrays:
         return np.asarray(np.asarray(arrays["n_solves"]) > 0)
     raise KeyError("completion: a block result has neither 'frequency' nor 'n_solves'")
-
-
-@dataclass(frozen=True)
-class Decision:
-    """How a grid point ended: ``n`` realizations used, the estimate and half-width there."""
-
-    n: int
-    estimate: float
-    halfwidth: float
-    met: bool
 
 
 class PointMonitor:
@@ -246,5 +242,127 @@ def describe(rule: StoppingRule, d: Decision) -> str:
             f"{d.estimate:.6g} +- {d.halfwidth:.3g} (target {goal})")
 
 
-__all__ = ["Decision", "PointMonitor", "completed_rows", "describe", "needed_point_variables",
-           "needed_variables"]
+class StoppingMonteCarlo(PlainMonteCarlo):
+    """Plain Monte Carlo with the study's stopping rule, one monitor per grid point: a block
+    that starts at or after a point's stop is not submitted (nor written if in flight), one
+    that straddles it is written with the rows past the stop blank. What persists to resume:
+    the ledger's blocks and points, and each point's decision (``stopping_*``); a point without
+    a decision is caught up from its stored blocks."""
+
+    name: ClassVar[str] = "stopping"
+
+    @staticmethod
+    def runs(rs: ResolvedStudy) -> bool:
+        """A study with ``[stopping]``."""
+        return rs.study.rare_event is None and rs.study.stopping is not None
+
+    def __init__(self, rs: ResolvedStudy, writer: StoreWriter, measures: bool) -> None:
+        super().__init__(rs, writer, measures)
+        self.monitors = self._monitors()
+
+    def _monitors(self) -> dict[int, PointMonitor]:
+        """One monitor per grid point, caught up with what the store holds.
+
+        A stored decision is taken as it is (and its trim repeated: a run killed between the
+        decision and the trim leaves data past the stop); otherwise the written blocks are
+        fed in and the checkpoints they cover are evaluated now.
+        """
+        rs, writer = self.rs, self.writer
+        rule = rs.study.stopping
+        assert rule is not None
+        out: dict[int, PointMonitor] = {}
+        stored = writer.read_stop()
+        names = [n for n in needed_variables(rule) if n in writer.specs]
+        for p in rs.points:
+            mon = PointMonitor(rule, rs.realizations, rs.block_size, p.base.n_sites)
+            out[p.index] = mon
+            decided = stored[p.index]
+            if decided is not None:
+                mon.decision = decided
+                writer.trim(p, decided.n)
+                continue
+            blocks = np.flatnonzero(writer.block_counts[p.index] > 0)
+            if blocks.size:
+                values = writer.read_block_variables(p, names)
+                for b in blocks.tolist():
+                    start, stop = rs.block_range(b)
+                    mon.add_block(start, stop, {k: v[start:stop] for k, v in values.items()})
+            if writer.point_counts[p.index] > 0:
+                mon.add_point(writer.read_point_variables(p, list(needed_point_variables(rule))))
+            self._decide(p, mon)
+        return out
+
+    def _decide(self, point: StudyPoint, mon: PointMonitor) -> Decision | None:
+        """Evaluate the checkpoints now covered; record (and apply) a decision when one falls."""
+        if mon.decision is not None:
+            return None
+        d = mon.advance()
+        if d is not None:
+            self.writer.write_stop(point, d.n, d.estimate, d.halfwidth, d.met)
+        return d
+
+    def bar_start(self) -> BarStart:
+        # the bar runs to the next checkpoints, not to the maximum
+        done = self.realizations_done()
+        total = sum(m.horizon for m in self.monitors.values())
+        return BarStart(max(total, done), done, "realization", self.rs.name)
+
+    def next_task(self) -> Task | None:
+        while self.todo:
+            task = self.todo.popleft()
+            mon = self.monitors[task.point.index]
+            if isinstance(task, BlockTask) and task.start >= mon.stop:
+                continue  # past the stop: asked at submission
+            return task
+        return None
+
+    def receive(self, task: Task, arrays: Arrays) -> None:
+        mon = self.monitors[task.point.index]
+        if isinstance(task, PointTask):
+            self.writer.write_point(task.point, arrays)
+            mon.add_point(arrays)
+            self._after(task.point, mon)
+            return
+        if task.start >= mon.stop:
+            return  # in flight when the point stopped: past the stop, not written
+        if task.stop > mon.stop:
+            arrays = blank_rows(self.writer.specs, arrays, mon.stop - task.start)
+        self._write_block(task, arrays, min(task.stop, mon.stop) - task.start)
+        if mon.decision is None:
+            mon.add_block(task.start, task.stop, arrays)
+            self._after(task.point, mon)
+
+    def _after(self, point: StudyPoint, mon: PointMonitor) -> None:
+        self._decide(point, mon)
+        total = max(sum(m.horizon for m in self.monitors.values()), int(self.bar.n))
+        if total != self.bar.total:
+            self.bar.total = total
+        self.bar.set_postfix_str(self.postfix(), refresh=False)
+        self.bar.refresh()
+
+    def postfix(self) -> str:
+        """The bar's note: grid points stopped, and the widest current half-width of the
+        others against its target (NaN before the first checkpoint)."""
+        open_ = [m for m in self.monitors.values() if m.decision is None]
+        stopped = len(self.monitors) - len(open_)
+        text = f"{stopped}/{len(self.monitors)} stopped"
+        checked = [m for m in open_ if math.isfinite(m.halfwidth)]
+        if checked:
+            worst = max(checked, key=lambda m: m.halfwidth / m.goal if m.goal else math.inf)
+            text += f", half-width {worst.halfwidth:.3g} (target {worst.goal:.3g})"
+        elif open_:
+            text += f", first check at {min(m.horizon for m in open_)}"
+        return text
+
+    def finish(self) -> None:
+        """Every point stopped: the rows past the last stop are blank, cut them."""
+        if all(m.decision is not None for m in self.monitors.values()):
+            self.writer.cut(int(self.writer.stopped_at().max()))
+
+    def stopping_lines(self) -> tuple[str, ...]:
+        return tuple(describe(m.rule, m.decision) for m in self.monitors.values()
+                     if m.decision is not None)
+
+
+__all__ = ["Decision", "PointMonitor", "StoppingMonteCarlo", "completed_rows", "describe",
+           "needed_point_variables", "needed_variables"]

@@ -1,14 +1,15 @@
 """Integrity of a store without recomputing it: every chunk it should hold, checked.
 
-Every array of a schema-2 store carries the ``crc32c`` codec: each chunk file ends with the
-CRC-32C of the bytes before it, so one flipped byte, a truncated file or a file replaced by
-another is found by reading the raw bytes (no decompression). :func:`scan` checks the chunks
-the ledger says exist (every chunk of every done block and done grid point, the stopping
-decisions, the coordinates, the ledger's own entries) and the root attributes against the
-SHA-256 hashes the ledger recorded when the store was created. ``pipeline info``, ``report``,
-``verify`` and a resuming ``run`` all use it: a damaged block is never counted as done (a run
-recomputes it, ``report`` refuses the store, ``verify`` names it). A schema-1 store has no
-checksums: only missing chunks are found there.
+Every array of a store of schema 2 or later carries the ``crc32c`` codec: each chunk file ends
+with the CRC-32C of the bytes before it, so one flipped byte, a truncated file or a file
+replaced by another is found by reading the raw bytes (no decompression). :func:`scan` checks
+the chunks the ledger says exist (every chunk of every unit it counts: done blocks, grid
+points' reference values, subset levels, the final estimate; the stopping decisions, the
+coordinates, the ledger's own entries) and the root attributes against the SHA-256 hashes the
+ledger recorded when the store was created, for every store kind alike. ``pipeline info``,
+``report``, ``verify`` and a resuming ``run`` all use it: a damaged unit is never counted as
+done (a run writes it again, ``report`` refuses the store, ``verify`` names it). A schema-1
+store has no checksums: only missing chunks are found there.
 """
 
 from __future__ import annotations
@@ -22,42 +23,68 @@ import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec
 
-from pipeline.study.store.layout import ATTRS_HASH, LEDGER, attrs_hashes
+from pipeline.study.store.layout import ATTRS_HASH, LEDGER, TIMING, attrs_hashes
 from pipeline.study.store.schema import VARIABLES
 
 _MAX_LISTED = 50
 
 
+#: how the report names the units of each group
+_UNIT_WORDS = {"block": ("block", "blocks marked done"),
+               "point": ("grid point reference task", "grid point reference tasks"),
+               "level": ("subset level", "subset levels marked done"),
+               "final": ("final estimate", "final estimates")}
+
+
 @dataclass(frozen=True)
 class Chunk:
     """One missing or damaged chunk: its array, key, what is wrong, and what it belongs to
-    (``part``: block | point | stop | coordinate | ledger)."""
+    (``part``: a group (block | point | level | final | stop), coordinate or ledger; ``unit``:
+    the unit's index in its group's ledger)."""
 
     variable: str
     key: str
     why: str
     part: str
-    point: int | None = None
-    block: int | None = None
+    unit: tuple[int, ...] = ()
+    group: str = ""  # the unit's group (for a ledger entry: the group it counts)
+
+    @property
+    def point(self) -> int | None:
+        """The grid point (block, point and stop units, and their ledger entries)."""
+        return self.unit[0] if self.group in ("block", "point", "stop") else None
+
+    @property
+    def block(self) -> int | None:
+        """The block (block units and their ledger entries)."""
+        return self.unit[1] if self.group == "block" else None
 
     def __str__(self) -> str:
-        where = {"block": f" (point {self.point}, block {self.block})",
-                 "point": f" (point {self.point}, reference task)",
-                 "stop": f" (point {self.point}, stopping decision)",
-                 "ledger": f" (ledger entry of point {self.point}"
-                           + (f", block {self.block})" if self.block is not None else ")"),
-                 }.get(self.part, "")
+        if self.part == "block":
+            where = f" (point {self.unit[0]}, block {self.unit[1]})"
+        elif self.part == "point":
+            where = f" (point {self.unit[0]}, reference task)"
+        elif self.part == "stop":
+            where = f" (point {self.unit[0]}, stopping decision)"
+        elif self.part == "level":
+            where = f" (level {self.unit[0]})"
+        elif self.part == "final":
+            where = " (the final estimate)"
+        elif self.part == "ledger":
+            where = f" (ledger entry {self.unit})"
+        else:
+            where = ""
         return f"{self.variable}: chunk {self.key}{where} {self.why}"
 
 
 @dataclass
 class Damage:
-    """What :func:`scan` found; empty (``ok``) for a sound store."""
+    """What :func:`scan` found; empty (``ok``) for a sound store. ``units``: group -> the
+    units its ledger counts whose chunks are missing or damaged (not done: written again)."""
 
     checksums: bool = True  # the store's chunks carry checksums (schema >= 2)
     chunks_checked: int = 0
-    blocks: set[tuple[int, int]] = field(default_factory=set)  # (point, block) marked done
-    points: set[int] = field(default_factory=set)  # reference tasks marked done
+    units: dict[str, set[tuple[int, ...]]] = field(default_factory=dict)
     stops: set[int] = field(default_factory=set)  # stopping decisions unreadable
     other: list[str] = field(default_factory=list)  # coordinates
     attrs_edited: list[str] = field(default_factory=list)
@@ -66,8 +93,22 @@ class Damage:
     omitted: int = 0
 
     @property
+    def blocks(self) -> set[tuple[int, int]]:
+        """(point, block) of the damaged blocks."""
+        return {(u[0], u[1]) for u in self.units.get("block", set())}
+
+    @property
+    def points(self) -> set[int]:
+        """Grid points whose reference values are damaged."""
+        return {u[0] for u in self.units.get("point", set())}
+
+    def mark(self, group: str, unit: tuple[int, ...]) -> None:
+        """Count one unit of a group as damaged (not done)."""
+        self.units.setdefault(group, set()).add(unit)
+
+    @property
     def ok(self) -> bool:
-        return not (self.blocks or self.points or self.stops or self.other or self.attrs_edited
+        return not (any(self.units.values()) or self.stops or self.other or self.attrs_edited
                     or self.missing_variables)
 
     def add(self, chunk: Chunk) -> None:
@@ -89,8 +130,8 @@ class Damage:
         Returns
         -------
         str
-            The findings joined by "; " (edited attributes, missing variables, damaged blocks,
-            reference tasks, stopping decisions, coordinates); empty for a sound store.
+            The findings joined by "; " (edited attributes, missing variables, damaged units
+            of each group, stopping decisions, coordinates); empty for a sound store.
         """
         parts = []
         if self.attrs_edited:
@@ -99,14 +140,11 @@ class Damage:
         if self.missing_variables:
             parts.append(f"variable(s) {', '.join(self.missing_variables)} missing (deleted "
                          "from the store)")
-        if self.blocks:
-            n = len(self.blocks)
-            parts.append(f"{n} block{'s' if n != 1 else ''} marked done with missing or "
-                         "damaged chunks")
-        if self.points:
-            n = len(self.points)
-            parts.append(f"{n} grid point reference task{'s' if n != 1 else ''} with missing "
-                         "or damaged chunks")
+        for group, (one, many) in _UNIT_WORDS.items():
+            n = len(self.units.get(group, ()))
+            if n:
+                noun = one + (" marked done" if group == "block" else "") if n == 1 else many
+                parts.append(f"{n} {noun} with missing or damaged chunks")
         if self.stops:
             parts.append("damaged stopping decision(s)")
         if self.other:
@@ -115,7 +153,7 @@ class Damage:
 
     @property
     def recomputable(self) -> bool:
-        """Only chunks of blocks, reference tasks or stopping decisions: a run fixes it."""
+        """Only chunks of units or stopping decisions: a run fixes it."""
         return not (self.attrs_edited or self.missing_variables or self.other)
 
 
@@ -166,6 +204,7 @@ def has_checksum(arr: zarr.Array) -> bool:
 
 
 def _key(arr: zarr.Array, coords: tuple[int, ...]) -> str:
+    """The chunk's key relative to the store (``<array path>/c/<i>/<j>``, ``.../c`` for 0-d)."""
     return f"{arr.path}/{arr.metadata.encode_chunk_key(coords)}"
 
 
@@ -206,9 +245,22 @@ def _group_of(name: str) -> str | None:
     return None if spec is None else spec.group
 
 
-def scan(store: Path, root: zarr.Group, attrs: dict[str, Any], block_writes: np.ndarray,
-         point_writes: np.ndarray, expected: list[str] | None = None,
-         ledger_damage: list[tuple[str, tuple[int, ...]]] | None = None) -> Damage:
+def _unit_chunk(group: str, dims: tuple[str, ...], lead: int, position: tuple[int, ...],
+                unit: tuple[int, ...]) -> tuple[int, ...]:
+    """The chunk of an array (dims, ``lead`` sweep dims first) that holds one unit."""
+    rest = dims[lead:]
+    if group == "block":
+        return position + tuple(unit[1] if d == "realization" else 0 for d in rest)
+    if group == "level":
+        return tuple(unit[0] if d == "level" else 0 for d in dims)
+    if group == "final":
+        return (0,) * len(dims)
+    return position + (0,) * len(rest)  # point, stop
+
+
+def scan(store: Path, root: zarr.Group, attrs: dict[str, Any],
+         writes: dict[str, np.ndarray], expected: list[str] | None = None,
+         ledger_damage: list[tuple[str, str, tuple[int, ...]]] | None = None) -> Damage:
     """Check every chunk the store should hold, and the root attributes' hashes.
 
     Parameters
@@ -219,13 +271,13 @@ def scan(store: Path, root: zarr.Group, attrs: dict[str, Any], block_writes: np.
         Its root group, open for reading.
     attrs : dict
         Its root attributes.
-    block_writes, point_writes : numpy.ndarray
-        The ledger (damaged entries already read as 0).
+    writes : dict
+        The ledger: group -> its ``<group>_writes`` counts (damaged entries already read as 0).
     expected : list of str, optional
         The data variables the store must hold (missing ones are reported).
     ledger_damage : list, optional
-        (chunk key, index) of the ledger's unreadable ``block_writes`` / ``point_writes``
-        entries (:func:`read_entries`): their blocks count as damaged, not done.
+        (group, chunk key, unit) of the ledger's unreadable entries (:func:`read_entries`):
+        their units count as damaged, not done.
 
     Returns
     -------
@@ -234,84 +286,72 @@ def scan(store: Path, root: zarr.Group, attrs: dict[str, Any], block_writes: np.
     """
     d = Damage()
     sweep = tuple(attrs.get("sweep_dims") or ())
-    shape = tuple(block_writes.shape[:1])
     arrays = {name: node for name, node in root.arrays()}
     grid = tuple(int(arrays[s].shape[0]) if s in arrays else 1 for s in sweep)
-    positions = [np.unravel_index(p, grid) if sweep else () for p in range(shape[0])]
+    n_points = int(writes["point"].shape[0]) if "point" in writes else 1
+    positions = [tuple(int(i) for i in np.unravel_index(p, grid)) if sweep else ()
+                 for p in range(n_points)]
     ledger_attrs: dict[str, Any] = {}
     if LEDGER in root:
-        ledger = root[LEDGER]
-        ledger_attrs = dict(ledger.attrs)
+        ledger_attrs = dict(root[LEDGER].attrs)
     recorded = ledger_attrs.get(ATTRS_HASH)
     if isinstance(recorded, dict):
         now = attrs_hashes(attrs)
         d.attrs_edited = sorted(k for k in set(recorded) | set(now)
                                 if recorded.get(k) != now.get(k))
-    for key, idx in ledger_damage or []:
-        if len(idx) == 2:
-            d.blocks.add((idx[0], idx[1]))
-            d.add(Chunk(key.rsplit("/c/", 1)[0], key, "is damaged", "ledger", idx[0], idx[1]))
-        else:
-            d.points.add(idx[0])
-            d.add(Chunk(key.rsplit("/c/", 1)[0], key, "is damaged", "ledger", idx[0]))
+    for counted, key, unit in ledger_damage or []:
+        d.mark(counted, unit)
+        d.add(Chunk(key.rsplit("/c", 1)[0], key, "is damaged", "ledger", unit, counted))
     timing = []
     if LEDGER in root:
         timing = [node for name, node in root[LEDGER].arrays()  # type: ignore[union-attr]
-                  if name.startswith("block_") and name != "block_writes"]
+                  if name in TIMING]
+    done = {g: [tuple(int(i) for i in u) for u in np.argwhere(np.asarray(w) > 0)]
+            for g, w in writes.items()}
     for name in expected or []:
         if name not in arrays:  # deleted: none of its chunks is there
             d.missing_variables.append(name)
-            if _group_of(name) == "block":
-                d.blocks.update((int(p), int(b)) for p, b in zip(*np.nonzero(block_writes > 0),
-                                                                 strict=True))
-            elif _group_of(name) == "point":
-                d.points.update(int(p) for p in np.flatnonzero(point_writes > 0))
+            lost = _group_of(name)
+            for unit in done.get(lost or "", []):
+                d.mark(str(lost), unit)
     d.checksums = bool(arrays) and all(has_checksum(a) for a in arrays.values())
 
     def check(arr: zarr.Array, coords: tuple[int, ...]) -> str | None:
         d.chunks_checked += 1
         return chunk_ok(store / _key(arr, coords), has_checksum(arr))
 
-    done_blocks = [(int(p), int(b)) for p, b in zip(*np.nonzero(block_writes > 0), strict=True)]
     for arr in timing:
-        for p, b in done_blocks:
-            why = check(arr, (p, b))
+        for unit in done.get("block", []):
+            why = check(arr, unit)
             if why and why != "is missing":  # timings are optional (a fill value is fine)
-                d.blocks.add((p, b))
-                d.add(Chunk(arr.path, _key(arr, (p, b)), why, "ledger", p, b))
+                d.mark("block", unit)
+                d.add(Chunk(arr.path, _key(arr, unit), why, "ledger", unit, "block"))
     for name, arr in arrays.items():
         dims = tuple(arr.metadata.dimension_names or ())  # type: ignore[union-attr]
         group = _group_of(name)
-        rest = (0,) * (len(dims) - len(sweep) - (1 if group == "block" else 0))
-        if group == "block":
-            for p, b in done_blocks:
-                coords = tuple(int(i) for i in positions[p]) + (b,) + rest
-                why = check(arr, coords)
-                if why:
-                    d.blocks.add((p, b))
-                    d.add(Chunk(name, _key(arr, coords), why, "block", p, b))
-        elif group == "point":
-            for q in np.flatnonzero(point_writes > 0).tolist():
-                coords = tuple(int(i) for i in positions[q]) + rest
-                why = check(arr, coords)
-                if why:
-                    d.points.add(q)
-                    d.add(Chunk(name, _key(arr, coords), why, "point", q))
-        elif group == "stop":
-            for p in range(shape[0]):
-                coords = tuple(int(i) for i in positions[p])
+        if group == "stop":
+            for p in range(n_points):
+                coords = _unit_chunk(group, dims, len(sweep), positions[p], (p,))
                 why = check(arr, coords)
                 if why and why != "is missing":  # absent: not decided yet
                     d.stops.add(p)
-                    d.add(Chunk(name, _key(arr, coords), why, "stop", p))
+                    d.add(Chunk(name, _key(arr, coords), why, "stop", (p,), "stop"))
+        elif group is not None:
+            for unit in done.get(group, []):
+                pos = positions[unit[0]] if group in ("block", "point") else ()
+                coords = _unit_chunk(group, dims, len(sweep), pos, unit)
+                why = check(arr, coords)
+                if why:
+                    d.mark(group, unit)
+                    d.add(Chunk(name, _key(arr, coords), why, group, unit, group))
         else:  # a coordinate: written whole when the store was created
-            for coords in np.ndindex(*arr.cdata_shape):
-                why = check(arr, tuple(int(i) for i in coords))
+            for c in np.ndindex(*arr.cdata_shape):
+                coords = tuple(int(i) for i in c)
+                why = check(arr, coords)
                 if why == "is missing" and not has_checksum(arr):
                     continue  # schema 1 (xarray) skipped all-zero chunks: a fill value
                 if why:
-                    chunk = Chunk(name, _key(arr, tuple(int(i) for i in coords)), why,
-                                  "coordinate")
+                    chunk = Chunk(name, _key(arr, coords), why, "coordinate")
                     d.other.append(f"coordinate {chunk}")
                     d.add(chunk)
     return d

@@ -1,16 +1,32 @@
-"""The store's template: every variable's metadata, the coordinates and the root attrs.
+"""The one store kind: a study's layout (variables, dims, coordinates, root attrs, ledger) and
+its template on disk.
 
-The template is created with zarr directly, array by array (metadata only: no chunk of a data
-variable is written), so its cost does not depend on the number of realizations; only the
-coordinate values are written, in chunks of at most :data:`COORD_CHUNK` elements. Every array
-carries the ``crc32c`` codec after ``zstd``: each chunk ends with a checksum of its bytes, so a
-damaged chunk is found without recomputing it (:mod:`pipeline.study.store.integrity`). The metadata
-is what ``xarray.Dataset.to_zarr`` writes for the store's Dataset (same attrs, ``_FillValue``,
-``coordinates``, dimension names; ``tests/test_store_template.py`` compares them). The ledger's
-attrs record a SHA-256 of every root attribute. ``realization`` is chunked by the block size,
-sweep dims by 1, so no two blocks share a chunk. The variables come from
-:data:`pipeline.study.store.schema.VARIABLES` (and one ``factor_<field>`` per disordered field).
-Creating, publishing and replacing the store's directory is :mod:`pipeline.study.store.replace`.
+Every study, whatever its sampling algorithm, is stored the same way: one xarray Dataset in a
+Zarr v3 group, its variables declared in :data:`pipeline.study.store.schema.VARIABLES`, and a
+subgroup ``_ledger`` that records which units of work are written. A variable's *group* says
+when it is written, and each group is one kind of ledger entry, ``_ledger/<group>_writes``:
+
+=========  ====================  ==============================  =========================
+group      unit (ledger dims)    written by                      the unit's chunks
+=========  ====================  ==============================  =========================
+block      (point, block)        plain Monte Carlo, stopping     one block of realizations
+point      (point,)              every algorithm                 the ordered train's values
+level      (level,)              subset simulation               one subset level
+final      ()                    subset simulation               the estimate
+stop       (none: self-marking)  the stopping rule               one grid point's decision
+=========  ====================  ==============================  =========================
+
+An entry counts the times its unit was written and is set after the unit's data, so a kill
+between the two leaves a unit the ledger does not count (it is written again on resume). The
+template is created with zarr directly, array by array (metadata only: no data chunk), so its
+cost does not depend on the number of realizations; coordinate values are written in chunks of
+at most :data:`COORD_CHUNK` elements. Every array carries the ``crc32c`` codec after ``zstd``
+(:mod:`pipeline.study.store.integrity` finds a damaged chunk without recomputing it), the
+metadata is what ``xarray.Dataset.to_zarr`` writes (attrs, ``_FillValue``, ``coordinates``,
+dimension names, on the ledger's arrays too, so that ``xarray.open_datatree`` reads the store),
+and the consolidated metadata is written last. The ledger's attrs record a SHA-256 of every
+root attribute. Chunks: ``realization`` by the block size, ``level`` by 1, the sweep dims by 1,
+every other dim whole, so that no two units share a chunk.
 """
 
 from __future__ import annotations
@@ -21,6 +37,7 @@ import hashlib
 import json
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,21 +46,25 @@ import zarr
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
 
 from pipeline._version import __version__
+from pipeline.dynamics.critical.windowed import DENSE_MAX_CARS
+from pipeline.study.definition.disorder import n_elements
+from pipeline.study.definition.rare import event_threshold
 from pipeline.study.definition.resolve import ResolvedStudy, canonical_json, sweep_paths
-from pipeline.study.running.faults import checkpoint
-from pipeline.study.running.kernel import branch_labels, search_name
+from pipeline.study.faults import checkpoint
 from pipeline.study.store.schema import (
     COORD_ATTRS,
     END_LABELS,
     PADDED_DIMS,
+    RARE_STORE_KIND,
     SCHEMA_VERSION,
     VARIABLES,
     VarSpec,
+    branch_labels,
     factor_name,
     factor_spec,
 )
 
-#: The subgroup of the completion ledger (``block_writes``, ``point_writes``, block timings).
+#: The subgroup of the completion ledger.
 LEDGER = "_ledger"
 #: Ledger attr: SHA-256 of each root attribute's canonical JSON (edits are found and named).
 ATTRS_HASH = "root_attrs_sha256"
@@ -51,14 +72,132 @@ ATTRS_HASH = "root_attrs_sha256"
 COORD_CHUNK = 1 << 20
 #: fs block a chunk file occupies at least (for the size estimate)
 FILE_BLOCK = 4096
-_LEDGER_DESCRIPTION = ("block_writes[point, block]: times the block's data were written "
-                       "(set after the data); point_writes[point]: the same for the grid "
-                       "point's reference task (ordered train, loci)")
-_TIMING = ("block_started_unix", "block_finished_unix", "block_cpu_seconds")
+#: the worker timings of each block, in the ledger beside ``block_writes``
+TIMING = ("block_started_unix", "block_finished_unix", "block_cpu_seconds")
+#: the groups of each sampling algorithm's store (plain Monte Carlo and the stopping rule;
+#: subset simulation)
+PLAIN_GROUPS = ("block", "point", "stop")
+RARE_GROUPS = ("point", "level", "final")
+
+#: The critical-speed search, as stored in the root attr ``critical_speed_search`` and checked
+#: on resume: a label of the algorithm (the batched dense search, no warm start; now
+#: ``pipeline.dynamics.critical_speed`` with ``method="auto"``), kept when the code moves.
+SEARCH_NAME = "pipeline.stability.critical_speeds_batch"
+#: ... and for a study with trains longer than DENSE_MAX_CARS (a model.n_cars sweep; the
+#: windowed method above)
+LONG_SEARCH_NAME = (f"{SEARCH_NAME} up to N = {DENSE_MAX_CARS} cars; "
+                    "pipeline.dynamics.long_search.critical_speeds_auto above")
+
+Coord = tuple[tuple[str, ...], "np.ndarray | range", dict[str, Any]]
+
+
+def search_name(n_cars: int) -> str:
+    """The root attr ``critical_speed_search`` of a study whose longest train has ``n_cars``.
+
+    Parameters
+    ----------
+    n_cars : int
+        The longest train of the grid.
+
+    Returns
+    -------
+    str
+        :data:`SEARCH_NAME` up to :data:`DENSE_MAX_CARS` cars, :data:`LONG_SEARCH_NAME` above.
+    """
+    return SEARCH_NAME if n_cars <= DENSE_MAX_CARS else LONG_SEARCH_NAME
+
+
+def search_mismatch(stored: object, n_cars: int) -> str | None:
+    """Why a store's critical speeds cannot be resumed with this pipeline's search, or None.
+
+    Parameters
+    ----------
+    stored : object
+        The store's root attr ``critical_speed_search`` (None: absent, written before the
+        attr existed, i.e. :data:`SEARCH_NAME`).
+    n_cars : int
+        The study's longest train.
+
+    Returns
+    -------
+    str or None
+        The reason (for a StoreError after the store's path), None if the searches agree.
+    """
+    search = search_name(n_cars)
+    have = SEARCH_NAME if stored is None else stored
+    if have == search:
+        return None
+    return (f"its critical speeds come from {have}, this pipeline now uses {search}; results "
+            "would mix algorithms, use --overwrite")
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One kind of ledger entry: ``_ledger/<group>_writes`` of this shape and these dims."""
+
+    group: str
+    shape: tuple[int, ...]
+    dims: tuple[str, ...]
+
+    @property
+    def name(self) -> str:
+        """The ledger array's name."""
+        return f"{self.group}_writes"
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Everything a study's store holds, before anything is written.
+
+    ``specs``: the data variables (name -> declaration); ``sizes``: every dim's length;
+    ``lead``: the sweep dims every variable has in front; ``coords``: name -> (dims, values,
+    attrs); ``attrs``: the root attrs; ``units``: the ledger entries by group; ``chunked``:
+    dims not stored whole -> their chunk length; ``ledger_attrs``: the ledger group's attrs;
+    ``padded``: a ``model.n_cars`` sweep, whose car, coupler and branch dims are padded to the
+    longest train.
+    """
+
+    specs: dict[str, VarSpec]
+    sizes: dict[str, int]
+    lead: tuple[str, ...]
+    coords: dict[str, Coord]
+    attrs: dict[str, Any]
+    units: dict[str, Unit]
+    chunked: dict[str, int]
+    ledger_attrs: dict[str, Any]
+    padded: bool = False
+
+    @classmethod
+    def of(cls, rs: ResolvedStudy, measures: bool) -> Layout:
+        """The layout of a study's store (a plain one, or a rare-event one with
+        ``[rare_event]``).
+
+        Parameters
+        ----------
+        rs : ResolvedStudy
+            The study.
+        measures : bool
+            Whether the localization measures are stored with the modes.
+
+        Returns
+        -------
+        Layout
+        """
+        if rs.study.rare_event is not None:
+            return _rare_layout(rs)
+        return _plain_layout(rs, measures)
+
+    def dims_of(self, name: str) -> tuple[str, ...]:
+        """All dims of a data variable (the sweep dims first)."""
+        return self.lead + self.specs[name].dims
+
+    def chunks_of(self, dims: tuple[str, ...]) -> tuple[int, ...]:
+        """The chunk shape of an array with these dims."""
+        return tuple(1 if d in self.lead else self.chunked.get(d, self.sizes[d]) for d in dims)
 
 
 def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
-    """The variables this study's store holds.
+    """The variables this study's store holds (:attr:`Layout.specs`).
 
     Parameters
     ----------
@@ -70,9 +209,11 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
     Returns
     -------
     dict
-        name -> :class:`~pipeline.study.store.schema.VarSpec`, the ``factor_*`` variables first.
+        name -> :class:`~pipeline.study.store.schema.VarSpec`, the ``factor_*`` variables first
+        (a plain study's).
     """
-    an = rs.study.analyses
+    an, re = rs.study.analyses, rs.study.rare_event
+    groups = RARE_GROUPS if re is not None else PLAIN_GROUPS
     have = {
         "always": True,
         "modal": an.modal is not None,
@@ -81,14 +222,17 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
         "loci": an.loci is not None,
         "disorder": True,
         "stopping": rs.study.stopping is not None,
+        "subset": re is not None,
+        "importance": re is not None and bool(re.importance_samples),
     }
     model = rs.model
     specs: dict[str, VarSpec] = {}
-    for f in rs.factor_fields:
-        element = "coupler" if f in model.coupler_fields else "car"
-        specs[factor_name(f)] = factor_spec(f, element, model.descriptions.get(f, f))
+    if re is None:
+        for f in rs.factor_fields:
+            element = "coupler" if f in model.coupler_fields else "car"
+            specs[factor_name(f)] = factor_spec(f, element, model.descriptions.get(f, f))
     for name, spec in VARIABLES.items():
-        if not have[spec.needs]:
+        if spec.group not in groups or not have[spec.needs]:
             continue
         if "loci_realization" in spec.dims and rs.n_loci == 0:
             continue
@@ -98,7 +242,8 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
     return specs
 
 
-def _sizes(rs: ResolvedStudy) -> dict[str, int]:
+# ------------------------------------------------------------------ plain studies
+def _plain_sizes(rs: ResolvedStudy) -> dict[str, int]:
     an = rs.study.analyses
     sizes = {name: len(v) for name, v in zip(rs.sweep_dims, rs.sweep_values, strict=True)}
     sizes.update(realization=rs.realizations, car=rs.n_cars, coupler=rs.n_cars - 1, end=2,
@@ -110,11 +255,26 @@ def _sizes(rs: ResolvedStudy) -> dict[str, int]:
     return sizes
 
 
-Coord = tuple[tuple[str, ...], "np.ndarray | range", dict[str, Any]]
+def _sweep_coords(rs: ResolvedStudy) -> dict[str, Coord]:
+    coords: dict[str, Coord] = {}
+    for axis, name, values, ps in zip(rs.study.sweep, rs.sweep_dims, rs.sweep_values,
+                                      sweep_paths(rs.study), strict=True):
+        attrs = {"long_name": axis.description or f"sweep over {', '.join(ps)}",
+                 "study_path": list(ps)}
+        if len(ps) == 1:
+            arr = np.array(values, dtype=object if isinstance(values[0], str) else None)
+            coords[name] = ((name,), arr, attrs)
+        else:
+            coords[name] = ((name,), np.arange(len(values)), attrs)
+            for j, p in enumerate(ps):
+                col = [v[j] for v in values]
+                arr = np.array(col, dtype=object if isinstance(col[0], str) else None)
+                coords[f"{name}_{j}"] = ((name,), arr, {"study_path": p})
+    return coords
 
 
 def template_coords(rs: ResolvedStudy) -> dict[str, Coord]:
-    """The store's coordinates: name -> (dims, values, attrs).
+    """A plain study's coordinates: name -> (dims, values, attrs).
 
     ``realization`` is a ``range`` (written chunk by chunk, never held whole); string values
     are object arrays, as xarray holds them.
@@ -130,21 +290,7 @@ def template_coords(rs: ResolvedStudy) -> dict[str, Coord]:
         The coordinates, in the order they are written.
     """
     an = rs.study.analyses
-    coords: dict[str, Coord] = {}
-    paths = sweep_paths(rs.study)
-    for axis, name, values, ps in zip(rs.study.sweep, rs.sweep_dims, rs.sweep_values, paths,
-                                      strict=True):
-        attrs = {"long_name": axis.description or f"sweep over {', '.join(ps)}",
-                 "study_path": list(ps)}
-        if len(ps) == 1:
-            arr = np.array(values, dtype=object if isinstance(values[0], str) else None)
-            coords[name] = ((name,), arr, attrs)
-        else:
-            coords[name] = ((name,), np.arange(len(values)), attrs)
-            for j, p in enumerate(ps):
-                col = [v[j] for v in values]
-                arr = np.array(col, dtype=object if isinstance(col[0], str) else None)
-                coords[f"{name}_{j}"] = ((name,), arr, {"study_path": p})
+    coords = _sweep_coords(rs)
     coords["realization"] = (("realization",), range(rs.realizations), {})
     coords["car"] = (("car",), np.arange(1, rs.n_cars + 1), {})
     coords["coupler"] = (("coupler",), np.arange(1, rs.n_cars), {})
@@ -159,6 +305,10 @@ def template_coords(rs: ResolvedStudy) -> dict[str, Coord]:
         coords["branch_sign"] = (("branch",), bs, {})
         if rs.n_loci:
             coords["loci_realization"] = (("loci_realization",), np.arange(rs.n_loci), {})
+    return _coord_attrs(rs, coords)
+
+
+def _coord_attrs(rs: ResolvedStudy, coords: dict[str, Coord]) -> dict[str, Coord]:
     for name, (_, _, attrs) in coords.items():
         attrs.update(COORD_ATTRS.get(name, {}))
         if name in rs.model.store_attrs:  # the model's own wording (a train's is the schema's)
@@ -166,8 +316,22 @@ def template_coords(rs: ResolvedStudy) -> dict[str, Coord]:
     return coords
 
 
+def _common_attrs(rs: ResolvedStudy) -> dict[str, Any]:
+    st = rs.study
+    return {
+        "study_name": st.name,
+        "study_hash": rs.study_hash,
+        "study": canonical_json(st.model_dump(mode="python", exclude={"run"})),
+        "seed": int(st.seed),
+        "schema_version": SCHEMA_VERSION,
+        "pipeline_version": __version__,
+        "critical_speed_search": search_name(rs.n_cars),
+        "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
+    }
+
+
 def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
-    """The store's root attrs (the study, its hash, seeds, block size, search, ...).
+    """A plain study's root attrs (the study, its hash, seeds, block size, search, ...).
 
     Parameters
     ----------
@@ -182,14 +346,15 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
         The attrs.
     """
     st = rs.study
+    common = _common_attrs(rs)
     return {
         "title": f"pipeline study {st.name}",
         "Conventions": "CF-1.10",
-        "schema_version": SCHEMA_VERSION,
-        "pipeline_version": __version__,
+        "schema_version": common["schema_version"],
+        "pipeline_version": common["pipeline_version"],
         "study_name": st.name,
         "study_description": st.description,
-        "study": canonical_json(st.model_dump(mode="python", exclude={"run"})),
+        "study": common["study"],
         "study_hash": rs.study_hash,
         "seed": int(st.seed),
         "seed_scheme": "numpy SeedSequence(seed, spawn_key=(point, realization)); point = flat "
@@ -199,13 +364,102 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
         "sweep_dims": list(rs.sweep_dims),
         "n_points": len(rs.points),
         "localization_measures": bool(measures),
-        "critical_speed_search": search_name(rs.n_cars),
-        "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
+        "critical_speed_search": common["critical_speed_search"],
+        "ordered_trains": common["ordered_trains"],
         "disorder_model": "p_j = p_ordered_j * factor_j; factor_<p> stores the factor "
                           "(mass disorder multiplies the inertia factor too)",
     }
 
 
+def _plain_layout(rs: ResolvedStudy, measures: bool) -> Layout:
+    P = len(rs.points)
+    units = {"block": Unit("block", (P, rs.n_blocks), ("point", "block")),
+             "point": Unit("point", (P,), ("point",))}
+    ledger = {"block_size": int(rs.block_size), "n_blocks": rs.n_blocks,
+              "description": "block_writes[point, block]: times the block's data were written "
+                             "(set after the data); point_writes[point]: the same for the grid "
+                             "point's reference task (ordered train, loci)"}
+    return Layout(variable_specs(rs, measures), _plain_sizes(rs), tuple(rs.sweep_dims),
+                  template_coords(rs), root_attrs(rs, measures), units,
+                  {"realization": rs.block_size}, ledger, rs.varying_length)
+
+
+# ------------------------------------------------------------------ rare-event studies
+def variables_layout(rs: ResolvedStudy) -> tuple[np.ndarray, np.ndarray]:
+    """A rare-event study's standard-normal variables: (entry index, 1-based element) of each.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        A study with ``[rare_event]``.
+
+    Returns
+    -------
+    entry : ndarray of int64, shape (d,)
+        Index into ``study.disorder`` of each variable's (distributed) entry.
+    element : ndarray of int64, shape (d,)
+        The car (site) or coupler, 1-based, of each variable within its entry.
+    """
+    entry, element = [], []
+    for i, e in enumerate(rs.study.disorder):
+        if e.kind == "distributed":
+            n = n_elements(e, rs.n_cars, rs.model)
+            entry += [i] * n
+            element += list(range(1, n + 1))
+    return np.array(entry, dtype=np.int64), np.array(element, dtype=np.int64)
+
+
+#: the final variables the importance stage's estimate replaces when it is used
+STAGE_REPLACES = frozenset({"event_probability", "event_probability_ci", "event_cov",
+                            "event_cov_interval", "plain_mc_evaluations"})
+
+
+def _rare_layout(rs: ResolvedStudy) -> Layout:
+    re = rs.study.rare_event
+    assert re is not None
+    threshold = event_threshold(rs)
+    entry, element = variables_layout(rs)
+    sizes = {"level": re.max_levels, "sample": re.samples_per_level, "variable": entry.size,
+             "bound": 2, "mode": rs.n_dof, "importance_sample": re.importance_samples}
+    specs = variable_specs(rs, False)
+    if re.importance_samples:
+        specs = {n: dataclasses.replace(s, long_name=s.long_name + (
+            "; the importance stage's instead when importance_used = 1 (subset simulation's "
+            "own: subset_*)")) if n in STAGE_REPLACES else s for n, s in specs.items()}
+    coords: dict[str, Coord] = {
+        "level": (("level",), np.arange(re.max_levels), {}),
+        "sample": (("sample",), np.arange(re.samples_per_level), {}),
+        "variable": (("variable",), np.arange(entry.size), {}),
+        "variable_entry": (("variable",), entry, {}),
+        "variable_element": (("variable",), element, {}),
+        "bound": (("bound",), np.arange(2), {}),
+        "mode": (("mode",), np.arange(1, rs.n_dof + 1), {}),
+    }
+    if re.importance_samples:
+        coords["importance_sample"] = (("importance_sample",),
+                                       np.arange(re.importance_samples), {})
+    common = _common_attrs(rs)
+    attrs = {
+        "store_kind": RARE_STORE_KIND, "study_name": rs.name, "study_hash": rs.study_hash,
+        "study": common["study"], "seed": rs.seed, "schema_version": SCHEMA_VERSION,
+        "pipeline_version": __version__, "threshold": float(threshold),
+        "p0": re.p0, "samples_per_level": re.samples_per_level, "max_levels": re.max_levels,
+        "proposal": re.proposal, "confidence": re.confidence,
+        "target_cov": re.target_cov if re.target_cov is not None else "none",
+        "critical_speed_search": common["critical_speed_search"],
+        **({"importance_samples": re.importance_samples} if re.importance_samples else {}),
+        "title": f"rare-event study {rs.name}: P[u_cr < {threshold:g}] by subset simulation",
+        "sweep_dims": [], "ordered_trains": common["ordered_trains"],
+    }
+    units = {"point": Unit("point", (1,), ("point",)),
+             "level": Unit("level", (re.max_levels,), ("level",)),
+             "final": Unit("final", (), ())}
+    ledger = {"block_size": int(rs.block_size), "n_blocks": 0,
+              "description": "level_writes[level]: times the level's samples and values were "
+                             "written (set after them); final_writes: the same for the "
+                             "estimate; point_writes[0]: for the ordered train's values"}
+    return Layout(specs, sizes, (), _coord_attrs(rs, coords), attrs, units, {"level": 1},
+                  ledger)
 
 
 # ------------------------------------------------------------------ metadata, with zarr
@@ -221,16 +475,12 @@ def _fill_attr(dtype: np.dtype[Any], fill: Any) -> dict[str, Any]:
     return {"_FillValue": base64.standard_b64encode(raw).decode("ascii")}
 
 
-def _non_dim_coords(coords: dict[str, Coord]) -> dict[str, tuple[str, ...]]:
-    return {n: dims for n, (dims, _, _) in coords.items() if dims != (n,)}
-
-
 def _coordinates_attr(name: str, dims: tuple[str, ...], coords: dict[str, Coord]
                       ) -> dict[str, Any]:
     """The CF ``coordinates`` attr xarray writes: the non-dimension coordinates whose dims
     all belong to the variable (``branch_mode branch_sign`` on the loci, ``<dim>_<j>`` on
     every variable of a sweep that moves several keys)."""
-    non_dim = _non_dim_coords(coords)
+    non_dim = {n: d for n, (d, _, _) in coords.items() if d != (n,)}
     if name in non_dim or name in dims:
         return {}
     names = sorted(n for n, cdims in non_dim.items() if set(cdims) <= set(dims))
@@ -271,12 +521,6 @@ def _write_coord(group: zarr.Group, name: str, coord: Coord, coords: dict[str, C
         checkpoint("create:coords")
 
 
-def _chunks(rs: ResolvedStudy, dims: tuple[str, ...], sizes: dict[str, int]
-            ) -> tuple[int, ...]:
-    return tuple(1 if d in rs.sweep_dims else rs.block_size if d == "realization"
-                 else sizes[d] for d in dims)
-
-
 def attrs_hashes(attrs: dict[str, Any]) -> dict[str, str]:
     """SHA-256 of each attribute's canonical JSON (sorted keys), by attribute name.
 
@@ -295,51 +539,48 @@ def attrs_hashes(attrs: dict[str, Any]) -> dict[str, str]:
             for k, v in attrs.items()}
 
 
-def write_template(directory: Path, rs: ResolvedStudy, measures: bool) -> None:
-    """Write the store's template into an empty (or absent) directory.
+def write_template(directory: Path, layout: Layout) -> None:
+    """Write a store's template into an empty (or absent) directory.
 
     Metadata of every variable (no data chunk), the coordinates, the empty ledger with the
-    hashes of the root attributes, and the consolidated metadata, as the store always had.
+    hashes of the root attributes, and the consolidated metadata.
 
     Parameters
     ----------
     directory : pathlib.Path
         Where (a temporary directory that :mod:`pipeline.study.store.replace` moves into place).
-    rs : ResolvedStudy
-        The study.
-    measures : bool
-        Whether the localization measures are stored.
+    layout : Layout
+        What the store holds.
     """
-    sizes = _sizes(rs)
-    coords = template_coords(rs)
-    attrs = root_attrs(rs, measures)
-    root = zarr.create_group(store=str(directory), zarr_format=3, attributes=attrs)
+    coords = layout.coords
+    root = zarr.create_group(store=str(directory), zarr_format=3, attributes=layout.attrs)
     checkpoint("create:begin")
-    for name, spec in variable_specs(rs, measures).items():
-        dims = rs.sweep_dims + spec.dims
+    for name, spec in layout.specs.items():
+        dims = layout.dims_of(name)
         dtype = np.dtype(spec.dtype)
         var_attrs = {"units": spec.units, "long_name": spec.long_name, **spec.attrs,
                      **_coordinates_attr(name, dims, coords), **_fill_attr(dtype, spec.fill)}
         padded = [d for d in spec.dims if d in PADDED_DIMS]
-        if rs.varying_length and padded:
+        if layout.padded and padded:
             var_attrs["padding"] = (f"{', '.join(padded)} positions past a grid point's own "
                                     f"train (model.n_cars) hold {spec.fill!r}")
         fill = dtype.type(spec.fill)
-        _create_array(root, name, tuple(sizes[d] for d in dims), _chunks(rs, dims, sizes),
+        _create_array(root, name, tuple(layout.sizes[d] for d in dims), layout.chunks_of(dims),
                       dtype, fill, var_attrs, dims or None)
     for name, coord in coords.items():
         _write_coord(root, name, coord, coords)
-    P = len(rs.points)
     stored = dict(zarr.open_group(str(directory), mode="r", use_consolidated=False).attrs)
     ledger = root.create_group(LEDGER, attributes={
-        "block_size": int(rs.block_size), "n_blocks": rs.n_blocks,
-        "created_unix": time.time(), "description": _LEDGER_DESCRIPTION,
-        ATTRS_HASH: attrs_hashes(stored)})
-    _create_array(ledger, "block_writes", (P, rs.n_blocks), (1, 1), "int32", 0, {}, None)
-    for name in _TIMING:
-        # timing of the task that computed the block (worker clock, wall and CPU seconds)
-        _create_array(ledger, name, (P, rs.n_blocks), (1, 1), "float64", np.nan, {}, None)
-    _create_array(ledger, "point_writes", (P,), (1,), "int32", 0, {}, None)
+        **layout.ledger_attrs, "created_unix": time.time(), ATTRS_HASH: attrs_hashes(stored)})
+    for unit in layout.units.values():
+        chunks = (1,) * len(unit.shape)
+        _create_array(ledger, unit.name, unit.shape, chunks, "int32", 0, {}, unit.dims)
+        if unit.group == "block":
+            for name in TIMING:
+                # timing of the task that computed the block (worker clock, wall and CPU
+                # seconds)
+                _create_array(ledger, name, unit.shape, chunks, "float64", np.nan, {},
+                              unit.dims)
     consolidate(directory)
     checkpoint("create:done")
 
@@ -358,41 +599,47 @@ def consolidate(directory: Path) -> None:
 
 
 # ------------------------------------------------------------------ size
-def estimate_bytes(rs: ResolvedStudy, measures: bool, blocks: int | None = None) -> int:
+def estimate_bytes(layout: Layout, todo: dict[str, int] | None = None) -> int:
     """Disk the store needs: every chunk uncompressed (an upper bound: zstd only shrinks
     them), each file at least one file-system block, the ledger included.
 
     Parameters
     ----------
-    rs : ResolvedStudy
-        The study.
-    measures : bool
-        Whether the localization measures are stored.
-    blocks : int, optional
-        Blocks (over all grid points) still to write (default: all of them).
+    layout : Layout
+        The store.
+    todo : dict, optional
+        Units still to write per group (default: all of them, and the template).
 
     Returns
     -------
     int
         Bytes.
     """
-    sizes = _sizes(rs)
-    P = len(rs.points)
-    n_blocks = P * rs.n_blocks if blocks is None else int(blocks)
     total = 0
-    for spec in variable_specs(rs, measures).values():
-        inner = int(np.prod([sizes[d] for d in spec.dims if d != "realization"], dtype=np.int64))
+    for name, spec in layout.specs.items():
+        dims = layout.dims_of(name)
+        chunks = layout.chunks_of(dims)
         item = np.dtype(spec.dtype).itemsize
-        if spec.group == "block":
-            chunk = rs.block_size * inner * item
-            total += n_blocks * (-(-(chunk + 4) // FILE_BLOCK) * FILE_BLOCK)
-        else:
-            total += P * (-(-(inner * item + 4) // FILE_BLOCK) * FILE_BLOCK)
-    total += n_blocks * (len(_TIMING) + 1) * FILE_BLOCK  # ledger entries: one file each
-    if blocks is None:
-        total += 8 * rs.realizations + 64 * FILE_BLOCK  # coordinates and metadata
+        per_chunk = int(np.prod(chunks, dtype=np.int64)) * item
+        n_chunks = int(np.prod([-(-layout.sizes[d] // c) for d, c in zip(dims, chunks,
+                                                                          strict=True)],
+                               dtype=np.int64))
+        unit = layout.units.get(spec.group)
+        if todo is not None:
+            units = int(np.prod(unit.shape, dtype=np.int64)) if unit is not None else 1
+            n_chunks = n_chunks * todo.get(spec.group, 0) // max(units, 1)
+        total += n_chunks * (-(-(per_chunk + 4) // FILE_BLOCK) * FILE_BLOCK)
+    for unit in layout.units.values():
+        units = int(np.prod(unit.shape, dtype=np.int64))
+        n = units if todo is None else todo.get(unit.group, 0)
+        total += n * (1 + (len(TIMING) if unit.group == "block" else 0)) * FILE_BLOCK
+    if todo is None:
+        total += 8 * layout.sizes.get("realization", 0) + 64 * FILE_BLOCK  # coords, metadata
     return int(total)
 
 
-__all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "attrs_hashes", "consolidate", "estimate_bytes",
-           "root_attrs", "template_coords", "variable_specs", "write_template"]
+__all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "LONG_SEARCH_NAME", "PLAIN_GROUPS",
+           "RARE_GROUPS", "SEARCH_NAME", "STAGE_REPLACES", "TIMING", "Coord", "Layout", "Unit",
+           "attrs_hashes", "consolidate", "estimate_bytes", "root_attrs", "search_mismatch",
+           "search_name", "template_coords", "variable_specs", "variables_layout",
+           "write_template"]

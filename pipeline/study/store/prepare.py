@@ -15,7 +15,7 @@ import numpy as np
 
 from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import StoreError
-from pipeline.study.store.layout import LEDGER, estimate_bytes, variable_specs, write_template
+from pipeline.study.store.layout import LEDGER, Layout, estimate_bytes, write_template
 from pipeline.study.store.reader import check_integrity, check_resumable, read_state
 from pipeline.study.store.replace import check_space, create_store, replace_store, tree_bytes
 from pipeline.study.store.writer import StoreWriter
@@ -32,7 +32,8 @@ def _is_pipeline_store(path: Path) -> bool:
             return True
     except (OSError, ValueError, AttributeError):
         pass
-    return (path / LEDGER / "block_writes" / "zarr.json").is_file()
+    return any((path / LEDGER / name / "zarr.json").is_file()
+               for name in ("point_writes", "block_writes"))
 
 
 def _nested_stores(path: Path) -> list[Path]:
@@ -87,30 +88,31 @@ def prepare_store(rs: ResolvedStudy, path: Path, *, overwrite: bool, measures: b
     """
     path = Path(path)
     check_writable(path)
+    layout = Layout.of(rs, measures)
 
     def write(directory: Path) -> None:
-        write_template(directory, rs, measures)
+        write_template(directory, layout)
 
-    needed = estimate_bytes(rs, measures)
+    needed = estimate_bytes(layout)
     empty_dir = path.is_dir() and not any(path.iterdir())
     if path.exists() and not empty_dir:
         if overwrite:
             _check_replaceable(path)
             check_space(path, needed, freed=tree_bytes(path))
             replace_store(path, write)
-            return StoreWriter(path, rs, measures)
+            return StoreWriter(path, rs, layout)
         state = read_state(path)
         check_resumable(state, rs, measures)
-        damage = check_integrity(state, list(variable_specs(rs, measures)))
+        damage = check_integrity(state, list(layout.specs))
         if not damage.recomputable:
             raise StoreError(f"{path}: {damage.summary()}; recompute it with --overwrite")
-        writer = StoreWriter(path, rs, measures, damage)
-        todo = int(np.count_nonzero(writer.block_counts == 0))
-        check_space(path, estimate_bytes(rs, measures, blocks=todo))
+        writer = StoreWriter(path, rs, layout, damage)
+        todo = {g: int(np.count_nonzero(c == 0)) for g, c in writer.counts.items()}
+        check_space(path, estimate_bytes(layout, todo))
         return writer
     check_space(path, needed)
     create_store(path, write)
-    return StoreWriter(path, rs, measures)
+    return StoreWriter(path, rs, layout)
 
 
 def _writable(path: Path) -> bool:

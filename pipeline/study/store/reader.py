@@ -1,11 +1,11 @@
-"""The results store: one xarray Dataset in Zarr v3, a template first, then region writes.
+"""Reading a store: its root attrs, its ledger and integrity, whether a run may resume it,
+what ``pipeline info`` shows, and the Dataset the results layer reads.
 
-Layout: the root group is the Dataset (``xarray.open_zarr(path)``); the subgroup ``_ledger``
-holds the completion ledger, ``block_writes`` (point, block) and ``point_writes`` (point):
-how many times each block (each grid point's reference task) was written, set after its
-data. The template (:mod:`pipeline.study.store.layout`) is written first; data arrive by region
-writes of whole chunks (:mod:`pipeline.study.store.writer`). Only the client process writes. This
-module reads an existing store's state.
+The root group is the Dataset (``xarray.open_zarr(path)``, or ``xarray.open_datatree(path,
+engine="zarr")`` with the ledger as its child); the subgroup ``_ledger`` holds one
+``<group>_writes`` array per kind of unit (:mod:`pipeline.study.store.layout`): how many times
+each unit was written, set after its data. Only the client process writes
+(:mod:`pipeline.study.store.writer`); this module reads.
 """
 
 from __future__ import annotations
@@ -24,11 +24,10 @@ from pipeline._version import __version__
 from pipeline.codes import SolverFlag
 from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import StoreError
-from pipeline.study.running.kernel import search_mismatch
 from pipeline.study.store.integrity import Damage, read_entries, scan
-from pipeline.study.store.layout import LEDGER
+from pipeline.study.store.layout import LEDGER, search_mismatch
 from pipeline.study.store.replace import pending_swap
-from pipeline.study.store.schema import SCHEMA_VERSION
+from pipeline.study.store.schema import RARE_STORE_KIND, SCHEMA_VERSION
 
 #: Oldest store schema still read (info, report, verify); resuming needs SCHEMA_VERSION.
 OLDEST_READABLE_SCHEMA = 1
@@ -45,6 +44,7 @@ __all__ = [
     "group_of",
     "is_store",
     "missing_store_error",
+    "open_dataset",
     "open_root",
     "read_state",
     "realizations_used",
@@ -74,16 +74,32 @@ def group_of(group: zarr.Group, name: str) -> zarr.Group:
 class StoreState:
     """What an existing store says about itself.
 
-    ``ledger_damage`` lists the ledger entries that could not be read (chunk key, index):
-    they are 0 in ``block_writes`` / ``point_writes``, i.e. not done.
+    ``writes``: group -> the ledger's counts of its units (``block_writes`` (point, block),
+    ``point_writes`` (point,), ``level_writes`` (level,), ``final_writes`` ()).
+    ``ledger_damage`` lists the ledger entries that could not be read (group, chunk key,
+    unit): they are 0 in ``writes``, i.e. not done.
     """
 
     path: Path
     attrs: dict[str, Any]
-    block_writes: np.ndarray  # (point, block) int
-    point_writes: np.ndarray  # (point,) int
+    writes: dict[str, np.ndarray]
     block_size: int
-    ledger_damage: list[tuple[str, tuple[int, ...]]] = field(default_factory=list)
+    ledger_damage: list[tuple[str, str, tuple[int, ...]]] = field(default_factory=list)
+
+    @property
+    def rare(self) -> bool:
+        """A rare-event (subset simulation) store."""
+        return self.attrs.get("store_kind") == RARE_STORE_KIND
+
+    @property
+    def block_writes(self) -> np.ndarray:
+        """(point, block) counts of a plain store's blocks ((1, 0) for a rare-event store)."""
+        return self.writes.get("block", np.zeros((1, 0), dtype=np.int32))
+
+    @property
+    def point_writes(self) -> np.ndarray:
+        """(point,) counts of the grid points' reference tasks."""
+        return self.writes["point"]
 
     @property
     def blocks_done(self) -> int:
@@ -92,6 +108,10 @@ class StoreState:
     @property
     def points_done(self) -> int:
         return int(np.count_nonzero(self.point_writes))
+
+    def done(self, group: str) -> int:
+        """Units of a group written (0 for a group the store does not have)."""
+        return int(np.count_nonzero(self.writes[group])) if group in self.writes else 0
 
 
 def is_store(path: Path) -> bool:
@@ -198,22 +218,35 @@ def read_state(path: Path) -> StoreState:
     root, attrs = open_root(path)
     if "schema_version" not in attrs or "study_hash" not in attrs:
         raise StoreError(f"{path}: not a pipeline study store (no schema_version/study_hash)")
+    version = attrs.get("schema_version")
+    if (attrs.get("store_kind") == RARE_STORE_KIND and isinstance(version, int)
+            and version < 3):
+        raise StoreError(f"{path}: a rare-event store of schema {version} (written before every "
+                         "store had a ledger and checksums); this pipeline reads schema 3: "
+                         "recompute it with 'pipeline run --overwrite'")
     try:
         ledger = group_of(root, LEDGER)
         block_size = int(ledger.attrs["block_size"])  # type: ignore[arg-type]
-        bw_arr, pw_arr = array_of(ledger, "block_writes"), array_of(ledger, "point_writes")
+        arrays = {name[:-len("_writes")]: node for name, node in ledger.arrays()
+                  if name.endswith("_writes")}
+        if "point" not in arrays:
+            raise KeyError("point_writes")
     except (KeyError, ValueError, TypeError, OSError) as exc:
         raise StoreError(f"{path}: its ledger ({LEDGER}) is missing or damaged ({exc}), so "
-                         "nothing says which blocks are done; recompute it with --overwrite"
+                         "nothing says which units are done; recompute it with --overwrite"
                          ) from None
-    bw, bad_b = read_entries(bw_arr, 0)
-    pw, bad_p = read_entries(pw_arr, 0)
-    damage = [(k, _index(k)) for k in bad_b + bad_p]
-    return StoreState(path, attrs, bw, pw, block_size, damage)
+    writes: dict[str, np.ndarray] = {}
+    damage: list[tuple[str, str, tuple[int, ...]]] = []
+    for group, arr in sorted(arrays.items()):
+        writes[group], bad = read_entries(arr, 0)
+        damage += [(group, k, _index(k)) for k in bad]
+    return StoreState(path, attrs, writes, block_size, damage)
 
 
 def _index(key: str) -> tuple[int, ...]:
-    return tuple(int(x) for x in key.split("/c/", 1)[1].split("/"))
+    """The unit of a ledger chunk key (``.../c/1/2`` -> (1, 2), ``.../c`` -> ())."""
+    tail = key.rsplit("/c", 1)[1]
+    return tuple(int(x) for x in tail.split("/") if x)
 
 
 def check_integrity(state: StoreState, expected: list[str] | None = None) -> Damage:
@@ -232,8 +265,7 @@ def check_integrity(state: StoreState, expected: list[str] | None = None) -> Dam
         What is missing or damaged; ``ok`` for a sound store.
     """
     root = zarr.open_group(state.path, mode="r", use_consolidated=False)
-    return scan(state.path, root, state.attrs, state.block_writes, state.point_writes,
-                expected, state.ledger_damage)
+    return scan(state.path, root, state.attrs, state.writes, expected, state.ledger_damage)
 
 
 def check_readable_schema(state: StoreState) -> None:
@@ -274,10 +306,17 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
     Raises
     ------
     StoreError
-        Other schema version, study, pipeline version, block size, critical-speed search or
+        Another store kind, schema version, study, pipeline version, block size (plain
+        studies: a rare-event study's samples do not depend on it), critical-speed search or
         measures setting.
     """
     a, p = state.attrs, state.path
+    rare = rs.study.rare_event is not None
+    if state.rare != rare:
+        have = "a rare-event study's store" if state.rare else "a plain study's store"
+        want = "a rare-event" if rare else "a plain"
+        raise StoreError(f"{p}: holds {have}, not {want} one; give another --store or "
+                         "--overwrite")
     if a.get("schema_version") != SCHEMA_VERSION:
         newer = isinstance(a.get("schema_version"), int) and a["schema_version"] > SCHEMA_VERSION
         hint = ("written by a newer pipeline: upgrade pipeline to resume it, or use "
@@ -292,7 +331,7 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
     if a.get("pipeline_version") != __version__:
         raise StoreError(f"{p}: written by pipeline {a.get('pipeline_version')}, this is "
                          f"{__version__}; results would mix versions, use --overwrite")
-    if state.block_size != rs.block_size:
+    if not rare and state.block_size != rs.block_size:
         raise StoreError(
             f"{p}: was written with block_size {state.block_size}, this run uses "
             f"{rs.block_size}; resume with --block-size {state.block_size} (or run.block_size "
@@ -300,7 +339,7 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
     why = search_mismatch(a.get("critical_speed_search"), rs.n_cars)
     if rs.study.analyses.critical_speed is not None and why:
         raise StoreError(f"{p}: {why}")
-    if bool(a.get("localization_measures")) != bool(measures):
+    if not rare and bool(a.get("localization_measures")) != bool(measures):
         have = "with" if a.get("localization_measures") else "without"
         raise StoreError(f"{p}: was started {have} localization measures, this run "
                          f"{'computes' if measures else 'does not compute'} them; use "
@@ -351,10 +390,10 @@ def usable_state(path: str | Path) -> tuple[StoreState, Damage]:
     if damage.attrs_edited:
         raise StoreError(f"{state.path}: {damage.summary()}; restore them or recompute the "
                          "store with 'pipeline run --overwrite'")
-    for p, b in damage.blocks:
-        state.block_writes[p, b] = 0
-    for p in damage.points:
-        state.point_writes[p] = 0
+    for group, units in damage.units.items():
+        for unit in units:
+            if group in state.writes:
+                state.writes[group][unit if unit else ...] = 0
     return state, damage
 
 
@@ -402,6 +441,8 @@ def store_info(path: Path) -> dict[str, Any]:
     """
     state, damage = usable_state(path)
     study = _study_json(state)
+    if state.rare:
+        return _rare_info(state, damage, study)
     root = zarr.open_group(state.path, mode="r", use_consolidated=False)
     bs = state.block_size
     try:
@@ -434,7 +475,7 @@ def store_info(path: Path) -> dict[str, Any]:
                  and n not in (a.metadata.dimension_names or ())]  # type: ignore[union-attr]
     dims: dict[str, int] = {}
     try:  # xarray's order of the dims
-        with xr.open_zarr(state.path, consolidated=False) as ds:
+        with open_dataset(state.path) as ds:
             dims = {str(k): int(v) for k, v in ds.sizes.items()}
     except Exception:  # a damaged coordinate: the arrays' own order
         for _name, arr in sorted(arrays, key=lambda na: na[0] not in variables):
@@ -468,6 +509,85 @@ def store_info(path: Path) -> dict[str, Any]:
         "stopping": stopping,
         "study": study,
     }
+
+
+def _common_info(state: StoreState, damage: Damage, study: Any) -> dict[str, Any]:
+    return {"path": str(state.path), "study_name": state.attrs.get("study_name"),
+            "study_hash": state.attrs.get("study_hash"),
+            "pipeline_version": state.attrs.get("pipeline_version"),
+            "schema_version": state.attrs.get("schema_version"), "seed": state.attrs.get("seed"),
+            "checksums": damage.checksums,
+            "damage": None if damage.ok else damage.summary(),
+            "recomputable": damage.recomputable, "study": study}
+
+
+def _rare_info(state: StoreState, damage: Damage, study: Any) -> dict[str, Any]:
+    """:func:`store_info` of a rare-event store: the options, progress by level, the estimate."""
+    a = state.attrs
+    levels_written = state.writes["level"] > 0
+    n = 0
+    while n < levels_written.size and levels_written[n]:
+        n += 1
+    done = bool(np.asarray(state.writes["final"]) > 0) and damage.ok
+    with open_dataset(state.path) as ds:
+        levels = [{"level": k, "threshold": float(ds.level_threshold[k]),
+                   "probability": float(ds.level_probability[k]),
+                   "acceptance": float(ds.level_acceptance[k]),
+                   "evaluations": int(ds.level_evaluations[k])} for k in range(n)]
+        out: dict[str, Any] = {
+            **_common_info(state, damage, study), "store_kind": RARE_STORE_KIND,
+            "threshold": a.get("threshold"), "p0": a.get("p0"),
+            "samples_per_level": a.get("samples_per_level"), "max_levels": a.get("max_levels"),
+            "levels_done": n, "levels": levels, "complete": done,
+            "variables": sorted(str(v) for v in ds.data_vars),
+            "dims": {str(k): int(v) for k, v in ds.sizes.items()},
+        }
+        if done:
+            out.update({
+                "event_probability": float(ds.event_probability),
+                "event_probability_ci": [float(x) for x in ds.event_probability_ci.values],
+                "event_cov": float(ds.event_cov),
+                "event_cov_interval": float(ds.event_cov_interval),
+                "converged": bool(int(ds.event_converged)),
+                "event_bound": float(ds.event_bound),
+                "model_evaluations": int(ds.model_evaluations),
+                "plain_mc_evaluations": float(ds.plain_mc_evaluations),
+            })
+            if "importance_used" in ds:
+                imp: dict[str, Any] = {k: float(ds[f"importance_{k}"]) for k in (
+                    "probability", "cov", "surrogate_probability")}
+                imp.update({k: int(ds[f"importance_{k}"]) for k in ("hits", "outside",
+                                                                     "used")})
+                imp["samples"] = int(ds.sizes["importance_sample"])
+                out["importance"] = imp
+                out["subset_probability"] = float(ds.subset_probability)
+    return out
+
+
+def open_dataset(path: str | Path) -> xr.Dataset:
+    """The store as a lazy xarray Dataset (read from every array's own metadata, not the
+    consolidated copy, so that nothing stale is read; the one place the package opens a store
+    with xarray).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The store.
+
+    Returns
+    -------
+    xarray.Dataset
+
+    Raises
+    ------
+    StoreError
+        When xarray cannot open it.
+    """
+    try:
+        return xr.open_zarr(path, consolidated=False)
+    except Exception as exc:  # metadata the integrity checks do not read
+        raise StoreError(f"{path}: cannot be opened as a Dataset ({type(exc).__name__}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
 
 
 def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:

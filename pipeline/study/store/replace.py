@@ -23,7 +23,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from pipeline.study.errors import StoreError
-from pipeline.study.running.faults import checkpoint
+from pipeline.study.faults import checkpoint
 from pipeline.study.store.lock import NEW_SUFFIX, OLD_SUFFIX, TMP_SUFFIX, sibling
 
 

@@ -7,11 +7,16 @@ guards (:mod:`pipeline.study.running.guards`) and ``pipeline verify`` derive fro
 declarations;
 the per-mode localization measures come from :data:`pipeline.localization.MEASURES`.
 
-Dims listed here exclude the sweep dims, which every variable gets in front. Groups:
+Dims listed here exclude the sweep dims, which every variable gets in front. The group says
+when a variable is written (each group is a kind of ledger entry, :mod:`pipeline.study.store`):
 ``block`` variables have a ``realization`` dim and are written one block of realizations at a
 time; ``point`` variables (the ordered train's reference values and the eigenvalue loci) are
 written once per grid point; ``stop`` variables (the outcome of the study's stopping rule)
-once per grid point when its rule decides.
+once per grid point when its rule decides; ``level`` variables (a rare-event study's subset
+levels) have a ``level`` dim and are written level by level; ``final`` variables (a rare-event
+study's estimate) once, at the end. Each sampling algorithm writes some of the groups
+(:mod:`pipeline.study.sampling`): plain Monte Carlo and the stopping rule block, point and
+stop; subset simulation point, level and final.
 
 Padding: a ``model.n_cars`` sweep puts trains of different length in one store. The ``car``,
 ``coupler`` and ``branch`` dims (:data:`PADDED_DIMS`) are then sized to the largest train of
@@ -33,7 +38,10 @@ from numpy.typing import NDArray
 from pipeline.codes import InstabilityKind, SolverFlag, enum_attrs, flag_attrs
 from pipeline.localization.registry import MEASURES, Measure
 
-SCHEMA_VERSION = 2  # 2: every array carries the crc32c codec; the ledger hashes the root attrs
+#: 2: every array carries the crc32c codec; the ledger hashes the root attrs. 3: one store kind
+#: for every sampling algorithm (a rare-event store has the ledger, checksums and consolidated
+#: metadata of a plain one); the ledger's arrays carry dimension names.
+SCHEMA_VERSION = 3
 
 KIND_ATTRS: dict[str, Any] = enum_attrs(InstabilityKind)
 SOLVER_FLAG_ATTRS: dict[str, Any] = {
@@ -63,9 +71,11 @@ class Nan(Enum):
 class VarSpec:
     """One store variable.
 
-    ``dims`` exclude the sweep dims; ``group``: "block" | "point" | "stop" (when it is
-    written); ``needs``: the analysis that produces it (modal | measures | critical_speed |
-    loci | disorder | stopping | always); ``attrs``: further CF attrs; ``invalidated_by``: the
+    ``dims`` exclude the sweep dims; ``group``: "block" | "point" | "stop" | "level" |
+    "final" (when it is written); ``needs``: what produces it (the analyses modal | measures |
+    critical_speed | loci, the disorder, the stopping rule, subset simulation (``subset``) and
+    its importance stage (``importance``), or ``always``); ``attrs``: further CF attrs;
+    ``invalidated_by``: the
     solver_flag bit that sets it to its invalid value (None: never invalidated); ``nan``:
     what NaN means for it; ``fill``: the template's fill value, which also stands for "not
     written" (default NaN for floats, 0 for integers), and the value of the padded positions
@@ -204,7 +214,7 @@ def measure_spec(measure: Measure) -> VarSpec:
                    Nan.INVALID)
 
 
-VARIABLES: dict[str, VarSpec] = {
+_PLAIN_VARIABLES: dict[str, VarSpec] = {
     # ---- per realization (block)
     "frequency": VarSpec(_RM, "float64", "1", "undamped circular frequency omega at u = 0 "
                          "(dimensionless; time scaled by sqrt(m0 a / k0))", "block", "modal",
@@ -285,17 +295,6 @@ VARIABLES: dict[str, VarSpec] = {
                                    "stop", "stopping"),
 }
 
-#: store name -> key in the result of pipeline.localization's mode_measures
-MEASURE_KEYS: dict[str, str] = {m.name: m.key for m in MEASURES.values() if m.stored}
-#: measures stored for the ordered train too, as ordered_<name> (point variables)
-ORDERED_MEASURES: tuple[str, ...] = tuple(
-    m.name for m in MEASURES.values() if f"ordered_{m.name}" in VARIABLES)
-#: the variables each summary bit of solver_flag invalidates (the rest stay valid)
-INVALIDATED: dict[SolverFlag, tuple[str, ...]] = {
-    bit: tuple(n for n, spec in VARIABLES.items() if spec.invalidated_by == bit)
-    for bit in (SolverFlag.MODAL_INVALID, SolverFlag.STABILITY_INVALID)
-}
-
 COORD_ATTRS: dict[str, dict[str, str]] = {
     "realization": {"long_name": "realization index (0-based); with the grid point, the key "
                     "of its random stream", "units": "1"},
@@ -314,90 +313,88 @@ COORD_ATTRS: dict[str, dict[str, str]] = {
 }
 
 
-# ---- rare-event stores ([rare_event]): one subset simulation, written level by level
+# ---- rare-event studies ([rare_event]): one subset simulation, written level by level
 _L, _LS, _IS = ("level",), ("level", "sample"), ("importance_sample",)
 RARE_STORE_KIND = "rare_event"  # root attr ``store_kind`` of a rare-event store
-RARE_VARIABLES: dict[str, VarSpec] = {
+_RARE_VARIABLES: dict[str, VarSpec] = {
     # per level (written when the level completes; NaN / 0: level not reached)
     "level_threshold": VarSpec(_L, "float64", "1", "intermediate threshold b_k of u_cr "
                                "(dimensionless); the last level: the event's threshold",
-                               "level", "rare_event"),
+                               "level", "subset"),
     "level_probability": VarSpec(_L, "float64", "1", "conditional probability p_k = "
-                                 "#{u_cr < b_k} / N of the level", "level", "rare_event"),
+                                 "#{u_cr < b_k} / N of the level", "level", "subset"),
     "level_cov": VarSpec(_L, "float64", "1", "CoV delta_k of p_k with the chains' "
-                         "correlation (Au-Beck)", "level", "rare_event"),
+                         "correlation (Au-Beck)", "level", "subset"),
     "level_gamma": VarSpec(_L, "float64", "1", "chain-correlation factor gamma_k of the "
-                           "level (0 at level 0)", "level", "rare_event"),
+                           "level (0 at level 0)", "level", "subset"),
     "level_acceptance": VarSpec(_L, "float64", "1", "accepted / proposed chain moves (level "
-                                "0: NaN)", "level", "rare_event"),
+                                "0: NaN)", "level", "subset"),
     "level_scale": VarSpec(_L, "float64", "1", "adaptive proposal scale lambda at the end "
-                           "of the level", "level", "rare_event"),
+                           "of the level", "level", "subset"),
     "level_n_below": VarSpec(_L, "int64", "1", "samples below the level's threshold",
-                             "level", "rare_event"),
+                             "level", "subset"),
     "level_evaluations": VarSpec(_L, "int64", "1", "model evaluations (critical-speed "
-                                 "searches) of the level", "level", "rare_event"),
+                                 "searches) of the level", "level", "subset"),
     "sample_z": VarSpec(_LS + ("variable",), "float64", "1", "standard-normal coordinates z "
                         "of the sample; its disorder is x = F^-1(Phi(z))", "level",
-                        "rare_event"),
+                        "subset"),
     "sample_critical_speed": VarSpec(_LS, "float64", "1", "critical speed u_cr of the "
                                      "sample; nan if stable up to u_max (or invalid: "
-                                     "sample_solver_flag)", "level", "rare_event",
+                                     "sample_solver_flag)", "level", "subset",
                                      nan=Nan.STABLE),
     "sample_instability_mode": VarSpec(_LS, "int16", "1", "mode that loses stability first; "
-                                       "0 = none", "level", "rare_event"),
+                                       "0 = none", "level", "subset"),
     "sample_solver_flag": VarSpec(_LS, "int8", "1", "solver flags of the sample (as "
-                                  "solver_flag of a plain study)", "level", "rare_event",
+                                  "solver_flag of a plain study)", "level", "subset",
                                   SOLVER_FLAG_ATTRS),
     "sample_chain": VarSpec(_LS, "int64", "1", "chain of the sample (level 0: the sample "
-                            "index)", "level", "rare_event"),
+                            "index)", "level", "subset"),
     "sample_step": VarSpec(_LS, "int64", "1", "position along the chain (0: the seed)",
-                           "level", "rare_event"),
+                           "level", "subset"),
     "sample_parent": VarSpec(_LS, "int64", "1", "the chain seed's sample index in the "
-                             "previous level (level 0: -1)", "level", "rare_event"),
+                             "previous level (level 0: -1)", "level", "subset"),
     # final (written when the run stops)
     "event_probability": VarSpec((), "float64", "1", "estimated P[u_cr < threshold] (the "
-                                 "product of the levels' p_k)", "final", "rare_event"),
+                                 "product of the levels' p_k)", "final", "subset"),
     "event_probability_ci": VarSpec(("bound",), "float64", "1", "confidence interval of "
                                     "event_probability (lognormal, from the interval CoV)",
-                                    "final", "rare_event"),
+                                    "final", "subset"),
     "event_cov": VarSpec((), "float64", "1", "coefficient of variation of event_probability "
                          "(Au-Beck, with the chains' correlation, levels independent)",
-                         "final", "rare_event"),
+                         "final", "subset"),
     "event_cov_lineage": VarSpec((), "float64", "1", "CoV of event_probability from the "
                                  "level-0 lineages (includes correlation between levels)",
-                                 "final", "rare_event"),
+                                 "final", "subset"),
     "event_cov_interval": VarSpec((), "float64", "1", "CoV the interval is built from: "
                                   "sqrt(max(event_cov, event_cov_lineage) x fully correlated "
-                                  "CoV)", "final", "rare_event"),
+                                  "CoV)", "final", "subset"),
     "event_bound": VarSpec((), "float64", "1", "estimated probability of the last level's "
                            "event, which contains the target event (the answer when the "
-                           "run did not converge)", "final", "rare_event"),
+                           "run did not converge)", "final", "subset"),
     "event_converged": VarSpec((), "int8", "1", "1: the last level reached the threshold; "
                                "0: stopped at max_levels (event_probability is then not an "
-                               "estimate; read event_bound)", "final", "rare_event"),
+                               "estimate; read event_bound)", "final", "subset"),
     "event_cov_target_met": VarSpec((), "int8", "1", "1: event_cov_interval <= "
                                     "rare_event.target_cov (0 also without a target)",
-                                    "final", "rare_event"),
+                                    "final", "subset"),
     "model_evaluations": VarSpec((), "int64", "1", "critical-speed searches of the run",
-                                 "final", "rare_event"),
+                                 "final", "subset"),
     "plain_mc_evaluations": VarSpec((), "float64", "1", "plain Monte Carlo realizations for "
                                     "the same CoV: (1 - P) / (P event_cov_interval^2)",
-                                    "final", "rare_event"),
+                                    "final", "subset"),
     "event_disorder_mean": VarSpec(("variable",), "float64", "1", "mean disorder factor "
                                    "1 + delta given the event (the pattern that causes "
-                                   "early flutter)", "final", "rare_event"),
+                                   "early flutter)", "final", "subset"),
     "event_disorder_std": VarSpec(("variable",), "float64", "1", "standard deviation of the "
-                                  "disorder factor given the event", "final", "rare_event"),
+                                  "disorder factor given the event", "final", "subset"),
     "event_disorder_se": VarSpec(("variable",), "float64", "1", "standard error of "
                                  "event_disorder_mean (clustered by level-0 lineage)",
-                                 "final", "rare_event"),
+                                 "final", "subset"),
     "disorder_mean": VarSpec(("variable",), "float64", "1", "unconditional mean disorder "
-                             "factor (the level-0 samples)", "final", "rare_event"),
+                             "factor (the level-0 samples)", "final", "subset"),
     "event_mode_fraction": VarSpec(("mode",), "float64", "1", "fraction of the failing "
                                    "samples whose first unstable mode is this one",
-                                   "final", "rare_event"),
-    "ordered_critical_speed": VarSpec((), "float64", "1", "critical speed of the ordered "
-                                      "train", "final", "rare_event", nan=Nan.STABLE),
+                                   "final", "subset"),
     # the importance-sampling stage (only with rare_event.importance_samples > 0)
     **{f"importance_{k}": VarSpec(dims, t, "1", text, "final", "importance", **kw)
        for k, dims, t, text, kw in (
@@ -423,7 +420,21 @@ RARE_VARIABLES: dict[str, VarSpec] = {
                              ("probability_ci", ("bound",), "the interval"),
                              ("cov_interval", (), "the interval CoV"))},
 }
-RARE_COORD_ATTRS: dict[str, dict[str, str]] = {
+#: every variable of every store kind, declared once
+VARIABLES: dict[str, VarSpec] = {**_PLAIN_VARIABLES, **_RARE_VARIABLES}
+
+#: store name -> key in the result of pipeline.localization's mode_measures
+MEASURE_KEYS: dict[str, str] = {m.name: m.key for m in MEASURES.values() if m.stored}
+#: measures stored for the ordered train too, as ordered_<name> (point variables)
+ORDERED_MEASURES: tuple[str, ...] = tuple(
+    m.name for m in MEASURES.values() if f"ordered_{m.name}" in VARIABLES)
+#: the variables each summary bit of solver_flag invalidates (the rest stay valid)
+INVALIDATED: dict[SolverFlag, tuple[str, ...]] = {
+    bit: tuple(n for n, spec in VARIABLES.items() if spec.invalidated_by == bit)
+    for bit in (SolverFlag.MODAL_INVALID, SolverFlag.STABILITY_INVALID)
+}
+
+COORD_ATTRS.update({
     "level": {"long_name": "subset level (0: plain Monte Carlo)", "units": "1"},
     "sample": {"long_name": "sample within the level, chain-major", "units": "1"},
     "variable": {"long_name": "standard-normal variable: one per disordered element",
@@ -435,7 +446,26 @@ RARE_COORD_ATTRS: dict[str, dict[str, str]] = {
     "bound": {"long_name": "interval bound: 0 = lower, 1 = upper", "units": "1"},
     "importance_sample": {"long_name": "sample of the importance-sampling stage",
                           "units": "1"},
-}
+})
+
+def branch_labels(n_dof: int) -> tuple[np.ndarray, np.ndarray]:
+    """branch_mode and branch_sign of the canonical branch order for n_dof DOFs: columns
+    (mode 1 +, mode 1 -, mode 2 +, ...) of the loci.
+
+    Parameters
+    ----------
+    n_dof : int
+        Degrees of freedom of the solver's parts (2N, or N + 1 with rigid joints).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        (2 n_dof,) int16 mode numbers and (2 n_dof,) int8 signs.
+    """
+    mode = np.repeat(np.arange(1, n_dof + 1), 2)
+    sign = np.tile(np.array([1, -1]), n_dof)
+    return mode.astype(np.int16), sign.astype(np.int8)
+
 
 def factor_name(field_name: str) -> str:
     """Store variable of the disorder factors of a parameter field.
@@ -487,11 +517,10 @@ __all__ = [
     "SCHEMA_VERSION",
     "SOLVER_FLAG_ATTRS",
     "VARIABLES",
-    "RARE_COORD_ATTRS",
     "RARE_STORE_KIND",
-    "RARE_VARIABLES",
     "Nan",
     "VarSpec",
+    "branch_labels",
     "factor_name",
     "factor_spec",
     "measure_spec",

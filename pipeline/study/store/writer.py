@@ -1,9 +1,11 @@
 """Writes into a store: region writes of whole chunks, then the ledger entry.
 
-:class:`StoreWriter` is the only writer of a run (the client process): each block's arrays go
-to their region, then the block's ledger count is raised, so a kill between the two leaves a
-block the ledger does not count and a rerun recomputes. It also trims the blocks past a grid
-point's stop (the stopping rule), blanks rows with the schema's fill values, and, once every
+:class:`StoreWriter` is the only writer of a run (the client process), for every sampling
+algorithm: each unit's arrays go to their region (:meth:`StoreWriter.write`: a block of
+realizations, a grid point's reference values, a subset level, the final estimate), then the
+unit's ledger count is raised, so a kill between the two leaves a unit the ledger does not
+count and a rerun writes it again. For the stopping rule it also records a grid point's
+decision, trims the blocks past it, blanks rows with the schema's fill values, and, once every
 grid point has stopped, cuts the ``realization`` dimension to the largest number used
 (:meth:`StoreWriter.cut`).
 """
@@ -12,20 +14,35 @@ from __future__ import annotations
 
 import itertools
 import json
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import zarr
 
 from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
-from pipeline.study.running.faults import checkpoint
+from pipeline.study.faults import checkpoint
 from pipeline.study.store.integrity import Damage, read_entries
-from pipeline.study.store.layout import LEDGER, consolidate, variable_specs
+from pipeline.study.store.layout import LEDGER, TIMING, Layout, consolidate
 from pipeline.study.store.reader import array_of, group_of, realizations_used
 from pipeline.study.store.schema import VarSpec
 
-__all__ = ["StoreWriter", "blank_rows"]
+__all__ = ["Decision", "StoreWriter", "blank_rows"]
+
+#: a task's timing keys -> the ledger's block timing arrays
+_TIMING_KEYS = dict(zip(("_started_unix", "_finished_unix", "_cpu_seconds"), TIMING,
+                        strict=True))
+
+
+@dataclass(frozen=True)
+class Decision:
+    """How a grid point's stopping rule ended: ``n`` realizations used, the estimate and
+    half-width there, and whether the target was met."""
+
+    n: int
+    estimate: float
+    halfwidth: float
+    met: bool
 
 
 # ------------------------------------------------------------------ writes
@@ -49,34 +66,116 @@ class StoreWriter:
     Writes go straight to the template's Zarr arrays (the variables' dtypes need no CF
     encoding: floats keep NaN as their fill value, integers have none), which costs a few
     milliseconds per block where ``Dataset.to_zarr(region=...)`` costs a few hundred.
+    ``counts[group]`` holds the ledger's counts of each group (damaged units read as 0, not
+    done: they are written again).
     """
 
-    def __init__(self, path: Path, rs: ResolvedStudy, measures: bool,
+    def __init__(self, path: Path, rs: ResolvedStudy, layout: Layout,
                  damage: Damage | None = None):
         self.path = Path(path)
         self.rs = rs
-        self.specs = variable_specs(rs, measures)
+        self.layout = layout
+        self.specs = layout.specs
         root = self._root = zarr.open_group(self.path, mode="r+", use_consolidated=False)
-        # every chunk of a written block is stored, all-NaN/all-zero ones too: a done block
+        # every chunk of a written unit is stored, all-NaN/all-zero ones too: a done unit
         # with a missing chunk has then lost data (pipeline verify reports it)
         self._arrays = {name: array_of(root, name).with_config({"write_empty_chunks": True})
                         for name in self.specs}
         ledger = group_of(root, LEDGER)
-        self._block_writes = array_of(ledger, "block_writes")
-        timing = {"_started_unix": "block_started_unix",
-                  "_finished_unix": "block_finished_unix", "_cpu_seconds": "block_cpu_seconds"}
-        self._timing = {key: array_of(ledger, name) for key, name in timing.items()
+        self._ledger = {g: array_of(ledger, u.name) for g, u in layout.units.items()}
+        self._timing = {key: array_of(ledger, name) for key, name in _TIMING_KEYS.items()
                         if name in ledger}
-        self._point_writes = array_of(ledger, "point_writes")
-        self._realization = array_of(root, "realization")
-        self.block_counts = read_entries(self._block_writes, 0)[0]
-        self.point_counts = read_entries(self._point_writes, 0)[0]
+        self.counts = {g: read_entries(a, 0)[0] for g, a in self._ledger.items()}
         self.damage = damage or Damage()
-        self._on_disk = self.block_counts.copy()  # before damage: what trim must blank
-        for p, b in self.damage.blocks:  # missing or damaged chunks: not done, recomputed
-            self.block_counts[p, b] = 0
-        for p in self.damage.points:
-            self.point_counts[p] = 0
+        self._on_disk = {g: c.copy() for g, c in self.counts.items()}  # before damage
+        for group, units in self.damage.units.items():  # damaged: not done, written again
+            for unit in units:
+                if group in self.counts:
+                    self.counts[group][unit] = 0
+        self._realization = array_of(root, "realization") if "realization" in root else None
+
+    @property
+    def block_counts(self) -> np.ndarray:
+        """(point, block) ledger counts of the blocks (a plain study's)."""
+        return self.counts["block"]
+
+    @property
+    def point_counts(self) -> np.ndarray:
+        """(point,) ledger counts of the grid points' reference tasks."""
+        return self.counts["point"]
+
+    def done(self, group: str) -> np.ndarray:
+        """Bool array over the group's units: written (ledger count > 0, not damaged).
+
+        Parameters
+        ----------
+        group : str
+            A group with ledger entries.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return np.asarray(self.counts[group] > 0)
+
+    def values(self, name: str) -> np.ndarray:
+        """The stored values of a (small) variable, whole.
+
+        Parameters
+        ----------
+        name : str
+            A data variable of the store.
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return np.asarray(self._arrays[name][...])
+
+    def blank(self, name: str) -> np.ndarray:
+        """A whole variable of fill values (its shape, without the sweep dims)."""
+        spec = self.specs[name]
+        return spec.blank(tuple(self.layout.sizes[d] for d in spec.dims))
+
+    def _enter(self, group: str, unit: tuple[int, ...]) -> None:
+        """Raise the ledger count of one unit (after its data are in)."""
+        count = int(self.counts[group][unit]) + 1
+        self._ledger[group][unit if unit else ...] = count
+        self.counts[group][unit if unit else ...] = count
+
+    def write(self, group: str, unit: tuple[int, ...], arrays: dict[str, np.ndarray]) -> None:
+        """Write a ``level`` or ``final`` unit (a rare-event study's), then its ledger entry.
+
+        Parameters
+        ----------
+        group : str
+            "level" (unit (k,)) or "final" (unit ()).
+        unit : tuple of int
+            The unit's index.
+        arrays : dict[str, numpy.ndarray]
+            Every variable of the group (a level's values without the level axis), and
+            optionally variables of other groups written along (the final values rewrite the
+            levels' ``level_*`` statistics, arrays over the levels written so far).
+
+        Raises
+        ------
+        KeyError
+            If a variable of the group is missing from ``arrays``.
+        """
+        for name, spec in self.specs.items():
+            if name not in arrays:
+                if spec.group == group:
+                    raise KeyError(f"result lacks {name!r}")
+                continue
+            arr = self._arrays[name]
+            value = np.asarray(arrays[name]).astype(spec.dtype, copy=False)
+            if spec.group == group and group == "level":
+                arr[unit[0]] = value
+            elif spec.group == "level":  # the levels' statistics, rewritten with the final
+                arr[:value.shape[0]] = value
+            else:
+                arr[...] = value
+        self._enter(group, unit)
 
     def _write(self, point: StudyPoint, arrays: dict[str, np.ndarray], group: str,
                realizations: slice | None) -> None:
@@ -116,12 +215,10 @@ class StoreWriter:
         start, stop = self.rs.block_range(block)
         assert start % self.rs.block_size == 0  # whole chunks only
         self._write(point, arrays, "block", slice(start, stop))
-        count = int(self.block_counts[point.index, block]) + 1
         for key, arr in self._timing.items():
             if key in arrays:
                 arr[point.index, block] = float(np.asarray(arrays[key]))
-        self._block_writes[point.index, block] = count  # ledger entry last: the data are in
-        self.block_counts[point.index, block] = count
+        self._enter("block", (point.index, block))  # ledger entry last: the data are in
 
     def write_point(self, point: StudyPoint, arrays: dict[str, np.ndarray]) -> None:
         """Write a grid point's reference (ordered-train) results, then its ledger entry.
@@ -139,15 +236,13 @@ class StoreWriter:
             If a point variable of the store is missing from ``arrays``.
         """
         self._write(point, arrays, "point", None)
-        count = int(self.point_counts[point.index]) + 1
-        self._point_writes[point.index] = count
-        self.point_counts[point.index] = count
+        self._enter("point", (point.index,))
 
     @property
     def n_rows(self) -> int:
         """Length of the store's ``realization`` dimension: the study's ``realizations``,
         or less once :meth:`cut`."""
-        return int(self._realization.shape[0])
+        return 0 if self._realization is None else int(self._realization.shape[0])
 
     # -------------------------------------------------------------- the stopping rule
     def stopped_at(self) -> np.ndarray:
@@ -160,26 +255,24 @@ class StoreWriter:
         """
         return realizations_used(self._root, len(self.rs.points), self.rs.realizations)
 
-    def read_stop(self) -> list[Any]:
+    def read_stop(self) -> list[Decision | None]:
         """Per grid point: its recorded stopping
         :class:`~pipeline.study.sampling.stopping.Decision`,
         or None (no decision yet, or no stopping rule).
 
         Returns
         -------
-        list[Any]
+        list[Decision or None]
             One ``Decision`` or None per grid point, in flat (C) order; None also for a point whose
             decision chunk is damaged (it is decided again from the blocks).
         """
-        from pipeline.study.sampling.stopping import Decision
-
         P = len(self.rs.points)
         if "stopping_realizations" not in self._arrays:
             return [None] * P
         get = {k: read_entries(self._arrays[k], 0)[0].reshape(-1) for k in
                ("stopping_realizations", "stopping_estimate", "stopping_halfwidth",
                 "stopping_target_met")}
-        out: list[Any] = []
+        out: list[Decision | None] = []
         for p in self.rs.points:
             i = p.index  # flat C-order index of the sweep grid, as reshape(-1) orders it
             if i in self.damage.stops:  # unreadable: decided again from the blocks
@@ -283,7 +376,7 @@ class StoreWriter:
         for block in range(self.rs.n_blocks):
             start, stop = self.rs.block_range(block)
             done = self.block_counts[point.index, block] > 0
-            if stop <= n or not (done or self._on_disk[point.index, block] > 0):
+            if stop <= n or not (done or self._on_disk["block"][point.index, block] > 0):
                 continue
             if not done and start < n:
                 continue  # damaged across the stop: recomputed (and blanked) by the run
@@ -297,9 +390,9 @@ class StoreWriter:
                 shape = (1,) * lead + (rows.stop - rows.start,) + tuple(arr.shape[lead + 1:])
                 arr[_selection(self.rs, point, spec, rows)] = spec.blank(shape)
             if start >= n:
-                self._block_writes[point.index, block] = 0
+                self._ledger["block"][point.index, block] = 0
                 self.block_counts[point.index, block] = 0
-                self._on_disk[point.index, block] = 0
+                self._on_disk["block"][point.index, block] = 0
 
 
     # -------------------------------------------------------------- the cut
@@ -325,6 +418,7 @@ class StoreWriter:
         """
         arrays = [(name, arr) for name, arr in self._arrays.items()
                   if "realization" in self.specs[name].dims]
+        assert self._realization is not None
         arrays.append(("realization", self._realization))
         lead = len(self.rs.sweep_dims)
         changed = False

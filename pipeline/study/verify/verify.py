@@ -1,6 +1,6 @@
-"""``pipeline verify``: prove that a store holds what its study computes.
+"""``pipeline verify``: prove that a store holds what its study computes, for every store kind.
 
-Three kinds of checks, all read-only:
+Three kinds of checks, all read-only (a rare-event store's: the end of this docstring):
 
 - **Integrity.** Every chunk the ledger says exists is on disk and passes its CRC-32C
   checksum (:mod:`pipeline.study.store.integrity`: every block the ledger marks done, every done
@@ -25,40 +25,64 @@ Three kinds of checks, all read-only:
   with its whole block, to tell a batch-dependent rounding (reported as a note) from a wrong
   value.
 
+A rare-event store gets the same integrity check (every chunk of its done levels, its final
+estimate and reference values, its coordinates and ledger), then: (1) the stored levels replay
+through the sampler (every chain state is the candidate its (seed, level, chain, step) stream
+proposes, or the previous state; thresholds, acceptance and counts agree); (2) the final values
+(estimate, interval, CoVs, the disorder pattern given the event, the modes; with an importance
+stage, its samples redrawn from the levels and its estimate from their stored critical speeds)
+are recomputed and equal the stored ones bit for bit; (3) ``sample`` random samples of the
+levels (and of the stage) are recomputed through the kernel, on the same workers, and their
+critical speed, instability mode and solver flag equal the stored ones bit for bit.
+
 :func:`verify_store` returns a :class:`VerifyReport`; ``report.ok`` is False (the CLI exits
-with status 1) on any problem, each of which names the variable, grid point and realization.
+with status 1) on any problem, each of which names the variable, grid point and realization
+(or level and sample).
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import xarray as xr
 import zarr
 
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
+from pipeline.stats.subset import SubsetSampler
+from pipeline.stats.subset_stats import SubsetError, SubsetOptions
 from pipeline.streams import choice
 from pipeline.study.definition.config import StudyError, parse_study
 from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint, resolve
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
-from pipeline.study.running.scheduler import check_workers, dask_client, results_dask, results_local
+from pipeline.study.running.scheduler import check_workers, executor
+from pipeline.study.sampling.base import Task
+from pipeline.study.sampling.subset import (
+    ImportanceStage,
+    final_and_stage,
+    importance_stage,
+    read_levels,
+    stage_result,
+    subset_options,
+)
 from pipeline.study.store.integrity import Chunk, Damage
-from pipeline.study.store.layout import variable_specs
-from pipeline.study.store.rare_store import is_rare_store
+from pipeline.study.store.layout import Layout
 from pipeline.study.store.reader import (
     StoreError,
+    StoreState,
     check_integrity,
     check_readable_schema,
+    open_dataset,
     read_state,
     realizations_used,
 )
 from pipeline.study.store.schema import SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.verify.differences import as_stored, bits_equal, first_difference
-from pipeline.study.verify.rare_verify import RareVerifyReport, verify_rare
 
 DEFAULT_SAMPLE = 5
 #: with ``workers=None``, samples up to this many realizations are recomputed in this process
@@ -83,6 +107,15 @@ class Problem:
 
 
 @dataclass
+class Recompute:
+    """One task of the recomputation and what to do with its result: ``compare(arrays)``
+    returns the problems found and the notes."""
+
+    task: Task
+    compare: Callable[[dict[str, np.ndarray]], tuple[list[Problem], list[str]]]
+
+
+@dataclass
 class VerifyReport:
     """Outcome of :func:`verify_store`; ``ok`` is True when no problem was found."""
 
@@ -92,13 +125,18 @@ class VerifyReport:
     blocks_total: int = 0
     chunks_checked: int = 0
     checksums: bool = True
-    sampled: list[tuple[int, int]] = field(default_factory=list)  # (point, realization)
+    #: (point, realization); a rare-event store's: (level, sample), level -1 for a sample of
+    #: the importance stage
+    sampled: list[tuple[int, int]] = field(default_factory=list)
     workers: int = 0  # 0: recomputed in this process
     seconds: float = 0.0  # of the recomputation
     problems: list[Problem] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
     problems_omitted: int = 0
     missing: set[tuple[str, int, int]] = field(default_factory=set, repr=False)
+    rare: bool = False  # a rare-event store (levels instead of blocks)
+    levels: int = 0  # (rare) levels replayed through the sampler
+    final: bool = False  # (rare) the final values recomputed
 
     @property
     def ok(self) -> bool:
@@ -126,15 +164,29 @@ class VerifyReport:
                else "in process")
         rate = (f"; {n / self.seconds:.1f} realizations/s, {who}" if n and self.seconds > 0
                 else "")
-        lines = [
-            f"verify {self.store}: {head}",
-            f"  study       {self.study_name}",
-            f"  ledger      {self.blocks_done}/{self.blocks_total} blocks done, "
-            f"{self.chunks_checked} chunks checked"
-            + (" (checksums)" if self.checksums else " (no checksums in this store)"),
-            f"  recomputed  {n} realization{'s' if n != 1 else ''} bit for bit"
-            + (f" ({sampled})" if sampled else "") + rate,
-        ]
+        checked = (f"{self.chunks_checked} chunks checked"
+                   + (" (checksums)" if self.checksums else " (no checksums in this store)"))
+        if self.rare:
+            what = ", ".join(f"level {k} sample {i}" if k >= 0 else f"importance sample {i}"
+                             for k, i in self.sampled[:10])
+            lines = [
+                f"verify {self.store}: {head}",
+                f"  study       {self.study_name} (rare-event store)",
+                f"  ledger      {self.levels} levels done, {checked}",
+                f"  levels      {self.levels} replayed through the sampler",
+                f"  final       {'recomputed bit for bit' if self.final else 'not written'}",
+                f"  recomputed  {n} sample{'s' if n != 1 else ''} bit for bit"
+                + (f" ({what})" if what else "") + rate.replace("realizations/s",
+                                                                "samples/s"),
+            ]
+        else:
+            lines = [
+                f"verify {self.store}: {head}",
+                f"  study       {self.study_name}",
+                f"  ledger      {self.blocks_done}/{self.blocks_total} blocks done, {checked}",
+                f"  recomputed  {n} realization{'s' if n != 1 else ''} bit for bit"
+                + (f" ({sampled})" if sampled else "") + rate,
+            ]
         lines += [f"  note        {n}" for n in self.notes]
         lines += [f"  PROBLEM     {p}" for p in self.problems]
         if self.problems_omitted:
@@ -152,6 +204,7 @@ def _where(rs: ResolvedStudy, point: StudyPoint) -> str:
 
 
 def _resolve_stored(attrs: dict[str, Any], block_size: int) -> ResolvedStudy:
+    """The study stored in the root attrs, resolved again (with the store's block size)."""
     try:
         data = json.loads(attrs["study"])
     except (KeyError, TypeError, ValueError) as exc:
@@ -246,6 +299,11 @@ def _chunk_problem(rs: ResolvedStudy, c: Chunk) -> Problem:
         text = f"{c.variable}: {where}chunk {c.key} of the stopping decision {c.why}"
     elif c.part == "ledger":
         text = f"{c.variable}: {where}ledger chunk {c.key} {c.why}"
+    elif c.part == "level":
+        text = (f"{c.variable}: chunk {c.key} of subset level {c.unit[0]} {c.why} although the "
+                "ledger marks the level done")
+    elif c.part == "final":
+        text = f"{c.variable}: chunk {c.key} of the final estimate {c.why} {tail}"
     else:
         text = f"{c.variable}: coordinate chunk {c.key} {c.why}"
     return Problem(kind, text, c.variable, c.point)
@@ -376,9 +434,9 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
 
 
 def verify_store(store_path: str | Path, sample: int | None = None, seed: int | None = None,
-                 *, workers: int | None = None, scheduler: str | None = None
-                 ) -> VerifyReport | RareVerifyReport:
-    """Check every chunk of a store and recompute ``sample`` random realizations (default 5).
+                 *, workers: int | None = None, scheduler: str | None = None) -> VerifyReport:
+    """Check every chunk of a store and recompute ``sample`` random realizations (or samples
+    of a rare-event store; default 5).
 
     Parameters
     ----------
@@ -408,23 +466,21 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     UsageError
         ``workers`` above the cores available.
     """
-    import time
-
     path = Path(store_path)
-    if is_rare_store(path):
-        return verify_rare(path, sample, seed)
     state = read_state(path)
     check_readable_schema(state)
     if not scheduler:
         check_workers(workers)
     attrs = state.attrs
-    report = VerifyReport(path, study_name=str(attrs.get("study_name", "")))
+    report = VerifyReport(path, study_name=str(attrs.get("study_name", "")), rare=state.rare)
     rs = _resolve_stored(attrs, state.block_size)
     if rs.study_hash != attrs.get("study_hash"):
         report.add(Problem("study", "study_hash: the study in the root attrs resolves to hash "
                            f"{rs.study_hash[:12]}, the store says "
                            f"{str(attrs.get('study_hash'))[:12]} (attrs edited, or the model "
                            "presets changed since the store was written)"))
+        if state.rare:
+            return report
     if attrs.get("schema_version") != SCHEMA_VERSION:
         report.notes.append(f"schema {attrs.get('schema_version')} store: its chunks carry no "
                             "checksums, so a damaged chunk is found only when a realization "
@@ -435,7 +491,49 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
                             f"is {__version__}: bitwise equality is only expected "
                             "for the same code")
     measures = bool(attrs.get("localization_measures"))
-    specs = variable_specs(rs, measures)
+    layout = Layout.of(rs, measures)
+    damage = check_integrity(state, list(layout.specs))
+    report.chunks_checked, report.checksums = damage.chunks_checked, damage.checksums
+    _report_damage(report, rs, damage)
+    k = DEFAULT_SAMPLE if sample is None else int(sample)
+    if k < 0:
+        raise ValueError(f"sample: must be >= 0, got {k}")
+    rng = choice(seed)
+    if state.rare:
+        checks = rare_checks(report, rs, path, damage, k, rng)
+    else:
+        checks = _plain_checks(report, rs, state, layout, damage, measures, k, rng)
+    if not checks:
+        return report
+    import time
+
+    t0 = time.perf_counter()
+    local = (workers == 0 or (workers is None and len(report.sampled) <= IN_PROCESS_MAX)) \
+        and not scheduler
+    by_task = {id(c.task): c for c in checks}
+    with executor(rs, 0 if local else workers, None if local else scheduler,
+                  prefix="verify") as ex:
+        report.workers = ex.workers
+        todo = [c.task for c in checks]
+        while todo or ex.pending:
+            while todo and ex.pending < ex.limit:
+                ex.submit(todo.pop(0))
+            task, fresh = ex.next_result()
+            problems, notes = by_task[id(task)].compare(fresh)
+            for problem in problems:
+                report.add(problem)
+            report.notes.extend(notes)
+    report.seconds = time.perf_counter() - t0
+    return report
+
+
+def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, layout: Layout,
+                  damage: Damage, measures: bool, k: int, rng: np.random.Generator
+                  ) -> list[Recompute]:
+    """The value checks of a plain store and its recomputation tasks (the module
+    docstring)."""
+    path = state.path
+    specs = layout.specs
     expected = (len(rs.points), rs.n_blocks)
     bw, pw = state.block_writes, state.point_writes
     if bw.shape != expected or pw.shape != (len(rs.points),):
@@ -449,21 +547,14 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     if np.any(bw > 1):
         report.notes.append(f"{int(np.count_nonzero(bw > 1))} blocks were written more than "
                             "once (a resumed run; harmless, results are deterministic)")
-    damage = check_integrity(state, [n for n in specs])
-    report.chunks_checked, report.checksums = damage.chunks_checked, damage.checksums
-    _report_damage(report, rs, damage)
     root = zarr.open_group(path, mode="r", use_consolidated=False)
     used = realizations_used(root, len(rs.points), rs.realizations)
     sound = [(p, b) for p in rs.points for b in range(rs.n_blocks)
              if bw[p.index, b] > 0 and (p.index, b) not in damage.blocks]
     _check_values(report, rs, root, specs, sound, used)
-    k = DEFAULT_SAMPLE if sample is None else int(sample)
-    if k < 0:
-        raise ValueError(f"sample: must be >= 0, got {k}")
     counts = [max(0, min(rs.block_range(b)[1], int(used[p.index])) - rs.block_range(b)[0])
               for p, b in sound]
     total = int(sum(counts))
-    rng = choice(seed)
     flat: list[int] = (np.sort(rng.choice(total, size=min(k, total), replace=False)).tolist()
                        if total else [])
     offsets = np.cumsum([0] + counts)
@@ -473,28 +564,132 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
         point, block = sound[j]
         picks.append((point, rs.block_range(block)[0] + i - int(offsets[j])))
     report.sampled = [(p.index, r) for p, r in picks]
-    tasks = _sample_tasks(rs, picks, used, measures)
-    if not tasks:
-        return report
-    t0 = time.perf_counter()
-    local = (workers == 0 or (workers is None and len(picks) <= IN_PROCESS_MAX)) \
-        and not scheduler
+    out = []
+    for task in _sample_tasks(rs, picks, used, measures):
+        assert isinstance(task, BlockTask)
 
-    def never(task: BlockTask | PointTask) -> bool:
-        return False
+        def compare(fresh: dict[str, np.ndarray], task: BlockTask = task
+                    ) -> tuple[list[Problem], list[str]]:
+            sub = VerifyReport(path)
+            _compare(sub, rs, root, specs, measures, task, fresh, used)
+            return sub.problems, sub.notes
 
-    if local:
-        for task, fresh in results_local(tasks, never):
-            assert isinstance(task, BlockTask)
-            _compare(report, rs, root, specs, measures, task, fresh, used)
-    else:
-        with dask_client(workers, scheduler) as (client, n):
-            report.workers = n
-            for task, fresh in results_dask(rs, tasks, client, 2 * n, never, prefix="verify"):
-                assert isinstance(task, BlockTask)
-                _compare(report, rs, root, specs, measures, task, fresh, used)
-    report.seconds = time.perf_counter() - t0
-    return report
+        out.append(Recompute(task, compare))
+    return out
 
 
-__all__ = ["DEFAULT_SAMPLE", "IN_PROCESS_MAX", "Problem", "VerifyReport", "verify_store"]
+# ------------------------------------------------------------------ rare-event stores
+#: kernel result -> the stored variable of a level's samples, and of the importance stage's
+_SAMPLE_VARIABLES = {"critical_speed": "sample_critical_speed",
+                     "instability_mode": "sample_instability_mode",
+                     "solver_flag": "sample_solver_flag"}
+_STAGE_VARIABLES = {"critical_speed": "importance_critical_speed",
+                    "instability_mode": "importance_instability_mode",
+                    "solver_flag": "importance_solver_flag"}
+
+
+def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Damage, k: int,
+                rng: np.random.Generator) -> list[Recompute]:
+    """A rare-event store's replay and final values (the module docstring), and its
+    recomputation tasks: ``k`` random samples of the levels and ``k`` of the stage.
+
+    Parameters
+    ----------
+    report : VerifyReport
+        Where the findings go.
+    rs : ResolvedStudy
+        The stored study.
+    path : pathlib.Path
+        The store.
+    damage : Damage
+        Its integrity (levels with damaged chunks are not replayed).
+    k : int
+        Samples to recompute.
+    rng : numpy.random.Generator
+        Chooses them.
+
+    Returns
+    -------
+    list of Recompute
+    """
+    with open_dataset(path) as ds:
+        stored = ds.load()
+    state = read_state(path)
+    written = state.writes["level"] > 0
+    n = 0
+    while n < written.size and written[n] and (n,) not in damage.units.get("level", set()):
+        n += 1
+    report.levels = n
+
+    def read(name: str) -> np.ndarray:
+        return np.asarray(stored[name].values)
+
+    levels = read_levels(read, n)
+    options = subset_options(rs)
+    try:
+        sampler = SubsetSampler.from_arrays(options, levels)
+    except SubsetError as exc:
+        report.add(Problem("mismatch", f"levels do not replay: {exc}"))
+        return []
+    final = bool(np.asarray(state.writes["final"]) > 0) and not damage.units.get("final")
+    if final and n:
+        report.final = True
+        stage = None
+        if "importance_used" in stored:
+            stage = _replayed_stage(rs, options, levels, stored, report)
+        want = final_and_stage(rs, sampler, levels, stage)
+        for name, v in want.items():
+            got = stored[name].values
+            if name.startswith("level_"):
+                got = got[:n]
+            if not np.array_equal(np.asarray(v, dtype=got.dtype), got, equal_nan=True):
+                report.add(Problem("mismatch", f"{name}: stored {got!r} != recomputed {v!r}",
+                                   name))
+    n_s = levels["y"].shape[1] if n else 0
+    picks = sorted({(int(rng.integers(n)), int(rng.integers(n_s))) for _ in range(k)}
+                   ) if n and k else []
+    if "importance_z" in stored and k and final:
+        n_is = stored.importance_z.shape[0]
+        picks += [(-1, i) for i in sorted({int(rng.integers(n_is)) for _ in range(k)})]
+    report.sampled = picks
+    out = []
+    for j, (lev, i) in enumerate(picks):
+        z = (levels["z"][lev][i:i + 1] if lev >= 0 else
+             stored.importance_z.values[i:i + 1])
+        names = _SAMPLE_VARIABLES if lev >= 0 else _STAGE_VARIABLES
+        where = f"[level {lev}, sample {i}]" if lev >= 0 else f"[{i}]"
+
+        def compare(fresh: dict[str, np.ndarray], lev: int = lev, i: int = i,
+                    names: dict[str, str] = names, where: str = where
+                    ) -> tuple[list[Problem], list[str]]:
+            problems = []
+            for name, store_name in names.items():
+                a = np.asarray(fresh[name][0])
+                b = np.asarray(stored[store_name].values[lev, i] if lev >= 0
+                               else stored[store_name].values[i])
+                if not np.array_equal(a.astype(b.dtype), b, equal_nan=True):
+                    problems.append(Problem("mismatch", f"{store_name}{where}: stored {b} != "
+                                            f"recomputed {a}", store_name))
+            return problems, []
+
+        task = BlockTask(rs.points[0], rs.seed, j, 0, 1, rs.factor_fields, False, normal=z)
+        out.append(Recompute(task, compare))
+    return out
+
+
+def _replayed_stage(rs: ResolvedStudy, options: SubsetOptions, levels: dict[str, np.ndarray],
+                    stored: xr.Dataset, report: VerifyReport) -> ImportanceStage:
+    """The importance stage from the levels (its samples redrawn, which costs no model
+    evaluation) and its stored critical speeds."""
+    plan = importance_stage(rs, options, levels)
+    if plan is not None and not np.array_equal(plan.z, stored.importance_z.values):
+        report.add(Problem("mismatch", "importance_z: the stage's samples do not replay from "
+                           "the levels", "importance_z"))
+    u = stored.importance_critical_speed.values
+    aux = np.stack([stored.importance_instability_mode.values,
+                    stored.importance_solver_flag.values], axis=-1).astype(float)
+    return stage_result(rs, options, plan, np.where(np.isnan(u), np.inf, u), aux)
+
+
+__all__ = ["DEFAULT_SAMPLE", "IN_PROCESS_MAX", "Problem", "VerifyReport", "rare_checks",
+           "verify_store"]
