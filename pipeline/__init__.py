@@ -10,7 +10,8 @@ plotting stack)::
 Model: :class:`TrainParameters`, :func:`system_matrices`, the model registry ``MODELS``.
 Dynamics: :func:`modal_analysis`, :func:`critical_speed`, :func:`stability_events`.
 Localization: :func:`lyapunov_exponents`. Studies: :func:`load_study`, :func:`run_study`.
-Results: :func:`summarize`, :func:`convergence`. Report: :func:`build_report`.
+Results: :func:`summarize`, :func:`convergence`, :func:`load_realization` (a stored
+realization's train). Report: :func:`build_report`.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ _EXPORTS: dict[str, str] = {
     "load_study": "pipeline.study",
     "run_study": "pipeline.study",
     "summarize": "pipeline.results",
+    "load_realization": "pipeline.results",
     "convergence": "pipeline.results",
     "build_report": "pipeline.report",
 }
@@ -44,6 +46,7 @@ __all__ = [
     "convergence",
     "critical_speed",
     "load_study",
+    "load_realization",
     "lyapunov_exponents",
     "modal_analysis",
     "run_study",
@@ -58,6 +61,7 @@ if TYPE_CHECKING:
     from pipeline.model import MODELS, TrainParameters, system_matrices
     from pipeline.report import build_report
     from pipeline.results.convergence import convergence
+    from pipeline.results.store import load_realization
     from pipeline.results.summary import summarize
     from pipeline.study import load_study, run_study
 

@@ -34,6 +34,7 @@ from pipeline.results.rare import rare_event_data
 from pipeline.results.speeds import critical_speed_histogram
 from pipeline.results.store import (
     Ledger,
+    load_realization,
     open_store,
     ordered_parameters,
     point_index,
@@ -76,6 +77,7 @@ __all__ = [
     "kmh_per_u",
     "length_coord",
     "length_sweep",
+    "load_realization",
     "localization_sides",
     "measure",
     "open_store",

@@ -243,5 +243,94 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
     return base.replace(**changes)
 
 
-__all__ = ["Ledger", "open_store", "ordered_parameters", "point_index", "read_ledger",
-           "realization_mask", "realization_parameters", "store_kind", "store_model"]
+def load_realization(store: str | Path | xr.Dataset, realization: int,
+                     **point: Any) -> Parameters:
+    """The exact train (parameter set) of one stored realization, for any model, sweep point
+    or store kind: ``critical_speed(load_realization(...), u_max)`` gives its stored critical
+    speed bit for bit.
+
+    Parameters
+    ----------
+    store : str, pathlib.Path or xarray.Dataset
+        The store (checked first, :func:`open_store`), or a Dataset it opened.
+    realization : int
+        The realization (its index along ``realization``); in a rare-event store the sample's
+        index within its level (along ``sample``), or within the importance stage.
+    **point
+        A plain store's sweep point, every sweep dim by its coordinate value (e.g.
+        ``n_cars=128``); a rare-event store's ``level=k`` (the k-th subset level's samples,
+        0-based) or ``level="importance"`` (the importance stage's samples).
+
+    Returns
+    -------
+    Parameters
+        The disordered parameter set (a ``TrainParameters`` for the trains): the ordered
+        model of the point (root attr ``ordered_trains``) with every disordered field times
+        its stored factor (plain), or times ``1 + F^-1(Phi(z))`` of the sample's stored
+        standard-normal coordinates (rare).
+
+    Raises
+    ------
+    KeyError
+        For a sweep dim or level not given, or one the store does not have.
+    IndexError
+        For a realization outside the store.
+    ValueError
+        For a realization not written yet (its factors are NaN).
+
+    Examples
+    --------
+    >>> from pipeline import critical_speed, load_realization
+    >>> train = load_realization("results/kfkb.zarr", 17)        # doctest: +SKIP
+    >>> critical_speed(train, 15.0).u                            # doctest: +SKIP
+    """
+    ds = store if isinstance(store, xr.Dataset) else open_store(store)[0]
+    if store_kind(ds) == "rare_event":
+        return _rare_realization(ds, realization, point)
+    sweep = sweep_dims(ds)
+    unknown = sorted(set(point) - set(sweep))
+    missing = [d for d in sweep if d not in point]
+    if unknown or missing:
+        raise KeyError(f"point: the store's sweep dims are {list(sweep) or 'none'}; "
+                       + (f"give {', '.join(missing)}" if missing else
+                          f"{', '.join(unknown)} is not one of them"))
+    n = ds.sizes["realization"]
+    if not 0 <= int(realization) < n:
+        raise IndexError(f"realization: {realization} outside [0, {n - 1}]")
+    return realization_parameters(ds, point, int(realization))
+
+
+def _rare_realization(ds: xr.Dataset, i: int, point: Mapping[str, Any]) -> Parameters:
+    """A rare-event store's sample: the study's draw from its stored z (as the kernel)."""
+    from pipeline.study.definition.config import parse_study
+    from pipeline.study.definition.disorder import disordered_batch, draw_factors
+    from pipeline.study.definition.resolve import resolve
+
+    if set(point) != {"level"}:
+        raise KeyError("point: a rare-event store's samples are selected by level=k (0-based) "
+                       "or level='importance'")
+    level = point["level"]
+    if level == "importance":
+        if "importance_z" not in ds:
+            raise KeyError("level: the store has no importance stage")
+        z = np.asarray(ds["importance_z"].values)
+    else:
+        n_levels = int((ds["level_evaluations"] > 0).sum())
+        if not isinstance(level, int | np.integer) or not 0 <= int(level) < n_levels:
+            raise KeyError(f"level: {level!r} is not a completed level (0..{n_levels - 1}) or "
+                           "'importance'")
+        z = np.asarray(ds["sample_z"].values[int(level)])
+    if not 0 <= int(i) < z.shape[0]:
+        raise IndexError(f"realization: sample {i} outside [0, {z.shape[0] - 1}]")
+    rs = resolve(parse_study(json.loads(str(ds.attrs["study"]))))
+    p = rs.points[0]
+    factors = draw_factors(p.study, p.base, rs.seed, p.index, [0], rs.factor_fields,
+                           normal=z[int(i):int(i) + 1])
+    batch = disordered_batch(p.base, factors, 1)
+    out: Parameters = batch.base.replace(**{k: v[0] for k, v in batch.arrays.items()})
+    return out
+
+
+__all__ = ["Ledger", "load_realization", "open_store", "ordered_parameters", "point_index",
+           "read_ledger", "realization_mask", "realization_parameters", "store_kind",
+           "store_model"]

@@ -612,6 +612,10 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
     -------
     list of Recompute
     """
+    if not damage.ok:
+        report.notes.append("the replay of the levels and the recomputation need the store's "
+                            "chunks sound: not done (the problems above name the damage)")
+        return []
     with open_dataset(path) as ds:
         stored = ds.load()
     state = read_state(path)
