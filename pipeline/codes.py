@@ -6,7 +6,7 @@ and the array type aliases. Each code is declared here once; the store's CF attr
 from __future__ import annotations
 
 from enum import IntEnum, IntFlag
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,6 +15,8 @@ FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
+#: a JSON value: a store's attrs, a study's dump, ``pipeline info --json``
+JSON: TypeAlias = "str | int | float | bool | None | list[JSON] | dict[str, JSON]"
 
 
 class InstabilityKind(IntEnum):
@@ -103,5 +105,5 @@ def flag_attrs(bits: type[IntFlag]) -> dict[str, Any]:
             "flag_meanings": " ".join(str(b.name).lower() for b in bits)}
 
 
-__all__ = ["BoolArray", "ComplexArray", "FloatArray", "InstabilityKind", "IntArray",
+__all__ = ["JSON", "BoolArray", "ComplexArray", "FloatArray", "InstabilityKind", "IntArray",
            "LocalizationClass", "SearchFlag", "SolverFlag", "enum_attrs", "flag_attrs"]
