@@ -17,7 +17,7 @@ realization's train). Report: :func:`build_report`.
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from pipeline._version import __version__
 
@@ -66,7 +66,7 @@ if TYPE_CHECKING:
     from pipeline.study import load_study, run_study
 
 
-def __getattr__(name: str) -> Any:
+def __getattr__(name: str) -> object:
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'pipeline' has no attribute {name!r}")

@@ -5,8 +5,9 @@ and the array type aliases. Each code is declared here once; the store's CF attr
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from enum import IntEnum, IntFlag
-from typing import Any, TypeAlias
+from typing import TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -15,8 +16,9 @@ FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
-#: a JSON value: a store's attrs, a study's dump, ``pipeline info --json``
-JSON: TypeAlias = "str | int | float | bool | None | list[JSON] | dict[str, JSON]"
+#: a JSON value: a store's attrs, a study's dump, ``pipeline info --json`` (zarr's own alias,
+#: covariant: any list or dict of JSON values is one)
+JSON: TypeAlias = "str | int | float | Mapping[str, JSON] | Sequence[JSON] | None"
 
 
 class InstabilityKind(IntEnum):
@@ -69,7 +71,7 @@ class SearchFlag(IntFlag):
     DEGENERATE = 8  # K0 not positive definite or the u = 0 labelling failed
 
 
-def enum_attrs(codes: type[IntEnum]) -> dict[str, Any]:
+def enum_attrs(codes: type[IntEnum]) -> dict[str, JSON]:
     """CF ``flag_values`` / ``flag_meanings`` of an enumeration of codes.
 
     Parameters
@@ -79,7 +81,7 @@ def enum_attrs(codes: type[IntEnum]) -> dict[str, Any]:
 
     Returns
     -------
-    dict[str, Any]
+    dict[str, JSON]
         ``{"flag_values": [int, ...], "flag_meanings": "name1 name2 ..."}`` in the enumeration's
         order, the names lower-cased, ready to merge into a variable's attributes.
     """
@@ -87,7 +89,7 @@ def enum_attrs(codes: type[IntEnum]) -> dict[str, Any]:
             "flag_meanings": " ".join(c.name.lower() for c in codes)}
 
 
-def flag_attrs(bits: type[IntFlag]) -> dict[str, Any]:
+def flag_attrs(bits: type[IntFlag]) -> dict[str, JSON]:
     """CF ``flag_masks`` / ``flag_meanings`` of a bit mask.
 
     Parameters
@@ -97,7 +99,7 @@ def flag_attrs(bits: type[IntFlag]) -> dict[str, Any]:
 
     Returns
     -------
-    dict[str, Any]
+    dict[str, JSON]
         ``{"flag_masks": [int, ...], "flag_meanings": "name1 name2 ..."}``, one mask per bit, the
         names lower-cased.
     """

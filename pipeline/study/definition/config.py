@@ -399,14 +399,14 @@ def check_rare_event(study: Study) -> None:
         raise StudyError(problem)
 
 
-def parse_study(data: Mapping[str, Any]) -> Study:
+def parse_study(data: Mapping[str, object]) -> Study:
     """Validate a study mapping (as read from TOML) into a frozen :class:`Study`, with the
     checks of its model (:func:`check_model`) and of its ``[rare_event]``
     (:func:`check_rare_event`).
 
     Parameters
     ----------
-    data : Mapping[str, Any]
+    data : Mapping[str, object]
         The study's content (as read from TOML).
 
     Returns

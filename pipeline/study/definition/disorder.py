@@ -227,7 +227,7 @@ def disordered_batch(base: Parameters, factors: dict[str, FloatArray], size: int
 
 
 def member_parameters(study: Study, base: Parameters, seed: int, point: int,
-                      realization: int) -> Any:
+                      realization: int) -> Parameters:
     """The validated parameters of one realization (to recompute it from a store).
 
     Parameters

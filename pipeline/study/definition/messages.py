@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
-from typing import Any
 
 import pydantic
 from pydantic import BaseModel
+from pydantic_core import ErrorDetails
 
 __all__ = ["dotted", "error_text"]
 
@@ -43,25 +43,23 @@ def dotted(loc: tuple[int | str, ...] | list[int | str]) -> str:
 def _allowed_keys(loc: tuple[int | str, ...], root: type[BaseModel],
                   tagged: Mapping[str, type[BaseModel]]) -> list[str] | None:
     """Field names of the model at ``loc`` (tags included), for 'unknown key' messages."""
-    cls: Any = root
+    cls: type[BaseModel] | None = root
     for part in loc:
         if isinstance(part, int):
             continue
         if part in tagged:
             cls = tagged[part]
             continue
-        if not (isinstance(cls, type) and issubclass(cls, BaseModel)):
+        if cls is None:
             return None
         field = cls.model_fields.get(part)
         if field is None:
             return None
         cls = _model_in(field.annotation)
-    if isinstance(cls, type) and issubclass(cls, BaseModel):
-        return list(cls.model_fields)
-    return None
+    return None if cls is None else list(cls.model_fields)
 
 
-def _model_in(annotation: Any) -> Any:
+def _model_in(annotation: object) -> type[BaseModel] | None:
     if isinstance(annotation, type) and issubclass(annotation, BaseModel):
         return annotation
     for arg in getattr(annotation, "__args__", ()) or ():
@@ -71,7 +69,7 @@ def _model_in(annotation: Any) -> Any:
     return None
 
 
-def _message(err: Mapping[str, Any], root: type[BaseModel],
+def _message(err: ErrorDetails, root: type[BaseModel],
              tagged: Mapping[str, type[BaseModel]]) -> str:
     loc = tuple(p for p in err["loc"] if p not in tagged)
     raw = tuple(err["loc"])
@@ -103,7 +101,7 @@ def _message(err: Mapping[str, Any], root: type[BaseModel],
 _BRANCH = re.compile(r"^(float|int|str|bool|tuple\[.*\]|list\[.*\])$")
 
 
-def _one_branch(errors: list[Any]) -> list[Any]:
+def _one_branch(errors: list[ErrorDetails]) -> list[ErrorDetails]:
     """Errors of a plain union (``float | tuple[float, ...]``) come once per branch, under a
     loc label naming the branch: keep the branch of the kind the user gave (sequence or
     scalar) and drop the labels, so the key reads as written in the study file."""
@@ -122,7 +120,7 @@ def _one_branch(errors: list[Any]) -> list[Any]:
         branch = next((i for i, p in enumerate(loc)
                        if isinstance(p, str) and _BRANCH.match(p)), None)
         if branch is not None:
-            if ("[" in loc[branch]) != (loc[:branch] in seq_prefixes):
+            if ("[" in str(loc[branch])) != (loc[:branch] in seq_prefixes):
                 continue
             e = {**e, "loc": loc[:branch] + loc[branch + 1:]}
         out.append(e)

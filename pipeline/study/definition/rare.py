@@ -75,13 +75,13 @@ class RareEvent(BaseModel):
         return round(self.samples_per_level * self.p0)
 
 
-def rare_sample_slots(rare: Any) -> int:
+def rare_sample_slots(rare: object) -> int:
     """The ``realizations`` a rare-event study stands for: levels x samples per level (1 when
     the table is not readable: its own checks then name the key).
 
     Parameters
     ----------
-    rare : Any
+    rare : object
         The raw ``[rare_event]`` table of a study file, before validation.
 
     Returns

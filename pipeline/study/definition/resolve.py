@@ -19,19 +19,21 @@ import itertools
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 import numpy as np
 
+from pipeline.codes import FloatArray
 from pipeline.model import Model, ParameterError, Parameters
 from pipeline.study.definition.checks import check_analyses, check_disorder
 from pipeline.study.definition.config import (
     ModelSpec,
     Study,
     StudyError,
+    SweepValue,
     parse_study,
     read_study_file,
 )
@@ -40,6 +42,10 @@ RESERVED_DIMS = ("realization", "mode", "car", "coupler", "end", "u", "branch",
                  "loci_realization", "block", "point")
 _SWEEPABLE = re.compile(r"^(model\.n_cars|model\.(dimensionless|si)\.[A-Za-z_]\w*(\[\d+\])?"
                         r"|disorder\[\d+\](\.[A-Za-z_]\w*(\[\d+\])?)+)$")
+
+
+#: one sweep axis's value at a grid point: a value, or a tuple of values (several paths)
+SweepPoint: TypeAlias = SweepValue | tuple[SweepValue, ...]
 
 
 @dataclass(frozen=True)
@@ -59,7 +65,8 @@ class ResolvedStudy:
     study: Study
     points: tuple[StudyPoint, ...]
     sweep_dims: tuple[str, ...]
-    sweep_values: tuple[tuple[Any, ...], ...]  # per dimension: one value (or tuple) per index
+    #: per dimension: one value (or, for an axis of several paths, tuple) per index
+    sweep_values: tuple[tuple[SweepPoint, ...], ...]
     identity_json: str
     study_hash: str
     block_size: int
@@ -183,7 +190,7 @@ class ResolvedStudy:
         return start, min(start + self.block_size, self.realizations)
 
 
-def disorder_fields(studies: Any, model: Model[Any]) -> tuple[str, ...]:
+def disorder_fields(studies: Iterable[Study], model: Model[Any]) -> tuple[str, ...]:
     """The fields with disorder factors in any of ``studies``, in the model's field order.
 
     Parameters
@@ -227,7 +234,7 @@ def build_base(spec: ModelSpec) -> Parameters:
     si = {k: v for k, v in (spec.si or {}).items() if v is not None}
     dimless = {k: v for k, v in (spec.dimensionless or {}).items() if v is not None}
     try:
-        kwargs: dict[str, Any] = {
+        kwargs: dict[str, float | FloatArray] = {
             k: np.asarray(v, dtype=float) if isinstance(v, tuple) else v for k, v in si.items()}
         base = spec.model.build(spec.n_cars, si=kwargs, rigid_joints=spec.rigid_joints)
     except ParameterError as exc:
@@ -286,7 +293,10 @@ def _as_lists(obj: Any) -> Any:
     return obj
 
 
-def _axes(study: Study) -> list[tuple[str, tuple[str, ...], tuple[Any, ...]]]:
+_Axis = tuple[str, tuple[str, ...], tuple[tuple[SweepValue, ...], ...]]
+
+
+def _axes(study: Study) -> list[_Axis]:
     axes = []
     seen: set[str] = set()
     for i, ax in enumerate(study.sweep):
@@ -316,14 +326,14 @@ def _axes(study: Study) -> list[tuple[str, tuple[str, ...], tuple[Any, ...]]]:
     return axes
 
 
-def canonical_json(obj: Any) -> str:
+def canonical_json(obj: object) -> str:
     """Canonical JSON text of ``obj``: tuples as lists, keys sorted, no spaces.
 
     The text the study hash is taken of, so equal content gives the same hash.
 
     Parameters
     ----------
-    obj : Any
+    obj : object
         JSON-able values (dicts, lists, tuples, numbers, strings, None); NaN and inf are written
         as ``NaN`` / ``Infinity``.
 
@@ -380,24 +390,27 @@ def resolve(study: Study) -> ResolvedStudy:
         "ordered_trains": [p.base.as_dict() for p in points],
     }
     text = canonical_json(identity)
-    values = tuple(tuple(v[0] if len(a[1]) == 1 else v for v in a[2]) for a in axes)
+    grid: list[tuple[SweepPoint, ...]] = []
+    for a in axes:  # one value per index, or (several paths) its tuple of values
+        points_of_axis: list[SweepPoint] = [v[0] if len(a[1]) == 1 else v for v in a[2]]
+        grid.append(tuple(points_of_axis))
     return ResolvedStudy(
         study=study,
         points=tuple(points),
         sweep_dims=tuple(a[0] for a in axes),
-        sweep_values=values,
+        sweep_values=tuple(grid),
         identity_json=text,
         study_hash=hashlib.sha256(text.encode()).hexdigest(),
         block_size=study.run.block_size,
     )
 
 
-def resolve_study(data: Mapping[str, Any] | Study) -> ResolvedStudy:
+def resolve_study(data: Mapping[str, object] | Study) -> ResolvedStudy:
     """Validate and resolve a study given as a mapping (TOML content) or a :class:`Study`.
 
     Parameters
     ----------
-    data : Mapping[str, Any] or Study
+    data : Mapping[str, object] or Study
         The study file's content, or a study already validated.
 
     Returns

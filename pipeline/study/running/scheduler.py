@@ -18,11 +18,14 @@ import uuid
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import RunError, UsageError
 from pipeline.study.running.kernel import Arrays, BlockTask, PointTask, run_task
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = [
     "BLAS_ENV",
@@ -250,12 +253,12 @@ class LocalExecutor(Executor):
 class DaskExecutor(Executor):
     """The tasks on a distributed client's workers (``2 x workers`` in flight)."""
 
-    def __init__(self, client: Any, workers: int, prefix: str, tag: str) -> None:
+    def __init__(self, client: Client, workers: int, prefix: str, tag: str) -> None:
         from distributed import as_completed
 
         self.client, self.workers, self.limit = client, workers, 2 * workers
         self.prefix, self.tag = prefix, tag
-        self._running: dict[str, Task] = {}
+        self._running: dict[object, Task] = {}
         self._ac = as_completed()
         self._n = 0
 

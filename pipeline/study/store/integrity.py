@@ -14,15 +14,16 @@ store has no checksums: only missing chunks are found there.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import google_crc32c
 import numpy as np
 import zarr
 from zarr.codecs import Crc32cCodec
 
+from pipeline.codes import JSON
 from pipeline.study.store.layout import ATTRS_HASH, LEDGER, TIMING, attrs_hashes
 from pipeline.study.store.schema import VARIABLES
 
@@ -208,7 +209,7 @@ def _key(arr: zarr.Array, coords: tuple[int, ...]) -> str:
     return f"{arr.path}/{arr.metadata.encode_chunk_key(coords)}"
 
 
-def read_entries(arr: zarr.Array, default: Any) -> tuple[np.ndarray, list[str]]:
+def read_entries(arr: zarr.Array, default: float) -> tuple[np.ndarray, list[str]]:
     """A small array (ledger, stopping decisions) with every unreadable chunk read as
     ``default``.
 
@@ -216,7 +217,7 @@ def read_entries(arr: zarr.Array, default: Any) -> tuple[np.ndarray, list[str]]:
     ----------
     arr : zarr.Array
         An array of the ledger (chunks of one element).
-    default : scalar
+    default : float
         The value of an unreadable entry.
 
     Returns
@@ -258,7 +259,7 @@ def _unit_chunk(group: str, dims: tuple[str, ...], lead: int, position: tuple[in
     return position + (0,) * len(rest)  # point, stop
 
 
-def scan(store: Path, root: zarr.Group, attrs: dict[str, Any],
+def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
          writes: dict[str, np.ndarray], expected: list[str] | None = None,
          ledger_damage: list[tuple[str, str, tuple[int, ...]]] | None = None) -> Damage:
     """Check every chunk the store should hold, and the root attributes' hashes.
@@ -285,13 +286,14 @@ def scan(store: Path, root: zarr.Group, attrs: dict[str, Any],
         What is missing or damaged.
     """
     d = Damage()
-    sweep = tuple(attrs.get("sweep_dims") or ())
+    dims_attr = attrs.get("sweep_dims")
+    sweep = tuple(str(s) for s in dims_attr) if isinstance(dims_attr, list) else ()
     arrays = {name: node for name, node in root.arrays()}
     grid = tuple(int(arrays[s].shape[0]) if s in arrays else 1 for s in sweep)
     n_points = int(writes["point"].shape[0]) if "point" in writes else 1
     positions = [tuple(int(i) for i in np.unravel_index(p, grid)) if sweep else ()
                  for p in range(n_points)]
-    ledger_attrs: dict[str, Any] = {}
+    ledger_attrs: dict[str, JSON] = {}
     if LEDGER in root:
         ledger_attrs = dict(root[LEDGER].attrs)
     recorded = ledger_attrs.get(ATTRS_HASH)

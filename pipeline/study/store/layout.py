@@ -37,15 +37,16 @@ import hashlib
 import json
 import time
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import zarr
 from zarr.codecs import BytesCodec, Crc32cCodec, ZstdCodec
 
 from pipeline._version import __version__
+from pipeline.codes import JSON
 from pipeline.dynamics.critical.windowed import DENSE_MAX_CARS
 from pipeline.study.definition.disorder import n_elements
 from pipeline.study.definition.rare import event_threshold
@@ -88,7 +89,9 @@ SEARCH_NAME = "pipeline.stability.critical_speeds_batch"
 LONG_SEARCH_NAME = (f"{SEARCH_NAME} up to N = {DENSE_MAX_CARS} cars; "
                     "pipeline.dynamics.long_search.critical_speeds_auto above")
 
-Coord = tuple[tuple[str, ...], "np.ndarray | range", dict[str, Any]]
+Coord = tuple[tuple[str, ...], "np.ndarray | range", dict[str, JSON]]
+#: a fill value (a number's, or a string coordinate's "")
+Scalar = float | int | str | np.generic
 
 
 def search_name(n_cars: int) -> str:
@@ -161,10 +164,10 @@ class Layout:
     sizes: dict[str, int]
     lead: tuple[str, ...]
     coords: dict[str, Coord]
-    attrs: dict[str, Any]
+    attrs: dict[str, JSON]
     units: dict[str, Unit]
     chunked: dict[str, int]
-    ledger_attrs: dict[str, Any]
+    ledger_attrs: dict[str, JSON]
     padded: bool = False
 
     @classmethod
@@ -259,15 +262,15 @@ def _sweep_coords(rs: ResolvedStudy) -> dict[str, Coord]:
     coords: dict[str, Coord] = {}
     for axis, name, values, ps in zip(rs.study.sweep, rs.sweep_dims, rs.sweep_values,
                                       sweep_paths(rs.study), strict=True):
-        attrs = {"long_name": axis.description or f"sweep over {', '.join(ps)}",
-                 "study_path": list(ps)}
+        attrs: dict[str, JSON] = {"long_name": axis.description or f"sweep over "
+                                  f"{', '.join(ps)}", "study_path": list(ps)}
         if len(ps) == 1:
             arr = np.array(values, dtype=object if isinstance(values[0], str) else None)
             coords[name] = ((name,), arr, attrs)
         else:
             coords[name] = ((name,), np.arange(len(values)), attrs)
             for j, p in enumerate(ps):
-                col = [v[j] for v in values]
+                col = [v[j] for v in values if isinstance(v, tuple)]
                 arr = np.array(col, dtype=object if isinstance(col[0], str) else None)
                 coords[f"{name}_{j}"] = ((name,), arr, {"study_path": p})
     return coords
@@ -316,7 +319,7 @@ def _coord_attrs(rs: ResolvedStudy, coords: dict[str, Coord]) -> dict[str, Coord
     return coords
 
 
-def _common_attrs(rs: ResolvedStudy) -> dict[str, Any]:
+def _common_attrs(rs: ResolvedStudy) -> dict[str, JSON]:
     st = rs.study
     return {
         "study_name": st.name,
@@ -330,7 +333,7 @@ def _common_attrs(rs: ResolvedStudy) -> dict[str, Any]:
     }
 
 
-def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, Any]:
+def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, JSON]:
     """A plain study's root attrs (the study, its hash, seeds, block size, search, ...).
 
     Parameters
@@ -375,8 +378,9 @@ def _plain_layout(rs: ResolvedStudy, measures: bool) -> Layout:
     P = len(rs.points)
     units = {"block": Unit("block", (P, rs.n_blocks), ("point", "block")),
              "point": Unit("point", (P,), ("point",))}
-    ledger = {"block_size": int(rs.block_size), "n_blocks": rs.n_blocks,
-              "description": "block_writes[point, block]: times the block's data were written "
+    ledger: dict[str, JSON] = {
+        "block_size": int(rs.block_size), "n_blocks": rs.n_blocks,
+        "description": "block_writes[point, block]: times the block's data were written "
                              "(set after the data); point_writes[point]: the same for the grid "
                              "point's reference task (ordered train, loci)"}
     return Layout(variable_specs(rs, measures), _plain_sizes(rs), tuple(rs.sweep_dims),
@@ -454,8 +458,9 @@ def _rare_layout(rs: ResolvedStudy) -> Layout:
     units = {"point": Unit("point", (1,), ("point",)),
              "level": Unit("level", (re.max_levels,), ("level",)),
              "final": Unit("final", (), ())}
-    ledger = {"block_size": int(rs.block_size), "n_blocks": 0,
-              "description": "level_writes[level]: times the level's samples and values were "
+    ledger: dict[str, JSON] = {
+        "block_size": int(rs.block_size), "n_blocks": 0,
+        "description": "level_writes[level]: times the level's samples and values were "
                              "written (set after them); final_writes: the same for the "
                              "estimate; point_writes[0]: for the ordered train's values"}
     return Layout(specs, sizes, (), _coord_attrs(rs, coords), attrs, units, {"level": 1},
@@ -463,11 +468,11 @@ def _rare_layout(rs: ResolvedStudy) -> Layout:
 
 
 # ------------------------------------------------------------------ metadata, with zarr
-def _compressors() -> tuple[Any, ...]:
+def _compressors() -> tuple[ZstdCodec | Crc32cCodec, ...]:
     return (ZstdCodec(level=0, checksum=False), Crc32cCodec())
 
 
-def _fill_attr(dtype: np.dtype[Any], fill: Any) -> dict[str, Any]:
+def _fill_attr(dtype: np.dtype[np.generic], fill: Scalar) -> dict[str, JSON]:
     """xarray's ``_FillValue`` attr: base64 of the fill value's bytes, for floats only."""
     if dtype.kind not in "fc":
         return {}
@@ -476,7 +481,7 @@ def _fill_attr(dtype: np.dtype[Any], fill: Any) -> dict[str, Any]:
 
 
 def _coordinates_attr(name: str, dims: tuple[str, ...], coords: dict[str, Coord]
-                      ) -> dict[str, Any]:
+                      ) -> dict[str, JSON]:
     """The CF ``coordinates`` attr xarray writes: the non-dimension coordinates whose dims
     all belong to the variable (``branch_mode branch_sign`` on the loci, ``<dim>_<j>`` on
     every variable of a sweep that moves several keys)."""
@@ -488,7 +493,8 @@ def _coordinates_attr(name: str, dims: tuple[str, ...], coords: dict[str, Coord]
 
 
 def _create_array(group: zarr.Group, name: str, shape: tuple[int, ...],
-                  chunks: tuple[int, ...], dtype: Any, fill: Any, attrs: dict[str, Any],
+                  chunks: tuple[int, ...], dtype: np.dtype[np.generic] | type[str], fill: Scalar,
+                  attrs: dict[str, JSON],
                   dims: tuple[str, ...] | None) -> zarr.Array:
     arr = group.create_array(
         name, shape=shape, chunks=chunks, dtype=dtype, fill_value=fill,
@@ -503,9 +509,9 @@ def _write_coord(group: zarr.Group, name: str, coord: Coord, coords: dict[str, C
     dims, values, attrs = coord
     n = len(values)
     string = isinstance(values, np.ndarray) and values.dtype == object
-    dtype: Any = str if string else (np.dtype("int64") if isinstance(values, range)
-                                     else values.dtype)
-    fill: Any = "" if string else np.dtype(dtype).type(0) if np.dtype(dtype).kind != "f" \
+    dtype: np.dtype[np.generic] | type[str] = str if string else (
+        np.dtype("int64") if isinstance(values, range) else values.dtype)
+    fill: Scalar = "" if string else np.dtype(dtype).type(0) if np.dtype(dtype).kind != "f" \
         else np.nan
     chunk = n if n <= COORD_CHUNK else COORD_CHUNK
     full_attrs = {**attrs, **_coordinates_attr(name, dims, coords)}
@@ -521,7 +527,7 @@ def _write_coord(group: zarr.Group, name: str, coord: Coord, coords: dict[str, C
         checkpoint("create:coords")
 
 
-def attrs_hashes(attrs: dict[str, Any]) -> dict[str, str]:
+def attrs_hashes(attrs: Mapping[str, JSON]) -> dict[str, str]:
     """SHA-256 of each attribute's canonical JSON (sorted keys), by attribute name.
 
     Parameters
@@ -558,8 +564,10 @@ def write_template(directory: Path, layout: Layout) -> None:
     for name, spec in layout.specs.items():
         dims = layout.dims_of(name)
         dtype = np.dtype(spec.dtype)
-        var_attrs = {"units": spec.units, "long_name": spec.long_name, **spec.attrs,
-                     **_coordinates_attr(name, dims, coords), **_fill_attr(dtype, spec.fill)}
+        assert spec.fill is not None  # (set by VarSpec)
+        var_attrs: dict[str, JSON] = {
+            "units": spec.units, "long_name": spec.long_name, **spec.attrs,
+            **_coordinates_attr(name, dims, coords), **_fill_attr(dtype, spec.fill)}
         padded = [d for d in spec.dims if d in PADDED_DIMS]
         if layout.padded and padded:
             var_attrs["padding"] = (f"{', '.join(padded)} positions past a grid point's own "
@@ -574,13 +582,14 @@ def write_template(directory: Path, layout: Layout) -> None:
         **layout.ledger_attrs, "created_unix": time.time(), ATTRS_HASH: attrs_hashes(stored)})
     for unit in layout.units.values():
         chunks = (1,) * len(unit.shape)
-        _create_array(ledger, unit.name, unit.shape, chunks, "int32", 0, {}, unit.dims)
+        _create_array(ledger, unit.name, unit.shape, chunks, np.dtype("int32"), 0, {},
+                      unit.dims)
         if unit.group == "block":
             for name in TIMING:
                 # timing of the task that computed the block (worker clock, wall and CPU
                 # seconds)
-                _create_array(ledger, name, unit.shape, chunks, "float64", np.nan, {},
-                              unit.dims)
+                _create_array(ledger, name, unit.shape, chunks, np.dtype("float64"), np.nan,
+                              {}, unit.dims)
     consolidate(directory)
     checkpoint("create:done")
 

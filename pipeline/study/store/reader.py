@@ -21,7 +21,7 @@ import xarray as xr
 import zarr
 
 from pipeline._version import __version__
-from pipeline.codes import SolverFlag
+from pipeline.codes import JSON, SolverFlag
 from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import StoreError
 from pipeline.study.store.integrity import Damage, read_entries, scan
@@ -81,7 +81,7 @@ class StoreState:
     """
 
     path: Path
-    attrs: dict[str, Any]
+    attrs: dict[str, JSON]
     writes: dict[str, np.ndarray]
     block_size: int
     ledger_damage: list[tuple[str, str, tuple[int, ...]]] = field(default_factory=list)
@@ -155,7 +155,7 @@ def missing_store_error(path: Path) -> StoreError:
     return StoreError(f"{path}: no such store (the path does not exist)")
 
 
-def open_root(path: Path) -> tuple[zarr.Group, dict[str, Any]]:
+def open_root(path: Path) -> tuple[zarr.Group, dict[str, JSON]]:
     """The root group and attrs of a Zarr store; StoreError if it is none or unreadable.
 
     Parameters
@@ -167,7 +167,7 @@ def open_root(path: Path) -> tuple[zarr.Group, dict[str, Any]]:
     -------
     root : zarr.Group
         The root group, opened read-only without consolidated metadata.
-    attrs : dict[str, Any]
+    attrs : dict[str, JSON]
         A copy of its attributes.
 
     Raises
@@ -317,8 +317,9 @@ def check_resumable(state: StoreState, rs: ResolvedStudy, measures: bool) -> Non
         want = "a rare-event" if rare else "a plain"
         raise StoreError(f"{p}: holds {have}, not {want} one; give another --store or "
                          "--overwrite")
-    if a.get("schema_version") != SCHEMA_VERSION:
-        newer = isinstance(a.get("schema_version"), int) and a["schema_version"] > SCHEMA_VERSION
+    version = a.get("schema_version")
+    if version != SCHEMA_VERSION:
+        newer = isinstance(version, int) and version > SCHEMA_VERSION
         hint = ("written by a newer pipeline: upgrade pipeline to resume it, or use "
                 "--overwrite to recompute" if newer else "use --overwrite to recompute")
         raise StoreError(f"{p}: store schema_version {a.get('schema_version')} differs from "
@@ -397,9 +398,9 @@ def usable_state(path: str | Path) -> tuple[StoreState, Damage]:
     return state, damage
 
 
-def _study_json(state: StoreState) -> Any:
+def _study_json(state: StoreState) -> JSON:
     try:
-        return json.loads(state.attrs["study"])
+        return json.loads(str(state.attrs["study"]))
     except (KeyError, TypeError, ValueError) as exc:
         raise StoreError(f"{state.path}: root attribute 'study' is missing or not JSON "
                          f"({exc}); recompute the store with --overwrite") from None
@@ -446,7 +447,7 @@ def store_info(path: Path) -> dict[str, Any]:
     root = zarr.open_group(state.path, mode="r", use_consolidated=False)
     bs = state.block_size
     try:
-        R = int(state.attrs["n_realizations"])
+        R = int(str(state.attrs["n_realizations"]))
     except (KeyError, TypeError, ValueError):
         raise StoreError(f"{state.path}: root attribute n_realizations is missing or not a "
                          "number") from None
@@ -511,7 +512,7 @@ def store_info(path: Path) -> dict[str, Any]:
     }
 
 
-def _common_info(state: StoreState, damage: Damage, study: Any) -> dict[str, Any]:
+def _common_info(state: StoreState, damage: Damage, study: JSON) -> dict[str, Any]:
     return {"path": str(state.path), "study_name": state.attrs.get("study_name"),
             "study_hash": state.attrs.get("study_hash"),
             "pipeline_version": state.attrs.get("pipeline_version"),
@@ -521,7 +522,7 @@ def _common_info(state: StoreState, damage: Damage, study: Any) -> dict[str, Any
             "recomputable": damage.recomputable, "study": study}
 
 
-def _rare_info(state: StoreState, damage: Damage, study: Any) -> dict[str, Any]:
+def _rare_info(state: StoreState, damage: Damage, study: JSON) -> dict[str, Any]:
     """:func:`store_info` of a rare-event store: the options, progress by level, the estimate."""
     a = state.attrs
     levels_written = state.writes["level"] > 0

@@ -30,12 +30,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from pipeline.codes import InstabilityKind, SolverFlag, enum_attrs, flag_attrs
+from pipeline.codes import JSON, InstabilityKind, SolverFlag, enum_attrs, flag_attrs
 from pipeline.localization.registry import MEASURES, Measure
 
 #: 2: every array carries the crc32c codec; the ledger hashes the root attrs. 3: one store kind
@@ -43,8 +42,8 @@ from pipeline.localization.registry import MEASURES, Measure
 #: metadata of a plain one); the ledger's arrays carry dimension names.
 SCHEMA_VERSION = 3
 
-KIND_ATTRS: dict[str, Any] = enum_attrs(InstabilityKind)
-SOLVER_FLAG_ATTRS: dict[str, Any] = {
+KIND_ATTRS: dict[str, JSON] = enum_attrs(InstabilityKind)
+SOLVER_FLAG_ATTRS: dict[str, JSON] = {
     **flag_attrs(SolverFlag),
     "comment": "1: the modal values (frequency, mode_shape, measures) of the realization are "
                "NaN (integers 0); 2: its critical-speed values are NaN (integers 0, "
@@ -92,7 +91,7 @@ class VarSpec:
     long_name: str
     group: str
     needs: str
-    attrs: dict[str, Any] = field(default_factory=dict)
+    attrs: dict[str, JSON] = field(default_factory=dict)
     invalidated_by: SolverFlag | None = None
     nan: Nan = Nan.INVALID
     fill: float | None = None
@@ -104,7 +103,7 @@ class VarSpec:
         if self.invalid is None:
             object.__setattr__(self, "invalid", self.fill)
 
-    def blank(self, shape: tuple[int, ...]) -> NDArray[Any]:
+    def blank(self, shape: tuple[int, ...]) -> NDArray[np.generic]:
         """An array of fill values of this variable's dtype.
 
         Parameters
@@ -119,7 +118,7 @@ class VarSpec:
         """
         return np.full(shape, self.fill, dtype=np.dtype(self.dtype))
 
-    def is_blank(self, values: NDArray[Any]) -> bool:
+    def is_blank(self, values: NDArray[np.generic]) -> bool:
         """True if every value is the fill value (any NaN counts as NaN).
 
         Parameters
@@ -137,7 +136,8 @@ class VarSpec:
             return bool(np.isnan(a).all())
         return bool(np.all(a == self.fill))
 
-    def pad(self, values: NDArray[Any], sizes: dict[str, int], lead: int = 0) -> NDArray[Any]:
+    def pad(self, values: NDArray[np.generic], sizes: dict[str, int], lead: int = 0
+            ) -> NDArray[np.generic]:
         """``values`` padded with :attr:`fill` to ``sizes`` along the :data:`PADDED_DIMS`.
 
         Parameters
@@ -164,7 +164,8 @@ class VarSpec:
             raise ValueError(f"values {a.shape} larger than the store's {sizes}")
         return np.pad(a, widths, constant_values=np.array(self.fill, dtype=a.dtype))
 
-    def crop(self, values: NDArray[Any], sizes: dict[str, int], lead: int = 0) -> NDArray[Any]:
+    def crop(self, values: NDArray[np.generic], sizes: dict[str, int], lead: int = 0
+             ) -> NDArray[np.generic]:
         """The inverse of :meth:`pad`: the first ``sizes[d]`` positions of each padded dim.
 
         Parameters

@@ -43,17 +43,16 @@ with status 1) on any problem, each of which names the variable, grid point and 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import xarray as xr
 import zarr
 
 from pipeline._version import __version__
-from pipeline.codes import InstabilityKind
+from pipeline.codes import JSON, InstabilityKind
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import SubsetError, SubsetOptions
 from pipeline.streams import choice
@@ -203,10 +202,10 @@ def _where(rs: ResolvedStudy, point: StudyPoint) -> str:
     return f"point {point.index} ({', '.join(parts)}) "
 
 
-def _resolve_stored(attrs: dict[str, Any], block_size: int) -> ResolvedStudy:
+def _resolve_stored(attrs: Mapping[str, JSON], block_size: int) -> ResolvedStudy:
     """The study stored in the root attrs, resolved again (with the store's block size)."""
     try:
-        data = json.loads(attrs["study"])
+        data = json.loads(str(attrs["study"]))
     except (KeyError, TypeError, ValueError) as exc:
         raise StoreError(f"root attribute 'study' is missing or not JSON ({exc})") from None
     data.pop("run", None)
@@ -218,7 +217,7 @@ def _resolve_stored(attrs: dict[str, Any], block_size: int) -> ResolvedStudy:
 
 
 def _block_sel(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec, start: int, stop: int
-               ) -> tuple[Any, ...]:
+               ) -> tuple[int | slice, ...]:
     lead = tuple(point.position)
     if spec.group == "point":
         return lead
@@ -235,7 +234,7 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
     kind = values.get("instability_kind")
     where = _where(rs, point)
 
-    def add(kind_: str, name: str, b: Any, text: str) -> None:
+    def add(kind_: str, name: str, b: int | np.integer, text: str) -> None:
         r = start + int(b)
         report.add(Problem(kind_, f"{name}: {where}realization {r} {text}", name, point.index,
                            r))
