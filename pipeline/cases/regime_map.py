@@ -152,6 +152,8 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
             ce[i, j] = float(res["gamma_err"].values[0]) * n_cars
     coords = {xd: ds[xd].values, yd: ds[yd].values}
     dims2 = (xd, yd)
+    model = results.study_attrs(ds).get("model", {})
+    preset = model.get("preset", "") if isinstance(model, dict) else ""
     out = xr.Dataset(
         {
             "n": (dims2, n), "gamma_n_mean": (dims2, gmean), "p_strong": (dims2, p1),
@@ -163,7 +165,7 @@ def regime_table(ds: xr.Dataset, *, chain: bool = True, n_cells: int = 4000,
         coords=coords,
         attrs={"disorder_dim": xd, "coupling_dim": yd, "coupling_field": _field(ds, yd),
                "mode": MODE, "n_cars": n_cars,
-               "model": str(results.study_attrs(ds).get("model", {}).get("preset", "")),
+               "model": str(preset),
                "study_name": str(ds.attrs.get("study_name", ""))},
     )
     out["sigma_c"] = ((yd,), transition(out[xd].values, out["p_strong"].values))

@@ -21,7 +21,8 @@ from collections.abc import Sequence
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from types import TracebackType
+from typing import TypedDict
 
 import numpy as np
 
@@ -144,7 +145,15 @@ def cell_from_store(store: str | Path, model: str, column: str) -> Cell:
     return Cell(model, column, name, n, k, (float(lo), float(hi)), det, med)
 
 
-def _local_scheduler(workers: int) -> AbstractContextManager[Any]:
+class _RunOptions(TypedDict):
+    """The keywords of ``run_study`` every cell's study is run with."""
+
+    workers: int
+    scheduler: str | None
+    progress: bool
+
+
+def _local_scheduler(workers: int) -> AbstractContextManager[str | None]:
     """One LocalCluster for all ten studies (its address), so workers start once."""
     if workers <= 0:
         return nullcontext(None)
@@ -158,8 +167,9 @@ def _local_scheduler(workers: int) -> AbstractContextManager[Any]:
             client, _ = self._cm.__enter__()
             return str(client.scheduler.address)
 
-        def __exit__(self, *exc: Any) -> None:
-            self._cm.__exit__(*exc)
+        def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                     tb: TracebackType | None) -> None:
+            self._cm.__exit__(exc_type, exc, tb)
 
     return _Address()
 
@@ -214,8 +224,8 @@ def run_table2(realizations: int | None = None, *, workers: int = 0,
                     data["realizations"] = int(realizations)
                 rs = resolve_study(data)
                 store = out_dir / f"{rs.name}.zarr"
-                kw: dict[str, Any] = {"workers": 0 if address is None else workers,
-                                      "scheduler": address, "progress": progress}
+                kw: _RunOptions = {"workers": 0 if address is None else workers,
+                                   "scheduler": address, "progress": progress}
                 try:
                     run_study(rs, store, **kw)
                 except StoreError:

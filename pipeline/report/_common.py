@@ -4,15 +4,17 @@ support it."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
+from typing import TypedDict, Unpack
 
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.axes._secondary_axes import SecondaryAxis
 from matplotlib.figure import Figure
 
 from pipeline import results
+from pipeline.results.points import Point
 
 #: One colour per mode, the same in every figure: modes 1 to 7 their own, modes 8 and higher
 #: share the last one ("modes 8+"). Eight colours stay tellable apart (tab10 less grey and olive).
@@ -27,6 +29,21 @@ DPI = 200
 
 class FigureUnavailable(results.DataUnavailable):
     """The store lacks what a figure needs (the message says what)."""
+
+
+class FigureArtists(TypedDict):
+    """What every figure function returns: its ``axes`` (the Figure drawn is the first one's);
+    each figure's own dict adds the artists it drew."""
+
+    axes: list[Axes]
+
+
+class _AxesOptions(TypedDict, total=False):
+    """The keywords of :func:`new_axes` beside ``n``."""
+
+    ncols: int
+    figsize: tuple[float, float] | None
+    sharex: bool
 
 
 def need(ds: xr.Dataset, *names: str) -> None:
@@ -110,7 +127,8 @@ def new_axes(n: int = 1, *, ncols: int = 1, figsize: tuple[float, float] | None 
     return axs[:n]
 
 
-def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]:
+def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Unpack[_AxesOptions]
+              ) -> list[Axes]:
     """The caller's axes (one or a sequence of ``n``), or ``n`` new ones.
 
     Parameters
@@ -119,8 +137,8 @@ def axes_list(ax: Axes | Sequence[Axes] | None, n: int, **kw: Any) -> list[Axes]
         The caller's axes, or None for new ones.
     n : int
         The number of axes the figure draws on.
-    **kw : Any
-        Passed to `new_axes` when ``ax`` is None.
+    **kw
+        ``ncols``, ``figsize``, ``sharex``: passed to `new_axes` when ``ax`` is None.
 
     Returns
     -------
@@ -162,12 +180,12 @@ def tick_labels(n: int, max_labels: int = 20) -> list[int]:
     return [1] + list(range(step, n + 1, step))
 
 
-def point_label(point: Mapping[str, Any]) -> str:
+def point_label(point: Point) -> str:
     """'dim = value, ...' of a sweep point.
 
     Parameters
     ----------
-    point : Mapping[str, Any]
+    point : Point
         Sweep dimension -> value; numbers are formatted with ``:g``.
 
     Returns
@@ -180,7 +198,7 @@ def point_label(point: Mapping[str, Any]) -> str:
 
 
 def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train speed U (km/h)"
-             ) -> Any:
+             ) -> SecondaryAxis:
     """A secondary axis showing dimensionless speeds in km/h.
 
     Parameters
@@ -196,7 +214,7 @@ def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train spee
 
     Returns
     -------
-    Any
+    matplotlib.axes._secondary_axes.SecondaryAxis
         The secondary axis.
     """
     fns = (lambda u: np.asarray(u) * factor, lambda k: np.asarray(k) / factor)
@@ -206,6 +224,6 @@ def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train spee
     return sec
 
 
-__all__ = ["DPI", "GROUPED_FROM", "MODE_COLORS", "ORDERED_COLOR", "FigureUnavailable",
-           "axes_list", "kmh_axis", "mode_color", "mode_group", "need", "new_axes",
-           "point_label", "tick_labels"]
+__all__ = ["DPI", "GROUPED_FROM", "MODE_COLORS", "ORDERED_COLOR", "FigureArtists",
+           "FigureUnavailable", "axes_list", "kmh_axis", "mode_color", "mode_group", "need",
+           "new_axes", "point_label", "tick_labels"]

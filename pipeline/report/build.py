@@ -36,6 +36,7 @@ from pipeline.report.tables import (
     quantile_table,
     summary_table,
 )
+from pipeline.results.dataset import Completion
 
 
 def study_summary_text(ds: xr.Dataset) -> str:
@@ -133,7 +134,7 @@ def _train_html(table: pd.DataFrame, confidence: float) -> str:
             f"<tbody>{''.join(rows)}</tbody></table>")
 
 
-def _units(u: Any) -> str:
+def _units(u: object) -> str:
     return "–" if str(u) == "1" else str(u)
 
 
@@ -194,7 +195,7 @@ _EXCLUDED = {
 }
 
 
-def _status_html(c: dict[str, Any], flags: list[results.FlagCount] | None = None) -> str:
+def _status_html(c: Completion, flags: list[results.FlagCount] | None = None) -> str:
     done, planned = c["realizations_done"], c["realizations_planned"]
     frac = done / planned if planned else 0.0
     blocks = ""
@@ -307,7 +308,7 @@ def _study_page(ds: xr.Dataset, ledger: results.Ledger | None, chain: bool) -> P
     return Page("study", comp, tables, ctx, page_html)
 
 
-def _page(ds: xr.Dataset, summary: xr.Dataset, comp: dict[str, Any],
+def _page(ds: xr.Dataset, summary: xr.Dataset, comp: Completion,
           ledger: results.Ledger | None,
           tables: dict[str, pd.DataFrame], figures: list[str], notes: list[str],
           flags: list[results.FlagCount]) -> str:

@@ -4,13 +4,13 @@ turning a figure function's result into its Figure."""
 from __future__ import annotations
 
 import io
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from matplotlib.figure import Figure
 
-from pipeline.report._common import DPI
+from pipeline.report._common import DPI, FigureArtists
 from pipeline.study.errors import UsageError
 
 __all__ = ["CSS", "ReportResult", "css_width", "figure_of", "make_out", "save_png_svg"]
@@ -19,7 +19,9 @@ __all__ = ["CSS", "ReportResult", "css_width", "figure_of", "make_out", "save_pn
 @dataclass
 class ReportResult:
     """What :func:`build_report` wrote. ``ok`` is False when a figure failed with an error
-    (figures the store cannot support are listed in ``notes`` and do not count)."""
+    (figures the store cannot support are listed in ``notes`` and do not count);
+    ``completion`` is the page's (:class:`~pipeline.report.registry.Page`): a plain study's
+    realization counts or a rare-event study's ``progress``."""
 
     out_dir: Path
     html: Path
@@ -27,7 +29,7 @@ class ReportResult:
     tables: dict[str, Path] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
-    completion: dict[str, Any] = field(default_factory=dict)
+    completion: Mapping[str, object] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -42,12 +44,12 @@ class ReportResult:
                 + (f"; {len(self.failures)} figure(s) failed" if self.failures else ""))
 
 
-def figure_of(result: dict[str, Any]) -> Figure:
+def figure_of(result: FigureArtists) -> Figure:
     """The Figure a figure function drew on: the one of its first axes.
 
     Parameters
     ----------
-    result : dict[str, Any]
+    result : FigureArtists
         What a figure function returns (``ReportFigure.render``); ``result["axes"]`` is the
         sequence of its Axes.
 

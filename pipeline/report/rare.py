@@ -13,7 +13,7 @@ import xarray as xr
 
 from pipeline._version import __version__
 from pipeline.report.page import CSS
-from pipeline.report.registry import FigureContext, Page
+from pipeline.report.registry import FigureContext, Page, RareCompletion
 
 __all__ = ["rare_page"]
 
@@ -35,9 +35,9 @@ def rare_page(ds: xr.Dataset) -> Page:
     done = int(ds["model_evaluations"]) > 0
     n_ev = (int(ds["model_evaluations"]) if done
             else int(ds["level_evaluations"].values[:n].sum()))
-    comp = {"complete": done, "levels_done": n,
-            "progress": f"{n} levels, {n_ev} model evaluations, "
-                        f"{'complete' if done else 'incomplete'}"}
+    comp: RareCompletion = {"complete": done, "levels_done": n,
+                            "progress": f"{n} levels, {n_ev} model evaluations, "
+                                        f"{'complete' if done else 'incomplete'}"}
     levels = pd.DataFrame({
         "level": np.arange(n), "threshold": ds["level_threshold"].values[:n],
         "conditional_probability": ds["level_probability"].values[:n],

@@ -6,14 +6,17 @@ them in page order and :func:`pipeline.report.build_report` iterates it."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TypeAlias, TypedDict
 
+import pandas as pd
 import xarray as xr
 
 from pipeline import results
-from pipeline.report._common import need, point_label
+from pipeline.report._common import FigureArtists, need, point_label
+from pipeline.results.dataset import Completion
+from pipeline.results.points import Point
 
 
 @dataclass(frozen=True)
@@ -26,7 +29,7 @@ class FigureContext:
         The store (``pipeline.results.open_store``, lazy).
     summary : xarray.Dataset
         ``pipeline.results.summarize(ds)``, computed.
-    point : dict
+    point : Point
         The sweep point per-point figures show (``pipeline.results.default_point``).
     chain : bool
         Whether the infinite chain is run (``build_report(chain=False)`` leaves it out).
@@ -34,7 +37,7 @@ class FigureContext:
 
     ds: xr.Dataset
     summary: xr.Dataset
-    point: Mapping[str, Any] = field(default_factory=dict)
+    point: Point = field(default_factory=dict)
     chain: bool = True
 
     @property
@@ -46,6 +49,19 @@ class FigureContext:
 Text = str | Callable[[FigureContext], str]
 
 
+class RareCompletion(TypedDict):
+    """How far a rare-event store got (:func:`pipeline.report.rare.rare_page`)."""
+
+    complete: bool
+    levels_done: int
+    progress: str
+
+
+#: How complete a store is: a plain study's :func:`pipeline.results.completion`, or a
+#: rare-event study's levels.
+StoreCompletion: TypeAlias = "Completion | RareCompletion"
+
+
 @dataclass(frozen=True)
 class Page:
     """A store kind's content of the report's page (:func:`pipeline.report.build_report`
@@ -55,9 +71,9 @@ class Page:
     ----------
     kind : str
         The figures' ``store_kind``: "study" or "rare_event".
-    completion : dict
-        How complete the store is (``progress`` text or realization counts).
-    tables : dict
+    completion : Completion or RareCompletion
+        How complete the store is (realization counts, or the ``progress`` text).
+    tables : dict[str, pandas.DataFrame]
         name -> table, written to ``tables/<name>.csv``.
     context : FigureContext
         What the figures are built from.
@@ -66,8 +82,8 @@ class Page:
     """
 
     kind: str
-    completion: dict[str, Any]
-    tables: dict[str, Any]
+    completion: StoreCompletion
+    tables: dict[str, pd.DataFrame]
     context: FigureContext
     html: Callable[[list[str], list[str]], str]
 
@@ -87,11 +103,12 @@ class ReportFigure:
     title, caption : str or callable
         Text, or a function of the :class:`FigureContext` giving it.
     data : callable
-        ``data(ctx)``: what ``draw`` takes, from :mod:`pipeline.results` (the store itself for
-        figures that only read it). Raises ``pipeline.results.DataUnavailable`` (or
+        ``data(ctx)``: the Dataset ``draw`` takes, from :mod:`pipeline.results` (the store
+        itself for figures that only read it). Raises ``pipeline.results.DataUnavailable`` (or
         :class:`~pipeline.report.FigureUnavailable`) with the reason the figure is left out.
     draw : callable
-        ``draw(data)``: draws on new axes, returns the dict of the axes and artists.
+        ``draw(data)``: draws on new axes, returns the dict of the axes and artists
+        (:class:`~pipeline.report._common.FigureArtists`).
     needs : tuple of str
         Store variables the figure needs; without them it is left out with a note.
     applies : callable
@@ -104,8 +121,8 @@ class ReportFigure:
     key: str
     title: Text
     caption: Text
-    data: Callable[[FigureContext], Any]
-    draw: Callable[[Any], dict[str, Any]]
+    data: Callable[[FigureContext], xr.Dataset]
+    draw: Callable[[xr.Dataset], FigureArtists]
     needs: tuple[str, ...] = ()
     applies: Callable[[FigureContext], bool] = _always
     store_kind: str = "study"
@@ -140,7 +157,7 @@ class ReportFigure:
         """
         return self.caption if isinstance(self.caption, str) else self.caption(ctx)
 
-    def render(self, ctx: FigureContext) -> dict[str, Any]:
+    def render(self, ctx: FigureContext) -> FigureArtists:
         """Check the store, get the data, draw; returns what ``draw`` returns.
 
         Parameters
@@ -150,7 +167,7 @@ class ReportFigure:
 
         Returns
         -------
-        dict[str, Any]
+        FigureArtists
             The axes and artists ``draw`` returns.
 
         Raises
@@ -212,4 +229,5 @@ def summary_data(ctx: FigureContext) -> xr.Dataset:
     return ctx.summary
 
 
-__all__ = ["Page", "FigureContext", "ReportFigure", "has_flow", "store_data", "summary_data"]
+__all__ = ["Page", "FigureContext", "RareCompletion", "ReportFigure", "StoreCompletion",
+           "has_flow", "store_data", "summary_data"]

@@ -3,29 +3,26 @@ values of a sweep dim, with one mode shape per value that shows its ensemble's u
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 import numpy as np
 import xarray as xr
 
 from pipeline.codes import LocalizationClass
 from pipeline.results.dataset import completed, point_n_cars
 from pipeline.results.derived import DataUnavailable
-from pipeline.results.points import at_point, default_point, point_dims
+from pipeline.results.points import Point, PointValue, at_point, default_point, point_dims
 from pipeline.results.store import store_model
 
 #: Class order of the figure's stacks (bottom to top).
 CLASS_ORDER = (LocalizationClass.STRONG, LocalizationClass.WEAK, LocalizationClass.EXTENDED)
 
 
-def _label(dim: str, value: Any) -> str:
+def _label(dim: str, value: PointValue) -> str:
     text = f"{value:g}" if isinstance(value, int | float | np.number) else str(value)
     return f"{dim} = {text}"
 
 
 def localization_sides(ds: xr.Dataset, summary: xr.Dataset,
-                       point: Mapping[str, Any] | None = None, *,
+                       point: Point | None = None, *,
                        max_sides: int = 4) -> xr.Dataset:
     """The localization classes at each value of the first sweep dim (the other dims at
     ``point``), side by side, and per value one mode shape of the mode whose P(strong) varies

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Mapping
-from typing import Any
+from typing import TypedDict
 
 import numpy as np
 import xarray as xr
 from numpy.typing import ArrayLike
 
+from pipeline.codes import JSON
 from pipeline.model import Scales, TrainParameters
 from pipeline.stats import StatisticError
 from pipeline.stats import speed_valid as stats_speed_valid
@@ -154,7 +155,22 @@ def speed_valid(ds: xr.Dataset, done: xr.DataArray) -> xr.DataArray:
     return out
 
 
-def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[str, int | None]:
+class Completion(TypedDict):
+    """How complete a plain study's store is (:func:`completion`): realization counts, and
+    block and stopping-rule counts (None without a ledger or a stopping rule)."""
+
+    realizations_done: int
+    realizations_planned: int
+    realizations_flagged: int
+    realizations_failed: int
+    blocks_done: int | None
+    blocks_planned: int | None
+    stopping_points: int | None
+    stopping_stopped_early: int | None
+    stopping_target_met: int | None
+
+
+def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> Completion:
     """Realizations done / planned, blocks done / planned from the store's ledger
     ``block_writes`` (point, block) when given (None otherwise), and how many written
     realizations carry a solver flag and how many have no valid critical speed
@@ -176,10 +192,11 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
 
     Returns
     -------
-    dict[str, int | None]
+    Completion
         Keys ``realizations_done``, ``realizations_planned``, ``realizations_flagged``,
-        ``blocks_done``, ``blocks_planned`` (None without ``block_writes``), ``stopping_points``,
-        ``stopping_stopped_early``, ``stopping_target_met`` (None without a stopping rule).
+        ``realizations_failed`` (ints), ``blocks_done``, ``blocks_planned`` (None without
+        ``block_writes``), ``stopping_points``, ``stopping_stopped_early``,
+        ``stopping_target_met`` (None without a stopping rule).
 
     Raises
     ------
@@ -218,7 +235,7 @@ def completion(ds: xr.Dataset, block_writes: ArrayLike | None = None) -> dict[st
     }
 
 
-def study_attrs(ds: xr.Dataset) -> dict[str, Any]:
+def study_attrs(ds: xr.Dataset) -> dict[str, JSON]:
     """The resolved study stored in the root attrs (a JSON string or a mapping), or {}.
 
     Parameters
@@ -228,7 +245,7 @@ def study_attrs(ds: xr.Dataset) -> dict[str, Any]:
 
     Returns
     -------
-    dict[str, Any]
+    dict[str, JSON]
         The decoded study; ``{"text": raw}`` if the attribute is a string that is not JSON; {}
         if it is absent or neither a string nor a mapping.
     """
@@ -241,7 +258,7 @@ def study_attrs(ds: xr.Dataset) -> dict[str, Any]:
     return dict(raw) if isinstance(raw, Mapping) else {}
 
 
-def _json_attr(ds: xr.Dataset, key: str) -> Any:
+def _json_attr(ds: xr.Dataset, key: str) -> JSON:
     raw = ds.attrs.get(key)
     if isinstance(raw, str):
         try:
@@ -271,10 +288,18 @@ def store_scales(ds: xr.Dataset) -> Scales:
     if scales is None and isinstance(trains, list) and trains and isinstance(trains[0], Mapping):
         scales = trains[0].get("scales")
     if isinstance(scales, Mapping):
-        known = {k: float(v) for k, v in scales.items()
+        known = {k: _float(v) for k, v in scales.items()
                  if k in ("car_radius", "k_ref", "mass_per_length")}
         return Scales(**known)
     return TrainParameters.paper().scales
+
+
+def _float(v: JSON) -> float:
+    """``float(v)`` of a JSON value (null, lists and tables: float's TypeError)."""
+    if v is None or isinstance(v, list | dict):
+        raise TypeError(f"float() argument must be a string or a real number, not "
+                        f"{type(v).__name__!r}")
+    return float(v)
 
 
 def kmh_per_u(ds: xr.Dataset) -> float:
@@ -385,6 +410,6 @@ def length_coord(ds: xr.Dataset) -> str | None:
     return None
 
 
-__all__ = ["completed", "completion", "kmh_per_u", "length_coord", "max_realizations", "measure",
-           "n_cars", "point_n_cars", "speed_valid", "store_scales", "study_attrs", "sweep_dims",
-           "used_realizations"]
+__all__ = ["Completion", "completed", "completion", "kmh_per_u", "length_coord",
+           "max_realizations", "measure", "n_cars", "point_n_cars", "speed_valid",
+           "store_scales", "study_attrs", "sweep_dims", "used_realizations"]

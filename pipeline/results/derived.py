@@ -11,30 +11,35 @@ support it.
 
 from __future__ import annotations
 
-import copy
 import math
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Hashable, Mapping, Sequence
+from typing import TypeAlias
 
 import numpy as np
 import pydantic
 import xarray as xr
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
+from pipeline.codes import JSON
 from pipeline.dynamics.flow_modes import mode_shapes_at_speed
 from pipeline.localization.chain import infinite_chain_gamma
 from pipeline.model import Parameters
 from pipeline.model.distributions import DISTRIBUTIONS, Distribution, parse_distribution
 from pipeline.results.convergence import convergence
 from pipeline.results.dataset import completed, kmh_per_u, point_n_cars, study_attrs
-from pipeline.results.points import at_point, completed_realizations, default_point
+from pipeline.results.points import Point, at_point, completed_realizations, default_point
 from pipeline.results.store import ordered_parameters, realization_parameters, store_model
-from pipeline.results.words import disorder_words, set_path
+from pipeline.results.words import disorder_entries, disorder_words
 from pipeline.stats import statistic
 
 #: Study distribution types the infinite chain can sample (its per-cell relative deltas): all
 #: of the family's.
 CHAIN_TYPES: tuple[str, ...] = tuple(DISTRIBUTIONS)
+
+#: A Dataset variable as (dims, values, attrs).
+_Variable: TypeAlias = ("tuple[Hashable | tuple[Hashable, ...], NDArray[np.generic], "
+                        "Mapping[Hashable, object]]")
+
 
 class DataUnavailable(ValueError):
     """The store lacks what a derived dataset needs (the message says what)."""
@@ -47,7 +52,7 @@ def need(ds: xr.Dataset, *names: str) -> None:
 
 
 # ----------------------------------------------------------------------------- mode shapes
-def flow_speed(ds: xr.Dataset, point: Mapping[str, Any] | None = None) -> float:
+def flow_speed(ds: xr.Dataset, point: Point | None = None) -> float:
     """The u at which the report shows mode shapes with flow.
 
     The ordered train's critical speed at ``point`` rounded down to 0.1 (the paper shows
@@ -81,7 +86,7 @@ def flow_speed(ds: xr.Dataset, point: Mapping[str, Any] | None = None) -> float:
 
 def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (1, 2, 3),
                      realizations: Sequence[int] | None = None, n_samples: int = 1,
-                     point: Mapping[str, Any] | None = None) -> xr.Dataset:
+                     point: Point | None = None) -> xr.Dataset:
     """Car-end displacements of the lowest modes of the ordered train and of sample
     realizations at flow speed ``u``.
 
@@ -133,7 +138,7 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
                               else completed_realizations(d)[:n_samples])]
     if not reals:
         raise DataUnavailable("no completed realization to draw")
-    data: dict[str, Any] = {}
+    data: dict[str, _Variable] = {}
     if u > 0:
         top = max(picked)
         rows = [m - 1 for m in picked]
@@ -169,7 +174,7 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
 
 
 # ----------------------------------------------------------------------------- infinite chain
-def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
+def chain_disorder(ds: xr.Dataset, point: Point, *,
                    types: Sequence[str] = CHAIN_TYPES) -> dict[str, Distribution]:
     """The study's distributed disorder at one sweep point as the infinite chain's spec.
 
@@ -200,18 +205,12 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
         cell.
     """
     cell = store_model(ds).cell
-    entries = copy.deepcopy(list(study_attrs(ds).get("disorder", [])))
-    holder = {"disorder": entries}
-    for dim, value in point.items():
-        paths = ds[dim].attrs.get("study_path", []) if dim in ds.coords else []
-        for p in paths if isinstance(paths, list) else []:
-            if str(p).startswith("disorder"):
-                set_path(holder, str(p), float(value))
     spec: dict[str, Distribution] = {}
-    for e in entries:
+    for e in disorder_entries(ds, point):
         if e.get("kind") != "distributed":
             raise DataUnavailable("local disorder has no infinite-chain counterpart")
         d = e.get("distribution", {})
+        d = d if isinstance(d, dict) else {}
         kind = d.get("type")
         if kind not in types or kind not in CHAIN_TYPES:
             raise DataUnavailable(f"the infinite chain takes {' or '.join(types)} disorder "
@@ -220,7 +219,8 @@ def chain_disorder(ds: xr.Dataset, point: Mapping[str, Any], *,
             dist = parse_distribution(d)
         except pydantic.ValidationError as exc:
             raise DataUnavailable(f"the stored {kind} distribution is not valid: {exc}") from None
-        props = tuple(e.get("properties", ()))
+        listed = e.get("properties", [])
+        props = tuple(str(p) for p in listed) if isinstance(listed, list) else ()
         for name in cell.study_properties(props):
             if name not in cell.properties:
                 raise DataUnavailable(f"property {name!r} has no infinite-chain counterpart")
@@ -232,14 +232,14 @@ def _describe(spec: Mapping[str, Distribution]) -> str:
     return ", ".join(f"{k}: {v.symbol()}" for k, v in spec.items())
 
 
-def _chain_inputs(ds: xr.Dataset, point: Mapping[str, Any], types: Sequence[str]
+def _chain_inputs(ds: xr.Dataset, point: Point, types: Sequence[str]
                   ) -> tuple[dict[str, Distribution], Parameters]:
     model = store_model(ds)
     if not model.cell.dim:
         raise DataUnavailable(f"the {model.name} model has no transfer-matrix cell (no "
                               "infinite chain)")
     spec = chain_disorder(ds, point, types=types)
-    base: Parameters = ordered_parameters(ds, point)
+    base = ordered_parameters(ds, point)
     if not all(np.ptp(np.asarray(getattr(base, f))) == 0 for f in model.cell.uniform_fields):
         raise DataUnavailable(f"the ordered {model.noun} is not uniform (no periodic cell)")
     return spec, base
@@ -261,7 +261,7 @@ def _run_chain(base: Parameters, spec: Mapping[str, Distribution], omega: ArrayL
                "seed": int(seed), "disorder": _describe(spec)})
 
 
-def chain_gamma(ds: xr.Dataset, point: Mapping[str, Any], omega: ArrayLike, *,
+def chain_gamma(ds: xr.Dataset, point: Point, omega: ArrayLike, *,
                 n_cells: int = 4000, n_chains: int = 4, seed: int = 0,
                 types: Sequence[str] = CHAIN_TYPES) -> xr.Dataset:
     """gamma(omega) of the infinite chain whose cell is the ordered train's at ``point`` and
@@ -296,7 +296,7 @@ def chain_gamma(ds: xr.Dataset, point: Mapping[str, Any], omega: ArrayLike, *,
     return _run_chain(base, spec, omega, n_cells, n_chains, seed)
 
 
-def chain_and_train(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
+def chain_and_train(ds: xr.Dataset, point: Point | None = None, *,
                     n_omega: int = 40, n_cells: int = 4000, n_chains: int = 4, seed: int = 0,
                     types: Sequence[str] = CHAIN_TYPES, chain: bool = True) -> xr.Dataset:
     """The finite train's (omega, gamma) of every completed realization and stored mode at
@@ -372,12 +372,19 @@ DEFAULT_CONVERGENCE: tuple[tuple[str, int | None], ...] = (
     ("localization_factor_mean", 1), ("strong_probability", 1),
     ("critical_speed_mean", None), ("below_ordered_probability", None))
 
+
+def _rule_mode(rule: Mapping[str, JSON]) -> int | None:
+    """The mode of a stored stopping rule (None: a train-level statistic)."""
+    mode = rule.get("mode")
+    return mode if isinstance(mode, int) else None
+
+
 def _panel(name: str, mode: int | None) -> str:
     return name if mode is None else f"{name}[{mode}]"
 
 
 def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | None]] | None = None,
-                       point: Mapping[str, Any] | None = None) -> xr.Dataset:
+                       point: Point | None = None) -> xr.Dataset:
     """Running Monte Carlo estimates of several statistics at one sweep point, one panel each
     (:func:`~pipeline.results.convergence`).
 
@@ -411,7 +418,7 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
     d = at_point(ds, point)
     wanted = list(statistics) if statistics is not None else list(DEFAULT_CONVERGENCE)
     rule = study_attrs(ds).get("stopping") or None
-    ruled = None if not isinstance(rule, Mapping) else (str(rule["statistic"]), rule.get("mode"))
+    ruled = None if not isinstance(rule, Mapping) else (str(rule["statistic"]), _rule_mode(rule))
     if ruled is not None and statistics is None:
         wanted = [ruled] + [w for w in wanted if w != ruled]
     usable = [(name, mode) for name, mode in wanted
@@ -453,7 +460,7 @@ def convergence_panels(ds: xr.Dataset, statistics: Sequence[tuple[str, int | Non
                        "probabilities, Student t for means)"}
     out["n"].attrs = {"units": "1", "long_name": "number of completed realizations"}
     out.attrs = {"confidence": confidence, "kmh_per_u": kmh_per_u(ds)}
-    if rule is not None and ruled is not None:
+    if isinstance(rule, Mapping) and ruled is not None:
         out.attrs["stopping"] = dict(rule)
         if ruled in usable:
             out.attrs["stopping_panel"] = _panel(*ruled)

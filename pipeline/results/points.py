@@ -4,12 +4,19 @@ point, and the completed realizations there."""
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from typing import TypeAlias
 
 import numpy as np
 import xarray as xr
 
 from pipeline.results.dataset import completed, sweep_dims
+from pipeline.study.definition.config import SweepValue
+
+#: The value of a sweep dim at a point: a study's sweep value, a store coordinate's (a numpy
+#: scalar), or the index along a dim without a coordinate.
+PointValue: TypeAlias = "SweepValue | np.generic"
+#: A sweep point: sweep dim -> its value there ({} without a sweep).
+Point: TypeAlias = "Mapping[str, PointValue]"
 
 
 def point_dims(ds: xr.Dataset) -> tuple[str, ...]:
@@ -32,7 +39,7 @@ def point_dims(ds: xr.Dataset) -> tuple[str, ...]:
     return sweep_dims(ds)
 
 
-def default_point(ds: xr.Dataset) -> dict[str, Any]:
+def default_point(ds: xr.Dataset) -> dict[str, PointValue]:
     """The sweep point per-point figures and tables show: the last value of every sweep dim.
 
     Parameters
@@ -42,13 +49,13 @@ def default_point(ds: xr.Dataset) -> dict[str, Any]:
 
     Returns
     -------
-    dict
+    dict[str, PointValue]
         {dim: coordinate value (or index for a dim without a coordinate)}; {} without a sweep.
     """
     return {d: ds[d].values[-1] if d in ds.coords else ds.sizes[d] - 1 for d in point_dims(ds)}
 
 
-def at_point(ds: xr.Dataset, point: Mapping[str, Any] | None) -> xr.Dataset:
+def at_point(ds: xr.Dataset, point: Point | None) -> xr.Dataset:
     """``ds`` at one sweep point.
 
     Parameters
@@ -88,4 +95,5 @@ def completed_realizations(ds: xr.Dataset) -> list[int]:
     return [int(i) for i in np.flatnonzero(done)]
 
 
-__all__ = ["at_point", "completed_realizations", "default_point", "point_dims"]
+__all__ = ["Point", "PointValue", "at_point", "completed_realizations", "default_point",
+           "point_dims"]

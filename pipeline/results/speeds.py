@@ -3,16 +3,13 @@ the bulk of the distribution, the outliers beyond it, the onset kinds and modes.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 import numpy as np
 import xarray as xr
 
 from pipeline.codes import InstabilityKind
 from pipeline.results.dataset import completed, kmh_per_u, speed_valid
 from pipeline.results.derived import DataUnavailable
-from pipeline.results.points import at_point
+from pipeline.results.points import Point, at_point
 
 #: Onset modes from this one on are one category ("modes 8+"), as the report colours them.
 GROUP_MODES_FROM = 8
@@ -30,7 +27,7 @@ def _bins(u: np.ndarray, lo: float, hi: float) -> np.ndarray:
     return np.linspace(lo, hi, n + 1)
 
 
-def critical_speed_histogram(ds: xr.Dataset, point: Mapping[str, Any] | None = None, *,
+def critical_speed_histogram(ds: xr.Dataset, point: Point | None = None, *,
                              whisker: float = WHISKER, bins: int | None = None,
                              group_from: int = GROUP_MODES_FROM) -> xr.Dataset:
     """The critical speeds of the completed realizations at ``point`` (those whose search

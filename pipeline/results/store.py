@@ -14,6 +14,7 @@ import xarray as xr
 
 from pipeline.model import DEFAULT_PRESET, MODELS, Model, Parameters, parameters_from_dict
 from pipeline.results.dataset import study_attrs, sweep_dims
+from pipeline.results.points import Point, PointValue
 from pipeline.study import StoreError, read_state
 from pipeline.study.store.reader import open_dataset, usable_state
 from pipeline.study.store.schema import RARE_STORE_KIND
@@ -123,14 +124,14 @@ def store_kind(ds: xr.Dataset) -> str:
     return "rare_event" if ds.attrs.get("store_kind") == RARE_STORE_KIND else "study"
 
 
-def point_index(ds: xr.Dataset, point: Mapping[str, Any]) -> int:
+def point_index(ds: xr.Dataset, point: Point) -> int:
     """Flat (C-order) index of a sweep point given as {dim: coordinate value}.
 
     Parameters
     ----------
     ds : xarray.Dataset
         The store opened as a Dataset.
-    point : Mapping[str, Any]
+    point : Point
         Sweep dimension -> coordinate value; a sweep dimension not given takes its *last* index.
 
     Returns
@@ -175,19 +176,19 @@ def store_model(ds: xr.Dataset) -> Model[Any]:
     return MODELS[preset]
 
 
-def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> Any:
+def ordered_parameters(ds: xr.Dataset, point: Point) -> Parameters:
     """The ordered model (train) of a sweep point, from the root attr ``ordered_trains``.
 
     Parameters
     ----------
     ds : xarray.Dataset
         The store opened as a Dataset.
-    point : Mapping[str, Any]
+    point : Point
         The sweep point, as in `point_index` ({} without a sweep).
 
     Returns
     -------
-    Any
+    Parameters
         The model's parameters (a ``TrainParameters`` for the trains).
 
     Raises
@@ -203,8 +204,7 @@ def ordered_parameters(ds: xr.Dataset, point: Mapping[str, Any]) -> Any:
     return parameters_from_dict(trains[point_index(ds, point)])
 
 
-def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization: int
-                           ) -> Any:
+def realization_parameters(ds: xr.Dataset, point: Point, realization: int) -> Parameters:
     """One disordered model (train): the ordered one times the stored ``factor_<property>``
     draws (the store's disorder model, root attr ``disorder_model``).
 
@@ -212,14 +212,14 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
     ----------
     ds : xarray.Dataset
         The store opened as a Dataset.
-    point : Mapping[str, Any]
+    point : Point
         The sweep point, as in `point_index`.
     realization : int
         The realization's position along ``realization``.
 
     Returns
     -------
-    Any
+    Parameters
         The disordered parameters (validated by ``replace``).
 
     Raises
@@ -229,7 +229,7 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
     ParameterError
         If a factor is NaN (an unwritten realization) or makes a field leave its range.
     """
-    base: Parameters = ordered_parameters(ds, point)
+    base = ordered_parameters(ds, point)
     sel = {d: v for d, v in point.items() if d in ds.dims}
     changes = {}
     for name in ds.data_vars:
@@ -244,7 +244,7 @@ def realization_parameters(ds: xr.Dataset, point: Mapping[str, Any], realization
 
 
 def load_realization(store: str | Path | xr.Dataset, realization: int,
-                     **point: Any) -> Parameters:
+                     **point: PointValue) -> Parameters:
     """The exact train (parameter set) of one stored realization, for any model, sweep point
     or store kind: ``critical_speed(load_realization(...), u_max)`` gives its stored critical
     speed bit for bit.
@@ -300,7 +300,7 @@ def load_realization(store: str | Path | xr.Dataset, realization: int,
     return realization_parameters(ds, point, int(realization))
 
 
-def _rare_realization(ds: xr.Dataset, i: int, point: Mapping[str, Any]) -> Parameters:
+def _rare_realization(ds: xr.Dataset, i: int, point: Point) -> Parameters:
     """A rare-event store's sample: the study's draw from its stored z (as the kernel)."""
     from pipeline.study.definition.config import parse_study
     from pipeline.study.definition.disorder import disordered_batch, draw_factors

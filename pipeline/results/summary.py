@@ -25,8 +25,8 @@ reported as inf ("> u_max").
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any, Literal
+from collections.abc import Callable, Mapping, Sequence
+from typing import Literal
 
 import numpy as np
 import xarray as xr
@@ -76,13 +76,13 @@ def _has(ds: xr.Dataset, stat: Statistic) -> bool:
     return all(v in ds for v in stat.reads)
 
 
-def _t_halfwidth(std: Any, n: Any, confidence: float) -> Any:
+def _t_halfwidth(std: xr.DataArray, n: xr.DataArray, confidence: float) -> xr.DataArray:
     return xr.apply_ufunc(t_halfwidth, std, n, kwargs={"confidence": confidence},
                           dask="parallelized", output_dtypes=[float])
 
 
-def _along(func: Any, x: xr.DataArray, new_dim: str, size: int, vectorize: bool = False,
-           **kw: Any) -> xr.DataArray:
+def _along(func: Callable[..., FloatArray], x: xr.DataArray, new_dim: str, size: int,
+           vectorize: bool = False, **kw: float | FloatArray) -> xr.DataArray:
     """Apply ``func`` over the realization axis, producing ``new_dim`` of ``size``."""
     return xr.apply_ufunc(
         func, x, input_core_dims=[["realization"]], output_core_dims=[[new_dim]],

@@ -3,8 +3,7 @@ stored loci, ordered train dashed, disordered realizations solid, onsets starred
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 import xarray as xr
@@ -12,8 +11,17 @@ from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 
 from pipeline import results
-from pipeline.report._common import axes_list, mode_color, need
+from pipeline.report._common import FigureArtists, axes_list, mode_color, need
 from pipeline.report.registry import FigureContext, ReportFigure, has_flow, store_data
+from pipeline.results.points import Point
+
+
+class ArgandArtists(FigureArtists):
+    """What :func:`fig_argand` returns: ``lines`` {(label, mode): Line2D} and ``onsets``
+    [(label, mode, u, Im)]."""
+
+    lines: dict[tuple[str, int], Line2D]
+    onsets: list[tuple[str, int, float, float]]
 
 
 def _onsets(u: np.ndarray, re: np.ndarray, im: np.ndarray, tol: float = 1e-9
@@ -30,8 +38,8 @@ def _onsets(u: np.ndarray, re: np.ndarray, im: np.ndarray, tol: float = 1e-9
 
 def fig_argand(ds: xr.Dataset, ax: Axes | None = None, *, modes: Sequence[int] = (1, 2, 3),
                realizations: Sequence[int] | None = None, n_samples: int = 1,
-               point: Mapping[str, Any] | None = None, dot_every: float = 1.0
-               ) -> dict[str, Any]:
+               point: Point | None = None, dot_every: float = 1.0
+               ) -> ArgandArtists:
     """Argand diagram (Re lambda, Im lambda) of the lowest modes' eigenvalues along u: ordered
     train dashed, sample disordered realizations solid, one colour per mode; dots every
     ``dot_every`` in u; stars where a branch crosses into Re lambda > 0 (onsets, annotated
@@ -55,7 +63,7 @@ def fig_argand(ds: xr.Dataset, ax: Axes | None = None, *, modes: Sequence[int] =
 
     Returns
     -------
-    dict
+    ArgandArtists
         ``axes``, ``lines`` {(label, mode): Line2D}, ``onsets`` [(label, mode, u, Im)].
     """
     d = results.at_point(ds, point)
@@ -145,4 +153,4 @@ FIGURE = ReportFigure(
     applies=has_flow,  # a model without flow has no loci and no critical speed
 )
 
-__all__ = ["FIGURE", "fig_argand"]
+__all__ = ["FIGURE", "ArgandArtists", "fig_argand"]

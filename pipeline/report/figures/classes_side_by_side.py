@@ -5,20 +5,35 @@ class."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+from matplotlib.container import BarContainer
 from matplotlib.patches import Patch
 
 from pipeline import results
-from pipeline.report._common import ORDERED_COLOR, mode_color, new_axes, tick_labels
+from pipeline.report._common import (
+    ORDERED_COLOR,
+    FigureArtists,
+    mode_color,
+    new_axes,
+    tick_labels,
+)
 from pipeline.report.figures.mode_shapes import draw_train_shape
 from pipeline.report.registry import FigureContext, ReportFigure
 
 #: The classes' colours (not modes' colours: these are the three localization classes).
 CLASS_COLORS = {"strong": "#7f2704", "weak": "#fd8d3c", "extended": "#c6dbef"}
+
+
+class ClassesSideBySideArtists(FigureArtists):
+    """What :func:`fig_classes_side_by_side` returns, each keyed by side."""
+
+    bars: dict[str, list[BarContainer]]
+    verdicts: dict[str, str]
+    shapes: dict[str, LineCollection]
 
 
 def _verdict(p: np.ndarray, labels: Sequence[str]) -> str:
@@ -30,7 +45,7 @@ def _verdict(p: np.ndarray, labels: Sequence[str]) -> str:
 
 
 def fig_classes_side_by_side(data: xr.Dataset, ax: Sequence[Axes] | None = None
-                             ) -> dict[str, Any]:
+                             ) -> ClassesSideBySideArtists:
     """Top row: P(class) per mode stacked (strong, weak, extended), one axes per value of the
     sweep dim; bottom row: one mode shape there (the mode weak at one value and strong at
     another most clearly, in a realization of its usual class, in the mode's colour; the
@@ -45,7 +60,7 @@ def fig_classes_side_by_side(data: xr.Dataset, ax: Sequence[Axes] | None = None
 
     Returns
     -------
-    dict
+    ClassesSideBySideArtists
         ``axes``, ``bars`` {side: [BarContainer per class]}, ``verdicts`` {side: text},
         ``shapes`` {side: LineCollection}.
     """
@@ -56,9 +71,9 @@ def fig_classes_side_by_side(data: xr.Dataset, ax: Sequence[Axes] | None = None
     labels = [str(c) for c in data["localization_class"].values]
     modes = data["mode"].values.astype(int)
     m_shape = int(data.attrs["shape_mode"])
-    bars: dict[str, list[Any]] = {}
+    bars: dict[str, list[BarContainer]] = {}
     verdicts: dict[str, str] = {}
-    shapes: dict[str, Any] = {}
+    shapes: dict[str, LineCollection] = {}
     for i, side in enumerate(sides):
         a = top[i]
         p = data["probability"].isel(side=i).values  # (mode, class)
@@ -130,4 +145,4 @@ FIGURE = ReportFigure(
     applies=_applies,
 )
 
-__all__ = ["CLASS_COLORS", "FIGURE", "fig_classes_side_by_side"]
+__all__ = ["CLASS_COLORS", "FIGURE", "ClassesSideBySideArtists", "fig_classes_side_by_side"]

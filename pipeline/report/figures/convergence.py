@@ -3,15 +3,15 @@ completed realizations, and the stopping rule's half-width when the study has on
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.lines import Line2D
 
 from pipeline import results
-from pipeline.report._common import axes_list, kmh_axis, mode_color
+from pipeline.report._common import FigureArtists, axes_list, kmh_axis, mode_color
 from pipeline.report.registry import FigureContext, ReportFigure
 from pipeline.stats import STATISTICS
 
@@ -19,16 +19,22 @@ from pipeline.stats import STATISTICS
 TRAIN_COLOR = "#333333"
 
 
-def _stopping_panel(a: Axes, n: np.ndarray, ci: xr.DataArray, final: float,
-                    rule: Mapping[str, Any], label: str) -> None:
-    """CI half-width against n (log-log) with the stopping rule's target and checkpoints."""
+class ConvergenceArtists(FigureArtists):
+    """What :func:`fig_convergence` returns: ``lines`` {panel: running estimate}."""
+
+    lines: dict[str, Line2D]
+
+
+def _stopping_panel(a: Axes, n: np.ndarray, ci: xr.DataArray, final: float, target: float,
+                    relative: bool, every: int, label: str) -> None:
+    """CI half-width against n (log-log) with the stopping rule's target (relative: times
+    ``|final|``) and its checkpoints every ``every`` realizations."""
     half = 0.5 * (ci.sel(bound="upper").values - ci.sel(bound="lower").values)
     ok = np.isfinite(half) & (half > 0)
     a.loglog(n[ok], half[ok], color="#1f4e79", linewidth=1.5, label="CI half-width")
-    goal = float(rule["target"]) * (abs(final) if rule.get("relative") else 1.0)
+    goal = target * (abs(final) if relative else 1.0)
     a.axhline(goal, color="#b03a2e", linestyle="--", linewidth=1,
-              label=f"target {goal:.3g}" + (" (relative)" if rule.get("relative") else ""))
-    every = int(rule.get("check_every") or 500)
+              label=f"target {goal:.3g}" + (" (relative)" if relative else ""))
     top = int(n[ok].max()) if ok.any() else every
     checks = np.arange(every, top + 1, every)
     if checks.size <= 60:
@@ -39,7 +45,7 @@ def _stopping_panel(a: Axes, n: np.ndarray, ci: xr.DataArray, final: float,
     a.legend(fontsize=7, loc="best")
 
 
-def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[str, Any]:
+def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> ConvergenceArtists:
     """Running Monte Carlo estimates (line) with their confidence band against the number of
     completed realizations, one panel per (statistic, mode); with a stopping rule, one more
     panel with its statistic's CI half-width against n, the target and the checkpoints.
@@ -53,7 +59,7 @@ def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[
 
     Returns
     -------
-    dict
+    ConvergenceArtists
         ``axes``, ``lines`` {panel ("name" or "name[mode]"): Line2D}.
     """
     usable = [str(p) for p in data["panel"].values]
@@ -62,7 +68,7 @@ def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[
     panels = len(usable) + (ruled is not None)
     axs = axes_list(ax, panels, ncols=2, figsize=(11.0, 3.0 * ((panels + 1) // 2)))
     half_ax = axs[len(usable)] if ruled is not None else None
-    lines = {}
+    lines: dict[str, Line2D] = {}
     factor = float(data.attrs["kmh_per_u"])
     n = data["n"].values
     for a, key in zip(axs, usable, strict=False):
@@ -80,7 +86,9 @@ def fig_convergence(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[
             a.axhline(est.values[good][-1], color="0.4", linestyle=":", linewidth=1)
         lab = STATISTICS[name].label + (f", mode {mode}" if mode is not None else "")
         if good.any() and ruled == key and rule is not None and half_ax is not None:
-            _stopping_panel(half_ax, n, ci, float(est.values[good][-1]), rule, lab)
+            _stopping_panel(half_ax, n, ci, float(est.values[good][-1]), float(rule["target"]),
+                            bool(rule.get("relative")), int(rule.get("check_every") or 500),
+                            lab)
         a.set_ylabel(lab, fontsize=8)
         a.set_xlabel("completed realizations n")
         if name == "critical_speed_mean":
@@ -109,4 +117,4 @@ FIGURE = ReportFigure(
     draw=fig_convergence,
 )
 
-__all__ = ["FIGURE", "TRAIN_COLOR", "fig_convergence"]
+__all__ = ["FIGURE", "TRAIN_COLOR", "ConvergenceArtists", "fig_convergence"]

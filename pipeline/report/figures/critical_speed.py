@@ -4,11 +4,11 @@ instability, and its empirical CDF, the ordered train's value marked."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from pipeline import results
@@ -16,6 +16,7 @@ from pipeline.codes import InstabilityKind
 from pipeline.report._common import (
     GROUPED_FROM,
     ORDERED_COLOR,
+    FigureArtists,
     axes_list,
     kmh_axis,
     mode_color,
@@ -26,7 +27,19 @@ from pipeline.report.registry import FigureContext, ReportFigure, has_flow
 KIND_HATCH = {int(InstabilityKind.FLUTTER): "", int(InstabilityKind.DIVERGENCE): "////"}
 
 
-def fig_critical_speed(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> dict[str, Any]:
+class CriticalSpeedArtists(FigureArtists):
+    """What :func:`fig_critical_speed` returns (its Returns section says what each is)."""
+
+    ordered_lines: list[Line2D]
+    ecdf: Line2D
+    categories: list[str]
+    n: int
+    failed: int
+    outside: str
+
+
+def fig_critical_speed(data: xr.Dataset, ax: Sequence[Axes] | None = None
+                       ) -> CriticalSpeedArtists:
     """Distribution of the critical speed u_cr: (left) histogram of the bulk stacked by kind
     and onset mode (one colour per mode, divergence hatched), the realizations outside the
     bulk counted in a note; (right) the ECDF over all completed realizations (stable ones
@@ -42,7 +55,7 @@ def fig_critical_speed(data: xr.Dataset, ax: Sequence[Axes] | None = None) -> di
 
     Returns
     -------
-    dict
+    CriticalSpeedArtists
         ``axes``, ``ordered_lines``, ``ecdf``, ``categories``, ``n``, ``failed`` (completed
         without a valid critical speed), ``outside`` (the note,
         "" when every value is in the bulk).
@@ -132,4 +145,4 @@ FIGURE = ReportFigure(
     applies=has_flow,  # a model without flow has no loci and no critical speed
 )
 
-__all__ = ["FIGURE", "KIND_HATCH", "fig_critical_speed"]
+__all__ = ["FIGURE", "KIND_HATCH", "CriticalSpeedArtists", "fig_critical_speed"]

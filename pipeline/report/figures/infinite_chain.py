@@ -3,22 +3,39 @@ finite train's (omega, gamma) of every completed realization and stored mode."""
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import xarray as xr
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
+from matplotlib.collections import PolyCollection
 from matplotlib.colors import LogNorm
 from matplotlib.lines import Line2D
 
 from pipeline import results
-from pipeline.report._common import FigureUnavailable, axes_list, mode_color, mode_group
+from pipeline.codes import FloatArray
+from pipeline.report._common import (
+    FigureArtists,
+    FigureUnavailable,
+    axes_list,
+    mode_color,
+    mode_group,
+)
 from pipeline.report.registry import FigureContext, ReportFigure
 
 BAND_COLOR = "#e6550d"
 
 
-def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, Any]:
+class InfiniteChainArtists(FigureArtists):
+    """What :func:`fig_infinite_chain` returns (its Returns section says what each is)."""
+
+    curve: Line2D
+    band: PolyCollection
+    density: PolyCollection
+    omega: FloatArray
+    gamma: FloatArray
+
+
+def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> InfiniteChainArtists:
     """gamma(omega) of the infinite chain with the study's disorder (black line, orange band
     = +-2 standard errors over chains) over the density of the finite trains' (omega, gamma)
     of every completed realization and stored mode (hexagonal bins, grey scale, rasterized),
@@ -33,7 +50,7 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, An
 
     Returns
     -------
-    dict
+    InfiniteChainArtists
         ``axes``, ``curve`` (Line2D), ``band`` (the PolyCollection), ``density`` (the hexbin
         PolyCollection), ``omega``, ``gamma``.
 
@@ -65,7 +82,7 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> dict[str, An
                           label=f"infinite chain ±2 s.e. (at most ±{widest:.2g})")
     (curve,) = a.plot(omega, gamma, color="black", linewidth=1.0, zorder=4,
                       label=f"infinite chain γ(ω) ({n_chains} chains × {n_cells} cells)")
-    handles: list[Any] = [curve, band]
+    handles: list[Artist] = [curve, band]
     seen: set[str] = set()
     for m, wm, gm in zip(data["mode"].values, data["mode_frequency"].values,
                          data["mode_gamma"].values, strict=True):
@@ -108,4 +125,4 @@ FIGURE = ReportFigure(
     draw=fig_infinite_chain,
 )
 
-__all__ = ["BAND_COLOR", "FIGURE", "fig_infinite_chain"]
+__all__ = ["BAND_COLOR", "FIGURE", "InfiniteChainArtists", "fig_infinite_chain"]

@@ -3,18 +3,25 @@ and P(strong) per N beside the infinite chain's prediction, and the critical spe
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.container import ErrorbarContainer
+from matplotlib.lines import Line2D
 
 from pipeline import results
-from pipeline.report._common import axes_list
+from pipeline.report._common import FigureArtists, axes_list
 from pipeline.report.registry import FigureContext, ReportFigure
 
 
-def fig_length_sweep(data: xr.Dataset, ax: list[Axes] | None = None) -> dict[str, Any]:
+class LengthSweepArtists(FigureArtists):
+    """What :func:`fig_length_sweep` returns: the main ``lines`` (``gamma_n``, ``chain``:
+    Line2D; ``strong``, ``speed``: ErrorbarContainer), those drawn."""
+
+    lines: dict[str, Line2D | ErrorbarContainer]
+
+
+def fig_length_sweep(data: xr.Dataset, ax: list[Axes] | None = None) -> LengthSweepArtists:
     """Three panels against N (log scale): gamma N (mean over realizations and modes, each
     mode thin) with the infinite chain's prediction and the strong threshold; the share of
     strongly localized modes with its Wilson interval and the predicted N*; the mean
@@ -29,7 +36,7 @@ def fig_length_sweep(data: xr.Dataset, ax: list[Axes] | None = None) -> dict[str
 
     Returns
     -------
-    dict
+    LengthSweepArtists
         ``axes`` and the main ``lines``.
     """
     dim = data.attrs["length_dim"]
@@ -37,7 +44,7 @@ def fig_length_sweep(data: xr.Dataset, ax: list[Axes] | None = None) -> dict[str
     has_speed = "critical_speed_mean" in data
     axes = axes_list(ax, 3 if has_speed else 2, figsize=(6.4, 8.4))
     a, b = axes[0], axes[1]
-    lines: dict[str, Any] = {}
+    lines: dict[str, Line2D | ErrorbarContainer] = {}
     for k in range(data.sizes["mode"]):
         a.plot(n, data["gamma_n_mean"].isel(mode=k).values, color="0.75", linewidth=0.7)
     (lines["gamma_n"],) = a.plot(n, data["gamma_n_train"].values, "o-", color="C0",
@@ -110,4 +117,4 @@ FIGURE = ReportFigure(
     applies=_applies,
 )
 
-__all__ = ["FIGURE", "fig_length_sweep"]
+__all__ = ["FIGURE", "LengthSweepArtists", "fig_length_sweep"]

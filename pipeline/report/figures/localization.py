@@ -3,20 +3,35 @@ train's values and the class thresholds of :mod:`pipeline.localization`."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
 import pandas as pd
 import seaborn as sns
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.lines import Line2D
 
 from pipeline import results
 from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
-from pipeline.report._common import ORDERED_COLOR, FigureUnavailable, axes_list, mode_color, need
+from pipeline.report._common import (
+    ORDERED_COLOR,
+    FigureArtists,
+    FigureUnavailable,
+    axes_list,
+    mode_color,
+    need,
+)
 from pipeline.report.registry import FigureContext, ReportFigure, store_data
 from pipeline.results.dataset import point_n_cars
+from pipeline.results.points import Point
+
+
+class LocalizationArtists(FigureArtists):
+    """What :func:`fig_localization` returns: ``thresholds`` {measure: Line2D}, ``modes``."""
+
+    thresholds: dict[str, Line2D]
+    modes: list[int]
 
 
 def _measure_frame(d: xr.Dataset, modes: Sequence[int], max_points: int = 400) -> pd.DataFrame:
@@ -35,8 +50,8 @@ def _measure_frame(d: xr.Dataset, modes: Sequence[int], max_points: int = 400) -
 
 
 def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
-                     point: Mapping[str, Any] | None = None, modes: Sequence[int] | None = None
-                     ) -> dict[str, Any]:
+                     point: Point | None = None, modes: Sequence[int] | None = None
+                     ) -> LocalizationArtists:
     """Distributions per mode of gamma, PR and MAC (box plots with the realizations as dots,
     up to 400 per mode), the ordered train's values as black diamonds and the class
     thresholds of pipeline.localization (STRONG_GAMMA_N, STRONG_PR, WEAK_MAC) as dotted lines.
@@ -54,7 +69,7 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
 
     Returns
     -------
-    dict
+    LocalizationArtists
         ``axes`` (gamma, PR, MAC), ``thresholds`` {measure: Line2D}, ``modes``.
     """
     d = results.at_point(ds, point)
@@ -75,7 +90,7 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
                         None),
     }
     pal = {m: mode_color(m) for m in modes}
-    thresholds = {}
+    thresholds: dict[str, Line2D] = {}
     for a, (name, (label, thr, thr_label, ordered)) in zip(axs, spec.items(), strict=True):
         sub = df[df["measure"] == name]
         if not sub.empty:
@@ -128,4 +143,4 @@ FIGURE = ReportFigure(
     draw=fig_localization,
 )
 
-__all__ = ["FIGURE", "fig_localization"]
+__all__ = ["FIGURE", "LocalizationArtists", "fig_localization"]

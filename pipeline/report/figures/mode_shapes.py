@@ -6,7 +6,6 @@ level segment. The report's entry shows the stored shapes at u = 0;
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -14,11 +13,25 @@ from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
 
 from pipeline import results
-from pipeline.report._common import ORDERED_COLOR, axes_list, mode_color, tick_labels
+from pipeline.report._common import (
+    ORDERED_COLOR,
+    FigureArtists,
+    axes_list,
+    mode_color,
+    tick_labels,
+)
 from pipeline.report.registry import FigureContext, ReportFigure
 
 #: Markers of the disordered realizations (drawn in their mode's colour), one per sample.
 SAMPLE_MARKERS = ("o", "s", "^", "D")
+
+
+class ModeShapesArtists(FigureArtists):
+    """What :func:`fig_mode_shapes` returns (its Returns section says what each is)."""
+
+    segments: dict[int, list[LineCollection]]
+    realizations: list[int]
+    u: float
 
 
 def _normalised(ends: np.ndarray) -> np.ndarray:
@@ -65,7 +78,7 @@ def draw_train_shape(ax: Axes, ends: np.ndarray, *, color: str, filled: bool, ma
 
 
 def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
-                    ) -> dict[str, Any]:
+                    ) -> ModeShapesArtists:
     """Modes of the ordered train (black open circles, dashed) and of sample disordered
     realizations (in the mode's colour: filled circles, crosses at u > 0; further samples
     other markers and line styles), one axes per mode, each car a segment between its front
@@ -80,7 +93,7 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
 
     Returns
     -------
-    dict
+    ModeShapesArtists
         ``axes``, ``segments`` {mode: [LineCollection, ...]} (ordered first, then one per
         realization), ``realizations``, ``u``.
     """
@@ -147,4 +160,5 @@ FIGURE = ReportFigure(
     draw=fig_mode_shapes,
 )
 
-__all__ = ["FIGURE", "SAMPLE_MARKERS", "draw_train_shape", "fig_mode_shapes"]
+__all__ = ["FIGURE", "SAMPLE_MARKERS", "ModeShapesArtists", "draw_train_shape",
+           "fig_mode_shapes"]

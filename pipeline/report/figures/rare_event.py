@@ -3,17 +3,15 @@ interval, the disorder pattern given the event per car, and the mode that flutte
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import xarray as xr
 
 from pipeline import results
-from pipeline.report._common import axes_list
+from pipeline.report._common import FigureArtists, axes_list
 from pipeline.report.registry import FigureContext, ReportFigure
 
 
-def fig_rare_event(data: xr.Dataset) -> dict[str, Any]:
+def fig_rare_event(data: xr.Dataset) -> FigureArtists:
     """Four panels from :func:`pipeline.results.rare_event_data`.
 
     Parameters
@@ -23,7 +21,7 @@ def fig_rare_event(data: xr.Dataset) -> dict[str, Any]:
 
     Returns
     -------
-    dict
+    FigureArtists
         ``axes`` (thresholds, probabilities, disorder pattern, modes).
     """
     a, b, c, d = axes_list(None, 4, ncols=2, figsize=(10.0, 6.6))

@@ -4,14 +4,20 @@ its interval over one). The report's entry maps mean gamma N;
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.collections import QuadMesh
 
 from pipeline import results
-from pipeline.report._common import FigureUnavailable, axes_list, mode_color, point_label
+from pipeline.codes import FloatArray
+from pipeline.report._common import (
+    FigureArtists,
+    FigureUnavailable,
+    axes_list,
+    mode_color,
+    point_label,
+)
 from pipeline.report.registry import FigureContext, ReportFigure, summary_data
 
 MAP_STATISTICS: dict[str, str] = {
@@ -24,6 +30,14 @@ MAP_STATISTICS: dict[str, str] = {
 }
 
 
+class RegimeMapArtists(FigureArtists):
+    """What :func:`fig_regime_map` returns: the heatmap's ``mesh`` (None for a line) and the
+    plotted ``values``."""
+
+    mesh: QuadMesh | None
+    values: FloatArray
+
+
 def _labels(ds: xr.Dataset, dim: str) -> list[str]:
     vals = ds[dim].values if dim in ds.coords else np.arange(ds.sizes[dim])
     return [f"{v:g}" if isinstance(v, int | float | np.number) else str(v) for v in vals]
@@ -31,7 +45,7 @@ def _labels(ds: xr.Dataset, dim: str) -> list[str]:
 
 def fig_regime_map(summary: xr.Dataset, ax: Axes | None = None, *,
                    statistic: str = "gamma_n_mean", mode: int = 1, x: str | None = None,
-                   y: str | None = None) -> dict[str, Any]:
+                   y: str | None = None) -> RegimeMapArtists:
     """``statistic`` of ``mode`` over the sweep: a heatmap over two sweep dims (``x``, ``y``;
     default the first two; further dims at the shown point), each cell annotated, or a line
     with its confidence interval for a single sweep dim.
@@ -51,7 +65,7 @@ def fig_regime_map(summary: xr.Dataset, ax: Axes | None = None, *,
 
     Returns
     -------
-    dict
+    RegimeMapArtists
         ``axes``, ``mesh`` (the QuadMesh, or None for a line), ``values`` (the plotted 2-D or
         1-D array).
     """
@@ -154,4 +168,5 @@ FIGURE = ReportFigure(
     applies=has_sweep,
 )
 
-__all__ = ["FIGURE", "MAP_STATISTICS", "caption", "fig_regime_map", "has_sweep"]
+__all__ = ["FIGURE", "MAP_STATISTICS", "RegimeMapArtists", "caption", "fig_regime_map",
+           "has_sweep"]

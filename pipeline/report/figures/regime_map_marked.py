@@ -8,18 +8,25 @@ crossing. Drawn by ``pipeline regime-map STORE --png PATH`` from the table of
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import xarray as xr
 from matplotlib.figure import Figure
 
 from pipeline.codes import FloatArray
-from pipeline.report.figures.regime_map import fig_regime_map
+from pipeline.report._common import FigureArtists
+from pipeline.report.figures.regime_map import RegimeMapArtists, fig_regime_map
+
+
+class RegimeMapMarkedArtists(FigureArtists):
+    """What :func:`fig_regime_map_marked` returns: ``maps``, each panel's
+    :func:`~pipeline.report.figures.regime_map.fig_regime_map` result."""
+
+    maps: list[RegimeMapArtists]
 
 
 def fig_regime_map_marked(table: xr.Dataset, summary: xr.Dataset, *,
-                          path: str | Path | None = None) -> dict[str, Any]:
+                          path: str | Path | None = None) -> RegimeMapMarkedArtists:
     """Two heatmaps (P(strong), mean gamma N of the table's mode) over (disorder, coupling),
     each with the paper's train (star), the line sigma = R (dashed), sigma_c where
     P(strong) = 0.5 (white dots) and where the infinite chain's gamma N reaches the strong
@@ -38,7 +45,7 @@ def fig_regime_map_marked(table: xr.Dataset, summary: xr.Dataset, *,
 
     Returns
     -------
-    dict
+    RegimeMapMarkedArtists
         ``axes`` (the two panels), ``maps`` (what each panel's
         :func:`~pipeline.report.figures.regime_map.fig_regime_map` returned).
     """
@@ -83,4 +90,4 @@ def fig_regime_map_marked(table: xr.Dataset, summary: xr.Dataset, *,
     return {"axes": list(axes), "maps": maps}
 
 
-__all__ = ["fig_regime_map_marked"]
+__all__ = ["RegimeMapMarkedArtists", "fig_regime_map_marked"]

@@ -3,21 +3,32 @@ value of the first sweep dim."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
+from matplotlib.container import ErrorbarContainer
 
 from pipeline import results
-from pipeline.report._common import FigureUnavailable, axes_list, point_label, tick_labels
+from pipeline.report._common import (
+    FigureArtists,
+    FigureUnavailable,
+    axes_list,
+    point_label,
+    tick_labels,
+)
 from pipeline.report.registry import FigureContext, ReportFigure, summary_data
+from pipeline.results.points import Point
+
+
+class StrongProbabilityArtists(FigureArtists):
+    """What :func:`fig_strong_probability` returns: ``errorbars`` [(label, container)]."""
+
+    errorbars: list[tuple[str, ErrorbarContainer]]
 
 
 def fig_strong_probability(summary: xr.Dataset, ax: Axes | None = None, *,
-                           point: Mapping[str, Any] | None = None,
-                           max_series: int = 6) -> dict[str, Any]:
+                           point: Point | None = None,
+                           max_series: int = 6) -> StrongProbabilityArtists:
     """P(strong localization) per mode with Wilson confidence intervals; with a sweep, one
     series per value of the first sweep dim (the other dims at the shown point).
 
@@ -34,7 +45,7 @@ def fig_strong_probability(summary: xr.Dataset, ax: Axes | None = None, *,
 
     Returns
     -------
-    dict
+    StrongProbabilityArtists
         ``axes``, ``errorbars`` [(label, ErrorbarContainer)].
     """
     if "strong_probability" not in summary:
@@ -51,7 +62,7 @@ def fig_strong_probability(summary: xr.Dataset, ax: Axes | None = None, *,
             series.append((point_label({first: v}), sub.sel({first: v})))
     else:
         series.append(("disordered", s))
-    bars = []
+    bars: list[tuple[str, ErrorbarContainer]] = []
     k = len(series)
     for i, (label, si) in enumerate(series):
         p = si["strong_probability"]
@@ -90,4 +101,4 @@ FIGURE = ReportFigure(
     draw=fig_strong_probability,
 )
 
-__all__ = ["FIGURE", "fig_strong_probability"]
+__all__ = ["FIGURE", "StrongProbabilityArtists", "fig_strong_probability"]
