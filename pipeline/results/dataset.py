@@ -296,7 +296,7 @@ def store_scales(ds: xr.Dataset) -> Scales:
 
 def _float(v: JSON) -> float:
     """``float(v)`` of a JSON value (null, lists and tables: float's TypeError)."""
-    if v is None or isinstance(v, list | dict):
+    if not isinstance(v, str | int | float):
         raise TypeError(f"float() argument must be a string or a real number, not "
                         f"{type(v).__name__!r}")
     return float(v)
