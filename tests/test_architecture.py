@@ -213,3 +213,50 @@ def test_one_version() -> None:
     project = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["project"]
     assert "version" not in project and "version" in project["dynamic"]
     assert __version__ == declared
+
+
+def test_zarr_is_opened_and_written_in_one_package() -> None:
+    """Only pipeline.study.store imports zarr or opens / writes a store with xarray
+    (``open_zarr``, ``to_zarr``, ``open_datatree``); every other layer goes through it."""
+    found = []
+    for module, path in MODULES.items():
+        if module.startswith("pipeline.study.store"):
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "zarr"
+                                                    for a in node.names):
+                found.append(f"{module}: import zarr")
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "zarr":
+                found.append(f"{module}: from {node.module} import ...")
+        for name in _calls(tree):
+            if name.rsplit(".", 1)[-1] in ("open_zarr", "to_zarr", "open_datatree"):
+                found.append(f"{module}: {name}")
+    assert not found, "zarr outside pipeline.study.store:\n" + "\n".join(found)
+
+
+def test_study_folders_by_role_point_one_way() -> None:
+    """Inside study/: definition, then store, then sampling and running, then verify; a folder
+    imports only from itself and the folders before it (sampling and running are peers that
+    may import each other's modules: the engine runs the algorithms, which make the kernel's
+    tasks), and no folder holds more than ~12 modules."""
+    order = {"errors": 0, "faults": 0, "definition": 1, "store": 2, "sampling": 3,
+             "running": 3, "verify": 4}
+    wrong = []
+    for module, targets in GRAPH.items():
+        parts = module.split(".")
+        if len(parts) < 3 or parts[1] != "study":
+            continue
+        src = parts[2]
+        for target in targets:
+            tparts = target.split(".")
+            if len(tparts) < 3 or tparts[1] != "study" or src not in order:
+                continue
+            dst = tparts[2]
+            if dst in order and order[dst] > order[src]:
+                wrong.append(f"{module} -> {target}")
+    assert not wrong, "study/ imports pointing up:\n" + "\n".join(sorted(wrong))
+    for folder in (PACKAGE / "study").iterdir():
+        if folder.is_dir() and folder.name != "__pycache__":
+            n = len([p for p in folder.glob("*.py") if p.name != "__init__.py"])
+            assert n <= 12, f"study/{folder.name}: {n} modules"

@@ -36,6 +36,7 @@ __all__ = [
     "OLDEST_READABLE_SCHEMA",
     "StoreError",
     "StoreState",
+    "StoreView",
     "array_of",
     "check_integrity",
     "check_readable_schema",
@@ -589,6 +590,44 @@ def open_dataset(path: str | Path) -> xr.Dataset:
     except Exception as exc:  # metadata the integrity checks do not read
         raise StoreError(f"{path}: cannot be opened as a Dataset ({type(exc).__name__}: "
                          f"{str(exc).splitlines()[0] if str(exc) else ''})") from None
+
+
+class StoreView:
+    """Read access to a store's arrays by name (for ``pipeline verify``: the arrays are read
+    here, where the store is opened).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The store.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._root = zarr.open_group(self.path, mode="r", use_consolidated=False)
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and name in self._root
+
+    def read(self, name: str, selection: tuple[int | slice, ...] = ()) -> np.ndarray:
+        """The values of ``name`` at ``selection`` (default: all of it).
+
+        Parameters
+        ----------
+        name : str
+            A data variable.
+        selection : tuple
+            Indices and slices along its dims (leading ones).
+
+        Returns
+        -------
+        numpy.ndarray
+        """
+        return np.asarray(array_of(self._root, name)[selection if selection else ...])
+
+    def realizations_used(self, n_points: int, realizations: int) -> np.ndarray:
+        """:func:`realizations_used` of this store."""
+        return realizations_used(self._root, n_points, realizations)
 
 
 def realizations_used(root: zarr.Group, n_points: int, realizations: int) -> np.ndarray:

@@ -49,7 +49,6 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-import zarr
 
 from pipeline._version import __version__
 from pipeline.codes import JSON, InstabilityKind
@@ -74,11 +73,11 @@ from pipeline.study.store.layout import Layout
 from pipeline.study.store.reader import (
     StoreError,
     StoreState,
+    StoreView,
     check_integrity,
     check_readable_schema,
     open_dataset,
     read_state,
-    realizations_used,
 )
 from pipeline.study.store.schema import SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.verify.differences import as_stored, bits_equal, first_difference
@@ -308,21 +307,21 @@ def _chunk_problem(rs: ResolvedStudy, c: Chunk) -> Problem:
     return Problem(kind, text, c.variable, c.point)
 
 
-def _check_values(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
+def _check_values(report: VerifyReport, rs: ResolvedStudy, root: StoreView,
                   specs: dict[str, VarSpec], blocks: list[tuple[StudyPoint, int]],
                   used: np.ndarray) -> None:
     """The value checks of every done, undamaged block (NaN only where it means something,
     nothing past a stopping rule's stop)."""
-    arrays = {name: _open(root, name) for name in specs if name in root}
+    present = [name for name in specs if name in root]
     for name in specs:
-        if name not in arrays:
+        if name not in present:
             report.add(Problem("missing_variable", f"{name}: variable missing from the store",
                                name))
     for point, block in blocks:
         where = _where(rs, point)
         start, stop = rs.block_range(block)
-        values = {name: np.asarray(arr[_block_sel(rs, point, specs[name], start, stop)])
-                  for name, arr in arrays.items() if specs[name].group == "block"}
+        values = {name: root.read(name, _block_sel(rs, point, specs[name], start, stop))
+                  for name in present if specs[name].group == "block"}
         if rs.varying_length:  # a model.n_cars sweep: the padding is checked apart
             values = _crop_padding(report, rs, point, specs, values, where)
         keep = used[point.index] - start
@@ -365,12 +364,6 @@ def _crop_padding(report: VerifyReport, rs: ResolvedStudy, point: StudyPoint,
     return out
 
 
-def _open(root: zarr.Group, name: str) -> zarr.Array:
-    arr = root[name]
-    assert isinstance(arr, zarr.Array)
-    return arr
-
-
 def _sample_tasks(rs: ResolvedStudy, picks: list[tuple[StudyPoint, int]], used: np.ndarray,
                   measures: bool) -> list[BlockTask | PointTask]:
     """One task per block with sampled realizations: those realizations as one batch, or the
@@ -389,7 +382,7 @@ def _sample_tasks(rs: ResolvedStudy, picks: list[tuple[StudyPoint, int]], used: 
     return tasks
 
 
-def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
+def _compare(report: VerifyReport, rs: ResolvedStudy, root: StoreView,
              specs: dict[str, VarSpec], measures: bool, task: BlockTask,
              fresh: dict[str, np.ndarray], used: np.ndarray) -> None:
     """Compare a recomputed batch with the store, bit for bit, variable by variable."""
@@ -410,7 +403,7 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: zarr.Group,
                                "kernel no longer computes this variable", name, point.index,
                                rows[0]))
             continue
-        stored = np.asarray(_open(root, name)[_block_sel(rs, point, spec, start, stop)])[idx]
+        stored = root.read(name, _block_sel(rs, point, spec, start, stop))[idx]
         value = as_stored(spec, fresh[name], padded)
         if task.only is None:
             value = value[idx]
@@ -546,8 +539,8 @@ def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, la
     if np.any(bw > 1):
         report.notes.append(f"{int(np.count_nonzero(bw > 1))} blocks were written more than "
                             "once (a resumed run; harmless, results are deterministic)")
-    root = zarr.open_group(path, mode="r", use_consolidated=False)
-    used = realizations_used(root, len(rs.points), rs.realizations)
+    root = StoreView(path)
+    used = root.realizations_used(len(rs.points), rs.realizations)
     sound = [(p, b) for p in rs.points for b in range(rs.n_blocks)
              if bw[p.index, b] > 0 and (p.index, b) not in damage.blocks]
     _check_values(report, rs, root, specs, sound, used)
