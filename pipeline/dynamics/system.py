@@ -29,13 +29,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, TypeAlias
+from typing import TypeAlias, cast
 
 import numpy as np
 
 from pipeline.codes import FloatArray
 from pipeline.model.banded import BandedParts, assemble_banded, solver_parts_banded
 from pipeline.model.base import MatrixParts, Model, Parameters, SiteMap, TrainBatch
+from pipeline.model.parameters import TrainParameters
 from pipeline.model.penalty import PenaltyForm
 from pipeline.model.registry import model_of
 
@@ -45,7 +46,7 @@ LONG_CARS = 96
 
 #: what the front doors take: one parameter set, a batch, a sequence of parameter sets, or a
 #: system already built
-Trains: TypeAlias = "Parameters | TrainBatch[Any] | Sequence[Parameters] | System"
+Trains: TypeAlias = "Parameters | TrainBatch[Parameters] | Sequence[Parameters] | System"
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,7 +63,7 @@ class System:
         The matrix parts of a system without a train (:meth:`from_parts`).
     """
 
-    batch: TrainBatch[Any] | None
+    batch: TrainBatch[Parameters] | None
     single: bool = False
     given: MatrixParts | None = None
 
@@ -127,7 +128,7 @@ class System:
 
     # ------------------------------------------------------------------ what it is
     @cached_property
-    def model(self) -> Model[Any] | None:
+    def model(self) -> Model[Parameters] | None:
         """The model of the parameter sets (None for a system given by its parts)."""
         return None if self.batch is None else model_of(self.batch.base)
 
@@ -173,7 +174,7 @@ class System:
             return self.parts
         assert self.batch is not None
         if self.long:
-            return assemble_banded(self.batch).dense()
+            return assemble_banded(cast("TrainBatch[TrainParameters]", self.batch)).dense()
         return self.model.assemble(self.batch)
 
     @cached_property
@@ -200,7 +201,7 @@ class System:
         if self.model is None or not self.model.banded:
             return None
         assert self.batch is not None
-        return solver_parts_banded(self.batch)
+        return solver_parts_banded(cast("TrainBatch[TrainParameters]", self.batch))
 
     @cached_property
     def sites(self) -> SiteMap | None:

@@ -20,6 +20,7 @@ from pipeline.codes import FloatArray
 from pipeline.dynamics.hidden import Crossing
 from pipeline.dynamics.search import SearchResult, search_parts
 from pipeline.model.banded import BandedParts
+from pipeline.model.base import Parameters
 from pipeline.model.matrices import MatrixParts, TrainBatch
 from pipeline.model.parameters import TrainParameters
 
@@ -65,7 +66,7 @@ MODEL_WINDOWS = {"LTB": WindowOptions(block=12, margin=6, order_margin=0.02),
                  "LEB": WindowOptions(block=16, margin=16, order_margin=0.1)}
 
 
-def default_windows(params: TrainParameters | TrainBatch) -> WindowOptions:
+def default_windows(params: TrainParameters | TrainBatch[Parameters]) -> WindowOptions:
     """The window layout for a train's model (``MODEL_WINDOWS``).
 
     Parameters

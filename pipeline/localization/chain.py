@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Never
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -83,8 +84,9 @@ def nominal_cell(params: Parameters) -> dict[str, float]:
 Nominal = Parameters | Mapping[str, float]
 
 
-def _resolve_cell(params: Nominal) -> tuple[TransferCell, dict[str, float]]:
-    """(cell, nominal values) from a uniform ordered model or a train's nominal-cell mapping."""
+def _resolve_cell(params: Nominal) -> tuple[TransferCell[Never], dict[str, float]]:
+    """(cell, nominal values) from a uniform ordered model or a train's nominal-cell mapping
+    (the cell of any model: its parameter type is not needed past here)."""
     if isinstance(params, Mapping):
         return TRAIN_CELL, TRAIN_CELL.from_mapping(params)
     cell = model_of(params).cell

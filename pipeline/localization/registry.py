@@ -12,7 +12,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum
 from functools import cached_property
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -118,7 +117,7 @@ class Measure:
     units: str
     description: str
     dtype: str
-    compute: Callable[[ModeData], NDArray[Any]]
+    compute: Callable[[ModeData], NDArray[np.generic]]
     stored: bool = True
     key: str = ""
     inf_allowed: bool = False
@@ -169,7 +168,7 @@ def mode_measures(
     M: ArrayLike,
     reference_shapes: ArrayLike,
     noise_floor: float = NOISE_FLOOR,
-) -> dict[str, Any]:
+) -> dict[str, NDArray[np.generic]]:
     """All per-mode measures of a block of modes (:data:`MEASURES`), for the Monte Carlo engine.
 
     Parameters
@@ -197,6 +196,6 @@ def mode_measures(
         ``localization_class``; and ``best_match``, the 0-based rank of ``mac_best_mode``.
     """
     d = ModeData(end_displacements, shapes, M, reference_shapes, noise_floor)
-    out: dict[str, Any] = {m.key: m.compute(d) for m in MEASURES.values()}
+    out: dict[str, NDArray[np.generic]] = {m.key: m.compute(d) for m in MEASURES.values()}
     out["best_match"] = d.best_match
     return out

@@ -17,11 +17,11 @@ back (tests, small N), :meth:`BandedParts.sparse` one member as ``scipy.sparse``
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
 
+from pipeline.codes import IntArray
 from pipeline.model.matrices import MatrixParts, TrainBatch
 from pipeline.model.parameters import FloatArray, TrainParameters
 
@@ -31,6 +31,9 @@ JOINT_BANDWIDTH = 2  # car j spans joints j, j + 1; a coupler spans cars j, j + 
 
 # triplets of one part: rows (k,), cols (k,), values (B, k)
 Triplets = tuple[np.ndarray, np.ndarray, FloatArray]
+# a piece of one part (element triplets before :func:`_cat` joins them): rows, cols (index
+# arrays or lists of k), values (B, k)
+Piece = tuple[IntArray | list[int], IntArray | list[int], FloatArray]
 
 
 @dataclass(frozen=True)
@@ -197,7 +200,7 @@ def cached_pattern(key: tuple[object, ...], rows: np.ndarray, cols: np.ndarray, 
     return pat
 
 
-def _cat(items: list[tuple[Any, Any, Any]], B: int) -> Triplets:
+def _cat(items: list[Piece], B: int) -> Triplets:
     """Concatenate (rows, cols, values) pieces; values broadcast to (B, k)."""
     if not items:
         return np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros((B, 0))
@@ -209,8 +212,8 @@ def _cat(items: list[tuple[Any, Any, Any]], B: int) -> Triplets:
     return rows, cols, vals
 
 
-def _spring(out: list[tuple[Any, Any, Any]], coef: FloatArray, dofs: list[np.ndarray],
-            b: list[Any]) -> None:
+def _spring(out: list[Piece], coef: FloatArray, dofs: list[IntArray],
+            b: list[float | FloatArray]) -> None:
     """Triplets of coef * b b^T per element (as ``matrices._add_spring``)."""
     for ia, ba in zip(dofs, b, strict=True):
         for ib, bb in zip(dofs, b, strict=True):
@@ -242,7 +245,7 @@ def element_triplets(base: TrainParameters, arrays: dict[str, FloatArray],
     chi, mu = base.chi, base.mu
     y = np.arange(0, n, 2)
     al = y + 1
-    t: dict[str, list[tuple[Any, Any, Any]]] = {k: [] for k in PARTS}
+    t: dict[str, list[Piece]] = {k: [] for k in PARTS}
     t["M"].append((y, y, a["mass"] + 2 * chi * mu * l))
     t["M"].append((al, al, a["inertia"] + (2.0 / 3.0) * chi * mu * l**3))
     bl = base.beta * l
@@ -251,7 +254,7 @@ def element_triplets(base: TrainParameters, arrays: dict[str, FloatArray],
         _spring(t["C0"], a[c], [y, al], [1.0, sign * bl])
     yj, aj, yk, ak = y[:-1], al[:-1], y[1:], al[1:]
     if include_shear:
-        b_shear = [-1.0, -l[:, :-1], 1.0, -l[:, 1:]]
+        b_shear: list[float | FloatArray] = [-1.0, -l[:, :-1], 1.0, -l[:, 1:]]
         _spring(t["K0"], a["k_eta"], [yj, aj, yk, ak], b_shear)
         _spring(t["C0"], a["c_eta"], [yj, aj, yk, ak], b_shear)
     _spring(t["K0"], a["k_alpha"], [aj, ak], [-1.0, 1.0])
@@ -318,7 +321,7 @@ def joint_triplets(tr: Triplets, half_length: FloatArray) -> Triplets:
     return np.concatenate(out_r), np.concatenate(out_c), np.concatenate(out_v, axis=1)
 
 
-def _batch(params: TrainBatch | TrainParameters) -> TrainBatch:
+def _batch(params: TrainBatch[TrainParameters] | TrainParameters) -> TrainBatch[TrainParameters]:
     return TrainBatch.from_parameters(params) if isinstance(params, TrainParameters) else params
 
 
@@ -360,8 +363,8 @@ def banded_from_arrays(base: TrainParameters, arrays: dict[str, FloatArray], *,
     return BandedParts(**out, p=p, joints=joints)
 
 
-def assemble_banded(batch: TrainBatch | TrainParameters, *, include_shear: bool | None = None
-                    ) -> BandedParts:
+def assemble_banded(batch: TrainBatch[TrainParameters] | TrainParameters, *,
+                    include_shear: bool | None = None) -> BandedParts:
     """The full 2N-DOF parts of :func:`~pipeline.model.matrices.assemble`, banded, in O(N).
 
     Parameters
@@ -380,7 +383,7 @@ def assemble_banded(batch: TrainBatch | TrainParameters, *, include_shear: bool 
     return banded_from_arrays(b.base, b.arrays, include_shear=include_shear, joints=False)
 
 
-def solver_parts_banded(batch: TrainBatch | TrainParameters) -> BandedParts:
+def solver_parts_banded(batch: TrainBatch[TrainParameters] | TrainParameters) -> BandedParts:
     """The parts the solvers use, banded: as :func:`~pipeline.model.matrices.solver_parts`.
 
     Reduced to the N + 1 joint DOFs when ``rigid_joints`` is set (then shapes map back by

@@ -35,22 +35,22 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Any, ClassVar, Generic, Protocol, TypeVar
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, Never, Protocol, Self, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pipeline.codes import FloatArray
+from pipeline.codes import JSON, FloatArray
 from pipeline.model.cells import NO_CELL, NoCell, SiteMap, TransferCell
 from pipeline.model.parameters import ParameterError
 
 if TYPE_CHECKING:
     from pipeline.model.penalty import PenaltyForm
 
-_EMPTY: Mapping[str, Any] = MappingProxyType({})
+_EMPTY: Mapping[str, Never] = MappingProxyType({})
 
 
-def _same(a: Any, b: Any) -> bool:
+def _same(a: JSON, b: JSON) -> bool:
     """Shared values equal (NaN equal to NaN)."""
     if isinstance(a, float) and isinstance(b, float):
         return a == b or (math.isnan(a) and math.isnan(b))
@@ -74,27 +74,29 @@ class Parameters(Protocol):
     @property
     def n_sites(self) -> int: ...
 
-    def replace(self, **changes: Any) -> Any: ...
+    def replace(self, **changes: Any) -> Self: ...
 
-    def as_dict(self) -> dict[str, Any]: ...
+    def as_dict(self) -> dict[str, JSON]: ...
 
 
 P = TypeVar("P", bound=Parameters)
+#: the parameters of a batch (covariant: a batch of trains is a batch of parameter sets)
+P_co = TypeVar("P_co", bound=Parameters, covariant=True)
 
 
 @dataclass(frozen=True)
-class TrainBatch(Generic[P]):
+class TrainBatch(Generic[P_co]):
     """B realizations of one model: per-site fields (B, N), per-coupler fields (B, N - 1).
 
     Scalars and options (the model, ``rigid_joints``, ...) come from ``base`` and are shared
     by all members.
     """
 
-    base: P
+    base: P_co
     arrays: dict[str, FloatArray]
 
     @classmethod
-    def from_parameters(cls, params: P) -> TrainBatch[P]:
+    def from_parameters(cls: type[TrainBatch[P]], params: P) -> TrainBatch[P]:
         """A batch of one.
 
         Parameters
@@ -111,7 +113,7 @@ class TrainBatch(Generic[P]):
         return cls(params, {k: np.asarray(getattr(params, k))[None, :] for k in fields})
 
     @classmethod
-    def stack(cls, members: Sequence[P]) -> TrainBatch[P]:
+    def stack(cls: type[TrainBatch[P]], members: Sequence[P]) -> TrainBatch[P]:
         """The batch of ``members``, which must share their scalars and options.
 
         Parameters
@@ -161,7 +163,7 @@ class TrainBatch(Generic[P]):
     def n_cars(self) -> int:
         return self.base.n_sites
 
-    def member(self, i: int) -> P:
+    def member(self, i: int) -> P_co:
         """Member ``i`` as validated parameters.
 
         Parameters
@@ -171,13 +173,13 @@ class TrainBatch(Generic[P]):
 
         Returns
         -------
-        P
+        Parameters
             ``base`` with member ``i``'s per-site and per-coupler fields (re-validated).
         """
-        out: P = self.base.replace(**{k: v[i] for k, v in self.arrays.items()})
+        out: P_co = self.base.replace(**{k: v[i] for k, v in self.arrays.items()})
         return out
 
-    def __getattr__(self, name: str) -> Any:
+    def __getattr__(self, name: str) -> FloatArray:
         arrays = self.__dict__.get("arrays", {})
         if name in arrays:
             return arrays[name]
@@ -194,12 +196,12 @@ class MatrixParts:
     K0: FloatArray
     K2: FloatArray
 
-    def at(self, u: Any) -> tuple[FloatArray, FloatArray, FloatArray]:
+    def at(self, u: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(M, C, K) at speed(s) u; u scalar or broadcastable against the batch axis.
 
         Parameters
         ----------
-        u : Any
+        u : array_like
             Dimensionless speed: a scalar, or speeds broadcasting against the batch axis.
 
         Returns
@@ -207,8 +209,8 @@ class MatrixParts:
         M, C, K : FloatArray
             The matrices, of the broadcast shape (..., n, n); M is a broadcast view.
         """
-        u = np.asarray(u, dtype=float)
-        uu = u.reshape(u.shape + (1, 1)) if u.ndim else u
+        ua = np.asarray(u, dtype=float)
+        uu = ua.reshape(ua.shape + (1, 1)) if ua.ndim else ua
         C = self.C0 + uu * self.C1
         K = self.K0 + uu**2 * self.K2
         M = np.broadcast_to(self.M, C.shape)
@@ -280,7 +282,7 @@ class Model(ABC, Generic[P]):
     descriptions: Mapping[str, str] = _EMPTY
     store_attrs: Mapping[str, str] = _EMPTY
     paper_values: Mapping[str, float] = _EMPTY
-    cell: TransferCell = NO_CELL
+    cell: TransferCell[P] = NO_CELL
     banded: bool = False
 
     # ------------------------------------------------------------------ fields

@@ -6,11 +6,18 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar, Generic, TypeVar
 
 from pipeline.codes import FloatArray
 
+if TYPE_CHECKING:
+    from pipeline.model.base import Parameters
+
 __all__ = ["NO_CELL", "NoCell", "SiteMap", "TransferCell"]
+
+#: the parameters a cell is taken of (contravariant: a cell that takes any parameters, like
+#: :data:`NO_CELL`, serves every model)
+P_contra = TypeVar("P_contra", bound="Parameters", contravariant=True)
 
 
 class SiteMap(ABC):
@@ -28,7 +35,7 @@ class SiteMap(ABC):
         """(..., n_full, n_modes) shapes -> (..., n_modes, N, 2) site displacements."""
 
 
-class TransferCell(ABC):
+class TransferCell(ABC, Generic[P_contra]):
     """The repeating cell of a model's infinite chain at u = 0: its transfer matrix.
 
     ``dim``: size of the (symplectic) transfer matrix, d; the localization factor is the
@@ -36,7 +43,8 @@ class TransferCell(ABC):
     spectrum. ``properties``: the per-cell disorder names :meth:`matrices` takes (the order fixes
     the random streams of :func:`pipeline.localization.infinite_chain_gamma`).
     ``uniform_fields``: parameter fields whose spread along an ordered model rules out one
-    periodic cell.
+    periodic cell. The type parameter is the model's parameter class (what :meth:`nominal`
+    takes).
     """
 
     dim: int = 0
@@ -44,11 +52,11 @@ class TransferCell(ABC):
     uniform_fields: tuple[str, ...] = ()
 
     @abstractmethod
-    def nominal(self, params: Any) -> dict[str, float]:
+    def nominal(self, params: P_contra) -> dict[str, float]:
         """The nominal cell of a uniform ordered model (ValueError if it is not uniform)."""
 
     @abstractmethod
-    def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
+    def from_mapping(self, cell: Mapping[str, float]) -> dict[str, float]:
         """A nominal cell given as a mapping, checked (ValueError naming missing keys)."""
 
     @abstractmethod
@@ -76,17 +84,17 @@ class TransferCell(ABC):
         return tuple(properties)
 
 
-class NoCell(TransferCell):
+class NoCell(TransferCell["Parameters"]):
     """The null cell of a model without an infinite chain: every use says so."""
 
     def _refuse(self) -> ValueError:
         return ValueError("this model declares no transfer-matrix cell, so it has no "
                           "infinite chain")
 
-    def nominal(self, params: Any) -> dict[str, float]:
+    def nominal(self, params: Parameters) -> dict[str, float]:
         raise self._refuse()
 
-    def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
+    def from_mapping(self, cell: Mapping[str, float]) -> dict[str, float]:
         raise self._refuse()
 
     def matrices(self, nominal: Mapping[str, float], omega: FloatArray,
@@ -94,4 +102,4 @@ class NoCell(TransferCell):
         raise self._refuse()
 
 
-NO_CELL: TransferCell = NoCell()
+NO_CELL: TransferCell[Parameters] = NoCell()

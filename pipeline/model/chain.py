@@ -40,7 +40,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pipeline.codes import FloatArray
+from pipeline.codes import JSON, FloatArray
 from pipeline.model.base import MatrixParts, Model, SiteMap, TrainBatch, TransferCell
 from pipeline.model.parameters import ParameterError, fields_equal
 
@@ -145,12 +145,12 @@ class ChainParameters:
         """
         return dataclasses.replace(self, **changes)
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, JSON]:
         """Plain JSON-able dict of all fields.
 
         Returns
         -------
-        dict[str, Any]
+        dict[str, JSON]
             Field name -> value, arrays as lists; the input of `from_dict`.
         """
         return {f.name: (v.tolist() if isinstance(v := getattr(self, f.name), np.ndarray)
@@ -215,7 +215,7 @@ class SiteValues(SiteMap):
         return np.stack([x, x], axis=-1)
 
 
-class ChainCell(TransferCell):
+class ChainCell(TransferCell[ChainParameters]):
     """A site and the coupler behind it, 2 x 2 (module docstring); disorder names ``mass``,
     ``k`` (the site) and ``k_c`` (its coupler)."""
 
@@ -223,13 +223,13 @@ class ChainCell(TransferCell):
     properties = ("mass", "k", "k_c")
     uniform_fields = ("mass", "k", "k_c")
 
-    def nominal(self, params: Any) -> dict[str, float]:
+    def nominal(self, params: ChainParameters) -> dict[str, float]:
         """The nominal cell of a uniform ordered chain.
 
         Parameters
         ----------
-        params : Any
-            The ordered chain (``ChainParameters``).
+        params : ChainParameters
+            The ordered chain.
 
         Returns
         -------
@@ -248,12 +248,12 @@ class ChainCell(TransferCell):
                                  f"an ordered (uniform) chain, got {v.min():g} to {v.max():g}")
         return {name: float(np.asarray(getattr(params, name))[0]) for name in self.properties}
 
-    def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
+    def from_mapping(self, cell: Mapping[str, float]) -> dict[str, float]:
         """A nominal cell given as a mapping, checked.
 
         Parameters
         ----------
-        cell : Mapping[str, Any]
+        cell : Mapping[str, float]
             Must hold ``mass``, ``k`` and ``k_c``; other keys are ignored.
 
         Returns

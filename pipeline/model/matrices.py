@@ -8,8 +8,6 @@ two axpys per speed. The train's assembly is in :mod:`pipeline.model.trains`.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 
 from pipeline.codes import FloatArray
@@ -19,11 +17,11 @@ from pipeline.model.registry import model_of
 from pipeline.model.trains import rigid_joint_basis
 
 
-def _batch(batch: TrainBatch[Any] | Parameters) -> TrainBatch[Any]:
+def _batch(batch: TrainBatch[Parameters] | Parameters) -> TrainBatch[Parameters]:
     return batch if isinstance(batch, TrainBatch) else TrainBatch.from_parameters(batch)
 
 
-def assemble(batch: TrainBatch[Any] | Parameters) -> MatrixParts:
+def assemble(batch: TrainBatch[Parameters] | Parameters) -> MatrixParts:
     """The full-DOF parts of every member of ``batch``, as the solvers' form uses them.
 
     Parameters
@@ -64,7 +62,7 @@ def system_matrices(params: Parameters, u: float) -> tuple[FloatArray, FloatArra
     return M[0].copy(), C[0], K[0]
 
 
-def system_matrices_batch(batch: TrainBatch[Any], u: float
+def system_matrices_batch(batch: TrainBatch[Parameters], u: float
                           ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Batched form of :func:`system_matrices`: arrays (B, n, n).
 
@@ -84,7 +82,8 @@ def system_matrices_batch(batch: TrainBatch[Any], u: float
     return np.array(M), C, K
 
 
-def solver_parts(batch: TrainBatch[Any] | Parameters) -> tuple[MatrixParts, FloatArray | None]:
+def solver_parts(batch: TrainBatch[Parameters] | Parameters
+                 ) -> tuple[MatrixParts, FloatArray | None]:
     """Parts the solvers use: reduced by the model's constraint basis when it has one.
 
     Parameters
@@ -101,7 +100,7 @@ def solver_parts(batch: TrainBatch[Any] | Parameters) -> tuple[MatrixParts, Floa
     return model_of(b.base).solver_parts(b)
 
 
-def penalty_form(batch: TrainBatch[Any] | Parameters) -> PenaltyForm | None:
+def penalty_form(batch: TrainBatch[Parameters] | Parameters) -> PenaltyForm | None:
     """The model's penalty-imposed constraint kept apart from its soft parts, if it has one.
 
     Parameters

@@ -13,13 +13,16 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from pipeline.codes import FloatArray
+from pipeline.codes import JSON, FloatArray
 from pipeline.model.scales import PAPER_SCALES, Scales
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
 
 __all__ = [
     "DESCRIPTIONS",
@@ -173,7 +176,7 @@ def _as_array(name: str, value: ArrayLike, n: int, what: str) -> FloatArray:
     return arr
 
 
-def fields_equal(a: Any, b: Any) -> bool:
+def fields_equal(a: DataclassInstance, b: DataclassInstance) -> bool:
     """Equality of two parameter dataclasses of one type: every compared field, arrays element
     by element (the ``__eq__`` of the models' parameter classes).
 
@@ -329,15 +332,15 @@ class TrainParameters:
         """
         return dataclasses.replace(self, **changes)
 
-    def u_to_ms(self, u: ArrayLike) -> Any:
+    def u_to_ms(self, u: ArrayLike) -> FloatArray:
         return self.scales.u_to_ms(u)
 
-    def u_to_kmh(self, u: ArrayLike) -> Any:
+    def u_to_kmh(self, u: ArrayLike) -> FloatArray:
         return self.scales.u_to_kmh(u)
 
-    def as_dict(self) -> dict[str, Any]:
+    def as_dict(self) -> dict[str, JSON]:
         """Plain JSON-able dict of all fields (scales included)."""
-        out: dict[str, Any] = {}
+        out: dict[str, JSON] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             if isinstance(v, np.ndarray):

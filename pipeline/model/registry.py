@@ -10,7 +10,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from pipeline.model.base import Model, Parameters
+from pipeline.codes import JSON
+from pipeline.model.base import Model, P, Parameters
 from pipeline.model.chain import CHAIN
 from pipeline.model.trains import LEB, LTB
 
@@ -62,7 +63,7 @@ def preset_names() -> str:
     return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
 
 
-def model_of(params: Parameters) -> Model[Any]:
+def model_of(params: P) -> Model[P]:
     """The model that parameters belong to (their ``model`` field).
 
     Parameters
@@ -73,12 +74,12 @@ def model_of(params: Parameters) -> Model[Any]:
     Returns
     -------
     Model
-        Its model.
+        Its model (a model of parameters of the type of ``params``).
     """
     return get_model(params.model)
 
 
-def parameters_from_dict(data: Mapping[str, Any]) -> Any:
+def parameters_from_dict(data: Mapping[str, JSON]) -> Parameters:
     """Parameters from their ``as_dict()`` form (a store's ``ordered_trains``).
 
     Parameters

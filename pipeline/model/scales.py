@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from pipeline.codes import FloatArray
 
 __all__ = ["PAPER_SCALES", "Scales"]
 
@@ -31,19 +32,19 @@ class Scales:
         """Seconds per unit dimensionless time."""
         return math.sqrt(self.mass_per_length * self.car_radius / self.k_ref)
 
-    def u_to_ms(self, u: ArrayLike) -> Any:
+    def u_to_ms(self, u: ArrayLike) -> FloatArray:
         """Dimensionless flow speed u to the train speed U in m/s."""
         return np.asarray(u, dtype=float) * self.speed
 
-    def u_to_kmh(self, u: ArrayLike) -> Any:
+    def u_to_kmh(self, u: ArrayLike) -> FloatArray:
         """Dimensionless flow speed u to the train speed U in km/h."""
         return np.asarray(u, dtype=float) * self.speed * 3.6
 
-    def ms_to_u(self, speed_ms: ArrayLike) -> Any:
+    def ms_to_u(self, speed_ms: ArrayLike) -> FloatArray:
         """Train speed in m/s to the dimensionless u."""
         return np.asarray(speed_ms, dtype=float) / self.speed
 
-    def omega_to_hz(self, omega: ArrayLike) -> Any:
+    def omega_to_hz(self, omega: ArrayLike) -> FloatArray:
         """Dimensionless circular frequency to Hz."""
         return np.asarray(omega, dtype=float) / (2 * math.pi * self.time)
 

@@ -44,8 +44,7 @@ reciprocal), so its eigenvalues and Lyapunov exponents come in reciprocal / +- p
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -226,7 +225,7 @@ CELL_KEYS = ("half_length", "mass", "inertia", "added_mass_y", "added_mass_alpha
              "k_eta", "k_alpha", "beta")
 
 
-class TrainCell(TransferCell):
+class TrainCell(TransferCell[TrainParameters]):
     """The train's cell: car j and the coupler behind it, 4 x 4.
 
     Disorder names (``properties``): ``mass`` (m and with it J; the fluid's added mass is not
@@ -239,7 +238,7 @@ class TrainCell(TransferCell):
     properties = ("mass", "inertia", "k_fb", "k_f", "k_b", "k_alpha", "k_eta")
     uniform_fields = ("half_length", "mass", "k_f", "k_b", "k_eta", "k_alpha")
 
-    def nominal(self, params: Any) -> dict[str, float]:
+    def nominal(self, params: TrainParameters) -> dict[str, float]:
         """The cell of a uniform train (car 1 and coupler 1), checking all cells are equal.
 
         Parameters
@@ -275,12 +274,12 @@ class TrainCell(TransferCell):
             "rigid_joints": float(bool(p.rigid_joints)),
         }
 
-    def from_mapping(self, cell: Mapping[str, Any]) -> dict[str, float]:
+    def from_mapping(self, cell: Mapping[str, float]) -> dict[str, float]:
         """A nominal cell mapping (:data:`CELL_KEYS`, optionally ``rigid_joints``), checked.
 
         Parameters
         ----------
-        cell : Mapping[str, Any]
+        cell : Mapping[str, float]
             Must hold every key of :data:`CELL_KEYS` (dimensionless values, added masses apart);
             ``rigid_joints`` defaults to False; other keys are ignored.
 
@@ -346,13 +345,13 @@ class TrainCell(TransferCell):
             rigid_joints=bool(c["rigid_joints"]),
         )
 
-    def study_properties(self, properties: Any) -> tuple[str, ...]:
+    def study_properties(self, properties: Sequence[str]) -> tuple[str, ...]:
         """k_f and k_b disordered by one entry (one shared draw) are the cell's ``k_fb``.
 
         Parameters
         ----------
-        properties : Any
-            The study entry's properties (an iterable of str).
+        properties : Sequence[str]
+            The study entry's properties.
 
         Returns
         -------

@@ -33,7 +33,7 @@ from pipeline.model.train_cell import TRAIN_CELL
 
 
 def _add_spring(X: FloatArray, coef: FloatArray, dofs: list[int | np.ndarray],
-                b: list[Any]) -> None:
+                b: list[float | FloatArray]) -> None:
     """X[..., dofs, dofs] += coef * b b^T for each element (vectorised over elements).
 
     ``dofs``: per local entry, an index array over elements; ``b``: matching coefficient arrays
@@ -94,7 +94,7 @@ def assemble_train(batch: TrainBatch[TrainParameters], *, include_shear: bool | 
     # rotation b = a_{j+1} - a_j
     yj, aj, yk, ak = y[:-1], al[:-1], y[1:], al[1:]
     if include_shear:
-        b_shear = [-1.0, -l[:, :-1], 1.0, -l[:, 1:]]
+        b_shear: list[float | FloatArray] = [-1.0, -l[:, :-1], 1.0, -l[:, 1:]]
         _add_spring(K0, a["k_eta"], [yj, aj, yk, ak], b_shear)
         _add_spring(C0, a["c_eta"], [yj, aj, yk, ak], b_shear)
     _add_spring(K0, a["k_alpha"], [aj, ak], [-1.0, 1.0])

@@ -20,11 +20,15 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol, TypeAlias, TypeVar, overload
 
 import numpy as np
+from numpy.typing import NDArray
 
-from pipeline.codes import LocalizationClass, SolverFlag
+from pipeline.codes import BoolArray, FloatArray, LocalizationClass, SolverFlag
+
+if TYPE_CHECKING:
+    import xarray as xr
 
 
 class StatisticError(ValueError):
@@ -33,8 +37,27 @@ class StatisticError(ValueError):
 
 Kind = Literal["mean", "proportion"]
 Needs = Literal["modal", "measures", "critical_speed"]
-#: (variables by store name, number of cars or None) -> per-realization value
-ValueFunction = Callable[[Mapping[Any, Any], Any], Any]
+
+
+class Variables(Protocol):
+    """The store variables a statistic reads, by store name: a mapping of numpy arrays (a block
+    of realizations, a grid point's values as floats) or an xarray Dataset. A variable is used
+    only through the arithmetic, comparisons and ufuncs that numpy and xarray both support, so
+    its own type is left open."""
+
+    def __contains__(self, name: object, /) -> bool: ...
+
+    def __getitem__(self, name: str, /) -> Any: ...
+
+
+#: the number of cars a value may scale by: one N, each grid point's N (an xarray variable
+#: broadcasting against the variables), or None (not known)
+Cars: TypeAlias = "int | xr.DataArray | None"
+#: (variables by store name, number of cars or None) -> per-realization value (a numpy array
+#: or an xarray variable, as the variables are)
+ValueFunction = Callable[[Variables, Cars], Any]
+#: the complete realizations: a block's boolean numpy array or a store's xarray variable
+Done = TypeVar("Done", BoolArray, "xr.DataArray")
 
 
 @dataclass(frozen=True)
@@ -80,7 +103,7 @@ class Statistic:
         """The interval's name: 'Wilson' for proportions, 'Student t' for means."""
         return "Wilson" if self.kind == "proportion" else "Student t"
 
-    def counted(self, variables: Mapping[Any, Any], done: Any) -> Any:
+    def counted(self, variables: Variables, done: Done) -> Done:
         """The realizations of ``done`` this statistic counts: for a critical-speed statistic,
         those with a valid critical speed (:func:`speed_valid`), so that a failed search is
         never counted as stable; ``done`` itself for the others.
@@ -99,14 +122,21 @@ class Statistic:
         """
         return speed_valid(variables, done) if self.needs == "critical_speed" else done
 
-    def compute(self, variables: Mapping[Any, Any], n_cars: Any = None) -> Any:
+    @overload
+    def compute(self, variables: xr.Dataset, n_cars: Cars = None) -> xr.DataArray: ...
+
+    @overload
+    def compute(self, variables: Mapping[str, NDArray[np.generic] | float], n_cars: Cars = None
+                ) -> FloatArray: ...
+
+    def compute(self, variables: Variables, n_cars: Cars = None) -> FloatArray | xr.DataArray:
         """The per-realization value from ``variables`` (numpy arrays or xarray variables).
 
         Parameters
         ----------
         variables : mapping
             At least :attr:`reads`, by store name (a Dataset will do).
-        n_cars : int, array or None
+        n_cars : int, xarray.DataArray or None
             The number of cars (for values that scale by it; an array broadcasting against
             the variables for a store of trains of different length).
 
@@ -128,7 +158,7 @@ class Statistic:
         return self.value(variables, n_cars).astype(float)
 
 
-def speed_valid(variables: Mapping[Any, Any], done: Any) -> Any:
+def speed_valid(variables: Variables, done: Done) -> Done:
     """``done`` less the realizations without a valid critical speed: solver_flag bit
     STABILITY_INVALID (2: the search failed or the guards rejected its result; stored as
     instability_kind 3 = failed, and as 0 by stores written before that code).
@@ -155,21 +185,21 @@ def _read(name: str) -> ValueFunction:
     return lambda v, n: v[name]
 
 
-def _gamma_n(v: Mapping[Any, Any], n_cars: Any) -> Any:
+def _gamma_n(v: Variables, n_cars: Cars) -> Any:
     if n_cars is None:
         raise StatisticError("gamma_n_mean: needs the number of cars")
     return v["localization_factor"] * n_cars
 
 
-def _strong(v: Mapping[Any, Any], n_cars: int | None) -> Any:
+def _strong(v: Variables, n_cars: Cars) -> Any:
     return v["localization_class"] == LocalizationClass.STRONG
 
 
-def _unstable(v: Mapping[Any, Any], n_cars: int | None) -> Any:
+def _unstable(v: Variables, n_cars: Cars) -> Any:
     return ~np.isnan(v["critical_speed"])
 
 
-def _below_ordered(v: Mapping[Any, Any], n_cars: int | None) -> Any:
+def _below_ordered(v: Variables, n_cars: Cars) -> Any:
     u, u_ordered = v["critical_speed"], v["ordered_critical_speed"]
     # an ordered train stable up to u_max (NaN) counts as u_cr = +inf: ~(u >= NaN) is True
     return ~np.isnan(u) & ~(u >= u_ordered)
@@ -264,5 +294,6 @@ def statistic_kind(name: str) -> Kind:
     return statistic(name).kind
 
 
-__all__ = ["CONVERGENCE_STATISTICS", "STATISTICS", "Kind", "Needs", "Statistic",
-           "StatisticError", "ValueFunction", "speed_valid", "statistic", "statistic_kind"]
+__all__ = ["CONVERGENCE_STATISTICS", "STATISTICS", "Cars", "Kind", "Needs", "Statistic",
+           "StatisticError", "ValueFunction", "Variables", "speed_valid", "statistic",
+           "statistic_kind"]

@@ -24,7 +24,7 @@ FIELDS: dict[str, type] = {"u": np.float64, "kind": np.int8, "mode": np.int64,
                            "frequency": np.float64, "n_solves": np.int64, "flag": np.int8}
 
 
-def blank(size: int) -> dict[str, NDArray[Any]]:
+def blank(size: int) -> dict[str, NDArray[np.generic]]:
     """The fields of ``size`` trains, every one "none" (nan speeds, zero codes), to fill in.
 
     Parameters
@@ -84,7 +84,7 @@ class CriticalSpeed:
     details: Mapping[str, NDArray[np.generic]] = field(default_factory=dict, repr=False)
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, NDArray[Any]], method: str,
+    def from_arrays(cls, arrays: Mapping[str, NDArray[np.generic]], method: str,
                     details: Mapping[str, NDArray[np.generic]] | None = None
                     ) -> CriticalSpeed:
         """A batch result from arrays of the fields (:data:`FIELDS`, cast to their dtypes).

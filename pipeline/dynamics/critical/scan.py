@@ -5,13 +5,13 @@ Brent's method to 1e-12. No mode numbers (``mode`` 0)."""
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike
 from scipy.optimize import brentq
 
-from pipeline.codes import InstabilityKind
+from pipeline.codes import ComplexArray, InstabilityKind
 from pipeline.dynamics.critical.base import CriticalSpeed, CriticalSpeedMethod, blank
 from pipeline.dynamics.eigensolve import StateSolver
 from pipeline.dynamics.system import System
@@ -53,8 +53,8 @@ class MaxReScan(CriticalSpeedMethod):
         for i in range(system.size):
             count = [0]
 
-            def eigs(u: NDArray[np.floating[Any]] | float, i: int = i,
-                     count: list[int] = count) -> NDArray[np.complexfloating[Any, Any]]:
+            def eigs(u: ArrayLike, i: int = i,
+                     count: list[int] = count) -> ComplexArray:
                 uu = np.atleast_1d(np.asarray(u, dtype=float))
                 count[0] += uu.size
                 # eigenvalues of A^T are those of A

@@ -58,7 +58,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import ClassVar
+from typing import ClassVar, cast
 
 import numpy as np
 
@@ -84,6 +84,7 @@ from pipeline.dynamics.windows import (
 )
 from pipeline.model.banded import BandedParts
 from pipeline.model.base import MatrixParts
+from pipeline.model.parameters import TrainParameters
 
 DENSE_MAX_CARS = 96  # auto: the dense search of the whole train up to this N (benchmark)
 SHIFT_MAX = 1e-2  # a refined onset this far from its window's: margins doubled, searched again
@@ -163,7 +164,7 @@ def long_critical_speeds(system: System, u_max: float = 15.0, *,
     """
     assert system.batch is not None and system.banded is not None
     opts = default_windows(system.batch) if windows is None else windows
-    base, arrays = system.batch.base, system.batch.arrays
+    base, arrays = cast(TrainParameters, system.batch.base), system.batch.arrays  # banded: trains
     B, N = arrays["mass"].shape
     full = system.banded
     out: list[LongResult | None] = [None] * B
@@ -294,7 +295,7 @@ def _finish(system: System, b: int, N: int, full: BandedParts, pend: list[Pendin
     """One member's windows: ownership, regrowth, the scan past each examined window's first
     onset (:mod:`.hidden`), refinement, mode number."""
     assert system.batch is not None
-    base, arrays = system.batch.base, system.batch.arrays
+    base, arrays = cast(TrainParameters, system.batch.base), system.batch.arrays  # banded: trains
     joints = full.joints
     hl = arrays["half_length"][b]
     n_full = full.n

@@ -27,7 +27,8 @@ from pipeline.dynamics.search.start import label_start
 from pipeline.dynamics.search.step import StepReq, step_batch
 
 # what a search yields: a speed to solve (float) or a request answered by the driver
-Req = float | MatchReq | AssessReq | StepReq | PathReq
+Request = MatchReq | AssessReq | StepReq | PathReq
+Req = float | Request
 Search = Generator[Req, Any, SearchResult]
 
 _BATCHED: dict[type, Callable[[list[Any]], list[Any]]] = {
@@ -178,7 +179,7 @@ def drive(searches: dict[int, Search], solver: StateSolver) -> dict[int, SearchR
     """
     results: dict[int, SearchResult] = {}
     speeds: dict[int, float] = {}
-    work: dict[type, list[tuple[int, Any]]] = {}
+    work: dict[type, list[tuple[int, Request]]] = {}
 
     def send(i: int, value: object) -> None:
         try:

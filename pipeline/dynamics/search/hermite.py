@@ -9,12 +9,9 @@ which cubics and their bounds are evaluated.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
-from numpy.typing import NDArray
 
-from pipeline.codes import FloatArray
+from pipeline.codes import ComplexArray, FloatArray
 from pipeline.dynamics.search.points import Point
 
 ERR_SAFETY = 4.0
@@ -30,7 +27,7 @@ TGRID_COL = np.ascontiguousarray(TGRID[:, None])  # (T, 1)
 
 
 def errors(ivals: list[tuple[Point, Point, Point | None]], hs: list[float],
-           c3: NDArray[Any], re: bool) -> FloatArray:
+           c3: FloatArray | ComplexArray, re: bool) -> FloatArray:
     """Max error estimate of the cubic Hermite interpolant per interval and slot.
 
     h^4 |d4| / 384 (times a safety factor), d4 from the jump of the third derivative to the

@@ -9,14 +9,17 @@ shapes: :func:`groups` forms them, first-seen order kept, at most ``size`` reque
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TypeVar
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pipeline.codes import BoolArray, ComplexArray, FloatArray, IntArray
 from pipeline.dynamics.eigensolve import REL_NOISE, Candidates
 
 BATCH = 32  # requests per stacked batch (its arrays stay in cache)
+
+_S = TypeVar("_S", bound=np.generic)
 
 
 def groups(keys: list[tuple[int, ...]], size: int) -> list[list[int]]:
@@ -40,17 +43,17 @@ def groups(keys: list[tuple[int, ...]], size: int) -> list[list[int]]:
     return [rows[s:s + size] for rows in out.values() for s in range(0, len(rows), size)]
 
 
-def stack(xs: list[Any]) -> Any:
+def stack(xs: list[NDArray[_S]]) -> NDArray[_S]:
     """np.array(xs) (a new leading axis), for one array a view: for reading only.
 
     Parameters
     ----------
-    xs : list[Any]
-        Arrays of one shape (at least one).
+    xs : list[NDArray]
+        Arrays of one shape and dtype (at least one).
 
     Returns
     -------
-    Any
+    NDArray
         An array of shape (len(xs),) + xs[0].shape; for a single array a read-only-by-convention
         view of it (``xs[0][None]``), not a copy.
     """
@@ -195,8 +198,9 @@ class Point:
             self.fin = cd.fin[sel]
             self.allfin = np.count_nonzero(self.fin) == n
         self.fl = cd.fl[sel]
-        self.c3_re: tuple[object, ...] | None = None
-        self.c3_cx: tuple[object, ...] | None = None
+        # (the neighbour p, p.sel, self.sel, d3 of the interval p -> self)
+        self.c3_re: tuple[Point, IntArray, IntArray, FloatArray] | None = None
+        self.c3_cx: tuple[Point, IntArray, IntArray, ComplexArray] | None = None
 
     def amb(self, j: int) -> float:
         """Cost of slot j's assignment over the best alternative for its row or column.
