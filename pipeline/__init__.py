@@ -8,7 +8,8 @@ plotting stack)::
     cs = critical_speed(TrainParameters.paper("LTB"), 15.0)   # u = 9.0401, flutter, mode 1
 
 Model: :class:`TrainParameters`, :func:`system_matrices`, the model registry ``MODELS``.
-Dynamics: :func:`modal_analysis`, :func:`critical_speed`, :func:`stability_events`.
+Dynamics: :func:`modal_analysis`, :func:`critical_speed`, :func:`stability_events`,
+:func:`eigenvalue_loci`.
 Localization: :func:`lyapunov_exponents`. Studies: :func:`load_study`, :func:`run_study`.
 Results: :func:`summarize`, :func:`convergence`, :func:`load_realization` (a stored
 realization's train). Report: :func:`build_report`.
@@ -29,6 +30,7 @@ _EXPORTS: dict[str, str] = {
     "modal_analysis": "pipeline.dynamics",
     "critical_speed": "pipeline.dynamics",
     "stability_events": "pipeline.dynamics",
+    "eigenvalue_loci": "pipeline.dynamics",
     "lyapunov_exponents": "pipeline.localization",
     "load_study": "pipeline.study",
     "run_study": "pipeline.study",
@@ -45,6 +47,7 @@ __all__ = [
     "build_report",
     "convergence",
     "critical_speed",
+    "eigenvalue_loci",
     "load_study",
     "load_realization",
     "lyapunov_exponents",
@@ -56,7 +59,12 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from pipeline.dynamics import critical_speed, modal_analysis, stability_events
+    from pipeline.dynamics import (
+        critical_speed,
+        eigenvalue_loci,
+        modal_analysis,
+        stability_events,
+    )
     from pipeline.localization import lyapunov_exponents
     from pipeline.model import MODELS, TrainParameters, system_matrices
     from pipeline.report import build_report

@@ -116,7 +116,7 @@ def test_tracking_follows_crossing_branches() -> None:
     parts = _parts(np.eye(2), np.zeros((2, 2)), 0.001 * np.eye(2), np.diag([1.0, 2.0]),
                    np.diag([1.0, 0.0]))
     u = np.linspace(0.0, 2.0, 41)
-    br = eigenvalue_loci(parts, u)
+    br = eigenvalue_loci(System.from_parts(parts), u)
     up = br.sign == 1
     m1 = br.eigenvalues[:, (br.mode == 1) & up][:, 0]
     m2 = br.eigenvalues[:, (br.mode == 2) & up][:, 0]

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.codes import InstabilityKind
-from pipeline.dynamics import System, critical_speed, modal_analysis
+from pipeline.dynamics import critical_speed, modal_analysis
 from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.model import TrainParameters
 from pipeline.study import BlockTask, PointTask, compute_block, compute_point, resolve_study
@@ -63,7 +63,7 @@ def test_ordered_ltb_reference_reproduces_the_paper(study: Callable[..., dict[st
     assert out["ordered_onset_frequency"] == pytest.approx(0.370, abs=0.002)
     re_, im = out["ordered_loci_eigenvalue_real"], out["ordered_loci_eigenvalue_imag"]
     assert re_.shape == (5, 64)
-    br = eigenvalue_loci(System.of(TrainParameters.paper("LTB", 16)).parts, np.linspace(0, 1.0, 5))
+    br = eigenvalue_loci(TrainParameters.paper("LTB", 16), np.linspace(0, 1.0, 5))
     mode, sign = branch_labels(32)
     for col in (0, 1, 5, 63):
         src = np.flatnonzero((br.mode == mode[col]) & (br.sign == sign[col]))[0]

@@ -18,7 +18,7 @@ import numpy as np
 from pipeline.codes import FloatArray
 from pipeline.dynamics.banded_eig import BandedQuadratic
 from pipeline.dynamics.modal import DENSE_MAX_DOF, modal_analysis
-from pipeline.dynamics.stability import eigenvalue_loci
+from pipeline.dynamics.stability import track_parts
 from pipeline.dynamics.system import System, Trains
 from pipeline.model.banded import expand_joints
 
@@ -75,7 +75,7 @@ def mode_shapes_at_speed(train: Trains, u: float, n_modes: int = 3, *,
     parts, T = system.parts, system.T
     n_steps = max(int(math.ceil(u / du)), 1)
     grid = np.linspace(0.0, u, n_steps + 1)
-    br = eigenvalue_loci(parts, grid, keep_vectors=True)
+    br = track_parts(parts, grid, keep_vectors=True)
     assert br.vectors is not None
     n = parts.n
     shapes = np.empty((n if T is None else T.shape[-2], n_modes))

@@ -59,14 +59,15 @@ def grid(u_max: float, du: float) -> FloatArray:
     return np.linspace(0.0, u_max, n + 1)
 
 
-def eigenvalue_loci(parts: MatrixParts, u: FloatArray, *, keep_vectors: bool = False
+def eigenvalue_loci(train: Trains, u: FloatArray, *, keep_vectors: bool = False
                     ) -> Branches:
-    """Tracked eigenvalues of the first-order form at the speeds ``u``.
+    """Tracked eigenvalues of one train's first-order form at the speeds ``u`` (its loci: the
+    paper's Argand diagrams, Figs 15 and 17).
 
     Parameters
     ----------
-    parts
-        The matrix parts of one member (batch size 1).
+    train
+        One train (or a system of one).
     u
         Speeds, ascending from 0.
     keep_vectors
@@ -75,8 +76,18 @@ def eigenvalue_loci(parts: MatrixParts, u: FloatArray, *, keep_vectors: bool = F
     Returns
     -------
     Branches
-        The eigenvalue loci, numbered by rank of frequency at u[0].
+        The eigenvalue loci (``eigenvalues`` (n_u, 2 n_dof), ``mode``, ``sign``), numbered by
+        rank of frequency at u[0]; :func:`branch_values` picks one branch.
     """
+    system = System.of(train)
+    if system.size != 1:
+        raise ValueError(f"eigenvalue_loci: one train, got a batch of {system.size}")
+    return track_parts(system.parts, u, keep_vectors=keep_vectors)
+
+
+def track_parts(parts: MatrixParts, u: FloatArray, *, keep_vectors: bool = False
+                ) -> Branches:
+    """:func:`eigenvalue_loci` of matrix parts of batch size 1."""
     u = np.asarray(u, dtype=float)
     lam, vec = state_eig(parts, u)
     assert vec is not None
@@ -182,7 +193,7 @@ def stability_events(train: Trains, u_max: float = 15.0, *, du: float = DEFAULT_
     if system.size != 1:
         raise ValueError(f"stability_events: one train, got a batch of {system.size}")
     parts = system.parts
-    return events_from_branches(parts, eigenvalue_loci(parts, grid(u_max, du)))[0]
+    return events_from_branches(parts, track_parts(parts, grid(u_max, du)))[0]
 
 
 def branch_values(br: Branches, mode: int, sign: int = 1) -> ComplexArray:
@@ -208,4 +219,4 @@ def branch_values(br: Branches, mode: int, sign: int = 1) -> ComplexArray:
 
 
 __all__ = ["DEFAULT_DU", "EventKind", "StabilityEvent", "branch_values", "eigenvalue_loci",
-           "events_from_branches", "grid", "stability_events"]
+           "events_from_branches", "grid", "stability_events", "track_parts"]

@@ -11,7 +11,7 @@ from typing import ClassVar
 
 from pipeline.codes import InstabilityKind
 from pipeline.dynamics.critical.base import CriticalSpeed, CriticalSpeedMethod, blank
-from pipeline.dynamics.stability import DEFAULT_DU, eigenvalue_loci, events_from_branches, grid
+from pipeline.dynamics.stability import DEFAULT_DU, events_from_branches, grid, track_parts
 from pipeline.dynamics.system import System
 
 
@@ -49,7 +49,7 @@ class GridTracking(CriticalSpeedMethod):
         speeds = grid(u_max, self.du)
         for i in range(system.size):
             one = system.member(i).parts
-            events, solves = events_from_branches(one, eigenvalue_loci(one, speeds))
+            events, solves = events_from_branches(one, track_parts(one, speeds))
             onsets = [e for e in events if e.kind != "coalescence"]
             out["n_solves"][i] = speeds.size + solves
             if onsets:

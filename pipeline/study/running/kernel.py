@@ -27,7 +27,7 @@ import numpy as np
 
 from pipeline.codes import FloatArray, SolverFlag
 from pipeline.dynamics import ModalResult, System, critical_speed, modal_analysis
-from pipeline.dynamics.stability import eigenvalue_loci
+from pipeline.dynamics.stability import track_parts
 from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
 from pipeline.model.base import MatrixParts, Parameters, TrainBatch
@@ -136,7 +136,7 @@ def _canonical_branches(br: Branches) -> tuple[np.ndarray, np.ndarray, np.ndarra
 
 def _loci(params: MatrixParts, spec: LociAnalysis) -> np.ndarray:
     grid = np.linspace(0.0, spec.u_max, spec.n_u)
-    br = eigenvalue_loci(params, grid)
+    br = track_parts(params, grid)
     lam, mode, sign = _canonical_branches(br)
     want_mode, want_sign = branch_labels(lam.shape[1] // 2)
     if not (np.array_equal(mode, want_mode) and np.array_equal(sign, want_sign)):
