@@ -146,6 +146,23 @@ class CriticalSpeed:
         return out
 
 
+def grid_step(du: float) -> float:
+    """A grid method's step, checked: ValueError unless finite and > 0.
+
+    Parameters
+    ----------
+    du : float
+        The step.
+
+    Returns
+    -------
+    float
+    """
+    if not (math.isfinite(du) and du > 0):
+        raise ValueError(f"du: must be a finite step > 0, got {du!r}")
+    return float(du)
+
+
 class CriticalSpeedMethod(ABC):
     """A way to the lowest onset of a :class:`~pipeline.dynamics.system.System`.
 
@@ -190,4 +207,5 @@ class CriticalSpeedMethod(ABC):
         """
 
 
-__all__ = ["FIELDS", "KIND_NAMES", "blank", "CriticalSpeed", "CriticalSpeedMethod", "Kind"]
+__all__ = ["FIELDS", "KIND_NAMES", "CriticalSpeed", "CriticalSpeedMethod", "Kind", "blank",
+           "grid_step"]

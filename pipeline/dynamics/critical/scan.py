@@ -12,7 +12,12 @@ from numpy.typing import ArrayLike
 from scipy.optimize import brentq
 
 from pipeline.codes import ComplexArray, InstabilityKind
-from pipeline.dynamics.critical.base import CriticalSpeed, CriticalSpeedMethod, blank
+from pipeline.dynamics.critical.base import (
+    CriticalSpeed,
+    CriticalSpeedMethod,
+    blank,
+    grid_step,
+)
 from pipeline.dynamics.eigensolve import StateSolver
 from pipeline.dynamics.system import System
 
@@ -29,9 +34,7 @@ class MaxReScan(CriticalSpeedMethod):
     name: ClassVar[str] = "scan"
 
     def __init__(self, *, du: float = 0.01) -> None:
-        if not (math.isfinite(du) and du > 0):
-            raise ValueError(f"du: must be a finite step > 0, got {du!r}")
-        self.du = du
+        self.du = grid_step(du)
 
     def solve(self, system: System, u_max: float) -> CriticalSpeed:
         """Every member scanned on its own.

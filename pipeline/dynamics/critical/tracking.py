@@ -6,11 +6,15 @@ lists every event it finds)."""
 
 from __future__ import annotations
 
-import math
 from typing import ClassVar
 
 from pipeline.codes import InstabilityKind
-from pipeline.dynamics.critical.base import CriticalSpeed, CriticalSpeedMethod, blank
+from pipeline.dynamics.critical.base import (
+    CriticalSpeed,
+    CriticalSpeedMethod,
+    blank,
+    grid_step,
+)
 from pipeline.dynamics.stability import DEFAULT_DU, events_from_branches, grid, track_parts
 from pipeline.dynamics.system import System
 
@@ -27,9 +31,7 @@ class GridTracking(CriticalSpeedMethod):
     name: ClassVar[str] = "tracking"
 
     def __init__(self, *, du: float = DEFAULT_DU) -> None:
-        if not (math.isfinite(du) and du > 0):
-            raise ValueError(f"du: must be a finite step > 0, got {du!r}")
-        self.du = du
+        self.du = grid_step(du)
 
     def solve(self, system: System, u_max: float) -> CriticalSpeed:
         """Every member tracked on its own (``n_solves``: the grid and the refinements).
