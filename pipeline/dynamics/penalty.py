@@ -53,6 +53,29 @@ MAX_ITERATIONS = 30
 RESIDUAL_MAX = 1e-12  # relative residual of a converged refinement
 ACCEPT_FACTOR = 10.0  # the refined onset within this x the dense estimate of the search's
 SAME_MODE = 0.9  # |cos| of the angle between the search's and the refined eigenvector
+#: a penalty is stiff when its springs exceed this x the largest soft stiffness (diagonal of
+#: K0): the LEB shear penalty (k_eta ~ 2.8e9 against ~1) is, the LTB shear coupler
+#: (k_eta = 0.028) is not
+STIFF_RATIO = 1e3
+
+
+def stiff(form: PenaltyForm) -> bool:
+    """Whether any member's penalty is stiff (:data:`STIFF_RATIO`): the refinement's dense
+    estimate costs O(n^3), which a long train pays only for a stiff penalty.
+
+    Parameters
+    ----------
+    form : PenaltyForm
+        The batch's penalty form.
+
+    Returns
+    -------
+    bool
+    """
+    if form.stiffness.size == 0:
+        return False
+    soft = np.abs(np.diagonal(form.soft.K0, axis1=-2, axis2=-1)).max(axis=-1)
+    return bool(np.any(form.stiffness.max(axis=-1) > STIFF_RATIO * soft))
 
 
 @dataclass(frozen=True)
@@ -476,6 +499,6 @@ def refine_search_onset(form: PenaltyForm, parts: MatrixParts, member: int, u: f
     return u, frequency, False
 
 
-__all__ = ["ACCEPT_FACTOR", "REFINE_TOL", "RESIDUAL_MAX", "SAME_MODE", "PenaltyProblem",
-           "RefinedOnset", "dense_onset_error", "refine_eigenpair", "refine_onset",
-           "refine_search_onset", "state_norm"]
+__all__ = ["ACCEPT_FACTOR", "REFINE_TOL", "RESIDUAL_MAX", "SAME_MODE", "STIFF_RATIO",
+           "PenaltyProblem", "RefinedOnset", "dense_onset_error", "refine_eigenpair",
+           "refine_onset", "refine_search_onset", "state_norm", "stiff"]

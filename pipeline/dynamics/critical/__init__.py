@@ -38,7 +38,7 @@ from pipeline.dynamics.critical.dense import DenseSearch
 from pipeline.dynamics.critical.scan import MaxReScan
 from pipeline.dynamics.critical.tracking import GridTracking
 from pipeline.dynamics.critical.windowed import WindowedSearch
-from pipeline.dynamics.penalty import refine_search_onset
+from pipeline.dynamics.penalty import refine_search_onset, stiff
 from pipeline.dynamics.search import check_u_max
 from pipeline.dynamics.system import System, Trains
 
@@ -85,7 +85,10 @@ def refine_penalty_onsets(system: System, res: CriticalSpeed) -> CriticalSpeed:
     """The onsets of a system with a penalty form refined in the penalty's coordinates where
     the dense rounding estimate exceeds 1e-9
     (:func:`pipeline.dynamics.penalty.refine_search_onset`); a refinement that fails keeps
-    the onset and sets ``SearchFlag.RESIDUAL``. Without a penalty form, ``res`` itself.
+    the onset and sets ``SearchFlag.RESIDUAL``. Without a penalty form, ``res`` itself; and
+    also for a long train (more than 96 cars) whose penalty is not stiff
+    (:func:`pipeline.dynamics.penalty.stiff`, e.g. the LTB shear coupler): its dense estimate
+    would cost O(N^3), and its windowed onsets are already found on the whole train.
 
     Parameters
     ----------
@@ -100,7 +103,9 @@ def refine_penalty_onsets(system: System, res: CriticalSpeed) -> CriticalSpeed:
         With ``details["refined"]`` (bool per train) when there is a penalty form.
     """
     form = system.penalty
-    if form is None:
+    if form is None or (system.long and not stiff(form)):
+        # (a long train's soft penalty, the LTB shear coupler: its windowed onset is refined
+        # on the whole train already, and the dense estimate would cost O(N^3))
         return res
     a = {k: np.array(v, copy=True) for k, v in res.arrays().items()}
     refined = np.zeros(res.size, dtype=bool)
