@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from pipeline.codes import InstabilityKind, SearchFlag
+import pipeline.dynamics.critical as critical_module
 from pipeline.dynamics import System, critical_speed, penalty
 from pipeline.dynamics.eigensolve import StateSolver
 from pipeline.dynamics.penalty import (
@@ -193,3 +194,24 @@ def test_a_failed_refinement_keeps_the_search_and_says_so(monkeypatch: pytest.Mo
     cs = critical_speed(p, 20.0)
     assert cs.u == dense.u and cs.frequency == dense.frequency
     assert cs.flag & SearchFlag.RESIDUAL and cs.kind == "flutter"
+
+
+def test_a_long_trains_soft_penalty_skips_the_dense_estimate(monkeypatch: pytest.MonkeyPatch
+                                                             ) -> None:
+    """The LTB shear coupler (k_eta = 0.028) is no stiff penalty, the LEB's (2.8e9) is: a long
+    LTB train's windowed onset is returned without the O(N^3) dense rounding estimate, a short
+    one still goes through it (and keeps its search's numbers, as above)."""
+    ltb, leb = penalty_form(TrainParameters.paper("LTB")), penalty_form(_leb_penalty())
+    assert ltb is not None and leb is not None
+    assert not penalty.stiff(ltb) and penalty.stiff(leb)
+    called: list[int] = []
+
+    def counted(*args: object) -> None:
+        called.append(1)
+
+    monkeypatch.setattr(critical_module, "refine_search_onset", counted)
+    cs = critical_speed(TrainParameters.paper("LTB", 128), 15.0)
+    assert cs.method == "windowed" and cs.kind == "flutter" and not called
+    assert "refined" not in cs.details
+    short = critical_speed(TrainParameters.paper("LTB"), 15.0)
+    assert called == [1] and short.details["refined"].tolist() == [False]
