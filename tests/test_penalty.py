@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.codes import InstabilityKind, SearchFlag
 import pipeline.dynamics.critical as critical_module
+from pipeline.codes import InstabilityKind, SearchFlag
 from pipeline.dynamics import System, critical_speed, penalty
 from pipeline.dynamics.eigensolve import StateSolver
 from pipeline.dynamics.penalty import (
