@@ -192,6 +192,9 @@ def test_rare_store_has_the_guarantees_of_a_plain_one(tmp_path: Path,
         report = verify_store(path, sample=0)
         assert not report.ok and any(name in str(p) and "checksum" in str(p)
                                      for p in report.problems), str(report)
+        # the sound levels before the damaged one are counted, none replayed
+        assert report.replayed == 0 and report.levels == (1 if key == "c/1/0" else 2), \
+            str(report)
         raw[len(raw) // 2] ^= 0x01
         chunk.write_bytes(bytes(raw))
     assert verify_store(path, sample=0).ok

@@ -133,8 +133,10 @@ class VerifyReport:
     problems_omitted: int = 0
     missing: set[tuple[str, int, int]] = field(default_factory=set, repr=False)
     rare: bool = False  # a rare-event store (levels instead of blocks)
-    levels: int = 0  # (rare) levels replayed through the sampler
+    levels: int = 0  # (rare) levels done in the ledger, their chunks sound
+    replayed: int = 0  # (rare) levels replayed through the sampler
     final: bool = False  # (rare) the final values recomputed
+    final_written: bool = False  # (rare) the ledger marks the final values written
 
     @property
     def ok(self) -> bool:
@@ -165,14 +167,16 @@ class VerifyReport:
         checked = (f"{self.chunks_checked} chunks checked"
                    + (" (checksums)" if self.checksums else " (no checksums in this store)"))
         if self.rare:
+            final = ("recomputed bit for bit" if self.final
+                     else "not recomputed" if self.final_written else "not written")
             what = ", ".join(f"level {k} sample {i}" if k >= 0 else f"importance sample {i}"
                              for k, i in self.sampled[:10])
             lines = [
                 f"verify {self.store}: {head}",
                 f"  study       {self.study_name} (rare-event store)",
                 f"  ledger      {self.levels} levels done, {checked}",
-                f"  levels      {self.levels} replayed through the sampler",
-                f"  final       {'recomputed bit for bit' if self.final else 'not written'}",
+                f"  levels      {self.replayed} replayed through the sampler",
+                f"  final       {final}",
                 f"  recomputed  {n} sample{'s' if n != 1 else ''} bit for bit"
                 + (f" ({what})" if what else "") + rate.replace("realizations/s",
                                                                 "samples/s"),
@@ -604,18 +608,19 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
     -------
     list of Recompute
     """
-    if not damage.ok:
-        report.notes.append("the replay of the levels and the recomputation need the store's "
-                            "chunks sound: not done (the problems above name the damage)")
-        return []
-    with open_dataset(path) as ds:
-        stored = ds.load()
     state = read_state(path)
     written = state.writes["level"] > 0
     n = 0
     while n < written.size and written[n] and (n,) not in damage.units.get("level", set()):
         n += 1
     report.levels = n
+    report.final_written = bool(np.asarray(state.writes["final"]) > 0)
+    if not damage.ok:
+        report.notes.append("the replay of the levels and the recomputation need the store's "
+                            "chunks sound: not done (the problems above name the damage)")
+        return []
+    with open_dataset(path) as ds:
+        stored = ds.load()
 
     def read(name: str) -> np.ndarray:
         return np.asarray(stored[name].values)
@@ -627,8 +632,8 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
     except SubsetError as exc:
         report.add(Problem("mismatch", f"levels do not replay: {exc}"))
         return []
-    final = bool(np.asarray(state.writes["final"]) > 0) and not damage.units.get("final")
-    if final and n:
+    report.replayed = n
+    if report.final_written and n:
         report.final = True
         stage = None
         if "importance_used" in stored:
@@ -644,7 +649,7 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
     n_s = levels["y"].shape[1] if n else 0
     picks = sorted({(int(rng.integers(n)), int(rng.integers(n_s))) for _ in range(k)}
                    ) if n and k else []
-    if "importance_z" in stored and k and final:
+    if "importance_z" in stored and k and report.final_written:
         n_is = stored.importance_z.shape[0]
         picks += [(-1, i) for i in sorted({int(rng.integers(n_is)) for _ in range(k)})]
     report.sampled = picks
