@@ -16,6 +16,7 @@ from pipeline.model import DEFAULT_PRESET, MODELS, Model, Parameters, parameters
 from pipeline.results.dataset import study_attrs, sweep_dims
 from pipeline.results.points import Point, PointValue
 from pipeline.study import StoreError, read_state
+from pipeline.study.definition.disorder import disordered_member
 from pipeline.study.store.reader import open_dataset, usable_state
 from pipeline.study.store.schema import RARE_STORE_KIND
 
@@ -231,16 +232,15 @@ def realization_parameters(ds: xr.Dataset, point: Point, realization: int) -> Pa
     """
     base = ordered_parameters(ds, point)
     sel = {d: v for d, v in point.items() if d in ds.dims}
-    changes = {}
+    factors = {}
     for name in ds.data_vars:
         key = str(name)
         if not key.startswith("factor_"):
             continue
         field = key[len("factor_"):]
         factor = np.asarray(ds[key].sel(sel).isel(realization=realization).values, dtype=float)
-        nominal = np.asarray(getattr(base, field))
-        changes[field] = nominal * factor[:nominal.shape[-1]]  # a length sweep pads the rest
-    return base.replace(**changes)
+        factors[field] = factor[:np.size(getattr(base, field))]  # a length sweep pads the rest
+    return disordered_member(base, factors)
 
 
 def load_realization(store: str | Path | xr.Dataset, realization: int,
@@ -303,7 +303,7 @@ def load_realization(store: str | Path | xr.Dataset, realization: int,
 def _rare_realization(ds: xr.Dataset, i: int, point: Point) -> Parameters:
     """A rare-event store's sample: the study's draw from its stored z (as the kernel)."""
     from pipeline.study.definition.config import parse_study
-    from pipeline.study.definition.disorder import disordered_batch, draw_factors
+    from pipeline.study.definition.disorder import draw_factors
     from pipeline.study.definition.resolve import resolve
 
     if set(point) != {"level"}:
@@ -326,9 +326,7 @@ def _rare_realization(ds: xr.Dataset, i: int, point: Point) -> Parameters:
     p = rs.points[0]
     factors = draw_factors(p.study, p.base, rs.seed, p.index, [0], rs.factor_fields,
                            normal=z[int(i):int(i) + 1])
-    batch = disordered_batch(p.base, factors, 1)
-    out: Parameters = batch.base.replace(**{k: v[0] for k, v in batch.arrays.items()})
-    return out
+    return disordered_member(p.base, factors)
 
 
 __all__ = ["Ledger", "load_realization", "open_store", "ordered_parameters", "point_index",

@@ -226,6 +226,26 @@ def disordered_batch(base: Parameters, factors: dict[str, FloatArray], size: int
     return TrainBatch(base, arrays)
 
 
+def disordered_member(base: Parameters, factors: dict[str, FloatArray]) -> Parameters:
+    """One disordered model from its factors, by :func:`disordered_batch` (so to the bit the
+    member the kernel computed).
+
+    Parameters
+    ----------
+    base : Parameters
+        The ordered model.
+    factors : dict
+        field -> (N,) or (1, N) factors (missing fields: 1).
+
+    Returns
+    -------
+    Parameters
+        The disordered model, validated (``base``'s dataclass).
+    """
+    rows = {k: np.reshape(np.asarray(v, dtype=float), (1, -1)) for k, v in factors.items()}
+    return disordered_batch(base, rows, 1).member(0)
+
+
 def member_parameters(study: Study, base: Parameters, seed: int, point: int,
                       realization: int) -> Parameters:
     """The validated parameters of one realization (to recompute it from a store).
@@ -245,13 +265,12 @@ def member_parameters(study: Study, base: Parameters, seed: int, point: int,
         The disordered model (``base``'s dataclass).
     """
     fields = base.SITE_FIELDS + base.COUPLER_FIELDS
-    factors = draw_factors(study, base, seed, point, [realization], fields)
-    batch = disordered_batch(base, factors, 1)
-    return batch.base.replace(**{k: v[0] for k, v in batch.arrays.items()})
+    return disordered_member(base, draw_factors(study, base, seed, point, [realization], fields))
 
 
 __all__ = [
     "disordered_batch",
+    "disordered_member",
     "draw_factors",
     "member_parameters",
     "n_elements",
