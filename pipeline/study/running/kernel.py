@@ -27,10 +27,10 @@ import numpy as np
 
 from pipeline.codes import FloatArray, SolverFlag
 from pipeline.dynamics import ModalResult, System, critical_speed, modal_analysis
-from pipeline.dynamics.stability import track_parts
+from pipeline.dynamics.stability import eigenvalue_loci
 from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
-from pipeline.model.base import MatrixParts, Parameters, TrainBatch
+from pipeline.model.base import Parameters, TrainBatch
 from pipeline.model.registry import model_of
 from pipeline.study.definition.config import CriticalSpeedAnalysis, LociAnalysis
 from pipeline.study.definition.disorder import disordered_batch, draw_factors
@@ -134,9 +134,11 @@ def _canonical_branches(br: Branches) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return br.eigenvalues[:, order], np.asarray(br.mode)[order], np.asarray(br.sign)[order]
 
 
-def _loci(params: MatrixParts, spec: LociAnalysis) -> np.ndarray:
+def _loci(train: System, spec: LociAnalysis) -> np.ndarray:
+    """The public :func:`~pipeline.dynamics.eigenvalue_loci` of one train, its branches in
+    the store's order."""
     grid = np.linspace(0.0, spec.u_max, spec.n_u)
-    br = track_parts(params, grid)
+    br = eigenvalue_loci(train, grid)
     lam, mode, sign = _canonical_branches(br)
     want_mode, want_sign = branch_labels(lam.shape[1] // 2)
     if not (np.array_equal(mode, want_mode) and np.array_equal(sign, want_sign)):
@@ -243,7 +245,7 @@ def _compute_point(task: PointTask) -> Arrays:
         out["ordered_instability_mode"] = cs["instability_mode"][0]
         out["ordered_onset_frequency"] = cs["onset_frequency"][0]
     if an.loci is not None:
-        lam = _loci(ordered.parts, an.loci)
+        lam = _loci(ordered, an.loci)
         out["ordered_loci_eigenvalue_real"] = lam.real
         out["ordered_loci_eigenvalue_imag"] = lam.imag
         if task.n_loci:
@@ -251,7 +253,7 @@ def _compute_point(task: PointTask) -> Arrays:
             factors = draw_factors(study, base, task.seed, point.index, reals, task.fields)
             batch = disordered_batch(base, factors, task.n_loci)
             members = System(batch)
-            loci = np.stack([_loci(members.member(i).parts, an.loci)
+            loci = np.stack([_loci(members.member(i), an.loci)
                              for i in range(task.n_loci)])
             out["loci_eigenvalue_real"] = loci.real
             out["loci_eigenvalue_imag"] = loci.imag
