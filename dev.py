@@ -3,22 +3,26 @@
 
 Stdlib only; runs with any Python >= 3.11.
 
-    python3 dev.py demo [ARGS...]   bootstrap .venv, then `pipeline run studies/demo.toml
-                                    --store results/demo.zarr ARGS...` and `pipeline report`
-    python3 dev.py test [ARGS...]   bootstrap .venv, then ruff check, mypy and pytest ARGS...
-                                    (e.g. -m "not slow" for the quick edit-test loop)
-    python3 dev.py docs             bootstrap .venv, then build the documentation (docs/*.md and
-                                    the API reference) with Sphinx into docs/_build/html,
-                                    warnings as errors
+    python3 dev.py demo [ARGS...]   bootstrap .venv with the runtime only (environment.lock),
+                                    then `pipeline run studies/demo.toml --store
+                                    results/demo.zarr ARGS...` and `pipeline report`
+    python3 dev.py test [ARGS...]   bootstrap .venv with the runtime and the test, docs and
+                                    browser tooling (environment-dev.lock), then ruff check,
+                                    mypy and pytest ARGS... (e.g. -m "not slow")
+    python3 dev.py docs             bootstrap as for test, then build the documentation
+                                    (docs/*.md, the executed tutorial and the API reference)
+                                    with Sphinx into docs/_build/html, warnings as errors
     python3 dev.py install-browser  install Debian's chromium and fonts-liberation (root only;
                                     the one browser test skips without them)
-    python3 dev.py lock [ARGS...]   regenerate environment.lock from pyproject.toml (ARGS go to
-                                    `uv pip compile`, e.g. --upgrade)
-    python3 dev.py bootstrap        only (re)build .venv
+    python3 dev.py lock [ARGS...]   regenerate environment-dev.lock and environment.lock from
+                                    pyproject.toml (ARGS go to `uv pip compile`, e.g. --upgrade)
+    python3 dev.py bootstrap [runtime|dev]
+                                    only (re)build .venv (default: dev)
 
-The virtual environment is built from environment.lock with
-`pip install --require-hashes -r environment.lock` followed by `pip install --no-deps -e .`.
-It is rebuilt from scratch whenever environment.lock (or the interpreter) changes; a change to
+The virtual environment is built with `pip install --require-hashes -r LOCK` followed by
+`pip install --no-deps -e .`. The two locks pin the same versions; environment-dev.lock only adds
+packages, so a runtime .venv is topped up in place when the tests first run. .venv is rebuilt
+from scratch whenever a lock it was built from (or the interpreter) changes; a change to
 pyproject.toml alone only re-runs the editable install.
 """
 
@@ -40,6 +44,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 LOCK = ROOT / "environment.lock"
+DEV_LOCK = ROOT / "environment-dev.lock"
 PYPROJECT = ROOT / "pyproject.toml"
 LOCK_STAMP = VENV / ".environment.lock.sha256"
 EDITABLE_STAMP = VENV / ".pyproject.toml.sha256"
@@ -47,14 +52,13 @@ EDITABLE_STAMP = VENV / ".pyproject.toml.sha256"
 # The lock targets CPython 3.11 on linux x86_64 (manylinux_2_28 wheels).
 LOCK_PYTHON = (3, 11)
 LOCK_PLATFORM = "x86_64-manylinux_2_28"
-# uv is only used to compile the lock; it runs from a throwaway venv.
+# uv is only used to compile the locks; it runs from a throwaway venv.
 UV_REQUIREMENT = "uv==0.13.14"
-LOCK_ARGS = [
-    "pip",
-    "compile",
-    "pyproject.toml",
-    "--extra",
-    "test",
+# Two locks, one set of pins: environment-dev.lock (the runtime plus the test, docs and browser
+# extras) is compiled first, then environment.lock (the runtime alone) constrained to it, so a
+# package has the same version in both and the dev lock only adds packages.
+DEV_EXTRAS = ("test", "docs", "browser")
+_COMMON_ARGS = [
     "--generate-hashes",
     "--python-version",
     f"{LOCK_PYTHON[0]}.{LOCK_PYTHON[1]}",
@@ -62,9 +66,14 @@ LOCK_ARGS = [
     LOCK_PLATFORM,
     "--custom-compile-command",
     "python3 dev.py lock",
-    "-o",
-    "environment.lock",
 ]
+DEV_LOCK_ARGS = ["pip", "compile", "pyproject.toml",
+                 *(a for e in DEV_EXTRAS for a in ("--extra", e)),
+                 *_COMMON_ARGS, "-o", DEV_LOCK.name]
+LOCK_ARGS = ["pip", "compile", "pyproject.toml", "-c", DEV_LOCK.name,
+             *_COMMON_ARGS, "-o", LOCK.name]
+# what each dev.py command needs in .venv: the runtime (demo) or everything (test, docs)
+RUNTIME, DEV = "runtime", "dev"
 
 CHROMIUM = Path("/usr/bin/chromium")
 # fonts-liberation: metric-compatible Arial/Times/Courier, so pages render alike on every machine.
@@ -170,10 +179,21 @@ def venv_env() -> dict[str, str]:
     return env
 
 
-def bootstrap() -> None:
-    """Create or refresh .venv so that it matches environment.lock and pyproject.toml."""
-    if not LOCK.exists():
-        sys.exit("dev.py: environment.lock is missing; run `python3 dev.py lock` first.")
+def _stamp(kind: str, interp: bytes) -> str:
+    locks = [LOCK.read_bytes()] + ([DEV_LOCK.read_bytes()] if kind == DEV else [])
+    return f"{kind}:{sha256_of(*locks, interp)}"
+
+
+def bootstrap(kind: str = DEV) -> None:
+    """Create or refresh .venv so that it matches the lock(s) of ``kind`` and pyproject.toml.
+
+    ``runtime`` (the demo) installs environment.lock only; ``dev`` (tests, docs) installs
+    environment-dev.lock, the same pins plus the test, docs and browser tooling. A runtime
+    .venv is topped up to dev in place; a dev .venv also serves the runtime.
+    """
+    for lock in (LOCK, DEV_LOCK) if kind == DEV else (LOCK,):
+        if not lock.exists():
+            sys.exit(f"dev.py: {lock.name} is missing; run `python3 dev.py lock` first.")
     with bootstrap_lock():
         python = find_lock_python()
         interp = subprocess.run(
@@ -181,28 +201,32 @@ def bootstrap() -> None:
             check=True,
             capture_output=True,
         ).stdout
-        lock_hash = sha256_of(LOCK.read_bytes(), interp)
         project_hash = sha256_of(PYPROJECT.read_bytes())
-
-        fresh = (
-            venv_bin("python").exists()
-            and LOCK_STAMP.exists()
-            and LOCK_STAMP.read_text().strip() == lock_hash
-        )
+        have = LOCK_STAMP.read_text().strip() if LOCK_STAMP.exists() else ""
+        if not venv_bin("python").exists():
+            have = ""
+        runtime_stamp = _stamp(RUNTIME, interp)
+        dev_stamp = _stamp(DEV, interp) if DEV_LOCK.exists() else None
+        fresh = have == dev_stamp or (kind == RUNTIME and have == runtime_stamp)
         if not fresh:
-            header("bootstrap: creating .venv from environment.lock")
             t0 = time.monotonic()
-            if VENV.is_symlink():
-                VENV.unlink()
-            elif VENV.exists():
-                print(f"removing stale {VENV}", flush=True)
-                shutil.rmtree(VENV)
-            run([python, "-m", "venv", VENV], "python -m venv")
+            top_up = kind == DEV and have == runtime_stamp
+            if not top_up:
+                header(f"bootstrap: creating .venv from {LOCK.name}")
+                if VENV.is_symlink():
+                    VENV.unlink()
+                elif VENV.exists():
+                    print(f"removing stale {VENV}", flush=True)
+                    shutil.rmtree(VENV)
+                run([python, "-m", "venv", VENV], "python -m venv")
+            lock = DEV_LOCK if kind == DEV else LOCK
+            if top_up:
+                header(f"bootstrap: adding the test, docs and browser tooling ({lock.name})")
             pip(
-                ["install", "--no-input", "--require-hashes", "-r", LOCK],
-                "pip install --require-hashes -r environment.lock",
+                ["install", "--no-input", "--require-hashes", "-r", lock],
+                f"pip install --require-hashes -r {lock.name}",
             )
-            LOCK_STAMP.write_text(lock_hash + "\n")
+            LOCK_STAMP.write_text((dev_stamp if kind == DEV else runtime_stamp) + "\n")
             print(f"locked dependencies installed in {time.monotonic() - t0:.1f} s", flush=True)
 
         editable_fresh = (
@@ -283,7 +307,7 @@ def cmd_test(args: list[str]) -> None:
 
 
 def cmd_demo(args: list[str]) -> None:
-    bootstrap()
+    bootstrap(RUNTIME)
     env = venv_env()
     header("pipeline run studies/demo.toml")
     run(
@@ -312,9 +336,8 @@ def cmd_docs(args: list[str]) -> None:
 
 
 def cmd_lock(args: list[str]) -> None:
-    # uv keeps the pins already in environment.lock where pyproject still allows them; extra
-    # arguments go to `uv pip compile`, e.g. --upgrade or --upgrade-package NAME.
-    header(f"lock: uv {' '.join([*LOCK_ARGS, *args])}")
+    # uv keeps the pins already in the locks where pyproject still allows them; extra
+    # arguments go to both `uv pip compile` runs, e.g. --upgrade or --upgrade-package NAME.
     with tempfile.TemporaryDirectory(prefix="pipeline-uv-") as tmp:
         tool = Path(tmp) / "venv"
         run([sys.executable, "-m", "venv", tool], "python -m venv (uv)")
@@ -323,13 +346,15 @@ def cmd_lock(args: list[str]) -> None:
             f"pip install {UV_REQUIREMENT}",
             python=tool / "bin" / "python",
         )
-        # uv also echoes the lock on stdout; the file is what matters.
-        run(
-            [tool / "bin" / "uv", *LOCK_ARGS, *args],
-            "uv pip compile",
-            stdout=subprocess.DEVNULL,
-        )
-    print(f"wrote {LOCK}", flush=True)
+        for compile_args in (DEV_LOCK_ARGS, LOCK_ARGS):
+            header(f"lock: uv {' '.join([*compile_args, *args])}")
+            # uv also echoes the lock on stdout; the file is what matters.
+            run(
+                [tool / "bin" / "uv", *compile_args, *args],
+                "uv pip compile",
+                stdout=subprocess.DEVNULL,
+            )
+            print(f"wrote {compile_args[-1]}", flush=True)
 
 
 def cmd_install_browser(args: list[str]) -> None:
@@ -339,9 +364,9 @@ def cmd_install_browser(args: list[str]) -> None:
 
 
 def cmd_bootstrap(args: list[str]) -> None:
-    if args:
-        sys.exit("dev.py bootstrap takes no arguments")
-    bootstrap()
+    if args not in ([], [RUNTIME], [DEV]):
+        sys.exit(f"dev.py bootstrap takes one optional argument, {RUNTIME} or {DEV} (default)")
+    bootstrap(args[0] if args else DEV)
 
 
 COMMANDS = {
