@@ -87,7 +87,9 @@ def _kinds(study: Callable[..., dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 
 def _points(ds: xr.Dataset) -> list[dict[str, Any]]:
-    sweep = [str(d) for d in ds.attrs.get("sweep_dims", [])]
+    from pipeline.study.store.schema import read_names_attr
+
+    sweep = list(read_names_attr(ds.attrs.get("sweep_dims")))
     if not sweep:
         return [{}]
     import itertools
@@ -96,16 +98,45 @@ def _points(ds: xr.Dataset) -> list[dict[str, Any]]:
         *(ds[d].values.tolist() for d in sweep))]
 
 
-@pytest.mark.parametrize("kind", ["plain", "sweep", "stopping", "length", "chain"])
-def test_load_realization_gives_the_stored_values(kind: str, tmp_path: Path,
-                                                  study: Callable[..., dict[str, Any]]
+KINDS = ["plain", "sweep", "stopping", "length", "chain"]
+
+
+@pytest.fixture(scope="module", params=KINDS)
+def kind_store(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory,
+               study: Callable[..., dict[str, Any]]) -> tuple[dict[str, Any], Path]:
+    """(study, complete store) of each kind of `_kinds`, run once per module."""
+    data = _kinds(study)[request.param]
+    path = tmp_path_factory.mktemp(request.param) / f"{request.param}.zarr"
+    run_study(resolve_study(data), path, workers=0, progress=False)
+    return data, path
+
+
+def _travels(path: Path, tmp_path: Path) -> None:
+    """The store opens as a DataTree and round-trips through netCDF (the default engine)."""
+    tree = xr.open_datatree(path, engine="zarr")
+    assert "_ledger" in tree.children
+    ds = xr.open_zarr(path)
+    nc = tmp_path / f"{path.stem}.nc"
+    ds.to_netcdf(nc)
+    with xr.open_dataset(nc) as back:
+        assert set(back.data_vars) == set(ds.data_vars)
+        assert back.attrs["sweep_dims"] == ds.attrs["sweep_dims"]
+        for name in ds.data_vars:
+            assert np.array_equal(back[name].values, ds[name].values, equal_nan=True), name
+
+
+def test_every_store_kind_travels(kind_store: tuple[dict[str, Any], Path],
+                                  tmp_path: Path) -> None:
+    """xr.open_datatree and xr.open_zarr(store).to_netcdf work, values unchanged."""
+    _travels(kind_store[1], tmp_path)
+
+
+def test_load_realization_gives_the_stored_values(kind_store: tuple[dict[str, Any], Path]
                                                   ) -> None:
     """Each stored realization's train, rebuilt by load_realization, gives the stored critical
     speed, kind, mode and onset frequency through the public critical_speed (a chain has no
     flow: its stored frequencies through the public modal_analysis), bit for bit."""
-    data = _kinds(study)[kind]
-    path = tmp_path / f"{kind}.zarr"
-    run_study(resolve_study(data), path, workers=0, progress=False)
+    data, path = kind_store
     ds = _load(path)
     checked = 0
     for pt in _points(ds):
@@ -183,6 +214,7 @@ def test_rare_store_has_the_guarantees_of_a_plain_one(tmp_path: Path,
             xr.open_zarr(store).close()  # consolidated, no warning
             tree = xr.open_datatree(store, engine="zarr")
         assert "_ledger" in tree.children and "point_writes" in tree["_ledger"].data_vars
+    _travels(path, tmp_path)
     assert verify_store(path, sample=2).ok
     for name, key in (("sample_critical_speed", "c/1/0"), ("event_probability", "c")):
         chunk = path / name / key

@@ -31,6 +31,7 @@ from pipeline import results, stats
 from pipeline.codes import FloatArray, LocalizationClass
 from pipeline.localization import STRONG_GAMMA_N
 from pipeline.model import MODELS
+from pipeline.study.store.schema import read_names_attr
 
 #: The paper's train: delta uniform on [0, 0.1] (standard deviation 0.1 / sqrt 12); the
 #: coupling of the paper's train of each model, from the model's ``paper_values`` (a rigid
@@ -75,8 +76,8 @@ def _dims(ds: xr.Dataset) -> tuple[str, str]:
         raise results.DataUnavailable(f"a regime map needs two sweep dims, the store has "
                                       f"{list(sweep)}")
     def is_disorder(d: str) -> bool:
-        paths = ds[d].attrs.get("study_path", [])
-        return any(str(p).startswith("disorder") for p in paths)
+        paths = read_names_attr(ds[d].attrs.get("study_path"))
+        return any(p.startswith("disorder") for p in paths)
     dis = [d for d in sweep if is_disorder(d)]
     if len(dis) != 1:
         raise results.DataUnavailable("a regime map needs exactly one sweep dim over the "
@@ -86,8 +87,7 @@ def _dims(ds: xr.Dataset) -> tuple[str, str]:
 
 def _field(ds: xr.Dataset, dim: str) -> str:
     """The model field a sweep dim sets (the last name of its study path; else the dim)."""
-    paths = ds[dim].attrs.get("study_path", []) if dim in ds.coords else []
-    paths = [paths] if isinstance(paths, str) else list(paths)
+    paths = read_names_attr(ds[dim].attrs.get("study_path")) if dim in ds.coords else ()
     return str(paths[0]).split(".")[-1].split("[")[0] if paths else dim
 
 

@@ -21,6 +21,7 @@ from pipeline.codes import JSON
 from pipeline.model import Scales, TrainParameters
 from pipeline.stats import StatisticError
 from pipeline.stats import speed_valid as stats_speed_valid
+from pipeline.study.store.schema import read_names_attr
 
 
 def sweep_dims(ds: xr.Dataset) -> tuple[str, ...]:
@@ -403,9 +404,7 @@ def length_coord(ds: xr.Dataset) -> str | None:
         The coordinate's name.
     """
     for name, coord in ds.coords.items():
-        path = coord.attrs.get("study_path")
-        if path == "model.n_cars" or (isinstance(path, list | tuple) and list(path)
-                                      == ["model.n_cars"]):
+        if read_names_attr(coord.attrs.get("study_path")) == ("model.n_cars",):
             return str(name)
     return None
 

@@ -11,6 +11,7 @@ import xarray as xr
 
 from pipeline.results.dataset import completed, sweep_dims
 from pipeline.study.definition.config import SweepValue
+from pipeline.study.store.schema import read_names_attr
 
 #: The value of a sweep dim at a point: a study's sweep value, a store coordinate's (a numpy
 #: scalar), or the index along a dim without a coordinate.
@@ -34,8 +35,8 @@ def point_dims(ds: xr.Dataset) -> tuple[str, ...]:
         The sweep dims in store order (empty without a sweep).
     """
     dims = ds.attrs.get("sweep_dims")
-    if isinstance(dims, list | tuple):  # a selection drops dims the attr still names
-        return tuple(str(d) for d in dims if d in ds.dims)
+    if isinstance(dims, str | list | tuple):  # a selection drops dims the attr still names
+        return tuple(d for d in read_names_attr(dims) if d in ds.dims)
     return sweep_dims(ds)
 
 

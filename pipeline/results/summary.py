@@ -53,6 +53,7 @@ from pipeline.stats import (
     quantiles,
     t_halfwidth,
 )
+from pipeline.study.store.schema import names_attr
 
 CIMethod = Literal["t", "bootstrap"]
 
@@ -204,7 +205,7 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
         "mean_ci_method": ("Student t (normal approximation)" if ci_method == "t"
                            else "scipy.stats.bootstrap, BCa, 2000 resamples"),
         "proportion_ci_method": "Wilson score (scipy.stats.binomtest.proportion_ci)",
-        "sweep_dims": list(sweep_dims(ds)),
+        "sweep_dims": names_attr(sweep_dims(ds)),
         "kmh_per_u": kmh_per_u(ds),
         "source_schema_version": ds.attrs.get("schema_version", ""),
     }

@@ -12,6 +12,7 @@ from pipeline.model.distributions import parse_distribution
 from pipeline.results.dataset import study_attrs
 from pipeline.results.points import Point, default_point
 from pipeline.results.store import store_model
+from pipeline.study.store.schema import read_names_attr
 
 
 def set_path(node: JSON, path: str, value: float) -> None:
@@ -64,10 +65,10 @@ def disorder_entries(ds: xr.Dataset, point: Point) -> list[dict[str, JSON]]:
     entries: list[JSON] = copy.deepcopy(stored) if isinstance(stored, list) else []
     holder: dict[str, JSON] = {"disorder": entries}
     for dim, value in point.items():
-        paths = ds[dim].attrs.get("study_path", []) if dim in ds.coords else []
-        for p in paths if isinstance(paths, list) else []:
-            if str(p).startswith("disorder"):
-                set_path(holder, str(p), float(value))
+        paths = read_names_attr(ds[dim].attrs.get("study_path")) if dim in ds.coords else ()
+        for p in paths:
+            if p.startswith("disorder"):
+                set_path(holder, p, float(value))
     out = holder["disorder"]
     return [e for e in out if isinstance(e, dict)] if isinstance(out, list) else []
 

@@ -121,6 +121,45 @@ def _quiet_on_interrupt() -> Iterator[None]:
         raise
 
 
+class _HeartbeatAtShutdown(logging.Filter):
+    """Drops a local worker's "Failed to communicate with scheduler during heartbeat." record.
+
+    The local cluster's scheduler runs in this process, so a worker fails its heartbeat only
+    when the cluster is closing (or this process is stalled: then the client reports it): a
+    busy machine makes a heartbeat fall between the scheduler's close and the worker's, and
+    distributed logs it with a 29-line ``CommClosedError`` traceback. Every other record of
+    the worker passes.
+    """
+
+    MESSAGE = "Failed to communicate with scheduler during heartbeat."
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.getMessage() != self.MESSAGE
+
+
+def dask_setup(worker: Any = None) -> None:
+    """Worker preload hook (the local cluster preloads this module in every worker process,
+    restarted ones too): `_HeartbeatAtShutdown` on the worker logger, once."""
+    logger = logging.getLogger("distributed.worker")
+    if not any(isinstance(f, _HeartbeatAtShutdown) for f in logger.filters):
+        logger.addFilter(_HeartbeatAtShutdown())
+
+
+@contextmanager
+def _quiet_close() -> Iterator[None]:
+    """Dask's loggers of this process silenced while a finished run closes its local cluster
+    (the scheduler and the comms close under running heartbeats: nothing the user can act on).
+    """
+    levels = {name: logging.getLogger(name).level for name in _DASK_LOGGERS}
+    for name in _DASK_LOGGERS:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+    try:
+        yield
+    finally:
+        for name, level in levels.items():
+            logging.getLogger(name).setLevel(level)
+
+
 @contextmanager
 def _sigint_ignored() -> Iterator[None]:
     """SIGINT ignored while worker processes start: they inherit it, so Ctrl-C in a terminal
@@ -181,16 +220,18 @@ def dask_client(workers: int | None, scheduler: str | None) -> Iterator[tuple[An
     with dask.config.set({"distributed.nanny.pre-spawn-environ": BLAS_ENV}), _sigint_ignored():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.ERROR,
-                               env=BLAS_ENV)
+                               env=BLAS_ENV, preload=[__name__])
     try:
         with _quiet_on_interrupt():
             client = Client(cluster)
             try:
                 yield client, n
             finally:
-                client.close()
+                with _quiet_close():
+                    client.close()
     finally:
-        cluster.close()
+        with _quiet_close():
+            cluster.close()
 
 
 Task = BlockTask | PointTask

@@ -25,7 +25,7 @@ from zarr.codecs import Crc32cCodec
 
 from pipeline.codes import JSON
 from pipeline.study.store.layout import ATTRS_HASH, LEDGER, TIMING, attrs_hashes
-from pipeline.study.store.schema import VARIABLES
+from pipeline.study.store.schema import VARIABLES, read_names_attr
 
 _MAX_LISTED = 50
 
@@ -287,7 +287,7 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
     """
     d = Damage()
     dims_attr = attrs.get("sweep_dims")
-    sweep = tuple(str(s) for s in dims_attr) if isinstance(dims_attr, list) else ()
+    sweep = read_names_attr(dims_attr) if isinstance(dims_attr, str | list) else ()
     arrays = {name: node for name, node in root.arrays()}
     grid = tuple(int(arrays[s].shape[0]) if s in arrays else 1 for s in sweep)
     n_points = int(writes["point"].shape[0]) if "point" in writes else 1

@@ -63,6 +63,7 @@ from pipeline.study.store.schema import (
     branch_labels,
     factor_name,
     factor_spec,
+    names_attr,
 )
 
 #: The subgroup of the completion ledger.
@@ -263,7 +264,7 @@ def _sweep_coords(rs: ResolvedStudy) -> dict[str, Coord]:
     for axis, name, values, ps in zip(rs.study.sweep, rs.sweep_dims, rs.sweep_values,
                                       sweep_paths(rs.study), strict=True):
         attrs: dict[str, JSON] = {"long_name": axis.description or f"sweep over "
-                                  f"{', '.join(ps)}", "study_path": list(ps)}
+                                  f"{', '.join(ps)}", "study_path": names_attr(ps)}
         if len(ps) == 1:
             arr = np.array(values, dtype=object if isinstance(values[0], str) else None)
             coords[name] = ((name,), arr, attrs)
@@ -364,7 +365,7 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, JSON]:
                        "index of the sweep grid point (C order), 0 without a sweep",
         "n_realizations": int(st.realizations),
         "block_size": int(rs.block_size),
-        "sweep_dims": list(rs.sweep_dims),
+        "sweep_dims": names_attr(rs.sweep_dims),
         "n_points": len(rs.points),
         "localization_measures": bool(measures),
         "critical_speed_search": common["critical_speed_search"],
@@ -453,7 +454,7 @@ def _rare_layout(rs: ResolvedStudy) -> Layout:
         "critical_speed_search": common["critical_speed_search"],
         **({"importance_samples": re.importance_samples} if re.importance_samples else {}),
         "title": f"rare-event study {rs.name}: P[u_cr < {threshold:g}] by subset simulation",
-        "sweep_dims": [], "ordered_trains": common["ordered_trains"],
+        "sweep_dims": "", "ordered_trains": common["ordered_trains"],
     }
     units = {"point": Unit("point", (1,), ("point",)),
              "level": Unit("level", (re.max_levels,), ("level",)),

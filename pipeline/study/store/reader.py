@@ -223,7 +223,7 @@ def read_state(path: Path) -> StoreState:
     if (attrs.get("store_kind") == RARE_STORE_KIND and isinstance(version, int)
             and version < 3):
         raise StoreError(f"{path}: a rare-event store of schema {version} (written before every "
-                         "store had a ledger and checksums); this pipeline reads schema 3: "
+                         "store had a ledger and checksums); this pipeline reads schema 3 and later: "
                          "recompute it with 'pipeline run --overwrite'")
     try:
         ledger = group_of(root, LEDGER)

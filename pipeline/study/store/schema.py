@@ -28,6 +28,7 @@ integers; :meth:`VarSpec.pad`), and such variables carry a ``padding`` attr sayi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
@@ -39,8 +40,31 @@ from pipeline.localization.registry import MEASURES, Measure
 
 #: 2: every array carries the crc32c codec; the ledger hashes the root attrs. 3: one store kind
 #: for every sampling algorithm (a rare-event store has the ledger, checksums and consolidated
-#: metadata of a plain one); the ledger's arrays carry dimension names.
-SCHEMA_VERSION = 3
+#: metadata of a plain one); the ledger's arrays carry dimension names. 4: list-valued attributes
+#: (``sweep_dims``, a sweep coordinate's ``study_path``) are one space-separated string, so that
+#: a store converts to netCDF (netCDF-3 has no list-of-string attributes).
+SCHEMA_VERSION = 4
+
+
+def names_attr(names: Sequence[str]) -> str:
+    """Names (sweep dims, study paths: no spaces in them) as one attribute string."""
+    for n in names:
+        if not n or any(c.isspace() for c in n):
+            raise ValueError(f"a name stored in an attribute must be non-empty without spaces: "
+                             f"{n!r}")
+    return " ".join(names)
+
+
+def read_names_attr(value: object) -> tuple[str, ...]:
+    """The names of a `names_attr` string; a list (schema <= 3) or a missing value (None) too."""
+    if value is None:
+        return ()
+    if isinstance(value, str):
+        return tuple(value.split())
+    if isinstance(value, list | tuple | np.ndarray):
+        return tuple(str(v) for v in value)
+    raise ValueError(f"not a names attribute: {value!r}")
+
 
 KIND_ATTRS: dict[str, JSON] = enum_attrs(InstabilityKind)
 SOLVER_FLAG_ATTRS: dict[str, JSON] = {
@@ -516,6 +540,8 @@ __all__ = [
     "ORDERED_MEASURES",
     "PADDED_DIMS",
     "SCHEMA_VERSION",
+    "names_attr",
+    "read_names_attr",
     "SOLVER_FLAG_ATTRS",
     "VARIABLES",
     "RARE_STORE_KIND",
