@@ -25,6 +25,7 @@ reported as inf ("> u_max").
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
@@ -111,7 +112,7 @@ def _attrs(da: xr.DataArray, units: str, description: str) -> xr.DataArray:
     return da
 
 
-def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
+def summarize(ds: xr.Dataset | str | os.PathLike[str], *, confidence: float = CONFIDENCE,
               quantiles: Sequence[float] = QUANTILES,
               bins: Mapping[str, ArrayLike] | None = None,
               ci_method: CIMethod = "t") -> xr.Dataset:
@@ -129,8 +130,10 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
 
     Parameters
     ----------
-    ds : xarray.Dataset
-        The store opened as a Dataset (numpy- or dask-backed).
+    ds : xarray.Dataset, str or os.PathLike
+        The store opened as a Dataset (numpy- or dask-backed), or the store's path: then it
+        is checked first (:func:`~pipeline.results.open_store`: every chunk against its
+        checksum, every array against the stored study's layout) and refused when damaged.
     confidence : float, default CONFIDENCE (0.95)
         Two-sided level of every interval, in (0, 1).
     quantiles : Sequence[float], default QUANTILES (0.05, 0.25, 0.5, 0.75, 0.95)
@@ -150,7 +153,13 @@ def summarize(ds: xr.Dataset, *, confidence: float = CONFIDENCE,
     ------
     StatisticError
         For an unknown ``ci_method`` or ``confidence`` outside (0, 1).
+    StoreError
+        Given a path: not a pipeline store, or a damaged or edited one (one line saying what).
     """
+    if isinstance(ds, str | os.PathLike):
+        from pipeline.results.store import open_store
+
+        ds = open_store(os.fspath(ds))[0]
     if ci_method not in ("t", "bootstrap"):
         raise StatisticError(f"ci_method: must be 't' or 'bootstrap', got {ci_method!r}")
     if not 0 < confidence < 1:

@@ -14,6 +14,8 @@ store has no checksums: only missing chunks are found there.
 
 from __future__ import annotations
 
+import json
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +26,17 @@ import zarr
 from zarr.codecs import Crc32cCodec
 
 from pipeline.codes import JSON
-from pipeline.study.store.layout import ATTRS_HASH, LEDGER, TIMING, attrs_hashes
+from pipeline.study.store.layout import (
+    ATTRS_HASH,
+    LEDGER,
+    TIMING,
+    ArrayMeta,
+    Layout,
+    array_metas,
+    attrs_hashes,
+    crc_name,
+    unit_chunk,
+)
 from pipeline.study.store.schema import VARIABLES, read_names_attr
 
 _MAX_LISTED = 50
@@ -90,6 +102,7 @@ class Damage:
     other: list[str] = field(default_factory=list)  # coordinates
     attrs_edited: list[str] = field(default_factory=list)
     missing_variables: list[str] = field(default_factory=list)
+    metadata: list[str] = field(default_factory=list)  # arrays unlike the study's layout
     problems: list[Chunk] = field(default_factory=list)  # at most 50 kept
     omitted: int = 0
 
@@ -110,7 +123,7 @@ class Damage:
     @property
     def ok(self) -> bool:
         return not (any(self.units.values()) or self.stops or self.other or self.attrs_edited
-                    or self.missing_variables)
+                    or self.missing_variables or self.metadata)
 
     def add(self, chunk: Chunk) -> None:
         """Keep one damaged chunk (the first 50 are listed, the rest only counted).
@@ -135,6 +148,11 @@ class Damage:
             of each group, stopping decisions, coordinates); empty for a sound store.
         """
         parts = []
+        if self.metadata:
+            more = len(self.metadata) - 3
+            parts.append("array metadata unlike the stored study's layout (edited since it "
+                         "was created): " + "; ".join(self.metadata[:3])
+                         + (f"; and {more} more" if more > 0 else ""))
         if self.attrs_edited:
             parts.append(f"root attributes {', '.join(self.attrs_edited)} differ from the "
                          "hashes recorded when the store was created (edited since)")
@@ -155,7 +173,123 @@ class Damage:
     @property
     def recomputable(self) -> bool:
         """Only chunks of units or stopping decisions: a run fixes it."""
-        return not (self.attrs_edited or self.missing_variables or self.other)
+        return not (self.attrs_edited or self.missing_variables or self.other or self.metadata)
+
+
+def _canonical(value: object) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), allow_nan=True, default=str)
+
+
+def _same_fill(a: object, b: object) -> bool:
+    if isinstance(a, float | np.floating) and isinstance(b, float | np.floating):
+        return (math.isnan(a) and math.isnan(b)) or a == b
+    return bool(a == b)
+
+
+def _meta_problem(arr: zarr.Array, meta: ArrayMeta, rows: int | None) -> str | None:
+    """What differs between an array's metadata and what the layout creates (None: alike).
+    ``rows``: the realization length a stopping-rule study may have cut the array to (any
+    length up to the study's; None: exactly the study's)."""
+    dims = tuple(arr.metadata.dimension_names or ())  # type: ignore[union-attr]
+    if dims != tuple(meta.dims or ()):
+        return f"dims {dims} are not the study's {meta.dims}"
+    want = list(meta.shape)
+    if rows is not None and dims and "realization" in dims:
+        axis = dims.index("realization")
+        if arr.shape[axis] <= want[axis]:
+            want[axis] = arr.shape[axis]
+    if tuple(arr.shape) != tuple(want):
+        return f"shape {tuple(arr.shape)} is not the study's {tuple(want)}"
+    if tuple(arr.chunks) != tuple(meta.chunks):
+        return f"chunk shape {tuple(arr.chunks)} is not the study's {tuple(meta.chunks)}"
+    if meta.dtype is str:
+        if np.dtype(arr.dtype).kind not in "OTU":
+            return f"dtype {arr.dtype} is not a string"
+    elif np.dtype(arr.dtype) != meta.dtype:
+        return f"dtype {arr.dtype} is not the study's {meta.dtype}"
+    if not _same_fill(arr.fill_value, meta.fill):
+        return f"fill value {arr.fill_value!r} is not the study's {meta.fill!r}"
+    if _canonical(dict(arr.attrs)) != _canonical(meta.attrs):
+        names = sorted(k for k in set(arr.attrs) | set(meta.attrs)
+                       if _canonical(arr.attrs.get(k)) != _canonical(meta.attrs.get(k)))
+        return f"attribute(s) {', '.join(names)} differ from the study's"
+    if not has_checksum(arr):
+        return "has no crc32c codec"
+    return None
+
+
+def check_metadata(store: Path, root: zarr.Group, layout: Layout, rows_cut: bool,
+                   d: Damage) -> set[str]:
+    """Every array's metadata (shape, chunks, dtype, fill value, attributes, dims, codecs)
+    against the layout of the stored study, and the consolidated copy against each array's
+    own; findings go to ``d.metadata``.
+
+    Parameters
+    ----------
+    store : pathlib.Path
+        The store.
+    root : zarr.Group
+        Its root, open for reading.
+    layout : Layout
+        The layout of the study in its root attributes.
+    rows_cut : bool
+        A stopping-rule study: arrays along ``realization`` may have been cut.
+    d : Damage
+        Where the findings go.
+
+    Returns
+    -------
+    set of str
+        The array paths whose metadata is wrong (their chunks are not read: an absurd shape
+        costs nothing).
+    """
+    bad: set[str] = set()
+    try:
+        consolidated = json.loads((store / "zarr.json").read_text())[
+            "consolidated_metadata"]["metadata"]
+    except (OSError, ValueError, KeyError, TypeError):
+        consolidated = None
+        d.metadata.append("zarr.json: the consolidated metadata is missing or unreadable")
+    node_ = root.get(LEDGER)
+    ledger = node_ if isinstance(node_, zarr.Group) else None
+    for path, meta in array_metas(layout).items():
+        group, name = (ledger, path[len(LEDGER) + 1:]) if path.startswith(LEDGER + "/") \
+            else (root, path)
+        if group is None or name not in group:
+            if path.startswith(LEDGER + "/") and ledger is not None and (
+                    path.endswith("_crc") or name in TIMING):
+                continue  # stores of schema <= 3 have no chunk checksums in their ledger
+            if path in layout.coords or path.startswith(LEDGER + "/"):
+                d.metadata.append(f"{path}: missing")
+                bad.add(path)
+            continue
+        node = group[name]
+        if not isinstance(node, zarr.Array):
+            d.metadata.append(f"{path}: not an array")
+            bad.add(path)
+            continue
+        why = _meta_problem(node, meta, 1 if rows_cut else None)
+        if why is None and consolidated is not None:
+            try:
+                own = json.loads((store / path / "zarr.json").read_text())
+            except (OSError, ValueError):
+                own = None
+            copy = consolidated.get(path)
+            if own is not None and copy is not None and _canonical(
+                    _without_cut(own, rows_cut)) != _canonical(_without_cut(copy, rows_cut)):
+                why = "the consolidated metadata (what xr.open_zarr reads) differs from the " \
+                      "array's own"
+        if why:
+            d.metadata.append(f"{path}: {why}")
+            bad.add(path)
+    return bad
+
+
+def _without_cut(meta: dict[str, object], rows_cut: bool) -> dict[str, object]:
+    """Array metadata without the shape a stopping rule's cut may leave stale for a moment."""
+    if not rows_cut or "realization" not in (meta.get("dimension_names") or ()):  # type: ignore[operator]
+        return meta
+    return {k: v for k, v in meta.items() if k != "shape"}
 
 
 def chunk_ok(path: Path, checksum: bool) -> str | None:
@@ -246,22 +380,10 @@ def _group_of(name: str) -> str | None:
     return None if spec is None else spec.group
 
 
-def _unit_chunk(group: str, dims: tuple[str, ...], lead: int, position: tuple[int, ...],
-                unit: tuple[int, ...]) -> tuple[int, ...]:
-    """The chunk of an array (dims, ``lead`` sweep dims first) that holds one unit."""
-    rest = dims[lead:]
-    if group == "block":
-        return position + tuple(unit[1] if d == "realization" else 0 for d in rest)
-    if group == "level":
-        return tuple(unit[0] if d == "level" else 0 for d in dims)
-    if group == "final":
-        return (0,) * len(dims)
-    return position + (0,) * len(rest)  # point, stop
-
-
 def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
          writes: dict[str, np.ndarray], expected: list[str] | None = None,
-         ledger_damage: list[tuple[str, str, tuple[int, ...]]] | None = None) -> Damage:
+         ledger_damage: list[tuple[str, str, tuple[int, ...]]] | None = None,
+         layout: Layout | None = None, rows_cut: bool = False) -> Damage:
     """Check every chunk the store should hold, and the root attributes' hashes.
 
     Parameters
@@ -279,6 +401,11 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
     ledger_damage : list, optional
         (group, chunk key, unit) of the ledger's unreadable entries (:func:`read_entries`):
         their units count as damaged, not done.
+    layout : Layout, optional
+        The layout of the stored study: every array's metadata is checked against it
+        (:func:`check_metadata`) and arrays that fail are not read further.
+    rows_cut : bool, default False
+        The study has a stopping rule (its ``realization`` length may have been cut).
 
     Returns
     -------
@@ -286,9 +413,14 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
         What is missing or damaged.
     """
     d = Damage()
+    bad_meta = check_metadata(store, root, layout, rows_cut, d) if layout is not None else set()
     dims_attr = attrs.get("sweep_dims")
+    grid_arrays = {*(f"{LEDGER}/{g}_writes" for g in writes),
+                   *(read_names_attr(dims_attr) if isinstance(dims_attr, str | list) else ())}
+    if bad_meta & grid_arrays:
+        return d  # the ledger or the sweep grid is not to be trusted: nothing more to read
     sweep = read_names_attr(dims_attr) if isinstance(dims_attr, str | list) else ()
-    arrays = {name: node for name, node in root.arrays()}
+    arrays = {name: node for name, node in root.arrays() if name not in bad_meta}
     grid = tuple(int(arrays[s].shape[0]) if s in arrays else 1 for s in sweep)
     n_points = int(writes["point"].shape[0]) if "point" in writes else 1
     positions = [tuple(int(i) for i in np.unravel_index(p, grid)) if sweep else ()
@@ -322,6 +454,30 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
         d.chunks_checked += 1
         return chunk_ok(store / _key(arr, coords), has_checksum(arr))
 
+    # the CRC-32C of each unit's chunks, as the writer recorded them (schema >= 4)
+    recorded_crc: dict[str, tuple[dict[str, int], np.ndarray]] = {}
+    if LEDGER in root and layout is not None:
+        for g, names in layout.crc_arrays().items():
+            node = root[LEDGER].get(crc_name(g))  # type: ignore[union-attr]
+            path = f"{LEDGER}/{crc_name(g)}"
+            if isinstance(node, zarr.Array) and path not in bad_meta:
+                values, unreadable = read_entries(node, -1)
+                recorded_crc[g] = ({n: i for i, n in enumerate(names)}, values)
+                for key in unreadable:
+                    d.other.append(f"ledger {key} is damaged")
+
+    def crc_differs(arr: zarr.Array, coords: tuple[int, ...], group: str,
+                    unit: tuple[int, ...]) -> bool:
+        if group not in recorded_crc or arr.path not in recorded_crc[group][0]:
+            return False
+        index, values = recorded_crc[group]
+        want = int(values[(*unit, index[arr.path])])
+        if want < 0:
+            return False
+        with open(store / _key(arr, coords), "rb") as fh:
+            fh.seek(-4, 2)
+            return int.from_bytes(fh.read(4), "little") != want
+
     for arr in timing:
         for unit in done.get("block", []):
             why = check(arr, unit)
@@ -333,7 +489,7 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
         group = _group_of(name)
         if group == "stop":
             for p in range(n_points):
-                coords = _unit_chunk(group, dims, len(sweep), positions[p], (p,))
+                coords = unit_chunk(group, dims, len(sweep), positions[p], (p,))
                 why = check(arr, coords)
                 if why and why != "is missing":  # absent: not decided yet
                     d.stops.add(p)
@@ -341,8 +497,12 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
         elif group is not None:
             for unit in done.get(group, []):
                 pos = positions[unit[0]] if group in ("block", "point") else ()
-                coords = _unit_chunk(group, dims, len(sweep), pos, unit)
+                coords = unit_chunk(group, dims, len(sweep), pos, unit)
                 why = check(arr, coords)
+                if why is None and crc_differs(arr, coords, group, unit):
+                    why = ("is not the chunk this store wrote (its CRC-32C differs from the "
+                           "one the ledger recorded: replaced, by a chunk of another store or "
+                           "run?)")
                 if why:
                     d.mark(group, unit)
                     d.add(Chunk(name, _key(arr, coords), why, group, unit, group))
@@ -359,4 +519,5 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
     return d
 
 
-__all__ = ["Chunk", "Damage", "chunk_ok", "has_checksum", "read_entries", "scan"]
+__all__ = ["Chunk", "Damage", "check_metadata", "chunk_ok", "has_checksum", "read_entries",
+           "scan"]

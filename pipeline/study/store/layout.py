@@ -199,6 +199,16 @@ class Layout:
         """The chunk shape of an array with these dims."""
         return tuple(1 if d in self.lead else self.chunked.get(d, self.sizes[d]) for d in dims)
 
+    def crc_arrays(self) -> dict[str, tuple[str, ...]]:
+        """Group -> the arrays whose chunk checksums its ledger records per unit (sorted):
+        each unit (a block, a grid point's reference values, a subset level, the final
+        estimate) has one chunk in each data variable of its group."""
+        out: dict[str, list[str]] = {}
+        for name, spec in self.specs.items():
+            if spec.group in self.units:
+                out.setdefault(spec.group, []).append(name)
+        return {g: tuple(sorted(v)) for g, v in out.items()}
+
 
 def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
     """The variables this study's store holds (:attr:`Layout.specs`).
@@ -505,8 +515,21 @@ def _create_array(group: zarr.Group, name: str, shape: tuple[int, ...],
     return arr
 
 
-def _write_coord(group: zarr.Group, name: str, coord: Coord, coords: dict[str, Coord]
-                 ) -> None:
+@dataclass(frozen=True)
+class ArrayMeta:
+    """What one array of a store is created with (and `pipeline verify` checks it against):
+    shape, chunk shape, dtype (``str`` for a string coordinate), fill value, attributes and
+    dimension names."""
+
+    shape: tuple[int, ...]
+    chunks: tuple[int, ...]
+    dtype: np.dtype[np.generic] | type[str]
+    fill: Scalar
+    attrs: dict[str, JSON]
+    dims: tuple[str, ...] | None
+
+
+def _coord_meta(name: str, coord: Coord, coords: dict[str, Coord]) -> ArrayMeta:
     dims, values, attrs = coord
     n = len(values)
     string = isinstance(values, np.ndarray) and values.dtype == object
@@ -518,9 +541,87 @@ def _write_coord(group: zarr.Group, name: str, coord: Coord, coords: dict[str, C
     full_attrs = {**attrs, **_coordinates_attr(name, dims, coords)}
     if not string:
         full_attrs.update(_fill_attr(np.dtype(dtype), fill))
-    arr = _create_array(group, name, (n,), (max(chunk, 1),), dtype, fill, full_attrs, dims)
+    return ArrayMeta((n,), (max(chunk, 1),), dtype, fill, full_attrs, dims)
+
+
+def unit_chunk(group: str, dims: tuple[str, ...], lead: int, position: tuple[int, ...],
+                unit: tuple[int, ...]) -> tuple[int, ...]:
+    """The chunk of an array (dims, ``lead`` sweep dims first) that holds one unit."""
+    rest = dims[lead:]
+    if group == "block":
+        return position + tuple(unit[1] if d == "realization" else 0 for d in rest)
+    if group == "level":
+        return tuple(unit[0] if d == "level" else 0 for d in dims)
+    if group == "final":
+        return (0,) * len(dims)
+    return position + (0,) * len(rest)  # point, stop
+
+
+def crc_name(group: str) -> str:
+    """The ledger array of a group's chunk checksums (`Layout.crc_arrays`)."""
+    return f"{group}_crc"
+
+
+def array_metas(layout: Layout) -> dict[str, ArrayMeta]:
+    """Every array of the layout's store, by path: the data variables, the coordinates, and
+    the ledger's arrays (``_ledger/<group>_writes``, ``_ledger/<group>_crc``, the timings).
+
+    Parameters
+    ----------
+    layout : Layout
+        The store's layout.
+
+    Returns
+    -------
+    dict[str, ArrayMeta]
+        Array path -> what it is created with; `write_template` creates exactly these.
+    """
+    coords = layout.coords
+    out: dict[str, ArrayMeta] = {}
+    for name, spec in layout.specs.items():
+        dims = layout.dims_of(name)
+        dtype = np.dtype(spec.dtype)
+        assert spec.fill is not None  # (set by VarSpec)
+        var_attrs: dict[str, JSON] = {
+            "units": spec.units, "long_name": spec.long_name, **spec.attrs,
+            **_coordinates_attr(name, dims, coords), **_fill_attr(dtype, spec.fill)}
+        padded = [d for d in spec.dims if d in PADDED_DIMS]
+        if layout.padded and padded:
+            var_attrs["padding"] = (f"{', '.join(padded)} positions past a grid point's own "
+                                    f"train (model.n_cars) hold {spec.fill!r}")
+        out[name] = ArrayMeta(tuple(layout.sizes[d] for d in dims), layout.chunks_of(dims),
+                              dtype, dtype.type(spec.fill), var_attrs, dims or None)
+    for name, coord in coords.items():
+        out[name] = _coord_meta(name, coord, coords)
+    crcs = layout.crc_arrays()
+    for unit in layout.units.values():
+        chunks = (1,) * len(unit.shape)
+        out[f"{LEDGER}/{unit.name}"] = ArrayMeta(unit.shape, chunks, np.dtype("int32"), 0, {},
+                                                 unit.dims)
+        if unit.group == "block":
+            for t in TIMING:
+                # timing of the task that computed the block (worker clock, wall and CPU s)
+                out[f"{LEDGER}/{t}"] = ArrayMeta(unit.shape, chunks, np.dtype("float64"),
+                                                 np.nan, {}, unit.dims)
+        names = crcs.get(unit.group)
+        if names:
+            out[f"{LEDGER}/{crc_name(unit.group)}"] = ArrayMeta(
+                unit.shape + (len(names),), chunks + (len(names),), np.dtype("int64"), -1,
+                {"arrays": names_attr(names),
+                 "comment": "CRC-32C (the chunk file's last 4 bytes) of the chunk of each "
+                            "array that holds the unit, recorded when the unit was written; "
+                            "-1: not recorded"},
+                (*unit.dims, f"{unit.group}_array"))
+    return out
+
+
+def _write_coord(group: zarr.Group, name: str, meta: ArrayMeta, values: np.ndarray | range
+                 ) -> None:
+    n, chunk = meta.shape[0], meta.chunks[0]
+    arr = _create_array(group, name, meta.shape, meta.chunks, meta.dtype, meta.fill,
+                        meta.attrs, meta.dims)
     arr = arr.with_config({"write_empty_chunks": True})  # every chunk on disk, all-0 ones too
-    for start in range(0, n, max(chunk, 1)):
+    for start in range(0, n, chunk):
         stop = min(start + chunk, n)
         part = (np.arange(start, stop, dtype=np.int64) if isinstance(values, range)
                 else values[start:stop])
@@ -559,38 +660,22 @@ def write_template(directory: Path, layout: Layout) -> None:
     layout : Layout
         What the store holds.
     """
-    coords = layout.coords
+    metas = array_metas(layout)
     root = zarr.create_group(store=str(directory), zarr_format=3, attributes=layout.attrs)
     checkpoint("create:begin")
-    for name, spec in layout.specs.items():
-        dims = layout.dims_of(name)
-        dtype = np.dtype(spec.dtype)
-        assert spec.fill is not None  # (set by VarSpec)
-        var_attrs: dict[str, JSON] = {
-            "units": spec.units, "long_name": spec.long_name, **spec.attrs,
-            **_coordinates_attr(name, dims, coords), **_fill_attr(dtype, spec.fill)}
-        padded = [d for d in spec.dims if d in PADDED_DIMS]
-        if layout.padded and padded:
-            var_attrs["padding"] = (f"{', '.join(padded)} positions past a grid point's own "
-                                    f"train (model.n_cars) hold {spec.fill!r}")
-        fill = dtype.type(spec.fill)
-        _create_array(root, name, tuple(layout.sizes[d] for d in dims), layout.chunks_of(dims),
-                      dtype, fill, var_attrs, dims or None)
-    for name, coord in coords.items():
-        _write_coord(root, name, coord, coords)
+    for name in layout.specs:
+        m = metas[name]
+        _create_array(root, name, m.shape, m.chunks, m.dtype, m.fill, m.attrs, m.dims)
+    for name, coord in layout.coords.items():
+        _write_coord(root, name, metas[name], coord[1])
     stored = dict(zarr.open_group(str(directory), mode="r", use_consolidated=False).attrs)
     ledger = root.create_group(LEDGER, attributes={
         **layout.ledger_attrs, "created_unix": time.time(), ATTRS_HASH: attrs_hashes(stored)})
-    for unit in layout.units.values():
-        chunks = (1,) * len(unit.shape)
-        _create_array(ledger, unit.name, unit.shape, chunks, np.dtype("int32"), 0, {},
-                      unit.dims)
-        if unit.group == "block":
-            for name in TIMING:
-                # timing of the task that computed the block (worker clock, wall and CPU
-                # seconds)
-                _create_array(ledger, name, unit.shape, chunks, np.dtype("float64"), np.nan,
-                              {}, unit.dims)
+    prefix = f"{LEDGER}/"
+    for path, m in metas.items():
+        if path.startswith(prefix):
+            _create_array(ledger, path[len(prefix):], m.shape, m.chunks, m.dtype, m.fill,
+                          m.attrs, m.dims)
     consolidate(directory)
     checkpoint("create:done")
 
@@ -642,14 +727,15 @@ def estimate_bytes(layout: Layout, todo: dict[str, int] | None = None) -> int:
     for unit in layout.units.values():
         units = int(np.prod(unit.shape, dtype=np.int64))
         n = units if todo is None else todo.get(unit.group, 0)
-        total += n * (1 + (len(TIMING) if unit.group == "block" else 0)) * FILE_BLOCK
+        # its writes, its chunk checksums (`crc_arrays`) and, for a block, its timings
+        total += n * (2 + (len(TIMING) if unit.group == "block" else 0)) * FILE_BLOCK
     if todo is None:
         total += 8 * layout.sizes.get("realization", 0) + 64 * FILE_BLOCK  # coords, metadata
     return int(total)
 
 
 __all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "LONG_SEARCH_NAME", "PLAIN_GROUPS",
-           "RARE_GROUPS", "SEARCH_NAME", "STAGE_REPLACES", "TIMING", "Coord", "Layout", "Unit",
-           "attrs_hashes", "consolidate", "estimate_bytes", "root_attrs", "search_mismatch",
-           "search_name", "template_coords", "variable_specs", "variables_layout",
-           "write_template"]
+           "RARE_GROUPS", "SEARCH_NAME", "STAGE_REPLACES", "TIMING", "array_metas", "ArrayMeta",
+           "attrs_hashes", "consolidate", "Coord", "crc_name", "estimate_bytes", "Layout",
+           "root_attrs", "search_mismatch", "search_name", "template_coords", "Unit", "unit_chunk",
+           "variable_specs", "variables_layout", "write_template"]

@@ -103,7 +103,7 @@ def prepare_store(rs: ResolvedStudy, path: Path, *, overwrite: bool, measures: b
             return StoreWriter(path, rs, layout)
         state = read_state(path)
         check_resumable(state, rs, measures)
-        damage = check_integrity(state, list(layout.specs))
+        damage = check_integrity(state, list(layout.specs), layout)
         if not damage.recomputable:
             raise StoreError(f"{path}: {damage.summary()}; recompute it with --overwrite")
         writer = StoreWriter(path, rs, layout, damage)

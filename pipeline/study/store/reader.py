@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,10 +23,11 @@ import zarr
 
 from pipeline._version import __version__
 from pipeline.codes import JSON, SolverFlag
-from pipeline.study.definition.resolve import ResolvedStudy
+from pipeline.study.definition.config import StudyError, parse_study
+from pipeline.study.definition.resolve import ResolvedStudy, resolve
 from pipeline.study.errors import StoreError
 from pipeline.study.store.integrity import Damage, read_entries, scan
-from pipeline.study.store.layout import LEDGER, search_mismatch
+from pipeline.study.store.layout import LEDGER, Layout, search_mismatch
 from pipeline.study.store.replace import pending_swap
 from pipeline.study.store.schema import RARE_STORE_KIND, SCHEMA_VERSION
 
@@ -39,6 +41,8 @@ __all__ = [
     "StoreView",
     "array_of",
     "check_integrity",
+    "resolve_stored",
+    "stored_layout",
     "check_readable_schema",
     "check_resumable",
     "created_variables",
@@ -223,8 +227,8 @@ def read_state(path: Path) -> StoreState:
     if (attrs.get("store_kind") == RARE_STORE_KIND and isinstance(version, int)
             and version < 3):
         raise StoreError(f"{path}: a rare-event store of schema {version} (written before every "
-                         "store had a ledger and checksums); this pipeline reads schema 3 and later: "
-                         "recompute it with 'pipeline run --overwrite'")
+                         "store had a ledger and checksums); this pipeline reads schema 3 and "
+                         "later: recompute it with 'pipeline run --overwrite'")
     try:
         ledger = group_of(root, LEDGER)
         block_size = int(ledger.attrs["block_size"])  # type: ignore[arg-type]
@@ -250,7 +254,28 @@ def _index(key: str) -> tuple[int, ...]:
     return tuple(int(x) for x in tail.split("/") if x)
 
 
-def check_integrity(state: StoreState, expected: list[str] | None = None) -> Damage:
+def resolve_stored(attrs: Mapping[str, JSON], block_size: int) -> ResolvedStudy:
+    """The study stored in the root attrs, resolved again (with the store's block size).
+
+    Raises
+    ------
+    StoreError
+        If the stored study is missing, not JSON or not valid.
+    """
+    try:
+        data = json.loads(str(attrs["study"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise StoreError(f"root attribute 'study' is missing or not JSON ({exc})") from None
+    data.pop("run", None)
+    try:
+        rs = resolve(parse_study(data))
+    except StudyError as exc:
+        raise StoreError(f"the study stored in the root attrs is not valid: {exc}") from None
+    return rs.with_block_size(block_size)
+
+
+def check_integrity(state: StoreState, expected: list[str] | None = None,
+                    layout: Layout | None = None) -> Damage:
     """:func:`pipeline.study.store.integrity.scan` of a store whose state was read.
 
     Parameters
@@ -259,6 +284,8 @@ def check_integrity(state: StoreState, expected: list[str] | None = None) -> Dam
         The store's state (`read_state`).
     expected : list[str] or None, default None
         The data variables the store must hold (missing ones are reported).
+    layout : Layout or None, default None
+        The layout of the stored study: every array's metadata is checked against it.
 
     Returns
     -------
@@ -266,7 +293,32 @@ def check_integrity(state: StoreState, expected: list[str] | None = None) -> Dam
         What is missing or damaged; ``ok`` for a sound store.
     """
     root = zarr.open_group(state.path, mode="r", use_consolidated=False)
-    return scan(state.path, root, state.attrs, state.writes, expected, state.ledger_damage)
+    rows_cut = False
+    if layout is not None:
+        rows_cut = json.loads(str(state.attrs.get("study", "{}"))).get("stopping") is not None
+    return scan(state.path, root, state.attrs, state.writes, expected, state.ledger_damage,
+                layout, rows_cut)
+
+
+def stored_layout(state: StoreState) -> Layout:
+    """The layout of the study in a store's root attributes (what its arrays must be).
+
+    Parameters
+    ----------
+    state : StoreState
+        The store's state (`read_state`).
+
+    Returns
+    -------
+    Layout
+
+    Raises
+    ------
+    StoreError
+        If the stored study cannot be resolved.
+    """
+    rs = resolve_stored(state.attrs, state.block_size)
+    return Layout.of(rs, bool(state.attrs.get("localization_measures")))
 
 
 def check_readable_schema(state: StoreState) -> None:
@@ -388,8 +440,8 @@ def usable_state(path: str | Path) -> tuple[StoreState, Damage]:
     """
     state = read_state(Path(path))
     check_readable_schema(state)
-    damage = check_integrity(state, created_variables(state.path))
-    if damage.attrs_edited:
+    damage = check_integrity(state, created_variables(state.path), stored_layout(state))
+    if damage.attrs_edited or damage.metadata or damage.other:
         raise StoreError(f"{state.path}: {damage.summary()}; restore them or recompute the "
                          "store with 'pipeline run --overwrite'")
     for group, units in damage.units.items():

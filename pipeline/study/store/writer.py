@@ -23,7 +23,7 @@ import zarr
 from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.faults import checkpoint
 from pipeline.study.store.integrity import Damage, read_entries
-from pipeline.study.store.layout import LEDGER, TIMING, Layout, consolidate
+from pipeline.study.store.layout import LEDGER, TIMING, Layout, consolidate, crc_name, unit_chunk
 from pipeline.study.store.reader import array_of, group_of, realizations_used
 from pipeline.study.store.schema import VarSpec
 
@@ -85,6 +85,10 @@ class StoreWriter:
         self._ledger = {g: array_of(ledger, u.name) for g, u in layout.units.items()}
         self._timing = {key: array_of(ledger, name) for key, name in _TIMING_KEYS.items()
                         if name in ledger}
+        # the chunk checksums of each unit, recorded with its ledger entry (schema >= 4)
+        self._crc_names = {g: n for g, n in layout.crc_arrays().items()
+                           if crc_name(g) in ledger}
+        self._crc = {g: array_of(ledger, crc_name(g)) for g in self._crc_names}
         self.counts = {g: read_entries(a, 0)[0] for g, a in self._ledger.items()}
         self.damage = damage or Damage()
         self._on_disk = {g: c.copy() for g, c in self.counts.items()}  # before damage
@@ -137,8 +141,29 @@ class StoreWriter:
         spec = self.specs[name]
         return spec.blank(tuple(self.layout.sizes[d] for d in spec.dims))
 
+    def _seal(self, group: str, unit: tuple[int, ...]) -> None:
+        """Record the CRC-32C of each chunk of the unit (the last 4 bytes of its file), so
+        that a chunk replaced later by another one (from another store, say), sound in
+        itself, is still found."""
+        names = self._crc_names.get(group)
+        if not names:
+            return
+        lead = len(self.rs.sweep_dims)
+        pos = self.rs.points[unit[0]].position if group in ("block", "point") else ()
+        crcs = []
+        for name in names:
+            arr = self._arrays[name]
+            dims = tuple(arr.metadata.dimension_names or ())  # type: ignore[union-attr]
+            key = arr.metadata.encode_chunk_key(unit_chunk(group, dims, lead, pos, unit))
+            with open(self.path / arr.path / key, "rb") as fh:
+                fh.seek(-4, 2)
+                crcs.append(int.from_bytes(fh.read(4), "little"))
+        where: tuple[int | slice, ...] = (*unit, slice(None))
+        self._crc[group][where] = np.asarray(crcs, dtype=np.int64)
+
     def _enter(self, group: str, unit: tuple[int, ...]) -> None:
-        """Raise the ledger count of one unit (after its data are in)."""
+        """Raise the ledger count of one unit (after its data are in and sealed)."""
+        self._seal(group, unit)
         count = int(self.counts[group][unit]) + 1
         self._ledger[group][unit if unit else ...] = count
         self.counts[group][unit if unit else ...] = count
@@ -175,6 +200,9 @@ class StoreWriter:
                 arr[:value.shape[0]] = value
             else:
                 arr[...] = value
+        if group == "final":  # the levels' statistics were rewritten: their chunks changed
+            for k in np.flatnonzero(self.counts.get("level", np.zeros(0)) > 0):
+                self._seal("level", (int(k),))
         self._enter(group, unit)
 
     def _write(self, point: StudyPoint, arrays: dict[str, np.ndarray], group: str,
@@ -393,6 +421,8 @@ class StoreWriter:
                 self._ledger["block"][point.index, block] = 0
                 self.block_counts[point.index, block] = 0
                 self._on_disk["block"][point.index, block] = 0
+            elif done:  # blanked past n: its chunks changed
+                self._seal("block", (point.index, block))
 
 
     # -------------------------------------------------------------- the cut

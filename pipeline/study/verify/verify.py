@@ -42,8 +42,7 @@ with status 1) on any problem, each of which names the variable, grid point and 
 
 from __future__ import annotations
 
-import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,12 +50,11 @@ import numpy as np
 import xarray as xr
 
 from pipeline._version import __version__
-from pipeline.codes import JSON, InstabilityKind
+from pipeline.codes import InstabilityKind
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import SubsetError, SubsetOptions
 from pipeline.streams import choice
-from pipeline.study.definition.config import StudyError, parse_study
-from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint, resolve
+from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
 from pipeline.study.running.scheduler import check_workers, executor
 from pipeline.study.sampling.base import Task
@@ -78,6 +76,7 @@ from pipeline.study.store.reader import (
     check_readable_schema,
     open_dataset,
     read_state,
+    resolve_stored,
 )
 from pipeline.study.store.schema import SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.verify.differences import as_stored, bits_equal, first_difference
@@ -93,7 +92,7 @@ _MAX_LISTED = 50  # problems kept in full; the rest are counted
 class Problem:
     """One thing wrong with the store."""
 
-    kind: str  # study | attrs | missing_variable | missing_chunk | damaged_chunk |
+    kind: str  # study | attrs | metadata | missing_variable | missing_chunk | damaged_chunk |
     #            unexpected_nan | flag | mismatch | past_stop (values past the rule's stop)
     message: str
     variable: str | None = None
@@ -205,20 +204,6 @@ def _where(rs: ResolvedStudy, point: StudyPoint) -> str:
     return f"point {point.index} ({', '.join(parts)}) "
 
 
-def _resolve_stored(attrs: Mapping[str, JSON], block_size: int) -> ResolvedStudy:
-    """The study stored in the root attrs, resolved again (with the store's block size)."""
-    try:
-        data = json.loads(str(attrs["study"]))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise StoreError(f"root attribute 'study' is missing or not JSON ({exc})") from None
-    data.pop("run", None)
-    try:
-        rs = resolve(parse_study(data))
-    except StudyError as exc:
-        raise StoreError(f"the study stored in the root attrs is not valid: {exc}") from None
-    return rs.with_block_size(block_size)
-
-
 def _block_sel(rs: ResolvedStudy, point: StudyPoint, spec: VarSpec, start: int, stop: int
                ) -> tuple[int | slice, ...]:
     lead = tuple(point.position)
@@ -274,7 +259,12 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
 
 
 def _report_damage(report: VerifyReport, rs: ResolvedStudy, damage: Damage) -> None:
-    """One problem per missing or damaged chunk, and per edited root attribute."""
+    """One problem per missing or damaged chunk, per edited root attribute and per array
+    whose metadata is not the stored study's."""
+    for entry in damage.metadata:
+        name = entry.split(":", 1)[0]
+        report.add(Problem("metadata", f"{entry} (edited since the store was created); "
+                           "recompute the store with --overwrite", name))
     for name in damage.attrs_edited:
         report.add(Problem("attrs", f"{name}: the root attribute differs from the hash "
                            "recorded when the store was created (edited since); restore it or "
@@ -469,7 +459,7 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
         check_workers(workers)
     attrs = state.attrs
     report = VerifyReport(path, study_name=str(attrs.get("study_name", "")), rare=state.rare)
-    rs = _resolve_stored(attrs, state.block_size)
+    rs = resolve_stored(attrs, state.block_size)
     if rs.study_hash != attrs.get("study_hash"):
         report.add(Problem("study", "study_hash: the study in the root attrs resolves to hash "
                            f"{rs.study_hash[:12]}, the store says "
@@ -488,9 +478,11 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
                             "for the same code")
     measures = bool(attrs.get("localization_measures"))
     layout = Layout.of(rs, measures)
-    damage = check_integrity(state, list(layout.specs))
+    damage = check_integrity(state, list(layout.specs), layout)
     report.chunks_checked, report.checksums = damage.chunks_checked, damage.checksums
     _report_damage(report, rs, damage)
+    if damage.metadata:  # shapes or dtypes not to be trusted: read no values
+        return report
     k = DEFAULT_SAMPLE if sample is None else int(sample)
     if k < 0:
         raise ValueError(f"sample: must be >= 0, got {k}")
