@@ -27,6 +27,10 @@ __all__ = ["EXIT_FAILED", "EXIT_INTERRUPTED", "EXIT_INVALID", "EXIT_OK", "build_
 
 EXIT_OK, EXIT_FAILED, EXIT_INVALID, EXIT_INTERRUPTED = 0, 1, 2, 130
 
+#: ``--cluster`` choices: :data:`pipeline.study.definition.config.CLUSTER_SYSTEMS`, spelled out
+#: so that the parser imports nothing heavy (a test keeps the two equal)
+_CLUSTER_SYSTEMS = ("slurm", "pbs")
+
 
 def _positive(text: str) -> int:
     value = int(text)
@@ -67,6 +71,14 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--scheduler", metavar="ADDRESS",
                      help="use the dask.distributed scheduler at ADDRESS (e.g. "
                           "tcp://127.0.0.1:8786) instead of a local cluster")
+    run.add_argument("--cluster", choices=_CLUSTER_SYSTEMS,
+                     help="submit the workers as SLURM or PBS batch jobs (dask-jobqueue), "
+                          "with the study's [run.cluster] settings (default: that table's "
+                          "system, when it has one)")
+    run.add_argument("--dashboard", action="store_true",
+                     help="serve the Dask dashboard on 127.0.0.1 and print its address "
+                          "(default: off)")
+    _tls_flags(run)
     run.add_argument("--overwrite", action="store_true",
                      help="replace an existing store (of any study) instead of resuming it")
     run.add_argument("--block-size", type=_positive, metavar="N",
@@ -95,6 +107,14 @@ def build_parser() -> argparse.ArgumentParser:
                           "in this process up to one block's worth, else one per core)")
     ver.add_argument("--scheduler", metavar="ADDRESS",
                      help="recompute on the dask.distributed scheduler at ADDRESS")
+    _tls_flags(ver)
+
+    js = sub.add_parser("job-script", help="print the batch job script 'pipeline run' "
+                                           "submits for a study's [run.cluster] (nothing "
+                                           "is submitted)")
+    js.add_argument("study", metavar="STUDY")
+    js.add_argument("--cluster", choices=_CLUSTER_SYSTEMS,
+                    help="the batch system (default: the study's run.cluster.system)")
 
     t2 = sub.add_parser("table2", help="run the ten Table 2 studies (u = 0) and print the table")
     t2.add_argument("--realizations", type=_positive, metavar="N",
@@ -112,6 +132,30 @@ def build_parser() -> argparse.ArgumentParser:
     rm.add_argument("--no-chain", action="store_true",
                     help="skip the infinite-chain gamma (faster)")
     return parser
+
+
+def _tls_flags(parser: argparse.ArgumentParser) -> None:
+    for flag, what in (("--tls-ca-file", "the CA certificate(s) to trust"),
+                       ("--tls-cert", "this client's certificate"),
+                       ("--tls-key", "this client's private key")):
+        parser.add_argument(flag, metavar="PEM",
+                            help=f"with a tls:// --scheduler: {what} (default: Dask's "
+                                 "distributed.comm.tls configuration)")
+
+
+def _security(args: argparse.Namespace) -> Any:
+    """The client's Security of --tls-ca-file, --tls-cert, --tls-key (None when none is
+    given: Dask's configuration alone)."""
+    from pipeline.study.errors import UsageError
+    from pipeline.study.running.scheduler import tls_security
+
+    files = (args.tls_ca_file, args.tls_cert, args.tls_key)
+    if all(f is None for f in files):
+        return None
+    if not args.scheduler:
+        raise UsageError("--tls-ca-file, --tls-cert, --tls-key: only with a tls:// "
+                         "--scheduler")
+    return tls_security(*files)
 
 
 def _error(message: str) -> None:
@@ -137,8 +181,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     rs = _load_study(args.study)
     if args.block_size is not None:
         rs = rs.with_block_size(args.block_size)
+    if args.cluster and args.workers is not None:
+        from pipeline.study.errors import UsageError
+
+        raise UsageError(f"--cluster {args.cluster} and --workers: give one (the batch jobs' "
+                         "workers are run.cluster.jobs x run.cluster.cores)")
+    cluster = args.cluster or (False if args.workers is not None else None)
     summary = run_study(rs, args.store, workers=args.workers, scheduler=args.scheduler,
-                        overwrite=args.overwrite, progress=not args.no_progress)
+                        overwrite=args.overwrite, progress=not args.no_progress,
+                        cluster=cluster, security=_security(args), dashboard=args.dashboard)
     print(summary.line())
     return EXIT_OK
 
@@ -318,7 +369,16 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from pipeline.study.verify.verify import verify_store
 
     return _outcome(verify_store(args.store, args.sample, workers=args.workers,
-                                 scheduler=args.scheduler))
+                                 scheduler=args.scheduler, security=_security(args)))
+
+
+def _cmd_job_script(args: argparse.Namespace) -> int:
+    from pipeline.study.running.scheduler import cluster_options, job_script
+
+    options = cluster_options(_load_study(args.study), args.cluster or True)
+    assert options is not None
+    print(job_script(options), end="")
+    return EXIT_OK
 
 
 def _cmd_table2(args: argparse.Namespace) -> int:
@@ -369,7 +429,7 @@ def _drop_echoes_of_a_full_disk(record: logging.LogRecord) -> bool:
 
 _COMMANDS = {"run": _cmd_run, "info": _cmd_info, "validate": _cmd_validate,
              "report": _cmd_report, "verify": _cmd_verify, "table2": _cmd_table2,
-             "regime-map": _cmd_regime_map}
+             "regime-map": _cmd_regime_map, "job-script": _cmd_job_script}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -14,6 +14,7 @@ points.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -187,10 +188,81 @@ class SweepAxis(_Frozen):
     description: str = ""
 
 
+#: The batch systems ``[run.cluster]`` (and ``pipeline run --cluster``) start workers on.
+CLUSTER_SYSTEMS = ("slurm", "pbs")
+
+#: A walltime as the batch systems take it: minutes, MM:SS, HH:MM:SS or D-HH:MM:SS.
+_WALLTIME = re.compile(r"^(\d+-)?\d+(:[0-5]\d){0,2}$")
+
+
+class ClusterOptions(_Frozen):
+    """``[run.cluster]``: the workers are batch jobs of a SLURM or PBS queue (dask-jobqueue).
+
+    Each of the ``jobs`` jobs asks for ``cores`` cores and ``memory`` and runs one
+    single-threaded worker process per core. A key left out is taken from the dask-jobqueue
+    profile (``jobqueue.<system>.*`` in Dask's configuration, e.g.
+    ``~/.config/dask/jobqueue.yaml``); ``cores`` and ``memory`` must come from one of the two.
+    """
+
+    system: Literal["slurm", "pbs"]
+    jobs: int = Field(default=1, ge=1, le=10_000)
+    cores: int | None = Field(default=None, ge=1, le=4096)
+    memory: str | None = None
+    walltime: str | None = None
+    queue: str | None = Field(default=None, min_length=1)
+    account: str | None = Field(default=None, min_length=1)
+    interface: str | None = Field(default=None, min_length=1)
+    directives: tuple[str, ...] = ()
+    prologue: tuple[str, ...] = ()
+    tls: bool = True
+    shared_directory: str | None = Field(default=None, min_length=1)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _system_given(cls, data: Any) -> Any:
+        if isinstance(data, Mapping) and "system" not in data:
+            raise ValueError("system: required key is missing (allowed: "
+                             f"{', '.join(repr(s) for s in CLUSTER_SYSTEMS)})")
+        return data
+
+    @field_validator("memory")
+    @classmethod
+    def _size(cls, value: str | None) -> str | None:
+        if value is None:
+            return value
+        from dask.utils import parse_bytes
+
+        try:
+            size = parse_bytes(value)
+        except ValueError:
+            size = 0
+        if size <= 0:
+            raise ValueError(f"{value!r} is not an amount of memory per job (e.g. \"64GB\", "
+                             "\"4GiB\")")
+        return value
+
+    @field_validator("walltime")
+    @classmethod
+    def _walltime(cls, value: str | None) -> str | None:
+        if value is not None and not _WALLTIME.match(value):
+            raise ValueError(f"{value!r} is not a walltime (minutes, \"MM:SS\", \"HH:MM:SS\" or "
+                             "\"D-HH:MM:SS\", e.g. \"04:00:00\")")
+        return value
+
+    @field_validator("directives", "prologue")
+    @classmethod
+    def _lines(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        for line in value:
+            if not line.strip() or "\n" in line:
+                raise ValueError(f"{line!r}: each entry is one non-empty line")
+        return value
+
+
 class RunOptions(_Frozen):
     """How the study is run; not part of what makes two studies different."""
 
     block_size: int = Field(default=200, ge=1, le=1_000_000)
+    cluster: ClusterOptions | None = None
 
 
 #: Statistics a stopping rule can follow: name -> (needs, per mode), a view of
@@ -461,8 +533,10 @@ def read_study_file(path: str | Path) -> dict[str, Any]:
 
 
 __all__ = [
+    "CLUSTER_SYSTEMS",
     "STOPPING_STATISTICS",
     "Analyses",
+    "ClusterOptions",
     "CriticalSpeedAnalysis",
     "Disorder",
     "DistributedDisorder",

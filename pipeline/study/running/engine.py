@@ -17,14 +17,23 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from tqdm import tqdm
 
+from pipeline.study.definition.config import ClusterOptions
 from pipeline.study.definition.resolve import ResolvedStudy
-from pipeline.study.errors import RunError, StoreError
-from pipeline.study.running.scheduler import Executor, check_workers, executor
+from pipeline.study.errors import RunError, StoreError, UsageError
+from pipeline.study.running.scheduler import (
+    Executor,
+    check_cluster,
+    check_scheduler,
+    check_workers,
+    cluster_options,
+    executor,
+)
 from pipeline.study.sampling import sampler_for
 from pipeline.study.sampling.base import Sampler, Summary
 from pipeline.study.sampling.plain import RunSummary, plural
@@ -32,6 +41,9 @@ from pipeline.study.sampling.subset import RareSummary
 from pipeline.study.store.lock import lock_holder, resolve_store, store_lock
 from pipeline.study.store.prepare import check_writable, prepare_store
 from pipeline.study.store.replace import disk_full, recover
+
+if TYPE_CHECKING:
+    from distributed.security import Security
 
 #: Runs compute the localization measures with the modes (root attr ``localization_measures``;
 #: the tasks' ``measures`` option). A store started otherwise is not resumed.
@@ -56,7 +68,9 @@ def default_store(rs: ResolvedStudy) -> Path:
 
 def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: int | None = None,
               scheduler: str | None = None, overwrite: bool = False, progress: bool = True,
-              stream: IO[str] | None = None) -> RunSummary | RareSummary:
+              stream: IO[str] | None = None, cluster: ClusterOptions | str | bool | None = None,
+              security: Security | None = None, dashboard: bool = False
+              ) -> RunSummary | RareSummary:
     """Run (or resume) a resolved study into a Zarr store and return the run's summary.
 
     Parameters
@@ -70,13 +84,26 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
         LocalCluster size (default: one single-threaded worker per core; 0: no Dask, in this
         process).
     scheduler : str, optional
-        Address of an existing dask.distributed scheduler (``workers`` is then ignored).
+        Address of an existing dask.distributed scheduler (``workers`` is then ignored):
+        ``tcp://`` or ``tls://`` (with ``security``).
     overwrite : bool
         Replace an existing store of any study.
     progress : bool
         Show a progress bar.
     stream : file, optional
         Where the progress bar goes (default stderr).
+    cluster : ClusterOptions, str or bool, optional
+        Batch jobs of a SLURM or PBS queue as the workers (``workers`` is then ignored):
+        default the study's ``[run.cluster]`` table unless ``workers`` or ``scheduler`` is
+        given; ``"slurm"`` or ``"pbs"`` that system with the table's other keys; False none
+        (:func:`pipeline.study.running.scheduler.cluster_options`).
+    security : distributed.security.Security, optional
+        TLS settings of the client for a ``tls://`` scheduler (default: Dask's
+        ``distributed.comm.tls`` configuration;
+        :func:`pipeline.study.running.scheduler.tls_security`).
+    dashboard : bool, default False
+        Serve the Dask dashboard on 127.0.0.1 and print its address to stderr (with a
+        scheduler, print the scheduler's).
 
     Returns
     -------
@@ -87,7 +114,15 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     t0 = time.perf_counter()
     path = resolve_store(store if store is not None else default_store(rs))  # every spelling
     given = Path(store) if store is not None else default_store(rs)  # of one store: one lock
-    if not scheduler:
+    if scheduler and cluster not in (None, False):
+        raise UsageError("--cluster and --scheduler: give one (where the workers are)")
+    jobs = None if scheduler or (workers is not None and cluster is None) else \
+        cluster_options(rs, cluster)
+    if scheduler:
+        check_scheduler(scheduler, security)
+    elif jobs is not None:
+        check_cluster(jobs)
+    else:
         check_workers(workers)
     check_writable(path)  # before the lock file is made next to the store
     made = _make_parents(path)
@@ -98,7 +133,8 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
                                    measures=LOCALIZATION_MEASURES)
             sampler = sampler_for(rs)(rs, writer, LOCALIZATION_MEASURES)
             sampler.store = given
-            n_workers = _run(sampler, workers, scheduler, progress, stream, path)
+            n_workers = _run(sampler, progress, stream, path, _Where(
+                workers, scheduler, jobs, security, dashboard))
             summary = sampler.summary(time.perf_counter() - t0, n_workers)
     except StoreError:
         for d in reversed(made):  # refused before anything was written: leave no trace
@@ -111,8 +147,19 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     return summary
 
 
-def _run(sampler: Sampler, workers: int | None, scheduler: str | None, progress: bool,
-         stream: IO[str] | None, path: Path) -> int:
+@dataclass(frozen=True)
+class _Where:
+    """Where the tasks run (``executor``'s arguments)."""
+
+    workers: int | None
+    scheduler: str | None
+    cluster: ClusterOptions | None
+    security: Security | None
+    dashboard: bool
+
+
+def _run(sampler: Sampler, progress: bool, stream: IO[str] | None, path: Path,
+         where: _Where) -> int:
     """The loop of the module docstring; the number of Dask workers (0: in process)."""
     start = sampler.bar_start()
     bar = tqdm(total=start.total, initial=start.initial, unit=start.unit, desc=start.desc,
@@ -125,7 +172,8 @@ def _run(sampler: Sampler, workers: int | None, scheduler: str | None, progress:
     try:
         first = sampler.next_task()
         if first is not None:
-            with executor(sampler.rs, workers, scheduler) as ex:
+            with executor(sampler.rs, where.workers, where.scheduler, cluster=where.cluster,
+                          security=where.security, dashboard=where.dashboard) as ex:
                 n_workers = ex.workers
                 ex.submit(first)
                 _loop(sampler, ex)

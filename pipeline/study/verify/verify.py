@@ -46,6 +46,7 @@ import json
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import xarray as xr
@@ -58,7 +59,7 @@ from pipeline.streams import choice
 from pipeline.study.definition.config import StudyError, parse_study
 from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint, resolve
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
-from pipeline.study.running.scheduler import check_workers, executor
+from pipeline.study.running.scheduler import check_scheduler, check_workers, executor
 from pipeline.study.sampling.base import Task
 from pipeline.study.sampling.subset import (
     ImportanceStage,
@@ -81,6 +82,9 @@ from pipeline.study.store.reader import (
 )
 from pipeline.study.store.schema import SCHEMA_VERSION, Nan, VarSpec
 from pipeline.study.verify.differences import as_stored, bits_equal, first_difference
+
+if TYPE_CHECKING:
+    from distributed.security import Security
 
 DEFAULT_SAMPLE = 5
 #: with ``workers=None``, samples up to this many realizations are recomputed in this process
@@ -430,7 +434,8 @@ def _compare(report: VerifyReport, rs: ResolvedStudy, root: StoreView,
 
 
 def verify_store(store_path: str | Path, sample: int | None = None, seed: int | None = None,
-                 *, workers: int | None = None, scheduler: str | None = None) -> VerifyReport:
+                 *, workers: int | None = None, scheduler: str | None = None,
+                 security: Security | None = None) -> VerifyReport:
     """Check every chunk of a store and recompute ``sample`` random realizations (or samples
     of a rare-event store; default 5).
 
@@ -449,6 +454,8 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
         core).
     scheduler : str, optional
         Address of a dask.distributed scheduler to recompute on instead.
+    security : distributed.security.Security, optional
+        TLS settings of the client for a ``tls://`` scheduler, as for ``run_study``.
 
     Returns
     -------
@@ -465,7 +472,9 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     path = Path(store_path)
     state = read_state(path)
     check_readable_schema(state)
-    if not scheduler:
+    if scheduler:
+        check_scheduler(scheduler, security)
+    else:
         check_workers(workers)
     attrs = state.attrs
     report = VerifyReport(path, study_name=str(attrs.get("study_name", "")), rare=state.rare)
@@ -508,7 +517,7 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
         and not scheduler
     by_task = {id(c.task): c for c in checks}
     with executor(rs, 0 if local else workers, None if local else scheduler,
-                  prefix="verify") as ex:
+                  prefix="verify", security=security) as ex:
         report.workers = ex.workers
         todo = [c.task for c in checks]
         while todo or ex.pending:
