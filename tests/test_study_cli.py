@@ -100,7 +100,8 @@ def test_report_and_verify_are_wired_lazily(tmp_path: Path, monkeypatch: pytest.
     report.build_report = lambda store, out: calls.append(("report", store, out)) or Result(True)  # type: ignore[attr-defined]
     verify = types.ModuleType("pipeline.study.verify.verify")
     verify.verify_store = (  # type: ignore[attr-defined]
-        lambda store, sample, workers, scheduler: calls.append(("verify", store, sample))
+        lambda store, sample, workers, scheduler, security: calls.append(("verify", store,
+                                                                            sample))
         or Result(sample != 3))
     monkeypatch.setitem(sys.modules, "pipeline.report", report)
     monkeypatch.setitem(sys.modules, "pipeline.study.verify.verify", verify)

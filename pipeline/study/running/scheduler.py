@@ -315,7 +315,7 @@ def jobqueue_cluster(options: ClusterOptions, *, dashboard: bool = False
     routes = {} if dashboard else _QUIET_ROUTES
     try:
         with dask.config.set(routes):
-            return cls(**kwargs)  # type: ignore[no-any-return]
+            return cls(**kwargs)
     except (ValueError, OSError) as exc:
         raise UsageError(f"run.cluster: {exc}") from None
 
@@ -431,16 +431,16 @@ def check_scheduler(address: str, security: Security | None) -> None:
                          "tcp://127.0.0.1:8786 or tls://scheduler.example.org:8786") from None
     if scheme == "tls":
         sec = security if security is not None else tls_security()
-        missing = [flag for flag, value in (("--tls-ca-file", sec.tls_ca_file),
-                                            ("--tls-cert", sec.tls_client_cert))
-                   if not value]
+        missing = [flag for flag, attr in (("--tls-ca-file", "tls_ca_file"),
+                                           ("--tls-cert", "tls_client_cert"))
+                   if not getattr(sec, attr, None)]
         if missing:
             raise UsageError(f"--scheduler {address}: TLS needs {' and '.join(missing)} (or "
                              "distributed.comm.tls.ca-file and distributed.comm.tls.client.cert"
                              " in Dask's configuration, e.g. DASK_DISTRIBUTED__COMM__TLS__"
                              "CA_FILE and DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT)")
-    elif security is not None and (security.tls_client_cert or security.tls_ca_file) \
-            and security.require_encryption:
+    elif security is not None and security.require_encryption and (
+            getattr(security, "tls_client_cert", None) or getattr(security, "tls_ca_file", None)):
         raise UsageError(f"--scheduler {address}: TLS certificates are given but the address "
                          f"is {scheme}://, not tls://")
 
@@ -457,11 +457,10 @@ def _warn_unencrypted(address: str) -> None:
 
 
 def _print_dashboard(client: Client) -> None:
-    try:
-        import bokeh  # noqa: F401
-        note = ""
-    except ImportError:
-        note = " (the bokeh package is not installed: the page only says so)"
+    import importlib.util
+
+    note = "" if importlib.util.find_spec("bokeh") else (
+        " (the bokeh package is not installed: the page only says so)")
     print(f"pipeline: dashboard at {client.dashboard_link}{note}", file=sys.stderr, flush=True)
 
 
