@@ -9,8 +9,10 @@ from typing import TypedDict, Unpack
 
 import numpy as np
 import xarray as xr
+from matplotlib import colormaps
 from matplotlib.axes import Axes
 from matplotlib.axes._secondary_axes import SecondaryAxis
+from matplotlib.colors import to_hex
 from matplotlib.figure import Figure
 
 from pipeline import results
@@ -224,6 +226,156 @@ def kmh_axis(ax: Axes, factor: float, which: str = "x", label: str = "train spee
     return sec
 
 
+
+
+
+def point_colors(n: int) -> list[str]:
+    """``n`` colours for the values of a sweep dim, in order (a sequential palette: dark blue
+    to orange), distinct from the mode colours' role (a legend names the values).
+
+    Parameters
+    ----------
+    n : int
+        Number of values.
+
+    Returns
+    -------
+    list of str
+        Hex colours, the first value darkest.
+    """
+    cmap = colormaps["plasma"]
+    if n <= 1:
+        return [to_hex(cmap(0.0))]
+    return [to_hex(cmap(0.85 * i / (n - 1))) for i in range(n)]
+
+
+class SweepLayout(TypedDict):
+    """How a figure lays out the sweep points (:func:`sweep_layout`)."""
+
+    hue: str | None
+    hue_values: list[object]
+    facets: list[Point]
+    colors: dict[str, str]
+
+
+def sweep_layout(points: Sequence[Point], hue_values: Sequence[object] | None = None
+                 ) -> SweepLayout:
+    """Colour by the first sweep dim, one facet (panel) per value of the other dims.
+
+    Parameters
+    ----------
+    points : sequence of Point
+        The sweep points drawn (C order; [{}] without a sweep).
+    hue_values : sequence or None
+        Every value of the first dim (None: those of ``points``), so that a point has the
+        same colour in every figure even where some points are left out.
+
+    Returns
+    -------
+    SweepLayout
+        ``hue`` (the first dim, None without a sweep), ``hue_values`` (its values in order),
+        ``facets`` (the points of the other dims, [{}] for a 1-D sweep), ``colors``
+        {point_label(point): colour}.
+    """
+    dims = list(points[0]) if points else []
+    if not dims:
+        return {"hue": None, "hue_values": [], "facets": [{}], "colors": {"": "#333333"}}
+    hue = dims[0]
+    values = list(hue_values) if hue_values is not None else list(
+        dict.fromkeys(p[hue] for p in points))
+    facets = list({point_label({d: p[d] for d in dims[1:]}): {d: p[d] for d in dims[1:]}
+                   for p in points}.values())
+    palette = dict(zip(range(len(values)), point_colors(len(values)), strict=True))
+    colors = {point_label(p): palette[values.index(p[hue])] for p in points}
+    return {"hue": hue, "hue_values": values, "facets": facets, "colors": colors}
+
+
+def in_facet(point: Point, facet: Point) -> bool:
+    """Whether a sweep point belongs to a facet (its values of the facet's dims).
+
+    Parameters
+    ----------
+    point, facet : Point
+        A sweep point and a facet of :func:`sweep_layout`.
+
+    Returns
+    -------
+    bool
+        True if every dim of ``facet`` has the same value at ``point``.
+    """
+    return all(point.get(k) == v for k, v in facet.items())
+
+
+def grid_shape(points: Sequence[Point], max_cols: int = 4) -> tuple[int, int, list[int]]:
+    """A grid of one panel per sweep point: a 2-D (or larger) sweep as a table (columns: the
+    first dim's values, rows: the other dims'), a 1-D sweep wrapped at ``max_cols``.
+
+    Parameters
+    ----------
+    points : sequence of Point
+        The sweep points, C order.
+    max_cols : int, default 4
+        Columns of a 1-D sweep's grid.
+
+    Returns
+    -------
+    nrows, ncols : int
+        The grid.
+    cells : list of int
+        The row-major cell of each point.
+    """
+    dims = list(points[0]) if points else []
+    if len(dims) <= 1:
+        ncols = max(1, min(len(points), max_cols))
+        return int(np.ceil(len(points) / ncols)), ncols, list(range(len(points)))
+    first = list(dict.fromkeys(p[dims[0]] for p in points))
+    rest = list(dict.fromkeys(point_label({d: p[d] for d in dims[1:]}) for p in points))
+    cells = [rest.index(point_label({d: p[d] for d in dims[1:]})) * len(first)
+             + first.index(p[dims[0]]) for p in points]
+    return len(rest), len(first), cells
+
+
+def data_layout(data: xr.Dataset) -> tuple[list[Point], SweepLayout]:
+    """The points of a stacked result and their layout, coloured over every value of the
+    first sweep dim (attr ``sweep_values``).
+
+    Parameters
+    ----------
+    data : xarray.Dataset
+        :func:`pipeline.results.over_points`.
+
+    Returns
+    -------
+    points : list of Point
+        :func:`points_of`.
+    layout : SweepLayout
+        :func:`sweep_layout` of them.
+    """
+    points = points_of(data)
+    values = data.attrs.get("sweep_values")
+    return points, sweep_layout(points, values[0] if values else None)
+
+
+def points_of(data: xr.Dataset) -> list[Point]:
+    """The sweep points along a stacked result's ``point`` dim
+    (:func:`pipeline.results.over_points`).
+
+    Parameters
+    ----------
+    data : xarray.Dataset
+        With a ``point`` dim and the sweep dims' coordinates along it (attr ``sweep_dims``).
+
+    Returns
+    -------
+    list of Point
+        One {dim: value} per point, in order.
+    """
+    dims = [str(d) for d in data.attrs.get("sweep_dims", [])]
+    return [{d: data[d].values[i].item() if hasattr(data[d].values[i], "item")
+             else data[d].values[i] for d in dims} for i in range(data.sizes["point"])]
+
+
 __all__ = ["DPI", "GROUPED_FROM", "MODE_COLORS", "ORDERED_COLOR", "FigureArtists",
-           "FigureUnavailable", "axes_list", "kmh_axis", "mode_color", "mode_group", "need",
-           "new_axes", "point_label", "tick_labels"]
+           "FigureUnavailable", "SweepLayout", "axes_list", "data_layout", "grid_shape", "in_facet",
+           "kmh_axis", "mode_color", "mode_group", "need", "new_axes", "point_colors",
+           "point_label", "points_of", "sweep_layout", "tick_labels"]

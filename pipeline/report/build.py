@@ -24,7 +24,6 @@ import xarray as xr
 
 from pipeline import results
 from pipeline._version import __version__
-from pipeline.report._common import point_label
 from pipeline.report.figures import REPORT_FIGURES
 from pipeline.report.page import CSS, ReportResult, css_width, figure_of, make_out, save_png_svg
 from pipeline.report.rare import rare_page
@@ -82,36 +81,96 @@ PER_MODE_COLUMNS = ("localization_factor_mean", "gamma_n_mean", "participation_r
                     "frequency_mean")
 
 
-def _per_mode_html(table: pd.DataFrame) -> str:
-    """Per-mode statistics: one row per mode, one column per statistic, 'estimate ± CI
-    half-width' (means) or 'estimate [CI]' (probabilities); ω with its value in Hz."""
+def _point_key(row: pd.Series, dims: list[str]) -> tuple[str, ...]:
+    return tuple(format_value(row[d]) for d in dims)
+
+
+def _point_heads(dims: list[str], labels: dict[str, str]) -> str:
+    """The table heads of the sweep dims: the dim's name, its description as the tooltip."""
+    return "".join(f'<th title="{html.escape(labels.get(d, d))}">{html.escape(d)}</th>'
+                   for d in dims)
+
+
+def _point_cells(key: tuple[str, ...]) -> str:
+    return "".join(f"<td>{html.escape(v)}</td>" for v in key)
+
+
+def _ordered_points(table: pd.DataFrame, dims: list[str],
+                    order: list[tuple[str, ...]] | None = None) -> list[tuple[str, ...]]:
+    """The sweep points of a table as formatted keys, in ``order`` (the store's C order)
+    where given, then any others in the table's order."""
+    if not dims:
+        return [()]
+    have = list(dict.fromkeys(_point_key(r, dims) for _, r in table[dims].iterrows()))
+    first = [k for k in (order or []) if k in set(have)]
+    return first + [k for k in have if k not in set(first)]
+
+
+def _per_mode_html(table: pd.DataFrame, dims: list[str] | None = None,
+                   labels: dict[str, str] | None = None,
+                   order: list[tuple[str, ...]] | None = None) -> str:
+    """Per-mode statistics: one row per (sweep point,) mode, one column per statistic,
+    'estimate ± CI half-width' (means) or 'estimate [CI]' (probabilities); ω with its value
+    in Hz. With a sweep the first columns hold the point's values."""
+    dims = list(dims or [])
     per = table[table["mode"].notna()]
     if per.empty:
         return ""
     stats = [s for s in PER_MODE_COLUMNS if s in set(per["statistic"])]
-    by = {(str(r["statistic"]), int(r["mode"])): r for _, r in per.iterrows()}
+    by = {(_point_key(r, dims), str(r["statistic"]), int(r["mode"])): r
+          for _, r in per.iterrows()}
     heads = []
     for s in stats:
         units = str(per.loc[per["statistic"] == s, "units"].iloc[0])
         heads.append(f"<th>{html.escape(STATISTIC_LABELS[s])}"
                      + (f" ({html.escape(units)})" if units != "1" else "") + "</th>")
-    head = "".join(heads)
+    head = _point_heads(dims, labels or {}) + "<th>mode</th>" + "".join(heads)
     rows = []
-    for m in sorted(int(x) for x in per["mode"].unique()):
+    modes = sorted(int(x) for x in per["mode"].unique())
+    for key in _ordered_points(per, dims, order):
+        for m in modes:
+            cells = []
+            for s in stats:
+                r = by.get((key, s, m))
+                if r is None:
+                    cells.append("<td></td>")
+                    continue
+                txt = html.escape(_short(r["estimate"], r["ci_lower"], r["ci_upper"]))
+                if isinstance(r["physical_units"], str) and np.isfinite(r["physical_estimate"]):
+                    txt += (f" <small>({format_value(r['physical_estimate'])} "
+                            f"{html.escape(r['physical_units'])})</small>")
+                cells.append(f"<td>{txt}</td>")
+            rows.append(f"<tr>{_point_cells(key)}<td>{m}</td>{''.join(cells)}</tr>")
+    return (f'<table class="modes"><thead><tr>{head}</tr></thead>'
+            f"<tbody>{''.join(rows)}</tbody></table>")
+
+
+def _train_sweep_html(table: pd.DataFrame, dims: list[str], labels: dict[str, str],
+                      order: list[tuple[str, ...]] | None = None) -> str:
+    """Train-level statistics of a sweep: one row per sweep point, one column per statistic
+    ('estimate ± half-width' or 'estimate [CI]', km/h beneath the speeds)."""
+    glob = table[table["mode"].isna()]
+    if glob.empty:
+        return ""
+    order = list(dict.fromkeys(str(s) for s in glob["statistic"]))
+    by = {(_point_key(r, dims), str(r["statistic"])): r for _, r in glob.iterrows()}
+    heads = "".join(f"<th>{html.escape(STATISTIC_LABELS.get(s, s))}</th>" for s in order)
+    rows = []
+    for key in _ordered_points(glob, dims, order):
         cells = []
-        for s in stats:
-            r = by.get((s, m))
+        for s in order:
+            r = by.get((key, s))
             if r is None:
                 cells.append("<td></td>")
                 continue
             txt = html.escape(_short(r["estimate"], r["ci_lower"], r["ci_upper"]))
             if isinstance(r["physical_units"], str) and np.isfinite(r["physical_estimate"]):
-                txt += (f" <small>({format_value(r['physical_estimate'])} "
+                txt += (f" <small>({format_value(r['physical_estimate'], 3)} "
                         f"{html.escape(r['physical_units'])})</small>")
             cells.append(f"<td>{txt}</td>")
-        rows.append(f"<tr><td>{m}</td>{''.join(cells)}</tr>")
-    return (f'<table class="modes"><thead><tr><th>mode</th>{head}</tr></thead>'
-            f"<tbody>{''.join(rows)}</tbody></table>")
+        rows.append(f"<tr>{_point_cells(key)}{''.join(cells)}</tr>")
+    return (f'<table class="modes sweep"><thead><tr>{_point_heads(dims, labels)}{heads}</tr>'
+            f"</thead><tbody>{''.join(rows)}</tbody></table>")
 
 
 def _train_html(table: pd.DataFrame, confidence: float) -> str:
@@ -143,13 +202,21 @@ def _ci_only(r: pd.Series) -> str:
     return f"[{a}, {b}]" if a or b else ""
 
 
-def _split_html(split: pd.DataFrame) -> str:
+def _split_html(split: pd.DataFrame, dims: list[str] | None = None,
+                labels: dict[str, str] | None = None,
+                order: list[tuple[str, ...]] | None = None) -> str:
+    """The first instability per kind and onset mode (one block of rows per sweep point)."""
+    dims = list(dims or [])
+    rank = {k: i for i, k in enumerate(_ordered_points(split, dims, order))}
+    keyed = sorted(((rank[_point_key(r, dims)], i, r) for i, (_, r) in
+                    enumerate(split.iterrows())), key=lambda t: (t[0], t[1]))
     rows = "".join(
-        f"<tr><td>{html.escape(str(r['instability_kind']))}</td><td>{int(r['onset_mode'])}</td>"
+        f"<tr>{_point_cells(_point_key(r, dims))}"
+        f"<td>{html.escape(str(r['instability_kind']))}</td><td>{int(r['onset_mode'])}</td>"
         f"<td>{int(r['count'])}</td><td>{float(r['fraction']):.3f}</td></tr>"
-        for _, r in split.iterrows())
-    return ("<table><thead><tr><th>first instability</th><th>onset mode</th>"
-            "<th>realizations</th><th>fraction</th></tr></thead>"
+        for _, _, r in keyed)
+    return (f"<table><thead><tr>{_point_heads(dims, labels or {})}<th>first instability</th>"
+            "<th>onset mode</th><th>realizations</th><th>fraction</th></tr></thead>"
             f"<tbody>{rows}</tbody></table>")
 
 
@@ -292,7 +359,7 @@ def _figures(ctx: FigureContext, kind: str, out: Path, result: ReportResult) -> 
 
 def _study_page(ds: xr.Dataset, ledger: results.Ledger | None, chain: bool) -> Page:
     """The content of a plain study's page."""
-    summary = results.summarize(ds).compute()
+    summary = labelled_summary(results.summarize(ds).compute(), ds)
     comp = results.completion(ds, None if ledger is None else ledger.block_writes)
     tables = {
         "summary": summary_table(summary, ds),
@@ -308,6 +375,45 @@ def _study_page(ds: xr.Dataset, ledger: results.Ledger | None, chain: bool) -> P
     return Page("study", comp, tables, ctx, page_html)
 
 
+def labelled_summary(summary: xr.Dataset, ds: xr.Dataset) -> xr.Dataset:
+    """The summary with each sweep coordinate's ``long_name`` set to the sweep's axis label
+    (:func:`pipeline.results.sweep_label`: the study's description and units, or words
+    derived from the swept key), for the figures that draw from the summary alone.
+
+    Parameters
+    ----------
+    summary : xarray.Dataset
+        :func:`pipeline.results.summarize` of ``ds``.
+    ds : xarray.Dataset
+        The store.
+
+    Returns
+    -------
+    xarray.Dataset
+        A shallow copy with the coordinates' attrs set.
+    """
+    out = summary.copy()
+    for d in results.point_dims(ds):
+        if d in out.coords:
+            out[d].attrs = {**out[d].attrs, "long_name": results.sweep_label(ds, d)}
+    return out
+
+
+def _sweep_html(ds: xr.Dataset, dims: list[str]) -> str:
+    """The sweep's axes: name, what it is (description, units) and its values."""
+    rows = []
+    for d in dims:
+        vals = ds[d].values if d in ds.coords else np.arange(ds.sizes[d])
+        rows.append(f"<tr><td>{html.escape(d)}</td><td>{html.escape(results.sweep_label(ds, d))}"
+                    f"</td><td>{html.escape(', '.join(format_value(v) for v in vals))}</td></tr>")
+    n = len(results.sweep_points(ds))
+    return ("<h2>Sweep</h2><p>" + f"{n} sweep point{'s' if n != 1 else ''}: the tables have "
+            "a row for every point (per mode: a row for every point and mode) and the "
+            "per-point figures a panel or a colour for each; tables/summary.csv holds every "
+            "statistic of every point.</p><table><thead><tr><th>sweep dim</th><th>what it is"
+            f"</th><th>values</th></tr></thead><tbody>{''.join(rows)}</tbody></table>")
+
+
 def _page(ds: xr.Dataset, summary: xr.Dataset, comp: Completion,
           ledger: results.Ledger | None,
           tables: dict[str, pd.DataFrame], figures: list[str], notes: list[str],
@@ -315,29 +421,25 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: Completion,
     a = ds.attrs
     name = str(a.get("study_name", "study"))
     desc = str(a.get("study_description", "") or "")
-    pt = results.default_point(ds)
+    dims = list(results.point_dims(ds))
+    labels = {d: results.sweep_label(ds, d) for d in dims}
+    order = [tuple(format_value(p[d]) for d in dims) for p in results.sweep_points(ds)]
     table = tables["summary"]
-    if pt and not table.empty:
-        for k, v in pt.items():
-            table = table[table[k] == v]
     conf = float(summary.attrs["confidence"])
-    summary_html = (
-        "<h3>Per mode</h3>" + _per_mode_html(table) if not table.empty else "<p>No statistics.</p>")
-    train_html = _train_html(table, conf) if not table.empty else ""
+    summary_html = ("<h3>Per mode</h3>" + _per_mode_html(table, dims, labels, order)
+                    if not table.empty else "<p>No statistics.</p>")
+    train_html = ((_train_sweep_html(table, dims, labels, order) if dims
+                   else _train_html(table, conf)) if not table.empty else "")
     if train_html:
         summary_html += "<h3>Critical speed</h3>" + train_html
     split = tables["instability_split"]
-    if pt and not split.empty:
-        for k, v in pt.items():
-            split = split[split[k] == v]
-    split_html = ("<h3>First instability: kind and mode</h3>" + _split_html(split)
-                  ) if not split.empty else ""
+    split_html = ("<h3>First instability: kind and mode</h3>"
+                  + _split_html(split, dims, labels, order)) if not split.empty else ""
     notes_html = ("<h2>Notes</h2><ul class=\"notes\">"
                   + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>"
                   ) if notes else ""
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    where = (f"<p>Per-point tables and figures show the sweep point {html.escape(point_label(pt))}"
-             "; tables/summary.csv holds every point.</p>") if pt else ""
+    where = _sweep_html(ds, dims) if dims else ""
     footer = (
         f"Study <b>{html.escape(name)}</b> "
         f"(hash {html.escape(str(a.get('study_hash', ''))[:12])}), "
@@ -377,4 +479,5 @@ tables/quantiles.csv.</p>
 """
 
 
-__all__ = ["PER_MODE_COLUMNS", "ReportResult", "build_report", "flag_text", "study_summary_text"]
+__all__ = ["PER_MODE_COLUMNS", "ReportResult", "build_report", "flag_text", "labelled_summary",
+           "study_summary_text"]

@@ -14,7 +14,7 @@ import pandas as pd
 import xarray as xr
 
 from pipeline import results
-from pipeline.report._common import FigureArtists, need, point_label
+from pipeline.report._common import FigureArtists, need
 from pipeline.results.dataset import Completion
 from pipeline.results.points import Point
 
@@ -41,9 +41,35 @@ class FigureContext:
     chain: bool = True
 
     @property
+    def points(self) -> list[Point]:
+        """Every sweep point, C order ([{}] without a sweep): what per-point figures show."""
+        return list(results.sweep_points(self.ds))
+
+    @property
     def where(self) -> str:
-        """' Sweep point shown: ...' for captions of per-point figures ('' without a sweep)."""
-        return f" Sweep point shown: {point_label(self.point)}." if self.point else ""
+        """The caption's sentence on the sweep points of a figure coloured by the first
+        sweep dim, one panel per value of the others ('' without a sweep)."""
+        dims = list(results.point_dims(self.ds))
+        if not dims:
+            return ""
+        text = (f" Every sweep point: one colour per value of {dims[0]} "
+                f"({results.sweep_label(self.ds, dims[0])})")
+        if len(dims) > 1:
+            text += ", one panel per value of " + " × ".join(dims[1:])
+        return text + "."
+
+    @property
+    def grid_where(self) -> str:
+        """The caption's sentence of a figure with one panel per sweep point ('' without a
+        sweep)."""
+        dims = list(results.point_dims(self.ds))
+        if not dims:
+            return ""
+        if len(dims) == 1:
+            return (f" One panel per sweep point, by {dims[0]} "
+                    f"({results.sweep_label(self.ds, dims[0])}).")
+        return (f" One panel per sweep point: columns by {dims[0]}, rows by "
+                + " × ".join(dims[1:]) + ".")
 
 
 Text = str | Callable[[FigureContext], str]

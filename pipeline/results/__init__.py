@@ -29,7 +29,14 @@ from pipeline.results.derived import (
 )
 from pipeline.results.flags import FlagCount, exclusions, flag_counts
 from pipeline.results.length import length_sweep
-from pipeline.results.points import at_point, completed_realizations, default_point, point_dims
+from pipeline.results.points import (
+    at_point,
+    completed_realizations,
+    default_point,
+    over_points,
+    point_dims,
+    sweep_points,
+)
 from pipeline.results.rare import rare_event_data
 from pipeline.results.speeds import critical_speed_histogram
 from pipeline.results.store import (
@@ -45,7 +52,7 @@ from pipeline.results.store import (
     store_model,
 )
 from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, length_coord, summarize
-from pipeline.results.words import disorder_words
+from pipeline.results.words import disorder_words, sweep_axis_words, sweep_label
 
 __all__ = [
     "CHAIN_TYPES",
@@ -82,6 +89,7 @@ __all__ = [
     "measure",
     "open_store",
     "ordered_parameters",
+    "over_points",
     "point_dims",
     "point_index",
     "read_ledger",
@@ -93,6 +101,9 @@ __all__ = [
     "store_scales",
     "study_attrs",
     "summarize",
+    "sweep_axis_words",
     "sweep_dims",
+    "sweep_label",
+    "sweep_points",
     "used_realizations",
 ]

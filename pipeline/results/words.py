@@ -112,4 +112,101 @@ def disorder_words(ds: xr.Dataset, point: Point | None = None) -> str:
     return "; ".join(parts) or "ordered"
 
 
-__all__ = ["disorder_entries", "disorder_words", "set_path"]
+#: How a swept distribution key reads: key -> words (the distribution's type follows).
+_DISTRIBUTION_KEYS = {"high": "upper bound", "low": "lower bound", "sigma": "standard deviation",
+                      "mean": "mean", "mu": "mean", "scale": "scale", "shape": "shape"}
+
+
+def _path_words(ds: xr.Dataset, path: str) -> tuple[str, str]:
+    """(description, units) of one swept study key, derived from the key and the stored
+    study (the disorder entry it sets, the model's field descriptions)."""
+    parts = path.replace("]", "").replace("[", ".").split(".")
+    model = store_model(ds)
+    if path == "model.n_cars":
+        return f"number of {model.site_noun}s N", ""
+    if parts[0] == "model" and len(parts) >= 3:
+        field = parts[2]
+        text = model.descriptions.get(field, field)
+        if parts[1] == "si":
+            return f"{field} (SI units)", ""
+        return text.removesuffix(" (dimensionless)"), ""
+    if parts[0] == "disorder" and len(parts) >= 3 and parts[1].isdigit():
+        stored = study_attrs(ds).get("disorder", [])
+        entry = (stored[int(parts[1])] if isinstance(stored, list)
+                 and int(parts[1]) < len(stored) else {})
+        entry = entry if isinstance(entry, dict) else {}
+        listed = entry.get("properties", [])
+        props = ", ".join(str(p) for p in listed) if isinstance(listed, list) else "?"
+        if parts[2] == "distribution" and len(parts) >= 4:
+            spec = entry.get("distribution", {})
+            kind = str(spec.get("type", "")) if isinstance(spec, dict) else ""
+            kind = kind.replace("_", " ")
+            what = _DISTRIBUTION_KEYS.get(parts[3], parts[3])
+            return (f"disorder strength of {props} ({what} of the {kind} relative "
+                    "imperfection δ)", "")
+        if parts[2] in ("car", "coupler"):
+            return f"{parts[2]} with the defect in {props} (1 = leading {parts[2]})", ""
+        if parts[2] == "factor":
+            return f"factor on {props} of the defective {model.site_noun}", ""
+        return f"{parts[2]} of the disorder of {props}", ""
+    return path, ""
+
+
+def sweep_axis_words(ds: xr.Dataset, dim: str) -> tuple[str, str]:
+    """The description and units of a sweep dim, for axis labels and table heads: the study's
+    ``[[sweep]]`` ``description`` and ``units`` where it gives them, else words derived from
+    the swept key ("disorder strength of k_f, k_b (upper bound of the uniform relative
+    imperfection δ)", "number of cars N", a model field's description).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset (its root attr ``study`` and the dim's coordinate attrs), or any
+        Dataset with the dim (then the coordinate's ``long_name`` and ``units`` or the name).
+    dim : str
+        A sweep dim.
+
+    Returns
+    -------
+    description, units : str
+        ``units`` is "" for a dimensionless value or an index.
+    """
+    stored = study_attrs(ds).get("sweep", []) if "study" in ds.attrs else []
+    axis = next((a for a in stored if isinstance(a, dict) and a.get("name") == dim), None) \
+        if isinstance(stored, list) else None
+    coord = ds[dim].attrs if dim in ds.coords else {}
+    units = str(axis.get("units") or "") if axis else str(coord.get("units", "") or "")
+    if axis and axis.get("description"):
+        return str(axis["description"]), units
+    if axis is None:
+        long_name = str(coord.get("long_name", "") or "")
+        return (long_name if long_name and not long_name.startswith("sweep over ")
+                else dim), units
+    path = axis.get("path")
+    paths = [str(path)] if isinstance(path, str) else [str(p) for p in path or []]
+    words = [_path_words(ds, p) for p in paths]
+    return "; ".join(w for w, _ in words) or dim, units or "; ".join(
+        u for _, u in words if u)
+
+
+def sweep_label(ds: xr.Dataset, dim: str) -> str:
+    """A sweep dim's axis label: "description (units)", or the description alone for a
+    dimensionless value (:func:`sweep_axis_words`).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset.
+    dim : str
+        A sweep dim.
+
+    Returns
+    -------
+    str
+        The label.
+    """
+    text, units = sweep_axis_words(ds, dim)
+    return f"{text} ({units})" if units and units != "1" else text
+
+
+__all__ = ["disorder_entries", "disorder_words", "set_path", "sweep_axis_words", "sweep_label"]

@@ -179,12 +179,27 @@ SweepValue = bool | int | float | str
 
 
 class SweepAxis(_Frozen):
-    """One sweep dimension: the study key(s) at `path` take each of `values` in turn."""
+    """One sweep dimension: the study key(s) at `path` take each of `values` in turn.
+
+    ``description`` and ``units`` are the words the report labels the sweep's axes with
+    ("description (units)"); without them it derives both from the swept key
+    (:func:`pipeline.results.sweep_axis_words`).
+    """
 
     name: str = Field(pattern=r"^[A-Za-z_][A-Za-z0-9_]*$", max_length=64)
     path: str | tuple[str, ...]
     values: tuple[SweepValue | tuple[SweepValue, ...], ...] = Field(min_length=1)
     description: str = ""
+    units: str = Field(default="", max_length=64)
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # without units the dump (part of the study's identity and of the stored study) is
+        # what it was before the field existed
+        out: dict[str, Any] = handler(self)
+        if not self.units:
+            out.pop("units", None)
+        return out
 
 
 class RunOptions(_Frozen):

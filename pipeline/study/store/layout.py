@@ -264,6 +264,8 @@ def _sweep_coords(rs: ResolvedStudy) -> dict[str, Coord]:
                                       sweep_paths(rs.study), strict=True):
         attrs: dict[str, JSON] = {"long_name": axis.description or f"sweep over "
                                   f"{', '.join(ps)}", "study_path": list(ps)}
+        if axis.units:
+            attrs["units"] = axis.units
         if len(ps) == 1:
             arr = np.array(values, dtype=object if isinstance(values[0], str) else None)
             coords[name] = ((name,), arr, attrs)
