@@ -49,7 +49,11 @@ REPORT_FIGURES: tuple[ReportFigure, ...] = (
     length_sweep.FIGURE,
     convergence.FIGURE,
     regime_map.FIGURE,
+    regime_map.LINE,
     regime_map_strong.FIGURE,
+    regime_map_strong.LINE,
+    regime_map.SPEED_MAP,
+    regime_map.SPEED_LINE,
     infinite_chain.FIGURE,
     rare_event.FIGURE,
 )

@@ -11,7 +11,14 @@ from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
 
 from pipeline import results
-from pipeline.report._common import FigureArtists, axes_list, mode_color, need
+from pipeline.report._common import (
+    FigureArtists,
+    axes_list,
+    grid_shape,
+    mode_color,
+    need,
+    point_label,
+)
 from pipeline.report.registry import FigureContext, ReportFigure, has_flow, store_data
 from pipeline.results.points import Point
 
@@ -136,11 +143,59 @@ def fig_argand(ds: xr.Dataset, ax: Axes | None = None, *, modes: Sequence[int] =
     return {"axes": [a], "lines": lines, "onsets": onsets}
 
 
+class ArgandSweepArtists(FigureArtists):
+    """What :func:`fig_argand_sweep` returns: each point's :func:`fig_argand` result."""
+
+    panels: dict[str, ArgandArtists]
+    points: list[str]
+
+
+def fig_argand_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
+                     modes: Sequence[int] = (1, 2, 3)) -> ArgandSweepArtists:
+    """The Argand diagram of every sweep point, one panel each (a 2-D sweep as a table:
+    columns by the first sweep dim, rows by the others), as :func:`fig_argand`.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset with sweep dims and the loci.
+    ax : sequence of Axes or None
+        One axes per grid cell (None: a new figure).
+    modes : sequence of int
+        Modes drawn.
+
+    Returns
+    -------
+    ArgandSweepArtists
+        ``axes``, ``panels`` {point label: ArgandArtists}, ``points``.
+    """
+    points = results.sweep_points(ds)
+    nrows, ncols, cells = grid_shape(points, max_cols=3)
+    axs = axes_list(ax, nrows * ncols, ncols=ncols, figsize=(5.2 * ncols, 3.8 * nrows))
+    panels: dict[str, ArgandArtists] = {}
+    for k, a in enumerate(axs):
+        if k not in set(cells):
+            a.set_axis_off()
+    for i, p in enumerate(points):
+        a = axs[cells[i]]
+        panels[point_label(p)] = fig_argand(ds, a, modes=modes, point=p)
+        a.set_title(point_label(p), fontsize=9, loc="left")
+        if i:
+            legend = a.get_legend()
+            if legend is not None:
+                legend.remove()
+    return {"axes": axs, "panels": panels, "points": [point_label(p) for p in points]}
+
+
+def _draw(ds: xr.Dataset) -> FigureArtists:
+    return fig_argand_sweep(ds) if results.point_dims(ds) else fig_argand(ds, point={})
+
+
 def _caption(ctx: FigureContext) -> str:
     return ("Eigenvalues λ of the lowest three modes along u (Figs 15, 17): ordered train "
             "dashed, a disordered realization solid; open circles at u = 0, dots every "
             "Δu = 1, stars where a branch crosses into Re λ > 0 (flutter or divergence "
-            "onset), annotated with u." + ctx.where)
+            "onset), annotated with u." + ctx.grid_where)
 
 
 FIGURE = ReportFigure(
@@ -149,8 +204,8 @@ FIGURE = ReportFigure(
     caption=_caption,
     needs=("ordered_loci_eigenvalue_real", "ordered_loci_eigenvalue_imag"),
     data=store_data,
-    draw=fig_argand,
+    draw=_draw,
     applies=has_flow,  # a model without flow has no loci and no critical speed
 )
 
-__all__ = ["FIGURE", "ArgandArtists", "fig_argand"]
+__all__ = ["FIGURE", "ArgandArtists", "ArgandSweepArtists", "fig_argand", "fig_argand_sweep"]

@@ -3,6 +3,8 @@ finite train's (omega, gamma) of every completed realization and stored mode."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import xarray as xr
 from matplotlib.artist import Artist
@@ -17,10 +19,14 @@ from pipeline.report._common import (
     FigureArtists,
     FigureUnavailable,
     axes_list,
+    grid_shape,
     mode_color,
     mode_group,
+    point_label,
+    points_of,
 )
 from pipeline.report.registry import FigureContext, ReportFigure
+from pipeline.results.points import Point
 
 BAND_COLOR = "#e6550d"
 
@@ -107,13 +113,103 @@ def fig_infinite_chain(data: xr.Dataset, ax: Axes | None = None) -> InfiniteChai
             "gamma": gamma}
 
 
+class InfiniteChainSweepArtists(FigureArtists):
+    """What :func:`fig_infinite_chain_sweep` returns: each point's panel."""
+
+    panels: dict[str, InfiniteChainArtists]
+    points: list[str]
+
+
+#: Attrs of :func:`pipeline.results.chain_and_train` that differ between sweep points.
+POINT_ATTRS = ("n_cars", "disorder_words", "n_cells", "n_chains", "disorder")
+
+
+def fig_infinite_chain_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
+                             ) -> InfiniteChainSweepArtists:
+    """:func:`fig_infinite_chain` at every sweep point, one panel each (a 2-D sweep as a
+    table: columns by the first sweep dim, rows by the others).
+
+    Parameters
+    ----------
+    data : xarray.Dataset
+        :func:`pipeline.results.chain_and_train` of every point, stacked by
+        :func:`pipeline.results.over_points` (:data:`POINT_ATTRS` along ``point``).
+    ax : sequence of Axes or None
+        One axes per grid cell (None: a new figure).
+
+    Returns
+    -------
+    InfiniteChainSweepArtists
+        ``axes``, ``panels`` {point label: InfiniteChainArtists}, ``points``.
+    """
+    points = points_of(data)
+    nrows, ncols, cells = grid_shape(points, max_cols=3)
+    axs = axes_list(ax, nrows * ncols, ncols=ncols, figsize=(5.6 * ncols, 3.9 * nrows))
+    panels: dict[str, InfiniteChainArtists] = {}
+    for k, a in enumerate(axs):
+        if k not in set(cells):
+            a.set_axis_off()
+    for i, p in enumerate(points):
+        d = data.isel(point=i, drop=True)
+        for key in POINT_ATTRS:
+            if key in d:
+                v = d[key].values
+                d.attrs[key] = v.item() if hasattr(v, "item") else v
+                d = d.drop_vars(key)
+        if "omega_at" in d:
+            d = d.assign_coords(omega=d["omega_at"].values).drop_vars("omega_at")
+        a = axs[cells[i]]
+        panels[point_label(p)] = fig_infinite_chain(d, a)
+        a.set_title(point_label(p) + "\n" + a.get_title(loc="left"), fontsize=7, loc="left")
+        if i:
+            legend = a.get_legend()
+            if legend is not None:
+                legend.remove()
+    return {"axes": axs, "panels": panels, "points": [point_label(p) for p in points]}
+
+
+def _draw(data: xr.Dataset) -> FigureArtists:
+    return fig_infinite_chain_sweep(data) if "point" in data.dims else fig_infinite_chain(data)
+
+
+#: Above this many sweep points each point's chain is run coarser (fewer cells and chains).
+MANY_POINTS = 12
+
+
+def _data(ctx: FigureContext) -> xr.Dataset:
+    if not results.point_dims(ctx.ds):
+        return results.chain_and_train(ctx.ds, {}, chain=ctx.chain)
+    coarse = ({"n_omega": 24, "n_cells": 2000, "n_chains": 2}
+              if len(ctx.points) > MANY_POINTS else {})
+
+    def one(p: Point) -> xr.Dataset:
+        d = results.chain_and_train(ctx.ds, p, chain=ctx.chain, **coarse)
+        d = d.drop_vars("realization").assign_coords(realization=np.arange(d.sizes[
+            "realization"]))
+        if "omega" in d.dims:  # each point its own frequencies
+            w = d["omega"].values
+            d = d.assign(omega_at=("omega", w)).drop_vars("omega").assign_coords(
+                omega=np.arange(w.size))
+        return d
+
+    data = results.over_points(ctx.ds, one, ctx.points, skip=(results.DataUnavailable,),
+                               attrs=POINT_ATTRS)
+    if "gamma" not in data:
+        raise FigureUnavailable("no infinite-chain γ function run (chain=False)")
+    return data
+
+
 def _caption(ctx: FigureContext) -> str:
     return ("Localization factor of the infinite disordered chain (black: Lyapunov exponent, "
             "pipeline.localization; orange band: ±2 standard errors over independent chains, "
             "its widest half-width in the legend) "
             "over the density of the finite train's (ω, γ) of every completed realization and "
             "stored mode (grey hexagons, logarithmic scale); dots: each mode's median, in its "
-            "colour." + ctx.where)
+            "colour."
+            + (" Each sweep point runs its own chain"
+               + (f" (above {MANY_POINTS} points a coarser one: 2 chains of 2000 cells)"
+                  if len(ctx.points) > MANY_POINTS else "") + "." + ctx.grid_where
+               if ctx.point else ""))
 
 
 FIGURE = ReportFigure(
@@ -121,8 +217,9 @@ FIGURE = ReportFigure(
     title="Infinite chain γ(ω) and the finite train",
     caption=_caption,
     needs=("frequency", "localization_factor"),
-    data=lambda ctx: results.chain_and_train(ctx.ds, ctx.point, chain=ctx.chain),
-    draw=fig_infinite_chain,
+    data=_data,
+    draw=_draw,
 )
 
-__all__ = ["BAND_COLOR", "FIGURE", "InfiniteChainArtists", "fig_infinite_chain"]
+__all__ = ["BAND_COLOR", "FIGURE", "MANY_POINTS", "POINT_ATTRS", "InfiniteChainArtists",
+           "InfiniteChainSweepArtists", "fig_infinite_chain", "fig_infinite_chain_sweep"]

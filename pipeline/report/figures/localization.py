@@ -11,6 +11,7 @@ import seaborn as sns
 import xarray as xr
 from matplotlib.axes import Axes
 from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from pipeline import results
 from pipeline.localization.measures import STRONG_GAMMA_N, STRONG_PR, WEAK_MAC
@@ -19,8 +20,11 @@ from pipeline.report._common import (
     FigureArtists,
     FigureUnavailable,
     axes_list,
+    in_facet,
     mode_color,
     need,
+    point_label,
+    sweep_layout,
 )
 from pipeline.report.registry import FigureContext, ReportFigure, store_data
 from pipeline.results.dataset import point_n_cars
@@ -32,6 +36,7 @@ class LocalizationArtists(FigureArtists):
 
     thresholds: dict[str, Line2D]
     modes: list[int]
+    points: list[str]
 
 
 def _measure_frame(d: xr.Dataset, modes: Sequence[int], max_points: int = 400) -> pd.DataFrame:
@@ -72,6 +77,8 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     LocalizationArtists
         ``axes`` (gamma, PR, MAC), ``thresholds`` {measure: Line2D}, ``modes``.
     """
+    if point is None and results.point_dims(ds):
+        return fig_localization_sweep(ds, ax, modes=modes)
     d = results.at_point(ds, point)
     need(d, "localization_factor", "participation_ratio", "mac_ordered")
     all_modes = [int(m) for m in d["mode"].values]
@@ -123,7 +130,92 @@ def fig_localization(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     axs[2].set_ylim(-0.02, 1.05)
     top = axs[0].get_ylim()[1]
     axs[0].set_ylim(-0.03 * top, top)
-    return {"axes": axs, "thresholds": thresholds, "modes": modes}
+    return {"axes": axs, "thresholds": thresholds, "modes": modes, "points": [""]}
+
+
+def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
+                           modes: Sequence[int] | None = None,
+                           max_points: int = 200) -> LocalizationArtists:
+    """γ, PR and MAC per mode at every sweep point: box plots (quartiles, whiskers to 1.5
+    IQR) with one colour per value of the first sweep dim (seaborn's hue), one row of the
+    three measures per value of the other sweep dims, and the class thresholds (the γ
+    threshold 8/N of each point's N where N is swept).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A store's Dataset with sweep dims.
+    ax : sequence of Axes or None
+        Three axes per row (None: a new figure).
+    modes : sequence of int or None
+        Modes shown (None: the lowest eight stored).
+    max_points : int
+        Realizations per mode and point in the boxes (the first completed ones).
+
+    Returns
+    -------
+    LocalizationArtists
+        ``axes``, ``thresholds`` {measure: the first row's Line2D}, ``modes``, ``points``
+        (the point labels, one hue level each).
+    """
+    need(ds, "localization_factor", "participation_ratio", "mac_ordered")
+    points = results.sweep_points(ds)
+    lay = sweep_layout(points)
+    all_modes = [int(m) for m in ds["mode"].values]
+    modes = list(modes) if modes is not None else all_modes[:8]
+    frames, cars = [], {}
+    for p in points:
+        d = results.at_point(ds, p)
+        f = _measure_frame(d, modes, max_points)
+        f["point"] = point_label(p)
+        frames.append(f)
+        cars[point_label(p)] = point_n_cars(d)
+    df = pd.concat(frames, ignore_index=True)
+    if df.empty:
+        raise FigureUnavailable("no completed realization")
+    facets = lay["facets"]
+    axs = axes_list(ax, 3 * len(facets), ncols=3, figsize=(13.0, 3.4 * len(facets) + 0.6))
+    spec = {"localization_factor": "γ (per car)", "participation_ratio": "participation ratio PR",
+            "mac_ordered": "MAC with the ordered mode"}
+    thresholds: dict[str, Line2D] = {}
+    labels = [point_label(p) for p in points]
+    for r, facet in enumerate(facets):
+        members = [point_label(p) for p in points if in_facet(p, facet)]
+        sub_all = df[df["point"].isin(members)]
+        for c, (name, label) in enumerate(spec.items()):
+            a = axs[3 * r + c]
+            sub = sub_all[sub_all["measure"] == name]
+            if not sub.empty:
+                sns.boxplot(data=sub, x="mode", y="value", hue="point", order=modes,
+                            hue_order=members, palette=lay["colors"], ax=a, showfliers=False,
+                            linewidth=0.6, legend=False)
+            if name == "localization_factor":
+                ns = sorted({cars[m] for m in members})
+                for k, n in enumerate(ns):
+                    ln = a.axhline(STRONG_GAMMA_N / n, color="0.35", linestyle=":",
+                                   linewidth=1.1, label=f"γN = {STRONG_GAMMA_N:g}: strong"
+                                   + (f" (N = {n})" if len(ns) > 1 else "") if k == 0 else None)
+                    thresholds.setdefault(name, ln)
+            else:
+                thr, tl = ((STRONG_PR, f"PR = {STRONG_PR:g}: strong") if name ==
+                           "participation_ratio" else (WEAK_MAC, f"MAC = {WEAK_MAC:g}: weak"))
+                thresholds.setdefault(name, a.axhline(thr, color="0.35", linestyle=":",
+                                                      linewidth=1.1, label=tl))
+            a.set_xlabel("mode")
+            a.set_ylabel(label)
+            a.legend(fontsize=7, loc="best")
+            if facet and c == 0:
+                a.set_title(point_label(facet), fontsize=9, loc="left")
+        axs[3 * r + 1].set_ylim(0, 1.05)
+        axs[3 * r + 2].set_ylim(-0.02, 1.05)
+    hue = str(lay["hue"])
+    handles = [Patch(facecolor=col, label=f"{hue} = {v:g}" if isinstance(v, int | float)
+                     else f"{hue} = {v}")
+               for v, col in zip(lay["hue_values"], dict.fromkeys(
+                   lay["colors"][lab] for lab in labels), strict=True)]
+    axs[0].figure.legend(handles=handles, loc="outside upper center",
+                         ncols=min(len(handles), 8), fontsize=7, frameon=False)
+    return {"axes": axs, "thresholds": thresholds, "modes": modes, "points": labels}
 
 
 def _caption(ctx: FigureContext) -> str:
@@ -131,7 +223,9 @@ def _caption(ctx: FigureContext) -> str:
             "with the ordered mode of the same rank, per mode: boxes (quartiles), dots "
             "(realizations), black diamonds (ordered train), dotted lines (class "
             f"thresholds of pipeline.localization: strong if γN ≥ {STRONG_GAMMA_N:g} or "
-            f"PR ≤ {STRONG_PR:g}; weak if not strong and MAC < {WEAK_MAC:g})." + ctx.where)
+            f"PR ≤ {STRONG_PR:g}; weak if not strong and MAC < {WEAK_MAC:g})."
+            + (" With a sweep: boxes only (whiskers 1.5 IQR), the first 200 realizations of "
+               "each point." + ctx.where if ctx.point else ""))
 
 
 FIGURE = ReportFigure(
@@ -143,4 +237,4 @@ FIGURE = ReportFigure(
     draw=fig_localization,
 )
 
-__all__ = ["FIGURE", "LocalizationArtists", "fig_localization"]
+__all__ = ["FIGURE", "LocalizationArtists", "fig_localization", "fig_localization_sweep"]

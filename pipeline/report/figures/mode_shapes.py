@@ -11,16 +11,21 @@ import numpy as np
 import xarray as xr
 from matplotlib.axes import Axes
 from matplotlib.collections import LineCollection
+from matplotlib.lines import Line2D
 
 from pipeline import results
 from pipeline.report._common import (
     ORDERED_COLOR,
     FigureArtists,
     axes_list,
+    grid_shape,
     mode_color,
+    point_label,
+    points_of,
     tick_labels,
 )
 from pipeline.report.registry import FigureContext, ReportFigure
+from pipeline.results.points import Point
 
 #: Markers of the disordered realizations (drawn in their mode's colour), one per sample.
 SAMPLE_MARKERS = ("o", "s", "^", "D")
@@ -32,6 +37,7 @@ class ModeShapesArtists(FigureArtists):
     segments: dict[int, list[LineCollection]]
     realizations: list[int]
     u: float
+    points: list[str]
 
 
 def _normalised(ends: np.ndarray) -> np.ndarray:
@@ -97,6 +103,8 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
         ``axes``, ``segments`` {mode: [LineCollection, ...]} (ordered first, then one per
         realization), ``realizations``, ``u``.
     """
+    if "point" in data.dims:
+        return fig_mode_shapes_sweep(data, ax)
     u = float(data.attrs["u"])
     modes = [int(m) for m in data["mode"].values]
     reals = [int(r) for r in data["realization"].values]
@@ -141,14 +149,124 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
                        "back")
     axs[-1].legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.28),
                    ncols=1 + len(reals), frameon=False)
-    return {"axes": axs, "segments": segments, "realizations": reals, "u": u}
+    return {"axes": axs, "segments": segments, "realizations": reals, "u": u, "points": [""]}
+
+
+def fig_mode_shapes_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
+                          ) -> ModeShapesArtists:
+    """The mode shapes at every sweep point, one panel per point (a 2-D sweep as a table:
+    columns by the first sweep dim, rows by the others): the stored lowest modes overlaid,
+    each in its colour, the ordered train's dashed and the first disordered realization's
+    solid with filled markers, each scaled to a peak of 1.
+
+    Parameters
+    ----------
+    data : xarray.Dataset
+        :func:`pipeline.results.flow_mode_shapes` of every point, stacked by
+        :func:`pipeline.results.over_points` (``u`` and the realization ids along ``point``).
+    ax : sequence of Axes or None
+        One axes per grid cell (None: a new figure).
+
+    Returns
+    -------
+    ModeShapesArtists
+        ``axes``, ``segments`` {point label: LineCollections, ordered and disordered per
+        mode}, ``realizations`` (the realization drawn at each point), ``u`` (the largest
+        speed), ``points`` (the point labels, one panel each).
+    """
+    points = points_of(data)
+    nrows, ncols, cells = grid_shape(points)
+    modes = [int(m) for m in data["mode"].values]
+    panel = (2.6, 1.55) if ncols > 3 else (3.4, 1.9)
+    axs = axes_list(ax, nrows * ncols, ncols=ncols,
+                    figsize=(panel[0] * ncols + 0.6, panel[1] * nrows + 0.9))
+    site = str(data.attrs.get("site", "car"))
+    segments: dict[str, list[LineCollection]] = {}
+    used = set(cells)
+    for k, a in enumerate(axs):
+        if k not in used:
+            a.set_axis_off()
+    reals: list[int] = []
+    for i, p in enumerate(points):
+        a = axs[cells[i]]
+        d = data.isel(point=i)
+        ordered = d["ordered_shape"].values  # (mode, car, end), NaN past a shorter train
+        n_cars = int(np.isfinite(ordered[0, :, 0]).sum())
+        segs = []
+        real = int(d["realization_id"].values[0]) if "realization_id" in d else 0
+        reals.append(real)
+        for j, m in enumerate(modes):
+            o = ordered[j, :n_cars]
+            if np.isfinite(o).all():
+                segs.append(draw_train_shape(a, _normalised(o), color=mode_color(m),
+                                             filled=False, linestyle="--"))
+            e = d["shape"].isel(realization=0).values[j, :n_cars]
+            if np.isfinite(e).all():
+                segs.append(draw_train_shape(a, _normalised(e), color=mode_color(m),
+                                             filled=True))
+        segments[point_label(p)] = segs
+        a.axhline(0.0, color="0.6", linewidth=0.6, zorder=1)
+        a.set_xlim(0, max(n_cars, 1))
+        a.set_ylim(-1.25, 1.25)
+        a.set_yticks([-1, 0, 1])
+        a.tick_params(labelsize=6)
+        uu = float(d["u"]) if "u" in d else 0.0
+        a.set_title(point_label(p) + (f", u = {uu:g}" if uu > 0 else "") + f" (r{real})",
+                    fontsize=7, loc="left")
+    u = float(np.nanmax(data["u"].values)) if "u" in data else 0.0
+    handles = [Line2D([], [], color=mode_color(m), label=f"mode {m}") for m in modes]
+    handles += [Line2D([], [], color="0.3", linestyle="--", marker="o", markerfacecolor="white",
+                       label="ordered"),
+                Line2D([], [], color="0.3", marker="o", label="disordered realization")]
+    fig = axs[0].figure
+    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=7,
+               frameon=False)
+    fig.supxlabel(f"{site} (1 = leading {site}); each segment one {site}, front to back end",
+                  fontsize=8)
+    fig.supylabel("end displacement (peak = 1)", fontsize=8)
+    return {"axes": axs, "segments": segments, "realizations": reals, "u": u,
+            "points": [point_label(p) for p in points]}
+
+
+def shapes_data(ctx: FigureContext, u: float | None) -> xr.Dataset:
+    """The mode shapes of the figure: at one speed without a sweep; at every sweep point,
+    stacked along ``point``, with a sweep (``u`` None: each point's own flow speed,
+    :func:`pipeline.results.flow_speed`).
+
+    Parameters
+    ----------
+    ctx : FigureContext
+        The report's context.
+    u : float or None
+        The flow speed (None: each point's :func:`pipeline.results.flow_speed`).
+
+    Returns
+    -------
+    xarray.Dataset
+        :func:`pipeline.results.flow_mode_shapes`, or those of every point stacked.
+    """
+    ds = ctx.ds
+    if not results.point_dims(ds):
+        return results.flow_mode_shapes(ds, results.flow_speed(ds, {}) if u is None else u,
+                                        point={})
+
+    def one(p: Point) -> xr.Dataset:
+        d = results.flow_mode_shapes(ds, results.flow_speed(ds, p) if u is None else u,
+                                     point=p)
+        ids = d["realization"].values
+        d = d.drop_vars("realization").assign({"realization_id": ("realization", ids)})
+        return d.assign(u=((), float(d.attrs.pop("u"))))
+
+    return results.over_points(ds, one, ctx.points, skip=(results.DataUnavailable,))
 
 
 def _caption(ctx: FigureContext) -> str:
     model = results.store_model(ctx.ds)
     return (f"Lowest three modes of the ordered {model.noun} (open circles, dashed) and of a "
             f"disordered realization (filled circles), {model.shape_text}; shapes are scaled "
-            "to a peak of 1." + ctx.where)
+            "to a peak of 1."
+            + (" With a sweep the modes are overlaid in their colours, ordered dashed."
+               + ctx.grid_where if ctx.point else ""))
 
 
 FIGURE = ReportFigure(
@@ -156,9 +274,9 @@ FIGURE = ReportFigure(
     title="Mode shapes at u = 0",
     caption=_caption,
     needs=("mode_shape", "ordered_mode_shape"),
-    data=lambda ctx: results.flow_mode_shapes(ctx.ds, 0.0, point=ctx.point),
+    data=lambda ctx: shapes_data(ctx, 0.0),
     draw=fig_mode_shapes,
 )
 
 __all__ = ["FIGURE", "SAMPLE_MARKERS", "ModeShapesArtists", "draw_train_shape",
-           "fig_mode_shapes"]
+           "fig_mode_shapes", "fig_mode_shapes_sweep", "shapes_data"]

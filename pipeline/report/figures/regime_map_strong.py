@@ -1,18 +1,10 @@
-"""Regime map of P(strong localization) of mode 1 over the sweep
-(:func:`~pipeline.report.figures.regime_map.fig_regime_map`)."""
+"""P(strong localization) of mode 1 over the sweep: the regime map of a plane, the line of a
+one-dim sweep (:func:`~pipeline.report.figures.regime_map.sweep_figures`)."""
 
 from __future__ import annotations
 
-from pipeline.report.figures.regime_map import caption, fig_regime_map, has_sweep
-from pipeline.report.registry import ReportFigure, summary_data
+from pipeline.report.figures.regime_map import sweep_figures
 
-FIGURE = ReportFigure(
-    key="regime_map_strong_probability",
-    title="Regime map: P(strong) of mode 1",
-    caption=caption,
-    data=summary_data,
-    draw=lambda s: fig_regime_map(s, statistic="strong_probability"),
-    applies=has_sweep,
-)
+FIGURE, LINE = sweep_figures("strong_probability")
 
-__all__ = ["FIGURE"]
+__all__ = ["FIGURE", "LINE"]
