@@ -143,9 +143,16 @@ def test_sweep_report_maps_and_notes(sweep_store: Path, tmp_path: Path) -> None:
     assert "Argand diagram: not shown" in notes
     assert "no infinite-chain γ function" in notes
     text = res.html.read_text(encoding="utf-8")
-    assert "no infinite-chain" in text and "width = 0.3, k_eta = 0.3" in text
+    # every point in the page's tables (was: one point, "width = 0.3, k_eta = 0.3", shown)
+    assert "no infinite-chain" in text and "Per-point tables and figures show" not in text
+    modes_table = text.split('<table class="modes">')[1].split("</table>")[0]
+    assert modes_table.count("<tr><td>") == 9 * 3  # 9 points x 3 modes
     table = pd.read_csv(res.tables["summary"])
     assert {"width", "k_eta"} <= set(table.columns) and len(table.groupby(["width", "k_eta"])) == 9
+    assert "Regime map" in text and "sweep_gamma_n_mean" not in res.figures  # a plane: maps
+    labels = {"width = 0.01, k_eta = 0.01", "width = 0.3, k_eta = 0.3"}
+    for key in ("mode_shapes_u0", "localization", "strong_probability", "convergence"):
+        assert labels <= set(res.figure_points[key]) and len(res.figure_points[key]) == 9, key
 
 
 # ----------------------------------------------------------------------------- figures
@@ -359,3 +366,175 @@ def test_weak_and_strong_side_by_side(sweep_store: Path) -> None:
     assert sum(heights) == pytest.approx(s.sizes["mode"])
     with pytest.raises(results.DataUnavailable, match="one grid point"):
         results.localization_sides(results.at_point(ds, {"width": 0.1, "k_eta": 0.3}), s)
+
+
+# ----------------------------------------------------------------------------- every point
+#: A one-dim sweep of three disorder widths with critical speeds, loci and a stopping rule:
+#: 8-car LTB, 6 realizations per point (the widest stops at 3 or 6 by the rule).
+REPORT_SWEEP_1D: dict[str, Any] = {
+    "name": "report-sweep-1d",
+    "description": "three disorder widths (report tests)",
+    "realizations": 6, "seed": 7,
+    "model": {"preset": "LTB", "n_cars": 8},
+    "disorder": [{"kind": "distributed", "properties": ["k_f", "k_b"],
+                  "distribution": {"type": "uniform", "low": 0.0, "high": 0.1}}],
+    "analyses": {"modal": {"n_modes": 3}, "critical_speed": {"u_max": 14.0},
+                 "loci": {"u_max": 14.0, "n_u": 29, "realizations": 1}},
+    "sweep": [{"name": "width", "path": "disorder[0].distribution.high",
+               "values": [0.02, 0.1, 0.3]}],
+    "stopping": {"statistic": "critical_speed_mean", "target": 0.3, "check_every": 3},
+    "run": {"block_size": 3},
+}
+WIDTHS = ("width = 0.02", "width = 0.1", "width = 0.3")
+#: The figures that show each sweep point (a panel or a colour each).
+PER_POINT = ("mode_shapes_u0", "mode_shapes_flow", "argand", "critical_speed", "localization",
+             "strong_probability", "convergence")
+
+
+@pytest.fixture(scope="module")
+def sweep1d_store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from pipeline.study import resolve_study, run_study
+
+    path = tmp_path_factory.mktemp("sweep1d") / "sweep1d.zarr"
+    run_study(resolve_study(REPORT_SWEEP_1D), path, workers=0, overwrite=True, progress=False)
+    return path
+
+
+@pytest.fixture(scope="module")
+def sweep1d_report(sweep1d_store: Path, tmp_path_factory: pytest.TempPathFactory) -> Any:
+    return build_report(sweep1d_store, tmp_path_factory.mktemp("sweep1d_report") / "out",
+                        chain=False)
+
+
+def _rows(table_html: str) -> list[list[str]]:
+    body = table_html.split("<tbody>")[1].split("</tbody>")[0]
+    return [re.findall(r"<td>(.*?)</td>", r) for r in body.split("</tr>") if "<td>" in r]
+
+
+def test_sweep_tables_have_a_row_per_point(sweep1d_report: Any) -> None:
+    res = sweep1d_report
+    assert res.ok, res.failures
+    text = res.html.read_text(encoding="utf-8")
+    tables = text.split('<table class="modes')[1:]
+    per_mode, train = _rows(tables[0]), _rows(tables[1])
+    assert [(r[0], r[1]) for r in per_mode] == [(w, m) for w in ("0.02", "0.1", "0.3")
+                                                for m in ("1", "2", "3")]
+    assert [r[0] for r in train] == ["0.02", "0.1", "0.3"]  # one row per point
+    assert "mean u_cr (unstable realizations)" in tables[1].split("</thead>")[0]
+    split = _rows(text.split("<h3>First instability: kind and mode</h3>")[1])
+    assert {r[0] for r in split} == {"0.02", "0.1", "0.3"}
+    csv = pd.read_csv(res.tables["summary"])
+    assert sorted(csv["width"].unique()) == [0.02, 0.1, 0.3]
+    # the sweep's axis in words: derived from the swept key (the study gives no description)
+    assert "disorder strength of k_f, k_b (upper bound of the uniform relative" in text
+
+
+def test_sweep_figures_show_every_point(sweep1d_report: Any, sweep1d_store: Path) -> None:
+    from pipeline.report.build import labelled_summary
+    from pipeline.report.figures import REPORT_FIGURES
+    from pipeline.report.registry import FigureContext
+
+    res = sweep1d_report
+    for key in PER_POINT:
+        assert sorted(res.figure_points[key]) == sorted(WIDTHS), key
+    # a one-dim sweep: lines against the value, not regime maps
+    assert {"sweep_gamma_n_mean", "sweep_strong_probability",
+            "sweep_critical_speed_mean"} <= set(res.figures)
+    assert not any(k.startswith("regime_map") for k in res.figures)
+    text = res.html.read_text(encoding="utf-8")
+    assert "Regime map" not in text and "Mean γN of mode 1 against width" in text
+    ds, _ = open_store(sweep1d_store)
+    ctx = FigureContext(ds, labelled_summary(results.summarize(ds).compute(), ds),
+                        results.default_point(ds), chain=False)
+    spec = {f.key: f for f in REPORT_FIGURES}
+    line = spec["sweep_gamma_n_mean"].render(ctx)
+    assert line["axes"][0].get_xlabel().startswith("width: disorder strength of k_f, k_b")
+    np.testing.assert_allclose(line["values"], ctx.summary["gamma_n_mean"].sel(mode=1))
+    shapes = spec["mode_shapes_u0"].render(ctx)  # one panel per point, titled with it
+    titles = [a.get_title(loc="left") for a in shapes["axes"] if a.axison]
+    assert [t.split(" (")[0] for t in titles] == list(WIDTHS)
+    loc = spec["localization"].render(ctx)  # one hue level (box colour) per point
+    boxes = {tuple(np.round(p.get_facecolor(), 3)) for p in loc["axes"][0].patches}
+    assert len(boxes) == 3
+    conv = spec["convergence"].render(ctx)
+    u_lines = {k: v for k, v in conv["lines"].items() if k.startswith("critical_speed_mean @")}
+    assert len({v.get_color() for v in u_lines.values()}) == len(u_lines) >= 2
+    g = conv["lines"]["localization_factor_mean[1] @ width = 0.1"].get_ydata()
+    assert g[-1] == pytest.approx(float(ctx.summary["localization_factor_mean"].sel(
+        mode=1, width=0.1)))
+
+
+def test_convergence_draws_the_stopping_threshold(sweep1d_store: Path) -> None:
+    from pipeline.report.figures.convergence import convergence_data
+
+    ds, _ = open_store(sweep1d_store)
+    point = {"width": 0.3}
+    one = results.at_point(ds, point)
+    data = results.convergence_panels(ds, point=point)
+    data["stop_n"] = one["stopping_realizations"].astype(float)
+    r = fig_convergence(data)
+    est = r["lines"]["critical_speed_mean"].get_ydata()
+    upper, lower, stop = r["thresholds"]["critical_speed_mean"]
+    np.testing.assert_allclose(upper.get_ydata(), est + 0.3)  # estimate ± the rule's target
+    np.testing.assert_allclose(lower.get_ydata(), est - 0.3)
+    assert stop.get_xdata()[0] == int(one["stopping_realizations"])
+    assert r["points"] == [""]
+    from pipeline.report.registry import FigureContext
+
+    stacked = convergence_data(FigureContext(ds, results.summarize(ds), results.default_point(
+        ds)))
+    assert stacked.sizes["point"] == 3
+    np.testing.assert_array_equal(stacked["stop_n"], ds["stopping_realizations"])
+
+
+def test_sweep_axis_words_from_the_study(sweep1d_store: Path) -> None:
+    from pipeline.study import resolve_study
+
+    ds, _ = open_store(sweep1d_store)
+    assert results.sweep_axis_words(ds, "width") == (
+        "disorder strength of k_f, k_b (upper bound of the uniform relative imperfection δ)", "")
+    d = ds.copy()
+    study = results.study_attrs(ds)
+    study["sweep"][0].update(description="upper bound of δ", units="%")  # type: ignore[index]
+    d.attrs["study"] = __import__("json").dumps(study)
+    assert results.sweep_label(d, "width") == "upper bound of δ (%)"
+    # units is optional: a study without it keeps its hash (and the stored study its text)
+    spec = dict(REPORT_SWEEP_1D, sweep=[dict(REPORT_SWEEP_1D["sweep"][0], units="")])
+    assert resolve_study(spec).study_hash == resolve_study(REPORT_SWEEP_1D).study_hash
+    spec = dict(REPORT_SWEEP_1D, sweep=[dict(REPORT_SWEEP_1D["sweep"][0], units="1")])
+    assert resolve_study(spec).study_hash != resolve_study(REPORT_SWEEP_1D).study_hash
+    assert "units" not in results.study_attrs(ds)["sweep"][0]  # type: ignore[index]
+
+
+@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin")
+def test_sweep_report_in_headless_chromium(sweep1d_report: Any, tmp_path: Path) -> None:
+    from playwright.sync_api import sync_playwright
+
+    errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(sweep1d_report.html.resolve().as_uri())
+            page.wait_for_load_state("load")
+            first_cells = page.evaluate(
+                "Array.from(document.querySelectorAll('table.modes')).map(t => "
+                "Array.from(t.tBodies[0].rows).map(r => r.cells[0].textContent))")
+            shown = page.evaluate(
+                "Object.fromEntries(Array.from(document.querySelectorAll('figure[data-points]'))"
+                ".map(f => [f.id, f.dataset.points.split(' | ')]))")
+            images = page.evaluate(
+                "Array.from(document.images).map(i => [i.alt, i.complete, i.naturalWidth])")
+            shot = tmp_path / "sweep_report.png"
+            page.screenshot(path=str(shot), full_page=True)
+        finally:
+            browser.close()
+    per_mode, train = first_cells
+    assert per_mode == [w for w in ("0.02", "0.1", "0.3") for _ in range(3)]
+    assert train == ["0.02", "0.1", "0.3"]
+    for key in PER_POINT:
+        assert sorted(shown[key]) == sorted(WIDTHS), key
+    assert all(done and width > 0 for _, done, width in images), images
+    assert errors == []

@@ -15,8 +15,9 @@ import datetime as _dt
 import html
 import json
 import traceback
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -336,7 +337,8 @@ def _figures(ctx: FigureContext, kind: str, out: Path, result: ReportResult) -> 
             continue
         title = spec.title_for(ctx)
         try:
-            fig = figure_of(spec.render(ctx))
+            drawn = spec.render(ctx)
+            fig = figure_of(drawn)
         except results.DataUnavailable as exc:  # FigureUnavailable too
             result.notes.append(f"{title}: not shown, {exc}.")
             continue
@@ -347,9 +349,14 @@ def _figures(ctx: FigureContext, kind: str, out: Path, result: ReportResult) -> 
             continue
         png, png_path, svg_path = save_png_svg(fig, out / "figures" / spec.key)
         result.figures[spec.key] = png_path
+        listed = cast(Mapping[str, Any], drawn).get("points") or []
+        shown = [str(p) for p in listed if p]
+        if shown:
+            result.figure_points[spec.key] = shown
+        points_attr = (f' data-points="{html.escape(" | ".join(shown))}"' if shown else "")
         b64 = base64.b64encode(png).decode("ascii")
         blocks.append(
-            f'<figure id="{spec.key}"><h2>{html.escape(title)}</h2>'
+            f'<figure id="{spec.key}"{points_attr}><h2>{html.escape(title)}</h2>'
             f'<img alt="{html.escape(title)}" style="width:{css_width(fig)}px" '
             f'src="data:image/png;base64,{b64}">'
             f"<figcaption>{html.escape(spec.caption_for(ctx))} Files: "

@@ -21,7 +21,9 @@ class ReportResult:
     """What :func:`build_report` wrote. ``ok`` is False when a figure failed with an error
     (figures the store cannot support are listed in ``notes`` and do not count);
     ``completion`` is the page's (:class:`~pipeline.report.registry.Page`): a plain study's
-    realization counts or a rare-event study's ``progress``."""
+    realization counts or a rare-event study's ``progress``; ``figure_points`` {figure key:
+    the sweep points it shows, a panel or a colour each} for the per-point figures of a
+    sweep."""
 
     out_dir: Path
     html: Path
@@ -30,6 +32,7 @@ class ReportResult:
     notes: list[str] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
     completion: Mapping[str, object] = field(default_factory=dict)
+    figure_points: dict[str, list[str]] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
