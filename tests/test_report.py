@@ -146,7 +146,7 @@ def test_sweep_report_maps_and_notes(sweep_store: Path, tmp_path: Path) -> None:
     # every point in the page's tables (was: one point, "width = 0.3, k_eta = 0.3", shown)
     assert "no infinite-chain" in text and "Per-point tables and figures show" not in text
     modes_table = text.split('<table class="modes">')[1].split("</table>")[0]
-    assert modes_table.count("<tr><td>") == 9 * 3  # 9 points x 3 modes
+    assert modes_table.split("<tbody>")[1].count("<tr") == 9 * 3  # 9 points x 3 modes
     table = pd.read_csv(res.tables["summary"])
     assert {"width", "k_eta"} <= set(table.columns) and len(table.groupby(["width", "k_eta"])) == 9
     assert "Regime map" in text and "sweep_gamma_n_mean" not in res.figures  # a plane: maps

@@ -281,9 +281,9 @@ def sweep_layout(points: Sequence[Point], hue_values: Sequence[object] | None = 
     if not dims:
         return {"hue": None, "hue_values": [], "facets": [{}], "colors": {"": "#333333"}}
     hue = dims[0]
-    values = list(hue_values) if hue_values is not None else list(
+    values: list[object] = list(hue_values) if hue_values is not None else list(
         dict.fromkeys(p[hue] for p in points))
-    facets = list({point_label({d: p[d] for d in dims[1:]}): {d: p[d] for d in dims[1:]}
+    facets: list[Point] = list({point_label({d: p[d] for d in dims[1:]}): {d: p[d] for d in dims[1:]}
                    for p in points}.values())
     palette = dict(zip(range(len(values)), point_colors(len(values)), strict=True))
     colors = {point_label(p): palette[values.index(p[hue])] for p in points}

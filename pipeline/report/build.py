@@ -141,7 +141,8 @@ def _per_mode_html(table: pd.DataFrame, dims: list[str] | None = None,
                     txt += (f" <small>({format_value(r['physical_estimate'])} "
                             f"{html.escape(r['physical_units'])})</small>")
                 cells.append(f"<td>{txt}</td>")
-            rows.append(f"<tr>{_point_cells(key)}<td>{m}</td>{''.join(cells)}</tr>")
+            start = ' class="point-start"' if dims and m == modes[0] else ""
+            rows.append(f"<tr{start}>{_point_cells(key)}<td>{m}</td>{''.join(cells)}</tr>")
     return (f'<table class="modes"><thead><tr>{head}</tr></thead>'
             f"<tbody>{''.join(rows)}</tbody></table>")
 
@@ -153,13 +154,13 @@ def _train_sweep_html(table: pd.DataFrame, dims: list[str], labels: dict[str, st
     glob = table[table["mode"].isna()]
     if glob.empty:
         return ""
-    order = list(dict.fromkeys(str(s) for s in glob["statistic"]))
+    stats = list(dict.fromkeys(str(s) for s in glob["statistic"]))
     by = {(_point_key(r, dims), str(r["statistic"])): r for _, r in glob.iterrows()}
-    heads = "".join(f"<th>{html.escape(STATISTIC_LABELS.get(s, s))}</th>" for s in order)
+    heads = "".join(f"<th>{html.escape(STATISTIC_LABELS.get(s, s))}</th>" for s in stats)
     rows = []
     for key in _ordered_points(glob, dims, order):
         cells = []
-        for s in order:
+        for s in stats:
             r = by.get((key, s))
             if r is None:
                 cells.append("<td></td>")
@@ -411,8 +412,10 @@ def _sweep_html(ds: xr.Dataset, dims: list[str]) -> str:
     rows = []
     for d in dims:
         vals = ds[d].values if d in ds.coords else np.arange(ds.sizes[d])
-        rows.append(f"<tr><td>{html.escape(d)}</td><td>{html.escape(results.sweep_label(ds, d))}"
-                    f"</td><td>{html.escape(', '.join(format_value(v) for v in vals))}</td></tr>")
+        words = html.escape(results.sweep_label(ds, d))
+        values = html.escape(", ".join(format_value(v) for v in vals))
+        rows.append(f'<tr><td>{html.escape(d)}</td><td class="words">{words}</td>'
+                    f"<td>{values}</td></tr>")
     n = len(results.sweep_points(ds))
     return ("<h2>Sweep</h2><p>" + f"{n} sweep point{'s' if n != 1 else ''}: the tables have "
             "a row for every point (per mode: a row for every point and mode) and the "

@@ -77,7 +77,8 @@ border-bottom:1px solid #ccc}
 table{border-collapse:collapse;font-size:.85em;margin:.5em 0}
 td,th{border:1px solid #ccc;padding:.2em .5em;text-align:right}
 table.modes td{white-space:nowrap}table.modes th{font-weight:normal;font-size:.95em}
-th{background:#f2f2f2}td:first-child,th:first-child{text-align:left}
+th{background:#f2f2f2}td:first-child,th:first-child{text-align:left}td.words{text-align:left}
+tr.point-start td{border-top:2px solid #999}
 figure{margin:1.2em 0}figure img{max-width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:.9em;color:#444}
 .notes li{color:#7a4b00}footer{margin-top:2.5em;font-size:.85em;color:#555;

@@ -4,7 +4,7 @@ point, and the completed realizations there."""
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import TypeAlias
 
 import numpy as np
@@ -77,7 +77,7 @@ def sweep_points(ds: xr.Dataset) -> list[dict[str, PointValue]]:
 
 
 def over_points(ds: xr.Dataset, make: Callable[[Point], xr.Dataset],
-                points: list[dict[str, PointValue]] | None = None,
+                points: Sequence[Point] | None = None,
                 skip: tuple[type[Exception], ...] = (),
                 attrs: tuple[str, ...] = ()) -> xr.Dataset:
     """A per-point result at every sweep point, stacked along a new ``point`` dim.
@@ -89,7 +89,7 @@ def over_points(ds: xr.Dataset, make: Callable[[Point], xr.Dataset],
     make : callable
         ``make(point)``: the Dataset of one point (e.g. ``lambda p: convergence_panels(ds,
         point=p)``); the sweep dims' scalar coordinates it keeps are dropped.
-    points : list of dict or None
+    points : sequence of Point or None
         The points (None: :func:`sweep_points`, every point in C order).
     skip : tuple of exception types
         Exceptions that leave a point out (listed in the attr ``points_left_out`` with their
@@ -113,7 +113,7 @@ def over_points(ds: xr.Dataset, make: Callable[[Point], xr.Dataset],
         The last skipped exception when no point is left; any other exception of ``make``.
     """
     dims = point_dims(ds)
-    pts = sweep_points(ds) if points is None else points
+    pts: list[Point] = list(sweep_points(ds) if points is None else points)
     parts, kept, left = [], [], []
     last: Exception | None = None
     for pt in pts:
@@ -149,7 +149,7 @@ def over_points(ds: xr.Dataset, make: Callable[[Point], xr.Dataset],
     coords: dict[str, tuple[str, list[object]]] = {d: ("point", [p[d] for p in kept])
                                                     for d in dims}
     coords["point_label"] = ("point", [_label(p) for p in kept])
-    out = out.assign_coords(point=np.arange(len(kept)), **coords)
+    out = out.assign_coords({"point": np.arange(len(kept)), **coords})
     out.attrs["sweep_dims"] = list(dims)
     out.attrs["sweep_values"] = [list(dict.fromkeys(_plain(p[d]) for p in pts)) for d in dims]
     if left:

@@ -211,7 +211,7 @@ def fig_critical_speed_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
         d = data.isel(point=i)
         drawn, hs, note = _histogram(a, d, factor, title=f"{point_label(points[i])}: ")
         cats += [c for c in drawn if c not in cats]
-        handles.update({h.get_label(): h for h in hs})
+        handles.update({str(h.get_label()): h for h in hs})
         notes.append(note)
         a.set_xlim(lo - pad, hi + pad)
         a.set_xlabel("u_cr (dimensionless)", fontsize=8)
@@ -267,14 +267,18 @@ def fig_critical_speed_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
 
 
 def _caption(ctx: FigureContext) -> str:
-    return ("Left: histogram of the bulk of u_cr (within 3 interquartile ranges of the "
+    hist = ("histogram of the bulk of u_cr (within 3 interquartile ranges of the "
             "quartiles; the realizations beyond are counted in its title) stacked by the "
             "kind and mode of the first instability: one colour per mode, as in every figure, "
-            f"modes {GROUPED_FROM} and higher in one, divergence hatched. Right: the empirical "
-            "CDF over all completed realizations (realizations stable up to u_max keep it "
-            "below 1). Dashed: the ordered train's u_cr. Top axes in km/h."
-            + (f" With a sweep: a histogram per sweep point (up to {MAX_HISTOGRAMS} points) "
-               "and the ECDFs of every point." + ctx.where if ctx.point else ""))
+            f"modes {GROUPED_FROM} and higher in one, divergence hatched")
+    ecdf = ("the empirical CDF over all completed realizations (realizations stable up to "
+            "u_max keep it below 1)")
+    if not ctx.point:
+        return (f"Left: {hist}. Right: {ecdf}. Dashed: the ordered train's u_cr. Top axes in "
+                "km/h.")
+    return (f"Top: at each sweep point (up to {MAX_HISTOGRAMS} points) the {hist}. Bottom: "
+            f"{ecdf} of every point in its colour; dashed: each point's ordered train's u_cr. "
+            "Top axes in km/h." + ctx.where)
 
 
 def _data(ctx: FigureContext) -> xr.Dataset:

@@ -179,11 +179,11 @@ MANY_POINTS = 12
 def _data(ctx: FigureContext) -> xr.Dataset:
     if not results.point_dims(ctx.ds):
         return results.chain_and_train(ctx.ds, {}, chain=ctx.chain)
-    coarse = ({"n_omega": 24, "n_cells": 2000, "n_chains": 2}
-              if len(ctx.points) > MANY_POINTS else {})
+    many = len(ctx.points) > MANY_POINTS
 
     def one(p: Point) -> xr.Dataset:
-        d = results.chain_and_train(ctx.ds, p, chain=ctx.chain, **coarse)
+        d = results.chain_and_train(ctx.ds, p, chain=ctx.chain, n_omega=24 if many else 40,
+                                    n_cells=2000 if many else 4000, n_chains=2 if many else 4)
         d = d.drop_vars("realization").assign_coords(realization=np.arange(d.sizes[
             "realization"]))
         if "omega" in d.dims:  # each point its own frequencies

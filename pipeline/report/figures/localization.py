@@ -219,13 +219,13 @@ def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
 
 
 def _caption(ctx: FigureContext) -> str:
+    what = ("boxes (quartiles, whiskers to 1.5 IQR) of the first 200 realizations of each "
+            "sweep point" if ctx.point else
+            "boxes (quartiles), dots (realizations), black diamonds (ordered train)")
     return ("γ (decay rate of the mode envelope per car), participation ratio and MAC "
-            "with the ordered mode of the same rank, per mode: boxes (quartiles), dots "
-            "(realizations), black diamonds (ordered train), dotted lines (class "
+            f"with the ordered mode of the same rank, per mode: {what}, dotted lines (class "
             f"thresholds of pipeline.localization: strong if γN ≥ {STRONG_GAMMA_N:g} or "
-            f"PR ≤ {STRONG_PR:g}; weak if not strong and MAC < {WEAK_MAC:g})."
-            + (" With a sweep: boxes only (whiskers 1.5 IQR), the first 200 realizations of "
-               "each point." + ctx.where if ctx.point else ""))
+            f"PR ≤ {STRONG_PR:g}; weak if not strong and MAC < {WEAK_MAC:g})." + ctx.where)
 
 
 FIGURE = ReportFigure(

@@ -6,6 +6,7 @@ level segment. The report's entry shows the stored shapes at u = 0;
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import xarray as xr
@@ -34,7 +35,7 @@ SAMPLE_MARKERS = ("o", "s", "^", "D")
 class ModeShapesArtists(FigureArtists):
     """What :func:`fig_mode_shapes` returns (its Returns section says what each is)."""
 
-    segments: dict[int, list[LineCollection]]
+    segments: dict[Any, list[LineCollection]]
     realizations: list[int]
     u: float
     points: list[str]
@@ -104,7 +105,7 @@ def fig_mode_shapes(data: xr.Dataset, ax: Axes | Sequence[Axes] | None = None
         realization), ``realizations``, ``u``.
     """
     if "point" in data.dims:
-        return fig_mode_shapes_sweep(data, ax)
+        return fig_mode_shapes_sweep(data, [ax] if isinstance(ax, Axes) else ax)
     u = float(data.attrs["u"])
     modes = [int(m) for m in data["mode"].values]
     reals = [int(r) for r in data["realization"].values]
@@ -177,7 +178,7 @@ def fig_mode_shapes_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
     points = points_of(data)
     nrows, ncols, cells = grid_shape(points)
     modes = [int(m) for m in data["mode"].values]
-    panel = (2.6, 1.55) if ncols > 3 else (3.4, 1.9)
+    panel = (2.6, 1.55) if ncols > 3 else (4.6, 2.5)
     axs = axes_list(ax, nrows * ncols, ncols=ncols,
                     figsize=(panel[0] * ncols + 0.6, panel[1] * nrows + 0.9))
     site = str(data.attrs.get("site", "car"))
@@ -219,7 +220,7 @@ def fig_mode_shapes_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
                        label="ordered"),
                 Line2D([], [], color="0.3", marker="o", label="disordered realization")]
     fig = axs[0].figure
-    fig.legend(handles=handles, loc="outside lower center", ncols=len(handles), fontsize=7,
+    fig.legend(handles=handles, loc="outside upper center", ncols=len(handles), fontsize=7,
                frameon=False)
     fig.supxlabel(f"{site} (1 = leading {site}); each segment one {site}, front to back end",
                   fontsize=8)
