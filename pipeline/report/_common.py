@@ -283,8 +283,8 @@ def sweep_layout(points: Sequence[Point], hue_values: Sequence[object] | None = 
     hue = dims[0]
     values: list[object] = list(hue_values) if hue_values is not None else list(
         dict.fromkeys(p[hue] for p in points))
-    facets: list[Point] = list({point_label({d: p[d] for d in dims[1:]}): {d: p[d] for d in dims[1:]}
-                   for p in points}.values())
+    rest = [{d: p[d] for d in dims[1:]} for p in points]
+    facets: list[Point] = list({point_label(r): r for r in rest}.values())
     palette = dict(zip(range(len(values)), point_colors(len(values)), strict=True))
     colors = {point_label(p): palette[values.index(p[hue])] for p in points}
     return {"hue": hue, "hue_values": values, "facets": facets, "colors": colors}
