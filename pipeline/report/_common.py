@@ -308,7 +308,8 @@ def in_facet(point: Point, facet: Point) -> bool:
 
 def grid_shape(points: Sequence[Point], max_cols: int = 4) -> tuple[int, int, list[int]]:
     """A grid of one panel per sweep point: a 2-D (or larger) sweep as a table (columns: the
-    first dim's values, rows: the other dims'), a 1-D sweep wrapped at ``max_cols``.
+    first dim's values, rows: the other dims'; a first dim of more than 6 values with fewer
+    values of the others goes down the rows instead), a 1-D sweep wrapped at ``max_cols``.
 
     Parameters
     ----------
@@ -330,9 +331,11 @@ def grid_shape(points: Sequence[Point], max_cols: int = 4) -> tuple[int, int, li
         return int(np.ceil(len(points) / ncols)), ncols, list(range(len(points)))
     first = list(dict.fromkeys(p[dims[0]] for p in points))
     rest = list(dict.fromkeys(point_label({d: p[d] for d in dims[1:]}) for p in points))
-    cells = [rest.index(point_label({d: p[d] for d in dims[1:]})) * len(first)
-             + first.index(p[dims[0]]) for p in points]
-    return len(rest), len(first), cells
+    col = [first.index(p[dims[0]]) for p in points]
+    row = [rest.index(point_label({d: p[d] for d in dims[1:]})) for p in points]
+    if len(first) > 6 and len(rest) < len(first):  # a long first dim: down the rows instead
+        return len(first), len(rest), [c * len(rest) + r for r, c in zip(row, col, strict=True)]
+    return len(rest), len(first), [r * len(first) + c for r, c in zip(row, col, strict=True)]
 
 
 def data_layout(data: xr.Dataset) -> tuple[list[Point], SweepLayout]:

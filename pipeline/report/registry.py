@@ -68,8 +68,8 @@ class FigureContext:
         if len(dims) == 1:
             return (f" One panel per sweep point, by {dims[0]} "
                     f"({results.sweep_label(self.ds, dims[0])}).")
-        return (f" One panel per sweep point: columns by {dims[0]}, rows by "
-                + " × ".join(dims[1:]) + ".")
+        return (f" One panel per sweep point, a table by {dims[0]} and "
+                + " × ".join(dims[1:]) + " (each panel titled with its point).")
 
 
 Text = str | Callable[[FigureContext], str]

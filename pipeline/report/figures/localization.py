@@ -188,7 +188,11 @@ def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
             if not sub.empty:
                 sns.boxplot(data=sub, x="mode", y="value", hue="point", order=modes,
                             hue_order=members, palette=lay["colors"], ax=a, showfliers=False,
-                            linewidth=0.6, legend=False)
+                            linewidth=0.6, legend=False, boxprops={"alpha": 0.55})
+                sns.stripplot(data=sub, x="mode", y="value", hue="point", order=modes,
+                              hue_order=members, palette=lay["colors"], ax=a, dodge=True,
+                              size=2.0, alpha=0.8, jitter=0.1, legend=False,
+                              rasterized=True)  # each point's colour, also with one realization
             if name == "localization_factor":
                 ns = sorted({cars[m] for m in members})
                 for k, n in enumerate(ns):
@@ -219,8 +223,8 @@ def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
 
 
 def _caption(ctx: FigureContext) -> str:
-    what = ("boxes (quartiles, whiskers to 1.5 IQR) of the first 200 realizations of each "
-            "sweep point" if ctx.point else
+    what = ("boxes (quartiles, whiskers to 1.5 IQR) and dots of the first 200 realizations "
+            "of each sweep point" if ctx.point else
             "boxes (quartiles), dots (realizations), black diamonds (ordered train)")
     return ("γ (decay rate of the mode envelope per car), participation ratio and MAC "
             f"with the ordered mode of the same rank, per mode: {what}, dotted lines (class "

@@ -178,7 +178,7 @@ def fig_mode_shapes_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
     points = points_of(data)
     nrows, ncols, cells = grid_shape(points)
     modes = [int(m) for m in data["mode"].values]
-    panel = (2.6, 1.55) if ncols > 3 else (4.6, 2.5)
+    panel = (2.0, 1.25) if nrows * ncols > 30 else (2.6, 1.55) if ncols > 3 else (4.6, 2.5)
     axs = axes_list(ax, nrows * ncols, ncols=ncols,
                     figsize=(panel[0] * ncols + 0.6, panel[1] * nrows + 0.9))
     site = str(data.attrs.get("site", "car"))
