@@ -95,8 +95,8 @@ def over_points(ds: xr.Dataset, make: Callable[[Point], xr.Dataset],
         Exceptions that leave a point out (listed in the attr ``points_left_out`` with their
         message) instead of ending the call.
     attrs : tuple of str
-        Attrs of the points' results that differ from point to point, kept as variables along
-        ``point`` (the others are kept where every point agrees).
+        Attrs of the points' results that differ from point to point, kept as variables
+        ``attr_<name>`` along ``point`` (the others are kept where every point agrees).
 
     Returns
     -------
@@ -126,7 +126,7 @@ def over_points(ds: xr.Dataset, make: Callable[[Point], xr.Dataset],
         part = part.drop_vars([d for d in dims if d in part.coords])
         for key in attrs:
             if key in part.attrs:
-                part[key] = ((), part.attrs.pop(key))
+                part[f"attr_{key}"] = ((), part.attrs.pop(key))
         parts.append(part)
         kept.append(pt)
     if not parts:

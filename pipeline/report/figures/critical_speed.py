@@ -95,10 +95,20 @@ def _as_point(data: xr.Dataset) -> xr.Dataset:
     """A single point's histogram data with its scalar attrs as variables (the layout a
     stacked sweep has at each point)."""
     out = data.copy()
-    for key in ("n", "stable", "ordered", "low", "high", "below", "above", "failed"):
+    for key in POINT_ATTRS:
         if key in out.attrs:
             out[key] = ((), out.attrs[key])
     return out
+
+
+#: The histogram's attrs that differ between sweep points.
+POINT_ATTRS = ("n", "stable", "ordered", "low", "high", "below", "above", "failed")
+
+
+def _at(data: xr.Dataset, i: int) -> xr.Dataset:
+    """Point ``i`` of a stacked sweep, its attrs (``attr_<name>``) as plain variables."""
+    d = data.isel(point=i, drop=True)
+    return d.rename({f"attr_{k}": k for k in POINT_ATTRS if f"attr_{k}" in d})
 
 
 def fig_critical_speed(data: xr.Dataset, ax: Sequence[Axes] | None = None
@@ -200,16 +210,16 @@ def fig_critical_speed_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
     ecdf_rows = int(np.ceil(len(facets) / ncols))
     axs = axes_list(ax, hist_rows * ncols + ecdf_rows * ncols, ncols=ncols,
                     figsize=(max(11.0, 3.6 * ncols), 3.3 * (hist_rows + ecdf_rows)))
-    lo = float(np.nanmin(data["low"].values))
-    hi = float(np.nanmax(data["high"].values))
+    lo = float(np.nanmin(data["attr_low"].values))
+    hi = float(np.nanmax(data["attr_high"].values))
     pad = 0.02 * (hi - lo) if hi > lo else 0.1
     cats: list[str] = []
     handles: dict[str, Patch] = {}
     notes = []
     for i in range(nh):
         a = axs[i]
-        d = data.isel(point=i)
-        drawn, hs, note = _histogram(a, d, factor, title=f"{point_label(points[i])}: ")
+        drawn, hs, note = _histogram(a, _at(data, i), factor,
+                                     title=f"{point_label(points[i])}: ")
         cats += [c for c in drawn if c not in cats]
         handles.update({str(h.get_label()): h for h in hs})
         notes.append(note)
@@ -232,7 +242,7 @@ def fig_critical_speed_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
             color = lay["colors"][point_label(p)]
             xs = data["u"].isel(point=i).values
             xs = xs[np.isfinite(xs)]
-            n = int(data["n"].isel(point=i))
+            n = int(data["attr_n"].isel(point=i))
             y = np.arange(1, xs.size + 1) / n
             hue_v = p[str(lay["hue"])]
             label = (f"{lay['hue']} = {hue_v:g}" if isinstance(hue_v, int | float)
@@ -240,7 +250,7 @@ def fig_critical_speed_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
             (ecdfs[point_label(p)],) = a.step(np.r_[lo - pad, xs[:1], xs],
                                               np.r_[0.0, 0.0, y], where="post", color=color,
                                               linewidth=1.4, label=label)
-            u_ord = float(data["ordered"].isel(point=i))
+            u_ord = float(data["attr_ordered"].isel(point=i))
             if np.isfinite(u_ord):
                 lines.append(a.axvline(u_ord, color=color, linestyle="--", linewidth=0.9))
         a.set_xlim(lo - pad, hi + pad)
@@ -261,7 +271,8 @@ def fig_critical_speed_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
             wrap=True)
     first = next(iter(ecdfs.values()))
     return {"axes": axs, "ordered_lines": lines, "ecdf": first, "ecdfs": ecdfs,
-            "categories": cats, "n": int(data["n"].sum()), "failed": int(data["failed"].sum()),
+            "categories": cats, "n": int(data["attr_n"].sum()),
+            "failed": int(data["attr_failed"].sum()),
             "outside": "; ".join(x for x in notes if x),
             "points": [point_label(p) for p in points] + left}
 
@@ -287,7 +298,7 @@ def _data(ctx: FigureContext) -> xr.Dataset:
     return results.over_points(
         ctx.ds, lambda p: results.critical_speed_histogram(ctx.ds, p, group_from=GROUPED_FROM),
         ctx.points, skip=(results.DataUnavailable,),
-        attrs=("n", "stable", "ordered", "low", "high", "below", "above", "failed"))
+        attrs=POINT_ATTRS)
 
 
 FIGURE = ReportFigure(

@@ -152,10 +152,10 @@ def fig_infinite_chain_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
     for i, p in enumerate(points):
         d = data.isel(point=i, drop=True)
         for key in POINT_ATTRS:
-            if key in d:
-                v = d[key].values
+            if f"attr_{key}" in d:
+                v = d[f"attr_{key}"].values
                 d.attrs[key] = v.item() if hasattr(v, "item") else v
-                d = d.drop_vars(key)
+                d = d.drop_vars(f"attr_{key}")
         if "omega_at" in d:
             d = d.assign_coords(omega=d["omega_at"].values).drop_vars("omega_at")
         a = axs[cells[i]]
