@@ -460,11 +460,20 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
         for g, names in layout.crc_arrays().items():
             node = root[LEDGER].get(crc_name(g))  # type: ignore[union-attr]
             path = f"{LEDGER}/{crc_name(g)}"
-            if isinstance(node, zarr.Array) and path not in bad_meta:
-                values, unreadable = read_entries(node, -1)
-                recorded_crc[g] = ({n: i for i, n in enumerate(names)}, values)
-                for key in unreadable:
-                    d.other.append(f"ledger {key} is damaged")
+            if not isinstance(node, zarr.Array) or path in bad_meta:
+                continue
+            try:
+                values = np.asarray(node[...])
+            except Exception:  # a damaged chunk: unit by unit (one chunk each)
+                values = np.full(node.shape, -1, dtype=np.int64)
+                for unit in done.get(g, []):
+                    try:
+                        values[unit] = node[unit]
+                    except Exception:  # its checksums are lost: the unit is written again
+                        key = _key(node, (*unit, 0))
+                        d.mark(g, unit)
+                        d.add(Chunk(path, key, "is damaged", "ledger", unit, g))
+            recorded_crc[g] = ({n: i for i, n in enumerate(names)}, values)
 
     def crc_differs(arr: zarr.Array, coords: tuple[int, ...], group: str,
                     unit: tuple[int, ...]) -> bool:
