@@ -54,10 +54,20 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pipeline",
         description="Monte Carlo studies of mode localization and flutter in disordered trains.")
     parser.add_argument("--version", action="version",
-                        version=f"pipeline {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+                        version=f"pipeline {__version__}", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="what to do ('pipeline COMMAND --help' for its options)")
 
-    run = sub.add_parser("run", help="run (or resume) a study file into a Zarr store")
+    run = sub.add_parser(
+        "run", help="run (or resume) a study file into a Zarr store",
+        description="Run a study file into a Zarr store, or resume it: only the blocks the "
+                    "store's ledger lacks are computed, and the resumed store is bitwise the "
+                    "one an uninterrupted run writes.",
+        epilog="examples:\n"
+               "  pipeline run studies/demo.toml                  # store: results/demo.zarr\n"
+               "  pipeline run studies/regime_map_ltb.toml --store results/regime_map_ltb.zarr "
+               "--workers 2",
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("study", metavar="STUDY", help="study file (TOML), e.g. studies/demo.toml")
     run.add_argument("--store", metavar="PATH",
                      help="Zarr store to write (default: results/<study name>.zarr)")
@@ -74,19 +84,20 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     info = sub.add_parser("info", help="what a store holds and how complete it is")
-    info.add_argument("store", metavar="STORE")
+    info.add_argument("store", metavar="STORE", help="the Zarr store written by 'pipeline run'")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
 
     val = sub.add_parser("validate", help="check a study file without running it")
-    val.add_argument("study", metavar="STUDY")
+    val.add_argument("study", metavar="STUDY", help="study file (TOML) to check")
 
     rep = sub.add_parser("report", help="build the report of a store")
-    rep.add_argument("store", metavar="STORE")
-    rep.add_argument("--out", metavar="DIR", help="output directory")
+    rep.add_argument("store", metavar="STORE", help="the Zarr store to report on")
+    rep.add_argument("--out", metavar="DIR",
+                     help="output directory (default: reports/<store name>)")
 
     ver = sub.add_parser("verify", help="check every chunk of a store and recompute a sample "
                                         "of realizations bit for bit")
-    ver.add_argument("store", metavar="STORE")
+    ver.add_argument("store", metavar="STORE", help="the Zarr store to check (read-only)")
     ver.add_argument("--sample", type=_non_negative, default=None, metavar="K",
                      help="number of realizations to recompute (default 5; as many as the "
                           "store holds for a full check)")
@@ -107,7 +118,8 @@ def build_parser() -> argparse.ArgumentParser:
     rm = sub.add_parser("regime-map",
                         help="print the weak/strong regime map of a (disorder x coupling) "
                              "sweep store, and draw it with --png")
-    rm.add_argument("store", metavar="STORE")
+    rm.add_argument("store", metavar="STORE",
+                    help="store of a study with two sweep dims: a disorder width and a coupling")
     rm.add_argument("--png", metavar="PATH", help="also save the two-panel figure here")
     rm.add_argument("--no-chain", action="store_true",
                     help="skip the infinite-chain gamma (faster)")
