@@ -12,7 +12,7 @@ What is collected (one test per example, in page order; ``-k`` picks any of them
   - ``sh`` blocks: every line (``\\`` continues it; ``# ...`` comments dropped) is a command.
   - ``text`` blocks whose first line starts with ``$`` are console sessions: each ``$ ...``
     line a command, the lines up to the next ``$`` what it prints (``...`` alone on a line:
-    any lines). Other ``text`` blocks are shown text (messages, synopses), not examples.
+    any lines; inside a line: any text). Other ``text`` blocks are shown text (messages, synopses), not examples.
   - ``toml`` blocks: a whole study (it has ``[analyses]``) must pass ``load_study``; a
     fragment (a ``[[sweep]]`` table) must pass it added to the page's last whole study.
 - **Study files**: every command in the comments of ``studies/*.toml`` and
@@ -98,8 +98,8 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
                            "max_levels": 4}
         d["run"] = {"block_size": 50}
         return d
-    small = {"demo": 40, "ltb_distributed_kf_kb": 40, "ltb_kf_kb_until_converged": 60,
-             "regime_map_ltb": 20, "regime_map_leb": 20}
+    small = {"demo": 40, "ltb_distributed_kf_kb": 40, "ltb_kf_kb_until_converged": 60, "chain_weak_disorder": 20,
+             "regime_map_ltb": 10, "regime_map_leb": 10}
     d["realizations"] = min(int(d["realizations"]), small.get(name, 6))
     d["run"] = {"block_size": max(1, min(int(d.get("run", {}).get("block_size", 200)),
                                          d["realizations"] // 2))}
@@ -109,7 +109,8 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
         an["loci"]["realizations"] = min(an["loci"].get("realizations", 3), d["realizations"])
     d["analyses"] = an
     if "stopping" in d:
-        d["stopping"] = {**d["stopping"], "check_every": 20, "min_realizations": 20,
+        n = min(20, d["realizations"])
+        d["stopping"] = {**d["stopping"], "check_every": n, "min_realizations": n,
                          "target": 1.0}
     if name == "leb_length_sweep":
         d["sweep"] = [{**d["sweep"][0], "values": [8, 16]}]
@@ -118,8 +119,10 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
         an["modal"]["n_modes"] = 12
         if "stopping" in d:
             d["stopping"]["mode"] = 6
-    elif "sweep" in d and not name.startswith("regime_map"):
-        d["sweep"] = [{**s, "values": s["values"][:2]} for s in d["sweep"]]
+    elif "sweep" in d:
+        d["sweep"] = [{**s, "values": (s["values"][6:9] if s["name"] == "sigma" else
+                                       s["values"][2:5]) if name.startswith("regime_map")
+                       else s["values"][:2]} for s in d["sweep"]]  # regime maps: 3 x 3
     return d
 
 
@@ -172,6 +175,13 @@ def _normalize(line: str, numbers: bool) -> str:
     return re.sub(r"\s+", " ", line)
 
 
+def _line_fits(want: str, got: str) -> bool:
+    """One normalized line: equal, or with ``...`` inside it standing for any text."""
+    if "..." not in want:
+        return want == got
+    return re.fullmatch(".*".join(re.escape(p) for p in want.split("...")), got) is not None
+
+
 def _match(expected: list[str], printed: list[str], exact_numbers: bool, what: str) -> None:
     """``expected`` (with ``...`` lines: any lines) must be ``printed``, line by line."""
     want = [_normalize(x, exact_numbers) for x in expected]
@@ -182,7 +192,7 @@ def _match(expected: list[str], printed: list[str], exact_numbers: bool, what: s
             return j == len(got)
         if want[i] == "...":
             return any(fits(i + 1, k) for k in range(j, len(got) + 1))
-        return j < len(got) and want[i] == got[j] and fits(i + 1, j + 1)
+        return j < len(got) and _line_fits(want[i], got[j]) and fits(i + 1, j + 1)
 
     if not fits(0, 0):
         pytest.fail(f"{what}: the page shows\n  " + "\n  ".join(expected)
@@ -224,7 +234,24 @@ def _argv(command: str) -> list[str]:
                          "'<!-- shown, not run: REASON -->' if it cannot run here)")
 
 
-def _run_command(box: Sandbox, command: str, expected: list[str] | None, what: str) -> None:
+def _in_process(box: Sandbox, argv: list[str]) -> subprocess.CompletedProcess[str]:
+    """``pipeline.cli.main`` of a ``pipeline`` command in this process (the study files'
+    and the help's commands: one interpreter start-up for all of them)."""
+    assert argv[1:3] == ["-m", "pipeline"], argv
+    from pipeline.cli import main
+
+    here, out, err = os.getcwd(), io.StringIO(), io.StringIO()
+    os.chdir(box.path)
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            code = main(argv[3:])
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(argv, code, out.getvalue(), err.getvalue())
+
+
+def _run_command(box: Sandbox, command: str, expected: list[str] | None, what: str,
+                 in_process: bool = False) -> None:
     words = shlex.split(command)
     if words[:2] == ["python3", "dev.py"]:
         assert len(words) > 2 and words[2] in _dev_commands(), (
@@ -241,11 +268,16 @@ def _run_command(box: Sandbox, command: str, expected: list[str] | None, what: s
         target = words[words.index("--store") + 1] if "--store" in words else \
             f"results/{Path(words[2]).stem}.zarr"
         skip = frozenset({Path(target).stem})
-    shipped = box.need_stores(command, skip)
+    argv = _argv(command)
+    # a shipped study's store, or sizes the sandbox changed: the page's numbers are not these
+    shipped = box.need_stores(command, skip) or argv[3:] != words[1:]
     for p in re.findall(r"--(?:png|out)\s+(\S+)", command):
         (box.path / p).parent.mkdir(parents=True, exist_ok=True)
-    proc = subprocess.run(_argv(command), cwd=box.path, env=box.env, capture_output=True,
-                          text=True, timeout=600)
+    if in_process:
+        proc = _in_process(box, argv)
+    else:
+        proc = subprocess.run(argv, cwd=box.path, env=box.env, capture_output=True,
+                              text=True, timeout=600)
     assert proc.returncode == 0, (f"{what}: {command!r} exited {proc.returncode}:\n"
                                   f"{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}")
     box.ran.add(command)
@@ -343,11 +375,13 @@ def _study_file_examples() -> list[DocExample]:
     for rel in STUDY_FILES:
         comments = [ln[1:].strip() for ln in (ROOT / rel).read_text().splitlines()
                     if ln.startswith("#")]
-        text = " ".join(comments)
-        found = re.findall(r"`((?:pipeline|python) [^`]+)`", text)
-        for m in re.finditer(r"Run:\s*([^`(]*?)(?:\(|$|\.\s)", text):
-            found += [c.strip(" `") for c in m.group(1).split(";")]
-        found += [c for c in comments if re.match(r"(pipeline|python) ", c)]
+        found = []
+        for text in comments:  # a command is on one comment line
+            found += re.findall(r"`((?:pipeline|python) [^`]+)`", text)
+            for m in re.finditer(r"Run:\s*([^`(]*?)(?:\(|$|\.\s)", text):
+                found += [c.strip(" `") for c in m.group(1).split(";")]
+            if re.match(r"(pipeline|python) ", text):
+                found.append(text)
         found = [c for c in dict.fromkeys(found) if re.match(r"(pipeline|python) ", c)]
         for k, c in enumerate(found):
             out.append(DocExample(f"{rel}#{k}", "command", c, rel, k))
@@ -458,7 +492,7 @@ def _match_in_order(expected: list[str], printed: list[str], exact_numbers: bool
     describes in prose instead of a comment)."""
     got = iter(_normalize(x, exact_numbers) for x in printed)
     for want in expected:
-        if not any(_normalize(want, exact_numbers) == line for line in got):
+        if not any(_line_fits(_normalize(want, exact_numbers), line) for line in got):
             pytest.fail(f"{what}: the page shows {want!r} (in this order), but it printed\n  "
                         + "\n  ".join(printed), pytrace=False)
 
@@ -481,9 +515,11 @@ def test_documented_example_runs(ex: DocExample, sandbox: Sandbox) -> None:
         pytest.skip(f"shown, not run: {ex.shown_reason}")
     if ex.kind == "python":
         _exec_python(sandbox, ex)
-    elif ex.kind in ("sh", "command"):
+    elif ex.kind == "sh":
         for command in _commands(ex.source):
             _run_command(sandbox, command, None, ex.id)
+    elif ex.kind == "command":
+        _run_command(sandbox, ex.source, None, ex.id, in_process=True)
     elif ex.kind == "console":
         for command, output in _session(ex.source):
             _run_command(sandbox, command, output, ex.id)
