@@ -1,8 +1,11 @@
-"""Sphinx configuration: the Markdown pages of docs/ (MyST) and the API reference (autodoc +
-numpydoc). Built by ``python3 dev.py docs`` and, with warnings as errors, by the tests."""
+"""Sphinx configuration: the Markdown pages of docs/ (MyST), the tutorial notebook (myst-nb,
+executed at every build: a failing cell or one running past the timeout fails the build) and
+the API reference (autodoc + numpydoc). Built by ``python3 dev.py docs`` and, with warnings as
+errors, by the tests."""
 
 from __future__ import annotations
 
+import os
 import re
 import sys
 from pathlib import Path
@@ -10,16 +13,22 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# the notebook's kernel is another process: it imports this checkout's package too
+os.environ["PYTHONPATH"] = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(
+    os.pathsep)
 
 import pipeline  # noqa: E402
 
 project = "train-localization-pipeline"
 author = "the pipeline's authors"
 release = version = pipeline.__version__
-extensions = ["sphinx.ext.autodoc", "numpydoc", "myst_parser"]
-source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
+extensions = ["sphinx.ext.autodoc", "numpydoc", "myst_nb"]  # myst_nb parses the .md pages too
 root_doc = "index"
-exclude_patterns = ["_build", "*.ipynb", "**/.ipynb_checkpoints"]
+exclude_patterns = ["_build", "**/.ipynb_checkpoints", "jupyter_execute"]
+nb_execution_mode = "force"  # run the notebook at every build, whatever outputs it holds
+nb_execution_timeout = 300  # seconds per cell
+nb_execution_raise_on_error = True
+nb_execution_show_tb = True
 myst_heading_anchors = 3  # the pages link to their own sections (#integrity-...)
 autodoc_member_order = "bysource"
 autodoc_typehints = "none"  # numpydoc's Parameters sections carry the types

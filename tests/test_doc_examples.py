@@ -40,8 +40,12 @@ study under its own name, made small by ``_reduce`` (a few realizations; loci on
 short sweeps where no printed table depends on the grid; rare events with 100 samples per
 level; stopping rules checked every 20 realizations with a target they meet). A store
 ``results/<study>.zarr`` that an example reads is run from that small study first, in this
-process. In commands, ``--workers N`` becomes ``--workers 0`` (one process: no cluster start-up
-on the shared test machine) and ``pipeline table2`` gets ``--realizations 20``.
+process. In commands, ``--workers N`` becomes ``--workers 0``, and ``pipeline run`` and
+``pipeline verify`` without it get ``--workers 0`` (one process: no local cluster to start on
+the shared test machine; the cluster paths have tests of their own), and ``pipeline table2``
+gets ``--realizations 20``. The study files' commands and the help's run through
+``pipeline.cli.main`` in this process (one interpreter start-up for some thirty commands); the
+pages' commands run as subprocesses.
 
 Output: a number in an expected line stands for any number (also a 12-digit study hash) when
 the example uses a shipped study (its page's numbers are the full study's, measured as the
@@ -224,6 +228,8 @@ def _argv(command: str) -> list[str]:
             args += ["--realizations", TABLE2_REALIZATIONS]
         if "--workers" in args:
             args[args.index("--workers") + 1] = "0"
+        elif args and args[0] in ("run", "verify") and "--scheduler" not in args:
+            args += ["--workers", "0"]
         if args and args[0] in ("run", "table2", "verify"):
             args += ["--no-progress"] if args[0] == "run" and "--no-progress" not in args \
                 else []
@@ -268,6 +274,11 @@ def _run_command(box: Sandbox, command: str, expected: list[str] | None, what: s
         target = words[words.index("--store") + 1] if "--store" in words else \
             f"results/{Path(words[2]).stem}.zarr"
         skip = frozenset({Path(target).stem})
+        if expected is not None:  # the page shows a whole run: start from no store
+            import shutil
+
+            shutil.rmtree(box.path / target, ignore_errors=True)
+            box.made.discard(Path(target).stem)
     argv = _argv(command)
     # a shipped study's store, or sizes the sandbox changed: the page's numbers are not these
     shipped = box.need_stores(command, skip) or argv[3:] != words[1:]

@@ -280,9 +280,15 @@ def load_realization(store: str | Path | xr.Dataset, realization: int,
 
     Examples
     --------
+    The store of ``pipeline run studies/ltb_distributed_kf_kb.toml``; realization 17's train
+    has the stored critical speed:
+
+    >>> import xarray as xr
     >>> from pipeline import critical_speed, load_realization
-    >>> train = load_realization("results/kfkb.zarr", 17)        # doctest: +SKIP
-    >>> critical_speed(train, 15.0).u                            # doctest: +SKIP
+    >>> store = "results/ltb_distributed_kf_kb.zarr"
+    >>> train = load_realization(store, 17)
+    >>> critical_speed(train, 15.0).u == float(xr.open_zarr(store).critical_speed[17])
+    True
     """
     ds = store if isinstance(store, xr.Dataset) else open_store(store)[0]
     if store_kind(ds) == "rare_event":
