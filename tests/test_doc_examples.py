@@ -12,9 +12,11 @@ What is collected (one test per example, in page order; ``-k`` picks any of them
   - ``sh`` blocks: every line (``\\`` continues it; ``# ...`` comments dropped) is a command.
   - ``text`` blocks whose first line starts with ``$`` are console sessions: each ``$ ...``
     line a command, the lines up to the next ``$`` what it prints (``...`` alone on a line:
-    any lines; inside a line: any text). Other ``text`` blocks are shown text (messages, synopses), not examples.
-  - ``toml`` blocks: a whole study (it has ``[analyses]``) must pass ``load_study``; a
-    fragment (a ``[[sweep]]`` table) must pass it added to the page's last whole study.
+    any lines; inside a line: any text). Other ``text`` blocks are shown text (messages,
+    synopses), not examples.
+  - ``toml`` blocks: a whole study (it has ``[analyses]``) must validate and resolve
+    (``resolve_study``, what ``load_study`` does with a file); a fragment (a ``[[sweep]]``
+    table) must, added to the page's last whole study.
 - **Study files**: every command in the comments of ``studies/*.toml`` and
   ``studies/table2/*.toml`` (after ``Run:``, ``;``-separated, or a comment line of its own
   that starts with ``pipeline`` or ``python``).
@@ -75,7 +77,6 @@ from typing import Any
 import pytest
 from sybil import Sybil
 from sybil.document import Document
-from sybil.example import Example
 from sybil.parsers.markdown import CodeBlockParser
 
 import pipeline
@@ -85,7 +86,8 @@ from pipeline.study import load_study, resolve_study, run_study
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = sorted(["README.md", "CHANGELOG.md", *(f"docs/{p.name}"
                                               for p in (ROOT / "docs").glob("*.md"))])
-STUDY_FILES = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "studies").rglob("*.toml"))
+STUDY_FILES = sorted(f"studies/{p.name}" for p in (ROOT / "studies").glob("*.toml")) + sorted(
+    f"studies/table2/{p.name}" for p in (ROOT / "studies" / "table2").glob("*.toml"))  # a link
 SHIPPED = {Path(p).stem: p for p in STUDY_FILES}
 MARK = re.compile(r"<!--\s*shown, not run:\s*(?P<reason>[^>]*?)\s*-->\s*\n\s*$")
 NUMBER = re.compile(r"(?<![\w.])[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?(?![\w.])"
@@ -102,8 +104,8 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
                            "max_levels": 4}
         d["run"] = {"block_size": 50}
         return d
-    small = {"demo": 40, "ltb_distributed_kf_kb": 40, "ltb_kf_kb_until_converged": 60, "chain_weak_disorder": 20,
-             "regime_map_ltb": 10, "regime_map_leb": 10}
+    small = {"demo": 40, "ltb_distributed_kf_kb": 40, "ltb_kf_kb_until_converged": 60,
+             "chain_weak_disorder": 20, "regime_map_ltb": 10, "regime_map_leb": 10}
     d["realizations"] = min(int(d["realizations"]), small.get(name, 6))
     d["run"] = {"block_size": max(1, min(int(d.get("run", {}).get("block_size", 200)),
                                          d["realizations"] // 2))}
@@ -284,7 +286,7 @@ def _run_command(box: Sandbox, command: str, expected: list[str] | None, what: s
     shipped = box.need_stores(command, skip) or argv[3:] != words[1:]
     for p in re.findall(r"--(?:png|out)\s+(\S+)", command):
         (box.path / p).parent.mkdir(parents=True, exist_ok=True)
-    if in_process:
+    if in_process and words[0] == "pipeline":
         proc = _in_process(box, argv)
     else:
         proc = subprocess.run(argv, cwd=box.path, env=box.env, capture_output=True,
@@ -338,12 +340,12 @@ class DocExample:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def _markdown_examples() -> list[DocExample]:
+def _markdown_examples(pages: list[str] = PAGES, root: Path = ROOT) -> list[DocExample]:
     parser = CodeBlockParser(language=r"\w+")
-    sybil = Sybil(parsers=[_AnyBlock(parser)], patterns=PAGES, path=str(ROOT))
+    sybil = Sybil(parsers=[_AnyBlock(parser)], patterns=pages, path=str(root))
     out: list[DocExample] = []
-    for page in PAGES:
-        doc = sybil.parse(ROOT / page)
+    for page in pages:
+        doc = sybil.parse(root / page)
         last_study: str | None = None
         for i, ex in enumerate(doc.examples()):
             lang, src = ex.region.lexemes["arguments"], str(ex.region.parsed)
@@ -565,7 +567,20 @@ def test_the_collector_finds_every_kind() -> None:
     for e in EXAMPLES:
         kinds[e.kind] = kinds.get(e.kind, 0) + 1
     assert {"python", "sh", "console", "toml", "command", "doctest"} <= set(kinds), kinds
+    assert len([f for f in STUDY_FILES if f.startswith("studies/table2/")]) == 10
     without = set(STUDY_FILES) - {e.page for e in EXAMPLES if e.kind == "command"}
     assert not without, f"study files whose comments give no command to run them: {without}"
     shown = [e.id for e in EXAMPLES if e.shown_reason is not None]
     print(f"{len(EXAMPLES)} examples: {kinds}; shown, not run: {shown or 'none'}")
+
+
+def test_shown_not_run_is_an_explicit_marker(tmp_path: Path) -> None:
+    """Only the marker on the line before a fence leaves a block out, and it carries its
+    reason; an unmarked block of an unknown command fails."""
+    (tmp_path / "p.md").write_text(
+        "# page\n\n<!-- shown, not run: needs a SLURM queue -->\n```sh\nsbatch job.sh\n```\n\n"
+        "```sh\nsbatch other.sh\n```\n", encoding="utf-8")
+    marked, plain = _markdown_examples(["p.md"], tmp_path)
+    assert marked.shown_reason == "needs a SLURM queue" and plain.shown_reason is None
+    with pytest.raises(AssertionError, match="not a pipeline or python command"):
+        _argv("sbatch other.sh")
