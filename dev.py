@@ -7,9 +7,9 @@ Stdlib only; runs with any Python >= 3.11.
                                     --store results/demo.zarr ARGS...` and `pipeline report`
     python3 dev.py test [ARGS...]   bootstrap .venv, then ruff check, mypy and pytest ARGS...
                                     (e.g. -m "not slow" for the quick edit-test loop)
-    python3 dev.py docs             bootstrap .venv, then build the documentation (docs/*.md and
-                                    the API reference) with Sphinx into docs/_build/html,
-                                    warnings as errors
+    python3 dev.py docs             bootstrap .venv, then build the documentation (docs/*.md, the
+                                    tutorial notebook, executed, and the API reference) with
+                                    Sphinx into docs/_build/html, warnings as errors
     python3 dev.py install-browser  install Debian's chromium and fonts-liberation (root only;
                                     the one browser test skips without them)
     python3 dev.py lock [ARGS...]   regenerate environment.lock from pyproject.toml (ARGS go to

@@ -42,7 +42,8 @@ study under its own name, made small by ``_reduce`` (a few realizations; loci on
 short sweeps where no printed table depends on the grid; rare events with 100 samples per
 level; stopping rules checked every 20 realizations with a target they meet). A store
 ``results/<study>.zarr`` that an example reads is run from that small study first, in this
-process. In commands, ``--workers N`` becomes ``--workers 0``, and ``pipeline run`` and
+process. In commands whose output the page does not show, ``--workers N`` becomes
+``--workers 0``, and ``pipeline run`` and
 ``pipeline verify`` without it get ``--workers 0`` (one process: no local cluster to start on
 the shared test machine; the cluster paths have tests of their own), and ``pipeline table2``
 gets ``--realizations 20``. The study files' commands and the help's run through
@@ -221,14 +222,17 @@ def _lock_command() -> list[str]:
     return ["uv", *dev.LOCK_ARGS]
 
 
-def _argv(command: str) -> list[str]:
-    """The subprocess argv of a documented command (with the sandbox's substitutions)."""
+def _argv(command: str, keep_workers: bool = False) -> list[str]:
+    """The subprocess argv of a documented command (with the sandbox's substitutions; the
+    worker count kept where the page shows the output, which names it)."""
     words = shlex.split(command)
     if words[0] == "pipeline":
         args = words[1:]
         if args and args[0] == "table2" and "--realizations" not in args:
             args += ["--realizations", TABLE2_REALIZATIONS]
-        if "--workers" in args:
+        if keep_workers:
+            pass
+        elif "--workers" in args:
             args[args.index("--workers") + 1] = "0"
         elif args and args[0] in ("run", "verify") and "--scheduler" not in args:
             args += ["--workers", "0"]
@@ -281,7 +285,7 @@ def _run_command(box: Sandbox, command: str, expected: list[str] | None, what: s
 
             shutil.rmtree(box.path / target, ignore_errors=True)
             box.made.discard(Path(target).stem)
-    argv = _argv(command)
+    argv = _argv(command, keep_workers=expected is not None)
     # a shipped study's store, or sizes the sandbox changed: the page's numbers are not these
     shipped = box.need_stores(command, skip) or argv[3:] != words[1:]
     for p in re.findall(r"--(?:png|out)\s+(\S+)", command):
