@@ -14,6 +14,9 @@ What is collected (one test per example, in page order; ``-k`` picks any of them
     line a command, the lines up to the next ``$`` what it prints (``...`` alone on a line:
     any lines; inside a line: any text). Other ``text`` blocks are shown text (messages,
     synopses), not examples.
+  - ``text`` blocks after ``<!-- output of: COMMAND -->``: the output of a full study, which
+    the small one cannot reproduce row by row: COMMAND runs, and every line of the block but
+    the table rows must be printed in that order.
   - ``toml`` blocks: a whole study (it has ``[analyses]``) must validate and resolve
     (``resolve_study``, what ``load_study`` does with a file); a fragment (a ``[[sweep]]``
     table) must, added to the page's last whole study.
@@ -91,6 +94,7 @@ STUDY_FILES = sorted(f"studies/{p.name}" for p in (ROOT / "studies").glob("*.tom
     f"studies/table2/{p.name}" for p in (ROOT / "studies" / "table2").glob("*.toml"))  # a link
 SHIPPED = {Path(p).stem: p for p in STUDY_FILES}
 MARK = re.compile(r"<!--\s*shown, not run:\s*(?P<reason>[^>]*?)\s*-->\s*\n\s*$")
+OUTPUT_OF = re.compile(r"<!--\s*output of:\s*(?P<command>[^>]*?)\s*-->\s*\n\s*$")
 NUMBER = re.compile(r"(?<![\w.])[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?(?![\w.])"
                     r"|\b[0-9a-f]{12}\b|\b(?:nan|inf|NaN)\b")
 TABLE2_REALIZATIONS = "20"
@@ -127,9 +131,11 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
         if "stopping" in d:
             d["stopping"]["mode"] = 6
     elif "sweep" in d:
-        d["sweep"] = [{**s, "values": (s["values"][6:9] if s["name"] == "sigma" else
-                                       s["values"][2:5]) if name.startswith("regime_map")
-                       else s["values"][:2]} for s in d["sweep"]]  # regime maps: 3 x 3
+        # regime maps: 3 x 3 cells across the transition, with the paper's train
+        cut = {"regime_map_ltb": {"sigma": slice(5, 8), "k_eta": slice(3, 6)},
+               "regime_map_leb": {"sigma": slice(7, 10), "k_eta": slice(6, 9)}}.get(name, {})
+        d["sweep"] = [{**s, "values": s["values"][cut.get(s["name"], slice(0, 2))]}
+                      for s in d["sweep"]]
     return d
 
 
@@ -365,6 +371,10 @@ def _markdown_examples(pages: list[str] = PAGES, root: Path = ROOT) -> list[DocE
             elif lang == "text" and src.startswith("$"):
                 base.kind = "console"
                 out.append(base)
+            elif lang == "text" and (full := OUTPUT_OF.search(before[-300:])):
+                base.kind = "full output"
+                base.extra["command"] = full.group("command")
+                out.append(base)
             elif lang == "toml":
                 if "[analyses" in src or "[rare_event]" in src:
                     last_study = src
@@ -514,6 +524,30 @@ def _match_in_order(expected: list[str], printed: list[str], exact_numbers: bool
                         + "\n  ".join(printed), pytrace=False)
 
 
+def _run_full_output(box: Sandbox, ex: DocExample) -> None:
+    """A full study's printed output (``<!-- output of: COMMAND -->`` before the block): the
+    command runs on the small store, and every line the page shows that is not a table row
+    (a row starts with a number: the small grid has other rows) is printed, in order, a run
+    of numbers standing for any run of numbers."""
+    command = ex.extra["command"]
+    box.need_stores(command)
+    proc = subprocess.run(_argv(command), cwd=box.path, env=box.env, capture_output=True,
+                          text=True, timeout=600)
+    assert proc.returncode == 0, f"{ex.id}: {command!r} exited {proc.returncode}:\n{proc.stderr}"
+
+    def skeleton(line: str) -> str:
+        return re.sub(r"#(?: #)+", "#", _normalize(line, numbers=False))
+
+    want = [x for x in ex.source.splitlines() if x.strip() and not skeleton(x).startswith("#")]
+    printed = [skeleton(x) for x in proc.stdout.splitlines()]
+    got = iter(printed)
+    for line in want:
+        if not any(skeleton(line) == p for p in got):
+            pytest.fail(f"{ex.id}: {command}: the page shows {line!r} (in this order), but the "
+                        "command printed\n  " + "\n  ".join(proc.stdout.splitlines()),
+                        pytrace=False)
+
+
 def _run_toml(box: Sandbox, ex: DocExample) -> None:
     text = ex.source
     if ex.extra.get("base"):
@@ -540,6 +574,8 @@ def test_documented_example_runs(ex: DocExample, sandbox: Sandbox) -> None:
     elif ex.kind == "console":
         for command, output in _session(ex.source):
             _run_command(sandbox, command, output, ex.id)
+    elif ex.kind == "full output":
+        _run_full_output(sandbox, ex)
     elif ex.kind == "toml":
         _run_toml(sandbox, ex)
     elif ex.kind == "doctest":
