@@ -401,7 +401,7 @@ def _blocks(text: str) -> list[tuple[str, str, bool]]:
     out = []
     for m in re.finditer(r"^```(\S*)\n(.*?)^```$", text, re.M | re.S):
         before = text[:m.start()].rstrip("\n").splitlines()
-        marked = bool(before) and before[-1].startswith("<!-- not run:")
+        marked = bool(before) and before[-1].startswith("<!-- shown, not run:")
         out.append((m.group(1), m.group(2), marked))
     return out
 
@@ -425,7 +425,7 @@ def test_docs_cluster_gives_both_routes_and_marks_what_needs_a_queue() -> None:
             assert "sbatch" not in body and "qsub" not in body and "node1" not in body, body
         if re.search(r"^pipeline run my_study\.toml$", body, re.M):
             assert marked  # submits jobs: needs a queue
-    assert "<!-- not run: needs a SLURM/PBS queue -->" in text
+    assert "<!-- shown, not run: needs a SLURM/PBS queue -->" in text
 
 
 @pytest.mark.slow

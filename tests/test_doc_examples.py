@@ -94,6 +94,9 @@ STUDY_FILES = sorted(f"studies/{p.name}" for p in (ROOT / "studies").glob("*.tom
     f"studies/table2/{p.name}" for p in (ROOT / "studies" / "table2").glob("*.toml"))  # a link
 SHIPPED = {Path(p).stem: p for p in STUDY_FILES}
 MARK = re.compile(r"<!--\s*shown, not run:\s*(?P<reason>[^>]*?)\s*-->\s*\n\s*$")
+#: a block another test runs in its own set-up (docs/cluster.md: servers on free ports)
+RUN_BY = re.compile(r"<!--\s*run by (?P<test>tests/\w+\.py):\s*(?P<reason>[^>]*?)\s*-->"
+                    r"\s*\n\s*$")
 OUTPUT_OF = re.compile(r"<!--\s*output of:\s*(?P<command>[^>]*?)\s*-->\s*\n\s*$")
 NUMBER = re.compile(r"(?<![\w.])[-+]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][-+]?\d+)?(?![\w.])"
                     r"|\b[0-9a-f]{12}\b|\b(?:nan|inf|NaN)\b")
@@ -361,9 +364,14 @@ def _markdown_examples(pages: list[str] = PAGES, root: Path = ROOT) -> list[DocE
             lang, src = ex.region.lexemes["arguments"], str(ex.region.parsed)
             before = doc.text[:ex.region.start]
             mark = MARK.search(before[-300:])
+            by = RUN_BY.search(before[-300:])
+            if by is not None:
+                assert (root / by.group("test")).is_file(), by.group(0)
+                mark = by  # run there, with its own fixtures: skipped here, saying where
             line = doc.text[:ex.region.start].count("\n") + 1
             base = DocExample(f"{page}:{line}", lang, src, page, i,
-                              mark.group("reason") if mark else None)
+                              (f"run by {by.group('test')} ({by.group('reason')})" if by
+                               else mark.group("reason")) if mark else None)
             if lang == "python":
                 out.append(base)
             elif lang == "sh":
@@ -378,8 +386,9 @@ def _markdown_examples(pages: list[str] = PAGES, root: Path = ROOT) -> list[DocE
             elif lang == "toml":
                 if "[analyses" in src or "[rare_event]" in src:
                     last_study = src
-                else:
-                    base.extra["base"] = last_study
+                else:  # a fragment: into the page's last study, else a shipped one
+                    base.extra["base"] = last_study or (root / "studies" / "demo.toml"
+                                                        ).read_text(encoding="utf-8")
                 out.append(base)
     return out
 
