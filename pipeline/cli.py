@@ -12,7 +12,7 @@ import argparse
 import json
 import logging
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any
 
 from pipeline._version import __version__
@@ -72,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--block-size", type=_positive, metavar="N",
                      help="realizations per task (default: the study's run.block_size)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--yes", action="store_true",
+                     help="run a study beyond its [run] max_realizations (realizations x "
+                          "grid points; default 10000000)")
 
     info = sub.add_parser("info", help="what a store holds and how complete it is")
     info.add_argument("store", metavar="STORE")
@@ -131,14 +134,34 @@ def _load_study(path: str) -> ResolvedStudy:
                          f"{exc.object[exc.start:exc.start + 1]!r})") from None
 
 
+def _preflight(rs: ResolvedStudy, workers: int | None = None, store: str | None = None,
+               yes: bool | None = None) -> tuple[str, Callable[[], None]]:
+    """The study's estimate line and a function printing its warnings to stderr; with ``yes``
+    given (run), the ceiling checked, unless the store will not fit on its disk (the run's
+    own check then refuses it in one line)."""
+    from pipeline.study.running import preflight as pf
+
+    est = pf.estimate(rs, workers)
+    if yes is not None and pf.store_fits(est, pf.store_path(rs, store)):
+        pf.check_ceiling(rs, est, yes)
+
+    def warn() -> None:
+        for warning in pf.advice(rs, est, store):
+            print(f"pipeline: warning: {warning}", file=sys.stderr)
+
+    return est.line(), warn
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from pipeline.study import run_study
 
     rs = _load_study(args.study)
     if args.block_size is not None:
         rs = rs.with_block_size(args.block_size)
+    _, warn = _preflight(rs, args.workers, args.store, yes=args.yes)
     summary = run_study(rs, args.store, workers=args.workers, scheduler=args.scheduler,
-                        overwrite=args.overwrite, progress=not args.no_progress)
+                        overwrite=args.overwrite, progress=not args.no_progress,
+                        on_ready=warn)
     print(summary.line())
     return EXIT_OK
 
@@ -147,6 +170,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.study.sampling.plain import plural
 
     rs = _load_study(args.study)
+    size, warn = _preflight(rs)
+    warn()
     re = rs.study.rare_event
     if re is not None:
         from pipeline.study.sampling.subset import subset_options
@@ -159,7 +184,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
               + (f", then {re.importance_samples} importance samples"
                  if re.importance_samples else "")
               + f", blocks of {rs.block_size}, study hash "
-              f"{rs.study_hash[:12]}")
+              f"{rs.study_hash[:12]}; {size}")
         return EXIT_OK
     an = rs.study.analyses
     parts = [name for name in ("modal", "critical_speed", "loci") if getattr(an, name)]
@@ -168,7 +193,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     print(f"{rs.name}: valid; {plural(rs.realizations, 'realization')} x "
           f"{plural(len(rs.points), 'grid point')} "
           f"(sweep: {sweep}), blocks of {rs.block_size}, analyses: {', '.join(parts)}, "
-          f"study hash {rs.study_hash[:12]}")
+          f"study hash {rs.study_hash[:12]}; {size}")
     rule = rs.study.stopping
     if rule is not None:
         what = rule.statistic + (f" (mode {rule.mode})" if rule.mode is not None else "")

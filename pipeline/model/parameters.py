@@ -146,6 +146,12 @@ def _range_text(name: str) -> str:
 
 def _check_values(name: str, values: FloatArray) -> None:
     lo, lo_inc, hi, hi_inc = _RANGES[name]
+    if values.size:  # the common case in two reductions: finite and within the range
+        least, most = float(values.min()), float(values.max())  # NaN if any is NaN
+        if (math.isfinite(least) and math.isfinite(most)
+                and (least >= lo if lo_inc else least > lo)
+                and (most <= hi if hi_inc else most < hi)):
+            return
     if not np.all(np.isfinite(values)):
         raise ParameterError(
             f"{name}: must be finite (no NaN or inf); allowed range {_range_text(name)}"

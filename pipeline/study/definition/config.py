@@ -187,10 +187,21 @@ class SweepAxis(_Frozen):
     description: str = ""
 
 
+#: ``[run] max_realizations`` by default (realizations x grid points; ``pipeline run`` asks
+#: for ``--yes`` beyond it).
+DEFAULT_MAX_REALIZATIONS = 10_000_000
+
+
 class RunOptions(_Frozen):
-    """How the study is run; not part of what makes two studies different."""
+    """How the study is run; not part of what makes two studies different.
+
+    ``max_realizations``: the ceiling on realizations x grid points (the cap under a stopping
+    rule; a rare-event study's samples) beyond which ``pipeline run`` stops before writing
+    anything unless given ``--yes``.
+    """
 
     block_size: int = Field(default=200, ge=1, le=1_000_000)
+    max_realizations: int = Field(default=DEFAULT_MAX_REALIZATIONS, ge=1, le=10**15)
 
 
 #: Statistics a stopping rule can follow: name -> (needs, per mode), a view of
@@ -428,6 +439,19 @@ def parse_study(data: Mapping[str, object]) -> Study:
     return study
 
 
+def _nesting_depth(path: Path) -> int:
+    """The deepest bracket nesting of a file's text (strings and comments not told apart:
+    for the message of a file too deep to parse)."""
+    depth = deepest = 0
+    for ch in path.read_bytes().decode("utf-8", "replace"):
+        if ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        elif ch in "]}":
+            depth = max(depth - 1, 0)
+    return deepest
+
+
 def read_study_file(path: str | Path) -> dict[str, Any]:
     """TOML -> dict; the study name defaults to the file stem.
 
@@ -444,7 +468,8 @@ def read_study_file(path: str | Path) -> dict[str, Any]:
     Raises
     ------
     StudyError
-        If the file does not exist, cannot be read or is not valid TOML.
+        If the file does not exist, cannot be read, is not UTF-8 text or is not valid TOML
+        (arrays or inline tables nested deeper than the parser's recursion limit included).
     """
     path = Path(path)
     try:
@@ -454,6 +479,13 @@ def read_study_file(path: str | Path) -> dict[str, Any]:
         raise StudyError(f"{path}: study file not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise StudyError(f"{path}: not a text study file (not UTF-8: byte {exc.start} is "
+                         f"{exc.object[exc.start:exc.start + 1]!r})") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise StudyError(f"{path}: not valid TOML for a study: arrays or inline tables "
+                         f"nested about {_nesting_depth(path)} levels deep (a study file "
+                         "needs a few)") from None
     except OSError as exc:
         raise StudyError(f"{path}: cannot read the study file: {exc}") from None
     data.setdefault("name", path.stem)
@@ -461,6 +493,7 @@ def read_study_file(path: str | Path) -> dict[str, Any]:
 
 
 __all__ = [
+    "DEFAULT_MAX_REALIZATIONS",
     "STOPPING_STATISTICS",
     "Analyses",
     "CriticalSpeedAnalysis",

@@ -94,7 +94,7 @@ def rare_sample_slots(rare: object) -> int:
         return 1
     try:
         n, levels = int(rare.get("samples_per_level", 2000)), int(rare.get("max_levels", 8))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: int(inf)
         return 1
     return min(max(n * levels, 1), 100_000_000)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -40,6 +41,8 @@ from pipeline.study.definition.config import (
 
 RESERVED_DIMS = ("realization", "mode", "car", "coupler", "end", "u", "branch",
                  "loci_realization", "block", "point")
+#: Most grid points a sweep may make (each is resolved and checked on its own, about 1 ms).
+MAX_GRID_POINTS = 100_000
 _SWEEPABLE = re.compile(r"^(model\.n_cars|model\.(dimensionless|si)\.[A-Za-z_]\w*(\[\d+\])?"
                         r"|disorder\[\d+\](\.[A-Za-z_]\w*(\[\d+\])?)+)$")
 
@@ -67,9 +70,14 @@ class ResolvedStudy:
     sweep_dims: tuple[str, ...]
     #: per dimension: one value (or, for an axis of several paths, tuple) per index
     sweep_values: tuple[tuple[SweepPoint, ...], ...]
-    identity_json: str
     study_hash: str
     block_size: int
+
+    @property
+    def identity_json(self) -> str:
+        """The canonical JSON text whose SHA-256 is :attr:`study_hash` (built on each call:
+        for a long ``model.n_cars`` sweep it is hundreds of MB)."""
+        return "".join(identity_parts(self.study, [p.base for p in self.points]))
 
     @property
     def name(self) -> str:
@@ -261,21 +269,23 @@ def _tokens(path: str) -> list[str | int]:
 
 
 def _set_path(data: dict[str, Any], path: str, value: Any) -> None:
+    """Set ``path`` of ``data``; the dicts and lists on the way are replaced by copies, so a
+    grid point's data (a shallow copy of the study's) shares nothing it changes."""
     toks = _tokens(path)
     cur: Any = data
     for tok, nxt in zip(toks[:-1], toks[1:], strict=True):
         if isinstance(tok, int):
             if not isinstance(cur, list) or tok >= len(cur):
                 raise StudyError(f"{path}: index [{tok}] does not exist in the study")
-            if cur[tok] is None:
-                cur[tok] = {} if isinstance(nxt, str) else []
-            cur = cur[tok]
-        else:
-            if not isinstance(cur, dict):
-                raise StudyError(f"{path}: '{tok}' does not exist in the study")
-            if cur.get(tok) is None:
-                cur[tok] = {} if isinstance(nxt, str) else []
-            cur = cur[tok]
+        elif not isinstance(cur, dict):
+            raise StudyError(f"{path}: '{tok}' does not exist in the study")
+        child = cur[tok] if isinstance(tok, int) else cur.get(tok)
+        if child is None:
+            child = {} if isinstance(nxt, str) else []
+        elif isinstance(child, dict | list):
+            child = copy.copy(child)
+        cur[tok] = child
+        cur = child
     last = toks[-1]
     if isinstance(last, int):
         if not isinstance(cur, list) or last >= len(cur):
@@ -345,6 +355,85 @@ def canonical_json(obj: object) -> str:
     return json.dumps(_as_lists(obj), sort_keys=True, separators=(",", ":"), allow_nan=True)
 
 
+def _array_json(a: np.ndarray) -> str:
+    """``canonical_json(a.tolist())``, without the list for a 1-D float array (a uniform one,
+    an ordered train's per-car field, is one repeated text)."""
+    if a.ndim == 1 and a.dtype.kind == "f" and a.size:
+        first = float(a[0])
+        negative_zero = math.copysign(1.0, first) < 0
+        if math.isfinite(first) and bool((a == first).all()) and (
+                first != 0 or bool((np.signbit(a) == negative_zero).all())):
+            r = repr(first)
+            return "[" + (r + ",") * (a.size - 1) + r + "]"
+        if bool(np.isfinite(a).all()):
+            return "[" + ",".join(map(repr, a.tolist())) + "]"
+    return canonical_json(a.tolist())
+
+
+def parameters_json(base: Parameters) -> str:
+    """``canonical_json(base.as_dict())`` of a model's parameter dataclass, built from its
+    arrays directly (a study's identity holds every grid point's ordered train: a long
+    ``model.n_cars`` sweep has millions of per-car values, whose lists and generic JSON
+    encoding took tens of seconds).
+
+    Parameters
+    ----------
+    base : Parameters
+        An ordered train (any model's parameter dataclass: fields, arrays as lists, nested
+        dataclasses such as the scales as dicts, which is what ``as_dict`` gives).
+
+    Returns
+    -------
+    str
+        The same text as ``canonical_json(base.as_dict())`` (tested for every preset).
+    """
+    parts = []
+    for name, key in _json_keys(type(base)):
+        v = getattr(base, name)
+        if isinstance(v, np.ndarray):
+            text = _array_json(v)
+        elif type(v) is float and math.isfinite(v):
+            text = repr(v)  # what json writes for a float
+        elif dataclasses.is_dataclass(v) and not isinstance(v, type):
+            text = canonical_json(dataclasses.asdict(v))
+        else:
+            text = canonical_json(v)
+        parts.append(key + text)
+    return "{" + ",".join(parts) + "}"
+
+
+@functools.cache
+def _json_keys(cls: type) -> tuple[tuple[str, str], ...]:
+    """(field name, its JSON key and colon) of a dataclass, in sorted order."""
+    names = sorted(f.name for f in dataclasses.fields(cls))
+    return tuple((n, json.dumps(n) + ":") for n in names)
+
+
+def identity_parts(study: Study, bases: Iterable[Parameters]) -> Iterable[str]:
+    """The pieces of a study's identity text, in order: their concatenation is
+    ``canonical_json({"study": <the study without name, description, run>,
+    "ordered_trains": [<each point's ordered train>]})``.
+
+    Parameters
+    ----------
+    study : Study
+        The study.
+    bases : iterable of Parameters
+        The grid points' ordered trains, in grid order.
+
+    Yields
+    ------
+    str
+        Pieces of the text (one per train), for hashing without holding it whole.
+    """
+    yield '{"ordered_trains":['
+    for i, base in enumerate(bases):
+        yield ("," if i else "") + parameters_json(base)
+    yield '],"study":'
+    yield canonical_json(study.model_dump(mode="python", exclude={"name", "description", "run"}))
+    yield "}"
+
+
 def resolve(study: Study) -> ResolvedStudy:
     """Expand the sweep, build and check every grid point, fix the identity hash.
 
@@ -363,14 +452,18 @@ def resolve(study: Study) -> ResolvedStudy:
     Raises
     ------
     StudyError
-        If a grid point is invalid (the message names the sweep point).
+        If a grid point is invalid (the message names the sweep point), or the sweep makes
+        more than MAX_GRID_POINTS grid points.
     """
     axes = _axes(study)
-    raw = study.model_dump(mode="python", exclude={"sweep"})
-    points: list[StudyPoint] = []
     shape = tuple(len(a[2]) for a in axes)
+    if math.prod(shape) > MAX_GRID_POINTS:
+        raise StudyError(f"sweep: {' x '.join(map(str, shape))} = {math.prod(shape)} grid "
+                         f"points outside the allowed range [1, {MAX_GRID_POINTS}]")
+    raw = _as_lists(study.model_dump(mode="python", exclude={"sweep"}))
+    points: list[StudyPoint] = []
     for flat, position in enumerate(itertools.product(*(range(s) for s in shape))):
-        data = _as_lists(copy.deepcopy(raw))
+        data = dict(raw)  # _set_path copies what it changes
         label = []
         for (name, paths, values), k in zip(axes, position, strict=True):
             for path, v in zip(paths, values[k], strict=True):
@@ -385,11 +478,9 @@ def resolve(study: Study) -> ResolvedStudy:
         except StudyError as exc:
             raise StudyError(f"{exc}{where}") from None
         points.append(StudyPoint(flat, tuple(position), point_study, base))
-    identity = {
-        "study": study.model_dump(mode="python", exclude={"name", "description", "run"}),
-        "ordered_trains": [p.base.as_dict() for p in points],
-    }
-    text = canonical_json(identity)
+    digest = hashlib.sha256()
+    for part in identity_parts(study, (p.base for p in points)):
+        digest.update(part.encode())
     grid: list[tuple[SweepPoint, ...]] = []
     for a in axes:  # one value per index, or (several paths) its tuple of values
         points_of_axis: list[SweepPoint] = [v[0] if len(a[1]) == 1 else v for v in a[2]]
@@ -399,8 +490,7 @@ def resolve(study: Study) -> ResolvedStudy:
         points=tuple(points),
         sweep_dims=tuple(a[0] for a in axes),
         sweep_values=tuple(grid),
-        identity_json=text,
-        study_hash=hashlib.sha256(text.encode()).hexdigest(),
+        study_hash=digest.hexdigest(),
         block_size=study.run.block_size,
     )
 
@@ -466,6 +556,7 @@ def sweep_paths(study: Study) -> tuple[tuple[str, ...], ...]:
 
 
 __all__ = [
+    "MAX_GRID_POINTS",
     "RESERVED_DIMS",
     "ResolvedStudy",
     "StudyPoint",
@@ -473,7 +564,9 @@ __all__ = [
     "canonical_json",
     "check_disorder",
     "disorder_fields",
+    "identity_parts",
     "load_study",
+    "parameters_json",
     "resolve",
     "resolve_study",
     "sweep_paths",

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
@@ -56,7 +57,8 @@ def default_store(rs: ResolvedStudy) -> Path:
 
 def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: int | None = None,
               scheduler: str | None = None, overwrite: bool = False, progress: bool = True,
-              stream: IO[str] | None = None) -> RunSummary | RareSummary:
+              stream: IO[str] | None = None,
+              on_ready: Callable[[], None] | None = None) -> RunSummary | RareSummary:
     """Run (or resume) a resolved study into a Zarr store and return the run's summary.
 
     Parameters
@@ -77,6 +79,9 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
         Show a progress bar.
     stream : file, optional
         Where the progress bar goes (default stderr).
+    on_ready : callable, optional
+        Called once the store is checked and ready, before the first task (``pipeline run``
+        prints its warnings there, so that a refused store gets its one error line alone).
 
     Returns
     -------
@@ -98,6 +103,8 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
                                    measures=LOCALIZATION_MEASURES)
             sampler = sampler_for(rs)(rs, writer, LOCALIZATION_MEASURES)
             sampler.store = given
+            if on_ready is not None:
+                on_ready()
             n_workers = _run(sampler, workers, scheduler, progress, stream, path)
             summary = sampler.summary(time.perf_counter() - t0, n_workers)
     except StoreError:

@@ -50,7 +50,12 @@ from pipeline.codes import JSON
 from pipeline.dynamics.critical.windowed import DENSE_MAX_CARS
 from pipeline.study.definition.disorder import n_elements
 from pipeline.study.definition.rare import event_threshold
-from pipeline.study.definition.resolve import ResolvedStudy, canonical_json, sweep_paths
+from pipeline.study.definition.resolve import (
+    ResolvedStudy,
+    canonical_json,
+    parameters_json,
+    sweep_paths,
+)
 from pipeline.study.faults import checkpoint
 from pipeline.study.store.schema import (
     COORD_ATTRS,
@@ -329,7 +334,7 @@ def _common_attrs(rs: ResolvedStudy) -> dict[str, JSON]:
         "schema_version": SCHEMA_VERSION,
         "pipeline_version": __version__,
         "critical_speed_search": search_name(rs.n_cars),
-        "ordered_trains": canonical_json([p.base.as_dict() for p in rs.points]),
+        "ordered_trains": "[" + ",".join(parameters_json(p.base) for p in rs.points) + "]",
     }
 
 
@@ -374,7 +379,7 @@ def root_attrs(rs: ResolvedStudy, measures: bool) -> dict[str, JSON]:
     }
 
 
-def _plain_layout(rs: ResolvedStudy, measures: bool) -> Layout:
+def _plain_layout(rs: ResolvedStudy, measures: bool, metadata: bool = True) -> Layout:
     P = len(rs.points)
     units = {"block": Unit("block", (P, rs.n_blocks), ("point", "block")),
              "point": Unit("point", (P,), ("point",))}
@@ -384,7 +389,8 @@ def _plain_layout(rs: ResolvedStudy, measures: bool) -> Layout:
                              "(set after the data); point_writes[point]: the same for the grid "
                              "point's reference task (ordered train, loci)"}
     return Layout(variable_specs(rs, measures), _plain_sizes(rs), tuple(rs.sweep_dims),
-                  template_coords(rs), root_attrs(rs, measures), units,
+                  template_coords(rs) if metadata else {},
+                  root_attrs(rs, measures) if metadata else {}, units,
                   {"realization": rs.block_size}, ledger, rs.varying_length)
 
 
@@ -647,8 +653,55 @@ def estimate_bytes(layout: Layout, todo: dict[str, int] | None = None) -> int:
     return int(total)
 
 
+def store_bytes(rs: ResolvedStudy, measures: bool) -> int:
+    """:func:`estimate_bytes` of a study's whole store, without building its coordinates and
+    root attrs (for ``pipeline validate``: a long sweep's attrs hold every ordered train).
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        The study.
+    measures : bool
+        Whether the localization measures are stored with the modes.
+
+    Returns
+    -------
+    int
+        Bytes (every chunk uncompressed; the metadata counted as 64 file-system blocks).
+    """
+    if rs.study.rare_event is not None:
+        return estimate_bytes(Layout.of(rs, measures))
+    return estimate_bytes(_plain_layout(rs, measures, metadata=False))
+
+
+def realization_bytes(rs: ResolvedStudy, measures: bool) -> int:
+    """Bytes of one realization's block variables (a block in memory holds block_size x
+    this).
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        The study.
+    measures : bool
+        Whether the localization measures are stored with the modes.
+
+    Returns
+    -------
+    int
+        Bytes, uncompressed, at the store's (largest) sizes.
+    """
+    sizes = _plain_sizes(rs) if rs.study.rare_event is None else {}
+    total = 0
+    for spec in variable_specs(rs, measures).values():
+        if spec.group != "block":
+            continue
+        shape = [sizes.get(d, 1) for d in spec.dims if d != "realization"]
+        total += int(np.prod(shape, dtype=np.int64)) * np.dtype(spec.dtype).itemsize
+    return total
+
+
 __all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "LONG_SEARCH_NAME", "PLAIN_GROUPS",
            "RARE_GROUPS", "SEARCH_NAME", "STAGE_REPLACES", "TIMING", "Coord", "Layout", "Unit",
-           "attrs_hashes", "consolidate", "estimate_bytes", "root_attrs", "search_mismatch",
-           "search_name", "template_coords", "variable_specs", "variables_layout",
-           "write_template"]
+           "attrs_hashes", "consolidate", "estimate_bytes", "realization_bytes", "root_attrs",
+           "search_mismatch", "search_name", "store_bytes", "template_coords", "variable_specs",
+           "variables_layout", "write_template"]
