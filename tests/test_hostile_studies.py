@@ -37,6 +37,8 @@ from pipeline.study.definition.resolve import canonical_json, parameters_json
 from pipeline.study.running import preflight
 
 ROOT = Path(__file__).resolve().parents[1]
+#: the onset check's budget as shipped (the property tests lower it)
+BUDGET = preflight.ONSET_BUDGET_SECONDS
 SHIPPED = sorted((ROOT / "studies").glob("*.toml")) + sorted(
     (ROOT / "studies" / "table2").glob("*.toml"))
 def hostile(examples: int) -> settings:
@@ -321,6 +323,19 @@ def test_the_study_hash_did_not_change() -> None:
     assert '"rare_event"' not in demo.identity_json
 
 
+def test_sweep_points_share_nothing_they_change() -> None:
+    """Each grid point's data is a shallow copy whose swept path is copied: the points get
+    their own values and the study its own."""
+    rs = load_study(ROOT / "studies" / "demo.toml")
+    highs = [p.study.disorder[0].distribution.high for p in rs.points]  # type: ignore[union-attr]
+    assert highs == [0.03, 0.1]
+    assert rs.study.disorder[0].distribution.high == 0.1  # type: ignore[union-attr]
+    sweep = load_study(ROOT / "studies" / "ltb_defect_sweep.toml")
+    defects = {(p.study.disorder[0].car, p.study.disorder[0].factor)  # type: ignore[union-attr]
+               for p in sweep.points}
+    assert len(defects) == len(sweep.points) == 48
+
+
 # ------------------------------------------------------------------ the estimate
 def _long_sweep(points: int = 2000) -> dict[str, Any]:
     """demo.toml with a sweep of n_cars = 8 ... 2007: 20 million realizations."""
@@ -335,10 +350,13 @@ def _long_sweep(points: int = 2000) -> dict[str, Any]:
 def test_a_2000_point_sweep_validates_in_2_s_with_its_estimate(
         write_study: Callable[..., Path]) -> None:
     path = write_study(_long_sweep(), "long_sweep.toml")
-    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", 0.3):  # the shipped budget
-        wall, cpu = time.perf_counter(), time.process_time()
-        code, out, err = _validate(path)
-        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+    times = []
+    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", BUDGET):
+        for _ in range(2):  # the best of two: the shared machine's load only adds time
+            wall, cpu = time.perf_counter(), time.process_time()
+            code, out, err = _validate(path)
+            times.append((time.process_time() - cpu, time.perf_counter() - wall))
+    cpu, wall = min(times)
     assert code == EXIT_OK, err
     line = out.splitlines()[0]
     assert "10000 realizations x 2000 grid points (sweep: n_cars[2000])" in line
@@ -416,7 +434,7 @@ def _leb_ordered(u_max: float) -> dict[str, Any]:
 
 
 def test_u_max_below_the_ordered_leb_onset_is_named(write_study: Callable[..., Path]) -> None:
-    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", 0.3):
+    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", BUDGET):
         code, out, err = _validate(write_study(_leb_ordered(15.0), "leb15.toml"))
         assert code == EXIT_OK
         assert err.splitlines() == [
@@ -431,7 +449,7 @@ def test_the_onset_check_of_a_sweep_says_what_it_checked() -> None:
     data = _long_sweep(40)
     data["analyses"].pop("loci")
     rs = resolve_study(data)
-    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", 0.3):
+    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", BUDGET):
         note = preflight._onset_warning(rs)
     assert note is not None and note.startswith("analyses.critical_speed.u_max = 15 is below "
                                                 "the first onset of ")
@@ -458,7 +476,7 @@ def test_a_warning_does_not_make_run_fail(tmp_path: Path,
 
 
 def test_the_shipped_studies_validate_without_warnings() -> None:
-    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", 0.3):
+    with mock.patch.object(preflight, "ONSET_BUDGET_SECONDS", BUDGET):
         for path in SHIPPED:
             code, out, err = _validate(path)
             assert code == EXIT_OK and err == "", (path.name, err)

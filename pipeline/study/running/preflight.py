@@ -14,11 +14,12 @@ modes and their localization measures) plus ``critical(N)`` (the critical-speed 
 checks); a grid point's reference task costs one more realization of each for the ordered
 train, plus ``locus(N)`` per speed of the eigenvalue loci of the ordered train and of the first
 ``analyses.loci.realizations`` realizations. Each term is interpolated in log N - log t
-between the train lengths of :data:`COST_TABLE`, and continued past the longest with the
-growth exponent of the last interval (the long-train solvers' near-linear growth for the modes
-and the critical speed, the dense O(N^3) of the loci); ``modal`` is linear in n_modes through
-its values at 1 and K = min(16, DOFs) modes. The times are CPU seconds of one worker (one BLAS
-thread); the wall time divides them by the workers (two workers give 1.96 x one,
+between the train lengths of :data:`COST_TABLE` (N = 4 to 512), constant below the shortest
+and continued past the longest with the growth exponent of the last measured interval (for a
+long train's critical speed about N^2: the checks of its result solve the dense spectrum at
+the onset); ``modal`` is linear in n_modes through its values at 1 and K = min(16, DOFs)
+modes. The times are CPU seconds of one worker (one BLAS
+thread); the wall time divides them by the workers (two workers ran 1.93 x as fast as one,
 ``docs/performance.md``). Models other than the two trains use the LTB table at their number
 of DOFs (2N for a train).
 """
