@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, TYPE_CHECKING
@@ -69,8 +70,8 @@ def default_store(rs: ResolvedStudy) -> Path:
 def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: int | None = None,
               scheduler: str | None = None, overwrite: bool = False, progress: bool = True,
               stream: IO[str] | None = None, cluster: ClusterOptions | str | bool | None = None,
-              security: Security | None = None, dashboard: bool = False
-              ) -> RunSummary | RareSummary:
+              security: Security | None = None, dashboard: bool = False,
+              on_ready: Callable[[], None] | None = None) -> RunSummary | RareSummary:
     """Run (or resume) a resolved study into a Zarr store and return the run's summary.
 
     Parameters
@@ -104,6 +105,9 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     dashboard : bool, default False
         Serve the Dask dashboard on 127.0.0.1 and print its address to stderr (with a
         scheduler, print the scheduler's).
+    on_ready : callable, optional
+        Called once the store is checked and ready, before the first task (``pipeline run``
+        prints its warnings there, so that a refused store gets its one error line alone).
 
     Returns
     -------
@@ -133,6 +137,8 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
                                    measures=LOCALIZATION_MEASURES)
             sampler = sampler_for(rs)(rs, writer, LOCALIZATION_MEASURES)
             sampler.store = given
+            if on_ready is not None:
+                on_ready()
             n_workers = _run(sampler, progress, stream, path, _Where(
                 workers, scheduler, jobs, security, dashboard))
             summary = sampler.summary(time.perf_counter() - t0, n_workers)
