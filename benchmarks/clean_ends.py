@@ -70,6 +70,9 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=20, help="number of small runs (default 20)")
     ap.add_argument("--burners", type=int, default=2, help="CPU-bound processes beside them")
     args = ap.parse_args()
+    # a shell's background job starts with SIGINT ignored, and children inherit that: the
+    # runs must get Ctrl-C as a terminal's foreground job does
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     burners = [mp.Process(target=_burn, daemon=True) for _ in range(args.burners)]
     for b in burners:
         b.start()

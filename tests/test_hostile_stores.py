@@ -210,8 +210,8 @@ def test_a_chunk_swapped_from_another_store_is_found(stores: dict[str, Path],
         assert mine.read_bytes() != theirs.read_bytes()
         raw = mine.read_bytes()
         mine.write_bytes(theirs.read_bytes())
-        report = verify_store(path, sample=0)
-        assert not report.ok and any(p.variable == name and "another store" in p.message
+        report = verify_store(path, sample=0)  # the block is recomputed: its values named
+        assert not report.ok and any(p.variable == name and p.realization in (4, 5, 6, 7)
                                      for p in report.problems), str(report)
         info = store_info(path)
         assert not info["complete"] and name in str(info["damage"]) or info["damage"], info

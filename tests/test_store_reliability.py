@@ -577,7 +577,7 @@ def test_ctrl_c_prints_one_line(tmp_path: Path, study: Callable[..., dict[str, A
     worker tracebacks."""
     slow = study(name="slow", realizations=400, run={"block_size": 20},
                  analyses={"modal": {"n_modes": 16},
-                           "critical_speed": {"u_max": 1.0}})
+                           "critical_speed": {"u_max": 15.0}})  # (above the onset: no warning)
     f = write_study(slow, "slow.toml")
     store = tmp_path / "slow.zarr"
     proc = start_cli("run", str(f), "--store", str(store), "--workers", "1", "--no-progress",

@@ -232,6 +232,13 @@ def test_a_run_killed_between_decision_and_trim_is_trimmed_on_resume(
     freq[n:] = full_freq[n:]
     assert freq.shape[0] == full_freq.shape[0] > n
     ledger[0, :] = 1
+    # as the run's writer had sealed them: the chunk checksums of the blocks it wrote
+    crc = root["_ledger/block_crc"]
+    assert isinstance(crc, zarr.Array)
+    j = str(crc.attrs["arrays"]).split().index("frequency")
+    for b in range(crc.shape[1]):
+        chunk = (path / "frequency" / "c" / str(b) / "0").read_bytes()
+        crc[0, b, j] = int.from_bytes(chunk[-4:], "little")
     s = run_study(resolve_study(study(modal_study, run={"block_size": 50})), path, workers=0,
                   progress=False)
     assert s.blocks_computed == 0

@@ -40,6 +40,9 @@ from pipeline.study.store.layout import (
 from pipeline.study.store.schema import VARIABLES, read_names_attr
 
 _MAX_LISTED = 50
+#: why a chunk sound in itself is still wrong
+REPLACED = ("is not the chunk this store wrote (its CRC-32C differs from the one the ledger "
+            "recorded: replaced, by a chunk of another store or run, or edited?)")
 
 
 #: how the report names the units of each group
@@ -103,6 +106,11 @@ class Damage:
     attrs_edited: list[str] = field(default_factory=list)
     missing_variables: list[str] = field(default_factory=list)
     metadata: list[str] = field(default_factory=list)  # arrays unlike the study's layout
+    #: (group, unit) -> its chunks that are sound in themselves but are not the ones written
+    #: (their CRC differs from the ledger's record): counted in ``units`` (written again), not
+    #: in ``problems`` (verify recomputes the unit and names the values that differ)
+    replaced: dict[tuple[str, tuple[int, ...]], list[Chunk]] = field(default_factory=dict)
+    broken: set[tuple[str, tuple[int, ...]]] = field(default_factory=set)  # other damage
     problems: list[Chunk] = field(default_factory=list)  # at most 50 kept
     omitted: int = 0
 
@@ -170,6 +178,11 @@ class Damage:
             parts.append("; ".join(self.other[:3]))
         return "; ".join(parts)
 
+    def replaced_only(self, group: str) -> set[tuple[int, ...]]:
+        """Units of the group whose only damage is replaced chunks (readable: verify
+        recomputes them to name the values)."""
+        return {u for g, u in self.replaced if g == group and (g, u) not in self.broken}
+
     @property
     def recomputable(self) -> bool:
         """Only chunks of units or stopping decisions: a run fixes it."""
@@ -186,7 +199,8 @@ def _same_fill(a: object, b: object) -> bool:
     return bool(a == b)
 
 
-def _meta_problem(arr: zarr.Array, meta: ArrayMeta, rows: int | None) -> str | None:
+def _meta_problem(arr: zarr.Array, meta: ArrayMeta, rows: int | None, strict: bool = True
+                  ) -> str | None:
     """What differs between an array's metadata and what the layout creates (None: alike).
     ``rows``: the realization length a stopping-rule study may have cut the array to (any
     length up to the study's; None: exactly the study's)."""
@@ -207,6 +221,8 @@ def _meta_problem(arr: zarr.Array, meta: ArrayMeta, rows: int | None) -> str | N
             return f"dtype {arr.dtype} is not a string"
     elif np.dtype(arr.dtype) != meta.dtype:
         return f"dtype {arr.dtype} is not the study's {meta.dtype}"
+    if not strict:  # an older schema: its attributes and codecs were those of its day
+        return None
     if not _same_fill(arr.fill_value, meta.fill):
         return f"fill value {arr.fill_value!r} is not the study's {meta.fill!r}"
     if _canonical(dict(arr.attrs)) != _canonical(meta.attrs):
@@ -219,7 +235,7 @@ def _meta_problem(arr: zarr.Array, meta: ArrayMeta, rows: int | None) -> str | N
 
 
 def check_metadata(store: Path, root: zarr.Group, layout: Layout, rows_cut: bool,
-                   d: Damage) -> set[str]:
+                   d: Damage, strict: bool = True) -> set[str]:
     """Every array's metadata (shape, chunks, dtype, fill value, attributes, dims, codecs)
     against the layout of the stored study, and the consolidated copy against each array's
     own; findings go to ``d.metadata``.
@@ -236,6 +252,9 @@ def check_metadata(store: Path, root: zarr.Group, layout: Layout, rows_cut: bool
         A stopping-rule study: arrays along ``realization`` may have been cut.
     d : Damage
         Where the findings go.
+    strict : bool, default True
+        A store of this pipeline's schema: attributes, fill values, codecs and the
+        consolidated copy are checked too (an older schema's: shapes, chunks, dtypes, dims).
 
     Returns
     -------
@@ -244,12 +263,13 @@ def check_metadata(store: Path, root: zarr.Group, layout: Layout, rows_cut: bool
         costs nothing).
     """
     bad: set[str] = set()
-    try:
-        consolidated = json.loads((store / "zarr.json").read_text())[
-            "consolidated_metadata"]["metadata"]
-    except (OSError, ValueError, KeyError, TypeError):
-        consolidated = None
-        d.metadata.append("zarr.json: the consolidated metadata is missing or unreadable")
+    consolidated = None
+    if strict:
+        try:
+            consolidated = json.loads((store / "zarr.json").read_text())[
+                "consolidated_metadata"]["metadata"]
+        except (OSError, ValueError, KeyError, TypeError):
+            d.metadata.append("zarr.json: the consolidated metadata is missing or unreadable")
     node_ = root.get(LEDGER)
     ledger = node_ if isinstance(node_, zarr.Group) else None
     for path, meta in array_metas(layout).items():
@@ -268,8 +288,8 @@ def check_metadata(store: Path, root: zarr.Group, layout: Layout, rows_cut: bool
             d.metadata.append(f"{path}: not an array")
             bad.add(path)
             continue
-        why = _meta_problem(node, meta, 1 if rows_cut else None)
-        if why is None and consolidated is not None:
+        why = _meta_problem(node, meta, 1 if rows_cut else None, strict)
+        if why is None and consolidated is not None and strict:
             try:
                 own = json.loads((store / path / "zarr.json").read_text())
             except (OSError, ValueError):
@@ -383,7 +403,7 @@ def _group_of(name: str) -> str | None:
 def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
          writes: dict[str, np.ndarray], expected: list[str] | None = None,
          ledger_damage: list[tuple[str, str, tuple[int, ...]]] | None = None,
-         layout: Layout | None = None, rows_cut: bool = False) -> Damage:
+         layout: Layout | None = None, rows_cut: bool = False, strict: bool = True) -> Damage:
     """Check every chunk the store should hold, and the root attributes' hashes.
 
     Parameters
@@ -406,6 +426,9 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
         (:func:`check_metadata`) and arrays that fail are not read further.
     rows_cut : bool, default False
         The study has a stopping rule (its ``realization`` length may have been cut).
+    strict : bool, default True
+        The store is of this pipeline's schema (`check_metadata`; the chunk checksums the
+        ledger recorded are checked only then).
 
     Returns
     -------
@@ -413,7 +436,8 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
         What is missing or damaged.
     """
     d = Damage()
-    bad_meta = check_metadata(store, root, layout, rows_cut, d) if layout is not None else set()
+    bad_meta = (check_metadata(store, root, layout, rows_cut, d, strict) if layout is not None
+                else set())
     dims_attr = attrs.get("sweep_dims")
     grid_arrays = {*(f"{LEDGER}/{g}_writes" for g in writes),
                    *(read_names_attr(dims_attr) if isinstance(dims_attr, str | list) else ())}
@@ -435,6 +459,7 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
                                 if recorded.get(k) != now.get(k))
     for counted, key, unit in ledger_damage or []:
         d.mark(counted, unit)
+        d.broken.add((counted, unit))
         d.add(Chunk(key.rsplit("/c", 1)[0], key, "is damaged", "ledger", unit, counted))
     timing = []
     if LEDGER in root:
@@ -448,6 +473,7 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
             lost = _group_of(name)
             for unit in done.get(lost or "", []):
                 d.mark(str(lost), unit)
+                d.broken.add((str(lost), unit))
     d.checksums = bool(arrays) and all(has_checksum(a) for a in arrays.values())
 
     def check(arr: zarr.Array, coords: tuple[int, ...]) -> str | None:
@@ -456,7 +482,7 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
 
     # the CRC-32C of each unit's chunks, as the writer recorded them (schema >= 4)
     recorded_crc: dict[str, tuple[dict[str, int], np.ndarray]] = {}
-    if LEDGER in root and layout is not None:
+    if LEDGER in root and layout is not None and strict:
         for g, names in layout.crc_arrays().items():
             node = root[LEDGER].get(crc_name(g))  # type: ignore[union-attr]
             path = f"{LEDGER}/{crc_name(g)}"
@@ -472,6 +498,7 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
                     except Exception:  # its checksums are lost: the unit is written again
                         key = _key(node, (*unit, 0))
                         d.mark(g, unit)
+                        d.broken.add((g, unit))
                         d.add(Chunk(path, key, "is damaged", "ledger", unit, g))
             recorded_crc[g] = ({n: i for i, n in enumerate(names)}, values)
 
@@ -492,6 +519,7 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
             why = check(arr, unit)
             if why and why != "is missing":  # timings are optional (a fill value is fine)
                 d.mark("block", unit)
+                d.broken.add(("block", unit))
                 d.add(Chunk(arr.path, _key(arr, unit), why, "ledger", unit, "block"))
     for name, arr in arrays.items():
         dims = tuple(arr.metadata.dimension_names or ())  # type: ignore[union-attr]
@@ -509,11 +537,12 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
                 coords = unit_chunk(group, dims, len(sweep), pos, unit)
                 why = check(arr, coords)
                 if why is None and crc_differs(arr, coords, group, unit):
-                    why = ("is not the chunk this store wrote (its CRC-32C differs from the "
-                           "one the ledger recorded: replaced, by a chunk of another store or "
-                           "run?)")
-                if why:
                     d.mark(group, unit)
+                    d.replaced.setdefault((group, unit), []).append(Chunk(
+                        name, _key(arr, coords), REPLACED, group, unit, group))
+                elif why:
+                    d.mark(group, unit)
+                    d.broken.add((group, unit))
                     d.add(Chunk(name, _key(arr, coords), why, group, unit, group))
         else:  # a coordinate: written whole when the store was created
             for c in np.ndindex(*arr.cdata_shape):
@@ -528,5 +557,5 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
     return d
 
 
-__all__ = ["Chunk", "Damage", "check_metadata", "chunk_ok", "has_checksum", "read_entries",
-           "scan"]
+__all__ = ["REPLACED", "Chunk", "Damage", "check_metadata", "chunk_ok", "has_checksum",
+           "read_entries", "scan"]

@@ -296,8 +296,9 @@ def check_integrity(state: StoreState, expected: list[str] | None = None,
     rows_cut = False
     if layout is not None:
         rows_cut = json.loads(str(state.attrs.get("study", "{}"))).get("stopping") is not None
+    strict = state.attrs.get("schema_version") == SCHEMA_VERSION
     return scan(state.path, root, state.attrs, state.writes, expected, state.ledger_damage,
-                layout, rows_cut)
+                layout, rows_cut, strict)
 
 
 def stored_layout(state: StoreState) -> Layout:

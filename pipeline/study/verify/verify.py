@@ -276,6 +276,10 @@ def _report_damage(report: VerifyReport, rs: ResolvedStudy, damage: Damage) -> N
     for chunk in damage.problems:
         report.add(_chunk_problem(rs, chunk))
     report.problems_omitted += damage.omitted
+    if rs.study.rare_event is not None:  # no block values to recompute: named as they are
+        for chunks in damage.replaced.values():
+            for chunk in chunks:
+                report.add(_chunk_problem(rs, chunk))
 
 
 def _chunk_problem(rs: ResolvedStudy, c: Chunk) -> Problem:
@@ -521,7 +525,28 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
                 report.add(problem)
             report.notes.extend(notes)
     report.seconds = time.perf_counter() - t0
+    if not state.rare:
+        _replacements(report, rs, damage)
     return report
+
+
+def _named_in(report: VerifyReport, rs: ResolvedStudy, point: int, block: int) -> bool:
+    """Whether a problem already names a realization of the block."""
+    start, stop = rs.block_range(block)
+    return any(p.point == point and p.realization is not None and start <= p.realization < stop
+               for p in report.problems)
+
+
+def _replacements(report: VerifyReport, rs: ResolvedStudy, damage: Damage) -> None:
+    """The replaced chunks of a plain store (:attr:`Damage.replaced`) that the recomputation
+    did not explain: those of a unit also damaged otherwise or of a reference task, and those
+    of a block none of whose values was named as differing."""
+    only = damage.replaced_only("block")
+    for (group, unit), chunks in damage.replaced.items():
+        if group == "block" and unit in only and _named_in(report, rs, *unit):
+            continue
+        for chunk in chunks:
+            report.add(_chunk_problem(rs, chunk))
 
 
 def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, layout: Layout,
@@ -546,8 +571,12 @@ def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, la
                             "once (a resumed run; harmless, results are deterministic)")
     root = StoreView(path)
     used = root.realizations_used(len(rs.points), rs.realizations)
+    # a block whose chunks were replaced (sound in themselves) is read and recomputed whole:
+    # the values that differ are named (else its replaced chunks are, after the recomputation)
+    replaced = damage.replaced_only("block")
     sound = [(p, b) for p in rs.points for b in range(rs.n_blocks)
-             if bw[p.index, b] > 0 and (p.index, b) not in damage.blocks]
+             if bw[p.index, b] > 0 and ((p.index, b) not in damage.blocks
+                                        or (p.index, b) in replaced)]
     _check_values(report, rs, root, specs, sound, used)
     counts = [max(0, min(rs.block_range(b)[1], int(used[p.index])) - rs.block_range(b)[0])
               for p, b in sound]
@@ -555,6 +584,10 @@ def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, la
     flat: list[int] = (np.sort(rng.choice(total, size=min(k, total), replace=False)).tolist()
                        if total else [])
     offsets = np.cumsum([0] + counts)
+    for j, (p, b) in enumerate(sound):  # replaced and not yet explained: recomputed whole
+        if (p.index, b) in replaced and not _named_in(report, rs, p.index, b):
+            flat.extend(range(int(offsets[j]), int(offsets[j + 1])))
+    flat = sorted(set(flat))
     picks: list[tuple[StudyPoint, int]] = []
     for i in flat:
         j = int(np.searchsorted(offsets, i, side="right")) - 1
