@@ -2,18 +2,20 @@
 paused and restarted at random and its client is killed twice; the final store must be
 identical to an undisturbed run's, with every realization accounted for.
 
-    python benchmarks/chaos_soak.py [--realizations 60000] [--seed 1] [--every 2 6]
+    python benchmarks/chaos_soak.py [--realizations 50000] [--seed 1] [--every 2 6]
 
 1. The undisturbed reference: ``pipeline run --workers 2`` of a 16-car LTB study (k_f, k_b
    disorder, 16 modes with the measures, the critical speed) into ``ref.zarr``.
 2. The same study into ``soak.zarr`` while, every 2-6 s (seeded), one worker process is
-   SIGKILLed (its nanny restarts it) or SIGSTOPped for 30 s then continued; at a third and
-   two thirds of the reference's time the client's whole process group is SIGKILLed and the
+   SIGKILLed (its nanny restarts it) or SIGSTOPped for 30 s then continued; when a third and
+   two thirds of the blocks are done, the client's whole process group is SIGKILLed and the
    run started again (it resumes).
 3. The two stores compared variable by variable (bit for bit), ``pipeline info`` complete with
    every realization done, ``pipeline verify`` OK.
 
-Prints each fault as it happens and a closing line ``chaos soak: F faults survived ...``.
+The default size takes about 12 minutes undisturbed on an idle 2-core machine (10,000
+realizations of this study take 139 s there). Prints each fault as it happens and a closing
+line ``chaos soak: F faults survived ...``.
 """
 
 from __future__ import annotations
@@ -52,8 +54,9 @@ n_modes = 16
 u_max = 15.0
 
 [run]
-block_size = 250
+block_size = {block}
 """
+BLOCK = 250
 
 
 def _env() -> dict[str, str]:
@@ -73,13 +76,27 @@ def _start(study: Path, store: Path) -> subprocess.Popen[str]:
 
 
 def _workers(client: subprocess.Popen[str]) -> list[psutil.Process]:
-    """The worker processes (children of the nannies, grandchildren of the client)."""
+    """The worker processes: the client's children that multiprocessing spawned (the local
+    cluster's nannies run in the client and spawn one worker process each; the resource
+    tracker aside)."""
     try:
-        kids = psutil.Process(client.pid).children(recursive=True)
+        kids = psutil.Process(client.pid).children()
     except psutil.NoSuchProcess:
         return []
-    nannies = {p.pid for p in kids if p.ppid() == client.pid}
-    return [p for p in kids if p.ppid() in nannies]
+    out = []
+    for p in kids:
+        try:
+            if "spawn_main" in " ".join(p.cmdline()):
+                out.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+def _blocks_done(store: Path) -> int:
+    """Blocks the ledger marks written (its chunk files; a cheap progress reading)."""
+    ledger = store / "_ledger" / "block_writes" / "c" / "0"
+    return len(list(ledger.iterdir())) if ledger.is_dir() else 0
 
 
 def _science(path: Path) -> xr.Dataset:
@@ -89,7 +106,7 @@ def _science(path: Path) -> xr.Dataset:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--realizations", type=int, default=60000, help="study size")
+    ap.add_argument("--realizations", type=int, default=50000, help="study size")
     ap.add_argument("--seed", type=int, default=1, help="seed of the fault schedule")
     ap.add_argument("--every", type=float, nargs=2, default=(2.0, 6.0),
                     help="seconds between faults: uniform in [LOW, HIGH]")
@@ -98,7 +115,7 @@ def main() -> int:
     rng = random.Random(args.seed)
     with tempfile.TemporaryDirectory(prefix="chaos-soak-") as tmp:
         study = Path(tmp) / "chaos_soak.toml"
-        study.write_text(STUDY.format(n=args.realizations))
+        study.write_text(STUDY.format(n=args.realizations, block=BLOCK))
         ref, soak = Path(tmp) / "ref.zarr", Path(tmp) / "soak.zarr"
         t0 = time.monotonic()
         done = subprocess.run(_cmd("run", str(study), "--store", str(ref), "--workers", "2",
@@ -107,7 +124,8 @@ def main() -> int:
         assert done.returncode == 0, done.stderr
         print(f"reference: {args.realizations} realizations in {t_ref:.0f} s", flush=True)
         faults = {"worker killed": 0, "worker paused 30 s": 0, "client killed": 0}
-        client_kills = [t_ref / 3, 2 * t_ref / 3]
+        n_blocks = -(-args.realizations // BLOCK)
+        client_kills = [n_blocks // 3, 2 * n_blocks // 3]  # at a third and two thirds done
         t0 = time.monotonic()
         proc = _start(study, soak)
         paused: list[tuple[float, psutil.Process]] = []
@@ -131,14 +149,14 @@ def main() -> int:
                       flush=True)
                 proc, starts = _start(study, soak), starts + 1
                 continue
-            if client_kills and now - t0 >= client_kills[0]:
+            if client_kills and _blocks_done(soak) >= client_kills[0]:
                 client_kills.pop(0)
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
                 faults["client killed"] += 1
                 paused.clear()
-                print(f"{now - t0:6.0f} s  client SIGKILLed (process group); resuming",
-                      flush=True)
+                print(f"{now - t0:6.0f} s  client SIGKILLed (process group) at "
+                      f"{_blocks_done(soak)}/{n_blocks} blocks; resuming", flush=True)
                 proc, starts = _start(study, soak), starts + 1
                 continue
             if now >= next_fault:

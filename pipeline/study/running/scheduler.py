@@ -64,6 +64,9 @@ __all__ = [
 ]
 
 
+#: times a task is submitted again after its workers died under it (distributed's
+#: ``KilledWorker``: each time after its own ``allowed-failures`` deaths)
+MAX_LOST = 10
 BLAS_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 
 
@@ -746,6 +749,7 @@ class DaskExecutor(Executor):
         self.client, self.workers, self.limit = client, workers, 2 * workers
         self.prefix, self.tag = prefix, tag
         self._running: dict[object, Task] = {}
+        self._lost: dict[int, int] = {}  # id(task) -> times its workers died under it
         self._ac = as_completed()
         self._n = 0
 
@@ -762,15 +766,30 @@ class DaskExecutor(Executor):
         self._ac.add(fut)
 
     def next_result(self) -> tuple[Task, Arrays]:
-        fut = next(self._ac)
-        task = self._running.pop(fut.key)
-        try:
-            arrays = fut.result()
-        except Exception as exc:
-            raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}; "
-                           "completed blocks are kept, rerun to resume") from exc
-        fut.release()
-        return task, arrays
+        from distributed import KilledWorker
+
+        while True:
+            fut = next(self._ac)
+            task = self._running.pop(fut.key)
+            try:
+                arrays = fut.result()
+            except KilledWorker as exc:
+                # the workers died under it (killed, out of memory): the task is deterministic,
+                # so it is submitted again, up to MAX_LOST times
+                lost = self._lost[id(task)] = self._lost.get(id(task), 0) + 1
+                fut.release()
+                if lost > MAX_LOST:
+                    raise RunError(f"{_describe(task)}: its workers died {lost} times under "
+                                   f"it ({exc}); completed blocks are kept, rerun to resume "
+                                   "(with fewer workers if memory runs out)") from exc
+                self.submit(task)
+                continue
+            except Exception as exc:
+                raise RunError(f"{_describe(task)} failed: {type(exc).__name__}: {exc}; "
+                               "completed blocks are kept, rerun to resume") from exc
+            fut.release()
+            self._lost.pop(id(task), None)
+            return task, arrays
 
     def close(self) -> None:
         """Cancel whatever is still in flight."""
