@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     js = sub.add_parser("job-script", help="print the batch job script 'pipeline run' "
                                            "submits for a study's [run.cluster] (nothing "
                                            "is submitted)")
-    js.add_argument("study", metavar="STUDY")
+    js.add_argument("study", metavar="STUDY", help="study file (TOML) with a [run.cluster] table")
     js.add_argument("--cluster", choices=_CLUSTER_SYSTEMS,
                     help="the batch system (default: the study's run.cluster.system)")
 

@@ -223,12 +223,13 @@ def _dev_commands() -> set[str]:
     return set(re.findall(r'"([\w-]+)":', body.group(1)))
 
 
-def _lock_command() -> list[str]:
+def _lock_commands() -> list[list[str]]:
+    """The two ``uv pip compile`` commands of ``python3 dev.py lock`` (dev lock, runtime)."""
     spec = importlib.util.spec_from_file_location("_dev", ROOT / "dev.py")
     assert spec and spec.loader
     dev = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(dev)
-    return ["uv", *dev.LOCK_ARGS]
+    return [["uv", *dev.DEV_LOCK_ARGS], ["uv", *dev.LOCK_ARGS]]
 
 
 def _argv(command: str, keep_workers: bool = False) -> list[str]:
@@ -239,6 +240,8 @@ def _argv(command: str, keep_workers: bool = False) -> list[str]:
         args = words[1:]
         if args and args[0] == "table2" and "--realizations" not in args:
             args += ["--realizations", TABLE2_REALIZATIONS]
+        if args[:1] == ["validate"] and len(args) > 1 and (ROOT / args[1]).is_file():
+            args[1] = str(ROOT / args[1])  # validating runs nothing: the shipped file itself
         if keep_workers:
             pass
         elif "--workers" in args:
@@ -279,8 +282,8 @@ def _run_command(box: Sandbox, command: str, expected: list[str] | None, what: s
             f"{what}: {command!r}: dev.py has no command {words[2:3]}")
         return
     if words[:3] == ["uv", "pip", "compile"]:
-        assert words == _lock_command(), (f"{what}: the page's uv command is not what "
-                                          f"'python3 dev.py lock' runs: {_lock_command()}")
+        assert words in _lock_commands(), (f"{what}: the page's uv command is not one that "
+                                           f"'python3 dev.py lock' runs: {_lock_commands()}")
         return
     if expected is None and command in box.ran:
         return  # the same command again (e.g. `pipeline table2` in ten study files)
