@@ -1,6 +1,7 @@
-"""Clean ends under load: ``--runs`` small studies (8-car LTB, 60 realizations, 2 workers) run
-one after another while ``--burners`` CPU-bound processes keep the cores busy; every run must
-exit 0 and print nothing on stderr but its one summary line (no traceback, no Dask log line).
+"""Clean ends under load: ``--runs`` small studies (8-car LTB searched up to u = 25, above its
+first onset 18.2; 60 realizations, 2 workers) run one after another while ``--burners``
+CPU-bound processes keep the cores busy; every run must exit 0 and print nothing on stderr but
+its one summary line (no traceback, no Dask log line).
 Then one run is interrupted with SIGINT to its process group, as a terminal's Ctrl-C: exit 130
 and one line.
 
@@ -40,7 +41,7 @@ distribution = {{ type = "uniform", low = 0.0, high = 0.1 }}
 n_modes = 4
 
 [analyses.critical_speed]
-u_max = 15.0
+u_max = 25.0
 
 [run]
 block_size = 10
