@@ -37,6 +37,9 @@ The command line as a subprocess
         ``run_cli(*args, env=None, **kwargs) -> CompletedProcess[str]``: runs it to the end
         from the checkout with that environment (``env`` adds variables), output captured as
         text; ``kwargs`` go to ``subprocess.run`` (``timeout=``).
+    ``cli``
+        ``cli(*argv) -> (exit code, stdout, stderr)``: ``pipeline.cli.main`` in this process,
+        its output captured (``capsys``).
     ``start_cli`` (session)
         ``start_cli(*args, env=None, **kwargs) -> Popen[str]``: the same, started in the
         background (``kwargs`` go to ``subprocess.Popen``: ``stdout=``, ``start_new_session=``).
@@ -296,3 +299,19 @@ def start_cli() -> Callable[..., subprocess.Popen[str]]:
                                 cwd=ROOT, text=True, **kwargs)
 
     return start
+
+
+@pytest.fixture
+def cli(capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[int, str, str]]:
+    from pipeline.cli import main
+
+    def call(*argv: str) -> tuple[int, str, str]:
+        capsys.readouterr()
+        try:
+            code = main(list(argv))
+        except SystemExit as exc:
+            code = int(exc.code or 0)
+        out = capsys.readouterr()
+        return code, out.out, out.err
+
+    return call

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 
 from pipeline import summarize
-from pipeline.cli import EXIT_FAILED, EXIT_INVALID, main
+from pipeline.cli import EXIT_FAILED, EXIT_INVALID
 from pipeline.study import StoreError, resolve_study, run_study, store_info, verify_store
 
 KFKB = [{"kind": "distributed", "properties": ["k_f", "k_b"],
@@ -57,16 +57,6 @@ def _copy(src: Path, tmp_path: Path) -> Path:
     dst = tmp_path / src.name
     shutil.copytree(src, dst)
     return dst
-
-
-def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    capsys.readouterr()
-    try:
-        code = main(list(argv))
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out = capsys.readouterr()
-    return code, out.out, out.err
 
 
 def _one_line(err: str) -> str:
@@ -151,7 +141,7 @@ def _dtype(meta: dict[str, Any]) -> None:
 ])
 def test_edited_array_metadata_is_refused_everywhere(
         what: str, edit: Callable[[dict[str, Any]], None], words: str,
-        stores: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        stores: dict[str, Path], tmp_path: Path, cli: Callable[..., tuple[int, str, str]],
         study: Callable[..., dict[str, Any]], write_study: Callable[..., Path]) -> None:
     """The array's own metadata edited (and its consolidated copy, as a careful editor
     would): verify exit 1 naming critical_speed; info, report, summarize and a resume refuse
@@ -164,24 +154,24 @@ def test_edited_array_metadata_is_refused_everywhere(
         edit(meta["consolidated_metadata"]["metadata"][name])
 
     _edit_json(path / "zarr.json", consolidated)
-    code, out, _ = _cli(capsys, "verify", str(path), "--sample", "0")
+    code, out, _ = cli("verify", str(path), "--sample", "0")
     assert code == EXIT_FAILED
     lines = [ln for ln in out.splitlines() if "PROBLEM" in ln]
     assert lines and all(name in ln for ln in lines) and any(words in ln for ln in lines), out
     for argv in (["info", str(path)], ["report", str(path), "--out", str(tmp_path / "r")]):
-        code, _, err = _cli(capsys, *argv)
+        code, _, err = cli(*argv)
         line = _one_line(err)
         assert code == EXIT_INVALID and name in line and words in line, (argv, line)
     with pytest.raises(StoreError, match=name):
         summarize(path)
     f = write_study(_plain(study, 1), "hostile.toml")
-    code, _, err = _cli(capsys, "run", str(f), "--store", str(path), "--workers", "0",
+    code, _, err = cli("run", str(f), "--store", str(path), "--workers", "0",
                         "--no-progress")
     assert code == EXIT_INVALID and name in _one_line(err)
 
 
 def test_an_edited_consolidated_copy_is_found(stores: dict[str, Path], tmp_path: Path,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+                                              cli: Callable[..., tuple[int, str, str]]) -> None:
     """Only the consolidated metadata edited (the array's own is right): xr.open_zarr would
     read the wrong shape; verify and info say so."""
     path = _copy(stores["plain"], tmp_path)
@@ -193,13 +183,13 @@ def test_an_edited_consolidated_copy_is_found(stores: dict[str, Path], tmp_path:
     report = verify_store(path, sample=0)
     assert not report.ok and any(p.variable == "frequency" and "consolidated" in p.message
                                  for p in report.problems), str(report)
-    code, _, err = _cli(capsys, "info", str(path))
+    code, _, err = cli("info", str(path))
     assert code == EXIT_INVALID and "frequency" in _one_line(err)
 
 
 def test_a_chunk_swapped_from_another_store_is_found(stores: dict[str, Path],
                                                     tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture[str]
+                                                    cli: Callable[..., tuple[int, str, str]]
                                                     ) -> None:
     """The same study with another seed: the other store's chunk is sound in itself (its own
     checksum passes) but is not the one this store wrote."""
@@ -215,19 +205,20 @@ def test_a_chunk_swapped_from_another_store_is_found(stores: dict[str, Path],
                                      for p in report.problems), str(report)
         info = store_info(path)
         assert not info["complete"] and name in str(info["damage"]) or info["damage"], info
-        code, out, _ = _cli(capsys, "info", str(path))
+        code, out, _ = cli("info", str(path))
         assert "DAMAGED" in out
         mine.write_bytes(raw)
     assert verify_store(path, sample=0).ok
 
 
-def test_a_missing_ledger_is_refused_with_one_line(stores: dict[str, Path], tmp_path: Path,
-                                                   capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_missing_ledger_is_refused_with_one_line(
+        stores: dict[str, Path], tmp_path: Path,
+        cli: Callable[..., tuple[int, str, str]]) -> None:
     path = _copy(stores["plain"], tmp_path)
     shutil.rmtree(path / "_ledger")
     for argv in (["info", str(path)], ["verify", str(path)],
                  ["report", str(path), "--out", str(tmp_path / "r")]):
-        code, _, err = _cli(capsys, *argv)
+        code, _, err = cli(*argv)
         assert code == EXIT_INVALID and "ledger" in _one_line(err), (argv, err)
     with pytest.raises(StoreError, match="ledger"):
         summarize(path)
