@@ -260,14 +260,22 @@ def test_infinite_chain_beside_finite_train(small: xr.Dataset) -> None:
 
 
 # ----------------------------------------------------------------------------- docs snippet
-def test_docs_reports_snippet_runs(small_store: Path, tmp_path: Path,
-                                   monkeypatch: pytest.MonkeyPatch,
+def test_docs_reports_snippet_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """docs/statistics.md's first store example on the demo study (its two grid points), 4
+    realizations each (the doc-example suite checks its printed lines too)."""
+    import tomllib
+
+    from pipeline.study import resolve_study, run_study
+
     text = (ROOT / "docs" / "statistics.md").read_text(encoding="utf-8")
     blocks = [b for b in re.findall(r"```python\n(.*?)```", text, flags=re.S) if "open_zarr" in b]
     assert blocks, "docs/statistics.md has no ```python block that opens a store"
-    (tmp_path / "results").mkdir()
-    shutil.copytree(small_store, tmp_path / "results" / "demo.zarr")
+    demo = tomllib.loads((ROOT / "studies" / "demo.toml").read_text(encoding="utf-8"))
+    demo["realizations"] = 4
+    demo["analyses"].pop("loci", None)
+    run_study(resolve_study(demo), tmp_path / "results" / "demo.zarr", workers=0,
+              progress=False)
     monkeypatch.chdir(tmp_path)
     exec(compile(blocks[0], "docs/statistics.md", "exec"), {"__name__": "__docs__"})
     out = capsys.readouterr().out
