@@ -4,7 +4,6 @@ completion of a half-finished store, and every figure function checked on its ar
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 from typing import Any
 
