@@ -2,7 +2,7 @@
 paused and restarted at random and its client is killed twice; the final store must be
 identical to an undisturbed run's, with every realization accounted for.
 
-    python benchmarks/chaos_soak.py [--realizations 50000] [--seed 1] [--every 2 6]
+    python benchmarks/chaos_soak.py [--realizations 20000] [--seed 1] [--every 2 6]
 
 1. The undisturbed reference: ``pipeline run --workers 2`` of a 16-car LTB study (k_f, k_b
    disorder, 16 modes with the measures, the critical speed) into ``ref.zarr``.
@@ -13,8 +13,9 @@ identical to an undisturbed run's, with every realization accounted for.
 3. The two stores compared variable by variable (bit for bit), ``pipeline info`` complete with
    every realization done, ``pipeline verify`` OK.
 
-The default size takes about 12 minutes undisturbed on an idle 2-core machine (10,000
-realizations of this study take 139 s there). Prints each fault as it happens and a closing
+The default size takes about 5 minutes undisturbed on an idle 2-core machine (10,000
+realizations of this study take 139 s there); the faults make the soak itself last longer.
+Prints each fault as it happens and a closing
 line ``chaos soak: F faults survived ...``.
 """
 
@@ -56,7 +57,7 @@ u_max = 15.0
 [run]
 block_size = {block}
 """
-BLOCK = 250
+BLOCK = 50  # blocks of about a second: progress outpaces a fault every few seconds
 
 
 def _env() -> dict[str, str]:
@@ -106,7 +107,7 @@ def _science(path: Path) -> xr.Dataset:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--realizations", type=int, default=50000, help="study size")
+    ap.add_argument("--realizations", type=int, default=20000, help="study size")
     ap.add_argument("--seed", type=int, default=1, help="seed of the fault schedule")
     ap.add_argument("--every", type=float, nargs=2, default=(2.0, 6.0),
                     help="seconds between faults: uniform in [LOW, HIGH]")
