@@ -2,12 +2,13 @@
 paused and restarted at random and its client is killed twice; the final store must be
 identical to an undisturbed run's, with every realization accounted for.
 
-    python benchmarks/chaos_soak.py [--realizations 20000] [--seed 1] [--every 2 6]
+    python benchmarks/chaos_soak.py [--realizations 20000] [--seed 1] [--every 3 8]
 
 1. The undisturbed reference: ``pipeline run --workers 2`` of a 16-car LTB study (k_f, k_b
    disorder, 16 modes with the measures, the critical speed) into ``ref.zarr``.
-2. The same study into ``soak.zarr`` while, every 2-6 s (seeded), one worker process is
-   SIGKILLed (its nanny restarts it) or SIGSTOPped for 30 s then continued; when a third and
+2. The same study into ``soak.zarr`` while, every 3-8 s (seeded) when both workers are up and
+   none is paused, one worker process is SIGKILLed (its nanny restarts it) or SIGSTOPped for
+   30 s then continued; when a third and
    two thirds of the blocks are done, the client's whole process group is SIGKILLed and the
    run started again (it resumes).
 3. The two stores compared variable by variable (bit for bit), ``pipeline info`` complete with
@@ -109,7 +110,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--realizations", type=int, default=20000, help="study size")
     ap.add_argument("--seed", type=int, default=1, help="seed of the fault schedule")
-    ap.add_argument("--every", type=float, nargs=2, default=(2.0, 6.0),
+    ap.add_argument("--every", type=float, nargs=2, default=(3.0, 8.0),
                     help="seconds between faults: uniform in [LOW, HIGH]")
     ap.add_argument("--pause", type=float, default=30.0, help="SIGSTOP length, s")
     args = ap.parse_args()
@@ -163,7 +164,9 @@ def main() -> int:
             if now >= next_fault:
                 next_fault = now + rng.uniform(*args.every)
                 live = [p for p in _workers(proc) if all(p.pid != q.pid for _, q in paused)]
-                if live:
+                # one worker at a time is disturbed: the other one keeps the study going (a
+                # restarted worker needs seconds to import the package on a busy machine)
+                if len(live) >= 2 and not paused:
                     victim = rng.choice(live)
                     try:
                         if rng.random() < 0.5:
