@@ -130,6 +130,9 @@ def main() -> int:
         client_kills = [n_blocks // 3, 2 * n_blocks // 3]  # at a third and two thirds done
         t0 = time.monotonic()
         proc = _start(study, soak)
+        # worker faults only once the (re)started run has written a block: a worker killed
+        # while the local cluster starts makes the start fail ("Nanny failed to start")
+        armed_at = 0
         paused: list[tuple[float, psutil.Process]] = []
         next_fault = time.monotonic() + rng.uniform(*args.every)
         starts = 1
@@ -150,6 +153,7 @@ def main() -> int:
                 print(f"  run ended with exit {proc.returncode} ({lines[-1:]}); resuming",
                       flush=True)
                 proc, starts = _start(study, soak), starts + 1
+                armed_at = _blocks_done(soak)
                 continue
             if client_kills and _blocks_done(soak) >= client_kills[0]:
                 client_kills.pop(0)
@@ -160,8 +164,9 @@ def main() -> int:
                 print(f"{now - t0:6.0f} s  client SIGKILLed (process group) at "
                       f"{_blocks_done(soak)}/{n_blocks} blocks; resuming", flush=True)
                 proc, starts = _start(study, soak), starts + 1
+                armed_at = _blocks_done(soak)
                 continue
-            if now >= next_fault:
+            if now >= next_fault and _blocks_done(soak) > armed_at:
                 next_fault = now + rng.uniform(*args.every)
                 live = [p for p in _workers(proc) if all(p.pid != q.pid for _, q in paused)]
                 # one worker at a time is disturbed: the other one keeps the study going (a
