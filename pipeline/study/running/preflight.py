@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +38,7 @@ import numpy as np
 from pipeline.study.definition.config import DEFAULT_MAX_REALIZATIONS
 from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.errors import UsageError
+from pipeline.study.store.replace import format_bytes, free_bytes
 
 __all__ = ["COST_MEASURED", "COST_TABLE", "DEFAULT_MAX_REALIZATIONS", "Estimate", "advice",
            "check_ceiling", "estimate", "format_bytes", "format_seconds", "store_fits",
@@ -105,26 +105,6 @@ ONSET_REACH = 4.0
 
 
 # ------------------------------------------------------------------ formatting
-def format_bytes(n: float) -> str:
-    """``1.5 GB``-style text (powers of 1000).
-
-    Parameters
-    ----------
-    n : float
-        Bytes.
-
-    Returns
-    -------
-    str
-        The size with its unit, three significant digits.
-    """
-    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
-        if abs(n) < 1000 or unit == "PB":
-            return f"{n:.3g} {unit}" if unit != "B" else f"{int(n)} B"
-        n /= 1000
-    raise AssertionError("unreachable")  # pragma: no cover
-
-
 def format_seconds(s: float) -> str:
     """``3.2 h``-style text: s, min, h, days or years, two significant digits.
 
@@ -299,14 +279,12 @@ def check_ceiling(rs: ResolvedStudy, est: Estimate, yes: bool) -> None:
 
 # ------------------------------------------------------------------ warnings
 def _free_bytes(store: Path) -> int | None:
-    """Free bytes of the file system the store is (or will be) on."""
-    for d in (store, *store.parents):
-        if d.exists():
-            try:
-                return int(shutil.disk_usage(d).free)
-            except OSError:
-                return None
-    return None
+    """Free bytes of the file system the store is (or will be) on, as the run's own space
+    check counts them (:func:`pipeline.study.store.replace.free_bytes`); None if unknown."""
+    try:
+        return free_bytes(store)
+    except OSError:
+        return None
 
 
 def _memory_bytes() -> int | None:

@@ -38,13 +38,13 @@ def format_bytes(n: float) -> str:
     Returns
     -------
     str
-        E.g. ``"512 B"``, ``"1.5 MB"``; whole bytes below 1000, TB for anything larger.
+        E.g. ``"512 B"``, ``"1.5 MB"``; whole bytes below 1000, PB for anything larger.
     """
-    for unit in ("B", "kB", "MB", "GB", "TB"):
-        if abs(n) < 1000 or unit == "TB":
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1000 or unit == "PB":
             return f"{n:.0f} {unit}" if unit == "B" else f"{n:.3g} {unit}"
         n /= 1000
-    return f"{n:.3g} PB"  # pragma: no cover
+    raise AssertionError("unreachable")  # pragma: no cover
 
 
 def free_bytes(path: Path) -> int:
