@@ -222,9 +222,13 @@ def bootstrap(kind: str = DEV) -> None:
             lock = DEV_LOCK if kind == DEV else LOCK
             if top_up:
                 header(f"bootstrap: adding the test, docs and browser tooling ({lock.name})")
+            # The runtime is installed without byte-compiling it: Python compiles what a run
+            # imports on first use, and the other ~150 MB of .pyc (the libraries' test suites,
+            # modules the pipeline never imports) would only weigh on the demo's .venv.
+            no_compile = ["--no-compile"] if kind == RUNTIME else []
             pip(
-                ["install", "--no-input", "--require-hashes", "-r", lock],
-                f"pip install --require-hashes -r {lock.name}",
+                ["install", "--no-input", *no_compile, "--require-hashes", "-r", lock],
+                f"pip install {' '.join(no_compile + [''])}--require-hashes -r {lock.name}",
             )
             LOCK_STAMP.write_text((dev_stamp if kind == DEV else runtime_stamp) + "\n")
             print(f"locked dependencies installed in {time.monotonic() - t0:.1f} s", flush=True)
