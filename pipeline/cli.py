@@ -76,8 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--store", metavar="PATH",
                      help="Zarr store to write (default: results/<study name>.zarr)")
     run.add_argument("--workers", type=_non_negative, metavar="N",
-                     help="local Dask workers, one thread each (default: one per core; "
-                          "0: no Dask, run in this process)")
+                     help="local Dask workers, one thread each (default: one per core, or "
+                          "this process for a study of a few CPU seconds; 0: no Dask, run in "
+                          "this process)")
     run.add_argument("--scheduler", metavar="ADDRESS",
                      help="use the dask.distributed scheduler at ADDRESS (e.g. "
                           "tcp://127.0.0.1:8786) instead of a local cluster")

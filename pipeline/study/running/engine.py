@@ -10,7 +10,10 @@ algorithm as it completes (it writes it: region writes of whole chunks, then the
 and the progress bar moves; when nothing is left to submit or in flight, the algorithm writes
 its last values. The client process is the only writer, and memory does not grow with the
 number of realizations. ``workers=0`` runs the same tasks in this process without Dask (for
-debugging and small studies).
+debugging and small studies); so does a plain study whose remaining work is a few CPU seconds
+when no ``workers``, scheduler or batch-job cluster is given
+(:func:`pipeline.study.running.scheduler.in_process`): the same tasks, the same store, without
+waiting for a cluster to start.
 """
 
 from __future__ import annotations
@@ -33,11 +36,13 @@ from pipeline.study.running.scheduler import (
     check_scheduler,
     check_workers,
     cluster_options,
+    default_workers,
     executor,
+    in_process,
 )
 from pipeline.study.sampling import sampler_for
 from pipeline.study.sampling.base import Sampler, Summary
-from pipeline.study.sampling.plain import RunSummary, plural
+from pipeline.study.sampling.plain import PlainMonteCarlo, RunSummary, plural
 from pipeline.study.sampling.subset import RareSummary
 from pipeline.study.store.lock import lock_holder, resolve_store, store_lock
 from pipeline.study.store.prepare import check_writable, prepare_store
@@ -82,8 +87,9 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     store : str or pathlib.Path, optional
         The store (default ``results/<name>.zarr``).
     workers : int, optional
-        LocalCluster size (default: one single-threaded worker per core; 0: no Dask, in this
-        process).
+        LocalCluster size (default: one single-threaded worker per core, or this process when
+        the work left is at most :data:`~pipeline.study.running.scheduler.IN_PROCESS_SECONDS`
+        of CPU; 0: no Dask, in this process).
     scheduler : str, optional
         Address of an existing dask.distributed scheduler (``workers`` is then ignored):
         ``tcp://`` or ``tls://`` (with ``security``).
@@ -139,6 +145,9 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
             sampler.store = given
             if on_ready is not None:
                 on_ready()
+            if workers is None and not scheduler and jobs is None and isinstance(
+                    sampler, PlainMonteCarlo) and in_process(rs, sampler.left()):
+                workers = 0  # a small study: done before a local cluster would be up
             n_workers = _run(sampler, progress, stream, path, _Where(
                 workers, scheduler, jobs, security, dashboard))
             summary = sampler.summary(time.perf_counter() - t0, n_workers)
@@ -176,11 +185,14 @@ def _run(sampler: Sampler, progress: bool, stream: IO[str] | None, path: Path,
         bar.set_postfix_str(sampler.postfix(), refresh=False)
     n_workers = 0
     try:
+        local = where.workers == 0 and not where.scheduler and where.cluster is None
+        sampler.set_workers(0 if local else where.workers or default_workers())
         first = sampler.next_task()
         if first is not None:
             with executor(sampler.rs, where.workers, where.scheduler, cluster=where.cluster,
                           security=where.security, dashboard=where.dashboard) as ex:
                 n_workers = ex.workers
+                sampler.set_workers(n_workers)
                 ex.submit(first)
                 _loop(sampler, ex)
         sampler.finish()

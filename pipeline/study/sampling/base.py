@@ -133,6 +133,11 @@ class Sampler(ABC):
             Its results (:func:`pipeline.study.running.kernel.run_task`).
         """
 
+    def set_workers(self, workers: int) -> None:  # noqa: B027 (a hook)
+        """The worker threads the tasks run on (0: in this process), as soon as known (the
+        engine calls it before the first task, with its guess, and once the executor runs);
+        default: not used."""
+
     def finish(self) -> None:  # noqa: B027 (a hook: most algorithms write nothing more)
         """Write what comes after the last result (default: nothing)."""
 

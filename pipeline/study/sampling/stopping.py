@@ -307,7 +307,7 @@ class StoppingMonteCarlo(PlainMonteCarlo):
         total = sum(m.horizon for m in self.monitors.values())
         return BarStart(max(total, done), done, "realization", self.rs.name)
 
-    def next_task(self) -> Task | None:
+    def _next_whole(self) -> Task | None:
         while self.todo:
             task = self.todo.popleft()
             mon = self.monitors[task.point.index]
@@ -316,7 +316,10 @@ class StoppingMonteCarlo(PlainMonteCarlo):
             return task
         return None
 
-    def receive(self, task: Task, arrays: Arrays) -> None:
+    def _counts(self, task: BlockTask) -> bool:
+        return task.start < self.monitors[task.point.index].stop
+
+    def _receive_whole(self, task: Task, arrays: Arrays) -> None:
         mon = self.monitors[task.point.index]
         if isinstance(task, PointTask):
             self.writer.write_point(task.point, arrays)
