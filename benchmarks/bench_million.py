@@ -60,6 +60,12 @@ def _blocks_done(store: Path) -> int:
         return 0
 
 
+def _default_sigint() -> None:
+    """SIGINT back to its default in the child (a shell's background job ignores it, and
+    Python then leaves it ignored: the interruption would not interrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Run:
     """One ``pipeline run`` subprocess, its client RSS sampled."""
 
@@ -69,7 +75,7 @@ class Run:
         self.t0 = time.perf_counter()
         self.err = tempfile.TemporaryFile(mode="w+")
         self.proc = psutil.Popen(self.cmd, env=_env(), stdout=subprocess.PIPE,
-                                 stderr=self.err, text=True)
+                                 stderr=self.err, text=True, preexec_fn=_default_sigint)
         self.rss: list[tuple[float, int]] = []
 
     def sample(self) -> None:

@@ -1,13 +1,16 @@
 """``pipeline verify --sample K`` against ``pipeline run``, side by side on the same workers.
 
-Run: ``python benchmarks/bench_verify.py [--realizations N] [--workers W]`` (default: the demo
-study, 10 000 realizations, 2 workers: about three minutes on 2 idle cores).
+Run: ``python benchmarks/bench_verify.py [--realizations N] [--sample K] [--workers W]``
+(default: the demo study as shipped, 5000 realizations at each of its 2 grid points, and
+``--sample 2000``, 2 workers: about two minutes on 2 idle cores; ``--sample`` equal to all the
+realizations is the full check).
 
-``pipeline run`` writes the store, then ``pipeline verify STORE --sample N`` recomputes every
-realization of it (a full check) on the same number of workers; both are subprocesses and are
-timed from start to exit (cluster start-up included on both sides). The criterion (issue 13):
-verify recomputes at no less than half the realizations per second of the run. Verify also
-reads and checksums every chunk and compares every variable bit for bit, which the run does not.
+``pipeline run`` writes the store, then ``pipeline verify STORE --sample K`` checksums every
+chunk, checks every value and recomputes K realizations bit for bit on the same number of
+workers; both are subprocesses timed from start to exit (start-up, the cluster's included on
+both sides). The closing line compares the seconds per realization: verify's (per recomputed
+realization) against the run's (per computed realization). Criterion (issue 24): verify no
+slower per realization than the run (ratio >= 1); issue 13's, for the full check: >= 0.5.
 """
 
 from __future__ import annotations
@@ -47,13 +50,23 @@ def _timed(cmd: list[str]) -> tuple[float, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--realizations", type=int, default=10_000)
+    parser.add_argument("--realizations", type=int, default=None,
+                        help="realizations per grid point (default: the demo's own)")
+    parser.add_argument("--sample", type=int, default=2000,
+                        help="realizations verify recomputes (default 2000)")
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
     text = (ROOT / "studies" / "demo.toml").read_text()
-    assert tomllib.loads(text)["realizations"] >= 1
-    text = re.sub(r"(?m)^realizations = \d+", f"realizations = {args.realizations}", text,
-                  count=1)  # the top-level key, not [analyses.loci] realizations
+    per_point = tomllib.loads(text)["realizations"]
+    if args.realizations is not None:
+        per_point = args.realizations
+        text = re.sub(r"(?m)^realizations = \d+", f"realizations = {per_point}", text,
+                      count=1)  # the top-level key, not [analyses.loci] realizations
+    points = 1
+    for axis in tomllib.loads(text).get("sweep", []):
+        points *= len(axis["values"])
+    n = per_point * points
+    k = min(args.sample, n)
     with tempfile.TemporaryDirectory(prefix="bench-verify-") as tmp:
         study = Path(tmp) / "demo.toml"
         study.write_text(text)
@@ -61,18 +74,20 @@ def main() -> None:
         py = [sys.executable, "-m", "pipeline"]
         t_run, out_run = _timed(py + ["run", str(study), "--store", str(store), "--workers",
                                       str(args.workers), "--no-progress"])
-        t_ver, out_ver = _timed(py + ["verify", str(store), "--sample",
-                                      str(args.realizations), "--workers", str(args.workers)])
+        t_ver, out_ver = _timed(py + ["verify", str(store), "--sample", str(k), "--workers",
+                                      str(args.workers)])
         load = os.getloadavg()[0]
-    n = args.realizations
-    r_run, r_ver = n / t_run, n / t_ver
+    r_run, r_ver = n / t_run, k / t_ver
     print(f"run     {n} realizations, {args.workers} workers: {t_run:.1f} s, "
           f"{r_run:.1f} realizations/s")
     print(f"        {out_run.strip()}")
-    print(f"verify  --sample {n}, {args.workers} workers: {t_ver:.1f} s, {r_ver:.1f} "
+    print(f"verify  --sample {k}, {args.workers} workers: {t_ver:.1f} s, {r_ver:.1f} "
           "realizations/s")
     print("        " + "\n        ".join(out_ver.strip().splitlines()[:4]))
-    print(f"ratio verify/run: {r_ver / r_run:.2f} (criterion >= 0.5); load average {load:.2f}")
+    crit = "criterion >= 1" if k < n else "full check, criterion >= 0.5"
+    print(f"verify --sample {k} against run ({n} realizations, {args.workers} workers): "
+          f"{1e3 / r_ver:.1f} ms against {1e3 / r_run:.1f} ms per realization, ratio "
+          f"{r_ver / r_run:.2f} ({crit}); load average {load:.2f}")
 
 
 if __name__ == "__main__":

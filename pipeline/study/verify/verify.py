@@ -14,8 +14,9 @@ Three kinds of checks, all read-only (a rare-event store's: the end of this docs
 - **Recomputation.** ``sample`` realizations, drawn at random among the done ones, are
   recomputed by the batched kernel (the sampled realizations of a block as one batch, a whole
   block when all of it is sampled, on the same workers as ``pipeline run``: ``workers``,
-  ``scheduler``) from the study stored in the root attrs (resolved again, its hash
-  checked against the stored one) and compared with the store **bit for bit**, every
+  ``scheduler``; a local cluster the recomputation will need in any case starts in a thread
+  while the chunks are checksummed) from the study stored in the root attrs (resolved again,
+  its hash checked against the stored one) and compared with the store **bit for bit**, every
   per-realization variable including the ``factor_*`` draws. The recomputation redraws the
   factors from the realization's seed key and the comparison includes them, so the values are
   recomputed from exactly the stored draws (a tampered draw is reported as such). With the
@@ -42,7 +43,10 @@ with status 1) on any problem, each of which names the variable, grid point and 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -57,7 +61,12 @@ from pipeline.stats.subset_stats import SubsetError, SubsetOptions
 from pipeline.streams import choice
 from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
-from pipeline.study.running.scheduler import check_scheduler, check_workers, executor
+from pipeline.study.running.scheduler import (
+    Executor,
+    check_scheduler,
+    check_workers,
+    executor,
+)
 from pipeline.study.sampling.base import Task
 from pipeline.study.sampling.subset import (
     ImportanceStage,
@@ -473,6 +482,82 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     attrs = state.attrs
     report = VerifyReport(path, study_name=str(attrs.get("study_name", "")), rare=state.rare)
     rs = resolve_stored(attrs, state.block_size)
+    early = None
+    if not scheduler and workers != 0 and _uses_cluster(rs, sample, workers):
+        early = _Starting(executor(rs, workers, None, prefix="verify", security=security))
+    try:
+        return _verify(report, rs, state, path, sample, seed, workers, scheduler, security,
+                       early)
+    finally:
+        if early is not None:
+            early.close()
+
+
+def _uses_cluster(rs: ResolvedStudy, sample: int | None, workers: int | None) -> bool:
+    """Whether the recomputation will run on a local cluster whatever the store holds (then
+    the cluster starts while the store is checked)."""
+    k = DEFAULT_SAMPLE if sample is None else int(sample)
+    if k <= 0:
+        return False
+    if workers:
+        return True
+    return rs.study.rare_event is None and min(k, rs.realizations * len(rs.points)) > \
+        IN_PROCESS_MAX
+
+
+class _Starting:
+    """An executor started in a thread (a local cluster's worker processes start and import
+    the package while this thread checksums the store); SIGINT is ignored here until it is
+    up, as while ``pipeline run`` starts its cluster (the workers inherit it: Ctrl-C reaches
+    only this process)."""
+
+    def __init__(self, cm: AbstractContextManager[Executor]) -> None:
+        self._cm = cm
+        self._ex: Executor | None = None
+        self._error: BaseException | None = None
+        self._entered = False
+        try:
+            self._previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        except ValueError:  # not the main thread
+            self._previous = None
+        self._thread = threading.Thread(target=self._enter, name="verify-cluster", daemon=True)
+        self._thread.start()
+
+    def _enter(self) -> None:
+        try:
+            self._ex = self._cm.__enter__()
+            self._entered = True
+        except BaseException as exc:  # noqa: BLE001 (raised in the caller's thread)
+            self._error = exc
+
+    def _join(self) -> None:
+        self._thread.join()
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+    @contextmanager
+    def executor(self) -> Iterator[Executor]:
+        """The started executor (waits for it; its start's error is raised here)."""
+        self._join()
+        if self._error is not None:
+            raise self._error
+        assert self._ex is not None
+        yield self._ex
+
+    def close(self) -> None:
+        """Shut the executor down (after the recomputation, or unused)."""
+        self._join()
+        if self._entered:
+            self._entered = False
+            self._cm.__exit__(None, None, None)
+
+
+def _verify(report: VerifyReport, rs: ResolvedStudy, state: StoreState, path: Path,
+            sample: int | None, seed: int | None, workers: int | None, scheduler: str | None,
+            security: Security | None, early: _Starting | None) -> VerifyReport:
+    """verify_store once the study is resolved (``early``: its executor, starting)."""
+    attrs = state.attrs
     if rs.study_hash != attrs.get("study_hash"):
         report.add(Problem("study", "study_hash: the study in the root attrs resolves to hash "
                            f"{rs.study_hash[:12]}, the store says "
@@ -512,8 +597,9 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     local = (workers == 0 or (workers is None and len(report.sampled) <= IN_PROCESS_MAX)) \
         and not scheduler
     by_task = {id(c.task): c for c in checks}
-    with executor(rs, 0 if local else workers, None if local else scheduler,
-                  prefix="verify", security=security) as ex:
+    with (early.executor() if early is not None else executor(
+            rs, 0 if local else workers, None if local else scheduler, prefix="verify",
+            security=security)) as ex:
         report.workers = ex.workers
         todo = [c.task for c in checks]
         while todo or ex.pending:
