@@ -6,14 +6,14 @@ minutes on 2 idle cores) or ``--realizations N`` for a shorter check of the same
 
 The study runs through :func:`pipeline.run_study` (the engine ``pipeline run`` uses: its task
 plan, its local Dask cluster) on 1 and on 2 workers, ``--repeat`` times each, alternately;
-the time of a run is the span from its first task's start to its last task's end, from the
-store's ledger (worker clocks: the cluster's start-up is left out, every task of the study
-counts: the reference task's loci run beside the blocks). The ceiling: bare LAPACK ``dgeev``
-tasks (left and right vectors of 64 x 64 matrices, the search's solve), as many and as long
-as the study's blocks, on local clusters of 1 and 2 workers started the same way, between the
-study's runs. The best of each is kept (other processes only ever slow a run down). The
-closing line holds the speed-up, the ceiling and the load average (criterion: speed-up >=
-1.85).
+the time of a run is the span from its first task's submission to its last result (the
+engine's executor, timed where it submits and hands back: the cluster's start-up and
+shut-down are left out, every task counts, the reference task's loci too). The ceiling: bare
+LAPACK ``dgeev`` tasks (left and right vectors of 64 x 64 matrices, the search's solve), as
+many and as long as the study's blocks, on local clusters of 1 and 2 workers started the same
+way, between the study's runs. The best of each is kept (other processes only ever slow a run
+down). The closing line holds the speed-up, the ceiling and the load average (criterion:
+speed-up >= 1.85).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zarr
@@ -36,7 +37,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
 from pipeline.study import load_study, run_study  # noqa: E402
-from pipeline.study.running.scheduler import dask_client  # noqa: E402
+from pipeline.study.running.scheduler import DaskExecutor, dask_client  # noqa: E402
 
 STUDY = ROOT / "studies" / "ltb_distributed_kf_kb.toml"
 
@@ -68,16 +69,29 @@ def ceiling_span(workers: int, tasks: int, seconds: float) -> float:
 
 
 def study_span(study: Path, store: Path, workers: int) -> tuple[float, float]:
-    """(task span in seconds from the ledger, CPU seconds of the blocks) of one run."""
-    rs = load_study(study)
-    run_study(rs, store, workers=workers, overwrite=True, progress=False)
+    """(seconds from the first task's submission to the last result, CPU seconds of the
+    blocks) of one run: the engine's executor is timed where it submits and hands back."""
+    marks: list[float] = []
+    submit, next_result = DaskExecutor.submit, DaskExecutor.next_result
 
-    def ledger(name: str) -> np.ndarray:
-        return np.asarray(zarr.open_array(store / "_ledger" / name, mode="r")[...])
+    def timed_submit(self: DaskExecutor, task: Any) -> None:
+        if not marks:
+            marks.append(time.perf_counter())
+        submit(self, task)
 
-    started, finished = ledger("block_started_unix"), ledger("block_finished_unix")
-    return float(np.nanmax(finished) - np.nanmin(started)), float(
-        np.nansum(ledger("block_cpu_seconds")))
+    def timed_next(self: DaskExecutor) -> Any:
+        out = next_result(self)
+        del marks[1:]
+        marks.append(time.perf_counter())
+        return out
+
+    DaskExecutor.submit, DaskExecutor.next_result = timed_submit, timed_next  # type: ignore
+    try:
+        run_study(load_study(study), store, workers=workers, overwrite=True, progress=False)
+    finally:
+        DaskExecutor.submit, DaskExecutor.next_result = submit, next_result  # type: ignore
+    cpu = np.asarray(zarr.open_array(store / "_ledger" / "block_cpu_seconds", mode="r")[...])
+    return marks[-1] - marks[0], float(np.nansum(cpu))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,7 +15,7 @@ import zarr
 
 from pipeline.study import read_state, resolve_study, run_study
 from pipeline.study.definition.resolve import ResolvedStudy
-from pipeline.study.running import scheduler
+from pipeline.study.running import preflight, scheduler
 from pipeline.study.running.kernel import BlockTask, PointTask, run_task
 from pipeline.study.sampling.plain import PART_FRACTION, BlockPlan, PlainMonteCarlo
 from pipeline.study.store.prepare import prepare_store
@@ -126,9 +126,9 @@ def test_tail_parts_on_two_workers_leave_the_store_unchanged(
 def test_a_small_study_runs_in_process_by_default(
         small_store: Path, tmp_path: Path, study: Callable[..., dict[str, Any]]) -> None:
     rs = _stored_study(small_store)
-    assert scheduler.in_process(rs, rs.realizations)
+    assert preflight.in_process(rs, rs.realizations)
     summary = run_study(rs, tmp_path / "small.zarr", progress=False)
     assert summary.complete and summary.workers == 0 and "in process" in summary.line()
     big = resolve_study(study(realizations=20000))  # minutes of CPU: a local cluster
-    assert not scheduler.in_process(big, big.realizations)
-    assert scheduler.in_process(big, 0) and scheduler.in_process(big, 1)
+    assert not preflight.in_process(big, big.realizations)
+    assert preflight.in_process(big, 0) and preflight.in_process(big, 1)

@@ -12,7 +12,7 @@ its last values. The client process is the only writer, and memory does not grow
 number of realizations. ``workers=0`` runs the same tasks in this process without Dask (for
 debugging and small studies); so does a plain study whose remaining work is a few CPU seconds
 when no ``workers``, scheduler or batch-job cluster is given
-(:func:`pipeline.study.running.scheduler.in_process`): the same tasks, the same store, without
+(:func:`pipeline.study.running.preflight.in_process`): the same tasks, the same store, without
 waiting for a cluster to start.
 """
 
@@ -30,6 +30,7 @@ from tqdm import tqdm
 from pipeline.study.definition.config import ClusterOptions
 from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import RunError, StoreError, UsageError
+from pipeline.study.running.preflight import in_process
 from pipeline.study.running.scheduler import (
     Executor,
     check_cluster,
@@ -38,12 +39,12 @@ from pipeline.study.running.scheduler import (
     cluster_options,
     default_workers,
     executor,
-    in_process,
 )
 from pipeline.study.sampling import sampler_for
 from pipeline.study.sampling.base import Sampler, Summary
 from pipeline.study.sampling.plain import PlainMonteCarlo, RunSummary, plural
 from pipeline.study.sampling.subset import RareSummary
+from pipeline.study.store.layout import LOCALIZATION_MEASURES
 from pipeline.study.store.lock import lock_holder, resolve_store, store_lock
 from pipeline.study.store.prepare import check_writable, prepare_store
 from pipeline.study.store.replace import disk_full, recover
@@ -51,9 +52,6 @@ from pipeline.study.store.replace import disk_full, recover
 if TYPE_CHECKING:
     from distributed.security import Security
 
-#: Runs compute the localization measures with the modes (root attr ``localization_measures``;
-#: the tasks' ``measures`` option). A store started otherwise is not resumed.
-LOCALIZATION_MEASURES = True
 
 
 def default_store(rs: ResolvedStudy) -> Path:
@@ -88,7 +86,7 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
         The store (default ``results/<name>.zarr``).
     workers : int, optional
         LocalCluster size (default: one single-threaded worker per core, or this process when
-        the work left is at most :data:`~pipeline.study.running.scheduler.IN_PROCESS_SECONDS`
+        the work left is at most :data:`~pipeline.study.running.preflight.IN_PROCESS_SECONDS`
         of CPU; 0: no Dask, in this process).
     scheduler : str, optional
         Address of an existing dask.distributed scheduler (``workers`` is then ignored):

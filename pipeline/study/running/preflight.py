@@ -40,9 +40,9 @@ from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.errors import UsageError
 from pipeline.study.store.replace import format_bytes, free_bytes
 
-__all__ = ["COST_MEASURED", "COST_TABLE", "DEFAULT_MAX_REALIZATIONS", "Estimate", "advice",
-           "check_ceiling", "estimate", "format_bytes", "format_seconds", "store_fits",
-           "store_path"]
+__all__ = ["COST_MEASURED", "COST_TABLE", "DEFAULT_MAX_REALIZATIONS", "IN_PROCESS_SECONDS",
+           "Estimate", "advice", "check_ceiling", "estimate", "format_bytes", "format_seconds",
+           "in_process", "store_fits", "store_path"]
 
 
 #: Seconds of one worker per realization (``modal_1``, ``modal_k``: the modes and their
@@ -211,9 +211,8 @@ def estimate(rs: ResolvedStudy, workers: int | None = None) -> Estimate:
     Estimate
         The estimate; its :meth:`Estimate.line` is what ``pipeline validate`` prints.
     """
-    from pipeline.study.running.engine import LOCALIZATION_MEASURES
     from pipeline.study.running.scheduler import default_workers
-    from pipeline.study.store.layout import realization_bytes, store_bytes
+    from pipeline.study.store.layout import LOCALIZATION_MEASURES, realization_bytes, store_bytes
 
     n_workers = default_workers() if workers is None else max(int(workers), 1)
     st = rs.study
@@ -245,6 +244,36 @@ def estimate(rs: ResolvedStudy, workers: int | None = None) -> Estimate:
         loci_seconds=float(np.sum(loci)), workers=n_workers,
         realization_bytes=realization_bytes(rs, LOCALIZATION_MEASURES),
         stopping=st.stopping is not None or re is not None)
+
+
+#: A study whose remaining work the cost model puts at most this many CPU seconds runs in this
+#: process when neither ``workers`` nor a scheduler nor a batch-job cluster is given: a local
+#: cluster takes a few seconds to start (its worker processes import the package), longer
+#: than the whole run would take in one process.
+IN_PROCESS_SECONDS = 3.0
+
+
+def in_process(rs: ResolvedStudy, remaining: int) -> bool:
+    """Whether a run of ``rs`` with ``remaining`` realizations left to compute is small
+    enough to run in this process (:data:`IN_PROCESS_SECONDS` of CPU by the cost model of
+    :func:`pipeline.study.running.preflight.estimate`), given no ``workers``.
+
+    Parameters
+    ----------
+    rs : ResolvedStudy
+        The study.
+    remaining : int
+        Realizations (over all grid points) the run has left to compute.
+
+    Returns
+    -------
+    bool
+    """
+    if remaining <= 0:
+        return True
+    est = estimate(rs, workers=1)
+    share = min(remaining / max(est.realizations, 1), 1.0)
+    return est.cpu_seconds * share <= IN_PROCESS_SECONDS
 
 
 # ------------------------------------------------------------------ the ceiling

@@ -46,7 +46,6 @@ if TYPE_CHECKING:
 __all__ = [
     "BLAS_ENV",
     "SCHEDULER_TIMEOUT",
-    "IN_PROCESS_SECONDS",
     "SUBMIT_COMMANDS",
     "WORKERS_TIMEOUT",
     "DaskExecutor",
@@ -59,7 +58,6 @@ __all__ = [
     "dask_client",
     "default_workers",
     "executor",
-    "in_process",
     "job_script",
     "jobqueue_cluster",
     "tls_security",
@@ -93,38 +91,6 @@ def default_workers() -> int:
         return max(len(os.sched_getaffinity(0)), 1)
     except AttributeError:  # not on Linux
         return max(os.cpu_count() or 1, 1)
-
-
-#: A study whose remaining work the cost model puts at most this many CPU seconds runs in this
-#: process when neither ``workers`` nor a scheduler nor a batch-job cluster is given: a local
-#: cluster takes a few seconds to start (its worker processes import the package), longer
-#: than the whole run would take in one process.
-IN_PROCESS_SECONDS = 3.0
-
-
-def in_process(rs: ResolvedStudy, remaining: int) -> bool:
-    """Whether a run of ``rs`` with ``remaining`` realizations left to compute is small
-    enough to run in this process (:data:`IN_PROCESS_SECONDS` of CPU by the cost model of
-    :func:`pipeline.study.running.preflight.estimate`), given no ``workers``.
-
-    Parameters
-    ----------
-    rs : ResolvedStudy
-        The study.
-    remaining : int
-        Realizations (over all grid points) the run has left to compute.
-
-    Returns
-    -------
-    bool
-    """
-    from pipeline.study.running.preflight import estimate
-
-    if remaining <= 0:
-        return True
-    est = estimate(rs, workers=1)
-    share = min(remaining / max(est.realizations, 1), 1.0)
-    return est.cpu_seconds * share <= IN_PROCESS_SECONDS
 
 
 def check_workers(workers: int | None) -> None:

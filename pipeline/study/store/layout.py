@@ -71,6 +71,10 @@ from pipeline.study.store.schema import (
     names_attr,
 )
 
+#: Runs compute the localization measures with the modes (root attr ``localization_measures``;
+#: the tasks' ``measures`` option). A store started otherwise is not resumed.
+LOCALIZATION_MEASURES = True
+
 #: The subgroup of the completion ledger.
 LEDGER = "_ledger"
 #: Ledger attr: SHA-256 of each root attribute's canonical JSON (edits are found and named).
@@ -789,7 +793,8 @@ def realization_bytes(rs: ResolvedStudy, measures: bool) -> int:
     return total
 
 
-__all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "LONG_SEARCH_NAME", "PLAIN_GROUPS",
+__all__ = ["ATTRS_HASH", "COORD_CHUNK", "LEDGER", "LOCALIZATION_MEASURES", "LONG_SEARCH_NAME",
+           "PLAIN_GROUPS",
            "RARE_GROUPS", "SEARCH_NAME", "STAGE_REPLACES", "TIMING", "array_metas", "ArrayMeta",
            "attrs_hashes", "consolidate", "Coord", "crc_name", "estimate_bytes", "Layout",
            "realization_bytes", "root_attrs", "search_mismatch", "search_name", "store_bytes",
