@@ -400,6 +400,24 @@ def _group_of(name: str) -> str | None:
     return None if spec is None else spec.group
 
 
+#: threads that read and checksum a store's chunks ahead of :func:`scan`'s checks
+SCAN_THREADS = 4
+
+
+def _checked_ahead(store: Path, wanted: list[tuple[zarr.Array, tuple[int, ...]]]
+                   ) -> dict[str, str | None]:
+    """chunk key -> :func:`chunk_ok` of each wanted chunk, computed by :data:`SCAN_THREADS`
+    threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    keys = {_key(arr, coords): has_checksum(arr) for arr, coords in wanted}
+    if len(keys) < 2:
+        return {}
+    with ThreadPoolExecutor(max_workers=SCAN_THREADS, thread_name_prefix="scan") as pool:
+        results = pool.map(lambda kv: chunk_ok(store / kv[0], kv[1]), keys.items())
+        return dict(zip(keys, results, strict=True))
+
+
 def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
          writes: dict[str, np.ndarray], expected: list[str] | None = None,
          ledger_damage: list[tuple[str, str, tuple[int, ...]]] | None = None,
@@ -476,9 +494,27 @@ def scan(store: Path, root: zarr.Group, attrs: Mapping[str, JSON],
                 d.broken.add((str(lost), unit))
     d.checksums = bool(arrays) and all(has_checksum(a) for a in arrays.values())
 
+    # every chunk file to check, read and checksummed by a few threads ahead of the checks
+    # below (file reads and CRC-32C release the GIL: a large store's pass is I/O-bound)
+    wanted: list[tuple[zarr.Array, tuple[int, ...]]] = [
+        (arr, unit) for arr in timing for unit in done.get("block", [])]
+    for name, arr in arrays.items():
+        dims = tuple(arr.metadata.dimension_names or ())  # type: ignore[union-attr]
+        group = _group_of(name)
+        if group == "stop":
+            wanted += [(arr, unit_chunk(group, dims, len(sweep), positions[p], (p,)))
+                       for p in range(n_points)]
+        elif group is not None:
+            wanted += [(arr, unit_chunk(group, dims, len(sweep), positions[u[0]] if group in (
+                "block", "point") else (), u)) for u in done.get(group, [])]
+    known = _checked_ahead(store, wanted)
+
     def check(arr: zarr.Array, coords: tuple[int, ...]) -> str | None:
         d.chunks_checked += 1
-        return chunk_ok(store / _key(arr, coords), has_checksum(arr))
+        key = _key(arr, coords)
+        if key in known:
+            return known.pop(key)
+        return chunk_ok(store / key, has_checksum(arr))
 
     # the CRC-32C of each unit's chunks, as the writer recorded them (schema >= 4)
     recorded_crc: dict[str, tuple[dict[str, int], np.ndarray]] = {}
