@@ -11,6 +11,8 @@ a realization's disorder the study's                (point, realization)
 subset simulation        the study's                (*prefix, level, chain, step)
 the importance stage     the study's                (*prefix, 10^6, 0, 0) prior draws;
                                                     (*prefix, 10^6, 1, b) rejection batch b
+a sensitivity design     the study's                (point, 2 x 10^6, 0) the scramble;
+                                                    (point, 2 x 10^6, 1) the bootstrap
 an infinite chain        the chain study's          (chain x properties + property,)
 =======================  =========================  ===========================================
 

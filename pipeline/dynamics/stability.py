@@ -218,5 +218,57 @@ def branch_values(br: Branches, mode: int, sign: int = 1) -> ComplexArray:
     return br.eigenvalues[:, cols[0]]
 
 
-__all__ = ["DEFAULT_DU", "EventKind", "StabilityEvent", "branch_values", "eigenvalue_loci",
-           "events_from_branches", "grid", "stability_events", "track_parts"]
+#: relative gap below which two branches are tied at the onset (:func:`onset_gaps`)
+TIE_GAP = 1e-3
+
+
+def onset_gaps(parts: MatrixParts, u: FloatArray, frequency: FloatArray,
+               flutter: np.ndarray) -> FloatArray:
+    """Per train, how near the critical branch's nearest neighbour is at the onset.
+
+    At a flutter onset u_c with frequency omega_c the critical eigenvalue lambda_c of A(u_c)
+    is the one nearest i omega_c; the gap is ``min |lambda - lambda_c| / |lambda_c|`` over
+    the other eigenvalues with Im lambda >= 0 (the conjugate half is the mirror image). Below
+    :data:`TIE_GAP` the two branches are tied there: the eigenvectors of a nearly double
+    eigenvalue mix, so the branch continued from u = 0 that carries the onset, and with it
+    the mode number (the rank at u = 0), is not determined by the train (a perturbation of
+    relative size ~ the gap swaps them). The u_c and omega_c found stand. A divergence onset
+    (lambda_c = 0 has no scale) and a train without an onset get NaN.
+
+    Parameters
+    ----------
+    parts : MatrixParts
+        The trains' solver parts (B, n, n).
+    u, frequency : ndarray, shape (B,)
+        The onset speeds and frequencies (NaN: none).
+    flutter : ndarray, shape (B,)
+        True where the onset is a flutter onset.
+
+    Returns
+    -------
+    ndarray, shape (B,)
+        The relative gaps (NaN where not defined).
+    """
+    u = np.asarray(u, dtype=float)
+    w = np.asarray(frequency, dtype=float)
+    out = np.full(u.shape, np.nan)
+    idx = np.flatnonzero(np.asarray(flutter, dtype=bool) & np.isfinite(u) & np.isfinite(w)
+                        & (w > 0))
+    if not idx.size:
+        return out
+    sub = MatrixParts(parts.M[idx], parts.C0[idx], parts.C1[idx], parts.K0[idx],
+                      parts.K2[idx])
+    lam, _ = state_eig(sub, u[idx], vectors=False)
+    rows = np.arange(idx.size)
+    c = np.argmin(np.abs(lam - 1j * w[idx, None]), axis=-1)
+    lc = lam[rows, c]
+    dist = np.abs(lam - lc[:, None])
+    dist[rows, c] = np.inf
+    dist[lam.imag < 0] = np.inf
+    out[idx] = dist.min(axis=-1) / np.abs(lc)
+    return out
+
+
+__all__ = ["DEFAULT_DU", "TIE_GAP", "EventKind", "StabilityEvent", "branch_values",
+           "eigenvalue_loci", "events_from_branches", "grid", "onset_gaps", "stability_events",
+           "track_parts"]

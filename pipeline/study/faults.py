@@ -28,6 +28,7 @@ PHASES: dict[str, str] = {
     "rare:level": "a rare-event study: after each completed level written",
     "rare:importance": "a rare-event study: after the importance stage evaluated (before "
                        "the final values)",
+    "sensitivity:final": "a sensitivity study: after its Sobol indices are written",
 }
 _seen: dict[str, int] = {}
 

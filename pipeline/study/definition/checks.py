@@ -12,6 +12,7 @@ import numpy as np
 from pipeline.model import Parameters, model_of
 from pipeline.stats import STATISTICS
 from pipeline.study.definition.config import DistributedDisorder, LocalDisorder, Study, StudyError
+from pipeline.study.definition.disorder import n_uniforms
 
 __all__ = ["check_analyses", "check_disorder"]
 
@@ -124,6 +125,20 @@ def check_analyses(study: Study, base: Parameters) -> None:
         raise StudyError(f"analyses.loci.realizations: {loci.realizations} outside the allowed "
                          f"range [0, {study.realizations}] (realizations)")
     _check_stopping(study)
+    _check_sensitivity(study)
+
+
+def _check_sensitivity(study: Study) -> None:
+    sens = study.analyses.sensitivity
+    if sens is None:
+        return
+    d = n_uniforms(study)
+    want = sens.base_samples * (d + 2)
+    if study.realizations != want:
+        raise StudyError(f"realizations: {study.realizations}, but a sensitivity study's "
+                         f"realizations are the rows of its design: analyses.sensitivity."
+                         f"base_samples x (d + 2) = {sens.base_samples} x ({d} + 2) = {want} "
+                         f"(d = {d} disordered elements); set realizations = {want}")
 
 
 def _check_stopping(study: Study) -> None:

@@ -163,10 +163,64 @@ class LociAnalysis(_Frozen):
     realizations: int = Field(default=3, ge=0, le=1000)
 
 
+#: the responses a global sensitivity analysis can apportion: name -> (the store variable it
+#: reads, the analysis it needs); ``localization_factor`` is mode 1's
+SENSITIVITY_OUTPUTS: dict[str, tuple[str, str]] = {
+    "critical_speed": ("critical_speed", "critical_speed"),
+    "localization_factor": ("localization_factor", "modal"),
+}
+
+
+class SensitivityAnalysis(_Frozen):
+    """First-order and total Sobol indices of responses with respect to every disordered
+    element (``pipeline.stats.sobol``).
+
+    The realizations are the rows of a Saltelli design of ``base_samples`` base samples in the
+    uniforms of the distributed disorder (``realizations`` must be ``base_samples`` x (d + 2),
+    d the disordered elements); ``outputs``: the responses (:data:`SENSITIVITY_OUTPUTS`);
+    ``confidence``: the level of the bootstrap intervals; ``resamples``: bootstrap resamples.
+    The design's scramble and the bootstrap's resampling come from the study's seed.
+    """
+
+    base_samples: int = Field(ge=2, le=1 << 20)
+    outputs: tuple[str, ...] = ("critical_speed",)
+    confidence: float = Field(default=0.95, gt=0, lt=1)
+    resamples: int = Field(default=1000, ge=10, le=100_000)
+
+    @field_validator("outputs")
+    @classmethod
+    def _outputs(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if not v:
+            raise ValueError("give at least one output")
+        for name in v:
+            if name not in SENSITIVITY_OUTPUTS:
+                raise ValueError(f"{name!r} is not one of {sorted(SENSITIVITY_OUTPUTS)}")
+        if len(set(v)) != len(v):
+            raise ValueError(f"an output is listed twice: {list(v)}")
+        return v
+
+    @field_validator("base_samples")
+    @classmethod
+    def _power_of_two(cls, v: int) -> int:
+        if v & (v - 1):
+            raise ValueError(f"{v} is not a power of two (the Sobol sequence's balance needs "
+                             f"one: {1 << (v.bit_length() - 1)} or {1 << v.bit_length()})")
+        return v
+
+
 class Analyses(_Frozen):
     modal: ModalAnalysis | None = None
     critical_speed: CriticalSpeedAnalysis | None = None
     loci: LociAnalysis | None = None
+    sensitivity: SensitivityAnalysis | None = None
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # without [analyses.sensitivity] the dump (the study's identity) is what it was
+        out: dict[str, Any] = handler(self)
+        if self.sensitivity is None:
+            out.pop("sensitivity", None)
+        return out
 
     @model_validator(mode="after")
     def _some(self) -> Analyses:
@@ -497,6 +551,41 @@ def check_rare_event(study: Study) -> None:
         raise StudyError(problem)
 
 
+def check_sensitivity(study: Study) -> None:
+    """What ``[analyses.sensitivity]`` needs beyond its own table: one grid point, neither a
+    stopping rule nor ``[rare_event]`` (its realizations are the rows of one design), the
+    analyses its outputs read, and distributed disorder to apportion.
+
+    Parameters
+    ----------
+    study : Study
+        A validated study (nothing is checked without ``[analyses.sensitivity]``).
+
+    Raises
+    ------
+    StudyError
+        Naming the key.
+    """
+    sens = study.analyses.sensitivity
+    if sens is None:
+        return
+    key = "analyses.sensitivity"
+    for other, present in (("sweep", bool(study.sweep)), ("stopping", study.stopping is not None),
+                           ("rare_event", study.rare_event is not None)):
+        if present:
+            raise StudyError(f"{key}: a sensitivity study has one grid point and every row of "
+                             f"its design; remove [{other}] (or [[{other}]])")
+    an = study.analyses
+    for name in sens.outputs:
+        needs = SENSITIVITY_OUTPUTS[name][1]
+        if getattr(an, needs) is None:
+            raise StudyError(f"{key}.outputs: {name!r} needs [analyses.{needs}]")
+    if not any(isinstance(e, DistributedDisorder) for e in study.disorder):
+        raise StudyError(f"{key}: the study has no distributed disorder to apportion the "
+                         "outputs' variance to (give a [[disorder]] with kind = "
+                         "\"distributed\")")
+
+
 def parse_study(data: Mapping[str, object]) -> Study:
     """Validate a study mapping (as read from TOML) into a frozen :class:`Study`, with the
     checks of its model (:func:`check_model`) and of its ``[rare_event]``
@@ -523,6 +612,7 @@ def parse_study(data: Mapping[str, object]) -> Study:
         raise study_error(exc) from None
     check_model(study)
     check_rare_event(study)
+    check_sensitivity(study)
     return study
 
 
@@ -591,6 +681,8 @@ __all__ = [
     "LocalDisorder",
     "LociAnalysis",
     "ModalAnalysis",
+    "SENSITIVITY_OUTPUTS",
+    "SensitivityAnalysis",
     "ModelSpec",
     "RareEvent",
     "RunOptions",
@@ -601,6 +693,7 @@ __all__ = [
     "SweepValue",
     "check_model",
     "check_rare_event",
+    "check_sensitivity",
     "dotted",
     "element_of",
     "parse_study",

@@ -7,13 +7,16 @@ depend on the block it is computed in, on the worker, or on how often the run wa
 interrupted. Every distributed entry takes one uniform per element from that stream, in the
 order of the study's ``disorder`` list, and maps it through its distribution's inverse CDF
 (``ppf``, :mod:`pipeline.model.distributions`); the properties of one entry share the draw
-(the paper's k_f and k_b). Local entries draw nothing. A property's factor also multiplies the
+(the paper's k_f and k_b). A sensitivity study (``[analyses.sensitivity]``) takes realization
+r's uniforms from row r of its Saltelli design instead (:func:`design_uniforms`), the same
+for every block, worker and interruption. Local entries draw nothing. A property's factor also multiplies the
 factors of its model's ``linked_factors`` (a train's mass disorder scales the yaw inertia J
 with it). Which fields are per car and per coupler, the model says.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -23,6 +26,7 @@ from scipy.special import ndtr
 from pipeline.codes import FloatArray
 from pipeline.model import Model, Parameters, TrainBatch, model_of
 from pipeline.model.distributions import HALF_ULP
+from pipeline.stats.sobol import saltelli_uniforms
 from pipeline.streams import stream
 from pipeline.study.definition.config import (
     DistributedDisorder,
@@ -117,6 +121,43 @@ def uniforms(seed: int, point: int, realizations: Sequence[int] | range, count: 
     return out
 
 
+#: the stream key of a sensitivity study's design scramble: (point, SOBOL_KEY, 0); its
+#: bootstrap: (point, SOBOL_KEY, 1)
+SOBOL_KEY = 2_000_000
+
+
+@functools.lru_cache(maxsize=8)
+def _design(seed: int, point: int, d: int, n_base: int) -> FloatArray:
+    x = saltelli_uniforms(d, n_base, stream(seed, (point, SOBOL_KEY, 0)))
+    x.setflags(write=False)
+    return x
+
+
+def design_uniforms(study: Study, seed: int, point: int,
+                    realizations: Sequence[int] | range) -> FloatArray:
+    """(B, n_uniforms) uniforms of a sensitivity study: rows ``realizations`` of its Saltelli
+    design (:func:`pipeline.stats.sobol.saltelli_uniforms`, scrambled by the stream
+    (point, :data:`SOBOL_KEY`, 0) of the study's seed).
+
+    Parameters
+    ----------
+    study : Study
+        A study with ``[analyses.sensitivity]``.
+    seed, point : int
+        The study's seed and the grid point's flat index.
+    realizations : sequence of int
+        Rows of the design.
+
+    Returns
+    -------
+    FloatArray
+    """
+    sens = study.analyses.sensitivity
+    assert sens is not None
+    x = _design(int(seed), int(point), n_uniforms(study), sens.base_samples)
+    return np.array(x[np.asarray(list(realizations), dtype=np.intp)])
+
+
 def normal_uniforms(z: FloatArray) -> FloatArray:
     """Phi(z), kept inside (0, 1) so that every inverse CDF stays finite.
 
@@ -155,7 +196,8 @@ def draw_factors(study: Study, base: Parameters, seed: int, point: int,
         The fields whose factors are returned.
     normal : ndarray, shape (B, n_uniforms), optional
         Standard-normal coordinates z of each realization (a rare-event study's samples):
-        the uniforms are then Phi(z) instead of the realization streams' draws.
+        the uniforms are then Phi(z) instead of the realization streams' draws. Without it a
+        sensitivity study's uniforms are its design's rows (:func:`design_uniforms`).
 
     Returns
     -------
@@ -168,8 +210,12 @@ def draw_factors(study: Study, base: Parameters, seed: int, point: int,
     factors: dict[str, FloatArray] = {
         f: np.ones((B, n_cars - 1 if f in model.coupler_fields else n_cars)) for f in fields
     }
-    U = (uniforms(seed, point, realizations, n_uniforms(study)) if normal is None
-         else normal_uniforms(normal))
+    if normal is not None:
+        U = normal_uniforms(normal)
+    elif study.analyses.sensitivity is not None:
+        U = design_uniforms(study, seed, point, realizations)
+    else:
+        U = uniforms(seed, point, realizations, n_uniforms(study))
     col = 0
     for entry in study.disorder:
         if isinstance(entry, DistributedDisorder):
@@ -269,6 +315,8 @@ def member_parameters(study: Study, base: Parameters, seed: int, point: int,
 
 
 __all__ = [
+    "SOBOL_KEY",
+    "design_uniforms",
     "disordered_batch",
     "disordered_member",
     "draw_factors",

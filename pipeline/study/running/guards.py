@@ -284,8 +284,9 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
     """
     B = size
     bits = np.zeros(B, dtype=np.int8)
-    stable = None
-    if "instability_kind" in out:  # NaN means stable; a failed search's NaN is flagged already
+    stable = flutter = None
+    if "instability_kind" in out:
+        flutter = np.asarray(out["instability_kind"]) == InstabilityKind.FLUTTER  # NaN means stable; a failed search's NaN is flagged already
         stable = np.isin(np.asarray(out["instability_kind"]),
                          (InstabilityKind.NONE, InstabilityKind.FAILED))
     for summary, names in INVALIDATED.items():
@@ -299,6 +300,9 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
             nan = VARIABLES[name].nan
             if nan is Nan.FLAT:  # inf is a value (gamma = 0), NaN is not
                 good = ~np.isnan(flat).any(axis=1)
+            elif nan is Nan.NO_FLUTTER and flutter is not None:
+                good = np.where(flutter, np.isfinite(flat).all(axis=1),
+                                np.isnan(flat).all(axis=1))
             elif nan is Nan.STABLE and stable is not None:
                 good = np.where(stable, np.isnan(flat).all(axis=1),
                                 np.isfinite(flat).all(axis=1))

@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pipeline.codes import FloatArray, SolverFlag
+from pipeline.codes import FloatArray, InstabilityKind, SolverFlag
 from pipeline.dynamics import ModalResult, System, critical_speed, modal_analysis
-from pipeline.dynamics.stability import eigenvalue_loci
+from pipeline.dynamics.stability import TIE_GAP, eigenvalue_loci, onset_gaps
 from pipeline.dynamics.tracking import Branches
 from pipeline.localization import mode_measures
 from pipeline.model.base import Parameters, TrainBatch
@@ -125,6 +125,11 @@ def _critical_speeds(system: System, spec: CriticalSpeedAnalysis) -> tuple[Array
         "onset_frequency": np.asarray(res["frequency"], dtype=float),
         "n_solves": np.asarray(res["n_solves"], dtype=np.int32),
     }
+    with np.errstate(all="ignore"):
+        gap = onset_gaps(system.parts, found["critical_speed"], found["onset_frequency"],
+                         found["instability_kind"] == InstabilityKind.FLUTTER)
+    found["onset_mode_gap"] = gap
+    found["mode_ambiguous"] = (gap < TIE_GAP).astype(np.int8)  # NaN compares False
     return found, guards.search_flags(res["flag"], system.size)
 
 

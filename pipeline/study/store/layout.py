@@ -83,7 +83,7 @@ FILE_BLOCK = 4096
 TIMING = ("block_started_unix", "block_finished_unix", "block_cpu_seconds")
 #: the groups of each sampling algorithm's store (plain Monte Carlo and the stopping rule;
 #: subset simulation)
-PLAIN_GROUPS = ("block", "point", "stop")
+PLAIN_GROUPS = ("block", "point", "stop", "final")  # final: a sensitivity study's indices
 RARE_GROUPS = ("point", "level", "final")
 
 #: The critical-speed search, as stored in the root attr ``critical_speed_search`` and checked
@@ -243,6 +243,7 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
         "stopping": rs.study.stopping is not None,
         "subset": re is not None,
         "importance": re is not None and bool(re.importance_samples),
+        "sensitivity": an.sensitivity is not None,
     }
     model = rs.model
     specs: dict[str, VarSpec] = {}
@@ -271,6 +272,9 @@ def _plain_sizes(rs: ResolvedStudy) -> dict[str, int]:
         sizes["mode"] = an.modal.n_modes
     if an.loci is not None:
         sizes["u"] = an.loci.n_u
+    if an.sensitivity is not None:
+        sizes.update(sobol_output=len(an.sensitivity.outputs),
+                     variable=variables_layout(rs)[0].size, bound=2)
     return sizes
 
 
@@ -326,6 +330,14 @@ def template_coords(rs: ResolvedStudy) -> dict[str, Coord]:
         coords["branch_sign"] = (("branch",), bs, {})
         if rs.n_loci:
             coords["loci_realization"] = (("loci_realization",), np.arange(rs.n_loci), {})
+    if an.sensitivity is not None:
+        entry, element = variables_layout(rs)
+        coords["sobol_output"] = (("sobol_output",),
+                                  np.array(an.sensitivity.outputs, dtype=object), {})
+        coords["variable"] = (("variable",), np.arange(entry.size), {})
+        coords["variable_entry"] = (("variable",), entry, {})
+        coords["variable_element"] = (("variable",), element, {})
+        coords["bound"] = (("bound",), np.arange(2), {})
     return _coord_attrs(rs, coords)
 
 
@@ -396,6 +408,8 @@ def _plain_layout(rs: ResolvedStudy, measures: bool, metadata: bool = True) -> L
     P = len(rs.points)
     units = {"block": Unit("block", (P, rs.n_blocks), ("point", "block")),
              "point": Unit("point", (P,), ("point",))}
+    if rs.study.analyses.sensitivity is not None:  # the indices, once all blocks are in
+        units["final"] = Unit("final", (), ())
     ledger: dict[str, JSON] = {
         "block_size": int(rs.block_size), "n_blocks": rs.n_blocks,
         "description": "block_writes[point, block]: times the block's data were written "

@@ -88,6 +88,7 @@ class Nan(Enum):
     STABLE = "stable up to u_max"  # also when instability_kind is none, and then always
     FLAT = "inf allowed: flat envelope"  # +inf is a value (gamma = 0); NaN is invalid
     NEVER = "never"  # a disorder factor: always a finite number >= 0
+    NO_FLUTTER = "no flutter onset"  # NaN exactly where the onset is not flutter (or invalid)
 
 
 @dataclass(frozen=True)
@@ -268,6 +269,18 @@ _PLAIN_VARIABLES: dict[str, VarSpec] = {
     "onset_frequency": VarSpec(_R, "float64", "1", "Im lambda at the onset (dimensionless; 0 "
                                "for divergence, nan if stable)", "block", "critical_speed",
                                invalidated_by=_STABILITY, nan=Nan.STABLE),
+    # the two branches nearest each other at the onset (pipeline.dynamics.onset_gap)
+    "onset_mode_gap": VarSpec(_R, "float64", "1", "relative gap |lambda_c - lambda_n| / "
+                              "|lambda_c| at the onset between the critical eigenvalue and "
+                              "the nearest other one (Im >= 0); nan unless the onset is a "
+                              "flutter onset (stable, divergence, invalid)", "block",
+                              "critical_speed", invalidated_by=_STABILITY, nan=Nan.NO_FLUTTER),
+    "mode_ambiguous": VarSpec(_R, "int8", "1", "1: onset_mode_gap < 1e-3, two branches "
+                              "nearly tied at the onset: the instability_mode label is "
+                              "ambiguous (u and the frequency stand); 0: not", "block",
+                              "critical_speed", {"flag_values": [0, 1],
+                                                 "flag_meanings": "unambiguous tied"},
+                              invalidated_by=_STABILITY),
     # the solves were spent whether or not the result is valid: never invalidated
     "n_solves": VarSpec(_R, "int32", "1", "eigenvalue solves spent on the critical speed",
                         "block", "critical_speed"),
@@ -445,8 +458,31 @@ _RARE_VARIABLES: dict[str, VarSpec] = {
                              ("probability_ci", ("bound",), "the interval"),
                              ("cov_interval", (), "the interval CoV"))},
 }
+# ---- sensitivity studies ([analyses.sensitivity]): the Sobol indices, once, at the end
+_SV = ("sobol_output", "variable")
+_SENSITIVITY_VARIABLES: dict[str, VarSpec] = {
+    "sobol_first": VarSpec(_SV, "float64", "1", "first-order Sobol index S_i of the output "
+                           "with respect to the variable (Saltelli 2010)", "final",
+                           "sensitivity"),
+    "sobol_first_ci": VarSpec(_SV + ("bound",), "float64", "1", "bootstrap interval of "
+                              "sobol_first (estimate -/+ z x bootstrap std)", "final",
+                              "sensitivity"),
+    "sobol_total": VarSpec(_SV, "float64", "1", "total Sobol index S_Ti of the output with "
+                           "respect to the variable (Jansen)", "final", "sensitivity"),
+    "sobol_total_ci": VarSpec(_SV + ("bound",), "float64", "1", "bootstrap interval of "
+                              "sobol_total", "final", "sensitivity"),
+    "sobol_output_mean": VarSpec(("sobol_output",), "float64", "1", "mean of the output over "
+                                 "the design's rows", "final", "sensitivity"),
+    "sobol_output_variance": VarSpec(("sobol_output",), "float64", "1", "variance of the "
+                                     "output over the design's rows", "final",
+                                     "sensitivity"),
+    "sobol_nonfinite": VarSpec(("sobol_output",), "int64", "1", "rows whose output is not "
+                               "finite (stable, invalid or flat): the indices are then NaN",
+                               "final", "sensitivity"),
+}
 #: every variable of every store kind, declared once
-VARIABLES: dict[str, VarSpec] = {**_PLAIN_VARIABLES, **_RARE_VARIABLES}
+VARIABLES: dict[str, VarSpec] = {**_PLAIN_VARIABLES, **_RARE_VARIABLES,
+                                 **_SENSITIVITY_VARIABLES}
 
 #: store name -> key in the result of pipeline.localization's mode_measures
 MEASURE_KEYS: dict[str, str] = {m.name: m.key for m in MEASURES.values() if m.stored}
@@ -471,6 +507,8 @@ COORD_ATTRS.update({
     "bound": {"long_name": "interval bound: 0 = lower, 1 = upper", "units": "1"},
     "importance_sample": {"long_name": "sample of the importance-sampling stage",
                           "units": "1"},
+    "sobol_output": {"long_name": "output of the sensitivity analysis (localization_factor: "
+                     "mode 1's)"},
 })
 
 def branch_labels(n_dof: int) -> tuple[np.ndarray, np.ndarray]:

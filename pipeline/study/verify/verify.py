@@ -25,6 +25,11 @@ Three kinds of checks, all read-only (a rare-event store's: the end of this docs
   with its whole block, to tell a batch-dependent rounding (reported as a note) from a wrong
   value.
 
+A sensitivity store (``[analyses.sensitivity]``) also has its Sobol indices recomputed from
+its stored outputs (and the seed's bootstrap stream) and compared bit for bit, once every block
+and the indices are written; its realizations are recomputed from their rows of the design,
+as the run computed them (:func:`~pipeline.study.definition.disorder.draw_factors`).
+
 A rare-event store gets the same integrity check (every chunk of its done levels, its final
 estimate and reference values, its coordinates and ledger), then: (1) the stored levels replay
 through the sampler (every chain state is the candidate its (seed, level, chain, step) stream
@@ -59,6 +64,7 @@ from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
 from pipeline.study.running.scheduler import check_scheduler, check_workers, executor
 from pipeline.study.sampling.base import Task
+from pipeline.study.sampling.sensitivity import output_variables, sensitivity_values
 from pipeline.study.sampling.subset import (
     ImportanceStage,
     final_and_stage,
@@ -247,6 +253,11 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
         if flag is not None and spec.invalidated_by is not None:
             must_nan = (flag & spec.invalidated_by) != 0
         allowed = must_nan.copy()
+        if spec.nan is Nan.NO_FLUTTER and kind is not None:
+            other = kind != InstabilityKind.FLUTTER
+            allowed |= other
+            for b in np.flatnonzero(other & ~all_nan):
+                add("unexpected_value", name, b, "has no flutter onset but holds a value")
         if spec.nan is Nan.STABLE and kind is not None:
             stable = kind == InstabilityKind.NONE
             allowed |= stable
@@ -594,6 +605,8 @@ def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, la
         point, block = sound[j]
         picks.append((point, rs.block_range(block)[0] + i - int(offsets[j])))
     report.sampled = [(p.index, r) for p, r in picks]
+    if "final" in layout.units:
+        _check_sensitivity(report, rs, root, state, damage)
     out = []
     for task in _sample_tasks(rs, picks, used, measures):
         assert isinstance(task, BlockTask)
@@ -606,6 +619,33 @@ def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, la
 
         out.append(Recompute(task, compare))
     return out
+
+
+def _check_sensitivity(report: VerifyReport, rs: ResolvedStudy, root: StoreView,
+                       state: StoreState, damage: Damage) -> None:
+    """A sensitivity store's indices, recomputed from its stored outputs, bit for bit."""
+    report.final_written = bool(np.asarray(state.writes["final"]) > 0)
+    if not report.final_written:
+        if report.blocks_done == report.blocks_total:
+            report.notes.append("every block is done but the Sobol indices are not written "
+                                "(run the study to write them)")
+        return
+    if damage.units.get("final") or damage.units.get("block") or \
+            report.blocks_done < report.blocks_total:
+        return  # damaged: named by the integrity check, written again by a run
+    read = {v: root.read(v) for v in output_variables(rs)}
+    want = sensitivity_values(rs, read)
+    bad = 0
+    for name, value in want.items():
+        stored = root.read(name)
+        fresh = np.asarray(value).astype(stored.dtype)
+        if not bits_equal(stored, fresh):
+            report.add(Problem("mismatch", f"{name}: the stored Sobol indices differ from those "
+                               "recomputed from the stored outputs", name))
+            bad += 1
+    report.final = not bad
+    if not bad:
+        report.notes.append("Sobol indices recomputed from the stored outputs bit for bit")
 
 
 # ------------------------------------------------------------------ rare-event stores
