@@ -264,13 +264,19 @@ _EXCLUDED = {
 }
 
 
-def _status_html(c: Completion, flags: list[results.FlagCount] | None = None) -> str:
+def _status_html(c: Completion, flags: list[results.FlagCount] | None = None,
+                 ties: tuple[int, int] | None = None) -> str:
     done, planned = c["realizations_done"], c["realizations_planned"]
     frac = done / planned if planned else 0.0
     blocks = ""
     if c.get("blocks_planned") is not None and not c.get("stopping_points"):
         blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
     flagged = flag_text(flags or [])
+    if ties is not None and ties[1]:
+        flagged += (f" Mode label: in {ties[0]} of the {ties[1]} flutter onsets the critical "
+                    "branch and its nearest neighbour are tied at the onset (relative gap "
+                    "below 1e-3, mode_ambiguous = 1): their instability_mode is ambiguous "
+                    "(counted under the mode found; u_cr and the frequency stand).")
     if c.get("realizations_failed"):
         flagged += (f" {c['realizations_failed']} of them have no valid critical speed "
                     "(failed: the search failed or the guards rejected its result; "
@@ -374,6 +380,9 @@ def _study_page(ds: xr.Dataset, ledger: results.Ledger | None, chain: bool) -> P
         "instability_split": instability_table(summary),
         "quantiles": quantile_table(summary),
     }
+    sens = results.sensitivity_table(ds)
+    if not sens.empty:
+        tables["sensitivity"] = sens
     ctx = FigureContext(ds, summary, results.default_point(ds), chain=chain)
     flags = results.flag_counts(ds)
 
@@ -405,6 +414,25 @@ def labelled_summary(summary: xr.Dataset, ds: xr.Dataset) -> xr.Dataset:
         if d in out.coords:
             out[d].attrs = {**out[d].attrs, "long_name": results.sweep_label(ds, d)}
     return out
+
+
+def _sensitivity_html(table: pd.DataFrame, ds: xr.Dataset) -> str:
+    """The Sobol indices per output, elements by decreasing S_Ti."""
+    study = json.loads(str(ds.attrs.get("study", "{}")))
+    conf = float(study.get("analyses", {}).get("sensitivity", {}).get("confidence", 0.95))
+    parts = [f"<h3>Global sensitivity: Sobol indices</h3><p>First-order S_i and total S_Ti "
+             f"of each output per element, with {conf:.0%} bootstrap intervals, by "
+             "decreasing S_Ti. File: tables/sensitivity.csv.</p>"]
+    for output, rows in table.groupby("output", sort=False):
+        body = "".join(
+            f"<tr><td>{int(r['rank'])}</td><td>{html.escape(str(r['element']))}</td>"
+            f"<td>{_short(r['first'], r['first_lower'], r['first_upper'], 3)}</td>"
+            f"<td>{_short(r['total'], r['total_lower'], r['total_upper'], 3)}</td></tr>"
+            for _, r in rows.sort_values("rank").iterrows())
+        parts.append(f"<h4>{html.escape(str(output))}</h4><table><thead><tr><th>rank</th>"
+                     "<th>element</th><th>S_i</th><th>S_Ti</th></tr></thead>"
+                     f"<tbody>{body}</tbody></table>")
+    return "".join(parts)
 
 
 def _sweep_html(ds: xr.Dataset, dims: list[str]) -> str:
@@ -445,6 +473,8 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: Completion,
     split = tables["instability_split"]
     split_html = ("<h3>First instability: kind and mode</h3>"
                   + _split_html(split, dims, labels, order)) if not split.empty else ""
+    if "sensitivity" in tables:
+        split_html += _sensitivity_html(tables["sensitivity"], ds)
     notes_html = ("<h2>Notes</h2><ul class=\"notes\">"
                   + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>"
                   ) if notes else ""
@@ -469,7 +499,7 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: Completion,
 <body>
 <h1>Mode localization and flutter: {html.escape(name)}</h1>
 <p>{html.escape(desc)}</p>
-{_status_html(comp, flags)}
+{_status_html(comp, flags, results.mode_ties(ds))}
 {where}
 <h2>Summary</h2>
 <p>Estimates with their {conf:.0%} confidence intervals: means as estimate ± half-width,

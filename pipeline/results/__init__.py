@@ -38,6 +38,7 @@ from pipeline.results.points import (
     sweep_points,
 )
 from pipeline.results.rare import rare_event_data
+from pipeline.results.sensitivity import mode_ties, sensitivity_data, sensitivity_table
 from pipeline.results.speeds import critical_speed_histogram
 from pipeline.results.store import (
     Ledger,
@@ -55,6 +56,9 @@ from pipeline.results.summary import DEFAULT_BINS, MEASURES, QUANTILES, length_c
 from pipeline.results.words import disorder_words, sweep_axis_words, sweep_label
 
 __all__ = [
+    "mode_ties",
+    "sensitivity_data",
+    "sensitivity_table",
     "CHAIN_TYPES",
     "CLASS_ORDER",
     "DEFAULT_BINS",

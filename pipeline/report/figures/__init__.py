@@ -21,6 +21,7 @@ from pipeline.report.figures import (
     rare_event,
     regime_map,
     regime_map_strong,
+    sensitivity,
     strong_probability,
 )
 from pipeline.report.figures.argand import fig_argand
@@ -34,6 +35,7 @@ from pipeline.report.figures.mode_shapes import draw_train_shape, fig_mode_shape
 from pipeline.report.figures.rare_event import fig_rare_event
 from pipeline.report.figures.regime_map import MAP_STATISTICS, fig_regime_map
 from pipeline.report.figures.regime_map_marked import fig_regime_map_marked
+from pipeline.report.figures.sensitivity import fig_sensitivity
 from pipeline.report.figures.strong_probability import fig_strong_probability
 from pipeline.report.registry import ReportFigure
 
@@ -48,6 +50,7 @@ REPORT_FIGURES: tuple[ReportFigure, ...] = (
     strong_probability.FIGURE,
     length_sweep.FIGURE,
     convergence.FIGURE,
+    sensitivity.FIGURE,
     regime_map.FIGURE,
     regime_map.LINE,
     regime_map_strong.FIGURE,
@@ -73,5 +76,6 @@ __all__ = [
     "fig_rare_event",
     "fig_regime_map",
     "fig_regime_map_marked",
+    "fig_sensitivity",
     "fig_strong_probability",
 ]
