@@ -112,6 +112,13 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
                            "max_levels": 4}
         d["run"] = {"block_size": 50}
         return d
+    if "sensitivity" in d["analyses"]:  # a design of 2 base samples over 4 cars: 12 rows
+        d["model"] = {**d["model"], "n_cars": 4}
+        d["analyses"] = {**d["analyses"], "sensitivity": {**d["analyses"]["sensitivity"],
+                                                          "base_samples": 2}}
+        d["realizations"] = 2 * (4 + 2)
+        d["run"] = {"block_size": 6}
+        return d
     small = {"demo": 40, "ltb_distributed_kf_kb": 40, "ltb_kf_kb_until_converged": 60,
              "chain_weak_disorder": 20, "regime_map_ltb": 10, "regime_map_leb": 10}
     d["realizations"] = min(int(d["realizations"]), small.get(name, 6))

@@ -66,6 +66,11 @@ def _analyses(data: dict[str, object]) -> str:
         out.append(f"critical speed (u ≤ {an['critical_speed']['u_max']:g})")
     if "loci" in an:
         out.append(f"loci of {an['loci'].get('realizations', 3)}")
+    if "sensitivity" in an:
+        sens = an["sensitivity"]
+        outputs = sens.get("outputs", ["critical_speed"])
+        out.append(f"Sobol indices of {' and '.join(outputs)} "
+                   f"({sens['base_samples']} base samples)")
     return ", ".join(out)
 
 

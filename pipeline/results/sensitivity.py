@@ -23,7 +23,7 @@ def sensitivity_data(ds: xr.Dataset) -> xr.Dataset:
     -------
     xarray.Dataset
         ``first``, ``total`` (sobol_output, variable) and their intervals ``first_ci``,
-        ``total_ci`` (sobol_output, variable, bound), ``nonfinite`` (sobol_output,) and a
+        ``total_ci`` (sobol_output, variable, bound), ``nonfinite``, ``capped`` (sobol_output,) and a
         coordinate ``label`` (``car j``) on ``variable``; attrs ``confidence``,
         ``base_samples``.
 
@@ -36,7 +36,8 @@ def sensitivity_data(ds: xr.Dataset) -> xr.Dataset:
     if "sobol_total" not in ds:
         raise DataUnavailable("the store has no Sobol indices (not a sensitivity study)")
     total = ds["sobol_total"].load()
-    if bool(np.all(np.isnan(total.values))) and int(ds["sobol_nonfinite"].sum()) == 0:
+    if bool(np.all(np.isnan(ds["sobol_output_mean"].values))) and \
+            int(ds["sobol_nonfinite"].sum()) == 0:
         raise DataUnavailable("the Sobol indices are not written yet (the study is not "
                               "complete)")
     study = json.loads(str(ds.attrs.get("study", "{}")))
@@ -46,7 +47,7 @@ def sensitivity_data(ds: xr.Dataset) -> xr.Dataset:
     out = xr.Dataset({
         "first": ds["sobol_first"].load(), "first_ci": ds["sobol_first_ci"].load(),
         "total": total, "total_ci": ds["sobol_total_ci"].load(),
-        "nonfinite": ds["sobol_nonfinite"].load(),
+        "nonfinite": ds["sobol_nonfinite"].load(), "capped": ds["sobol_capped"].load(),
         "mean": ds["sobol_output_mean"].load(), "variance": ds["sobol_output_variance"].load(),
     })
     out = out.assign_coords(label=("variable", label))

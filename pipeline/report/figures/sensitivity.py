@@ -48,8 +48,9 @@ def fig_sensitivity(data: xr.Dataset) -> FigureArtists:
         ax.set_xticklabels([lab.replace("car ", "") for lab in labels], fontsize=7)
         ax.set_xlabel("car" if all(lab.startswith("car ") for lab in labels) else "element")
         ax.set_ylabel("Sobol index")
-        bad = int(data["nonfinite"].values[k])
+        bad, capped = int(data["nonfinite"].values[k]), int(data["capped"].values[k])
         title = (f"{OUTPUT_WORDS.get(name, name)}: {conf:.0%} bootstrap intervals"
+                 + (f"; {capped} rows stable up to u_max counted as u_max" if capped else "")
                  + (f" (not computed: {bad} rows without a finite value)" if bad else ""))
         ax.set_title(title, fontsize=9, loc="left")
         ax.legend(fontsize=7)

@@ -23,6 +23,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from pipeline.codes import InstabilityKind
 from pipeline.stats.sobol import SobolResult, sobol_indices
 from pipeline.streams import stream
 from pipeline.study.definition.config import SENSITIVITY_OUTPUTS
@@ -35,12 +36,18 @@ from pipeline.study.store.writer import StoreWriter
 
 #: the final variables, in the order :func:`sensitivity_values` gives them
 FINAL_NAMES = ("sobol_first", "sobol_first_ci", "sobol_total", "sobol_total_ci",
-               "sobol_output_mean", "sobol_output_variance", "sobol_nonfinite")
+               "sobol_output_mean", "sobol_output_variance", "sobol_nonfinite",
+               "sobol_capped")
 
 
-def output_values(rs: ResolvedStudy, name: str, read: dict[str, np.ndarray]) -> np.ndarray:
+def output_values(rs: ResolvedStudy, name: str, read: dict[str, np.ndarray]
+                  ) -> tuple[np.ndarray, int]:
     """The response ``name`` of every row (:data:`SENSITIVITY_OUTPUTS`) from the stored block
-    variables ``read`` (realization first).
+    variables ``read`` (realization first), and how many rows were capped.
+
+    ``critical_speed`` is u_cr capped at u_max: a train stable up to u_max (instability_kind
+    none) counts as u_max, the censored value (an invalid one stays NaN).
+    ``localization_factor`` is mode 1's.
 
     Parameters
     ----------
@@ -49,15 +56,23 @@ def output_values(rs: ResolvedStudy, name: str, read: dict[str, np.ndarray]) -> 
     name : str
         An output.
     read : dict
-        Store variable -> its values over all realizations.
+        Store variable -> its values over all realizations (:func:`output_variables`).
 
     Returns
     -------
-    ndarray, shape (realizations,)
+    (ndarray, int)
+        The (realizations,) response, and the rows set to u_max.
     """
     var = SENSITIVITY_OUTPUTS[name][0]
     a = np.asarray(read[var], dtype=float)
-    return a[:, 0] if a.ndim == 2 else a  # a per-mode variable: mode 1
+    if a.ndim == 2:  # a per-mode variable: mode 1
+        return a[:, 0], 0
+    if name == "critical_speed":
+        cs = rs.study.analyses.critical_speed
+        assert cs is not None
+        stable = np.asarray(read["instability_kind"]) == int(InstabilityKind.NONE)
+        return np.where(stable, float(cs.u_max), a), int(np.count_nonzero(stable))
+    return a, 0
 
 
 def sensitivity_values(rs: ResolvedStudy, read: dict[str, np.ndarray]
@@ -80,11 +95,14 @@ def sensitivity_values(rs: ResolvedStudy, read: dict[str, np.ndarray]
     assert sens is not None
     d = n_uniforms(rs.study)
     results: list[SobolResult] = []
+    capped = []
     for k, name in enumerate(sens.outputs):
-        # one bootstrap stream per output, so that adding an output changes no other's interval
+        # one bootstrap stream per output
         rng = stream(rs.seed, (rs.points[0].index, SOBOL_KEY, 1, k))
-        results.append(sobol_indices(output_values(rs, name, read), d, sens.base_samples,
-                                     sens.confidence, sens.resamples, rng))
+        y, n_capped = output_values(rs, name, read)
+        capped.append(n_capped)
+        results.append(sobol_indices(y, d, sens.base_samples, sens.confidence,
+                                     sens.resamples, rng))
     return {
         "sobol_first": np.stack([r.first for r in results]),
         "sobol_first_ci": np.stack([r.first_ci for r in results]),
@@ -93,6 +111,7 @@ def sensitivity_values(rs: ResolvedStudy, read: dict[str, np.ndarray]
         "sobol_output_mean": np.array([r.mean for r in results]),
         "sobol_output_variance": np.array([r.variance for r in results]),
         "sobol_nonfinite": np.array([r.nonfinite for r in results], dtype=np.int64),
+        "sobol_capped": np.array(capped, dtype=np.int64),
     }
 
 
@@ -100,7 +119,10 @@ def output_variables(rs: ResolvedStudy) -> list[str]:
     """The block variables the study's outputs read."""
     sens = rs.study.analyses.sensitivity
     assert sens is not None
-    return sorted({SENSITIVITY_OUTPUTS[n][0] for n in sens.outputs})
+    names = {SENSITIVITY_OUTPUTS[n][0] for n in sens.outputs}
+    if "critical_speed" in sens.outputs:
+        names.add("instability_kind")  # stable rows are capped at u_max
+    return sorted(names)
 
 
 @dataclass(frozen=True)

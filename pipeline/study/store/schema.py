@@ -477,8 +477,11 @@ _SENSITIVITY_VARIABLES: dict[str, VarSpec] = {
                                      "output over the design's rows", "final",
                                      "sensitivity"),
     "sobol_nonfinite": VarSpec(("sobol_output",), "int64", "1", "rows whose output is not "
-                               "finite (stable, invalid or flat): the indices are then NaN",
+                               "finite (invalid, or a flat envelope): the indices are then NaN",
                                "final", "sensitivity"),
+    "sobol_capped": VarSpec(("sobol_output",), "int64", "1", "rows stable up to u_max, whose "
+                            "critical speed counts as u_max (the capped u_cr)", "final",
+                            "sensitivity"),
 }
 #: every variable of every store kind, declared once
 VARIABLES: dict[str, VarSpec] = {**_PLAIN_VARIABLES, **_RARE_VARIABLES,

@@ -516,6 +516,8 @@ def verify_store(store_path: str | Path, sample: int | None = None, seed: int | 
     else:
         checks = _plain_checks(report, rs, state, layout, damage, measures, k, rng)
     if not checks:
+        if not state.rare:
+            _replacements(report, rs, damage)
         return report
     import time
 
@@ -630,9 +632,9 @@ def _check_sensitivity(report: VerifyReport, rs: ResolvedStudy, root: StoreView,
             report.notes.append("every block is done but the Sobol indices are not written "
                                 "(run the study to write them)")
         return
-    if damage.units.get("final") or damage.units.get("block") or \
+    if ("final", ()) in damage.broken or any(g == "block" for g, _ in damage.broken) or \
             report.blocks_done < report.blocks_total:
-        return  # damaged: named by the integrity check, written again by a run
+        return  # unreadable: named by the integrity check, written again by a run
     read = {v: root.read(v) for v in output_variables(rs)}
     want = sensitivity_values(rs, read)
     bad = 0
