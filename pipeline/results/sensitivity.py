@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+
 import numpy as np
 import pandas as pd
 import xarray as xr
@@ -23,9 +24,9 @@ def sensitivity_data(ds: xr.Dataset) -> xr.Dataset:
     -------
     xarray.Dataset
         ``first``, ``total`` (sobol_output, variable) and their intervals ``first_ci``,
-        ``total_ci`` (sobol_output, variable, bound), ``nonfinite``, ``capped`` (sobol_output,) and a
-        coordinate ``label`` (``car j``) on ``variable``; attrs ``confidence``,
-        ``base_samples``.
+        ``total_ci`` (sobol_output, variable, bound), ``nonfinite``, ``capped``
+        (sobol_output,) and a coordinate ``label`` (``car j``) on ``variable``; attrs
+        ``confidence``, ``base_samples``.
 
     Raises
     ------

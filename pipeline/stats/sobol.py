@@ -21,8 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from SALib.analyze import sobol as salib_analyze
-from SALib.sample import sobol as salib_sample
+from SALib.analyze import sobol as salib_analyze  # type: ignore[import-untyped]
+from SALib.sample import sobol as salib_sample  # type: ignore[import-untyped]
 
 from pipeline.codes import FloatArray
 

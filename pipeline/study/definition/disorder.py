@@ -9,9 +9,9 @@ order of the study's ``disorder`` list, and maps it through its distribution's i
 (``ppf``, :mod:`pipeline.model.distributions`); the properties of one entry share the draw
 (the paper's k_f and k_b). A sensitivity study (``[analyses.sensitivity]``) takes realization
 r's uniforms from row r of its Saltelli design instead (:func:`design_uniforms`), the same
-for every block, worker and interruption. Local entries draw nothing. A property's factor also multiplies the
-factors of its model's ``linked_factors`` (a train's mass disorder scales the yaw inertia J
-with it). Which fields are per car and per coupler, the model says.
+for every block, worker and interruption. Local entries draw nothing. A property's factor
+also multiplies the factors of its model's ``linked_factors`` (a train's mass disorder scales
+the yaw inertia J with it). Which fields are per car and per coupler, the model says.
 """
 
 from __future__ import annotations

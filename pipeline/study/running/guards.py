@@ -285,8 +285,8 @@ def nonfinite_flags(out: Arrays, size: int) -> np.ndarray:
     B = size
     bits = np.zeros(B, dtype=np.int8)
     stable = flutter = None
-    if "instability_kind" in out:
-        flutter = np.asarray(out["instability_kind"]) == InstabilityKind.FLUTTER  # NaN means stable; a failed search's NaN is flagged already
+    if "instability_kind" in out:  # NaN means stable; a failed search's NaN is flagged already
+        flutter = np.asarray(out["instability_kind"]) == InstabilityKind.FLUTTER
         stable = np.isin(np.asarray(out["instability_kind"]),
                          (InstabilityKind.NONE, InstabilityKind.FAILED))
     for summary, names in INVALIDATED.items():
