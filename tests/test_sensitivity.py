@@ -191,7 +191,7 @@ def test_study_file_checks(study: Callable[..., dict[str, Any]]) -> None:
 
 def test_shipped_study_resolves() -> None:
     root = Path(__file__).resolve().parents[1]
-    rs = resolve_study(load_study(root / "studies" / "ltb_sensitivity_kf_kb.toml"))
+    rs = load_study(root / "studies" / "ltb_sensitivity_kf_kb.toml")
     sens = rs.study.analyses.sensitivity
     assert sens is not None and rs.n_cars == 16
     assert rs.realizations == sens.base_samples * (16 + 2)
@@ -252,7 +252,7 @@ def test_mode_ambiguous_in_the_kernel(study: Callable[..., dict[str, Any]]) -> N
             continue
         p = disordered_member(rs.points[0].base, {"k_f": out["factor_k_f"][r],
                                                   "k_b": out["factor_k_b"][r]})
-        parts = solver_parts(TrainBatch.from_parameters(p))
+        parts = solver_parts(TrainBatch.from_parameters(p))[0]
         lam = state_eig(parts, float(u[r]), vectors=False)[0][0]
         c = int(np.argmin(np.abs(lam - 1j * out["onset_frequency"][r])))
         others = np.delete(lam, c)
