@@ -158,8 +158,7 @@ class SobolSensitivity(PlainMonteCarlo):
         w, rs = self.writer, self.rs
         if bool(w.done("final")) or not np.all(w.block_counts > 0):
             return
-        read = {v: w.values(v).reshape((rs.realizations,) + w.values(v).shape[
-            len(rs.sweep_dims) + 1:]) for v in output_variables(rs)}
+        read = {v: w.values(v) for v in output_variables(rs)}  # one grid point: no sweep dims
         w.write("final", (), sensitivity_values(rs, read))
         checkpoint("sensitivity:final")
 
