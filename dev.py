@@ -8,7 +8,9 @@ Stdlib only; runs with any Python >= 3.11.
                                     results/demo.zarr ARGS...` and `pipeline report`
     python3 dev.py test [ARGS...]   bootstrap .venv with the runtime and the test, docs and
                                     browser tooling (environment-dev.lock), then ruff check,
-                                    mypy and pytest ARGS... (e.g. -m "not slow")
+                                    mypy and pytest ARGS... (e.g. -m "not slow"); pytest
+                                    runs one process per core (pytest-xdist `-n auto`)
+                                    unless ARGS say otherwise (`-n 0`: one process)
     python3 dev.py docs             bootstrap as for test, then build the documentation
                                     (docs/*.md, the executed tutorial and the API reference)
                                     with Sphinx into docs/_build/html, warnings as errors
@@ -289,6 +291,11 @@ def cmd_test(args: list[str]) -> None:
               "(its reason is in pytest's summary); `python3 dev.py install-browser` installs "
               "it (as root)", flush=True)
     env = venv_env()
+    if not any(a in ("-n", "--numprocesses", "-p") or a.startswith(("-n", "--numprocesses="))
+               for a in args):
+        # pytest-xdist: one test process per core (the tests keep their own stores, ports and
+        # folders, so they run side by side); `-n 0` runs them in this process
+        args = ["-n", "auto", *args]
     # Paths not yet in the tree (git keeps no empty folders) are left out, not errors.
     lint_paths = [p for p in LINT_PATHS if (ROOT / p).exists()]
     steps: list[tuple[str, list[str | os.PathLike[str]]]] = [

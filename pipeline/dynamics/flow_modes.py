@@ -66,7 +66,8 @@ def mode_shapes_at_speed(train: Trains, u: float, n_modes: int = 3, *,
         raise ValueError("mode_shapes_at_speed: one train (of a model with sites)")
     if system.banded is not None and method != "dense":
         if method == "banded" or system.n_dof > DENSE_MAX_DOF:
-            got = _banded_shapes(system, u, n_modes)
+            with np.errstate(invalid="ignore", divide="ignore"):  # a lost branch: NaN, None
+                got = _banded_shapes(system, u, n_modes)
             if got is not None:
                 shapes, freq = got
                 ends = sites(shapes[None])[0]

@@ -26,7 +26,15 @@ import xarray as xr
 from pipeline import results
 from pipeline._version import __version__
 from pipeline.report.figures import REPORT_FIGURES
-from pipeline.report.page import CSS, ReportResult, css_width, figure_of, make_out, save_png_svg
+from pipeline.report.page import (
+    CSS,
+    SVG_MAX_AXES,
+    ReportResult,
+    css_width,
+    figure_of,
+    make_out,
+    save_png_svg,
+)
 from pipeline.report.rare import rare_page
 from pipeline.report.registry import FigureContext, Page
 from pipeline.report.tables import (
@@ -288,10 +296,15 @@ def _status_html(c: Completion, flags: list[results.FlagCount] | None = None) ->
             f"realizations only.{flagged}</div>")
 
 
+#: A store up to this size is read into memory once for its report (larger: read lazily).
+IN_MEMORY_BYTES = 1 << 30
+
+
 def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
                  chain: bool = True) -> ReportResult:
     """Write the report of a store: ``index.html`` (self-contained: figures embedded as base64
-    PNG), ``figures/*.png`` and ``*.svg`` and ``tables/*.csv``.
+    PNG), ``figures/*.png`` and ``*.svg`` (up to :data:`~pipeline.report.page.SVG_MAX_AXES`
+    panels) and ``tables/*.csv``.
 
     Works on partly complete stores and says how complete the store is. The figures are those
     of :data:`pipeline.report.figures.REPORT_FIGURES` for the store's kind, in that order; one
@@ -314,6 +327,10 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
     ds, ledger = results.open_store(store_path)  # StoreError before anything is created
+    if ds.nbytes <= IN_MEMORY_BYTES:
+        # the figures select every sweep point many times over: from memory, not one Zarr
+        # read (and one Dask graph) per selection
+        ds = ds.load()
     make_out(out)
     page = (rare_page(ds) if results.store_kind(ds) == "rare_event"
             else _study_page(ds, ledger, chain))
@@ -361,7 +378,9 @@ def _figures(ctx: FigureContext, kind: str, out: Path, result: ReportResult) -> 
             f'<img alt="{html.escape(title)}" style="width:{css_width(fig)}px" '
             f'src="data:image/png;base64,{b64}">'
             f"<figcaption>{html.escape(spec.caption_for(ctx))} Files: "
-            f"figures/{png_path.name}, figures/{svg_path.name}.</figcaption></figure>")
+            f"figures/{png_path.name}"
+            + (f", figures/{svg_path.name}" if svg_path else f" (no SVG above {SVG_MAX_AXES} "
+               "panels)") + ".</figcaption></figure>")
     return blocks
 
 

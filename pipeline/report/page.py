@@ -13,7 +13,8 @@ from matplotlib.figure import Figure
 from pipeline.report._common import DPI, FigureArtists
 from pipeline.study.errors import UsageError
 
-__all__ = ["CSS", "ReportResult", "css_width", "figure_of", "make_out", "save_png_svg"]
+__all__ = ["CSS", "SVG_MAX_AXES", "ReportResult", "css_width", "figure_of", "make_out",
+           "save_png_svg"]
 
 
 @dataclass
@@ -135,8 +136,14 @@ def css_width(fig: Figure) -> int:
     return int(round(fig.get_size_inches()[0] * 100))
 
 
-def save_png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path]:
-    """Save a figure as ``stem.png`` (at DPI) and ``stem.svg`` with the PNG's layout.
+#: Figures with more panels than this are saved as PNG only (e.g. 99 panels of a regime map).
+SVG_MAX_AXES = 30
+
+
+def save_png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path | None]:
+    """Save a figure as ``stem.png`` (at DPI) and ``stem.svg`` with the PNG's layout (the
+    SVG only up to :data:`SVG_MAX_AXES` panels: a grid of one panel per point of a large
+    sweep would be a many-megabyte SVG, slow to write and to open).
 
     The figure's layout engine is switched off after the PNG is saved, so the SVG keeps the
     layout the PNG got.
@@ -152,14 +159,17 @@ def save_png_svg(fig: Figure, stem: Path) -> tuple[bytes, Path, Path]:
     -------
     png : bytes
         The PNG file's content (for embedding in the page).
-    png_path, svg_path : pathlib.Path
-        The two files written.
+    png_path, svg_path : pathlib.Path (svg_path: or None)
+        The files written (no SVG above :data:`SVG_MAX_AXES` panels).
     """
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=DPI)
     png = buf.getvalue()
     png_path, svg_path = stem.with_suffix(".png"), stem.with_suffix(".svg")
     png_path.write_bytes(png)
+    if sum(a.axison for a in fig.axes) > SVG_MAX_AXES:
+        svg_path.unlink(missing_ok=True)  # not a stale one from an earlier report
+        return png, png_path, None
     fig.set_layout_engine("none")  # keep the layout the PNG got; saves re-running it for SVG
     fig.savefig(svg_path, format="svg", dpi=DPI)  # dpi: of the rasterized (dense) layers
     return png, png_path, svg_path

@@ -11,7 +11,9 @@ support it.
 
 from __future__ import annotations
 
+import functools
 import math
+import pickle
 from collections.abc import Hashable, Mapping, Sequence
 from typing import TypeAlias
 
@@ -84,6 +86,21 @@ def flow_speed(ds: xr.Dataset, point: Point | None = None) -> float:
     return 9.0
 
 
+#: How modes are followed to u > 0: the banded continuation of the drawn branches where the
+#: model has a band (several times cheaper than tracking every branch densely on a 0.05 grid;
+#: the same shapes to ~1e-12 on the paper's trains), else densely; any branch the continuation
+#: loses is tracked densely (:func:`pipeline.dynamics.flow_modes.mode_shapes_at_speed`).
+SHAPES_METHOD = "banded"
+
+
+@functools.lru_cache(maxsize=64)
+def _ordered_shapes_at_speed(train: bytes, u: float, n_modes: int
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """mode_shapes_at_speed of a pickled ordered train, once per train and speed: the sweep
+    points of a plane often share their ordered train (a disorder-strength axis)."""
+    return mode_shapes_at_speed(pickle.loads(train), u, n_modes, method=SHAPES_METHOD)
+
+
 def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (1, 2, 3),
                      realizations: Sequence[int] | None = None, n_samples: int = 1,
                      point: Point | None = None) -> xr.Dataset:
@@ -142,8 +159,10 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
     if u > 0:
         top = max(picked)
         rows = [m - 1 for m in picked]
-        o_ends, o_freq = mode_shapes_at_speed(ordered_parameters(ds, pt), u, top)
-        flows = [mode_shapes_at_speed(realization_parameters(ds, pt, r), u, top) for r in reals]
+        o_ends, o_freq = _ordered_shapes_at_speed(pickle.dumps(ordered_parameters(ds, pt)),
+                                                  u, top)
+        flows = [mode_shapes_at_speed(realization_parameters(ds, pt, r), u, top,
+                                      method=SHAPES_METHOD) for r in reals]
         ordered = o_ends[rows]
         shapes = np.stack([f[0][rows] for f in flows])
         data["ordered_frequency"] = ("mode", o_freq[rows], {

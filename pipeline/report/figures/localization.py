@@ -39,6 +39,29 @@ class LocalizationArtists(FigureArtists):
     points: list[str]
 
 
+#: Up to this many sweep points per panel the measures are box plots with the realizations as
+#: dots; beyond, each point's median (dot) and quartiles (bar), dodged as the boxes would be.
+MAX_BOXES = 6
+
+
+def _quartile_bars(a: Axes, sub: pd.DataFrame, modes: Sequence[int], members: Sequence[str],
+                   colors: dict[str, str]) -> None:
+    """Median and quartiles of each point's values per mode, in the point's colour, at the
+    positions of seaborn's dodged boxes (mode k at k, the points side by side)."""
+    k = len(members)
+    offsets = (np.arange(k) - (k - 1) / 2) * (0.8 / k)
+    for i, label in enumerate(members):
+        q = (sub[sub["point"] == label].groupby("mode")["value"]
+             .quantile([0.25, 0.5, 0.75]).unstack().reindex(list(modes)))
+        if q.empty:
+            continue
+        x = np.arange(len(modes)) + offsets[i]
+        a.vlines(x, q[0.25].to_numpy(), q[0.75].to_numpy(), color=colors[label], linewidth=1.6)
+        a.plot(x, q[0.5].to_numpy(), "o", color=colors[label], markersize=2.5)
+    a.set_xticks(range(len(modes)), [str(m) for m in modes])
+    a.set_xlim(-0.5, len(modes) - 0.5)
+
+
 def _measure_frame(d: xr.Dataset, modes: Sequence[int], max_points: int = 400) -> pd.DataFrame:
     done = results.completed(d).values
     rows = []
@@ -139,7 +162,8 @@ def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     """γ, PR and MAC per mode at every sweep point: box plots (quartiles, whiskers to 1.5
     IQR) with one colour per value of the first sweep dim (seaborn's hue), one row of the
     three measures per value of the other sweep dims, and the class thresholds (the γ
-    threshold 8/N of each point's N where N is swept).
+    threshold 8/N of each point's N where N is swept). With more than :data:`MAX_BOXES`
+    points in a row, each point's median (dot) and quartiles (bar) instead of boxes.
 
     Parameters
     ----------
@@ -185,7 +209,9 @@ def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
         for c, (name, label) in enumerate(spec.items()):
             a = axs[3 * r + c]
             sub = sub_all[sub_all["measure"] == name]
-            if not sub.empty:
+            if not sub.empty and len(members) > MAX_BOXES:
+                _quartile_bars(a, sub, modes, members, lay["colors"])
+            elif not sub.empty:
                 sns.boxplot(data=sub, x="mode", y="value", hue="point", order=modes,
                             hue_order=members, palette=lay["colors"], ax=a, showfliers=False,
                             linewidth=0.6, legend=False, boxprops={"alpha": 0.55})
@@ -207,7 +233,8 @@ def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
                                                       linewidth=1.1, label=tl))
             a.set_xlabel("mode")
             a.set_ylabel(label)
-            a.legend(fontsize=7, loc="best")
+            if r == 0:  # the same thresholds in every row ("best" is dear with many boxes)
+                a.legend(fontsize=7, loc="best")
             if facet and c == 0:
                 a.set_title(point_label(facet), fontsize=9, loc="left")
         axs[3 * r + 1].set_ylim(0, 1.05)
@@ -222,8 +249,16 @@ def fig_localization_sweep(ds: xr.Dataset, ax: Sequence[Axes] | None = None, *,
     return {"axes": axs, "thresholds": thresholds, "modes": modes, "points": labels}
 
 
+def _rows_of(ctx: FigureContext) -> list[list[Point]]:
+    """The sweep points of each row (facet) of the sweep figure."""
+    points = results.sweep_points(ctx.ds)
+    return [[p for p in points if in_facet(p, f)] for f in sweep_layout(points)["facets"]]
+
+
 def _caption(ctx: FigureContext) -> str:
-    what = ("boxes (quartiles, whiskers to 1.5 IQR) and dots of the first 200 realizations "
+    many = ctx.point and max(len(r) for r in _rows_of(ctx)) > MAX_BOXES
+    what = ("each sweep point's median (dot) and quartiles (bar)" if many else
+            "boxes (quartiles, whiskers to 1.5 IQR) and dots of the first 200 realizations "
             "of each sweep point" if ctx.point else
             "boxes (quartiles), dots (realizations), black diamonds (ordered train)")
     return ("γ (decay rate of the mode envelope per car), participation ratio and MAC "

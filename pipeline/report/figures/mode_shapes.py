@@ -70,14 +70,12 @@ def draw_train_shape(ax: Axes, ends: np.ndarray, *, color: str, filled: bool, ma
     segs = np.stack([np.c_[x0, ends[:, 0]], np.c_[x0 + 1, ends[:, 1]]], axis=1)
     lc = LineCollection(list(segs), colors=color, linewidths=1.3, linestyles=linestyle,
                         zorder=2)
-    ax.add_collection(lc)
+    ax.add_collection(lc, autolim=False)  # the callers set the limits (cheaper in big grids)
     face = color if filled else "white"
     xs, ys = np.r_[x0, x0 + 1], np.r_[ends[:, 0], ends[:, 1]]
-    if marker == "x":  # unfilled marker: colour via c=
-        ax.scatter(xs, ys, s=16, marker=marker, c=color, linewidths=0.9, zorder=3)
-    else:
-        ax.scatter(xs, ys, s=16, marker=marker, facecolors=face, edgecolors=color,
-                   linewidths=0.9, zorder=3)
+    # the end markers as one marker-only line (a tenth of a scatter's cost in a grid of panels)
+    ax.plot(xs, ys, linestyle="none", marker=marker, markersize=4.0, markeredgewidth=0.9,
+            markeredgecolor=color, markerfacecolor=color if marker == "x" else face, zorder=3)
     if label:
         ax.plot([], [], color=color, marker=marker, markerfacecolor=face, linestyle=linestyle,
                 label=label)
