@@ -31,6 +31,21 @@ class RareEvent(BaseModel):
     importance-sampling stage of that many evaluations after the levels, guided by a surrogate
     of u_cr fitted to all subset samples (:mod:`pipeline.stats.importance`); its estimate
     replaces the subset one when usable.
+
+    ``method`` chooses the algorithm: ``"subset"`` (the default: everything above) or
+    ``"active_learning"`` (:mod:`pipeline.study.sampling.active`): a Gaussian-process
+    surrogate of u_cr in the standard-normal space, refined where the sign of u_cr - below is
+    uncertain, its probability from subset simulation on the surrogate
+    (``samples_per_level``, ``p0`` and ``max_levels`` are then that simulation's). It spends
+    at most ``max_evaluations`` critical-speed searches (default 1500), ``learning_batch``
+    per round (default 100; a study-file key, not the block size, so that the store does not
+    depend on how the rounds are split), the first ``initial_samples`` (default 100, a
+    multiple of ``learning_batch``) from the disorder itself, and stops when its
+    classification error is below ``target_cov`` / 2 (default target 0.1) in two rounds in a
+    row; its interval combines the sampling and the classification error.
+    ``surrogate_space``: the GP's inputs, ``"uniform"`` (default: u = Phi(z), each
+    variable's probability scale, bounded, where the critical speed of a bounded disorder is
+    smooth) or ``"normal"`` (z itself).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -44,6 +59,11 @@ class RareEvent(BaseModel):
     confidence: float = Field(default=0.95, ge=0.5, lt=1)
     proposal: Literal["acs", "adaptive"] = "acs"
     importance_samples: int = Field(default=0, ge=0, le=1_000_000)
+    method: Literal["subset", "active_learning"] = "subset"
+    max_evaluations: int = Field(default=1500, ge=10, le=1_000_000)
+    learning_batch: int = Field(default=100, ge=1, le=100_000)
+    initial_samples: int = Field(default=100, ge=2, le=1_000_000)
+    surrogate_space: Literal["uniform", "normal"] = "uniform"
 
     @model_validator(mode="after")
     def _check(self) -> RareEvent:
@@ -55,6 +75,17 @@ class RareEvent(BaseModel):
         if abs(nc - round(nc)) > 1e-9 * n or round(nc) < 2:
             raise ValueError(f"samples_per_level: {n} x p0 = {nc:g} must be an integer >= 2 "
             "(the chains per level); e.g. 2000 with p0 = 0.1")
+        if self.method == "active_learning":
+            if self.initial_samples % self.learning_batch:
+                raise ValueError(f"initial_samples: {self.initial_samples} must be a multiple "
+                                 f"of learning_batch = {self.learning_batch}")
+            if self.max_evaluations < self.initial_samples + self.learning_batch:
+                raise ValueError(f"max_evaluations: {self.max_evaluations} leaves no learning "
+                                 f"round after the {self.initial_samples} initial samples "
+                                 f"(rounds of learning_batch = {self.learning_batch})")
+            if self.importance_samples:
+                raise ValueError("importance_samples: the importance stage belongs to "
+                                 "method = 'subset'; remove it")
         if 0 < self.importance_samples < 100:
             raise ValueError(f"importance_samples: {self.importance_samples} must be 0 (no "
             "importance-sampling stage) or >= 100")
@@ -67,7 +98,26 @@ class RareEvent(BaseModel):
         out: dict[str, Any] = handler(self)
         if not self.importance_samples:
             out.pop("importance_samples", None)
+        if self.method == "subset":  # the same for the active-learning keys
+            for key in ("method", "max_evaluations", "learning_batch", "initial_samples",
+                        "surrogate_space"):
+                out.pop(key, None)
         return out
+
+    @property
+    def active(self) -> bool:
+        """``method = "active_learning"``."""
+        return self.method == "active_learning"
+
+    @property
+    def cov_goal(self) -> float:
+        """The CoV the active-learning run stops at: ``target_cov``, default 0.1."""
+        return self.target_cov if self.target_cov is not None else 0.1
+
+    @property
+    def max_rounds(self) -> int:
+        """Active learning: rounds at most (the initial ones, then learning rounds)."""
+        return self.max_evaluations // self.learning_batch
 
     @property
     def n_chains(self) -> int:
@@ -92,6 +142,11 @@ def rare_sample_slots(rare: object) -> int:
     """
     if not isinstance(rare, Mapping):
         return 1
+    if rare.get("method") == "active_learning":
+        try:
+            return min(max(int(rare.get("max_evaluations", 1500)), 1), 100_000_000)
+        except (TypeError, ValueError, OverflowError):
+            return 1
     try:
         n, levels = int(rare.get("samples_per_level", 2000)), int(rare.get("max_levels", 8))
     except (TypeError, ValueError, OverflowError):  # OverflowError: int(inf)

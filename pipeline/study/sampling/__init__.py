@@ -1,9 +1,11 @@
 """The sampling algorithms, one file each behind one interface (:mod:`.base`): plain Monte
-Carlo, the stopping rule and subset simulation with its importance stage."""
+Carlo, the stopping rule, subset simulation with its importance stage, and active learning on
+a Gaussian-process surrogate."""
 
 from __future__ import annotations
 
 from pipeline.study.definition.resolve import ResolvedStudy
+from pipeline.study.sampling.active import ActiveLearning
 from pipeline.study.sampling.base import Sampler
 from pipeline.study.sampling.plain import PlainMonteCarlo
 from pipeline.study.sampling.stopping import StoppingMonteCarlo
@@ -11,7 +13,7 @@ from pipeline.study.sampling.subset import SubsetSimulation
 
 #: name -> algorithm, in the order a study is matched against them (the first that runs it)
 SAMPLERS: dict[str, type[Sampler]] = {s.name: s for s in (
-    SubsetSimulation, StoppingMonteCarlo, PlainMonteCarlo)}
+    ActiveLearning, SubsetSimulation, StoppingMonteCarlo, PlainMonteCarlo)}
 
 
 def sampler_for(rs: ResolvedStudy) -> type[Sampler]:

@@ -422,8 +422,8 @@ class SubsetSimulation(Sampler):
 
     @staticmethod
     def runs(rs: ResolvedStudy) -> bool:
-        """A study with ``[rare_event]``."""
-        return rs.study.rare_event is not None
+        """A study with ``[rare_event]`` and ``method = "subset"`` (the default)."""
+        return rs.study.rare_event is not None and not rs.study.rare_event.active
 
     def __init__(self, rs: ResolvedStudy, writer: StoreWriter, measures: bool) -> None:
         super().__init__(rs, writer, measures)

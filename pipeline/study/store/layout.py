@@ -241,7 +241,9 @@ def variable_specs(rs: ResolvedStudy, measures: bool) -> dict[str, VarSpec]:
         "loci": an.loci is not None,
         "disorder": True,
         "stopping": rs.study.stopping is not None,
-        "subset": re is not None,
+        "subset": re is not None and not re.active,
+        "rare": re is not None,
+        "active_learning": re is not None and re.active,
         "importance": re is not None and bool(re.importance_samples),
     }
     model = rs.model
@@ -437,6 +439,34 @@ STAGE_REPLACES = frozenset({"event_probability", "event_probability_ci", "event_
                             "event_cov_interval", "plain_mc_evaluations"})
 
 
+#: what the shared rare-event variables hold in an active-learning store
+ACTIVE_LONG_NAMES: dict[str, str] = {
+    "sample_z": "standard-normal coordinates z of the round's sample; its disorder is "
+                "x = F^-1(Phi(z))",
+    "sample_critical_speed": "critical speed u_cr of the round's sample (a true search); nan "
+                             "if stable up to u_max (or invalid: sample_solver_flag)",
+    "event_probability": "estimated P[u_cr < threshold]: subset simulation on the final "
+                         "surrogate",
+    "event_probability_ci": "its interval: the lognormal one of event_cov_sampling widened by "
+                            "the misclassified probability (event_misclassified)",
+    "event_cov": "sqrt(event_cov_sampling^2 + event_cov_classification^2)",
+    "event_cov_interval": "the same as event_cov (sampling and classification)",
+    "event_converged": "1: the stopping rule held (classification error <= target_cov / 2 "
+                       "in two rounds in a row); 0: max_evaluations ended the run",
+    "event_cov_target_met": "1: event_cov <= rare_event.target_cov (default 0.1)",
+    "model_evaluations": "critical-speed searches of the run (the true model)",
+    "plain_mc_evaluations": "plain Monte Carlo realizations for the same CoV: "
+                            "(1 - P) / (P event_cov^2)",
+    "event_disorder_mean": "mean disorder factor 1 + delta given the event (the surrogate's "
+                           "failing population)",
+    "event_disorder_std": "standard deviation of the disorder factor given the event",
+    "event_disorder_se": "standard error of event_disorder_mean (clustered by lineage)",
+    "disorder_mean": "unconditional mean disorder factor (the initial design)",
+    "event_mode_fraction": "fraction of the evaluated failing samples whose first unstable "
+                           "mode is this one",
+}
+
+
 def _rare_layout(rs: ResolvedStudy) -> Layout:
     re = rs.study.rare_event
     assert re is not None
@@ -445,13 +475,18 @@ def _rare_layout(rs: ResolvedStudy) -> Layout:
     sizes = {"level": re.max_levels, "sample": re.samples_per_level, "variable": entry.size,
              "bound": 2, "mode": rs.n_dof, "importance_sample": re.importance_samples}
     specs = variable_specs(rs, False)
+    if re.active:
+        sizes.update({"level": re.max_rounds, "sample": re.learning_batch,
+                      "hyperparameter": entry.size + 1})
+        specs = {n: dataclasses.replace(s, long_name=ACTIVE_LONG_NAMES[n])
+                 if n in ACTIVE_LONG_NAMES else s for n, s in specs.items()}
     if re.importance_samples:
         specs = {n: dataclasses.replace(s, long_name=s.long_name + (
             "; the importance stage's instead when importance_used = 1 (subset simulation's "
             "own: subset_*)")) if n in STAGE_REPLACES else s for n, s in specs.items()}
     coords: dict[str, Coord] = {
-        "level": (("level",), np.arange(re.max_levels), {}),
-        "sample": (("sample",), np.arange(re.samples_per_level), {}),
+        "level": (("level",), np.arange(sizes["level"]), {}),
+        "sample": (("sample",), np.arange(sizes["sample"]), {}),
         "variable": (("variable",), np.arange(entry.size), {}),
         "variable_entry": (("variable",), entry, {}),
         "variable_element": (("variable",), element, {}),
@@ -461,6 +496,8 @@ def _rare_layout(rs: ResolvedStudy) -> Layout:
     if re.importance_samples:
         coords["importance_sample"] = (("importance_sample",),
                                        np.arange(re.importance_samples), {})
+    if re.active:
+        coords["hyperparameter"] = (("hyperparameter",), np.arange(entry.size + 1), {})
     common = _common_attrs(rs)
     attrs = {
         "store_kind": RARE_STORE_KIND, "study_name": rs.name, "study_hash": rs.study_hash,
@@ -474,8 +511,15 @@ def _rare_layout(rs: ResolvedStudy) -> Layout:
         "title": f"rare-event study {rs.name}: P[u_cr < {threshold:g}] by subset simulation",
         "sweep_dims": "", "ordered_trains": common["ordered_trains"],
     }
+    if re.active:
+        attrs.update({
+            "method": re.method, "max_evaluations": re.max_evaluations,
+            "learning_batch": re.learning_batch, "initial_samples": re.initial_samples,
+            "surrogate_space": re.surrogate_space, "target_cov": re.cov_goal,
+            "title": f"rare-event study {rs.name}: P[u_cr < {threshold:g}] by active learning "
+                     "(Gaussian-process surrogate, subset simulation on it)"})
     units = {"point": Unit("point", (1,), ("point",)),
-             "level": Unit("level", (re.max_levels,), ("level",)),
+             "level": Unit("level", (sizes["level"],), ("level",)),
              "final": Unit("final", (), ())}
     ledger: dict[str, JSON] = {
         "block_size": int(rs.block_size), "n_blocks": 0,

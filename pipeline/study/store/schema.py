@@ -362,15 +362,15 @@ _RARE_VARIABLES: dict[str, VarSpec] = {
                                  "searches) of the level", "level", "subset"),
     "sample_z": VarSpec(_LS + ("variable",), "float64", "1", "standard-normal coordinates z "
                         "of the sample; its disorder is x = F^-1(Phi(z))", "level",
-                        "subset"),
+                        "rare"),
     "sample_critical_speed": VarSpec(_LS, "float64", "1", "critical speed u_cr of the "
                                      "sample; nan if stable up to u_max (or invalid: "
-                                     "sample_solver_flag)", "level", "subset",
+                                     "sample_solver_flag)", "level", "rare",
                                      nan=Nan.STABLE),
     "sample_instability_mode": VarSpec(_LS, "int16", "1", "mode that loses stability first; "
-                                       "0 = none", "level", "subset"),
+                                       "0 = none", "level", "rare"),
     "sample_solver_flag": VarSpec(_LS, "int8", "1", "solver flags of the sample (as "
-                                  "solver_flag of a plain study)", "level", "subset",
+                                  "solver_flag of a plain study)", "level", "rare",
                                   SOLVER_FLAG_ATTRS),
     "sample_chain": VarSpec(_LS, "int64", "1", "chain of the sample (level 0: the sample "
                             "index)", "level", "subset"),
@@ -380,46 +380,85 @@ _RARE_VARIABLES: dict[str, VarSpec] = {
                              "previous level (level 0: -1)", "level", "subset"),
     # final (written when the run stops)
     "event_probability": VarSpec((), "float64", "1", "estimated P[u_cr < threshold] (the "
-                                 "product of the levels' p_k)", "final", "subset"),
+                                 "product of the levels' p_k)", "final", "rare"),
     "event_probability_ci": VarSpec(("bound",), "float64", "1", "confidence interval of "
                                     "event_probability (lognormal, from the interval CoV)",
-                                    "final", "subset"),
+                                    "final", "rare"),
     "event_cov": VarSpec((), "float64", "1", "coefficient of variation of event_probability "
                          "(Au-Beck, with the chains' correlation, levels independent)",
-                         "final", "subset"),
+                         "final", "rare"),
     "event_cov_lineage": VarSpec((), "float64", "1", "CoV of event_probability from the "
                                  "level-0 lineages (includes correlation between levels)",
                                  "final", "subset"),
     "event_cov_interval": VarSpec((), "float64", "1", "CoV the interval is built from: "
                                   "sqrt(max(event_cov, event_cov_lineage) x fully correlated "
-                                  "CoV)", "final", "subset"),
+                                  "CoV)", "final", "rare"),
     "event_bound": VarSpec((), "float64", "1", "estimated probability of the last level's "
                            "event, which contains the target event (the answer when the "
                            "run did not converge)", "final", "subset"),
     "event_converged": VarSpec((), "int8", "1", "1: the last level reached the threshold; "
                                "0: stopped at max_levels (event_probability is then not an "
-                               "estimate; read event_bound)", "final", "subset"),
+                               "estimate; read event_bound)", "final", "rare"),
     "event_cov_target_met": VarSpec((), "int8", "1", "1: event_cov_interval <= "
                                     "rare_event.target_cov (0 also without a target)",
-                                    "final", "subset"),
+                                    "final", "rare"),
     "model_evaluations": VarSpec((), "int64", "1", "critical-speed searches of the run",
-                                 "final", "subset"),
+                                 "final", "rare"),
     "plain_mc_evaluations": VarSpec((), "float64", "1", "plain Monte Carlo realizations for "
                                     "the same CoV: (1 - P) / (P event_cov_interval^2)",
-                                    "final", "subset"),
+                                    "final", "rare"),
     "event_disorder_mean": VarSpec(("variable",), "float64", "1", "mean disorder factor "
                                    "1 + delta given the event (the pattern that causes "
-                                   "early flutter)", "final", "subset"),
+                                   "early flutter)", "final", "rare"),
     "event_disorder_std": VarSpec(("variable",), "float64", "1", "standard deviation of the "
-                                  "disorder factor given the event", "final", "subset"),
+                                  "disorder factor given the event", "final", "rare"),
     "event_disorder_se": VarSpec(("variable",), "float64", "1", "standard error of "
                                  "event_disorder_mean (clustered by level-0 lineage)",
-                                 "final", "subset"),
+                                 "final", "rare"),
     "disorder_mean": VarSpec(("variable",), "float64", "1", "unconditional mean disorder "
-                             "factor (the level-0 samples)", "final", "subset"),
+                             "factor (the level-0 samples)", "final", "rare"),
     "event_mode_fraction": VarSpec(("mode",), "float64", "1", "fraction of the failing "
                                    "samples whose first unstable mode is this one",
-                                   "final", "subset"),
+                                   "final", "rare"),
+    # active learning (rare_event.method = "active_learning"): a level is a learning round
+    **{f"round_{k}": VarSpec(dims, "float64", "1", text, "level", "active_learning")
+       for k, dims, text in (
+        ("probability", _L, "P_s of the round's surrogate (subset simulation on its mean, the "
+         "same streams every round; NaN: initial design not complete)"),
+        ("cov_sampling", _L, "delta_s: the interval CoV of that subset simulation"),
+        ("cov_classification", _L, "delta_c = (M+ + M-) / P_s: the surrogate's expected "
+         "misclassified probability relative to P_s"),
+        ("misclassified_safe", _L, "M+: probability called safe by the surrogate that may "
+         "fail"),
+        ("misclassified_failing", _L, "M-: probability called failing that may be safe"),
+        ("calibration", _L, "RMS of (u_cr - mu) / sigma of the round's samples under the "
+         "previous round's surrogate (NaN: none); sigma is read inflated by the last rounds' "
+         "RMS when above 1"),
+        ("theta", _L + ("hyperparameter",), "the GP kernel's log hyperparameters (log "
+         "amplitude, then the log length scale of each variable)"))},
+    **{f"event_{k}": VarSpec(dims, t, "1", text, "final", "active_learning")
+       for k, dims, t, text in (
+        ("cov_sampling", (), "float64", "delta_s: the CoV of the subset simulation on the "
+         "surrogate"),
+        ("cov_classification", (), "float64", "delta_c: the classification error relative to "
+         "the estimate ((M+ + M-) / P)"),
+        ("misclassified", ("bound",), "float64", "the expected misclassified probability: "
+         "0 = called safe that may fail (M+), 1 = called failing that may be safe (M-)"),
+        ("sigma_inflation", (), "float64", "the factor on the GP's sigma (>= 1, from the "
+         "prediction errors of the last rounds)"),
+        ("surrogate_samples", (), "int64", "samples per level of the final subset simulation "
+         "on the surrogate"),
+        ("learning_probability", (), "float64", "P_s of the last learning round (other "
+         "streams): a cross-check of event_probability"),
+        ("z_mean", ("variable",), "float64", "mean standard-normal z given the event (on the "
+         "surrogate's population): each variable's shift, its importance for the event"),
+        ("z_std", ("variable",), "float64", "standard deviation of z given the event"),
+        ("design_z", ("variable",), "float64", "the most probable failing sample found: the "
+         "evaluated sample in the event of smallest |z| (NaN: none)"),
+        ("design_factor", ("variable",), "float64", "its disorder factors 1 + delta"),
+        ("design_critical_speed", (), "float64", "its critical speed"),
+        ("design_beta", (), "float64", "its |z|; P_FORM = Phi(-|z|) is reported beside the "
+         "estimate"))},
     # the importance-sampling stage (only with rare_event.importance_samples > 0)
     **{f"importance_{k}": VarSpec(dims, t, "1", text, "final", "importance", **kw)
        for k, dims, t, text, kw in (
@@ -471,6 +510,8 @@ COORD_ATTRS.update({
     "bound": {"long_name": "interval bound: 0 = lower, 1 = upper", "units": "1"},
     "importance_sample": {"long_name": "sample of the importance-sampling stage",
                           "units": "1"},
+    "hyperparameter": {"long_name": "GP hyperparameter: 0 = log amplitude, 1 + j = log "
+                       "length scale of variable j", "units": "1"},
 })
 
 def branch_labels(n_dof: int) -> tuple[np.ndarray, np.ndarray]:

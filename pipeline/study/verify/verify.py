@@ -33,7 +33,11 @@ proposes, or the previous state; thresholds, acceptance and counts agree); (2) t
 stage, its samples redrawn from the levels and its estimate from their stored critical speeds)
 are recomputed and equal the stored ones bit for bit; (3) ``sample`` random samples of the
 levels (and of the stage) are recomputed through the kernel, on the same workers, and their
-critical speed, instability mode and solver flag equal the stored ones bit for bit.
+critical speed, instability mode and solver flag equal the stored ones bit for bit. An
+active-learning store (``method = "active_learning"``) replays its rounds instead: the initial
+design from its streams, the last round's surrogate refitted from the stored samples with the
+stored hyperparameters (its classification error must come out as stored), then the final
+values recomputed from it, and sampled rounds' samples recomputed through the kernel.
 
 :func:`verify_store` returns a :class:`VerifyReport`; ``report.ok`` is False (the CLI exits
 with status 1) on any problem, each of which names the variable, grid point and realization
@@ -52,6 +56,7 @@ import xarray as xr
 
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
+from pipeline.stats.active import ActiveError, ActiveLearner
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import SubsetError, SubsetOptions
 from pipeline.streams import choice
@@ -59,6 +64,7 @@ from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
 from pipeline.study.running.scheduler import check_scheduler, check_workers, executor
 from pipeline.study.sampling.base import Task
+from pipeline.study.sampling.active import active_final_values, active_options, read_rounds
 from pipeline.study.sampling.subset import (
     ImportanceStage,
     final_and_stage,
@@ -659,15 +665,22 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
     def read(name: str) -> np.ndarray:
         return np.asarray(stored[name].values)
 
-    levels = read_levels(read, n)
-    options = subset_options(rs)
-    try:
-        sampler = SubsetSampler.from_arrays(options, levels)
-    except SubsetError as exc:
-        report.add(Problem("mismatch", f"levels do not replay: {exc}"))
-        return []
-    report.replayed = n
-    if report.final_written and n:
+    re = rs.study.rare_event
+    assert re is not None
+    if re.active:
+        levels = {"z": read("sample_z")[:n], "y": read("sample_critical_speed")[:n]}
+        if not _active_replay(report, rs, read, n, stored):
+            return []
+    else:
+        levels = read_levels(read, n)
+        options = subset_options(rs)
+        try:
+            sampler = SubsetSampler.from_arrays(options, levels)
+        except SubsetError as exc:
+            report.add(Problem("mismatch", f"levels do not replay: {exc}"))
+            return []
+        report.replayed = n
+    if report.final_written and n and not re.active:
         report.final = True
         stage = None
         if "importance_used" in stored:
@@ -710,6 +723,29 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
         task = BlockTask(rs.points[0], rs.seed, j, 0, 1, rs.factor_fields, False, normal=z)
         out.append(Recompute(task, compare))
     return out
+
+
+def _active_replay(report: VerifyReport, rs: ResolvedStudy, read: Callable[[str], np.ndarray],
+                   n: int, stored: xr.Dataset) -> bool:
+    """An active-learning store's rounds replayed (the initial design from its streams, the
+    last round's surrogate refitted from the stored samples) and its final values recomputed
+    from them; False if the rounds do not replay."""
+    options = active_options(rs)
+    try:
+        learner = ActiveLearner.from_arrays(options, read_rounds(read, n))
+    except ActiveError as exc:
+        report.add(Problem("mismatch", f"rounds do not replay: {exc}"))
+        return False
+    report.replayed = n
+    if report.final_written and n:
+        report.final = True
+        want = active_final_values(rs, learner, learner.result())
+        for name, v in want.items():
+            got = stored[name].values
+            if not np.array_equal(np.asarray(v, dtype=got.dtype), got, equal_nan=True):
+                report.add(Problem("mismatch", f"{name}: stored {got!r} != recomputed {v!r}",
+                                   name))
+    return True
 
 
 def _replayed_stage(rs: ResolvedStudy, options: SubsetOptions, levels: dict[str, np.ndarray],
