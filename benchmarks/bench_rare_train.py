@@ -1,7 +1,9 @@
-"""Subset simulation against plain Monte Carlo on the train, at p ~ 1e-3, through the engine.
+"""Subset simulation (or active learning) against plain Monte Carlo on the train, at p ~ 1e-3,
+through the engine.
 
 Run: ``python benchmarks/bench_rare_train.py --plain STORE [STORE ...] [--seeds 5]
-[--first 1] [--samples 1000] [--below 8.43] [--workers 2] [--importance N]``
+[--first 1] [--samples 1000] [--below 8.43] [--workers 2] [--importance N]
+[--method active_learning --max-evaluations 1500]``
 (``--importance N``: ``rare_event.importance_samples = N``, the importance stage after the
 levels; ``--first``: the first seed, so that two processes can split the seeds).
 
@@ -96,11 +98,16 @@ def wilson(k: int, n: int, conf: float = 0.95) -> tuple[float, float]:
 
 
 def subset_run(seed: int, below: float, n: int, p0: float, workers: int,
-               tmp: Path, importance: int = 0) -> dict[str, float]:
-    data = {"name": f"bench_rare_{seed}", "seed": seed, **MODEL,
-            "rare_event": {"below": below, "p0": p0, "samples_per_level": n,
-                           "max_levels": 8, "importance_samples": importance},
-            "run": {"block_size": 50}}
+               tmp: Path, importance: int = 0, method: str = "subset",
+               max_evaluations: int = 1500) -> dict[str, float]:
+    rare: dict[str, Any] = {"below": below, "p0": p0, "samples_per_level": n,
+                            "max_levels": 8, "importance_samples": importance}
+    if method == "active_learning":  # n: samples per level of the simulation on the surrogate
+        rare = {"below": below, "p0": p0, "samples_per_level": n, "max_levels": 12,
+                "method": method, "max_evaluations": max_evaluations, "learning_batch": 100,
+                "initial_samples": 200, "target_cov": 0.1}
+    data = {"name": f"bench_rare_{seed}", "seed": seed, **MODEL, "rare_event": rare,
+            "run": {"block_size": 25 if method == "active_learning" else 50}}
     store = tmp / f"rare_{seed}.zarr"
     t0 = time.perf_counter()
     run_study(resolve_study(data), store, workers=workers, progress=False)
@@ -110,7 +117,8 @@ def subset_run(seed: int, below: float, n: int, p0: float, workers: int,
                 "cov": float(ds.event_cov), "cov_int": float(ds.event_cov_interval),
                 "evals": float(ds.model_evaluations), "seconds": time.perf_counter() - t0,
                 "converged": float(ds.event_converged),
-                "gamma": float(np.nanmean(ds.level_gamma.values[1:])),
+                "gamma": (float(np.nanmean(ds.level_gamma.values[1:])) if "level_gamma" in ds
+                          else math.nan),
                 "used": float(ds.importance_used) if "importance_used" in ds else 0.0}
 
 
@@ -126,6 +134,11 @@ def main() -> None:
     ap.add_argument("--first", type=int, default=1, help="first seed (default 1)")
     ap.add_argument("--importance", type=int, default=0,
                     help="rare_event.importance_samples (default 0: subset simulation only)")
+    ap.add_argument("--method", choices=("subset", "active_learning"), default="subset",
+                    help="rare_event.method (active_learning: --samples is the surrogate's "
+                         "samples per level, e.g. 5000)")
+    ap.add_argument("--max-evaluations", type=int, default=1500,
+                    help="active_learning: rare_event.max_evaluations (1500)")
     args = ap.parse_args()
     k, n = plain_counts(args.plain, args.below)
     p_mc = k / n
@@ -135,7 +148,12 @@ def main() -> None:
           f"[{lo_mc:.3g}, {hi_mc:.3g}] (Wilson 95 %), CoV {cov_mc:.3f}, {n} evaluations\n")
     stage = (f", then {args.importance} importance samples (rare_event.importance_samples)"
              if args.importance else "")
-    print(f"subset simulation, N = {args.samples}, p0 = {args.p0}, acs proposal{stage}:\n")
+    if args.method == "active_learning":
+        print(f"active learning, at most {args.max_evaluations} searches, 100 per round, "
+              f"{args.samples} samples per level on the surrogate (the column 'mean gamma' "
+              "does not apply):\n")
+    else:
+        print(f"subset simulation, N = {args.samples}, p0 = {args.p0}, acs proposal{stage}:\n")
     print("| seed | P | 95 % interval | overlaps plain | event_cov | interval CoV "
           "| mean gamma | evaluations | importance used | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -143,7 +161,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for s in range(args.first, args.first + args.seeds):
             r = subset_run(s, args.below, args.samples, args.p0, args.workers, Path(tmp),
-                           args.importance)
+                           args.importance, args.method, args.max_evaluations)
             rows.append(r)
             ok = r["lo"] <= hi_mc and lo_mc <= r["hi"]
             print(f"| {s} | {r['p']:.4g} | [{r['lo']:.3g}, {r['hi']:.3g}] | "

@@ -361,7 +361,16 @@ def format_rare_info(info: dict[str, Any]) -> str:
         f"{info['samples_per_level']} samples per level, at most {info['max_levels']} levels",
         f"progress    {info['levels_done']} levels done: {state}",
     ]
+    if info.get("method") == "active_learning":
+        lines[2] = (f"event       u_cr < {info['threshold']:g}; active learning, "
+                    f"{info['learning_batch']} searches per round, at most "
+                    f"{info['max_evaluations']}")
+        lines[3] = f"progress    {info['levels_done']} rounds done: {state}"
     for lv in info["levels"]:
+        if "threshold" not in lv:
+            lines.append(f"  round {lv['level']}: P_s = {lv['probability']:.4g}, "
+                         f"delta_c {lv['cov_classification']:.3g}")
+            continue
         lines.append(f"  level {lv['level']}: threshold {lv['threshold']:.5g}, p = "
                      f"{lv['probability']:.4g}, acceptance {lv['acceptance']:.2f}, "
                      f"{lv['evaluations']} evaluations")
@@ -369,6 +378,11 @@ def format_rare_info(info: dict[str, Any]) -> str:
         lo, hi = info["event_probability_ci"]
         conv = "" if info["converged"] else (f" NOT CONVERGED (max_levels): bound "
                                              f"{info['event_bound']:.3g}")
+        if "event_cov_classification" in info:
+            conv = (f"; sampling CoV {info['event_cov_sampling']:.3f}, classification "
+                    f"{info['event_cov_classification']:.3f}" + (
+                        "" if info["converged"] else
+                        " NOT CONVERGED (max_evaluations): read the interval"))
         lines.append(f"estimate    P = {info['event_probability']:.4g} [{lo:.3g}, {hi:.3g}], "
                      f"CoV {info['event_cov']:.3f} (interval CoV "
                      f"{info['event_cov_interval']:.3f}), {info['model_evaluations']} "

@@ -145,7 +145,8 @@ def test_active_run_kill_and_resume_identical_verify_report(
     assert a.attrs["method"] == "active_learning"
     n = int(a.model_evaluations)
     assert 8 < n <= 24 and summary.evaluations == n
-    assert np.isfinite(a.sample_critical_speed.values[:n // 4]).all()
+    z = a.sample_z.values
+    assert np.isfinite(z[:n // 4]).all() and np.isnan(z[n // 4:]).all()
     lo, hi = a.event_probability_ci.values
     assert lo <= float(a.event_probability) <= hi
     assert float(a.event_cov) >= float(a.event_cov_sampling)
@@ -172,6 +173,6 @@ def test_active_run_kill_and_resume_identical_verify_report(
     arr[...] = float(arr[...]) * 1.5
     assert not verify_store(killed, sample=0).ok
     page = build_report(ref, tmp_path / "report")
-    assert page.ok and "rare_event" in page.figures
+    assert page.ok and "rare_active" in page.figures
     html = page.html.read_text()
     assert "active learning" in html and "classification" in html

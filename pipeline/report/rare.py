@@ -10,6 +10,7 @@ import html
 import numpy as np
 import pandas as pd
 import xarray as xr
+from scipy.special import ndtr
 
 from pipeline._version import __version__
 from pipeline.report.page import CSS
@@ -31,6 +32,8 @@ def rare_page(ds: xr.Dataset) -> Page:
     -------
     Page
     """
+    if ds.attrs.get("method") == "active_learning":
+        return _active_page(ds)
     n = int((ds["level_evaluations"] > 0).sum())
     done = int(ds["model_evaluations"]) > 0
     n_ev = (int(ds["model_evaluations"]) if done
@@ -96,3 +99,88 @@ def _importance_paragraph(ds: xr.Dataset) -> str:
                 f"{sub}.</p>")
     return (f"<p>The importance stage ({n} samples) found only {hits} samples in the event and "
             f"is not used: the estimate is the {sub}.</p>")
+
+
+def _active_page(ds: xr.Dataset) -> Page:
+    """An active-learning store's page: the estimate with its two errors, the rounds' table,
+    the pattern given the event and the cars that matter."""
+    a = ds.attrs
+    done = int(ds["model_evaluations"]) > 0
+    n = int(np.count_nonzero(np.isfinite(ds["sample_z"].values[:, 0, 0])))
+    batch = int(ds.sizes["sample"])
+    comp: RareCompletion = {"complete": done, "levels_done": n,
+                            "progress": f"{n} rounds, {n * batch} critical-speed searches, "
+                                        f"{'complete' if done else 'incomplete'}"}
+    rounds = pd.DataFrame({
+        "round": np.arange(n), "P_s": ds["round_probability"].values[:n],
+        "delta_s": ds["round_cov_sampling"].values[:n],
+        "delta_c": ds["round_cov_classification"].values[:n],
+        "M+": ds["round_misclassified_safe"].values[:n],
+        "M-": ds["round_misclassified_failing"].values[:n],
+        "calibration": ds["round_calibration"].values[:n],
+        "searches": np.full(n, batch)})
+    cars = pd.DataFrame()
+    if done:
+        p, (lo, hi) = float(ds.event_probability), ds.event_probability_ci.values
+        mp, mm = (float(x) for x in ds.event_misclassified.values)
+        conv = ("" if int(ds.event_converged) else " <b>Not converged</b>: max_evaluations "
+                "ended the run before the classification error met target_cov / 2; the "
+                "interval includes it, read it rather than the estimate.")
+        lp = float(ds.event_learning_probability)
+        agree = lp > 0 and lo <= lp <= hi
+        est = (f"<p>P[u_cr &lt; {float(a['threshold']):g}] = <b>{p:.4g}</b> "
+               f"[{float(lo):.3g}, {float(hi):.3g}] ({float(a['confidence']):.0%} interval) by "
+               f"active learning: CoV {float(ds.event_cov):.3f} = sampling "
+               f"{float(ds.event_cov_sampling):.3f} (+) classification "
+               f"{float(ds.event_cov_classification):.3f} (misclassified probability: "
+               f"{mp:.3g} called safe, {mm:.3g} called failing; the GP's sigma read "
+               f"x{float(ds.event_sigma_inflation):.2f}), from "
+               f"{int(ds.model_evaluations)} critical-speed searches; plain Monte Carlo "
+               f"would need {float(ds.plain_mc_evaluations):.3g}.{conv}</p>"
+               f"<p>Cross-check: the last round's surrogate on other streams gave "
+               f"{lp:.4g}, {'inside' if agree else '<b>outside</b>'} the interval"
+               f"{'' if agree else ' (the surrogate is not settled: more max_evaluations)'}"
+               f". To compare with a subset-simulation store of the same question: "
+               f"<code>pipeline.results.rare_agreement(a, b)</code>.</p>")
+        beta = float(ds.event_design_beta)
+        if np.isfinite(beta):
+            pf = float(ndtr(-beta))
+            est += (f"<p>The most probable failing sample found (the searched sample in the "
+                    f"event of smallest |z|) lies at |z| = {beta:.3f}, u_cr = "
+                    f"{float(ds.event_design_critical_speed):.4f}; a FORM estimate from it "
+                    f"would be Phi(-|z|) = {pf:.3g}, {pf / p:.3g} times the estimate "
+                    f"(FORM assumes a flat limit state through that point).</p>")
+        cars = pd.DataFrame({
+            "car": ds["variable_element"].values,
+            "importance E[z|event]": ds.event_z_mean.values,
+            "std z|event": ds.event_z_std.values,
+            "delta|event [%]": 100 * (ds.event_disorder_mean.values - 1),
+            "std delta|event [%]": 100 * ds.event_disorder_std.values,
+            "delta mean [%]": 100 * (ds.disorder_mean.values - 1),
+            "most probable failing delta [%]": 100 * (ds.event_design_factor.values - 1)})
+    else:
+        est = f"<p><b>Incomplete</b>: {n} rounds done; run the study again to resume.</p>"
+
+    def page_html(blocks: list[str], notes_list: list[str]) -> str:
+        notes = "".join(f"<li>{html.escape(x)}</li>" for x in notes_list)
+        fmt = lambda v: f"{v:.4g}"  # noqa: E731
+        table = (f"<h2>The cars that matter</h2>{cars.to_html(index=False, float_format=fmt)}"
+                 if not cars.empty else "")
+        return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><link rel="icon" href="data:,">
+<title>Report: {html.escape(str(a.get("study_name", "")))}</title><style>{CSS}</style></head>
+<body><h1>Rare event: {html.escape(str(a.get("study_name", "")))}</h1>
+<h2>Estimate</h2>{est}{table}
+<h2>Rounds</h2>{rounds.to_html(index=False, float_format=fmt)}
+{"<ul class='notes'>" + notes + "</ul>" if notes else ""}
+{"".join(blocks)}
+<footer>Study {html.escape(str(a.get("study_name", "")))} (hash
+{html.escape(str(a.get("study_hash", ""))[:12])}), seed {html.escape(str(a.get("seed", "")))},
+active learning: {a.get("learning_batch")} searches per round, at most
+{a.get("max_evaluations")}, surrogate inputs {html.escape(str(a.get("surrogate_space")))},
+{a.get("samples_per_level")} samples per level on the surrogate; pipeline {__version__}. How
+to read it: docs/rare_events.md.</footer></body></html>
+"""
+
+    tables = {"rounds": rounds, **({"cars": cars} if not cars.empty else {})}
+    return Page("rare_event", comp, tables, FigureContext(ds, xr.Dataset()), page_html)

@@ -37,7 +37,7 @@ from pipeline.results.points import (
     point_dims,
     sweep_points,
 )
-from pipeline.results.rare import rare_event_data
+from pipeline.results.rare import RareAgreement, rare_agreement, rare_event_data
 from pipeline.results.speeds import critical_speed_histogram
 from pipeline.results.store import (
     Ledger,
@@ -63,6 +63,8 @@ __all__ = [
     "QUANTILES",
     "DataUnavailable",
     "FlagCount",
+    "RareAgreement",
+    "rare_agreement",
     "rare_event_data",
     "Ledger",
     "at_point",

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 import numpy as np
 import xarray as xr
 
 from pipeline.results.derived import DataUnavailable, need
 
-__all__ = ["rare_event_data"]
+__all__ = ["RareAgreement", "rare_agreement", "rare_event_data"]
 
 
 # ----------------------------------------------------------------------------- rare events
@@ -55,3 +58,57 @@ def rare_event_data(ds: xr.Dataset) -> xr.Dataset:
         if name in ds:
             out[name] = ds[name].load()
     return out
+
+
+@dataclass(frozen=True)
+class RareAgreement:
+    """Two rare-event estimates of one question side by side: ``agree`` when each estimate
+    lies inside the other's interval; ``overlap`` when the intervals overlap."""
+
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    methods: tuple[str, str]
+    agree: bool
+    overlap: bool
+
+    def line(self) -> str:
+        """One line: both estimates with their intervals and the verdict."""
+        def one(m: str, v: tuple[float, float, float]) -> str:
+            return f"{m} {v[0]:.4g} [{v[1]:.3g}, {v[2]:.3g}]"
+        verdict = ("agree (each inside the other's interval)" if self.agree else
+                   "overlap only" if self.overlap else "DISAGREE beyond both intervals")
+        return f"{one(self.methods[0], self.a)} vs {one(self.methods[1], self.b)}: {verdict}"
+
+
+def rare_agreement(a: str | Path | xr.Dataset, b: str | Path | xr.Dataset) -> RareAgreement:
+    """Whether two rare-event stores of one question agree within their intervals.
+
+    Parameters
+    ----------
+    a, b : str, pathlib.Path or xarray.Dataset
+        Two complete rare-event stores (e.g. a subset and an active-learning one) of the same
+        event (the same threshold).
+
+    Returns
+    -------
+    RareAgreement
+
+    Raises
+    ------
+    ValueError
+        If the stores ask about different thresholds.
+    """
+    def read(x: str | Path | xr.Dataset) -> tuple[tuple[float, float, float], str, float]:
+        ds = x if isinstance(x, xr.Dataset) else xr.open_zarr(x, consolidated=False)
+        need(ds, "event_probability", "event_probability_ci")
+        lo, hi = (float(v) for v in ds["event_probability_ci"].values)
+        return ((float(ds["event_probability"]), lo, hi),
+                str(ds.attrs.get("method", "subset")), float(ds.attrs["threshold"]))
+
+    va, ma, ta = read(a)
+    vb, mb, tb = read(b)
+    if ta != tb:
+        raise ValueError(f"the stores ask about different events: u_cr < {ta:g} and < {tb:g}")
+    agree = va[1] <= vb[0] <= va[2] and vb[1] <= va[0] <= vb[2]
+    overlap = va[1] <= vb[2] and vb[1] <= va[2]
+    return RareAgreement(va, vb, (ma, mb), agree, overlap)

@@ -321,7 +321,9 @@ def _rare_realization(ds: xr.Dataset, i: int, point: Point) -> Parameters:
             raise KeyError("level: the store has no importance stage")
         z = np.asarray(ds["importance_z"].values)
     else:
-        n_levels = int((ds["level_evaluations"] > 0).sum())
+        n_levels = (int(np.count_nonzero(np.isfinite(ds["sample_z"].values[:, 0, 0])))
+                    if "level_evaluations" not in ds else
+                    int((ds["level_evaluations"] > 0).sum()))
         if not isinstance(level, int | np.integer) or not 0 <= int(level) < n_levels:
             raise KeyError(f"level: {level!r} is not a completed level (0..{n_levels - 1}) or "
                            "'importance'")

@@ -10,12 +10,14 @@ Algorithm, round by round (a round is ``batch`` evaluations of the true y):
 
 1. Initial design: ``initial`` samples from N(0, I) (rounds 0 .. ceil(initial / batch) - 1).
 2. Surrogate, on x = z (``space = "normal"``) or x = Phi(z) (``"uniform"``): a trend
-   c + a.x + b.x^2 fitted by least squares, plus a Gaussian process on its residuals (scikit-learn's ``GaussianProcessRegressor``, a constant times an anisotropic
-   Matern-5/2 kernel, one length scale per variable, ``normalize_y``). Responses above
+   c + a.x + b.x^2 fitted by least squares, plus a Gaussian process on its residuals
+   (scikit-learn's ``GaussianProcessRegressor``, a constant times an anisotropic Matern-5/2
+   kernel, one length scale per variable, ``normalize_y``). Responses above
    b* + ``cap`` (and +inf) count as b* + cap. The hyperparameters are optimised (fixed
    ``random_state``, ``RESTARTS`` restarts, on the last ``HYPER_POINTS`` samples) every
-   ``refit_every`` rounds (warm-started, at most ``MAX_ITER`` iterations) and kept between; every fit and prediction runs on one BLAS thread
-   (threadpoolctl), so a refit from the stored samples is bit-identical.
+   ``refit_every`` rounds (warm-started, at most ``MAX_ITER`` iterations) and kept between;
+   every fit and prediction runs on one BLAS thread (threadpoolctl), so a refit from the
+   stored samples is bit-identical.
 3. Population: subset simulation of the event mu(z) < b* on the surrogate's mean mu
    (``samples_per_level`` per level, ``p0``, adaptive conditional sampling; streams
    ``(*prefix, KEY, 1, round, ...)``): its estimate P_s and CoV delta_s.
@@ -72,9 +74,10 @@ from pipeline.stats.subset_stats import (
 )
 from pipeline.streams import stream
 
-__all__ = ["FINAL_GROWTH", "HYPER_POINTS", "KEY", "RESTARTS", "ActiveError", "ActiveLearner",
-           "ActiveOptions", "ActiveResult", "Population", "RoundEstimate", "Surrogate",
-           "MAX_ITER", "SPACES", "active_learning", "fit_surrogate", "inflation", "population_estimate"]
+__all__ = ["CALIBRATION_ROUNDS", "FINAL_GROWTH", "HYPER_POINTS", "KEY", "MAX_ITER", "RESTARTS",
+           "SPACES", "ActiveError", "ActiveLearner", "ActiveOptions", "ActiveResult",
+           "Population", "RoundEstimate", "Surrogate", "active_learning", "fit_surrogate",
+           "inflation", "population_estimate"]
 
 KEY = 2_000_000  #: spawn-key element of the learner's streams (subset levels: 0 .. 29)
 RESTARTS = 1  #: random restarts of the first hyperparameter optimisation (later: warm starts)
@@ -106,7 +109,8 @@ class ActiveOptions:
     above b* + cap count as b* + cap; ``refit_every``: hyperparameters optimised every this
     many rounds; ``space``: the surrogate's inputs, ``"normal"`` z itself or ``"uniform"``
     u = Phi(z) (the probability scale, bounded: where a response that levels off in the
-    tails of z, as a function of a bounded disorder does, stays smooth); ``seed``, ``spawn_prefix`` the streams; ``confidence`` of the interval;
+    tails of z, as a function of a bounded disorder does, stays smooth); ``seed``,
+    ``spawn_prefix`` the streams; ``confidence`` of the interval;
     ``n_aux`` values per sample the caller keeps along (instability mode, flag).
     """
 
@@ -284,8 +288,9 @@ def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float = math.inf,
         if optimize or theta is None:
             h = slice(max(0, n - HYPER_POINTS), n)
             gp = GaussianProcessRegressor(_kernel(d, theta, space), alpha=NUGGET,
-                                          normalize_y=True, n_restarts_optimizer=RESTARTS if theta is None
-                                          else 0, optimizer=_lbfgs, random_state=GP_SEED)
+                                          normalize_y=True,
+                                          n_restarts_optimizer=RESTARTS if theta is None else 0,
+                                          optimizer=_lbfgs, random_state=GP_SEED)
             gp.fit(z[h], res[h])
             theta = np.asarray(gp.kernel_.theta, dtype=float)
         gp = GaussianProcessRegressor(_kernel(d, theta, space), alpha=NUGGET,
@@ -716,8 +721,8 @@ class ActiveLearner:
                             fin.subset.final_z, fin.subset.failing, best_z, best_y, infl, fin)
 
 
-def active_learning(fn: object, dim: int, threshold: float, **options: object
-                    ) -> ActiveResult:
+def active_learning(fn: Callable[[FloatArray], FloatArray], dim: int, threshold: float,
+                    **options: object) -> ActiveResult:
     """Run the learner on a vectorised function ``fn(z) -> y`` (event y < threshold).
 
     Parameters
@@ -736,5 +741,5 @@ def active_learning(fn: object, dim: int, threshold: float, **options: object
     o = ActiveOptions(dim=dim, threshold=threshold, **options)  # type: ignore[arg-type]
     a = ActiveLearner(o)
     while (z := a.ask()) is not None:
-        a.tell(np.asarray(fn(z), dtype=float).reshape(-1))  # type: ignore[operator]
+        a.tell(np.asarray(fn(z), dtype=np.float64).reshape(-1))
     return a.result()

@@ -11,6 +11,7 @@ from pipeline.study.errors import RunError, StoreError, StudyError
 from pipeline.study.running.engine import default_store, run_study
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block, compute_point
 from pipeline.study.sampling import SAMPLERS
+from pipeline.study.sampling.active import ActiveSummary
 from pipeline.study.sampling.plain import RunSummary
 from pipeline.study.sampling.subset import RareSummary
 from pipeline.study.store.reader import read_state, store_info
@@ -23,6 +24,7 @@ __all__ = [
     "VARIABLES",
     "BlockTask",
     "PointTask",
+    "ActiveSummary",
     "RareSummary",
     "ResolvedStudy",
     "RunError",

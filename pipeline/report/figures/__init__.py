@@ -18,6 +18,7 @@ from pipeline.report.figures import (
     localization,
     mode_shapes,
     mode_shapes_flow,
+    rare_active,
     rare_event,
     regime_map,
     regime_map_strong,
@@ -31,6 +32,7 @@ from pipeline.report.figures.infinite_chain import fig_infinite_chain
 from pipeline.report.figures.length_sweep import fig_length_sweep
 from pipeline.report.figures.localization import fig_localization
 from pipeline.report.figures.mode_shapes import draw_train_shape, fig_mode_shapes
+from pipeline.report.figures.rare_active import fig_rare_active
 from pipeline.report.figures.rare_event import fig_rare_event
 from pipeline.report.figures.regime_map import MAP_STATISTICS, fig_regime_map
 from pipeline.report.figures.regime_map_marked import fig_regime_map_marked
@@ -56,6 +58,7 @@ REPORT_FIGURES: tuple[ReportFigure, ...] = (
     regime_map.SPEED_LINE,
     infinite_chain.FIGURE,
     rare_event.FIGURE,
+    rare_active.FIGURE,
 )
 
 __all__ = [
@@ -70,6 +73,7 @@ __all__ = [
     "fig_length_sweep",
     "fig_localization",
     "fig_mode_shapes",
+    "fig_rare_active",
     "fig_rare_event",
     "fig_regime_map",
     "fig_regime_map_marked",

@@ -36,6 +36,7 @@ from pipeline.study.running.scheduler import (
     executor,
 )
 from pipeline.study.sampling import sampler_for
+from pipeline.study.sampling.active import ActiveSummary
 from pipeline.study.sampling.base import Sampler, Summary
 from pipeline.study.sampling.plain import RunSummary, plural
 from pipeline.study.sampling.subset import RareSummary
@@ -71,7 +72,8 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
               scheduler: str | None = None, overwrite: bool = False, progress: bool = True,
               stream: IO[str] | None = None, cluster: ClusterOptions | str | bool | None = None,
               security: Security | None = None, dashboard: bool = False,
-              on_ready: Callable[[], None] | None = None) -> RunSummary | RareSummary:
+              on_ready: Callable[[], None] | None = None
+              ) -> RunSummary | RareSummary | ActiveSummary:
     """Run (or resume) a resolved study into a Zarr store and return the run's summary.
 
     Parameters
@@ -111,7 +113,7 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
 
     Returns
     -------
-    RunSummary or RareSummary
+    RunSummary or RareSummary or ActiveSummary
         What the run computed and what the store holds now (a RareSummary for a rare-event
         study).
     """
@@ -149,7 +151,7 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
             except OSError:
                 break
         raise
-    assert isinstance(summary, RunSummary | RareSummary)
+    assert isinstance(summary, RunSummary | RareSummary | ActiveSummary)
     return summary
 
 

@@ -584,11 +584,17 @@ def _rare_info(state: StoreState, damage: Damage, study: JSON) -> dict[str, Any]
     while n < levels_written.size and levels_written[n]:
         n += 1
     done = bool(np.asarray(state.writes["final"]) > 0) and damage.ok
+    active = a.get("method") == "active_learning"
     with open_dataset(state.path) as ds:
-        levels = [{"level": k, "threshold": float(ds.level_threshold[k]),
-                   "probability": float(ds.level_probability[k]),
-                   "acceptance": float(ds.level_acceptance[k]),
-                   "evaluations": int(ds.level_evaluations[k])} for k in range(n)]
+        if active:  # a level is a learning round
+            levels = [{"level": k, "probability": float(ds.round_probability[k]),
+                       "cov_classification": float(ds.round_cov_classification[k]),
+                       "evaluations": int(ds.sizes["sample"])} for k in range(n)]
+        else:
+            levels = [{"level": k, "threshold": float(ds.level_threshold[k]),
+                       "probability": float(ds.level_probability[k]),
+                       "acceptance": float(ds.level_acceptance[k]),
+                       "evaluations": int(ds.level_evaluations[k])} for k in range(n)]
         out: dict[str, Any] = {
             **_common_info(state, damage, study), "store_kind": RARE_STORE_KIND,
             "threshold": a.get("threshold"), "p0": a.get("p0"),
@@ -597,6 +603,10 @@ def _rare_info(state: StoreState, damage: Damage, study: JSON) -> dict[str, Any]
             "variables": sorted(str(v) for v in ds.data_vars),
             "dims": {str(k): int(v) for k, v in ds.sizes.items()},
         }
+        if active:
+            out.update({"method": "active_learning",
+                        "max_evaluations": a.get("max_evaluations"),
+                        "learning_batch": a.get("learning_batch")})
         if done:
             out.update({
                 "event_probability": float(ds.event_probability),
@@ -604,10 +614,14 @@ def _rare_info(state: StoreState, damage: Damage, study: JSON) -> dict[str, Any]
                 "event_cov": float(ds.event_cov),
                 "event_cov_interval": float(ds.event_cov_interval),
                 "converged": bool(int(ds.event_converged)),
-                "event_bound": float(ds.event_bound),
+                "event_bound": float(ds.event_bound) if "event_bound" in ds else
+                float(ds.event_probability_ci[1]),
                 "model_evaluations": int(ds.model_evaluations),
                 "plain_mc_evaluations": float(ds.plain_mc_evaluations),
             })
+            if active:
+                out["event_cov_classification"] = float(ds.event_cov_classification)
+                out["event_cov_sampling"] = float(ds.event_cov_sampling)
             if "importance_used" in ds:
                 imp: dict[str, Any] = {k: float(ds[f"importance_{k}"]) for k in (
                     "probability", "cov", "surrogate_probability")}

@@ -63,8 +63,8 @@ from pipeline.streams import choice
 from pipeline.study.definition.resolve import ResolvedStudy, StudyPoint
 from pipeline.study.running.kernel import BlockTask, PointTask, compute_block
 from pipeline.study.running.scheduler import check_scheduler, check_workers, executor
-from pipeline.study.sampling.base import Task
 from pipeline.study.sampling.active import active_final_values, active_options, read_rounds
+from pipeline.study.sampling.base import Task
 from pipeline.study.sampling.subset import (
     ImportanceStage,
     final_and_stage,
