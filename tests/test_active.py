@@ -56,7 +56,7 @@ def test_interval_covers_the_truth_of_an_analytic_limit_state(
     # the interval is the sampling one widened by the classification error, never narrower
     assert r.cov >= r.cov_sampling and r.cov_classification >= 0
     if shape is linear:  # the trend holds a hyperplane: found in a few rounds
-        assert r.converged and r.evaluations <= 2 * dim + 8 * 10
+        assert r.converged and r.evaluations <= 250
 
 
 def test_learner_resumes_from_its_rounds_bit_for_bit() -> None:

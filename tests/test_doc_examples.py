@@ -110,6 +110,9 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
     if "rare_event" in d:
         d["rare_event"] = {**d["rare_event"], "samples_per_level": 100, "below": 8.8,
                            "max_levels": 4}
+        if d["rare_event"].get("method") == "active_learning":  # two rounds of 20 after 20
+            d["rare_event"].update({"max_evaluations": 60, "learning_batch": 20,
+                                    "initial_samples": 20})
         d["run"] = {"block_size": 50}
         return d
     small = {"demo": 40, "ltb_distributed_kf_kb": 40, "ltb_kf_kb_until_converged": 60,

@@ -72,6 +72,8 @@ def _analyses(data: dict[str, object]) -> str:
 def _count(data: dict[str, object]) -> str:
     rare = data.get("rare_event")
     if isinstance(rare, dict):
+        if rare.get("method") == "active_learning":
+            return f"at most {rare['max_evaluations']} searches (active learning)"
         return f"levels of {rare['samples_per_level']} samples"
     n = f"{data['realizations']:,}".replace(",", " ")
     sweep = data.get("sweep") or []

@@ -12,8 +12,9 @@ when nothing is left to submit or in flight, lets it write its last values
 ``pipeline verify`` exist once and serve every algorithm.
 
 The algorithms, one file each (the table is :data:`pipeline.study.sampling.SAMPLERS`):
-plain Monte Carlo (:mod:`.plain`), the stopping rule (:mod:`.stopping`) and subset simulation
-with its importance stage (:mod:`.subset`).
+plain Monte Carlo (:mod:`.plain`), the stopping rule (:mod:`.stopping`), subset simulation
+with its importance stage (:mod:`.subset`) and active learning on a Gaussian-process surrogate
+(:mod:`.active`).
 """
 
 from __future__ import annotations
