@@ -9,6 +9,7 @@ import numpy as np
 import xarray as xr
 
 from pipeline.results.derived import DataUnavailable, need
+from pipeline.study.store.reader import open_dataset
 
 __all__ = ["RareAgreement", "rare_agreement", "rare_event_data"]
 
@@ -99,7 +100,7 @@ def rare_agreement(a: str | Path | xr.Dataset, b: str | Path | xr.Dataset) -> Ra
         If the stores ask about different thresholds.
     """
     def read(x: str | Path | xr.Dataset) -> tuple[tuple[float, float, float], str, float]:
-        ds = x if isinstance(x, xr.Dataset) else xr.open_zarr(x, consolidated=False)
+        ds = x if isinstance(x, xr.Dataset) else open_dataset(x)
         need(ds, "event_probability", "event_probability_ci")
         lo, hi = (float(v) for v in ds["event_probability_ci"].values)
         return ((float(ds["event_probability"]), lo, hi),
