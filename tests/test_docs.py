@@ -66,12 +66,19 @@ def _analyses(data: dict[str, object]) -> str:
         out.append(f"critical speed (u ≤ {an['critical_speed']['u_max']:g})")
     if "loci" in an:
         out.append(f"loci of {an['loci'].get('realizations', 3)}")
+    if "sensitivity" in an:
+        sens = an["sensitivity"]
+        outputs = sens.get("outputs", ["critical_speed"])
+        out.append(f"Sobol indices of {' and '.join(outputs)} "
+                   f"({sens['base_samples']} base samples)")
     return ", ".join(out)
 
 
 def _count(data: dict[str, object]) -> str:
     rare = data.get("rare_event")
     if isinstance(rare, dict):
+        if rare.get("method") == "active_learning":
+            return f"at most {rare['max_evaluations']} searches (active learning)"
         return f"levels of {rare['samples_per_level']} samples"
     n = f"{data['realizations']:,}".replace(",", " ")
     sweep = data.get("sweep") or []

@@ -26,6 +26,11 @@ Three kinds of checks, all read-only (a rare-event store's: the end of this docs
   with its whole block, to tell a batch-dependent rounding (reported as a note) from a wrong
   value.
 
+A sensitivity store (``[analyses.sensitivity]``) also has its Sobol indices recomputed from
+its stored outputs (and the seed's bootstrap stream) and compared bit for bit, once every block
+and the indices are written; its realizations are recomputed from their rows of the design,
+as the run computed them (:func:`~pipeline.study.definition.disorder.draw_factors`).
+
 A rare-event store gets the same integrity check (every chunk of its done levels, its final
 estimate and reference values, its coordinates and ledger), then: (1) the stored levels replay
 through the sampler (every chain state is the candidate its (seed, level, chain, step) stream
@@ -34,7 +39,11 @@ proposes, or the previous state; thresholds, acceptance and counts agree); (2) t
 stage, its samples redrawn from the levels and its estimate from their stored critical speeds)
 are recomputed and equal the stored ones bit for bit; (3) ``sample`` random samples of the
 levels (and of the stage) are recomputed through the kernel, on the same workers, and their
-critical speed, instability mode and solver flag equal the stored ones bit for bit.
+critical speed, instability mode and solver flag equal the stored ones bit for bit. An
+active-learning store (``method = "active_learning"``) replays its rounds instead: the initial
+design from its streams, the last round's surrogate refitted from the stored samples with the
+stored hyperparameters (its classification error must come out as stored), then the final
+values recomputed from it, and sampled rounds' samples recomputed through the kernel.
 
 :func:`verify_store` returns a :class:`VerifyReport`; ``report.ok`` is False (the CLI exits
 with status 1) on any problem, each of which names the variable, grid point and realization
@@ -56,6 +65,7 @@ import xarray as xr
 
 from pipeline._version import __version__
 from pipeline.codes import InstabilityKind
+from pipeline.stats.active import ActiveError, ActiveLearner
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import SubsetError, SubsetOptions
 from pipeline.streams import choice
@@ -67,7 +77,9 @@ from pipeline.study.running.scheduler import (
     check_workers,
     executor,
 )
+from pipeline.study.sampling.active import active_final_values, active_options, read_rounds
 from pipeline.study.sampling.base import Task
+from pipeline.study.sampling.sensitivity import output_variables, sensitivity_values
 from pipeline.study.sampling.subset import (
     ImportanceStage,
     final_and_stage,
@@ -256,6 +268,11 @@ def _check_block_values(report: VerifyReport, rs: ResolvedStudy, point: StudyPoi
         if flag is not None and spec.invalidated_by is not None:
             must_nan = (flag & spec.invalidated_by) != 0
         allowed = must_nan.copy()
+        if spec.nan is Nan.NO_FLUTTER and kind is not None:
+            other = kind != InstabilityKind.FLUTTER
+            allowed |= other
+            for b in np.flatnonzero(other & ~all_nan):
+                add("unexpected_value", name, b, "has no flutter onset but holds a value")
         if spec.nan is Nan.STABLE and kind is not None:
             stable = kind == InstabilityKind.NONE
             allowed |= stable
@@ -590,6 +607,8 @@ def _verify(report: VerifyReport, rs: ResolvedStudy, state: StoreState, path: Pa
     else:
         checks = _plain_checks(report, rs, state, layout, damage, measures, k, rng)
     if not checks:
+        if not state.rare:
+            _replacements(report, rs, damage)
         return report
     import time
 
@@ -680,6 +699,8 @@ def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, la
         point, block = sound[j]
         picks.append((point, rs.block_range(block)[0] + i - int(offsets[j])))
     report.sampled = [(p.index, r) for p, r in picks]
+    if "final" in layout.units:
+        _check_sensitivity(report, rs, root, state, damage)
     out = []
     for task in _sample_tasks(rs, picks, used, measures):
         assert isinstance(task, BlockTask)
@@ -692,6 +713,33 @@ def _plain_checks(report: VerifyReport, rs: ResolvedStudy, state: StoreState, la
 
         out.append(Recompute(task, compare))
     return out
+
+
+def _check_sensitivity(report: VerifyReport, rs: ResolvedStudy, root: StoreView,
+                       state: StoreState, damage: Damage) -> None:
+    """A sensitivity store's indices, recomputed from its stored outputs, bit for bit."""
+    report.final_written = bool(np.asarray(state.writes["final"]) > 0)
+    if not report.final_written:
+        if report.blocks_done == report.blocks_total:
+            report.notes.append("every block is done but the Sobol indices are not written "
+                                "(run the study to write them)")
+        return
+    if ("final", ()) in damage.broken or any(g == "block" for g, _ in damage.broken) or \
+            report.blocks_done < report.blocks_total:
+        return  # unreadable: named by the integrity check, written again by a run
+    read = {v: root.read(v) for v in output_variables(rs)}
+    want = sensitivity_values(rs, read)
+    bad = 0
+    for name, value in want.items():
+        stored = root.read(name)
+        fresh = np.asarray(value).astype(stored.dtype)
+        if not bits_equal(stored, fresh):
+            report.add(Problem("mismatch", f"{name}: the stored Sobol indices differ from those "
+                               "recomputed from the stored outputs", name))
+            bad += 1
+    report.final = not bad
+    if not bad:
+        report.notes.append("Sobol indices recomputed from the stored outputs bit for bit")
 
 
 # ------------------------------------------------------------------ rare-event stores
@@ -745,15 +793,22 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
     def read(name: str) -> np.ndarray:
         return np.asarray(stored[name].values)
 
-    levels = read_levels(read, n)
-    options = subset_options(rs)
-    try:
-        sampler = SubsetSampler.from_arrays(options, levels)
-    except SubsetError as exc:
-        report.add(Problem("mismatch", f"levels do not replay: {exc}"))
-        return []
-    report.replayed = n
-    if report.final_written and n:
+    re = rs.study.rare_event
+    assert re is not None
+    if re.active:
+        levels = {"z": read("sample_z")[:n], "y": read("sample_critical_speed")[:n]}
+        if not _active_replay(report, rs, read, n, stored):
+            return []
+    else:
+        levels = read_levels(read, n)
+        options = subset_options(rs)
+        try:
+            sampler = SubsetSampler.from_arrays(options, levels)
+        except SubsetError as exc:
+            report.add(Problem("mismatch", f"levels do not replay: {exc}"))
+            return []
+        report.replayed = n
+    if report.final_written and n and not re.active:
         report.final = True
         stage = None
         if "importance_used" in stored:
@@ -796,6 +851,29 @@ def rare_checks(report: VerifyReport, rs: ResolvedStudy, path: Path, damage: Dam
         task = BlockTask(rs.points[0], rs.seed, j, 0, 1, rs.factor_fields, False, normal=z)
         out.append(Recompute(task, compare))
     return out
+
+
+def _active_replay(report: VerifyReport, rs: ResolvedStudy, read: Callable[[str], np.ndarray],
+                   n: int, stored: xr.Dataset) -> bool:
+    """An active-learning store's rounds replayed (the initial design from its streams, the
+    last round's surrogate refitted from the stored samples) and its final values recomputed
+    from them; False if the rounds do not replay."""
+    options = active_options(rs)
+    try:
+        learner = ActiveLearner.from_arrays(options, read_rounds(read, n))
+    except ActiveError as exc:
+        report.add(Problem("mismatch", f"rounds do not replay: {exc}"))
+        return False
+    report.replayed = n
+    if report.final_written and n:
+        report.final = True
+        want = active_final_values(rs, learner, learner.result())
+        for name, v in want.items():
+            got = stored[name].values
+            if not np.array_equal(np.asarray(v, dtype=got.dtype), got, equal_nan=True):
+                report.add(Problem("mismatch", f"{name}: stored {got!r} != recomputed {v!r}",
+                                   name))
+    return True
 
 
 def _replayed_stage(rs: ResolvedStudy, options: SubsetOptions, levels: dict[str, np.ndarray],
