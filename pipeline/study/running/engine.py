@@ -10,7 +10,10 @@ algorithm as it completes (it writes it: region writes of whole chunks, then the
 and the progress bar moves; when nothing is left to submit or in flight, the algorithm writes
 its last values. The client process is the only writer, and memory does not grow with the
 number of realizations. ``workers=0`` runs the same tasks in this process without Dask (for
-debugging and small studies).
+debugging and small studies); so does a plain study whose remaining work is a few CPU seconds
+when no ``workers``, scheduler or batch-job cluster is given
+(:func:`pipeline.study.running.preflight.in_process`): the same tasks, the same store, without
+waiting for a cluster to start.
 """
 
 from __future__ import annotations
@@ -27,19 +30,22 @@ from tqdm import tqdm
 from pipeline.study.definition.config import ClusterOptions
 from pipeline.study.definition.resolve import ResolvedStudy
 from pipeline.study.errors import RunError, StoreError, UsageError
+from pipeline.study.running.preflight import in_process
 from pipeline.study.running.scheduler import (
     Executor,
     check_cluster,
     check_scheduler,
     check_workers,
     cluster_options,
+    default_workers,
     executor,
 )
 from pipeline.study.sampling import sampler_for
 from pipeline.study.sampling.active import ActiveSummary
 from pipeline.study.sampling.base import Sampler, Summary
-from pipeline.study.sampling.plain import RunSummary, plural
+from pipeline.study.sampling.plain import PlainMonteCarlo, RunSummary, plural
 from pipeline.study.sampling.subset import RareSummary
+from pipeline.study.store.layout import LOCALIZATION_MEASURES
 from pipeline.study.store.lock import lock_holder, resolve_store, store_lock
 from pipeline.study.store.prepare import check_writable, prepare_store
 from pipeline.study.store.replace import disk_full, recover
@@ -47,9 +53,6 @@ from pipeline.study.store.replace import disk_full, recover
 if TYPE_CHECKING:
     from distributed.security import Security
 
-#: Runs compute the localization measures with the modes (root attr ``localization_measures``;
-#: the tasks' ``measures`` option). A store started otherwise is not resumed.
-LOCALIZATION_MEASURES = True
 
 
 def default_store(rs: ResolvedStudy) -> Path:
@@ -84,8 +87,9 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
     store : str or pathlib.Path, optional
         The store (default ``results/<name>.zarr``).
     workers : int, optional
-        LocalCluster size (default: one single-threaded worker per core; 0: no Dask, in this
-        process).
+        LocalCluster size (default: one single-threaded worker per core, or this process when
+        the work left is at most :data:`~pipeline.study.running.preflight.IN_PROCESS_SECONDS`
+        of CPU; 0: no Dask, in this process).
     scheduler : str, optional
         Address of an existing dask.distributed scheduler (``workers`` is then ignored):
         ``tcp://`` or ``tls://`` (with ``security``).
@@ -141,6 +145,9 @@ def run_study(rs: ResolvedStudy, store: str | Path | None = None, *, workers: in
             sampler.store = given
             if on_ready is not None:
                 on_ready()
+            if workers is None and not scheduler and jobs is None and isinstance(
+                    sampler, PlainMonteCarlo) and in_process(rs, sampler.left()):
+                workers = 0  # a small study: done before a local cluster would be up
             n_workers = _run(sampler, progress, stream, path, _Where(
                 workers, scheduler, jobs, security, dashboard))
             summary = sampler.summary(time.perf_counter() - t0, n_workers)
@@ -178,11 +185,14 @@ def _run(sampler: Sampler, progress: bool, stream: IO[str] | None, path: Path,
         bar.set_postfix_str(sampler.postfix(), refresh=False)
     n_workers = 0
     try:
+        local = where.workers == 0 and not where.scheduler and where.cluster is None
+        sampler.set_workers(0 if local else where.workers or default_workers())
         first = sampler.next_task()
         if first is not None:
             with executor(sampler.rs, where.workers, where.scheduler, cluster=where.cluster,
                           security=where.security, dashboard=where.dashboard) as ex:
                 n_workers = ex.workers
+                sampler.set_workers(n_workers)
                 ex.submit(first)
                 _loop(sampler, ex)
         sampler.finish()
