@@ -267,6 +267,180 @@ class PenaltyProblem:
         return np.asarray(self.W @ (self.d * x))
 
 
+class PenaltyProblems:
+    """:class:`PenaltyProblem` of several members at once: the same scaled matrices stacked
+    (B, n, n), and the batched steps of the onset estimate and of the study's onset check
+    (null vectors, slopes, the eigenvalue by Newton), each member's numbers those of its own
+    problem up to rounding (stacked solves and products).
+
+    Parameters
+    ----------
+    form : PenaltyForm
+        The batch's penalty form.
+    members : array_like of int
+        The members, in order.
+    """
+
+    def __init__(self, form: PenaltyForm, members: np.ndarray) -> None:
+        idx = np.asarray(members, dtype=np.intp)
+        W = np.concatenate([form.T[idx], form.S[idx]], axis=-1)
+        n = W.shape[-1]
+        m = form.stiffness.shape[-1]
+        k = form.stiffness[idx]
+        d = np.ones((idx.size, n))
+        d[:, n - m:] = np.where(k > 0, 1.0 / np.sqrt(np.where(k > 0, k, 1.0)), 1.0)
+        WD = W * d[:, None, :]
+        WDt = np.swapaxes(WD, -1, -2)
+        s = form.soft
+        self.M, self.C0, self.C1, self.K0, self.K2 = (WDt @ x[idx] @ WD for x in (
+            s.M, s.C0, s.C1, s.K0, s.K2))
+        self.k = np.zeros((idx.size, n))
+        self.c = np.zeros((idx.size, n))
+        self.k[:, n - m:] = k * d[:, n - m:] ** 2
+        self.c[:, n - m:] = form.damping[idx] * d[:, n - m:] ** 2
+        self.n = n
+        self._diag = np.arange(n)
+
+    def matrix(self, lam: ComplexArray, u: FloatArray) -> ComplexArray:
+        """P~(lambda_b, u_b) of every member, (B, n, n)."""
+        lm, uu = lam[:, None, None], u[:, None, None]
+        P = lm**2 * self.M + lm * (self.C0 + uu * self.C1) + self.K0 + uu**2 * self.K2
+        P[:, self._diag, self._diag] += self.k + lam[:, None] * self.c
+        return P
+
+    def _mv(self, A: np.ndarray, x: ComplexArray) -> ComplexArray:
+        return (A @ x[:, :, None])[:, :, 0]
+
+    def apply(self, lam: ComplexArray, u: FloatArray, x: ComplexArray) -> ComplexArray:
+        """P~(lambda_b, u_b) x_b of every member, (B, n)."""
+        lm, uu = lam[:, None], u[:, None]
+        return (lm**2 * self._mv(self.M, x) + lm * (self._mv(self.C0, x)
+                                                    + uu * self._mv(self.C1, x))
+                + self._mv(self.K0, x) + uu**2 * self._mv(self.K2, x)
+                + (self.k + lm * self.c) * x)
+
+    def null_vectors(self, lam: ComplexArray, u: FloatArray, steps: int = 3
+                     ) -> tuple[ComplexArray, ComplexArray]:
+        """Right and left vectors of the eigenvalue nearest lambda_b of every member, as
+        :meth:`PenaltyProblem.null_vectors` (without its shift: a singular or non-finite
+        matrix raises ``LinAlgError``, for the caller's per-member fallback)."""
+        P = self.matrix(lam, u)
+        if not np.all(np.isfinite(P)):
+            raise np.linalg.LinAlgError("non-finite matrix")
+        PH = np.conj(np.swapaxes(P, -1, -2))
+        b = np.ones(self.n, dtype=complex) + 1j * np.linspace(0.0, 1.0, self.n)
+        x = np.repeat((b / np.linalg.norm(b))[None], lam.size, axis=0)
+        y = x.copy()
+        for _ in range(steps):
+            x = np.linalg.solve(P, x[:, :, None])[:, :, 0]
+            x /= np.linalg.norm(x, axis=-1, keepdims=True)
+            y = np.linalg.solve(PH, y[:, :, None])[:, :, 0]
+            y /= np.linalg.norm(y, axis=-1, keepdims=True)
+        return x, y
+
+    def slope(self, lam: ComplexArray, u: FloatArray, x: ComplexArray, y: ComplexArray
+              ) -> ComplexArray:
+        """d lambda/du = -y^H P~_u x / y^H P~_lambda x of every member, (B,)."""
+        lm, uu = lam[:, None, None], u[:, None, None]
+        Pu = lm * self.C1 + 2 * uu * self.K2
+        Pl = 2 * lm * self.M + self.C0 + uu * self.C1
+        Pl[:, self._diag, self._diag] += self.c
+        yc = np.conj(y)
+        num = np.einsum("bi,bi->b", yc, self._mv(Pu, x))
+        den = np.einsum("bi,bi->b", yc, self._mv(Pl, x))
+        return np.asarray(-num / den)
+
+    def eigenvalues(self, lam0: ComplexArray, u: FloatArray) -> ComplexArray:
+        """The eigenvalue nearest lambda0_b at u_b of every member, by the Newton iteration on
+        (x, lambda) of :func:`refine_eigenpair` (its eigenvalue only); ``LinAlgError`` where a
+        solve fails (the caller falls back to :func:`refine_eigenpair` per member)."""
+        n, B = self.n, lam0.size
+        lam = np.asarray(lam0, dtype=complex).copy()
+        x, _ = self.null_vectors(lam, u)
+        c = np.conj(x / np.einsum("bi,bi->b", np.conj(x), x)[:, None])
+        live = np.arange(B)
+        for _ in range(MAX_ITERATIONS):
+            if live.size == 0:
+                break
+            sub = _Subset(self, live)
+            J = np.zeros((live.size, n + 1, n + 1), dtype=complex)
+            J[:, :n, :n] = sub.matrix(lam[live], u[live])
+            J[:, :n, n] = sub.d_lam_x(lam[live], u[live], x[live])
+            J[:, n, :n] = c[live]
+            g = np.einsum("bi,bi->b", c[live], x[live]) - 1.0
+            rhs = -np.concatenate([sub.apply(lam[live], u[live], x[live]), g[:, None]], axis=1)
+            st = np.linalg.solve(J, rhs[:, :, None])[:, :, 0]
+            x[live] += st[:, :n]
+            lam[live] += st[:, n]
+            done = np.abs(st[:, n]) <= 4 * EPS * np.maximum(1.0, np.abs(lam[live]))
+            live = live[~done]
+        return lam
+
+
+class _Subset(PenaltyProblems):
+    """The rows ``live`` of a :class:`PenaltyProblems` (views for one Newton step)."""
+
+    def __init__(self, full: PenaltyProblems, live: np.ndarray) -> None:  # noqa: D107
+        self.M, self.C0, self.C1, self.K0, self.K2 = (a[live] for a in (
+            full.M, full.C0, full.C1, full.K0, full.K2))
+        self.k, self.c = full.k[live], full.c[live]
+        self.n = full.n
+        self._diag = full._diag
+
+    def d_lam_x(self, lam: ComplexArray, u: FloatArray, x: ComplexArray) -> ComplexArray:
+        """(2 lambda M~ + C~(u) + diag(c~)) x of every member, (B, n)."""
+        lm, uu = lam[:, None], u[:, None]
+        return (2 * lm * self._mv(self.M, x) + self._mv(self.C0, x)
+                + uu * self._mv(self.C1, x) + self.c * x)
+
+
+def onset_errors(form: PenaltyForm, parts: MatrixParts, members: np.ndarray, u: FloatArray,
+                 frequency: FloatArray, divergence: np.ndarray) -> FloatArray:
+    """The rounding estimates :func:`dense_onset_error` of many search onsets at once, as
+    :func:`refine_search_onset` computes each (the slope from one inverse iteration each
+    side in the penalty coordinates), up to rounding; inf where a solve fails.
+
+    Parameters
+    ----------
+    form : PenaltyForm
+        The batch's penalty form.
+    parts : MatrixParts
+        The parts the search used.
+    members : array_like of int
+        The members.
+    u, frequency : numpy.ndarray
+        Their onsets and onset frequencies.
+    divergence : numpy.ndarray
+        (k,) bool: the onset is a divergence (lambda = 0).
+
+    Returns
+    -------
+    numpy.ndarray
+        (k,) the estimates.
+    """
+    idx = np.asarray(members, dtype=np.intp)
+    if idx.size == 0:
+        return np.zeros(0)
+    u = np.asarray(u, dtype=float)
+    lam0 = np.where(divergence, 0.0, 1j * np.abs(frequency)).astype(complex)
+    probs = PenaltyProblems(form, idx)
+    try:
+        x, y = probs.null_vectors(lam0, u)
+    except np.linalg.LinAlgError:
+        return np.full(idx.size, math.inf)
+    slope = probs.slope(lam0, u, x, y).real
+    n = parts.M.shape[-1]
+    uu = u[:, None, None]
+    C = parts.C0[idx] + uu * parts.C1[idx]
+    K = parts.K0[idx] + uu**2 * parts.K2[idx]
+    X = np.linalg.solve(parts.M[idx], np.concatenate([K, C], axis=-1))
+    norm = 1.0 + np.abs(X[..., :n]).sum(axis=-2).max(axis=-1) + np.abs(
+        X[..., n:]).sum(axis=-2).max(axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        est = EPS * norm / np.abs(slope)
+    return np.where(np.isfinite(slope) & (slope != 0), est, math.inf)
+
+
 def _flutter_step(pb: PenaltyProblem, x: ComplexArray, w: float, u: float, c: ComplexArray
                   ) -> tuple[ComplexArray, float, float]:
     """One bordered Newton step on P~(i w, u) x = 0, c^H x = 1 (x complex, w and u real)."""
@@ -454,7 +628,8 @@ def dense_onset_error(parts: MatrixParts, member: int, u: float, slope: float) -
 
 
 def refine_search_onset(form: PenaltyForm, parts: MatrixParts, member: int, u: float,
-                        frequency: float, divergence: bool) -> tuple[float, float, bool] | None:
+                        frequency: float, divergence: bool, estimate: float | None = None
+                        ) -> tuple[float, float, bool] | None:
     """A search's onset refined where its dense rounding estimate exceeds :data:`REFINE_TOL`.
 
     Parameters
@@ -471,6 +646,10 @@ def refine_search_onset(form: PenaltyForm, parts: MatrixParts, member: int, u: f
         Its onset frequency (Im lambda, 0 for divergence).
     divergence : bool
         The onset is a divergence (lambda = 0), not flutter.
+    estimate : float or None
+        The rounding estimate if already computed (:func:`onset_errors`, stacked over a
+        batch): at most half :data:`REFINE_TOL` it decides (the stacked estimate differs
+        from this function's by rounding); otherwise the estimate is made here.
 
     Returns
     -------
@@ -481,6 +660,8 @@ def refine_search_onset(form: PenaltyForm, parts: MatrixParts, member: int, u: f
         estimate from the search's onset or on another mode (its eigenvector's |cos| with the
         search's below :data:`SAME_MODE`).
     """
+    if estimate is not None and estimate <= 0.5 * REFINE_TOL:
+        return None
     pb = PenaltyProblem(form, member)
     lam0 = 0.0 if divergence else 1j * abs(frequency)
     try:
@@ -500,5 +681,6 @@ def refine_search_onset(form: PenaltyForm, parts: MatrixParts, member: int, u: f
 
 
 __all__ = ["ACCEPT_FACTOR", "REFINE_TOL", "RESIDUAL_MAX", "SAME_MODE", "STIFF_RATIO",
-           "PenaltyProblem", "RefinedOnset", "dense_onset_error", "refine_eigenpair",
+           "PenaltyProblem", "PenaltyProblems", "RefinedOnset", "dense_onset_error",
+           "onset_errors", "refine_eigenpair",
            "refine_onset", "refine_search_onset", "state_norm", "stiff"]

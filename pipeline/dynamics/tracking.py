@@ -54,9 +54,9 @@ def state_eig(parts: MatrixParts, u: FloatArray | float, *, vectors: bool = True
     M, C, K = parts.at(u)
     A = state_matrix(M, C, K)
     if vectors:
-        lam, vec = np.linalg.eig(A)
-        return lam.astype(np.complex128), vec.astype(np.complex128)
-    return np.linalg.eigvals(A).astype(np.complex128), None
+        lam, vec = np.linalg.eig(A)  # complex already unless every eigenvalue is real
+        return lam.astype(np.complex128, copy=False), vec.astype(np.complex128, copy=False)
+    return np.linalg.eigvals(A).astype(np.complex128, copy=False), None
 
 
 def _mac_matrix(X: ComplexArray, Y: ComplexArray) -> FloatArray:

@@ -38,7 +38,7 @@ from pipeline.dynamics.critical.dense import DenseSearch
 from pipeline.dynamics.critical.scan import MaxReScan
 from pipeline.dynamics.critical.tracking import GridTracking
 from pipeline.dynamics.critical.windowed import WindowedSearch
-from pipeline.dynamics.penalty import refine_search_onset, stiff
+from pipeline.dynamics.penalty import onset_errors, refine_search_onset, stiff
 from pipeline.dynamics.search import check_u_max
 from pipeline.dynamics.system import System, Trains
 
@@ -110,10 +110,15 @@ def refine_penalty_onsets(system: System, res: CriticalSpeed) -> CriticalSpeed:
     a = {k: np.array(v, copy=True) for k, v in res.arrays().items()}
     refined = np.zeros(res.size, dtype=bool)
     onset = np.isin(a["kind"], (InstabilityKind.FLUTTER, InstabilityKind.DIVERGENCE))
-    for i in np.flatnonzero(onset & np.isfinite(a["u"])).tolist():
+    todo = np.flatnonzero(onset & np.isfinite(a["u"]))
+    # the rounding estimates of all onsets at once (stacked solves), handed to each onset's
+    # refine_search_onset
+    est = onset_errors(form, system.parts, todo, a["u"][todo], a["frequency"][todo],
+                       a["kind"][todo] == InstabilityKind.DIVERGENCE)
+    for i, e in zip(todo.tolist(), est.tolist(), strict=True):
         got = refine_search_onset(form, system.parts, i, float(a["u"][i]),
                                   float(a["frequency"][i]),
-                                  a["kind"][i] == InstabilityKind.DIVERGENCE)
+                                  a["kind"][i] == InstabilityKind.DIVERGENCE, e)
         if got is not None:
             a["u"][i], a["frequency"][i] = got[0], got[1]
             refined[i] = got[2]

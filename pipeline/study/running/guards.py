@@ -42,9 +42,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.codes import BoolArray, InstabilityKind, SearchFlag, SolverFlag
+from pipeline.codes import BoolArray, ComplexArray, InstabilityKind, SearchFlag, SolverFlag
 from pipeline.dynamics import ModalResult, System
-from pipeline.dynamics.penalty import refine_eigenpair
+from pipeline.dynamics.penalty import PenaltyProblems, refine_eigenpair
 from pipeline.dynamics.tracking import state_eig
 from pipeline.model.matrices import MatrixParts
 from pipeline.study.store.schema import INVALIDATED, VARIABLES, Nan
@@ -170,8 +170,10 @@ def onset_flags(system: System, cs: Arrays, u_max: float, skip: np.ndarray | Non
     """Consistency of each reported onset (or of "stable up to u_max") with A(u)'s spectrum.
 
     For a train with a penalty form (:attr:`System.penalty`) the reported branch is followed
-    in the penalty's coordinates (:func:`pipeline.dynamics.penalty.refine_eigenpair`), where
-    its Re lambda is known to rounding; the dense solve, which knows Re lambda only to
+    in the penalty's coordinates (the Newton iteration of
+    :func:`pipeline.dynamics.penalty.refine_eigenpair`, for all checked members at once by
+    :class:`pipeline.dynamics.penalty.PenaltyProblems`, one by one if a stacked solve fails),
+    where its Re lambda is known to rounding; the dense solve, which knows Re lambda only to
     ~1e-9 |lambda|_max there, checks the other eigenvalues below the onset against that
     rounding level.
 
@@ -246,12 +248,22 @@ def _penalty_onsets_ok(system: System, idx: np.ndarray, u: np.ndarray, h: np.nda
     sub = _subset(system.parts, idx)
     lo, _ = state_eig(sub, u - h, vectors=False)
     ok = np.zeros(idx.size, dtype=bool)
+    lam0 = 1j * want.astype(complex)
+    try:  # all members at once; a failed solve: each on its own
+        probs = PenaltyProblems(form, idx)
+        below_all = probs.eigenvalues(lam0, u - h)
+        above_all: ComplexArray | None = probs.eigenvalues(lam0, u + h)
+    except np.linalg.LinAlgError:
+        above_all = None
     for k, i in enumerate(idx.tolist()):
-        try:
-            below = refine_eigenpair(form, float(u[k] - h[k]), 1j * want[k], member=i)[0]
-            above = refine_eigenpair(form, float(u[k] + h[k]), 1j * want[k], member=i)[0]
-        except np.linalg.LinAlgError:
-            continue
+        if above_all is not None:
+            below, above = complex(below_all[k]), complex(above_all[k])
+        else:
+            try:
+                below = refine_eigenpair(form, float(u[k] - h[k]), 1j * want[k], member=i)[0]
+                above = refine_eigenpair(form, float(u[k] + h[k]), 1j * want[k], member=i)[0]
+            except np.linalg.LinAlgError:
+                continue
         lam = lo[k]
         near = np.argsort(np.abs(np.abs(lam.imag) - want[k]) + np.abs(lam.real))[:2]
         rest = np.delete(lam, near)
