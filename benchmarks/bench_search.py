@@ -8,7 +8,9 @@ about one). BLAS on one thread (set before numpy is imported). Prints:
 - (a) end-to-end: that study at ``--realizations`` (4000) with one worker
   (``pipeline run --workers 1``, a subprocess, start-up included), per realization, against
   the public :func:`pipeline.critical_speed` on batches of the same trains (the study's own
-  draws, its block size), per realization, in the same run;
+  draws, its block size), per realization, in the same run: wall time, and CPU time (the
+  run's: every process it started and waited for, ``getrusage``; the search's: this
+  process), which a machine shared with other work disturbs less than wall time;
 - (b) eigvals-equivalents: the search (:func:`pipeline.critical_speed`, dense) on a batch of
   256 16-car LTB trains (k_f/k_b disorder), per realization, divided by the time of one
   ``scipy.linalg.eigvals`` of the 4N x 4N state matrix measured in the same run (interleaved,
@@ -33,6 +35,7 @@ import argparse  # noqa: E402
 import cProfile  # noqa: E402
 import io  # noqa: E402
 import pstats  # noqa: E402
+import resource  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -41,6 +44,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
+import zarr  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -150,9 +154,9 @@ def profile_block() -> str:
 
 
 def _study_copy(n: int, tmp: Path) -> Path:
-    text = STUDY.read_text()
-    lines = [f"realizations = {n}" if ln.startswith("realizations =") else ln
-             for ln in text.splitlines()]
+    lines = STUDY.read_text().splitlines()
+    top = next(k for k, ln in enumerate(lines) if ln.startswith("realizations ="))
+    lines[top] = f"realizations = {n}"  # the study's, not the loci's (under [analyses.loci])
     out = tmp / "study.toml"
     out.write_text("\n".join(lines) + "\n")
     return out
@@ -175,21 +179,36 @@ def end_to_end(n: int, n_search: int) -> str:
         for b in systems:
             critical_speed(System(b), u_max)
 
+    def cpu_search() -> tuple[float, float]:
+        w, c = time.perf_counter(), time.process_time()
+        search_only()
+        return time.perf_counter() - w, time.process_time() - c
+
     with tempfile.TemporaryDirectory() as tmp:
         study = _study_copy(n, Path(tmp))
+        store = Path(tmp) / "s.zarr"
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        t_search = _best(search_only, 1)
+        w_search, c_search = cpu_search()
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-m", "pipeline", "run", str(study), "--store",
-                        str(Path(tmp) / "s.zarr"), "--workers", "1", "--no-progress"],
+                        str(store), "--workers", "1", "--no-progress"],
                        check=True, env=env, cwd=tmp, stdout=subprocess.DEVNULL)
         t_run = time.perf_counter() - t0
-        t_search = min(t_search, _best(search_only, 1))  # before and after: the best
-    per_run, per_search = t_run / n, t_search / n_search
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        c_run = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+        c_tasks = float(np.nansum(zarr.open_array(store / "_ledger" / "block_cpu_seconds",
+                                                  mode="r")[...]))
+        w2, c2 = cpu_search()  # before and after: the best of each
+        w_search, c_search = min(w_search, w2), min(c_search, c2)
+    ratio_wall = (t_run / n) / (w_search / n_search)
+    ratio_cpu = (c_run / n) / (c_search / n_search)
     return (f"(a) end-to-end: {STUDY.name} at {n} realizations, one worker, "
-            f"{1e3 * per_run:.2f} ms per realization (start-up included); public "
+            f"{1e3 * t_run / n:.2f} ms wall and {1e3 * c_run / n:.2f} ms CPU per realization "
+            f"(start-up included; the tasks' own CPU {1e3 * c_tasks / n:.2f} ms); public "
             f"critical_speed on {n_search} of the same trains in blocks of {bs} "
-            f"{1e3 * per_search:.2f} ms: ratio {per_run / per_search:.2f} (criterion <= 1.3)")
+            f"{1e3 * w_search / n_search:.2f} ms wall, {1e3 * c_search / n_search:.2f} ms CPU: "
+            f"ratio {ratio_wall:.2f} wall, {ratio_cpu:.2f} CPU (criterion <= 1.3)")
 
 
 def main(argv: list[str] | None = None) -> int:
