@@ -215,3 +215,37 @@ def test_a_long_trains_soft_penalty_skips_the_dense_estimate(monkeypatch: pytest
     assert "refined" not in cs.details
     short = critical_speed(TrainParameters.paper("LTB"), 15.0)
     assert called == [1] and short.details["refined"].tolist() == [False]
+
+
+@pytest.mark.parametrize("preset", ["LTB", "LEB"])
+def test_the_stacked_problems_give_each_members_own_numbers(preset: str) -> None:
+    """PenaltyProblems (the study's onset check, the rounding estimates of a batch's onsets)
+    gives each member what its own PenaltyProblem gives, to rounding: the eigenvalue by
+    Newton near an onset, and the dense rounding estimate of refine_search_onset."""
+    if preset == "LTB":  # its shear coupler is a (soft) penalty form
+        base, u_max = TrainParameters.paper("LTB"), 15.0
+    else:  # a moderate shear penalty
+        p = TrainParameters.paper("LEB", 6, rigid_joints=False)
+        base, u_max = p.replace(k_eta=np.full_like(p.k_eta, 100.0)), 30.0
+    rng = np.random.default_rng(5)
+    n = np.asarray(base.k_f).size
+    system = System(TrainBatch.stack([base.replace(k_f=base.k_f * (1 + rng.uniform(0, 0.1, n)))
+                                      for _ in range(4)]))
+    form = system.penalty
+    assert form is not None
+    cs = critical_speed(system, u_max)
+    assert np.all(np.asarray(cs.kind) == InstabilityKind.FLUTTER)
+    idx = np.arange(4)
+    u, w = np.asarray(cs.u), np.asarray(cs.frequency)
+    got = penalty.PenaltyProblems(form, idx).eigenvalues(1j * w.astype(complex), u - 1e-4 * u)
+    for i in range(4):
+        own = refine_eigenpair(form, float(u[i] - 1e-4 * u[i]), 1j * w[i], member=i)[0]
+        assert abs(got[i] - own) <= 1e-12 * abs(own)
+        assert got[i].real < 0  # stable just below the onset
+    est = penalty.onset_errors(form, system.parts, idx, u, w, np.zeros(4, dtype=bool))
+    for i in range(4):
+        pb = PenaltyProblem(form, i)
+        x, y = pb.null_vectors(1j * w[i], float(u[i]))
+        own = dense_onset_error(system.parts, i, float(u[i]),
+                                pb.slope(1j * w[i], float(u[i]), x, y).real)
+        assert np.isfinite(own) and abs(est[i] - own) <= 1e-8 * own
