@@ -26,7 +26,15 @@ import xarray as xr
 from pipeline import results
 from pipeline._version import __version__
 from pipeline.report.figures import REPORT_FIGURES
-from pipeline.report.page import CSS, ReportResult, css_width, figure_of, make_out, save_png_svg
+from pipeline.report.page import (
+    CSS,
+    SVG_MAX_AXES,
+    ReportResult,
+    css_width,
+    figure_of,
+    make_out,
+    save_png_svg,
+)
 from pipeline.report.rare import rare_page
 from pipeline.report.registry import FigureContext, Page
 from pipeline.report.tables import (
@@ -264,13 +272,19 @@ _EXCLUDED = {
 }
 
 
-def _status_html(c: Completion, flags: list[results.FlagCount] | None = None) -> str:
+def _status_html(c: Completion, flags: list[results.FlagCount] | None = None,
+                 ties: tuple[int, int] | None = None) -> str:
     done, planned = c["realizations_done"], c["realizations_planned"]
     frac = done / planned if planned else 0.0
     blocks = ""
     if c.get("blocks_planned") is not None and not c.get("stopping_points"):
         blocks = f", {c['blocks_done']} / {c['blocks_planned']} blocks done"
     flagged = flag_text(flags or [])
+    if ties is not None and ties[1]:
+        flagged += (f" Mode label: in {ties[0]} of the {ties[1]} flutter onsets the critical "
+                    "branch and its nearest neighbour are tied at the onset (relative gap "
+                    "below 1e-3, mode_ambiguous = 1): their instability_mode is ambiguous "
+                    "(counted under the mode found; u_cr and the frequency stand).")
     if c.get("realizations_failed"):
         flagged += (f" {c['realizations_failed']} of them have no valid critical speed "
                     "(failed: the search failed or the guards rejected its result; "
@@ -288,10 +302,15 @@ def _status_html(c: Completion, flags: list[results.FlagCount] | None = None) ->
             f"realizations only.{flagged}</div>")
 
 
+#: A store up to this size is read into memory once for its report (larger: read lazily).
+IN_MEMORY_BYTES = 1 << 30
+
+
 def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
                  chain: bool = True) -> ReportResult:
     """Write the report of a store: ``index.html`` (self-contained: figures embedded as base64
-    PNG), ``figures/*.png`` and ``*.svg`` and ``tables/*.csv``.
+    PNG), ``figures/*.png`` and ``*.svg`` (up to :data:`~pipeline.report.page.SVG_MAX_AXES`
+    panels) and ``tables/*.csv``.
 
     Works on partly complete stores and says how complete the store is. The figures are those
     of :data:`pipeline.report.figures.REPORT_FIGURES` for the store's kind, in that order; one
@@ -314,6 +333,10 @@ def build_report(store_path: str | Path, out_dir: str | Path | None = None, *,
     store_path = Path(store_path)
     out = Path(out_dir) if out_dir is not None else Path("reports") / store_path.stem
     ds, ledger = results.open_store(store_path)  # StoreError before anything is created
+    if ds.nbytes <= IN_MEMORY_BYTES:
+        # the figures select every sweep point many times over: from memory, not one Zarr
+        # read (and one Dask graph) per selection
+        ds = ds.load()
     make_out(out)
     page = (rare_page(ds) if results.store_kind(ds) == "rare_event"
             else _study_page(ds, ledger, chain))
@@ -361,7 +384,9 @@ def _figures(ctx: FigureContext, kind: str, out: Path, result: ReportResult) -> 
             f'<img alt="{html.escape(title)}" style="width:{css_width(fig)}px" '
             f'src="data:image/png;base64,{b64}">'
             f"<figcaption>{html.escape(spec.caption_for(ctx))} Files: "
-            f"figures/{png_path.name}, figures/{svg_path.name}.</figcaption></figure>")
+            f"figures/{png_path.name}"
+            + (f", figures/{svg_path.name}" if svg_path else f" (no SVG above {SVG_MAX_AXES} "
+               "panels)") + ".</figcaption></figure>")
     return blocks
 
 
@@ -374,6 +399,9 @@ def _study_page(ds: xr.Dataset, ledger: results.Ledger | None, chain: bool) -> P
         "instability_split": instability_table(summary),
         "quantiles": quantile_table(summary),
     }
+    sens = results.sensitivity_table(ds)
+    if not sens.empty:
+        tables["sensitivity"] = sens
     ctx = FigureContext(ds, summary, results.default_point(ds), chain=chain)
     flags = results.flag_counts(ds)
 
@@ -405,6 +433,25 @@ def labelled_summary(summary: xr.Dataset, ds: xr.Dataset) -> xr.Dataset:
         if d in out.coords:
             out[d].attrs = {**out[d].attrs, "long_name": results.sweep_label(ds, d)}
     return out
+
+
+def _sensitivity_html(table: pd.DataFrame, ds: xr.Dataset) -> str:
+    """The Sobol indices per output, elements by decreasing S_Ti."""
+    study = json.loads(str(ds.attrs.get("study", "{}")))
+    conf = float(study.get("analyses", {}).get("sensitivity", {}).get("confidence", 0.95))
+    parts = [f"<h3>Global sensitivity: Sobol indices</h3><p>First-order S_i and total S_Ti "
+             f"of each output per element, with {conf:.0%} bootstrap intervals, by "
+             "decreasing S_Ti. File: tables/sensitivity.csv.</p>"]
+    for output, rows in table.groupby("output", sort=False):
+        body = "".join(
+            f"<tr><td>{int(r['rank'])}</td><td>{html.escape(str(r['element']))}</td>"
+            f"<td>{_short(r['first'], r['first_lower'], r['first_upper'], 3)}</td>"
+            f"<td>{_short(r['total'], r['total_lower'], r['total_upper'], 3)}</td></tr>"
+            for _, r in rows.sort_values("rank").iterrows())
+        parts.append(f"<h4>{html.escape(str(output))}</h4><table><thead><tr><th>rank</th>"
+                     "<th>element</th><th>S_i</th><th>S_Ti</th></tr></thead>"
+                     f"<tbody>{body}</tbody></table>")
+    return "".join(parts)
 
 
 def _sweep_html(ds: xr.Dataset, dims: list[str]) -> str:
@@ -445,6 +492,8 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: Completion,
     split = tables["instability_split"]
     split_html = ("<h3>First instability: kind and mode</h3>"
                   + _split_html(split, dims, labels, order)) if not split.empty else ""
+    if "sensitivity" in tables:
+        split_html += _sensitivity_html(tables["sensitivity"], ds)
     notes_html = ("<h2>Notes</h2><ul class=\"notes\">"
                   + "".join(f"<li>{html.escape(n)}</li>" for n in notes) + "</ul>"
                   ) if notes else ""
@@ -469,7 +518,7 @@ def _page(ds: xr.Dataset, summary: xr.Dataset, comp: Completion,
 <body>
 <h1>Mode localization and flutter: {html.escape(name)}</h1>
 <p>{html.escape(desc)}</p>
-{_status_html(comp, flags)}
+{_status_html(comp, flags, results.mode_ties(ds))}
 {where}
 <h2>Summary</h2>
 <p>Estimates with their {conf:.0%} confidence intervals: means as estimate ± half-width,
