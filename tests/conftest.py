@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import copy
 import os
+import signal
 import subprocess
 import sys
 from collections.abc import Callable, Mapping
@@ -291,10 +292,18 @@ def run_cli() -> Callable[..., subprocess.CompletedProcess[str]]:
     return run
 
 
+def _default_sigint() -> None:
+    """In the child before exec: Ctrl-C as in a terminal. A pytest-xdist worker ignores
+    SIGINT, and an ignored signal stays ignored across exec (Python then never raises
+    KeyboardInterrupt)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture(scope="session")
 def start_cli() -> Callable[..., subprocess.Popen[str]]:
     def start(*args: str, env: Mapping[str, str] | None = None,
               **kwargs: Any) -> subprocess.Popen[str]:
+        kwargs.setdefault("preexec_fn", _default_sigint)
         return subprocess.Popen(_pipeline_cmd(*args), env={**_subprocess_env(), **(env or {})},
                                 cwd=ROOT, text=True, **kwargs)
 

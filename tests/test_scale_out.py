@@ -60,13 +60,17 @@ def test_block_plan_first_block_doubles_the_tail_shrinks(
     assert sum(map(sum, sizes)) == rs.realizations
 
 
-def test_block_plan_in_process_splits_only_the_first_block(
+def test_block_plan_splits_the_first_block_on_workers_only(
         study: Callable[..., dict[str, Any]]) -> None:
+    """On workers the first block goes out in doubling parts; in this process (where parts
+    would only run one after the other) every block is whole."""
     rs = resolve_study(study(realizations=250, run={"block_size": 50}))
     plan = BlockPlan(rs.block_size, rs.realizations)
+    plan.workers = 1
+    assert _drain(plan, rs, range(rs.n_blocks))[0] == [4, 8, 16, 22]
+    plan = BlockPlan(rs.block_size, rs.realizations)
     plan.workers = 0
-    sizes = _drain(plan, rs, range(rs.n_blocks))
-    assert sizes[0] == [4, 8, 16, 22] and all(s == [50] for s in sizes[1:])
+    assert all(s == [50] for s in _drain(plan, rs, range(rs.n_blocks)))
     one = BlockPlan(1, 5)  # a block of one realization is never split
     assert _drain(one, resolve_study(study(realizations=5, run={"block_size": 1})),
                   range(5)) == [[1]] * 5
@@ -74,24 +78,26 @@ def test_block_plan_in_process_splits_only_the_first_block(
 
 def test_parts_move_the_bar_and_the_block_is_written_once_whole(
         small_store: Path, tmp_path: Path, science: Callable[[Path], xr.Dataset]) -> None:
-    """A block of 8 in parts 1, 2, 4, 1: each part moves the progress bar as it arrives, in
-    any order; the ledger gets the block once all its parts are in; the store equals the one
-    written in blocks of 2."""
+    """A block of 8 in parts (for one worker: doubling from 1, the tail sized by the work
+    left): each part moves the progress bar as it arrives, in any order; the ledger gets the
+    block once all its parts are in; the store equals the one written in blocks of 2."""
     rs = _stored_study(small_store).with_block_size(8)
     store = tmp_path / "parts.zarr"
     sampler = PlainMonteCarlo(rs, prepare_store(rs, store, overwrite=False, measures=True),
                               True)
-    sampler.set_workers(0)
+    sampler.set_workers(1)
     tasks = []
     while (task := sampler.next_task()) is not None:
         tasks.append(task)
     assert isinstance(tasks[0], PointTask)
     parts = tasks[1:]
-    assert [(t.start, t.stop) for t in parts if isinstance(t, BlockTask)] == [
-        (0, 1), (1, 3), (3, 7), (7, 8)]
+    spans = [(t.start, t.stop) for t in parts if isinstance(t, BlockTask)]
+    assert len(spans) == len(parts) >= 3 and spans[:2] == [(0, 1), (1, 3)]
+    assert [a for a, _ in spans[1:]] == [b for _, b in spans[:-1]] and spans[-1][1] == 8
     sampler.receive(tasks[0], run_task(tasks[0]))
     ledger = zarr.open_array(store / "_ledger" / "block_writes", mode="r")
-    for task, n in zip(parts[::-1], (1, 5, 7, 8), strict=True):  # the last part first
+    counts = np.cumsum([b - a for a, b in spans[::-1]])
+    for task, n in zip(parts[::-1], counts, strict=True):  # the last part first
         sampler.receive(task, run_task(task))
         assert sampler.bar.n == n
         assert int(ledger[0, 0]) == (1 if n == 8 else 0)

@@ -98,7 +98,17 @@ def _ordered_shapes_at_speed(train: bytes, u: float, n_modes: int
                              ) -> tuple[np.ndarray, np.ndarray]:
     """mode_shapes_at_speed of a pickled ordered train, once per train and speed: the sweep
     points of a plane often share their ordered train (a disorder-strength axis)."""
-    return mode_shapes_at_speed(pickle.loads(train), u, n_modes, method=SHAPES_METHOD)
+    return _shapes_at_speed(pickle.loads(train), u, n_modes)
+
+
+def _shapes_at_speed(train: Parameters, u: float, n_modes: int
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """mode_shapes_at_speed by :data:`SHAPES_METHOD`, densely for a system too small for
+    the banded modal solve (a few DOFs)."""
+    try:
+        return mode_shapes_at_speed(train, u, n_modes, method=SHAPES_METHOD)
+    except ValueError:  # n_modes beyond what the banded solve of a tiny system gives
+        return mode_shapes_at_speed(train, u, n_modes, method="dense")
 
 
 def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (1, 2, 3),
@@ -161,8 +171,7 @@ def flow_mode_shapes(ds: xr.Dataset, u: float = 0.0, *, modes: Sequence[int] = (
         rows = [m - 1 for m in picked]
         o_ends, o_freq = _ordered_shapes_at_speed(pickle.dumps(ordered_parameters(ds, pt)),
                                                   u, top)
-        flows = [mode_shapes_at_speed(realization_parameters(ds, pt, r), u, top,
-                                      method=SHAPES_METHOD) for r in reals]
+        flows = [_shapes_at_speed(realization_parameters(ds, pt, r), u, top) for r in reals]
         ordered = o_ends[rows]
         shapes = np.stack([f[0][rows] for f in flows])
         data["ordered_frequency"] = ("mode", o_freq[rows], {

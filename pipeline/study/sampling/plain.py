@@ -7,11 +7,12 @@ order). What persists to resume: the ledger's blocks and points (a rerun submits
 ledger lacks, and damaged units, which read as not done).
 
 A block is the store's unit (one chunk along ``realization``, one ledger entry), but not
-always one task (:class:`BlockPlan`): the first block of a run goes out in parts that double
-from a sixteenth of a block (the progress bar moves within a second or so of the first task),
-and near the end the parts shrink with the work left, to a sixteenth of a block, so that the
-workers finish together instead of one waiting for a last whole block. The parts of a block
-are put back together on the client (in realization order) and the block is written whole,
+always one task (:class:`BlockPlan`): on workers, the first block of a run goes out in parts
+that double from a sixteenth of a block (the progress bar moves within a second or so of the
+first task), and near the end the parts shrink with the work left, to a sixteenth of a block,
+so that the workers finish together instead of one waiting for a last whole block. The parts
+of a block are put back together on the client (in realization order) and the block is written
+whole,
 as one region write of its chunks and one ledger entry: the store, its chunks and the values
 are those of whole-block tasks (a realization's numbers do not depend on its batch), only the
 tasks differ. A run killed between parts loses the parts of the unwritten block; its rerun
@@ -145,7 +146,9 @@ class BlockPlan:
         n = task.stop - task.start
         self.queued = max(self.queued - n, 0)
         self._block, self._next = task, task.start
-        self._size = self.min_part if self._first else n
+        # the run's first block in doubling parts on workers (the first tick while the rest
+        # are busy); in this process parts would only run one after the other, so whole
+        self._size = self.min_part if self._first and self.workers > 0 else n
         self._first = False
 
     def take(self) -> BlockTask:
