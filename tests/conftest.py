@@ -51,12 +51,13 @@ a clone that is not installed), as ``subprocess_env`` does for subprocesses.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import os
 import signal
 import subprocess
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -324,3 +325,39 @@ def cli(capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[int, str, str
         return code, out.out, out.err
 
     return call
+
+
+# ------------------------------------------------------------------ the report in a browser
+#: Debian's chromium (python3 dev.py install-browser); the browser tests skip without it.
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+@contextlib.contextmanager
+def _chromium_page(html: Path) -> Iterator[tuple[Any, list[str]]]:
+    """A page of headless Chromium (Playwright) with ``html`` loaded, and the list its console
+    errors and page errors are collected in."""
+    from playwright.sync_api import sync_playwright
+
+    errors: list[str] = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 900})
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.goto(html.resolve().as_uri())
+            page.wait_for_load_state("load")
+            yield page, errors
+        finally:
+            browser.close()
+
+
+@pytest.fixture(scope="session")
+def chromium() -> Callable[[Path], contextlib.AbstractContextManager[tuple[Any, list[str]]]]:
+    """``with chromium(html) as (page, errors):`` the report's page in headless Chromium (the
+    test skips without Debian's chromium)."""
+    if not CHROMIUM.exists():
+        pytest.skip("needs Debian's chromium at /usr/bin")
+    return _chromium_page

@@ -4,6 +4,7 @@ completion of a half-finished store, and every figure function checked on its ar
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,9 +33,6 @@ from pipeline.report import (
 from pipeline.results import open_store, ordered_parameters, realization_parameters
 
 ROOT = Path(__file__).resolve().parents[1]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 
 # small_store, sweep_store, half_store and empty_store: session fixtures in conftest.py
@@ -78,29 +76,17 @@ def test_report_files(report: Any, small: xr.Dataset) -> None:
     assert split["count"].sum() == 8
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin")
-def test_report_in_headless_chromium(report: Any, tmp_path: Path) -> None:
-    from playwright.sync_api import sync_playwright
-
-    errors: list[str] = []
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(report.html.resolve().as_uri())
-            page.wait_for_load_state("load")
-            images = page.evaluate(
-                "Array.from(document.images).map(i => [i.alt, i.complete, i.naturalWidth])")
-            shot = tmp_path / "report.png"
-            page.screenshot(path=str(shot), full_page=True)
-            docs = ROOT / "docs"
-            docs.mkdir(exist_ok=True)
-            page.screenshot(path=str(docs / "report_example.png"),
-                            clip={"x": 0, "y": 0, "width": 1280, "height": 1700})
-        finally:
-            browser.close()
+def test_report_in_headless_chromium(report: Any, tmp_path: Path,
+                                     chromium: Callable[..., Any]) -> None:
+    with chromium(report.html) as (page, errors):
+        images = page.evaluate(
+            "Array.from(document.images).map(i => [i.alt, i.complete, i.naturalWidth])")
+        shot = tmp_path / "report.png"
+        page.screenshot(path=str(shot), full_page=True)
+        docs = ROOT / "docs"
+        docs.mkdir(exist_ok=True)
+        page.screenshot(path=str(docs / "report_example.png"),
+                        clip={"x": 0, "y": 0, "width": 1280, "height": 1700})
     assert len(images) == len(report.figures)
     assert all(done and width > 0 for _, done, width in images), images
     assert errors == []
@@ -513,31 +499,19 @@ def test_sweep_axis_words_from_the_study(sweep1d_store: Path) -> None:
     assert "units" not in results.study_attrs(ds)["sweep"][0]  # type: ignore[index]
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin")
-def test_sweep_report_in_headless_chromium(sweep1d_report: Any, tmp_path: Path) -> None:
-    from playwright.sync_api import sync_playwright
-
-    errors: list[str] = []
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(sweep1d_report.html.resolve().as_uri())
-            page.wait_for_load_state("load")
-            first_cells = page.evaluate(
-                "Array.from(document.querySelectorAll('table.modes')).map(t => "
-                "Array.from(t.tBodies[0].rows).map(r => r.cells[0].textContent))")
-            shown = page.evaluate(
-                "Object.fromEntries(Array.from(document.querySelectorAll('figure[data-points]'))"
-                ".map(f => [f.id, f.dataset.points.split(' | ')]))")
-            images = page.evaluate(
-                "Array.from(document.images).map(i => [i.alt, i.complete, i.naturalWidth])")
-            shot = tmp_path / "sweep_report.png"
-            page.screenshot(path=str(shot), full_page=True)
-        finally:
-            browser.close()
+def test_sweep_report_in_headless_chromium(sweep1d_report: Any, tmp_path: Path,
+                                           chromium: Callable[..., Any]) -> None:
+    with chromium(sweep1d_report.html) as (page, errors):
+        first_cells = page.evaluate(
+            "Array.from(document.querySelectorAll('table.modes')).map(t => "
+            "Array.from(t.tBodies[0].rows).map(r => r.cells[0].textContent))")
+        shown = page.evaluate(
+            "Object.fromEntries(Array.from(document.querySelectorAll('figure[data-points]'))"
+            ".map(f => [f.id, f.dataset.points.split(' | ')]))")
+        images = page.evaluate(
+            "Array.from(document.images).map(i => [i.alt, i.complete, i.naturalWidth])")
+        shot = tmp_path / "sweep_report.png"
+        page.screenshot(path=str(shot), full_page=True)
     per_mode, train = first_cells
     assert per_mode == [w for w in ("0.02", "0.1", "0.3") for _ in range(3)]
     assert train == ["0.02", "0.1", "0.3"]

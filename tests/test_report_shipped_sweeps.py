@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +19,6 @@ from pipeline.report._common import point_label
 from pipeline.report.tables import format_value
 
 ROOT = Path(__file__).resolve().parents[1]
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 #: Every shipped study with a [[sweep]] (test_every_shipped_sweep_study_is_here checks the list).
 SWEEP_STUDIES = ("demo", "leb_length_sweep", "ltb_defect_sweep", "ltb_strength_coupling_sweep",
                  "regime_map_leb", "regime_map_ltb")
@@ -63,36 +61,22 @@ def test_every_shipped_sweep_study_is_here() -> None:
     assert with_sweep == sorted(SWEEP_STUDIES)
 
 
-def _page_facts(html: Path) -> dict[str, Any]:
-    from playwright.sync_api import sync_playwright
-
-    errors: list[str] = []
-    with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
-        try:
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-            page.on("pageerror", lambda e: errors.append(str(e)))
-            page.goto(html.resolve().as_uri())
-            page.wait_for_load_state("load")
-            facts = page.evaluate(
-                "({tables: Array.from(document.querySelectorAll('table.modes')).map(t => ("
-                "{heads: Array.from(t.tHead.rows[0].cells).map(c => c.textContent),"
-                " rows: Array.from(t.tBodies[0].rows).map(r => Array.from(r.cells)"
-                ".map(c => c.textContent))})),"
-                " shown: Object.fromEntries(Array.from(document.querySelectorAll("
-                "'figure[data-points]')).map(f => [f.id, f.dataset.points.split(' | ')])),"
-                " images: Array.from(document.images).map(i => [i.alt, i.complete,"
-                " i.naturalWidth])})")
-        finally:
-            browser.close()
-    facts["errors"] = errors
-    return dict(facts)
+#: What the browser test reads off the page: the tables' heads and rows, the points each
+#: figure shows, and whether every image loaded.
+PAGE_FACTS = (
+    "({tables: Array.from(document.querySelectorAll('table.modes')).map(t => ("
+    "{heads: Array.from(t.tHead.rows[0].cells).map(c => c.textContent),"
+    " rows: Array.from(t.tBodies[0].rows).map(r => Array.from(r.cells)"
+    ".map(c => c.textContent))})),"
+    " shown: Object.fromEntries(Array.from(document.querySelectorAll("
+    "'figure[data-points]')).map(f => [f.id, f.dataset.points.split(' | ')])),"
+    " images: Array.from(document.images).map(i => [i.alt, i.complete,"
+    " i.naturalWidth])})")
 
 
-@pytest.mark.skipif(not CHROMIUM.exists(), reason="needs Debian's chromium at /usr/bin")
 @pytest.mark.parametrize("name", SWEEP_STUDIES)
-def test_shipped_sweep_report_in_headless_chromium(name: str, tmp_path: Path) -> None:
+def test_shipped_sweep_report_in_headless_chromium(name: str, tmp_path: Path,
+                                                   chromium: Callable[..., Any]) -> None:
     from pipeline.study import resolve_study, run_study
 
     spec = _small(name)
@@ -102,8 +86,9 @@ def test_shipped_sweep_report_in_headless_chromium(name: str, tmp_path: Path) ->
     assert res.ok, res.failures
     points, cells = _expected_points(spec)
     dims = [s["name"] for s in spec["sweep"]]
-    facts = _page_facts(res.html)
-    assert facts["errors"] == []
+    with chromium(res.html) as (page, errors):
+        facts = page.evaluate(PAGE_FACTS)
+    assert errors == []
     assert all(done and width > 0 for _, done, width in facts["images"]), facts["images"]
     # the tables: the per-mode table has every point in the study file's order, each with the
     # same modes, the per-train table (with a critical speed) one row per point; rows start

@@ -29,7 +29,7 @@ from pipeline.study.errors import StoreError
 from pipeline.study.store.integrity import Damage, read_entries, scan
 from pipeline.study.store.layout import LEDGER, Layout, search_mismatch
 from pipeline.study.store.replace import pending_swap
-from pipeline.study.store.schema import RARE_STORE_KIND, SCHEMA_VERSION
+from pipeline.study.store.schema import RARE_STORE_KIND, SCHEMA_VERSION, read_names_attr
 
 #: Oldest store schema still read (info, report, verify); resuming needs SCHEMA_VERSION.
 OLDEST_READABLE_SCHEMA = 1
@@ -478,6 +478,22 @@ def _failed_realizations(root: zarr.Group, block_writes: np.ndarray, used: np.nd
     return int(np.count_nonzero(written & ((flag & int(SolverFlag.STABILITY_INVALID)) != 0)))
 
 
+#: The order ``info`` lists a store's dims in, after the sweep dims (the rest follow by
+#: name): xarray's own order follows the order in which the store lists its arrays, the file
+#: system's, which differs between two copies of one store.
+DIM_ORDER = ("realization", "mode", "car", "end", "u", "branch", "loci_realization", "coupler")
+
+
+def ordered_dims(sizes: dict[str, int], sweep: tuple[str, ...]) -> dict[str, int]:
+    """A store's dims in a fixed order: the sweep dims (in the study's order), then
+    :data:`DIM_ORDER`, then the others by name."""
+    rank = {d: i for i, d in enumerate(DIM_ORDER)}
+    keys = ([d for d in sweep if d in sizes]
+            + sorted((d for d in sizes if d in rank and d not in sweep), key=rank.__getitem__)
+            + sorted(d for d in sizes if d not in rank and d not in sweep))
+    return {d: sizes[d] for d in keys}
+
+
 def store_info(path: Path) -> dict[str, Any]:
     """Summary of a store: study, dims, variables, completeness, damage.
 
@@ -529,9 +545,10 @@ def store_info(path: Path) -> dict[str, Any]:
     variables = [n for n, a in arrays if n not in listed
                  and n not in (a.metadata.dimension_names or ())]  # type: ignore[union-attr]
     dims: dict[str, int] = {}
-    try:  # xarray's order of the dims
+    try:
         with open_dataset(state.path) as ds:
-            dims = {str(k): int(v) for k, v in ds.sizes.items()}
+            dims = ordered_dims({str(k): int(v) for k, v in ds.sizes.items()},
+                                read_names_attr(state.attrs.get("sweep_dims")))
     except Exception:  # a damaged coordinate: the arrays' own order
         for _name, arr in sorted(arrays, key=lambda na: na[0] not in variables):
             names = arr.metadata.dimension_names or ()  # type: ignore[union-attr]
@@ -601,7 +618,7 @@ def _rare_info(state: StoreState, damage: Damage, study: JSON) -> dict[str, Any]
             "samples_per_level": a.get("samples_per_level"), "max_levels": a.get("max_levels"),
             "levels_done": n, "levels": levels, "complete": done,
             "variables": sorted(str(v) for v in ds.data_vars),
-            "dims": {str(k): int(v) for k, v in ds.sizes.items()},
+            "dims": ordered_dims({str(k): int(v) for k, v in ds.sizes.items()}, ()),
         }
         if active:
             out.update({"method": "active_learning",
