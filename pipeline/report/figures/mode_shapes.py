@@ -210,8 +210,9 @@ def fig_mode_shapes_sweep(data: xr.Dataset, ax: Sequence[Axes] | None = None
         a.set_yticks([-1, 0, 1])
         a.tick_params(labelsize=6)
         uu = float(d["u"]) if "u" in d else 0.0
-        a.set_title(point_label(p) + (f", u = {uu:g}" if uu > 0 else "") + f" (r{real})",
-                    fontsize=7, loc="left")
+        # a plane's two values on two lines: one line overruns the next panel's title
+        a.set_title(point_label(p).replace(", ", "\n") + (f", u = {uu:g}" if uu > 0 else "")
+                    + f" (r{real})", fontsize=7, loc="left")
     u = float(np.nanmax(data["u"].values)) if "u" in data else 0.0
     handles = [Line2D([], [], color=mode_color(m), label=f"mode {m}") for m in modes]
     handles += [Line2D([], [], color="0.3", linestyle="--", marker="o", markerfacecolor="white",
