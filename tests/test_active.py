@@ -59,10 +59,12 @@ def test_interval_covers_the_truth_of_an_analytic_limit_state(
         assert r.converged and r.evaluations <= 250
 
 
-def test_learner_resumes_from_its_rounds_bit_for_bit() -> None:
+@pytest.mark.parametrize("correction", [0, 40])
+def test_learner_resumes_from_its_rounds_bit_for_bit(correction: int) -> None:
     fn, _ = curved(8, 1e-3)
     o = ActiveOptions(dim=8, threshold=0.0, initial=16, batch=8, max_evaluations=80,
-                      samples_per_level=1000, seed=5, target_cov=0.05, n_aux=1)
+                      samples_per_level=1000, seed=5, target_cov=0.05, n_aux=1,
+                      correction=correction)
     a = ActiveLearner(o)
     rounds = []
     while (z := a.ask()) is not None:
@@ -70,8 +72,11 @@ def test_learner_resumes_from_its_rounds_bit_for_bit() -> None:
         a.tell(y, y[:, None] * 2)
         rounds.append(a.round_arrays(a.rounds_completed - 1))
     ref = a.result()
-    # cut after every round: the resumed learner asks the same points and ends identical
-    for cut in (1, 2, 4, len(rounds) - 1):
+    stages = [int(r["stage"]) for r in rounds]
+    assert (1 in stages) == bool(correction) and stages == sorted(stages)
+    # cut after every round (with a correction stage: in it too): the resumed learner asks
+    # the same points and ends identical
+    for cut in sorted({1, 2, 4, len(rounds) - 1, *(i for i, s in enumerate(stages) if s)}):
         b = ActiveLearner.from_arrays(o, rounds[:cut])
         while (z := b.ask()) is not None:
             y = fn(z)
@@ -80,11 +85,59 @@ def test_learner_resumes_from_its_rounds_bit_for_bit() -> None:
         got = b.result()
         assert got.probability == ref.probability and got.ci == ref.ci
         assert got.cov_classification == ref.cov_classification
+        assert [e.stage for e in b.rounds] == stages
     # a stored round that is not what the streams give is refused
     bad = [dict(r) for r in rounds[:2]]
     bad[0]["z"] = bad[0]["z"] + 1e-9
     with pytest.raises(ActiveError, match="round 0"):
         ActiveLearner.from_arrays(o, bad)
+
+
+def test_correction_stage_measures_a_poor_surrogate_and_still_covers() -> None:
+    """A surrogate from the initial design alone misjudges a curved 1e-3 event; the
+    correction stage (true evaluations on its failure density) measures by how much
+    (alpha != 1, surrogate_disagrees) and its interval covers the truth where the
+    surrogate's own does not."""
+    fn, truth = curved(16, 1e-3)
+    # one seed (seeds 11-13 give P / truth 0.80, 0.99, 1.01 with alpha 1.6-2.2; the coverage
+    # over 20 seeds per case is benchmarks/bench_active.py's)
+    r = active_learning(fn, 16, 0.0, seed=13, initial=32, batch=8, max_evaluations=240,
+                        samples_per_level=2000, target_cov=0.1, correction=200)
+    c = r.correction
+    assert c is not None and c.samples >= 40 and r.evaluations <= 240
+    assert r.ci[0] <= truth <= r.ci[1], (r.probability, r.ci, truth)
+    assert r.probability == pytest.approx(c.augmented * c.alpha)
+    learned = [e.probability for e in r.rounds if e.stage == 0][-1]
+    assert learned < 0.5 * truth  # the surrogate alone: far below, and said to be
+    assert c.disagrees and c.alpha > 1.5
+    # M+ and M- are true-model estimates on the same samples: P - M+ + M- is the importance
+    # estimate of P(mu < 0), which the last learning round's subset simulation also gave
+    mp, mm = c.misclassified
+    assert 0 <= mp <= r.probability and mm >= 0
+    assert 0.5 < (r.probability - mp + mm) / learned < 2.0, (r.probability - mp + mm, learned)
+
+
+def test_augmented_probability_is_the_mean_failure_probability() -> None:
+    """P_eps of the augmented subset simulation (mu + sigma xi < 0 in d + 1 variables)
+    against E[Phi(-mu / sigma)] by plain Monte Carlo on the same surrogate, and the
+    candidates: distinct, from the failure density (their mean pi well above P_eps)."""
+    from pipeline.stats.active import fit_surrogate
+    from pipeline.stats.correction import augmented_population
+
+    fn, _ = linear(6, 2e-3)
+    rng = np.random.default_rng(4)
+    z = rng.standard_normal((60, 6)) * 1.5
+    s = fit_surrogate(z, fn(z), space="normal")
+    aug = augmented_population(s, dim=6, samples_per_level=4000, p0=0.1, max_levels=8,
+                               seed=9, key=(7,), confidence=0.95, inflate=1.0)
+    zz = rng.standard_normal((400_000, 6))
+    mu, sd = s.predict(zz, std=True)
+    assert sd is not None
+    direct = float(ndtr(-mu / np.maximum(sd, 1e-12)).mean())
+    lo, hi = aug.subset.ci
+    assert lo <= direct <= hi, (aug.probability, aug.subset.ci, direct)
+    assert np.unique(aug.z, axis=0).shape[0] == aug.z.shape[0] >= 100
+    assert aug.pi.mean() > 10 * aug.probability
 
 
 # ------------------------------------------------------------------ through the engine
@@ -150,6 +203,12 @@ def test_active_run_kill_and_resume_identical_verify_report(
     lo, hi = a.event_probability_ci.values
     assert lo <= float(a.event_probability) <= hi
     assert float(a.event_cov) >= float(a.event_cov_sampling)
+    # the default correction stage: half the budget, its rounds marked, its searches counted
+    stage = a.round_stage.values[:n // 4]
+    assert stage[0] == 0 and stage[-1] == 1 and np.all(np.diff(stage) >= 0)
+    assert int(a.event_correction_samples) == 4 * int(stage.sum()) == 12
+    assert float(a.event_probability) == pytest.approx(
+        float(a.event_augmented_probability) * float(a.event_correction_factor))
     # killed after its second round, with another block size: resumed to the same store
     study_file = write_study(al_study)
     killed = tmp_path / "killed.zarr"
@@ -170,7 +229,7 @@ def test_active_run_kill_and_resume_identical_verify_report(
     # a tampered estimate is found
     import zarr
     arr = zarr.open_array(str(killed / "event_probability"), mode="r+")
-    arr[...] = float(arr[...]) * 1.5
+    arr[...] = float(arr[...]) * 1.5 + 1e-3  # (P may be 0 here: the correction found none)
     assert not verify_store(killed, sample=0).ok
     page = build_report(ref, tmp_path / "report")
     assert page.ok and "rare_active" in page.figures

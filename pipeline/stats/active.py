@@ -56,13 +56,20 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.special import ndtr, ndtri
-from threadpoolctl import threadpool_limits
 
 from pipeline.codes import FloatArray
+from pipeline.stats.correction import (
+    MIN_SAMPLES,
+    Augmented,
+    CorrectionEstimate,
+    augmented_population,
+    correction_estimate,
+)
 from pipeline.stats.subset import SubsetSampler
 from pipeline.stats.subset_stats import (
     SubsetError,
@@ -74,7 +81,7 @@ from pipeline.stats.subset_stats import (
 )
 from pipeline.streams import stream
 
-__all__ = ["CALIBRATION_ROUNDS", "FINAL_GROWTH", "HYPER_POINTS", "KEY", "MAX_ITER", "RESTARTS",
+__all__ = ["AUGMENTED_GROWTH", "CALIBRATION_ROUNDS", "FINAL_GROWTH", "HYPER_POINTS", "KEY", "MAX_ITER", "RESTARTS",
            "SPACES", "ActiveError", "ActiveLearner", "ActiveOptions", "ActiveResult",
            "Population", "RoundEstimate", "Surrogate", "active_learning", "fit_surrogate",
            "inflation", "population_estimate"]
@@ -84,6 +91,7 @@ RESTARTS = 1  #: random restarts of the first hyperparameter optimisation (later
 MAX_ITER = 40  #: L-BFGS-B iterations of one hyperparameter optimisation
 HYPER_POINTS = 200  #: the hyperparameters are fitted on at most the last this many samples
 FINAL_GROWTH = 8  #: the final population has at most this many times the samples per level
+AUGMENTED_GROWTH = 16  #: the correction's augmented population: this many times as many
 CALIBRATION_ROUNDS = 3  #: rounds whose prediction errors calibrate sigma (:func:`inflation`)
 GP_SEED = 20111201  #: random_state of the hyperparameter restarts (fixed: refits are identical)
 NUGGET = 1e-8
@@ -92,6 +100,22 @@ SPACES: dict[str, tuple[Callable[[FloatArray], FloatArray], float, tuple[float, 
     "normal": (lambda z: z, 2.0, (5e-2, 1e3)),
     "uniform": (lambda z: ndtr(z), 0.5, (1e-2, 1e2)),
 }  #: GP nugget (relative to the normalised responses)
+
+
+_CONTROLLER: list[object] = []
+
+
+def _one_thread() -> AbstractContextManager[object]:
+    """A context of one BLAS thread (threadpoolctl), its library scan done once per process
+    (a fresh ``threadpool_limits`` reads the process's maps every time: a third of a small
+    run's time)."""
+    if not _CONTROLLER:
+        import scipy.linalg  # noqa: F401  (load every BLAS the fits use before the scan)
+        import sklearn.gaussian_process  # noqa: F401
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)  # type: ignore[attr-defined]
 
 
 class ActiveError(ValueError):
@@ -111,7 +135,12 @@ class ActiveOptions:
     u = Phi(z) (the probability scale, bounded: where a response that levels off in the
     tails of z, as a function of a bounded disorder does, stays smooth); ``seed``,
     ``spawn_prefix`` the streams; ``confidence`` of the interval;
-    ``n_aux`` values per sample the caller keeps along (instability mode, flag).
+    ``n_aux`` values per sample the caller keeps along (instability mode, flag);
+    ``correction``: evaluations kept for the correction stage (:mod:`pipeline.stats.correction`,
+    0: none, the surrogate's own estimate is the answer): learning stops when the rest of
+    ``max_evaluations`` is spent (or its stopping rule holds), then the true model on samples
+    of the surrogate's importance density corrects the estimate until its CoV is
+    ``target_cov`` or the budget is spent.
     """
 
     dim: int
@@ -130,10 +159,12 @@ class ActiveOptions:
     spawn_prefix: tuple[int, ...] = ()
     confidence: float = 0.95
     n_aux: int = 0
+    correction: int = 0
 
     def __post_init__(self) -> None:
         try:
             check_int("dim", self.dim, 1)
+            check_int("correction", self.correction, 0)
             check_int("initial", self.initial, 2)
             check_int("batch", self.batch, 1)
             check_int("refit_every", self.refit_every, 1)
@@ -146,6 +177,10 @@ class ActiveOptions:
         if self.max_evaluations < self.initial:
             raise ActiveError(f"max_evaluations: {self.max_evaluations} must be at least the "
                               f"initial design's {self.initial} samples")
+        if self.correction and self.max_evaluations - self.correction < self.initial:
+            raise ActiveError(f"correction: {self.correction} leaves fewer than the initial "
+                              f"design's {self.initial} of max_evaluations = "
+                              f"{self.max_evaluations} for learning")
         if not (0 < self.target_cov <= 10):
             raise ActiveError(f"target_cov: {self.target_cov} must lie in (0, 10]")
         if not self.cap > 0:
@@ -206,6 +241,7 @@ class Surrogate:
     theta: FloatArray
     cap: float
     space: str = "normal"
+    _l_inverse: FloatArray | None = field(default=None, repr=False)
 
     def predict(self, z: FloatArray, std: bool = False) -> tuple[FloatArray, FloatArray | None]:
         """mu (and sigma) at the rows of ``z``; one BLAS thread, in chunks of 2048 rows."""
@@ -218,7 +254,7 @@ class Surrogate:
         xs = gp.X_train_ / ls  # type: ignore[attr-defined]
         x2 = np.einsum("ij,ij->i", xs, xs)
         coef = gp.alpha_ * amp * gp._y_train_std  # type: ignore[attr-defined]
-        with threadpool_limits(1):
+        with _one_thread():
             for i in range(0, z.shape[0], 2048):
                 zi = z[i:i + 2048]
                 q = zi / ls
@@ -232,11 +268,23 @@ class Surrogate:
                 k *= r
                 mu[i:i + 2048] = (k @ coef + gp._y_train_mean  # type: ignore[attr-defined]
                                   + _trend_features(zi) @ self.trend)
-                if std:
+                if std:  # sigma^2 = amp - |L^-1 amp k|^2 (sklearn's, by one product)
                     assert sd is not None
-                    _, s = gp.predict(zi, return_std=True)  # type: ignore[attr-defined]
-                    sd[i:i + 2048] = s
+                    w = (amp * k) @ self._linv_t()
+                    v = amp - np.einsum("ij,ij->i", w, w)
+                    sd[i:i + 2048] = np.sqrt(np.maximum(v, 0.0)) * gp._y_train_std  # type: ignore[attr-defined]
         return mu, sd
+
+    def _linv_t(self) -> FloatArray:
+        """(L^-1)^T, L the Cholesky factor of the training points' K (nugget included)."""
+        if self._l_inverse is None:
+            from scipy.linalg import solve_triangular
+
+            lf = self.gp.L_  # type: ignore[attr-defined]
+            with _one_thread():
+                self._l_inverse = np.ascontiguousarray(
+                    solve_triangular(lf, np.eye(lf.shape[0]), lower=True).T)
+        return self._l_inverse
 
     def correlation(self, z: FloatArray, z0: FloatArray) -> FloatArray:
         """The kernel's correlation between the rows of ``z`` and the point ``z0``."""
@@ -278,7 +326,7 @@ def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float = math.inf,
     z = SPACES[space][0](np.asarray(z, dtype=float))
     yc = np.minimum(np.asarray(y, dtype=float), cap)
     n, d = z.shape
-    with threadpool_limits(1), warnings.catch_warnings():
+    with _one_thread(), warnings.catch_warnings():
         # a bound reached by the optimiser is a fit, not an error (theta is stored)
         warnings.simplefilter("ignore", ConvergenceWarning)
         x = _trend_features(z)
@@ -405,7 +453,10 @@ def inflation(calibrations: list[float]) -> float:
 class RoundEstimate:
     """What round r's surrogate says: P_s, delta_s (the subset interval CoV), delta_c, M+ and
     M-, its hyperparameters theta, and ``calibration``: the RMS of (y - mu) / sigma of the
-    round's points under the previous round's surrogate (NaN: no previous surrogate)."""
+    round's points under the previous round's surrogate (NaN: no previous surrogate).
+    ``stage`` 1: a correction round; then probability is the corrected P_eps alpha,
+    cov_sampling delta_eps, cov_classification delta_alpha and M+, M- the measured
+    misclassified probabilities (:mod:`pipeline.stats.correction`)."""
 
     probability: float
     cov_sampling: float
@@ -414,6 +465,7 @@ class RoundEstimate:
     misclassified_failing: float
     theta: FloatArray
     calibration: float = math.nan
+    stage: int = 0
 
 
 @dataclass(frozen=True)
@@ -446,6 +498,13 @@ class ActiveResult:
     best_y: float
     inflation: float
     population: Population = field(repr=False)
+    pattern: SubsetResult = field(repr=False)
+    correction: CorrectionEstimate | None = None
+
+    def conditional(self, values: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Mean, std and standard error of ``values`` (one row per ``final_z`` row) over the
+        failing population (:meth:`SubsetResult.conditional`)."""
+        return self.pattern.conditional(values)
 
 
 class ActiveLearner:
@@ -472,6 +531,9 @@ class ActiveLearner:
         self._population: Population | None = None
         self._met = 0
         self._done = False
+        self._aug: Augmented | None = None
+        self._c0 = 0  # evaluations when the correction stage began
+        self._corr: CorrectionEstimate | None = None
 
     # -- progress ------------------------------------------------------------------------
     @property
@@ -490,9 +552,22 @@ class ActiveLearner:
         return int(self.y.size)
 
     @property
-    def converged(self) -> bool:
-        """The stopping rule held (two consecutive rounds with delta_c <= target_cov / 2)."""
+    def learning_converged(self) -> bool:
+        """The learning's stopping rule held (two consecutive rounds with delta_c <=
+        target_cov / 2)."""
         return self._met >= 2
+
+    @property
+    def converged(self) -> bool:
+        """With a correction stage: its CoV reached target_cov; else the learning's rule."""
+        if self._corr is not None:
+            return self._corr.cov <= self.options.target_cov
+        return self.learning_converged
+
+    @property
+    def correcting(self) -> bool:
+        """The learning is over and the correction stage runs (or ran)."""
+        return self._aug is not None
 
     # -- ask / tell ----------------------------------------------------------------------
     def ask(self) -> FloatArray | None:
@@ -542,6 +617,9 @@ class ActiveLearner:
             i0 = r * o.batch
             return np.vstack([stream(o.seed, (*o.spawn_prefix, KEY, 0, i)).standard_normal(
                 o.dim) for i in range(i0, i0 + o.round_size(r))])
+        if self._aug is not None:  # the correction's candidates, in their order
+            i0 = self.evaluations - self._c0
+            return self._aug.z[i0:i0 + o.batch].copy()
         pop, s = self._population, self._surrogate
         assert pop is not None and s is not None
         score = pop.w * pop.pi
@@ -577,6 +655,9 @@ class ActiveLearner:
             yc = np.minimum(self.y[-m:] - o.threshold, o.cap)
             e = (yc - mu) / np.maximum(sd, 1e-12)
             calibration = float(np.sqrt(np.mean(e * e)))
+        if self._aug is not None:
+            self._correction_round(calibration)
+            return
         learning = r - (o.initial_rounds - 1)
         prev = old.theta if old is not None else None
         s = fit_surrogate(self.z, self.y - o.threshold, cap=o.cap, theta=prev,
@@ -591,8 +672,48 @@ class ActiveLearner:
         self._count(est)
         self.rounds.append(est)
         self._surrogate, self._population = s, pop
-        if self.converged or self.evaluations + o.batch > o.max_evaluations:
+        self._after_learning_round()
+
+    def _after_learning_round(self) -> None:
+        """Stop, start the correction stage, or go on learning."""
+        o = self.options
+        if not (self.learning_converged
+                or self.evaluations + o.batch > o.max_evaluations - o.correction):
+            return
+        if o.correction and self.evaluations + o.batch <= o.max_evaluations:
+            self._start_correction()
+        else:
             self._done = True
+
+    def _start_correction(self) -> None:
+        """The augmented population of the last surrogate (its candidates, P_eps)."""
+        o, s = self.options, self._surrogate
+        assert s is not None
+        n = int(round(math.ceil(AUGMENTED_GROWTH * o.samples_per_level * o.p0) / o.p0))
+        self._aug = augmented_population(
+            s, dim=o.dim, samples_per_level=n, p0=o.p0, max_levels=o.max_levels, seed=o.seed,
+            key=(*o.spawn_prefix, KEY, 4), confidence=o.confidence,
+            inflate=inflation([e.calibration for e in self.rounds]))
+        self._c0 = self.evaluations
+        if self._aug.z.shape[0] < o.batch:
+            self._done = True  # the surrogate finds no failure density to sample
+
+    def _correction_round(self, calibration: float) -> None:
+        o, s, aug = self.options, self._surrogate, self._aug
+        assert s is not None and aug is not None
+        c = correction_estimate(aug, self.y[self._c0:] < o.threshold, o.confidence)
+        self._corr = c
+        self.rounds.append(RoundEstimate(c.probability, c.cov_eps, c.cov_alpha,
+                                         c.misclassified[0], c.misclassified[1], s.theta,
+                                         calibration, stage=1))
+        self._done = self._correction_over()
+
+    def _correction_over(self) -> bool:
+        o, c, aug = self.options, self._corr, self._aug
+        assert c is not None and aug is not None
+        enough = c.samples >= max(MIN_SAMPLES, 2 * o.batch) and c.cov <= o.target_cov
+        return (enough or self.evaluations + o.batch > o.max_evaluations
+                or c.samples + o.batch > aug.z.shape[0])
 
     def _count(self, est: RoundEstimate) -> None:
         """The stopping rule's count of consecutive rounds that met it: delta_c <= target / 2
@@ -618,7 +739,7 @@ class ActiveLearner:
                 np.asarray(e.cov_classification), "misclassified_safe":
                 np.asarray(e.misclassified_safe), "misclassified_failing":
                 np.asarray(e.misclassified_failing), "theta": e.theta.copy(),
-                "calibration": np.asarray(e.calibration)}
+                "calibration": np.asarray(e.calibration), "stage": np.asarray(e.stage)}
 
     @classmethod
     def from_arrays(cls, options: ActiveOptions, rounds: list[dict[str, np.ndarray]]
@@ -643,11 +764,19 @@ class ActiveLearner:
         o = options
         for r, arr in enumerate(rounds):
             z = np.asarray(arr["z"], dtype=float)
-            if r < o.initial_rounds:
+            stage = int(arr.get("stage", 0))
+            if stage == 1 and a._aug is None:  # the learning ended with round r - 1
+                a._restore(r - 1)
+                a._after_learning_round()
+                if a._aug is None:
+                    raise ActiveError(f"round {r}: stored as a correction round, but the "
+                                      "learning does not end before it (other options?)")
+            if r < o.initial_rounds or stage == 1:
                 want = a._next_points()
                 if not np.array_equal(want, z):
-                    raise ActiveError(f"round {r}: the stored points are not the initial "
-                                      "design's streams (other seed or options?)")
+                    raise ActiveError(f"round {r}: the stored points are not the ones the "
+                                      "earlier rounds and the streams give (other seed or "
+                                      "options?)")
             a.z = np.vstack([a.z, z])
             a.y = np.concatenate([a.y, np.asarray(arr["y"], dtype=float)])
             a.aux = np.vstack([a.aux, np.asarray(arr["aux"], dtype=float).reshape(
@@ -657,35 +786,59 @@ class ActiveLearner:
                                 float(arr["misclassified_safe"]),
                                 float(arr["misclassified_failing"]),
                                 np.asarray(arr["theta"], dtype=float),
-                                float(arr["calibration"]))
-            if r >= o.initial_rounds - 1:
+                                float(arr["calibration"]), stage)
+            if stage == 1:
+                assert a._aug is not None
+                a._corr = correction_estimate(a._aug, a.y[a._c0:] < o.threshold,
+                                              o.confidence)
+                if a._corr.probability != est.probability and not (
+                        math.isnan(est.probability) and math.isnan(a._corr.probability)):
+                    raise ActiveError(f"round {r}: the correction gives P = "
+                                      f"{a._corr.probability!r}, the store "
+                                      f"{est.probability!r}")
+            elif r >= o.initial_rounds - 1:
                 a._count(est)
             a.rounds.append(est)
         r = len(rounds) - 1
-        if r >= o.initial_rounds - 1:
-            s = fit_surrogate(a.z, a.y - o.threshold, cap=o.cap,
-                              theta=a.rounds[r].theta, optimize=False, space=o.space)
-            a._surrogate = s
-            a._population = population_estimate(
-                s, o, (*o.spawn_prefix, KEY, 1, 0), o.samples_per_level,
-                inflation([e.calibration for e in a.rounds]))
-            if a._population.delta_c != a.rounds[r].cov_classification and not (
-                    math.isnan(a._population.delta_c)
-                    and math.isnan(a.rounds[r].cov_classification)):
-                raise ActiveError(f"round {r}: the refitted surrogate gives delta_c = "
-                                  f"{a._population.delta_c!r}, the store "
-                                  f"{a.rounds[r].cov_classification!r}")
-            if a.converged or a.evaluations + o.batch > o.max_evaluations:
-                a._done = True
+        if a._aug is not None:
+            a._done = a._correction_over()
+        elif r >= o.initial_rounds - 1:
+            a._restore(r)
+            a._after_learning_round()
         return a
+
+    def _restore(self, r: int) -> None:
+        """Refit round r's surrogate (a learning round, all samples so far) with its stored
+        hyperparameters and check its population against the stored delta_c."""
+        o = self.options
+        s = fit_surrogate(self.z, self.y - o.threshold, cap=o.cap, theta=self.rounds[r].theta,
+                          optimize=False, space=o.space)
+        self._surrogate = s
+        self._population = population_estimate(
+            s, o, (*o.spawn_prefix, KEY, 1, 0), o.samples_per_level,
+            inflation([e.calibration for e in self.rounds[:r + 1]]))
+        dc, want = self._population.delta_c, self.rounds[r].cov_classification
+        if dc != want and not (math.isnan(dc) and math.isnan(want)):
+            raise ActiveError(f"round {r}: the refitted surrogate gives delta_c = {dc!r}, the "
+                              f"store {want!r}")
 
     # -- the estimate --------------------------------------------------------------------
     def result(self) -> ActiveResult:
-        """The final estimate (the final population, module docstring step 6)."""
+        """The final estimate: the correction stage's when there is one, else the final
+        population's (module docstring step 6)."""
         o = self.options
         s, pop = self._surrogate, self._population
         if s is None or pop is None:
             raise ActiveError("result: no surrogate yet (the initial design is not complete)")
+        best_z, best_y = self._best()
+        infl = inflation([e.calibration for e in self.rounds])
+        if self._aug is not None and self._corr is not None:
+            c, aug = self._corr, self._aug
+            return ActiveResult(c.probability, c.ci, c.cov, c.cov_eps, c.cov_alpha,
+                                c.misclassified, self.converged, self.evaluations,
+                                aug.subset.final_z.shape[0], list(self.rounds),
+                                aug.subset.final_z[:, :o.dim], aug.subset.failing, best_z,
+                                best_y, infl, pop, aug.subset, c)
         dc = pop.delta_c
         n = o.samples_per_level
         ds = pop.subset.cov_interval
@@ -694,7 +847,6 @@ class ActiveLearner:
             want = n * (ds * ds / room) if room > 0 else FINAL_GROWTH * n
             n = int(min(FINAL_GROWTH * o.samples_per_level, max(n, math.ceil(want))))
         n = max(o.samples_per_level, int(round(math.ceil(n * o.p0) / o.p0)))
-        infl = inflation([e.calibration for e in self.rounds])
         fin = population_estimate(s, o, (*o.spawn_prefix, KEY, 2, 0), n, infl)
         p = fin.probability
         mp, vp, mm, vm = fin.misclassified()
@@ -709,16 +861,19 @@ class ActiveLearner:
             cov = math.sqrt(ds * ds + dc * dc)
         else:
             ci, cov = (0.0, min(1.0, fin.subset.bound + mp + zc * math.sqrt(vp))), math.inf
-        fail = self.y < o.threshold
-        if fail.any():
-            zf = self.z[fail]
-            i = int(np.argmin(np.einsum("ij,ij->i", zf, zf)))
-            best_z, best_y = zf[i].copy(), float(self.y[fail][i])
-        else:
-            best_z, best_y = np.full(o.dim, math.nan), math.nan
         return ActiveResult(p, (float(ci[0]), float(ci[1])), cov, ds, dc, (mp, mm),
                             self.converged, self.evaluations, n, list(self.rounds),
-                            fin.subset.final_z, fin.subset.failing, best_z, best_y, infl, fin)
+                            fin.subset.final_z, fin.subset.failing, best_z, best_y, infl, fin,
+                            fin.subset)
+
+    def _best(self) -> tuple[FloatArray, float]:
+        """The evaluated failing sample of smallest |z| and its response (NaN: none)."""
+        fail = self.y < self.options.threshold
+        if not fail.any():
+            return np.full(self.options.dim, math.nan), math.nan
+        zf = self.z[fail]
+        i = int(np.argmin(np.einsum("ij,ij->i", zf, zf)))
+        return zf[i].copy(), float(self.y[fail][i])
 
 
 def active_learning(fn: Callable[[FloatArray], FloatArray], dim: int, threshold: float,

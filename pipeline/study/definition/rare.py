@@ -43,9 +43,13 @@ class RareEvent(BaseModel):
     multiple of ``learning_batch``) from the disorder itself, and stops when its
     classification error is below ``target_cov`` / 2 (default target 0.1) in two rounds in a
     row; its interval combines the sampling and the classification error.
-    ``surrogate_space``: the GP's inputs, ``"uniform"`` (default: u = Phi(z), each
-    variable's probability scale, bounded, where the critical speed of a bounded disorder is
-    smooth) or ``"normal"`` (z itself).
+    ``correction_samples`` (default: half of ``max_evaluations``; 0: none) of those searches
+    are kept for the correction stage (:mod:`pipeline.stats.correction`): the learned surrogate
+    becomes an importance-sampling density, and the true searches on its samples correct its
+    estimate and measure its classification error, until the CoV is ``target_cov``; the interval
+    is then that of the corrected estimate. ``surrogate_space``: the GP's inputs, ``"uniform"``
+    (default: u = Phi(z), each variable's probability scale, bounded, where
+    the critical speed of a bounded disorder is smooth) or ``"normal"`` (z itself).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -64,6 +68,7 @@ class RareEvent(BaseModel):
     learning_batch: int = Field(default=100, ge=1, le=100_000)
     initial_samples: int = Field(default=100, ge=2, le=1_000_000)
     surrogate_space: Literal["uniform", "normal"] = "uniform"
+    correction_samples: int | None = Field(default=None, ge=0, le=1_000_000)
 
     @model_validator(mode="after")
     def _check(self) -> RareEvent:
@@ -83,6 +88,12 @@ class RareEvent(BaseModel):
                 raise ValueError(f"max_evaluations: {self.max_evaluations} leaves no learning "
                                  f"round after the {self.initial_samples} initial samples "
                                  f"(rounds of learning_batch = {self.learning_batch})")
+            free = self.max_evaluations - self.initial_samples - self.learning_batch
+            if self.correction_samples is not None and self.correction_samples > free:
+                raise ValueError(f"correction_samples: {self.correction_samples} must lie in "
+                                 f"[0, {free}]: max_evaluations = {self.max_evaluations} minus "
+                                 f"the {self.initial_samples} initial samples and one learning "
+                                 f"round of {self.learning_batch}")
             if self.importance_samples:
                 raise ValueError("importance_samples: the importance stage belongs to "
                                  "method = 'subset'; remove it")
@@ -100,14 +111,25 @@ class RareEvent(BaseModel):
             out.pop("importance_samples", None)
         if self.method == "subset":  # the same for the active-learning keys
             for key in ("method", "max_evaluations", "learning_batch", "initial_samples",
-                        "surrogate_space"):
+                        "surrogate_space", "correction_samples"):
                 out.pop(key, None)
+        elif self.correction_samples is None:
+            out.pop("correction_samples", None)
         return out
 
     @property
     def active(self) -> bool:
         """``method = "active_learning"``."""
         return self.method == "active_learning"
+
+    @property
+    def correction(self) -> int:
+        """Active learning: the searches kept for the correction stage, ``correction_samples``
+        or by default half of ``max_evaluations`` (at most what the learning leaves)."""
+        if self.correction_samples is not None:
+            return self.correction_samples
+        free = self.max_evaluations - self.initial_samples - self.learning_batch
+        return max(0, min(self.max_evaluations // 2, free))
 
     @property
     def cov_goal(self) -> float:

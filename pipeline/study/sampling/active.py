@@ -48,7 +48,7 @@ ROUND_KEYS: dict[str, str] = {
     "round_cov_classification": "cov_classification",
     "round_misclassified_safe": "misclassified_safe",
     "round_misclassified_failing": "misclassified_failing",
-    "round_calibration": "calibration", "round_theta": "theta",
+    "round_calibration": "calibration", "round_theta": "theta", "round_stage": "stage",
 }
 
 
@@ -104,7 +104,8 @@ def active_options(rs: ResolvedStudy) -> ActiveOptions:
                          target_cov=re.cov_goal, samples_per_level=re.samples_per_level,
                          p0=re.p0, max_levels=re.max_levels, cap=cs.u_max - b,
                          space=re.surrogate_space, seed=rs.seed,
-                         confidence=re.confidence, n_aux=N_AUX)
+                         confidence=re.confidence, n_aux=N_AUX,
+                         correction=re.correction)
 
 
 def read_rounds(read: object, n: int) -> list[dict[str, np.ndarray]]:
@@ -181,10 +182,9 @@ def active_final_values(rs: ResolvedStudy, learner: ActiveLearner, r: ActiveResu
     re = rs.study.rare_event
     assert re is not None
     o = learner.options
-    sub = r.population.subset
-    fac = disorder_factors(rs, sub.final_z)
-    mean, std, se = sub.conditional(fac)
-    zf = sub.final_z[sub.failing]
+    fac = disorder_factors(rs, r.final_z)
+    mean, std, se = r.conditional(fac)
+    zf = r.final_z[r.failing]
     nan = math.nan
     d = o.dim
     z_mean = zf.mean(axis=0) if zf.shape[0] else np.full(d, nan)
@@ -199,7 +199,9 @@ def active_final_values(rs: ResolvedStudy, learner: ActiveLearner, r: ActiveResu
     n0 = o.initial
     found = bool(np.isfinite(r.best_z).all())
     design_factor = disorder_factors(rs, r.best_z[None, :])[0] if found else np.full(d, nan)
-    last = learner.rounds[-1].probability
+    learned = [e.probability for e in learner.rounds if e.stage == 0]
+    last = learned[-1] if learned else nan
+    corr = r.correction
     return {
         "event_probability": np.asarray(p), "event_probability_ci": np.asarray(r.ci),
         "event_cov": np.asarray(c), "event_cov_interval": np.asarray(c),
@@ -220,6 +222,11 @@ def active_final_values(rs: ResolvedStudy, learner: ActiveLearner, r: ActiveResu
         "event_design_z": r.best_z, "event_design_factor": design_factor,
         "event_design_critical_speed": np.asarray(r.best_y),
         "event_design_beta": np.asarray(float(np.linalg.norm(r.best_z)) if found else nan),
+        "event_correction_factor": np.asarray(corr.alpha if corr else nan),
+        "event_augmented_probability": np.asarray(corr.augmented if corr else nan),
+        "event_correction_samples": np.asarray(corr.samples if corr else 0),
+        "event_correction_failing": np.asarray(corr.failing if corr else 0),
+        "event_surrogate_disagrees": np.asarray(int(corr.disagrees) if corr else 0),
     }
 
 

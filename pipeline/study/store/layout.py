@@ -463,14 +463,19 @@ ACTIVE_LONG_NAMES: dict[str, str] = {
                 "x = F^-1(Phi(z))",
     "sample_critical_speed": "critical speed u_cr of the round's sample (a true search); nan "
                              "if stable up to u_max (or invalid: sample_solver_flag)",
-    "event_probability": "estimated P[u_cr < threshold]: subset simulation on the final "
-                         "surrogate",
-    "event_probability_ci": "its interval: the lognormal one of event_cov_sampling widened by "
-                            "the misclassified probability (event_misclassified)",
+    "event_probability": "estimated P[u_cr < threshold]: with a correction stage "
+                         "(correction_samples > 0) P_eps x alpha, the surrogate's P_eps "
+                         "corrected by true searches on its failure density; without, subset "
+                         "simulation on the final surrogate",
+    "event_probability_ci": "its interval: with a correction stage the lognormal one of "
+                            "event_cov; without, that of event_cov_sampling widened by the "
+                            "misclassified probability (event_misclassified)",
     "event_cov": "sqrt(event_cov_sampling^2 + event_cov_classification^2)",
     "event_cov_interval": "the same as event_cov (sampling and classification)",
-    "event_converged": "1: the stopping rule held (classification error <= target_cov / 2 "
-                       "in two rounds in a row); 0: max_evaluations ended the run",
+    "event_converged": "1: event_cov <= target_cov after the correction stage (without one: "
+                       "the learning's stopping rule held, classification error <= "
+                       "target_cov / 2 in two rounds in a row); 0: max_evaluations ended "
+                       "the run",
     "event_cov_target_met": "1: event_cov <= rare_event.target_cov (default 0.1)",
     "model_evaluations": "critical-speed searches of the run (the true model)",
     "plain_mc_evaluations": "plain Monte Carlo realizations for the same CoV: "

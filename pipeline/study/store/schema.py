@@ -448,15 +448,21 @@ _RARE_VARIABLES: dict[str, VarSpec] = {
          "previous round's surrogate (NaN: none); sigma is read inflated by the last rounds' "
          "RMS when above 1"),
         ("theta", _L + ("hyperparameter",), "the GP kernel's log hyperparameters (log "
-         "amplitude, then the log length scale of each variable)"))},
+         "amplitude, then the log length scale of each variable)"),
+        ("stage", _L, "0: a learning round; 1: a correction round (its samples drawn from the "
+         "surrogate's failure density, not learned; round_probability is then the corrected "
+         "estimate, round_cov_sampling delta_eps, round_cov_classification delta_alpha and "
+         "round_misclassified_* the measured misclassified probabilities)"))},
     **{f"event_{k}": VarSpec(dims, t, "1", text, "final", "active_learning")
        for k, dims, t, text in (
         ("cov_sampling", (), "float64", "delta_s: the CoV of the subset simulation on the "
-         "surrogate"),
+         "surrogate (with a correction stage: of P_eps, delta_eps)"),
         ("cov_classification", (), "float64", "delta_c: the classification error relative to "
-         "the estimate ((M+ + M-) / P)"),
+         "the estimate ((M+ + M-) / P; with a correction stage: delta_alpha, the CoV of the "
+         "correction factor, measured by the true searches)"),
         ("misclassified", ("bound",), "float64", "the expected misclassified probability: "
-         "0 = called safe that may fail (M+), 1 = called failing that may be safe (M-)"),
+         "0 = called safe that may fail (M+), 1 = called failing that may be safe (M-); with "
+         "a correction stage both are estimated from the true searches"),
         ("sigma_inflation", (), "float64", "the factor on the GP's sigma (>= 1, from the "
          "prediction errors of the last rounds)"),
         ("surrogate_samples", (), "int64", "samples per level of the final subset simulation "
@@ -471,7 +477,17 @@ _RARE_VARIABLES: dict[str, VarSpec] = {
         ("design_factor", ("variable",), "float64", "its disorder factors 1 + delta"),
         ("design_critical_speed", (), "float64", "its critical speed"),
         ("design_beta", (), "float64", "its |z|; P_FORM = Phi(-|z|) is reported beside the "
-         "estimate"))},
+         "estimate"),
+        ("correction_factor", (), "float64", "alpha = mean(1[u_cr < threshold] / pi) over "
+         "the correction samples: the true P over the surrogate's P_eps (NaN: no correction "
+         "stage)"),
+        ("augmented_probability", (), "float64", "P_eps = E[pi(z)], pi = Phi(-mu / sigma) "
+         "the surrogate's failure probability at z (NaN: no correction stage)"),
+        ("correction_samples", (), "int64", "critical-speed searches of the correction "
+         "stage"),
+        ("correction_failing", (), "int64", "of them, those below the threshold"),
+        ("surrogate_disagrees", (), "int8", "1: alpha's interval excludes 1, the surrogate "
+         "alone is wrong beyond its sampling error; 0: it agrees (or no correction stage)"))},
     # the importance-sampling stage (only with rare_event.importance_samples > 0)
     **{f"importance_{k}": VarSpec(dims, t, "1", text, "final", "importance", **kw)
        for k, dims, t, text, kw in (
