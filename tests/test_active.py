@@ -107,7 +107,7 @@ def test_correction_stage_measures_a_poor_surrogate_and_still_covers() -> None:
     assert c is not None and c.samples >= 40 and r.evaluations <= 240
     assert r.ci[0] <= truth <= r.ci[1], (r.probability, r.ci, truth)
     assert r.probability == pytest.approx(c.augmented * c.alpha)
-    learned = [e.probability for e in r.rounds if e.stage == 0][-1]
+    learned = [e.probability for e in r.rounds if e.stage != 1][-1]
     assert learned < 0.5 * truth  # the surrogate alone: far below, and said to be
     assert c.disagrees and c.alpha > 1.5
     # M+ and M- are true-model estimates on the same samples: P - M+ + M- is the importance
@@ -115,6 +115,34 @@ def test_correction_stage_measures_a_poor_surrogate_and_still_covers() -> None:
     mp, mm = c.misclassified
     assert 0 <= mp <= r.probability and mm >= 0
     assert 0.5 < (r.probability - mp + mm) / learned < 2.0, (r.probability - mp + mm, learned)
+
+
+def test_a_futile_correction_gives_its_reserve_back_to_the_learning() -> None:
+    """Where the learning has not resolved a 1e-6 event, the surrogate's failure density is
+    far broader than the event (P_s / P_eps x the searches left < FUTILE_FAILING failing
+    samples expected): no correction stage; the reserve is learned with (rounds marked
+    stage 2), and the run is the one without a correction stage, bit for bit."""
+    fn, _ = curved(8, 1e-6)
+    kw = {"seed": 3, "initial": 16, "batch": 8, "max_evaluations": 64,
+          "samples_per_level": 1000, "target_cov": 0.1}
+    with_reserve = active_learning(fn, 8, 0.0, correction=40, **kw)
+    without = active_learning(fn, 8, 0.0, correction=0, **kw)
+    assert with_reserve.correction is None and with_reserve.evaluations == 64
+    stages = [e.stage for e in with_reserve.rounds]
+    assert stages[0] == 0 and stages[-1] == 2 and 1 not in stages
+    assert with_reserve.probability == without.probability and with_reserve.ci == without.ci
+    # and resumes across the release
+    o = ActiveOptions(dim=8, threshold=0.0, correction=40, **kw)  # type: ignore[arg-type]
+    a = ActiveLearner(o)
+    rounds = []
+    while (z := a.ask()) is not None:
+        a.tell(fn(z))
+        rounds.append(a.round_arrays(a.rounds_completed - 1))
+    cut = stages.index(2) + 1
+    b = ActiveLearner.from_arrays(o, rounds[:cut])
+    while (z := b.ask()) is not None:
+        b.tell(fn(z))
+    assert np.array_equal(b.z, a.z) and b.result().probability == a.result().probability
 
 
 def test_augmented_probability_is_the_mean_failure_probability() -> None:

@@ -64,6 +64,7 @@ from scipy.special import ndtr, ndtri
 
 from pipeline.codes import FloatArray
 from pipeline.stats.correction import (
+    FUTILE_FAILING,
     MIN_SAMPLES,
     Augmented,
     CorrectionEstimate,
@@ -81,10 +82,10 @@ from pipeline.stats.subset_stats import (
 )
 from pipeline.streams import stream
 
-__all__ = ["AUGMENTED_GROWTH", "CALIBRATION_ROUNDS", "FINAL_GROWTH", "HYPER_POINTS", "KEY", "MAX_ITER", "RESTARTS",
-           "SPACES", "ActiveError", "ActiveLearner", "ActiveOptions", "ActiveResult",
-           "Population", "RoundEstimate", "Surrogate", "active_learning", "fit_surrogate",
-           "inflation", "population_estimate"]
+__all__ = ["AUGMENTED_GROWTH", "CALIBRATION_ROUNDS", "FINAL_GROWTH", "HYPER_POINTS", "KEY",
+           "MAX_ITER", "RESTARTS", "SPACES", "ActiveError", "ActiveLearner", "ActiveOptions",
+           "ActiveResult", "Population", "RoundEstimate", "Surrogate", "active_learning",
+           "fit_surrogate", "inflation", "population_estimate"]
 
 KEY = 2_000_000  #: spawn-key element of the learner's streams (subset levels: 0 .. 29)
 RESTARTS = 1  #: random restarts of the first hyperparameter optimisation (later: warm starts)
@@ -532,6 +533,7 @@ class ActiveLearner:
         self._met = 0
         self._done = False
         self._aug: Augmented | None = None
+        self._released = False  # the correction's reserve given back to the learning
         self._c0 = 0  # evaluations when the correction stage began
         self._corr: CorrectionEstimate | None = None
 
@@ -668,22 +670,41 @@ class ActiveLearner:
                                   inflation(cal))
         mp, _, mm, _ = pop.misclassified()
         est = RoundEstimate(pop.probability, pop.subset.cov_interval, pop.delta_c, mp, mm,
-                            s.theta, calibration)
+                            s.theta, calibration, stage=2 if self._released else 0)
         self._count(est)
         self.rounds.append(est)
         self._surrogate, self._population = s, pop
         self._after_learning_round()
 
     def _after_learning_round(self) -> None:
-        """Stop, start the correction stage, or go on learning."""
+        """Stop, start the correction stage, or go on learning (also when the correction
+        would be futile: then its reserve is learned with, the rounds after marked stage 2)."""
         o = self.options
+        reserve = 0 if self._released else o.correction
         if not (self.learning_converged
-                or self.evaluations + o.batch > o.max_evaluations - o.correction):
+                or self.evaluations + o.batch > o.max_evaluations - reserve):
             return
-        if o.correction and self.evaluations + o.batch <= o.max_evaluations:
+        if reserve and self.evaluations + o.batch <= o.max_evaluations:
             self._start_correction()
+            if not self._futile():
+                return
+            self._aug, self._released = None, True
+            self._done = (self.learning_converged
+                          or self.evaluations + o.batch > o.max_evaluations)
         else:
             self._done = True
+
+    def _futile(self) -> bool:
+        """The correction would see fewer than :data:`FUTILE_FAILING` failing samples in its
+        budget: P_s / P_eps (the expected failing share of its samples) x the searches left;
+        the surrogate's failure density is then far broader than the event (a 1e-6 event
+        that the learning has not resolved)."""
+        o, aug = self.options, self._aug
+        assert aug is not None
+        if self._done or aug.probability <= 0:
+            return True
+        share = self.rounds[-1].probability / aug.probability
+        return bool(share * (o.max_evaluations - self.evaluations) < FUTILE_FAILING)
 
     def _start_correction(self) -> None:
         """The augmented population of the last surrogate (its candidates, P_eps)."""
@@ -798,6 +819,7 @@ class ActiveLearner:
                                       f"{est.probability!r}")
             elif r >= o.initial_rounds - 1:
                 a._count(est)
+            a._released = a._released or stage == 2
             a.rounds.append(est)
         r = len(rounds) - 1
         if a._aug is not None:

@@ -51,9 +51,10 @@ from pipeline.streams import stream
 if TYPE_CHECKING:
     from pipeline.stats.active import Surrogate
 
-__all__ = ["MIN_SAMPLES", "Augmented", "CorrectionEstimate", "augmented_population",
-           "correction_estimate"]
+__all__ = ["FUTILE_FAILING", "MIN_SAMPLES", "Augmented", "CorrectionEstimate",
+           "augmented_population", "correction_estimate"]
 
+FUTILE_FAILING = 10  #: fewer failing samples expected in the budget: no correction stage
 MIN_SAMPLES = 40  #: true evaluations of the correction stage before its CoV may stop the run
 
 

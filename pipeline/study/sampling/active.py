@@ -199,7 +199,7 @@ def active_final_values(rs: ResolvedStudy, learner: ActiveLearner, r: ActiveResu
     n0 = o.initial
     found = bool(np.isfinite(r.best_z).all())
     design_factor = disorder_factors(rs, r.best_z[None, :])[0] if found else np.full(d, nan)
-    learned = [e.probability for e in learner.rounds if e.stage == 0]
+    learned = [e.probability for e in learner.rounds if e.stage != 1]
     last = learned[-1] if learned else nan
     corr = r.correction
     return {
