@@ -241,6 +241,14 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         from pipeline.study.sampling.subset import subset_options
 
         o = subset_options(rs)
+        if re.active:
+            print(f"{rs.name}: valid rare-event study; P[u_cr < {o.threshold:.6g}] by active "
+                  f"learning in {o.dim} standard-normal variables: at most "
+                  f"{re.max_evaluations} critical-speed searches, {re.initial_samples} "
+                  f"initial, rounds of {re.learning_batch}, {re.correction} kept for the "
+                  f"correction stage, target CoV {re.cov_goal:g}; blocks of {rs.block_size}, "
+                  f"study hash {rs.study_hash[:12]}; {size}")
+            return EXIT_OK
         print(f"{rs.name}: valid rare-event study; P[u_cr < {o.threshold:.6g}] by subset "
               f"simulation in {o.dim} standard-normal variables: p0 = {o.p0}, "
               f"{o.samples_per_level} samples per level, at most {o.max_levels} levels, "

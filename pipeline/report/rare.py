@@ -101,6 +101,33 @@ def _importance_paragraph(ds: xr.Dataset) -> str:
             f"is not used: the estimate is the {sub}.</p>")
 
 
+def _corrected(ds: xr.Dataset, p: float, lo: float, hi: float, learned: float, n: int,
+               conv: str) -> str:
+    """The estimate paragraph of a store with a correction stage."""
+    a = ds.attrs
+    mp, mm = (float(x) for x in ds.event_misclassified.values)
+    alpha = float(ds.event_correction_factor)
+    dis = int(ds.event_surrogate_disagrees)
+    return (f"<p>P[u_cr &lt; {float(a['threshold']):g}] = <b>{p:.4g}</b> "
+            f"[{lo:.3g}, {hi:.3g}] ({float(a['confidence']):.0%} interval) by active "
+            f"learning with a correction stage: the surrogate's failure probability "
+            f"P_eps = {float(ds.event_augmented_probability):.4g} times alpha = {alpha:.3f}, "
+            f"measured by {n} critical-speed searches on samples of the surrogate's failure "
+            f"density ({int(ds.event_correction_failing)} of them in the event). CoV "
+            f"{float(ds.event_cov):.3f} = P_eps {float(ds.event_cov_sampling):.3f} (+) alpha "
+            f"{float(ds.event_cov_classification):.3f}; the interval comes from true searches "
+            f"alone, whatever the surrogate's error. Misclassified probability, measured: "
+            f"{mp:.3g} called safe that fails, {mm:.3g} called failing that is safe. "
+            f"{int(ds.model_evaluations)} searches in all; plain Monte Carlo would need "
+            f"{float(ds.plain_mc_evaluations):.3g}.{conv}</p>"
+            f"<p>The surrogate alone (the last learning round) said {learned:.4g}: "
+            + ("<b>it disagrees</b> with the corrected estimate beyond alpha's interval, "
+               "so read the corrected one (the surrogate has not learned the event)."
+               if dis else "alpha's interval contains 1: the surrogate agrees.")
+            + " To compare with a subset-simulation store of the same question: "
+            "<code>pipeline.results.rare_agreement(a, b)</code>.</p>")
+
+
 def _active_page(ds: xr.Dataset) -> Page:
     """An active-learning store's page: the estimate with its two errors, the rounds' table,
     the pattern given the event and the cars that matter."""
@@ -118,30 +145,39 @@ def _active_page(ds: xr.Dataset) -> Page:
         "M+": ds["round_misclassified_safe"].values[:n],
         "M-": ds["round_misclassified_failing"].values[:n],
         "calibration": ds["round_calibration"].values[:n],
+        "stage": pd.Categorical.from_codes(
+            np.asarray(ds["round_stage"].values[:n], dtype=int),
+            ["learning", "correction", "learning (correction futile)"])
+        if "round_stage" in ds else "learning",
         "searches": np.full(n, batch)})
     cars = pd.DataFrame()
     if done:
         p, (lo, hi) = float(ds.event_probability), ds.event_probability_ci.values
         mp, mm = (float(x) for x in ds.event_misclassified.values)
+        nc = int(ds.event_correction_samples) if "event_correction_samples" in ds else 0
         conv = ("" if int(ds.event_converged) else " <b>Not converged</b>: max_evaluations "
-                "ended the run before the classification error met target_cov / 2; the "
-                "interval includes it, read it rather than the estimate.")
+                "ended the run before " + ("the CoV met target_cov" if nc else
+                "the classification error met target_cov / 2") + "; the interval includes "
+                "it, read it rather than the estimate.")
         lp = float(ds.event_learning_probability)
         agree = lp > 0 and lo <= lp <= hi
-        est = (f"<p>P[u_cr &lt; {float(a['threshold']):g}] = <b>{p:.4g}</b> "
-               f"[{float(lo):.3g}, {float(hi):.3g}] ({float(a['confidence']):.0%} interval) by "
-               f"active learning: CoV {float(ds.event_cov):.3f} = sampling "
-               f"{float(ds.event_cov_sampling):.3f} (+) classification "
-               f"{float(ds.event_cov_classification):.3f} (misclassified probability: "
-               f"{mp:.3g} called safe, {mm:.3g} called failing; the GP's sigma read "
-               f"x{float(ds.event_sigma_inflation):.2f}), from "
-               f"{int(ds.model_evaluations)} critical-speed searches; plain Monte Carlo "
-               f"would need {float(ds.plain_mc_evaluations):.3g}.{conv}</p>"
-               f"<p>Cross-check: the last round's surrogate on other streams gave "
-               f"{lp:.4g}, {'inside' if agree else '<b>outside</b>'} the interval"
-               f"{'' if agree else ' (the surrogate is not settled: more max_evaluations)'}"
-               f". To compare with a subset-simulation store of the same question: "
-               f"<code>pipeline.results.rare_agreement(a, b)</code>.</p>")
+        if nc:
+            est = _corrected(ds, p, float(lo), float(hi), lp, nc, conv)
+        else:
+            est = (f"<p>P[u_cr &lt; {float(a['threshold']):g}] = <b>{p:.4g}</b> "
+                   f"[{float(lo):.3g}, {float(hi):.3g}] ({float(a['confidence']):.0%} interval) by "
+                   f"active learning: CoV {float(ds.event_cov):.3f} = sampling "
+                   f"{float(ds.event_cov_sampling):.3f} (+) classification "
+                   f"{float(ds.event_cov_classification):.3f} (misclassified probability: "
+                   f"{mp:.3g} called safe, {mm:.3g} called failing; the GP's sigma read "
+                   f"x{float(ds.event_sigma_inflation):.2f}), from "
+                   f"{int(ds.model_evaluations)} critical-speed searches; plain Monte Carlo "
+                   f"would need {float(ds.plain_mc_evaluations):.3g}.{conv}</p>"
+                   f"<p>Cross-check: the last round's surrogate on other streams gave "
+                   f"{lp:.4g}, {'inside' if agree else '<b>outside</b>'} the interval"
+                   f"{'' if agree else ' (the surrogate is not settled: more max_evaluations)'}"
+                   f". To compare with a subset-simulation store of the same question: "
+                   f"<code>pipeline.results.rare_agreement(a, b)</code>.</p>")
         beta = float(ds.event_design_beta)
         if np.isfinite(beta):
             pf = float(ndtr(-beta))

@@ -30,7 +30,12 @@ def fig_rare_active(data: xr.Dataset) -> FigureArtists:
     thr = float(data.attrs["threshold"])
     ps = data["round_probability"].values[:n]
     ok = np.isfinite(ps) & (ps > 0)
-    a.semilogy(rounds[ok], ps[ok], "o-", label="P_s of the round's surrogate")
+    a.semilogy(rounds[ok], ps[ok], "o-", label="P_s of the round's surrogate (correction "
+               "rounds: P_eps x alpha so far)")
+    stage = data["round_stage"].values[:n] if "round_stage" in data else np.zeros(n)
+    if (stage == 1).any():
+        a.axvspan(float(np.argmax(stage == 1)) - 0.5, n - 0.5, color="C1", alpha=0.12,
+                  label="correction stage")
     p = float(data["event_probability"])
     if np.isfinite(p) and p > 0:
         lo, hi = (float(x) for x in data["event_probability_ci"].values)
@@ -88,7 +93,9 @@ FIGURE = ReportFigure(
              "(subset simulation on it, the same streams every round, so that rounds differ "
              "only by the surrogate), its classification error delta_c (crosses, right axis) "
              "and the final estimate with its interval, which combines the sampling error and "
-             "the surrogate's misclassified probability (docs/rare_events.md). Top right: "
+             "the surrogate's misclassified probability (docs/rare_events.md); in the "
+             "shaded correction rounds the points are the corrected estimate P_eps x alpha "
+             "and the crosses alpha's CoV, both from the true searches. Top right: "
              "the critical speeds of the samples each round searched. Bottom left: the "
              "disorder delta per car given the event (bars: mean, whiskers: standard "
              "deviation) against the unconditional mean, and the most probable failing "
