@@ -110,9 +110,9 @@ def _reduce(name: str, data: dict[str, Any]) -> dict[str, Any]:
     if "rare_event" in d:
         d["rare_event"] = {**d["rare_event"], "samples_per_level": 100, "below": 8.8,
                            "max_levels": 4}
-        if d["rare_event"].get("method") == "active_learning":  # two rounds of 20 after 20
+        if d["rare_event"].get("method") == "active_learning":  # 20, a round, a correction
             d["rare_event"].update({"max_evaluations": 60, "learning_batch": 20,
-                                    "initial_samples": 20})
+                                    "initial_samples": 20, "correction_samples": 20})
         d["run"] = {"block_size": 50}
         return d
     if "sensitivity" in d["analyses"]:  # a design of 2 base samples over 4 cars: 12 rows
