@@ -108,8 +108,8 @@ _CONTROLLER: list[object] = []
 
 def _one_thread() -> AbstractContextManager[object]:
     """A context of one BLAS thread (threadpoolctl), its library scan done once per process
-    (a fresh ``threadpool_limits`` reads the process's maps every time: a third of a small
-    run's time)."""
+    (a fresh ``threadpool_limits`` reads the process's maps every time: 18 % of a small run's
+    time in a profile)."""
     if not _CONTROLLER:
         import scipy.linalg  # noqa: F401  (load every BLAS the fits use before the scan)
         import sklearn.gaussian_process  # noqa: F401
