@@ -263,3 +263,6 @@ def test_active_run_kill_and_resume_identical_verify_report(
     assert page.ok and "rare_active" in page.figures
     html = page.html.read_text()
     assert "active learning" in html and "classification" in html
+    # this small train has no u_cr below 10.5: the correction finds no failing sample, and
+    # the page says there is no estimate, only a bound
+    assert int(a.event_correction_failing) == 0 and "No estimate" in html

@@ -108,6 +108,14 @@ def _corrected(ds: xr.Dataset, p: float, lo: float, hi: float, learned: float, n
     mp, mm = (float(x) for x in ds.event_misclassified.values)
     alpha = float(ds.event_correction_factor)
     dis = int(ds.event_surrogate_disagrees)
+    if int(ds.event_correction_failing) == 0:
+        return (f"<p><b>No estimate</b>: none of the {n} correction searches, drawn from the "
+                f"surrogate's failure density (P_eps = "
+                f"{float(ds.event_augmented_probability):.4g}), is in the event u_cr &lt; "
+                f"{float(a['threshold']):g}. The surrogate's failure region misses the event "
+                f"(its own estimate was {learned:.4g}); the only statement is the bound "
+                f"P &lt; {hi:.3g}, a rule of three on those searches. Rerun with more "
+                f"max_evaluations, another seed, or subset simulation.{conv}</p>")
     return (f"<p>P[u_cr &lt; {float(a['threshold']):g}] = <b>{p:.4g}</b> "
             f"[{lo:.3g}, {hi:.3g}] ({float(a['confidence']):.0%} interval) by active "
             f"learning with a correction stage: the surrogate's failure probability "
@@ -184,8 +192,9 @@ def _active_page(ds: xr.Dataset) -> Page:
             est += (f"<p>The most probable failing sample found (the searched sample in the "
                     f"event of smallest |z|) lies at |z| = {beta:.3f}, u_cr = "
                     f"{float(ds.event_design_critical_speed):.4f}; a FORM estimate from it "
-                    f"would be Phi(-|z|) = {pf:.3g}, {pf / p:.3g} times the estimate "
-                    f"(FORM assumes a flat limit state through that point).</p>")
+                    f"would be Phi(-|z|) = {pf:.3g}"
+                    + (f", {pf / p:.3g} times the estimate" if p > 0 else "")
+                    + " (FORM assumes a flat limit state through that point).</p>")
         cars = pd.DataFrame({
             "car": ds["variable_element"].values,
             "importance E[z|event]": ds.event_z_mean.values,
