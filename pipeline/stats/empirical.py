@@ -60,10 +60,14 @@ def histogram(x: FloatArray, edges: FloatArray) -> FloatArray:
     """
     n = np.sum(~np.isnan(x), axis=-1)
     idx = np.searchsorted(edges, x, side="right") - 1
-    idx = np.where(x == edges[-1], edges.size - 2, idx)  # right edge closed
+    idx[x == edges[-1]] = edges.size - 2  # right edge closed
     nb = edges.size - 1
     inside = (idx >= 0) & (idx < nb) & ~np.isnan(x)
-    counts = np.stack([np.sum(inside & (idx == b), axis=-1) for b in range(nb)], axis=-1)
+    # one pass: bin b of row i counts at i * nb + b
+    m = int(np.prod(x.shape[:-1], dtype=np.int64))
+    row = np.broadcast_to(np.arange(m, dtype=np.int64)[:, None] * nb, (m, x.shape[-1]))
+    counts = np.bincount((row + idx.reshape(m, -1))[inside.reshape(m, -1)],
+                         minlength=m * nb).reshape(*x.shape[:-1], nb)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.asarray(counts / (n[..., None] * np.diff(edges)))
 
