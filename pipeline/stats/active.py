@@ -68,6 +68,7 @@ from pipeline.stats.correction import (
     MIN_SAMPLES,
     Augmented,
     CorrectionEstimate,
+    Pool,
     augmented_population,
     correction_estimate,
 )
@@ -351,22 +352,12 @@ def fit_surrogate(z: FloatArray, y: FloatArray, *, cap: float = math.inf,
 
 # ------------------------------------------------------------------ the population
 @dataclass(frozen=True)
-class Population:
-    """Subset simulation on the surrogate: its result, and the pool of the last two levels'
-    samples (``z``, ``mu``, ``sigma``, weight ``w`` each) with their misclassification
-    probabilities ``pi``."""
+class Population(Pool):
+    """Subset simulation on the surrogate's mean (``probability``: P_s), and the pool of the
+    last two levels' samples (``z``, ``mu``, ``sigma``, weight ``w`` each) with their
+    misclassification probabilities ``pi``."""
 
-    subset: SubsetResult
-    z: FloatArray
-    mu: FloatArray
-    sigma: FloatArray
-    w: FloatArray
-    pi: FloatArray
-
-    @property
-    def probability(self) -> float:
-        """P_s (0 if the surrogate's subset simulation did not reach b*)."""
-        return self.subset.probability if self.subset.converged else 0.0
+    w: FloatArray = field(default_factory=lambda: np.empty(0))
 
     def misclassified(self) -> tuple[float, float, float, float]:
         """M+, V+ (called safe, may fail) and M-, V- (called failing, may be safe)."""
@@ -428,7 +419,7 @@ def population_estimate(s: Surrogate, o: ActiveOptions, key: tuple[int, ...],
     assert sd is not None
     sd = np.maximum(sd * inflate, 1e-12)
     pi = ndtr(-np.abs(mu) / sd)
-    return Population(r, z, mu, sd, np.concatenate(ws), pi)
+    return Population(r, z, mu, sd, pi, np.concatenate(ws))
 
 
 def inflation(calibrations: list[float]) -> float:

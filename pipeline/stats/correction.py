@@ -51,7 +51,7 @@ from pipeline.streams import stream
 if TYPE_CHECKING:
     from pipeline.stats.active import Surrogate
 
-__all__ = ["FUTILE_FAILING", "MIN_SAMPLES", "Augmented", "CorrectionEstimate",
+__all__ = ["FUTILE_FAILING", "MIN_SAMPLES", "Augmented", "CorrectionEstimate", "Pool",
            "augmented_population", "correction_estimate"]
 
 FUTILE_FAILING = 10  #: fewer failing samples expected in the budget: no correction stage
@@ -59,10 +59,9 @@ MIN_SAMPLES = 40  #: true evaluations of the correction stage before its CoV may
 
 
 @dataclass(frozen=True)
-class Augmented:
-    """Subset simulation of mu + sigma xi < 0 (``subset``, in d + 1 variables) and the
-    correction's candidates: ``z`` (n, d) in the order they are evaluated, with the
-    surrogate's ``mu``, ``sigma`` and ``pi`` = Phi(-mu / sigma) there."""
+class Pool:
+    """A subset simulation on a surrogate (``subset``) and samples ``z`` drawn from it with
+    the surrogate's ``mu``, ``sigma`` and a probability ``pi`` per sample."""
 
     subset: SubsetResult
     z: FloatArray
@@ -72,8 +71,15 @@ class Augmented:
 
     @property
     def probability(self) -> float:
-        """P_eps (0 if the simulation did not reach the event)."""
+        """The simulation's estimate (0 if it did not reach the event)."""
         return self.subset.probability if self.subset.converged else 0.0
+
+
+@dataclass(frozen=True)
+class Augmented(Pool):
+    """Subset simulation of mu + sigma xi < 0 (``subset``, in d + 1 variables; its
+    ``probability`` is P_eps) and the correction's candidates: ``z`` (n, d) in the order they
+    are evaluated, with pi = Phi(-mu / sigma) there."""
 
     @property
     def cov(self) -> float:
