@@ -296,6 +296,8 @@ def cmd_test(args: list[str]) -> None:
         # pytest-xdist: one test process per core (the tests keep their own stores, ports and
         # folders, so they run side by side); `-n 0` runs them in this process
         args = ["-n", "auto", *args]
+    if not any(a.startswith("--durations") for a in args):
+        args = ["--durations=20", *args]  # the slowest tests, for keeping the suite short
     # Paths not yet in the tree (git keeps no empty folders) are left out, not errors.
     lint_paths = [p for p in LINT_PATHS if (ROOT / p).exists()]
     steps: list[tuple[str, list[str | os.PathLike[str]]]] = [

@@ -206,6 +206,8 @@ def test_subset_identity_unchanged_by_the_method_keys(
     ({"initial_samples": 10}, "initial_samples"),  # not a multiple of learning_batch
     ({"max_evaluations": 10}, "max_evaluations"),  # no learning round
     ({"importance_samples": 200}, "importance_samples"),
+    ({"correction_samples": 13}, "correction_samples"),  # more than 24 - 8 - 4 leaves
+    ({"correction_samples": -1}, "correction_samples"),
     ({"method": "cross"}, "rare_event.method"),
 ])
 def test_bad_active_learning_tables_name_the_key(
