@@ -5,8 +5,10 @@ image of the distributed disorder as subset simulation (:mod:`.subset`: its
 :func:`~pipeline.study.sampling.subset.disorder_factors`, its response y = the critical speed,
 +inf when stable up to u_max, capped at u_max for the surrogate): a Gaussian-process
 surrogate of u_cr is refined, ``learning_batch`` true critical-speed searches per round, where
-the sign of u_cr - below is uncertain, and the probability is estimated by subset simulation
-on the surrogate. Each round's samples go out in blocks of ``block_size`` rows as ordinary
+the sign of u_cr - below is uncertain; then the correction stage (``correction_samples``,
+:mod:`pipeline.stats.correction`) searches samples of the surrogate's failure density and the
+probability is P_eps alpha from those true searches (without it: subset simulation on the
+surrogate). Each round's samples go out in blocks of ``block_size`` rows as ordinary
 :class:`~pipeline.study.running.kernel.BlockTask` s (with ``normal`` set) and come back in any
 order; a round's points depend only on the earlier rounds' stored samples and the seed, so the
 store depends only on the study file.
