@@ -3,7 +3,8 @@
 Run: ``python benchmarks/bench_million.py`` (``studies/ltb_million_modal.toml``: 10^6
 realizations of the u = 0 modes and measures, N = 16, on 2 workers; about 7 minutes on 2 idle
 cores, a 5.5 GB store in a temporary directory) or ``--realizations 100000`` for a shorter
-check of the same study.
+check of the same study; ``--store STORE --summarize-only`` times step 2 alone on a finished
+store.
 
 1. ``pipeline run`` in a subprocess, interrupted (SIGINT, as Ctrl-C) once a third of the blocks
    are in the ledger, then run again to the end: the time the resumed run takes to start (from
@@ -114,13 +115,35 @@ class Run:
         return out.strip() or err.strip().splitlines()[-1]
 
 
+def _time_summarize(store: Path) -> tuple[float, float, int]:
+    """Seconds of ``xr.open_zarr`` and of ``summarize(ds).load()`` in a fresh process, and
+    the number of summary variables."""
+    code = ("import sys, time, xarray as xr; from pipeline.results import summarize; "
+            "t = time.perf_counter(); ds = xr.open_zarr(sys.argv[1]); "
+            "t1 = time.perf_counter(); s = summarize(ds); s.load(); "
+            "t2 = time.perf_counter(); print(f'{t1 - t:.2f} {t2 - t1:.2f} {len(s.data_vars)}')")
+    out = subprocess.run([sys.executable, "-c", code, str(store)], env=_env(),
+                         capture_output=True, text=True, check=True).stdout.split()
+    return float(out[0]), float(out[1]), int(out[2])
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--realizations", type=int, default=1_000_000)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--store", type=Path, default=None,
                         help="where the store goes (default: a temporary directory, removed)")
+    parser.add_argument("--summarize-only", action="store_true",
+                        help="only time xr.open_zarr and summarize on the finished --store")
     args = parser.parse_args(argv)
+    if args.summarize_only:
+        if args.store is None or not args.store.exists():
+            parser.error("--summarize-only: give the finished store with --store")
+        t_open, t_sum, n_vars = _time_summarize(args.store)
+        print(f"xr.open_zarr {t_open:.2f} s, summarize {t_sum:.2f} s ({n_vars} variables); "
+              f"summarize {t_sum:.1f} s (criterion <= 10); load average "
+              f"{os.getloadavg()[0]:.2f}")
+        return 0 if t_sum <= 10 else 1
     text = re.sub(r"(?m)^realizations = \d+", f"realizations = {args.realizations}",
                   STUDY.read_text(), count=1)
     with tempfile.TemporaryDirectory(prefix="bench-million-") as tmp:
@@ -144,13 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         peak = max(r for _, r in rss)
         quarter = second.rss[len(second.rss) // 4][1]
         end = second.rss[-1][1]
-        code = ("import sys, time, xarray as xr; from pipeline.results import summarize; "
-                "t = time.perf_counter(); ds = xr.open_zarr(sys.argv[1]); "
-                "t1 = time.perf_counter(); s = summarize(ds); s.load(); "
-                "t2 = time.perf_counter(); print(f'{t1 - t:.2f} {t2 - t1:.2f} {len(s.data_vars)}')")
-        out = subprocess.run([sys.executable, "-c", code, str(store)], env=_env(),
-                             capture_output=True, text=True, check=True).stdout.split()
-        t_open, t_sum, n_vars = float(out[0]), float(out[1]), int(out[2])
+        t_open, t_sum, n_vars = _time_summarize(store)
         size = sum(f.stat().st_size for f in store.rglob("*") if f.is_file())
         load = os.getloadavg()[0]
     wall = first.wall + second.wall

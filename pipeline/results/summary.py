@@ -60,6 +60,10 @@ CIMethod = Literal["t", "bootstrap"]
 
 QUANTILES: tuple[float, ...] = (0.05, 0.25, 0.5, 0.75, 0.95)
 
+#: realization chunks of a dask-backed input are merged to about this many bytes of
+#: ``frequency`` each before the statistics (:func:`_coarse`)
+SUMMARY_CHUNK_BYTES = 64 << 20
+
 #: The per-mode means summarised (``<quantity>_mean``, ``_std``, ...), from
 #: :data:`pipeline.stats.STATISTICS`.
 _PER_MODE_MEANS: tuple[Statistic, ...] = tuple(
@@ -164,6 +168,7 @@ def summarize(ds: xr.Dataset | str | os.PathLike[str], *, confidence: float = CO
         raise StatisticError(f"ci_method: must be 't' or 'bootstrap', got {ci_method!r}")
     if not 0 < confidence < 1:
         raise StatisticError(f"confidence: must lie in (0, 1), got {confidence!r}")
+    ds = _coarse(ds)
     qs = np.asarray(quantiles, dtype=float)
     edges_all = {**DEFAULT_BINS, **{k: np.asarray(v, float) for k, v in (bins or {}).items()}}
     done = completed(ds)
@@ -219,6 +224,24 @@ def summarize(ds: xr.Dataset | str | os.PathLike[str], *, confidence: float = CO
         "source_schema_version": ds.attrs.get("schema_version", ""),
     }
     return out
+
+
+def _coarse(ds: xr.Dataset) -> xr.Dataset:
+    """A dask-backed store with its realization chunks merged to about
+    :data:`SUMMARY_CHUNK_BYTES` of ``frequency`` each (never split): the statistics are a few
+    passes over each variable, and a graph of many small chunks costs more in scheduling than
+    in arithmetic (the million-realization store's 100 chunks: 13.5 s against 5.8 s merged
+    to 4, measured 2026-12-25 on the 2-core machine). Sums then run in another order: means
+    and deviations can move in the last bits (1e-14 relative there); counts, quantiles and
+    densities do not."""
+    f = ds.get("frequency")
+    if f is None or f.chunks is None or "realization" not in f.dims:
+        return ds
+    n = ds.sizes["realization"]
+    row = max(1, f.nbytes // max(n, 1))
+    current = max(f.chunksizes["realization"])
+    want = max(current, min(n, SUMMARY_CHUNK_BYTES // row))
+    return ds if want == current else ds.chunk({"realization": want})
 
 
 def _describe(out: xr.Dataset, name: str, x: xr.DataArray, units: str, desc: str,
