@@ -380,12 +380,13 @@ def test_overwrite_killed_leaves_a_whole_store(
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("part", range(4))  # every 4th point each: the four share the cores
 def test_overwrite_killed_at_every_phase(
         tmp_path: Path, old_store: Path, write_study: Callable[..., Path],
-        run_cli: Callable[..., subprocess.CompletedProcess[str]]) -> None:
+        run_cli: Callable[..., subprocess.CompletedProcess[str]], part: int) -> None:
     points = _all_points(old_store)
     assert len(points) >= 30, len(points)
-    for point in points:
+    for point in points[part::4]:
         _kill_overwrite_at(tmp_path, point, old_store, write_study, run_cli)
 
 
