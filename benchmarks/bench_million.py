@@ -1,8 +1,9 @@
 """The million-realization study: wall time, client memory, resume and ``summarize``.
 
 Run: ``python benchmarks/bench_million.py`` (``studies/ltb_million_modal.toml``: 10^6
-realizations of the u = 0 modes and measures, N = 16, on 2 workers; about 7 minutes on 2 idle
-cores, a 5.5 GB store in a temporary directory) or ``--realizations 100000`` for a shorter
+realizations of the u = 0 modes and measures, N = 16, on 2 workers; 55 min on the 2-core
+machine under heavy load on 2026-12-25, 305 realizations/s, a 5.2 GB store in a temporary
+directory: benchmarks/results.md) or ``--realizations 100000`` for a shorter
 check of the same study; ``--store STORE --summarize-only`` times step 2 alone on a finished
 store.
 
