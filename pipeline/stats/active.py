@@ -557,11 +557,6 @@ class ActiveLearner:
             return self._corr.cov <= self.options.target_cov
         return self.learning_converged
 
-    @property
-    def correcting(self) -> bool:
-        """The learning is over and the correction stage runs (or ran)."""
-        return self._aug is not None
-
     # -- ask / tell ----------------------------------------------------------------------
     def ask(self) -> FloatArray | None:
         """The current round's points, shape (m, d); the same ones until told."""
