@@ -358,8 +358,11 @@ def _kill_overwrite_at(tmp: Path, point: str, old: Path, write_study: Callable[.
         assert report.ok, (point, str(report))
     else:  # between the two renames: both whole beside the path
         assert point == "overwrite:aside", point
-    again = run_cli(*args, timeout=120)
-    assert again.returncode == 0, (point, again.stderr)
+    try:  # the resume in this process: only the kill needs a process of its own
+        again = main(list(args))
+    except SystemExit as exc:
+        again = int(exc.code or 0)
+    assert again == EXIT_OK, point
     assert _study_of(store) == "b"
     assert verify_store(store, sample=6).ok, point
     assert _beside(store) == [] and leftovers(store) == [], (point, _beside(store))

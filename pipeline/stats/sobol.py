@@ -21,8 +21,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from SALib.analyze import sobol as salib_analyze  # type: ignore[import-untyped]
-from SALib.sample import sobol as salib_sample  # type: ignore[import-untyped]
 
 from pipeline.codes import FloatArray
 
@@ -72,6 +70,9 @@ def saltelli_uniforms(d: int, n_base: int, rng: np.random.Generator) -> FloatArr
     """
     if d < 1 or n_base < 2:
         raise ValueError(f"saltelli_uniforms: need d >= 1 and n_base >= 2, got {d}, {n_base}")
+    # SALib (and pandas) imported here, not with the module: a CLI run needs neither
+    from SALib.sample import sobol as salib_sample  # type: ignore[import-untyped]
+
     x = salib_sample.sample(_problem(d), int(n_base), calc_second_order=False, scramble=True,
                             seed=rng)
     return np.asarray(np.clip(x, EDGE, 1.0 - EDGE), dtype=float)
@@ -135,6 +136,8 @@ def sobol_indices(y: FloatArray, d: int, n_base: int, confidence: float, resampl
     if not var > 0:
         return SobolResult(nan_d, nan_ci, nan_d, nan_ci, mean, var, 0)
     with np.errstate(all="ignore"):
+        from SALib.analyze import sobol as salib_analyze  # type: ignore[import-untyped]
+
         s = salib_analyze.analyze(_problem(d), y, calc_second_order=False,
                                   num_resamples=int(resamples), conf_level=float(confidence),
                                   seed=rng)
