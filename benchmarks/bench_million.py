@@ -40,6 +40,7 @@ import zarr
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.record import record  # noqa: E402
 from pipeline.study.running.scheduler import BLAS_ENV  # noqa: E402
 
 STUDY = ROOT / "studies" / "ltb_million_modal.toml"
@@ -141,9 +142,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.store is None or not args.store.exists():
             parser.error("--summarize-only: give the finished store with --store")
         t_open, t_sum, n_vars = _time_summarize(args.store)
-        print(f"xr.open_zarr {t_open:.2f} s, summarize {t_sum:.2f} s ({n_vars} variables); "
-              f"summarize {t_sum:.1f} s (criterion <= 10); load average "
-              f"{os.getloadavg()[0]:.2f}")
+        line = (f"xr.open_zarr {t_open:.2f} s, summarize {t_sum:.2f} s ({n_vars} variables); "
+                f"summarize {t_sum:.1f} s (criterion <= 10); load average "
+                f"{os.getloadavg()[0]:.2f}")
+        print(line)
+        record("summarize", line, seconds=round(t_sum, 2), open_seconds=round(t_open, 2))
         return 0 if t_sum <= 10 else 1
     text = re.sub(r"(?m)^realizations = \d+", f"realizations = {args.realizations}",
                   STUDY.read_text(), count=1)
@@ -178,11 +181,17 @@ def main(argv: list[str] | None = None) -> int:
           "realization")
     print(f"xr.open_zarr {t_open:.2f} s, summarize {t_sum:.2f} s ({n_vars} variables)")
     ok = peak <= 1.5 * GB and t_sum <= 10.0
-    print(f"million: {n} realizations complete in {wall:.0f} s ({n / wall:.0f} realizations/s, "
-          f"{args.workers} workers, interrupted at a third and resumed: started in "
-          f"{second.t_bar:.1f} s); client peak RSS {peak / GB:.2f} GB (criterion <= 1.5); "
-          f"summarize {t_sum:.1f} s (criterion <= 10); load average {load:.2f}"
-          f"{'' if ok else '; CRITERION MISSED'}")
+    line = (f"million: {n} realizations complete in {wall:.0f} s ({n / wall:.0f} "
+            f"realizations/s, {args.workers} workers, interrupted at a third and resumed: "
+            f"started in {second.t_bar:.1f} s); client peak RSS {peak / GB:.2f} GB (criterion "
+            f"<= 1.5); summarize {t_sum:.1f} s (criterion <= 10); load average {load:.2f}"
+            f"{'' if ok else '; CRITERION MISSED'}")
+    print(line)
+    if n == 1_000_000:  # the table's row is the full study's
+        record("million", line, realizations=n, seconds=round(wall), workers=args.workers,
+               peak_rss_gb=round(peak / GB, 2), resume_start_seconds=round(second.t_bar, 1),
+               store_gb=round(size / GB, 2))
+        record("summarize", line, seconds=round(t_sum, 2), open_seconds=round(t_open, 2))
     return 0 if ok else 1
 
 
