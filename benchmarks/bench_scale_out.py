@@ -36,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ[_var] = "1"
 
+from benchmarks.record import record  # noqa: E402
 from pipeline.study import load_study, run_study  # noqa: E402
 from pipeline.study.running.scheduler import DaskExecutor, dask_client  # noqa: E402
 
@@ -124,10 +125,13 @@ def main(argv: list[str] | None = None) -> int:
                       f"dgeev tasks {bare:.1f} s", flush=True)
     speedup = best["study"][1] / best["study"][2]
     ceiling = best["bare"][1] / best["bare"][2]
-    print(f"scale-out: {rs.name} on 2 workers {speedup:.2f}x one worker (criterion >= 1.85; "
-          f"best of {args.repeat}: {best['study'][1]:.1f} s / {best['study'][2]:.1f} s); machine "
-          f"ceiling (bare dgeev tasks, same pools) {ceiling:.2f}x; {speedup / ceiling:.0%} of "
-          f"it; load average {os.getloadavg()[0]:.2f}")
+    line = (f"scale-out: {rs.name} on 2 workers {speedup:.2f}x one worker (criterion >= 1.85; "
+            f"best of {args.repeat}: {best['study'][1]:.1f} s / {best['study'][2]:.1f} s); "
+            f"machine ceiling (bare dgeev tasks, same pools) {ceiling:.2f}x; "
+            f"{speedup / ceiling:.0%} of it; load average {os.getloadavg()[0]:.2f}")
+    print(line)
+    record("scale_out", line, speedup=round(speedup, 2), ceiling=round(ceiling, 2),
+           realizations=rs.realizations * len(rs.points))
     return 0
 
 

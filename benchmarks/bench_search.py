@@ -52,6 +52,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from run_all import CASES, disordered_batch  # noqa: E402
 
+from benchmarks.record import record  # noqa: E402
 from pipeline.dynamics import System, critical_speed  # noqa: E402
 from pipeline.dynamics.eigensolve import StateSolver  # noqa: E402
 from pipeline.model import solver_parts  # noqa: E402
@@ -86,7 +87,7 @@ def write_reference(path: Path) -> None:
     print(f"reference: {sum(a.size for a in u)} realizations written to {path}")
 
 
-def agreement(path: Path) -> str:
+def agreement(path: Path) -> tuple[str, dict[str, float]]:
     """(c) The search against the stored reference."""
     ref = np.load(path)
     u, kind, mode = [], [], []
@@ -99,10 +100,12 @@ def agreement(path: Path) -> str:
     both = np.isfinite(uu) & np.isfinite(ref["u"])
     du = float(np.max(np.abs(uu[both] - ref["u"][both]))) if both.any() else 0.0
     nan_diff = int(np.count_nonzero(np.isfinite(uu) != np.isfinite(ref["u"])))
+    changed = int(np.count_nonzero(kk != ref["kind"])) + int(np.count_nonzero(mm != ref["mode"]))
     return (f"(c) agreement: max |du| {du:.2e} over {uu.size} realizations against the "
             f"stored reference (criterion <= 1e-9); {int(np.count_nonzero(kk != ref['kind']))}"
             f" kinds and {int(np.count_nonzero(mm != ref['mode']))} mode numbers changed, "
-            f"{nan_diff} found/not-found changed")
+            f"{nan_diff} found/not-found changed"), {
+                "max_du": du, "realizations": int(uu.size), "changed": changed + nan_diff}
 
 
 def _best(f, repeat: int) -> float:
@@ -114,7 +117,7 @@ def _best(f, repeat: int) -> float:
     return best
 
 
-def eigvals_equivalents(B: int, repeat: int) -> str:
+def eigvals_equivalents(B: int, repeat: int) -> tuple[str, dict[str, float]]:
     """(b) Search time per realization / one scipy eigvals of the 4N x 4N state matrix."""
     batch = disordered_batch("k_f/k_b", B, seed=77)
     parts, _ = solver_parts(batch)
@@ -131,7 +134,8 @@ def eigvals_equivalents(B: int, repeat: int) -> str:
             f"(batch of {B}, N = 16, {float(np.mean(res.n_solves)):.2f} solves), one "
             f"scipy.linalg.eigvals of the {A.shape[1]} x {A.shape[1]} state matrix "
             f"{1e3 * per_eig:.3f} ms: {per_real / per_eig:.2f} eigvals-equivalents per "
-            f"realization (criterion <= 10)")
+            f"realization (criterion <= 10)"), {"eigvals_equivalents": round(per_real / per_eig, 2),
+                                                "batch": B}
 
 
 def profile_block() -> str:
@@ -162,7 +166,7 @@ def _study_copy(n: int, tmp: Path) -> Path:
     return out
 
 
-def end_to_end(n: int, n_search: int) -> str:
+def end_to_end(n: int, n_search: int) -> tuple[str, dict[str, float]]:
     """(a) The study with one worker, per realization, against critical_speed alone."""
     rs = load_study(STUDY)
     point = rs.points[0]
@@ -208,7 +212,10 @@ def end_to_end(n: int, n_search: int) -> str:
             f"(start-up included; the tasks' own CPU {1e3 * c_tasks / n:.2f} ms); public "
             f"critical_speed on {n_search} of the same trains in blocks of {bs} "
             f"{1e3 * w_search / n_search:.2f} ms wall, {1e3 * c_search / n_search:.2f} ms CPU: "
-            f"ratio {ratio_wall:.2f} wall, {ratio_cpu:.2f} CPU (criterion <= 1.3)")
+            f"ratio {ratio_wall:.2f} wall, {ratio_cpu:.2f} CPU (criterion <= 1.3)"), {
+                "ratio_wall": round(ratio_wall, 2), "ratio_cpu": round(ratio_cpu, 2),
+                "ratio_tasks": round((c_tasks / n) / (c_search / n_search), 2),
+                "realizations": n}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -233,13 +240,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
     if "profile" in parts:
         print(profile_block())
-    if "b" in parts:
-        print(eigvals_equivalents(64 if args.quick else 256, 1 if args.quick else args.repeat))
-    if "c" in parts:
-        print(agreement(REFERENCE))
-    if "a" in parts:
-        n = 400 if args.quick else args.realizations
-        print(end_to_end(n, min(n, 400)))
+    runs = {"b": ("search_eigvals", lambda: eigvals_equivalents(
+                64 if args.quick else 256, 1 if args.quick else args.repeat)),
+            "c": ("search_agreement", lambda: agreement(REFERENCE)),
+            "a": ("end_to_end", lambda: end_to_end(
+                400 if args.quick else args.realizations,
+                min(400 if args.quick else args.realizations, 400)))}
+    for part in ("b", "c", "a"):
+        if part in parts:
+            key, run = runs[part]
+            line, values = run()
+            print(line)
+            if not args.quick:  # the table's rows are the full-size runs'
+                record(key, line, **values)
     return 0
 
 

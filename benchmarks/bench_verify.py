@@ -28,6 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.record import record  # noqa: E402
 from pipeline.study.running.scheduler import BLAS_ENV  # noqa: E402
 
 
@@ -85,9 +86,12 @@ def main() -> None:
           "realizations/s")
     print("        " + "\n        ".join(out_ver.strip().splitlines()[:4]))
     crit = "criterion >= 1" if k < n else "full check, criterion >= 0.5"
-    print(f"verify --sample {k} against run ({n} realizations, {args.workers} workers): "
-          f"{1e3 / r_ver:.1f} ms against {1e3 / r_run:.1f} ms per realization, ratio "
-          f"{r_ver / r_run:.2f} ({crit}); load average {load:.2f}")
+    line = (f"verify --sample {k} against run ({n} realizations, {args.workers} workers): "
+            f"{1e3 / r_ver:.1f} ms against {1e3 / r_run:.1f} ms per realization, ratio "
+            f"{r_ver / r_run:.2f} ({crit}); load average {load:.2f}")
+    print(line)
+    record("verify" if k < n else "verify_full", line, ratio=round(r_ver / r_run, 2),
+           sample=k, realizations=n)
 
 
 if __name__ == "__main__":

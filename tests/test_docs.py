@@ -55,6 +55,18 @@ def test_readme_is_a_front_page() -> None:
         assert cmd in text, cmd
 
 
+def test_readme_performance_table_is_the_benchmarks_recorded_output() -> None:
+    """The README's performance table is what benchmarks/perf_table.py renders from
+    benchmarks/data/latest.json (the benchmarks' own recorded closing figures), not a hand
+    edit; and every benchmark the table names exists."""
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "perf_table.py"),
+                           "--check"], capture_output=True, text=True, cwd=ROOT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    for name in set(re.findall(r"`(bench_[a-z_]+)`", text)):
+        assert (ROOT / "benchmarks" / f"{name}.py").exists(), name
+
+
 # ------------------------------------------------------------------ the shipped-studies table
 def _analyses(data: dict[str, object]) -> str:
     an = data.get("analyses", {})
