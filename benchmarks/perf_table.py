@@ -35,7 +35,7 @@ ROWS: tuple[tuple[str, str, Callable[[Values], str], str, Callable[[Values], boo
      lambda v: f"{v['eigvals_equivalents']:.2f}", "≤ 10",
      lambda v: v["eigvals_equivalents"] <= 10),
     ("search_agreement", "search against the stored reference (c)",
-     lambda v: f"\\|Δu\\| ≤ {v['max_du']:.0e}, {v['changed']} changed", "≤ 1e-9, 0",
+     lambda v: f"max \\|Δu\\| {v['max_du']:.1e}, {v['changed']} changed", "≤ 1e-9, 0",
      lambda v: v["max_du"] <= 1e-9 and v["changed"] == 0),
     ("scale_out", "2 workers / 1 (`bench_scale_out`)",
      lambda v: f"{v['speedup']:.2f}× (ceiling {v['ceiling']:.2f}×)", "≥ 1.85×",
@@ -54,7 +54,7 @@ ROWS: tuple[tuple[str, str, Callable[[Values], str], str, Callable[[Values], boo
 
 def render(data: dict[str, dict[str, Any]]) -> str:
     """The table (markdown, between the markers) from recorded benchmark output."""
-    lines = [BEGIN, "| target | measured | criterion | run |", "|---|---|---|---|"]
+    lines = [BEGIN, "| target | measured | criterion | run (load) |", "|---|---|---|---|"]
     for key, what, figure, criterion, met in ROWS:
         rec = data.get(key)
         if rec is None:
@@ -62,8 +62,8 @@ def render(data: dict[str, dict[str, Any]]) -> str:
             continue
         v = rec["values"]
         mark = "" if met(v) else " ✗"
-        lines.append(f"| {what} | {figure(v)}{mark} | {criterion} | {rec['date'][5:]}, "
-                     f"load {rec['load']:.1f} |")
+        lines.append(f"| {what} | {figure(v)}{mark} | {criterion} | {rec['date']} "
+                     f"({rec['load']:.1f}) |")
     lines.append(END)
     return "\n".join(lines)
 
