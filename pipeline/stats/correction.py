@@ -19,6 +19,12 @@ importance-sampling density instead and measures the error with the true model:
   of P / P_eps whatever the surrogate's error, with CoV delta_alpha = sd(w) / (sqrt(n) alpha);
 - P = P_eps alpha, CoV sqrt(delta_eps^2 + delta_alpha^2), lognormal interval.
 
+delta_alpha is the samples' own estimate. Failing z that the surrogate calls safe with
+confidence (pi << 1) carry weights 1/pi and are seldom drawn, so a run that drew none of them
+reports a CoV without them: on the 16-car train, against plain Monte Carlo, the CoV 800 samples
+really have was about three times the reported one (docs/rare_events.md, "What δ_α does not
+see").
+
 The classification error is thus measured, not modelled: M+ = P_eps mean(1[fails, mu >= 0] /
 pi) is the probability the surrogate calls safe that fails, M- = P_eps mean(1[safe, mu < 0] /
 pi) the one it calls failing that is safe (both unbiased). alpha's interval not containing 1
