@@ -689,9 +689,17 @@ class StoreView:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self._root = zarr.open_group(self.path, mode="r", use_consolidated=False)
+        # opened once per name (an open reads the array's metadata: milliseconds each, and
+        # verify reads every variable once per recomputed block)
+        self._has: dict[str, bool] = {}
+        self._arrays: dict[str, zarr.Array] = {}
 
     def __contains__(self, name: object) -> bool:
-        return isinstance(name, str) and name in self._root
+        if not isinstance(name, str):
+            return False
+        if name not in self._has:
+            self._has[name] = name in self._root
+        return self._has[name]
 
     def read(self, name: str, selection: tuple[int | slice, ...] = ()) -> np.ndarray:
         """The values of ``name`` at ``selection`` (default: all of it).
@@ -707,7 +715,10 @@ class StoreView:
         -------
         numpy.ndarray
         """
-        return np.asarray(array_of(self._root, name)[selection if selection else ...])
+        arr = self._arrays.get(name)
+        if arr is None:
+            arr = self._arrays[name] = array_of(self._root, name)
+        return np.asarray(arr[selection if selection else ...])
 
     def realizations_used(self, n_points: int, realizations: int) -> np.ndarray:
         """:func:`realizations_used` of this store."""
