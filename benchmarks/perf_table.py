@@ -45,8 +45,9 @@ ROWS: tuple[tuple[str, str, Callable[[Values], str], str, Callable[[Values], boo
      "≤ 1.5 GB", lambda v: v["peak_rss_gb"] <= 1.5),
     ("summarize", "`summarize` of that store", lambda v: f"{v['seconds']:.1f} s", "≤ 10 s",
      lambda v: v["seconds"] <= 10),
-    ("verify", "`verify --sample 2000` / run (`bench_verify`)",
-     lambda v: f"{v['ratio']:.2f}", "≥ 1", lambda v: v["ratio"] >= 1),
+    ("verify", "`verify --sample K` / run, per realization (`bench_verify`)",
+     lambda v: f"{v['ratio']:.2f} (K = {v['sample']} of {v['realizations']})", "≥ 1",
+     lambda v: v["ratio"] >= 1),
     ("suite", "`python3 dev.py test`, fresh clone (`bench_suite`)",
      lambda v: f"{v['seconds'] / 60:.1f} min", "≤ 10 min", lambda v: v["seconds"] <= 600),
 )
