@@ -9,6 +9,7 @@ of ``critical_speed`` before ``realization``) stay dims of every output.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Mapping
 from typing import TypedDict
@@ -284,8 +285,27 @@ def store_scales(ds: xr.Dataset) -> Scales:
         car_radius (m), k_ref (N/m), mass_per_length (kg/m); keys missing from the stored
         mapping take the ``Scales`` defaults.
     """
-    scales = _json_attr(ds, "scales")
-    trains = _json_attr(ds, "ordered_trains")
+    raw = (ds.attrs.get("scales"), ds.attrs.get("ordered_trains"))
+    if all(r is None or isinstance(r, str) for r in raw):
+        return _scales_of(*raw)  # as stored: parsed once per store, not once per call
+    return _scales(_json_attr(ds, "scales"), _json_attr(ds, "ordered_trains"))
+
+
+@functools.lru_cache(maxsize=16)
+def _scales_of(scales: str | None, trains: str | None) -> Scales:
+    """:func:`_scales` of the two attrs as stored (JSON text; a sweep's ``ordered_trains``
+    holds every point's train, and figures ask for the scales once per point)."""
+    return _scales(_parse(scales), _parse(trains))
+
+
+def _parse(raw: str | None) -> JSON:
+    try:
+        return json.loads(raw) if raw is not None else None
+    except json.JSONDecodeError:
+        return None
+
+
+def _scales(scales: JSON, trains: JSON) -> Scales:
     if scales is None and isinstance(trains, list) and trains and isinstance(trains[0], Mapping):
         scales = trains[0].get("scales")
     if isinstance(scales, Mapping):
