@@ -53,12 +53,17 @@ A: dict[str, Any] = {
 B: dict[str, Any] = {**A, "name": "b", "seed": 2}  # shares A's (never changed) tables
 
 
+def _exit_code(*argv: str) -> int:
+    """``pipeline ARGV`` in this process: its exit code."""
+    try:
+        return main(list(argv))
+    except SystemExit as exc:
+        return int(exc.code or 0)
+
+
 def _cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
     capsys.readouterr()
-    try:
-        code = main(list(argv))
-    except SystemExit as exc:
-        code = int(exc.code or 0)
+    code = _exit_code(*argv)
     out = capsys.readouterr()
     return code, out.out, out.err
 
@@ -358,11 +363,8 @@ def _kill_overwrite_at(tmp: Path, point: str, old: Path, write_study: Callable[.
         assert report.ok, (point, str(report))
     else:  # between the two renames: both whole beside the path
         assert point == "overwrite:aside", point
-    try:  # the resume in this process: only the kill needs a process of its own
-        again = main(list(args))
-    except SystemExit as exc:
-        again = int(exc.code or 0)
-    assert again == EXIT_OK, point
+    # the resume in this process: only the kill needs a process of its own
+    assert _exit_code(*args) == EXIT_OK, point
     assert _study_of(store) == "b"
     assert verify_store(store, sample=6).ok, point
     assert _beside(store) == [] and leftovers(store) == [], (point, _beside(store))

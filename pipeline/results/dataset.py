@@ -262,12 +262,7 @@ def study_attrs(ds: xr.Dataset) -> dict[str, JSON]:
 
 def _json_attr(ds: xr.Dataset, key: str) -> JSON:
     raw = ds.attrs.get(key)
-    if isinstance(raw, str):
-        try:
-            return json.loads(raw)
-        except json.JSONDecodeError:
-            return None
-    return raw
+    return _parse(raw) if isinstance(raw, str) else raw
 
 
 def store_scales(ds: xr.Dataset) -> Scales:
@@ -299,6 +294,7 @@ def _scales_of(scales: str | None, trains: str | None) -> Scales:
 
 
 def _parse(raw: str | None) -> JSON:
+    """JSON text parsed (None for None or text that is not JSON)."""
     try:
         return json.loads(raw) if raw is not None else None
     except json.JSONDecodeError:
